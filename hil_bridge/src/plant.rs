@@ -1,0 +1,491 @@
+//! The quadrotor plant, thesis eqs. (1)-(15), NED inertial / FRD body.
+//!
+//! State x = (p, v, q, ω, Ω₁..Ω₄): NED position and inertial velocity, body-to-NED attitude
+//! quaternion, FRD body rates, rotor speeds. Dynamics:
+//!
+//! - p̈ = g e3 − (T/m) r3 + h/m                       (eq. 12; v is kept inertial)
+//! - q̇ = ½ q ⊗ (0, ω)                                (eq. 5 in quaternion form)
+//! - J ω̇ = −S(ω) J ω + n                              (eq. 14, n = τ_c by eq. 13)
+//! - T_n = c_T Ω_n², (T, τ_c) from the T_n by eq. (3) ([`vehicle::Mixer`])
+//! - Ω̇_n = (Ω_cmd,n − Ω_n)/τ, τ = τ_up or τ_down     (first-order motor lag, as Gazebo)
+//! - h = Σ_n −|Ω_n| c_d R (v_air,B projected on the body x-y plane) + h_ext
+//!   (Gazebo's rotor drag against the air-relative velocity, plus an external force)
+//!
+//! Rotor speed commands come from the commanded (T, τ) through the inverse mixer, clipped at
+//! [0, Ω_max] — the thrust saturation. With `ideal_actuators` the commanded (T, τ) act
+//! directly (no lag, no clipping).
+
+use nalgebra::{SVector, UnitQuaternion, Vector3, Vector4};
+use vehicle::{math::e3, Mixer, State, Vehicle, G};
+
+/// What the attitude loop commands: collective thrust and body torque.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    /// Collective thrust T along −z_B [N].
+    pub thrust: f64,
+    /// Body torque τ_c in FRD [N m].
+    pub torque: Vector3<f64>,
+}
+
+impl Command {
+    pub fn hover(v: &Vehicle) -> Self {
+        Self {
+            thrust: v.hover_thrust_n(),
+            torque: Vector3::zeros(),
+        }
+    }
+}
+
+/// Which effects the plant models.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantOptions {
+    /// Bypass motor lag and rotor saturation: (T, τ) act as commanded.
+    pub ideal_actuators: bool,
+    /// Model rotor drag against the air-relative velocity.
+    pub drag: bool,
+}
+
+impl Default for PlantOptions {
+    fn default() -> Self {
+        Self {
+            ideal_actuators: false,
+            drag: true,
+        }
+    }
+}
+
+/// The full plant state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantState {
+    /// NED position [m].
+    pub p: Vector3<f64>,
+    /// NED inertial velocity [m/s].
+    pub v: Vector3<f64>,
+    /// Body (FRD) to NED attitude.
+    pub q: UnitQuaternion<f64>,
+    /// FRD body rates [rad/s].
+    pub w: Vector3<f64>,
+    /// Rotor speeds [rad/s], PX4 order.
+    pub rotor: Vector4<f64>,
+}
+
+type X = SVector<f64, 17>;
+
+impl PlantState {
+    fn pack(&self) -> X {
+        let q = self.q.quaternion();
+        let mut x = X::zeros();
+        x.fixed_rows_mut::<3>(0).copy_from(&self.p);
+        x.fixed_rows_mut::<3>(3).copy_from(&self.v);
+        x[6] = q.w;
+        x[7] = q.i;
+        x[8] = q.j;
+        x[9] = q.k;
+        x.fixed_rows_mut::<3>(10).copy_from(&self.w);
+        x.fixed_rows_mut::<4>(13).copy_from(&self.rotor);
+        x
+    }
+}
+
+/// Unpacked view used inside the derivative (quaternion not renormalised).
+#[inline]
+fn unpack(x: &X) -> (Vector3<f64>, Vector3<f64>, nalgebra::Quaternion<f64>, Vector3<f64>, Vector4<f64>) {
+    (
+        x.fixed_rows::<3>(0).into_owned(),
+        x.fixed_rows::<3>(3).into_owned(),
+        nalgebra::Quaternion::new(x[6], x[7], x[8], x[9]),
+        x.fixed_rows::<3>(10).into_owned(),
+        x.fixed_rows::<4>(13).into_owned(),
+    )
+}
+
+/// The plant: vehicle, options, state and the time-varying parts (mass, external force).
+#[derive(Debug, Clone)]
+pub struct Plant {
+    vehicle: Vehicle,
+    mixer: Mixer,
+    options: PlantOptions,
+    state: PlantState,
+    /// Current true mass [kg] (changes with a mass step).
+    mass: f64,
+    inertia: Vector3<f64>,
+    /// External disturbance force in NED [N] (part of h).
+    external_force: Vector3<f64>,
+    /// Acceleration at the end of the last step (NED) [m/s²].
+    accel: Vector3<f64>,
+    time_s: f64,
+}
+
+impl Plant {
+    /// A plant at rest, level, at `p` (NED), rotors spinning at hover speed.
+    pub fn new(vehicle: &Vehicle, options: PlantOptions, p: Vector3<f64>) -> Self {
+        let hover_rotor = (vehicle.hover_thrust_n() / 4.0 / vehicle.thrust_coefficient).sqrt();
+        Self {
+            mixer: Mixer::new(vehicle),
+            vehicle: vehicle.clone(),
+            options,
+            state: PlantState {
+                p,
+                v: Vector3::zeros(),
+                q: UnitQuaternion::identity(),
+                w: Vector3::zeros(),
+                rotor: Vector4::repeat(hover_rotor),
+            },
+            mass: vehicle.mass_kg,
+            inertia: Vector3::from(vehicle.inertia_kg_m2),
+            external_force: Vector3::zeros(),
+            accel: Vector3::zeros(),
+            time_s: 0.0,
+        }
+    }
+
+    /// Set every rotor's speed (e.g. 0 for a bare plant at rest).
+    pub fn set_rotor_speeds(&mut self, omega: f64) {
+        self.state.rotor = Vector4::repeat(omega);
+    }
+
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+    pub fn state(&self) -> &PlantState {
+        &self.state
+    }
+    pub fn set_state(&mut self, s: PlantState) {
+        self.state = s;
+    }
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+    pub fn mass_kg(&self) -> f64 {
+        self.mass
+    }
+    /// Change the true mass (a payload picked up or dropped). The inertia is kept: the payload
+    /// is taken to sit at the centre of mass.
+    pub fn set_mass_kg(&mut self, m: f64) {
+        self.mass = m;
+    }
+    /// Set the external disturbance force (NED, N), added to the drag in h.
+    pub fn set_external_force(&mut self, f: Vector3<f64>) {
+        self.external_force = f;
+    }
+
+    /// The state as a perfect estimator would report it.
+    pub fn truth(&self) -> State {
+        State {
+            p: self.state.p,
+            v: self.state.v,
+            a: self.accel,
+            q: self.state.q,
+            w: self.state.w,
+        }
+    }
+
+    /// Collective thrust and torque the rotors produce now.
+    pub fn rotor_wrench(&self) -> (f64, Vector3<f64>) {
+        self.wrench_from_rotors(&self.state.rotor)
+    }
+
+    #[inline]
+    fn wrench_from_rotors(&self, rotor: &Vector4<f64>) -> (f64, Vector3<f64>) {
+        let c = self.vehicle.thrust_coefficient;
+        let t = [
+            c * rotor[0] * rotor[0],
+            c * rotor[1] * rotor[1],
+            c * rotor[2] * rotor[2],
+            c * rotor[3] * rotor[3],
+        ];
+        self.mixer.forward(&t)
+    }
+
+    /// Rotor speed commands for a (T, τ) command: inverse mixer, clipped (saturation).
+    #[inline]
+    fn rotor_commands(&self, cmd: &Command) -> Vector4<f64> {
+        let t = self.mixer.inverse(cmd.thrust, &cmd.torque);
+        let c = self.vehicle.thrust_coefficient;
+        Vector4::new(
+            (t[0] / c).sqrt(),
+            (t[1] / c).sqrt(),
+            (t[2] / c).sqrt(),
+            (t[3] / c).sqrt(),
+        )
+    }
+
+    /// x' = f(x) for a held command and wind.
+    #[inline]
+    fn derivative(&self, x: &X, cmd: &Command, rotor_cmd: &Vector4<f64>, wind: &Vector3<f64>) -> X {
+        let (_p, v, q, w, rotor) = unpack(x);
+        // Rotation from the (not yet renormalised) quaternion: R = rot(q/|q|).
+        let qn = q.norm();
+        let uq = UnitQuaternion::new_unchecked(q / qn);
+        let r = uq.to_rotation_matrix().into_inner();
+
+        let (thrust, torque) = if self.options.ideal_actuators {
+            (cmd.thrust, cmd.torque)
+        } else {
+            self.wrench_from_rotors(&rotor)
+        };
+
+        // h: rotor drag (Gazebo form) against the air-relative velocity, plus the external force.
+        let mut h = self.external_force;
+        if self.options.drag {
+            let v_air_b = r.transpose() * (v - wind);
+            let speed_sum = rotor.abs().sum();
+            let f_b = Vector3::new(v_air_b.x, v_air_b.y, 0.0) * (-speed_sum * self.vehicle.rotor_drag_coefficient);
+            h += r * f_b;
+        }
+        let r3 = r.column(2).into_owned();
+        let acc = e3() * G - r3 * (thrust / self.mass) + h / self.mass; // eq. (12)
+
+        let wq = nalgebra::Quaternion::new(0.0, w.x, w.y, w.z);
+        let qdot = q * wq * 0.5;
+
+        let j = &self.inertia;
+        let jw = j.component_mul(&w);
+        let wdot = (torque - w.cross(&jw)).component_div(j); // eq. (14)
+
+        let mut rdot = Vector4::zeros();
+        if !self.options.ideal_actuators {
+            for i in 0..4 {
+                let tau = if rotor_cmd[i] > rotor[i] {
+                    self.vehicle.motor_time_constant_up_s
+                } else {
+                    self.vehicle.motor_time_constant_down_s
+                };
+                rdot[i] = (rotor_cmd[i] - rotor[i]) / tau;
+            }
+        }
+
+        let mut dx = X::zeros();
+        dx.fixed_rows_mut::<3>(0).copy_from(&v);
+        dx.fixed_rows_mut::<3>(3).copy_from(&acc);
+        dx[6] = qdot.w;
+        dx[7] = qdot.i;
+        dx[8] = qdot.j;
+        dx[9] = qdot.k;
+        dx.fixed_rows_mut::<3>(10).copy_from(&wdot);
+        dx.fixed_rows_mut::<4>(13).copy_from(&rdot);
+        dx
+    }
+
+    /// Advance by `dt` seconds with the command and the wind velocity (NED, m/s) held: one
+    /// classical RK4 step, then the quaternion is renormalised. No allocation.
+    pub fn step(&mut self, cmd: &Command, wind_ned: &Vector3<f64>, dt: f64) {
+        let rotor_cmd = if self.options.ideal_actuators {
+            Vector4::zeros()
+        } else {
+            self.rotor_commands(cmd)
+        };
+        let x = self.state.pack();
+        let k1 = self.derivative(&x, cmd, &rotor_cmd, wind_ned);
+        let k2 = self.derivative(&(x + k1 * (0.5 * dt)), cmd, &rotor_cmd, wind_ned);
+        let k3 = self.derivative(&(x + k2 * (0.5 * dt)), cmd, &rotor_cmd, wind_ned);
+        let k4 = self.derivative(&(x + k3 * dt), cmd, &rotor_cmd, wind_ned);
+        let xn = x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+        let (p, v, q, w, rotor) = unpack(&xn);
+        self.state = PlantState {
+            p,
+            v,
+            q: UnitQuaternion::from_quaternion(q),
+            w,
+            rotor,
+        };
+        // The acceleration the IMU would see at the new state with the command still held.
+        let kn = self.derivative(&self.state.pack(), cmd, &rotor_cmd, wind_ned);
+        self.accel = kn.fixed_rows::<3>(3).into_owned();
+        self.time_s += dt;
+    }
+
+    /// Specific force in FRD [m/s²] as an accelerometer measures it: R^T (p̈ − g e3).
+    pub fn specific_force_body(&self) -> Vector3<f64> {
+        self.state.q.inverse_transform_vector(&(self.accel - e3() * G))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn iris() -> Vehicle {
+        Vehicle::from_toml_str(include_str!("../../configs/vehicles/iris.toml")).unwrap()
+    }
+
+    fn bare(v: &Vehicle, ideal: bool, drag: bool) -> Plant {
+        Plant::new(
+            v,
+            PlantOptions {
+                ideal_actuators: ideal,
+                drag,
+            },
+            Vector3::new(0.0, 0.0, -2.0),
+        )
+    }
+
+    #[test]
+    fn hover_equilibrium_with_t_equal_mg() {
+        let v = iris();
+        for ideal in [true, false] {
+            let mut p = bare(&v, ideal, true);
+            for _ in 0..10_000 {
+                p.step(&Command::hover(&v), &Vector3::zeros(), 1e-3);
+            }
+            let s = p.state();
+            assert!((s.p - Vector3::new(0.0, 0.0, -2.0)).norm() < 1e-9, "ideal={ideal}: {:?}", s.p);
+            assert!(s.v.norm() < 1e-9 && s.w.norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn free_fall_is_g() {
+        let v = iris();
+        let mut p = bare(&v, true, false);
+        let cmd = Command {
+            thrust: 0.0,
+            torque: Vector3::zeros(),
+        };
+        for _ in 0..1000 {
+            p.step(&cmd, &Vector3::zeros(), 1e-3);
+        }
+        // z(t) = z0 + g t²/2 after 1 s
+        assert!((p.state().p.z - (-2.0 + 0.5 * G)).abs() < 1e-9);
+        assert!((p.state().v.z - G).abs() < 1e-9);
+        assert!((p.truth().a.z - G).abs() < 1e-12);
+        // The accelerometer reads zero in free fall.
+        assert!(p.specific_force_body().norm() < 1e-9);
+    }
+
+    #[test]
+    fn pure_torque_gives_j_inverse_tau() {
+        let v = iris();
+        let mut p = bare(&v, true, false);
+        let tau = Vector3::new(0.01, -0.02, 0.005);
+        let cmd = Command {
+            thrust: v.hover_thrust_n(),
+            torque: tau,
+        };
+        let dt = 1e-4;
+        p.step(&cmd, &Vector3::zeros(), dt);
+        let expect = tau.component_div(&Vector3::from(v.inertia_kg_m2));
+        let got = p.state().w / dt;
+        assert!((got - expect).norm() < 1e-6 * expect.norm(), "{got:?} vs {expect:?}");
+    }
+
+    #[test]
+    fn mixer_drag_torque_yaws() {
+        // Speed up the CCW rotors (1, 2) and slow the CW ones: the body yaws clockwise seen
+        // from above, i.e. +z in FRD, at k_m (T1+T2-T3-T4)/Jz.
+        let v = iris();
+        let mut p = bare(&v, false, false);
+        let hover = (v.hover_thrust_n() / 4.0 / v.thrust_coefficient).sqrt();
+        let mut s = *p.state();
+        s.rotor = Vector4::new(hover * 1.05, hover * 1.05, hover * 0.95, hover * 0.95);
+        p.set_state(s);
+        let (_, tau) = p.rotor_wrench();
+        let c = v.thrust_coefficient;
+        let expect = v.moment_constant_m * c * hover * hover * (2.0 * 1.05f64.powi(2) - 2.0 * 0.95f64.powi(2));
+        assert!((tau.z - expect).abs() < 1e-12 && tau.z > 0.0);
+        assert!(tau.x.abs() < 1e-12 && tau.y.abs() < 1e-12);
+    }
+
+    #[test]
+    fn energy_and_momentum_without_drag() {
+        // Torque-free spin: kinetic rotational energy and the inertial angular momentum
+        // R J ω are conserved; translation under constant thrust keeps total energy.
+        let v = iris();
+        let mut p = bare(&v, true, false);
+        let mut s = *p.state();
+        s.w = Vector3::new(1.0, 0.5, -2.0);
+        p.set_state(s);
+        let zero = Command {
+            thrust: 0.0,
+            torque: Vector3::zeros(),
+        };
+        let j = Vector3::from(v.inertia_kg_m2);
+        let energy = |p: &Plant| 0.5 * p.state().w.dot(&j.component_mul(&p.state().w));
+        let momentum = |p: &Plant| p.state().q.transform_vector(&j.component_mul(&p.state().w));
+        // Gravity: mechanical energy ½ m v² + m g (−z)... with z down: E = ½ m v² − m g z.
+        let mech = |p: &Plant| 0.5 * v.mass_kg * p.state().v.norm_squared() - v.mass_kg * G * p.state().p.z;
+        let (e0, l0, m0) = (energy(&p), momentum(&p), mech(&p));
+        for _ in 0..5000 {
+            p.step(&zero, &Vector3::zeros(), 1e-3);
+        }
+        assert!((energy(&p) - e0).abs() < 1e-9 * e0, "energy drift");
+        assert!((momentum(&p) - l0).norm() < 1e-9 * l0.norm(), "momentum drift");
+        assert!((mech(&p) - m0).abs() < 1e-6 * m0.abs().max(1.0), "mechanical energy drift");
+        assert!((p.state().q.norm() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rk4_is_fourth_order() {
+        // Integrate a torque-free tumble for 2 s at dt and dt/2 against a fine reference; the
+        // error ratio is ~2^4 = 16 for a fourth-order method.
+        let v = iris();
+        let run = |dt: f64| {
+            let mut p = bare(&v, true, false);
+            let mut s = *p.state();
+            s.w = Vector3::new(3.0, 1.0, -2.0);
+            s.v = Vector3::new(1.0, 0.0, 0.0);
+            p.set_state(s);
+            let cmd = Command {
+                thrust: 10.0,
+                torque: Vector3::new(0.01, 0.0, 0.0),
+            };
+            let n = (2.0 / dt).round() as usize;
+            for _ in 0..n {
+                p.step(&cmd, &Vector3::zeros(), dt);
+            }
+            *p.state()
+        };
+        let reference = run(1e-4);
+        let err = |s: PlantState| (s.p - reference.p).norm() + (s.q.coords - reference.q.coords).norm();
+        let e1 = err(run(0.02));
+        let e2 = err(run(0.01));
+        let order = (e1 / e2).log2();
+        assert!(order > 3.6 && order < 4.6, "observed order {order} (e1 {e1:e}, e2 {e2:e})");
+    }
+
+    #[test]
+    fn motor_lag_is_first_order_with_up_constant() {
+        let v = iris();
+        let mut p = bare(&v, false, false);
+        p.set_rotor_speeds(0.0);
+        let cmd = Command {
+            thrust: v.hover_thrust_n(),
+            torque: Vector3::zeros(),
+        };
+        let target = (v.hover_thrust_n() / 4.0 / v.thrust_coefficient).sqrt();
+        let dt = 1e-4;
+        let n = (v.motor_time_constant_up_s / dt).round() as usize;
+        for _ in 0..n {
+            p.step(&cmd, &Vector3::zeros(), dt);
+        }
+        let frac = p.state().rotor[0] / target;
+        assert!((frac - (1.0 - (-1.0f64).exp())).abs() < 1e-3, "after one τ: {frac}");
+    }
+
+    #[test]
+    fn thrust_saturates_at_rotor_limit() {
+        let v = iris();
+        let mut p = bare(&v, false, false);
+        let cmd = Command {
+            thrust: 10.0 * v.max_thrust_n(),
+            torque: Vector3::zeros(),
+        };
+        for _ in 0..2000 {
+            p.step(&cmd, &Vector3::zeros(), 1e-3);
+        }
+        let (t, _) = p.rotor_wrench();
+        assert!((t - v.max_thrust_n()).abs() < 1e-6 * t);
+    }
+
+    #[test]
+    fn drag_opposes_air_relative_velocity() {
+        let v = iris();
+        let mut p = bare(&v, false, true);
+        // Still air, vehicle at rest, wind 4 m/s towards +x: pushed towards +x.
+        p.step(&Command::hover(&v), &Vector3::new(4.0, 0.0, 0.0), 1e-3);
+        assert!(p.truth().a.x > 0.0);
+        let hover = (v.hover_thrust_n() / 4.0 / v.thrust_coefficient).sqrt();
+        let expect = 4.0 * hover * v.rotor_drag_coefficient * 4.0 / v.mass_kg;
+        assert!((p.truth().a.x - expect).abs() < 0.02 * expect, "{} vs {expect}", p.truth().a.x);
+    }
+}
