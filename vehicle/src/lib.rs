@@ -4,6 +4,7 @@
 //!   arm, rotor constants, motor time constants, rotor drag), validated at load.
 //! - [`State`]: the vehicle state the controllers consume (NED position, velocity and
 //!   acceleration; body-to-NED attitude; FRD body rates).
+//! - [`ThrustVectorSp`]: the outer loop's output and the inner loop's input (Td, r3d, ṙ3d).
 //! - [`Mixer`]: the quad-X allocation of thesis eq. (3), PX4 rotor order.
 //! - [`math`]: the skew matrix of eq. (6), Euler angles of eqs. (7)-(9), standard gravity.
 //! - [`validate`]: the field-checking helpers every config type uses, so a bad value is
@@ -14,11 +15,13 @@
 pub mod math;
 pub mod mixer;
 pub mod params;
+pub mod setpoint;
 pub mod state;
 pub mod validate;
 
 pub use mixer::{Mixer, RotorThrusts};
 pub use params::Vehicle;
+pub use setpoint::ThrustVectorSp;
 pub use state::State;
 pub use validate::FieldError;
 

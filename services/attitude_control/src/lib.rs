@@ -1,1 +1,224 @@
-//! attitude_control
+//! `attitude_control` library: the inner loop of the thesis, eqs. (55)-(69).
+//!
+//! Input: the vehicle state and the outer loop's [`ThrustVectorSp`] (T_d, r3d, ṙ3d and the
+//! cross term). Output ([`AttitudeOutput`]):
+//! - the body-rate reference ω_d (eq. 62; eq. 81 for the laws without a cross term), with a
+//!   yaw channel in the component eq. (62) leaves free — the **rate + thrust** setpoint a PX4
+//!   rate loop takes (SET_ATTITUDE_TARGET body rates + normalised thrust);
+//! - the torque n of eq. (69) and the collective thrust T = T_d r3ᵀ r3d of eq. (48), for the
+//!   built-in plant (mixed into rotor commands by [`vehicle::Mixer`]).
+//!
+//! The `attitude_control` process subscribes to `state`, `thrust_vector_sp` and `gains` and
+//! publishes `rate_thrust_sp` and `actuator`; it runs this same code. No IPC, no clock here.
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use vehicle::math::{skew, wrap_pi, yaw};
+use vehicle::validate::{in_range, positive_up_to};
+use vehicle::{FieldError, State, ThrustVectorSp, Vehicle};
+
+/// The default gains file, embedded (`configs/gains/attitude.toml`).
+pub const DEFAULT_GAINS_TOML: &str = include_str!("../../../configs/gains/attitude.toml");
+
+/// Inner-loop gains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttitudeGains {
+    /// k3 of eq. (62) [1/s].
+    pub k3: f64,
+    /// k4 of eq. (69) [1/s].
+    pub k4: f64,
+    /// Yaw error gain [1/s].
+    pub yaw_p: f64,
+    /// Cut-off of the low-pass on dω_d/dt used in eq. (69); 0 leaves the term out [Hz].
+    pub omega_d_dot_lp_hz: f64,
+}
+
+impl AttitudeGains {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        positive_up_to("k3", self.k3, 1000.0)?;
+        positive_up_to("k4", self.k4, 1000.0)?;
+        in_range("yaw_p", self.yaw_p, 0.0, 100.0)?;
+        in_range("omega_d_dot_lp_hz", self.omega_d_dot_lp_hz, 0.0, 10_000.0)?;
+        Ok(())
+    }
+
+    /// Parse and validate (unknown keys refused).
+    pub fn from_toml_str(text: &str) -> Result<Self, FieldError> {
+        let g: Self = toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
+        g.validate()?;
+        Ok(g)
+    }
+
+    /// Apply overrides from a table; unknown keys and bad values refused, self unchanged.
+    pub fn with_overrides(&self, t: &toml::Table) -> Result<Self, FieldError> {
+        let mut base: toml::Table = toml::Table::try_from(self).map_err(|e| FieldError::new("", e.to_string()))?;
+        for (k, v) in t {
+            if !base.contains_key(k) {
+                return Err(FieldError::new(k.clone(), "unknown attitude gain (known: k3, k4, yaw_p, omega_d_dot_lp_hz)"));
+            }
+            base.insert(k.clone(), v.clone());
+        }
+        let g: Self = toml::Value::Table(base)
+            .try_into()
+            .map_err(|e: toml::de::Error| FieldError::new("", e.message().to_string()))?;
+        g.validate()?;
+        Ok(g)
+    }
+
+    /// The shipped defaults.
+    pub fn defaults() -> Self {
+        Self::from_toml_str(DEFAULT_GAINS_TOML).unwrap_or_else(|e| panic!("configs/gains/attitude.toml: {e}"))
+    }
+}
+
+/// What the inner loop commands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeOutput {
+    /// Collective thrust T = T_d r3ᵀ r3d (eq. 48), within [0, T_max] [N].
+    pub thrust_n: f64,
+    /// T / T_max [-] (PX4's normalised thrust).
+    pub thrust_normalised: f64,
+    /// Body torque n of eq. (69), FRD [N m].
+    pub torque: Vector3<f64>,
+    /// Body-rate reference ω_d, FRD [rad/s] (eq. 62 and the yaw channel).
+    pub omega_d: Vector3<f64>,
+    /// Thrust-axis error z3 = r3 − r3d (NED) [-].
+    pub z3: Vector3<f64>,
+}
+
+/// The inner loop.
+#[derive(Debug, Clone)]
+pub struct AttitudeController {
+    pub gains: AttitudeGains,
+    inertia: Vector3<f64>,
+    max_thrust_n: f64,
+    prev_omega_d: Option<Vector3<f64>>,
+    omega_d_dot: Vector3<f64>,
+}
+
+impl AttitudeController {
+    /// The controller knows the vehicle's inertia and thrust limit (the evaluation's model
+    /// error is in the mass, which the outer loop carries).
+    pub fn new(gains: AttitudeGains, vehicle: &Vehicle) -> Self {
+        Self {
+            gains,
+            inertia: Vector3::from(vehicle.inertia_kg_m2),
+            max_thrust_n: vehicle.max_thrust_n(),
+            prev_omega_d: None,
+            omega_d_dot: Vector3::zeros(),
+        }
+    }
+
+    pub fn reset(&mut self) {
+        self.prev_omega_d = None;
+        self.omega_d_dot = Vector3::zeros();
+    }
+
+    /// One inner-loop step.
+    pub fn update(&mut self, x: &State, sp: &ThrustVectorSp, dt: f64) -> AttitudeOutput {
+        let g = self.gains;
+        let r: Matrix3<f64> = x.r();
+        let r3 = r.column(2).into_owned();
+        let z3 = r3 - sp.r3d;
+        let s_r3 = skew(&r3);
+
+        // Eq. (62): Π ω_d = Π Rᵀ ((T_d/m) S(r3) z2 + S(r3d) ṙ3d − k3 S(r3) z3); with no cross
+        // term (coupling = 0) this is eq. (81).
+        let w_i = s_r3 * sp.coupling + skew(&sp.r3d) * sp.r3d_dot - s_r3 * z3 * g.k3;
+        let mut omega_d = r.transpose() * w_i;
+
+        // Yaw: the component eq. (62) leaves free. ψ̇ = ψ̇_d − k_ψ (ψ − ψ_d), mapped to the
+        // body z rate by eqs. (8)-(9): ψ̇ = (sφ ω_y + cφ ω_z)/cθ.
+        let (roll, pitch, _) = x.q.euler_angles();
+        let psi = yaw(&r);
+        let psi_dot = sp.yaw_rate - g.yaw_p * wrap_pi(psi - sp.yaw);
+        let (sr, cr) = roll.sin_cos();
+        omega_d.z = (pitch.cos() * psi_dot - sr * omega_d.y) / cr.max(0.1);
+
+        // dω_d/dt for eq. (69): first difference, low-passed.
+        if g.omega_d_dot_lp_hz > 0.0 {
+            if let Some(prev) = self.prev_omega_d {
+                let raw = (omega_d - prev) / dt;
+                let a = 1.0 - (-2.0 * std::f64::consts::PI * g.omega_d_dot_lp_hz * dt).exp();
+                self.omega_d_dot += (raw - self.omega_d_dot) * a;
+            }
+        }
+        self.prev_omega_d = Some(omega_d);
+
+        // Eq. (69): n = J(−Rᵀ S(r3) z3 − k4 z4 + ω̇_d) + S(ω) J ω, z4 = ω − ω_d.
+        let z4 = x.w - omega_d;
+        let jw = self.inertia.component_mul(&x.w);
+        let wdot = -(r.transpose() * (s_r3 * z3)) - z4 * g.k4 + self.omega_d_dot;
+        let torque = self.inertia.component_mul(&wdot) + x.w.cross(&jw);
+
+        // Eq. (48): T = T_d r3ᵀ r3d.
+        let thrust = (sp.td * r3.dot(&sp.r3d)).clamp(0.0, self.max_thrust_n);
+        AttitudeOutput {
+            thrust_n: thrust,
+            thrust_normalised: thrust / self.max_thrust_n,
+            torque,
+            omega_d,
+            z3,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn iris() -> Vehicle {
+        Vehicle::from_toml_str(include_str!("../../../configs/vehicles/iris.toml")).unwrap()
+    }
+
+    #[test]
+    fn level_hover_needs_no_torque() {
+        let v = iris();
+        let mut c = AttitudeController::new(AttitudeGains::defaults(), &v);
+        let x = State::at_rest(Vector3::new(0.0, 0.0, -2.0));
+        let out = c.update(&x, &ThrustVectorSp::level(v.hover_thrust_n()), 0.001);
+        assert!(out.torque.norm() < 1e-12 && out.omega_d.norm() < 1e-12);
+        assert!((out.thrust_n - v.hover_thrust_n()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rate_reference_turns_r3_towards_r3d() {
+        // Want the thrust axis tilted towards +y (r3d,y > 0): the body must roll left
+        // (negative roll rate, FRD), which moves r3 = R e3 towards +y.
+        let v = iris();
+        let mut c = AttitudeController::new(AttitudeGains::defaults(), &v);
+        let x = State::at_rest(Vector3::zeros());
+        let mut sp = ThrustVectorSp::level(15.0);
+        sp.r3d = Vector3::new(0.0, 0.2, 1.0).normalize();
+        let out = c.update(&x, &sp, 0.001);
+        assert!(out.omega_d.x < 0.0, "{:?}", out.omega_d);
+        // And the torque drives ω towards ω_d.
+        assert!(out.torque.x < 0.0);
+        // Check against kinematics: ṙ3 = R S(ω) e3 moves r3 towards r3d.
+        let r3dot = x.r() * out.omega_d.cross(&Vector3::z());
+        assert!(r3dot.dot(&(sp.r3d - Vector3::z())) > 0.0);
+    }
+
+    #[test]
+    fn yaw_error_commands_opposite_yaw_rate() {
+        let v = iris();
+        let mut c = AttitudeController::new(AttitudeGains::defaults(), &v);
+        let mut x = State::at_rest(Vector3::zeros());
+        x.q = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3);
+        let out = c.update(&x, &ThrustVectorSp::level(15.0), 0.001);
+        assert!((out.omega_d.z + 2.8 * 0.3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn gains_refuse_bad_values() {
+        let g = AttitudeGains::defaults();
+        let mut t = toml::Table::new();
+        t.insert("k4".into(), toml::Value::Float(-1.0));
+        assert_eq!(g.with_overrides(&t).unwrap_err().field, "k4");
+        let mut t = toml::Table::new();
+        t.insert("k5".into(), toml::Value::Float(1.0));
+        assert_eq!(g.with_overrides(&t).unwrap_err().field, "k5");
+    }
+}

@@ -1,1 +1,105 @@
-//! position_control
+//! `position_control` library: the outer loop.
+//!
+//! Each law turns the vehicle state and the reference into a thrust-vector setpoint
+//! ([`ThrustVectorSp`]: Td, r3d, ṙ3d and the cross term the inner loop of eq. (62) needs)
+//! through one plain call, `update(&mut self, state, reference, dt)`. No IPC, no clock, no
+//! config parsing inside: the in-process comparison (`quadstack compare`) and the
+//! `position_control` process (which subscribes to `state`, `trajectory`, `gains` and
+//! publishes `thrust_vector_sp`) run this same code.
+//!
+//! Laws (names as on the command line and in JSON): PD, PID, BS, IBS, SM, ABS, ISM, STSM,
+//! CASCADE — see [`laws`]. Trajectories: [`trajectory`]. Gains: [`gains`].
+
+pub mod gains;
+pub mod laws;
+pub mod trajectory;
+
+use serde::{Deserialize, Serialize};
+
+pub use gains::LawGains;
+pub use laws::{Law, LawTerms};
+pub use trajectory::{Reference, Trajectory};
+pub use vehicle::ThrustVectorSp;
+
+/// The position laws, by the names used in the CLI and in JSON.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum LawKind {
+    #[serde(rename = "PD")]
+    Pd,
+    #[serde(rename = "PID")]
+    Pid,
+    #[serde(rename = "BS")]
+    Bs,
+    #[serde(rename = "IBS")]
+    Ibs,
+    #[serde(rename = "SM")]
+    Sm,
+    #[serde(rename = "ABS")]
+    Abs,
+    #[serde(rename = "ISM")]
+    Ism,
+    #[serde(rename = "STSM")]
+    Stsm,
+    #[serde(rename = "CASCADE")]
+    Cascade,
+}
+
+impl LawKind {
+    /// Every law, in the order of the comparison tables.
+    pub const ALL: [LawKind; 9] = [
+        LawKind::Pd,
+        LawKind::Pid,
+        LawKind::Bs,
+        LawKind::Ibs,
+        LawKind::Sm,
+        LawKind::Abs,
+        LawKind::Ism,
+        LawKind::Stsm,
+        LawKind::Cascade,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            LawKind::Pd => "PD",
+            LawKind::Pid => "PID",
+            LawKind::Bs => "BS",
+            LawKind::Ibs => "IBS",
+            LawKind::Sm => "SM",
+            LawKind::Abs => "ABS",
+            LawKind::Ism => "ISM",
+            LawKind::Stsm => "STSM",
+            LawKind::Cascade => "CASCADE",
+        }
+    }
+
+    /// Parse an exact law name (PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE).
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == s)
+    }
+
+    /// Laws with integral action (or an adaptive/integrating term) that can remove a
+    /// constant force error.
+    pub fn has_integral_action(self) -> bool {
+        matches!(
+            self,
+            LawKind::Pid | LawKind::Ibs | LawKind::Ism | LawKind::Stsm | LawKind::Cascade | LawKind::Abs
+        )
+    }
+}
+
+impl std::fmt::Display for LawKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What the controller believes about the vehicle (its model, deliberately imperfect: see
+/// `mass_estimate_ratio` in the scenario).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Model {
+    /// Mass estimate m̂ [kg].
+    pub mass_kg: f64,
+    /// The thrust the vehicle can make, as the controller believes [N].
+    pub max_thrust_n: f64,
+}
+

@@ -1,0 +1,614 @@
+//! The position laws. Notation of the thesis: z1 = p − p_d (eq. 36), NED, so p̈ = g e3 − u
+//! with u = (T/m) r3 (eq. 17). Every law below is negative feedback on z1: the thesis prints
+//! eqs. (21)-(23) without their minus signs; the forms here follow its Lyapunov derivations
+//! (36)-(54), (70)-(72), (82)-(90), which give z̈1 = −(…) z1 − (…) ż1.
+//!
+//! The acceleration p̈ in ż2, u̇ and ṙ3d comes from the state (`State::a`, the IMU's or the
+//! plant's), never from a numerical derivative.
+
+use nalgebra::Vector3;
+use vehicle::{math::e3, State, G};
+
+use crate::gains::*;
+use crate::{LawKind, Model, Reference, ThrustVectorSp};
+
+/// Internal terms of the last update, for logging and plots.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LawTerms {
+    /// z1 = p − p_d [m].
+    pub z1: Vector3<f64>,
+    /// The law's second error: z2 of BS, s of SM, the velocity error of CASCADE [m/s].
+    pub z2: Vector3<f64>,
+    /// Integral state (k_i ∫z1, ν, or the velocity integral) [m/s²].
+    pub integral: Vector3<f64>,
+    /// ABS: the mass estimate 1/α̂ [kg]; other laws: the fixed m̂.
+    pub mass_estimate_kg: f64,
+}
+
+/// Safety envelope applied to every law's virtual control: the thrust axis is kept within
+/// `MAX_TILT` of vertical and the vertical part of u above `MIN_UZ` (no inverted thrust).
+/// Inside it — every trajectory of the evaluation — the laws act exactly as written.
+const MAX_TILT_RAD: f64 = 60.0 * std::f64::consts::PI / 180.0;
+const MIN_UZ: f64 = 0.1 * G;
+
+/// Build the setpoint from a virtual control u (eqs. 44, 53, 54, 59).
+fn thrust_vector(
+    u: Vector3<f64>,
+    u_dot: Vector3<f64>,
+    mass: f64,
+    coupling_err: Vector3<f64>,
+    r: &Reference,
+    max_tilt: f64,
+) -> ThrustVectorSp {
+    let mut uc = u;
+    let mut clamped = false;
+    if uc.z < MIN_UZ {
+        uc.z = MIN_UZ;
+        clamped = true;
+    }
+    let h = (uc.x * uc.x + uc.y * uc.y).sqrt();
+    let h_max = uc.z * max_tilt.tan();
+    if h > h_max {
+        let k = h_max / h;
+        uc.x *= k;
+        uc.y *= k;
+        clamped = true;
+    }
+    let n = uc.norm();
+    let r3d = uc / n;
+    let r3d_dot = if clamped {
+        Vector3::zeros()
+    } else {
+        (u_dot - r3d * r3d.dot(&u_dot)) / n
+    };
+    ThrustVectorSp {
+        td: mass * n,
+        r3d,
+        r3d_dot,
+        coupling: coupling_err * n,
+        u: uc,
+        yaw: r.yaw,
+        yaw_rate: r.yaw_rate,
+    }
+}
+
+fn clamp_vec(v: Vector3<f64>, lim: f64) -> Vector3<f64> {
+    v.map(|x| x.clamp(-lim, lim))
+}
+
+/// Errors common to all laws: z1, ż1, z̈1.
+#[inline]
+fn errors(x: &State, r: &Reference) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    (x.p - r.p, x.v - r.v, x.a - r.a)
+}
+
+/// PD: u = k_P z1 + k_D ż1 + g e3 − p̈_d (eq. 21 without k_I, signs per eq. 72:
+/// z̈1 = −k_P z1 − k_D ż1). Inner loop: eq. (81), no cross term.
+#[derive(Debug, Clone)]
+pub struct Pd {
+    pub gains: PdGains,
+    model: Model,
+    terms: LawTerms,
+}
+
+impl Pd {
+    pub fn update(&mut self, x: &State, r: &Reference, _dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        let u = z1 * g.kp + z1d * g.kd + e3() * G - r.a;
+        let u_dot = z1d * g.kp + z1dd * g.kd - r.j;
+        self.terms = LawTerms {
+            z1,
+            z2: z1d,
+            integral: Vector3::zeros(),
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, Vector3::zeros(), r, MAX_TILT_RAD)
+    }
+}
+
+/// PID, eqs. (70)-(72): u = k_P z1 + k_D ż1 + k_I z_i + g e3 − p̈_d with z_i = ∫z1, so that
+/// ẋ = A x with A of eq. (72). Inner loop: eq. (81).
+#[derive(Debug, Clone)]
+pub struct Pid {
+    pub gains: PidGains,
+    model: Model,
+    zi: Vector3<f64>,
+    terms: LawTerms,
+}
+
+impl Pid {
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        self.zi += z1 * dt;
+        // Anti-windup: hold |k_I z_i| within the limit.
+        self.zi = clamp_vec(self.zi * g.ki, g.integral_limit_m_s2) / g.ki;
+        let u = z1 * g.kp + z1d * g.kd + self.zi * g.ki + e3() * G - r.a;
+        let u_dot = z1d * g.kp + z1dd * g.kd + z1 * g.ki - r.j;
+        self.terms = LawTerms {
+            z1,
+            z2: z1d,
+            integral: self.zi * g.ki,
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, Vector3::zeros(), r, MAX_TILT_RAD)
+    }
+}
+
+/// Backstepping, eqs. (36)-(54): z2 = k1 z1 + ż1 (40), u = (k1 + k2) z2 + g e3 − p̈_d (51),
+/// T_d = m ‖u‖ (53), r3d = u/‖u‖ (54). V̇2 = −k1³|z1|² − k2|z2|² + cross term (52), which the
+/// inner loop cancels through (T_d/m) z2 in eq. (62).
+#[derive(Debug, Clone)]
+pub struct Bs {
+    pub gains: BsGains,
+    model: Model,
+    terms: LawTerms,
+}
+
+impl Bs {
+    pub fn update(&mut self, x: &State, r: &Reference, _dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        let z2 = z1 * g.k1 + z1d;
+        let z2d = z1d * g.k1 + z1dd;
+        let u = z2 * (g.k1 + g.k2) + e3() * G - r.a;
+        let u_dot = z2d * (g.k1 + g.k2) - r.j;
+        self.terms = LawTerms {
+            z1,
+            z2,
+            integral: Vector3::zeros(),
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, z2, r, MAX_TILT_RAD)
+    }
+}
+
+/// Integral backstepping. With ξ = ∫z1, V1 = ½|z1|² + ½k_i|ξ|² and z2 = ż1 + k1 z1 + k_i ξ:
+/// V̇1 = −k1|z1|² + z1ᵀz2. Choosing u = (k1 + k2) z2 + (1 − k1² + k_i) z1 − k1 k_i ξ + g e3 − p̈_d
+/// gives V̇2 = −k1|z1|² − k2|z2|² (r3 = r3d); closed loop s³ + (k1+k2)s² + (k1k2+1+k_i)s + k2k_i.
+#[derive(Debug, Clone)]
+pub struct Ibs {
+    pub gains: IbsGains,
+    model: Model,
+    xi: Vector3<f64>,
+    terms: LawTerms,
+}
+
+impl Ibs {
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        self.xi += z1 * dt;
+        self.xi = clamp_vec(self.xi * g.ki, g.integral_limit_m_s2) / g.ki;
+        let z2 = z1d + z1 * g.k1 + self.xi * g.ki;
+        let z2d = z1dd + z1d * g.k1 + z1 * g.ki;
+        let c = 1.0 - g.k1 * g.k1 + g.ki;
+        let u = z2 * (g.k1 + g.k2) + z1 * c - self.xi * (g.k1 * g.ki) + e3() * G - r.a;
+        let u_dot = z2d * (g.k1 + g.k2) + z1d * c - z1 * (g.k1 * g.ki) - r.j;
+        self.terms = LawTerms {
+            z1,
+            z2,
+            integral: self.xi * g.ki,
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, z2, r, MAX_TILT_RAD)
+    }
+}
+
+/// Sliding mode, eqs. (82)-(90): s = λ z1 + ż1, u = λ ż1 + g e3 − p̈_d + μ tanh(s), so that
+/// ṡ = −μ tanh(s) (89) when r3 = r3d. The cross term of eq. (91) is (T_d/m) s.
+#[derive(Debug, Clone)]
+pub struct Sm {
+    pub gains: SmGains,
+    model: Model,
+    terms: LawTerms,
+}
+
+impl Sm {
+    pub fn update(&mut self, x: &State, r: &Reference, _dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        let s = z1 * g.lambda + z1d;
+        let sd = z1d * g.lambda + z1dd;
+        let th = s.map(f64::tanh);
+        let u = z1d * g.lambda + e3() * G - r.a + th * g.mu;
+        let sech2 = th.map(|t| 1.0 - t * t);
+        let u_dot = z1dd * g.lambda - r.j + sech2.component_mul(&sd) * g.mu;
+        self.terms = LawTerms {
+            z1,
+            z2: s,
+            integral: Vector3::zeros(),
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, s, r, MAX_TILT_RAD)
+    }
+}
+
+/// Integral sliding mode (the thesis's conclusion: "SM ... with an integral term"):
+/// s = ż1 + λ z1 + k_i ∫z1, u = λ ż1 + k_i z1 + g e3 − p̈_d + μ tanh(s), so ṡ = −μ tanh(s);
+/// on s = 0 the error obeys z̈1 + λ ż1 + k_i z1 = 0.
+#[derive(Debug, Clone)]
+pub struct Ism {
+    pub gains: IsmGains,
+    model: Model,
+    xi: Vector3<f64>,
+    terms: LawTerms,
+}
+
+impl Ism {
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        self.xi += z1 * dt;
+        self.xi = clamp_vec(self.xi * g.ki, g.integral_limit_m_s2) / g.ki;
+        let s = z1d + z1 * g.lambda + self.xi * g.ki;
+        let sd = z1dd + z1d * g.lambda + z1 * g.ki;
+        let th = s.map(f64::tanh);
+        let u = z1d * g.lambda + z1 * g.ki + e3() * G - r.a + th * g.mu;
+        let sech2 = th.map(|t| 1.0 - t * t);
+        let u_dot = z1dd * g.lambda + z1d * g.ki - r.j + sech2.component_mul(&sd) * g.mu;
+        self.terms = LawTerms {
+            z1,
+            z2: s,
+            integral: self.xi * g.ki,
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, s, r, MAX_TILT_RAD)
+    }
+}
+
+/// Super-twisting sliding mode (second-order SM, the thesis's "[22]" remedy for chattering)
+/// on s = ż1 + λ z1: u = λ ż1 + g e3 − p̈_d + k_α √|s| sgn(s) + ν, ν̇ = k_β sgn(s) (per axis),
+/// so ṡ = −k_α √|s| sgn(s) − ν + d: the discontinuity is integrated, u stays continuous, and
+/// ν absorbs a constant (or Lipschitz) disturbance d. ṙ3d uses the smooth part of u̇ only.
+#[derive(Debug, Clone)]
+pub struct Stsm {
+    pub gains: StsmGains,
+    model: Model,
+    nu: Vector3<f64>,
+    terms: LawTerms,
+}
+
+impl Stsm {
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        let s = z1d + z1 * g.lambda;
+        let sgn = s.map(|v| if v > 0.0 { 1.0 } else if v < 0.0 { -1.0 } else { 0.0 });
+        self.nu += sgn * (g.k_beta * dt);
+        self.nu = clamp_vec(self.nu, g.integral_limit_m_s2);
+        let twist = s.map(|v| v.abs().sqrt()).component_mul(&sgn) * g.k_alpha;
+        let u = z1d * g.lambda + e3() * G - r.a + twist + self.nu;
+        let u_dot = z1dd * g.lambda - r.j;
+        self.terms = LawTerms {
+            z1,
+            z2: s,
+            integral: self.nu,
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        thrust_vector(u, u_dot, self.model.mass_kg, s, r, MAX_TILT_RAD)
+    }
+}
+
+/// Adaptive backstepping, outer loop only, estimating α = 1/m (Sec. VI of the thesis gives
+/// no equations; this is the standard certainty-equivalence design on eqs. 40-51).
+/// With F = T_d r3d the thrust vector, p̈ = g e3 − α F; the law applies F = u_BS / α̂ with
+/// u_BS of eq. (51). With V = V2 + α̃²/(2γ), α̃ = α − α̂: ż2 = −k2 z2 − k1² z1 + k1 z2 …
+/// − α̃ F, and the update α̂̇ = −γ z2ᵀ F gives V̇ = −k1³|z1|² − k2|z2|². α̂ is projected onto
+/// [1/(m̂₀ max_ratio), 1/(m̂₀ min_ratio)] so the estimate stays bounded.
+#[derive(Debug, Clone)]
+pub struct Abs {
+    pub gains: AbsGains,
+    model: Model,
+    alpha_hat: f64,
+    terms: LawTerms,
+}
+
+impl Abs {
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let (z1, z1d, z1dd) = errors(x, r);
+        let z2 = z1 * g.k1 + z1d;
+        let z2d = z1d * g.k1 + z1dd;
+        let u = z2 * (g.k1 + g.k2) + e3() * G - r.a;
+        let u_dot = z2d * (g.k1 + g.k2) - r.j;
+        let mass = 1.0 / self.alpha_hat;
+        let sp = thrust_vector(u, u_dot, mass, z2, r, MAX_TILT_RAD);
+        // Adapt with the thrust vector actually requested.
+        let f = sp.r3d * sp.td;
+        let a_min = 1.0 / (self.model.mass_kg * g.mass_max_ratio);
+        let a_max = 1.0 / (self.model.mass_kg * g.mass_min_ratio);
+        self.alpha_hat = (self.alpha_hat - g.gamma * z2.dot(&f) * dt).clamp(a_min, a_max);
+        self.terms = LawTerms {
+            z1,
+            z2,
+            integral: Vector3::zeros(),
+            mass_estimate_kg: mass,
+        };
+        sp
+    }
+
+    /// The current estimate α̂ = 1/m̂ [1/kg].
+    pub fn alpha_hat(&self) -> f64 {
+        self.alpha_hat
+    }
+}
+
+/// PX4's multicopter position controller (PX4-Autopilot
+/// `src/modules/mc_pos_control/PositionControl/PositionControl.cpp`, `_positionControl`,
+/// `_velocityControl`, `_accelerationControl`; defaults from
+/// `multicopter_position_control_gain_params.c`, PX4 v1.14+):
+///
+/// ```text
+/// v_sp  = v_d + K_p ∘ (p_d − p)                 xy norm ≤ XY_VEL_MAX, z in [−Z_VEL_MAX_UP, Z_VEL_MAX_DN]
+/// a_sp  = a_d + K_v ∘ (v_sp − v) + ∫K_i ∘ (v_sp − v) − K_d ∘ v̇_lp    (v̇ low-passed at MPC_VELD_LP)
+/// r3d   = normalize(−a_sp,x, −a_sp,y, g), tilt ≤ MPC_TILTMAX_AIR   (MPC_ACC_DECOUPLE = 1)
+/// T_d   = m̂ (g − a_sp,z) / r3d,z, ≥ MPC_THR_MIN·T_max, ≤ T_max
+/// ```
+/// with the integral's z part held within ±g and frozen while the thrust saturates in the
+/// direction of the error (PX4's vertical anti-windup). The hover thrust is m̂ g (PX4's hover
+/// thrust estimator is not modelled); PX4's horizontal thrust margin and tracking anti-windup
+/// are not modelled either (the evaluation never saturates horizontally).
+#[derive(Debug, Clone)]
+pub struct Cascade {
+    pub gains: CascadeGains,
+    model: Model,
+    vel_int: Vector3<f64>,
+    vel_dot_lp: Vector3<f64>,
+    terms: LawTerms,
+}
+
+impl Cascade {
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        let g = self.gains;
+        let kp = Vector3::new(g.xy_p, g.xy_p, g.z_p);
+        let kv = Vector3::new(g.xy_vel_p, g.xy_vel_p, g.z_vel_p);
+        let ki = Vector3::new(g.xy_vel_i, g.xy_vel_i, g.z_vel_i);
+        let kd = Vector3::new(g.xy_vel_d, g.xy_vel_d, g.z_vel_d);
+
+        let mut v_sp = r.v + kp.component_mul(&(r.p - x.p));
+        let h = (v_sp.x * v_sp.x + v_sp.y * v_sp.y).sqrt();
+        if h > g.xy_vel_max {
+            v_sp.x *= g.xy_vel_max / h;
+            v_sp.y *= g.xy_vel_max / h;
+        }
+        v_sp.z = v_sp.z.clamp(-g.z_vel_max_up, g.z_vel_max_dn);
+
+        let alpha = 1.0 - (-2.0 * std::f64::consts::PI * g.vel_deriv_lp_hz * dt).exp();
+        self.vel_dot_lp += (x.a - self.vel_dot_lp) * alpha;
+
+        let e = v_sp - x.v;
+        let a_sp = r.a + kv.component_mul(&e) + self.vel_int - kd.component_mul(&self.vel_dot_lp);
+
+        let tilt = g.tilt_max_deg.to_radians();
+        let u = Vector3::new(-a_sp.x, -a_sp.y, G - a_sp.z);
+        // Direction from the decoupled vector (−a_x, −a_y, g); magnitude from the z part.
+        let dir_src = Vector3::new(-a_sp.x, -a_sp.y, G);
+        let mut r3d = dir_src.normalize();
+        let cos_max = tilt.cos();
+        if r3d.z < cos_max {
+            let hz = Vector3::new(r3d.x, r3d.y, 0.0).normalize();
+            r3d = Vector3::z() * cos_max + hz * tilt.sin();
+        }
+        let t_max = self.model.max_thrust_n;
+        let t_min = g.thrust_min_ratio * t_max;
+        let td_raw = self.model.mass_kg * (G - a_sp.z) / r3d.z;
+        let td = td_raw.clamp(t_min, t_max);
+
+        // Vertical anti-windup (PX4): do not integrate further into a saturated thrust.
+        let mut e_int = e;
+        if (td_raw <= t_min && e.z >= 0.0) || (td_raw >= t_max && e.z <= 0.0) {
+            e_int.z = 0.0;
+        }
+        self.vel_int += ki.component_mul(&e_int) * dt;
+        self.vel_int.z = self.vel_int.z.clamp(-G, G);
+
+        // ṙ3d from the smooth part of ȧ_sp (feedforward jerk and the P terms).
+        let v_sp_dot = r.a + kp.component_mul(&(r.v - x.v));
+        let a_sp_dot = r.j + kv.component_mul(&(v_sp_dot - x.a));
+        let src_dot = Vector3::new(-a_sp_dot.x, -a_sp_dot.y, 0.0);
+        let n = dir_src.norm();
+        let r3d_dot = (src_dot - r3d * r3d.dot(&src_dot)) / n;
+
+        self.terms = LawTerms {
+            z1: x.p - r.p,
+            z2: -e,
+            integral: self.vel_int,
+            mass_estimate_kg: self.model.mass_kg,
+        };
+        ThrustVectorSp {
+            td,
+            r3d,
+            r3d_dot,
+            coupling: Vector3::zeros(),
+            u,
+            yaw: r.yaw,
+            yaw_rate: r.yaw_rate,
+        }
+    }
+}
+
+/// Any position law, dispatched without allocation.
+#[derive(Debug, Clone)]
+pub enum Law {
+    Pd(Pd),
+    Pid(Pid),
+    Bs(Bs),
+    Ibs(Ibs),
+    Sm(Sm),
+    Abs(Abs),
+    Ism(Ism),
+    Stsm(Stsm),
+    Cascade(Cascade),
+}
+
+impl Law {
+    /// A law with its gains and the controller's model of the vehicle.
+    pub fn new(gains: LawGains, model: Model) -> Self {
+        let terms = LawTerms {
+            mass_estimate_kg: model.mass_kg,
+            ..Default::default()
+        };
+        let z = Vector3::zeros();
+        match gains {
+            LawGains::Pd(gains) => Law::Pd(Pd { gains, model, terms }),
+            LawGains::Pid(gains) => Law::Pid(Pid {
+                gains,
+                model,
+                zi: z,
+                terms,
+            }),
+            LawGains::Bs(gains) => Law::Bs(Bs { gains, model, terms }),
+            LawGains::Ibs(gains) => Law::Ibs(Ibs {
+                gains,
+                model,
+                xi: z,
+                terms,
+            }),
+            LawGains::Sm(gains) => Law::Sm(Sm { gains, model, terms }),
+            LawGains::Abs(gains) => Law::Abs(Abs {
+                gains,
+                model,
+                alpha_hat: 1.0 / model.mass_kg,
+                terms,
+            }),
+            LawGains::Ism(gains) => Law::Ism(Ism {
+                gains,
+                model,
+                xi: z,
+                terms,
+            }),
+            LawGains::Stsm(gains) => Law::Stsm(Stsm {
+                gains,
+                model,
+                nu: z,
+                terms,
+            }),
+            LawGains::Cascade(gains) => Law::Cascade(Cascade {
+                gains,
+                model,
+                vel_int: z,
+                vel_dot_lp: z,
+                terms,
+            }),
+        }
+    }
+
+    pub fn kind(&self) -> LawKind {
+        match self {
+            Law::Pd(_) => LawKind::Pd,
+            Law::Pid(_) => LawKind::Pid,
+            Law::Bs(_) => LawKind::Bs,
+            Law::Ibs(_) => LawKind::Ibs,
+            Law::Sm(_) => LawKind::Sm,
+            Law::Abs(_) => LawKind::Abs,
+            Law::Ism(_) => LawKind::Ism,
+            Law::Stsm(_) => LawKind::Stsm,
+            Law::Cascade(_) => LawKind::Cascade,
+        }
+    }
+
+    /// One outer-loop step: state and reference in, thrust-vector setpoint out.
+    #[inline]
+    pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
+        match self {
+            Law::Pd(l) => l.update(x, r, dt),
+            Law::Pid(l) => l.update(x, r, dt),
+            Law::Bs(l) => l.update(x, r, dt),
+            Law::Ibs(l) => l.update(x, r, dt),
+            Law::Sm(l) => l.update(x, r, dt),
+            Law::Abs(l) => l.update(x, r, dt),
+            Law::Ism(l) => l.update(x, r, dt),
+            Law::Stsm(l) => l.update(x, r, dt),
+            Law::Cascade(l) => l.update(x, r, dt),
+        }
+    }
+
+    /// The terms of the last update.
+    pub fn terms(&self) -> LawTerms {
+        match self {
+            Law::Pd(l) => l.terms,
+            Law::Pid(l) => l.terms,
+            Law::Bs(l) => l.terms,
+            Law::Ibs(l) => l.terms,
+            Law::Sm(l) => l.terms,
+            Law::Abs(l) => l.terms,
+            Law::Ism(l) => l.terms,
+            Law::Stsm(l) => l.terms,
+            Law::Cascade(l) => l.terms,
+        }
+    }
+
+    /// Forget integrals and estimates (back to the initial model).
+    pub fn reset(&mut self) {
+        let model = match self {
+            Law::Pd(l) => l.model,
+            Law::Pid(l) => l.model,
+            Law::Bs(l) => l.model,
+            Law::Ibs(l) => l.model,
+            Law::Sm(l) => l.model,
+            Law::Abs(l) => l.model,
+            Law::Ism(l) => l.model,
+            Law::Stsm(l) => l.model,
+            Law::Cascade(l) => l.model,
+        };
+        *self = Law::new(self.gains(), model);
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> LawGains {
+        match self {
+            Law::Pd(l) => LawGains::Pd(l.gains),
+            Law::Pid(l) => LawGains::Pid(l.gains),
+            Law::Bs(l) => LawGains::Bs(l.gains),
+            Law::Ibs(l) => LawGains::Ibs(l.gains),
+            Law::Sm(l) => LawGains::Sm(l.gains),
+            Law::Abs(l) => LawGains::Abs(l.gains),
+            Law::Ism(l) => LawGains::Ism(l.gains),
+            Law::Stsm(l) => LawGains::Stsm(l.gains),
+            Law::Cascade(l) => LawGains::Cascade(l.gains),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn model() -> Model {
+        Model {
+            mass_kg: 1.5,
+            max_thrust_n: 28.0,
+        }
+    }
+
+    fn state(p: Vector3<f64>) -> State {
+        State {
+            p,
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            q: UnitQuaternion::identity(),
+            w: Vector3::zeros(),
+        }
+    }
+
+    #[test]
+    fn every_law_pushes_back_towards_the_reference() {
+        // Below the target (z1,z > 0 in NED) the thrust rises above hover; east of it, the
+        // thrust axis tilts west (r3d,y < 0 means the thrust −r3d points east? no: the thrust
+        // force is −T r3, so r3d,y > 0 pushes towards −y).
+        let defaults = crate::gains::tests_support::defaults();
+        for (kind, g) in defaults {
+            let mut law = Law::new(g, model());
+            let r = Reference::hold(Vector3::new(0.0, 0.0, -2.0));
+            let low = law.update(&state(Vector3::new(0.0, 0.0, -1.5)), &r, 0.004);
+            assert!(low.td > model().mass_kg * G, "{kind}: below target must climb");
+            law.reset();
+            let east = law.update(&state(Vector3::new(0.0, 0.5, -2.0)), &r, 0.004);
+            assert!(east.r3d.y > 0.0, "{kind}: east of the target the force must point west");
+            assert!(east.is_finite());
+        }
+    }
+}

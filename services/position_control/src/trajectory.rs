@@ -1,0 +1,349 @@
+//! Reference trajectories of `shared/evaluation.md`, NED, with analytic derivatives up to snap.
+//!
+//! | kind | p_d(t) |
+//! |---|---|
+//! | hover | (0, 0, −h) |
+//! | ascending | (0, 0, −alt(t)), alt climbing at c from h0 to h1, then holding; the top corner is blended over ±`blend_s` by a septic smoothstep so p̈_d, p⃛_d and the snap stay bounded and continuous |
+//! | circular | (r cos ωt, r sin ωt, −h) |
+//! | circular-ascending | (r cos ωt, r sin ωt, −(h0 + c t)) |
+//!
+//! Yaw reference is 0 throughout.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use vehicle::validate::{in_range, positive_up_to};
+use vehicle::FieldError;
+
+/// A reference sample: position and its first four derivatives, and yaw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    /// p_d, NED [m].
+    pub p: Vector3<f64>,
+    /// ṗ_d [m/s].
+    pub v: Vector3<f64>,
+    /// p̈_d [m/s²].
+    pub a: Vector3<f64>,
+    /// p⃛_d (jerk) [m/s³].
+    pub j: Vector3<f64>,
+    /// p_d⁽⁴⁾ (snap) [m/s⁴].
+    pub s: Vector3<f64>,
+    /// ψ_d [rad].
+    pub yaw: f64,
+    /// ψ̇_d [rad/s].
+    pub yaw_rate: f64,
+}
+
+impl Reference {
+    /// Hold a point.
+    pub fn hold(p: Vector3<f64>) -> Self {
+        Self {
+            p,
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            j: Vector3::zeros(),
+            s: Vector3::zeros(),
+            yaw: 0.0,
+            yaw_rate: 0.0,
+        }
+    }
+}
+
+/// A trajectory with its parameters, as written in a scenario (`kind = "circular"`, ...).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Trajectory {
+    Hover {
+        #[serde(default = "d_alt")]
+        altitude_m: f64,
+    },
+    Ascending {
+        #[serde(default = "d_h0")]
+        start_altitude_m: f64,
+        #[serde(default = "d_climb")]
+        climb_rate_m_s: f64,
+        #[serde(default = "d_h1")]
+        final_altitude_m: f64,
+        #[serde(default = "d_blend")]
+        blend_s: f64,
+    },
+    Circular {
+        #[serde(default = "d_radius")]
+        radius_m: f64,
+        #[serde(default = "d_omega")]
+        omega_rad_s: f64,
+        #[serde(default = "d_alt")]
+        altitude_m: f64,
+    },
+    CircularAscending {
+        #[serde(default = "d_radius")]
+        radius_m: f64,
+        #[serde(default = "d_omega")]
+        omega_rad_s: f64,
+        #[serde(default = "d_h0")]
+        start_altitude_m: f64,
+        #[serde(default = "d_slow_climb")]
+        climb_rate_m_s: f64,
+    },
+}
+
+fn d_alt() -> f64 {
+    2.0
+}
+fn d_h0() -> f64 {
+    1.0
+}
+fn d_h1() -> f64 {
+    5.0
+}
+fn d_climb() -> f64 {
+    0.5
+}
+fn d_slow_climb() -> f64 {
+    0.1
+}
+fn d_blend() -> f64 {
+    1.0
+}
+fn d_radius() -> f64 {
+    2.0
+}
+fn d_omega() -> f64 {
+    0.5
+}
+
+/// Names used on the command line and in JSON, in matrix order.
+pub const TRAJECTORY_NAMES: [&str; 4] = ["hover", "ascending", "circular", "circular-ascending"];
+
+/// Septic smoothstep S(x) = 35x⁴ − 84x⁵ + 70x⁶ − 20x⁷ on [0, 1]: S', S'', S''' vanish at both
+/// ends. Returns (∫₀ˣS, S, S', S'', S''').
+fn smoothstep7(x: f64) -> [f64; 5] {
+    let x = x.clamp(0.0, 1.0);
+    let x2 = x * x;
+    let x3 = x2 * x;
+    let x4 = x3 * x;
+    [
+        7.0 * x4 * x - 14.0 * x3 * x3 + 10.0 * x4 * x3 - 2.5 * x4 * x4,
+        35.0 * x4 - 84.0 * x4 * x + 70.0 * x3 * x3 - 20.0 * x4 * x3,
+        140.0 * x3 - 420.0 * x4 + 420.0 * x4 * x - 140.0 * x3 * x3,
+        420.0 * x2 - 1680.0 * x3 + 2100.0 * x4 - 840.0 * x4 * x,
+        840.0 * x - 5040.0 * x2 + 8400.0 * x3 - 4200.0 * x4,
+    ]
+}
+
+impl Trajectory {
+    /// The default-parameter trajectory of `shared/evaluation.md` with this name.
+    pub fn by_name(name: &str) -> Option<Self> {
+        Some(match name {
+            "hover" => Trajectory::Hover { altitude_m: d_alt() },
+            "ascending" => Trajectory::Ascending {
+                start_altitude_m: d_h0(),
+                climb_rate_m_s: d_climb(),
+                final_altitude_m: d_h1(),
+                blend_s: d_blend(),
+            },
+            "circular" => Trajectory::Circular {
+                radius_m: d_radius(),
+                omega_rad_s: d_omega(),
+                altitude_m: d_alt(),
+            },
+            "circular-ascending" => Trajectory::CircularAscending {
+                radius_m: d_radius(),
+                omega_rad_s: d_omega(),
+                start_altitude_m: d_h0(),
+                climb_rate_m_s: d_slow_climb(),
+            },
+            _ => return None,
+        })
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Trajectory::Hover { .. } => "hover",
+            Trajectory::Ascending { .. } => "ascending",
+            Trajectory::Circular { .. } => "circular",
+            Trajectory::CircularAscending { .. } => "circular-ascending",
+        }
+    }
+
+    /// The characteristic length L of the ST/AT bands: hover and ascending, the final
+    /// altitude; circular ones, the radius.
+    pub fn characteristic_length_m(&self) -> f64 {
+        match *self {
+            Trajectory::Hover { altitude_m } => altitude_m,
+            Trajectory::Ascending { final_altitude_m, .. } => final_altitude_m,
+            Trajectory::Circular { radius_m, .. } | Trajectory::CircularAscending { radius_m, .. } => radius_m,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), FieldError> {
+        match *self {
+            Trajectory::Hover { altitude_m } => {
+                in_range("altitude_m", altitude_m, 0.1, 1000.0)?;
+            }
+            Trajectory::Ascending {
+                start_altitude_m,
+                climb_rate_m_s,
+                final_altitude_m,
+                blend_s,
+            } => {
+                in_range("start_altitude_m", start_altitude_m, 0.1, 1000.0)?;
+                positive_up_to("climb_rate_m_s", climb_rate_m_s, 20.0)?;
+                in_range("final_altitude_m", final_altitude_m, start_altitude_m, 1000.0)?;
+                let ramp = (final_altitude_m - start_altitude_m) / climb_rate_m_s;
+                in_range("blend_s", blend_s, 0.0, ramp.max(0.0))?;
+            }
+            Trajectory::Circular {
+                radius_m,
+                omega_rad_s,
+                altitude_m,
+            } => {
+                positive_up_to("radius_m", radius_m, 1000.0)?;
+                in_range("omega_rad_s", omega_rad_s, -10.0, 10.0)?;
+                in_range("altitude_m", altitude_m, 0.1, 1000.0)?;
+            }
+            Trajectory::CircularAscending {
+                radius_m,
+                omega_rad_s,
+                start_altitude_m,
+                climb_rate_m_s,
+            } => {
+                positive_up_to("radius_m", radius_m, 1000.0)?;
+                in_range("omega_rad_s", omega_rad_s, -10.0, 10.0)?;
+                in_range("start_altitude_m", start_altitude_m, 0.1, 1000.0)?;
+                in_range("climb_rate_m_s", climb_rate_m_s, -20.0, 20.0)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The reference at time `t` [s].
+    pub fn sample(&self, t: f64) -> Reference {
+        match *self {
+            Trajectory::Hover { altitude_m } => Reference::hold(Vector3::new(0.0, 0.0, -altitude_m)),
+            Trajectory::Ascending {
+                start_altitude_m: h0,
+                climb_rate_m_s: c,
+                final_altitude_m: h1,
+                blend_s: d,
+            } => {
+                let t1 = (h1 - h0) / c; // the unblended corner
+                let ta = t1 - d;
+                let (alt, dalt, ddalt, d3, d4) = if t <= ta {
+                    (h0 + c * t, c, 0.0, 0.0, 0.0)
+                } else if t >= t1 + d || d == 0.0 {
+                    (h1, 0.0, 0.0, 0.0, 0.0)
+                } else {
+                    // Climb rate blended c → 0 over [t1 − d, t1 + d]; symmetric, so the hold
+                    // altitude is exactly h1.
+                    let w = 2.0 * d;
+                    let x = (t - ta) / w;
+                    let s = smoothstep7(x);
+                    (
+                        h0 + c * ta + c * ((t - ta) - w * s[0]),
+                        c * (1.0 - s[1]),
+                        -c * s[2] / w,
+                        -c * s[3] / (w * w),
+                        -c * s[4] / (w * w * w),
+                    )
+                };
+                Reference {
+                    p: Vector3::new(0.0, 0.0, -alt),
+                    v: Vector3::new(0.0, 0.0, -dalt),
+                    a: Vector3::new(0.0, 0.0, -ddalt),
+                    j: Vector3::new(0.0, 0.0, -d3),
+                    s: Vector3::new(0.0, 0.0, -d4),
+                    yaw: 0.0,
+                    yaw_rate: 0.0,
+                }
+            }
+            Trajectory::Circular {
+                radius_m,
+                omega_rad_s,
+                altitude_m,
+            } => circle(radius_m, omega_rad_s, t, -altitude_m, 0.0),
+            Trajectory::CircularAscending {
+                radius_m,
+                omega_rad_s,
+                start_altitude_m,
+                climb_rate_m_s,
+            } => circle(
+                radius_m,
+                omega_rad_s,
+                t,
+                -(start_altitude_m + climb_rate_m_s * t),
+                -climb_rate_m_s,
+            ),
+        }
+    }
+}
+
+fn circle(r: f64, w: f64, t: f64, z: f64, vz: f64) -> Reference {
+    let (s, c) = (w * t).sin_cos();
+    let w2 = w * w;
+    Reference {
+        p: Vector3::new(r * c, r * s, z),
+        v: Vector3::new(-r * w * s, r * w * c, vz),
+        a: Vector3::new(-r * w2 * c, -r * w2 * s, 0.0),
+        j: Vector3::new(r * w2 * w * s, -r * w2 * w * c, 0.0),
+        s: Vector3::new(r * w2 * w2 * c, r * w2 * w2 * s, 0.0),
+        yaw: 0.0,
+        yaw_rate: 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each derivative matches the central difference of the one below it.
+    fn check_derivatives(tr: &Trajectory, t0: f64, t1: f64) {
+        let h = 1e-5;
+        let mut t = t0;
+        while t < t1 {
+            let (m, p, c) = (tr.sample(t - h), tr.sample(t + h), tr.sample(t));
+            let fd = |a: Vector3<f64>, b: Vector3<f64>| (b - a) / (2.0 * h);
+            assert!((fd(m.p, p.p) - c.v).norm() < 1e-5, "{} v at {t}", tr.name());
+            assert!((fd(m.v, p.v) - c.a).norm() < 1e-4, "{} a at {t}", tr.name());
+            assert!((fd(m.a, p.a) - c.j).norm() < 1e-3, "{} j at {t}", tr.name());
+            assert!((fd(m.j, p.j) - c.s).norm() < 1e-2, "{} s at {t}", tr.name());
+            t += 0.0137;
+        }
+    }
+
+    #[test]
+    fn derivatives_are_consistent() {
+        for name in TRAJECTORY_NAMES {
+            let tr = Trajectory::by_name(name).unwrap();
+            tr.validate().unwrap();
+            check_derivatives(&tr, 0.01, 20.0);
+        }
+    }
+
+    #[test]
+    fn ascending_is_continuous_and_reaches_the_top() {
+        let tr = Trajectory::by_name("ascending").unwrap();
+        assert!((tr.sample(0.0).p.z + 1.0).abs() < 1e-12);
+        assert!((tr.sample(60.0).p.z + 5.0).abs() < 1e-12);
+        // Continuous at the blend edges (t1 = 8 s, blend ±1 s).
+        for te in [7.0, 9.0] {
+            let (a, b) = (tr.sample(te - 1e-9), tr.sample(te + 1e-9));
+            assert!((a.p - b.p).norm() < 1e-8 && (a.v - b.v).norm() < 1e-7 && (a.a - b.a).norm() < 1e-6);
+        }
+        let peak = (0..2000).map(|i| tr.sample(i as f64 * 0.01).a.norm()).fold(0.0, f64::max);
+        assert!(peak < 1.0, "bounded p̈_d, got {peak}");
+    }
+
+    #[test]
+    fn names_round_trip_and_bad_params_refused() {
+        for n in TRAJECTORY_NAMES {
+            assert_eq!(Trajectory::by_name(n).unwrap().name(), n);
+        }
+        assert!(Trajectory::by_name("loop").is_none());
+        let bad = Trajectory::Circular {
+            radius_m: f64::NAN,
+            omega_rad_s: 0.5,
+            altitude_m: 2.0,
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "radius_m");
+    }
+}
