@@ -1,1 +1,155 @@
-fn main() {}
+//! `quadstack`: the user-facing CLI. Parses arguments and calls the library.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+
+use quadstack::cli;
+
+#[derive(Parser)]
+#[command(
+    name = "quadstack",
+    version,
+    about = "quadstack: multirotor position controllers, compared and flown"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the thesis's comparison matrix in-process and print thesis-style tables.
+    Compare(CompareArgs),
+    /// Fly one scenario from a TOML file.
+    Sim(SimArgs),
+    /// Drive the bare plant open-loop from a CSV of thrust and torques.
+    PlantReplay(ReplayArgs),
+    /// Benchmarks (timing; not tests).
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct CompareArgs {
+    /// Laws, comma-separated: PD,PID,BS,IBS,SM,ABS,ISM,STSM,CASCADE (default: all).
+    #[arg(long, value_delimiter = ',')]
+    laws: Option<Vec<String>>,
+    /// Trajectories: hover,ascending,circular,circular-ascending (default: all).
+    #[arg(long, value_delimiter = ',')]
+    trajectories: Option<Vec<String>>,
+    /// Conditions: calm,wind,mass-step (default: all; mass-step runs on hover).
+    #[arg(long, value_delimiter = ',')]
+    conditions: Option<Vec<String>>,
+    /// Vehicle: iris, x500, thesis, or a path to a vehicle TOML file.
+    #[arg(long, default_value = "iris")]
+    vehicle: String,
+    /// Write the runs as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write CSV time series, PNG figures and the report into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct SimArgs {
+    /// The scenario TOML file (see configs/scenarios/).
+    #[arg(long)]
+    scenario: PathBuf,
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// Vehicle: iris, x500, thesis, or a path to a vehicle TOML file.
+    #[arg(long)]
+    vehicle: String,
+    /// CSV with columns t,T,tau_x,tau_y,tau_z (s, N, N m body FRD).
+    #[arg(long)]
+    inputs: PathBuf,
+    /// Output CSV: t,x,y,z,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz.
+    #[arg(long)]
+    out: PathBuf,
+    /// Apply (T, τ) directly: no motor lag, no rotor saturation.
+    #[arg(long)]
+    ideal_actuators: bool,
+    /// Leave out the rotor drag.
+    #[arg(long)]
+    no_drag: bool,
+    /// Plant rate [Hz].
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Run this long [s] (default: until the last row's time).
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchWhat,
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Simulation speed: single 60 s runs per law, and the whole matrix; optional RotorPy baseline.
+    Sim(cli::BenchSimArgs),
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn run() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Compare(a) => cli::compare(cli::CompareOptions {
+            laws: a.laws,
+            trajectories: a.trajectories,
+            conditions: a.conditions,
+            vehicle: a.vehicle,
+            json: a.json,
+            out: a.out,
+        }),
+        Command::Sim(a) => cli::sim(&a.scenario, a.json.as_deref(), a.out.as_deref()),
+        Command::PlantReplay(a) => {
+            if !(a.rate_hz.is_finite() && a.rate_hz >= 10.0 && a.rate_hz <= 100_000.0) {
+                bail!("--rate-hz: must be in [10, 100000], got {}", a.rate_hz);
+            }
+            if let Some(d) = a.duration {
+                if !(d.is_finite() && d > 0.0) {
+                    bail!("--duration: must be a positive number of seconds, got {d}");
+                }
+            }
+            let vehicle = quadstack::config::load_vehicle(&a.vehicle)?;
+            let rows = quadstack::replay::read_inputs(&a.inputs)?;
+            let f = std::fs::File::create(&a.out)
+                .with_context(|| format!("{}: cannot create", a.out.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            let n = quadstack::replay::replay(
+                &vehicle,
+                hil_bridge::PlantOptions {
+                    ideal_actuators: a.ideal_actuators,
+                    drag: !a.no_drag,
+                },
+                &rows,
+                a.rate_hz,
+                a.duration,
+                &mut w,
+            )
+            .with_context(|| format!("{}: write failed", a.out.display()))?;
+            eprintln!("wrote {n} rows to {}", a.out.display());
+            Ok(())
+        }
+        Command::Bench(b) => match b.what {
+            BenchWhat::Sim(a) => cli::bench_sim(&a),
+        },
+    }
+}

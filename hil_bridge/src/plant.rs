@@ -89,7 +89,15 @@ impl PlantState {
 
 /// Unpacked view used inside the derivative (quaternion not renormalised).
 #[inline]
-fn unpack(x: &X) -> (Vector3<f64>, Vector3<f64>, nalgebra::Quaternion<f64>, Vector3<f64>, Vector4<f64>) {
+fn unpack(
+    x: &X,
+) -> (
+    Vector3<f64>,
+    Vector3<f64>,
+    nalgebra::Quaternion<f64>,
+    Vector3<f64>,
+    Vector4<f64>,
+) {
     (
         x.fixed_rows::<3>(0).into_owned(),
         x.fixed_rows::<3>(3).into_owned(),
@@ -230,7 +238,8 @@ impl Plant {
         if self.options.drag {
             let v_air_b = r.transpose() * (v - wind);
             let speed_sum = rotor.abs().sum();
-            let f_b = Vector3::new(v_air_b.x, v_air_b.y, 0.0) * (-speed_sum * self.vehicle.rotor_drag_coefficient);
+            let f_b = Vector3::new(v_air_b.x, v_air_b.y, 0.0)
+                * (-speed_sum * self.vehicle.rotor_drag_coefficient);
             h += r * f_b;
         }
         let r3 = r.column(2).into_owned();
@@ -297,7 +306,9 @@ impl Plant {
 
     /// Specific force in FRD [m/s²] as an accelerometer measures it: R^T (p̈ − g e3).
     pub fn specific_force_body(&self) -> Vector3<f64> {
-        self.state.q.inverse_transform_vector(&(self.accel - e3() * G))
+        self.state
+            .q
+            .inverse_transform_vector(&(self.accel - e3() * G))
     }
 }
 
@@ -329,7 +340,11 @@ mod tests {
                 p.step(&Command::hover(&v), &Vector3::zeros(), 1e-3);
             }
             let s = p.state();
-            assert!((s.p - Vector3::new(0.0, 0.0, -2.0)).norm() < 1e-9, "ideal={ideal}: {:?}", s.p);
+            assert!(
+                (s.p - Vector3::new(0.0, 0.0, -2.0)).norm() < 1e-9,
+                "ideal={ideal}: {:?}",
+                s.p
+            );
             assert!(s.v.norm() < 1e-9 && s.w.norm() < 1e-12);
         }
     }
@@ -366,7 +381,10 @@ mod tests {
         p.step(&cmd, &Vector3::zeros(), dt);
         let expect = tau.component_div(&Vector3::from(v.inertia_kg_m2));
         let got = p.state().w / dt;
-        assert!((got - expect).norm() < 1e-6 * expect.norm(), "{got:?} vs {expect:?}");
+        assert!(
+            (got - expect).norm() < 1e-6 * expect.norm(),
+            "{got:?} vs {expect:?}"
+        );
     }
 
     #[test]
@@ -381,7 +399,11 @@ mod tests {
         p.set_state(s);
         let (_, tau) = p.rotor_wrench();
         let c = v.thrust_coefficient;
-        let expect = v.moment_constant_m * c * hover * hover * (2.0 * 1.05f64.powi(2) - 2.0 * 0.95f64.powi(2));
+        let expect = v.moment_constant_m
+            * c
+            * hover
+            * hover
+            * (2.0 * 1.05f64.powi(2) - 2.0 * 0.95f64.powi(2));
         assert!((tau.z - expect).abs() < 1e-12 && tau.z > 0.0);
         assert!(tau.x.abs() < 1e-12 && tau.y.abs() < 1e-12);
     }
@@ -403,14 +425,22 @@ mod tests {
         let energy = |p: &Plant| 0.5 * p.state().w.dot(&j.component_mul(&p.state().w));
         let momentum = |p: &Plant| p.state().q.transform_vector(&j.component_mul(&p.state().w));
         // Gravity: mechanical energy ½ m v² + m g (−z)... with z down: E = ½ m v² − m g z.
-        let mech = |p: &Plant| 0.5 * v.mass_kg * p.state().v.norm_squared() - v.mass_kg * G * p.state().p.z;
+        let mech = |p: &Plant| {
+            0.5 * v.mass_kg * p.state().v.norm_squared() - v.mass_kg * G * p.state().p.z
+        };
         let (e0, l0, m0) = (energy(&p), momentum(&p), mech(&p));
         for _ in 0..5000 {
             p.step(&zero, &Vector3::zeros(), 1e-3);
         }
         assert!((energy(&p) - e0).abs() < 1e-9 * e0, "energy drift");
-        assert!((momentum(&p) - l0).norm() < 1e-9 * l0.norm(), "momentum drift");
-        assert!((mech(&p) - m0).abs() < 1e-6 * m0.abs().max(1.0), "mechanical energy drift");
+        assert!(
+            (momentum(&p) - l0).norm() < 1e-9 * l0.norm(),
+            "momentum drift"
+        );
+        assert!(
+            (mech(&p) - m0).abs() < 1e-6 * m0.abs().max(1.0),
+            "mechanical energy drift"
+        );
         assert!((p.state().q.norm() - 1.0).abs() < 1e-12);
     }
 
@@ -436,11 +466,15 @@ mod tests {
             *p.state()
         };
         let reference = run(1e-4);
-        let err = |s: PlantState| (s.p - reference.p).norm() + (s.q.coords - reference.q.coords).norm();
+        let err =
+            |s: PlantState| (s.p - reference.p).norm() + (s.q.coords - reference.q.coords).norm();
         let e1 = err(run(0.02));
         let e2 = err(run(0.01));
         let order = (e1 / e2).log2();
-        assert!(order > 3.6 && order < 4.6, "observed order {order} (e1 {e1:e}, e2 {e2:e})");
+        assert!(
+            order > 3.6 && order < 4.6,
+            "observed order {order} (e1 {e1:e}, e2 {e2:e})"
+        );
     }
 
     #[test]
@@ -459,7 +493,10 @@ mod tests {
             p.step(&cmd, &Vector3::zeros(), dt);
         }
         let frac = p.state().rotor[0] / target;
-        assert!((frac - (1.0 - (-1.0f64).exp())).abs() < 1e-3, "after one τ: {frac}");
+        assert!(
+            (frac - (1.0 - (-1.0f64).exp())).abs() < 1e-3,
+            "after one τ: {frac}"
+        );
     }
 
     #[test]
@@ -486,6 +523,10 @@ mod tests {
         assert!(p.truth().a.x > 0.0);
         let hover = (v.hover_thrust_n() / 4.0 / v.thrust_coefficient).sqrt();
         let expect = 4.0 * hover * v.rotor_drag_coefficient * 4.0 / v.mass_kg;
-        assert!((p.truth().a.x - expect).abs() < 0.02 * expect, "{} vs {expect}", p.truth().a.x);
+        assert!(
+            (p.truth().a.x - expect).abs() < 0.02 * expect,
+            "{} vs {expect}",
+            p.truth().a.x
+        );
     }
 }

@@ -91,12 +91,24 @@ impl Dryden {
     /// A = [[0, 1], [−1/T², −2/T]], B = [0, 1], y = (K/T²) (x₁ + √3 T x₂), and white noise
     /// w of two-sided intensity π. The noise is applied as an exactly-integrated constant
     /// over the step (zero-order hold of N(0, π/dt)): at dt ≪ T the output variance is σ².
-    fn second_order(x: &mut Vector2<f64>, sigma: f64, length: f64, airspeed: f64, dt: f64, n: f64) -> f64 {
+    fn second_order(
+        x: &mut Vector2<f64>,
+        sigma: f64,
+        length: f64,
+        airspeed: f64,
+        dt: f64,
+        n: f64,
+    ) -> f64 {
         let t = length / airspeed;
         let lam = 1.0 / t;
         let e = (-lam * dt).exp();
         // Transition for a repeated pole at −λ.
-        let phi = Matrix2::new(e * (1.0 + lam * dt), e * dt, -lam * lam * e * dt, e * (1.0 - lam * dt));
+        let phi = Matrix2::new(
+            e * (1.0 + lam * dt),
+            e * dt,
+            -lam * lam * e * dt,
+            e * (1.0 - lam * dt),
+        );
         // Input integral ∫₀^dt e^{Aτ} B dτ for B = [0, 1].
         let g0 = (1.0 - e * (1.0 + lam * dt)) / (lam * lam);
         let g1 = dt * e;
@@ -150,7 +162,10 @@ impl WindConfig {
         in_range("turbulence_w20_kt", self.turbulence_w20_kt, 0.0, 100.0)?;
         positive_up_to("min_airspeed_m_s", self.min_airspeed_m_s, 100.0)?;
         if Vector3::from(self.mean_ned_m_s).norm() > 50.0 {
-            return Err(vehicle::FieldError::new("mean_ned_m_s", "mean wind above 50 m/s"));
+            return Err(vehicle::FieldError::new(
+                "mean_ned_m_s",
+                "mean wind above 50 m/s",
+            ));
         }
         Ok(())
     }
@@ -227,16 +242,27 @@ mod tests {
         let p = DrydenParams::low_altitude(2.0, 15.0);
         let mut d = Dryden::new(7);
         let n = 7_200_000;
-        let (mut u, mut v, mut w) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+        let (mut u, mut v, mut w) = (
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
         for _ in 0..n {
             let g = d.step(&p, 4.0, 1e-3);
             u.push(g[0]);
             v.push(g[1]);
             w.push(g[2]);
         }
-        for (name, xs, want) in [("u", &u, p.sigma[0]), ("v", &v, p.sigma[1]), ("w", &w, p.sigma[2])] {
+        for (name, xs, want) in [
+            ("u", &u, p.sigma[0]),
+            ("v", &v, p.sigma[1]),
+            ("w", &w, p.sigma[2]),
+        ] {
             let got = std_of(xs);
-            assert!((got / want - 1.0).abs() < 0.15, "σ_{name}: got {got:.4} want {want:.4}");
+            assert!(
+                (got / want - 1.0).abs() < 0.15,
+                "σ_{name}: got {got:.4} want {want:.4}"
+            );
         }
     }
 

@@ -101,9 +101,18 @@ mod tests {
     fn front_right_rotor_rolls_left_and_pitches_up() {
         let m = Mixer::new(&iris());
         let (_, tau) = m.forward(&[1.0, 0.0, 0.0, 0.0]);
-        assert!(tau.x < 0.0, "right rotor lifting rolls left (negative roll)");
-        assert!(tau.y > 0.0, "front rotor lifting pitches nose up (positive pitch in FRD)");
-        assert!(tau.z > 0.0, "CCW rotor pushes the body clockwise seen from above (+z FRD)");
+        assert!(
+            tau.x < 0.0,
+            "right rotor lifting rolls left (negative roll)"
+        );
+        assert!(
+            tau.y > 0.0,
+            "front rotor lifting pitches nose up (positive pitch in FRD)"
+        );
+        assert!(
+            tau.z > 0.0,
+            "CCW rotor pushes the body clockwise seen from above (+z FRD)"
+        );
     }
 
     #[test]

@@ -50,9 +50,22 @@ impl Vehicle {
         positive_up_to("thrust_coefficient", self.thrust_coefficient, 1.0)?;
         positive_up_to("moment_constant_m", self.moment_constant_m, 1.0)?;
         positive_up_to("rotor_speed_max_rad_s", self.rotor_speed_max_rad_s, 1.0e5)?;
-        positive_up_to("motor_time_constant_up_s", self.motor_time_constant_up_s, 10.0)?;
-        positive_up_to("motor_time_constant_down_s", self.motor_time_constant_down_s, 10.0)?;
-        crate::validate::in_range("rotor_drag_coefficient", self.rotor_drag_coefficient, 0.0, 1.0)?;
+        positive_up_to(
+            "motor_time_constant_up_s",
+            self.motor_time_constant_up_s,
+            10.0,
+        )?;
+        positive_up_to(
+            "motor_time_constant_down_s",
+            self.motor_time_constant_down_s,
+            10.0,
+        )?;
+        crate::validate::in_range(
+            "rotor_drag_coefficient",
+            self.rotor_drag_coefficient,
+            0.0,
+            1.0,
+        )?;
         if self.max_thrust_n() <= self.mass_kg * G {
             return Err(FieldError::new(
                 "rotor_speed_max_rad_s",

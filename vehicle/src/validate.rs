@@ -34,7 +34,10 @@ pub fn finite(field: &str, value: f64) -> Result<f64, FieldError> {
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(FieldError::new(field, format!("must be a finite number, got {value}")))
+        Err(FieldError::new(
+            field,
+            format!("must be a finite number, got {value}"),
+        ))
     }
 }
 
@@ -83,7 +86,13 @@ mod tests {
         let e = positive_up_to("k", 0.0, 10.0).unwrap_err();
         assert!(e.to_string().contains("(0, 10]"));
         assert_eq!(in_range("x", 0.5, 0.0, 1.0), Ok(0.5));
-        assert_eq!(finite3("w", [1.0, f64::INFINITY, 0.0]).unwrap_err().field, "w[1]");
-        assert_eq!(FieldError::new("kp", "bad").within("gains").field, "gains.kp");
+        assert_eq!(
+            finite3("w", [1.0, f64::INFINITY, 0.0]).unwrap_err().field,
+            "w[1]"
+        );
+        assert_eq!(
+            FieldError::new("kp", "bad").within("gains").field,
+            "gains.kp"
+        );
     }
 }

@@ -30,6 +30,9 @@ pub struct AttitudeGains {
     pub k4: f64,
     /// Yaw error gain [1/s].
     pub yaw_p: f64,
+    /// Weight c of the cross term (T_d/m) S(r3) z2 in eq. (62): c = 1/ρ for the Lyapunov
+    /// function V3 = V2 + (ρ/2)|z3|². The thesis uses ρ = 1 (c = 1) [s·rad/m² per unit].
+    pub cross_term_weight: f64,
     /// Cut-off of the low-pass on dω_d/dt used in eq. (69); 0 leaves the term out [Hz].
     pub omega_d_dot_lp_hz: f64,
 }
@@ -39,23 +42,26 @@ impl AttitudeGains {
         positive_up_to("k3", self.k3, 1000.0)?;
         positive_up_to("k4", self.k4, 1000.0)?;
         in_range("yaw_p", self.yaw_p, 0.0, 100.0)?;
+        in_range("cross_term_weight", self.cross_term_weight, 0.0, 10.0)?;
         in_range("omega_d_dot_lp_hz", self.omega_d_dot_lp_hz, 0.0, 10_000.0)?;
         Ok(())
     }
 
     /// Parse and validate (unknown keys refused).
     pub fn from_toml_str(text: &str) -> Result<Self, FieldError> {
-        let g: Self = toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
+        let g: Self =
+            toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
         g.validate()?;
         Ok(g)
     }
 
     /// Apply overrides from a table; unknown keys and bad values refused, self unchanged.
     pub fn with_overrides(&self, t: &toml::Table) -> Result<Self, FieldError> {
-        let mut base: toml::Table = toml::Table::try_from(self).map_err(|e| FieldError::new("", e.to_string()))?;
+        let mut base: toml::Table =
+            toml::Table::try_from(self).map_err(|e| FieldError::new("", e.to_string()))?;
         for (k, v) in t {
             if !base.contains_key(k) {
-                return Err(FieldError::new(k.clone(), "unknown attitude gain (known: k3, k4, yaw_p, omega_d_dot_lp_hz)"));
+                return Err(FieldError::new(k.clone(), "unknown attitude gain (known: k3, k4, yaw_p, cross_term_weight, omega_d_dot_lp_hz)"));
             }
             base.insert(k.clone(), v.clone());
         }
@@ -68,7 +74,8 @@ impl AttitudeGains {
 
     /// The shipped defaults.
     pub fn defaults() -> Self {
-        Self::from_toml_str(DEFAULT_GAINS_TOML).unwrap_or_else(|e| panic!("configs/gains/attitude.toml: {e}"))
+        Self::from_toml_str(DEFAULT_GAINS_TOML)
+            .unwrap_or_else(|e| panic!("configs/gains/attitude.toml: {e}"))
     }
 }
 
@@ -123,9 +130,11 @@ impl AttitudeController {
         let z3 = r3 - sp.r3d;
         let s_r3 = skew(&r3);
 
-        // Eq. (62): Π ω_d = Π Rᵀ ((T_d/m) S(r3) z2 + S(r3d) ṙ3d − k3 S(r3) z3); with no cross
+        // Eq. (62): Π ω_d = Π Rᵀ ((T_d/m) S(r3) z2 + S(r3d) ṙ3d − k3 S(r3) z3), the cross term
+        // weighted by c = 1/ρ of V3 = V2 + (ρ/2)|z3|² (the thesis has ρ = 1); with no cross
         // term (coupling = 0) this is eq. (81).
-        let w_i = s_r3 * sp.coupling + skew(&sp.r3d) * sp.r3d_dot - s_r3 * z3 * g.k3;
+        let w_i = s_r3 * sp.coupling * g.cross_term_weight + skew(&sp.r3d) * sp.r3d_dot
+            - s_r3 * z3 * g.k3;
         let mut omega_d = r.transpose() * w_i;
 
         // Yaw: the component eq. (62) leaves free. ψ̇ = ψ̇_d − k_ψ (ψ − ψ_d), mapped to the

@@ -175,7 +175,8 @@ impl LawGains {
     pub fn from_toml(kind: LawKind, table: toml::Table) -> Result<Self, FieldError> {
         let v = toml::Value::Table(table);
         fn parse<T: serde::de::DeserializeOwned>(v: toml::Value) -> Result<T, FieldError> {
-            v.try_into().map_err(|e: toml::de::Error| FieldError::new("", e.message().to_string()))
+            v.try_into()
+                .map_err(|e: toml::de::Error| FieldError::new("", e.message().to_string()))
         }
         let g = match kind {
             LawKind::Pd => LawGains::Pd(parse(v)?),
@@ -208,7 +209,11 @@ impl LawGains {
                 if g.kd * g.kp <= g.ki {
                     return Err(FieldError::new(
                         "ki",
-                        format!("the loop is unstable: ki ({}) must be below kp·kd ({})", g.ki, g.kp * g.kd),
+                        format!(
+                            "the loop is unstable: ki ({}) must be below kp·kd ({})",
+                            g.ki,
+                            g.kp * g.kd
+                        ),
                     ));
                 }
             }
@@ -280,7 +285,8 @@ impl GainSet {
     /// Parse a gains file: one table per law (`[PD]`, `[PID]`, ...); every law must be present,
     /// unknown tables and keys are refused.
     pub fn from_toml_str(text: &str) -> Result<Self, FieldError> {
-        let root: toml::Table = toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
+        let root: toml::Table =
+            toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
         let mut tables = std::collections::BTreeMap::new();
         let mut gains = std::collections::BTreeMap::new();
         for (name, value) in root {
@@ -299,7 +305,10 @@ impl GainSet {
         }
         for k in LawKind::ALL {
             if !gains.contains_key(&k) {
-                return Err(FieldError::new(k.name(), "missing: every law needs its gains"));
+                return Err(FieldError::new(
+                    k.name(),
+                    "missing: every law needs its gains",
+                ));
             }
         }
         Ok(Self { tables, gains })
@@ -308,7 +317,8 @@ impl GainSet {
     /// The shipped defaults.
     pub fn defaults() -> Self {
         // The embedded file is checked by this crate's tests; failing here is a build defect.
-        Self::from_toml_str(DEFAULT_GAINS_TOML).unwrap_or_else(|e| panic!("configs/gains/position.toml: {e}"))
+        Self::from_toml_str(DEFAULT_GAINS_TOML)
+            .unwrap_or_else(|e| panic!("configs/gains/position.toml: {e}"))
     }
 
     pub fn get(&self, kind: LawKind) -> LawGains {
@@ -317,7 +327,11 @@ impl GainSet {
 
     /// The gains of `kind` with some keys replaced (e.g. a scenario's `[gains]` table).
     /// Unknown keys, NaN and out-of-range values are refused; nothing is changed on error.
-    pub fn with_overrides(&self, kind: LawKind, overrides: &toml::Table) -> Result<LawGains, FieldError> {
+    pub fn with_overrides(
+        &self,
+        kind: LawKind,
+        overrides: &toml::Table,
+    ) -> Result<LawGains, FieldError> {
         let mut t = self.tables[&kind].clone();
         for (k, v) in overrides {
             if !t.contains_key(k) {
@@ -349,13 +363,21 @@ mod tests {
     #[test]
     fn defaults_load_and_match_table_one() {
         let s = GainSet::defaults();
-        let LawGains::Pd(pd) = s.get(LawKind::Pd) else { panic!() };
+        let LawGains::Pd(pd) = s.get(LawKind::Pd) else {
+            panic!()
+        };
         assert_eq!((pd.kp, pd.kd), (5.0, 10.0));
-        let LawGains::Pid(pid) = s.get(LawKind::Pid) else { panic!() };
+        let LawGains::Pid(pid) = s.get(LawKind::Pid) else {
+            panic!()
+        };
         assert_eq!((pid.kp, pid.kd, pid.ki), (5.0, 10.0, 5.0));
-        let LawGains::Bs(bs) = s.get(LawKind::Bs) else { panic!() };
+        let LawGains::Bs(bs) = s.get(LawKind::Bs) else {
+            panic!()
+        };
         assert_eq!((bs.k1, bs.k2), (1.0, 6.0));
-        let LawGains::Sm(sm) = s.get(LawKind::Sm) else { panic!() };
+        let LawGains::Sm(sm) = s.get(LawKind::Sm) else {
+            panic!()
+        };
         assert_eq!((sm.lambda, sm.mu), (5.0, 5.0));
     }
 
@@ -364,7 +386,9 @@ mod tests {
         let s = GainSet::defaults();
         let mut t = toml::Table::new();
         t.insert("kp".into(), toml::Value::Float(3.0));
-        let LawGains::Pd(g) = s.with_overrides(LawKind::Pd, &t).unwrap() else { panic!() };
+        let LawGains::Pd(g) = s.with_overrides(LawKind::Pd, &t).unwrap() else {
+            panic!()
+        };
         assert_eq!(g.kp, 3.0);
         t.insert("kq".into(), toml::Value::Float(3.0));
         let e = s.with_overrides(LawKind::Pd, &t).unwrap_err();
@@ -374,14 +398,19 @@ mod tests {
         assert_eq!(s.with_overrides(LawKind::Pd, &t).unwrap_err().field, "kd");
         let mut t = toml::Table::new();
         t.insert("ki".into(), toml::Value::Float(60.0));
-        assert_eq!(s.with_overrides(LawKind::Pid, &t).unwrap_err().field, "ki", "unstable PID refused");
+        assert_eq!(
+            s.with_overrides(LawKind::Pid, &t).unwrap_err().field,
+            "ki",
+            "unstable PID refused"
+        );
         // The set itself is unchanged.
         assert_eq!(s, GainSet::defaults());
     }
 
     #[test]
     fn unknown_law_and_missing_law_refused() {
-        let e = GainSet::from_toml_str(&format!("{DEFAULT_GAINS_TOML}\n[LQR]\nk = 1\n")).unwrap_err();
+        let e =
+            GainSet::from_toml_str(&format!("{DEFAULT_GAINS_TOML}\n[LQR]\nk = 1\n")).unwrap_err();
         assert_eq!(e.field, "LQR");
         let e = GainSet::from_toml_str("[PD]\nkp = 1.0\nkd = 1.0\n").unwrap_err();
         assert!(e.field == "PID" || e.field == "BS", "{e}");

@@ -103,7 +103,14 @@ impl Pd {
             integral: Vector3::zeros(),
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, Vector3::zeros(), r, MAX_TILT_RAD)
+        thrust_vector(
+            u,
+            u_dot,
+            self.model.mass_kg,
+            Vector3::zeros(),
+            r,
+            MAX_TILT_RAD,
+        )
     }
 }
 
@@ -132,7 +139,14 @@ impl Pid {
             integral: self.zi * g.ki,
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, Vector3::zeros(), r, MAX_TILT_RAD)
+        thrust_vector(
+            u,
+            u_dot,
+            self.model.mass_kg,
+            Vector3::zeros(),
+            r,
+            MAX_TILT_RAD,
+        )
     }
 }
 
@@ -275,7 +289,15 @@ impl Stsm {
         let g = self.gains;
         let (z1, z1d, z1dd) = errors(x, r);
         let s = z1d + z1 * g.lambda;
-        let sgn = s.map(|v| if v > 0.0 { 1.0 } else if v < 0.0 { -1.0 } else { 0.0 });
+        let sgn = s.map(|v| {
+            if v > 0.0 {
+                1.0
+            } else if v < 0.0 {
+                -1.0
+            } else {
+                0.0
+            }
+        });
         self.nu += sgn * (g.k_beta * dt);
         self.nu = clamp_vec(self.nu, g.integral_limit_m_s2);
         let twist = s.map(|v| v.abs().sqrt()).component_mul(&sgn) * g.k_alpha;
@@ -452,21 +474,33 @@ impl Law {
         };
         let z = Vector3::zeros();
         match gains {
-            LawGains::Pd(gains) => Law::Pd(Pd { gains, model, terms }),
+            LawGains::Pd(gains) => Law::Pd(Pd {
+                gains,
+                model,
+                terms,
+            }),
             LawGains::Pid(gains) => Law::Pid(Pid {
                 gains,
                 model,
                 zi: z,
                 terms,
             }),
-            LawGains::Bs(gains) => Law::Bs(Bs { gains, model, terms }),
+            LawGains::Bs(gains) => Law::Bs(Bs {
+                gains,
+                model,
+                terms,
+            }),
             LawGains::Ibs(gains) => Law::Ibs(Ibs {
                 gains,
                 model,
                 xi: z,
                 terms,
             }),
-            LawGains::Sm(gains) => Law::Sm(Sm { gains, model, terms }),
+            LawGains::Sm(gains) => Law::Sm(Sm {
+                gains,
+                model,
+                terms,
+            }),
             LawGains::Abs(gains) => Law::Abs(Abs {
                 gains,
                 model,
@@ -604,10 +638,16 @@ mod tests {
             let mut law = Law::new(g, model());
             let r = Reference::hold(Vector3::new(0.0, 0.0, -2.0));
             let low = law.update(&state(Vector3::new(0.0, 0.0, -1.5)), &r, 0.004);
-            assert!(low.td > model().mass_kg * G, "{kind}: below target must climb");
+            assert!(
+                low.td > model().mass_kg * G,
+                "{kind}: below target must climb"
+            );
             law.reset();
             let east = law.update(&state(Vector3::new(0.0, 0.5, -2.0)), &r, 0.004);
-            assert!(east.r3d.y > 0.0, "{kind}: east of the target the force must point west");
+            assert!(
+                east.r3d.y > 0.0,
+                "{kind}: east of the target the force must point west"
+            );
             assert!(east.is_finite());
         }
     }

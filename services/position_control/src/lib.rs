@@ -82,7 +82,12 @@ impl LawKind {
     pub fn has_integral_action(self) -> bool {
         matches!(
             self,
-            LawKind::Pid | LawKind::Ibs | LawKind::Ism | LawKind::Stsm | LawKind::Cascade | LawKind::Abs
+            LawKind::Pid
+                | LawKind::Ibs
+                | LawKind::Ism
+                | LawKind::Stsm
+                | LawKind::Cascade
+                | LawKind::Abs
         )
     }
 }
@@ -102,4 +107,3 @@ pub struct Model {
     /// The thrust the vehicle can make, as the controller believes [N].
     pub max_thrust_n: f64,
 }
-

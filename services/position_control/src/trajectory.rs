@@ -134,7 +134,9 @@ impl Trajectory {
     /// The default-parameter trajectory of `shared/evaluation.md` with this name.
     pub fn by_name(name: &str) -> Option<Self> {
         Some(match name {
-            "hover" => Trajectory::Hover { altitude_m: d_alt() },
+            "hover" => Trajectory::Hover {
+                altitude_m: d_alt(),
+            },
             "ascending" => Trajectory::Ascending {
                 start_altitude_m: d_h0(),
                 climb_rate_m_s: d_climb(),
@@ -170,8 +172,11 @@ impl Trajectory {
     pub fn characteristic_length_m(&self) -> f64 {
         match *self {
             Trajectory::Hover { altitude_m } => altitude_m,
-            Trajectory::Ascending { final_altitude_m, .. } => final_altitude_m,
-            Trajectory::Circular { radius_m, .. } | Trajectory::CircularAscending { radius_m, .. } => radius_m,
+            Trajectory::Ascending {
+                final_altitude_m, ..
+            } => final_altitude_m,
+            Trajectory::Circular { radius_m, .. }
+            | Trajectory::CircularAscending { radius_m, .. } => radius_m,
         }
     }
 
@@ -188,7 +193,12 @@ impl Trajectory {
             } => {
                 in_range("start_altitude_m", start_altitude_m, 0.1, 1000.0)?;
                 positive_up_to("climb_rate_m_s", climb_rate_m_s, 20.0)?;
-                in_range("final_altitude_m", final_altitude_m, start_altitude_m, 1000.0)?;
+                in_range(
+                    "final_altitude_m",
+                    final_altitude_m,
+                    start_altitude_m,
+                    1000.0,
+                )?;
                 let ramp = (final_altitude_m - start_altitude_m) / climb_rate_m_s;
                 in_range("blend_s", blend_s, 0.0, ramp.max(0.0))?;
             }
@@ -219,7 +229,9 @@ impl Trajectory {
     /// The reference at time `t` [s].
     pub fn sample(&self, t: f64) -> Reference {
         match *self {
-            Trajectory::Hover { altitude_m } => Reference::hold(Vector3::new(0.0, 0.0, -altitude_m)),
+            Trajectory::Hover { altitude_m } => {
+                Reference::hold(Vector3::new(0.0, 0.0, -altitude_m))
+            }
             Trajectory::Ascending {
                 start_altitude_m: h0,
                 climb_rate_m_s: c,
@@ -327,9 +339,13 @@ mod tests {
         // Continuous at the blend edges (t1 = 8 s, blend ±1 s).
         for te in [7.0, 9.0] {
             let (a, b) = (tr.sample(te - 1e-9), tr.sample(te + 1e-9));
-            assert!((a.p - b.p).norm() < 1e-8 && (a.v - b.v).norm() < 1e-7 && (a.a - b.a).norm() < 1e-6);
+            assert!(
+                (a.p - b.p).norm() < 1e-8 && (a.v - b.v).norm() < 1e-7 && (a.a - b.a).norm() < 1e-6
+            );
         }
-        let peak = (0..2000).map(|i| tr.sample(i as f64 * 0.01).a.norm()).fold(0.0, f64::max);
+        let peak = (0..2000)
+            .map(|i| tr.sample(i as f64 * 0.01).a.norm())
+            .fold(0.0, f64::max);
         assert!(peak < 1.0, "bounded p̈_d, got {peak}");
     }
 

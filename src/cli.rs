@@ -1,0 +1,329 @@
+//! The commands behind the CLI (kept in the library so they can be tested).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use position_control::gains::GainSet;
+use position_control::LawKind;
+use serde::Serialize;
+
+use crate::compare::{run_all, Matrix};
+use crate::findings::{self, Finding};
+use crate::scenario::{Condition, Scenario};
+use crate::sim::{Recording, RunResult};
+
+/// Options of `quadstack compare`.
+#[derive(Debug, Clone, Default)]
+pub struct CompareOptions {
+    pub laws: Option<Vec<String>>,
+    pub trajectories: Option<Vec<String>>,
+    pub conditions: Option<Vec<String>>,
+    pub vehicle: String,
+    pub json: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+}
+
+/// The JSON document of compare and sim.
+#[derive(Debug, Serialize)]
+pub struct Report<'a> {
+    pub runs: &'a [RunResult],
+    #[serde(skip_serializing_if = "<[Finding]>::is_empty")]
+    pub findings: &'a [Finding],
+}
+
+/// Rate of the recorded time series written with `--out` [Hz].
+pub const RECORD_HZ: f64 = 100.0;
+
+/// Build the matrix from the option lists, refusing unknown names.
+pub fn matrix_from(opts: &CompareOptions) -> Result<Matrix> {
+    let mut m = Matrix::full();
+    if let Some(laws) = &opts.laws {
+        m.laws = laws
+            .iter()
+            .map(|s| {
+                LawKind::from_name(s.trim()).with_context(|| {
+                    format!("--laws: unknown law `{s}` (expected PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)")
+                })
+            })
+            .collect::<Result<_>>()?;
+    }
+    if let Some(ts) = &opts.trajectories {
+        m.trajectories = ts
+            .iter()
+            .map(|s| {
+                let s = s.trim();
+                if position_control::Trajectory::by_name(s).is_none() {
+                    bail!("--trajectories: unknown trajectory `{s}` (expected hover, ascending, circular, circular-ascending)");
+                }
+                Ok(s.to_string())
+            })
+            .collect::<Result<_>>()?;
+    }
+    if let Some(cs) = &opts.conditions {
+        m.conditions = cs
+            .iter()
+            .map(|s| {
+                Condition::from_name(s.trim()).with_context(|| {
+                    format!(
+                        "--conditions: unknown condition `{s}` (expected calm, wind, mass-step)"
+                    )
+                })
+            })
+            .collect::<Result<_>>()?;
+    }
+    if m.laws.is_empty() || m.conditions.is_empty() || m.trajectories.is_empty() {
+        bail!("nothing to run: --laws, --trajectories and --conditions must not be empty");
+    }
+    Ok(m)
+}
+
+/// `quadstack compare`.
+pub fn compare(opts: CompareOptions) -> Result<()> {
+    let matrix = matrix_from(&opts)?;
+    let vehicle = crate::config::load_vehicle(&opts.vehicle)?;
+    let scenarios = matrix.scenarios(&vehicle, &GainSet::defaults());
+    let record = opts.out.as_ref().map(|_| RECORD_HZ);
+    let t0 = Instant::now();
+    let results = run_all(&scenarios, record, true);
+    let wall = t0.elapsed();
+    let runs: Vec<RunResult> = results.iter().map(|(r, _)| r.clone()).collect();
+    let found = findings::check(&runs);
+    let text = crate::report::render(&runs, &found);
+    println!(
+        "quadstack compare: {} runs, vehicle {}, plant 1 kHz RK4, mass_estimate_ratio 0.9, in {:.2} s wall on {} threads",
+        runs.len(),
+        vehicle.name,
+        wall.as_secs_f64(),
+        rayon::current_num_threads()
+    );
+    print!("{text}");
+    finish_outputs(
+        &runs,
+        &found,
+        &results,
+        &text,
+        opts.json.as_deref(),
+        opts.out.as_deref(),
+    )
+}
+
+/// `quadstack sim --scenario FILE`.
+pub fn sim(path: &Path, json: Option<&Path>, out: Option<&Path>) -> Result<()> {
+    let scenario = Scenario::load(path)?;
+    let record = out.map(|_| RECORD_HZ);
+    let (r, rec) = crate::sim::run(&scenario, record);
+    println!(
+        "quadstack sim: {} — {} on {} ({}), vehicle {}, {} s, mass_estimate_ratio {}",
+        scenario.name,
+        r.law,
+        r.trajectory,
+        r.condition,
+        r.vehicle,
+        r.duration_s,
+        scenario.mass_estimate_ratio
+    );
+    let runs = vec![r];
+    let text = crate::report::render(&runs, &[]);
+    print!("{text}");
+    let results = vec![(runs[0].clone(), rec)];
+    finish_outputs(&runs, &[], &results, &text, json, out)
+}
+
+fn finish_outputs(
+    runs: &[RunResult],
+    found: &[Finding],
+    results: &[(RunResult, Option<Recording>)],
+    text: &str,
+    json: Option<&Path>,
+    out: Option<&Path>,
+) -> Result<()> {
+    let doc = serde_json::to_string_pretty(&Report {
+        runs,
+        findings: found,
+    })?;
+    if let Some(p) = json {
+        std::fs::write(p, &doc).with_context(|| format!("{}: cannot write", p.display()))?;
+        eprintln!("wrote {}", p.display());
+    }
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir.join("runs"))
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        std::fs::write(dir.join("report.txt"), text)?;
+        std::fs::write(dir.join("results.json"), &doc)?;
+        let mut groups: BTreeMap<(String, String), Vec<(&RunResult, &Recording)>> = BTreeMap::new();
+        for (r, rec) in results {
+            if let Some(rec) = rec {
+                let f = dir.join("runs").join(format!(
+                    "{}_{}_{}.csv",
+                    r.trajectory,
+                    r.condition,
+                    r.law.name()
+                ));
+                rec.write_csv(&f)
+                    .with_context(|| format!("{}: cannot write", f.display()))?;
+                groups
+                    .entry((r.trajectory.clone(), r.condition.clone()))
+                    .or_default()
+                    .push((r, rec));
+            }
+        }
+        let mut n = 0;
+        for ((t, c), rs) in &groups {
+            let written = crate::plots::write_group(dir, t, c, rs)
+                .map_err(|e| anyhow::anyhow!("plotting {t}/{c}: {e}"))?;
+            n += written.len();
+        }
+        eprintln!(
+            "wrote {} CSV series, {n} figures, report.txt and results.json to {}",
+            results.len(),
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// Options of `quadstack bench sim`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchSimArgs {
+    /// Repetitions of each measurement.
+    #[arg(long, default_value_t = 15)]
+    pub repeats: usize,
+    /// Write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// A Python with `rotorpy` installed: time RotorPy on the same hover and circle in the same
+    /// run (bench/rotorpy_bench.py) and report the ratio.
+    #[arg(long)]
+    pub rotorpy: Option<PathBuf>,
+}
+
+/// Median and 99th percentile of a sample [s].
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Stat {
+    pub median_s: f64,
+    pub p99_s: f64,
+    pub n: usize,
+}
+
+pub fn stat(mut xs: Vec<f64>) -> Stat {
+    xs.sort_by(|a, b| a.total_cmp(b));
+    let q = |p: f64| xs[((xs.len() - 1) as f64 * p).round() as usize];
+    Stat {
+        median_s: q(0.5),
+        p99_s: q(0.99),
+        n: xs.len(),
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct BenchReport {
+    single_run_60s: BTreeMap<String, Stat>,
+    matrix_runs: usize,
+    matrix_wall: Stat,
+    threads: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rotorpy: Option<serde_json::Value>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ratio_rotorpy_over_quadstack: Option<BTreeMap<String, f64>>,
+}
+
+/// `quadstack bench sim`.
+pub fn bench_sim(a: &BenchSimArgs) -> Result<()> {
+    if a.repeats == 0 {
+        bail!("--repeats: must be at least 1");
+    }
+    let vehicle = crate::config::load_vehicle("iris")?;
+    let gains = GainSet::defaults();
+    let mut single = BTreeMap::new();
+    for traj in ["hover", "circular"] {
+        for law in LawKind::ALL {
+            let s = Scenario::for_matrix(&vehicle, &gains, law, traj, Condition::Calm)
+                .context("matrix scenario")?;
+            let mut times = Vec::with_capacity(a.repeats);
+            for _ in 0..a.repeats {
+                let t0 = Instant::now();
+                let (r, _) = crate::sim::run(&s, None);
+                times.push(t0.elapsed().as_secs_f64());
+                std::hint::black_box(r);
+            }
+            single.insert(format!("{traj}/{law}"), stat(times));
+        }
+    }
+    let scenarios = Matrix::full().scenarios(&vehicle, &gains);
+    let mut mt = Vec::new();
+    for _ in 0..a.repeats.clamp(1, 5) {
+        let t0 = Instant::now();
+        let r = run_all(&scenarios, None, false);
+        mt.push(t0.elapsed().as_secs_f64());
+        std::hint::black_box(r);
+    }
+    let mut report = BenchReport {
+        single_run_60s: single,
+        matrix_runs: scenarios.len(),
+        matrix_wall: stat(mt),
+        threads: rayon::current_num_threads(),
+        rotorpy: None,
+        ratio_rotorpy_over_quadstack: None,
+    };
+    if let Some(py) = &a.rotorpy {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/rotorpy_bench.py");
+        let out = std::process::Command::new(py)
+            .arg(&script)
+            .args([
+                "--repeats",
+                &a.repeats.clamp(1, 5).to_string(),
+                "--rate-hz",
+                "1000",
+            ])
+            .output()
+            .with_context(|| format!("running {} {}", py.display(), script.display()))?;
+        if !out.status.success() {
+            bail!(
+                "RotorPy benchmark failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        let v: serde_json::Value =
+            serde_json::from_slice(&out.stdout).context("RotorPy benchmark output is not JSON")?;
+        let mut ratios = BTreeMap::new();
+        for (ours, theirs) in [("hover/PID", "hover"), ("circular/PID", "circle")] {
+            if let (Some(o), Some(t)) = (
+                report.single_run_60s.get(ours),
+                v["runs"][theirs]["median_s"].as_f64(),
+            ) {
+                ratios.insert(
+                    format!("{theirs} (RotorPy SE3 vs quadstack PID)"),
+                    t / o.median_s,
+                );
+            }
+        }
+        report.rotorpy = Some(v);
+        report.ratio_rotorpy_over_quadstack = Some(ratios);
+    }
+    println!("Single 60 s run, plant 1 kHz RK4, position 250 Hz, attitude 1 kHz, one core (median / p99 of {}):", a.repeats);
+    for (k, s) in &report.single_run_60s {
+        println!(
+            "  {:<22} {:>8.2} ms / {:>8.2} ms   {:>7.0}x real time",
+            k,
+            s.median_s * 1e3,
+            s.p99_s * 1e3,
+            60.0 / s.median_s
+        );
+    }
+    println!(
+        "Whole matrix ({} runs) on {} threads: median {:.3} s, p99 {:.3} s",
+        report.matrix_runs, report.threads, report.matrix_wall.median_s, report.matrix_wall.p99_s
+    );
+    if let Some(r) = &report.ratio_rotorpy_over_quadstack {
+        for (k, v) in r {
+            println!("  RotorPy/quadstack wall-time ratio, {k}: {v:.0}x");
+        }
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,22 @@
+//! quadstack: a multirotor flight-control stack.
+//!
+//! This library is what the `quadstack` CLI is made of:
+//! - [`scenario`]: one flight from a TOML file or a cell of the comparison matrix;
+//! - [`sim`]: the in-process closed loop (plant, estimator, position law, inner loop) in
+//!   lockstep — the same library calls the separate processes make;
+//! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort and chattering, online;
+//! - [`compare`]: the thesis's comparison matrix, run across cores;
+//! - [`report`]: thesis-style tables beside the thesis's own figures, and the findings check;
+//! - [`plots`]: PNG figures like the thesis's Figs. 3, 4, 7, 8;
+//! - [`replay`]: the bare plant driven open-loop from a CSV of thrust and torques.
+
+pub mod cli;
+pub mod compare;
+pub mod config;
+pub mod findings;
+pub mod metrics;
+pub mod plots;
+pub mod replay;
+pub mod report;
+pub mod scenario;
+pub mod sim;

@@ -1,0 +1,219 @@
+//! Thesis-style tables of a set of runs, with the thesis's own figures beside ours
+//! (`reference/seed_results.csv`, Tables II-V, embedded).
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+use position_control::LawKind;
+
+use crate::findings::Finding;
+use crate::sim::RunResult;
+
+/// Tables II-V of the thesis (PX4 SITL + Gazebo, Simulink controllers).
+pub const SEED_RESULTS_CSV: &str = include_str!("../reference/seed_results.csv");
+
+/// (condition, trajectory, law, metric) → [x, y, z].
+pub type ThesisTable = BTreeMap<(String, String, String, String), [f64; 3]>;
+
+/// Parse the thesis's results.
+pub fn thesis_results() -> ThesisTable {
+    let mut out = BTreeMap::new();
+    let body: String = SEED_RESULTS_CSV
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let mut rd = csv::Reader::from_reader(body.as_bytes());
+    for rec in rd.records().flatten() {
+        let f = |i: usize| rec.get(i).unwrap_or("").to_string();
+        let n = |i: usize| {
+            rec.get(i)
+                .and_then(|s| s.parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        };
+        out.insert((f(0), f(1), f(2), f(3)), [n(4), n(5), n(6)]);
+    }
+    out
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or("never".to_string(), |x| format!("{x:.2}"))
+}
+
+/// The full text report.
+pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
+    let thesis = thesis_results();
+    let mut s = String::new();
+    let conditions: Vec<&str> = ["calm", "wind"]
+        .into_iter()
+        .filter(|c| runs.iter().any(|r| r.condition == *c))
+        .collect();
+    let trajectories: Vec<String> = {
+        let mut v: Vec<String> = Vec::new();
+        for r in runs {
+            if r.condition != "mass-step" && !v.contains(&r.trajectory) {
+                v.push(r.trajectory.clone());
+            }
+        }
+        v
+    };
+    let laws: Vec<LawKind> = LawKind::ALL
+        .into_iter()
+        .filter(|l| runs.iter().any(|r| r.law == *l))
+        .collect();
+    let get = |l: LawKind, t: &str, c: &str| {
+        runs.iter()
+            .find(|r| r.law == l && r.trajectory == t && r.condition == c)
+    };
+
+    for (metric, unit, pick) in [
+        (
+            "MAE",
+            "m",
+            (|m: &crate::metrics::AxisMetrics| m.mae) as fn(&crate::metrics::AxisMetrics) -> f64,
+        ),
+        ("IAE", "m s", |m: &crate::metrics::AxisMetrics| m.iae),
+    ] {
+        for c in &conditions {
+            let table = match (metric, *c) {
+                ("MAE", "calm") => "Table II",
+                ("IAE", "calm") => "Table III",
+                ("MAE", "wind") => "Table IV",
+                _ => "Table V",
+            };
+            let _ = writeln!(s, "\n{metric} [{unit}] of z1 = p − p_d, {c}   (ours | thesis {table}, PX4 SITL + Gazebo)");
+            let _ = writeln!(
+                s,
+                "{:<19} {:<8} {:>8} {:>8} {:>8}  | {:>7} {:>7} {:>7}",
+                "trajectory", "law", "x", "y", "z", "x", "y", "z"
+            );
+            for t in &trajectories {
+                for l in &laws {
+                    let Some(r) = get(*l, t, c) else { continue };
+                    let m = &r.metrics;
+                    let th = thesis.get(&(
+                        c.to_string(),
+                        t.clone(),
+                        l.name().to_string(),
+                        metric.to_string(),
+                    ));
+                    let ths = th.map_or(String::new(), |v| {
+                        format!("{:>7} {:>7} {:>7}", fmt_t(v[0]), fmt_t(v[1]), fmt_t(v[2]))
+                    });
+                    let flag = if r.diverged { "  DIVERGED" } else { "" };
+                    let _ = writeln!(
+                        s,
+                        "{:<19} {:<8} {:>8.3} {:>8.3} {:>8.3}  | {}{}",
+                        t,
+                        l.name(),
+                        pick(&m.x),
+                        pick(&m.y),
+                        pick(&m.z),
+                        ths,
+                        flag
+                    );
+                }
+            }
+        }
+    }
+
+    for c in &conditions {
+        let _ = writeln!(s, "\nSettling time ST (5% band) [s], {c}: x / y / z (sum); thesis: PID sum 1 s hover, 8 s circular; PD, SM, BS altitude never");
+        let _ = write!(s, "{:<8}", "law");
+        for t in &trajectories {
+            let _ = write!(s, " {:>30}", t);
+        }
+        let _ = writeln!(s);
+        for l in &laws {
+            let _ = write!(s, "{:<8}", l.name());
+            for t in &trajectories {
+                let cell = get(*l, t, c).map_or(String::new(), |r| {
+                    format!(
+                        "{}/{}/{} ({})",
+                        opt(r.metrics.x.st),
+                        opt(r.metrics.y.st),
+                        opt(r.metrics.z.st),
+                        opt(r.st_sum_s)
+                    )
+                });
+                let _ = write!(s, " {:>30}", cell);
+            }
+            let _ = writeln!(s);
+        }
+    }
+
+    let steps: Vec<&RunResult> = runs.iter().filter(|r| r.mass_step.is_some()).collect();
+    if !steps.is_empty() {
+        let _ = writeln!(s, "\nMass step: hover at 2 m, true mass +20% at 55 s (thesis Sec. VI: adaptive BS back to zero error 13 s later)");
+        let _ = writeln!(
+            s,
+            "{:<8} {:>12} {:>12} {:>14} {:>14} {:>10}",
+            "law", "recovery s", "peak |ez| m", "ez end-20s m", "m estimate kg", "true kg"
+        );
+        for r in steps {
+            if let Some(m) = r.mass_step {
+                let _ = writeln!(
+                    s,
+                    "{:<8} {:>12} {:>12.3} {:>14.3} {:>14.3} {:>10.3}",
+                    r.law.name(),
+                    opt(m.recovery_s),
+                    m.peak_error_m,
+                    r.steady_offset_m[2],
+                    m.mass_estimate_final_kg,
+                    m.mass_true_kg
+                );
+            }
+        }
+    }
+
+    if let Some(c) = conditions.first() {
+        let _ = writeln!(
+            s,
+            "\nControl effort and chattering, {c} (ω_d high-passed at 5 Hz, RMS after 5 s)"
+        );
+        let _ = writeln!(
+            s,
+            "{:<19} {:<8} {:>10} {:>10} {:>10} {:>12} {:>10}",
+            "trajectory", "law", "T min N", "T max N", "T mean N", "∫|ω_d| rad", "chatter"
+        );
+        for t in &trajectories {
+            for l in &laws {
+                if let Some(r) = get(*l, t, c) {
+                    let e = &r.effort;
+                    let _ = writeln!(
+                        s,
+                        "{:<19} {:<8} {:>10.2} {:>10.2} {:>10.2} {:>12.2} {:>10.4}",
+                        t,
+                        l.name(),
+                        e.thrust_min_n,
+                        e.thrust_max_n,
+                        e.thrust_mean_n,
+                        e.omega_d_integral_rad,
+                        e.chatter_rad_s
+                    );
+                }
+            }
+        }
+    }
+
+    if !findings.is_empty() {
+        let _ = writeln!(s, "\nThe thesis's findings, checked on this matrix");
+        for f in findings {
+            let verdict = match f.holds {
+                Some(true) => "HOLDS",
+                Some(false) => "DIFFERS",
+                None => "not run",
+            };
+            let _ = writeln!(s, "{}. [{verdict}] {}\n   {}", f.id, f.statement, f.detail);
+        }
+    }
+    s
+}
+
+fn fmt_t(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v}")
+    } else {
+        "-".into()
+    }
+}

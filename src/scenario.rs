@@ -1,0 +1,371 @@
+//! A scenario: one flight — vehicle, law, gains, trajectory, disturbances, duration and the
+//! controller's model error — from a TOML file (`quadstack sim --scenario FILE`), or built
+//! from a cell of the comparison matrix.
+//!
+//! ```toml
+//! vehicle = "iris"                 # built-in name or path to a vehicle file
+//! law = "PID"                      # PD PID BS IBS SM ABS ISM STSM CASCADE
+//! duration_s = 60.0
+//! mass_estimate_ratio = 0.9        # the controller believes m is 10% less than it is
+//! trajectory = { kind = "circular", radius_m = 2.0, omega_rad_s = 0.5, altitude_m = 2.0 }
+//! [gains]                          # overrides of configs/gains/position.toml for this law
+//! ki = 4.0
+//! [attitude_gains]                 # overrides of configs/gains/attitude.toml
+//! [disturbances]
+//! wind = { mean_ned_m_s = [4.0, 0.0, 0.0], turbulence_w20_kt = 15.0, seed = 1 }
+//! force_ned_n = [0.0, 0.0, 0.0]
+//! mass_step = { at_s = 55.0, ratio = 1.2 }
+//! [rates]
+//! plant_hz = 1000
+//! attitude_hz = 1000
+//! position_hz = 250
+//! [plant]
+//! drag = true
+//! ideal_actuators = false
+//! ```
+
+use std::path::Path;
+
+use attitude_control::AttitudeGains;
+use hil_bridge::WindConfig;
+use position_control::gains::GainSet;
+use position_control::{LawGains, LawKind, Trajectory};
+use serde::{Deserialize, Serialize};
+use vehicle::validate::{finite3, in_range, positive_up_to};
+use vehicle::{FieldError, Vehicle};
+
+use crate::config::{self, ConfigError};
+
+/// The scenario file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default = "default_vehicle")]
+    pub vehicle: String,
+    pub law: String,
+    pub trajectory: Trajectory,
+    #[serde(default = "default_duration")]
+    pub duration_s: f64,
+    #[serde(default = "default_mass_ratio")]
+    pub mass_estimate_ratio: f64,
+    #[serde(default = "one")]
+    pub thrust_coefficient_ratio: f64,
+    #[serde(default)]
+    pub gains: toml::Table,
+    #[serde(default)]
+    pub attitude_gains: toml::Table,
+    #[serde(default)]
+    pub disturbances: Disturbances,
+    #[serde(default)]
+    pub rates: Rates,
+    #[serde(default)]
+    pub plant: PlantConfig,
+}
+
+fn default_vehicle() -> String {
+    "iris".into()
+}
+fn default_duration() -> f64 {
+    60.0
+}
+fn default_mass_ratio() -> f64 {
+    0.9
+}
+fn one() -> f64 {
+    1.0
+}
+
+/// External influences on the flight.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbances {
+    #[serde(default)]
+    pub wind: WindConfig,
+    /// Constant external force in NED [N] (part of h, eq. 10).
+    #[serde(default)]
+    pub force_ned_n: [f64; 3],
+    #[serde(default)]
+    pub mass_step: Option<MassStep>,
+}
+
+/// The true mass changes at a given time (a payload picked up or dropped).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MassStep {
+    /// When [s].
+    pub at_s: f64,
+    /// New mass / old mass [-].
+    pub ratio: f64,
+}
+
+/// Loop rates. The plant rate must be a multiple of both loop rates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rates {
+    #[serde(default = "d_plant")]
+    pub plant_hz: u32,
+    #[serde(default = "d_att")]
+    pub attitude_hz: u32,
+    #[serde(default = "d_pos")]
+    pub position_hz: u32,
+}
+fn d_plant() -> u32 {
+    1000
+}
+fn d_att() -> u32 {
+    1000
+}
+fn d_pos() -> u32 {
+    250
+}
+impl Default for Rates {
+    fn default() -> Self {
+        Self {
+            plant_hz: d_plant(),
+            attitude_hz: d_att(),
+            position_hz: d_pos(),
+        }
+    }
+}
+
+impl Rates {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let (p, a, o) = (self.plant_hz, self.attitude_hz, self.position_hz);
+        if !(10..=100_000).contains(&p) {
+            return Err(FieldError::new(
+                "plant_hz",
+                format!("must be in [10, 100000], got {p}"),
+            ));
+        }
+        if a == 0 || a > p || p % a != 0 {
+            return Err(FieldError::new(
+                "attitude_hz",
+                format!("must divide the plant rate {p} Hz and not exceed it, got {a}"),
+            ));
+        }
+        if o == 0 || o > a || p % o != 0 {
+            return Err(FieldError::new(
+                "position_hz",
+                format!("must divide the plant rate {p} Hz and not exceed the attitude rate {a} Hz, got {o}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Which plant effects are modelled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    #[serde(default = "yes")]
+    pub drag: bool,
+    #[serde(default)]
+    pub ideal_actuators: bool,
+}
+fn yes() -> bool {
+    true
+}
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            drag: true,
+            ideal_actuators: false,
+        }
+    }
+}
+
+/// A validated scenario, ready to fly.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub name: String,
+    pub vehicle: Vehicle,
+    pub law: LawGains,
+    pub attitude: AttitudeGains,
+    pub trajectory: Trajectory,
+    pub duration_s: f64,
+    pub mass_estimate_ratio: f64,
+    pub thrust_coefficient_ratio: f64,
+    pub disturbances: Disturbances,
+    pub rates: Rates,
+    pub plant: PlantConfig,
+    /// The condition label used in reports (calm, wind, mass-step, or custom).
+    pub condition: String,
+}
+
+impl Scenario {
+    /// Load and validate a scenario file. Every error names the file and the field.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = config::read(path)?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parse a scenario; `path` names it in errors and anchors a relative vehicle path.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let f: ScenarioFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim().to_string(),
+        })?;
+        let fe = |e: FieldError| ConfigError::field(&file, e);
+        let kind = LawKind::from_name(&f.law).ok_or_else(|| {
+            fe(FieldError::new(
+                "law",
+                format!(
+                    "unknown law `{}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
+                    f.law
+                ),
+            ))
+        })?;
+        let vehicle = if config::BUILTIN_VEHICLES
+            .iter()
+            .any(|(n, _)| *n == f.vehicle)
+        {
+            config::load_vehicle(&f.vehicle)?
+        } else {
+            let p = config::relative_to(path, &f.vehicle);
+            if !p.exists() {
+                return Err(fe(FieldError::new(
+                    "vehicle",
+                    format!(
+                        "unknown vehicle `{}`: not iris, x500, thesis, nor a file",
+                        f.vehicle
+                    ),
+                )));
+            }
+            config::load_vehicle(&p.display().to_string())?
+        };
+        let law = GainSet::defaults()
+            .with_overrides(kind, &f.gains)
+            .map_err(|e| fe(e.within("gains")))?;
+        let attitude = AttitudeGains::defaults()
+            .with_overrides(&f.attitude_gains)
+            .map_err(|e| fe(e.within("attitude_gains")))?;
+        let s = Scenario {
+            name: f.name.unwrap_or_else(|| {
+                path.file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            }),
+            vehicle,
+            law,
+            attitude,
+            trajectory: f.trajectory,
+            duration_s: f.duration_s,
+            mass_estimate_ratio: f.mass_estimate_ratio,
+            thrust_coefficient_ratio: f.thrust_coefficient_ratio,
+            disturbances: f.disturbances,
+            rates: f.rates,
+            plant: f.plant,
+            condition: "scenario".into(),
+        };
+        s.validate().map_err(fe)?;
+        Ok(s)
+    }
+
+    /// Check every field that the types alone do not.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        positive_up_to("duration_s", self.duration_s, 86_400.0)?;
+        in_range("mass_estimate_ratio", self.mass_estimate_ratio, 0.2, 5.0)?;
+        in_range(
+            "thrust_coefficient_ratio",
+            self.thrust_coefficient_ratio,
+            0.2,
+            5.0,
+        )?;
+        self.trajectory
+            .validate()
+            .map_err(|e| e.within("trajectory"))?;
+        self.law.validate().map_err(|e| e.within("gains"))?;
+        self.attitude
+            .validate()
+            .map_err(|e| e.within("attitude_gains"))?;
+        let d = &self.disturbances;
+        d.wind
+            .validate()
+            .map_err(|e| e.within("disturbances.wind"))?;
+        finite3("disturbances.force_ned_n", d.force_ned_n)?;
+        if let Some(m) = d.mass_step {
+            in_range("disturbances.mass_step.at_s", m.at_s, 0.0, self.duration_s)?;
+            in_range("disturbances.mass_step.ratio", m.ratio, 0.2, 5.0)?;
+        }
+        self.rates.validate().map_err(|e| e.within("rates"))?;
+        Ok(())
+    }
+
+    /// A cell of the comparison matrix: the evaluation protocol's conditions.
+    pub fn for_matrix(
+        vehicle: &Vehicle,
+        gains: &GainSet,
+        law: LawKind,
+        trajectory: &str,
+        condition: Condition,
+    ) -> Option<Self> {
+        let trajectory = Trajectory::by_name(trajectory)?;
+        let mut disturbances = Disturbances::default();
+        let mut duration_s = 60.0;
+        match condition {
+            Condition::Calm => {}
+            Condition::Wind => disturbances.wind = WIND_CONDITION,
+            Condition::MassStep => {
+                disturbances.mass_step = Some(MassStep {
+                    at_s: MASS_STEP_AT_S,
+                    ratio: MASS_STEP_RATIO,
+                });
+                duration_s = MASS_STEP_DURATION_S;
+            }
+        }
+        Some(Scenario {
+            name: format!("{}-{}-{}", trajectory.name(), condition.name(), law.name()),
+            vehicle: vehicle.clone(),
+            law: gains.get(law),
+            attitude: AttitudeGains::defaults(),
+            trajectory,
+            duration_s,
+            mass_estimate_ratio: 0.9,
+            thrust_coefficient_ratio: 1.0,
+            disturbances,
+            rates: Rates::default(),
+            plant: PlantConfig::default(),
+            condition: condition.name().into(),
+        })
+    }
+}
+
+/// The evaluation's wind: 4 m/s mean from the south (towards +x, north), light Dryden
+/// turbulence (W20 = 15 kt), fixed seed (the same gusts for every law).
+pub const WIND_CONDITION: WindConfig = WindConfig {
+    mean_ned_m_s: [4.0, 0.0, 0.0],
+    turbulence_w20_kt: 15.0,
+    seed: 20_240_601,
+    min_airspeed_m_s: 1.0,
+};
+
+/// The adaptive experiment: at 55 s the true mass grows by 20% (thesis Sec. VI; evaluation.md).
+pub const MASS_STEP_AT_S: f64 = 55.0;
+pub const MASS_STEP_RATIO: f64 = 1.2;
+/// Long enough after the step to see a 13 s recovery and to judge settling (35 s after it).
+pub const MASS_STEP_DURATION_S: f64 = 90.0;
+
+/// The conditions of the comparison.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Condition {
+    Calm,
+    Wind,
+    MassStep,
+}
+
+impl Condition {
+    pub const ALL: [Condition; 3] = [Condition::Calm, Condition::Wind, Condition::MassStep];
+    pub fn name(self) -> &'static str {
+        match self {
+            Condition::Calm => "calm",
+            Condition::Wind => "wind",
+            Condition::MassStep => "mass-step",
+        }
+    }
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|c| c.name() == s)
+    }
+}
