@@ -7,12 +7,8 @@ use vehicle::Vehicle;
 /// A config that cannot be used: which file, which field, why. Nothing has been applied.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{file}: cannot read: {source}")]
-    Io {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{file}: cannot read: {error}")]
+    Io { file: String, error: std::io::Error },
     /// Not TOML, unknown key, wrong type: the parser's message carries line and key.
     #[error("{file}: {message}")]
     Parse { file: String, message: String },
@@ -74,9 +70,9 @@ fn parse_vehicle(file: &str, text: &str) -> Result<Vehicle, ConfigError> {
 
 /// Read a file, naming it on failure.
 pub fn read(path: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+    std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
         file: path.display().to_string(),
-        source,
+        error,
     })
 }
 

@@ -354,7 +354,13 @@ mod tests {
             chatter.push(t, dt, 15.0, &(slow + Vector3::new(sw, 0.0, 0.0)));
         }
         let (s, c) = (smooth.finish(), chatter.finish());
-        assert!(s.chatter_rad_s < 0.01, "{}", s.chatter_rad_s);
+        // A 0.5 rad/s sine through the 5 Hz high-pass: gain ≈ 0.5/(2π·5), RMS that/√2.
+        let expect = 0.5 / (2.0 * std::f64::consts::PI * CHATTER_HP_HZ) / 2f64.sqrt();
+        assert!(
+            (s.chatter_rad_s / expect - 1.0).abs() < 0.1,
+            "{} vs {expect}",
+            s.chatter_rad_s
+        );
         assert!(c.chatter_rad_s > 0.15, "{}", c.chatter_rad_s);
         assert_eq!(s.thrust_mean_n, 15.0);
     }

@@ -25,12 +25,8 @@ pub struct InputRow {
 /// Why the inputs cannot be replayed.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    #[error("{file}: {source}")]
-    Io {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{file}: {error}")]
+    Io { file: String, error: std::io::Error },
     #[error("{file}:{line}: {reason}")]
     Line {
         file: String,
@@ -46,9 +42,9 @@ const HEADER: [&str; 5] = ["t", "T", "tau_x", "tau_y", "tau_z"];
 /// Parse the input CSV.
 pub fn read_inputs(path: &Path) -> Result<Vec<InputRow>, ReplayError> {
     let file = path.display().to_string();
-    let f = std::fs::File::open(path).map_err(|source| ReplayError::Io {
+    let f = std::fs::File::open(path).map_err(|error| ReplayError::Io {
         file: file.clone(),
-        source,
+        error,
     })?;
     parse_inputs(std::io::BufReader::new(f), &file)
 }
@@ -64,9 +60,9 @@ pub fn parse_inputs(r: impl BufRead, file: &str) -> Result<Vec<InputRow>, Replay
     let mut header_seen = false;
     for (i, line) in r.lines().enumerate() {
         let n = i + 1;
-        let line = line.map_err(|source| ReplayError::Io {
+        let line = line.map_err(|error| ReplayError::Io {
             file: file.to_string(),
-            source,
+            error,
         })?;
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {

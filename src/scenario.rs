@@ -258,10 +258,27 @@ impl Scenario {
             disturbances: f.disturbances,
             rates: f.rates,
             plant: f.plant,
-            condition: "scenario".into(),
+            condition: String::new(),
         };
+        let mut s = s;
+        s.condition = s.derived_condition().into();
         s.validate().map_err(fe)?;
         Ok(s)
+    }
+
+    /// The report label of the disturbances: mass-step, wind, or calm.
+    pub fn derived_condition(&self) -> &'static str {
+        let d = &self.disturbances;
+        if d.mass_step.is_some() {
+            "mass-step"
+        } else if d.wind.turbulence_w20_kt > 0.0
+            || d.wind.mean_ned_m_s.iter().any(|v| *v != 0.0)
+            || d.force_ned_n.iter().any(|v| *v != 0.0)
+        {
+            "wind"
+        } else {
+            "calm"
+        }
     }
 
     /// Check every field that the types alone do not.

@@ -87,17 +87,18 @@ impl PlantState {
     }
 }
 
-/// Unpacked view used inside the derivative (quaternion not renormalised).
-#[inline]
-fn unpack(
-    x: &X,
-) -> (
+/// Unpacked state: p, v, q (not renormalised), ω, rotor speeds.
+type Unpacked = (
     Vector3<f64>,
     Vector3<f64>,
     nalgebra::Quaternion<f64>,
     Vector3<f64>,
     Vector4<f64>,
-) {
+);
+
+/// Unpacked view used inside the derivative (quaternion not renormalised).
+#[inline]
+fn unpack(x: &X) -> Unpacked {
     (
         x.fixed_rows::<3>(0).into_owned(),
         x.fixed_rows::<3>(3).into_owned(),

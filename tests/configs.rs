@@ -1,0 +1,86 @@
+//! Every file in configs/ loads (so an example config can never rot).
+
+use std::path::Path;
+
+use quadstack::scenario::Scenario;
+
+fn files(dir: &str) -> Vec<std::path::PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
+    let mut v: Vec<_> = std::fs::read_dir(&d)
+        .unwrap_or_else(|e| panic!("{}: {e}", d.display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_config_file_loads() {
+    let mut n = 0;
+    for p in files("configs/vehicles") {
+        quadstack::config::load_vehicle(p.to_str().unwrap()).unwrap_or_else(|e| panic!("{e}"));
+        n += 1;
+    }
+    for p in files("configs/scenarios") {
+        Scenario::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        n += 1;
+    }
+    let pos = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/gains/position.toml"),
+    )
+    .unwrap();
+    position_control::gains::GainSet::from_toml_str(&pos).unwrap();
+    let att = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/gains/attitude.toml"),
+    )
+    .unwrap();
+    attitude_control::AttitudeGains::from_toml_str(&att).unwrap();
+    // Everything under configs/ is covered: no unknown subdirectory is skipped.
+    let subdirs: Vec<String> =
+        std::fs::read_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+    for s in &subdirs {
+        assert!(
+            ["vehicles", "scenarios", "gains"].contains(&s.as_str()),
+            "configs/{s} is not loaded by this test"
+        );
+    }
+    assert!(n >= 3 + 4, "vehicles and one scenario per trajectory");
+}
+
+#[test]
+fn one_scenario_per_trajectory_is_shipped() {
+    let kinds: Vec<String> = files("configs/scenarios")
+        .iter()
+        .map(|p| Scenario::load(p).unwrap().trajectory.name().to_string())
+        .collect();
+    for t in position_control::trajectory::TRAJECTORY_NAMES {
+        assert!(kinds.iter().any(|k| k == t), "no scenario flies {t}");
+    }
+}
+
+#[test]
+fn builtin_vehicles_match_the_reference_table() {
+    // reference/vehicles.csv is the source; the TOML files must carry its numbers.
+    let csv = include_str!("../reference/vehicles.csv");
+    for line in csv
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.starts_with("name"))
+    {
+        let c: Vec<&str> = line.split(',').collect();
+        let v = quadstack::config::load_vehicle(c[0]).unwrap();
+        let num = |i: usize| c[i].parse::<f64>().unwrap();
+        assert_eq!(v.mass_kg, num(1), "{}", c[0]);
+        assert_eq!(v.inertia_kg_m2, [num(2), num(3), num(4)]);
+        assert_eq!(v.arm_m, num(5));
+        assert_eq!(v.thrust_coefficient, num(6));
+        assert_eq!(v.moment_constant_m, num(7));
+        assert_eq!(v.rotor_speed_max_rad_s, num(8));
+        assert_eq!(v.motor_time_constant_up_s, num(9));
+        assert_eq!(v.motor_time_constant_down_s, num(10));
+        assert_eq!(v.rotor_drag_coefficient, num(11));
+    }
+}
