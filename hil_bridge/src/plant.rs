@@ -108,6 +108,27 @@ fn unpack(x: &X) -> Unpacked {
     )
 }
 
+/// R = rot(q/|q|) for a quaternion not yet renormalised (eq. 7 from the quaternion).
+#[inline]
+fn rotation(q: &nalgebra::Quaternion<f64>) -> nalgebra::Matrix3<f64> {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    let s = 2.0 / (w * w + x * x + y * y + z * z);
+    let (xx, yy, zz) = (x * x * s, y * y * s, z * z * s);
+    let (xy, xz, yz) = (x * y * s, x * z * s, y * z * s);
+    let (wx, wy, wz) = (w * x * s, w * y * s, w * z * s);
+    nalgebra::Matrix3::new(
+        1.0 - yy - zz,
+        xy - wz,
+        xz + wy,
+        xy + wz,
+        1.0 - xx - zz,
+        yz - wx,
+        xz - wy,
+        yz + wx,
+        1.0 - xx - yy,
+    )
+}
+
 /// The plant: vehicle, options, state and the time-varying parts (mass, external force).
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -118,6 +139,10 @@ pub struct Plant {
     /// Current true mass [kg] (changes with a mass step).
     mass: f64,
     inertia: Vector3<f64>,
+    /// 1/J, 1/τ_up, 1/τ_down: the derivative runs four times a step, so divisions are hoisted.
+    inv_inertia: Vector3<f64>,
+    inv_tau_up: f64,
+    inv_tau_down: f64,
     /// External disturbance force in NED [N] (part of h).
     external_force: Vector3<f64>,
     /// Acceleration at the end of the last step (NED) [m/s²].
@@ -142,6 +167,9 @@ impl Plant {
             },
             mass: vehicle.mass_kg,
             inertia: Vector3::from(vehicle.inertia_kg_m2),
+            inv_inertia: Vector3::from(vehicle.inertia_kg_m2).map(|j| 1.0 / j),
+            inv_tau_up: 1.0 / vehicle.motor_time_constant_up_s,
+            inv_tau_down: 1.0 / vehicle.motor_time_constant_down_s,
             external_force: Vector3::zeros(),
             accel: Vector3::zeros(),
             time_s: 0.0,
@@ -219,49 +247,65 @@ impl Plant {
         )
     }
 
-    /// x' = f(x) for a held command and wind.
+    /// Translational acceleration p̈ (eq. 12) at velocity `v`, attitude `r` and rotor speeds
+    /// `rotor` (or the commanded thrust with ideal actuators). Returns (p̈, T, τ).
     #[inline]
-    fn derivative(&self, x: &X, cmd: &Command, rotor_cmd: &Vector4<f64>, wind: &Vector3<f64>) -> X {
-        let (_p, v, q, w, rotor) = unpack(x);
-        // Rotation from the (not yet renormalised) quaternion: R = rot(q/|q|).
-        let qn = q.norm();
-        let uq = UnitQuaternion::new_unchecked(q / qn);
-        let r = uq.to_rotation_matrix().into_inner();
-
+    fn accel(
+        &self,
+        v: &Vector3<f64>,
+        r: &nalgebra::Matrix3<f64>,
+        rotor: &Vector4<f64>,
+        cmd: &Command,
+        wind: &Vector3<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>) {
         let (thrust, torque) = if self.options.ideal_actuators {
             (cmd.thrust, cmd.torque)
         } else {
-            self.wrench_from_rotors(&rotor)
+            self.wrench_from_rotors(rotor)
         };
-
         // h: rotor drag (Gazebo form) against the air-relative velocity, plus the external force.
         let mut h = self.external_force;
         if self.options.drag {
-            let v_air_b = r.transpose() * (v - wind);
+            let v_air_b = r.tr_mul(&(v - wind));
             let speed_sum = rotor.abs().sum();
             let f_b = Vector3::new(v_air_b.x, v_air_b.y, 0.0)
                 * (-speed_sum * self.vehicle.rotor_drag_coefficient);
             h += r * f_b;
         }
         let r3 = r.column(2).into_owned();
-        let acc = e3() * G - r3 * (thrust / self.mass) + h / self.mass; // eq. (12)
+        let inv_m = 1.0 / self.mass;
+        (e3() * G + (h - r3 * thrust) * inv_m, torque) // eq. (12)
+    }
+
+    /// x' = f(x) for a held command and wind.
+    #[inline]
+    fn derivative(
+        &self,
+        x: &X,
+        cmd: &Command,
+        rotor_cmd: &Vector4<f64>,
+        wind: &Vector3<f64>,
+    ) -> X {
+        let (_p, v, q, w, rotor) = unpack(x);
+        let r = rotation(&q);
+        let (acc, torque) = self.accel(&v, &r, &rotor, cmd, wind);
 
         let wq = nalgebra::Quaternion::new(0.0, w.x, w.y, w.z);
         let qdot = q * wq * 0.5;
 
         let j = &self.inertia;
         let jw = j.component_mul(&w);
-        let wdot = (torque - w.cross(&jw)).component_div(j); // eq. (14)
+        let wdot = (torque - w.cross(&jw)).component_mul(&self.inv_inertia); // eq. (14)
 
         let mut rdot = Vector4::zeros();
         if !self.options.ideal_actuators {
             for i in 0..4 {
-                let tau = if rotor_cmd[i] > rotor[i] {
-                    self.vehicle.motor_time_constant_up_s
+                let inv_tau = if rotor_cmd[i] > rotor[i] {
+                    self.inv_tau_up
                 } else {
-                    self.vehicle.motor_time_constant_down_s
+                    self.inv_tau_down
                 };
-                rdot[i] = (rotor_cmd[i] - rotor[i]) / tau;
+                rdot[i] = (rotor_cmd[i] - rotor[i]) * inv_tau;
             }
         }
 
@@ -300,8 +344,8 @@ impl Plant {
             rotor,
         };
         // The acceleration the IMU would see at the new state with the command still held.
-        let kn = self.derivative(&self.state.pack(), cmd, &rotor_cmd, wind_ned);
-        self.accel = kn.fixed_rows::<3>(3).into_owned();
+        let r = self.state.q.to_rotation_matrix().into_inner();
+        self.accel = self.accel(&self.state.v, &r, &self.state.rotor, cmd, wind_ned).0;
         self.time_s += dt;
     }
 
@@ -330,6 +374,14 @@ mod tests {
             },
             Vector3::new(0.0, 0.0, -2.0),
         )
+    }
+
+    #[test]
+    fn rotation_matches_nalgebra() {
+        let q = UnitQuaternion::from_euler_angles(0.3, -0.7, 2.1);
+        let scaled = q.into_inner() * 1.3;
+        let r = rotation(&scaled);
+        assert!((r - q.to_rotation_matrix().into_inner()).norm() < 1e-12);
     }
 
     #[test]

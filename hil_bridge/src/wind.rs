@@ -181,7 +181,13 @@ pub struct Wind {
     axis_v: Vector3<f64>,
     airspeed: f64,
     current: Vector3<f64>,
+    /// Turbulence parameters and the altitude they were computed at (recomputed when the
+    /// altitude moves by more than [`PARAMS_REFRESH_M`]).
+    params: Option<(f64, DrydenParams)>,
 }
+
+/// Altitude change that triggers a recomputation of the Dryden intensities and scales [m].
+pub const PARAMS_REFRESH_M: f64 = 0.05;
 
 impl Wind {
     pub fn new(cfg: WindConfig) -> Self {
@@ -199,6 +205,7 @@ impl Wind {
             axis_v,
             airspeed: mean.norm().max(cfg.min_airspeed_m_s),
             current: mean,
+            params: None,
             cfg,
         }
     }
@@ -216,7 +223,14 @@ impl Wind {
             self.current = mean;
             return mean;
         }
-        let params = DrydenParams::low_altitude(altitude_m, self.cfg.turbulence_w20_kt);
+        let params = match self.params {
+            Some((h, p)) if (h - altitude_m).abs() <= PARAMS_REFRESH_M => p,
+            _ => {
+                let p = DrydenParams::low_altitude(altitude_m, self.cfg.turbulence_w20_kt);
+                self.params = Some((altitude_m, p));
+                p
+            }
+        };
         let g = self.dryden.step(&params, self.airspeed, dt);
         self.current = mean + self.axis_u * g[0] + self.axis_v * g[1] + Vector3::z() * g[2];
         self.current

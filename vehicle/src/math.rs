@@ -29,10 +29,13 @@ pub fn yaw(r: &Matrix3<f64>) -> f64 {
 /// Wrap an angle to (-π, π].
 #[inline]
 pub fn wrap_pi(a: f64) -> f64 {
-    let two_pi = 2.0 * std::f64::consts::PI;
-    let mut x = (a + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
-    if x <= -std::f64::consts::PI {
-        x += two_pi;
+    use std::f64::consts::PI;
+    if a > -PI && a <= PI {
+        return a;
+    }
+    let mut x = (a + PI).rem_euclid(2.0 * PI) - PI;
+    if x <= -PI {
+        x += 2.0 * PI;
     }
     x
 }
