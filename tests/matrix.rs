@@ -192,8 +192,9 @@ fn the_thesis_suggestions_beat_plain_sm() {
 
 #[test]
 fn sm_rate_reference_is_smooth_and_stsm_chatters_in_discrete_time() {
-    // Measured, not assumed: tanh keeps SM's ω_d smooth in our plant; the super-twisting
-    // law's √|s| sgn(s) term, sampled at 250 Hz, makes ω_d chatter on the circle.
+    // Measured, not assumed: tanh keeps SM's ω_d smooth in our plant, while the
+    // super-twisting law's ω_d chatters on the circle (the README's open item: the chatter
+    // stays with the outer loop at 1 kHz, ideal actuators or no cross term).
     let sm = get(LawKind::Sm, "circular", "calm").effort.chatter_rad_s;
     let st = get(LawKind::Stsm, "circular", "calm").effort.chatter_rad_s;
     assert!(st > 50.0 * sm, "SM {sm}, STSM {st}");

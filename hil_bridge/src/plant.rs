@@ -279,13 +279,7 @@ impl Plant {
 
     /// x' = f(x) for a held command and wind.
     #[inline]
-    fn derivative(
-        &self,
-        x: &X,
-        cmd: &Command,
-        rotor_cmd: &Vector4<f64>,
-        wind: &Vector3<f64>,
-    ) -> X {
+    fn derivative(&self, x: &X, cmd: &Command, rotor_cmd: &Vector4<f64>, wind: &Vector3<f64>) -> X {
         let (_p, v, q, w, rotor) = unpack(x);
         let r = rotation(&q);
         let (acc, torque) = self.accel(&v, &r, &rotor, cmd, wind);
@@ -345,7 +339,9 @@ impl Plant {
         };
         // The acceleration the IMU would see at the new state with the command still held.
         let r = self.state.q.to_rotation_matrix().into_inner();
-        self.accel = self.accel(&self.state.v, &r, &self.state.rotor, cmd, wind_ned).0;
+        self.accel = self
+            .accel(&self.state.v, &r, &self.state.rotor, cmd, wind_ned)
+            .0;
         self.time_s += dt;
     }
 

@@ -140,7 +140,9 @@ impl AttitudeController {
         // Yaw: the component eq. (62) leaves free. ψ̇ = ψ̇_d − k_ψ (ψ − ψ_d), mapped to the
         // body z rate by eqs. (8)-(9): ψ̇ = (sφ ω_y + cφ ω_z)/cθ.
         // From eq. (7): R32 = cθ sφ, R33 = cθ cφ (no trigonometry needed).
-        let ctheta = (r[(2, 1)] * r[(2, 1)] + r[(2, 2)] * r[(2, 2)]).sqrt().max(1e-6);
+        let ctheta = (r[(2, 1)] * r[(2, 1)] + r[(2, 2)] * r[(2, 2)])
+            .sqrt()
+            .max(1e-6);
         let (sr, cr) = (r[(2, 1)] / ctheta, r[(2, 2)] / ctheta);
         let psi = yaw(&r);
         let psi_dot = sp.yaw_rate - g.yaw_p * wrap_pi(psi - sp.yaw);
