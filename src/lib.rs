@@ -12,11 +12,9 @@
 
 pub mod cli;
 pub mod compare;
-pub mod config;
 pub mod findings;
-pub mod metrics;
 pub mod plots;
 pub mod replay;
 pub mod report;
-pub mod scenario;
-pub mod sim;
+
+pub use flight::{config, metrics, scenario, sim};

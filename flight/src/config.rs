@@ -33,9 +33,9 @@ impl ConfigError {
 
 /// Vehicles built into the binary (from `configs/vehicles/`).
 pub const BUILTIN_VEHICLES: [(&str, &str); 3] = [
-    ("iris", include_str!("../configs/vehicles/iris.toml")),
-    ("x500", include_str!("../configs/vehicles/x500.toml")),
-    ("thesis", include_str!("../configs/vehicles/thesis.toml")),
+    ("iris", include_str!("../../configs/vehicles/iris.toml")),
+    ("x500", include_str!("../../configs/vehicles/x500.toml")),
+    ("thesis", include_str!("../../configs/vehicles/thesis.toml")),
 ];
 
 /// A vehicle by built-in name (iris, x500, thesis) or by path to a vehicle TOML file.
