@@ -130,11 +130,11 @@ impl Schedule {
     }
     #[inline]
     pub fn position_due(&self, k: u64) -> bool {
-        k % self.n_pos == 0
+        k.is_multiple_of(self.n_pos)
     }
     #[inline]
     pub fn attitude_due(&self, k: u64) -> bool {
-        k % self.n_att == 0
+        k.is_multiple_of(self.n_att)
     }
     pub fn dt_pos(&self) -> f64 {
         self.n_pos as f64 * self.dt
@@ -267,7 +267,7 @@ impl PlantSide {
             }
         }
         if let Some((every, buf)) = self.recording.as_mut() {
-            if (k + 1) % *every == 0 {
+            if (k + 1).is_multiple_of(*every) {
                 buf.push(Sample {
                     t: tn,
                     p,
