@@ -16,5 +16,6 @@ pub mod findings;
 pub mod plots;
 pub mod replay;
 pub mod report;
+pub mod up;
 
 pub use flight::{config, metrics, scenario, sim};

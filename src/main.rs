@@ -26,8 +26,38 @@ enum Command {
     Sim(SimArgs),
     /// Drive the bare plant open-loop from a CSV of thrust and torques.
     PlantReplay(ReplayArgs),
+    /// Start every process of a deployment (iceoryx2), supervise them, print the flight's metrics.
+    Up(UpArgs),
+    /// List the running deployments, their nodes and health.
+    Status(StatusArgs),
     /// Benchmarks (timing; not tests).
     Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct UpArgs {
+    /// The deployment file (see configs/deployments/).
+    #[arg(long)]
+    deployment: PathBuf,
+    /// Override the flight's duration [s].
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Write the flight's result (compare's run format) and a health object per process.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Instance name (default: the deployment's name); two instances never share a service.
+    #[arg(long)]
+    instance: Option<String>,
+    /// Directory holding the process binaries (default: next to quadstack).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct StatusArgs {
+    /// Only this instance.
+    #[arg(long)]
+    instance: Option<String>,
 }
 
 #[derive(Args)]
@@ -148,6 +178,15 @@ fn run() -> Result<()> {
             eprintln!("wrote {n} rows to {}", a.out.display());
             Ok(())
         }
+        Command::Up(a) => quadstack::up::up(&quadstack::up::UpOptions {
+            deployment: a.deployment,
+            duration: a.duration,
+            json: a.json,
+            instance: a.instance,
+            bin_dir: a.bin_dir,
+            status_line: false,
+        }),
+        Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
         Command::Bench(b) => match b.what {
             BenchWhat::Sim(a) => cli::bench_sim(&a),
         },

@@ -9,6 +9,7 @@
 //! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort, chattering, online.
 
 pub mod config;
+pub mod deployment;
 pub mod metrics;
 pub mod scenario;
 pub mod sim;

@@ -12,7 +12,7 @@
 //! circular: radius).
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Settling band as a fraction of L (ST).
 pub const ST_BAND: f64 = 0.05;
@@ -20,7 +20,7 @@ pub const ST_BAND: f64 = 0.05;
 pub const AT_BAND: f64 = 0.15;
 
 /// The metrics of one axis.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AxisMetrics {
     /// Mean absolute error [m].
     pub mae: f64,
@@ -146,7 +146,7 @@ impl Tracking {
 }
 
 /// Metrics of the three axes, as in the JSON (`"metrics": {"x": …, "y": …, "z": …}`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AxisSet {
     pub x: AxisMetrics,
     pub y: AxisMetrics,
@@ -170,7 +170,7 @@ impl AxisSet {
 }
 
 /// Control effort and chattering, sampled at the attitude loop.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Effort {
     /// ∫‖ω_d‖ dt [rad].
     pub omega_d_integral_rad: f64,

@@ -11,8 +11,8 @@ use estimator::Truth;
 use hil_bridge::{Command, Plant, PlantOptions, Wind};
 use nalgebra::Vector3;
 use position_control::{Law, LawKind, Model, ThrustVectorSp};
+use serde::{Deserialize, Serialize};
 use vehicle::State;
-use serde::Serialize;
 
 use crate::metrics::{AxisSet, Effort, EffortAccumulator, Tracking, WindowMean, ST_BAND};
 use crate::scenario::Scenario;
@@ -23,7 +23,7 @@ const DIVERGED_M: f64 = 50.0;
 pub const OFFSET_WINDOW_S: f64 = 20.0;
 
 /// What a mass step did to the altitude loop.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MassStepResult {
     pub at_s: f64,
     pub ratio: f64,
@@ -39,7 +39,7 @@ pub struct MassStepResult {
 }
 
 /// The result of one run, in compare's JSON run format.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunResult {
     pub law: LawKind,
     pub trajectory: String,
@@ -186,7 +186,10 @@ impl PlantSide {
         tracking.push(0.0, &(plant.truth().p - r0.p));
         let recording = record_hz.map(|hz| {
             let every = ((scenario.rates.plant_hz as f64 / hz).round() as u64).max(1);
-            (every, Vec::with_capacity((schedule.steps / every + 2) as usize))
+            (
+                every,
+                Vec::with_capacity((schedule.steps / every + 2) as usize),
+            )
         });
         Self {
             schedule,
@@ -221,8 +224,12 @@ impl PlantSide {
     /// Note what the inner loop commanded at step k (for effort and chattering).
     #[inline]
     pub fn record_command(&mut self, k: u64, thrust_n: f64, omega_d: &Vector3<f64>) {
-        self.effort
-            .push(self.schedule.t(k), self.schedule.dt_att(), thrust_n, omega_d);
+        self.effort.push(
+            self.schedule.t(k),
+            self.schedule.dt_att(),
+            thrust_n,
+            omega_d,
+        );
     }
 
     /// The controller's current mass estimate (for the mass-step report).
@@ -317,7 +324,10 @@ impl PlantSide {
             mass_step,
             diverged,
         };
-        (result, self.recording.map(|(_, samples)| Recording { samples }))
+        (
+            result,
+            self.recording.map(|(_, samples)| Recording { samples }),
+        )
     }
 }
 

@@ -1,0 +1,206 @@
+//! A deployment: which processes run, in which mode, flying which scenario
+//! (`quadstack up --deployment FILE`).
+//!
+//! ```toml
+//! name = "sim-lockstep"
+//! mode = "lockstep"            # lockstep | realtime
+//! processes = ["hil_bridge", "estimator", "position_control", "attitude_control"]
+//! estimator = "truth"          # truth
+//! restart = { policy = "on-failure", max_restarts = 3 }
+//! poll_us = 100                # lockstep: poll this long for an input before blocking
+//! [flight]                     # a scenario, in the scenario file format
+//! law = "PID"
+//! trajectory = { kind = "circular" }
+//! ```
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::config::{self, ConfigError};
+use crate::scenario::Scenario;
+
+/// How the loops are paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// The plant advances only when the command for its step has arrived: deterministic, as
+    /// fast as the machine allows.
+    Lockstep,
+    /// The plant paces itself on the monotonic clock; the loops run at their rates.
+    Realtime,
+}
+
+/// When the supervisor restarts a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Never,
+    OnFailure,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Restart {
+    pub policy: RestartPolicy,
+    #[serde(default = "three")]
+    pub max_restarts: u32,
+}
+fn three() -> u32 {
+    3
+}
+impl Default for Restart {
+    fn default() -> Self {
+        Self {
+            policy: RestartPolicy::OnFailure,
+            max_restarts: 3,
+        }
+    }
+}
+
+/// Which estimator the `estimator` process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimatorChoice {
+    /// The plant's true state, passed through.
+    Truth,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DeploymentFile {
+    #[serde(default)]
+    name: Option<String>,
+    mode: Mode,
+    processes: Vec<String>,
+    #[serde(default = "truth")]
+    estimator: EstimatorChoice,
+    #[serde(default)]
+    restart: Restart,
+    #[serde(default = "d_poll")]
+    poll_us: u64,
+    flight: toml::Table,
+}
+fn d_poll() -> u64 {
+    100
+}
+fn truth() -> EstimatorChoice {
+    EstimatorChoice::Truth
+}
+
+/// The processes a deployment can start, in start order (consumers first, the plant last).
+pub const PROCESSES: [&str; 4] = [
+    "attitude_control",
+    "position_control",
+    "estimator",
+    "hil_bridge",
+];
+
+/// A validated deployment.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    pub name: String,
+    pub mode: Mode,
+    pub processes: Vec<String>,
+    pub estimator: EstimatorChoice,
+    pub restart: Restart,
+    /// Lockstep: how long a consumer polls for its input before blocking on the event [µs].
+    pub poll_us: u64,
+    pub scenario: Scenario,
+}
+
+impl Deployment {
+    /// Load and validate; every error names the file and the field. Nothing is started here.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = config::read(path)?;
+        Self::from_toml_str(&text, path)
+    }
+
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let d: DeploymentFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim().to_string(),
+        })?;
+        let field = |f: &str, r: String| ConfigError::Field {
+            file: file.clone(),
+            field: f.to_string(),
+            reason: r,
+        };
+        for (i, p) in d.processes.iter().enumerate() {
+            if !PROCESSES.contains(&p.as_str()) {
+                return Err(field(
+                    &format!("processes[{i}]"),
+                    format!(
+                        "unknown process `{p}` (expected one of {})",
+                        PROCESSES.join(", ")
+                    ),
+                ));
+            }
+            if d.processes[..i].contains(p) {
+                return Err(field(
+                    &format!("processes[{i}]"),
+                    format!("`{p}` is listed twice"),
+                ));
+            }
+        }
+        for p in PROCESSES {
+            if !d.processes.iter().any(|x| x == p) {
+                return Err(field(
+                    "processes",
+                    format!(
+                        "`{p}` is missing: the built-in simulation needs all of {}",
+                        PROCESSES.join(", ")
+                    ),
+                ));
+            }
+        }
+        if d.poll_us > 10_000 {
+            return Err(field(
+                "poll_us",
+                format!("must be in [0, 10000] µs, got {}", d.poll_us),
+            ));
+        }
+        let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
+        let scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
+            ConfigError::Field {
+                file,
+                field,
+                reason,
+            } => ConfigError::Field {
+                file,
+                field: format!("flight.{field}"),
+                reason,
+            },
+            ConfigError::Parse { file, message } => ConfigError::Parse {
+                file,
+                message: format!("flight: {message}"),
+            },
+            other => other,
+        })?;
+        let name = d.name.unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "deployment".into())
+        });
+        if name.is_empty()
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(field(
+                "name",
+                format!("`{name}`: use letters, digits, - and _ only"),
+            ));
+        }
+        Ok(Self {
+            name,
+            mode: d.mode,
+            processes: d.processes,
+            estimator: d.estimator,
+            restart: d.restart,
+            poll_us: d.poll_us,
+            scenario,
+        })
+    }
+}

@@ -1,0 +1,160 @@
+//! Conversions between the library types and the messages (the only place they meet), and the
+//! message checks inboxes apply.
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use shared_types::*;
+use vehicle::{State, ThrustVectorSp};
+
+use crate::Message;
+
+fn fin(xs: &[f64]) -> bool {
+    xs.iter().all(|x| x.is_finite())
+}
+
+macro_rules! message {
+    ($t:ty, $($field:ident),*) => {
+        impl Message for $t {
+            #[inline]
+            fn timestamp_ns(&self) -> u64 { self.timestamp_ns }
+            #[inline]
+            fn seq(&self) -> u64 { self.seq }
+            #[inline]
+            fn is_finite(&self) -> bool { true $(&& fin(&self.$field[..]))* }
+        }
+    };
+}
+
+message!(
+    Sensors,
+    accel_frd_m_s2,
+    gyro_frd_rad_s,
+    q_wxyz,
+    fix_position_ned_m,
+    fix_velocity_ned_m_s
+);
+message!(
+    VehicleState,
+    p_ned_m,
+    v_ned_m_s,
+    a_ned_m_s2,
+    q_wxyz,
+    w_frd_rad_s
+);
+message!(ActuatorCommand, torque_frd_nm);
+message!(RateThrustSetpoint, rates_frd_rad_s);
+
+impl Message for ThrustVectorSetpoint {
+    fn timestamp_ns(&self) -> u64 {
+        self.timestamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn is_finite(&self) -> bool {
+        fin(&self.r3d_ned)
+            && fin(&self.r3d_dot_ned)
+            && fin(&self.coupling_ned)
+            && fin(&self.u_ned_m_s2)
+            && fin(&[
+                self.td_n,
+                self.yaw_rad,
+                self.yaw_rate_rad_s,
+                self.mass_estimate_kg,
+            ])
+    }
+}
+
+impl Message for Health {
+    fn timestamp_ns(&self) -> u64 {
+        self.timestamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn is_finite(&self) -> bool {
+        fin(&[self.period_p50_us, self.period_p99_us, self.period_max_us])
+            && fin(&self.input_age_us)
+    }
+}
+
+pub fn state_to_msg(x: &State, timestamp_ns: u64, seq: u64) -> VehicleState {
+    let q = x.q.quaternion();
+    VehicleState {
+        timestamp_ns,
+        seq,
+        p_ned_m: x.p.into(),
+        v_ned_m_s: x.v.into(),
+        a_ned_m_s2: x.a.into(),
+        q_wxyz: [q.w, q.i, q.j, q.k],
+        w_frd_rad_s: x.w.into(),
+    }
+}
+
+/// The state in a message. The quaternion is used as sent (a plant's or an estimator's unit
+/// quaternion), so a lockstep flight computes exactly what the in-process one does.
+pub fn msg_to_state(m: &VehicleState) -> State {
+    let [w, x, y, z] = m.q_wxyz;
+    State {
+        p: Vector3::from(m.p_ned_m),
+        v: Vector3::from(m.v_ned_m_s),
+        a: Vector3::from(m.a_ned_m_s2),
+        q: UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)),
+        w: Vector3::from(m.w_frd_rad_s),
+    }
+}
+
+pub fn sp_to_msg(
+    sp: &ThrustVectorSp,
+    timestamp_ns: u64,
+    seq: u64,
+    law: u32,
+    mass_estimate_kg: f64,
+) -> ThrustVectorSetpoint {
+    ThrustVectorSetpoint {
+        timestamp_ns,
+        seq,
+        td_n: sp.td,
+        r3d_ned: sp.r3d.into(),
+        r3d_dot_ned: sp.r3d_dot.into(),
+        coupling_ned: sp.coupling.into(),
+        u_ned_m_s2: sp.u.into(),
+        yaw_rad: sp.yaw,
+        yaw_rate_rad_s: sp.yaw_rate,
+        mass_estimate_kg,
+        law,
+        _pad: 0,
+    }
+}
+
+pub fn msg_to_sp(m: &ThrustVectorSetpoint) -> ThrustVectorSp {
+    ThrustVectorSp {
+        td: m.td_n,
+        r3d: Vector3::from(m.r3d_ned),
+        r3d_dot: Vector3::from(m.r3d_dot_ned),
+        coupling: Vector3::from(m.coupling_ned),
+        u: Vector3::from(m.u_ned_m_s2),
+        yaw: m.yaw_rad,
+        yaw_rate: m.yaw_rate_rad_s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips_are_exact() {
+        let x = State {
+            p: Vector3::new(1.0, -2.0, 3.5),
+            v: Vector3::new(0.1, 0.2, 0.3),
+            a: Vector3::new(-0.1, 0.0, 9.8),
+            q: UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
+            w: Vector3::new(0.01, 0.02, 0.03),
+        };
+        assert_eq!(msg_to_state(&state_to_msg(&x, 5, 7)), x);
+        let mut m = state_to_msg(&x, 5, 7);
+        assert!(m.is_finite());
+        m.v_ned_m_s[1] = f64::NAN;
+        assert!(!m.is_finite());
+    }
+}

@@ -1,0 +1,461 @@
+//! `ipc`: the iceoryx2 plumbing every quadstack process shares, so that no process spells a
+//! service setting or a message check of its own.
+//!
+//! - [`Bus`]: the node of one process in one deployment. All its files carry the deployment's
+//!   iceoryx2 prefix, and every service is `quadstack/<deployment>/<topic>`, so two
+//!   deployments (or two tests) on one machine never meet.
+//! - [`Outbox`] / [`Inbox`]: a publish-subscribe service paired with an event service of the
+//!   same name. Sending publishes the sample and notifies; receiving blocks on the event
+//!   (no busy loop, no polling sleep) and drains every pending sample. An inbox refuses and
+//!   counts samples with non-finite fields or a timestamp going backwards.
+//! - [`LoopStats`]: loop period percentiles, deadline misses, input ages for `health`,
+//!   without allocating.
+//! - [`stop_requested`]: SIGINT/SIGTERM, observed by every wait loop.
+
+pub mod alloc;
+pub mod convert;
+pub mod stats;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory;
+use shared_types::{iceoryx2_prefix, service_name, Topic};
+
+pub use stats::LoopStats;
+
+/// A message an inbox can check: finite fields, a timestamp, a step.
+pub trait Message: Copy + std::fmt::Debug + ZeroCopySend + 'static {
+    fn timestamp_ns(&self) -> u64;
+    fn seq(&self) -> u64;
+    /// Every floating-point field is finite.
+    fn is_finite(&self) -> bool;
+}
+
+/// Service settings, identical in every process (iceoryx2 refuses mismatched ones).
+const MAX_PUBLISHERS: usize = 4;
+const MAX_SUBSCRIBERS: usize = 16;
+const MAX_NODES: usize = 24;
+const BUFFER: usize = 64;
+const MAX_NOTIFIERS: usize = 8;
+const MAX_LISTENERS: usize = 16;
+
+/// The node of one process in one deployment.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    deployment: String,
+}
+
+/// The iceoryx2 config of a deployment (its file prefix).
+pub fn deployment_config(deployment: &str) -> Result<Config> {
+    let mut config = Config::default();
+    let prefix = iceoryx2_prefix(deployment);
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| {
+        anyhow!("deployment name `{deployment}` does not make a valid file prefix: {e:?}")
+    })?;
+    Ok(config)
+}
+
+impl Bus {
+    /// Create the node `name` in `deployment`.
+    pub fn open(deployment: &str, name: &str) -> Result<Self> {
+        set_log_level(LogLevel::Error);
+        let config = deployment_config(deployment)?;
+        let node_name = NodeName::new(name).map_err(|e| anyhow!("node name `{name}`: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| {
+                anyhow!("creating iceoryx2 node `{name}` in deployment `{deployment}`: {e:?}")
+            })?;
+        Ok(Self {
+            node,
+            deployment: deployment.to_string(),
+        })
+    }
+
+    fn pubsub<T: Message>(
+        &self,
+        topic: Topic,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>>
+    {
+        let name = service_name(&self.deployment, topic);
+        let sn = ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))?;
+        self.node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .history_size(1)
+            .subscriber_max_buffer_size(BUFFER)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| anyhow!("opening service `{name}`: {e:?}"))
+    }
+
+    fn event(
+        &self,
+        topic: Topic,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+        let name = service_name(&self.deployment, topic);
+        let sn = ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))?;
+        self.node
+            .service_builder(&sn)
+            .event()
+            .max_notifiers(MAX_NOTIFIERS)
+            .max_listeners(MAX_LISTENERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| anyhow!("opening event service `{name}`: {e:?}"))
+    }
+
+    /// A publisher with its wake-up notifier.
+    pub fn outbox<T: Message>(&self, topic: Topic) -> Result<Outbox<T>> {
+        let service = self.pubsub::<T>(topic)?;
+        let event = self.event(topic)?;
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow!("publisher on {}: {e:?}", topic.name()))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("notifier on {}: {e:?}", topic.name()))?;
+        Ok(Outbox {
+            topic,
+            service,
+            event,
+            publisher,
+            notifier,
+            known: std::cell::Cell::new((usize::MAX, usize::MAX)),
+        })
+    }
+
+    /// A subscriber with its wake-up listener (the listener is created first, so a producer
+    /// that sees the subscriber can also wake it).
+    pub fn inbox<T: Message>(&self, topic: Topic) -> Result<Inbox<T>> {
+        let service = self.pubsub::<T>(topic)?;
+        let event = self.event(topic)?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("listener on {}: {e:?}", topic.name()))?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(BUFFER)
+            .create()
+            .map_err(|e| anyhow!("subscriber on {}: {e:?}", topic.name()))?;
+        Ok(Inbox {
+            topic,
+            service,
+            subscriber,
+            listener,
+            last_ts: None,
+            rejected: 0,
+            received_at: None,
+            ordered: true,
+            spin: Duration::ZERO,
+        })
+    }
+
+    pub fn deployment(&self) -> &str {
+        &self.deployment
+    }
+
+    /// Remove the stale resources of dead nodes of this deployment; returns how many.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+
+    /// Names of the live nodes of a deployment (for `quadstack status`).
+    pub fn live_nodes(deployment: &str) -> Result<Vec<(String, Option<i32>)>> {
+        let config = deployment_config(deployment)?;
+        let mut out = Vec::new();
+        Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Alive(view) = state {
+                use iceoryx2::node::NodeView;
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_string())
+                    .unwrap_or_default();
+                out.push((
+                    name,
+                    view.id().pid::<ipc::Service>().ok().map(|p| p.value()),
+                ));
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| anyhow!("listing nodes of `{deployment}`: {e:?}"))?;
+        Ok(out)
+    }
+
+    /// Remove the stale resources of every dead node of a deployment (after a crash or a
+    /// SIGKILL); returns how many were removed.
+    pub fn remove_dead_nodes(deployment: &str) -> Result<usize> {
+        let config = deployment_config(deployment)?;
+        let mut removed = 0;
+        Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Dead(view) = state {
+                if view.try_remove_stale_resources().is_ok() {
+                    removed += 1;
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| anyhow!("listing nodes of `{deployment}`: {e:?}"))?;
+        Ok(removed)
+    }
+}
+
+/// A publisher and its notifier.
+pub struct Outbox<T: Message> {
+    topic: Topic,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    event: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    known: std::cell::Cell<(usize, usize)>,
+}
+
+impl<T: Message> Outbox<T> {
+    /// Publish and wake the consumers. When a consumer has joined or left since the last send,
+    /// the ports reconnect first, so a sample or a wake-up is never lost to a late subscriber.
+    #[inline]
+    pub fn send(&self, msg: T) -> Result<usize> {
+        let now = self.consumers();
+        if now != self.known.get() {
+            self.known.set(now);
+            self.publisher
+                .update_connections()
+                .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+            self.notifier
+                .update_connections()
+                .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+        }
+        let n = self
+            .publisher
+            .send_copy(msg)
+            .map_err(|e| anyhow!("send on {}: {e:?}", self.topic.name()))?;
+        self.notifier
+            .notify()
+            .map_err(|e| anyhow!("notify on {}: {e:?}", self.topic.name()))?;
+        Ok(n)
+    }
+
+    /// Connected subscribers and listeners.
+    pub fn consumers(&self) -> (usize, usize) {
+        (
+            self.service.dynamic_config().number_of_subscribers(),
+            self.event.dynamic_config().number_of_listeners(),
+        )
+    }
+}
+
+/// What an inbox wait ended with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Received<T> {
+    Message(T),
+    /// Nothing arrived before the timeout.
+    Timeout,
+    /// SIGINT or SIGTERM.
+    Stop,
+}
+
+/// A subscriber and its listener.
+pub struct Inbox<T: Message> {
+    topic: Topic,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    last_ts: Option<u64>,
+    rejected: u64,
+    received_at: Option<Instant>,
+    ordered: bool,
+    spin: Duration,
+}
+
+impl<T: Message> Inbox<T> {
+    /// The next valid pending sample, without blocking.
+    #[inline]
+    pub fn try_next(&mut self) -> Result<Option<T>> {
+        loop {
+            let s = self
+                .subscriber
+                .receive()
+                .map_err(|e| anyhow!("receive on {}: {e:?}", self.topic.name()))?;
+            let Some(s) = s else { return Ok(None) };
+            let m = *s.payload();
+            drop(s);
+            if !m.is_finite()
+                || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t))
+            {
+                self.rejected += 1;
+                continue;
+            }
+            self.last_ts = Some(m.timestamp_ns());
+            self.received_at = Some(Instant::now());
+            return Ok(Some(m));
+        }
+    }
+
+    /// Drain everything pending and return the newest valid sample.
+    #[inline]
+    pub fn latest(&mut self) -> Result<Option<T>> {
+        let mut last = None;
+        while let Some(m) = self.try_next()? {
+            last = Some(m);
+        }
+        Ok(last)
+    }
+
+    /// Block until the next valid sample, the timeout, or a stop request.
+    #[inline]
+    pub fn wait_next(&mut self, timeout: Duration) -> Result<Received<T>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(m) = self.try_next()? {
+                return Ok(Received::Message(m));
+            }
+            if stop_requested() {
+                return Ok(Received::Stop);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(Received::Timeout);
+            }
+            // Wake on the producer's notification (or after at most 100 ms to look at the
+            // stop flag); drain the notifications so the next wait blocks again.
+            // A producer that is about to answer usually does so within a few microseconds:
+            // poll for a bounded time first (SPIN), then block on the event.
+            if !self.spin.is_zero() {
+                let until = Instant::now() + self.spin;
+                while Instant::now() < until {
+                    if self.subscriber.has_samples().unwrap_or(false) {
+                        break;
+                    }
+                    std::thread::yield_now();
+                }
+                if let Some(m) = self.try_next()? {
+                    return Ok(Received::Message(m));
+                }
+            }
+            let slice = (deadline - Instant::now().min(deadline)).min(Duration::from_millis(100));
+            match self.listener.timed_wait(|_| {}, slice) {
+                Ok(_) => {}
+                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => continue,
+                Err(e) => return Err(anyhow!("wait on {}: {e:?}", self.topic.name())),
+            }
+        }
+    }
+
+    /// Block until a valid sample satisfies `pred` (older ones are dropped).
+    pub fn wait_for(
+        &mut self,
+        timeout: Duration,
+        pred: impl Fn(&T) -> bool,
+    ) -> Result<Received<T>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.wait_next(left)? {
+                Received::Message(m) if pred(&m) => return Ok(Received::Message(m)),
+                Received::Message(_) => continue,
+                other => return Ok(other),
+            }
+        }
+    }
+
+    /// Accept samples whose timestamps are not ordered (a topic with several publishers, such
+    /// as `health`).
+    pub fn unordered(mut self) -> Self {
+        self.ordered = false;
+        self
+    }
+
+    /// Poll for up to `spin` before blocking on the event (lockstep consumers whose input is
+    /// due within microseconds). Bounded CPU: at most `spin` per wait.
+    pub fn with_spin(mut self, spin: Duration) -> Self {
+        self.spin = spin;
+        self
+    }
+
+    /// Connected publishers of this topic.
+    pub fn producers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Samples refused so far (non-finite or going back in time).
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Time since the last valid sample arrived.
+    pub fn age(&self) -> Option<Duration> {
+        self.received_at.map(|t| t.elapsed())
+    }
+}
+
+fn stop_flag() -> &'static Arc<AtomicBool> {
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    FLAG.get_or_init(|| Arc::new(AtomicBool::new(false)))
+}
+
+/// Install the SIGINT/SIGTERM handlers (once per process).
+pub fn install_signal_handlers() -> Result<()> {
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(stop_flag()))
+            .context("installing a signal handler")?;
+    }
+    Ok(())
+}
+
+/// True once SIGINT or SIGTERM arrived.
+#[inline]
+pub fn stop_requested() -> bool {
+    stop_flag().load(Ordering::Relaxed)
+}
+
+/// Ask this process's own loops to stop (as a signal would).
+pub fn request_stop() {
+    stop_flag().store(true, Ordering::Relaxed);
+}
+
+/// Wait (start-up only, bounded) until `ready()` holds; checks every millisecond.
+pub fn wait_until(what: &str, timeout: Duration, ready: impl Fn() -> bool) -> Result<()> {
+    let deadline = Instant::now() + timeout;
+    while !ready() {
+        if stop_requested() {
+            anyhow::bail!("stopped while waiting for {what}");
+        }
+        if Instant::now() >= deadline {
+            anyhow::bail!("timed out after {timeout:?} waiting for {what}");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(())
+}
+
+/// Resident memory of this process [KiB] (Linux /proc/self/statm).
+pub fn rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| {
+            s.split_whitespace()
+                .nth(1)
+                .and_then(|x| x.parse::<u64>().ok())
+        })
+        .map(|pages| pages * 4)
+        .unwrap_or(0)
+}

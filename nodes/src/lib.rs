@@ -1,0 +1,169 @@
+//! `nodes`: the quadstack processes, each a thin shell around one side of the flight loop
+//! (`flight::sim`), exchanging state over iceoryx2 (`ipc`):
+//!
+//! | process | subscribes | publishes | runs |
+//! |---|---|---|---|
+//! | `hil_bridge` | `actuator`, `rate_thrust_sp`, `thrust_vector_sp` | `truth`, `health` | [`flight::sim::PlantSide`] |
+//! | `estimator` | `truth` | `state`, `health` | [`estimator::Truth`] |
+//! | `position_control` | `state` | `thrust_vector_sp`, `health` | [`flight::sim::PositionSide`] |
+//! | `attitude_control` | `state`, `thrust_vector_sp` | `rate_thrust_sp`, `actuator`, `health` | [`flight::sim::AttitudeSide`] |
+//!
+//! Every process reads the same deployment file and derives the same schedule. Lockstep: the
+//! plant publishes the state of step k and waits for the actuator command of step k; every
+//! consumer blocks on its input's event. Real time: the plant paces itself on the monotonic
+//! clock and uses the newest command; a command older than its staleness bound is treated as
+//! lost (rotors to a safe state, zero thrust).
+//!
+//! Start-up: each process creates its outboxes, waits until their consumers are connected,
+//! then subscribes to its inputs; so the plant starts only once the whole chain below it is
+//! listening, and no sample is lost to a late subscriber.
+
+pub mod attitude;
+pub mod estimator_node;
+pub mod plant;
+pub mod position;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use flight::deployment::{Deployment, Mode};
+use ipc::{Bus, LoopStats, Outbox};
+use shared_types::{Health, Process};
+
+/// Arguments every process takes (the supervisor passes them).
+#[derive(Debug, Clone, Parser)]
+pub struct Args {
+    /// The deployment file.
+    #[arg(long)]
+    pub deployment: PathBuf,
+    /// The deployment instance: its services and files are named after it.
+    #[arg(long)]
+    pub instance: String,
+    /// hil_bridge only: write the flight's result (compare's run format) here at the end.
+    #[arg(long)]
+    pub result: Option<PathBuf>,
+}
+
+/// How long a lockstep consumer waits for its input before it reports a stall.
+pub const STALL: Duration = Duration::from_secs(2);
+/// How often `health` is published.
+pub const HEALTH_PERIOD: Duration = Duration::from_millis(100);
+/// How long a process waits at start-up for its consumers.
+pub const STARTUP: Duration = Duration::from_secs(20);
+
+/// Run one process: parse arguments, load the deployment, run its loop; exit 0 on a clean
+/// stop, 1 with the error on stderr otherwise.
+pub fn main(process: Process) {
+    let args = Args::parse();
+    // Die with the supervisor: if it is killed, its children get SIGTERM.
+    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+    }
+    let r = ipc::install_signal_handlers().and_then(|_| {
+        let d = Deployment::load(&args.deployment).with_context(|| "loading the deployment")?;
+        match process {
+            Process::HilBridge => plant::run(&d, &args),
+            Process::Estimator => estimator_node::run(&d, &args),
+            Process::PositionControl => position::run(&d, &args),
+            Process::AttitudeControl => attitude::run(&d, &args),
+        }
+    });
+    if let Err(e) = r {
+        eprintln!("{}: error: {e:#}", process.name());
+        std::process::exit(1);
+    }
+}
+
+/// Health reporting of one process.
+pub struct HealthReporter {
+    out: Outbox<Health>,
+    process: Process,
+    mode: u32,
+    last: Instant,
+    seq: u64,
+    start: Instant,
+    allocs_at_steady: Option<(u64, u64)>,
+    pub stats: LoopStats,
+    pub rejected: u64,
+    pub input_age_us: [f64; 4],
+}
+
+impl HealthReporter {
+    pub fn new(bus: &Bus, process: Process, mode: Mode, deadline_us: f64) -> Result<Self> {
+        Ok(Self {
+            out: bus.outbox(shared_types::Topic::Health)?,
+            process,
+            mode: match mode {
+                Mode::Lockstep => 0,
+                Mode::Realtime => 1,
+            },
+            last: Instant::now(),
+            seq: 0,
+            start: Instant::now(),
+            allocs_at_steady: None,
+            stats: LoopStats::new(deadline_us),
+            rejected: 0,
+            input_age_us: [0.0; 4],
+        })
+    }
+
+    /// Publish when due (call once per loop iteration; cheap otherwise).
+    #[inline]
+    pub fn maybe_publish(&mut self) -> Result<()> {
+        if self.last.elapsed() < HEALTH_PERIOD {
+            return Ok(());
+        }
+        self.publish()
+    }
+
+    pub fn publish(&mut self) -> Result<()> {
+        self.last = Instant::now();
+        // Allocations per iteration, counted from 1 s after start (the steady state).
+        let allocs = ipc::alloc::allocations();
+        let per_iter = match self.allocs_at_steady {
+            None if self.start.elapsed() > Duration::from_secs(1) => {
+                self.allocs_at_steady = Some((allocs, self.stats.iterations));
+                0
+            }
+            Some((a0, i0)) => {
+                let iters = self.stats.iterations.saturating_sub(i0).max(1);
+                (allocs.saturating_sub(a0)) / iters
+            }
+            None => 0,
+        };
+        let (p50, p99, max) = self.stats.percentiles();
+        self.seq += 1;
+        self.out.send(Health {
+            timestamp_ns: self.start.elapsed().as_nanos() as u64,
+            seq: self.seq,
+            process: self.process as u32,
+            mode: self.mode,
+            period_p50_us: p50,
+            period_p99_us: p99,
+            period_max_us: max,
+            iterations: self.stats.iterations,
+            deadline_misses: self.stats.deadline_misses,
+            rejected_inputs: self.rejected,
+            input_age_us: self.input_age_us,
+            rss_kib: ipc::rss_kib(),
+            loop_allocations: per_iter,
+        })?;
+        Ok(())
+    }
+}
+
+/// How long a lockstep consumer polls for its input before it blocks on the event.
+pub fn spin(d: &Deployment) -> Duration {
+    match d.mode {
+        Mode::Lockstep => Duration::from_micros(d.poll_us),
+        Mode::Realtime => Duration::ZERO,
+    }
+}
+
+/// Period of a loop running every `n` plant steps [µs].
+pub fn period_us(d: &Deployment, n: u64) -> f64 {
+    1e6 * n as f64 / d.scenario.rates.plant_hz as f64
+}
