@@ -1,0 +1,345 @@
+//! The multi-process stack, started as a user starts it (`quadstack up`): every test uses its
+//! own instance name (its own iceoryx2 prefix and services), kills and reaps what it started,
+//! and waits on conditions with a deadline.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
+
+use flight::deployment::Deployment;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn instance(name: &str) -> String {
+    format!("t{}-{name}", std::process::id())
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("quadstack-stack-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Write a deployment file with the given flight and mode.
+/// The flight's sub-tables (`[rates]`, `[disturbances]`) become `[flight.rates]`, ...
+fn nest(flight: &str) -> String {
+    flight
+        .lines()
+        .map(|l| match l.strip_prefix('[') {
+            Some(rest) => format!("[flight.{rest}"),
+            None => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+fn deployment(name: &str, mode: &str, flight: &str) -> PathBuf {
+    let flight = nest(flight);
+    let p = tmp(name).join("d.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "mode = \"{mode}\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\n{flight}\n"
+        ),
+    )
+    .unwrap();
+    p
+}
+
+fn up(dep: &Path, inst: &str, json: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_quadstack"));
+    c.arg("up")
+        .arg("--deployment")
+        .arg(dep)
+        .arg("--instance")
+        .arg(inst)
+        .arg("--json")
+        .arg(json);
+    c
+}
+
+fn run_up(dep: &Path, inst: &str) -> (Output, serde_json::Value) {
+    let json = dep.with_extension("json");
+    let o = up(dep, inst, &json).output().unwrap();
+    assert!(
+        o.status.success(),
+        "up failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let v = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (o, v)
+}
+
+/// Kills (and reaps) a child and every process of its instance when dropped.
+struct Guard {
+    child: Option<Child>,
+    instance: String,
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        if let Ok(nodes) = ipc::Bus::live_nodes(&self.instance) {
+            for (_, pid) in nodes {
+                if let Some(pid) = pid {
+                    unsafe {
+                        libc::kill(pid, libc::SIGKILL);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn wait_until(what: &str, timeout: Duration, f: impl Fn() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn axis(v: &serde_json::Value, a: &str, m: &str) -> f64 {
+    v["runs"][0]["metrics"][a][m].as_f64().unwrap()
+}
+
+/// Lockstep multi-process and in-process runs of one scenario compute the same numbers.
+/// Tolerance: 1e-9 (m, m s) — the processes run the same library calls on bit-identical
+/// inputs, so in practice the results are equal to the last bit.
+#[test]
+fn lockstep_processes_equal_the_in_process_run() {
+    let dep = deployment(
+        "equiv",
+        "lockstep",
+        "law = \"BS\"\nduration_s = 15.0\ntrajectory = { kind = \"circular\" }\n[disturbances]\nwind = { mean_ned_m_s = [4.0, 0.0, 0.0], turbulence_w20_kt = 15.0, seed = 3 }\n",
+    );
+    let (_, v) = run_up(&dep, &instance("equiv"));
+    let d = Deployment::load(&dep).unwrap();
+    let (inproc, _) = flight::sim::run(&d.scenario, None);
+    for (i, a) in ["x", "y", "z"].iter().enumerate() {
+        let m = inproc.metrics.axis(i);
+        for (name, want) in [
+            ("mae", m.mae),
+            ("iae", m.iae),
+            ("max", m.max),
+            ("rms", m.rms),
+        ] {
+            let got = axis(&v, a, name);
+            assert!(
+                (got - want).abs() <= 1e-9,
+                "{a}.{name}: processes {got} vs in-process {want}"
+            );
+        }
+    }
+    assert_eq!(v["completed"], true);
+}
+
+#[test]
+fn hover_and_circle_fly_from_up_and_converge() {
+    for (name, traj) in [("hover", "hover"), ("circle", "circular")] {
+        let dep = deployment(
+            name,
+            "lockstep",
+            &format!("law = \"PID\"\nduration_s = 20.0\ntrajectory = {{ kind = \"{traj}\" }}\n"),
+        );
+        let (o, v) = run_up(&dep, &instance(name));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(stdout.contains("Process health"), "{stdout}");
+        let r = &v["runs"][0];
+        assert_eq!(r["diverged"], false);
+        assert_eq!(r["trajectory"], traj);
+        // PID settles in altitude within the 5% band, and tracks to centimetres.
+        assert!(!r["metrics"]["z"]["st"].is_null(), "{r}");
+        for a in ["x", "y", "z"] {
+            assert!(
+                axis(&v, a, "mae") < 0.1,
+                "{name} {a} MAE {}",
+                axis(&v, a, "mae")
+            );
+        }
+        // The --json summary: compare's run format plus a health object per process.
+        for p in [
+            "hil_bridge",
+            "estimator",
+            "position_control",
+            "attitude_control",
+        ] {
+            let h = &v["health"][p];
+            assert!(h["iterations"].as_u64().unwrap() > 0, "{p}: {h}");
+            assert!(h["rss_mib"].as_f64().unwrap() > 0.0);
+            assert!(h.get("period_p99_us").is_some() && h.get("deadline_misses").is_some());
+        }
+    }
+}
+
+#[test]
+fn two_deployments_side_by_side_do_not_interfere() {
+    let a = deployment(
+        "side-a",
+        "lockstep",
+        "law = \"PD\"\nduration_s = 20.0\ntrajectory = { kind = \"hover\" }\n",
+    );
+    let b = deployment(
+        "side-b",
+        "lockstep",
+        "law = \"SM\"\nduration_s = 20.0\ntrajectory = { kind = \"circular\" }\n",
+    );
+    let (ia, ib) = (instance("side-a"), instance("side-b"));
+    let ja = a.with_extension("json");
+    let jb = b.with_extension("json");
+    use std::process::Stdio;
+    let ca = up(&a, &ia, &ja)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let cb = up(&b, &ib, &jb)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut ga = Guard {
+        child: Some(ca),
+        instance: ia,
+    };
+    let mut gb = Guard {
+        child: Some(cb),
+        instance: ib,
+    };
+    let oa = ga.child.take().unwrap().wait_with_output().unwrap();
+    let ob = gb.child.take().unwrap().wait_with_output().unwrap();
+    assert!(oa.status.success() && ob.status.success());
+    // Each equals its own in-process run: nothing crossed over.
+    for (dep, json) in [(&a, &ja), (&b, &jb)] {
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+        let d = Deployment::load(dep).unwrap();
+        let (r, _) = flight::sim::run(&d.scenario, None);
+        assert_eq!(v["runs"][0]["law"], r.law.name());
+        assert!((axis(&v, "z", "mae") - r.metrics.z.mae).abs() <= 1e-9);
+        assert!((axis(&v, "y", "iae") - r.metrics.y.iae).abs() <= 1e-9);
+    }
+}
+
+#[test]
+fn a_second_up_after_a_killed_one_starts_cleanly() {
+    let dep = deployment(
+        "killed",
+        "realtime",
+        "law = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }\n",
+    );
+    let inst = instance("killed");
+    let json = dep.with_extension("json");
+    let child = up(&dep, &inst, &json)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut g = Guard {
+        child: Some(child),
+        instance: inst.clone(),
+    };
+    // Running: every process of the instance has a live node.
+    wait_until("the stack to start", Duration::from_secs(30), || {
+        ipc::Bus::live_nodes(&inst)
+            .map(|n| n.len() >= 5)
+            .unwrap_or(false)
+    });
+    // SIGKILL the supervisor and every process: nothing cleans up after itself.
+    let nodes = ipc::Bus::live_nodes(&inst).unwrap();
+    if let Some(mut c) = g.child.take() {
+        c.kill().unwrap();
+        c.wait().unwrap();
+    }
+    for (_, pid) in &nodes {
+        unsafe {
+            libc::kill(pid.unwrap(), libc::SIGKILL);
+        }
+    }
+    wait_until("the killed nodes to die", Duration::from_secs(10), || {
+        ipc::Bus::live_nodes(&inst)
+            .map(|n| n.is_empty())
+            .unwrap_or(false)
+    });
+    // The same instance again, lockstep and short: it must clean the dead nodes and fly.
+    let dep2 = deployment(
+        "killed2",
+        "lockstep",
+        "law = \"PID\"\nduration_s = 5.0\ntrajectory = { kind = \"hover\" }\n",
+    );
+    let (o, v) = run_up(&dep2, &inst);
+    assert_eq!(v["completed"], true);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("removed the stale resources"), "{stderr}");
+}
+
+fn refused(flight: &str, head: &str) -> String {
+    let p = tmp("bad").join(format!("{}.toml", flight.len() + head.len()));
+    std::fs::write(&p, format!("{head}\n[flight]\n{}\n", nest(flight))).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_quadstack"))
+        .arg("up")
+        .arg("--deployment")
+        .arg(&p)
+        .arg("--instance")
+        .arg(instance("bad"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "must be refused");
+    assert!(
+        ipc::Bus::live_nodes(&instance("bad")).unwrap().is_empty(),
+        "nothing started"
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn bad_deployments_are_refused_before_anything_starts() {
+    let procs =
+        "processes = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]";
+    let good = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
+    let e = refused(good, "mode = \"lockstep\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"mpc\"]");
+    assert!(e.contains("processes[4]") && e.contains("mpc"), "{e}");
+    let e = refused(
+        "law = \"LQR\"\ntrajectory = { kind = \"hover\" }",
+        &format!("mode = \"lockstep\"\n{procs}"),
+    );
+    assert!(e.contains("flight.law") && e.contains("LQR"), "{e}");
+    let e = refused(
+        &format!("{good}\nvehicle = \"blimp\""),
+        &format!("mode = \"lockstep\"\n{procs}"),
+    );
+    assert!(e.contains("flight.vehicle"), "{e}");
+    let e = refused(
+        &format!("{good}\n[rates]\nattitude_hz = 100\nposition_hz = 250"),
+        &format!("mode = \"lockstep\"\n{procs}"),
+    );
+    assert!(
+        e.contains("flight.rates.position_hz"),
+        "inner loop slower than the outer: {e}"
+    );
+    let e = refused(
+        &format!("{good}\n[rates]\nplant_hz = 1000\nattitude_hz = 2000"),
+        &format!("mode = \"lockstep\"\n{procs}"),
+    );
+    assert!(
+        e.contains("flight.rates.attitude_hz"),
+        "rate above the plant's: {e}"
+    );
+    let e = refused(good, &format!("mode = \"lockstep\"\n{procs}\ncolour = 3"));
+    assert!(e.contains("colour"), "{e}");
+    let e = refused(good, &format!("mode = \"warp\"\n{procs}"));
+    assert!(e.contains("warp"), "{e}");
+}
+
+#[test]
+fn every_shipped_deployment_loads() {
+    for e in std::fs::read_dir(root().join("configs/deployments")).unwrap() {
+        let p = e.unwrap().path();
+        Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
