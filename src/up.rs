@@ -168,22 +168,30 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     ipc::install_signal_handlers()?;
 
     // A previous run of this instance that was killed leaves dead nodes: clean them first.
+    // Only the stack's own nodes mean "running"; monitors (status, probes) may be attached.
     let live = Bus::live_nodes(&instance)?;
-    if !live.is_empty() {
-        let pids: Vec<String> = live
-            .iter()
-            .map(|(n, p)| format!("{n} (pid {})", p.unwrap_or(-1)))
-            .collect();
+    let stack: Vec<String> = live
+        .iter()
+        .filter(|(n, _)| n == "supervisor" || PROCESSES.contains(&n.as_str()))
+        .map(|(n, p)| format!("{n} (pid {})", p.unwrap_or(-1)))
+        .collect();
+    if !stack.is_empty() {
         bail!(
             "instance `{instance}` is already running: {}",
-            pids.join(", ")
+            stack.join(", ")
         );
     }
-    let removed = Bus::remove_dead_nodes(&instance)?;
-    if removed > 0 {
-        eprintln!(
-            "quadstack up: removed the stale resources of {removed} dead node(s) of `{instance}`"
-        );
+    if live.is_empty() {
+        // No live node at all: every file of the instance is stale (a killed run).
+        let removed = Bus::purge(&instance)?;
+        if removed > 0 {
+            eprintln!("quadstack up: removed the stale resources of `{instance}` ({removed} files of dead nodes)");
+        }
+    } else {
+        let removed = remove_dead_nodes_bounded(&instance, Duration::from_secs(2));
+        if removed > 0 {
+            eprintln!("quadstack up: removed the stale resources of {removed} dead node(s) of `{instance}`");
+        }
     }
 
     // The deployment file the children read: with the duration override applied.
@@ -283,7 +291,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
                 && !status.success()
                 && children.0[i].restarts < deployment.restart.max_restarts;
             if restart {
-                let cleaned = Bus::remove_dead_nodes(&instance).unwrap_or(0);
+                let cleaned = remove_dead_nodes_bounded(&instance, Duration::from_secs(2));
                 eprintln!(
                     "\nquadstack up: {name} exited ({status}); restarting it ({} of {}){}",
                     children.0[i].restarts + 1,
@@ -342,12 +350,12 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         children.0.iter().map(|p| (p.name, p.restarts)).collect();
     stop_all(&mut children.0, Duration::from_secs(2));
     drop(children);
+    let _ = remove_dead_nodes_bounded(&instance, Duration::from_secs(2));
     while let Some(h) = health_in.try_next()? {
         if let Some(p) = Process::from_index(h.process) {
             health.insert(p.name(), h);
         }
     }
-    let _ = Bus::remove_dead_nodes(&instance);
 
     if let Some(o) = &outcome {
         eprintln!("quadstack up: {o}");
@@ -421,6 +429,17 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         bail!("the flight stopped early");
     }
     Ok(())
+}
+
+/// iceoryx2's dead-node cleanup, abandoned after `timeout` (it can wait on a segment a killed
+/// process left half-built); returns how many nodes were cleaned.
+fn remove_dead_nodes_bounded(instance: &str, timeout: Duration) -> usize {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let inst = instance.to_string();
+    std::thread::spawn(move || {
+        let _ = tx.send(Bus::remove_dead_nodes(&inst).unwrap_or(0));
+    });
+    rx.recv_timeout(timeout).unwrap_or(0)
 }
 
 fn short(n: &str) -> &str {

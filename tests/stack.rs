@@ -8,6 +8,12 @@ use std::time::{Duration, Instant};
 
 use flight::deployment::Deployment;
 
+/// The stacks of these tests run one at a time: each is several processes on a 2-core machine.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
@@ -86,14 +92,21 @@ impl Drop for Guard {
             let _ = c.wait();
         }
         if let Ok(nodes) = ipc::Bus::live_nodes(&self.instance) {
-            for (_, pid) in nodes {
-                if let Some(pid) = pid {
-                    unsafe {
-                        libc::kill(pid, libc::SIGKILL);
-                    }
+            for (_, pid) in nodes.into_iter().flat_map(|(n, p)| p.map(|p| (n, p))) {
+                unsafe {
+                    libc::kill(pid, libc::SIGKILL);
                 }
             }
         }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while ipc::Bus::live_nodes(&self.instance)
+            .map(|n| !n.is_empty())
+            .unwrap_or(false)
+            && Instant::now() < deadline
+        {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = ipc::Bus::purge(&self.instance);
     }
 }
 
@@ -114,6 +127,7 @@ fn axis(v: &serde_json::Value, a: &str, m: &str) -> f64 {
 /// inputs, so in practice the results are equal to the last bit.
 #[test]
 fn lockstep_processes_equal_the_in_process_run() {
+    let _serial = serial();
     let dep = deployment(
         "equiv",
         "lockstep",
@@ -142,6 +156,7 @@ fn lockstep_processes_equal_the_in_process_run() {
 
 #[test]
 fn hover_and_circle_fly_from_up_and_converge() {
+    let _serial = serial();
     for (name, traj) in [("hover", "hover"), ("circle", "circular")] {
         let dep = deployment(
             name,
@@ -180,6 +195,7 @@ fn hover_and_circle_fly_from_up_and_converge() {
 
 #[test]
 fn two_deployments_side_by_side_do_not_interfere() {
+    let _serial = serial();
     let a = deployment(
         "side-a",
         "lockstep",
@@ -229,6 +245,7 @@ fn two_deployments_side_by_side_do_not_interfere() {
 
 #[test]
 fn a_second_up_after_a_killed_one_starts_cleanly() {
+    let _serial = serial();
     let dep = deployment(
         "killed",
         "realtime",
@@ -276,6 +293,7 @@ fn a_second_up_after_a_killed_one_starts_cleanly() {
     assert_eq!(v["completed"], true);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(stderr.contains("removed the stale resources"), "{stderr}");
+    assert!(ipc::Bus::live_nodes(&inst).unwrap().is_empty());
 }
 
 fn refused(flight: &str, head: &str) -> String {
@@ -299,6 +317,7 @@ fn refused(flight: &str, head: &str) -> String {
 
 #[test]
 fn bad_deployments_are_refused_before_anything_starts() {
+    let _serial = serial();
     let procs =
         "processes = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]";
     let good = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
@@ -338,8 +357,145 @@ fn bad_deployments_are_refused_before_anything_starts() {
 
 #[test]
 fn every_shipped_deployment_loads() {
+    let _serial = serial();
     for e in std::fs::read_dir(root().join("configs/deployments")).unwrap() {
         let p = e.unwrap().path();
         Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
     }
+}
+
+/// Read the newest health of one process of an instance (waits up to `timeout` for a match).
+fn health_until(
+    inst: &str,
+    process: shared_types::Process,
+    timeout: Duration,
+    f: impl Fn(&shared_types::Health) -> bool,
+) -> shared_types::Health {
+    let bus = ipc::Bus::open(inst, &format!("probe-{}", std::process::id())).unwrap();
+    let mut inbox = bus
+        .inbox::<shared_types::Health>(shared_types::Topic::Health)
+        .unwrap()
+        .unordered();
+    let deadline = Instant::now() + timeout;
+    let mut last = None;
+    loop {
+        assert!(
+            Instant::now() < deadline,
+            "no matching health from {process:?}; last: {last:?}"
+        );
+        if let ipc::Received::Message(h) = inbox.wait_next(Duration::from_millis(200)).unwrap() {
+            if h.process == process as u32 {
+                last = Some(h);
+            }
+            if h.process == process as u32 && f(&h) {
+                return h;
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
+    let _serial = serial();
+    use ipc::convert::state_to_msg;
+    let dep = deployment(
+        "payload",
+        "realtime",
+        "law = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }\n",
+    );
+    let inst = instance("payload");
+    let json = dep.with_extension("json");
+    let child = up(&dep, &inst, &json)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let _g = Guard {
+        child: Some(child),
+        instance: inst.clone(),
+    };
+    // Flying: position_control reports health with iterations.
+    health_until(
+        &inst,
+        shared_types::Process::PositionControl,
+        Duration::from_secs(30),
+        |h| h.iterations > 10,
+    );
+    let bus = ipc::Bus::open(&inst, &format!("injector-{}", std::process::id())).unwrap();
+    let out = bus
+        .outbox::<shared_types::VehicleState>(shared_types::Topic::State)
+        .unwrap();
+    let mut bad = state_to_msg(
+        &vehicle::State::at_rest(nalgebra::Vector3::zeros()),
+        u64::MAX / 2,
+        0,
+    );
+    bad.p_ned_m[2] = f64::NAN;
+    out.send(bad).unwrap();
+    let mut old = state_to_msg(&vehicle::State::at_rest(nalgebra::Vector3::zeros()), 0, 0);
+    old.seq = 4;
+    out.send(old).unwrap();
+    // Both refused (NaN; timestamp going backwards) and counted; the vehicle keeps flying.
+    let h = health_until(
+        &inst,
+        shared_types::Process::PositionControl,
+        Duration::from_secs(10),
+        |h| h.rejected_inputs >= 2,
+    );
+    assert!(h.rejected_inputs >= 2);
+    let a = health_until(
+        &inst,
+        shared_types::Process::AttitudeControl,
+        Duration::from_secs(10),
+        |h| h.rejected_inputs >= 2,
+    );
+    assert!(a.iterations > 0);
+}
+
+#[test]
+fn a_crashed_process_is_restarted_and_the_flight_completes() {
+    let _serial = serial();
+    let dep = deployment(
+        "restart",
+        "realtime",
+        "law = \"PID\"\nduration_s = 4.0\ntrajectory = { kind = \"hover\" }\n[rates]\nplant_hz = 1000\nattitude_hz = 500\nposition_hz = 100\n",
+    );
+    let inst = instance("restart");
+    let json = dep.with_extension("json");
+    let child = up(&dep, &inst, &json)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut g = Guard {
+        child: Some(child),
+        instance: inst.clone(),
+    };
+    health_until(
+        &inst,
+        shared_types::Process::PositionControl,
+        Duration::from_secs(30),
+        |h| h.iterations > 20,
+    );
+    let pid = ipc::Bus::live_nodes(&inst)
+        .unwrap()
+        .into_iter()
+        .find(|(n, _)| n == "position_control")
+        .and_then(|(_, p)| p)
+        .expect("position_control is running");
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+    let o = g.child.take().unwrap().wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("position_control exited") && stderr.contains("restarting"),
+        "{stderr}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["completed"], true);
+    assert_eq!(v["health"]["position_control"]["restarts"], 1);
+    assert_eq!(v["runs"][0]["diverged"], false);
 }

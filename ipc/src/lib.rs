@@ -201,6 +201,35 @@ impl Bus {
         Ok(out)
     }
 
+    /// Delete every iceoryx2 file of a deployment (shared memory in /dev/shm, node, service and
+    /// event files under /tmp/iceoryx2). Only for a deployment with no live node: then all of
+    /// them are stale, and deleting them does not depend on iceoryx2 being able to open a
+    /// segment a killed process left half-built. Returns how many files were removed.
+    pub fn purge(deployment: &str) -> Result<usize> {
+        if !Self::live_nodes(deployment)?.is_empty() {
+            anyhow::bail!("deployment `{deployment}` has live nodes: not purging its files");
+        }
+        let prefix = iceoryx2_prefix(deployment);
+        fn walk(dir: &std::path::Path, prefix: &str, n: &mut usize) {
+            let Ok(rd) = std::fs::read_dir(dir) else {
+                return;
+            };
+            for e in rd.flatten() {
+                let p = e.path();
+                let name = e.file_name().to_string_lossy().into_owned();
+                if p.is_dir() {
+                    walk(&p, prefix, n);
+                } else if name.starts_with(prefix) && std::fs::remove_file(&p).is_ok() {
+                    *n += 1;
+                }
+            }
+        }
+        let mut n = 0;
+        walk(std::path::Path::new("/dev/shm"), &prefix, &mut n);
+        walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut n);
+        Ok(n)
+    }
+
     /// Remove the stale resources of every dead node of a deployment (after a crash or a
     /// SIGKILL); returns how many were removed.
     pub fn remove_dead_nodes(deployment: &str) -> Result<usize> {
