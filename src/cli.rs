@@ -242,6 +242,7 @@ pub fn bench_sim(a: &BenchSimArgs) -> Result<()> {
             let s = Scenario::for_matrix(&vehicle, &gains, law, traj, Condition::Calm)
                 .context("matrix scenario")?;
             let mut times = Vec::with_capacity(a.repeats);
+            std::hint::black_box(crate::sim::run(&s, None)); // warm-up, not timed
             for _ in 0..a.repeats {
                 let t0 = Instant::now();
                 let (r, _) = crate::sim::run(&s, None);

@@ -294,11 +294,10 @@ impl Plant {
         let mut rdot = Vector4::zeros();
         if !self.options.ideal_actuators {
             for i in 0..4 {
-                let inv_tau = if rotor_cmd[i] > rotor[i] {
-                    self.inv_tau_up
-                } else {
-                    self.inv_tau_down
-                };
+                // Branch-free choice of τ_up / τ_down: the comparison flips often in flight
+                // and a mispredicted branch here costs more than the arithmetic.
+                let up = f64::from(u8::from(rotor_cmd[i] > rotor[i]));
+                let inv_tau = self.inv_tau_down + up * (self.inv_tau_up - self.inv_tau_down);
                 rdot[i] = (rotor_cmd[i] - rotor[i]) * inv_tau;
             }
         }
