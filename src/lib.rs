@@ -10,6 +10,7 @@
 //! - [`plots`]: PNG figures like the thesis's Figs. 3, 4, 7, 8;
 //! - [`replay`]: the bare plant driven open-loop from a CSV of thrust and torques.
 
+pub mod bench_ipc;
 pub mod cli;
 pub mod compare;
 pub mod findings;

@@ -128,6 +128,11 @@ struct BenchArgs {
 enum BenchWhat {
     /// Simulation speed: single 60 s runs per law, and the whole matrix; optional RotorPy baseline.
     Sim(cli::BenchSimArgs),
+    /// Transport latency (iceoryx2 event / poll, UDP), end to end, lockstep speed, memory.
+    Ipc(quadstack::bench_ipc::BenchIpcArgs),
+    /// The echo peer of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer(quadstack::bench_ipc::BenchPeerArgs),
 }
 
 fn main() {
@@ -189,6 +194,8 @@ fn run() -> Result<()> {
         Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
         Command::Bench(b) => match b.what {
             BenchWhat::Sim(a) => cli::bench_sim(&a),
+            BenchWhat::Ipc(a) => quadstack::bench_ipc::bench_ipc(&a),
+            BenchWhat::IpcPeer(a) => quadstack::bench_ipc::peer(&a),
         },
     }
 }

@@ -395,6 +395,17 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         "{}",
         crate::report::render(std::slice::from_ref(&result), &[])
     );
+    if let Some(e) = doc["end_to_end_us"].as_object() {
+        let f = |k: &str| e.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
+        println!(
+            "\nEnd to end (plant publishes step k -> actuator command k back), µs: p50 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} steps)",
+            f("p50"),
+            f("p99"),
+            f("p999"),
+            f("max"),
+            f("n")
+        );
+    }
     println!("\nProcess health (loop period p50 / p99 / max µs, deadline misses, rejected inputs, RSS MiB, allocations per loop, restarts):");
     let mut hs = BTreeMap::new();
     for (n, h) in &health {
@@ -421,6 +432,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             "mode": match deployment.mode { Mode::Lockstep => "lockstep", Mode::Realtime => "realtime" },
             "realtime_factor": factor,
             "completed": completed,
+            "end_to_end_us": doc["end_to_end_us"].clone(),
         });
         std::fs::write(p, serde_json::to_string_pretty(&v)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;

@@ -166,6 +166,8 @@ impl Bus {
             received_at: None,
             ordered: true,
             spin: Duration::ZERO,
+            pending: None,
+            spin_yield: true,
         })
     }
 
@@ -313,12 +315,17 @@ pub struct Inbox<T: Message> {
     received_at: Option<Instant>,
     ordered: bool,
     spin: Duration,
+    pending: Option<T>,
+    spin_yield: bool,
 }
 
 impl<T: Message> Inbox<T> {
     /// The next valid pending sample, without blocking.
     #[inline]
     pub fn try_next(&mut self) -> Result<Option<T>> {
+        if let Some(m) = self.pending.take() {
+            return Ok(Some(m));
+        }
         loop {
             let s = self
                 .subscriber
@@ -374,7 +381,11 @@ impl<T: Message> Inbox<T> {
                     if self.subscriber.has_samples().unwrap_or(false) {
                         break;
                     }
-                    std::thread::yield_now();
+                    if self.spin_yield {
+                        std::thread::yield_now();
+                    } else {
+                        std::hint::spin_loop();
+                    }
                 }
                 if let Some(m) = self.try_next()? {
                     return Ok(Received::Message(m));
@@ -420,9 +431,29 @@ impl<T: Message> Inbox<T> {
         self
     }
 
+    /// Busy-poll without yielding the CPU (only where each process has a core of its own).
+    pub fn spin_without_yield(mut self) -> Self {
+        self.spin_yield = false;
+        self
+    }
+
     /// Connected publishers of this topic.
     pub fn producers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Block until a valid sample satisfying `pred` is pending, without consuming it from the
+    /// caller's point of view: it is kept and returned again by the next `try_next`/`latest`.
+    pub fn peek_for(
+        &mut self,
+        timeout: Duration,
+        pred: impl Fn(&T) -> bool,
+    ) -> Result<Received<T>> {
+        let r = self.wait_for(timeout, pred)?;
+        if let Received::Message(m) = r {
+            self.pending = Some(m);
+        }
+        Ok(r)
     }
 
     /// Samples refused so far (non-finite or going back in time).

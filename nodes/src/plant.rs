@@ -48,6 +48,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let t0 = Instant::now();
     let mut completed = true;
     let monitor_every = (sc.rates.plant_hz as u64 / 50).max(1);
+    // End-to-end latencies (real time), reserved up front: no allocation in the loop.
+    let mut e2e: Vec<f64> = Vec::with_capacity(if d.mode == Mode::Realtime { 1 << 20 } else { 0 });
 
     for k in 0..sched.steps {
         if ipc::stop_requested() {
@@ -65,6 +67,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         }
         health.stats.tick();
         let x = side.truth();
+        let sent = Instant::now();
         truth_out.send(state_to_msg(&x, ts, k))?;
         if k.is_multiple_of(monitor_every) {
             monitor_out.send(state_to_msg(&x, ts, k))?;
@@ -118,6 +121,17 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 }
             }
             Mode::Realtime => {
+                // The chain's answer for this step, if it comes before the next tick: the
+                // end-to-end latency plant → estimator → position → attitude → plant.
+                if sched.attitude_due(k) {
+                    let next_tick = t0 + Duration::from_nanos(ts + sched.dt_ns);
+                    let wait = next_tick.saturating_duration_since(Instant::now());
+                    if let Received::Message(_) = act_in.peek_for(wait, |m| m.seq >= k)? {
+                        if e2e.len() < e2e.capacity() {
+                            e2e.push(sent.elapsed().as_secs_f64() * 1e6);
+                        }
+                    }
+                }
                 if let Some(a) = act_in.latest()? {
                     cmd = Command {
                         thrust: a.thrust_n,
@@ -158,8 +172,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let wall = t0.elapsed().as_secs_f64();
     let (result, _) = side.finish(sc.law.kind());
     if let Some(path) = &args.result {
+        let e2e_stats = latency_stats(&mut e2e);
         let doc = serde_json::json!({
             "result": result,
+            "end_to_end_us": e2e_stats,
             "completed": completed,
             "wall_s": wall,
             "realtime_factor": sc.duration_s / wall.max(1e-9),
@@ -168,4 +184,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             .with_context(|| format!("{}: cannot write the result", path.display()))?;
     }
     Ok(())
+}
+
+/// p50, p99, p99.9 and max of a latency sample [µs]; `null` when empty.
+pub fn latency_stats(xs: &mut [f64]) -> serde_json::Value {
+    if xs.is_empty() {
+        return serde_json::Value::Null;
+    }
+    xs.sort_unstable_by(|a, b| a.total_cmp(b));
+    let q = |p: f64| xs[((xs.len() - 1) as f64 * p).round() as usize];
+    serde_json::json!({"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": xs[xs.len() - 1], "n": xs.len()})
 }

@@ -198,6 +198,9 @@ pub enum Topic {
     RateThrustSp,
     Actuator,
     Health,
+    /// Benchmark round trips (`quadstack bench ipc`).
+    BenchPing,
+    BenchPong,
 }
 
 impl Topic {
@@ -211,6 +214,8 @@ impl Topic {
             Topic::RateThrustSp => "rate_thrust_sp",
             Topic::Actuator => "actuator",
             Topic::Health => "health",
+            Topic::BenchPing => "bench_ping",
+            Topic::BenchPong => "bench_pong",
         }
     }
 }

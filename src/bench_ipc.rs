@@ -1,0 +1,347 @@
+//! `quadstack bench ipc`: what the transport costs, measured on this machine.
+//!
+//! - one hop: a 136-byte `VehicleState` sent at 1 kHz to a peer process that sends it straight
+//!   back; one hop = round trip / 2. Transports: iceoryx2 woken by its event service,
+//!   iceoryx2 busy-polled for up to 100 µs before blocking (two processes, two cores), and UDP
+//!   on loopback (blocking socket).
+//! - end to end: the real-time stack (`configs/deployments/sim-realtime.toml`, but with every
+//!   loop at 1 kHz) measures plant → estimator → position → attitude → plant per step.
+//! - lockstep speed, resident memory and allocations per loop from a lockstep flight.
+
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use ipc::{Bus, Received};
+use serde_json::{json, Value};
+use shared_types::{Topic, VehicleState};
+
+/// Options of `quadstack bench ipc`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchIpcArgs {
+    /// Round trips per transport (at 1 kHz).
+    #[arg(long, default_value_t = 5000)]
+    pub samples: usize,
+    /// Write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// The peer side (started by the benchmark itself).
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchPeerArgs {
+    #[arg(long)]
+    pub transport: String,
+    #[arg(long)]
+    pub instance: String,
+    #[arg(long, default_value_t = 0)]
+    pub port: u16,
+    #[arg(long, default_value_t = 0)]
+    pub poll_us: u64,
+}
+
+fn msg(i: u64) -> VehicleState {
+    VehicleState {
+        timestamp_ns: i,
+        seq: i,
+        ..Default::default()
+    }
+}
+
+fn as_bytes(m: &VehicleState) -> [u8; std::mem::size_of::<VehicleState>()] {
+    let mut b = [0u8; std::mem::size_of::<VehicleState>()];
+    b[..8].copy_from_slice(&m.timestamp_ns.to_le_bytes());
+    b[8..16].copy_from_slice(&m.seq.to_le_bytes());
+    b
+}
+
+/// Run the echo peer until stopped.
+pub fn peer(a: &BenchPeerArgs) -> Result<()> {
+    ipc::install_signal_handlers()?;
+    match a.transport.as_str() {
+        "iceoryx2" => {
+            let bus = Bus::open(&a.instance, "bench-peer")?;
+            let out = bus.outbox::<VehicleState>(Topic::BenchPong)?;
+            let mut inbox = bus
+                .inbox::<VehicleState>(Topic::BenchPing)?
+                .with_spin(Duration::from_micros(a.poll_us));
+            loop {
+                match inbox.wait_next(Duration::from_secs(5))? {
+                    Received::Message(m) => {
+                        out.send(m)?;
+                    }
+                    Received::Timeout => continue,
+                    Received::Stop => return Ok(()),
+                }
+            }
+        }
+        "udp" => {
+            let sock = UdpSocket::bind(("127.0.0.1", a.port))?;
+            sock.set_read_timeout(Some(Duration::from_millis(200)))?;
+            let mut buf = [0u8; 256];
+            loop {
+                if ipc::stop_requested() {
+                    return Ok(());
+                }
+                if let Ok((n, from)) = sock.recv_from(&mut buf) {
+                    sock.send_to(&buf[..n], from)?;
+                }
+            }
+        }
+        other => bail!("--transport: unknown `{other}` (iceoryx2, udp)"),
+    }
+}
+
+struct PeerGuard(std::process::Child);
+impl Drop for PeerGuard {
+    fn drop(&mut self) {
+        unsafe {
+            libc::kill(self.0.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_peer(args: &[&str]) -> Result<PeerGuard> {
+    let exe = std::env::current_exe()?;
+    let c = std::process::Command::new(exe)
+        .args(["bench", "ipc-peer"])
+        .args(args)
+        .spawn()
+        .context("starting the benchmark peer")?;
+    Ok(PeerGuard(c))
+}
+
+/// Pace at 1 kHz and time `n` round trips of `rt`; returns one-hop latencies [µs].
+fn paced(n: usize, mut rt: impl FnMut(u64) -> Result<bool>) -> Result<Vec<f64>> {
+    let mut out = Vec::with_capacity(n);
+    // Warm-up: 200 round trips, not recorded.
+    for i in 0..200u64 {
+        rt(i)?;
+    }
+    let t0 = Instant::now();
+    for i in 0..n as u64 {
+        let due = t0 + Duration::from_millis(i);
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        let s = Instant::now();
+        if rt(1000 + i)? {
+            out.push(s.elapsed().as_secs_f64() * 1e6 / 2.0);
+        }
+    }
+    Ok(out)
+}
+
+fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
+    let instance = format!("bench-{}-{poll_us}", std::process::id());
+    let bus = Bus::open(&instance, "bench-main")?;
+    let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
+    let mut inbox = bus
+        .inbox::<VehicleState>(Topic::BenchPong)?
+        .with_spin(Duration::from_micros(poll_us));
+    let _peer = spawn_peer(&[
+        "--transport",
+        "iceoryx2",
+        "--instance",
+        &instance,
+        "--poll-us",
+        &poll_us.to_string(),
+    ])?;
+    ipc::wait_until("the benchmark peer", Duration::from_secs(10), || {
+        let (s, l) = out.consumers();
+        s >= 1 && l >= 1 && inbox.producers() >= 1
+    })?;
+    let r = paced(n, |i| {
+        out.send(msg(i))?;
+        Ok(matches!(
+            inbox.wait_for(Duration::from_secs(1), |m| m.seq == i)?,
+            Received::Message(_)
+        ))
+    });
+    drop(_peer);
+    drop(inbox);
+    drop(out);
+    drop(bus);
+    let _ = Bus::purge(&instance);
+    r
+}
+
+fn udp_one_hop(n: usize) -> Result<Vec<f64>> {
+    let probe = UdpSocket::bind("127.0.0.1:0")?;
+    let port = probe.local_addr()?.port();
+    drop(probe);
+    let _peer = spawn_peer(&[
+        "--transport",
+        "udp",
+        "--instance",
+        "-",
+        "--port",
+        &port.to_string(),
+    ])?;
+    let sock = UdpSocket::bind("127.0.0.1:0")?;
+    sock.connect(("127.0.0.1", port))?;
+    sock.set_read_timeout(Some(Duration::from_millis(100)))?;
+    // Wait for the peer to answer.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut buf = [0u8; 256];
+    loop {
+        sock.send(&as_bytes(&msg(0)))?;
+        if sock.recv(&mut buf).is_ok() {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!("the UDP peer did not answer");
+        }
+    }
+    sock.set_read_timeout(Some(Duration::from_secs(1)))?;
+    paced(n, |i| {
+        sock.send(&as_bytes(&msg(i)))?;
+        loop {
+            let k = sock.recv(&mut buf)?;
+            if k >= 16 && u64::from_le_bytes(buf[8..16].try_into().unwrap_or([0; 8])) == i {
+                return Ok(true);
+            }
+        }
+    })
+}
+
+fn stats(mut xs: Vec<f64>) -> Value {
+    nodes::plant::latency_stats(&mut xs)
+}
+
+fn flight(deployment: &str, flight: &str) -> Result<Value> {
+    let dir = std::env::temp_dir().join(format!("quadstack-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let p = dir.join("d.toml");
+    std::fs::write(&p, format!("{deployment}\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\n{flight}\n"))?;
+    let json = dir.join("r.json");
+    let o = std::process::Command::new(std::env::current_exe()?)
+        .args(["up", "--deployment"])
+        .arg(&p)
+        .arg("--json")
+        .arg(&json)
+        .args(["--instance", &format!("bench-{}", std::process::id())])
+        .output()?;
+    if !o.status.success() {
+        bail!(
+            "benchmark flight failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json)?)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(v)
+}
+
+/// `quadstack bench ipc`.
+pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
+    if a.samples < 100 {
+        bail!("--samples: at least 100");
+    }
+    eprintln!(
+        "one hop at 1 kHz, {} round trips per transport ...",
+        a.samples
+    );
+    let ice_event = stats(iceoryx2_one_hop(a.samples, 0)?);
+    let ice_poll = stats(iceoryx2_one_hop(a.samples, 100)?);
+    let udp = stats(udp_one_hop(a.samples)?);
+    eprintln!("end to end: real-time stack, every loop at 1 kHz, 10 s ...");
+    let rt = flight(
+        "mode = \"realtime\"",
+        "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"hover\" }\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000",
+    )?;
+    eprintln!("lockstep: 60 s circular flight ...");
+    let ls = flight(
+        "mode = \"lockstep\"",
+        "law = \"PID\"\nduration_s = 60.0\ntrajectory = { kind = \"circular\" }",
+    )?;
+    let mut rss = serde_json::Map::new();
+    let mut allocs = serde_json::Map::new();
+    for (k, h) in ls["health"].as_object().cloned().unwrap_or_default() {
+        rss.insert(k.clone(), h["rss_mib"].clone());
+        allocs.insert(k.clone(), h["loop_allocations"].clone());
+    }
+    let mut rt_allocs = serde_json::Map::new();
+    for (k, h) in rt["health"].as_object().cloned().unwrap_or_default() {
+        rt_allocs.insert(k.clone(), h["loop_allocations"].clone());
+    }
+    let report = json!({
+        "transports": {
+            "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": rt["end_to_end_us"]},
+            "iceoryx2_poll_100us": {"one_hop_us": ice_poll, "end_to_end_us": null},
+            "udp": {"one_hop_us": udp, "end_to_end_us": null},
+            "zenoh": {"one_hop_us": null, "end_to_end_us": null},
+        },
+        "lockstep_realtime_factor": ls["realtime_factor"],
+        "rss_mib": rss,
+        "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
+        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz); the UDP and Zenoh chains are not built yet (null)",
+    });
+    let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    for (name, v) in [
+        (
+            "iceoryx2 (event)",
+            &report["transports"]["iceoryx2"]["one_hop_us"],
+        ),
+        (
+            "iceoryx2 (spin ≤100 µs)",
+            &report["transports"]["iceoryx2_poll_100us"]["one_hop_us"],
+        ),
+        ("UDP loopback", &report["transports"]["udp"]["one_hop_us"]),
+    ] {
+        println!(
+            "one hop {:<24} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
+            name,
+            f(v, "p50"),
+            f(v, "p99"),
+            f(v, "p999"),
+            f(v, "max")
+        );
+    }
+    let e = &report["transports"]["iceoryx2"]["end_to_end_us"];
+    println!(
+        "end to end iceoryx2 (real time, 1 kHz)  p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
+        f(e, "p50"),
+        f(e, "p99"),
+        f(e, "p999"),
+        f(e, "max")
+    );
+    println!(
+        "ratio UDP/iceoryx2 one hop, p50: {:.2} (event), {:.2} (poll)",
+        f(&udp_ref(&report), "p50") / f(&report["transports"]["iceoryx2"]["one_hop_us"], "p50"),
+        f(&udp_ref(&report), "p50")
+            / f(
+                &report["transports"]["iceoryx2_poll_100us"]["one_hop_us"],
+                "p50"
+            )
+    );
+    println!(
+        "lockstep: {:.1}x real time",
+        report["lockstep_realtime_factor"].as_f64().unwrap_or(0.0)
+    );
+    println!("resident memory (MiB): {}", Value::Object(rss));
+    println!(
+        "allocations per loop iteration: {}",
+        report["loop_allocations"]
+    );
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn udp_ref(r: &Value) -> Value {
+    r["transports"]["udp"]["one_hop_us"].clone()
+}
