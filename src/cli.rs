@@ -197,6 +197,10 @@ pub struct BenchSimArgs {
     /// run (bench/rotorpy_bench.py) and report the ratio.
     #[arg(long)]
     pub rotorpy: Option<PathBuf>,
+    /// RotorPy's simulation rate (its default is 100 Hz; 1000 matches our plant but one 60 s
+    /// hover then takes ~200 s).
+    #[arg(long, default_value_t = 100)]
+    pub rotorpy_rate_hz: u32,
 }
 
 /// Median and 99th percentile of a sample [s].
