@@ -196,6 +196,23 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
         }
     }
 
+    let est: Vec<&RunResult> = runs.iter().filter(|r| r.estimation.is_some()).collect();
+    if !est.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nEstimation error (complementary filter vs truth, RMS over the flight)"
+        );
+        for r in est {
+            if let Some(e) = r.estimation {
+                let _ = writeln!(
+                    s,
+                    "{:<19} {:<8} position {:.4} m, velocity {:.4} m/s, attitude {:.3} deg ({} samples)",
+                    r.trajectory, r.law.name(), e.position_rms_m, e.velocity_rms_m_s, e.attitude_rms_deg, e.samples
+                );
+            }
+        }
+    }
+
     if !findings.is_empty() {
         let _ = writeln!(s, "\nThe thesis's findings, checked on this matrix");
         for f in findings {

@@ -155,6 +155,36 @@ fn lockstep_processes_equal_the_in_process_run() {
 }
 
 #[test]
+fn lockstep_with_the_fusing_estimator_equals_the_in_process_run() {
+    let _serial = serial();
+    let dep = deployment(
+        "equiv-cf",
+        "lockstep",
+        "law = \"SM\"\nestimator = \"complementary\"\nduration_s = 15.0\ntrajectory = { kind = \"circular\" }\n",
+    );
+    let (_, v) = run_up(&dep, &instance("equiv-cf"));
+    let d = Deployment::load(&dep).unwrap();
+    let (inproc, _) = flight::sim::run(&d.scenario, None);
+    for (i, a) in ["x", "y", "z"].iter().enumerate() {
+        let m = inproc.metrics.axis(i);
+        for (name, want) in [("mae", m.mae), ("iae", m.iae), ("rms", m.rms)] {
+            let got = axis(&v, a, name);
+            assert!(
+                (got - want).abs() <= 1e-9,
+                "{a}.{name}: processes {got} vs in-process {want}"
+            );
+        }
+    }
+    let e = inproc.estimation.unwrap();
+    let got = v["runs"][0]["estimation"]["position_rms_m"]
+        .as_f64()
+        .unwrap();
+    assert!((got - e.position_rms_m).abs() <= 1e-9);
+    // A few millimetres of position error with motion capture at 50 Hz, 20 ms late.
+    assert!(e.position_rms_m < 0.02 && e.attitude_rms_deg < 1.0, "{e:?}");
+}
+
+#[test]
 fn hover_and_circle_fly_from_up_and_converge() {
     let _serial = serial();
     for (name, traj) in [("hover", "hover"), ("circle", "circular")] {

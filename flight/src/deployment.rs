@@ -5,11 +5,11 @@
 //! name = "sim-lockstep"
 //! mode = "lockstep"            # lockstep | realtime
 //! processes = ["hil_bridge", "estimator", "position_control", "attitude_control"]
-//! estimator = "truth"          # truth
 //! restart = { policy = "on-failure", max_restarts = 3 }
 //! poll_us = 100                # lockstep: poll this long for an input before blocking
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
+//! estimator = "truth"          # or "complementary" (the flight's estimator)
 //! trajectory = { kind = "circular" }
 //! ```
 
@@ -58,14 +58,6 @@ impl Default for Restart {
     }
 }
 
-/// Which estimator the `estimator` process runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EstimatorChoice {
-    /// The plant's true state, passed through.
-    Truth,
-}
-
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct DeploymentFile {
@@ -73,8 +65,6 @@ struct DeploymentFile {
     name: Option<String>,
     mode: Mode,
     processes: Vec<String>,
-    #[serde(default = "truth")]
-    estimator: EstimatorChoice,
     #[serde(default)]
     restart: Restart,
     #[serde(default = "d_poll")]
@@ -83,9 +73,6 @@ struct DeploymentFile {
 }
 fn d_poll() -> u64 {
     100
-}
-fn truth() -> EstimatorChoice {
-    EstimatorChoice::Truth
 }
 
 /// The processes a deployment can start, in start order (consumers first, the plant last).
@@ -102,7 +89,6 @@ pub struct Deployment {
     pub name: String,
     pub mode: Mode,
     pub processes: Vec<String>,
-    pub estimator: EstimatorChoice,
     pub restart: Restart,
     /// Lockstep: how long a consumer polls for its input before blocking on the event [µs].
     pub poll_us: u64,
@@ -197,7 +183,6 @@ impl Deployment {
             name,
             mode: d.mode,
             processes: d.processes,
-            estimator: d.estimator,
             restart: d.restart,
             poll_us: d.poll_us,
             scenario,

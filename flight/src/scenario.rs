@@ -22,12 +22,16 @@
 //! [plant]
 //! drag = true
 //! ideal_actuators = false
+//! estimator = "truth"              # or "complementary": IMU + delayed pose fix
+//! [sensors]                        # the sensor model (defaults: consumer IMU, motion capture)
+//! fix_rate_hz = 50.0
 //! ```
 
 use std::path::Path;
 
 use attitude_control::AttitudeGains;
-use hil_bridge::WindConfig;
+use estimator::EstimatorKind;
+use hil_bridge::{SensorConfig, WindConfig};
 use position_control::gains::GainSet;
 use position_control::{LawGains, LawKind, Trajectory};
 use serde::{Deserialize, Serialize};
@@ -62,6 +66,12 @@ pub struct ScenarioFile {
     pub rates: Rates,
     #[serde(default)]
     pub plant: PlantConfig,
+    /// `truth` (default) or `complementary` (IMU + delayed pose fix).
+    #[serde(default)]
+    pub estimator: EstimatorKind,
+    /// The sensor model the `complementary` estimator reads.
+    #[serde(default)]
+    pub sensors: SensorConfig,
 }
 
 fn default_vehicle() -> String {
@@ -190,6 +200,8 @@ pub struct Scenario {
     pub disturbances: Disturbances,
     pub rates: Rates,
     pub plant: PlantConfig,
+    pub estimator: EstimatorKind,
+    pub sensors: SensorConfig,
     /// The condition label used in reports (calm, wind, mass-step, or custom).
     pub condition: String,
 }
@@ -258,6 +270,8 @@ impl Scenario {
             disturbances: f.disturbances,
             rates: f.rates,
             plant: f.plant,
+            estimator: f.estimator,
+            sensors: f.sensors,
             condition: String::new(),
         };
         let mut s = s;
@@ -308,6 +322,7 @@ impl Scenario {
             in_range("disturbances.mass_step.ratio", m.ratio, 0.2, 5.0)?;
         }
         self.rates.validate().map_err(|e| e.within("rates"))?;
+        self.sensors.validate().map_err(|e| e.within("sensors"))?;
         Ok(())
     }
 
@@ -345,6 +360,8 @@ impl Scenario {
             disturbances,
             rates: Rates::default(),
             plant: PlantConfig::default(),
+            estimator: EstimatorKind::Truth,
+            sensors: SensorConfig::default(),
             condition: condition.name().into(),
         })
     }

@@ -7,12 +7,12 @@
 //! recorder's buffer is reserved before the loop starts.
 
 use attitude_control::{AttitudeController, AttitudeOutput};
-use estimator::Truth;
-use hil_bridge::{Command, Plant, PlantOptions, Wind};
+use estimator::{Complementary, ComplementaryGains, EstimatorKind, Truth};
+use hil_bridge::{Command, Plant, PlantOptions, SensorModel, Wind};
 use nalgebra::Vector3;
 use position_control::{Law, LawKind, Model, ThrustVectorSp};
 use serde::{Deserialize, Serialize};
-use vehicle::State;
+use vehicle::{SensorSample, State};
 
 use crate::metrics::{AxisSet, Effort, EffortAccumulator, Tracking, WindowMean, ST_BAND};
 use crate::scenario::Scenario;
@@ -56,6 +56,18 @@ pub struct RunResult {
     pub mass_step: Option<MassStepResult>,
     /// True when the vehicle was lost (|e| > 50 m or a non-finite state) and the run stopped.
     pub diverged: bool,
+    /// How far the estimate was from the truth (absent with the truth estimator).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimation: Option<EstimationError>,
+}
+
+/// RMS of the estimation error over a flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EstimationError {
+    pub position_rms_m: f64,
+    pub velocity_rms_m_s: f64,
+    pub attitude_rms_deg: f64,
+    pub samples: u64,
 }
 
 /// One recorded sample (at the recorder's rate).
@@ -163,6 +175,9 @@ pub struct PlantSide {
     t_end: f64,
     mass_estimate_kg: f64,
     recording: Option<(u64, Vec<Sample>)>,
+    sensors: SensorModel,
+    est_sq: [f64; 3],
+    est_n: u64,
 }
 
 impl PlantSide {
@@ -207,6 +222,9 @@ impl PlantSide {
             t_end: 0.0,
             mass_estimate_kg: v.mass_kg * scenario.mass_estimate_ratio,
             recording,
+            sensors: SensorModel::new(scenario.sensors),
+            est_sq: [0.0; 3],
+            est_n: 0,
             scenario: scenario.clone(),
         }
     }
@@ -219,6 +237,22 @@ impl PlantSide {
 
     pub fn plant(&self) -> &Plant {
         &self.plant
+    }
+
+    /// The sensors at t_k (before step k).
+    #[inline]
+    pub fn sensors(&mut self, k: u64) -> SensorSample {
+        self.sensors.sample(self.schedule.t(k), &self.plant)
+    }
+
+    /// Judge the estimate of the state at t_k (before step k).
+    #[inline]
+    pub fn record_estimate(&mut self, estimate: &State) {
+        let x = self.plant.truth();
+        self.est_sq[0] += (estimate.p - x.p).norm_squared();
+        self.est_sq[1] += (estimate.v - x.v).norm_squared();
+        self.est_sq[2] += estimate.q.angle_to(&x.q).to_degrees().powi(2);
+        self.est_n += 1;
     }
 
     /// Note what the inner loop commanded at step k (for effort and chattering).
@@ -323,6 +357,15 @@ impl PlantSide {
             steady_offset_m: self.offset.mean().into(),
             mass_step,
             diverged,
+            estimation: (sc.estimator != EstimatorKind::Truth && self.est_n > 0).then(|| {
+                let n = self.est_n as f64;
+                EstimationError {
+                    position_rms_m: (self.est_sq[0] / n).sqrt(),
+                    velocity_rms_m_s: (self.est_sq[1] / n).sqrt(),
+                    attitude_rms_deg: (self.est_sq[2] / n).sqrt(),
+                    samples: self.est_n,
+                }
+            }),
         };
         (
             result,
@@ -393,6 +436,41 @@ impl AttitudeSide {
     }
 }
 
+/// The estimator side: the truth pass-through or the complementary filter.
+pub enum EstimatorSide {
+    Truth(Truth),
+    Complementary(Box<Complementary>),
+}
+
+impl EstimatorSide {
+    pub fn new(scenario: &Scenario) -> Self {
+        match scenario.estimator {
+            EstimatorKind::Truth => EstimatorSide::Truth(Truth),
+            EstimatorKind::Complementary => {
+                let r0 = scenario.trajectory.sample(0.0);
+                let n = (scenario.sensors.fix_delay_s * scenario.rates.plant_hz as f64).ceil()
+                    as usize
+                    + 8;
+                EstimatorSide::Complementary(Box::new(Complementary::new(
+                    ComplementaryGains::default(),
+                    r0.p,
+                    nalgebra::UnitQuaternion::identity(),
+                    n,
+                )))
+            }
+        }
+    }
+
+    /// The estimate at t_k from the truth (pass-through) or the sensors (filter).
+    #[inline]
+    pub fn update(&mut self, truth: &State, sensors: &SensorSample) -> State {
+        match self {
+            EstimatorSide::Truth(t) => t.update(truth),
+            EstimatorSide::Complementary(c) => c.update(sensors),
+        }
+    }
+}
+
 /// The level, hover-thrust setpoint the inner loop holds before the first law output.
 pub fn initial_setpoint(scenario: &Scenario) -> ThrustVectorSp {
     ThrustVectorSp::level(scenario.vehicle.mass_kg * scenario.mass_estimate_ratio * vehicle::G)
@@ -403,14 +481,19 @@ pub fn run(scenario: &Scenario, record_hz: Option<f64>) -> (RunResult, Option<Re
     let mut plant = PlantSide::new(scenario, record_hz);
     let mut position = PositionSide::new(scenario);
     let mut attitude = AttitudeSide::new(scenario);
-    let mut estimator = Truth;
+    let mut estimator = EstimatorSide::new(scenario);
+    let fusing = scenario.estimator != EstimatorKind::Truth;
     let sched = plant.schedule;
     let mut sp = initial_setpoint(scenario);
     let mut cmd = Command::hover(&scenario.vehicle);
     let mut thrust = scenario.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
     for k in 0..sched.steps {
-        let x = estimator.update(&plant.truth());
+        let sensors = plant.sensors(k);
+        let x = estimator.update(&plant.truth(), &sensors);
+        if fusing {
+            plant.record_estimate(&x);
+        }
         if sched.position_due(k) {
             sp = position.update(k, &x);
             plant.set_mass_estimate(position.law().terms().mass_estimate_kg);

@@ -11,7 +11,9 @@
 //! PX4 HIL simulator and the MAVLink bridge) are thin shells around this library.
 
 pub mod plant;
+pub mod sensors;
 pub mod wind;
 
 pub use plant::{Command, Plant, PlantOptions, PlantState};
+pub use sensors::{SensorConfig, SensorModel};
 pub use wind::{Dryden, DrydenParams, Wind, WindConfig};

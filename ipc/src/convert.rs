@@ -158,3 +158,50 @@ mod tests {
         assert!(!m.is_finite());
     }
 }
+
+/// The sensor sample of plant step `seq` (schedule step `dt_ns`, times as the in-process loop
+/// computes them: k·dt).
+pub fn sensors_to_msg(
+    s: &vehicle::SensorSample,
+    seq: u64,
+    dt_ns: u64,
+    fix_seq: Option<u64>,
+) -> Sensors {
+    let (fix_valid, fp, fq, fts) = match (s.fix, fix_seq) {
+        (Some(f), Some(k)) => {
+            let q = f.q.quaternion();
+            (1u8, f.p.into(), [q.w, q.i, q.j, q.k], k * dt_ns)
+        }
+        _ => (0u8, [0.0; 3], [1.0, 0.0, 0.0, 0.0], 0),
+    };
+    Sensors {
+        timestamp_ns: seq * dt_ns,
+        seq,
+        accel_frd_m_s2: s.accel.into(),
+        gyro_frd_rad_s: s.gyro.into(),
+        q_wxyz: fq,
+        fix_position_ned_m: fp,
+        fix_velocity_ned_m_s: [0.0; 3],
+        fix_timestamp_ns: fts,
+        fix_valid,
+        _pad: [0; 7],
+    }
+}
+
+/// Back to the library type; `dt` and `dt_ns` are the plant step.
+pub fn msg_to_sensors(m: &Sensors, dt: f64, dt_ns: u64) -> vehicle::SensorSample {
+    let fix = (m.fix_valid != 0).then(|| {
+        let [w, x, y, z] = m.q_wxyz;
+        vehicle::Fix {
+            t_meas_s: (m.fix_timestamp_ns / dt_ns) as f64 * dt,
+            p: Vector3::from(m.fix_position_ned_m),
+            q: UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)),
+        }
+    });
+    vehicle::SensorSample {
+        t_s: m.seq as f64 * dt,
+        accel: Vector3::from(m.accel_frd_m_s2),
+        gyro: Vector3::from(m.gyro_frd_rad_s),
+        fix,
+    }
+}

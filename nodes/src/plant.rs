@@ -8,11 +8,12 @@ use anyhow::{bail, Context, Result};
 use flight::deployment::{Deployment, Mode};
 use flight::sim::PlantSide;
 use hil_bridge::Command;
-use ipc::convert::state_to_msg;
+use ipc::convert::{sensors_to_msg, state_to_msg};
 use ipc::{Bus, Received};
 use nalgebra::Vector3;
 use shared_types::{
-    ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic, VehicleState,
+    ActuatorCommand, Process, RateThrustSetpoint, Sensors, ThrustVectorSetpoint, Topic,
+    VehicleState,
 };
 
 use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
@@ -31,10 +32,22 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         .with_spin(crate::spin(d));
     let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+    let fusing = d.scenario.estimator != estimator::EstimatorKind::Truth;
+    // With a fusing estimator the plant also judges the estimate (subscribes to state).
+    let mut state_in = if fusing {
+        Some(bus.inbox::<VehicleState>(Topic::State)?)
+    } else {
+        None
+    };
     let truth_out = bus.outbox::<VehicleState>(Topic::Truth)?;
+    let sensors_out = bus.outbox::<Sensors>(Topic::Sensors)?;
     let monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
-    ipc::wait_until("the estimator to subscribe to truth", STARTUP, || {
-        let (s, l) = truth_out.consumers();
+    ipc::wait_until("the estimator to subscribe to its input", STARTUP, || {
+        let (s, l) = if fusing {
+            sensors_out.consumers()
+        } else {
+            truth_out.consumers()
+        };
         s >= 1 && l >= 1
     })?;
     let sc = &d.scenario;
@@ -67,8 +80,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         }
         health.stats.tick();
         let x = side.truth();
+        let sensors = side.sensors(k);
         let sent = Instant::now();
-        truth_out.send(state_to_msg(&x, ts, k))?;
+        if fusing {
+            let fix_seq = sensors.fix.map(|f| (f.t_meas_s / sched.dt).round() as u64);
+            sensors_out.send(sensors_to_msg(&sensors, k, sched.dt_ns, fix_seq))?;
+        } else {
+            truth_out.send(state_to_msg(&x, ts, k))?;
+        }
         if k.is_multiple_of(monitor_every) {
             monitor_out.send(state_to_msg(&x, ts, k))?;
         }
@@ -95,7 +114,18 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                                 if resent > 10 {
                                     bail!("no actuator command for step {k} after {resent} tries");
                                 }
-                                truth_out.send(state_to_msg(&x, ts, k))?;
+                                if fusing {
+                                    let fix_seq =
+                                        sensors.fix.map(|f| (f.t_meas_s / sched.dt).round() as u64);
+                                    sensors_out.send(sensors_to_msg(
+                                        &sensors,
+                                        k,
+                                        sched.dt_ns,
+                                        fix_seq,
+                                    ))?;
+                                } else {
+                                    truth_out.send(state_to_msg(&x, ts, k))?;
+                                }
                             }
                         }
                     };
@@ -119,8 +149,19 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     }
                     side.record_command(k, thrust, &omega_d);
                 }
+                // The estimate of step k (the attitude loop has used it by now).
+                if let Some(inbox) = state_in.as_mut() {
+                    if let Received::Message(e) = inbox.wait_for(STALL, |m| m.seq >= k)? {
+                        side.record_estimate(&ipc::convert::msg_to_state(&e));
+                    }
+                }
             }
             Mode::Realtime => {
+                if let Some(inbox) = state_in.as_mut() {
+                    if let Some(e) = inbox.latest()? {
+                        side.record_estimate(&ipc::convert::msg_to_state(&e));
+                    }
+                }
                 // The chain's answer for this step, if it comes before the next tick: the
                 // end-to-end latency plant → estimator → position → attitude → plant.
                 if sched.attitude_due(k) {

@@ -15,12 +15,14 @@
 pub mod math;
 pub mod mixer;
 pub mod params;
+pub mod sensors;
 pub mod setpoint;
 pub mod state;
 pub mod validate;
 
 pub use mixer::{Mixer, RotorThrusts};
 pub use params::Vehicle;
+pub use sensors::{Fix, SensorSample};
 pub use setpoint::ThrustVectorSp;
 pub use state::State;
 pub use validate::FieldError;
