@@ -138,27 +138,6 @@ pub fn msg_to_sp(m: &ThrustVectorSetpoint) -> ThrustVectorSp {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn round_trips_are_exact() {
-        let x = State {
-            p: Vector3::new(1.0, -2.0, 3.5),
-            v: Vector3::new(0.1, 0.2, 0.3),
-            a: Vector3::new(-0.1, 0.0, 9.8),
-            q: UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
-            w: Vector3::new(0.01, 0.02, 0.03),
-        };
-        assert_eq!(msg_to_state(&state_to_msg(&x, 5, 7)), x);
-        let mut m = state_to_msg(&x, 5, 7);
-        assert!(m.is_finite());
-        m.v_ned_m_s[1] = f64::NAN;
-        assert!(!m.is_finite());
-    }
-}
-
 /// The sensor sample of plant step `seq` (schedule step `dt_ns`, times as the in-process loop
 /// computes them: k·dt).
 pub fn sensors_to_msg(
@@ -203,5 +182,26 @@ pub fn msg_to_sensors(m: &Sensors, dt: f64, dt_ns: u64) -> vehicle::SensorSample
         accel: Vector3::from(m.accel_frd_m_s2),
         gyro: Vector3::from(m.gyro_frd_rad_s),
         fix,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips_are_exact() {
+        let x = State {
+            p: Vector3::new(1.0, -2.0, 3.5),
+            v: Vector3::new(0.1, 0.2, 0.3),
+            a: Vector3::new(-0.1, 0.0, 9.8),
+            q: UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
+            w: Vector3::new(0.01, 0.02, 0.03),
+        };
+        assert_eq!(msg_to_state(&state_to_msg(&x, 5, 7)), x);
+        let mut m = state_to_msg(&x, 5, 7);
+        assert!(m.is_finite());
+        m.v_ned_m_s[1] = f64::NAN;
+        assert!(!m.is_finite());
     }
 }
