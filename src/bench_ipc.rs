@@ -39,6 +39,23 @@ pub struct BenchPeerArgs {
     pub port: u16,
     #[arg(long, default_value_t = 0)]
     pub poll_us: u64,
+    /// iceoryx2: the topic to relay from and to (ping, hop, pong).
+    #[arg(long, default_value = "ping")]
+    pub from: String,
+    #[arg(long, default_value = "pong")]
+    pub to: String,
+    /// UDP: forward to this port instead of answering the sender.
+    #[arg(long)]
+    pub forward: Option<u16>,
+}
+
+fn topic(name: &str) -> Result<Topic> {
+    Ok(match name {
+        "ping" => Topic::BenchPing,
+        "hop" => Topic::BenchHop,
+        "pong" => Topic::BenchPong,
+        other => bail!("unknown bench topic `{other}`"),
+    })
 }
 
 fn msg(i: u64) -> VehicleState {
@@ -61,10 +78,10 @@ pub fn peer(a: &BenchPeerArgs) -> Result<()> {
     ipc::install_signal_handlers()?;
     match a.transport.as_str() {
         "iceoryx2" => {
-            let bus = Bus::open(&a.instance, "bench-peer")?;
-            let out = bus.outbox::<VehicleState>(Topic::BenchPong)?;
+            let bus = Bus::open(&a.instance, &format!("bench-peer-{}", a.from))?;
+            let out = bus.outbox::<VehicleState>(topic(&a.to)?)?;
             let mut inbox = bus
-                .inbox::<VehicleState>(Topic::BenchPing)?
+                .inbox::<VehicleState>(topic(&a.from)?)?
                 .with_spin(Duration::from_micros(a.poll_us));
             loop {
                 match inbox.wait_next(Duration::from_secs(5))? {
@@ -85,7 +102,10 @@ pub fn peer(a: &BenchPeerArgs) -> Result<()> {
                     return Ok(());
                 }
                 if let Ok((n, from)) = sock.recv_from(&mut buf) {
-                    sock.send_to(&buf[..n], from)?;
+                    match a.forward {
+                        Some(port) => sock.send_to(&buf[..n], ("127.0.0.1", port))?,
+                        None => sock.send_to(&buf[..n], from)?,
+                    };
                 }
             }
         }
@@ -177,6 +197,103 @@ fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
     r
 }
 
+/// Three hops in a ring (main → relay → relay → main), the chain's shape
+/// (plant → estimator → attitude → plant) without the control computation; returns the
+/// round trip [µs].
+fn iceoryx2_ring(n: usize) -> Result<Vec<f64>> {
+    let instance = format!("bench-ring-{}", std::process::id());
+    let bus = Bus::open(&instance, "bench-main")?;
+    let mut inbox = bus.inbox::<VehicleState>(Topic::BenchPong)?;
+    let _r2 = spawn_peer(&[
+        "--transport",
+        "iceoryx2",
+        "--instance",
+        &instance,
+        "--from",
+        "hop",
+        "--to",
+        "pong",
+    ])?;
+    let _r1 = spawn_peer(&[
+        "--transport",
+        "iceoryx2",
+        "--instance",
+        &instance,
+        "--from",
+        "ping",
+        "--to",
+        "hop",
+    ])?;
+    ipc::wait_until("the ring's relays", Duration::from_secs(10), || {
+        inbox.producers() >= 1
+    })?;
+    let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
+    ipc::wait_until("the ring's first relay", Duration::from_secs(10), || {
+        let (s, l) = out.consumers();
+        s >= 1 && l >= 1
+    })?;
+    let r = paced(n, |i| {
+        out.send(msg(i))?;
+        Ok(matches!(
+            inbox.wait_for(Duration::from_secs(1), |m| m.seq == i)?,
+            Received::Message(_)
+        ))
+    })
+    .map(|v| v.into_iter().map(|x| 2.0 * x).collect());
+    drop((_r1, _r2, inbox, out, bus));
+    let _ = Bus::purge(&instance);
+    r
+}
+
+fn udp_ring(n: usize) -> Result<Vec<f64>> {
+    let free = || -> Result<u16> { Ok(UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()) };
+    let (p_main, p1, p2) = (free()?, free()?, free()?);
+    let sock = UdpSocket::bind(("127.0.0.1", p_main))?;
+    let _r2 = spawn_peer(&[
+        "--transport",
+        "udp",
+        "--instance",
+        "-",
+        "--port",
+        &p2.to_string(),
+        "--forward",
+        &p_main.to_string(),
+    ])?;
+    let _r1 = spawn_peer(&[
+        "--transport",
+        "udp",
+        "--instance",
+        "-",
+        "--port",
+        &p1.to_string(),
+        "--forward",
+        &p2.to_string(),
+    ])?;
+    sock.set_read_timeout(Some(Duration::from_millis(100)))?;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut buf = [0u8; 256];
+    loop {
+        sock.send_to(&as_bytes(&msg(0)), ("127.0.0.1", p1))?;
+        if sock.recv(&mut buf).is_ok() {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!("the UDP ring did not answer");
+        }
+    }
+    sock.set_read_timeout(Some(Duration::from_secs(1)))?;
+    paced(n, |i| {
+        sock.send_to(&as_bytes(&msg(i)), ("127.0.0.1", p1))?;
+        loop {
+            let k = sock.recv(&mut buf)?;
+            if k >= 16 && u64::from_le_bytes(buf[8..16].try_into().unwrap_or([0; 8])) == i {
+                return Ok(true);
+            }
+        }
+    })
+    .map(|v| v.into_iter().map(|x| 2.0 * x).collect())
+}
+
 fn udp_one_hop(n: usize) -> Result<Vec<f64>> {
     let probe = UdpSocket::bind("127.0.0.1:0")?;
     let port = probe.local_addr()?.port();
@@ -256,6 +373,9 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     let ice_event = stats(iceoryx2_one_hop(a.samples, 0)?);
     let ice_poll = stats(iceoryx2_one_hop(a.samples, 100)?);
     let udp = stats(udp_one_hop(a.samples)?);
+    eprintln!("three-hop ring (the chain's shape, no control), iceoryx2 and UDP ...");
+    let ice_ring = stats(iceoryx2_ring(a.samples)?);
+    let udp_ring = stats(udp_ring(a.samples)?);
     eprintln!("end to end: real-time stack, every loop at 1 kHz, 10 s ...");
     let rt = flight(
         "mode = \"realtime\"",
@@ -281,12 +401,14 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": rt["end_to_end_us"]},
             "iceoryx2_poll_100us": {"one_hop_us": ice_poll, "end_to_end_us": null},
             "udp": {"one_hop_us": udp, "end_to_end_us": null},
+            "iceoryx2_ring3": {"one_hop_us": null, "end_to_end_us": ice_ring},
+            "udp_ring3": {"one_hop_us": null, "end_to_end_us": udp_ring},
             "zenoh": {"one_hop_us": null, "end_to_end_us": null},
         },
         "lockstep_realtime_factor": ls["realtime_factor"],
         "rss_mib": rss,
         "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
-        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz); the UDP and Zenoh chains are not built yet (null)",
+        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; the Zenoh variants are not built yet (null)",
     });
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for (name, v) in [
@@ -302,6 +424,25 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     ] {
         println!(
             "one hop {:<24} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
+            name,
+            f(v, "p50"),
+            f(v, "p99"),
+            f(v, "p999"),
+            f(v, "max")
+        );
+    }
+    for (name, v) in [
+        (
+            "iceoryx2",
+            &report["transports"]["iceoryx2_ring3"]["end_to_end_us"],
+        ),
+        (
+            "UDP loopback",
+            &report["transports"]["udp_ring3"]["end_to_end_us"],
+        ),
+    ] {
+        println!(
+            "3-hop ring {:<21} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
             name,
             f(v, "p50"),
             f(v, "p99"),

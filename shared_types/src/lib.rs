@@ -200,6 +200,7 @@ pub enum Topic {
     Health,
     /// Benchmark round trips (`quadstack bench ipc`).
     BenchPing,
+    BenchHop,
     BenchPong,
 }
 
@@ -215,6 +216,7 @@ impl Topic {
             Topic::Actuator => "actuator",
             Topic::Health => "health",
             Topic::BenchPing => "bench_ping",
+            Topic::BenchHop => "bench_hop",
             Topic::BenchPong => "bench_pong",
         }
     }
