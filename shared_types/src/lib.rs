@@ -116,6 +116,43 @@ pub struct ActuatorCommand {
     pub torque_frd_nm: [f64; 3],
 }
 
+/// A trajectory selection (from the ground link), applied by position_control at a loop
+/// boundary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("quadstack.Trajectory.v1")]
+#[repr(C)]
+pub struct Trajectory {
+    pub timestamp_ns: u64,
+    pub seq: u64,
+    /// 0 hover, 1 ascending, 2 circular, 3 circular-ascending.
+    pub kind: u32,
+    pub _pad: u32,
+    /// Parameters in the order of the scenario file's fields for that kind, SI units:
+    /// hover [altitude_m]; ascending [start_altitude_m, climb_rate_m_s, final_altitude_m,
+    /// blend_s]; circular [radius_m, omega_rad_s, altitude_m]; circular-ascending [radius_m,
+    /// omega_rad_s, start_altitude_m, climb_rate_m_s]; unused slots 0.
+    pub params: [f64; 6],
+}
+
+/// A gain set for one law (from the ground link); validated by the consumer and applied
+/// atomically at a loop boundary, or refused.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("quadstack.Gains.v1")]
+#[repr(C)]
+pub struct Gains {
+    pub timestamp_ns: u64,
+    pub seq: u64,
+    /// Which law: index in PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE; 100 = the inner loop.
+    pub law: u32,
+    /// Incremented by the sender on every change.
+    pub version: u32,
+    /// How many of `values` are used.
+    pub count: u32,
+    pub _pad: u32,
+    /// The gains in the order of the law's table in configs/gains/*.toml (units there).
+    pub values: [f64; 16],
+}
+
 /// Per-process health, published a few times a second.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("quadstack.Health.v1")]
