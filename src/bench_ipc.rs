@@ -294,6 +294,77 @@ fn udp_ring(n: usize) -> Result<Vec<f64>> {
     .map(|v| v.into_iter().map(|x| 2.0 * x).collect())
 }
 
+/// Zenoh (peer mode, TCP loopback) through `zenoh_bench` from the ground_link crate, the only
+/// crate allowed to link zenoh: `hops` = 1 (echo) or 2 relays + the origin (a 3-hop ring).
+/// Returns round trips [µs], or None when the binary is not built.
+fn zenoh_round_trips(n: usize, relays: usize) -> Result<Option<Vec<f64>>> {
+    let dir = std::env::current_exe()?
+        .parent()
+        .map(|p| p.to_path_buf())
+        .unwrap_or_default();
+    let exe = dir.join("zenoh_bench");
+    if !exe.exists() {
+        return Ok(None);
+    }
+    let free = || -> Result<u16> {
+        Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port())
+    };
+    let origin_port = free()?;
+    let mut keys = vec!["qs/bench/k0".to_string()];
+    let mut relay_ports: Vec<u16> = Vec::new();
+    let mut guards = Vec::new();
+    for r in 0..relays {
+        let port = free()?;
+        let mut c = std::process::Command::new(&exe);
+        c.args([
+            "relay",
+            "--listen",
+            &port.to_string(),
+            "--connect",
+            &origin_port.to_string(),
+        ]);
+        for p in &relay_ports {
+            c.args(["--connect", &p.to_string()]);
+        }
+        let from = format!("qs/bench/k{r}");
+        let to = format!("qs/bench/k{}", r + 1);
+        keys.push(to.clone());
+        c.args(["--from", &from, "--to", &to]);
+        guards.push(PeerGuard(c.stdout(std::process::Stdio::null()).spawn()?));
+        relay_ports.push(port);
+    }
+    let mut c = std::process::Command::new(&exe);
+    c.args(["origin", "--listen", &origin_port.to_string()]);
+    for p in &relay_ports {
+        c.args(["--connect", &p.to_string()]);
+    }
+    c.args([
+        "--out",
+        &keys[0],
+        "--back",
+        &keys[keys.len() - 1],
+        "--samples",
+        &n.to_string(),
+    ]);
+    let o = c.output()?;
+    drop(guards);
+    if !o.status.success() {
+        bail!(
+            "zenoh_bench origin failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let v: Value = serde_json::from_slice(&o.stdout).context("zenoh_bench output")?;
+    Ok(Some(
+        v["round_trip_us"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+            .unwrap_or_default(),
+    ))
+}
+
 fn udp_one_hop(n: usize) -> Result<Vec<f64>> {
     let probe = UdpSocket::bind("127.0.0.1:0")?;
     let port = probe.local_addr()?.port();
@@ -376,6 +447,10 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     eprintln!("three-hop ring (the chain's shape, no control), iceoryx2 and UDP ...");
     let ice_ring = stats(iceoryx2_ring(a.samples)?);
     let udp_ring = stats(udp_ring(a.samples)?);
+    eprintln!("zenoh (peer, TCP loopback), one hop and three-hop ring ...");
+    let zenoh_hop =
+        zenoh_round_trips(a.samples, 1)?.map(|v| stats(v.into_iter().map(|x| x / 2.0).collect()));
+    let zenoh_ring = zenoh_round_trips(a.samples, 2)?.map(stats);
     eprintln!("end to end: real-time stack, every loop at 1 kHz, 10 s ...");
     let rt = flight(
         "mode = \"realtime\"",
@@ -403,12 +478,13 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             "udp": {"one_hop_us": udp, "end_to_end_us": null},
             "iceoryx2_ring3": {"one_hop_us": null, "end_to_end_us": ice_ring},
             "udp_ring3": {"one_hop_us": null, "end_to_end_us": udp_ring},
-            "zenoh": {"one_hop_us": null, "end_to_end_us": null},
+            "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": null},
+            "zenoh_ring3": {"one_hop_us": null, "end_to_end_us": zenoh_ring},
         },
         "lockstep_realtime_factor": ls["realtime_factor"],
         "rss_mib": rss,
         "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
-        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; the Zenoh variants are not built yet (null)",
+        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via ground_link's zenoh_bench (null when it is not built: cargo build --release -p ground_link)",
     });
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for (name, v) in [
@@ -421,6 +497,10 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             &report["transports"]["iceoryx2_poll_100us"]["one_hop_us"],
         ),
         ("UDP loopback", &report["transports"]["udp"]["one_hop_us"]),
+        (
+            "Zenoh peer, TCP loopback",
+            &report["transports"]["zenoh"]["one_hop_us"],
+        ),
     ] {
         println!(
             "one hop {:<24} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
@@ -439,6 +519,10 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         (
             "UDP loopback",
             &report["transports"]["udp_ring3"]["end_to_end_us"],
+        ),
+        (
+            "Zenoh peer",
+            &report["transports"]["zenoh_ring3"]["end_to_end_us"],
         ),
     ] {
         println!(

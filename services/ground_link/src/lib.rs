@@ -3,4 +3,5 @@
 //! and law switches in, each validated and applied atomically or refused with a reason.
 //!
 //! It is the only crate allowed to depend on zenoh, so the control processes stay small and
-//! quick to build. Not built yet: it starts once the multi-process stack exists.
+//! quick to build. The gateway itself is not built yet; today the crate holds `zenoh_bench`
+//! (src/bin), the Zenoh side of `quadstack bench ipc`.
