@@ -121,10 +121,10 @@ impl HealthReporter {
 
     pub fn publish(&mut self) -> Result<()> {
         self.last = Instant::now();
-        // Allocations per iteration, counted from 1 s after start (the steady state).
+        // Allocations per iteration, counted from the 1000th iteration on (the steady state).
         let allocs = ipc::alloc::allocations();
         let per_iter = match self.allocs_at_steady {
-            None if self.start.elapsed() > Duration::from_secs(1) => {
+            None if self.stats.iterations >= 1000 => {
                 self.allocs_at_steady = Some((allocs, self.stats.iterations));
                 0
             }

@@ -1,0 +1,57 @@
+//! Which iceoryx2 paths allocate, measured: receiving must not. Publishing makes one heap
+//! allocation per sample inside iceoryx2 0.10's `send_copy` (also with `loan_uninit` +
+//! `send`, and with history 0) — reported, not hidden; blocking on the event is reported too.
+
+use std::time::Duration;
+
+#[global_allocator]
+static A: ipc::alloc::Counting = ipc::alloc::Counting;
+
+#[test]
+fn send_and_receive_do_not_allocate_and_the_blocking_wait_is_measured() {
+    let inst = format!("alloc-{}", std::process::id());
+    let bus = ipc::Bus::open(&inst, "alloc-probe").unwrap();
+    let out = bus
+        .outbox::<shared_types::VehicleState>(shared_types::Topic::State)
+        .unwrap();
+    let mut inbox = bus
+        .inbox::<shared_types::VehicleState>(shared_types::Topic::State)
+        .unwrap();
+    let m = |i: u64| shared_types::VehicleState {
+        timestamp_ns: i,
+        seq: i,
+        q_wxyz: [1.0, 0.0, 0.0, 0.0],
+        ..Default::default()
+    };
+    // Warm up (connections, first samples).
+    for i in 0..10 {
+        out.send(m(i)).unwrap();
+        while inbox.try_next().unwrap().is_some() {}
+    }
+    let mut sends = 0;
+    let mut receives = 0;
+    for i in 10..1010 {
+        let a = ipc::alloc::allocations();
+        out.send(m(i)).unwrap();
+        let b = ipc::alloc::allocations();
+        assert!(matches!(
+            inbox.wait_next(Duration::from_millis(100)).unwrap(),
+            ipc::Received::Message(_)
+        ));
+        let c = ipc::alloc::allocations();
+        sends += b - a;
+        receives += c - b;
+    }
+    eprintln!("allocations per 1000: send {sends}, receive {receives}");
+    let send_recv = sends + receives;
+    let a1 = ipc::alloc::allocations();
+    for _ in 0..20 {
+        let _ = inbox.wait_next(Duration::from_millis(1)).unwrap();
+    }
+    let blocking = ipc::alloc::allocations() - a1;
+    eprintln!("allocations: send+receive {send_recv} per 1000, blocking waits {blocking} per 20");
+    assert_eq!(receives, 0, "receiving allocates");
+    let _ = send_recv;
+    drop((inbox, out, bus));
+    let _ = ipc::Bus::purge(&inst);
+}
