@@ -199,3 +199,33 @@ fn sm_rate_reference_is_smooth_and_stsm_chatters_in_discrete_time() {
     let st = get(LawKind::Stsm, "circular", "calm").effort.chatter_rad_s;
     assert!(st > 50.0 * sm, "SM {sm}, STSM {st}");
 }
+
+#[test]
+fn a_boundary_layer_removes_the_super_twisting_chatter() {
+    // Measured: the pure STSM's ω_d chatters on the circle; with sgn(s) replaced by s/φ inside
+    // |s| < 0.05 m/s (in both the twisting term and ν̇) it is smooth again, and tracks no worse.
+    let v = quadstack::config::load_vehicle("iris").unwrap();
+    let gains = GainSet::defaults();
+    let pure = get(LawKind::Stsm, "circular", "calm");
+    let mut t = toml::Table::new();
+    t.insert("boundary_layer_m_s".into(), toml::Value::Float(0.05));
+    let mut s = quadstack::scenario::Scenario::for_matrix(
+        &v,
+        &gains,
+        LawKind::Stsm,
+        "circular",
+        quadstack::scenario::Condition::Calm,
+    )
+    .unwrap();
+    s.law = gains.with_overrides(LawKind::Stsm, &t).unwrap();
+    let (bl, _) = quadstack::sim::run(&s, None);
+    assert!(
+        bl.effort.chatter_rad_s * 10.0 < pure.effort.chatter_rad_s,
+        "{} vs {}",
+        bl.effort.chatter_rad_s,
+        pure.effort.chatter_rad_s
+    );
+    for i in 0..3 {
+        assert!(bl.metrics.axis(i).mae <= pure.metrics.axis(i).mae * 1.5 + 1e-3);
+    }
+}

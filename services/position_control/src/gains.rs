@@ -86,6 +86,8 @@ pub struct StsmGains {
     pub k_beta: f64,
     /// |ν| is held below this [m/s²].
     pub integral_limit_m_s2: f64,
+    /// Boundary layer φ on s: sgn(s) → s/φ inside |s| < φ; 0 = pure super-twisting [m/s].
+    pub boundary_layer_m_s: f64,
 }
 
 /// Adaptive backstepping (outer loop only), estimating α = 1/m.
@@ -242,6 +244,7 @@ impl LawGains {
                 positive_up_to("k_alpha", g.k_alpha, K_MAX)?;
                 positive_up_to("k_beta", g.k_beta, K_MAX)?;
                 lim(g.integral_limit_m_s2)?;
+                in_range("boundary_layer_m_s", g.boundary_layer_m_s, 0.0, 10.0)?;
             }
             LawGains::Abs(g) => {
                 positive_up_to("k1", g.k1, K_MAX)?;

@@ -276,6 +276,8 @@ impl Ism {
 /// on s = ż1 + λ z1: u = λ ż1 + g e3 − p̈_d + k_α √|s| sgn(s) + ν, ν̇ = k_β sgn(s) (per axis),
 /// so ṡ = −k_α √|s| sgn(s) − ν + d: the discontinuity is integrated, u stays continuous, and
 /// ν absorbs a constant (or Lipschitz) disturbance d. ṙ3d uses the smooth part of u̇ only.
+/// With `boundary_layer_m_s` = φ > 0, sgn(s) becomes s/φ inside |s| < φ (the boundary-layer
+/// remedy the thesis cites); φ = 0 is the pure super-twisting algorithm.
 #[derive(Debug, Clone)]
 pub struct Stsm {
     pub gains: StsmGains,
@@ -289,8 +291,12 @@ impl Stsm {
         let g = self.gains;
         let (z1, z1d, z1dd) = errors(x, r);
         let s = z1d + z1 * g.lambda;
+        // sgn(s), or s/φ inside an optional boundary layer |s| < φ.
+        let phi = g.boundary_layer_m_s;
         let sgn = s.map(|v| {
-            if v > 0.0 {
+            if phi > 0.0 && v.abs() < phi {
+                v / phi
+            } else if v > 0.0 {
                 1.0
             } else if v < 0.0 {
                 -1.0
@@ -300,7 +306,14 @@ impl Stsm {
         });
         self.nu += sgn * (g.k_beta * dt);
         self.nu = clamp_vec(self.nu, g.integral_limit_m_s2);
-        let twist = s.map(|v| v.abs().sqrt()).component_mul(&sgn) * g.k_alpha;
+        // k_α √|s| sgn(s); inside the boundary layer k_α √φ · s/φ (continuous at |s| = φ).
+        let twist = s.map(|v| {
+            if phi > 0.0 && v.abs() < phi {
+                v / phi.sqrt()
+            } else {
+                v.abs().sqrt() * v.signum()
+            }
+        }) * g.k_alpha;
         let u = z1d * g.lambda + e3() * G - r.a + twist + self.nu;
         let u_dot = z1dd * g.lambda - r.j;
         self.terms = LawTerms {
