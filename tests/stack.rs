@@ -529,3 +529,52 @@ fn a_crashed_process_is_restarted_and_the_flight_completes() {
     assert_eq!(v["health"]["position_control"]["restarts"], 1);
     assert_eq!(v["runs"][0]["diverged"], false);
 }
+
+#[test]
+fn status_lists_the_running_nodes_and_their_health() {
+    let _serial = serial();
+    let dep = deployment(
+        "status",
+        "realtime",
+        "law = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }\n",
+    );
+    let inst = instance("status");
+    let json = dep.with_extension("json");
+    let child = up(&dep, &inst, &json)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let _g = Guard {
+        child: Some(child),
+        instance: inst.clone(),
+    };
+    health_until(
+        &inst,
+        shared_types::Process::AttitudeControl,
+        Duration::from_secs(30),
+        |h| h.iterations > 100,
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_quadstack"))
+        .args(["status", "--instance", &inst])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains(&format!("instance {inst}")), "{out}");
+    for p in [
+        "hil_bridge",
+        "estimator",
+        "position_control",
+        "attitude_control",
+        "supervisor",
+    ] {
+        assert!(out.contains(p), "{p} missing from status:\n{out}");
+    }
+    // Health columns are filled for the control processes (not "no health yet").
+    let line = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("attitude_control"))
+        .unwrap();
+    assert!(!line.contains("no health"), "{line}");
+}
