@@ -456,6 +456,11 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         "mode = \"realtime\"",
         "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"hover\" }\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000",
     )?;
+    eprintln!("end to end: the same real-time stack over UDP on loopback, 10 s ...");
+    let rt_udp = flight(
+        "mode = \"realtime\"\ntransport = \"udp\"",
+        "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"hover\" }\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000",
+    )?;
     eprintln!("lockstep: 60 s circular flight ...");
     let ls = flight(
         "mode = \"lockstep\"",
@@ -475,7 +480,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         "transports": {
             "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": rt["end_to_end_us"]},
             "iceoryx2_poll_100us": {"one_hop_us": ice_poll, "end_to_end_us": null},
-            "udp": {"one_hop_us": udp, "end_to_end_us": null},
+            "udp": {"one_hop_us": udp, "end_to_end_us": rt_udp["end_to_end_us"]},
             "iceoryx2_ring3": {"one_hop_us": null, "end_to_end_us": ice_ring},
             "udp_ring3": {"one_hop_us": null, "end_to_end_us": udp_ring},
             "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": null},
@@ -534,6 +539,14 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             f(v, "max")
         );
     }
+    let e = &report["transports"]["udp"]["end_to_end_us"];
+    println!(
+        "end to end UDP (real time, 1 kHz)       p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
+        f(e, "p50"),
+        f(e, "p99"),
+        f(e, "p999"),
+        f(e, "max")
+    );
     let e = &report["transports"]["iceoryx2"]["end_to_end_us"];
     println!(
         "end to end iceoryx2 (real time, 1 kHz)  p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",

@@ -229,7 +229,9 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     };
     let result_path = work.join("result.json");
 
-    let bus = Bus::open(&instance, "supervisor")?;
+    let udp = deployment.transport == flight::deployment::Transport::Udp;
+    ipc::udp::purge(&instance);
+    let bus = Bus::open(&instance, "supervisor")?.with_udp(udp);
     let mut health_in = bus.inbox::<Health>(Topic::Health)?.unordered();
     let mut truth_in = bus.inbox::<VehicleState>(Topic::Monitor)?;
 

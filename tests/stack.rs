@@ -578,3 +578,21 @@ fn status_lists_the_running_nodes_and_their_health() {
         .unwrap();
     assert!(!line.contains("no health"), "{line}");
 }
+
+#[test]
+fn the_stack_over_udp_computes_the_same_flight() {
+    // The transport carries bytes; the flight is the same (lockstep over UDP on loopback).
+    let _serial = serial();
+    let p = tmp("udp").join("d.toml");
+    std::fs::write(
+        &p,
+        "mode = \"lockstep\"\ntransport = \"udp\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\nlaw = \"PID\"\nduration_s = 5.0\ntrajectory = { kind = \"circular\" }\n",
+    )
+    .unwrap();
+    let (_, v) = run_up(&p, &instance("udp"));
+    let d = Deployment::load(&p).unwrap();
+    let (r, _) = flight::sim::run(&d.scenario, None);
+    for (i, a) in ["x", "y", "z"].iter().enumerate() {
+        assert!((axis(&v, a, "mae") - r.metrics.axis(i).mae).abs() <= 1e-9);
+    }
+}

@@ -31,6 +31,17 @@ pub enum Mode {
     Realtime,
 }
 
+/// What carries the samples between the processes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Transport {
+    /// iceoryx2 shared memory, woken by its event service.
+    #[default]
+    Iceoryx2,
+    /// UDP on loopback (for comparison only).
+    Udp,
+}
+
 /// When the supervisor restarts a process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -69,6 +80,8 @@ struct DeploymentFile {
     restart: Restart,
     #[serde(default = "d_poll")]
     poll_us: u64,
+    #[serde(default)]
+    transport: Transport,
     flight: toml::Table,
 }
 fn d_poll() -> u64 {
@@ -92,6 +105,7 @@ pub struct Deployment {
     pub restart: Restart,
     /// Lockstep: how long a consumer polls for its input before blocking on the event [µs].
     pub poll_us: u64,
+    pub transport: Transport,
     pub scenario: Scenario,
 }
 
@@ -185,6 +199,7 @@ impl Deployment {
             processes: d.processes,
             restart: d.restart,
             poll_us: d.poll_us,
+            transport: d.transport,
             scenario,
         })
     }

@@ -15,6 +15,7 @@
 pub mod alloc;
 pub mod convert;
 pub mod stats;
+pub mod udp;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -52,6 +53,7 @@ const MAX_LISTENERS: usize = 16;
 pub struct Bus {
     node: Node<ipc::Service>,
     deployment: String,
+    udp: bool,
 }
 
 /// The iceoryx2 config of a deployment (its file prefix).
@@ -81,7 +83,15 @@ impl Bus {
         Ok(Self {
             node,
             deployment: deployment.to_string(),
+            udp: false,
         })
+    }
+
+    /// Carry the samples over UDP on loopback instead of iceoryx2 (for comparison); the
+    /// iceoryx2 node stays for names, health of the node list and cleanup.
+    pub fn with_udp(mut self, udp: bool) -> Self {
+        self.udp = udp;
+        self
     }
 
     fn pubsub<T: Message>(
@@ -132,6 +142,14 @@ impl Bus {
             .notifier_builder()
             .create()
             .map_err(|e| anyhow!("notifier on {}: {e:?}", topic.name()))?;
+        let udp = if self.udp {
+            Some(std::cell::RefCell::new(udp::UdpOut::new(
+                &self.deployment,
+                topic.name(),
+            )?))
+        } else {
+            None
+        };
         Ok(Outbox {
             topic,
             service,
@@ -139,6 +157,7 @@ impl Bus {
             publisher,
             notifier,
             known: std::cell::Cell::new((usize::MAX, usize::MAX)),
+            udp,
         })
     }
 
@@ -168,6 +187,11 @@ impl Bus {
             spin: Duration::ZERO,
             pending: None,
             spin_yield: true,
+            udp: if self.udp {
+                Some(udp::UdpIn::new(&self.deployment, topic.name())?)
+            } else {
+                None
+            },
         })
     }
 
@@ -258,6 +282,12 @@ pub struct Outbox<T: Message> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     known: std::cell::Cell<(usize, usize)>,
+    udp: Option<std::cell::RefCell<udp::UdpOut>>,
+}
+
+fn bytes_of<T: Message>(m: &T) -> &[u8] {
+    // SAFETY: messages are #[repr(C)] plain old data with explicit padding fields.
+    unsafe { std::slice::from_raw_parts(m as *const T as *const u8, std::mem::size_of::<T>()) }
 }
 
 impl<T: Message> Outbox<T> {
@@ -265,6 +295,9 @@ impl<T: Message> Outbox<T> {
     /// the ports reconnect first, so a sample or a wake-up is never lost to a late subscriber.
     #[inline]
     pub fn send(&self, msg: T) -> Result<usize> {
+        if let Some(u) = &self.udp {
+            return u.borrow_mut().send(bytes_of(&msg));
+        }
         let now = self.consumers();
         if now != self.known.get() {
             self.known.set(now);
@@ -287,6 +320,10 @@ impl<T: Message> Outbox<T> {
 
     /// Connected subscribers and listeners.
     pub fn consumers(&self) -> (usize, usize) {
+        if let Some(u) = &self.udp {
+            let n = u.borrow_mut().consumers();
+            return (n, n);
+        }
         (
             self.service.dynamic_config().number_of_subscribers(),
             self.event.dynamic_config().number_of_listeners(),
@@ -317,6 +354,7 @@ pub struct Inbox<T: Message> {
     spin: Duration,
     pending: Option<T>,
     spin_yield: bool,
+    udp: Option<udp::UdpIn>,
 }
 
 impl<T: Message> Inbox<T> {
@@ -325,6 +363,27 @@ impl<T: Message> Inbox<T> {
     pub fn try_next(&mut self) -> Result<Option<T>> {
         if let Some(m) = self.pending.take() {
             return Ok(Some(m));
+        }
+        if let Some(u) = &self.udp {
+            let mut buf = [0u8; 512];
+            while let Some(n) = u.try_recv(&mut buf) {
+                if n != std::mem::size_of::<T>() {
+                    self.rejected += 1;
+                    continue;
+                }
+                // SAFETY: a datagram of exactly size_of::<T>() bytes of a POD message.
+                let m: T = unsafe { std::ptr::read_unaligned(buf.as_ptr() as *const T) };
+                if !m.is_finite()
+                    || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t))
+                {
+                    self.rejected += 1;
+                    continue;
+                }
+                self.last_ts = Some(m.timestamp_ns());
+                self.received_at = Some(Instant::now());
+                return Ok(Some(m));
+            }
+            return Ok(None);
         }
         loop {
             let s = self
@@ -373,6 +432,10 @@ impl<T: Message> Inbox<T> {
             }
             // Wake on the producer's notification (or after at most 100 ms to look at the
             // stop flag); drain the notifications so the next wait blocks again.
+            if let Some(u) = &self.udp {
+                u.wait((deadline - Instant::now().min(deadline)).min(Duration::from_millis(100)));
+                continue;
+            }
             // A producer that is about to answer usually does so within a few microseconds:
             // poll for a bounded time first (SPIN), then block on the event.
             if !self.spin.is_zero() {

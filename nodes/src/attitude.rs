@@ -21,7 +21,8 @@ const STALE_PERIODS: u64 = 5;
 const LAND_THRUST_RATIO: f64 = 0.95;
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::AttitudeControl.name())?;
+    let bus = Bus::open(&args.instance, Process::AttitudeControl.name())?
+        .with_udp(d.transport == flight::deployment::Transport::Udp);
     let rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
     let mut sp_in = bus

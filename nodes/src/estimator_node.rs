@@ -13,7 +13,8 @@ use shared_types::{Process, Sensors, Topic, VehicleState};
 use crate::{Args, HealthReporter, STALL, STARTUP};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::Estimator.name())?;
+    let bus = Bus::open(&args.instance, Process::Estimator.name())?
+        .with_udp(d.transport == flight::deployment::Transport::Udp);
     let state_out = bus.outbox::<VehicleState>(Topic::State)?;
     ipc::wait_until(
         "position_control and attitude_control to subscribe to state",

@@ -22,7 +22,8 @@ use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
 const STALE_PERIODS: u64 = 5;
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::HilBridge.name())?;
+    let bus = Bus::open(&args.instance, Process::HilBridge.name())?
+        .with_udp(d.transport == flight::deployment::Transport::Udp);
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
         eprintln!("hil_bridge: removed the stale resources of {removed} dead node(s)");

@@ -11,7 +11,8 @@ use shared_types::{Process, ThrustVectorSetpoint, Topic, VehicleState};
 use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::PositionControl.name())?;
+    let bus = Bus::open(&args.instance, Process::PositionControl.name())?
+        .with_udp(d.transport == flight::deployment::Transport::Udp);
     let sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     ipc::wait_until(
         "attitude_control to subscribe to thrust_vector_sp",

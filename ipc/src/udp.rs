@@ -1,0 +1,117 @@
+//! A UDP-on-loopback transport with the same outbox/inbox semantics, for measuring the stack
+//! against iceoryx2 (`transport = "udp"` in a deployment). Each inbox binds a loopback port and
+//! registers it as a file `/tmp/quadstack-udp/<deployment>/<topic>/<port>`; an outbox sends
+//! every sample to every registered port (re-reading the registry every 50 ms). The payload
+//! is the message's bytes (`#[repr(C)]`, no implicit padding). Not zero-copy, and a registry
+//! read allocates: this path exists to be compared, not to fly.
+
+use std::net::UdpSocket;
+use std::os::fd::AsRawFd;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+
+fn dir(deployment: &str, topic: &str) -> PathBuf {
+    PathBuf::from("/tmp/quadstack-udp")
+        .join(deployment)
+        .join(topic)
+}
+
+/// Remove a deployment's UDP registry.
+pub fn purge(deployment: &str) {
+    let _ = std::fs::remove_dir_all(PathBuf::from("/tmp/quadstack-udp").join(deployment));
+}
+
+pub struct UdpOut {
+    sock: UdpSocket,
+    dir: PathBuf,
+    peers: Vec<u16>,
+    scanned: Option<Instant>,
+}
+
+impl UdpOut {
+    pub fn new(deployment: &str, topic: &str) -> Result<Self> {
+        Ok(Self {
+            sock: UdpSocket::bind("127.0.0.1:0")?,
+            dir: dir(deployment, topic),
+            peers: Vec::new(),
+            scanned: None,
+        })
+    }
+
+    fn scan(&mut self) {
+        if self
+            .scanned
+            .is_some_and(|t| t.elapsed() < Duration::from_millis(50))
+        {
+            return;
+        }
+        self.scanned = Some(Instant::now());
+        self.peers.clear();
+        if let Ok(rd) = std::fs::read_dir(&self.dir) {
+            for e in rd.flatten() {
+                if let Ok(p) = e.file_name().to_string_lossy().parse::<u16>() {
+                    self.peers.push(p);
+                }
+            }
+        }
+    }
+
+    pub fn consumers(&mut self) -> usize {
+        self.scanned = None;
+        self.scan();
+        self.peers.len()
+    }
+
+    pub fn send(&mut self, bytes: &[u8]) -> Result<usize> {
+        self.scan();
+        for p in &self.peers {
+            // A consumer that went away leaves a stale entry; its send error is ignored.
+            let _ = self.sock.send_to(bytes, ("127.0.0.1", *p));
+        }
+        Ok(self.peers.len())
+    }
+}
+
+pub struct UdpIn {
+    sock: UdpSocket,
+    file: PathBuf,
+}
+
+impl UdpIn {
+    pub fn new(deployment: &str, topic: &str) -> Result<Self> {
+        let sock = UdpSocket::bind("127.0.0.1:0")?;
+        sock.set_nonblocking(true)?;
+        let d = dir(deployment, topic);
+        std::fs::create_dir_all(&d).with_context(|| format!("{}", d.display()))?;
+        let file = d.join(sock.local_addr()?.port().to_string());
+        std::fs::write(&file, b"")?;
+        Ok(Self { sock, file })
+    }
+
+    /// One datagram if one is pending.
+    pub fn try_recv(&self, buf: &mut [u8]) -> Option<usize> {
+        self.sock.recv(buf).ok()
+    }
+
+    /// Wait until a datagram is pending or the timeout passes.
+    pub fn wait(&self, timeout: Duration) {
+        let mut fds = libc::pollfd {
+            fd: self.sock.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+        // SAFETY: one valid pollfd for our own socket.
+        unsafe {
+            libc::poll(&mut fds, 1, ms.max(1));
+        }
+    }
+}
+
+impl Drop for UdpIn {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.file);
+    }
+}
