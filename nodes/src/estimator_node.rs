@@ -34,53 +34,52 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     )?;
     match d.scenario.estimator {
         EstimatorKind::Truth => {
-            let mut inbox = bus
+            let inbox = bus
                 .inbox::<VehicleState>(Topic::Truth)?
                 .with_spin(crate::spin(d));
-            loop {
-                match inbox.wait_next(STALL)? {
-                    Received::Message(m) => {
-                        health.stats.tick();
-                        let x = msg_to_state(&m);
-                        let none = vehicle::SensorSample {
-                            t_s: 0.0,
-                            accel: nalgebra::Vector3::zeros(),
-                            gyro: nalgebra::Vector3::zeros(),
-                            fix: None,
-                        };
-                        let e = side.update(&x, &none);
-                        state_out.send(state_to_msg(&e, m.timestamp_ns, m.seq))?;
-                    }
-                    Received::Timeout => health.stats.miss(),
-                    Received::Stop => break,
-                }
-                health.rejected = inbox.rejected();
-                health.input_age_us[0] = inbox.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
-                health.maybe_publish()?;
-            }
+            let no_sensors = vehicle::SensorSample {
+                t_s: 0.0,
+                accel: nalgebra::Vector3::zeros(),
+                gyro: nalgebra::Vector3::zeros(),
+                fix: None,
+            };
+            serve(inbox, &state_out, &mut health, |m| {
+                side.update(&msg_to_state(m), &no_sensors)
+            })?;
         }
         EstimatorKind::Complementary => {
-            let mut inbox = bus
+            let inbox = bus
                 .inbox::<Sensors>(Topic::Sensors)?
                 .with_spin(crate::spin(d));
             let unused = vehicle::State::at_rest(nalgebra::Vector3::zeros());
-            loop {
-                match inbox.wait_next(STALL)? {
-                    Received::Message(m) => {
-                        health.stats.tick();
-                        let s = msg_to_sensors(&m, sched.dt, sched.dt_ns);
-                        let e = side.update(&unused, &s);
-                        state_out.send(state_to_msg(&e, m.timestamp_ns, m.seq))?;
-                    }
-                    Received::Timeout => health.stats.miss(),
-                    Received::Stop => break,
-                }
-                health.rejected = inbox.rejected();
-                health.input_age_us[0] = inbox.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
-                health.maybe_publish()?;
-            }
+            serve(inbox, &state_out, &mut health, |m| {
+                side.update(&unused, &msg_to_sensors(m, sched.dt, sched.dt_ns))
+            })?;
         }
     }
     health.publish()?;
     Ok(())
+}
+
+/// The estimator's loop: each input sample in, one state out, until stopped.
+fn serve<T: ipc::Message>(
+    mut inbox: ipc::Inbox<T>,
+    state_out: &ipc::Outbox<VehicleState>,
+    health: &mut HealthReporter,
+    mut estimate: impl FnMut(&T) -> vehicle::State,
+) -> Result<()> {
+    loop {
+        match inbox.wait_next(STALL)? {
+            Received::Message(m) => {
+                health.stats.tick();
+                let e = estimate(&m);
+                state_out.send(state_to_msg(&e, m.timestamp_ns(), m.seq()))?;
+            }
+            Received::Timeout => health.stats.miss(),
+            Received::Stop => return Ok(()),
+        }
+        health.rejected = inbox.rejected();
+        health.input_age_us[0] = inbox.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
+        health.maybe_publish()?;
+    }
 }
