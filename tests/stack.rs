@@ -110,6 +110,26 @@ impl Drop for Guard {
     }
 }
 
+/// Start `up` in the background; `piped` keeps its output for `wait_with_output`.
+fn start(dep: &Path, inst: &str, json: &Path, piped: bool) -> Guard {
+    let out = || {
+        if piped {
+            std::process::Stdio::piped()
+        } else {
+            std::process::Stdio::null()
+        }
+    };
+    let child = up(dep, inst, json)
+        .stdout(out())
+        .stderr(out())
+        .spawn()
+        .unwrap();
+    Guard {
+        child: Some(child),
+        instance: inst.to_string(),
+    }
+}
+
 fn wait_until(what: &str, timeout: Duration, f: impl Fn() -> bool) {
     let deadline = Instant::now() + timeout;
     while !f() {
@@ -283,14 +303,7 @@ fn a_second_up_after_a_killed_one_starts_cleanly() {
     );
     let inst = instance("killed");
     let json = dep.with_extension("json");
-    let child = up(&dep, &inst, &json)
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut g = Guard {
-        child: Some(child),
-        instance: inst.clone(),
-    };
+    let mut g = start(&dep, &inst, &json, false);
     // Running: every process of the instance has a live node.
     wait_until("the stack to start", Duration::from_secs(30), || {
         ipc::Bus::live_nodes(&inst)
@@ -435,15 +448,7 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     );
     let inst = instance("payload");
     let json = dep.with_extension("json");
-    let child = up(&dep, &inst, &json)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let _g = Guard {
-        child: Some(child),
-        instance: inst.clone(),
-    };
+    let _g = start(&dep, &inst, &json, false);
     // Flying: position_control reports health with iterations.
     health_until(
         &inst,
@@ -492,15 +497,7 @@ fn a_crashed_process_is_restarted_and_the_flight_completes() {
     );
     let inst = instance("restart");
     let json = dep.with_extension("json");
-    let child = up(&dep, &inst, &json)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut g = Guard {
-        child: Some(child),
-        instance: inst.clone(),
-    };
+    let mut g = start(&dep, &inst, &json, true);
     health_until(
         &inst,
         shared_types::Process::PositionControl,
@@ -540,15 +537,7 @@ fn status_lists_the_running_nodes_and_their_health() {
     );
     let inst = instance("status");
     let json = dep.with_extension("json");
-    let child = up(&dep, &inst, &json)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let _g = Guard {
-        child: Some(child),
-        instance: inst.clone(),
-    };
+    let _g = start(&dep, &inst, &json, false);
     health_until(
         &inst,
         shared_types::Process::AttitudeControl,
