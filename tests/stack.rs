@@ -83,6 +83,7 @@ fn run_up(dep: &Path, inst: &str) -> (Output, serde_json::Value) {
 struct Guard {
     child: Option<Child>,
     instance: String,
+    log: Option<PathBuf>,
 }
 
 impl Drop for Guard {
@@ -110,23 +111,65 @@ impl Drop for Guard {
     }
 }
 
-/// Start `up` in the background; `piped` keeps its output for `wait_with_output`.
+/// Start `up` in the background; `piped` keeps its output for `wait_with_output`, otherwise
+/// its stderr goes to a log file that a failing wait prints.
 fn start(dep: &Path, inst: &str, json: &Path, piped: bool) -> Guard {
-    let out = || {
-        if piped {
-            std::process::Stdio::piped()
-        } else {
-            std::process::Stdio::null()
-        }
-    };
-    let child = up(dep, inst, json)
-        .stdout(out())
-        .stderr(out())
-        .spawn()
-        .unwrap();
+    let log = dep.with_extension("log");
+    let mut cmd = up(dep, inst, json);
+    if piped {
+        cmd.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+    } else {
+        cmd.stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap());
+    }
     Guard {
-        child: Some(child),
+        child: Some(cmd.spawn().unwrap()),
         instance: inst.to_string(),
+        log: (!piped).then_some(log),
+    }
+}
+
+impl Guard {
+    /// Wait for a health message of `process` satisfying `f`; fail with up's log if up exits.
+    fn health(
+        &mut self,
+        process: shared_types::Process,
+        timeout: Duration,
+        f: impl Fn(&shared_types::Health) -> bool,
+    ) -> shared_types::Health {
+        let bus = ipc::Bus::open(&self.instance, &format!("probe-{}", std::process::id())).unwrap();
+        let mut inbox = bus
+            .inbox::<shared_types::Health>(shared_types::Topic::Health)
+            .unwrap()
+            .unordered();
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(c) = self.child.as_mut() {
+                if let Ok(Some(status)) = c.try_wait() {
+                    let log = self
+                        .log
+                        .as_ref()
+                        .and_then(|p| std::fs::read_to_string(p).ok())
+                        .unwrap_or_default();
+                    panic!("up exited early ({status}) waiting for {process:?} health:\n{log}");
+                }
+            }
+            if Instant::now() >= deadline {
+                let log = self
+                    .log
+                    .as_ref()
+                    .and_then(|p| std::fs::read_to_string(p).ok())
+                    .unwrap_or_default();
+                panic!("no matching health from {process:?} within {timeout:?}; up's log:\n{log}");
+            }
+            if let ipc::Received::Message(h) = inbox.wait_next(Duration::from_millis(200)).unwrap()
+            {
+                if h.process == process as u32 && f(&h) {
+                    return h;
+                }
+            }
+        }
     }
 }
 
@@ -273,10 +316,12 @@ fn two_deployments_side_by_side_do_not_interfere() {
     let mut ga = Guard {
         child: Some(ca),
         instance: ia,
+        log: None,
     };
     let mut gb = Guard {
         child: Some(cb),
         instance: ib,
+        log: None,
     };
     let oa = ga.child.take().unwrap().wait_with_output().unwrap();
     let ob = gb.child.take().unwrap().wait_with_output().unwrap();
@@ -407,36 +452,6 @@ fn every_shipped_deployment_loads() {
     }
 }
 
-/// Read the newest health of one process of an instance (waits up to `timeout` for a match).
-fn health_until(
-    inst: &str,
-    process: shared_types::Process,
-    timeout: Duration,
-    f: impl Fn(&shared_types::Health) -> bool,
-) -> shared_types::Health {
-    let bus = ipc::Bus::open(inst, &format!("probe-{}", std::process::id())).unwrap();
-    let mut inbox = bus
-        .inbox::<shared_types::Health>(shared_types::Topic::Health)
-        .unwrap()
-        .unordered();
-    let deadline = Instant::now() + timeout;
-    let mut last = None;
-    loop {
-        assert!(
-            Instant::now() < deadline,
-            "no matching health from {process:?}; last: {last:?}"
-        );
-        if let ipc::Received::Message(h) = inbox.wait_next(Duration::from_millis(200)).unwrap() {
-            if h.process == process as u32 {
-                last = Some(h);
-            }
-            if h.process == process as u32 && f(&h) {
-                return h;
-            }
-        }
-    }
-}
-
 #[test]
 fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     let _serial = serial();
@@ -448,10 +463,9 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     );
     let inst = instance("payload");
     let json = dep.with_extension("json");
-    let _g = start(&dep, &inst, &json, false);
+    let mut g = start(&dep, &inst, &json, false);
     // Flying: position_control reports health with iterations.
-    health_until(
-        &inst,
+    g.health(
         shared_types::Process::PositionControl,
         Duration::from_secs(30),
         |h| h.iterations > 10,
@@ -471,15 +485,13 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     old.seq = 4;
     out.send(old).unwrap();
     // Both refused (NaN; timestamp going backwards) and counted; the vehicle keeps flying.
-    let h = health_until(
-        &inst,
+    let h = g.health(
         shared_types::Process::PositionControl,
         Duration::from_secs(10),
         |h| h.rejected_inputs >= 2,
     );
     assert!(h.rejected_inputs >= 2);
-    let a = health_until(
-        &inst,
+    let a = g.health(
         shared_types::Process::AttitudeControl,
         Duration::from_secs(10),
         |h| h.rejected_inputs >= 2,
@@ -498,8 +510,7 @@ fn a_crashed_process_is_restarted_and_the_flight_completes() {
     let inst = instance("restart");
     let json = dep.with_extension("json");
     let mut g = start(&dep, &inst, &json, true);
-    health_until(
-        &inst,
+    g.health(
         shared_types::Process::PositionControl,
         Duration::from_secs(30),
         |h| h.iterations > 20,
@@ -537,9 +548,8 @@ fn status_lists_the_running_nodes_and_their_health() {
     );
     let inst = instance("status");
     let json = dep.with_extension("json");
-    let _g = start(&dep, &inst, &json, false);
-    health_until(
-        &inst,
+    let mut g = start(&dep, &inst, &json, false);
+    g.health(
         shared_types::Process::AttitudeControl,
         Duration::from_secs(30),
         |h| h.iterations > 100,
