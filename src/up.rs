@@ -181,9 +181,14 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             stack.join(", ")
         );
     }
-    if live.is_empty() {
-        // No live node at all: every file of the instance is stale (a killed run).
-        let removed = Bus::purge(&instance)?;
+    // No live node at all: every file of the instance is stale (a killed run). Purge refuses
+    // if a monitor attached meanwhile; then fall back to iceoryx2's dead-node cleanup.
+    let purged = if live.is_empty() {
+        Bus::purge(&instance).ok()
+    } else {
+        None
+    };
+    if let Some(removed) = purged {
         if removed > 0 {
             eprintln!("quadstack up: removed the stale resources of `{instance}` ({removed} files of dead nodes)");
         }
