@@ -364,24 +364,18 @@ impl<T: Message> Inbox<T> {
         if let Some(m) = self.pending.take() {
             return Ok(Some(m));
         }
-        if let Some(u) = &self.udp {
+        if self.udp.is_some() {
             let mut buf = [0u8; 512];
-            while let Some(n) = u.try_recv(&mut buf) {
+            while let Some(n) = self.udp.as_ref().and_then(|u| u.try_recv(&mut buf)) {
                 if n != std::mem::size_of::<T>() {
                     self.rejected += 1;
                     continue;
                 }
                 // SAFETY: a datagram of exactly size_of::<T>() bytes of a POD message.
                 let m: T = unsafe { std::ptr::read_unaligned(buf.as_ptr() as *const T) };
-                if !m.is_finite()
-                    || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t))
-                {
-                    self.rejected += 1;
-                    continue;
+                if self.accept(&m) {
+                    return Ok(Some(m));
                 }
-                self.last_ts = Some(m.timestamp_ns());
-                self.received_at = Some(Instant::now());
-                return Ok(Some(m));
             }
             return Ok(None);
         }
@@ -393,16 +387,23 @@ impl<T: Message> Inbox<T> {
             let Some(s) = s else { return Ok(None) };
             let m = *s.payload();
             drop(s);
-            if !m.is_finite()
-                || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t))
-            {
-                self.rejected += 1;
-                continue;
+            if self.accept(&m) {
+                return Ok(Some(m));
             }
-            self.last_ts = Some(m.timestamp_ns());
-            self.received_at = Some(Instant::now());
-            return Ok(Some(m));
         }
+    }
+
+    /// The boundary check of every transport: refuse (and count) a sample with a non-finite
+    /// field or, on an ordered inbox, a timestamp going backwards; note the arrival of the rest.
+    #[inline]
+    fn accept(&mut self, m: &T) -> bool {
+        if !m.is_finite() || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t)) {
+            self.rejected += 1;
+            return false;
+        }
+        self.last_ts = Some(m.timestamp_ns());
+        self.received_at = Some(Instant::now());
+        true
     }
 
     /// Drain everything pending and return the newest valid sample.
