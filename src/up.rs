@@ -113,21 +113,51 @@ fn bin_dir(opts: &UpOptions) -> Result<PathBuf> {
     Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
 }
 
+/// Loopback ports for the Zenoh peers, one per process in start order (bound and released
+/// together, so they are distinct and were free a moment ago).
+fn free_ports(n: usize) -> Result<Vec<u16>> {
+    let socks = (0..n)
+        .map(|_| std::net::TcpListener::bind("127.0.0.1:0"))
+        .collect::<std::io::Result<Vec<_>>>()
+        .context("finding free loopback ports for the zenoh peers")?;
+    socks.iter().map(|s| Ok(s.local_addr()?.port())).collect()
+}
+
 fn spawn(
     dir: &Path,
     name: &str,
     deployment: &Path,
     instance: &str,
     result: &Path,
+    zenoh_ports: Option<&[u16]>,
 ) -> Result<Child> {
-    let exe = dir.join(name);
-    if !exe.exists() {
-        bail!(
-            "{}: process binary not found; build the stack with `cargo build --release` (it builds every process)",
-            exe.display()
-        );
-    }
-    let mut cmd = Command::new(&exe);
+    let (exe, mut cmd) = if let Some(ports) = zenoh_ports {
+        // transport = "zenoh": ground_link's zenoh_node runs the process; it listens on its
+        // own port and connects to the peers started before it.
+        let exe = dir.join("zenoh_node");
+        if !exe.exists() {
+            bail!(
+                "{}: not found; transport \"zenoh\" runs the processes as ground_link's zenoh_node: build it with `cargo build --release -p ground_link`",
+                exe.display()
+            );
+        }
+        let i = PROCESSES.iter().position(|p| *p == name).unwrap_or(0);
+        let earlier: Vec<String> = ports[..i].iter().map(u16::to_string).collect();
+        let mut cmd = Command::new(&exe);
+        cmd.arg(name)
+            .env("QUADSTACK_ZENOH_LISTEN", ports[i].to_string())
+            .env("QUADSTACK_ZENOH_CONNECT", earlier.join(","));
+        (exe, cmd)
+    } else {
+        let exe = dir.join(name);
+        if !exe.exists() {
+            bail!(
+                "{}: process binary not found; build the stack with `cargo build --release` (it builds every process)",
+                exe.display()
+            );
+        }
+        (exe.clone(), Command::new(&exe))
+    };
     cmd.arg("--deployment")
         .arg(deployment)
         .arg("--instance")
@@ -234,15 +264,19 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     };
     let result_path = work.join("result.json");
 
-    let udp = deployment.transport == flight::deployment::Transport::Udp;
     ipc::udp::purge(&instance);
-    let bus = Bus::open(&instance, "supervisor")?.with_udp(udp);
+    let bus = Bus::open(&instance, "supervisor")?;
     let mut health_in = bus.inbox::<Health>(Topic::Health)?.unordered();
     let mut truth_in = bus.inbox::<VehicleState>(Topic::Monitor)?;
 
+    let zenoh_ports = match deployment.transport {
+        flight::deployment::Transport::Zenoh => Some(free_ports(PROCESSES.len())?),
+        _ => None,
+    };
+    let zp = zenoh_ports.as_deref();
     let mut children = Children(Vec::new());
     for name in PROCESSES {
-        let child = spawn(&dir, name, &dep_path, &instance, &result_path)?;
+        let child = spawn(&dir, name, &dep_path, &instance, &result_path, zp)?;
         children.0.push(Proc {
             name,
             child: Some(child),
@@ -309,7 +343,8 @@ pub fn up(opts: &UpOptions) -> Result<()> {
                         String::new()
                     }
                 );
-                children.0[i].child = Some(spawn(&dir, name, &dep_path, &instance, &result_path)?);
+                children.0[i].child =
+                    Some(spawn(&dir, name, &dep_path, &instance, &result_path, zp)?);
                 children.0[i].restarts += 1;
             } else {
                 outcome = Some(format!("{name} exited ({status}) and is not restarted"));

@@ -578,21 +578,37 @@ fn status_lists_the_running_nodes_and_their_health() {
     assert!(!line.contains("no health"), "{line}");
 }
 
-#[test]
-#[ignore = "failed once in 8 full runs of this file, cause not yet found; run with --ignored"]
-fn the_stack_over_udp_computes_the_same_flight() {
-    // The transport carries bytes; the flight is the same (lockstep over UDP on loopback).
+/// Lockstep over another transport: the transport carries bytes, so the flight is the same.
+fn same_flight_over(transport: &str) {
     let _serial = serial();
-    let p = tmp("udp").join("d.toml");
+    let p = tmp(transport).join("d.toml");
     std::fs::write(
         &p,
-        "mode = \"lockstep\"\ntransport = \"udp\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\nlaw = \"PID\"\nduration_s = 5.0\ntrajectory = { kind = \"circular\" }\n",
+        format!("mode = \"lockstep\"\ntransport = \"{transport}\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\nlaw = \"PID\"\nduration_s = 5.0\ntrajectory = {{ kind = \"circular\" }}\n"),
     )
     .unwrap();
-    let (_, v) = run_up(&p, &instance("udp"));
+    let (o, v) = run_up(&p, &instance(transport));
     let d = Deployment::load(&p).unwrap();
     let (r, _) = flight::sim::run(&d.scenario, None);
     for (i, a) in ["x", "y", "z"].iter().enumerate() {
-        assert!((axis(&v, a, "mae") - r.metrics.axis(i).mae).abs() <= 1e-9);
+        let (got, want) = (axis(&v, a, "mae"), r.metrics.axis(i).mae);
+        assert!(
+            (got - want).abs() <= 1e-9,
+            "{transport}: {a}.mae processes {got} vs in-process {want}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
+    assert_eq!(v["completed"], true);
+}
+
+#[test]
+fn the_stack_over_udp_computes_the_same_flight() {
+    same_flight_over("udp");
+}
+
+/// The processes are ground_link's `zenoh_node` (built by `cargo test --workspace` because
+/// ground_link has integration tests); the flight is the same as in-process.
+#[test]
+fn the_stack_over_zenoh_computes_the_same_flight() {
+    same_flight_over("zenoh");
 }

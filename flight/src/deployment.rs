@@ -40,6 +40,19 @@ pub enum Transport {
     Iceoryx2,
     /// UDP on loopback (for comparison only).
     Udp,
+    /// Zenoh 1.x, peer mode over TCP on loopback (for comparison only): the processes are then
+    /// `ground_link`'s `zenoh_node`, the only binary that links zenoh.
+    Zenoh,
+}
+
+impl Transport {
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::Udp => "udp",
+            Transport::Zenoh => "zenoh",
+        }
+    }
 }
 
 /// When the supervisor restarts a process.

@@ -14,6 +14,7 @@
 
 pub mod alloc;
 pub mod convert;
+pub mod link;
 pub mod stats;
 pub mod udp;
 
@@ -31,6 +32,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use shared_types::{iceoryx2_prefix, service_name, Topic};
 
+pub use link::{Link, LinkIn, LinkOut};
 pub use stats::LoopStats;
 
 /// A message an inbox can check: finite fields, a timestamp, a step.
@@ -53,7 +55,7 @@ const MAX_LISTENERS: usize = 16;
 pub struct Bus {
     node: Node<ipc::Service>,
     deployment: String,
-    udp: bool,
+    link: Option<Arc<dyn Link>>,
 }
 
 /// The iceoryx2 config of a deployment (its file prefix).
@@ -83,15 +85,25 @@ impl Bus {
         Ok(Self {
             node,
             deployment: deployment.to_string(),
-            udp: false,
+            link: None,
         })
     }
 
-    /// Carry the samples over UDP on loopback instead of iceoryx2 (for comparison); the
-    /// iceoryx2 node stays for names, health of the node list and cleanup.
-    pub fn with_udp(mut self, udp: bool) -> Self {
-        self.udp = udp;
+    /// Carry the control chain's samples over another transport (UDP on loopback here, Zenoh
+    /// in `ground_link`) instead of iceoryx2, for comparison. Supervision topics (`health`,
+    /// `monitor`) stay on iceoryx2, as do the node, its name and cleanup, so `status` and the
+    /// supervisor work the same whatever carries the chain.
+    pub fn with_link(mut self, link: Option<Arc<dyn Link>>) -> Self {
+        self.link = link;
         self
+    }
+
+    /// The transport carrying `topic` when it is not iceoryx2.
+    fn link_for(&self, topic: Topic) -> Option<&Arc<dyn Link>> {
+        match topic {
+            Topic::Health | Topic::Monitor => None,
+            _ => self.link.as_ref(),
+        }
     }
 
     fn pubsub<T: Message>(
@@ -142,13 +154,9 @@ impl Bus {
             .notifier_builder()
             .create()
             .map_err(|e| anyhow!("notifier on {}: {e:?}", topic.name()))?;
-        let udp = if self.udp {
-            Some(std::cell::RefCell::new(udp::UdpOut::new(
-                &self.deployment,
-                topic.name(),
-            )?))
-        } else {
-            None
+        let link = match self.link_for(topic) {
+            Some(l) => Some(std::cell::RefCell::new(l.sender(topic.name())?)),
+            None => None,
         };
         Ok(Outbox {
             topic,
@@ -157,7 +165,7 @@ impl Bus {
             publisher,
             notifier,
             known: std::cell::Cell::new((usize::MAX, usize::MAX)),
-            udp,
+            link,
         })
     }
 
@@ -187,10 +195,9 @@ impl Bus {
             spin: Duration::ZERO,
             pending: None,
             spin_yield: true,
-            udp: if self.udp {
-                Some(udp::UdpIn::new(&self.deployment, topic.name())?)
-            } else {
-                None
+            link: match self.link_for(topic) {
+                Some(l) => Some(l.receiver(topic.name())?),
+                None => None,
             },
         })
     }
@@ -282,7 +289,7 @@ pub struct Outbox<T: Message> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     known: std::cell::Cell<(usize, usize)>,
-    udp: Option<std::cell::RefCell<udp::UdpOut>>,
+    link: Option<std::cell::RefCell<Box<dyn LinkOut>>>,
 }
 
 fn bytes_of<T: Message>(m: &T) -> &[u8] {
@@ -295,7 +302,7 @@ impl<T: Message> Outbox<T> {
     /// the ports reconnect first, so a sample or a wake-up is never lost to a late subscriber.
     #[inline]
     pub fn send(&self, msg: T) -> Result<usize> {
-        if let Some(u) = &self.udp {
+        if let Some(u) = &self.link {
             return u.borrow_mut().send(bytes_of(&msg));
         }
         let now = self.consumers();
@@ -320,7 +327,7 @@ impl<T: Message> Outbox<T> {
 
     /// Connected subscribers and listeners.
     pub fn consumers(&self) -> (usize, usize) {
-        if let Some(u) = &self.udp {
+        if let Some(u) = &self.link {
             let n = u.borrow_mut().consumers();
             return (n, n);
         }
@@ -354,7 +361,7 @@ pub struct Inbox<T: Message> {
     spin: Duration,
     pending: Option<T>,
     spin_yield: bool,
-    udp: Option<udp::UdpIn>,
+    link: Option<Box<dyn LinkIn>>,
 }
 
 impl<T: Message> Inbox<T> {
@@ -364,9 +371,9 @@ impl<T: Message> Inbox<T> {
         if let Some(m) = self.pending.take() {
             return Ok(Some(m));
         }
-        if self.udp.is_some() {
+        if self.link.is_some() {
             let mut buf = [0u8; 512];
-            while let Some(n) = self.udp.as_ref().and_then(|u| u.try_recv(&mut buf)) {
+            while let Some(n) = self.link.as_mut().and_then(|u| u.try_recv(&mut buf)) {
                 if n != std::mem::size_of::<T>() {
                     self.rejected += 1;
                     continue;
@@ -433,7 +440,7 @@ impl<T: Message> Inbox<T> {
             }
             // Wake on the producer's notification (or after at most 100 ms to look at the
             // stop flag); drain the notifications so the next wait blocks again.
-            if let Some(u) = &self.udp {
+            if let Some(u) = self.link.as_mut() {
                 u.wait((deadline - Instant::now().min(deadline)).min(Duration::from_millis(100)));
                 continue;
             }

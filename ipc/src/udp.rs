@@ -1,4 +1,4 @@
-//! A UDP-on-loopback transport with the same outbox/inbox semantics, for measuring the stack
+//! A UDP-on-loopback [`Link`] with the same outbox/inbox semantics, for measuring the stack
 //! against iceoryx2 (`transport = "udp"` in a deployment). Each inbox binds a loopback port and
 //! registers it as a file `/tmp/quadstack-udp/<deployment>/<topic>/<port>`; an outbox sends
 //! every sample to every registered port (re-reading the registry every 50 ms). The payload
@@ -11,6 +11,33 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+
+use crate::link::{Link, LinkIn, LinkOut};
+
+/// UDP on loopback for every topic of one deployment.
+pub struct UdpLink {
+    deployment: String,
+}
+
+impl UdpLink {
+    pub fn new(deployment: &str) -> Self {
+        Self {
+            deployment: deployment.to_string(),
+        }
+    }
+}
+
+impl Link for UdpLink {
+    fn name(&self) -> &'static str {
+        "udp"
+    }
+    fn sender(&self, topic: &str) -> Result<Box<dyn LinkOut>> {
+        Ok(Box::new(UdpOut::new(&self.deployment, topic)?))
+    }
+    fn receiver(&self, topic: &str) -> Result<Box<dyn LinkIn>> {
+        Ok(Box::new(UdpIn::new(&self.deployment, topic)?))
+    }
+}
 
 fn dir(deployment: &str, topic: &str) -> PathBuf {
     PathBuf::from("/tmp/quadstack-udp")
@@ -57,14 +84,16 @@ impl UdpOut {
             }
         }
     }
+}
 
-    pub fn consumers(&mut self) -> usize {
+impl LinkOut for UdpOut {
+    fn consumers(&mut self) -> usize {
         self.scanned = None;
         self.scan();
         self.peers.len()
     }
 
-    pub fn send(&mut self, bytes: &[u8]) -> Result<usize> {
+    fn send(&mut self, bytes: &[u8]) -> Result<usize> {
         self.scan();
         for p in &self.peers {
             // A consumer that went away leaves a stale entry; its send error is ignored.
@@ -89,14 +118,14 @@ impl UdpIn {
         std::fs::write(&file, b"")?;
         Ok(Self { sock, file })
     }
+}
 
-    /// One datagram if one is pending.
-    pub fn try_recv(&self, buf: &mut [u8]) -> Option<usize> {
+impl LinkIn for UdpIn {
+    fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
         self.sock.recv(buf).ok()
     }
 
-    /// Wait until a datagram is pending or the timeout passes.
-    pub fn wait(&self, timeout: Duration) {
+    fn wait(&mut self, timeout: Duration) {
         let mut fds = libc::pollfd {
             fd: self.sock.as_raw_fd(),
             events: libc::POLLIN,

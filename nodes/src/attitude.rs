@@ -7,7 +7,7 @@ use anyhow::{bail, Result};
 use flight::deployment::{Deployment, Mode};
 use flight::sim::{initial_setpoint, AttitudeSide};
 use ipc::convert::{msg_to_sp, msg_to_state};
-use ipc::{Bus, Received};
+use ipc::Received;
 use shared_types::{
     ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic, VehicleState,
 };
@@ -21,8 +21,7 @@ const STALE_PERIODS: u64 = 5;
 const LAND_THRUST_RATIO: f64 = 0.95;
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::AttitudeControl.name())?
-        .with_udp(d.transport == flight::deployment::Transport::Udp);
+    let bus = crate::bus(args, Process::AttitudeControl)?;
     let rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
     let mut sp_in = bus

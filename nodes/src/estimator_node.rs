@@ -7,14 +7,13 @@ use estimator::EstimatorKind;
 use flight::deployment::Deployment;
 use flight::sim::{EstimatorSide, Schedule};
 use ipc::convert::{msg_to_sensors, msg_to_state, state_to_msg};
-use ipc::{Bus, Received};
+use ipc::Received;
 use shared_types::{Process, Sensors, Topic, VehicleState};
 
 use crate::{Args, HealthReporter, STALL, STARTUP};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::Estimator.name())?
-        .with_udp(d.transport == flight::deployment::Transport::Udp);
+    let bus = crate::bus(args, Process::Estimator)?;
     let state_out = bus.outbox::<VehicleState>(Topic::State)?;
     ipc::wait_until(
         "position_control and attitude_control to subscribe to state",

@@ -24,12 +24,13 @@ pub mod plant;
 pub mod position;
 
 use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use flight::deployment::{Deployment, Mode};
-use ipc::{Bus, LoopStats, Outbox};
+use flight::deployment::{Deployment, Mode, Transport};
+use ipc::{Bus, Link, LoopStats, Outbox};
 use shared_types::{Health, Process};
 
 /// Arguments every process takes (the supervisor passes them).
@@ -53,10 +54,41 @@ pub const HEALTH_PERIOD: Duration = Duration::from_millis(100);
 /// How long a process waits at start-up for its consumers.
 pub const STARTUP: Duration = Duration::from_secs(20);
 
+/// Opens the transport of the control chain for a deployment: `None` is iceoryx2.
+pub type LinkOpener = fn(&Deployment, &Args) -> Result<Option<Arc<dyn Link>>>;
+
+static LINK: OnceLock<Option<Arc<dyn Link>>> = OnceLock::new();
+
+/// The transports the quadstack binaries carry: iceoryx2 and UDP. Zenoh lives in
+/// `ground_link`'s `zenoh_node` (zenoh stays out of the control processes).
+pub fn default_link(d: &Deployment, args: &Args) -> Result<Option<Arc<dyn Link>>> {
+    match d.transport {
+        Transport::Iceoryx2 => Ok(None),
+        Transport::Udp => Ok(Some(Arc::new(ipc::udp::UdpLink::new(&args.instance)))),
+        Transport::Zenoh => anyhow::bail!(
+            "transport `zenoh`: this binary carries iceoryx2 and udp only; the Zenoh processes are ground_link's `zenoh_node` (quadstack up starts them)"
+        ),
+    }
+}
+
+/// The node of `process` on the deployment's transport.
+pub fn bus(args: &Args, process: Process) -> Result<Bus> {
+    Ok(Bus::open(&args.instance, process.name())?.with_link(LINK.get().cloned().flatten()))
+}
+
 /// Run one process: parse arguments, load the deployment, run its loop; exit 0 on a clean
 /// stop, 1 with the error on stderr otherwise.
 pub fn main(process: Process) {
-    let args = Args::parse();
+    main_with(process, std::env::args_os(), default_link)
+}
+
+/// [`main`] with the command line and the transport given (`zenoh_node` passes its own).
+pub fn main_with(
+    process: Process,
+    argv: impl IntoIterator<Item = std::ffi::OsString>,
+    open_link: LinkOpener,
+) {
+    let args = Args::parse_from(argv);
     // Die with the supervisor: if it is killed, its children get SIGTERM.
     // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
     unsafe {
@@ -64,6 +96,9 @@ pub fn main(process: Process) {
     }
     let r = ipc::install_signal_handlers().and_then(|_| {
         let d = Deployment::load(&args.deployment).with_context(|| "loading the deployment")?;
+        let link = open_link(&d, &args)
+            .with_context(|| format!("opening transport `{}`", d.transport.name()))?;
+        let _ = LINK.set(link);
         match process {
             Process::HilBridge => plant::run(&d, &args),
             Process::Estimator => estimator_node::run(&d, &args),

@@ -9,7 +9,7 @@ use flight::deployment::{Deployment, Mode};
 use flight::sim::PlantSide;
 use hil_bridge::Command;
 use ipc::convert::{sensors_to_msg, state_to_msg};
-use ipc::{Bus, Received};
+use ipc::Received;
 use nalgebra::Vector3;
 use shared_types::{
     ActuatorCommand, Process, RateThrustSetpoint, Sensors, ThrustVectorSetpoint, Topic,
@@ -22,8 +22,7 @@ use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
 const STALE_PERIODS: u64 = 5;
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::HilBridge.name())?
-        .with_udp(d.transport == flight::deployment::Transport::Udp);
+    let bus = crate::bus(args, Process::HilBridge)?;
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
         eprintln!("hil_bridge: removed the stale resources of {removed} dead node(s)");

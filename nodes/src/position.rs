@@ -5,14 +5,13 @@ use anyhow::Result;
 use flight::deployment::Deployment;
 use flight::sim::PositionSide;
 use ipc::convert::{msg_to_state, sp_to_msg};
-use ipc::{Bus, Received};
+use ipc::Received;
 use shared_types::{Process, ThrustVectorSetpoint, Topic, VehicleState};
 
 use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = Bus::open(&args.instance, Process::PositionControl.name())?
-        .with_udp(d.transport == flight::deployment::Transport::Udp);
+    let bus = crate::bus(args, Process::PositionControl)?;
     let sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     ipc::wait_until(
         "attitude_control to subscribe to thrust_vector_sp",

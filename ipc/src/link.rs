@@ -1,0 +1,34 @@
+//! A byte transport that can carry the control chain in place of iceoryx2, with the same
+//! outbox/inbox semantics (the inbox still does the boundary check, [`crate::Inbox`]): UDP on
+//! loopback here ([`crate::udp::UdpLink`]), Zenoh in `ground_link` (the only crate that may
+//! depend on zenoh). A sample travels as the bytes of its `#[repr(C)]` message.
+
+use std::time::Duration;
+
+use anyhow::Result;
+
+/// Opens the two ends of one topic of one deployment.
+pub trait Link: Send + Sync {
+    /// What `health`, logs and the benchmark call this transport.
+    fn name(&self) -> &'static str;
+    /// The sending end of `topic`.
+    fn sender(&self, topic: &str) -> Result<Box<dyn LinkOut>>;
+    /// The receiving end of `topic`.
+    fn receiver(&self, topic: &str) -> Result<Box<dyn LinkIn>>;
+}
+
+/// The sending end of a topic.
+pub trait LinkOut {
+    /// Send one sample to every consumer; returns how many it went to (as far as known).
+    fn send(&mut self, bytes: &[u8]) -> Result<usize>;
+    /// Consumers connected now (start-up handshake: a producer waits for at least one).
+    fn consumers(&mut self) -> usize;
+}
+
+/// The receiving end of a topic.
+pub trait LinkIn {
+    /// One pending sample copied into `buf`, its length; `None` when nothing is pending.
+    fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize>;
+    /// Block until a sample is pending or `timeout` passes.
+    fn wait(&mut self, timeout: Duration);
+}
