@@ -23,6 +23,13 @@ pub struct BenchIpcArgs {
     /// Round trips per transport (at 1 kHz).
     #[arg(long, default_value_t = 5000)]
     pub samples: usize,
+    /// Real-time stack runs per transport, interleaved (iceoryx2, UDP, Zenoh, iceoryx2, ...):
+    /// this VM's latency drifts between runs, so each transport gets several.
+    #[arg(long, default_value_t = 3)]
+    pub stack_runs: usize,
+    /// Flight length of each real-time stack run [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub stack_seconds: f64,
     /// Write the figures as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -451,21 +458,53 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     let zenoh_hop =
         zenoh_round_trips(a.samples, 1)?.map(|v| stats(v.into_iter().map(|x| x / 2.0).collect()));
     let zenoh_ring = zenoh_round_trips(a.samples, 2)?.map(stats);
-    eprintln!("end to end: real-time stack, every loop at 1 kHz, 10 s ...");
-    let rt = flight(
-        "mode = \"realtime\"",
-        "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"hover\" }\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000",
-    )?;
-    eprintln!("end to end: the same real-time stack over UDP on loopback, 10 s ...");
-    let rt_udp = flight(
-        "mode = \"realtime\"\ntransport = \"udp\"",
-        "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"hover\" }\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000",
-    )?;
+    // End to end through the real-time stack, every loop at 1 kHz, per transport; the runs
+    // are interleaved so a slow phase of the VM hits every transport alike.
+    let zenoh_built = zenoh_node_built();
+    let mut transports = vec!["iceoryx2", "udp"];
+    if zenoh_built {
+        transports.push("zenoh");
+    }
+    let mut runs: std::collections::BTreeMap<&str, Vec<Value>> = Default::default();
+    let mut rt = Value::Null;
+    for r in 0..a.stack_runs {
+        for t in &transports {
+            eprintln!(
+                "end to end: real-time stack over {t}, every loop at 1 kHz, {} s (run {} of {}) ...",
+                a.stack_seconds,
+                r + 1,
+                a.stack_runs
+            );
+            let v = flight(
+                &format!("mode = \"realtime\"\ntransport = \"{t}\""),
+                &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
+            )?;
+            runs.entry(t).or_default().push(v["end_to_end_us"].clone());
+            if *t == "iceoryx2" {
+                rt = v;
+            }
+        }
+    }
+    let e2e = |t: &str| -> Value {
+        runs.get(t)
+            .map(|v| median_of_runs(v))
+            .unwrap_or(Value::Null)
+    };
+    eprintln!("lockstep over UDP and Zenoh: 10 s circular flights ...");
+    let mut ls_factor = serde_json::Map::new();
+    for t in &transports[1..] {
+        let v = flight(
+            &format!("mode = \"lockstep\"\ntransport = \"{t}\""),
+            "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"circular\" }",
+        )?;
+        ls_factor.insert(t.to_string(), v["realtime_factor"].clone());
+    }
     eprintln!("lockstep: 60 s circular flight ...");
     let ls = flight(
         "mode = \"lockstep\"",
         "law = \"PID\"\nduration_s = 60.0\ntrajectory = { kind = \"circular\" }",
     )?;
+    ls_factor.insert("iceoryx2".into(), ls["realtime_factor"].clone());
     let mut rss = serde_json::Map::new();
     let mut allocs = serde_json::Map::new();
     for (k, h) in ls["health"].as_object().cloned().unwrap_or_default() {
@@ -478,18 +517,19 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     }
     let report = json!({
         "transports": {
-            "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": rt["end_to_end_us"]},
+            "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": e2e("iceoryx2"), "end_to_end_runs": runs.get("iceoryx2")},
             "iceoryx2_poll_100us": {"one_hop_us": ice_poll, "end_to_end_us": null},
-            "udp": {"one_hop_us": udp, "end_to_end_us": rt_udp["end_to_end_us"]},
+            "udp": {"one_hop_us": udp, "end_to_end_us": e2e("udp"), "end_to_end_runs": runs.get("udp")},
+            "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": e2e("zenoh"), "end_to_end_runs": runs.get("zenoh")},
             "iceoryx2_ring3": {"one_hop_us": null, "end_to_end_us": ice_ring},
             "udp_ring3": {"one_hop_us": null, "end_to_end_us": udp_ring},
-            "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": null},
             "zenoh_ring3": {"one_hop_us": null, "end_to_end_us": zenoh_ring},
         },
         "lockstep_realtime_factor": ls["realtime_factor"],
+        "lockstep_realtime_factor_by_transport": ls_factor,
         "rss_mib": rss,
         "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
-        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via ground_link's zenoh_bench (null when it is not built: cargo build --release -p ground_link)",
+        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via ground_link's zenoh_node), each figure the median over the interleaved runs listed in end_to_end_runs; ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via ground_link's zenoh_bench (null when it is not built: cargo build --release -p ground_link)",
     });
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for (name, v) in [
@@ -539,22 +579,38 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             f(v, "max")
         );
     }
-    let e = &report["transports"]["udp"]["end_to_end_us"];
-    println!(
-        "end to end UDP (real time, 1 kHz)       p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
-        f(e, "p50"),
-        f(e, "p99"),
-        f(e, "p999"),
-        f(e, "max")
-    );
-    let e = &report["transports"]["iceoryx2"]["end_to_end_us"];
-    println!(
-        "end to end iceoryx2 (real time, 1 kHz)  p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
-        f(e, "p50"),
-        f(e, "p99"),
-        f(e, "p999"),
-        f(e, "max")
-    );
+    for (name, t) in [
+        ("iceoryx2", "iceoryx2"),
+        ("UDP loopback", "udp"),
+        ("Zenoh peer", "zenoh"),
+    ] {
+        let e = &report["transports"][t]["end_to_end_us"];
+        println!(
+            "end to end, stack {:<18} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}  (median of {} runs)",
+            name,
+            f(e, "p50"),
+            f(e, "p99"),
+            f(e, "p999"),
+            f(e, "max"),
+            report["transports"][t]["end_to_end_runs"].as_array().map_or(0, Vec::len)
+        );
+    }
+    let ice = &report["transports"]["iceoryx2"]["end_to_end_us"];
+    for (name, t, want) in [("UDP", "udp", 1.0), ("Zenoh", "zenoh", 2.0)] {
+        let other = &report["transports"][t]["end_to_end_us"];
+        let (r50, r99) = (
+            f(other, "p50") / f(ice, "p50"),
+            f(other, "p99") / f(ice, "p99"),
+        );
+        println!(
+            "end to end {name}/iceoryx2: p50 {r50:.2}x, p99 {r99:.2}x (target above {want}x: {})",
+            if r50 > want && r99 > want {
+                "met"
+            } else {
+                "not met"
+            }
+        );
+    }
     println!(
         "ratio UDP/iceoryx2 one hop, p50: {:.2} (event), {:.2} (poll)",
         f(&udp_ref(&report), "p50") / f(&report["transports"]["iceoryx2"]["one_hop_us"], "p50"),
@@ -565,8 +621,9 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             )
     );
     println!(
-        "lockstep: {:.1}x real time",
-        report["lockstep_realtime_factor"].as_f64().unwrap_or(0.0)
+        "lockstep: {:.1}x real time (iceoryx2, 60 s); by transport (10 s): {}",
+        report["lockstep_realtime_factor"].as_f64().unwrap_or(0.0),
+        report["lockstep_realtime_factor_by_transport"]
     );
     println!("resident memory (MiB): {}", Value::Object(rss));
     println!(
@@ -578,6 +635,33 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         eprintln!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// The per-run figures' medians (p50 of the runs' p50s, ...); `null` when no run measured.
+fn median_of_runs(runs: &[Value]) -> Value {
+    let mut out = serde_json::Map::new();
+    for k in ["p50", "p99", "p999", "max"] {
+        let mut xs: Vec<f64> = runs.iter().filter_map(|r| r[k].as_f64()).collect();
+        if xs.is_empty() {
+            return Value::Null;
+        }
+        xs.sort_unstable_by(|a, b| a.total_cmp(b));
+        out.insert(k.into(), json!(xs[xs.len() / 2]));
+    }
+    Value::Object(out)
+}
+
+/// ground_link's `zenoh_node` next to this executable (built by `cargo build --release
+/// --workspace` or `-p ground_link`).
+fn zenoh_node_built() -> bool {
+    let built = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join("zenoh_node").exists()))
+        .unwrap_or(false);
+    if !built {
+        eprintln!("zenoh_node not built (cargo build --release -p ground_link): no Zenoh stack");
+    }
+    built
 }
 
 fn udp_ref(r: &Value) -> Value {

@@ -441,6 +441,16 @@ fn bad_deployments_are_refused_before_anything_starts() {
     assert!(e.contains("colour"), "{e}");
     let e = refused(good, &format!("mode = \"warp\"\n{procs}"));
     assert!(e.contains("warp"), "{e}");
+    let e = refused(
+        good,
+        &format!("mode = \"lockstep\"\n{procs}\ndue_poll = {{ lead_us = 10, window_us = 50 }}"),
+    );
+    assert!(e.contains("due_poll") && e.contains("realtime"), "{e}");
+    let e = refused(
+        good,
+        &format!("mode = \"lockstep\"\ntransport = \"carrier-pigeon\"\n{procs}"),
+    );
+    assert!(e.contains("carrier-pigeon"), "{e}");
 }
 
 #[test]

@@ -7,6 +7,8 @@
 //! processes = ["hil_bridge", "estimator", "position_control", "attitude_control"]
 //! restart = { policy = "on-failure", max_restarts = 3 }
 //! poll_us = 100                # lockstep: poll this long for an input before blocking
+//! transport = "iceoryx2"       # or "udp", "zenoh": what carries the control chain
+//! # due_poll = { lead_us = 20, window_us = 100 }   # realtime, iceoryx2: poll near due time
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
 //! estimator = "truth"          # or "complementary" (the flight's estimator)
@@ -95,7 +97,16 @@ struct DeploymentFile {
     poll_us: u64,
     #[serde(default)]
     transport: Transport,
+    #[serde(default)]
+    due_poll: Option<DuePollFile>,
     flight: toml::Table,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DuePollFile {
+    lead_us: u64,
+    window_us: u64,
 }
 fn d_poll() -> u64 {
     100
@@ -119,6 +130,10 @@ pub struct Deployment {
     /// Lockstep: how long a consumer polls for its input before blocking on the event [µs].
     pub poll_us: u64,
     pub transport: Transport,
+    /// Real time, iceoryx2: a consumer of a periodic input blocks until `lead` before the
+    /// input is due, then polls for it until `window` after ([µs], [µs]); off by default
+    /// (measured slower on the 2-core development VM, see the README).
+    pub due_poll_us: Option<(u64, u64)>,
     pub scenario: Scenario,
 }
 
@@ -174,6 +189,23 @@ impl Deployment {
                 format!("must be in [0, 10000] µs, got {}", d.poll_us),
             ));
         }
+        if let Some(dp) = d.due_poll {
+            if d.mode != Mode::Realtime {
+                return Err(field(
+                    "due_poll",
+                    "only applies to mode = \"realtime\" (lockstep has poll_us)".into(),
+                ));
+            }
+            if dp.lead_us + dp.window_us > 10_000 {
+                return Err(field(
+                    "due_poll",
+                    format!(
+                        "lead_us + window_us must be at most 10000 µs, got {}",
+                        dp.lead_us + dp.window_us
+                    ),
+                ));
+            }
+        }
         let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
         let scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
             ConfigError::Field {
@@ -213,6 +245,7 @@ impl Deployment {
             restart: d.restart,
             poll_us: d.poll_us,
             transport: d.transport,
+            due_poll_us: d.due_poll.map(|p| (p.lead_us, p.window_us)),
             scenario,
         })
     }

@@ -195,6 +195,7 @@ impl Bus {
             spin: Duration::ZERO,
             pending: None,
             spin_yield: true,
+            due: None,
             link: match self.link_for(topic) {
                 Some(l) => Some(l.receiver(topic.name())?),
                 None => None,
@@ -361,7 +362,20 @@ pub struct Inbox<T: Message> {
     spin: Duration,
     pending: Option<T>,
     spin_yield: bool,
+    due: Option<DuePoll>,
     link: Option<Box<dyn LinkIn>>,
+}
+
+/// How a consumer of a periodic input polls around the time the next sample is due (real
+/// time): block on the event until `lead` before the sample is due (one period after the last
+/// one arrived; an earlier sample still wakes it through the event), then poll for it until
+/// `window` after it was due, then block again. Bounded CPU: at most `lead + window` of
+/// polling per period, none when the input comes early.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DuePoll {
+    pub period: Duration,
+    pub lead: Duration,
+    pub window: Duration,
 }
 
 impl<T: Message> Inbox<T> {
@@ -444,6 +458,37 @@ impl<T: Message> Inbox<T> {
                 u.wait((deadline - Instant::now().min(deadline)).min(Duration::from_millis(100)));
                 continue;
             }
+            // A periodic input that is due soon: block until shortly before, then poll.
+            if let (Some(dp), Some(last)) = (self.due, self.received_at) {
+                let due = last + dp.period;
+                let poll_from = due.checked_sub(dp.lead).unwrap_or(due);
+                let poll_until = (due + dp.window).min(deadline);
+                let now = Instant::now();
+                if now < poll_from {
+                    let slice = (poll_from - now).min(Duration::from_millis(100));
+                    match self.listener.timed_wait(|_| {}, slice) {
+                        Ok(_) => {}
+                        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                        Err(e) => return Err(anyhow!("wait on {}: {e:?}", self.topic.name())),
+                    }
+                    continue;
+                }
+                if now < poll_until {
+                    while Instant::now() < poll_until {
+                        if self.subscriber.has_samples().unwrap_or(false) {
+                            break;
+                        }
+                        if self.spin_yield {
+                            std::thread::yield_now();
+                        } else {
+                            std::hint::spin_loop();
+                        }
+                    }
+                    if let Some(m) = self.try_next()? {
+                        return Ok(Received::Message(m));
+                    }
+                }
+            }
             // A producer that is about to answer usually does so within a few microseconds:
             // poll for a bounded time first (SPIN), then block on the event.
             if !self.spin.is_zero() {
@@ -499,6 +544,12 @@ impl<T: Message> Inbox<T> {
     /// due within microseconds). Bounded CPU: at most `spin` per wait.
     pub fn with_spin(mut self, spin: Duration) -> Self {
         self.spin = spin;
+        self
+    }
+
+    /// Poll around the time a periodic input is due ([`DuePoll`]; iceoryx2 only).
+    pub fn with_due_poll(mut self, due: Option<DuePoll>) -> Self {
+        self.due = due;
         self
     }
 

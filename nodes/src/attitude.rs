@@ -29,7 +29,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         .with_spin(crate::spin(d));
     let mut state_in = bus
         .inbox::<VehicleState>(Topic::State)?
-        .with_spin(crate::spin(d));
+        .with_spin(crate::spin(d))
+        .with_due_poll(crate::due_poll(d));
     let mut side = AttitudeSide::new(&d.scenario);
     let sched = side.schedule;
     let mut sp = initial_setpoint(&d.scenario);

@@ -35,7 +35,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         EstimatorKind::Truth => {
             let inbox = bus
                 .inbox::<VehicleState>(Topic::Truth)?
-                .with_spin(crate::spin(d));
+                .with_spin(crate::spin(d))
+                .with_due_poll(crate::due_poll(d));
             let no_sensors = vehicle::SensorSample {
                 t_s: 0.0,
                 accel: nalgebra::Vector3::zeros(),
@@ -49,7 +50,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         EstimatorKind::Complementary => {
             let inbox = bus
                 .inbox::<Sensors>(Topic::Sensors)?
-                .with_spin(crate::spin(d));
+                .with_spin(crate::spin(d))
+                .with_due_poll(crate::due_poll(d));
             let unused = vehicle::State::at_rest(nalgebra::Vector3::zeros());
             serve(inbox, &state_out, &mut health, |m| {
                 side.update(&unused, &msg_to_sensors(m, sched.dt, sched.dt_ns))

@@ -198,6 +198,17 @@ pub fn spin(d: &Deployment) -> Duration {
     }
 }
 
+/// How a real-time consumer on the critical path (estimator, attitude, the plant's actuator
+/// input) polls around the time its input is due (`due_poll` in the deployment; iceoryx2).
+pub fn due_poll(d: &Deployment) -> Option<ipc::DuePoll> {
+    let (lead, window) = d.due_poll_us?;
+    (d.mode == Mode::Realtime && d.transport == Transport::Iceoryx2).then(|| ipc::DuePoll {
+        period: Duration::from_nanos(1_000_000_000 / d.scenario.rates.plant_hz as u64),
+        lead: Duration::from_micros(lead),
+        window: Duration::from_micros(window),
+    })
+}
+
 /// Period of a loop running every `n` plant steps [µs].
 pub fn period_us(d: &Deployment, n: u64) -> f64 {
     1e6 * n as f64 / d.scenario.rates.plant_hz as f64

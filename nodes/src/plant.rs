@@ -29,7 +29,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     }
     let mut act_in = bus
         .inbox::<ActuatorCommand>(Topic::Actuator)?
-        .with_spin(crate::spin(d));
+        .with_spin(crate::spin(d))
+        .with_due_poll(crate::due_poll(d));
     let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     let fusing = d.scenario.estimator != estimator::EstimatorKind::Truth;
