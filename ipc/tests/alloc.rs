@@ -1,6 +1,11 @@
 //! Which iceoryx2 paths allocate, measured: receiving must not. Publishing makes one heap
 //! allocation per sample inside iceoryx2 0.10's `send_copy` (also with `loan_uninit` +
 //! `send`, and with history 0) — reported, not hidden; blocking on the event is reported too.
+//! The site (found with a breakpoint in the allocator, gdb backtrace): `Publisher::loan_uninit`
+//! → `SampleMutUninit::new` → `ChunkMutSharedState::new` → `Rc::new` (iceoryx2-0.10.0
+//! src/port/details/chunk_mut_shared_state.rs:102 through iceoryx2-cal's single-threaded
+//! `ArcSyncPolicy`): every loaned sample carries a heap-allocated reference count. Upstream
+//! tracks it as eclipse-iceoryx/iceoryx2#101 ("Introduce `Rc` with custom allocator").
 
 use std::time::Duration;
 
