@@ -30,6 +30,9 @@ pub struct BenchIpcArgs {
     /// Flight length of each real-time stack run [s].
     #[arg(long, default_value_t = 10.0)]
     pub stack_seconds: f64,
+    /// Only one hop (iceoryx2 event and UDP, printed and not written), for a quick A/B.
+    #[arg(long)]
+    pub one_hop_only: bool,
     /// Write the figures as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -448,6 +451,22 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         "one hop at 1 kHz, {} round trips per transport ...",
         a.samples
     );
+    if a.one_hop_only {
+        let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        let ice = stats(iceoryx2_one_hop(a.samples, 0)?);
+        let udp = stats(udp_one_hop(a.samples)?);
+        for (name, v) in [("iceoryx2 (event)", &ice), ("UDP loopback", &udp)] {
+            println!(
+                "one hop {:<18} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
+                name,
+                f(v, "p50"),
+                f(v, "p99"),
+                f(v, "p999"),
+                f(v, "max")
+            );
+        }
+        return Ok(());
+    }
     let ice_event = stats(iceoryx2_one_hop(a.samples, 0)?);
     let ice_poll = stats(iceoryx2_one_hop(a.samples, 100)?);
     let udp = stats(udp_one_hop(a.samples)?);

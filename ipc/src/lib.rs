@@ -465,12 +465,7 @@ impl<T: Message> Inbox<T> {
                 let poll_until = (due + dp.window).min(deadline);
                 let now = Instant::now();
                 if now < poll_from {
-                    let slice = (poll_from - now).min(Duration::from_millis(100));
-                    match self.listener.timed_wait(|_| {}, slice) {
-                        Ok(_) => {}
-                        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-                        Err(e) => return Err(anyhow!("wait on {}: {e:?}", self.topic.name())),
-                    }
+                    self.block_on_event((poll_from - now).min(Duration::from_millis(100)))?;
                     continue;
                 }
                 if now < poll_until {
@@ -508,12 +503,37 @@ impl<T: Message> Inbox<T> {
                 }
             }
             let slice = (deadline - Instant::now().min(deadline)).min(Duration::from_millis(100));
-            match self.listener.timed_wait(|_| {}, slice) {
-                Ok(_) => {}
-                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => continue,
+            self.block_on_event(slice)?;
+        }
+    }
+
+    /// Block until the producer's notification arrives or `timeout` passes, then drain the
+    /// notifications so the next wait blocks again. The listener's socket is waited on with
+    /// `ppoll` and drained non-blocking: iceoryx2's own `timed_wait` switches the socket to
+    /// blocking, sets SO_RCVTIMEO and switches back on every call, four system calls more per
+    /// wake-up than this. A signal (SIGINT/SIGTERM) ends the wait early.
+    #[inline]
+    fn block_on_event(&self, timeout: Duration) -> Result<()> {
+        // SAFETY: the descriptor belongs to the listener, which outlives this call.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut fds = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        let r = unsafe { libc::ppoll(&mut fds, 1, &ts, std::ptr::null()) };
+        if r > 0 {
+            match self.listener.try_wait(|_| {}) {
+                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(anyhow!("wait on {}: {e:?}", self.topic.name())),
             }
         }
+        Ok(())
     }
 
     /// Block until a valid sample satisfies `pred` (older ones are dropped).
