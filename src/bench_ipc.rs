@@ -177,9 +177,6 @@ fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
     let instance = format!("bench-{}-{poll_us}", std::process::id());
     let bus = Bus::open(&instance, "bench-main")?;
     let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
-    let mut inbox = bus
-        .inbox::<VehicleState>(Topic::BenchPong)?
-        .with_spin(Duration::from_micros(poll_us));
     let _peer = spawn_peer(&[
         "--transport",
         "iceoryx2",
@@ -188,6 +185,10 @@ fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
         "--poll-us",
         &poll_us.to_string(),
     ])?;
+    // The peer creates `pong` (one producer per board topic); this waits for it.
+    let mut inbox = bus
+        .inbox::<VehicleState>(Topic::BenchPong)?
+        .with_spin(Duration::from_micros(poll_us));
     ipc::wait_until("the benchmark peer", Duration::from_secs(10), || {
         let (s, l) = out.consumers();
         s >= 1 && l >= 1 && inbox.producers() >= 1
@@ -213,7 +214,7 @@ fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
 fn iceoryx2_ring(n: usize) -> Result<Vec<f64>> {
     let instance = format!("bench-ring-{}", std::process::id());
     let bus = Bus::open(&instance, "bench-main")?;
-    let mut inbox = bus.inbox::<VehicleState>(Topic::BenchPong)?;
+    let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
     let _r2 = spawn_peer(&[
         "--transport",
         "iceoryx2",
@@ -234,10 +235,10 @@ fn iceoryx2_ring(n: usize) -> Result<Vec<f64>> {
         "--to",
         "hop",
     ])?;
+    let mut inbox = bus.inbox::<VehicleState>(Topic::BenchPong)?;
     ipc::wait_until("the ring's relays", Duration::from_secs(10), || {
         inbox.producers() >= 1
     })?;
-    let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
     ipc::wait_until("the ring's first relay", Duration::from_secs(10), || {
         let (s, l) = out.consumers();
         s >= 1 && l >= 1

@@ -267,7 +267,8 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     ipc::udp::purge(&instance);
     let bus = Bus::open(&instance, "supervisor")?;
     let mut health_in = bus.inbox::<Health>(Topic::Health)?.unordered();
-    let mut truth_in = bus.inbox::<VehicleState>(Topic::Monitor)?;
+    // The plant creates `monitor` when it starts: opened once it exists.
+    let mut truth_in: Option<ipc::Inbox<VehicleState>> = None;
 
     let zenoh_ports = match deployment.transport {
         flight::deployment::Transport::Zenoh => Some(free_ports(PROCESSES.len())?),
@@ -314,7 +315,13 @@ pub fn up(opts: &UpOptions) -> Result<()> {
                 break;
             }
         }
-        let x = truth_in.latest()?;
+        if truth_in.is_none() {
+            truth_in = bus.try_inbox::<VehicleState>(Topic::Monitor)?;
+        }
+        let x = match truth_in.as_mut() {
+            Some(i) => i.latest()?,
+            None => None,
+        };
         // Reap and restart.
         for i in 0..children.0.len() {
             let status = match children.0[i].child.as_mut() {

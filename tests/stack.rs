@@ -147,11 +147,15 @@ impl Guard {
         loop {
             if let Some(c) = self.child.as_mut() {
                 if let Ok(Some(status)) = c.try_wait() {
-                    let log = self
+                    let mut log = self
                         .log
                         .as_ref()
                         .and_then(|p| std::fs::read_to_string(p).ok())
                         .unwrap_or_default();
+                    if let Some(mut e) = c.stderr.take() {
+                        use std::io::Read;
+                        let _ = e.read_to_string(&mut log);
+                    }
                     panic!("up exited early ({status}) waiting for {process:?} health:\n{log}");
                 }
             }
@@ -466,11 +470,15 @@ fn every_shipped_deployment_loads() {
 fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     let _serial = serial();
     use ipc::convert::state_to_msg;
-    let dep = deployment(
-        "payload",
-        "realtime",
-        "law = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }\n",
-    );
+    // Over iceoryx2 each topic has one producer (a blackboard), so an injector cannot join
+    // `state` there; over UDP it can, and the consumers' boundary check is the same code
+    // (ipc/tests/board.rs checks it on the iceoryx2 path).
+    let dep = tmp("payload").join("d.toml");
+    std::fs::write(
+        &dep,
+        "mode = \"realtime\"\ntransport = \"udp\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\nlaw = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }\n",
+    )
+    .unwrap();
     let inst = instance("payload");
     let json = dep.with_extension("json");
     let mut g = start(&dep, &inst, &json, false);
@@ -480,7 +488,9 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
         Duration::from_secs(30),
         |h| h.iterations > 10,
     );
-    let bus = ipc::Bus::open(&inst, &format!("injector-{}", std::process::id())).unwrap();
+    let bus = ipc::Bus::open(&inst, &format!("injector-{}", std::process::id()))
+        .unwrap()
+        .with_link(Some(std::sync::Arc::new(ipc::udp::UdpLink::new(&inst))));
     let out = bus
         .outbox::<shared_types::VehicleState>(shared_types::Topic::State)
         .unwrap();

@@ -36,7 +36,7 @@ pub use link::{Link, LinkIn, LinkOut};
 pub use stats::LoopStats;
 
 /// A message an inbox can check: finite fields, a timestamp, a step.
-pub trait Message: Copy + std::fmt::Debug + ZeroCopySend + 'static {
+pub trait Message: Copy + Default + std::fmt::Debug + ZeroCopySend + 'static {
     fn timestamp_ns(&self) -> u64;
     fn seq(&self) -> u64;
     /// Every floating-point field is finite.
@@ -51,9 +51,145 @@ const BUFFER: usize = 64;
 const MAX_NOTIFIERS: usize = 8;
 const MAX_LISTENERS: usize = 16;
 
+/// The value a topic's blackboard holds: the newest message and a write counter (0: never
+/// written), so a reader sees each write once and never mistakes the initial value for one.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Slot<T: Message> {
+    pub written: u64,
+    pub msg: T,
+}
+
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, u64>;
+type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+/// How a topic's samples travel.
+///
+/// The control chain (and the benchmark topics) use iceoryx2's blackboard pattern: one
+/// writer per topic, the newest value in shared memory, updated by copy without a heap
+/// allocation (publish-subscribe allocates one reference count per loaned sample in 0.10, see
+/// `tests/alloc.rs`). A consumer woken by the event reads the newest value; in lockstep the
+/// plant does not publish step k+1 before the chain has answered step k, so nothing is
+/// overwritten unread; in real time the newest value is what a controller wants. `health`
+/// has one publisher per process and stays publish-subscribe (10 Hz, outside the control
+/// path).
+fn uses_board(topic: Topic) -> bool {
+    !matches!(topic, Topic::Health)
+}
+
+/// The key of the one entry of every board.
+const KEY: u64 = 0;
+/// Boards per topic, at most: one per producer incarnation (see [`writable_board`]).
+const MAX_INCARNATIONS: u64 = 64;
+
+/// The board of `topic` for producer incarnation `n`: `quadstack/<deployment>/<topic>/b<n>`.
+fn board_name(deployment: &str, topic: Topic, n: u64) -> Result<ServiceName> {
+    let name = format!("{}/b{n}", service_name(deployment, topic));
+    ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))
+}
+
+fn open_board(node: &Node<ipc::Service>, name: &ServiceName) -> Result<Option<Board>> {
+    match node
+        .service_builder(name)
+        .blackboard_opener::<u64>()
+        .max_readers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .open()
+    {
+        Ok(b) => Ok(Some(b)),
+        Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => Ok(None),
+        Err(e) => Err(anyhow!("opening board `{}`: {e:?}", name.as_str())),
+    }
+}
+
+type Writing<T> = (
+    Board,
+    iceoryx2::port::writer::Writer<ipc::Service, u64>,
+    iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, Slot<T>>,
+);
+
+/// The producer's side of a topic. iceoryx2 0.10 leaves a killed writer's entry marked as
+/// taken, so a restarted producer cannot write that board again: it moves on to the next
+/// incarnation's board (`b1`, `b2`, ...), and readers follow once the old one has no writer.
+/// A live second producer is refused.
+fn writable_board<T: Message>(
+    node: &Node<ipc::Service>,
+    deployment: &str,
+    topic: Topic,
+) -> Result<Writing<T>> {
+    for n in 0..MAX_INCARNATIONS {
+        let name = board_name(deployment, topic, n)?;
+        let board = match node
+            .service_builder(&name)
+            .blackboard_creator::<u64>()
+            .max_readers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .add::<Slot<T>>(KEY, Slot::default())
+            .create()
+        {
+            Ok(b) => b,
+            Err(iceoryx2::service::builder::blackboard::BlackboardCreateError::AlreadyExists) => {
+                match open_board(node, &name)? {
+                    Some(b) => b,
+                    None => continue,
+                }
+            }
+            Err(e) => return Err(anyhow!("creating board `{}`: {e:?}", name.as_str())),
+        };
+        let writer = board
+            .writer_builder()
+            .create()
+            .map_err(|e| anyhow!("writer on {} (one producer per topic): {e:?}", topic.name()))?;
+        match writer.entry::<Slot<T>>(&KEY) {
+            Ok(entry) => return Ok((board, writer, entry)),
+            Err(iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists) => continue,
+            Err(e) => return Err(anyhow!("entry of {}: {e:?}", topic.name())),
+        }
+    }
+    Err(anyhow!(
+        "{}: no free board after {MAX_INCARNATIONS} producer restarts",
+        topic.name()
+    ))
+}
+
+type Reading<T> = (
+    Board,
+    iceoryx2::port::reader::Reader<ipc::Service, u64>,
+    iceoryx2::port::reader::EntryHandle<ipc::Service, u64, Slot<T>>,
+    u64,
+);
+
+/// The consumer's side: the newest incarnation's board from `from` on; `None` if none exists.
+fn readable_board<T: Message>(
+    node: &Node<ipc::Service>,
+    deployment: &str,
+    topic: Topic,
+    from: u64,
+) -> Result<Option<Reading<T>>> {
+    let mut found = None;
+    for n in from..MAX_INCARNATIONS {
+        match open_board(node, &board_name(deployment, topic, n)?)? {
+            Some(b) => found = Some((n, b)),
+            None => break,
+        }
+    }
+    let Some((n, board)) = found else {
+        return Ok(None);
+    };
+    let reader = board
+        .reader_builder()
+        .create()
+        .map_err(|e| anyhow!("reader on {}: {e:?}", topic.name()))?;
+    let entry = reader
+        .entry::<Slot<T>>(&KEY)
+        .map_err(|e| anyhow!("entry of {} (message type?): {e:?}", topic.name()))?;
+    Ok(Some((board, reader, entry, n)))
+}
+
 /// The node of one process in one deployment.
 pub struct Bus {
-    node: Node<ipc::Service>,
+    node: std::rc::Rc<Node<ipc::Service>>,
     deployment: String,
     link: Option<Arc<dyn Link>>,
 }
@@ -83,7 +219,7 @@ impl Bus {
                 anyhow!("creating iceoryx2 node `{name}` in deployment `{deployment}`: {e:?}")
             })?;
         Ok(Self {
-            node,
+            node: std::rc::Rc::new(node),
             deployment: deployment.to_string(),
             link: None,
         })
@@ -144,63 +280,129 @@ impl Bus {
 
     /// A publisher with its wake-up notifier.
     pub fn outbox<T: Message>(&self, topic: Topic) -> Result<Outbox<T>> {
-        let service = self.pubsub::<T>(topic)?;
         let event = self.event(topic)?;
-        let publisher = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow!("publisher on {}: {e:?}", topic.name()))?;
         let notifier = event
             .notifier_builder()
             .create()
             .map_err(|e| anyhow!("notifier on {}: {e:?}", topic.name()))?;
-        let link = match self.link_for(topic) {
-            Some(l) => Some(std::cell::RefCell::new(l.sender(topic.name())?)),
-            None => None,
+        let data = if let Some(l) = self.link_for(topic) {
+            DataOut::Link(std::cell::RefCell::new(l.sender(topic.name())?))
+        } else if uses_board(topic) {
+            let (service, writer, entry) =
+                writable_board::<T>(&self.node, &self.deployment, topic)?;
+            // Unique across restarts of the producer, so a reader never takes a new write for
+            // one it has seen.
+            let start = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .unwrap_or(1)
+                .max(1);
+            DataOut::Board {
+                _service: service,
+                _writer: writer,
+                entry,
+                counter: std::cell::Cell::new(start),
+            }
+        } else {
+            let service = self.pubsub::<T>(topic)?;
+            let publisher = service
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow!("publisher on {}: {e:?}", topic.name()))?;
+            DataOut::PubSub { service, publisher }
         };
         Ok(Outbox {
             topic,
-            service,
             event,
-            publisher,
             notifier,
             known: std::cell::Cell::new((usize::MAX, usize::MAX)),
-            link,
+            data,
         })
     }
 
     /// A subscriber with its wake-up listener (the listener is created first, so a producer
-    /// that sees the subscriber can also wake it).
+    /// that sees it can also wake it). A board topic waits up to [`OPEN_WAIT`] for its
+    /// producer to create the board.
     pub fn inbox<T: Message>(&self, topic: Topic) -> Result<Inbox<T>> {
-        let service = self.pubsub::<T>(topic)?;
+        let deadline = Instant::now() + OPEN_WAIT;
+        let (event, listener) = self.listener(topic)?;
+        loop {
+            if let Some(i) = self.inbox_with(topic, &event, &listener)? {
+                return Ok(i.finish(listener));
+            }
+            if stop_requested() {
+                anyhow::bail!("stopped while waiting for the producer of {}", topic.name());
+            }
+            if Instant::now() >= deadline {
+                anyhow::bail!(
+                    "no producer created `{}` within {OPEN_WAIT:?}",
+                    topic.name()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// [`Bus::inbox`] without waiting: `None` while the producer has not created the board.
+    pub fn try_inbox<T: Message>(&self, topic: Topic) -> Result<Option<Inbox<T>>> {
+        let (event, listener) = self.listener(topic)?;
+        Ok(self
+            .inbox_with(topic, &event, &listener)?
+            .map(|i| i.finish(listener)))
+    }
+
+    fn listener(
+        &self,
+        topic: Topic,
+    ) -> Result<(
+        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        Listener<ipc::Service>,
+    )> {
         let event = self.event(topic)?;
         let listener = event
             .listener_builder()
             .create()
             .map_err(|e| anyhow!("listener on {}: {e:?}", topic.name()))?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(BUFFER)
-            .create()
-            .map_err(|e| anyhow!("subscriber on {}: {e:?}", topic.name()))?;
-        Ok(Inbox {
-            topic,
-            service,
-            subscriber,
-            listener,
-            last_ts: None,
-            rejected: 0,
-            received_at: None,
-            ordered: true,
-            spin: Duration::ZERO,
-            pending: None,
-            spin_yield: true,
-            due: None,
-            link: match self.link_for(topic) {
-                Some(l) => Some(l.receiver(topic.name())?),
-                None => None,
-            },
-        })
+        Ok((event, listener))
+    }
+
+    fn inbox_with<T: Message>(
+        &self,
+        topic: Topic,
+        _event: &iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        _listener: &Listener<ipc::Service>,
+    ) -> Result<Option<InboxParts<T>>> {
+        let data = if let Some(l) = self.link_for(topic) {
+            DataIn::Link(l.receiver(topic.name())?)
+        } else if uses_board(topic) {
+            let Some((service, reader, entry, n)) =
+                readable_board::<T>(&self.node, &self.deployment, topic, 0)?
+            else {
+                return Ok(None);
+            };
+            DataIn::Board {
+                service,
+                _reader: reader,
+                entry,
+                last_written: 0,
+                incarnation: n,
+                node: std::rc::Rc::clone(&self.node),
+                deployment: self.deployment.clone(),
+                checked: Instant::now(),
+            }
+        } else {
+            let service = self.pubsub::<T>(topic)?;
+            let subscriber = service
+                .subscriber_builder()
+                .buffer_size(BUFFER)
+                .create()
+                .map_err(|e| anyhow!("subscriber on {}: {e:?}", topic.name()))?;
+            DataIn::PubSub {
+                service,
+                subscriber,
+            }
+        };
+        Ok(Some(InboxParts { topic, data }))
     }
 
     pub fn deployment(&self) -> &str {
@@ -282,15 +484,33 @@ impl Bus {
     }
 }
 
-/// A publisher and its notifier.
+/// How long [`Bus::inbox`] waits for the producer of a board topic to create it.
+pub const OPEN_WAIT: Duration = Duration::from_secs(20);
+
+// One per port, made once at start-up: the size difference costs nothing, a Box would add an
+// indirection to every send.
+#[allow(clippy::large_enum_variant)]
+enum DataOut<T: Message> {
+    PubSub {
+        service: PubSub<T>,
+        publisher: Publisher<ipc::Service, T, ()>,
+    },
+    Board {
+        _service: Board,
+        _writer: iceoryx2::port::writer::Writer<ipc::Service, u64>,
+        entry: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, Slot<T>>,
+        counter: std::cell::Cell<u64>,
+    },
+    Link(std::cell::RefCell<Box<dyn LinkOut>>),
+}
+
+/// A producer's side of a topic: the data port and the wake-up notifier.
 pub struct Outbox<T: Message> {
     topic: Topic,
-    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     event: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-    publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     known: std::cell::Cell<(usize, usize)>,
-    link: Option<std::cell::RefCell<Box<dyn LinkOut>>>,
+    data: DataOut<T>,
 }
 
 fn bytes_of<T: Message>(m: &T) -> &[u8] {
@@ -303,39 +523,98 @@ impl<T: Message> Outbox<T> {
     /// the ports reconnect first, so a sample or a wake-up is never lost to a late subscriber.
     #[inline]
     pub fn send(&self, msg: T) -> Result<usize> {
-        if let Some(u) = &self.link {
+        if let DataOut::Link(u) = &self.data {
             return u.borrow_mut().send(bytes_of(&msg));
         }
         let now = self.consumers();
         if now != self.known.get() {
             self.known.set(now);
-            self.publisher
-                .update_connections()
-                .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+            if let DataOut::PubSub { publisher, .. } = &self.data {
+                publisher
+                    .update_connections()
+                    .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+            }
             self.notifier
                 .update_connections()
                 .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
         }
-        let n = self
-            .publisher
-            .send_copy(msg)
-            .map_err(|e| anyhow!("send on {}: {e:?}", self.topic.name()))?;
+        let n = match &self.data {
+            DataOut::PubSub { publisher, .. } => publisher
+                .send_copy(msg)
+                .map_err(|e| anyhow!("send on {}: {e:?}", self.topic.name()))?,
+            DataOut::Board { entry, counter, .. } => {
+                let c = counter.get().wrapping_add(1).max(1);
+                counter.set(c);
+                entry.update_with_copy(Slot { written: c, msg });
+                now.0
+            }
+            DataOut::Link(_) => 0,
+        };
         self.notifier
             .notify()
             .map_err(|e| anyhow!("notify on {}: {e:?}", self.topic.name()))?;
         Ok(n)
     }
 
-    /// Connected subscribers and listeners.
+    /// Connected consumers: (readers or subscribers, listeners).
     pub fn consumers(&self) -> (usize, usize) {
-        if let Some(u) = &self.link {
-            let n = u.borrow_mut().consumers();
-            return (n, n);
+        let listeners = self.event.dynamic_config().number_of_listeners();
+        match &self.data {
+            DataOut::Link(u) => {
+                let n = u.borrow_mut().consumers();
+                (n, n)
+            }
+            // A board's reader may open a moment after its listener: count listeners, which
+            // exist before the consumer reads anything (the board keeps the newest value).
+            DataOut::Board { .. } => (listeners, listeners),
+            DataOut::PubSub { service, .. } => {
+                (service.dynamic_config().number_of_subscribers(), listeners)
+            }
         }
-        (
-            self.service.dynamic_config().number_of_subscribers(),
-            self.event.dynamic_config().number_of_listeners(),
-        )
+    }
+}
+
+#[allow(clippy::large_enum_variant)]
+enum DataIn<T: Message> {
+    PubSub {
+        service: PubSub<T>,
+        subscriber: Subscriber<ipc::Service, T, ()>,
+    },
+    Board {
+        service: Board,
+        _reader: iceoryx2::port::reader::Reader<ipc::Service, u64>,
+        entry: iceoryx2::port::reader::EntryHandle<ipc::Service, u64, Slot<T>>,
+        last_written: u64,
+        /// Which producer incarnation's board this is; the reader follows a restarted
+        /// producer to the next one.
+        incarnation: u64,
+        node: std::rc::Rc<Node<ipc::Service>>,
+        deployment: String,
+        checked: Instant,
+    },
+    Link(Box<dyn LinkIn>),
+}
+
+struct InboxParts<T: Message> {
+    topic: Topic,
+    data: DataIn<T>,
+}
+
+impl<T: Message> InboxParts<T> {
+    fn finish(self, listener: Listener<ipc::Service>) -> Inbox<T> {
+        Inbox {
+            topic: self.topic,
+            data: self.data,
+            listener,
+            last_ts: None,
+            rejected: 0,
+            received_at: None,
+            ordered: true,
+            spin: Duration::ZERO,
+            pending: None,
+            spin_yield: true,
+            due: None,
+        }
     }
 }
 
@@ -352,8 +631,7 @@ pub enum Received<T> {
 /// A subscriber and its listener.
 pub struct Inbox<T: Message> {
     topic: Topic,
-    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-    subscriber: Subscriber<ipc::Service, T, ()>,
+    data: DataIn<T>,
     listener: Listener<ipc::Service>,
     last_ts: Option<u64>,
     rejected: u64,
@@ -363,7 +641,6 @@ pub struct Inbox<T: Message> {
     pending: Option<T>,
     spin_yield: bool,
     due: Option<DuePoll>,
-    link: Option<Box<dyn LinkIn>>,
 }
 
 /// How a consumer of a periodic input polls around the time the next sample is due (real
@@ -385,45 +662,99 @@ impl<T: Message> Inbox<T> {
         if let Some(m) = self.pending.take() {
             return Ok(Some(m));
         }
-        if self.link.is_some() {
-            let mut buf = [0u8; 512];
-            while let Some(n) = self.link.as_mut().and_then(|u| u.try_recv(&mut buf)) {
-                if n != std::mem::size_of::<T>() {
-                    self.rejected += 1;
-                    continue;
+        match &mut self.data {
+            DataIn::Link(link) => {
+                let mut buf = [0u8; 512];
+                while let Some(n) = link.try_recv(&mut buf) {
+                    if n != std::mem::size_of::<T>() {
+                        self.rejected += 1;
+                        continue;
+                    }
+                    // SAFETY: a datagram of exactly size_of::<T>() bytes of a POD message.
+                    let m: T = unsafe { std::ptr::read_unaligned(buf.as_ptr() as *const T) };
+                    if Self::check(&mut self.last_ts, &mut self.rejected, self.ordered, &m) {
+                        self.received_at = Some(Instant::now());
+                        return Ok(Some(m));
+                    }
                 }
-                // SAFETY: a datagram of exactly size_of::<T>() bytes of a POD message.
-                let m: T = unsafe { std::ptr::read_unaligned(buf.as_ptr() as *const T) };
-                if self.accept(&m) {
+                Ok(None)
+            }
+            DataIn::Board {
+                service,
+                _reader,
+                entry,
+                last_written,
+                incarnation,
+                node,
+                deployment,
+                checked,
+            } => {
+                let slot = *entry.get();
+                if slot.written == 0 || slot.written == *last_written {
+                    // Nothing new: every 20 ms, see whether the producer has gone and a
+                    // restarted one writes the next incarnation's board.
+                    if checked.elapsed() >= Duration::from_millis(20) {
+                        *checked = Instant::now();
+                        if service.dynamic_config().number_of_writers() == 0 {
+                            if let Some((b, r, e, n)) =
+                                readable_board::<T>(node, deployment, self.topic, *incarnation + 1)?
+                            {
+                                (*service, *_reader, *entry, *incarnation) = (b, r, e, n);
+                                *last_written = 0;
+                            }
+                        }
+                    }
+                    return Ok(None);
+                }
+                *last_written = slot.written;
+                let m = slot.msg;
+                if Self::check(&mut self.last_ts, &mut self.rejected, self.ordered, &m) {
+                    self.received_at = Some(Instant::now());
                     return Ok(Some(m));
                 }
+                Ok(None)
             }
-            return Ok(None);
+            DataIn::PubSub { subscriber, .. } => loop {
+                let s = subscriber
+                    .receive()
+                    .map_err(|e| anyhow!("receive on {}: {e:?}", self.topic.name()))?;
+                let Some(s) = s else { return Ok(None) };
+                let m = *s.payload();
+                drop(s);
+                if Self::check(&mut self.last_ts, &mut self.rejected, self.ordered, &m) {
+                    self.received_at = Some(Instant::now());
+                    return Ok(Some(m));
+                }
+            },
         }
-        loop {
-            let s = self
-                .subscriber
-                .receive()
-                .map_err(|e| anyhow!("receive on {}: {e:?}", self.topic.name()))?;
-            let Some(s) = s else { return Ok(None) };
-            let m = *s.payload();
-            drop(s);
-            if self.accept(&m) {
-                return Ok(Some(m));
+    }
+
+    /// Something new is pending (cheap: for polling).
+    #[inline]
+    fn has_pending(&self) -> bool {
+        match &self.data {
+            DataIn::Board {
+                entry,
+                last_written,
+                ..
+            } => {
+                let w = entry.get().written;
+                w != 0 && w != *last_written
             }
+            DataIn::PubSub { subscriber, .. } => subscriber.has_samples().unwrap_or(false),
+            DataIn::Link(_) => true,
         }
     }
 
     /// The boundary check of every transport: refuse (and count) a sample with a non-finite
-    /// field or, on an ordered inbox, a timestamp going backwards; note the arrival of the rest.
+    /// field or, on an ordered inbox, a timestamp going backwards.
     #[inline]
-    fn accept(&mut self, m: &T) -> bool {
-        if !m.is_finite() || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t)) {
-            self.rejected += 1;
+    fn check(last_ts: &mut Option<u64>, rejected: &mut u64, ordered: bool, m: &T) -> bool {
+        if !m.is_finite() || (ordered && last_ts.is_some_and(|t| m.timestamp_ns() < t)) {
+            *rejected += 1;
             return false;
         }
-        self.last_ts = Some(m.timestamp_ns());
-        self.received_at = Some(Instant::now());
+        *last_ts = Some(m.timestamp_ns());
         true
     }
 
@@ -454,7 +785,7 @@ impl<T: Message> Inbox<T> {
             }
             // Wake on the producer's notification (or after at most 100 ms to look at the
             // stop flag); drain the notifications so the next wait blocks again.
-            if let Some(u) = self.link.as_mut() {
+            if let DataIn::Link(u) = &mut self.data {
                 u.wait((deadline - Instant::now().min(deadline)).min(Duration::from_millis(100)));
                 continue;
             }
@@ -470,7 +801,7 @@ impl<T: Message> Inbox<T> {
                 }
                 if now < poll_until {
                     while Instant::now() < poll_until {
-                        if self.subscriber.has_samples().unwrap_or(false) {
+                        if self.has_pending() {
                             break;
                         }
                         if self.spin_yield {
@@ -489,7 +820,7 @@ impl<T: Message> Inbox<T> {
             if !self.spin.is_zero() {
                 let until = Instant::now() + self.spin;
                 while Instant::now() < until {
-                    if self.subscriber.has_samples().unwrap_or(false) {
+                    if self.has_pending() {
                         break;
                     }
                     if self.spin_yield {
@@ -581,7 +912,11 @@ impl<T: Message> Inbox<T> {
 
     /// Connected publishers of this topic.
     pub fn producers(&self) -> usize {
-        self.service.dynamic_config().number_of_publishers()
+        match &self.data {
+            DataIn::PubSub { service, .. } => service.dynamic_config().number_of_publishers(),
+            DataIn::Board { service, .. } => service.dynamic_config().number_of_writers(),
+            DataIn::Link(_) => 0,
+        }
     }
 
     /// Block until a valid sample satisfying `pred` is pending, without consuming it from the

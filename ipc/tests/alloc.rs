@@ -1,4 +1,6 @@
-//! Which iceoryx2 paths allocate, measured: receiving must not. Publishing makes one heap
+//! Which iceoryx2 publish-subscribe paths allocate, measured on `health` (the one topic that
+//! stays publish-subscribe; the control chain uses blackboards, `tests/board.rs`, which do not
+//! allocate): receiving must not. Publishing makes one heap
 //! allocation per sample inside iceoryx2 0.10's `send_copy` (also with `loan_uninit` +
 //! `send`, and with history 0) — reported, not hidden; blocking on the event is reported too.
 //! The site (found with a breakpoint in the allocator, gdb backtrace): `Publisher::loan_uninit`
@@ -17,15 +19,14 @@ fn send_and_receive_do_not_allocate_and_the_blocking_wait_is_measured() {
     let inst = format!("alloc-{}", std::process::id());
     let bus = ipc::Bus::open(&inst, "alloc-probe").unwrap();
     let out = bus
-        .outbox::<shared_types::VehicleState>(shared_types::Topic::State)
+        .outbox::<shared_types::Health>(shared_types::Topic::Health)
         .unwrap();
     let mut inbox = bus
-        .inbox::<shared_types::VehicleState>(shared_types::Topic::State)
+        .inbox::<shared_types::Health>(shared_types::Topic::Health)
         .unwrap();
-    let m = |i: u64| shared_types::VehicleState {
+    let m = |i: u64| shared_types::Health {
         timestamp_ns: i,
         seq: i,
-        q_wxyz: [1.0, 0.0, 0.0, 0.0],
         ..Default::default()
     };
     // Warm up (connections, first samples).

@@ -14,9 +14,10 @@
 //! clock and uses the newest command; a command older than its staleness bound is treated as
 //! lost (rotors to a safe state, zero thrust).
 //!
-//! Start-up: each process creates its outboxes, waits until their consumers are connected,
-//! then subscribes to its inputs; so the plant starts only once the whole chain below it is
-//! listening, and no sample is lost to a late subscriber.
+//! Start-up: each process creates its outboxes (over iceoryx2 each chain topic is a
+//! blackboard with one producer, see `ipc`), waits until their consumers are listening, then
+//! opens its inputs (waiting for each input's producer to create it); so the plant starts
+//! only once the whole chain below it is listening, and no sample is lost to a late consumer.
 
 pub mod attitude;
 pub mod estimator_node;
@@ -121,6 +122,8 @@ pub struct HealthReporter {
     seq: u64,
     start: Instant,
     allocs_at_steady: Option<(u64, u64)>,
+    /// Allocations made by publishing health itself.
+    own_allocations: u64,
     pub stats: LoopStats,
     pub rejected: u64,
     pub input_age_us: [f64; 4],
@@ -139,6 +142,7 @@ impl HealthReporter {
             seq: 0,
             start: Instant::now(),
             allocs_at_steady: None,
+            own_allocations: 0,
             stats: LoopStats::new(deadline_us),
             rejected: 0,
             input_age_us: [0.0; 4],
@@ -157,7 +161,9 @@ impl HealthReporter {
     pub fn publish(&mut self) -> Result<()> {
         self.last = Instant::now();
         // Allocations per iteration, counted from the 1000th iteration on (the steady state).
-        let allocs = ipc::alloc::allocations();
+        // The health report's own publish (publish-subscribe, 10 Hz) is not counted: it is
+        // measured and subtracted. Rounded up, so any allocation in the loop shows.
+        let allocs = ipc::alloc::allocations().saturating_sub(self.own_allocations);
         let per_iter = match self.allocs_at_steady {
             None if self.stats.iterations >= 1000 => {
                 self.allocs_at_steady = Some((allocs, self.stats.iterations));
@@ -165,13 +171,14 @@ impl HealthReporter {
             }
             Some((a0, i0)) => {
                 let iters = self.stats.iterations.saturating_sub(i0).max(1);
-                (allocs.saturating_sub(a0)) / iters
+                allocs.saturating_sub(a0).div_ceil(iters)
             }
             None => 0,
         };
         let (p50, p99, max) = self.stats.percentiles();
         self.seq += 1;
-        self.out.send(Health {
+        let before = ipc::alloc::allocations();
+        let sent = self.out.send(Health {
             timestamp_ns: self.start.elapsed().as_nanos() as u64,
             seq: self.seq,
             process: self.process as u32,
@@ -185,7 +192,9 @@ impl HealthReporter {
             input_age_us: self.input_age_us,
             rss_kib: ipc::rss_kib(),
             loop_allocations: per_iter,
-        })?;
+        });
+        self.own_allocations += ipc::alloc::allocations() - before;
+        sent?;
         Ok(())
     }
 }
