@@ -80,6 +80,9 @@ fn uses_board(topic: Topic) -> bool {
 
 /// The key of the one entry of every board.
 const KEY: u64 = 0;
+/// How long a board's producer must have been gone before its readers look for a restarted
+/// one on the next incarnation's board.
+const FOLLOW_AFTER: Duration = Duration::from_millis(200);
 /// Boards per topic, at most: one per producer incarnation (see [`writable_board`]).
 const MAX_INCARNATIONS: u64 = 64;
 
@@ -389,6 +392,7 @@ impl Bus {
                 node: std::rc::Rc::clone(&self.node),
                 deployment: self.deployment.clone(),
                 checked: Instant::now(),
+                gone_since: None,
             }
         } else {
             let service = self.pubsub::<T>(topic)?;
@@ -591,6 +595,7 @@ enum DataIn<T: Message> {
         node: std::rc::Rc<Node<ipc::Service>>,
         deployment: String,
         checked: Instant,
+        gone_since: Option<Instant>,
     },
     Link(Box<dyn LinkIn>),
 }
@@ -688,19 +693,25 @@ impl<T: Message> Inbox<T> {
                 node,
                 deployment,
                 checked,
+                gone_since,
             } => {
                 let slot = *entry.get();
                 if slot.written == 0 || slot.written == *last_written {
-                    // Nothing new: every 20 ms, see whether the producer has gone and a
-                    // restarted one writes the next incarnation's board.
+                    // Nothing new: every 20 ms, see whether the producer has gone; once it
+                    // has been gone for FOLLOW_AFTER (not during an ordinary shutdown), look
+                    // for a restarted one writing the next incarnation's board (opening
+                    // allocates, so this stays out of the steady state).
                     if checked.elapsed() >= Duration::from_millis(20) {
                         *checked = Instant::now();
-                        if service.dynamic_config().number_of_writers() == 0 {
+                        if service.dynamic_config().number_of_writers() > 0 {
+                            *gone_since = None;
+                        } else if gone_since.get_or_insert(*checked).elapsed() >= FOLLOW_AFTER {
                             if let Some((b, r, e, n)) =
                                 readable_board::<T>(node, deployment, self.topic, *incarnation + 1)?
                             {
                                 (*service, *_reader, *entry, *incarnation) = (b, r, e, n);
                                 *last_written = 0;
+                                *gone_since = None;
                             }
                         }
                     }

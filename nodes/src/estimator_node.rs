@@ -58,7 +58,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             })?;
         }
     }
-    health.publish()?;
+    health.publish_final()?;
     Ok(())
 }
 

@@ -124,6 +124,8 @@ pub struct HealthReporter {
     allocs_at_steady: Option<(u64, u64)>,
     /// Allocations made by publishing health itself.
     own_allocations: u64,
+    per_iter: u64,
+    frozen: bool,
     pub stats: LoopStats,
     pub rejected: u64,
     pub input_age_us: [f64; 4],
@@ -143,6 +145,8 @@ impl HealthReporter {
             start: Instant::now(),
             allocs_at_steady: None,
             own_allocations: 0,
+            per_iter: 0,
+            frozen: false,
             stats: LoopStats::new(deadline_us),
             rejected: 0,
             input_age_us: [0.0; 4],
@@ -158,13 +162,24 @@ impl HealthReporter {
         self.publish()
     }
 
+    /// The last report, when the loop has ended: its allocation figure is the one of the last
+    /// periodic report (after the loop, an input's producer may already be gone and the
+    /// consumer looking for a restarted one, which allocates; that is not the steady state).
+    pub fn publish_final(&mut self) -> Result<()> {
+        self.frozen = true;
+        self.publish()
+    }
+
     pub fn publish(&mut self) -> Result<()> {
         self.last = Instant::now();
         // Allocations per iteration, counted from the 1000th iteration on (the steady state).
-        // The health report's own publish (publish-subscribe, 10 Hz) is not counted: it is
-        // measured and subtracted. Rounded up, so any allocation in the loop shows.
-        let allocs = ipc::alloc::allocations().saturating_sub(self.own_allocations);
+        // The health report itself (reading /proc for RSS, its publish-subscribe send; 10 Hz)
+        // is not counted: it is measured and subtracted. Rounded up, so any allocation in the
+        // loop shows.
+        let before = ipc::alloc::allocations();
+        let allocs = before.saturating_sub(self.own_allocations);
         let per_iter = match self.allocs_at_steady {
+            _ if self.frozen => self.per_iter,
             None if self.stats.iterations >= 1000 => {
                 self.allocs_at_steady = Some((allocs, self.stats.iterations));
                 0
@@ -175,9 +190,9 @@ impl HealthReporter {
             }
             None => 0,
         };
+        self.per_iter = per_iter;
         let (p50, p99, max) = self.stats.percentiles();
         self.seq += 1;
-        let before = ipc::alloc::allocations();
         let sent = self.out.send(Health {
             timestamp_ns: self.start.elapsed().as_nanos() as u64,
             seq: self.seq,

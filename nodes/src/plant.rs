@@ -210,7 +210,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         }
         health.maybe_publish()?;
     }
-    health.publish()?;
+    health.publish_final()?;
     let wall = t0.elapsed().as_secs_f64();
     let (result, _) = side.finish(sc.law.kind());
     if let Some(path) = &args.result {

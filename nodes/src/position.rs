@@ -55,6 +55,6 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
     }
-    health.publish()?;
+    health.publish_final()?;
     Ok(())
 }
