@@ -15,12 +15,19 @@ use crate::{Args, HealthReporter, STALL, STARTUP};
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::Estimator)?;
     let state_out = bus.outbox::<VehicleState>(Topic::State)?;
+    // Every consumer: position_control, attitude_control, and hil_bridge when it judges a
+    // fusing estimator.
+    let want = if d.scenario.estimator == EstimatorKind::Truth {
+        2
+    } else {
+        3
+    };
     ipc::wait_until(
-        "position_control and attitude_control to subscribe to state",
+        "position_control, attitude_control (and hil_bridge with a fusing estimator) to subscribe to state",
         STARTUP,
         || {
             let (s, l) = state_out.consumers();
-            s >= 2 && l >= 2
+            s >= want && l >= want
         },
     )?;
     let sched = Schedule::new(&d.scenario.rates, d.scenario.duration_s);

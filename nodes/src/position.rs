@@ -13,12 +13,15 @@ use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::PositionControl)?;
     let sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+    // Both consumers (attitude_control, and hil_bridge for the flight record): waiting for
+    // only one could let a transport that sends to the consumers it knows of (UDP) start
+    // without attitude_control and lose step 0's setpoint.
     ipc::wait_until(
-        "attitude_control to subscribe to thrust_vector_sp",
+        "attitude_control and hil_bridge to subscribe to thrust_vector_sp",
         STARTUP,
         || {
             let (s, l) = sp_out.consumers();
-            s >= 1 && l >= 1
+            s >= 2 && l >= 2
         },
     )?;
     let mut state_in = bus
