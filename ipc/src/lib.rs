@@ -811,17 +811,7 @@ impl<T: Message> Inbox<T> {
                     continue;
                 }
                 if now < poll_until {
-                    while Instant::now() < poll_until {
-                        if self.has_pending() {
-                            break;
-                        }
-                        if self.spin_yield {
-                            std::thread::yield_now();
-                        } else {
-                            std::hint::spin_loop();
-                        }
-                    }
-                    if let Some(m) = self.try_next()? {
+                    if let Some(m) = self.poll_until(poll_until)? {
                         return Ok(Received::Message(m));
                     }
                 }
@@ -829,24 +819,30 @@ impl<T: Message> Inbox<T> {
             // A producer that is about to answer usually does so within a few microseconds:
             // poll for a bounded time first (SPIN), then block on the event.
             if !self.spin.is_zero() {
-                let until = Instant::now() + self.spin;
-                while Instant::now() < until {
-                    if self.has_pending() {
-                        break;
-                    }
-                    if self.spin_yield {
-                        std::thread::yield_now();
-                    } else {
-                        std::hint::spin_loop();
-                    }
-                }
-                if let Some(m) = self.try_next()? {
+                if let Some(m) = self.poll_until(Instant::now() + self.spin)? {
                     return Ok(Received::Message(m));
                 }
             }
             let slice = (deadline - Instant::now().min(deadline)).min(Duration::from_millis(100));
             self.block_on_event(slice)?;
         }
+    }
+
+    /// Poll (yielding the CPU between polls, unless told not to) until something is pending
+    /// or `until` passes; then take the next valid sample, if any.
+    #[inline]
+    fn poll_until(&mut self, until: Instant) -> Result<Option<T>> {
+        while Instant::now() < until {
+            if self.has_pending() {
+                break;
+            }
+            if self.spin_yield {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+        self.try_next()
     }
 
     /// Block until the producer's notification arrives or `timeout` passes, then drain the
