@@ -453,18 +453,10 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         a.samples
     );
     if a.one_hop_only {
-        let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         let ice = stats(iceoryx2_one_hop(a.samples, 0)?);
         let udp = stats(udp_one_hop(a.samples)?);
         for (name, v) in [("iceoryx2 (event)", &ice), ("UDP loopback", &udp)] {
-            println!(
-                "one hop {:<18} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
-                name,
-                f(v, "p50"),
-                f(v, "p99"),
-                f(v, "p999"),
-                f(v, "max")
-            );
+            println!("one hop {name:<18} {}", percentiles(v));
         }
         return Ok(());
     }
@@ -567,14 +559,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             &report["transports"]["zenoh"]["one_hop_us"],
         ),
     ] {
-        println!(
-            "one hop {:<24} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
-            name,
-            f(v, "p50"),
-            f(v, "p99"),
-            f(v, "p999"),
-            f(v, "max")
-        );
+        println!("one hop {name:<24} {}", percentiles(v));
     }
     for (name, v) in [
         (
@@ -590,14 +575,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             &report["transports"]["zenoh_ring3"]["end_to_end_us"],
         ),
     ] {
-        println!(
-            "3-hop ring {:<21} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
-            name,
-            f(v, "p50"),
-            f(v, "p99"),
-            f(v, "p999"),
-            f(v, "max")
-        );
+        println!("3-hop ring {name:<21} {}", percentiles(v));
     }
     for (name, t) in [
         ("iceoryx2", "iceoryx2"),
@@ -606,13 +584,11 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     ] {
         let e = &report["transports"][t]["end_to_end_us"];
         println!(
-            "end to end, stack {:<18} p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}  (median of {} runs)",
-            name,
-            f(e, "p50"),
-            f(e, "p99"),
-            f(e, "p999"),
-            f(e, "max"),
-            report["transports"][t]["end_to_end_runs"].as_array().map_or(0, Vec::len)
+            "end to end, stack {name:<18} {}  (median of {} runs)",
+            percentiles(e),
+            report["transports"][t]["end_to_end_runs"]
+                .as_array()
+                .map_or(0, Vec::len)
         );
     }
     let ice = &report["transports"]["iceoryx2"]["end_to_end_us"];
@@ -655,6 +631,18 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         eprintln!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// `p50 … µs  p99 …  p99.9 …  max …` of a latency summary (NaN where absent).
+fn percentiles(v: &Value) -> String {
+    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    format!(
+        "p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
+        f("p50"),
+        f("p99"),
+        f("p999"),
+        f("max")
+    )
 }
 
 /// The per-run figures' medians (p50 of the runs' p50s, ...); `null` when no run measured.

@@ -131,33 +131,29 @@ fn spawn(
     result: &Path,
     zenoh_ports: Option<&[u16]>,
 ) -> Result<Child> {
-    let (exe, mut cmd) = if let Some(ports) = zenoh_ports {
-        // transport = "zenoh": ground_link's zenoh_node runs the process; it listens on its
-        // own port and connects to the peers started before it.
-        let exe = dir.join("zenoh_node");
-        if !exe.exists() {
-            bail!(
-                "{}: not found; transport \"zenoh\" runs the processes as ground_link's zenoh_node: build it with `cargo build --release -p ground_link`",
-                exe.display()
-            );
-        }
+    // transport = "zenoh": ground_link's zenoh_node runs the process.
+    let (exe, build) = match zenoh_ports {
+        Some(_) => (
+            dir.join("zenoh_node"),
+            "cargo build --release -p ground_link",
+        ),
+        None => (dir.join(name), "cargo build --release"),
+    };
+    if !exe.exists() {
+        bail!(
+            "{}: process binary not found; build it with `{build}`",
+            exe.display()
+        );
+    }
+    let mut cmd = Command::new(&exe);
+    if let Some(ports) = zenoh_ports {
+        // It listens on its own port and connects to the peers started before it.
         let i = PROCESSES.iter().position(|p| *p == name).unwrap_or(0);
         let earlier: Vec<String> = ports[..i].iter().map(u16::to_string).collect();
-        let mut cmd = Command::new(&exe);
         cmd.arg(name)
-            .env("QUADSTACK_ZENOH_LISTEN", ports[i].to_string())
-            .env("QUADSTACK_ZENOH_CONNECT", earlier.join(","));
-        (exe, cmd)
-    } else {
-        let exe = dir.join(name);
-        if !exe.exists() {
-            bail!(
-                "{}: process binary not found; build the stack with `cargo build --release` (it builds every process)",
-                exe.display()
-            );
-        }
-        (exe.clone(), Command::new(&exe))
-    };
+            .env(flight::deployment::ZENOH_LISTEN_ENV, ports[i].to_string())
+            .env(flight::deployment::ZENOH_CONNECT_ENV, earlier.join(","));
+    }
     cmd.arg("--deployment")
         .arg(deployment)
         .arg("--instance")

@@ -47,6 +47,12 @@ pub enum Transport {
     Zenoh,
 }
 
+/// `transport = "zenoh"`: the environment variable with a process's listening port, set by
+/// `quadstack up`, read by ground_link's `zenoh_node`.
+pub const ZENOH_LISTEN_ENV: &str = "QUADSTACK_ZENOH_LISTEN";
+/// `transport = "zenoh"`: the ports (comma-separated) of the processes started before it.
+pub const ZENOH_CONNECT_ENV: &str = "QUADSTACK_ZENOH_CONNECT";
+
 impl Transport {
     pub fn name(self) -> &'static str {
         match self {

@@ -328,10 +328,10 @@ impl Bus {
     /// producer to create the board.
     pub fn inbox<T: Message>(&self, topic: Topic) -> Result<Inbox<T>> {
         let deadline = Instant::now() + OPEN_WAIT;
-        let (event, listener) = self.listener(topic)?;
+        let listener = self.listener(topic)?;
         loop {
-            if let Some(i) = self.inbox_with(topic, &event, &listener)? {
-                return Ok(i.finish(listener));
+            if let Some(data) = self.data_in::<T>(topic)? {
+                return Ok(Inbox::new(topic, data, listener));
             }
             if stop_requested() {
                 anyhow::bail!("stopped while waiting for the producer of {}", topic.name());
@@ -348,33 +348,21 @@ impl Bus {
 
     /// [`Bus::inbox`] without waiting: `None` while the producer has not created the board.
     pub fn try_inbox<T: Message>(&self, topic: Topic) -> Result<Option<Inbox<T>>> {
-        let (event, listener) = self.listener(topic)?;
+        let listener = self.listener(topic)?;
         Ok(self
-            .inbox_with(topic, &event, &listener)?
-            .map(|i| i.finish(listener)))
+            .data_in::<T>(topic)?
+            .map(|data| Inbox::new(topic, data, listener)))
     }
 
-    fn listener(
-        &self,
-        topic: Topic,
-    ) -> Result<(
-        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-        Listener<ipc::Service>,
-    )> {
-        let event = self.event(topic)?;
-        let listener = event
+    fn listener(&self, topic: Topic) -> Result<Listener<ipc::Service>> {
+        self.event(topic)?
             .listener_builder()
             .create()
-            .map_err(|e| anyhow!("listener on {}: {e:?}", topic.name()))?;
-        Ok((event, listener))
+            .map_err(|e| anyhow!("listener on {}: {e:?}", topic.name()))
     }
 
-    fn inbox_with<T: Message>(
-        &self,
-        topic: Topic,
-        _event: &iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-        _listener: &Listener<ipc::Service>,
-    ) -> Result<Option<InboxParts<T>>> {
+    /// The consumer's data port of `topic`; `None` while a board's producer has not made it.
+    fn data_in<T: Message>(&self, topic: Topic) -> Result<Option<DataIn<T>>> {
         let data = if let Some(l) = self.link_for(topic) {
             DataIn::Link(l.receiver(topic.name())?)
         } else if uses_board(topic) {
@@ -406,7 +394,7 @@ impl Bus {
                 subscriber,
             }
         };
-        Ok(Some(InboxParts { topic, data }))
+        Ok(Some(data))
     }
 
     pub fn deployment(&self) -> &str {
@@ -600,25 +588,68 @@ enum DataIn<T: Message> {
     Link(Box<dyn LinkIn>),
 }
 
-struct InboxParts<T: Message> {
-    topic: Topic,
-    data: DataIn<T>,
-}
-
-impl<T: Message> InboxParts<T> {
-    fn finish(self, listener: Listener<ipc::Service>) -> Inbox<T> {
-        Inbox {
-            topic: self.topic,
-            data: self.data,
-            listener,
-            last_ts: None,
-            rejected: 0,
-            received_at: None,
-            ordered: true,
-            spin: Duration::ZERO,
-            pending: None,
-            spin_yield: true,
-            due: None,
+impl<T: Message> DataIn<T> {
+    /// The next message the port has, before any check: `None` when nothing new is there.
+    /// A link datagram of the wrong length is refused and counted here.
+    #[inline]
+    fn next(&mut self, topic: Topic, rejected: &mut u64) -> Result<Option<T>> {
+        match self {
+            DataIn::Link(link) => {
+                let mut buf = [0u8; 512];
+                while let Some(n) = link.try_recv(&mut buf) {
+                    if n != std::mem::size_of::<T>() {
+                        *rejected += 1;
+                        continue;
+                    }
+                    // SAFETY: a datagram of exactly size_of::<T>() bytes of a POD message.
+                    return Ok(Some(unsafe {
+                        std::ptr::read_unaligned(buf.as_ptr() as *const T)
+                    }));
+                }
+                Ok(None)
+            }
+            DataIn::Board {
+                service,
+                _reader,
+                entry,
+                last_written,
+                incarnation,
+                node,
+                deployment,
+                checked,
+                gone_since,
+            } => {
+                let slot = *entry.get();
+                if slot.written != 0 && slot.written != *last_written {
+                    *last_written = slot.written;
+                    return Ok(Some(slot.msg));
+                }
+                // Nothing new: every 20 ms, see whether the producer has gone; once it has
+                // been gone for FOLLOW_AFTER (not during an ordinary shutdown), look for a
+                // restarted one writing the next incarnation's board (opening allocates, so
+                // this stays out of the steady state).
+                if checked.elapsed() >= Duration::from_millis(20) {
+                    *checked = Instant::now();
+                    if service.dynamic_config().number_of_writers() > 0 {
+                        *gone_since = None;
+                    } else if gone_since.get_or_insert(*checked).elapsed() >= FOLLOW_AFTER {
+                        if let Some((b, r, e, n)) =
+                            readable_board::<T>(node, deployment, topic, *incarnation + 1)?
+                        {
+                            (*service, *_reader, *entry, *incarnation) = (b, r, e, n);
+                            *last_written = 0;
+                            *gone_since = None;
+                        }
+                    }
+                }
+                Ok(None)
+            }
+            DataIn::PubSub { subscriber, .. } => {
+                let s = subscriber
+                    .receive()
+                    .map_err(|e| anyhow!("receive on {}: {e:?}", topic.name()))?;
+                Ok(s.map(|s| *s.payload()))
+            }
         }
     }
 }
@@ -661,83 +692,34 @@ pub struct DuePoll {
 }
 
 impl<T: Message> Inbox<T> {
+    fn new(topic: Topic, data: DataIn<T>, listener: Listener<ipc::Service>) -> Self {
+        Inbox {
+            topic,
+            data,
+            listener,
+            last_ts: None,
+            rejected: 0,
+            received_at: None,
+            ordered: true,
+            spin: Duration::ZERO,
+            pending: None,
+            spin_yield: true,
+            due: None,
+        }
+    }
+
     /// The next valid pending sample, without blocking.
     #[inline]
     pub fn try_next(&mut self) -> Result<Option<T>> {
         if let Some(m) = self.pending.take() {
             return Ok(Some(m));
         }
-        match &mut self.data {
-            DataIn::Link(link) => {
-                let mut buf = [0u8; 512];
-                while let Some(n) = link.try_recv(&mut buf) {
-                    if n != std::mem::size_of::<T>() {
-                        self.rejected += 1;
-                        continue;
-                    }
-                    // SAFETY: a datagram of exactly size_of::<T>() bytes of a POD message.
-                    let m: T = unsafe { std::ptr::read_unaligned(buf.as_ptr() as *const T) };
-                    if Self::check(&mut self.last_ts, &mut self.rejected, self.ordered, &m) {
-                        self.received_at = Some(Instant::now());
-                        return Ok(Some(m));
-                    }
-                }
-                Ok(None)
+        while let Some(m) = self.data.next(self.topic, &mut self.rejected)? {
+            if self.accept(&m) {
+                return Ok(Some(m));
             }
-            DataIn::Board {
-                service,
-                _reader,
-                entry,
-                last_written,
-                incarnation,
-                node,
-                deployment,
-                checked,
-                gone_since,
-            } => {
-                let slot = *entry.get();
-                if slot.written == 0 || slot.written == *last_written {
-                    // Nothing new: every 20 ms, see whether the producer has gone; once it
-                    // has been gone for FOLLOW_AFTER (not during an ordinary shutdown), look
-                    // for a restarted one writing the next incarnation's board (opening
-                    // allocates, so this stays out of the steady state).
-                    if checked.elapsed() >= Duration::from_millis(20) {
-                        *checked = Instant::now();
-                        if service.dynamic_config().number_of_writers() > 0 {
-                            *gone_since = None;
-                        } else if gone_since.get_or_insert(*checked).elapsed() >= FOLLOW_AFTER {
-                            if let Some((b, r, e, n)) =
-                                readable_board::<T>(node, deployment, self.topic, *incarnation + 1)?
-                            {
-                                (*service, *_reader, *entry, *incarnation) = (b, r, e, n);
-                                *last_written = 0;
-                                *gone_since = None;
-                            }
-                        }
-                    }
-                    return Ok(None);
-                }
-                *last_written = slot.written;
-                let m = slot.msg;
-                if Self::check(&mut self.last_ts, &mut self.rejected, self.ordered, &m) {
-                    self.received_at = Some(Instant::now());
-                    return Ok(Some(m));
-                }
-                Ok(None)
-            }
-            DataIn::PubSub { subscriber, .. } => loop {
-                let s = subscriber
-                    .receive()
-                    .map_err(|e| anyhow!("receive on {}: {e:?}", self.topic.name()))?;
-                let Some(s) = s else { return Ok(None) };
-                let m = *s.payload();
-                drop(s);
-                if Self::check(&mut self.last_ts, &mut self.rejected, self.ordered, &m) {
-                    self.received_at = Some(Instant::now());
-                    return Ok(Some(m));
-                }
-            },
         }
+        Ok(None)
     }
 
     /// Something new is pending (cheap: for polling).
@@ -758,14 +740,15 @@ impl<T: Message> Inbox<T> {
     }
 
     /// The boundary check of every transport: refuse (and count) a sample with a non-finite
-    /// field or, on an ordered inbox, a timestamp going backwards.
+    /// field or, on an ordered inbox, a timestamp going backwards; note the arrival of the rest.
     #[inline]
-    fn check(last_ts: &mut Option<u64>, rejected: &mut u64, ordered: bool, m: &T) -> bool {
-        if !m.is_finite() || (ordered && last_ts.is_some_and(|t| m.timestamp_ns() < t)) {
-            *rejected += 1;
+    fn accept(&mut self, m: &T) -> bool {
+        if !m.is_finite() || (self.ordered && self.last_ts.is_some_and(|t| m.timestamp_ns() < t)) {
+            self.rejected += 1;
             return false;
         }
-        *last_ts = Some(m.timestamp_ns());
+        self.last_ts = Some(m.timestamp_ns());
+        self.received_at = Some(Instant::now());
         true
     }
 

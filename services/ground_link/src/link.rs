@@ -17,10 +17,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
-/// The environment variable with this process's listening port.
-pub const LISTEN_ENV: &str = "QUADSTACK_ZENOH_LISTEN";
-/// The environment variable with the ports to connect to.
-pub const CONNECT_ENV: &str = "QUADSTACK_ZENOH_CONNECT";
+use flight::deployment::{ZENOH_CONNECT_ENV as CONNECT_ENV, ZENOH_LISTEN_ENV as LISTEN_ENV};
 
 /// One Zenoh session per process, carrying every chain topic of one deployment.
 pub struct ZenohLink {
