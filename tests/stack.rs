@@ -455,6 +455,117 @@ fn bad_deployments_are_refused_before_anything_starts() {
         &format!("mode = \"lockstep\"\ntransport = \"carrier-pigeon\"\n{procs}"),
     );
     assert!(e.contains("carrier-pigeon"), "{e}");
+    // [scheduling]: names a process, bounded priorities, real time only, CPUs this machine has.
+    let rt = format!("mode = \"realtime\"\n{procs}\n[scheduling]");
+    let e = refused(good, &format!("{rt}\nmpc = {{ cpus = [0] }}"));
+    assert!(
+        e.contains("scheduling.mpc") && e.contains("unknown process"),
+        "{e}"
+    );
+    for bad in [0, 100] {
+        let e = refused(
+            good,
+            &format!("{rt}\nestimator = {{ fifo_priority = {bad} }}"),
+        );
+        assert!(e.contains("scheduling.estimator.fifo_priority"), "{e}");
+    }
+    let e = refused(
+        good,
+        &format!(
+            "mode = \"lockstep\"\n{procs}\n[scheduling]\nestimator = {{ fifo_priority = 20 }}"
+        ),
+    );
+    assert!(
+        e.contains("scheduling.estimator.fifo_priority") && e.contains("realtime"),
+        "{e}"
+    );
+    let e = refused(good, &format!("{rt}\nestimator = {{ nice = 3 }}"));
+    assert!(e.contains("nice"), "{e}");
+    let e = refused(good, &format!("{rt}\nestimator = {{ cpus = [0, 0] }}"));
+    assert!(
+        e.contains("scheduling.estimator.cpus[1]") && e.contains("twice"),
+        "{e}"
+    );
+    let e = refused(good, &format!("{rt}\nhil_bridge = {{ cpus = [1000] }}"));
+    assert!(
+        e.contains("scheduling.hil_bridge.cpus[0]") && e.contains("not available"),
+        "{e}"
+    );
+}
+
+/// `[scheduling]` is applied by every process to itself: its CPU affinity always, SCHED_FIFO
+/// where this user may use it; where it may not, `up` refuses before starting anything.
+#[test]
+fn scheduling_is_applied_to_every_process() {
+    let _serial = serial();
+    let cpu = *nodes::sched::available_cpus().unwrap().last().unwrap();
+    let prio = |p: u8| {
+        if nodes::sched::fifo_permitted(p) {
+            format!(", fifo_priority = {p}")
+        } else {
+            String::new()
+        }
+    };
+    let fifo = nodes::sched::fifo_permitted(40);
+    let p = tmp("sched").join("d.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[scheduling]\nhil_bridge = {{ cpus = [{cpu}]{} }}\nattitude_control = {{ cpus = [{cpu}]{} }}\nestimator = {{ cpus = [{cpu}]{} }}\nposition_control = {{ cpus = [{cpu}]{} }}\n[flight]\nlaw = \"PID\"\nduration_s = 600.0\ntrajectory = {{ kind = \"hover\" }}\n",
+            prio(40),
+            prio(30),
+            prio(20),
+            prio(10)
+        ),
+    )
+    .unwrap();
+    let inst = instance("sched");
+    let mut g = start(&p, &inst, &p.with_extension("json"), false);
+    g.health(
+        shared_types::Process::AttitudeControl,
+        Duration::from_secs(30),
+        |h| h.iterations > 100,
+    );
+    let want = [
+        ("hil_bridge", 40),
+        ("attitude_control", 30),
+        ("estimator", 20),
+        ("position_control", 10),
+    ];
+    let nodes = ipc::Bus::live_nodes(&inst).unwrap();
+    for (name, p) in want {
+        let pid = nodes
+            .iter()
+            .find(|(n, _)| n == name)
+            .and_then(|(_, pid)| *pid)
+            .unwrap_or_else(|| panic!("{name} not running: {nodes:?}"));
+        let (policy, got, cpus) = nodes::sched::of_pid(pid).unwrap();
+        assert_eq!(cpus, cpu.to_string(), "{name}: CPU affinity");
+        if fifo {
+            assert_eq!(
+                (policy, got),
+                (libc::SCHED_FIFO, p),
+                "{name}: SCHED_FIFO {p}"
+            );
+        } else {
+            assert_eq!(policy, libc::SCHED_OTHER, "{name}");
+        }
+    }
+    // The supervisor itself keeps the default scheduling.
+    let (policy, _, _) = nodes::sched::of_pid(g.child.as_ref().unwrap().id() as i32).unwrap();
+    assert_eq!(policy, libc::SCHED_OTHER);
+    drop(g);
+    if !fifo {
+        // Not permitted here: asking for it is refused before anything starts.
+        let e = refused(
+            "law = \"PID\"\ntrajectory = { kind = \"hover\" }",
+            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[scheduling]\nestimator = { fifo_priority = 20 }",
+        );
+        assert!(
+            e.contains("scheduling.estimator.fifo_priority") && e.contains("not permitted"),
+            "{e}"
+        );
+    }
 }
 
 #[test]

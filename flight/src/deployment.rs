@@ -9,12 +9,15 @@
 //! poll_us = 100                # lockstep: poll this long for an input before blocking
 //! transport = "iceoryx2"       # or "udp", "zenoh": what carries the control chain
 //! # due_poll = { lead_us = 20, window_us = 100 }   # realtime, iceoryx2: poll near due time
+//! [scheduling]                 # optional, Linux: CPU affinity and SCHED_FIFO priority
+//! hil_bridge = { cpus = [1], fifo_priority = 40 }   # fifo_priority: realtime only
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
 //! estimator = "truth"          # or "complementary" (the flight's estimator)
 //! trajectory = { kind = "circular" }
 //! ```
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::Deserialize;
@@ -105,8 +108,27 @@ struct DeploymentFile {
     transport: Transport,
     #[serde(default)]
     due_poll: Option<DuePollFile>,
+    #[serde(default)]
+    scheduling: BTreeMap<String, Sched>,
     flight: toml::Table,
 }
+
+/// How the operating system schedules one process (Linux), applied by the process itself
+/// before it opens anything, so every thread it starts inherits it.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sched {
+    /// CPU affinity: the process runs only on these CPUs (empty: wherever the OS likes).
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// SCHED_FIFO with this priority, 1-99 (none: the default time-sharing policy). Needs
+    /// root, CAP_SYS_NICE or an rtprio limit; real time only.
+    #[serde(default)]
+    pub fifo_priority: Option<u8>,
+}
+
+/// The largest CPU index an affinity can name (glibc's CPU_SETSIZE).
+pub const MAX_CPU: usize = 1023;
 
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -140,6 +162,8 @@ pub struct Deployment {
     /// input is due, then polls for it until `window` after ([µs], [µs]); off by default
     /// (measured slower on the 2-core development VM, see the README).
     pub due_poll_us: Option<(u64, u64)>,
+    /// Per process (by name): CPU affinity and real-time priority; absent = OS default.
+    pub scheduling: BTreeMap<String, Sched>,
     pub scenario: Scenario,
 }
 
@@ -212,6 +236,51 @@ impl Deployment {
                 ));
             }
         }
+        for (p, sc) in &d.scheduling {
+            if !PROCESSES.contains(&p.as_str()) {
+                return Err(field(
+                    &format!("scheduling.{p}"),
+                    format!(
+                        "unknown process `{p}` (expected one of {})",
+                        PROCESSES.join(", ")
+                    ),
+                ));
+            }
+            for (i, &c) in sc.cpus.iter().enumerate() {
+                if c > MAX_CPU {
+                    return Err(field(
+                        &format!("scheduling.{p}.cpus[{i}]"),
+                        format!("CPU {c} is out of range [0, {MAX_CPU}]"),
+                    ));
+                }
+                if sc.cpus[..i].contains(&c) {
+                    return Err(field(
+                        &format!("scheduling.{p}.cpus[{i}]"),
+                        format!("CPU {c} is listed twice"),
+                    ));
+                }
+            }
+            if let Some(prio) = sc.fifo_priority {
+                if !(1..=99).contains(&prio) {
+                    return Err(field(
+                        &format!("scheduling.{p}.fifo_priority"),
+                        format!("must be in [1, 99], got {prio}"),
+                    ));
+                }
+                if d.mode != Mode::Realtime {
+                    return Err(field(
+                        &format!("scheduling.{p}.fifo_priority"),
+                        "only applies to mode = \"realtime\": lockstep consumers poll for their input (poll_us), and a polling process with a real-time priority keeps its producer off the CPU".into(),
+                    ));
+                }
+                if d.due_poll.is_some() {
+                    return Err(field(
+                        &format!("scheduling.{p}.fifo_priority"),
+                        "does not mix with due_poll: a polling consumer with a real-time priority keeps its producer off the CPU".into(),
+                    ));
+                }
+            }
+        }
         let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
         let scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
             ConfigError::Field {
@@ -252,6 +321,7 @@ impl Deployment {
             poll_us: d.poll_us,
             transport: d.transport,
             due_poll_us: d.due_poll.map(|p| (p.lead_us, p.window_us)),
+            scheduling: d.scheduling,
             scenario,
         })
     }

@@ -515,6 +515,17 @@ impl<T: Message> Outbox<T> {
     /// the ports reconnect first, so a sample or a wake-up is never lost to a late subscriber.
     #[inline]
     pub fn send(&self, msg: T) -> Result<usize> {
+        let n = self.post(msg)?;
+        self.wake()?;
+        Ok(n)
+    }
+
+    /// Publish without waking the consumers yet; [`Outbox::wake`] wakes them. For a sample a
+    /// consumer reads only after another topic's sample it waits on (the rate setpoint next to
+    /// the actuator command): written first, woken after, its wake-up stays off the critical
+    /// path. Over a link the datagram is the wake-up: it is sent here, `wake` does nothing.
+    #[inline]
+    pub fn post(&self, msg: T) -> Result<usize> {
         if let DataOut::Link(u) = &self.data {
             return u.borrow_mut().send(bytes_of(&msg));
         }
@@ -542,10 +553,19 @@ impl<T: Message> Outbox<T> {
             }
             DataOut::Link(_) => 0,
         };
+        Ok(n)
+    }
+
+    /// Wake the consumers of what [`Outbox::post`] wrote.
+    #[inline]
+    pub fn wake(&self) -> Result<()> {
+        if let DataOut::Link(_) = &self.data {
+            return Ok(());
+        }
         self.notifier
             .notify()
             .map_err(|e| anyhow!("notify on {}: {e:?}", self.topic.name()))?;
-        Ok(n)
+        Ok(())
     }
 
     /// Connected consumers: (readers or subscribers, listeners).
@@ -828,13 +848,23 @@ impl<T: Message> Inbox<T> {
         self.try_next()
     }
 
-    /// Block until the producer's notification arrives or `timeout` passes, then drain the
-    /// notifications so the next wait blocks again. The listener's socket is waited on with
-    /// `ppoll` and drained non-blocking: iceoryx2's own `timed_wait` switches the socket to
+    /// Block until the producer's notification arrives or `timeout` passes. The notifications
+    /// delivered so far are drained first, non-blocking, then the data port is looked at once
+    /// more (a sample written before the drain is seen there, one written after wakes the
+    /// poll): so the drain is done when a process goes to sleep, not on the critical path
+    /// after it wakes (shared memory needs no system call to read the sample). The listener's
+    /// socket is waited on with `ppoll`: iceoryx2's own `timed_wait` switches the socket to
     /// blocking, sets SO_RCVTIMEO and switches back on every call, four system calls more per
     /// wake-up than this. A signal (SIGINT/SIGTERM) ends the wait early.
     #[inline]
     fn block_on_event(&self, timeout: Duration) -> Result<()> {
+        match self.listener.try_wait(|_| {}) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(anyhow!("wait on {}: {e:?}", self.topic.name())),
+        }
+        if self.pending.is_some() || self.has_pending() {
+            return Ok(());
+        }
         // SAFETY: the descriptor belongs to the listener, which outlives this call.
         let fd = unsafe { self.listener.file_descriptor().native_handle() };
         let mut fds = libc::pollfd {
@@ -847,13 +877,7 @@ impl<T: Message> Inbox<T> {
             tv_nsec: timeout.subsec_nanos() as libc::c_long,
         };
         // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-        let r = unsafe { libc::ppoll(&mut fds, 1, &ts, std::ptr::null()) };
-        if r > 0 {
-            match self.listener.try_wait(|_| {}) {
-                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(anyhow!("wait on {}: {e:?}", self.topic.name())),
-            }
-        }
+        unsafe { libc::ppoll(&mut fds, 1, &ts, std::ptr::null()) };
         Ok(())
     }
 

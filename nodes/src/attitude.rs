@@ -83,7 +83,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         };
         let x = msg_to_state(&m);
         let (out, cmd) = side.update(&x, &used);
-        rate_out.send(RateThrustSetpoint {
+        // The rate setpoint is written first and woken last: the plant reads it after the
+        // actuator command it waits on, so its wake-up stays off the critical path.
+        rate_out.post(RateThrustSetpoint {
             timestamp_ns: m.timestamp_ns,
             seq: k,
             rates_frd_rad_s: out.omega_d.into(),
@@ -96,6 +98,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             thrust_n: cmd.thrust,
             torque_frd_nm: cmd.torque.into(),
         })?;
+        rate_out.wake()?;
         health.rejected = state_in.rejected() + sp_in.rejected();
         health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.input_age_us[1] = sp_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);

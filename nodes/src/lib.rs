@@ -23,6 +23,7 @@ pub mod attitude;
 pub mod estimator_node;
 pub mod plant;
 pub mod position;
+pub mod sched;
 
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
@@ -97,6 +98,10 @@ pub fn main_with(
     }
     let r = ipc::install_signal_handlers().and_then(|_| {
         let d = Deployment::load(&args.deployment).with_context(|| "loading the deployment")?;
+        // Scheduling first: the threads iceoryx2, a link or zenoh start inherit it.
+        if let Some(s) = d.scheduling.get(process.name()) {
+            sched::apply(process.name(), s)?;
+        }
         let link = open_link(&d, &args)
             .with_context(|| format!("opening transport `{}`", d.transport.name()))?;
         let _ = LINK.set(link);

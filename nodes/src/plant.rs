@@ -89,10 +89,6 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         } else {
             truth_out.send(state_to_msg(&x, ts, k))?;
         }
-        if k.is_multiple_of(monitor_every) {
-            monitor_out.send(state_to_msg(&x, ts, k))?;
-        }
-
         match d.mode {
             Mode::Lockstep => {
                 if sched.attitude_due(k) {
@@ -202,6 +198,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     }
                 }
             }
+        }
+        // The live status's sample, off the critical path: after this step's command.
+        if k.is_multiple_of(monitor_every) {
+            monitor_out.send(state_to_msg(&x, ts, k))?;
         }
         health.rejected = act_in.rejected() + rate_in.rejected() + sp_in.rejected();
         health.input_age_us[0] = act_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);

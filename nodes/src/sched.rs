@@ -1,0 +1,126 @@
+//! A deployment's `[scheduling]` (Linux): CPU affinity and SCHED_FIFO priority per process.
+//!
+//! `quadstack up` checks every entry against this machine before it starts anything
+//! ([`check`]); each process applies its own entry first thing ([`apply`]), before it opens
+//! iceoryx2 or a link, so every thread it starts later inherits it.
+
+use anyhow::{bail, Result};
+use flight::deployment::{Deployment, Sched};
+
+/// The CPUs this process may run on.
+pub fn available_cpus() -> Result<Vec<usize>> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; the call writes at most its size.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if r != 0 {
+        bail!("sched_getaffinity: {}", std::io::Error::last_os_error());
+    }
+    Ok((0..libc::CPU_SETSIZE as usize)
+        // SAFETY: i < CPU_SETSIZE.
+        .filter(|&i| unsafe { libc::CPU_ISSET(i, &set) })
+        .collect())
+}
+
+/// Whether this process may use SCHED_FIFO at `priority`: root, or an RLIMIT_RTPRIO at least
+/// that high. (CAP_SYS_NICE without root is not looked at; [`apply`] then says so.)
+pub fn fifo_permitted(priority: u8) -> bool {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        return true;
+    }
+    rtprio_limit() >= priority as u64
+}
+
+fn rtprio_limit() -> u64 {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: a valid rlimit to write into.
+    if unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) } != 0 {
+        return 0;
+    }
+    lim.rlim_cur
+}
+
+/// Check a deployment's scheduling against this machine; the error names the field.
+pub fn check(d: &Deployment) -> Result<()> {
+    if d.scheduling.is_empty() {
+        return Ok(());
+    }
+    let cpus = available_cpus()?;
+    for (p, s) in &d.scheduling {
+        for (i, c) in s.cpus.iter().enumerate() {
+            if !cpus.contains(c) {
+                bail!(
+                    "scheduling.{p}.cpus[{i}]: CPU {c} is not available here (available: {cpus:?})"
+                );
+            }
+        }
+        if let Some(prio) = s.fifo_priority {
+            if !fifo_permitted(prio) {
+                bail!(
+                    "scheduling.{p}.fifo_priority: SCHED_FIFO priority {prio} is not permitted for this user (not root, RLIMIT_RTPRIO {}): run as root, raise rtprio in /etc/security/limits.conf, or remove fifo_priority",
+                    rtprio_limit()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Apply one process's entry to the calling thread (threads started later inherit it).
+pub fn apply(process: &str, s: &Sched) -> Result<()> {
+    if !s.cpus.is_empty() {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; indices were bounded by the
+        // deployment's validation (≤ MAX_CPU < CPU_SETSIZE).
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        for &c in &s.cpus {
+            unsafe { libc::CPU_SET(c, &mut set) };
+        }
+        let r = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+        if r != 0 {
+            bail!(
+                "scheduling.{process}.cpus {:?}: sched_setaffinity: {}",
+                s.cpus,
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if let Some(prio) = s.fifo_priority {
+        let param = libc::sched_param {
+            sched_priority: prio as libc::c_int,
+        };
+        // SAFETY: a valid sched_param; pid 0 is the calling thread.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+            bail!(
+                "scheduling.{process}.fifo_priority {prio}: sched_setscheduler(SCHED_FIFO): {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The policy, priority and allowed CPUs of a running process (for tests and `status`).
+pub fn of_pid(pid: i32) -> Result<(i32, i32, String)> {
+    // SAFETY: plain queries about another process.
+    let policy = unsafe { libc::sched_getscheduler(pid) };
+    if policy < 0 {
+        bail!(
+            "sched_getscheduler({pid}): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    let mut param = libc::sched_param { sched_priority: 0 };
+    if unsafe { libc::sched_getparam(pid, &mut param) } != 0 {
+        bail!("sched_getparam({pid}): {}", std::io::Error::last_os_error());
+    }
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status"))?;
+    let cpus = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default();
+    Ok((policy, param.sched_priority, cpus))
+}
