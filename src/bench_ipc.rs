@@ -5,7 +5,9 @@
 //!   iceoryx2 busy-polled for up to 100 µs before blocking (two processes, two cores), and UDP
 //!   on loopback (blocking socket).
 //! - end to end: the real-time stack (`configs/deployments/sim-realtime.toml`, but with every
-//!   loop at 1 kHz) measures plant → estimator → position → attitude → plant per step.
+//!   loop at 1 kHz) measures plant → estimator → position → attitude → plant per step, under
+//!   two schedulings for every transport: the OS default, and "pinned" (the four control
+//!   processes on one CPU with SCHED_FIFO priorities along the chain, [`pinned_scheduling`]).
 //! - lockstep speed, resident memory and allocations per loop from a lockstep flight.
 
 use std::net::UdpSocket;
@@ -420,10 +422,43 @@ fn stats(mut xs: Vec<f64>) -> Value {
 }
 
 fn flight(deployment: &str, flight: &str) -> Result<Value> {
+    flight_scheduled(deployment, "", flight)
+}
+
+/// The `[scheduling]` of the bench's pinned runs: every control process on one CPU (the last
+/// this process may use), SCHED_FIFO plant 40 > attitude 30 > estimator 20 > position 10
+/// where permitted (affinity only otherwise), and a description of it.
+pub fn pinned_scheduling() -> Result<(String, String)> {
+    let cpu = *nodes::sched::available_cpus()?
+        .last()
+        .ok_or_else(|| anyhow::anyhow!("no CPU available"))?;
+    let fifo = nodes::sched::fifo_permitted(40);
+    let mut t = String::from("[scheduling]\n");
+    for (p, prio) in [
+        ("hil_bridge", 40),
+        ("attitude_control", 30),
+        ("estimator", 20),
+        ("position_control", 10),
+    ] {
+        if fifo {
+            t += &format!("{p} = {{ cpus = [{cpu}], fifo_priority = {prio} }}\n");
+        } else {
+            t += &format!("{p} = {{ cpus = [{cpu}] }}\n");
+        }
+    }
+    let what = if fifo {
+        format!("every control process on CPU {cpu}, SCHED_FIFO hil_bridge 40 > attitude_control 30 > estimator 20 > position_control 10; the supervisor unpinned, default policy")
+    } else {
+        format!("every control process on CPU {cpu}, default policy (SCHED_FIFO not permitted for this user); the supervisor unpinned")
+    };
+    Ok((t, what))
+}
+
+fn flight_scheduled(deployment: &str, scheduling: &str, flight: &str) -> Result<Value> {
     let dir = std::env::temp_dir().join(format!("quadstack-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let p = dir.join("d.toml");
-    std::fs::write(&p, format!("{deployment}\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\n{flight}\n"))?;
+    std::fs::write(&p, format!("{deployment}\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n{scheduling}\n[flight]\n{flight}\n"))?;
     let json = dir.join("r.json");
     let o = std::process::Command::new(std::env::current_exe()?)
         .args(["up", "--deployment"])
@@ -477,31 +512,43 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     if zenoh_built {
         transports.push("zenoh");
     }
-    let mut runs: std::collections::BTreeMap<&str, Vec<Value>> = Default::default();
+    // Two schedulings, each for every transport: the OS default (no [scheduling]) and the
+    // chain pinned to one CPU with real-time priorities (see `pinned_scheduling`).
+    let (pinned, pinned_what) = pinned_scheduling()?;
+    let schedulings = [("default", String::new()), ("pinned", pinned)];
+    let mut runs: std::collections::BTreeMap<(&str, &str), Vec<Value>> = Default::default();
     let mut rt = Value::Null;
     for r in 0..a.stack_runs {
-        for t in &transports {
-            eprintln!(
-                "end to end: real-time stack over {t}, every loop at 1 kHz, {} s (run {} of {}) ...",
-                a.stack_seconds,
-                r + 1,
-                a.stack_runs
-            );
-            let v = flight(
-                &format!("mode = \"realtime\"\ntransport = \"{t}\""),
-                &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
-            )?;
-            runs.entry(t).or_default().push(v["end_to_end_us"].clone());
-            if *t == "iceoryx2" {
-                rt = v;
+        for (sname, sched) in &schedulings {
+            for t in &transports {
+                eprintln!(
+                    "end to end: real-time stack over {t}, {sname} scheduling, every loop at 1 kHz, {} s (run {} of {}) ...",
+                    a.stack_seconds,
+                    r + 1,
+                    a.stack_runs
+                );
+                let v = flight_scheduled(
+                    &format!("mode = \"realtime\"\ntransport = \"{t}\""),
+                    sched,
+                    &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
+                )?;
+                runs.entry((sname, t))
+                    .or_default()
+                    .push(v["end_to_end_us"].clone());
+                if *t == "iceoryx2" && *sname == "default" {
+                    rt = v;
+                }
             }
         }
     }
-    let e2e = |t: &str| -> Value {
-        runs.get(t)
+    let e2e_in = |s: &str, t: &str| -> Value {
+        runs.get(&(s, t))
             .map(|v| median_of_runs(v))
             .unwrap_or(Value::Null)
     };
+    let e2e = |t: &str| e2e_in("default", t);
+    let e2e_pinned = |t: &str| e2e_in("pinned", t);
+    let runs_of = |s: &str, t: &str| runs.get(&(s, t)).cloned();
     eprintln!("lockstep over UDP and Zenoh: 10 s circular flights ...");
     let mut ls_factor = serde_json::Map::new();
     for t in &transports[1..] {
@@ -529,19 +576,20 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     }
     let report = json!({
         "transports": {
-            "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": e2e("iceoryx2"), "end_to_end_runs": runs.get("iceoryx2")},
+            "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": e2e("iceoryx2"), "end_to_end_runs": runs_of("default", "iceoryx2"), "end_to_end_pinned_us": e2e_pinned("iceoryx2"), "end_to_end_pinned_runs": runs_of("pinned", "iceoryx2")},
             "iceoryx2_poll_100us": {"one_hop_us": ice_poll, "end_to_end_us": null},
-            "udp": {"one_hop_us": udp, "end_to_end_us": e2e("udp"), "end_to_end_runs": runs.get("udp")},
-            "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": e2e("zenoh"), "end_to_end_runs": runs.get("zenoh")},
+            "udp": {"one_hop_us": udp, "end_to_end_us": e2e("udp"), "end_to_end_runs": runs_of("default", "udp"), "end_to_end_pinned_us": e2e_pinned("udp"), "end_to_end_pinned_runs": runs_of("pinned", "udp")},
+            "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": e2e("zenoh"), "end_to_end_runs": runs_of("default", "zenoh"), "end_to_end_pinned_us": e2e_pinned("zenoh"), "end_to_end_pinned_runs": runs_of("pinned", "zenoh")},
             "iceoryx2_ring3": {"one_hop_us": null, "end_to_end_us": ice_ring},
             "udp_ring3": {"one_hop_us": null, "end_to_end_us": udp_ring},
             "zenoh_ring3": {"one_hop_us": null, "end_to_end_us": zenoh_ring},
         },
+        "scheduling": {"end_to_end_us": "default: no [scheduling], the OS places and time-shares every process", "end_to_end_pinned_us": pinned_what},
         "lockstep_realtime_factor": ls["realtime_factor"],
         "lockstep_realtime_factor_by_transport": ls_factor,
         "rss_mib": rss,
         "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
-        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via ground_link's zenoh_node), each figure the median over the interleaved runs listed in end_to_end_runs; ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via ground_link's zenoh_bench (null when it is not built: cargo build --release -p ground_link)",
+        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via ground_link's zenoh_node), each figure the median over the interleaved runs listed in end_to_end_runs; end_to_end_pinned_us the same under the pinned scheduling (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via ground_link's zenoh_bench (null when it is not built: cargo build --release -p ground_link)",
     });
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for (name, v) in [
@@ -577,35 +625,39 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     ] {
         println!("3-hop ring {name:<21} {}", percentiles(v));
     }
-    for (name, t) in [
-        ("iceoryx2", "iceoryx2"),
-        ("UDP loopback", "udp"),
-        ("Zenoh peer", "zenoh"),
+    for (key, label) in [
+        ("end_to_end_us", "default scheduling"),
+        ("end_to_end_pinned_us", "pinned scheduling"),
     ] {
-        let e = &report["transports"][t]["end_to_end_us"];
-        println!(
-            "end to end, stack {name:<18} {}  (median of {} runs)",
-            percentiles(e),
-            report["transports"][t]["end_to_end_runs"]
-                .as_array()
-                .map_or(0, Vec::len)
-        );
-    }
-    let ice = &report["transports"]["iceoryx2"]["end_to_end_us"];
-    for (name, t, want) in [("UDP", "udp", 1.0), ("Zenoh", "zenoh", 2.0)] {
-        let other = &report["transports"][t]["end_to_end_us"];
-        let (r50, r99) = (
-            f(other, "p50") / f(ice, "p50"),
-            f(other, "p99") / f(ice, "p99"),
-        );
-        println!(
-            "end to end {name}/iceoryx2: p50 {r50:.2}x, p99 {r99:.2}x (target above {want}x: {})",
-            if r50 > want && r99 > want {
-                "met"
-            } else {
-                "not met"
-            }
-        );
+        println!("end to end, {label}: {}", report["scheduling"][key]);
+        for (name, t) in [
+            ("iceoryx2", "iceoryx2"),
+            ("UDP loopback", "udp"),
+            ("Zenoh peer", "zenoh"),
+        ] {
+            let e = &report["transports"][t][key];
+            println!(
+                "  stack {name:<18} {}  (median of {} runs)",
+                percentiles(e),
+                a.stack_runs
+            );
+        }
+        let ice = &report["transports"]["iceoryx2"][key];
+        for (name, t, want) in [("UDP", "udp", 1.0), ("Zenoh", "zenoh", 2.0)] {
+            let other = &report["transports"][t][key];
+            let (r50, r99) = (
+                f(other, "p50") / f(ice, "p50"),
+                f(other, "p99") / f(ice, "p99"),
+            );
+            println!(
+                "  {name}/iceoryx2: p50 {r50:.2}x, p99 {r99:.2}x (target above {want}x: {})",
+                if r50 > want && r99 > want {
+                    "met"
+                } else {
+                    "not met"
+                }
+            );
+        }
     }
     println!(
         "ratio UDP/iceoryx2 one hop, p50: {:.2} (event), {:.2} (poll)",
