@@ -538,7 +538,7 @@ pub fn status(instance: Option<&str>) -> Result<()> {
             }
         }
         println!(
-            "  {:<17} {:>8} {:>9} {:>9} {:>9} {:>7} {:>8} {:>8} {:>9}",
+            "  {:<17} {:>8} {:>9} {:>9} {:>9} {:>7} {:>8} {:>8} {:>9}  scheduling",
             "node", "pid", "p50 µs", "p99 µs", "max µs", "misses", "rejected", "RSS MiB", "iters"
         );
         for (name, pid) in live {
@@ -548,7 +548,7 @@ pub fn status(instance: Option<&str>) -> Result<()> {
             let h = health.get(name.as_str());
             match h {
                 Some(h) => println!(
-                    "  {:<17} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>8} {:>8.1} {:>9}",
+                    "  {:<17} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>8} {:>8.1} {:>9}  {}",
                     name,
                     pid.unwrap_or(-1),
                     h.period_p50_us,
@@ -557,9 +557,15 @@ pub fn status(instance: Option<&str>) -> Result<()> {
                     h.deadline_misses,
                     h.rejected_inputs,
                     h.rss_kib as f64 / 1024.0,
-                    h.iterations
+                    h.iterations,
+                    pid.map_or("?".into(), nodes::sched::describe)
                 ),
-                None => println!("  {:<17} {:>8}  (no health yet)", name, pid.unwrap_or(-1)),
+                None => println!(
+                    "  {:<17} {:>8}  (no health yet)  {}",
+                    name,
+                    pid.unwrap_or(-1),
+                    pid.map_or("?".into(), nodes::sched::describe)
+                ),
             }
         }
     }

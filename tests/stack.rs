@@ -551,6 +551,22 @@ fn scheduling_is_applied_to_every_process() {
             assert_eq!(policy, libc::SCHED_OTHER, "{name}");
         }
     }
+    // `status` shows it.
+    let o = Command::new(env!("CARGO_BIN_EXE_quadstack"))
+        .args(["status", "--instance", &inst])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    let line = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("attitude_control"))
+        .unwrap_or_else(|| panic!("no attitude_control in status:\n{out}"));
+    let want = if fifo {
+        format!("fifo 30 cpu {cpu}")
+    } else {
+        format!("other cpu {cpu}")
+    };
+    assert!(line.ends_with(&want), "status shows `{want}`: {line}");
     // The supervisor itself keeps the default scheduling.
     let (policy, _, _) = nodes::sched::of_pid(g.child.as_ref().unwrap().id() as i32).unwrap();
     assert_eq!(policy, libc::SCHED_OTHER);

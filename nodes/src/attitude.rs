@@ -42,6 +42,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         d.mode,
         2.0 * period_us(d, sched.n_att),
     )?;
+    let mut due = crate::Due::every(sched.n_att);
     loop {
         let m = match state_in.wait_next(STALL)? {
             Received::Message(m) => m,
@@ -55,7 +56,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             }
             Received::Stop => break,
         };
-        if !sched.attitude_due(m.seq) {
+        if !due.take(m.seq) {
             continue;
         }
         health.stats.tick();

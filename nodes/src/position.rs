@@ -36,10 +36,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         d.mode,
         2.0 * period_us(d, sched.n_pos),
     )?;
+    let mut due = crate::Due::every(sched.n_pos);
     loop {
         match state_in.wait_next(STALL)? {
             Received::Message(m) => {
-                if sched.position_due(m.seq) {
+                if due.take(m.seq) {
                     health.stats.tick();
                     let sp = side.update(m.seq, &msg_to_state(&m));
                     let mass = side.law().terms().mass_estimate_kg;

@@ -124,3 +124,18 @@ pub fn of_pid(pid: i32) -> Result<(i32, i32, String)> {
         .unwrap_or_default();
     Ok((policy, param.sched_priority, cpus))
 }
+
+/// `fifo 30 cpu 1`, `other cpu 0-1`: a running process's scheduling, for `status`.
+pub fn describe(pid: i32) -> String {
+    match of_pid(pid) {
+        Ok((policy, prio, cpus)) => {
+            let p = match policy {
+                libc::SCHED_FIFO => format!("fifo {prio}"),
+                libc::SCHED_RR => format!("rr {prio}"),
+                _ => "other".to_string(),
+            };
+            format!("{p} cpu {cpus}")
+        }
+        Err(_) => "?".to_string(),
+    }
+}
