@@ -646,17 +646,20 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     assert!(a.iterations > 0);
 }
 
-#[test]
-fn a_crashed_process_is_restarted_and_the_flight_completes() {
+/// Kill position_control mid-flight: the supervisor restarts it, the restarted process picks
+/// the chain up again (its own iterations, and the setpoint's age at the attitude loop at
+/// the end), and the flight completes.
+fn restart_over(transport: &str) {
     let _serial = serial();
-    let dep = deployment(
-        "restart",
-        "realtime",
-        "law = \"PID\"\nduration_s = 4.0\ntrajectory = { kind = \"hover\" }\n[rates]\nplant_hz = 1000\nattitude_hz = 500\nposition_hz = 100\n",
-    );
-    let inst = instance("restart");
-    let json = dep.with_extension("json");
-    let mut g = start(&dep, &inst, &json, true);
+    let p = tmp(&format!("restart-{transport}")).join("d.toml");
+    std::fs::write(
+        &p,
+        format!("mode = \"realtime\"\ntransport = \"{transport}\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\nlaw = \"PID\"\nduration_s = 4.0\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 500\nposition_hz = 100\n"),
+    )
+    .unwrap();
+    let inst = instance(&format!("restart-{transport}"));
+    let json = p.with_extension("json");
+    let mut g = start(&p, &inst, &json, true);
     g.health(
         shared_types::Process::PositionControl,
         Duration::from_secs(30),
@@ -673,16 +676,42 @@ fn a_crashed_process_is_restarted_and_the_flight_completes() {
     }
     let o = g.child.take().unwrap().wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
+    assert!(o.status.success(), "{transport}: {stderr}");
     assert!(
         stderr.contains("position_control exited") && stderr.contains("restarting"),
-        "{stderr}"
+        "{transport}: {stderr}"
     );
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(v["completed"], true);
-    assert_eq!(v["health"]["position_control"]["restarts"], 1);
-    assert_eq!(v["runs"][0]["diverged"], false);
+    assert_eq!(v["completed"], true, "{transport}");
+    let pos = &v["health"]["position_control"];
+    assert_eq!(pos["restarts"], 1, "{transport}");
+    // The restarted process ran for at least a second of the 4 s flight (100 Hz) ...
+    assert!(
+        pos["iterations"].as_u64().unwrap() > 100,
+        "{transport}: the restarted position_control did not pick the chain up: {pos}\n{stderr}"
+    );
+    // ... and its setpoints reached the attitude loop to the end (not its 5-period fallback).
+    let sp_age = v["health"]["attitude_control"]["input_age_us"][1]
+        .as_f64()
+        .unwrap();
+    assert!(
+        sp_age < 50_000.0,
+        "{transport}: attitude's setpoint is {sp_age} µs old at the end"
+    );
+    assert_eq!(v["runs"][0]["diverged"], false, "{transport}");
+}
+
+#[test]
+fn a_crashed_process_is_restarted_and_the_flight_completes() {
+    restart_over("iceoryx2");
+}
+
+/// The same over Zenoh: the restarted `zenoh_node` listens on its port again and reconnects
+/// to the processes started before it; the later ones reconnect to it.
+#[test]
+fn a_crashed_process_is_restarted_over_zenoh_too() {
+    restart_over("zenoh");
 }
 
 #[test]
