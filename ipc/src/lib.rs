@@ -92,17 +92,43 @@ fn board_name(deployment: &str, topic: Topic, n: u64) -> Result<ServiceName> {
     ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))
 }
 
-fn open_board(node: &Node<ipc::Service>, name: &ServiceName) -> Result<Option<Board>> {
-    match node
-        .service_builder(name)
-        .blackboard_opener::<u64>()
-        .max_readers(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES)
-        .open()
-    {
-        Ok(b) => Ok(Some(b)),
-        Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => Ok(None),
-        Err(e) => Err(anyhow!("opening board `{}`: {e:?}", name.as_str())),
+/// What opening a board found.
+enum Opened {
+    Board(Board),
+    /// No such board.
+    Absent,
+    /// There, but not usable: still corrupted (or hanging in creation) after
+    /// [`CREATION_WAIT`], i.e. left half-made by a producer that died creating it.
+    Unusable,
+}
+
+/// How long opening a board retries one that its creator is still setting up (iceoryx2
+/// reports a board between its static config and its data segments as corrupted).
+const CREATION_WAIT: Duration = Duration::from_millis(200);
+
+fn open_board(node: &Node<ipc::Service>, name: &ServiceName) -> Result<Opened> {
+    use iceoryx2::service::builder::blackboard::BlackboardOpenError as E;
+    let deadline = Instant::now() + CREATION_WAIT;
+    loop {
+        match node
+            .service_builder(name)
+            .blackboard_opener::<u64>()
+            .max_readers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open()
+        {
+            Ok(b) => return Ok(Opened::Board(b)),
+            Err(E::DoesNotExist) => return Ok(Opened::Absent),
+            Err(E::ServiceInCorruptedState | E::HangsInCreation | E::IsMarkedForDestruction) => {
+                if Instant::now() >= deadline {
+                    return Ok(Opened::Unusable);
+                }
+                // Start-up only (a board being created, or a restarted producer's): not
+                // in any loop's steady state.
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(e) => return Err(anyhow!("opening board `{}`: {e:?}", name.as_str())),
+        }
     }
 }
 
@@ -121,24 +147,35 @@ fn writable_board<T: Message>(
     deployment: &str,
     topic: Topic,
 ) -> Result<Writing<T>> {
-    for n in 0..MAX_INCARNATIONS {
+    use iceoryx2::service::builder::blackboard::BlackboardCreateError as E;
+    'incarnations: for n in 0..MAX_INCARNATIONS {
         let name = board_name(deployment, topic, n)?;
-        let board = match node
-            .service_builder(&name)
-            .blackboard_creator::<u64>()
-            .max_readers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .add::<Slot<T>>(KEY, Slot::default())
-            .create()
-        {
-            Ok(b) => b,
-            Err(iceoryx2::service::builder::blackboard::BlackboardCreateError::AlreadyExists) => {
-                match open_board(node, &name)? {
-                    Some(b) => b,
-                    None => continue,
-                }
+        // There already, or being made or removed by another process: open it instead; gone
+        // again meanwhile: try to create it once more (bounded).
+        let mut tries = 0;
+        let board = loop {
+            match node
+                .service_builder(&name)
+                .blackboard_creator::<u64>()
+                .max_readers(MAX_SUBSCRIBERS)
+                .max_nodes(MAX_NODES)
+                .add::<Slot<T>>(KEY, Slot::default())
+                .create()
+            {
+                Ok(b) => break b,
+                Err(
+                    E::AlreadyExists
+                    | E::IsBeingCreatedByAnotherInstance
+                    | E::ServiceInCorruptedState
+                    | E::HangsInCreation,
+                ) => match open_board(node, &name)? {
+                    Opened::Board(b) => break b,
+                    Opened::Unusable => continue 'incarnations,
+                    Opened::Absent if tries < 10 => tries += 1,
+                    Opened::Absent => continue 'incarnations,
+                },
+                Err(e) => return Err(anyhow!("creating board `{}`: {e:?}", name.as_str())),
             }
-            Err(e) => return Err(anyhow!("creating board `{}`: {e:?}", name.as_str())),
         };
         let writer = board
             .writer_builder()
@@ -173,8 +210,10 @@ fn readable_board<T: Message>(
     let mut found = None;
     for n in from..MAX_INCARNATIONS {
         match open_board(node, &board_name(deployment, topic, n)?)? {
-            Some(b) => found = Some((n, b)),
-            None => break,
+            Opened::Board(b) => found = Some((n, b)),
+            // A half-made board of a producer that died creating it: its successor is next.
+            Opened::Unusable => continue,
+            Opened::Absent => break,
         }
     }
     let Some((n, board)) = found else {

@@ -10,6 +10,12 @@ use shared_types::{Topic, VehicleState};
 #[global_allocator]
 static A: ipc::alloc::Counting = ipc::alloc::Counting;
 
+/// The tests of this file run one at a time: the allocation count is process-wide.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn state(ts: u64) -> VehicleState {
     VehicleState {
         timestamp_ns: ts,
@@ -21,6 +27,7 @@ fn state(ts: u64) -> VehicleState {
 
 #[test]
 fn a_board_topic_delivers_each_write_once_refuses_bad_ones_and_does_not_allocate() {
+    let _serial = serial();
     let inst = format!("board-{}", std::process::id());
     let prod = Bus::open(&inst, "producer").unwrap();
     let cons = Bus::open(&inst, "consumer").unwrap();
@@ -81,5 +88,51 @@ fn a_board_topic_delivers_each_write_once_refuses_bad_ones_and_does_not_allocate
         "1000 sends and receives allocated {allocs} times"
     );
     drop((inbox, out, prod, cons, other));
+    let _ = Bus::purge(&inst);
+}
+
+/// A board left unreadable (its static config garbled, as by a producer that died while
+/// creating it): a consumer skips it instead of failing, and a new producer moves on to the
+/// next incarnation's board, which the consumer then reads.
+#[test]
+fn a_corrupted_board_is_skipped_and_the_next_one_used() {
+    let _serial = serial();
+    let inst = format!("corrupt-{}", std::process::id());
+    let first = Bus::open(&inst, "first").unwrap();
+    let old = first.outbox::<VehicleState>(Topic::Monitor).unwrap();
+    let want = format!("service_name = \"quadstack/{inst}/monitor/b0\"");
+    let prefix = format!("qs_{inst}_");
+    let config = std::fs::read_dir("/tmp/iceoryx2/services")
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
+                && std::fs::read_to_string(p).is_ok_and(|t| t.contains(&want))
+        })
+        .expect("the static config of monitor/b0");
+    std::fs::write(&config, "garbled").unwrap();
+
+    let cons = Bus::open(&inst, "consumer").unwrap();
+    assert!(
+        cons.try_inbox::<VehicleState>(Topic::Monitor)
+            .unwrap()
+            .is_none(),
+        "b0 is unusable and there is no b1 yet"
+    );
+    let prod = Bus::open(&inst, "producer").unwrap();
+    let out = prod.outbox::<VehicleState>(Topic::Monitor).unwrap();
+    let mut inbox = cons
+        .try_inbox::<VehicleState>(Topic::Monitor)
+        .unwrap()
+        .expect("the new producer's board b1");
+    out.send(state(7)).unwrap();
+    match inbox.wait_next(Duration::from_secs(2)).unwrap() {
+        Received::Message(m) => assert_eq!(m.seq, 7),
+        other => panic!("expected seq 7, got {other:?}"),
+    }
+    drop((inbox, out, old));
+    drop((cons, prod, first));
     let _ = Bus::purge(&inst);
 }
