@@ -636,10 +636,13 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             ("Zenoh peer", "zenoh"),
         ] {
             let e = &report["transports"][t][key];
+            let runs_key = key.replace("_us", "_runs");
             println!(
                 "  stack {name:<18} {}  (median of {} runs)",
                 percentiles(e),
-                a.stack_runs
+                report["transports"][t][runs_key.as_str()]
+                    .as_array()
+                    .map_or(0, Vec::len)
             );
         }
         let ice = &report["transports"]["iceoryx2"][key];

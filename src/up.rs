@@ -190,7 +190,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     {
         bail!("--instance: `{instance}`: use letters, digits, - and _ only");
     }
-    nodes::sched::check(&deployment)?;
+    nodes::sched::check(&deployment, &opts.deployment)?;
     let dir = bin_dir(opts)?;
     ipc::install_signal_handlers()?;
 

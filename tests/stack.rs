@@ -486,6 +486,31 @@ fn bad_deployments_are_refused_before_anything_starts() {
         e.contains("scheduling.estimator.cpus[1]") && e.contains("twice"),
         "{e}"
     );
+    for bad in ["300", "-1"] {
+        let e = refused(
+            good,
+            &format!("{rt}\nestimator = {{ fifo_priority = {bad} }}"),
+        );
+        assert!(
+            e.contains("scheduling.estimator.fifo_priority") && e.contains("[1, 99]"),
+            "{e}"
+        );
+    }
+    for bad in ["-1", "1024"] {
+        let e = refused(good, &format!("{rt}\nestimator = {{ cpus = [{bad}] }}"));
+        assert!(
+            e.contains("scheduling.estimator.cpus[0]") && e.contains("out of range"),
+            "{e}"
+        );
+    }
+    let e = refused(
+        good,
+        &format!("mode = \"realtime\"\n{procs}\ndue_poll = {{ lead_us = 10, window_us = 50 }}\n[scheduling]\nestimator = {{ fifo_priority = 20 }}"),
+    );
+    assert!(
+        e.contains("scheduling.estimator.fifo_priority") && e.contains("due_poll"),
+        "{e}"
+    );
     let e = refused(good, &format!("{rt}\nhil_bridge = {{ cpus = [1000] }}"));
     assert!(
         e.contains("scheduling.hil_bridge.cpus[0]") && e.contains("not available"),
@@ -499,14 +524,15 @@ fn bad_deployments_are_refused_before_anything_starts() {
 fn scheduling_is_applied_to_every_process() {
     let _serial = serial();
     let cpu = *nodes::sched::available_cpus().unwrap().last().unwrap();
+    // One decision for all four: SCHED_FIFO at the highest priority used here.
+    let fifo = nodes::sched::fifo_permitted(40);
     let prio = |p: u8| {
-        if nodes::sched::fifo_permitted(p) {
+        if fifo {
             format!(", fifo_priority = {p}")
         } else {
             String::new()
         }
     };
-    let fifo = nodes::sched::fifo_permitted(40);
     let p = tmp("sched").join("d.toml");
     std::fs::write(
         &p,
@@ -580,6 +606,31 @@ fn scheduling_is_applied_to_every_process() {
         assert!(
             e.contains("scheduling.estimator.fifo_priority") && e.contains("not permitted"),
             "{e}"
+        );
+    } else if unsafe { libc::geteuid() } == 0 && Path::new("/usr/bin/setpriv").exists() {
+        // Permitted here as root: without CAP_SYS_NICE (as in a default container) it is not.
+        let p = tmp("sched").join("nocap.toml");
+        std::fs::write(&p, "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[scheduling]\nestimator = { fifo_priority = 20 }\n[flight]\nlaw = \"PID\"\ntrajectory = { kind = \"hover\" }\n").unwrap();
+        let o = Command::new("/usr/bin/setpriv")
+            .args(["--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice"])
+            .arg(env!("CARGO_BIN_EXE_quadstack"))
+            .arg("up")
+            .arg("--deployment")
+            .arg(&p)
+            .arg("--instance")
+            .arg(instance("nocap"))
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "must be refused: {e}");
+        assert!(
+            e.contains("scheduling.estimator.fifo_priority") && e.contains("not permitted"),
+            "{e}"
+        );
+        assert!(ipc::Bus::live_nodes(&instance("nocap")).unwrap().is_empty());
+    } else {
+        eprintln!(
+            "SCHED_FIFO is permitted here and cannot be dropped: its refusal is not exercised"
         );
     }
 }

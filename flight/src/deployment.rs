@@ -109,21 +109,29 @@ struct DeploymentFile {
     #[serde(default)]
     due_poll: Option<DuePollFile>,
     #[serde(default)]
-    scheduling: BTreeMap<String, Sched>,
+    scheduling: BTreeMap<String, SchedFile>,
     flight: toml::Table,
+}
+
+/// `[scheduling]` entries as written (wide integers, so a bad value is refused by the range
+/// checks below, naming the field, rather than by the parser).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SchedFile {
+    #[serde(default)]
+    cpus: Vec<i64>,
+    #[serde(default)]
+    fifo_priority: Option<i64>,
 }
 
 /// How the operating system schedules one process (Linux), applied by the process itself
 /// before it opens anything, so every thread it starts inherits it.
-#[derive(Debug, Clone, PartialEq, Eq, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Sched {
     /// CPU affinity: the process runs only on these CPUs (empty: wherever the OS likes).
-    #[serde(default)]
     pub cpus: Vec<usize>,
     /// SCHED_FIFO with this priority, 1-99 (none: the default time-sharing policy). Needs
     /// root, CAP_SYS_NICE or an rtprio limit; real time only.
-    #[serde(default)]
     pub fifo_priority: Option<u8>,
 }
 
@@ -236,6 +244,7 @@ impl Deployment {
                 ));
             }
         }
+        let mut scheduling = BTreeMap::new();
         for (p, sc) in &d.scheduling {
             if !PROCESSES.contains(&p.as_str()) {
                 return Err(field(
@@ -246,8 +255,9 @@ impl Deployment {
                     ),
                 ));
             }
+            let mut cpus = Vec::with_capacity(sc.cpus.len());
             for (i, &c) in sc.cpus.iter().enumerate() {
-                if c > MAX_CPU {
+                if !(0..=MAX_CPU as i64).contains(&c) {
                     return Err(field(
                         &format!("scheduling.{p}.cpus[{i}]"),
                         format!("CPU {c} is out of range [0, {MAX_CPU}]"),
@@ -259,27 +269,39 @@ impl Deployment {
                         format!("CPU {c} is listed twice"),
                     ));
                 }
+                cpus.push(c as usize);
             }
-            if let Some(prio) = sc.fifo_priority {
-                if !(1..=99).contains(&prio) {
-                    return Err(field(
-                        &format!("scheduling.{p}.fifo_priority"),
-                        format!("must be in [1, 99], got {prio}"),
-                    ));
+            let fifo_priority = match sc.fifo_priority {
+                None => None,
+                Some(prio) => {
+                    if !(1..=99).contains(&prio) {
+                        return Err(field(
+                            &format!("scheduling.{p}.fifo_priority"),
+                            format!("must be in [1, 99], got {prio}"),
+                        ));
+                    }
+                    if d.mode != Mode::Realtime {
+                        return Err(field(
+                            &format!("scheduling.{p}.fifo_priority"),
+                            "only applies to mode = \"realtime\": lockstep consumers poll for their input (poll_us), and a polling process with a real-time priority keeps its producer off the CPU".into(),
+                        ));
+                    }
+                    if d.due_poll.is_some() {
+                        return Err(field(
+                            &format!("scheduling.{p}.fifo_priority"),
+                            "does not mix with due_poll: a polling consumer with a real-time priority keeps its producer off the CPU".into(),
+                        ));
+                    }
+                    Some(prio as u8)
                 }
-                if d.mode != Mode::Realtime {
-                    return Err(field(
-                        &format!("scheduling.{p}.fifo_priority"),
-                        "only applies to mode = \"realtime\": lockstep consumers poll for their input (poll_us), and a polling process with a real-time priority keeps its producer off the CPU".into(),
-                    ));
-                }
-                if d.due_poll.is_some() {
-                    return Err(field(
-                        &format!("scheduling.{p}.fifo_priority"),
-                        "does not mix with due_poll: a polling consumer with a real-time priority keeps its producer off the CPU".into(),
-                    ));
-                }
-            }
+            };
+            scheduling.insert(
+                p.clone(),
+                Sched {
+                    cpus,
+                    fifo_priority,
+                },
+            );
         }
         let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
         let scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
@@ -321,7 +343,7 @@ impl Deployment {
             poll_us: d.poll_us,
             transport: d.transport,
             due_poll_us: d.due_poll.map(|p| (p.lead_us, p.window_us)),
-            scheduling: d.scheduling,
+            scheduling,
             scenario,
         })
     }

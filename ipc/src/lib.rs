@@ -106,9 +106,12 @@ enum Opened {
 /// reports a board between its static config and its data segments as corrupted).
 const CREATION_WAIT: Duration = Duration::from_millis(200);
 
-fn open_board(node: &Node<ipc::Service>, name: &ServiceName) -> Result<Opened> {
+/// Open a board; one iceoryx2 reports as corrupted is retried for up to `wait` (start-up:
+/// [`CREATION_WAIT`]; a running loop following a restarted producer passes zero and looks
+/// again at its next check).
+fn open_board(node: &Node<ipc::Service>, name: &ServiceName, wait: Duration) -> Result<Opened> {
     use iceoryx2::service::builder::blackboard::BlackboardOpenError as E;
-    let deadline = Instant::now() + CREATION_WAIT;
+    let deadline = Instant::now() + wait;
     loop {
         match node
             .service_builder(name)
@@ -123,8 +126,7 @@ fn open_board(node: &Node<ipc::Service>, name: &ServiceName) -> Result<Opened> {
                 if Instant::now() >= deadline {
                     return Ok(Opened::Unusable);
                 }
-                // Start-up only (a board being created, or a restarted producer's): not
-                // in any loop's steady state.
+                // Start-up only (wait is zero in a running loop).
                 std::thread::sleep(Duration::from_millis(1));
             }
             Err(e) => return Err(anyhow!("opening board `{}`: {e:?}", name.as_str())),
@@ -168,7 +170,7 @@ fn writable_board<T: Message>(
                     | E::IsBeingCreatedByAnotherInstance
                     | E::ServiceInCorruptedState
                     | E::HangsInCreation,
-                ) => match open_board(node, &name)? {
+                ) => match open_board(node, &name, CREATION_WAIT)? {
                     Opened::Board(b) => break b,
                     Opened::Unusable => continue 'incarnations,
                     Opened::Absent if tries < 10 => tries += 1,
@@ -201,15 +203,17 @@ type Reading<T> = (
 );
 
 /// The consumer's side: the newest incarnation's board from `from` on; `None` if none exists.
+/// `wait`: how long a board reported corrupted is retried ([`open_board`]).
 fn readable_board<T: Message>(
     node: &Node<ipc::Service>,
     deployment: &str,
     topic: Topic,
     from: u64,
+    wait: Duration,
 ) -> Result<Option<Reading<T>>> {
     let mut found = None;
     for n in from..MAX_INCARNATIONS {
-        match open_board(node, &board_name(deployment, topic, n)?)? {
+        match open_board(node, &board_name(deployment, topic, n)?, wait)? {
             Opened::Board(b) => found = Some((n, b)),
             // A half-made board of a producer that died creating it: its successor is next.
             Opened::Unusable => continue,
@@ -406,7 +410,7 @@ impl Bus {
             DataIn::Link(l.receiver(topic.name())?)
         } else if uses_board(topic) {
             let Some((service, reader, entry, n)) =
-                readable_board::<T>(&self.node, &self.deployment, topic, 0)?
+                readable_board::<T>(&self.node, &self.deployment, topic, 0, CREATION_WAIT)?
             else {
                 return Ok(None);
             };
@@ -692,9 +696,13 @@ impl<T: Message> DataIn<T> {
                     if service.dynamic_config().number_of_writers() > 0 {
                         *gone_since = None;
                     } else if gone_since.get_or_insert(*checked).elapsed() >= FOLLOW_AFTER {
-                        if let Some((b, r, e, n)) =
-                            readable_board::<T>(node, deployment, topic, *incarnation + 1)?
-                        {
+                        if let Some((b, r, e, n)) = readable_board::<T>(
+                            node,
+                            deployment,
+                            topic,
+                            *incarnation + 1,
+                            Duration::ZERO,
+                        )? {
                             (*service, *_reader, *entry, *incarnation) = (b, r, e, n);
                             *last_written = 0;
                             *gone_since = None;

@@ -122,7 +122,9 @@ pub fn main_with(
 /// next step. In lockstep every due step's sample arrives (the plant waits for the chain), so
 /// this is `k % n == 0`; in real time a topic holds the newest value and a consumer that was
 /// kept off the CPU may see step k+1 without step k: the loop then runs on k+1 instead of
-/// skipping a whole period.
+/// skipping a whole period. (The law still integrates with its nominal period: a run one
+/// step late is off by 1/n of a period in its integral and derivative terms, as any
+/// real-time jitter is.)
 #[derive(Debug, Clone, Copy)]
 pub struct Due {
     n: u64,

@@ -21,47 +21,51 @@ pub fn available_cpus() -> Result<Vec<usize>> {
         .collect())
 }
 
-/// Whether this process may use SCHED_FIFO at `priority`: root, or an RLIMIT_RTPRIO at least
-/// that high. (CAP_SYS_NICE without root is not looked at; [`apply`] then says so.)
+/// Whether this process may use SCHED_FIFO at `priority`, found by trying it on a thread
+/// started for the purpose (and ended at once): whatever grants or denies it (root,
+/// CAP_SYS_NICE, RLIMIT_RTPRIO, a container without the capability, no real-time budget in
+/// the cgroup) answers for itself. The error is the kernel's reason.
+pub fn try_fifo(priority: u8) -> std::result::Result<(), std::io::Error> {
+    std::thread::spawn(move || {
+        let param = libc::sched_param {
+            sched_priority: priority as libc::c_int,
+        };
+        // SAFETY: a valid sched_param; pid 0 is this (short-lived) thread.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error())
+        }
+    })
+    .join()
+    .unwrap_or_else(|_| Err(std::io::Error::other("the probe thread panicked")))
+}
+
+/// [`try_fifo`] as a yes or no.
 pub fn fifo_permitted(priority: u8) -> bool {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } == 0 {
-        return true;
-    }
-    rtprio_limit() >= priority as u64
+    try_fifo(priority).is_ok()
 }
 
-fn rtprio_limit() -> u64 {
-    let mut lim = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: a valid rlimit to write into.
-    if unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) } != 0 {
-        return 0;
-    }
-    lim.rlim_cur
-}
-
-/// Check a deployment's scheduling against this machine; the error names the field.
-pub fn check(d: &Deployment) -> Result<()> {
+/// Check a deployment's scheduling against this machine, before anything starts; the error
+/// names the file and the field.
+pub fn check(d: &Deployment, file: &std::path::Path) -> Result<()> {
     if d.scheduling.is_empty() {
         return Ok(());
     }
+    let file = file.display();
     let cpus = available_cpus()?;
     for (p, s) in &d.scheduling {
         for (i, c) in s.cpus.iter().enumerate() {
             if !cpus.contains(c) {
                 bail!(
-                    "scheduling.{p}.cpus[{i}]: CPU {c} is not available here (available: {cpus:?})"
+                    "{file}: scheduling.{p}.cpus[{i}]: CPU {c} is not available here (available: {cpus:?})"
                 );
             }
         }
         if let Some(prio) = s.fifo_priority {
-            if !fifo_permitted(prio) {
+            if let Err(e) = try_fifo(prio) {
                 bail!(
-                    "scheduling.{p}.fifo_priority: SCHED_FIFO priority {prio} is not permitted for this user (not root, RLIMIT_RTPRIO {}): run as root, raise rtprio in /etc/security/limits.conf, or remove fifo_priority",
-                    rtprio_limit()
+                    "{file}: scheduling.{p}.fifo_priority: SCHED_FIFO priority {prio} is not permitted here ({e}): run as root, grant CAP_SYS_NICE, raise rtprio in /etc/security/limits.conf, or remove fifo_priority"
                 );
             }
         }
@@ -76,6 +80,13 @@ pub fn apply(process: &str, s: &Sched) -> Result<()> {
         // deployment's validation (≤ MAX_CPU < CPU_SETSIZE).
         let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
         for &c in &s.cpus {
+            if c > flight::deployment::MAX_CPU {
+                bail!(
+                    "scheduling.{process}.cpus: CPU {c} is out of range [0, {}]",
+                    flight::deployment::MAX_CPU
+                );
+            }
+            // SAFETY: c < CPU_SETSIZE (checked above), set is a valid cpu_set_t.
             unsafe { libc::CPU_SET(c, &mut set) };
         }
         let r = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
