@@ -456,66 +456,66 @@ fn bad_deployments_are_refused_before_anything_starts() {
     );
     assert!(e.contains("carrier-pigeon"), "{e}");
     // [scheduling]: names a process, bounded priorities, real time only, CPUs this machine has.
+    // Each case: the deployment's head, what the error names, and why.
     let rt = format!("mode = \"realtime\"\n{procs}\n[scheduling]");
-    let e = refused(good, &format!("{rt}\nmpc = {{ cpus = [0] }}"));
-    assert!(
-        e.contains("scheduling.mpc") && e.contains("unknown process"),
-        "{e}"
+    let lockstep = format!("mode = \"lockstep\"\n{procs}\n[scheduling]");
+    let polling = format!(
+        "mode = \"realtime\"\n{procs}\ndue_poll = {{ lead_us = 10, window_us = 50 }}\n[scheduling]"
     );
-    for bad in [0, 100] {
-        let e = refused(
-            good,
-            &format!("{rt}\nestimator = {{ fifo_priority = {bad} }}"),
-        );
-        assert!(e.contains("scheduling.estimator.fifo_priority"), "{e}");
-    }
-    let e = refused(
-        good,
-        &format!(
-            "mode = \"lockstep\"\n{procs}\n[scheduling]\nestimator = {{ fifo_priority = 20 }}"
+    let fifo = "scheduling.estimator.fifo_priority";
+    let cases = [
+        (
+            &rt,
+            "mpc = { cpus = [0] }",
+            "scheduling.mpc",
+            "unknown process",
         ),
-    );
-    assert!(
-        e.contains("scheduling.estimator.fifo_priority") && e.contains("realtime"),
-        "{e}"
-    );
-    let e = refused(good, &format!("{rt}\nestimator = {{ nice = 3 }}"));
-    assert!(e.contains("nice"), "{e}");
-    let e = refused(good, &format!("{rt}\nestimator = {{ cpus = [0, 0] }}"));
-    assert!(
-        e.contains("scheduling.estimator.cpus[1]") && e.contains("twice"),
-        "{e}"
-    );
-    for bad in ["300", "-1"] {
-        let e = refused(
-            good,
-            &format!("{rt}\nestimator = {{ fifo_priority = {bad} }}"),
-        );
-        assert!(
-            e.contains("scheduling.estimator.fifo_priority") && e.contains("[1, 99]"),
-            "{e}"
-        );
+        (&rt, "estimator = { fifo_priority = 0 }", fifo, "[1, 99]"),
+        (&rt, "estimator = { fifo_priority = 100 }", fifo, "[1, 99]"),
+        (&rt, "estimator = { fifo_priority = 300 }", fifo, "[1, 99]"),
+        (&rt, "estimator = { fifo_priority = -1 }", fifo, "[1, 99]"),
+        (
+            &lockstep,
+            "estimator = { fifo_priority = 20 }",
+            fifo,
+            "realtime",
+        ),
+        (
+            &polling,
+            "estimator = { fifo_priority = 20 }",
+            fifo,
+            "due_poll",
+        ),
+        (&rt, "estimator = { nice = 3 }", "nice", "unknown field"),
+        (
+            &rt,
+            "estimator = { cpus = [0, 0] }",
+            "scheduling.estimator.cpus[1]",
+            "twice",
+        ),
+        (
+            &rt,
+            "estimator = { cpus = [-1] }",
+            "scheduling.estimator.cpus[0]",
+            "out of range",
+        ),
+        (
+            &rt,
+            "estimator = { cpus = [1024] }",
+            "scheduling.estimator.cpus[0]",
+            "out of range",
+        ),
+        (
+            &rt,
+            "hil_bridge = { cpus = [1000] }",
+            "scheduling.hil_bridge.cpus[0]",
+            "not available",
+        ),
+    ];
+    for (head, entry, field, why) in cases {
+        let e = refused(good, &format!("{head}\n{entry}"));
+        assert!(e.contains(field) && e.contains(why), "{entry}: {e}");
     }
-    for bad in ["-1", "1024"] {
-        let e = refused(good, &format!("{rt}\nestimator = {{ cpus = [{bad}] }}"));
-        assert!(
-            e.contains("scheduling.estimator.cpus[0]") && e.contains("out of range"),
-            "{e}"
-        );
-    }
-    let e = refused(
-        good,
-        &format!("mode = \"realtime\"\n{procs}\ndue_poll = {{ lead_us = 10, window_us = 50 }}\n[scheduling]\nestimator = {{ fifo_priority = 20 }}"),
-    );
-    assert!(
-        e.contains("scheduling.estimator.fifo_priority") && e.contains("due_poll"),
-        "{e}"
-    );
-    let e = refused(good, &format!("{rt}\nhil_bridge = {{ cpus = [1000] }}"));
-    assert!(
-        e.contains("scheduling.hil_bridge.cpus[0]") && e.contains("not available"),
-        "{e}"
-    );
 }
 
 /// `[scheduling]` is applied by every process to itself: its CPU affinity always, SCHED_FIFO
