@@ -193,16 +193,21 @@ impl Deployment {
             field: f.to_string(),
             reason: r,
         };
-        for (i, p) in d.processes.iter().enumerate() {
-            if !PROCESSES.contains(&p.as_str()) {
-                return Err(field(
-                    &format!("processes[{i}]"),
+        let known = |f: String, p: &str| {
+            if PROCESSES.contains(&p) {
+                Ok(())
+            } else {
+                Err(field(
+                    &f,
                     format!(
                         "unknown process `{p}` (expected one of {})",
                         PROCESSES.join(", ")
                     ),
-                ));
+                ))
             }
+        };
+        for (i, p) in d.processes.iter().enumerate() {
+            known(format!("processes[{i}]"), p)?;
             if d.processes[..i].contains(p) {
                 return Err(field(
                     &format!("processes[{i}]"),
@@ -246,15 +251,7 @@ impl Deployment {
         }
         let mut scheduling = BTreeMap::new();
         for (p, sc) in &d.scheduling {
-            if !PROCESSES.contains(&p.as_str()) {
-                return Err(field(
-                    &format!("scheduling.{p}"),
-                    format!(
-                        "unknown process `{p}` (expected one of {})",
-                        PROCESSES.join(", ")
-                    ),
-                ));
-            }
+            known(format!("scheduling.{p}"), p)?;
             let mut cpus = Vec::with_capacity(sc.cpus.len());
             for (i, &c) in sc.cpus.iter().enumerate() {
                 if !(0..=MAX_CPU as i64).contains(&c) {
