@@ -26,19 +26,22 @@ pub fn available_cpus() -> Result<Vec<usize>> {
 /// CAP_SYS_NICE, RLIMIT_RTPRIO, a container without the capability, no real-time budget in
 /// the cgroup) answers for itself. The error is the kernel's reason.
 pub fn try_fifo(priority: u8) -> std::result::Result<(), std::io::Error> {
-    std::thread::spawn(move || {
-        let param = libc::sched_param {
-            sched_priority: priority as libc::c_int,
-        };
-        // SAFETY: a valid sched_param; pid 0 is this (short-lived) thread.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
-            Ok(())
-        } else {
-            Err(std::io::Error::last_os_error())
-        }
-    })
-    .join()
-    .unwrap_or_else(|_| Err(std::io::Error::other("the probe thread panicked")))
+    std::thread::spawn(move || set_fifo(priority))
+        .join()
+        .unwrap_or_else(|_| Err(std::io::Error::other("the probe thread panicked")))
+}
+
+/// SCHED_FIFO at `priority` for the calling thread.
+fn set_fifo(priority: u8) -> std::result::Result<(), std::io::Error> {
+    let param = libc::sched_param {
+        sched_priority: priority as libc::c_int,
+    };
+    // SAFETY: a valid sched_param; pid 0 is the calling thread.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
 }
 
 /// [`try_fifo`] as a yes or no.
@@ -76,8 +79,7 @@ pub fn check(d: &Deployment, file: &std::path::Path) -> Result<()> {
 /// Apply one process's entry to the calling thread (threads started later inherit it).
 pub fn apply(process: &str, s: &Sched) -> Result<()> {
     if !s.cpus.is_empty() {
-        // SAFETY: a zeroed cpu_set_t is a valid empty set; indices were bounded by the
-        // deployment's validation (≤ MAX_CPU < CPU_SETSIZE).
+        // SAFETY: a zeroed cpu_set_t is a valid empty set.
         let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
         for &c in &s.cpus {
             if c > flight::deployment::MAX_CPU {
@@ -99,15 +101,8 @@ pub fn apply(process: &str, s: &Sched) -> Result<()> {
         }
     }
     if let Some(prio) = s.fifo_priority {
-        let param = libc::sched_param {
-            sched_priority: prio as libc::c_int,
-        };
-        // SAFETY: a valid sched_param; pid 0 is the calling thread.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            bail!(
-                "scheduling.{process}.fifo_priority {prio}: sched_setscheduler(SCHED_FIFO): {}",
-                std::io::Error::last_os_error()
-            );
+        if let Err(e) = set_fifo(prio) {
+            bail!("scheduling.{process}.fifo_priority {prio}: sched_setscheduler(SCHED_FIFO): {e}");
         }
     }
     Ok(())
