@@ -1,6 +1,6 @@
 //! Typed, validated gains of every position law.
 //!
-//! The defaults live in `configs/gains/default.toml` (embedded at build time and parsed
+//! The defaults live in `configs/gains/position.toml` (embedded at build time and parsed
 //! through the same validation as a user's file); Table I of the thesis and the sliding-mode
 //! parameters of its Sec. V are in `reference/seed_gains.csv`. Every struct refuses unknown
 //! keys, non-finite values and values outside its range, naming the field.
@@ -193,6 +193,54 @@ impl LawGains {
         };
         g.validate()?;
         Ok(g)
+    }
+
+    /// The gains as a table, by the names of the gains file.
+    pub fn to_table(&self) -> toml::Table {
+        let v = match self {
+            LawGains::Pd(g) => toml::Value::try_from(g),
+            LawGains::Pid(g) => toml::Value::try_from(g),
+            LawGains::Bs(g) => toml::Value::try_from(g),
+            LawGains::Ibs(g) => toml::Value::try_from(g),
+            LawGains::Sm(g) => toml::Value::try_from(g),
+            LawGains::Abs(g) => toml::Value::try_from(g),
+            LawGains::Ism(g) => toml::Value::try_from(g),
+            LawGains::Stsm(g) => toml::Value::try_from(g),
+            LawGains::Cascade(g) => toml::Value::try_from(g),
+        };
+        match v {
+            Ok(toml::Value::Table(t)) => t,
+            // Plain structs of f64 always serialise to a table.
+            _ => toml::Table::new(),
+        }
+    }
+
+    /// Every gain by name (sorted by name; each value carries its name, so order is
+    /// irrelevant to a reader).
+    pub fn named(&self) -> Vec<(String, f64)> {
+        self.to_table()
+            .into_iter()
+            .filter_map(|(k, v)| v.as_float().map(|x| (k, x)))
+            .collect()
+    }
+
+    /// These gains with some replaced, validated exactly as a gains file at load (unknown
+    /// name, NaN, out of range, an unstable loop refused, naming the field); `self` is
+    /// unchanged on error.
+    pub fn with_overrides(&self, overrides: &toml::Table) -> Result<LawGains, FieldError> {
+        let kind = self.kind();
+        let mut t = self.to_table();
+        for (k, v) in overrides {
+            if !t.contains_key(k) {
+                let known: Vec<&str> = t.keys().map(|s| s.as_str()).collect();
+                return Err(FieldError::new(
+                    k.clone(),
+                    format!("unknown gain for {kind} (known: {})", known.join(", ")),
+                ));
+            }
+            t.insert(k.clone(), v.clone());
+        }
+        LawGains::from_toml(kind, t)
     }
 
     /// Range checks; the error names the field.

@@ -603,6 +603,79 @@ impl Law {
         *self = Law::new(self.gains(), model);
     }
 
+    /// Replace the gains (same law), keeping its integrators and adaptive estimate: the
+    /// integral *term* each law adds to u (k_I ∫z1, k_i ξ, ν, the velocity integral) and ABS's
+    /// α̂ stay as they were, so a gain change does not kick the setpoint through the integral.
+    /// Returns false (and changes nothing) for another law's gains.
+    pub fn set_gains(&mut self, gains: LawGains) -> bool {
+        match (self, gains) {
+            (Law::Pd(l), LawGains::Pd(g)) => l.gains = g,
+            (Law::Pid(l), LawGains::Pid(g)) => {
+                l.zi = clamp_vec(l.zi * l.gains.ki, g.integral_limit_m_s2) / g.ki;
+                l.gains = g;
+            }
+            (Law::Bs(l), LawGains::Bs(g)) => l.gains = g,
+            (Law::Ibs(l), LawGains::Ibs(g)) => {
+                l.xi = clamp_vec(l.xi * l.gains.ki, g.integral_limit_m_s2) / g.ki;
+                l.gains = g;
+            }
+            (Law::Sm(l), LawGains::Sm(g)) => l.gains = g,
+            (Law::Abs(l), LawGains::Abs(g)) => {
+                let a_min = 1.0 / (l.model.mass_kg * g.mass_max_ratio);
+                let a_max = 1.0 / (l.model.mass_kg * g.mass_min_ratio);
+                l.alpha_hat = l.alpha_hat.clamp(a_min, a_max);
+                l.gains = g;
+            }
+            (Law::Ism(l), LawGains::Ism(g)) => {
+                l.xi = clamp_vec(l.xi * l.gains.ki, g.integral_limit_m_s2) / g.ki;
+                l.gains = g;
+            }
+            (Law::Stsm(l), LawGains::Stsm(g)) => {
+                l.nu = clamp_vec(l.nu, g.integral_limit_m_s2);
+                l.gains = g;
+            }
+            (Law::Cascade(l), LawGains::Cascade(g)) => l.gains = g,
+            _ => return false,
+        }
+        true
+    }
+
+    /// Move `du` [m/s²] of virtual control into the law's integrator, where it has one that
+    /// adds linearly to u, within its anti-windup limit; returns the part taken. Used to
+    /// start a law bumplessly in place of another ([`crate::controller`]).
+    pub fn absorb(&mut self, du: Vector3<f64>) -> Vector3<f64> {
+        match self {
+            Law::Pid(l) => {
+                let before = l.zi * l.gains.ki;
+                let after = clamp_vec(before + du, l.gains.integral_limit_m_s2);
+                l.zi = after / l.gains.ki;
+                after - before
+            }
+            // u contains (k1 + k2) k_i ξ − k1 k_i ξ = k2 k_i ξ.
+            Law::Ibs(l) => {
+                let g = l.gains;
+                let before = l.xi * g.ki;
+                let after = clamp_vec(before + du / g.k2, g.integral_limit_m_s2);
+                l.xi = after / g.ki;
+                (after - before) * g.k2
+            }
+            Law::Stsm(l) => {
+                let before = l.nu;
+                l.nu = clamp_vec(l.nu + du, l.gains.integral_limit_m_s2);
+                l.nu - before
+            }
+            // u = (−a_x, −a_y, g − a_z) and a_sp contains the velocity integral.
+            Law::Cascade(l) => {
+                let before = l.vel_int;
+                l.vel_int -= du;
+                l.vel_int.z = l.vel_int.z.clamp(-G, G);
+                before - l.vel_int
+            }
+            // ISM's integral acts through tanh(s); the others have none.
+            _ => Vector3::zeros(),
+        }
+    }
+
     /// The gains in use.
     pub fn gains(&self) -> LawGains {
         match self {

@@ -4,21 +4,23 @@
 //! ([`ThrustVectorSp`]: Td, r3d, ṙ3d and the cross term the inner loop of eq. (62) needs)
 //! through one plain call, `update(&mut self, state, reference, dt)`. No IPC, no clock, no
 //! config parsing inside: the in-process comparison (`quadstack compare`) and the
-//! `position_control` process (which subscribes to `state`, `trajectory`, `gains` and
-//! publishes `thrust_vector_sp`) run this same code.
+//! `position_control` process run this same code. [`controller`] holds what a running stack
+//! changes: gains of any law, the active law (switched bumplessly), applied at a loop boundary.
 //!
 //! Laws (names as on the command line and in JSON): PD, PID, BS, IBS, SM, ABS, ISM, STSM,
 //! CASCADE — see [`laws`]. Trajectories: [`trajectory`]. Gains: [`gains`].
 
+pub mod controller;
 pub mod gains;
 pub mod laws;
 pub mod trajectory;
 
 use serde::{Deserialize, Serialize};
 
+pub use controller::{PositionController, Refused};
 pub use gains::LawGains;
 pub use laws::{Law, LawTerms};
-pub use trajectory::{Reference, Trajectory};
+pub use trajectory::{Reference, Trajectory, TrajectoryChange};
 pub use vehicle::ThrustVectorSp;
 
 /// The position laws, by the names used in the CLI and in JSON.

@@ -6,8 +6,11 @@
 //! | ascending | (0, 0, −alt(t)), alt climbing at c from h0 to h1, then holding; the top corner is blended over ±`blend_s` by a septic smoothstep so p̈_d, p⃛_d and the snap stay bounded and continuous |
 //! | circular | (r cos ωt, r sin ωt, −h) |
 //! | circular-ascending | (r cos ωt, r sin ωt, −(h0 + c t)) |
+//! | hover-at | (n, e, −h) |
+//! | land | (n, e, −max(h − c t, 0)): straight down at c to the ground (z = 0) |
 //!
-//! Yaw reference is 0 throughout.
+//! Yaw reference is 0 throughout. A trajectory's time is its own: flown from a change at
+//! flight time t₀, it is sampled at t − t₀ ([`TrajectoryChange`]).
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -84,7 +87,35 @@ pub enum Trajectory {
         #[serde(default = "d_slow_climb")]
         climb_rate_m_s: f64,
     },
+    /// Hover at a point.
+    HoverAt {
+        #[serde(default)]
+        north_m: f64,
+        #[serde(default)]
+        east_m: f64,
+        #[serde(default = "d_alt")]
+        altitude_m: f64,
+    },
+    /// Descend straight down from a point at a bounded rate to the ground, then stay there
+    /// (the position side stops the motors on touchdown).
+    Land {
+        #[serde(default)]
+        north_m: f64,
+        #[serde(default)]
+        east_m: f64,
+        #[serde(default = "d_alt")]
+        altitude_m: f64,
+        #[serde(default = "d_land")]
+        descent_rate_m_s: f64,
+    },
 }
+
+/// PX4's MPC_LAND_SPEED default [m/s].
+fn d_land() -> f64 {
+    0.7
+}
+/// The fastest descent a land may ask for: PX4's MPC_Z_VEL_MAX_DN default [m/s].
+pub const MAX_DESCENT_RATE_M_S: f64 = 1.5;
 
 fn d_alt() -> f64 {
     2.0
@@ -164,6 +195,20 @@ impl Trajectory {
             Trajectory::Ascending { .. } => "ascending",
             Trajectory::Circular { .. } => "circular",
             Trajectory::CircularAscending { .. } => "circular-ascending",
+            Trajectory::HoverAt { .. } => "hover-at",
+            Trajectory::Land { .. } => "land",
+        }
+    }
+
+    /// Time at which a land reaches the ground [s of its own time]; `None` for the others.
+    pub fn touchdown_s(&self) -> Option<f64> {
+        match *self {
+            Trajectory::Land {
+                altitude_m,
+                descent_rate_m_s,
+                ..
+            } => Some(altitude_m.max(0.0) / descent_rate_m_s),
+            _ => None,
         }
     }
 
@@ -171,7 +216,9 @@ impl Trajectory {
     /// altitude; circular ones, the radius.
     pub fn characteristic_length_m(&self) -> f64 {
         match *self {
-            Trajectory::Hover { altitude_m } => altitude_m,
+            Trajectory::Hover { altitude_m }
+            | Trajectory::HoverAt { altitude_m, .. }
+            | Trajectory::Land { altitude_m, .. } => altitude_m,
             Trajectory::Ascending {
                 final_altitude_m, ..
             } => final_altitude_m,
@@ -221,6 +268,26 @@ impl Trajectory {
                 in_range("omega_rad_s", omega_rad_s, -10.0, 10.0)?;
                 in_range("start_altitude_m", start_altitude_m, 0.1, 1000.0)?;
                 in_range("climb_rate_m_s", climb_rate_m_s, -20.0, 20.0)?;
+            }
+            Trajectory::HoverAt {
+                north_m,
+                east_m,
+                altitude_m,
+            } => {
+                in_range("north_m", north_m, -10_000.0, 10_000.0)?;
+                in_range("east_m", east_m, -10_000.0, 10_000.0)?;
+                in_range("altitude_m", altitude_m, 0.1, 1000.0)?;
+            }
+            Trajectory::Land {
+                north_m,
+                east_m,
+                altitude_m,
+                descent_rate_m_s,
+            } => {
+                in_range("north_m", north_m, -10_000.0, 10_000.0)?;
+                in_range("east_m", east_m, -10_000.0, 10_000.0)?;
+                in_range("altitude_m", altitude_m, 0.0, 1000.0)?;
+                positive_up_to("descent_rate_m_s", descent_rate_m_s, MAX_DESCENT_RATE_M_S)?;
             }
         }
         Ok(())
@@ -285,6 +352,115 @@ impl Trajectory {
                 -(start_altitude_m + climb_rate_m_s * t),
                 -climb_rate_m_s,
             ),
+            Trajectory::HoverAt {
+                north_m,
+                east_m,
+                altitude_m,
+            } => Reference::hold(Vector3::new(north_m, east_m, -altitude_m)),
+            Trajectory::Land {
+                north_m,
+                east_m,
+                altitude_m,
+                descent_rate_m_s: c,
+            } => {
+                let alt = altitude_m - c * t.max(0.0);
+                if alt <= 0.0 {
+                    Reference::hold(Vector3::new(north_m, east_m, 0.0))
+                } else {
+                    let mut r = Reference::hold(Vector3::new(north_m, east_m, -alt));
+                    r.v.z = c;
+                    r
+                }
+            }
+        }
+    }
+}
+
+/// A change of trajectory asked for in flight or scripted in a scenario (`[[changes]]`
+/// `trajectory = { kind = ... }`): a trajectory flown from its own start, or one of the two
+/// that depend on where the vehicle is when the change is applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TrajectoryChange {
+    Fly(Trajectory),
+    /// Stay where you are: hover at the position at the time of the change.
+    Hold,
+    /// Descend from where you are at this rate [m/s] and stop the motors on the ground.
+    Land { descent_rate_m_s: f64 },
+}
+
+impl TrajectoryChange {
+    /// Parse `{ kind = "...", ... }`: the trajectory kinds of a scenario, plus `hold` and
+    /// `land` (with an optional `descent_rate_m_s`). Unknown kinds and keys, NaN and
+    /// out-of-range values are refused, naming the field.
+    pub fn from_toml(t: &toml::Table) -> Result<Self, FieldError> {
+        let kind = match t.get("kind") {
+            Some(toml::Value::String(k)) => k.as_str(),
+            Some(_) => return Err(FieldError::new("kind", "must be a string")),
+            None => return Err(FieldError::new("kind", "missing")),
+        };
+        let only = |allowed: &[&str]| -> Result<(), FieldError> {
+            for k in t.keys() {
+                if k != "kind" && !allowed.contains(&k.as_str()) {
+                    return Err(FieldError::new(
+                        k.clone(),
+                        format!("unknown field for kind `{kind}`"),
+                    ));
+                }
+            }
+            Ok(())
+        };
+        let c = match kind {
+            "hold" => {
+                only(&[])?;
+                TrajectoryChange::Hold
+            }
+            "land" => {
+                only(&["descent_rate_m_s"])?;
+                let descent_rate_m_s = match t.get("descent_rate_m_s") {
+                    None => d_land(),
+                    Some(v) => v
+                        .as_float()
+                        .or_else(|| v.as_integer().map(|i| i as f64))
+                        .ok_or_else(|| FieldError::new("descent_rate_m_s", "must be a number"))?,
+                };
+                TrajectoryChange::Land { descent_rate_m_s }
+            }
+            _ => {
+                let tr: Trajectory = toml::Value::Table(t.clone())
+                    .try_into()
+                    .map_err(|e: toml::de::Error| FieldError::new("", e.message().to_string()))?;
+                TrajectoryChange::Fly(tr)
+            }
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn validate(&self) -> Result<(), FieldError> {
+        match *self {
+            TrajectoryChange::Fly(t) => t.validate(),
+            TrajectoryChange::Hold => Ok(()),
+            TrajectoryChange::Land { descent_rate_m_s } => {
+                positive_up_to("descent_rate_m_s", descent_rate_m_s, MAX_DESCENT_RATE_M_S).map(|_| ())
+            }
+        }
+    }
+
+    /// The trajectory it asks for, with the vehicle at `p` (NED) when it is applied.
+    pub fn resolve(&self, p: &Vector3<f64>) -> Trajectory {
+        match *self {
+            TrajectoryChange::Fly(t) => t,
+            TrajectoryChange::Hold => Trajectory::HoverAt {
+                north_m: p.x,
+                east_m: p.y,
+                altitude_m: (-p.z).max(0.1),
+            },
+            TrajectoryChange::Land { descent_rate_m_s } => Trajectory::Land {
+                north_m: p.x,
+                east_m: p.y,
+                altitude_m: (-p.z).max(0.0),
+                descent_rate_m_s,
+            },
         }
     }
 }
@@ -347,6 +523,31 @@ mod tests {
             .map(|i| tr.sample(i as f64 * 0.01).a.norm())
             .fold(0.0, f64::max);
         assert!(peak < 1.0, "bounded p̈_d, got {peak}");
+    }
+
+    #[test]
+    fn changes_parse_resolve_and_refuse_bad_fields() {
+        let t = |s: &str| -> toml::Table { toml::from_str(s).unwrap() };
+        let p = Vector3::new(1.0, -2.0, -3.0);
+        let hold = TrajectoryChange::from_toml(&t("kind = \"hold\"")).unwrap();
+        assert_eq!(hold.resolve(&p).sample(5.0).p, p);
+        let land = TrajectoryChange::from_toml(&t("kind = \"land\"\ndescent_rate_m_s = 0.5")).unwrap();
+        let l = land.resolve(&p);
+        assert_eq!(l.touchdown_s(), Some(6.0));
+        assert!((l.sample(2.0).p.z + 2.0).abs() < 1e-12 && l.sample(2.0).v.z == 0.5);
+        assert_eq!(l.sample(100.0).p, Vector3::new(1.0, -2.0, 0.0));
+        let hover = TrajectoryChange::from_toml(&t("kind = \"hover\"\naltitude_m = 3.0")).unwrap();
+        assert_eq!(hover, TrajectoryChange::Fly(Trajectory::Hover { altitude_m: 3.0 }));
+        for (bad, field) in [
+            ("kind = \"land\"\ndescent_rate_m_s = 9.0", "descent_rate_m_s"),
+            ("kind = \"hold\"\naltitude_m = 2.0", "altitude_m"),
+            ("altitude_m = 2.0", "kind"),
+            ("kind = \"hover\"\naltitude_m = nan", "altitude_m"),
+        ] {
+            let e = TrajectoryChange::from_toml(&t(bad)).unwrap_err();
+            assert_eq!(e.field, field, "{bad}: {e}");
+        }
+        assert!(TrajectoryChange::from_toml(&t("kind = \"loop\"")).is_err());
     }
 
     #[test]
