@@ -173,6 +173,8 @@ fn run() -> Result<()> {
                 hil_bridge::PlantOptions {
                     ideal_actuators: a.ideal_actuators,
                     drag: !a.no_drag,
+                    // Replay starts at the origin, open-loop: free space, as documented.
+                    ground: false,
                 },
                 &rows,
                 a.rate_hz,

@@ -6,10 +6,16 @@
 //!   [`sim::Schedule`], and the in-process lockstep runner built from them. The separate
 //!   processes run the same sides, one per process, so a lockstep multi-process flight and
 //!   an in-process one compute the same numbers;
+//! - [`judge`]: a flight's metrics from what was flown (truth, reference, commands), the
+//!   same for every plant side, and the typed [`judge::FlightOutcome`];
+//! - [`changes`]: changes in flight (gains, law, trajectory), scripted or live;
+//! - [`deployment`]: which processes (from the process table), mode, transport, scheduling;
 //! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort, chattering, online.
 
+pub mod changes;
 pub mod config;
 pub mod deployment;
+pub mod judge;
 pub mod metrics;
 pub mod scenario;
 pub mod sim;

@@ -22,15 +22,22 @@
 //! [plant]
 //! drag = true
 //! ideal_actuators = false
-//! estimator = "truth"              # or "complementary": IMU + delayed pose fix
 //! [sensors]                        # the sensor model (defaults: consumer IMU, motion capture)
 //! fix_rate_hz = 50.0
+//! [estimator_gains]                # the complementary filter's bandwidths
+//! position_omega = 4.0
+//! [[changes]]                      # scripted changes in flight (crate::changes)
+//! at_s = 30.0
+//! law = "SM"
 //! ```
+//!
+//! `estimator = "truth"` (default) or `"complementary"` (IMU + delayed pose fix) is a
+//! top-level key.
 
 use std::path::Path;
 
 use attitude_control::AttitudeGains;
-use estimator::EstimatorKind;
+use estimator::{ComplementaryGains, EstimatorKind};
 use hil_bridge::{SensorConfig, WindConfig};
 use position_control::gains::GainSet;
 use position_control::{LawGains, LawKind, Trajectory};
@@ -38,6 +45,7 @@ use serde::{Deserialize, Serialize};
 use vehicle::validate::{finite3, in_range, positive_up_to};
 use vehicle::{FieldError, Vehicle};
 
+use crate::changes::{self, Change};
 use crate::config::{self, ConfigError};
 
 /// The scenario file as written.
@@ -72,6 +80,12 @@ pub struct ScenarioFile {
     /// The sensor model the `complementary` estimator reads.
     #[serde(default)]
     pub sensors: SensorConfig,
+    /// The complementary filter's bandwidths.
+    #[serde(default)]
+    pub estimator_gains: ComplementaryGains,
+    /// Changes in flight, in time order (see [`crate::changes`]).
+    #[serde(default)]
+    pub changes: Vec<toml::Table>,
 }
 
 fn default_vehicle() -> String {
@@ -202,6 +216,9 @@ pub struct Scenario {
     pub plant: PlantConfig,
     pub estimator: EstimatorKind,
     pub sensors: SensorConfig,
+    pub estimator_gains: ComplementaryGains,
+    /// Scripted changes, validated against the flight.
+    pub changes: Vec<Change>,
     /// The condition label used in reports (calm, wind, mass-step, or custom).
     pub condition: String,
 }
@@ -272,11 +289,14 @@ impl Scenario {
             plant: f.plant,
             estimator: f.estimator,
             sensors: f.sensors,
+            estimator_gains: f.estimator_gains,
+            changes: Vec::new(),
             condition: String::new(),
         };
         let mut s = s;
         s.condition = s.derived_condition().into();
         s.validate().map_err(fe)?;
+        s.changes = changes::parse(&f.changes, s.law, s.duration_s).map_err(fe)?;
         Ok(s)
     }
 
@@ -323,6 +343,20 @@ impl Scenario {
         }
         self.rates.validate().map_err(|e| e.within("rates"))?;
         self.sensors.validate().map_err(|e| e.within("sensors"))?;
+        self.estimator_gains
+            .validate()
+            .map_err(|e| e.within("estimator_gains"))?;
+        for (i, c) in self.changes.iter().enumerate() {
+            if c.at_s >= self.duration_s {
+                return Err(FieldError::new(
+                    format!("changes[{i}].at_s"),
+                    format!(
+                        "must be inside the flight [0, {}) s, got {}",
+                        self.duration_s, c.at_s
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -362,6 +396,8 @@ impl Scenario {
             plant: PlantConfig::default(),
             estimator: EstimatorKind::Truth,
             sensors: SensorConfig::default(),
+            estimator_gains: ComplementaryGains::default(),
+            changes: Vec::new(),
             condition: condition.name().into(),
         })
     }

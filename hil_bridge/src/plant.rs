@@ -43,6 +43,8 @@ pub struct PlantOptions {
     pub ideal_actuators: bool,
     /// Model rotor drag against the air-relative velocity.
     pub drag: bool,
+    /// A flat ground at z = 0 the vehicle can rest on, land on and take off from.
+    pub ground: bool,
 }
 
 impl Default for PlantOptions {
@@ -50,6 +52,7 @@ impl Default for PlantOptions {
         Self {
             ideal_actuators: false,
             drag: true,
+            ground: true,
         }
     }
 }
@@ -341,7 +344,30 @@ impl Plant {
         self.accel = self
             .accel(&self.state.v, &r, &self.state.rotor, cmd, wind_ned)
             .0;
+        self.ground_contact();
         self.time_s += dt;
+    }
+
+    /// The ground, flat at z = 0 (NED): an inelastic contact. A vehicle that reaches it stops
+    /// there (no sinking, no bounce): the velocity into the ground and along it is removed
+    /// (friction), the body rates too (it rests on its legs), and the ground's normal force
+    /// cancels whatever would push it further down, so the accelerometer reads the specific
+    /// force of standing still. No flight of the comparison comes near it; a `land` does.
+    fn ground_contact(&mut self) {
+        if !self.options.ground || self.state.p.z < 0.0 {
+            return;
+        }
+        self.state.p.z = 0.0;
+        if self.accel.z >= 0.0 || self.state.v.z >= 0.0 {
+            self.state.v = Vector3::zeros();
+            self.state.w = Vector3::zeros();
+            self.accel = Vector3::new(0.0, 0.0, self.accel.z.min(0.0));
+        }
+    }
+
+    /// Whether the vehicle is resting on the ground.
+    pub fn on_ground(&self) -> bool {
+        self.options.ground && self.state.p.z >= 0.0
     }
 
     /// Specific force in FRD [m/s²] as an accelerometer measures it: R^T (p̈ − g e3).
@@ -356,6 +382,34 @@ impl Plant {
 mod tests {
     use super::*;
 
+    #[test]
+    fn the_ground_stops_a_falling_vehicle_and_holds_it() {
+        let v = iris();
+        let mut p = Plant::new(&v, PlantOptions::default(), Vector3::new(0.0, 0.0, -2.0));
+        let off = Command {
+            thrust: 0.0,
+            torque: Vector3::zeros(),
+        };
+        for _ in 0..3000 {
+            p.step(&off, &Vector3::zeros(), 0.001);
+        }
+        assert!(p.on_ground());
+        assert_eq!(p.state().p.z, 0.0);
+        assert_eq!(p.state().v, Vector3::zeros());
+        // Resting: the accelerometer reads −g along body z (FRD), not free fall.
+        let f = p.specific_force_body();
+        assert!((f.z + G).abs() < 1e-9 && f.x.abs() < 1e-9, "{f}");
+        // Thrust above the weight lifts it off again.
+        let up = Command {
+            thrust: 2.0 * v.mass_kg * G,
+            torque: Vector3::zeros(),
+        };
+        for _ in 0..500 {
+            p.step(&up, &Vector3::zeros(), 0.001);
+        }
+        assert!(p.state().p.z < -0.01 && !p.on_ground());
+    }
+
     fn iris() -> Vehicle {
         Vehicle::from_toml_str(include_str!("../../configs/vehicles/iris.toml")).unwrap()
     }
@@ -366,6 +420,7 @@ mod tests {
             PlantOptions {
                 ideal_actuators: ideal,
                 drag,
+                ground: false,
             },
             Vector3::new(0.0, 0.0, -2.0),
         )

@@ -18,6 +18,7 @@ pub mod params;
 pub mod sensors;
 pub mod setpoint;
 pub mod state;
+pub mod stats;
 pub mod validate;
 
 pub use mixer::{Mixer, RotorThrusts};

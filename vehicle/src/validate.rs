@@ -22,7 +22,9 @@ impl FieldError {
 
     /// Prefix the field path with `parent.` (for nested structs).
     pub fn within(mut self, parent: &str) -> Self {
-        if !parent.is_empty() {
+        if self.field.is_empty() {
+            self.field = parent.to_string();
+        } else if !parent.is_empty() {
             self.field = format!("{parent}.{}", self.field);
         }
         self

@@ -41,8 +41,9 @@ impl Truth {
     }
 }
 
-/// Bandwidths of the complementary filter.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Bandwidths of the complementary filter (a scenario's `[estimator_gains]`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct ComplementaryGains {
     /// Position observer pole ω (triple pole at −ω) [rad/s].
     pub position_omega: f64,
@@ -56,6 +57,15 @@ impl Default for ComplementaryGains {
             position_omega: 4.0,
             attitude_omega: 3.0,
         }
+    }
+}
+
+impl ComplementaryGains {
+    /// Both bandwidths positive and at most 100 rad/s (far above what a 50 Hz fix supports).
+    pub fn validate(&self) -> Result<(), vehicle::FieldError> {
+        vehicle::validate::positive_up_to("position_omega", self.position_omega, 100.0)?;
+        vehicle::validate::positive_up_to("attitude_omega", self.attitude_omega, 100.0)?;
+        Ok(())
     }
 }
 

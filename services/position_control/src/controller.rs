@@ -101,6 +101,11 @@ impl PositionController {
         self.version += 1;
     }
 
+    /// Count a change made beside the controller (a new trajectory) in its version.
+    pub fn bump_version(&mut self) {
+        self.version += 1;
+    }
+
     /// One outer-loop step.
     pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
         if let Some(kind) = self.pending_switch.take() {

@@ -1,0 +1,214 @@
+//! Changes to position control during a flight: scripted in a scenario (`[[changes]]`) or
+//! asked for live (the `gains`, `control_law`, `trajectory` topics). Both go through
+//! [`crate::sim::PositionSide::apply`] at a position-loop boundary, so `sim`, `compare` and the
+//! lockstep stack apply the same change at the same step.
+//!
+//! ```toml
+//! [[changes]]
+//! at_s = 20.0
+//! gains = { kp = 6.0 }                 # the active law's gains (or `for_law = "SM"`)
+//! [[changes]]
+//! at_s = 30.0
+//! law = "SM"                           # bumpless switch
+//! [[changes]]
+//! at_s = 40.0
+//! trajectory = { kind = "hover", altitude_m = 3.0 }   # or hover-at, hold, land, ...
+//! ```
+
+use position_control::gains::GainSet;
+use position_control::{LawGains, LawKind, TrajectoryChange};
+use vehicle::FieldError;
+
+/// What a change does.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ChangeWhat {
+    /// Set some gains of `law`, by name (floats).
+    Gains { law: LawKind, values: toml::Table },
+    /// Switch the active law.
+    Law(LawKind),
+    Trajectory(TrajectoryChange),
+}
+
+/// A scripted change.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Change {
+    /// Flight time [s]; applied at the first position-loop step at or after it.
+    pub at_s: f64,
+    pub what: ChangeWhat,
+}
+
+fn law_named(field: &str, v: &toml::Value) -> Result<LawKind, FieldError> {
+    let s = v
+        .as_str()
+        .ok_or_else(|| FieldError::new(field, "must be a law name"))?;
+    LawKind::from_name(s).ok_or_else(|| {
+        FieldError::new(
+            field,
+            format!(
+                "unknown law `{s}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
+            ),
+        )
+    })
+}
+
+/// Gains as floats (an integer in a file, `kp = 6`, is a float gain).
+fn floats(t: &toml::Table) -> Result<toml::Table, FieldError> {
+    let mut out = toml::Table::new();
+    for (k, v) in t {
+        let x = match v {
+            toml::Value::Float(x) => *x,
+            toml::Value::Integer(i) => *i as f64,
+            _ => return Err(FieldError::new(k.clone(), "must be a number")),
+        };
+        out.insert(k.clone(), toml::Value::Float(x));
+    }
+    Ok(out)
+}
+
+/// Parse and check the `[[changes]]` of a scenario flying `initial` for `duration_s`: each at
+/// a time inside the flight, in order, exactly one of `gains`, `law`, `trajectory`, and each
+/// valid where it applies (gains against the law active then, after the changes before it),
+/// exactly as the running stack will check it. Errors name `changes[i].field`.
+pub fn parse(
+    tables: &[toml::Table],
+    initial: LawGains,
+    duration_s: f64,
+) -> Result<Vec<Change>, FieldError> {
+    let defaults = GainSet::defaults();
+    let mut gains = LawKind::ALL.map(|k| defaults.get(k));
+    let idx = |k: LawKind| LawKind::ALL.iter().position(|x| *x == k).unwrap_or(0);
+    gains[idx(initial.kind())] = initial;
+    let mut active = initial.kind();
+    let mut out = Vec::with_capacity(tables.len());
+    let mut last_at = 0.0;
+    for (i, t) in tables.iter().enumerate() {
+        let within = |e: FieldError| e.within(&format!("changes[{i}]"));
+        for k in t.keys() {
+            if !["at_s", "gains", "for_law", "law", "trajectory"].contains(&k.as_str()) {
+                return Err(within(FieldError::new(
+                    k.clone(),
+                    "unknown field (expected at_s and one of gains, law, trajectory; for_law with gains)",
+                )));
+            }
+        }
+        let at_s = match t.get("at_s") {
+            Some(toml::Value::Float(x)) => *x,
+            Some(toml::Value::Integer(x)) => *x as f64,
+            Some(_) => return Err(within(FieldError::new("at_s", "must be a number"))),
+            None => return Err(within(FieldError::new("at_s", "missing"))),
+        };
+        if !at_s.is_finite() || !(0.0..duration_s).contains(&at_s) {
+            return Err(within(FieldError::new(
+                "at_s",
+                format!("must be inside the flight [0, {duration_s}) s, got {at_s}"),
+            )));
+        }
+        if at_s < last_at {
+            return Err(within(FieldError::new(
+                "at_s",
+                format!("changes must be in time order: {at_s} s after {last_at} s"),
+            )));
+        }
+        last_at = at_s;
+        let given: Vec<&str> = ["gains", "law", "trajectory"]
+            .into_iter()
+            .filter(|k| t.contains_key(*k))
+            .collect();
+        if given.len() != 1 {
+            return Err(within(FieldError::new(
+                "",
+                format!(
+                    "exactly one of gains, law, trajectory per change, got {}",
+                    if given.is_empty() {
+                        "none".to_string()
+                    } else {
+                        given.join(", ")
+                    }
+                ),
+            )));
+        }
+        if t.contains_key("for_law") && given[0] != "gains" {
+            return Err(within(FieldError::new("for_law", "only goes with gains")));
+        }
+        let what = match given[0] {
+            "gains" => {
+                let law = match t.get("for_law") {
+                    Some(v) => law_named("for_law", v).map_err(within)?,
+                    None => active,
+                };
+                let toml::Value::Table(g) = &t["gains"] else {
+                    return Err(within(FieldError::new("gains", "must be a table of gains")));
+                };
+                let values = floats(g).map_err(|e| within(e.within("gains")))?;
+                gains[idx(law)] = gains[idx(law)]
+                    .with_overrides(&values)
+                    .map_err(|e| within(e.within("gains")))?;
+                ChangeWhat::Gains { law, values }
+            }
+            "law" => {
+                active = law_named("law", &t["law"]).map_err(within)?;
+                ChangeWhat::Law(active)
+            }
+            _ => {
+                let toml::Value::Table(tr) = &t["trajectory"] else {
+                    return Err(within(FieldError::new(
+                        "trajectory",
+                        "must be a table with a kind",
+                    )));
+                };
+                ChangeWhat::Trajectory(
+                    TrajectoryChange::from_toml(tr).map_err(|e| within(e.within("trajectory")))?,
+                )
+            }
+        };
+        out.push(Change { at_s, what });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn changes(s: &str) -> Result<Vec<Change>, FieldError> {
+        #[derive(serde::Deserialize)]
+        struct F {
+            changes: Vec<toml::Table>,
+        }
+        let f: F = toml::from_str(s).unwrap();
+        parse(&f.changes, GainSet::defaults().get(LawKind::Pid), 60.0)
+    }
+
+    #[test]
+    fn scripted_changes_parse_in_order_against_the_active_law() {
+        let c = changes(
+            "[[changes]]\nat_s = 20\ngains = { kp = 6 }\n[[changes]]\nat_s = 30.0\nlaw = \"SM\"\n\
+             [[changes]]\nat_s = 35.0\ngains = { mu = 4.0 }\n[[changes]]\nat_s = 40.0\n\
+             trajectory = { kind = \"hover\", altitude_m = 3.0 }\n",
+        )
+        .unwrap();
+        assert_eq!(c.len(), 4);
+        assert!(matches!(&c[0].what, ChangeWhat::Gains { law: LawKind::Pid, values } if values["kp"].as_float() == Some(6.0)));
+        assert_eq!(c[1].what, ChangeWhat::Law(LawKind::Sm));
+        assert!(matches!(&c[2].what, ChangeWhat::Gains { law: LawKind::Sm, .. }), "mu is SM's, active since 30 s");
+    }
+
+    #[test]
+    fn bad_scripted_changes_name_the_field() {
+        for (text, field) in [
+            ("[[changes]]\nat_s = 10.0\nlaw = \"LQR\"\n", "changes[0].law"),
+            ("[[changes]]\nat_s = 10.0\ngains = { kq = 1.0 }\n", "changes[0].gains.kq"),
+            ("[[changes]]\nat_s = 10.0\ngains = { kp = nan }\n", "changes[0].gains.kp"),
+            ("[[changes]]\nat_s = 10.0\ngains = { ki = 60.0 }\n", "changes[0].gains.ki"),
+            ("[[changes]]\nat_s = 70.0\nlaw = \"SM\"\n", "changes[0].at_s"),
+            ("[[changes]]\nat_s = -1.0\nlaw = \"SM\"\n", "changes[0].at_s"),
+            ("[[changes]]\nat_s = 10.0\ncolour = 1\n", "changes[0].colour"),
+            ("[[changes]]\nat_s = 10.0\nlaw = \"SM\"\ngains = { mu = 1.0 }\n", "changes[0]"),
+            ("[[changes]]\nat_s = 10.0\nlaw = \"SM\"\n[[changes]]\nat_s = 20.0\ngains = { kp = 1.0 }\n", "changes[1].gains.kp"),
+            ("[[changes]]\nat_s = 10.0\ntrajectory = { kind = \"land\", descent_rate_m_s = 5.0 }\n", "changes[0].trajectory.descent_rate_m_s"),
+        ] {
+            let e = changes(text).unwrap_err();
+            assert_eq!(e.field, field, "{text}: {e}");
+        }
+    }
+}

@@ -1,0 +1,331 @@
+//! The judge: a flight's metrics from what was flown — the vehicle's true position (or, for
+//! a plant side without truth, its best state), the reference position control flew
+//! ([`Segment`]s, published on the `reference` topic), the commands (effort, chattering), the
+//! mass estimate and the estimate against the truth. Outside the plant: the in-process
+//! flight (`sim`, `compare`) and the plant-side process of `up` feed it the same samples at
+//! the same steps, and any plant side (the built-in plant, later PX4 through the MAVLink
+//! bridge) is judged by this code. No allocation per step.
+
+use nalgebra::Vector3;
+use position_control::{LawKind, Trajectory};
+use serde::{Deserialize, Serialize};
+use vehicle::State;
+
+use crate::metrics::{AxisSet, Effort, EffortAccumulator, Tracking, WindowMean, ST_BAND};
+use crate::scenario::Scenario;
+use crate::sim::Schedule;
+
+/// Errors beyond this mean the vehicle is lost: the run stops and is marked diverged.
+pub const DIVERGED_M: f64 = 50.0;
+/// Window at the end of a run over which the steady offset is measured [s].
+pub const OFFSET_WINDOW_S: f64 = 20.0;
+
+/// A piece of the reference: `trajectory` flown on its own time from flight time `start_s`,
+/// p_d(t) = trajectory(t − start_s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    pub trajectory: Trajectory,
+    pub start_s: f64,
+}
+
+impl Segment {
+    /// The scenario's own trajectory, from t = 0.
+    pub fn initial(scenario: &Scenario) -> Self {
+        Self {
+            trajectory: scenario.trajectory,
+            start_s: 0.0,
+        }
+    }
+    #[inline]
+    pub fn sample(&self, t: f64) -> position_control::Reference {
+        self.trajectory.sample(t - self.start_s)
+    }
+}
+
+/// What a mass step did to the altitude loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MassStepResult {
+    pub at_s: f64,
+    pub ratio: f64,
+    /// Time from the step until |e_z| is back inside the 5% band for good [s]; 0 if it never
+    /// left it; `None` if it never came back.
+    pub recovery_s: Option<f64>,
+    /// Largest |e_z| after the step [m].
+    pub peak_error_m: f64,
+    /// The controller's mass estimate at the end [kg] (changes only for ABS).
+    pub mass_estimate_final_kg: f64,
+    /// The true mass after the step [kg].
+    pub mass_true_kg: f64,
+}
+
+/// The result of one run, in compare's JSON run format.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    pub law: LawKind,
+    pub trajectory: String,
+    pub condition: String,
+    pub vehicle: String,
+    pub duration_s: f64,
+    pub metrics: AxisSet,
+    /// Sum of the x, y, z settling times (the thesis's PID figure); `None` if any never settles.
+    pub st_sum_s: Option<f64>,
+    pub effort: Effort,
+    /// Mean signed error over the last [`OFFSET_WINDOW_S`] seconds (steady offset) [m].
+    pub steady_offset_m: [f64; 3],
+    /// With a mass step only (`null` otherwise).
+    pub mass_step: Option<MassStepResult>,
+    /// True when the vehicle was lost (|e| > 50 m or a non-finite state) and the run stopped.
+    pub diverged: bool,
+    /// How far the estimate was from the truth (`null` with the truth estimator).
+    #[serde(default)]
+    pub estimation: Option<EstimationError>,
+}
+
+/// RMS of the estimation error over a flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EstimationError {
+    pub position_rms_m: f64,
+    pub velocity_rms_m_s: f64,
+    pub attitude_rms_deg: f64,
+    pub samples: u64,
+}
+
+/// One recorded sample (at the recorder's rate).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    pub p: Vector3<f64>,
+    pub p_d: Vector3<f64>,
+    pub thrust_n: f64,
+    pub omega_d: Vector3<f64>,
+    pub mass_estimate_kg: f64,
+}
+
+/// The recorded time series of a run.
+#[derive(Debug, Clone, Default)]
+pub struct Recording {
+    pub samples: Vec<Sample>,
+}
+
+impl Recording {
+    /// CSV: t, position, reference, error (NED), thrust, ω_d (FRD), mass estimate.
+    pub fn write_csv(&self, path: &std::path::Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(
+            w,
+            "t_s,x_m,y_m,z_m,xd_m,yd_m,zd_m,ex_m,ey_m,ez_m,thrust_n,wdx_rad_s,wdy_rad_s,wdz_rad_s,mass_estimate_kg"
+        )?;
+        for s in &self.samples {
+            let e = s.p - s.p_d;
+            writeln!(
+                w,
+                "{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.6},{:.5}",
+                s.t, s.p.x, s.p.y, s.p.z, s.p_d.x, s.p_d.y, s.p_d.z, e.x, e.y, e.z, s.thrust_n, s.omega_d.x,
+                s.omega_d.y, s.omega_d.z, s.mass_estimate_kg
+            )?;
+        }
+        w.flush()
+    }
+}
+
+/// The judge of one flight.
+pub struct Judge {
+    scenario: Scenario,
+    schedule: Schedule,
+    segment: Segment,
+    tracking: Tracking,
+    effort: EffortAccumulator,
+    offset: WindowMean,
+    offset_from: f64,
+    st_band: f64,
+    step_peak: f64,
+    step_last_out: Option<f64>,
+    diverged: bool,
+    t_end: f64,
+    mass_estimate_kg: f64,
+    recording: Option<(u64, Vec<Sample>)>,
+    est_sq: [f64; 3],
+    est_n: u64,
+}
+
+impl Judge {
+    /// A judge of `scenario` starting at `p0` (NED). With `record_hz`, a time series is kept
+    /// (its buffer reserved now, so judging never allocates).
+    pub fn new(scenario: &Scenario, record_hz: Option<f64>, p0: Vector3<f64>) -> Self {
+        let schedule = Schedule::new(&scenario.rates, scenario.duration_s);
+        let segment = Segment::initial(scenario);
+        let l = scenario.trajectory.characteristic_length_m();
+        let mut tracking = Tracking::new(l);
+        tracking.push(0.0, &(p0 - segment.sample(0.0).p));
+        let recording = record_hz.map(|hz| {
+            let every = ((scenario.rates.plant_hz as f64 / hz).round() as u64).max(1);
+            (
+                every,
+                Vec::with_capacity((schedule.steps / every + 2) as usize),
+            )
+        });
+        Self {
+            schedule,
+            segment,
+            tracking,
+            effort: EffortAccumulator::default(),
+            offset: WindowMean::default(),
+            offset_from: scenario.duration_s - OFFSET_WINDOW_S,
+            st_band: ST_BAND * l,
+            step_peak: 0.0,
+            step_last_out: None,
+            diverged: false,
+            t_end: 0.0,
+            mass_estimate_kg: scenario.vehicle.mass_kg * scenario.mass_estimate_ratio,
+            recording,
+            est_sq: [0.0; 3],
+            est_n: 0,
+            scenario: scenario.clone(),
+        }
+    }
+
+    /// The reference from now on (position control published a new segment).
+    pub fn set_reference(&mut self, segment: Segment) {
+        self.segment = segment;
+    }
+
+    /// The controller's current mass estimate (for the mass-step report).
+    pub fn set_mass_estimate(&mut self, kg: f64) {
+        self.mass_estimate_kg = kg;
+    }
+
+    /// Note what the inner loop commanded at step k (for effort and chattering).
+    #[inline]
+    pub fn record_command(&mut self, k: u64, thrust_n: f64, omega_d: &Vector3<f64>) {
+        self.effort.push(
+            self.schedule.t(k),
+            self.schedule.dt_att(),
+            thrust_n,
+            omega_d,
+        );
+    }
+
+    /// Judge the estimate of the state at t_k against the truth at t_k.
+    #[inline]
+    pub fn record_estimate(&mut self, estimate: &State, truth: &State) {
+        self.est_sq[0] += (estimate.p - truth.p).norm_squared();
+        self.est_sq[1] += (estimate.v - truth.v).norm_squared();
+        self.est_sq[2] += estimate.q.angle_to(&truth.q).to_degrees().powi(2);
+        self.est_n += 1;
+    }
+
+    /// Judge the position `p` (NED) reached by plant step k, at t_{k+1}, with the commands
+    /// held over the step. Returns false once the vehicle is lost (the flight then stops).
+    #[inline]
+    pub fn step(&mut self, k: u64, p: &Vector3<f64>, thrust_n: f64, omega_d: &Vector3<f64>) -> bool {
+        let tn = self.schedule.t(k + 1);
+        let pd = self.segment.sample(tn).p;
+        let e = p - pd;
+        self.t_end = tn;
+        if !e.iter().all(|v| v.is_finite()) || e.norm() > DIVERGED_M {
+            self.diverged = true;
+            return false;
+        }
+        self.tracking.push(tn, &e);
+        if tn >= self.offset_from {
+            self.offset.push(&e);
+        }
+        if let Some(m) = self.scenario.disturbances.mass_step {
+            // The plant applies the step at the first t_k ≥ at_s.
+            if self.schedule.t(k) >= m.at_s {
+                self.step_peak = self.step_peak.max(e.z.abs());
+                if e.z.abs() > self.st_band {
+                    self.step_last_out = Some(tn);
+                }
+            }
+        }
+        if let Some((every, buf)) = self.recording.as_mut() {
+            if (k + 1).is_multiple_of(*every) {
+                buf.push(Sample {
+                    t: tn,
+                    p: *p,
+                    p_d: pd,
+                    thrust_n,
+                    omega_d: *omega_d,
+                    mass_estimate_kg: self.mass_estimate_kg,
+                });
+            }
+        }
+        true
+    }
+
+    /// The flight's result.
+    pub fn finish(self) -> (RunResult, Option<Recording>) {
+        let sc = &self.scenario;
+        let metrics = self.tracking.finish();
+        let dt = self.schedule.dt;
+        let t = self.t_end;
+        let diverged = self.diverged;
+        let mass_step = sc.disturbances.mass_step.map(|m| {
+            let last = self.step_last_out;
+            let settled_at_end = last.is_none_or(|tl| tl < t);
+            MassStepResult {
+                at_s: m.at_s,
+                ratio: m.ratio,
+                recovery_s: if diverged || !settled_at_end {
+                    None
+                } else {
+                    Some(last.map_or(0.0, |tl| tl + dt - m.at_s))
+                },
+                peak_error_m: self.step_peak,
+                mass_estimate_final_kg: self.mass_estimate_kg,
+                mass_true_kg: sc.vehicle.mass_kg * m.ratio,
+            }
+        });
+        let result = RunResult {
+            law: sc.law.kind(),
+            trajectory: sc.trajectory.name().to_string(),
+            condition: sc.condition.clone(),
+            vehicle: sc.vehicle.name.clone(),
+            duration_s: sc.duration_s,
+            st_sum_s: if diverged { None } else { metrics.st_sum() },
+            metrics,
+            effort: self.effort.finish(),
+            steady_offset_m: self.offset.mean().into(),
+            mass_step,
+            diverged,
+            estimation: (self.est_n > 0).then(|| {
+                let n = self.est_n as f64;
+                EstimationError {
+                    position_rms_m: (self.est_sq[0] / n).sqrt(),
+                    velocity_rms_m_s: (self.est_sq[1] / n).sqrt(),
+                    attitude_rms_deg: (self.est_sq[2] / n).sqrt(),
+                    samples: self.est_n,
+                }
+            }),
+        };
+        (
+            result,
+            self.recording.map(|(_, samples)| Recording { samples }),
+        )
+    }
+}
+
+/// Order statistics of a latency sample [µs].
+pub use vehicle::stats::Percentiles;
+
+/// How a flight ended, from the plant side, as the supervisor reads it (the wire codec
+/// carries it in a file: typed, versioned, never read by string keys).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlightOutcome {
+    pub result: RunResult,
+    /// The flight ran to its end (not stopped by a signal or a lost chain).
+    pub completed: bool,
+    pub wall_s: f64,
+    /// Flight time / wall time.
+    pub realtime_factor: f64,
+    /// Real time: plant publishes step k → the actuator command of step k is back [µs].
+    pub end_to_end_us: Option<Percentiles>,
+}
+
+impl shared_types::wire::Wire for FlightOutcome {
+    fn wire_name() -> &'static str {
+        "quadstack.FlightOutcome.v1"
+    }
+}
