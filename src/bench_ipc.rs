@@ -91,7 +91,7 @@ pub fn peer(a: &BenchPeerArgs) -> Result<()> {
     match a.transport.as_str() {
         "iceoryx2" => {
             let bus = Bus::open(&a.instance, &format!("bench-peer-{}", a.from))?;
-            let out = bus.outbox::<VehicleState>(topic(&a.to)?)?;
+            let mut out = bus.outbox::<VehicleState>(topic(&a.to)?)?;
             let mut inbox = bus
                 .inbox::<VehicleState>(topic(&a.from)?)?
                 .with_spin(Duration::from_micros(a.poll_us));
@@ -178,7 +178,7 @@ fn paced(n: usize, mut rt: impl FnMut(u64) -> Result<bool>) -> Result<Vec<f64>> 
 fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
     let instance = format!("bench-{}-{poll_us}", std::process::id());
     let bus = Bus::open(&instance, "bench-main")?;
-    let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
+    let mut out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
     let _peer = spawn_peer(&[
         "--transport",
         "iceoryx2",
@@ -192,8 +192,7 @@ fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
         .inbox::<VehicleState>(Topic::BenchPong)?
         .with_spin(Duration::from_micros(poll_us));
     ipc::wait_until("the benchmark peer", Duration::from_secs(10), || {
-        let (s, l) = out.consumers();
-        s >= 1 && l >= 1 && inbox.producers() >= 1
+        out.consumers() >= 1 && inbox.producers() >= 1
     })?;
     let r = paced(n, |i| {
         out.send(msg(i))?;
@@ -216,7 +215,7 @@ fn iceoryx2_one_hop(n: usize, poll_us: u64) -> Result<Vec<f64>> {
 fn iceoryx2_ring(n: usize) -> Result<Vec<f64>> {
     let instance = format!("bench-ring-{}", std::process::id());
     let bus = Bus::open(&instance, "bench-main")?;
-    let out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
+    let mut out = bus.outbox::<VehicleState>(Topic::BenchPing)?;
     let _r2 = spawn_peer(&[
         "--transport",
         "iceoryx2",
@@ -242,8 +241,7 @@ fn iceoryx2_ring(n: usize) -> Result<Vec<f64>> {
         inbox.producers() >= 1
     })?;
     ipc::wait_until("the ring's first relay", Duration::from_secs(10), || {
-        let (s, l) = out.consumers();
-        s >= 1 && l >= 1
+        out.consumers() >= 1
     })?;
     let r = paced(n, |i| {
         out.send(msg(i))?;
@@ -418,7 +416,7 @@ fn udp_one_hop(n: usize) -> Result<Vec<f64>> {
 }
 
 fn stats(mut xs: Vec<f64>) -> Value {
-    nodes::plant::latency_stats(&mut xs)
+    serde_json::to_value(vehicle::stats::Percentiles::of(&mut xs)).unwrap_or(Value::Null)
 }
 
 fn flight(deployment: &str, flight: &str) -> Result<Value> {

@@ -24,6 +24,7 @@ use serde::Deserialize;
 
 use crate::config::{self, ConfigError};
 use crate::scenario::Scenario;
+use shared_types::{Graph, Process};
 
 /// How the loops are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -148,20 +149,14 @@ fn d_poll() -> u64 {
     100
 }
 
-/// The processes a deployment can start, in start order (consumers first, the plant last).
-pub const PROCESSES: [&str; 4] = [
-    "attitude_control",
-    "position_control",
-    "estimator",
-    "hil_bridge",
-];
 
 /// A validated deployment.
 #[derive(Debug, Clone)]
 pub struct Deployment {
     pub name: String,
     pub mode: Mode,
-    pub processes: Vec<String>,
+    /// What starts, from the process table; every needed topic has a producer among them.
+    pub processes: Vec<Process>,
     pub restart: Restart,
     /// Lockstep: how long a consumer polls for its input before blocking on the event [µs].
     pub poll_us: u64,
@@ -176,6 +171,14 @@ pub struct Deployment {
 }
 
 impl Deployment {
+    /// The deployment's processes as the process table sees them.
+    pub fn graph(&self) -> Graph {
+        Graph {
+            processes: self.processes.clone(),
+            fusing: self.scenario.estimator != estimator::EstimatorKind::Truth,
+        }
+    }
+
     /// Load and validate; every error names the file and the field. Nothing is started here.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = config::read(path)?;
@@ -193,38 +196,31 @@ impl Deployment {
             field: f.to_string(),
             reason: r,
         };
+        let names = || Process::names().collect::<Vec<_>>().join(", ");
         let known = |f: String, p: &str| {
-            if PROCESSES.contains(&p) {
-                Ok(())
-            } else {
-                Err(field(
+            Process::from_name(p).ok_or_else(|| {
+                field(
                     &f,
-                    format!(
-                        "unknown process `{p}` (expected one of {})",
-                        PROCESSES.join(", ")
-                    ),
-                ))
-            }
+                    format!("unknown process `{p}` (expected one of {})", names()),
+                )
+            })
         };
+        let mut processes = Vec::with_capacity(d.processes.len());
         for (i, p) in d.processes.iter().enumerate() {
-            known(format!("processes[{i}]"), p)?;
-            if d.processes[..i].contains(p) {
+            let kind = known(format!("processes[{i}]"), p)?;
+            if processes.contains(&kind) {
                 return Err(field(
                     &format!("processes[{i}]"),
                     format!("`{p}` is listed twice"),
                 ));
             }
+            processes.push(kind);
         }
-        for p in PROCESSES {
-            if !d.processes.iter().any(|x| x == p) {
-                return Err(field(
-                    "processes",
-                    format!(
-                        "`{p}` is missing: the built-in simulation needs all of {}",
-                        PROCESSES.join(", ")
-                    ),
-                ));
-            }
+        if !processes.iter().any(|p| p.kind().plant_side) {
+            return Err(field(
+                "processes",
+                "no plant side: one of them must be the plant (hil_bridge)".into(),
+            ));
         }
         if d.poll_us > 10_000 {
             return Err(field(
@@ -317,6 +313,21 @@ impl Deployment {
             },
             other => other,
         })?;
+        let graph = Graph {
+            processes: processes.clone(),
+            fusing: scenario.estimator != estimator::EstimatorKind::Truth,
+        };
+        if let Err(u) = graph.check() {
+            return Err(field(
+                "processes",
+                format!(
+                    "topic `{}` that {} needs has no producer among {}",
+                    u.topic.name(),
+                    u.needed_by.name(),
+                    d.processes.join(", ")
+                ),
+            ));
+        }
         let name = d.name.unwrap_or_else(|| {
             path.file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -335,7 +346,7 @@ impl Deployment {
         Ok(Self {
             name,
             mode: d.mode,
-            processes: d.processes,
+            processes,
             restart: d.restart,
             poll_us: d.poll_us,
             transport: d.transport,

@@ -28,9 +28,8 @@ message!(
     Sensors,
     accel_frd_m_s2,
     gyro_frd_rad_s,
-    q_wxyz,
-    fix_position_ned_m,
-    fix_velocity_ned_m_s
+    fix_q_wxyz,
+    fix_position_ned_m
 );
 message!(
     VehicleState,
@@ -75,6 +74,63 @@ impl Message for Health {
         fin(&[self.period_p50_us, self.period_p99_us, self.period_max_us])
             && fin(&self.input_age_us)
     }
+}
+
+impl Message for GainsRequest {
+    fn timestamp_ns(&self) -> u64 {
+        self.timestamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    /// A NaN gain is passed on, so position_control refuses it with its reason (counted in
+    /// health, answered on change_result) instead of the inbox dropping it silently.
+    fn is_finite(&self) -> bool {
+        true
+    }
+}
+
+message!(LawRequest,);
+message!(ChangeResult,);
+
+impl Message for TrajectoryRequest {
+    fn timestamp_ns(&self) -> u64 {
+        self.timestamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    /// As for gains: validated (and refused with a reason) by position_control.
+    fn is_finite(&self) -> bool {
+        true
+    }
+}
+
+impl Message for ReferenceSegment {
+    fn timestamp_ns(&self) -> u64 {
+        self.timestamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn is_finite(&self) -> bool {
+        fin(&[self.start_s]) && spec_finite(&self.trajectory)
+    }
+}
+
+fn spec_finite(s: &TrajectorySpec) -> bool {
+    fin(&[
+        s.altitude_m,
+        s.start_altitude_m,
+        s.final_altitude_m,
+        s.climb_rate_m_s,
+        s.blend_s,
+        s.radius_m,
+        s.omega_rad_s,
+        s.north_m,
+        s.east_m,
+        s.descent_rate_m_s,
+    ])
 }
 
 pub fn state_to_msg(x: &State, timestamp_ns: u64, seq: u64) -> VehicleState {
@@ -158,9 +214,8 @@ pub fn sensors_to_msg(
         seq,
         accel_frd_m_s2: s.accel.into(),
         gyro_frd_rad_s: s.gyro.into(),
-        q_wxyz: fq,
+        fix_q_wxyz: fq,
         fix_position_ned_m: fp,
-        fix_velocity_ned_m_s: [0.0; 3],
         fix_timestamp_ns: fts,
         fix_valid,
         _pad: [0; 7],
@@ -170,7 +225,7 @@ pub fn sensors_to_msg(
 /// Back to the library type; `dt` and `dt_ns` are the plant step.
 pub fn msg_to_sensors(m: &Sensors, dt: f64, dt_ns: u64) -> vehicle::SensorSample {
     let fix = (m.fix_valid != 0).then(|| {
-        let [w, x, y, z] = m.q_wxyz;
+        let [w, x, y, z] = m.fix_q_wxyz;
         vehicle::Fix {
             t_meas_s: (m.fix_timestamp_ns / dt_ns) as f64 * dt,
             p: Vector3::from(m.fix_position_ned_m),

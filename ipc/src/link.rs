@@ -1,7 +1,8 @@
 //! A byte transport that can carry the control chain in place of iceoryx2, with the same
 //! outbox/inbox semantics (the inbox still does the boundary check, [`crate::Inbox`]): UDP on
-//! loopback here ([`crate::udp::UdpLink`]), Zenoh in `ground_link` (the only crate that may
-//! depend on zenoh). A sample travels as the bytes of its `#[repr(C)]` message.
+//! loopback here ([`crate::udp::UdpLink`]), Zenoh in the `zenoh_transport` crate (zenoh stays
+//! out of the control processes). A sample travels as the wire codec's bytes
+//! ([`crate::link_port`]).
 
 use std::time::Duration;
 
@@ -27,8 +28,9 @@ pub trait LinkOut {
 
 /// The receiving end of a topic.
 pub trait LinkIn {
-    /// One pending sample copied into `buf`, its length; `None` when nothing is pending.
-    fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize>;
+    /// One pending sample copied into `buf`, its length; `None` when nothing is pending. An
+    /// I/O error of the transport is returned, not swallowed.
+    fn try_recv(&mut self, buf: &mut [u8]) -> Result<Option<usize>>;
     /// Block until a sample is pending or `timeout` passes.
-    fn wait(&mut self, timeout: Duration);
+    fn wait(&mut self, timeout: Duration) -> Result<()>;
 }

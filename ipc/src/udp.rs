@@ -2,8 +2,8 @@
 //! against iceoryx2 (`transport = "udp"` in a deployment). Each inbox binds a loopback port and
 //! registers it as a file `/tmp/quadstack-udp/<deployment>/<topic>/<port>`; an outbox sends
 //! every sample to every registered port (re-reading the registry every 50 ms). The payload
-//! is the message's bytes (`#[repr(C)]`, no implicit padding). Not zero-copy, and a registry
-//! read allocates: this path exists to be compared, not to fly.
+//! is the wire codec's encoding. Not zero-copy, and a registry read allocates: this path
+//! exists to be compared, not to fly.
 
 use std::net::UdpSocket;
 use std::os::fd::AsRawFd;
@@ -121,21 +121,16 @@ impl UdpIn {
 }
 
 impl LinkIn for UdpIn {
-    fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
-        self.sock.recv(buf).ok()
+    fn try_recv(&mut self, buf: &mut [u8]) -> Result<Option<usize>> {
+        match self.sock.recv(buf) {
+            Ok(n) => Ok(Some(n)),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
+            Err(e) => Err(e).context("receiving on a UDP inbox"),
+        }
     }
 
-    fn wait(&mut self, timeout: Duration) {
-        let mut fds = libc::pollfd {
-            fd: self.sock.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
-        // SAFETY: one valid pollfd for our own socket.
-        unsafe {
-            libc::poll(&mut fds, 1, ms.max(1));
-        }
+    fn wait(&mut self, timeout: Duration) -> Result<()> {
+        crate::poll_fd(self.sock.as_raw_fd(), timeout).context("waiting on a UDP inbox")
     }
 }
 

@@ -18,7 +18,7 @@ static A: ipc::alloc::Counting = ipc::alloc::Counting;
 fn send_and_receive_do_not_allocate_and_the_blocking_wait_is_measured() {
     let inst = format!("alloc-{}", std::process::id());
     let bus = ipc::Bus::open(&inst, "alloc-probe").unwrap();
-    let out = bus
+    let mut out = bus
         .outbox::<shared_types::Health>(shared_types::Topic::Health)
         .unwrap();
     let mut inbox = bus

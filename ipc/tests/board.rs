@@ -36,12 +36,12 @@ fn a_board_topic_delivers_each_write_once_refuses_bad_ones_and_does_not_allocate
         .try_inbox::<VehicleState>(Topic::State)
         .unwrap()
         .is_none());
-    let out = prod.outbox::<VehicleState>(Topic::State).unwrap();
+    let mut out = prod.outbox::<VehicleState>(Topic::State).unwrap();
     let mut inbox = cons.inbox::<VehicleState>(Topic::State).unwrap();
     // The initial (never written) value is not a message.
     assert_eq!(inbox.try_next().unwrap(), None);
     assert_eq!(inbox.producers(), 1);
-    assert_eq!(out.consumers(), (1, 1));
+    assert_eq!(out.consumers(), 1);
 
     out.send(state(1)).unwrap();
     match inbox.wait_next(Duration::from_secs(2)).unwrap() {
@@ -122,7 +122,7 @@ fn a_corrupted_board_is_skipped_and_the_next_one_used() {
         "b0 is unusable and there is no b1 yet"
     );
     let prod = Bus::open(&inst, "producer").unwrap();
-    let out = prod.outbox::<VehicleState>(Topic::Monitor).unwrap();
+    let mut out = prod.outbox::<VehicleState>(Topic::Monitor).unwrap();
     let mut inbox = cons
         .try_inbox::<VehicleState>(Topic::Monitor)
         .unwrap()

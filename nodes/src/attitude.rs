@@ -22,8 +22,8 @@ const LAND_THRUST_RATIO: f64 = 0.95;
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::AttitudeControl)?;
-    let rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
-    let act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
+    let mut rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
+    let mut act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
     let mut sp_in = bus
         .inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?
         .with_spin(crate::spin(d));
@@ -48,9 +48,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             Received::Message(m) => m,
             Received::Timeout => {
                 health.stats.miss();
-                if std::env::var_os("QS_DEBUG").is_some() {
-                    eprintln!("attitude: state timeout");
-                }
+                tracing::debug!("no state within {STALL:?}");
                 health.maybe_publish()?;
                 continue;
             }

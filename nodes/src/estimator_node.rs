@@ -10,26 +10,12 @@ use ipc::convert::{msg_to_sensors, msg_to_state, state_to_msg};
 use ipc::Received;
 use shared_types::{Process, Sensors, Topic, VehicleState};
 
-use crate::{Args, HealthReporter, STALL, STARTUP};
+use crate::{Args, HealthReporter, STALL};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::Estimator)?;
-    let state_out = bus.outbox::<VehicleState>(Topic::State)?;
-    // Every consumer: position_control, attitude_control, and hil_bridge when it judges a
-    // fusing estimator.
-    let want = if d.scenario.estimator == EstimatorKind::Truth {
-        2
-    } else {
-        3
-    };
-    ipc::wait_until(
-        "position_control, attitude_control (and hil_bridge with a fusing estimator) to subscribe to state",
-        STARTUP,
-        || {
-            let (s, l) = state_out.consumers();
-            s >= want && l >= want
-        },
-    )?;
+    let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
+    crate::await_consumers(d, &mut state_out)?;
     let sched = Schedule::new(&d.scenario.rates, d.scenario.duration_s);
     let mut side = EstimatorSide::new(&d.scenario);
     let mut health = HealthReporter::new(
@@ -50,7 +36,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 gyro: nalgebra::Vector3::zeros(),
                 fix: None,
             };
-            serve(inbox, &state_out, &mut health, |m| {
+            serve(inbox, &mut state_out, &mut health, |m| {
                 side.update(&msg_to_state(m), &no_sensors)
             })?;
         }
@@ -60,7 +46,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 .with_spin(crate::spin(d))
                 .with_due_poll(crate::due_poll(d));
             let unused = vehicle::State::at_rest(nalgebra::Vector3::zeros());
-            serve(inbox, &state_out, &mut health, |m| {
+            serve(inbox, &mut state_out, &mut health, |m| {
                 side.update(&unused, &msg_to_sensors(m, sched.dt, sched.dt_ns))
             })?;
         }
@@ -72,7 +58,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
 /// The estimator's loop: each input sample in, one state out, until stopped.
 fn serve<T: ipc::Message>(
     mut inbox: ipc::Inbox<T>,
-    state_out: &ipc::Outbox<VehicleState>,
+    state_out: &mut ipc::Outbox<VehicleState>,
     health: &mut HealthReporter,
     mut estimate: impl FnMut(&T) -> vehicle::State,
 ) -> Result<()> {

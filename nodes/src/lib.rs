@@ -1,25 +1,28 @@
 //! `nodes`: the quadstack processes, each a thin shell around one side of the flight loop
-//! (`flight::sim`), exchanging state over iceoryx2 (`ipc`):
+//! (`flight::sim`) with its ports (`ipc`), one entry each in the process table
+//! (`shared_types::PROCESS_TABLE`: what each reads and writes, when it starts, which is the
+//! plant side):
 //!
-//! | process | subscribes | publishes | runs |
+//! | process | reads | writes | runs |
 //! |---|---|---|---|
-//! | `hil_bridge` | `actuator`, `rate_thrust_sp`, `thrust_vector_sp` | `truth`, `health` | [`flight::sim::PlantSide`] |
-//! | `estimator` | `truth` | `state`, `health` | [`estimator::Truth`] |
-//! | `position_control` | `state` | `thrust_vector_sp`, `health` | [`flight::sim::PositionSide`] |
+//! | `hil_bridge` | `actuator`, `rate_thrust_sp`, `thrust_vector_sp`, `reference` (`state` with a fusing estimator) | `truth` or `sensors`, `monitor`, `health` | [`flight::sim::PlantSide`], judged by [`flight::judge::Judge`] |
+//! | `estimator` | `truth` or `sensors` | `state`, `health` | [`flight::sim::EstimatorSide`] |
+//! | `position_control` | `state`, `gains`, `control_law`, `trajectory` | `thrust_vector_sp`, `reference`, `change_result`, `health` | [`flight::sim::PositionSide`] |
 //! | `attitude_control` | `state`, `thrust_vector_sp` | `rate_thrust_sp`, `actuator`, `health` | [`flight::sim::AttitudeSide`] |
 //!
 //! Every process reads the same deployment file and derives the same schedule. Lockstep: the
 //! plant publishes the state of step k and waits for the actuator command of step k; every
-//! consumer blocks on its input's event. Real time: the plant paces itself on the monotonic
+//! consumer blocks on its input's wake-up. Real time: the plant paces itself on the monotonic
 //! clock and uses the newest command; a command older than its staleness bound is treated as
 //! lost (rotors to a safe state, zero thrust).
 //!
-//! Start-up: each process creates its outboxes (over iceoryx2 each chain topic is a
-//! blackboard with one producer, see `ipc`), waits until their consumers are listening, then
-//! opens its inputs (waiting for each input's producer to create it); so the plant starts
-//! only once the whole chain below it is listening, and no sample is lost to a late consumer.
+//! Start-up: each process creates its outboxes, waits until every consumer the process table
+//! gives its topics is listening, then opens its inputs (waiting for each input's producer);
+//! so the plant starts only once the whole chain below it is listening, and no sample is lost
+//! to a late consumer.
 
 pub mod attitude;
+pub mod convert;
 pub mod estimator_node;
 pub mod plant;
 pub mod position;
@@ -32,8 +35,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Parser;
 use flight::deployment::{Deployment, Mode, Transport};
-use ipc::{Bus, Link, LoopStats, Outbox};
-use shared_types::{Health, Process};
+use ipc::{Bus, Link, LoopStats, Message, Outbox};
+use shared_types::{Health, Process, REASON_LEN};
 
 /// Arguments every process takes (the supervisor passes them).
 #[derive(Debug, Clone, Parser)]
@@ -61,14 +64,14 @@ pub type LinkOpener = fn(&Deployment, &Args) -> Result<Option<Arc<dyn Link>>>;
 
 static LINK: OnceLock<Option<Arc<dyn Link>>> = OnceLock::new();
 
-/// The transports the quadstack binaries carry: iceoryx2 and UDP. Zenoh lives in
-/// `ground_link`'s `zenoh_node` (zenoh stays out of the control processes).
+/// The transports the quadstack binaries carry: iceoryx2 and UDP. Zenoh lives in the
+/// `zenoh_transport` crate's `zenoh_node` (zenoh stays out of the control processes).
 pub fn default_link(d: &Deployment, args: &Args) -> Result<Option<Arc<dyn Link>>> {
     match d.transport {
         Transport::Iceoryx2 => Ok(None),
         Transport::Udp => Ok(Some(Arc::new(ipc::udp::UdpLink::new(&args.instance)))),
         Transport::Zenoh => anyhow::bail!(
-            "transport `zenoh`: this binary carries iceoryx2 and udp only; the Zenoh processes are ground_link's `zenoh_node` (quadstack up starts them)"
+            "transport `zenoh`: this binary carries iceoryx2 and udp only; the Zenoh processes are zenoh_transport's `zenoh_node` (quadstack up starts them)"
         ),
     }
 }
@@ -91,6 +94,7 @@ pub fn main_with(
     open_link: LinkOpener,
 ) {
     let args = Args::parse_from(argv);
+    init_logging(process.name());
     // Die with the supervisor: if it is killed, its children get SIGTERM.
     // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
     unsafe {
@@ -113,9 +117,42 @@ pub fn main_with(
         }
     });
     if let Err(e) = r {
-        eprintln!("{}: error: {e:#}", process.name());
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
+}
+
+/// Logging of every process: `tracing` to stderr, the process name in every line, filtered
+/// by `RUST_LOG` (default `info`; e.g. `RUST_LOG=debug` or `RUST_LOG=nodes::plant=trace`).
+pub fn init_logging(process: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .compact()
+        .try_init();
+    let span = tracing::info_span!("qs", process = process);
+    // The span stays entered for the life of the process, so every line names it.
+    std::mem::forget(span.entered());
+}
+
+/// Wait (start-up, bounded) until every consumer the process table gives `out`'s topic in
+/// this deployment is listening.
+pub fn await_consumers<T: Message>(d: &Deployment, out: &mut Outbox<T>) -> Result<()> {
+    let topic = out.topic();
+    let want = d.graph().consumers(topic);
+    let readers: Vec<&str> = d
+        .graph()
+        .processes
+        .iter()
+        .filter(|p| p.kind().reads(topic, d.graph().fusing))
+        .map(|p| p.name())
+        .collect();
+    let what = format!("{} to read {}", readers.join(", "), topic.name());
+    ipc::wait_until(&what, STARTUP, || out.consumers() >= want)
 }
 
 /// When a loop that runs every `n` plant steps is due: on the first sample at or past its
@@ -165,6 +202,9 @@ pub struct HealthReporter {
     pub stats: LoopStats,
     pub rejected: u64,
     pub input_age_us: [f64; 4],
+    pub changes_applied: u64,
+    pub changes_refused: u64,
+    pub last_refusal: [u8; REASON_LEN],
 }
 
 impl HealthReporter {
@@ -186,6 +226,9 @@ impl HealthReporter {
             stats: LoopStats::new(deadline_us),
             rejected: 0,
             input_age_us: [0.0; 4],
+            changes_applied: 0,
+            changes_refused: 0,
+            last_refusal: [0; REASON_LEN],
         })
     }
 
@@ -243,6 +286,9 @@ impl HealthReporter {
             input_age_us: self.input_age_us,
             rss_kib: ipc::rss_kib(),
             loop_allocations: per_iter,
+            changes_applied: self.changes_applied,
+            changes_refused: self.changes_refused,
+            last_refusal: self.last_refusal,
         });
         self.own_allocations += ipc::alloc::allocations() - before;
         sent?;

@@ -1,22 +1,27 @@
-//! The `hil_bridge` process with the built-in plant: `actuator` (and `rate_thrust_sp`,
-//! `thrust_vector_sp` for the flight record) in, `truth` out; it also judges the flight and,
-//! at the end, writes the result in compare's run format.
+//! The `hil_bridge` process with the built-in plant, the plant side of the process table:
+//! `actuator` in, `truth` or `sensors` out, paced in lockstep or real time. It feeds the judge
+//! ([`flight::judge::Judge`], the same the in-process flight uses) from its own truth and the
+//! topics it reads — `rate_thrust_sp` (effort), `thrust_vector_sp` (mass estimate),
+//! `reference` (what position control flies), `state` (a fusing estimator's estimate) — and at
+//! the end writes the typed [`FlightOutcome`] with the wire codec (`--result`).
 
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use flight::deployment::{Deployment, Mode};
+use flight::judge::{FlightOutcome, Percentiles};
 use flight::sim::PlantSide;
 use hil_bridge::Command;
 use ipc::convert::{sensors_to_msg, state_to_msg};
 use ipc::Received;
 use nalgebra::Vector3;
 use shared_types::{
-    ActuatorCommand, Process, RateThrustSetpoint, Sensors, ThrustVectorSetpoint, Topic,
-    VehicleState,
+    ActuatorCommand, Process, RateThrustSetpoint, ReferenceSegment, Sensors,
+    ThrustVectorSetpoint, Topic, VehicleState,
 };
 
-use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
+use crate::convert::segment_of;
+use crate::{period_us, Args, HealthReporter, STALL};
 
 /// A command older than this many attitude periods is treated as lost (real time).
 const STALE_PERIODS: u64 = 5;
@@ -25,7 +30,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::HilBridge)?;
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
-        eprintln!("hil_bridge: removed the stale resources of {removed} dead node(s)");
+        tracing::info!("removed the stale resources of {removed} dead node(s)");
     }
     let mut act_in = bus
         .inbox::<ActuatorCommand>(Topic::Actuator)?
@@ -33,6 +38,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         .with_due_poll(crate::due_poll(d));
     let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+    let mut ref_in = bus.inbox::<ReferenceSegment>(Topic::Reference)?.unordered();
     let fusing = d.scenario.estimator != estimator::EstimatorKind::Truth;
     // With a fusing estimator the plant also judges the estimate (subscribes to state).
     let mut state_in = if fusing {
@@ -40,19 +46,12 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     } else {
         None
     };
-    let truth_out = bus.outbox::<VehicleState>(Topic::Truth)?;
-    let sensors_out = bus.outbox::<Sensors>(Topic::Sensors)?;
-    let monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
-    ipc::wait_until("the estimator to subscribe to its input", STARTUP, || {
-        let (s, l) = if fusing {
-            sensors_out.consumers()
-        } else {
-            truth_out.consumers()
-        };
-        s >= 1 && l >= 1
-    })?;
+    let mut chain_out = ChainOut::open(&bus, fusing)?;
+    let mut monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
+    chain_out.await_consumers(d)?;
     let sc = &d.scenario;
-    let mut side = PlantSide::new(sc, None);
+    let mut side = PlantSide::new(sc);
+    let mut judge = side.judge(None);
     let sched = side.schedule;
     let mut health = HealthReporter::new(&bus, Process::HilBridge, d.mode, 2.0 * period_us(d, 1))?;
     let mut cmd = Command::hover(&sc.vehicle);
@@ -83,12 +82,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         let x = side.truth();
         let sensors = side.sensors(k);
         let sent = Instant::now();
-        if fusing {
-            let fix_seq = sensors.fix.map(|f| (f.t_meas_s / sched.dt).round() as u64);
-            sensors_out.send(sensors_to_msg(&sensors, k, sched.dt_ns, fix_seq))?;
-        } else {
-            truth_out.send(state_to_msg(&x, ts, k))?;
-        }
+        chain_out.send(&x, &sensors, k, &sched)?;
         match d.mode {
             Mode::Lockstep => {
                 if sched.attitude_due(k) {
@@ -104,25 +98,15 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                                 // A consumer died or restarted: publish step k again so the
                                 // chain can pick it up; give up after a while.
                                 health.stats.miss();
-                                if std::env::var_os("QS_DEBUG").is_some() {
-                                    eprintln!("hil_bridge: step {k}: no actuator after {STALL:?}; actuator producers {}, truth consumers {:?}", act_in.producers(), truth_out.consumers());
-                                }
+                                tracing::debug!(
+                                    "step {k}: no actuator after {STALL:?}; actuator producers {}",
+                                    act_in.producers()
+                                );
                                 resent += 1;
                                 if resent > 10 {
                                     bail!("no actuator command for step {k} after {resent} tries");
                                 }
-                                if fusing {
-                                    let fix_seq =
-                                        sensors.fix.map(|f| (f.t_meas_s / sched.dt).round() as u64);
-                                    sensors_out.send(sensors_to_msg(
-                                        &sensors,
-                                        k,
-                                        sched.dt_ns,
-                                        fix_seq,
-                                    ))?;
-                                } else {
-                                    truth_out.send(state_to_msg(&x, ts, k))?;
-                                }
+                                chain_out.send(&x, &sensors, k, &sched)?;
                             }
                         }
                     };
@@ -140,23 +124,34 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         omega_d = Vector3::from(r.rates_frd_rad_s);
                     }
                     if sched.position_due(k) {
+                        // Position control sent any new reference before this setpoint.
+                        while let Some(r) = ref_in.try_next()? {
+                            if let Some(s) = segment_of(&r) {
+                                judge.set_reference(s);
+                            }
+                        }
                         if let Some(s) = sp_in.latest()? {
-                            side.set_mass_estimate(s.mass_estimate_kg);
+                            judge.set_mass_estimate(s.mass_estimate_kg);
                         }
                     }
-                    side.record_command(k, thrust, &omega_d);
+                    judge.record_command(k, thrust, &omega_d);
                 }
                 // The estimate of step k (the attitude loop has used it by now).
                 if let Some(inbox) = state_in.as_mut() {
                     if let Received::Message(e) = inbox.wait_for(STALL, |m| m.seq >= k)? {
-                        side.record_estimate(&ipc::convert::msg_to_state(&e));
+                        judge.record_estimate(&ipc::convert::msg_to_state(&e), &x);
                     }
                 }
             }
             Mode::Realtime => {
                 if let Some(inbox) = state_in.as_mut() {
                     if let Some(e) = inbox.latest()? {
-                        side.record_estimate(&ipc::convert::msg_to_state(&e));
+                        judge.record_estimate(&ipc::convert::msg_to_state(&e), &x);
+                    }
+                }
+                while let Some(r) = ref_in.try_next()? {
+                    if let Some(s) = segment_of(&r) {
+                        judge.set_reference(s);
                     }
                 }
                 // The chain's answer for this step, if it comes before the next tick: the
@@ -181,10 +176,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         omega_d = Vector3::from(r.rates_frd_rad_s);
                     }
                     if let Some(s) = sp_in.latest()? {
-                        side.set_mass_estimate(s.mass_estimate_kg);
+                        judge.set_mass_estimate(s.mass_estimate_kg);
                     }
                     if sched.attitude_due(k) {
-                        side.record_command(k, thrust, &omega_d);
+                        judge.record_command(k, thrust, &omega_d);
                     }
                 }
                 // Command lost: rotors to a safe state (off).
@@ -205,35 +200,68 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         }
         health.rejected = act_in.rejected() + rate_in.rejected() + sp_in.rejected();
         health.input_age_us[0] = act_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
-        if !side.step(k, &cmd, thrust, &omega_d) {
+        let p = side.step(k, &cmd);
+        if !judge.step(k, &p, thrust, &omega_d) {
             break;
         }
         health.maybe_publish()?;
     }
     health.publish_final()?;
     let wall = t0.elapsed().as_secs_f64();
-    let (result, _) = side.finish(sc.law.kind());
+    let (result, _) = judge.finish();
     if let Some(path) = &args.result {
-        let e2e_stats = latency_stats(&mut e2e);
-        let doc = serde_json::json!({
-            "result": result,
-            "end_to_end_us": e2e_stats,
-            "completed": completed,
-            "wall_s": wall,
-            "realtime_factor": sc.duration_s / wall.max(1e-9),
-        });
-        std::fs::write(path, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("{}: cannot write the result", path.display()))?;
+        let outcome = FlightOutcome {
+            result,
+            completed,
+            wall_s: wall,
+            realtime_factor: sc.duration_s / wall.max(1e-9),
+            end_to_end_us: Percentiles::of(&mut e2e),
+        };
+        let bytes = shared_types::wire::encode(&outcome)?;
+        std::fs::write(path, bytes)
+            .with_context(|| format!("{}: cannot write the flight outcome", path.display()))?;
     }
     Ok(())
 }
 
-/// p50, p99, p99.9 and max of a latency sample [µs]; `null` when empty.
-pub fn latency_stats(xs: &mut [f64]) -> serde_json::Value {
-    if xs.is_empty() {
-        return serde_json::Value::Null;
+/// The plant's output to the estimator: its truth, or its sensors (a fusing estimator).
+enum ChainOut {
+    Truth(ipc::Outbox<VehicleState>),
+    Sensors(ipc::Outbox<Sensors>),
+}
+
+impl ChainOut {
+    fn open(bus: &ipc::Bus, fusing: bool) -> Result<Self> {
+        Ok(if fusing {
+            ChainOut::Sensors(bus.outbox(Topic::Sensors)?)
+        } else {
+            ChainOut::Truth(bus.outbox(Topic::Truth)?)
+        })
     }
-    xs.sort_unstable_by(|a, b| a.total_cmp(b));
-    let q = |p: f64| xs[((xs.len() - 1) as f64 * p).round() as usize];
-    serde_json::json!({"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": xs[xs.len() - 1], "n": xs.len()})
+
+    fn await_consumers(&mut self, d: &Deployment) -> Result<()> {
+        match self {
+            ChainOut::Truth(o) => crate::await_consumers(d, o),
+            ChainOut::Sensors(o) => crate::await_consumers(d, o),
+        }
+    }
+
+    /// Step k's sample.
+    #[inline]
+    fn send(
+        &mut self,
+        x: &vehicle::State,
+        sensors: &vehicle::SensorSample,
+        k: u64,
+        sched: &flight::sim::Schedule,
+    ) -> Result<()> {
+        match self {
+            ChainOut::Truth(o) => o.send(state_to_msg(x, k * sched.dt_ns, k))?,
+            ChainOut::Sensors(o) => {
+                let fix_seq = sensors.fix.map(|f| (f.t_meas_s / sched.dt).round() as u64);
+                o.send(sensors_to_msg(sensors, k, sched.dt_ns, fix_seq))?
+            }
+        };
+        Ok(())
+    }
 }

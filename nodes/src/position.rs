@@ -1,35 +1,88 @@
-//! The `position_control` process: `state` in, `thrust_vector_sp` out, at the position rate
-//! (every n_pos-th plant step).
+//! The `position_control` process: `state` in, `thrust_vector_sp` out at the position rate
+//! (every n_pos-th plant step); change requests in (`gains`, `control_law`, `trajectory`),
+//! applied at a loop boundary — at the first position step at or after the request's
+//! `apply_at_seq` — through the same [`PositionSide::apply`] the in-process flight uses, each
+//! answered on `change_result` with the configuration version; a new reference goes out on
+//! `reference` before the setpoint computed from it.
 
 use anyhow::Result;
+use flight::changes::ChangeWhat;
 use flight::deployment::Deployment;
 use flight::sim::PositionSide;
 use ipc::convert::{msg_to_state, sp_to_msg};
-use ipc::Received;
-use shared_types::{Process, ThrustVectorSetpoint, Topic, VehicleState};
+use ipc::{Inbox, Received};
+use shared_types::{
+    put_text, ChangeKind, ChangeResult, GainsRequest, LawRequest, Process, ReferenceSegment,
+    ThrustVectorSetpoint, Topic, TrajectoryRequest, VehicleState,
+};
 
-use crate::{period_us, Args, HealthReporter, STALL, STARTUP};
+use crate::convert::{change_of, gains_change, law_index, law_of, result_msg, segment_msg};
+use crate::{period_us, Args, HealthReporter, STALL};
+
+/// Most requests held until their step (the scripted ones of a scenario are limited to it).
+pub const MAX_PENDING: usize = 64;
+
+/// A request waiting for its step.
+struct Pending {
+    at_seq: u64,
+    request_id: u64,
+    kind: ChangeKind,
+    what: Result<ChangeWhat, String>,
+}
+
+fn collect(
+    gains_in: &mut Inbox<GainsRequest>,
+    law_in: &mut Inbox<LawRequest>,
+    traj_in: &mut Inbox<TrajectoryRequest>,
+    pending: &mut Vec<Pending>,
+) -> Result<()> {
+    while let Some(m) = gains_in.try_next()? {
+        pending.push(Pending {
+            at_seq: m.apply_at_seq,
+            request_id: m.request_id,
+            kind: ChangeKind::Gains,
+            what: gains_change(&m),
+        });
+    }
+    while let Some(m) = law_in.try_next()? {
+        pending.push(Pending {
+            at_seq: m.apply_at_seq,
+            request_id: m.request_id,
+            kind: ChangeKind::Law,
+            what: law_of(m.law)
+                .map(ChangeWhat::Law)
+                .ok_or_else(|| format!("unknown law index {}", m.law)),
+        });
+    }
+    while let Some(m) = traj_in.try_next()? {
+        pending.push(Pending {
+            at_seq: m.apply_at_seq,
+            request_id: m.request_id,
+            kind: ChangeKind::Trajectory,
+            what: change_of(&m.trajectory)
+                .map(ChangeWhat::Trajectory)
+                .ok_or_else(|| format!("unknown trajectory kind {}", m.trajectory.kind)),
+        });
+    }
+    Ok(())
+}
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::PositionControl)?;
-    let sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
-    // Both consumers (attitude_control, and hil_bridge for the flight record): waiting for
-    // only one could let a transport that sends to the consumers it knows of (UDP) start
-    // without attitude_control and lose step 0's setpoint.
-    ipc::wait_until(
-        "attitude_control and hil_bridge to subscribe to thrust_vector_sp",
-        STARTUP,
-        || {
-            let (s, l) = sp_out.consumers();
-            s >= 2 && l >= 2
-        },
-    )?;
+    // Requests first: the supervisor sends a scenario's scripted changes once these exist.
+    let mut gains_in = bus.inbox::<GainsRequest>(Topic::Gains)?.unordered();
+    let mut law_in = bus.inbox::<LawRequest>(Topic::Law)?.unordered();
+    let mut traj_in = bus.inbox::<TrajectoryRequest>(Topic::Trajectory)?.unordered();
+    let mut sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+    let mut ref_out = bus.outbox::<ReferenceSegment>(Topic::Reference)?;
+    let mut result_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
+    crate::await_consumers(d, &mut sp_out)?;
+    crate::await_consumers(d, &mut ref_out)?;
     let mut state_in = bus
         .inbox::<VehicleState>(Topic::State)?
         .with_spin(crate::spin(d));
     let mut side = PositionSide::new(&d.scenario);
     let sched = side.schedule;
-    let law = side.law().kind() as u32;
     let mut health = HealthReporter::new(
         &bus,
         Process::PositionControl,
@@ -37,21 +90,90 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         2.0 * period_us(d, sched.n_pos),
     )?;
     let mut due = crate::Due::every(sched.n_pos);
+    let mut pending: Vec<Pending> = Vec::with_capacity(MAX_PENDING);
+    // The scripted changes were sent before the plant started: have them all before step 0,
+    // so a lockstep flight applies each at its step (start-up only, bounded).
+    let scripted = d.scenario.changes.len();
+    let deadline = std::time::Instant::now() + STALL;
+    let seen = loop {
+        collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
+        if pending.len() >= scripted || std::time::Instant::now() >= deadline {
+            break pending.len();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    };
+    if seen < scripted {
+        anyhow::bail!("only {seen} of the scenario's {scripted} scripted changes arrived");
+    }
+    ref_out.send(segment_msg(&side.segment(), 0, 0, 0))?;
     loop {
         match state_in.wait_next(STALL)? {
             Received::Message(m) => {
                 if due.take(m.seq) {
                     health.stats.tick();
-                    let sp = side.update(m.seq, &msg_to_state(&m));
-                    let mass = side.law().terms().mass_estimate_kg;
-                    sp_out.send(sp_to_msg(&sp, m.timestamp_ns, m.seq, law, mass))?;
+                    let k = m.seq;
+                    let x = msg_to_state(&m);
+                    collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
+                    // Apply what is due, in arrival order.
+                    let mut i = 0;
+                    while i < pending.len() {
+                        if pending[i].at_seq > k {
+                            i += 1;
+                            continue;
+                        }
+                        let p = pending.remove(i);
+                        let outcome = match &p.what {
+                            Ok(w) => side.apply(k, &x, w).map_err(|e| e.0),
+                            Err(e) => Err(e.clone()),
+                        };
+                        let c = side.controller();
+                        let concerned = match &p.what {
+                            Ok(ChangeWhat::Gains { law, .. }) => *law,
+                            _ => c.kind(),
+                        };
+                        match &outcome {
+                            Ok(a) => {
+                                health.changes_applied += 1;
+                                if let Some(s) = a.segment {
+                                    ref_out.send(segment_msg(&s, k, m.timestamp_ns, a.version))?;
+                                }
+                                tracing::info!(
+                                    "step {k}: applied change {} (version {})",
+                                    p.request_id,
+                                    a.version
+                                );
+                            }
+                            Err(r) => {
+                                health.changes_refused += 1;
+                                health.last_refusal = put_text(r);
+                                tracing::warn!("step {k}: refused change {}: {r}", p.request_id);
+                            }
+                        }
+                        result_out.send(result_msg(
+                            p.kind,
+                            p.request_id,
+                            k,
+                            m.timestamp_ns,
+                            &outcome,
+                            c.version(),
+                            c.kind(),
+                            c.gains_of(concerned),
+                        ))?;
+                    }
+                    let sp = side.update(k, &x);
+                    let law = side.controller().law();
+                    sp_out.send(sp_to_msg(
+                        &sp,
+                        m.timestamp_ns,
+                        k,
+                        law_index(law.kind()),
+                        law.terms().mass_estimate_kg,
+                    ))?;
                 }
             }
             Received::Timeout => {
                 health.stats.miss();
-                if std::env::var_os("QS_DEBUG").is_some() {
-                    eprintln!("position: input timeout");
-                }
+                tracing::debug!("no state within {STALL:?}");
             }
             Received::Stop => break,
         }
@@ -62,3 +184,4 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     health.publish_final()?;
     Ok(())
 }
+

@@ -1,0 +1,305 @@
+//! A topic as an iceoryx2 blackboard: one producer, the newest message in shared memory with a
+//! write counter, updated by copy (no heap allocation per send; publish-subscribe allocates a
+//! reference count per loaned sample in 0.10, `tests/alloc.rs`), plus the event service of
+//! the topic's name for the wake-up. A consumer reads the newest value, each write once, like
+//! uORB.
+//!
+//! iceoryx2 0.10 leaves a killed writer's entry marked as taken, so a restarted producer
+//! cannot write that board again: it moves on to the next incarnation's board
+//! (`quadstack/<instance>/<topic>/b<n>`), and readers follow once the old one has no writer.
+//! A live second producer is refused. A board iceoryx2 reports as corrupted (being created,
+//! or left half-made by a producer that died doing so) is retried for a while, then skipped.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Result};
+use iceoryx2::prelude::*;
+use shared_types::Topic;
+
+use crate::event::{Wait, Wake};
+use crate::node::{MAX_NODES, MAX_SUBSCRIBERS};
+use crate::port::{Receiver, Sender};
+use crate::{Bus, Message};
+
+/// The value a topic's blackboard holds: the newest message and a write counter (0: never
+/// written), so a reader sees each write once and never mistakes the initial value for one.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Slot<T: Message> {
+    pub written: u64,
+    pub msg: T,
+}
+
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, u64>;
+type Writer = iceoryx2::port::writer::Writer<ipc::Service, u64>;
+type EntryMut<T> = iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, Slot<T>>;
+type Reader = iceoryx2::port::reader::Reader<ipc::Service, u64>;
+type Entry<T> = iceoryx2::port::reader::EntryHandle<ipc::Service, u64, Slot<T>>;
+
+/// The key of the one entry of every board.
+const KEY: u64 = 0;
+/// How long a board's producer must have been gone before its readers look for a restarted
+/// one on the next incarnation's board.
+const FOLLOW_AFTER: Duration = Duration::from_millis(200);
+/// How often a reader with nothing new looks whether its producer is still there.
+const CHECK_EVERY: Duration = Duration::from_millis(20);
+/// Boards per topic, at most: one per producer incarnation.
+const MAX_INCARNATIONS: u64 = 64;
+/// How long opening a board retries one that its creator is still setting up (iceoryx2
+/// reports a board between its static config and its data segments as corrupted).
+pub(crate) const CREATION_WAIT: Duration = Duration::from_millis(200);
+
+fn board_name(bus: &Bus, topic: Topic, n: u64) -> Result<ServiceName> {
+    let name = format!("{}/b{n}", shared_types::service_name(bus.instance(), topic));
+    ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))
+}
+
+/// What opening a board found.
+enum Opened {
+    Board(Board),
+    Absent,
+    /// There, but still corrupted (or hanging in creation) after the wait: left half-made.
+    Unusable,
+}
+
+/// Open a board; one reported corrupted is retried for up to `wait` (start-up:
+/// [`CREATION_WAIT`]; a running loop following a restarted producer passes zero).
+fn open(bus: &Bus, name: &ServiceName, wait: Duration) -> Result<Opened> {
+    use iceoryx2::service::builder::blackboard::BlackboardOpenError as E;
+    let deadline = Instant::now() + wait;
+    loop {
+        match bus
+            .node()
+            .service_builder(name)
+            .blackboard_opener::<u64>()
+            .max_readers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open()
+        {
+            Ok(b) => return Ok(Opened::Board(b)),
+            Err(E::DoesNotExist) => return Ok(Opened::Absent),
+            Err(E::ServiceInCorruptedState | E::HangsInCreation | E::IsMarkedForDestruction) => {
+                if Instant::now() >= deadline {
+                    return Ok(Opened::Unusable);
+                }
+                // Start-up only (wait is zero in a running loop).
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(e) => return Err(anyhow!("opening board `{}`: {e:?}", name.as_str())),
+        }
+    }
+}
+
+/// The producer's end.
+pub(crate) struct BoardOut<T: Message> {
+    _board: Board,
+    _writer: Writer,
+    entry: EntryMut<T>,
+    counter: u64,
+    wake: Wake,
+}
+
+impl<T: Message> BoardOut<T> {
+    pub(crate) fn new(bus: &Bus, topic: Topic) -> Result<Self> {
+        use iceoryx2::service::builder::blackboard::BlackboardCreateError as E;
+        let wake = Wake::new(bus, topic)?;
+        'incarnations: for n in 0..MAX_INCARNATIONS {
+            let name = board_name(bus, topic, n)?;
+            // There already, or being made or removed by another process: open it instead;
+            // gone again meanwhile: try to create it once more (bounded).
+            let mut tries = 0;
+            let board = loop {
+                match bus
+                    .node()
+                    .service_builder(&name)
+                    .blackboard_creator::<u64>()
+                    .max_readers(MAX_SUBSCRIBERS)
+                    .max_nodes(MAX_NODES)
+                    .add::<Slot<T>>(KEY, Slot::default())
+                    .create()
+                {
+                    Ok(b) => break b,
+                    Err(
+                        E::AlreadyExists
+                        | E::IsBeingCreatedByAnotherInstance
+                        | E::ServiceInCorruptedState
+                        | E::HangsInCreation,
+                    ) => match open(bus, &name, CREATION_WAIT)? {
+                        Opened::Board(b) => break b,
+                        Opened::Unusable => continue 'incarnations,
+                        Opened::Absent if tries < 10 => tries += 1,
+                        Opened::Absent => continue 'incarnations,
+                    },
+                    Err(e) => return Err(anyhow!("creating board `{}`: {e:?}", name.as_str())),
+                }
+            };
+            let writer = board.writer_builder().create().map_err(|e| {
+                anyhow!("writer on {} (one producer per topic): {e:?}", topic.name())
+            })?;
+            match writer.entry::<Slot<T>>(&KEY) {
+                Ok(entry) => {
+                    // Unique across restarts of the producer, so a reader never takes a new
+                    // write for one it has seen.
+                    let start = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map(|d| d.as_nanos() as u64)
+                        .unwrap_or(1)
+                        .max(1);
+                    return Ok(Self {
+                        _board: board,
+                        _writer: writer,
+                        entry,
+                        counter: start,
+                        wake,
+                    });
+                }
+                Err(iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists) => continue,
+                Err(e) => return Err(anyhow!("entry of {}: {e:?}", topic.name())),
+            }
+        }
+        Err(anyhow!(
+            "{}: no free board after {MAX_INCARNATIONS} producer restarts",
+            topic.name()
+        ))
+    }
+}
+
+impl<T: Message> Sender<T> for BoardOut<T> {
+    #[inline]
+    fn post(&mut self, msg: &T) -> Result<usize> {
+        self.wake.refresh()?;
+        self.counter = self.counter.wrapping_add(1).max(1);
+        self.entry.update_with_copy(Slot {
+            written: self.counter,
+            msg: *msg,
+        });
+        Ok(self.wake.listeners())
+    }
+    #[inline]
+    fn wake(&mut self) -> Result<()> {
+        self.wake.notify()
+    }
+    /// A board's reader may open a moment after its listener: count listeners, which exist
+    /// before the consumer reads anything (the board keeps the newest value).
+    fn consumers(&mut self) -> usize {
+        self.wake.listeners()
+    }
+}
+
+/// The consumer's end.
+pub(crate) struct BoardIn<T: Message> {
+    topic: Topic,
+    bus: Bus,
+    board: Board,
+    _reader: Reader,
+    entry: Entry<T>,
+    last_written: u64,
+    /// Which producer incarnation's board this is.
+    incarnation: u64,
+    checked: Instant,
+    gone_since: Option<Instant>,
+    wait: Wait,
+}
+
+/// The newest incarnation's board from `from` on, opened for reading; `None` if none exists.
+fn readable<T: Message>(
+    bus: &Bus,
+    topic: Topic,
+    from: u64,
+    wait: Duration,
+) -> Result<Option<(Board, Reader, Entry<T>, u64)>> {
+    let mut found = None;
+    for n in from..MAX_INCARNATIONS {
+        match open(bus, &board_name(bus, topic, n)?, wait)? {
+            Opened::Board(b) => found = Some((n, b)),
+            // A half-made board of a producer that died creating it: its successor is next.
+            Opened::Unusable => continue,
+            Opened::Absent => break,
+        }
+    }
+    let Some((n, board)) = found else {
+        return Ok(None);
+    };
+    let reader = board
+        .reader_builder()
+        .create()
+        .map_err(|e| anyhow!("reader on {}: {e:?}", topic.name()))?;
+    let entry = reader
+        .entry::<Slot<T>>(&KEY)
+        .map_err(|e| anyhow!("entry of {} (message type?): {e:?}", topic.name()))?;
+    Ok(Some((board, reader, entry, n)))
+}
+
+impl<T: Message> BoardIn<T> {
+    /// `None` while the producer has not created the board. The listener is created first,
+    /// so a producer that sees it can also wake it.
+    pub(crate) fn new(bus: &Bus, topic: Topic) -> Result<Option<Self>> {
+        let wait = Wait::new(bus, topic)?;
+        let Some((board, reader, entry, n)) = readable::<T>(bus, topic, 0, CREATION_WAIT)? else {
+            return Ok(None);
+        };
+        Ok(Some(Self {
+            topic,
+            bus: bus.clone(),
+            board,
+            _reader: reader,
+            entry,
+            last_written: 0,
+            incarnation: n,
+            checked: Instant::now(),
+            gone_since: None,
+            wait,
+        }))
+    }
+}
+
+impl<T: Message> Receiver<T> for BoardIn<T> {
+    #[inline]
+    fn next(&mut self, _rejected: &mut u64) -> Result<Option<T>> {
+        let slot = *self.entry.get();
+        if slot.written != 0 && slot.written != self.last_written {
+            self.last_written = slot.written;
+            return Ok(Some(slot.msg));
+        }
+        // Nothing new: now and then, see whether the producer has gone; once it has been gone
+        // for FOLLOW_AFTER (not during an ordinary shutdown), look for a restarted one on the
+        // next incarnation's board (opening allocates, so this stays out of the steady state).
+        if self.checked.elapsed() >= CHECK_EVERY {
+            self.checked = Instant::now();
+            if self.board.dynamic_config().number_of_writers() > 0 {
+                self.gone_since = None;
+            } else if self.gone_since.get_or_insert(self.checked).elapsed() >= FOLLOW_AFTER {
+                if let Some((b, r, e, n)) =
+                    readable::<T>(&self.bus, self.topic, self.incarnation + 1, Duration::ZERO)?
+                {
+                    (self.board, self._reader, self.entry, self.incarnation) = (b, r, e, n);
+                    self.last_written = 0;
+                    self.gone_since = None;
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    #[inline]
+    fn has_pending(&self) -> bool {
+        let w = self.entry.get().written;
+        w != 0 && w != self.last_written
+    }
+
+    /// Drain when going to sleep, not after waking: a sample written before the drain is seen
+    /// by the look after it, one written after wakes the poll; so a woken consumer reads
+    /// shared memory and computes with no system call first.
+    #[inline]
+    fn block(&mut self, timeout: Duration) -> Result<()> {
+        self.wait.drain()?;
+        if self.has_pending() {
+            return Ok(());
+        }
+        self.wait.sleep(timeout)
+    }
+
+    fn producers(&self) -> usize {
+        self.board.dynamic_config().number_of_writers()
+    }
+}

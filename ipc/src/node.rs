@@ -1,0 +1,219 @@
+//! [`Bus`]: the iceoryx2 node of one process in one deployment instance. All its files carry
+//! the instance's prefix (`qs_<instance>_`) and every service is
+//! `quadstack/<instance>/<topic>`, so two instances (or two tests) on one machine never meet.
+//! Also the instance-wide housekeeping: live nodes, dead-node cleanup, purge.
+
+use std::rc::Rc;
+use std::sync::Arc;
+
+use anyhow::{anyhow, Result};
+use iceoryx2::prelude::*;
+use shared_types::{iceoryx2_prefix, service_name, Delivery, Topic};
+
+use crate::board::{BoardIn, BoardOut};
+use crate::link::Link;
+use crate::link_port::{LinkReceiver, LinkSender};
+use crate::port::{Receiver, Sender};
+use crate::pubsub::{PubSubIn, PubSubOut};
+use crate::{Inbox, Message, Outbox};
+
+// Service settings, identical in every process (iceoryx2 refuses mismatched ones).
+pub(crate) const MAX_PUBLISHERS: usize = 4;
+pub(crate) const MAX_SUBSCRIBERS: usize = 16;
+pub(crate) const MAX_NODES: usize = 24;
+pub(crate) const BUFFER: usize = 64;
+/// Queued topics keep their last samples for a subscriber that joins late (a restarted
+/// position_control gets the scripted changes again).
+pub(crate) const HISTORY: usize = 16;
+pub(crate) const MAX_NOTIFIERS: usize = 8;
+pub(crate) const MAX_LISTENERS: usize = 16;
+
+/// The node of one process in one deployment instance.
+#[derive(Clone)]
+pub struct Bus {
+    node: Rc<Node<ipc::Service>>,
+    instance: String,
+    link: Option<Arc<dyn Link>>,
+}
+
+/// The iceoryx2 config of an instance (its file prefix).
+pub fn instance_config(instance: &str) -> Result<Config> {
+    let mut config = Config::default();
+    let prefix = iceoryx2_prefix(instance);
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| {
+        anyhow!("instance name `{instance}` does not make a valid file prefix: {e:?}")
+    })?;
+    Ok(config)
+}
+
+impl Bus {
+    /// Create the node `name` in `instance`.
+    pub fn open(instance: &str, name: &str) -> Result<Self> {
+        set_log_level(LogLevel::Error);
+        let config = instance_config(instance)?;
+        let node_name = NodeName::new(name).map_err(|e| anyhow!("node name `{name}`: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| {
+                anyhow!("creating iceoryx2 node `{name}` in instance `{instance}`: {e:?}")
+            })?;
+        Ok(Self {
+            node: Rc::new(node),
+            instance: instance.to_string(),
+            link: None,
+        })
+    }
+
+    /// Carry the control chain (`Topic::is_chain`) over another transport (UDP here, Zenoh in
+    /// the `zenoh_transport` crate) instead of iceoryx2, for comparison. Supervision and
+    /// change topics stay on iceoryx2, as do the node, its name and cleanup.
+    pub fn with_link(mut self, link: Option<Arc<dyn Link>>) -> Self {
+        self.link = link;
+        self
+    }
+
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    pub(crate) fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    pub(crate) fn service_name(&self, topic: Topic) -> Result<ServiceName> {
+        let name = service_name(&self.instance, topic);
+        ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))
+    }
+
+    fn link_for(&self, topic: Topic) -> Option<&Arc<dyn Link>> {
+        self.link.as_ref().filter(|_| topic.is_chain())
+    }
+
+    /// The producer's port of `topic` on its transport.
+    pub fn sender<T: Message>(&self, topic: Topic) -> Result<Box<dyn Sender<T>>> {
+        Ok(match (self.link_for(topic), topic.delivery()) {
+            (Some(l), _) => Box::new(LinkSender::new(l.sender(topic.name())?)),
+            (None, Delivery::Newest) => Box::new(BoardOut::<T>::new(self, topic)?),
+            (None, Delivery::Queued) => Box::new(PubSubOut::<T>::new(self, topic)?),
+        })
+    }
+
+    /// The consumer's port of `topic`; `None` while a board's producer has not made it.
+    pub fn receiver<T: Message>(&self, topic: Topic) -> Result<Option<Box<dyn Receiver<T>>>> {
+        Ok(match (self.link_for(topic), topic.delivery()) {
+            (Some(l), _) => Some(Box::new(LinkReceiver::new(l.receiver(topic.name())?))),
+            (None, Delivery::Newest) => {
+                BoardIn::<T>::new(self, topic)?.map(|b| Box::new(b) as Box<dyn Receiver<T>>)
+            }
+            (None, Delivery::Queued) => Some(Box::new(PubSubIn::<T>::new(self, topic)?)),
+        })
+    }
+
+    /// A producer of `topic`.
+    pub fn outbox<T: Message>(&self, topic: Topic) -> Result<Outbox<T>> {
+        Ok(Outbox::new(topic, self.sender(topic)?))
+    }
+
+    /// A consumer of `topic`, waiting up to [`OPEN_WAIT`] for the producer of a board topic
+    /// to create it.
+    pub fn inbox<T: Message>(&self, topic: Topic) -> Result<Inbox<T>> {
+        let deadline = std::time::Instant::now() + OPEN_WAIT;
+        loop {
+            if let Some(port) = self.receiver::<T>(topic)? {
+                return Ok(Inbox::new(topic, port));
+            }
+            if crate::stop_requested() {
+                anyhow::bail!("stopped while waiting for the producer of {}", topic.name());
+            }
+            if std::time::Instant::now() >= deadline {
+                anyhow::bail!("no producer created `{}` within {OPEN_WAIT:?}", topic.name());
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
+    /// [`Bus::inbox`] without waiting: `None` while the producer has not created the board.
+    pub fn try_inbox<T: Message>(&self, topic: Topic) -> Result<Option<Inbox<T>>> {
+        Ok(self.receiver::<T>(topic)?.map(|p| Inbox::new(topic, p)))
+    }
+
+    /// Remove the stale resources of dead nodes of this instance; returns how many.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+
+    /// Names and pids of the live nodes of an instance (for `quadstack status`).
+    pub fn live_nodes(instance: &str) -> Result<Vec<(String, Option<i32>)>> {
+        let config = instance_config(instance)?;
+        let mut out = Vec::new();
+        Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Alive(view) = state {
+                use iceoryx2::node::NodeView;
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_string())
+                    .unwrap_or_default();
+                out.push((
+                    name,
+                    view.id().pid::<ipc::Service>().ok().map(|p| p.value()),
+                ));
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| anyhow!("listing nodes of `{instance}`: {e:?}"))?;
+        Ok(out)
+    }
+
+    /// Delete every iceoryx2 file of an instance (shared memory in /dev/shm, node, service
+    /// and event files under /tmp/iceoryx2). Only for an instance with no live node: then all
+    /// of them are stale, and deleting them does not depend on iceoryx2 being able to open a
+    /// segment a killed process left half-built. Returns how many files were removed.
+    pub fn purge(instance: &str) -> Result<usize> {
+        if !Self::live_nodes(instance)?.is_empty() {
+            anyhow::bail!("instance `{instance}` has live nodes: not purging its files");
+        }
+        let prefix = iceoryx2_prefix(instance);
+        fn walk(dir: &std::path::Path, prefix: &str, n: &mut usize) {
+            let Ok(rd) = std::fs::read_dir(dir) else {
+                return;
+            };
+            for e in rd.flatten() {
+                let p = e.path();
+                let name = e.file_name().to_string_lossy().into_owned();
+                if p.is_dir() {
+                    walk(&p, prefix, n);
+                } else if name.starts_with(prefix) && std::fs::remove_file(&p).is_ok() {
+                    *n += 1;
+                }
+            }
+        }
+        let mut n = 0;
+        walk(std::path::Path::new("/dev/shm"), &prefix, &mut n);
+        walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut n);
+        Ok(n)
+    }
+
+    /// Remove the stale resources of every dead node of an instance (after a crash or a
+    /// SIGKILL); returns how many were removed.
+    pub fn remove_dead_nodes(instance: &str) -> Result<usize> {
+        let config = instance_config(instance)?;
+        let mut removed = 0;
+        Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Dead(view) = state {
+                if view.try_remove_stale_resources().is_ok() {
+                    removed += 1;
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| anyhow!("listing nodes of `{instance}`: {e:?}"))?;
+        Ok(removed)
+    }
+}
+
+/// How long [`Bus::inbox`] waits for the producer of a board topic to create it.
+pub const OPEN_WAIT: std::time::Duration = std::time::Duration::from_secs(20);

@@ -1,0 +1,38 @@
+//! The port seam: every transport — iceoryx2 blackboards and publish-subscribe, UDP, Zenoh —
+//! implements the same two traits for a typed message, and [`crate::Outbox`] /
+//! [`crate::Inbox`] are written against them only. A fault decorator (delay, drop, corrupt,
+//! freeze) is then one more implementation wrapping any other, with no second producer on a
+//! board.
+
+use std::time::Duration;
+
+use anyhow::Result;
+
+use crate::Message;
+
+/// The producer's end of a topic.
+pub trait Sender<T: Message> {
+    /// Write `msg` without waking the consumers yet ([`Sender::wake`] does); over a datagram
+    /// transport the datagram is the wake-up and goes out here. Returns how many consumers it
+    /// went to, as far as known.
+    fn post(&mut self, msg: &T) -> Result<usize>;
+    /// Wake the consumers of what `post` wrote.
+    fn wake(&mut self) -> Result<()>;
+    /// Consumers connected now (a producer waits for its consumers at start-up).
+    fn consumers(&mut self) -> usize;
+}
+
+/// The consumer's end of a topic.
+pub trait Receiver<T: Message> {
+    /// The next message, before the inbox's checks; `None` when nothing new is there. A
+    /// sample the transport cannot decode (wire-codec mismatch, truncated) is refused and
+    /// counted in `rejected`, never misread.
+    fn next(&mut self, rejected: &mut u64) -> Result<Option<T>>;
+    /// Something new may be pending (cheap: for polling).
+    fn has_pending(&self) -> bool;
+    /// Sleep until something may be pending or `timeout` passes (wake-ups already delivered
+    /// are drained first, so the next block sleeps again). A signal ends it early.
+    fn block(&mut self, timeout: Duration) -> Result<()>;
+    /// Connected producers (0 where the transport cannot tell).
+    fn producers(&self) -> usize;
+}

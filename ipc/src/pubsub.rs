@@ -1,0 +1,137 @@
+//! A topic as iceoryx2 publish-subscribe with the event service of its name: every sample
+//! queued for every subscriber. For what must not be overwritten unread (change requests and
+//! their answers, reference segments) and for `health` (one publisher per process). Each
+//! loaned sample allocates once in iceoryx2 0.10 (`tests/alloc.rs`); none of these topics is
+//! on a control loop's per-step path.
+
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use shared_types::Topic;
+
+use crate::event::{Wait, Wake};
+use crate::node::{BUFFER, HISTORY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS};
+use crate::port::{Receiver, Sender};
+use crate::{Bus, Message};
+
+type Service<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+fn service<T: Message>(bus: &Bus, topic: Topic) -> Result<Service<T>> {
+    let name = bus.service_name(topic)?;
+    bus.node()
+        .service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .history_size(HISTORY)
+        .subscriber_max_buffer_size(BUFFER)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow!("opening service `{}`: {e:?}", name.as_str()))
+}
+
+pub(crate) struct PubSubOut<T: Message> {
+    topic: Topic,
+    service: Service<T>,
+    publisher: Publisher<ipc::Service, T, ()>,
+    subscribers: usize,
+    wake: Wake,
+}
+
+impl<T: Message> PubSubOut<T> {
+    pub(crate) fn new(bus: &Bus, topic: Topic) -> Result<Self> {
+        let wake = Wake::new(bus, topic)?;
+        let service = service::<T>(bus, topic)?;
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow!("publisher on {}: {e:?}", topic.name()))?;
+        Ok(Self {
+            topic,
+            service,
+            publisher,
+            subscribers: usize::MAX,
+            wake,
+        })
+    }
+}
+
+impl<T: Message> Sender<T> for PubSubOut<T> {
+    fn post(&mut self, msg: &T) -> Result<usize> {
+        // A subscriber joined or left: reconnect first, so no sample is lost to it.
+        let n = self.service.dynamic_config().number_of_subscribers();
+        if n != self.subscribers {
+            self.subscribers = n;
+            self.publisher
+                .update_connections()
+                .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+        }
+        self.wake.refresh()?;
+        self.publisher
+            .send_copy(*msg)
+            .map_err(|e| anyhow!("send on {}: {e:?}", self.topic.name()))
+    }
+    fn wake(&mut self) -> Result<()> {
+        self.wake.notify()
+    }
+    fn consumers(&mut self) -> usize {
+        self.service
+            .dynamic_config()
+            .number_of_subscribers()
+            .min(self.wake.listeners())
+    }
+}
+
+pub(crate) struct PubSubIn<T: Message> {
+    topic: Topic,
+    service: Service<T>,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    wait: Wait,
+}
+
+impl<T: Message> PubSubIn<T> {
+    pub(crate) fn new(bus: &Bus, topic: Topic) -> Result<Self> {
+        let wait = Wait::new(bus, topic)?;
+        let service = service::<T>(bus, topic)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(BUFFER)
+            .create()
+            .map_err(|e| anyhow!("subscriber on {}: {e:?}", topic.name()))?;
+        Ok(Self {
+            topic,
+            service,
+            subscriber,
+            wait,
+        })
+    }
+}
+
+impl<T: Message> Receiver<T> for PubSubIn<T> {
+    fn next(&mut self, _rejected: &mut u64) -> Result<Option<T>> {
+        let s = self
+            .subscriber
+            .receive()
+            .map_err(|e| anyhow!("receive on {}: {e:?}", self.topic.name()))?;
+        Ok(s.map(|s| *s.payload()))
+    }
+    fn has_pending(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(true)
+    }
+    fn block(&mut self, timeout: Duration) -> Result<()> {
+        self.wait.drain()?;
+        if self.has_pending() {
+            return Ok(());
+        }
+        self.wait.sleep(timeout)
+    }
+    fn producers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+}

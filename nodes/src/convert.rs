@@ -1,0 +1,253 @@
+//! Conversions between the flight's change and reference types and their messages (the only
+//! place they meet). Laws travel by index in `LawKind::ALL` order, gains by name.
+
+use flight::changes::ChangeWhat;
+use flight::sim::{Applied, Segment};
+use position_control::{LawGains, LawKind, Trajectory, TrajectoryChange};
+use shared_types::*;
+
+pub fn law_index(k: LawKind) -> u32 {
+    LawKind::ALL.iter().position(|x| *x == k).unwrap_or(0) as u32
+}
+
+pub fn law_of(i: u32) -> Option<LawKind> {
+    LawKind::ALL.get(i as usize).copied()
+}
+
+fn named(values: &[(String, f64)]) -> ([NamedGain; MAX_GAINS], u32) {
+    let mut out = [NamedGain::default(); MAX_GAINS];
+    let n = values.len().min(MAX_GAINS);
+    for (slot, (k, v)) in out.iter_mut().zip(values) {
+        *slot = NamedGain {
+            name: put_text(k),
+            value: *v,
+        };
+    }
+    (out, n as u32)
+}
+
+pub fn spec_of(t: &Trajectory) -> TrajectorySpec {
+    let mut s = TrajectorySpec::default();
+    match *t {
+        Trajectory::Hover { altitude_m } => {
+            s.kind = TrajectoryKind::Hover as u32;
+            s.altitude_m = altitude_m;
+        }
+        Trajectory::Ascending {
+            start_altitude_m,
+            climb_rate_m_s,
+            final_altitude_m,
+            blend_s,
+        } => {
+            s.kind = TrajectoryKind::Ascending as u32;
+            (s.start_altitude_m, s.climb_rate_m_s, s.final_altitude_m, s.blend_s) =
+                (start_altitude_m, climb_rate_m_s, final_altitude_m, blend_s);
+        }
+        Trajectory::Circular {
+            radius_m,
+            omega_rad_s,
+            altitude_m,
+        } => {
+            s.kind = TrajectoryKind::Circular as u32;
+            (s.radius_m, s.omega_rad_s, s.altitude_m) = (radius_m, omega_rad_s, altitude_m);
+        }
+        Trajectory::CircularAscending {
+            radius_m,
+            omega_rad_s,
+            start_altitude_m,
+            climb_rate_m_s,
+        } => {
+            s.kind = TrajectoryKind::CircularAscending as u32;
+            (s.radius_m, s.omega_rad_s, s.start_altitude_m, s.climb_rate_m_s) =
+                (radius_m, omega_rad_s, start_altitude_m, climb_rate_m_s);
+        }
+        Trajectory::HoverAt {
+            north_m,
+            east_m,
+            altitude_m,
+        } => {
+            s.kind = TrajectoryKind::HoverAt as u32;
+            (s.north_m, s.east_m, s.altitude_m) = (north_m, east_m, altitude_m);
+        }
+        Trajectory::Land {
+            north_m,
+            east_m,
+            altitude_m,
+            descent_rate_m_s,
+        } => {
+            s.kind = TrajectoryKind::Land as u32;
+            (s.north_m, s.east_m, s.altitude_m, s.descent_rate_m_s) =
+                (north_m, east_m, altitude_m, descent_rate_m_s);
+        }
+    }
+    s
+}
+
+/// A requested change of trajectory; `None` for an unknown kind.
+pub fn change_of(s: &TrajectorySpec) -> Option<TrajectoryChange> {
+    Some(match TrajectoryKind::from_index(s.kind)? {
+        TrajectoryKind::Hold => TrajectoryChange::Hold,
+        // A land request always starts from where the vehicle is.
+        TrajectoryKind::Land => TrajectoryChange::Land {
+            descent_rate_m_s: s.descent_rate_m_s,
+        },
+        _ => TrajectoryChange::Fly(trajectory_of(s)?),
+    })
+}
+
+/// A resolved trajectory (never `hold`).
+pub fn trajectory_of(s: &TrajectorySpec) -> Option<Trajectory> {
+    Some(match TrajectoryKind::from_index(s.kind)? {
+        TrajectoryKind::Hover => Trajectory::Hover {
+            altitude_m: s.altitude_m,
+        },
+        TrajectoryKind::Ascending => Trajectory::Ascending {
+            start_altitude_m: s.start_altitude_m,
+            climb_rate_m_s: s.climb_rate_m_s,
+            final_altitude_m: s.final_altitude_m,
+            blend_s: s.blend_s,
+        },
+        TrajectoryKind::Circular => Trajectory::Circular {
+            radius_m: s.radius_m,
+            omega_rad_s: s.omega_rad_s,
+            altitude_m: s.altitude_m,
+        },
+        TrajectoryKind::CircularAscending => Trajectory::CircularAscending {
+            radius_m: s.radius_m,
+            omega_rad_s: s.omega_rad_s,
+            start_altitude_m: s.start_altitude_m,
+            climb_rate_m_s: s.climb_rate_m_s,
+        },
+        TrajectoryKind::HoverAt => Trajectory::HoverAt {
+            north_m: s.north_m,
+            east_m: s.east_m,
+            altitude_m: s.altitude_m,
+        },
+        TrajectoryKind::Land => Trajectory::Land {
+            north_m: s.north_m,
+            east_m: s.east_m,
+            altitude_m: s.altitude_m,
+            descent_rate_m_s: s.descent_rate_m_s,
+        },
+        TrajectoryKind::Hold => return None,
+    })
+}
+
+pub fn segment_msg(s: &Segment, seq: u64, timestamp_ns: u64, version: u64) -> ReferenceSegment {
+    ReferenceSegment {
+        timestamp_ns,
+        seq,
+        version,
+        start_s: s.start_s,
+        trajectory: spec_of(&s.trajectory),
+    }
+}
+
+pub fn segment_of(m: &ReferenceSegment) -> Option<Segment> {
+    Some(Segment {
+        trajectory: trajectory_of(&m.trajectory)?,
+        start_s: m.start_s,
+    })
+}
+
+/// A change as the requests carry it (what the supervisor and a ground station send).
+pub enum Request {
+    Gains(GainsRequest),
+    Law(LawRequest),
+    Trajectory(TrajectoryRequest),
+}
+
+/// The request for a scripted change, to apply at plant step `at_seq`.
+pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64) -> Request {
+    match what {
+        ChangeWhat::Gains { law, values } => {
+            let pairs: Vec<(String, f64)> = values
+                .iter()
+                .map(|(k, v)| (k.clone(), v.as_float().unwrap_or(f64::NAN)))
+                .collect();
+            let (gains, count) = named(&pairs);
+            Request::Gains(GainsRequest {
+                request_id,
+                apply_at_seq: at_seq,
+                law: law_index(*law),
+                count,
+                gains,
+                ..Default::default()
+            })
+        }
+        ChangeWhat::Law(law) => Request::Law(LawRequest {
+            request_id,
+            apply_at_seq: at_seq,
+            law: law_index(*law),
+            ..Default::default()
+        }),
+        ChangeWhat::Trajectory(c) => {
+            let trajectory = match c {
+                TrajectoryChange::Fly(t) => spec_of(t),
+                TrajectoryChange::Hold => TrajectorySpec {
+                    kind: TrajectoryKind::Hold as u32,
+                    ..Default::default()
+                },
+                TrajectoryChange::Land { descent_rate_m_s } => TrajectorySpec {
+                    kind: TrajectoryKind::Land as u32,
+                    descent_rate_m_s: *descent_rate_m_s,
+                    ..Default::default()
+                },
+            };
+            Request::Trajectory(TrajectoryRequest {
+                request_id,
+                apply_at_seq: at_seq,
+                trajectory,
+                ..Default::default()
+            })
+        }
+    }
+}
+
+/// What a gains request asks for; refused (with the reason) for an unknown law or a
+/// malformed name.
+pub fn gains_change(m: &GainsRequest) -> Result<ChangeWhat, String> {
+    let law = law_of(m.law).ok_or_else(|| format!("unknown law index {}", m.law))?;
+    if m.count as usize > MAX_GAINS {
+        return Err(format!("count {} exceeds {MAX_GAINS}", m.count));
+    }
+    let mut values = toml::Table::new();
+    for g in &m.gains[..m.count as usize] {
+        let name = text(&g.name);
+        if name.is_empty() {
+            return Err("a gain without a name".into());
+        }
+        values.insert(name, toml::Value::Float(g.value));
+    }
+    Ok(ChangeWhat::Gains { law, values })
+}
+
+/// The answer to a change request.
+pub fn result_msg(
+    what: ChangeKind,
+    request_id: u64,
+    seq: u64,
+    timestamp_ns: u64,
+    outcome: &Result<Applied, String>,
+    version: u64,
+    active: LawKind,
+    gains: LawGains,
+) -> ChangeResult {
+    let (g, count) = named(&gains.named());
+    let (accepted, reason, law) = match outcome {
+        Ok(a) => (1, [0; REASON_LEN], law_index(a.law)),
+        Err(r) => (0, put_text(r), law_index(active)),
+    };
+    ChangeResult {
+        timestamp_ns,
+        seq,
+        request_id,
+        version,
+        what: what as u32,
+        accepted,
+        law,
+        count,
+        gains: g,
+        reason,
+    }
+}

@@ -1,0 +1,177 @@
+//! The supervisor, `quadstack up --deployment FILE`: starts the deployment's processes from
+//! the process table in start order, sends the scenario's scripted changes to position
+//! control, shows a live status line, stops them all on Ctrl-C or SIGTERM, reaps its
+//! children, restarts a crashed one under the restart policy (cleaning the stale iceoryx2
+//! resources of dead nodes first), and at the end reads the plant side's typed flight outcome
+//! and prints the flight's metrics table (and `--json`).
+
+mod prepare;
+mod status;
+mod supervisor;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use flight::deployment::Mode;
+use flight::judge::{FlightOutcome, Percentiles};
+use flight::sim::RunResult;
+use serde::Serialize;
+use shared_types::Health;
+
+pub use status::status;
+
+/// Options of `quadstack up`.
+#[derive(Debug, Clone)]
+pub struct UpOptions {
+    pub deployment: PathBuf,
+    /// Override the flight's duration [s].
+    pub duration: Option<f64>,
+    pub json: Option<PathBuf>,
+    /// Instance name (default: the deployment's name): services and files are named after it.
+    pub instance: Option<String>,
+    /// Directory of the process binaries (default: next to this executable).
+    pub bin_dir: Option<PathBuf>,
+    /// Print the live status line even when stderr is not a terminal.
+    pub status_line: bool,
+}
+
+/// The last health of a process, as reported in `--json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct HealthSummary {
+    pub period_p50_us: f64,
+    pub period_p99_us: f64,
+    pub period_max_us: f64,
+    pub iterations: u64,
+    pub deadline_misses: u64,
+    pub rejected_inputs: u64,
+    pub input_age_us: [f64; 4],
+    pub rss_mib: f64,
+    pub loop_allocations: u64,
+    pub changes_applied: u64,
+    pub changes_refused: u64,
+    /// Why the last change was refused (empty if none was).
+    pub last_refusal: String,
+    pub restarts: u32,
+}
+
+impl HealthSummary {
+    fn of(h: &Health, restarts: u32) -> Self {
+        Self {
+            period_p50_us: h.period_p50_us,
+            period_p99_us: h.period_p99_us,
+            period_max_us: h.period_max_us,
+            iterations: h.iterations,
+            deadline_misses: h.deadline_misses,
+            rejected_inputs: h.rejected_inputs,
+            input_age_us: h.input_age_us,
+            rss_mib: h.rss_kib as f64 / 1024.0,
+            loop_allocations: h.loop_allocations,
+            changes_applied: h.changes_applied,
+            changes_refused: h.changes_refused,
+            last_refusal: shared_types::text(&h.last_refusal),
+            restarts,
+        }
+    }
+}
+
+/// The `--json` document of `up`: compare's run format plus the stack's own figures.
+#[derive(Debug, Serialize)]
+pub struct UpReport<'a> {
+    pub runs: [&'a RunResult; 1],
+    pub health: BTreeMap<String, HealthSummary>,
+    pub mode: &'static str,
+    pub realtime_factor: f64,
+    pub completed: bool,
+    pub end_to_end_us: Option<Percentiles>,
+}
+
+/// Run a deployment to the end of its flight (or until Ctrl-C / SIGTERM).
+pub fn up(opts: &UpOptions) -> Result<()> {
+    let prepared = prepare::prepare(opts)?;
+    let ended = supervisor::supervise(opts, &prepared)?;
+    let d = &prepared.deployment;
+    if let Some(o) = &ended.outcome_note {
+        eprintln!("quadstack up: {o}");
+    }
+    let outcome: Option<FlightOutcome> = std::fs::read(&prepared.result_path)
+        .ok()
+        .map(|b| shared_types::wire::decode::<FlightOutcome>(&b))
+        .transpose()
+        .context("reading the plant side's flight outcome")?;
+    let _ = std::fs::remove_dir_all(&prepared.work);
+    let Some(outcome) = outcome else {
+        bail!(
+            "the flight did not finish: {}",
+            ended
+                .outcome_note
+                .clone()
+                .unwrap_or_else(|| "the plant side left no outcome".into())
+        );
+    };
+    let mode = match d.mode {
+        Mode::Lockstep => "lockstep",
+        Mode::Realtime => "realtime",
+    };
+    let result = &outcome.result;
+    println!(
+        "quadstack up: {} ({}), {} on {}, {:.1} s flown{} at {:.1}x real time",
+        d.name,
+        mode,
+        result.law,
+        result.trajectory,
+        result.duration_s,
+        if outcome.completed {
+            ""
+        } else {
+            " (stopped early)"
+        },
+        outcome.realtime_factor
+    );
+    print!("{}", crate::report::render(std::slice::from_ref(result), &[]));
+    if let Some(e) = &outcome.end_to_end_us {
+        println!(
+            "\nEnd to end (plant publishes step k -> actuator command k back), µs: p50 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} steps)",
+            e.p50, e.p99, e.p999, e.max, e.n
+        );
+    }
+    println!("\nProcess health (loop period p50 / p99 / max µs, deadline misses, rejected inputs, RSS MiB, allocations per loop, changes applied/refused, restarts):");
+    let mut health = BTreeMap::new();
+    for (name, h) in &ended.health {
+        let s = HealthSummary::of(h, ended.restarts.get(name).copied().unwrap_or(0));
+        println!(
+            "  {:<17} {:>8.1} {:>8.1} {:>9.1} {:>8} {:>6} {:>7.1} {:>4} {:>4}/{:<3} {:>3}",
+            name,
+            s.period_p50_us,
+            s.period_p99_us,
+            s.period_max_us,
+            s.deadline_misses,
+            s.rejected_inputs,
+            s.rss_mib,
+            s.loop_allocations,
+            s.changes_applied,
+            s.changes_refused,
+            s.restarts
+        );
+        if !s.last_refusal.is_empty() {
+            println!("  {:<17} last refused change: {}", "", s.last_refusal);
+        }
+        health.insert(name.to_string(), s);
+    }
+    if let Some(p) = &opts.json {
+        let report = UpReport {
+            runs: [result],
+            health,
+            mode,
+            realtime_factor: outcome.realtime_factor,
+            completed: outcome.completed,
+            end_to_end_us: outcome.end_to_end_us,
+        };
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("{}: cannot write", p.display()))?;
+    }
+    if !outcome.completed {
+        bail!("the flight stopped early");
+    }
+    Ok(())
+}

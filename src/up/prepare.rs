@@ -1,0 +1,147 @@
+//! Before anything starts: the deployment validated (with a `--duration` override), the
+//! scheduling checked on this machine, a running instance refused, the stale files of a
+//! killed one removed, and the file the children read written.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{bail, Result};
+use flight::deployment::Deployment;
+use ipc::Bus;
+use shared_types::Process;
+
+use super::UpOptions;
+
+pub(super) struct Prepared {
+    pub deployment: Deployment,
+    pub instance: String,
+    /// The deployment file the children read.
+    pub dep_path: PathBuf,
+    /// Where the plant side writes its flight outcome.
+    pub result_path: PathBuf,
+    pub work: PathBuf,
+    pub bin_dir: PathBuf,
+}
+
+fn bin_dir(opts: &UpOptions) -> Result<PathBuf> {
+    if let Some(d) = &opts.bin_dir {
+        return Ok(d.clone());
+    }
+    let exe = std::env::current_exe()?;
+    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
+}
+
+pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
+    let mut deployment = Deployment::load(&opts.deployment)?;
+    if let Some(dur) = opts.duration {
+        if !(dur.is_finite() && dur > 0.0 && dur <= 86_400.0) {
+            bail!("--duration: must be in (0, 86400] s, got {dur}");
+        }
+        deployment.scenario.duration_s = dur;
+        deployment
+            .scenario
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
+    }
+    let instance = opts
+        .instance
+        .clone()
+        .unwrap_or_else(|| deployment.name.clone());
+    if instance.is_empty()
+        || !instance
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        bail!("--instance: `{instance}`: use letters, digits, - and _ only");
+    }
+    nodes::sched::check(&deployment, &opts.deployment)?;
+    let bin_dir = bin_dir(opts)?;
+    ipc::install_signal_handlers()?;
+
+    // A previous run of this instance that was killed leaves dead nodes: clean them first.
+    // Only the stack's own nodes mean "running"; monitors (status, probes) may be attached.
+    let live = Bus::live_nodes(&instance)?;
+    let stack: Vec<String> = live
+        .iter()
+        .filter(|(n, _)| n == "supervisor" || Process::from_name(n).is_some())
+        .map(|(n, p)| format!("{n} (pid {})", p.unwrap_or(-1)))
+        .collect();
+    if !stack.is_empty() {
+        bail!(
+            "instance `{instance}` is already running: {}",
+            stack.join(", ")
+        );
+    }
+    // No live node at all: every file of the instance is stale (a killed run). Purge refuses
+    // if a monitor attached meanwhile; then fall back to iceoryx2's dead-node cleanup.
+    let purged = if live.is_empty() {
+        Bus::purge(&instance).ok()
+    } else {
+        None
+    };
+    match purged {
+        Some(n) if n > 0 => tracing::info!(
+            "removed the stale resources of `{instance}` ({n} files of dead nodes)"
+        ),
+        Some(_) => {}
+        None => {
+            let n = remove_dead_nodes_bounded(&instance, Duration::from_secs(2));
+            if n > 0 {
+                tracing::info!("removed the stale resources of {n} dead node(s) of `{instance}`");
+            }
+        }
+    }
+    ipc::udp::purge(&instance);
+
+    let work = std::env::temp_dir().join(format!("quadstack-{instance}-{}", std::process::id()));
+    std::fs::create_dir_all(&work)?;
+    let dep_path = if opts.duration.is_some() {
+        with_duration(opts, &deployment, &work)?
+    } else {
+        opts.deployment.clone()
+    };
+    Ok(Prepared {
+        result_path: work.join("outcome.bin"),
+        deployment,
+        instance,
+        dep_path,
+        work,
+        bin_dir,
+    })
+}
+
+/// The deployment file with the duration override applied (a relative vehicle path made
+/// absolute, so it still resolves from the copy).
+fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBuf> {
+    let text = std::fs::read_to_string(&opts.deployment)?;
+    let mut doc: toml::Table = toml::from_str(&text)?;
+    if let Some(toml::Value::Table(f)) = doc.get_mut("flight") {
+        f.insert(
+            "duration_s".into(),
+            toml::Value::Float(d.scenario.duration_s),
+        );
+        if let Some(toml::Value::String(v)) = f.get("vehicle").cloned() {
+            if !flight::config::BUILTIN_VEHICLES.iter().any(|(n, _)| *n == v) {
+                let abs = flight::config::relative_to(&opts.deployment, &v);
+                f.insert(
+                    "vehicle".into(),
+                    toml::Value::String(abs.display().to_string()),
+                );
+            }
+        }
+    }
+    let p = work.join(opts.deployment.file_name().unwrap_or_default());
+    std::fs::write(&p, toml::to_string(&doc)?)?;
+    Ok(p)
+}
+
+/// iceoryx2's dead-node cleanup, abandoned after `timeout` (it can wait on a segment a killed
+/// process left half-built); returns how many nodes were cleaned.
+pub(super) fn remove_dead_nodes_bounded(instance: &str, timeout: Duration) -> usize {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let inst = instance.to_string();
+    std::thread::spawn(move || {
+        let _ = tx.send(Bus::remove_dead_nodes(&inst).unwrap_or(0));
+    });
+    rx.recv_timeout(timeout).unwrap_or(0)
+}

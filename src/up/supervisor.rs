@@ -1,0 +1,308 @@
+//! The supervisor proper: the deployment's processes from the process table, spawned in
+//! start order, watched through their health and their exit status, restarted under the
+//! restart policy; the plant side's exit ends the flight.
+
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use flight::deployment::{RestartPolicy, Transport, ZENOH_CONNECT_ENV, ZENOH_LISTEN_ENV};
+use flight::sim::change_step;
+use ipc::{Bus, Received};
+use nodes::convert::{request_of, Request};
+use shared_types::{
+    GainsRequest, Health, LawRequest, Process, Topic, TrajectoryRequest, VehicleState,
+};
+
+use super::prepare::{remove_dead_nodes_bounded, Prepared};
+use super::UpOptions;
+
+struct Proc {
+    process: Process,
+    child: Option<Child>,
+    restarts: u32,
+}
+
+/// Children are killed and reaped when the supervisor unwinds.
+struct Children(Vec<Proc>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        stop_all(&mut self.0, Duration::from_secs(2));
+    }
+}
+
+fn stop_all(procs: &mut [Proc], grace: Duration) {
+    for p in procs.iter_mut() {
+        if let Some(c) = &p.child {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+        }
+    }
+    let deadline = Instant::now() + grace;
+    for p in procs.iter_mut() {
+        if let Some(mut c) = p.child.take() {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(5))
+                    }
+                    _ => {
+                        let _ = c.kill();
+                        let _ = c.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// How the processes are started: their own binaries, or (transport = "zenoh") the
+/// `zenoh_node` of the zenoh_transport crate with a loopback port each.
+struct Launcher<'a> {
+    p: &'a Prepared,
+    zenoh_ports: Option<BTreeMap<Process, (u16, Vec<u16>)>>,
+}
+
+impl<'a> Launcher<'a> {
+    fn new(p: &'a Prepared) -> Result<Self> {
+        let zenoh_ports = match p.deployment.transport {
+            Transport::Zenoh => {
+                // Each listens on its own port and connects to those started before it.
+                let order = p.deployment.graph().start_order();
+                let ports = ipc::free_loopback_ports(order.len())?;
+                Some(
+                    order
+                        .iter()
+                        .enumerate()
+                        .map(|(i, proc)| (*proc, (ports[i], ports[..i].to_vec())))
+                        .collect(),
+                )
+            }
+            _ => None,
+        };
+        Ok(Self { p, zenoh_ports })
+    }
+
+    fn spawn(&self, process: Process) -> Result<Child> {
+        let kind = process.kind();
+        let (exe, build) = match &self.zenoh_ports {
+            Some(_) => (
+                self.p.bin_dir.join("zenoh_node"),
+                "cargo build --release -p zenoh_transport",
+            ),
+            None => (self.p.bin_dir.join(kind.binary), "cargo build --release"),
+        };
+        if !exe.exists() {
+            bail!(
+                "{}: process binary not found; build it with `{build}`",
+                exe.display()
+            );
+        }
+        let mut cmd = Command::new(&exe);
+        if let Some(ports) = &self.zenoh_ports {
+            let (listen, earlier) = &ports[&process];
+            let earlier: Vec<String> = earlier.iter().map(u16::to_string).collect();
+            cmd.arg(kind.name)
+                .env(ZENOH_LISTEN_ENV, listen.to_string())
+                .env(ZENOH_CONNECT_ENV, earlier.join(","));
+        }
+        cmd.arg("--deployment")
+            .arg(&self.p.dep_path)
+            .arg("--instance")
+            .arg(&self.p.instance);
+        if kind.plant_side {
+            cmd.arg("--result").arg(&self.p.result_path);
+        }
+        cmd.spawn()
+            .with_context(|| format!("starting {}", exe.display()))
+    }
+}
+
+/// Send the scenario's scripted changes to position control, each for the step at which the
+/// in-process flight applies it (request ids 1, 2, ... in order). Sent once its request
+/// inboxes exist and before the plant starts, so a lockstep flight applies them exactly.
+fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
+    let d = &p.deployment;
+    if d.scenario.changes.is_empty() {
+        return Ok(());
+    }
+    let sched = flight::sim::Schedule::new(&d.scenario.rates, d.scenario.duration_s);
+    let mut gains = bus.outbox::<GainsRequest>(Topic::Gains)?;
+    let mut law = bus.outbox::<LawRequest>(Topic::Law)?;
+    let mut traj = bus.outbox::<TrajectoryRequest>(Topic::Trajectory)?;
+    ipc::wait_until(
+        "position_control to read its change requests",
+        nodes::STARTUP,
+        || gains.consumers() >= 1 && law.consumers() >= 1 && traj.consumers() >= 1,
+    )?;
+    for (i, c) in d.scenario.changes.iter().enumerate() {
+        match request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s)) {
+            Request::Gains(m) => gains.send(m)?,
+            Request::Law(m) => law.send(m)?,
+            Request::Trajectory(m) => traj.send(m)?,
+        };
+    }
+    Ok(())
+}
+
+/// What the run ended with.
+pub(super) struct Ended {
+    pub health: BTreeMap<&'static str, Health>,
+    pub restarts: BTreeMap<&'static str, u32>,
+    /// Why it ended, if not by the plant side finishing the flight.
+    pub outcome_note: Option<String>,
+}
+
+pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
+    let d = &p.deployment;
+    let bus = Bus::open(&p.instance, "supervisor")?;
+    let mut health_in = bus.inbox::<Health>(Topic::Health)?.unordered();
+    // The plant side creates `monitor` when it starts: opened once it exists.
+    let mut monitor_in: Option<ipc::Inbox<VehicleState>> = None;
+    let launcher = Launcher::new(p)?;
+    let mut children = Children(Vec::new());
+    for process in d.graph().start_order() {
+        children.0.push(Proc {
+            process,
+            child: Some(launcher.spawn(process)?),
+            restarts: 0,
+        });
+        if process == Process::PositionControl {
+            send_scripted_changes(&bus, p)?;
+        }
+    }
+    let started = Instant::now();
+    let mut health: BTreeMap<&'static str, Health> = BTreeMap::new();
+    let tty = std::io::stderr().is_terminal() || opts.status_line;
+    let mut last_status = Instant::now();
+    let mut note: Option<String> = None;
+    let take = |h: Health, health: &mut BTreeMap<&'static str, Health>| {
+        if let Some(p) = Process::from_index(h.process) {
+            health.insert(p.name(), h);
+        }
+    };
+
+    'run: loop {
+        if ipc::stop_requested() {
+            note = Some("stopped by signal".into());
+            break;
+        }
+        // Wake on health (a few per second per process) or every 100 ms.
+        match health_in.wait_next(Duration::from_millis(100))? {
+            Received::Message(h) => {
+                take(h, &mut health);
+                while let Some(h) = health_in.try_next()? {
+                    take(h, &mut health);
+                }
+            }
+            Received::Timeout => {}
+            Received::Stop => {
+                note = Some("stopped by signal".into());
+                break;
+            }
+        }
+        if monitor_in.is_none() {
+            monitor_in = bus.try_inbox::<VehicleState>(Topic::Monitor)?;
+        }
+        let x = match monitor_in.as_mut() {
+            Some(i) => i.latest()?,
+            None => None,
+        };
+        // Reap and restart.
+        for proc in children.0.iter_mut() {
+            let Some(status) = proc.child.as_mut().map(|c| c.try_wait()).transpose()? else {
+                continue;
+            };
+            let Some(status) = status else { continue };
+            proc.child = None;
+            let name = proc.process.name();
+            if proc.process.kind().plant_side {
+                if !status.success() {
+                    note = Some(format!("{name} exited ({status})"));
+                }
+                break 'run;
+            }
+            let restart = d.restart.policy == RestartPolicy::OnFailure
+                && !status.success()
+                && proc.restarts < d.restart.max_restarts;
+            if !restart {
+                note = Some(format!("{name} exited ({status}) and is not restarted"));
+                break 'run;
+            }
+            let cleaned = remove_dead_nodes_bounded(&p.instance, Duration::from_secs(2));
+            tracing::warn!(
+                "{name} exited ({status}); restarting it ({} of {}), removed {cleaned} dead node(s)",
+                proc.restarts + 1,
+                d.restart.max_restarts
+            );
+            proc.child = Some(launcher.spawn(proc.process)?);
+            proc.restarts += 1;
+        }
+        if tty && last_status.elapsed() > Duration::from_millis(200) {
+            last_status = Instant::now();
+            status_line(started, d, x.as_ref(), &health);
+        }
+    }
+    if tty {
+        eprintln!();
+    }
+    // Stop everything and reap; each process publishes its last health as it stops.
+    let restarts = children
+        .0
+        .iter()
+        .map(|c| (c.process.name(), c.restarts))
+        .collect();
+    stop_all(&mut children.0, Duration::from_secs(2));
+    drop(children);
+    let _ = remove_dead_nodes_bounded(&p.instance, Duration::from_secs(2));
+    while let Some(h) = health_in.try_next()? {
+        take(h, &mut health);
+    }
+    Ok(Ended {
+        health,
+        restarts,
+        outcome_note: note,
+    })
+}
+
+/// The live status line: flight time, position, error against the flight's initial
+/// reference, each process's loop p99 and deadline misses.
+fn status_line(
+    started: Instant,
+    d: &flight::deployment::Deployment,
+    x: Option<&VehicleState>,
+    health: &BTreeMap<&'static str, Health>,
+) {
+    let sc = &d.scenario;
+    let mut line = format!(
+        "\r[{:>6.1} s wall] {} {} ",
+        started.elapsed().as_secs_f64(),
+        d.name,
+        sc.law.kind()
+    );
+    if let Some(x) = x {
+        let t = x.timestamp_ns as f64 * 1e-9;
+        line.push_str(&format!(
+            "t {:>6.2} s  p ({:+.2} {:+.2} {:+.2}) m ",
+            t, x.p_ned_m[0], x.p_ned_m[1], x.p_ned_m[2],
+        ));
+    }
+    for (n, h) in health {
+        let short = Process::from_name(n).map_or(*n, |p| p.kind().short);
+        line.push_str(&format!(
+            "| {short} p99 {:.0} µs miss {} ",
+            h.period_p99_us, h.deadline_misses
+        ));
+    }
+    eprint!("{line}\x1b[K");
+    let _ = std::io::stderr().flush();
+}
+
