@@ -305,7 +305,7 @@ fn udp_ring(n: usize) -> Result<Vec<f64>> {
     .map(|v| v.into_iter().map(|x| 2.0 * x).collect())
 }
 
-/// Zenoh (peer mode, TCP loopback) through `zenoh_bench` from the ground_link crate, the only
+/// Zenoh (peer mode, TCP loopback) through `zenoh_bench` from the zenoh_transport crate, the only
 /// crate allowed to link zenoh: `hops` = 1 (echo) or 2 relays + the origin (a 3-hop ring).
 /// Returns round trips [µs], or None when the binary is not built.
 fn zenoh_round_trips(n: usize, relays: usize) -> Result<Option<Vec<f64>>> {
@@ -587,7 +587,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         "lockstep_realtime_factor_by_transport": ls_factor,
         "rss_mib": rss,
         "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
-        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via ground_link's zenoh_node), each figure the median over the interleaved runs listed in end_to_end_runs; end_to_end_pinned_us the same under the pinned scheduling (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via ground_link's zenoh_bench (null when it is not built: cargo build --release -p ground_link)",
+        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via zenoh_transport's zenoh_node), each figure the median over the interleaved runs listed in end_to_end_runs; end_to_end_pinned_us the same under the pinned scheduling (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via zenoh_transport's zenoh_bench (null when it is not built: cargo build --release -p zenoh_transport)",
     });
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     for (name, v) in [
@@ -712,15 +712,15 @@ fn median_of_runs(runs: &[Value]) -> Value {
     Value::Object(out)
 }
 
-/// ground_link's `zenoh_node` next to this executable (built by `cargo build --release
-/// --workspace` or `-p ground_link`).
+/// zenoh_transport's `zenoh_node` next to this executable (built by `cargo build --release
+/// --workspace` or `-p zenoh_transport`).
 fn zenoh_node_built() -> bool {
     let built = std::env::current_exe()
         .ok()
         .and_then(|e| e.parent().map(|d| d.join("zenoh_node").exists()))
         .unwrap_or(false);
     if !built {
-        eprintln!("zenoh_node not built (cargo build --release -p ground_link): no Zenoh stack");
+        eprintln!("zenoh_node not built (cargo build --release -p zenoh_transport): no Zenoh stack");
     }
     built
 }

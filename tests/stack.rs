@@ -833,8 +833,8 @@ fn the_stack_over_udp_computes_the_same_flight() {
     same_flight_over("udp");
 }
 
-/// The processes are ground_link's `zenoh_node` (built by `cargo test --workspace` because
-/// ground_link has integration tests); the flight is the same as in-process.
+/// The processes are zenoh_transport's `zenoh_node` (built by `cargo test --workspace` because
+/// zenoh_transport has integration tests); the flight is the same as in-process.
 #[test]
 fn the_stack_over_zenoh_computes_the_same_flight() {
     same_flight_over("zenoh");

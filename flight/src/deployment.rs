@@ -47,12 +47,12 @@ pub enum Transport {
     /// UDP on loopback (for comparison only).
     Udp,
     /// Zenoh 1.x, peer mode over TCP on loopback (for comparison only): the processes are then
-    /// `ground_link`'s `zenoh_node`, the only binary that links zenoh.
+    /// `zenoh_transport`'s `zenoh_node`, the only binary that links zenoh.
     Zenoh,
 }
 
 /// `transport = "zenoh"`: the environment variable with a process's listening port, set by
-/// `quadstack up`, read by ground_link's `zenoh_node`.
+/// `quadstack up`, read by zenoh_transport's `zenoh_node`.
 pub const ZENOH_LISTEN_ENV: &str = "QUADSTACK_ZENOH_LISTEN";
 /// `transport = "zenoh"`: the ports (comma-separated) of the processes started before it.
 pub const ZENOH_CONNECT_ENV: &str = "QUADSTACK_ZENOH_CONNECT";

@@ -6,17 +6,10 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use ground_link::link::ZenohLink;
+use zenoh_transport::link::ZenohLink;
 use ipc::{Bus, Link, Received};
 use shared_types::{Topic, VehicleState};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn state(ts: u64) -> VehicleState {
     VehicleState {
@@ -29,14 +22,15 @@ fn state(ts: u64) -> VehicleState {
 #[test]
 fn samples_cross_zenoh_and_bad_ones_are_refused_and_counted() {
     let inst = format!("zl{}", std::process::id());
-    let (pa, pb) = (free_port(), free_port());
+    let ports = ipc::free_loopback_ports(2).unwrap();
+    let (pa, pb) = (ports[0], ports[1]);
     let a: Arc<dyn Link> = Arc::new(ZenohLink::open(&inst, pa, &[]).unwrap());
     let b: Arc<dyn Link> = Arc::new(ZenohLink::open(&inst, pb, &[pa]).unwrap());
     assert_eq!(a.name(), "zenoh");
     let bus_a = Bus::open(&inst, "a").unwrap().with_link(Some(a));
     let bus_b = Bus::open(&inst, "b").unwrap().with_link(Some(b));
-    let out = bus_a.outbox::<VehicleState>(Topic::State).unwrap();
-    assert_eq!(out.consumers(), (0, 0));
+    let mut out = bus_a.outbox::<VehicleState>(Topic::State).unwrap();
+    assert_eq!(out.consumers(), 0);
     let mut inbox = bus_b.inbox::<VehicleState>(Topic::State).unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
     while out.consumers() != (1, 1) {

@@ -1,6 +1,6 @@
 //! `zenoh_node PROCESS --deployment FILE --instance ID`: one quadstack process (hil_bridge,
 //! estimator, position_control, attitude_control) with its control chain carried by Zenoh
-//! ([`ground_link::link::ZenohLink`]) instead of iceoryx2. `quadstack up` starts these for a
+//! ([`zenoh_transport::link::ZenohLink`]) instead of iceoryx2. `quadstack up` starts these for a
 //! deployment with `transport = "zenoh"`; the loop code is the same `nodes` code the iceoryx2
 //! binaries run.
 
@@ -31,7 +31,7 @@ fn main() {
                 d.transport.name()
             );
         }
-        Ok(Some(Arc::new(ground_link::link::ZenohLink::from_env(
+        Ok(Some(Arc::new(zenoh_transport::link::ZenohLink::from_env(
             &args.instance,
         )?)))
     });

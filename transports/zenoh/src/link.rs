@@ -186,23 +186,34 @@ struct ZenohIn {
 }
 
 impl LinkIn for ZenohIn {
-    fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
+    fn try_recv(&mut self, buf: &mut [u8]) -> Result<Option<usize>> {
         let s = match self.pending.take() {
             Some(s) => s,
-            None => self.subscriber.try_recv().ok().flatten()?,
+            None => match self
+                .subscriber
+                .try_recv()
+                .map_err(|e| anyhow!("zenoh subscriber: {e}"))?
+            {
+                Some(s) => s,
+                None => return Ok(None),
+            },
         };
         let b = s.payload().to_bytes();
         if b.len() > buf.len() {
-            // Too long for any message: a length the inbox refuses (and counts).
-            return Some(0);
+            // Too long for any message: an empty buffer the wire codec refuses (and counts).
+            return Ok(Some(0));
         }
         buf[..b.len()].copy_from_slice(&b);
-        Some(b.len())
+        Ok(Some(b.len()))
     }
 
-    fn wait(&mut self, timeout: Duration) {
+    fn wait(&mut self, timeout: Duration) -> Result<()> {
         if self.pending.is_none() {
-            self.pending = self.subscriber.recv_timeout(timeout).ok().flatten();
+            self.pending = self
+                .subscriber
+                .recv_timeout(timeout)
+                .map_err(|e| anyhow!("zenoh subscriber: {e}"))?;
         }
+        Ok(())
     }
 }
