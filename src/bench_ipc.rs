@@ -720,7 +720,9 @@ fn zenoh_node_built() -> bool {
         .and_then(|e| e.parent().map(|d| d.join("zenoh_node").exists()))
         .unwrap_or(false);
     if !built {
-        eprintln!("zenoh_node not built (cargo build --release -p zenoh_transport): no Zenoh stack");
+        eprintln!(
+            "zenoh_node not built (cargo build --release -p zenoh_transport): no Zenoh stack"
+        );
     }
     built
 }

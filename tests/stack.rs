@@ -635,6 +635,68 @@ fn scheduling_is_applied_to_every_process() {
     }
 }
 
+/// The shipped retune scenario (a gain change, a law switch, a new trajectory, a landing)
+/// flown by the lockstep stack, its changes sent as messages: equal to the in-process `sim`.
+#[test]
+fn the_lockstep_stack_flies_the_retune_scenario_equal_to_sim() {
+    let _serial = serial();
+    let text = std::fs::read_to_string(root().join("configs/scenarios/retune.toml")).unwrap();
+    let flight: String = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            if l == "[[changes]]" {
+                "[[flight.changes]]"
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let p = tmp("retune").join("d.toml");
+    std::fs::write(
+        &p,
+        format!("mode = \"lockstep\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\n{flight}\n"),
+    )
+    .unwrap();
+    let d = Deployment::load(&p).unwrap();
+    assert_eq!(d.scenario.changes.len(), 4);
+    let (inproc, _) = flight::sim::run(&d.scenario, None);
+    let (_, v) = run_up(&p, &instance("retune"));
+    for a in ["x", "y", "z"] {
+        for m in ["mae", "iae", "max", "rms"] {
+            let got = axis(&v, a, m);
+            let want = serde_json::to_value(inproc.metrics).unwrap()[a][m]
+                .as_f64()
+                .unwrap();
+            assert!(
+                (got - want).abs() < 1e-9,
+                "{a} {m}: stack {got} vs sim {want}"
+            );
+        }
+    }
+    let h = &v["health"]["position_control"];
+    assert_eq!(h["changes_applied"], 4);
+    assert_eq!(h["changes_refused"], 0);
+    assert_eq!(
+        v["runs"][0]["effort"]["thrust_min_n"], 0.0,
+        "landed: motors off"
+    );
+}
+
+#[test]
+fn a_deployment_without_a_producer_for_a_needed_topic_is_refused() {
+    let _serial = serial();
+    let e = refused(
+        "law = \"PID\"\ntrajectory = { kind = \"hover\" }",
+        "mode = \"lockstep\"\nprocesses = [\"hil_bridge\", \"position_control\", \"attitude_control\"]",
+    );
+    assert!(
+        e.contains("processes") && e.contains("`state`") && e.contains("attitude_control"),
+        "{e}"
+    );
+}
+
 #[test]
 fn every_shipped_deployment_loads() {
     let _serial = serial();
@@ -669,7 +731,7 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     let bus = ipc::Bus::open(&inst, &format!("injector-{}", std::process::id()))
         .unwrap()
         .with_link(Some(std::sync::Arc::new(ipc::udp::UdpLink::new(&inst))));
-    let out = bus
+    let mut out = bus
         .outbox::<shared_types::VehicleState>(shared_types::Topic::State)
         .unwrap();
     let mut bad = state_to_msg(
@@ -682,13 +744,84 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     let mut old = state_to_msg(&vehicle::State::at_rest(nalgebra::Vector3::zeros()), 0, 0);
     old.seq = 4;
     out.send(old).unwrap();
-    // Both refused (NaN; timestamp going backwards) and counted; the vehicle keeps flying.
+    // A datagram of another type on `state`: the wire codec's header refuses it by name.
+    let mut wrong = bus
+        .sender::<shared_types::ActuatorCommand>(shared_types::Topic::State)
+        .unwrap();
+    wrong
+        .post(&shared_types::ActuatorCommand {
+            timestamp_ns: u64::MAX / 2,
+            ..Default::default()
+        })
+        .unwrap();
+    // All three refused (NaN; timestamp going backwards; wrong type) and counted; the
+    // vehicle keeps flying.
     let h = g.health(
         shared_types::Process::PositionControl,
         Duration::from_secs(10),
-        |h| h.rejected_inputs >= 2,
+        |h| h.rejected_inputs >= 3,
     );
-    assert!(h.rejected_inputs >= 2);
+    assert!(h.rejected_inputs >= 3);
+    // A live change that fails validation is refused, counted with its reason, and changes
+    // nothing; a valid one is applied and answered with a new version.
+    let req = |name: &str, value: f64, id: u64| shared_types::GainsRequest {
+        request_id: id,
+        law: 1, // PID
+        count: 1,
+        gains: {
+            let mut g = [shared_types::NamedGain::default(); shared_types::MAX_GAINS];
+            g[0] = shared_types::NamedGain {
+                name: shared_types::put_text(name),
+                value,
+            };
+            g
+        },
+        ..Default::default()
+    };
+    let mut results = bus
+        .inbox::<shared_types::ChangeResult>(shared_types::Topic::ChangeResult)
+        .unwrap()
+        .unordered();
+    let mut gains = bus
+        .outbox::<shared_types::GainsRequest>(shared_types::Topic::Gains)
+        .unwrap();
+    wait_until(
+        "position_control to read gains",
+        Duration::from_secs(10),
+        || gains.consumers() >= 1,
+    );
+    gains.send(req("kd", f64::NAN, 7)).unwrap();
+    gains.send(req("kq", 1.0, 8)).unwrap();
+    gains.send(req("kp", 6.0, 9)).unwrap();
+    let mut answers = Vec::new();
+    while answers.len() < 3 {
+        match results.wait_next(Duration::from_secs(10)).unwrap() {
+            ipc::Received::Message(r) => answers.push(r),
+            other => panic!("no change result: {other:?}"),
+        }
+    }
+    answers.sort_by_key(|r| r.request_id);
+    assert_eq!(answers[0].accepted, 0);
+    assert!(
+        shared_types::text(&answers[0].reason).contains("kd"),
+        "{}",
+        shared_types::text(&answers[0].reason)
+    );
+    assert_eq!(answers[1].accepted, 0);
+    assert!(shared_types::text(&answers[1].reason).contains("kq"));
+    assert_eq!(answers[0].version, 0, "a refusal changes nothing");
+    assert_eq!((answers[2].accepted, answers[2].version), (1, 1));
+    let kp = answers[2].gains[..answers[2].count as usize]
+        .iter()
+        .find(|g| shared_types::text(&g.name) == "kp")
+        .map(|g| g.value);
+    assert_eq!(kp, Some(6.0), "the applied gains are echoed");
+    let h = g.health(
+        shared_types::Process::PositionControl,
+        Duration::from_secs(10),
+        |h| h.changes_refused >= 2 && h.changes_applied >= 1,
+    );
+    assert!(shared_types::text(&h.last_refusal).contains("kq"));
     let a = g.health(
         shared_types::Process::AttitudeControl,
         Duration::from_secs(10),

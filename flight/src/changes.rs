@@ -23,7 +23,10 @@ use vehicle::FieldError;
 #[derive(Debug, Clone, PartialEq)]
 pub enum ChangeWhat {
     /// Set some gains of `law`, by name (floats).
-    Gains { law: LawKind, values: toml::Table },
+    Gains {
+        law: LawKind,
+        values: toml::Table,
+    },
     /// Switch the active law.
     Law(LawKind),
     Trajectory(TrajectoryChange),
@@ -188,9 +191,20 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.len(), 4);
-        assert!(matches!(&c[0].what, ChangeWhat::Gains { law: LawKind::Pid, values } if values["kp"].as_float() == Some(6.0)));
+        assert!(
+            matches!(&c[0].what, ChangeWhat::Gains { law: LawKind::Pid, values } if values["kp"].as_float() == Some(6.0))
+        );
         assert_eq!(c[1].what, ChangeWhat::Law(LawKind::Sm));
-        assert!(matches!(&c[2].what, ChangeWhat::Gains { law: LawKind::Sm, .. }), "mu is SM's, active since 30 s");
+        assert!(
+            matches!(
+                &c[2].what,
+                ChangeWhat::Gains {
+                    law: LawKind::Sm,
+                    ..
+                }
+            ),
+            "mu is SM's, active since 30 s"
+        );
     }
 
     #[test]

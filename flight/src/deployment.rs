@@ -149,7 +149,6 @@ fn d_poll() -> u64 {
     100
 }
 
-
 /// A validated deployment.
 #[derive(Debug, Clone)]
 pub struct Deployment {

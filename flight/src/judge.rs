@@ -218,7 +218,13 @@ impl Judge {
     /// Judge the position `p` (NED) reached by plant step k, at t_{k+1}, with the commands
     /// held over the step. Returns false once the vehicle is lost (the flight then stops).
     #[inline]
-    pub fn step(&mut self, k: u64, p: &Vector3<f64>, thrust_n: f64, omega_d: &Vector3<f64>) -> bool {
+    pub fn step(
+        &mut self,
+        k: u64,
+        p: &Vector3<f64>,
+        thrust_n: f64,
+        omega_d: &Vector3<f64>,
+    ) -> bool {
         let tn = self.schedule.t(k + 1);
         let pd = self.segment.sample(tn).p;
         let e = p - pd;

@@ -16,8 +16,7 @@ use vehicle::{SensorSample, State};
 
 use crate::changes::ChangeWhat;
 pub use crate::judge::{
-    EstimationError, Judge, MassStepResult, Recording, RunResult, Sample, Segment,
-    OFFSET_WINDOW_S,
+    EstimationError, Judge, MassStepResult, Recording, RunResult, Sample, Segment, OFFSET_WINDOW_S,
 };
 use crate::scenario::Scenario;
 

@@ -37,8 +37,7 @@ pub use link::{Link, LinkIn, LinkOut};
 pub use node::{instance_config, Bus, OPEN_WAIT};
 pub use port::{Receiver, Sender};
 pub use signals::{
-    free_loopback_ports, install_signal_handlers, request_stop, rss_kib, stop_requested,
-    wait_until,
+    free_loopback_ports, install_signal_handlers, request_stop, rss_kib, stop_requested, wait_until,
 };
 pub use stats::LoopStats;
 

@@ -129,7 +129,10 @@ impl Bus {
                 anyhow::bail!("stopped while waiting for the producer of {}", topic.name());
             }
             if std::time::Instant::now() >= deadline {
-                anyhow::bail!("no producer created `{}` within {OPEN_WAIT:?}", topic.name());
+                anyhow::bail!(
+                    "no producer created `{}` within {OPEN_WAIT:?}",
+                    topic.name()
+                );
             }
             std::thread::sleep(std::time::Duration::from_millis(2));
         }

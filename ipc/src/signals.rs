@@ -66,8 +66,5 @@ pub fn free_loopback_ports(n: usize) -> Result<Vec<u16>> {
         .map(|_| std::net::TcpListener::bind("127.0.0.1:0"))
         .collect::<std::io::Result<Vec<_>>>()
         .context("finding free loopback ports")?;
-    socks
-        .iter()
-        .map(|s| Ok(s.local_addr()?.port()))
-        .collect()
+    socks.iter().map(|s| Ok(s.local_addr()?.port())).collect()
 }

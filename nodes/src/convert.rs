@@ -40,8 +40,12 @@ pub fn spec_of(t: &Trajectory) -> TrajectorySpec {
             blend_s,
         } => {
             s.kind = TrajectoryKind::Ascending as u32;
-            (s.start_altitude_m, s.climb_rate_m_s, s.final_altitude_m, s.blend_s) =
-                (start_altitude_m, climb_rate_m_s, final_altitude_m, blend_s);
+            (
+                s.start_altitude_m,
+                s.climb_rate_m_s,
+                s.final_altitude_m,
+                s.blend_s,
+            ) = (start_altitude_m, climb_rate_m_s, final_altitude_m, blend_s);
         }
         Trajectory::Circular {
             radius_m,
@@ -58,8 +62,12 @@ pub fn spec_of(t: &Trajectory) -> TrajectorySpec {
             climb_rate_m_s,
         } => {
             s.kind = TrajectoryKind::CircularAscending as u32;
-            (s.radius_m, s.omega_rad_s, s.start_altitude_m, s.climb_rate_m_s) =
-                (radius_m, omega_rad_s, start_altitude_m, climb_rate_m_s);
+            (
+                s.radius_m,
+                s.omega_rad_s,
+                s.start_altitude_m,
+                s.climb_rate_m_s,
+            ) = (radius_m, omega_rad_s, start_altitude_m, climb_rate_m_s);
         }
         Trajectory::HoverAt {
             north_m,

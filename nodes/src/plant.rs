@@ -16,8 +16,8 @@ use ipc::convert::{sensors_to_msg, state_to_msg};
 use ipc::Received;
 use nalgebra::Vector3;
 use shared_types::{
-    ActuatorCommand, Process, RateThrustSetpoint, ReferenceSegment, Sensors,
-    ThrustVectorSetpoint, Topic, VehicleState,
+    ActuatorCommand, Process, RateThrustSetpoint, ReferenceSegment, Sensors, ThrustVectorSetpoint,
+    Topic, VehicleState,
 };
 
 use crate::convert::segment_of;

@@ -72,7 +72,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     // Requests first: the supervisor sends a scenario's scripted changes once these exist.
     let mut gains_in = bus.inbox::<GainsRequest>(Topic::Gains)?.unordered();
     let mut law_in = bus.inbox::<LawRequest>(Topic::Law)?.unordered();
-    let mut traj_in = bus.inbox::<TrajectoryRequest>(Topic::Trajectory)?.unordered();
+    let mut traj_in = bus
+        .inbox::<TrajectoryRequest>(Topic::Trajectory)?
+        .unordered();
     let mut sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     let mut ref_out = bus.outbox::<ReferenceSegment>(Topic::Reference)?;
     let mut result_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
@@ -184,4 +186,3 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     health.publish_final()?;
     Ok(())
 }
-

@@ -15,8 +15,8 @@ pub mod wire;
 
 pub use messages::*;
 pub use processes::{
-    iceoryx2_prefix, service_name, Delivery, Graph, Process, ProcessKind, Topic, Unproduced,
-    Uses, When, PROCESS_TABLE,
+    iceoryx2_prefix, service_name, Delivery, Graph, Process, ProcessKind, Topic, Unproduced, Uses,
+    When, PROCESS_TABLE,
 };
 
 /// Root of every Zenoh key: `quadstack/<vehicle_id>/...` (design.md §5).
@@ -29,11 +29,17 @@ mod tests {
     #[test]
     fn layouts_are_fixed() {
         // A change here is a protocol change: bump the type_name version.
-        assert_eq!(std::mem::size_of::<Sensors>(), 8 * 2 + 8 * 3 * 2 + 8 * 4 + 8 * 3 + 8 + 8);
+        assert_eq!(
+            std::mem::size_of::<Sensors>(),
+            8 * 2 + 8 * 3 * 2 + 8 * 4 + 8 * 3 + 8 + 8
+        );
         assert_eq!(std::mem::size_of::<VehicleState>(), 8 * 2 + 8 * 16);
         assert_eq!(std::mem::size_of::<ActuatorCommand>(), 8 * 2 + 8 * 4);
         assert_eq!(std::mem::size_of::<RateThrustSetpoint>(), 8 * 2 + 8 * 5);
-        assert_eq!(std::mem::size_of::<ThrustVectorSetpoint>(), 8 * 2 + 8 * 16 + 8);
+        assert_eq!(
+            std::mem::size_of::<ThrustVectorSetpoint>(),
+            8 * 2 + 8 * 16 + 8
+        );
         assert_eq!(std::mem::size_of::<NamedGain>(), 32);
         assert_eq!(std::mem::size_of::<TrajectorySpec>(), 8 + 8 * 10);
     }
@@ -84,7 +90,10 @@ mod tests {
     #[test]
     fn names_are_per_instance_and_text_fields_round_trip() {
         assert_eq!(service_name("t1", Topic::State), "quadstack/t1/state");
-        assert_ne!(service_name("a", Topic::State), service_name("b", Topic::State));
+        assert_ne!(
+            service_name("a", Topic::State),
+            service_name("b", Topic::State)
+        );
         let f: [u8; 8] = put_text("kp");
         assert_eq!(text(&f), "kp");
         let f: [u8; 4] = put_text("añññ");

@@ -99,15 +99,14 @@ pub fn encode_into<T: Wire>(msg: &T, buf: &mut [u8]) -> Result<usize, WireError>
     buf[2] = CODEC_VERSION;
     buf[3] = name.len() as u8;
     buf[4..h].copy_from_slice(name.as_bytes());
-    let n = bincode::serde::encode_into_slice(msg, &mut buf[h..], config()).map_err(|e| {
-        match e {
+    let n =
+        bincode::serde::encode_into_slice(msg, &mut buf[h..], config()).map_err(|e| match e {
             bincode::error::EncodeError::UnexpectedEnd => small(),
             other => WireError::Payload {
                 name,
                 reason: other.to_string(),
             },
-        }
-    })?;
+        })?;
     Ok(h + n)
 }
 
@@ -119,11 +118,10 @@ pub fn encode<T: Wire>(msg: &T) -> Result<Vec<u8>, WireError> {
     out.push(CODEC_VERSION);
     out.push(name.len() as u8);
     out.extend_from_slice(name.as_bytes());
-    let payload =
-        bincode::serde::encode_to_vec(msg, config()).map_err(|e| WireError::Payload {
-            name,
-            reason: e.to_string(),
-        })?;
+    let payload = bincode::serde::encode_to_vec(msg, config()).map_err(|e| WireError::Payload {
+        name,
+        reason: e.to_string(),
+    })?;
     out.extend_from_slice(&payload);
     Ok(out)
 }

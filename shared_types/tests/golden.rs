@@ -37,10 +37,20 @@ fn spec() -> TrajectorySpec {
 
 fn check<T: Wire + PartialEq + std::fmt::Debug>(file: &str, msg: T) {
     let bytes = wire::encode(&msg).unwrap();
-    assert_eq!(wire::decode::<T>(&bytes).unwrap(), msg, "{file}: round trip");
+    assert_eq!(
+        wire::decode::<T>(&bytes).unwrap(),
+        msg,
+        "{file}: round trip"
+    );
     let hex: String = bytes
         .chunks(16)
-        .map(|c| c.iter().map(|b| format!("{b:02x}")).collect::<Vec<_>>().join(" ") + "\n")
+        .map(|c| {
+            c.iter()
+                .map(|b| format!("{b:02x}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+                + "\n"
+        })
         .collect();
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/golden")

@@ -128,7 +128,10 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         },
         outcome.realtime_factor
     );
-    print!("{}", crate::report::render(std::slice::from_ref(result), &[]));
+    print!(
+        "{}",
+        crate::report::render(std::slice::from_ref(result), &[])
+    );
     if let Some(e) = &outcome.end_to_end_us {
         println!(
             "\nEnd to end (plant publishes step k -> actuator command k back), µs: p50 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} steps)",

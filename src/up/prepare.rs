@@ -80,9 +80,9 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
         None
     };
     match purged {
-        Some(n) if n > 0 => tracing::info!(
-            "removed the stale resources of `{instance}` ({n} files of dead nodes)"
-        ),
+        Some(n) if n > 0 => {
+            tracing::info!("removed the stale resources of `{instance}` ({n} files of dead nodes)")
+        }
         Some(_) => {}
         None => {
             let n = remove_dead_nodes_bounded(&instance, Duration::from_secs(2));
@@ -121,7 +121,10 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
             toml::Value::Float(d.scenario.duration_s),
         );
         if let Some(toml::Value::String(v)) = f.get("vehicle").cloned() {
-            if !flight::config::BUILTIN_VEHICLES.iter().any(|(n, _)| *n == v) {
+            if !flight::config::BUILTIN_VEHICLES
+                .iter()
+                .any(|(n, _)| *n == v)
+            {
                 let abs = flight::config::relative_to(&opts.deployment, &v);
                 f.insert(
                     "vehicle".into(),

@@ -305,4 +305,3 @@ fn status_line(
     eprint!("{line}\x1b[K");
     let _ = std::io::stderr().flush();
 }
-

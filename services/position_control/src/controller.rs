@@ -203,8 +203,12 @@ mod tests {
         // Afterwards the offset decays: each step moves the setpoint by at most the offset's
         // share |ΔF| dt/τ (the state is frozen, so the new law's own output does not move).
         let df = (at.r3d * at.td
-            - Law::new(d.get(LawKind::Sm), model()).update(&x, &r, 0.004).r3d
-                * Law::new(d.get(LawKind::Sm), model()).update(&x, &r, 0.004).td)
+            - Law::new(d.get(LawKind::Sm), model())
+                .update(&x, &r, 0.004)
+                .r3d
+                * Law::new(d.get(LawKind::Sm), model())
+                    .update(&x, &r, 0.004)
+                    .td)
             .norm();
         let mut prev = at.r3d * at.td;
         for _ in 0..250 {

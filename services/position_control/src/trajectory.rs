@@ -385,7 +385,9 @@ pub enum TrajectoryChange {
     /// Stay where you are: hover at the position at the time of the change.
     Hold,
     /// Descend from where you are at this rate [m/s] and stop the motors on the ground.
-    Land { descent_rate_m_s: f64 },
+    Land {
+        descent_rate_m_s: f64,
+    },
 }
 
 impl TrajectoryChange {
@@ -441,7 +443,8 @@ impl TrajectoryChange {
             TrajectoryChange::Fly(t) => t.validate(),
             TrajectoryChange::Hold => Ok(()),
             TrajectoryChange::Land { descent_rate_m_s } => {
-                positive_up_to("descent_rate_m_s", descent_rate_m_s, MAX_DESCENT_RATE_M_S).map(|_| ())
+                positive_up_to("descent_rate_m_s", descent_rate_m_s, MAX_DESCENT_RATE_M_S)
+                    .map(|_| ())
             }
         }
     }
@@ -531,15 +534,22 @@ mod tests {
         let p = Vector3::new(1.0, -2.0, -3.0);
         let hold = TrajectoryChange::from_toml(&t("kind = \"hold\"")).unwrap();
         assert_eq!(hold.resolve(&p).sample(5.0).p, p);
-        let land = TrajectoryChange::from_toml(&t("kind = \"land\"\ndescent_rate_m_s = 0.5")).unwrap();
+        let land =
+            TrajectoryChange::from_toml(&t("kind = \"land\"\ndescent_rate_m_s = 0.5")).unwrap();
         let l = land.resolve(&p);
         assert_eq!(l.touchdown_s(), Some(6.0));
         assert!((l.sample(2.0).p.z + 2.0).abs() < 1e-12 && l.sample(2.0).v.z == 0.5);
         assert_eq!(l.sample(100.0).p, Vector3::new(1.0, -2.0, 0.0));
         let hover = TrajectoryChange::from_toml(&t("kind = \"hover\"\naltitude_m = 3.0")).unwrap();
-        assert_eq!(hover, TrajectoryChange::Fly(Trajectory::Hover { altitude_m: 3.0 }));
+        assert_eq!(
+            hover,
+            TrajectoryChange::Fly(Trajectory::Hover { altitude_m: 3.0 })
+        );
         for (bad, field) in [
-            ("kind = \"land\"\ndescent_rate_m_s = 9.0", "descent_rate_m_s"),
+            (
+                "kind = \"land\"\ndescent_rate_m_s = 9.0",
+                "descent_rate_m_s",
+            ),
             ("kind = \"hold\"\naltitude_m = 2.0", "altitude_m"),
             ("altitude_m = 2.0", "kind"),
             ("kind = \"hover\"\naltitude_m = nan", "altitude_m"),

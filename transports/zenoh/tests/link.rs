@@ -6,10 +6,9 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use zenoh_transport::link::ZenohLink;
 use ipc::{Bus, Link, Received};
 use shared_types::{Topic, VehicleState};
-
+use zenoh_transport::link::ZenohLink;
 
 fn state(ts: u64) -> VehicleState {
     VehicleState {
