@@ -14,10 +14,14 @@ use std::net::UdpSocket;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use std::collections::BTreeMap;
+
 use anyhow::{bail, Context, Result};
 use ipc::{Bus, Received};
-use serde_json::{json, Value};
-use shared_types::{Topic, VehicleState};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use shared_types::{Process, Topic, VehicleState};
+use vehicle::stats::Percentiles;
 
 /// Options of `quadstack bench ipc`.
 #[derive(Debug, Clone, clap::Args)]
@@ -257,8 +261,8 @@ fn iceoryx2_ring(n: usize) -> Result<Vec<f64>> {
 }
 
 fn udp_ring(n: usize) -> Result<Vec<f64>> {
-    let free = || -> Result<u16> { Ok(UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()) };
-    let (p_main, p1, p2) = (free()?, free()?, free()?);
+    let ports = ipc::free_loopback_ports(3)?;
+    let (p_main, p1, p2) = (ports[0], ports[1], ports[2]);
     let sock = UdpSocket::bind(("127.0.0.1", p_main))?;
     let _r2 = spawn_peer(&[
         "--transport",
@@ -317,17 +321,13 @@ fn zenoh_round_trips(n: usize, relays: usize) -> Result<Option<Vec<f64>>> {
     if !exe.exists() {
         return Ok(None);
     }
-    let free = || -> Result<u16> {
-        Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port())
-    };
-    let origin_port = free()?;
+    let ports = ipc::free_loopback_ports(relays + 1)?;
+    let origin_port = ports[0];
     let mut keys = vec!["qs/bench/k0".to_string()];
     let mut relay_ports: Vec<u16> = Vec::new();
     let mut guards = Vec::new();
     for r in 0..relays {
-        let port = free()?;
+        let port = ports[r + 1];
         let mut c = std::process::Command::new(&exe);
         c.args([
             "relay",
@@ -377,9 +377,7 @@ fn zenoh_round_trips(n: usize, relays: usize) -> Result<Option<Vec<f64>>> {
 }
 
 fn udp_one_hop(n: usize) -> Result<Vec<f64>> {
-    let probe = UdpSocket::bind("127.0.0.1:0")?;
-    let port = probe.local_addr()?.port();
-    drop(probe);
+    let port = ipc::free_loopback_ports(1)?[0];
     let _peer = spawn_peer(&[
         "--transport",
         "udp",
@@ -415,11 +413,11 @@ fn udp_one_hop(n: usize) -> Result<Vec<f64>> {
     })
 }
 
-fn stats(mut xs: Vec<f64>) -> Value {
-    serde_json::to_value(vehicle::stats::Percentiles::of(&mut xs)).unwrap_or(Value::Null)
+fn stats(mut xs: Vec<f64>) -> Option<Percentiles> {
+    Percentiles::of(&mut xs)
 }
 
-fn flight(deployment: &str, flight: &str) -> Result<Value> {
+fn flight(deployment: &str, flight: &str) -> Result<FlightFigures> {
     flight_scheduled(deployment, "", flight)
 }
 
@@ -432,12 +430,16 @@ pub fn pinned_scheduling() -> Result<(String, String)> {
         .ok_or_else(|| anyhow::anyhow!("no CPU available"))?;
     let fifo = nodes::sched::fifo_permitted(40);
     let mut t = String::from("[scheduling]\n");
-    for (p, prio) in [
-        ("hil_bridge", 40),
-        ("attitude_control", 30),
-        ("estimator", 20),
-        ("position_control", 10),
-    ] {
+    // Priority rising downstream along the chain (position 10 < estimator 20 < attitude 30
+    // < plant 40): each hand-over is a preemption on the one CPU.
+    let prio = |p: Process| match p {
+        Process::PositionControl => 10,
+        Process::Estimator => 20,
+        Process::AttitudeControl => 30,
+        Process::HilBridge => 40,
+    };
+    for k in shared_types::PROCESS_TABLE {
+        let (p, prio) = (k.name, prio(k.process));
         if fifo {
             t += &format!("{p} = {{ cpus = [{cpu}], fifo_priority = {prio} }}\n");
         } else {
@@ -452,11 +454,18 @@ pub fn pinned_scheduling() -> Result<(String, String)> {
     Ok((t, what))
 }
 
-fn flight_scheduled(deployment: &str, scheduling: &str, flight: &str) -> Result<Value> {
+fn flight_scheduled(deployment: &str, scheduling: &str, flight: &str) -> Result<FlightFigures> {
     let dir = std::env::temp_dir().join(format!("quadstack-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let p = dir.join("d.toml");
-    std::fs::write(&p, format!("{deployment}\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n{scheduling}\n[flight]\n{flight}\n"))?;
+    let processes: Vec<String> = Process::names().map(|n| format!("\"{n}\"")).collect();
+    std::fs::write(
+        &p,
+        format!(
+            "{deployment}\nprocesses = [{}]\n{scheduling}\n[flight]\n{flight}\n",
+            processes.join(", ")
+        ),
+    )?;
     let json = dir.join("r.json");
     let o = std::process::Command::new(std::env::current_exe()?)
         .args(["up", "--deployment"])
@@ -471,7 +480,8 @@ fn flight_scheduled(deployment: &str, scheduling: &str, flight: &str) -> Result<
             String::from_utf8_lossy(&o.stderr)
         );
     }
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json)?)?;
+    let v: FlightFigures = serde_json::from_str(&std::fs::read_to_string(&json)?)
+        .context("reading the benchmark flight's figures")?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(v)
 }
@@ -489,7 +499,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         let ice = stats(iceoryx2_one_hop(a.samples, 0)?);
         let udp = stats(udp_one_hop(a.samples)?);
         for (name, v) in [("iceoryx2 (event)", &ice), ("UDP loopback", &udp)] {
-            println!("one hop {name:<18} {}", percentiles(v));
+            println!("one hop {name:<18} {}", percentiles(v.as_ref()));
         }
         return Ok(());
     }
@@ -514,8 +524,8 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     // chain pinned to one CPU with real-time priorities (see `pinned_scheduling`).
     let (pinned, pinned_what) = pinned_scheduling()?;
     let schedulings = [("default", String::new()), ("pinned", pinned)];
-    let mut runs: std::collections::BTreeMap<(&str, &str), Vec<Value>> = Default::default();
-    let mut rt = Value::Null;
+    let mut runs: BTreeMap<(&str, &str), Vec<Percentiles>> = Default::default();
+    let mut rt: Option<FlightFigures> = None;
     for r in 0..a.stack_runs {
         for (sname, sched) in &schedulings {
             for t in &transports {
@@ -530,126 +540,140 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
                     sched,
                     &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
                 )?;
-                runs.entry((sname, t))
-                    .or_default()
-                    .push(v["end_to_end_us"].clone());
+                if let Some(e) = v.end_to_end_us {
+                    runs.entry((sname, t)).or_default().push(e);
+                }
                 if *t == "iceoryx2" && *sname == "default" {
-                    rt = v;
+                    rt = Some(v);
                 }
             }
         }
     }
-    let e2e_in = |s: &str, t: &str| -> Value {
-        runs.get(&(s, t))
-            .map(|v| median_of_runs(v))
-            .unwrap_or(Value::Null)
-    };
-    let e2e = |t: &str| e2e_in("default", t);
-    let e2e_pinned = |t: &str| e2e_in("pinned", t);
-    let runs_of = |s: &str, t: &str| runs.get(&(s, t)).cloned();
     eprintln!("lockstep over UDP and Zenoh: 10 s circular flights ...");
-    let mut ls_factor = serde_json::Map::new();
+    let mut ls_factor = BTreeMap::new();
     for t in &transports[1..] {
         let v = flight(
             &format!("mode = \"lockstep\"\ntransport = \"{t}\""),
             "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"circular\" }",
         )?;
-        ls_factor.insert(t.to_string(), v["realtime_factor"].clone());
+        ls_factor.insert(t.to_string(), v.realtime_factor);
     }
     eprintln!("lockstep: 60 s circular flight ...");
     let ls = flight(
         "mode = \"lockstep\"",
         "law = \"PID\"\nduration_s = 60.0\ntrajectory = { kind = \"circular\" }",
     )?;
-    ls_factor.insert("iceoryx2".into(), ls["realtime_factor"].clone());
-    let mut rss = serde_json::Map::new();
-    let mut allocs = serde_json::Map::new();
-    for (k, h) in ls["health"].as_object().cloned().unwrap_or_default() {
-        rss.insert(k.clone(), h["rss_mib"].clone());
-        allocs.insert(k.clone(), h["loop_allocations"].clone());
-    }
-    let mut rt_allocs = serde_json::Map::new();
-    for (k, h) in rt["health"].as_object().cloned().unwrap_or_default() {
-        rt_allocs.insert(k.clone(), h["loop_allocations"].clone());
-    }
-    let report = json!({
-        "transports": {
-            "iceoryx2": {"one_hop_us": ice_event, "end_to_end_us": e2e("iceoryx2"), "end_to_end_runs": runs_of("default", "iceoryx2"), "end_to_end_pinned_us": e2e_pinned("iceoryx2"), "end_to_end_pinned_runs": runs_of("pinned", "iceoryx2")},
-            "iceoryx2_poll_100us": {"one_hop_us": ice_poll, "end_to_end_us": null},
-            "udp": {"one_hop_us": udp, "end_to_end_us": e2e("udp"), "end_to_end_runs": runs_of("default", "udp"), "end_to_end_pinned_us": e2e_pinned("udp"), "end_to_end_pinned_runs": runs_of("pinned", "udp")},
-            "zenoh": {"one_hop_us": zenoh_hop, "end_to_end_us": e2e("zenoh"), "end_to_end_runs": runs_of("default", "zenoh"), "end_to_end_pinned_us": e2e_pinned("zenoh"), "end_to_end_pinned_runs": runs_of("pinned", "zenoh")},
-            "iceoryx2_ring3": {"one_hop_us": null, "end_to_end_us": ice_ring},
-            "udp_ring3": {"one_hop_us": null, "end_to_end_us": udp_ring},
-            "zenoh_ring3": {"one_hop_us": null, "end_to_end_us": zenoh_ring},
+    ls_factor.insert("iceoryx2".into(), ls.realtime_factor);
+    let report = BenchIpcReport {
+        one_hop_us: OneHop {
+            iceoryx2_event: ice_event,
+            iceoryx2_poll_100us: ice_poll,
+            udp,
+            zenoh: zenoh_hop.flatten(),
         },
-        "scheduling": {"end_to_end_us": "default: no [scheduling], the OS places and time-shares every process", "end_to_end_pinned_us": pinned_what},
-        "lockstep_realtime_factor": ls["realtime_factor"],
-        "lockstep_realtime_factor_by_transport": ls_factor,
-        "rss_mib": rss,
-        "loop_allocations": {"lockstep": allocs, "realtime": rt_allocs},
-        "notes": "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via zenoh_transport's zenoh_node), each figure the median over the interleaved runs listed in end_to_end_runs; end_to_end_pinned_us the same under the pinned scheduling (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh = peer mode over TCP on loopback via zenoh_transport's zenoh_bench (null when it is not built: cargo build --release -p zenoh_transport)",
-    });
-    let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        ring3_round_trip_us: Ring {
+            iceoryx2: ice_ring,
+            udp: udp_ring,
+            zenoh: zenoh_ring.flatten(),
+        },
+        end_to_end: ["default", "pinned"]
+            .into_iter()
+            .map(|s| {
+                let by = transports
+                    .iter()
+                    .map(|t| {
+                        let rs = runs.get(&(s, *t)).cloned().unwrap_or_default();
+                        (
+                            t.to_string(),
+                            EndToEnd {
+                                median_us: median_of_runs(&rs),
+                                runs_us: rs,
+                            },
+                        )
+                    })
+                    .collect();
+                (s.to_string(), by)
+            })
+            .collect(),
+        scheduling: [
+            (
+                "default".to_string(),
+                "no [scheduling], the OS places and time-shares every process".to_string(),
+            ),
+            ("pinned".to_string(), pinned_what),
+        ]
+        .into_iter()
+        .collect(),
+        lockstep_realtime_factor: ls_factor,
+        rss_mib: ls
+            .health
+            .iter()
+            .map(|(k, h)| (k.clone(), h.rss_mib))
+            .collect(),
+        loop_allocations: [
+            (
+                "lockstep".to_string(),
+                ls.health
+                    .iter()
+                    .map(|(k, h)| (k.clone(), h.loop_allocations))
+                    .collect(),
+            ),
+            (
+                "realtime".to_string(),
+                rt.map(|r| {
+                    r.health
+                        .iter()
+                        .map(|(k, h)| (k.clone(), h.loop_allocations))
+                        .collect()
+                })
+                .unwrap_or_default(),
+            ),
+        ]
+        .into_iter()
+        .collect(),
+        notes: NOTES,
+    };
+    let o = &report.one_hop_us;
     for (name, v) in [
-        (
-            "iceoryx2 (event)",
-            &report["transports"]["iceoryx2"]["one_hop_us"],
-        ),
-        (
-            "iceoryx2 (spin ≤100 µs)",
-            &report["transports"]["iceoryx2_poll_100us"]["one_hop_us"],
-        ),
-        ("UDP loopback", &report["transports"]["udp"]["one_hop_us"]),
-        (
-            "Zenoh peer, TCP loopback",
-            &report["transports"]["zenoh"]["one_hop_us"],
-        ),
+        ("iceoryx2 (event)", &o.iceoryx2_event),
+        ("iceoryx2 (spin ≤100 µs)", &o.iceoryx2_poll_100us),
+        ("UDP loopback", &o.udp),
+        ("Zenoh peer, TCP loopback", &o.zenoh),
     ] {
-        println!("one hop {name:<24} {}", percentiles(v));
+        println!("one hop {name:<24} {}", percentiles(v.as_ref()));
     }
+    let r = &report.ring3_round_trip_us;
     for (name, v) in [
-        (
-            "iceoryx2",
-            &report["transports"]["iceoryx2_ring3"]["end_to_end_us"],
-        ),
-        (
-            "UDP loopback",
-            &report["transports"]["udp_ring3"]["end_to_end_us"],
-        ),
-        (
-            "Zenoh peer",
-            &report["transports"]["zenoh_ring3"]["end_to_end_us"],
-        ),
+        ("iceoryx2", &r.iceoryx2),
+        ("UDP loopback", &r.udp),
+        ("Zenoh peer", &r.zenoh),
     ] {
-        println!("3-hop ring {name:<21} {}", percentiles(v));
+        println!("3-hop ring {name:<21} {}", percentiles(v.as_ref()));
     }
-    for (key, label) in [
-        ("end_to_end_us", "default scheduling"),
-        ("end_to_end_pinned_us", "pinned scheduling"),
-    ] {
-        println!("end to end, {label}: {}", report["scheduling"][key]);
+    for (sched, by) in &report.end_to_end {
+        println!(
+            "end to end, {sched} scheduling: {}",
+            report.scheduling[sched]
+        );
         for (name, t) in [
             ("iceoryx2", "iceoryx2"),
             ("UDP loopback", "udp"),
             ("Zenoh peer", "zenoh"),
         ] {
-            let e = &report["transports"][t][key];
-            let runs_key = key.replace("_us", "_runs");
-            println!(
-                "  stack {name:<18} {}  (median of {} runs)",
-                percentiles(e),
-                report["transports"][t][runs_key.as_str()]
-                    .as_array()
-                    .map_or(0, Vec::len)
-            );
+            if let Some(e) = by.get(t) {
+                println!(
+                    "  stack {name:<18} {}  (median of {} runs)",
+                    percentiles(e.median_us.as_ref()),
+                    e.runs_us.len()
+                );
+            }
         }
-        let ice = &report["transports"]["iceoryx2"][key];
+        let ice = by.get("iceoryx2").and_then(|e| e.median_us);
         for (name, t, want) in [("UDP", "udp", 1.0), ("Zenoh", "zenoh", 2.0)] {
-            let other = &report["transports"][t][key];
-            let (r50, r99) = (
-                f(other, "p50") / f(ice, "p50"),
-                f(other, "p99") / f(ice, "p99"),
-            );
+            let (Some(ice), Some(other)) = (ice, by.get(t).and_then(|e| e.median_us)) else {
+                continue;
+            };
+            let (r50, r99) = (other.p50 / ice.p50, other.p99 / ice.p99);
             println!(
                 "  {name}/iceoryx2: p50 {r50:.2}x, p99 {r99:.2}x (target above {want}x: {})",
                 if r50 > want && r99 > want {
@@ -660,24 +684,26 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             );
         }
     }
+    if let (Some(u), Some(e), Some(p)) = (o.udp, o.iceoryx2_event, o.iceoryx2_poll_100us) {
+        println!(
+            "ratio UDP/iceoryx2 one hop, p50: {:.2} (event), {:.2} (poll)",
+            u.p50 / e.p50,
+            u.p50 / p.p50
+        );
+    }
     println!(
-        "ratio UDP/iceoryx2 one hop, p50: {:.2} (event), {:.2} (poll)",
-        f(&udp_ref(&report), "p50") / f(&report["transports"]["iceoryx2"]["one_hop_us"], "p50"),
-        f(&udp_ref(&report), "p50")
-            / f(
-                &report["transports"]["iceoryx2_poll_100us"]["one_hop_us"],
-                "p50"
-            )
+        "lockstep real-time factor by transport: {}",
+        report
+            .lockstep_realtime_factor
+            .iter()
+            .map(|(t, f)| format!("{t} {f:.1}x"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
+    println!("resident memory (MiB): {:?}", report.rss_mib);
     println!(
-        "lockstep: {:.1}x real time (iceoryx2, 60 s); by transport (10 s): {}",
-        report["lockstep_realtime_factor"].as_f64().unwrap_or(0.0),
-        report["lockstep_realtime_factor_by_transport"]
-    );
-    println!("resident memory (MiB): {}", Value::Object(rss));
-    println!(
-        "allocations per loop iteration: {}",
-        report["loop_allocations"]
+        "allocations per loop iteration: {:?}",
+        report.loop_allocations
     );
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)?;
@@ -686,30 +712,90 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     Ok(())
 }
 
+const NOTES: &str = "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via zenoh_transport's zenoh_node), median_us the median over the interleaved runs in runs_us; pinned = the chain on one CPU with SCHED_FIFO along it (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh absent when zenoh_transport is not built (cargo build --release -p zenoh_transport)";
+
+/// `bench ipc --json`: every figure typed.
+#[derive(Debug, Serialize)]
+struct BenchIpcReport {
+    one_hop_us: OneHop,
+    ring3_round_trip_us: Ring,
+    /// By scheduling (default, pinned), then by transport.
+    end_to_end: BTreeMap<String, BTreeMap<String, EndToEnd>>,
+    scheduling: BTreeMap<String, String>,
+    lockstep_realtime_factor: BTreeMap<String, f64>,
+    rss_mib: BTreeMap<String, f64>,
+    /// By mode (lockstep, realtime), then by process.
+    loop_allocations: BTreeMap<String, BTreeMap<String, u64>>,
+    notes: &'static str,
+}
+
+#[derive(Debug, Serialize)]
+struct OneHop {
+    iceoryx2_event: Option<Percentiles>,
+    iceoryx2_poll_100us: Option<Percentiles>,
+    udp: Option<Percentiles>,
+    zenoh: Option<Percentiles>,
+}
+
+#[derive(Debug, Serialize)]
+struct Ring {
+    iceoryx2: Option<Percentiles>,
+    udp: Option<Percentiles>,
+    zenoh: Option<Percentiles>,
+}
+
+#[derive(Debug, Serialize)]
+struct EndToEnd {
+    median_us: Option<Percentiles>,
+    runs_us: Vec<Percentiles>,
+}
+
+/// What `bench ipc` reads of `up --json` (typed, not looked up by string).
+#[derive(Debug, Deserialize)]
+struct FlightFigures {
+    realtime_factor: f64,
+    end_to_end_us: Option<Percentiles>,
+    health: BTreeMap<String, ProcessFigures>,
+}
+
+#[derive(Debug, Deserialize)]
+struct ProcessFigures {
+    rss_mib: f64,
+    loop_allocations: u64,
+}
+
 /// `p50 … µs  p99 …  p99.9 …  max …` of a latency summary (NaN where absent).
-fn percentiles(v: &Value) -> String {
-    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+fn percentiles(v: Option<&Percentiles>) -> String {
+    let p = v.copied().unwrap_or(Percentiles {
+        p50: f64::NAN,
+        p99: f64::NAN,
+        p999: f64::NAN,
+        max: f64::NAN,
+        n: 0,
+    });
     format!(
         "p50 {:>7.1} µs  p99 {:>7.1}  p99.9 {:>8.1}  max {:>8.1}",
-        f("p50"),
-        f("p99"),
-        f("p999"),
-        f("max")
+        p.p50, p.p99, p.p999, p.max
     )
 }
 
-/// The per-run figures' medians (p50 of the runs' p50s, ...); `null` when no run measured.
-fn median_of_runs(runs: &[Value]) -> Value {
-    let mut out = serde_json::Map::new();
-    for k in ["p50", "p99", "p999", "max"] {
-        let mut xs: Vec<f64> = runs.iter().filter_map(|r| r[k].as_f64()).collect();
-        if xs.is_empty() {
-            return Value::Null;
-        }
-        xs.sort_unstable_by(|a, b| a.total_cmp(b));
-        out.insert(k.into(), json!(xs[xs.len() / 2]));
+/// The per-run figures' medians (p50 of the runs' p50s, ...); `None` when no run measured.
+fn median_of_runs(runs: &[Percentiles]) -> Option<Percentiles> {
+    if runs.is_empty() {
+        return None;
     }
-    Value::Object(out)
+    let med = |f: fn(&Percentiles) -> f64| {
+        let mut xs: Vec<f64> = runs.iter().map(f).collect();
+        xs.sort_unstable_by(|a, b| a.total_cmp(b));
+        vehicle::stats::quantile(&xs, 0.5)
+    };
+    Some(Percentiles {
+        p50: med(|p| p.p50),
+        p99: med(|p| p.p99),
+        p999: med(|p| p.p999),
+        max: med(|p| p.max),
+        n: runs.iter().map(|p| p.n).sum(),
+    })
 }
 
 /// zenoh_transport's `zenoh_node` next to this executable (built by `cargo build --release
@@ -725,8 +811,4 @@ fn zenoh_node_built() -> bool {
         );
     }
     built
-}
-
-fn udp_ref(r: &Value) -> Value {
-    r["transports"]["udp"]["one_hop_us"].clone()
 }

@@ -89,12 +89,18 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
     let results = run_all(&scenarios, record, true);
     let wall = t0.elapsed();
     let runs: Vec<RunResult> = results.iter().map(|(r, _)| r.clone()).collect();
-    let found = findings::check(&runs);
+    let flown = findings::Flown::of(&scenarios, &GainSet::defaults());
+    let found = findings::check(&runs, &flown);
     let text = crate::report::render(&runs, &found);
+    let ratios: std::collections::BTreeSet<String> = scenarios
+        .iter()
+        .map(|s| format!("{}", s.mass_estimate_ratio))
+        .collect();
     println!(
-        "quadstack compare: {} runs, vehicle {}, plant 1 kHz RK4, mass_estimate_ratio 0.9, in {:.2} s wall on {} threads",
+        "quadstack compare: {} runs, vehicle {}, plant 1 kHz RK4, mass_estimate_ratio {}, in {:.2} s wall on {} threads",
         runs.len(),
         vehicle.name,
+        ratios.into_iter().collect::<Vec<_>>().join(", "),
         wall.as_secs_f64(),
         rayon::current_num_threads()
     );
@@ -213,7 +219,7 @@ pub struct Stat {
 
 pub fn stat(mut xs: Vec<f64>) -> Stat {
     xs.sort_by(|a, b| a.total_cmp(b));
-    let q = |p: f64| xs[((xs.len() - 1) as f64 * p).round() as usize];
+    let q = |p: f64| vehicle::stats::quantile(&xs, p);
     Stat {
         median_s: q(0.5),
         p99_s: q(0.99),

@@ -5,10 +5,56 @@
 //! detail line. Nothing here is tuned to make a finding hold: each check is the finding's
 //! statement applied to the numbers.
 
-use position_control::LawKind;
+use position_control::gains::GainSet;
+use position_control::{LawGains, LawKind};
 use serde::Serialize;
+use vehicle::G;
 
+use crate::scenario::Scenario;
 use crate::sim::RunResult;
+
+/// What the findings' explanations are computed from: the gains flown and the model error.
+#[derive(Debug, Clone)]
+pub struct Flown {
+    pub gains: GainSet,
+    /// Thrust the controller gets per thrust it believes it asks for: mass_estimate_ratio /
+    /// thrust_coefficient_ratio (the controller believes m is ρ m and the rotors make 1/κ).
+    pub rho: f64,
+    /// The 5% settling band of the hover and circle [m].
+    pub band_m: f64,
+}
+
+impl Flown {
+    /// From the matrix's scenarios (they share the model error and L).
+    pub fn of(scenarios: &[Scenario], gains: &GainSet) -> Self {
+        let s = scenarios.first();
+        Self {
+            gains: gains.clone(),
+            rho: s.map_or(0.9, |s| s.mass_estimate_ratio / s.thrust_coefficient_ratio),
+            band_m: s.map_or(0.1, |s| {
+                crate::metrics::ST_BAND * s.trajectory.characteristic_length_m()
+            }),
+        }
+    }
+
+    /// The unmodelled acceleration at hover, d = g (1/ρ − 1) [m/s²].
+    pub fn d(&self) -> f64 {
+        G * (1.0 / self.rho - 1.0)
+    }
+
+    /// The one-dimensional model's steady altitude error of a non-integral law at hover:
+    /// PD d/k_P; BS d/(k1 (k1 + k2)) (eq. 51 with z2 = k1 z1); SM atanh(d/μ)/λ (eq. 87's
+    /// reaching term balancing d; `None` if μ ≤ |d|: no sliding).
+    pub fn steady_error_m(&self, law: LawKind) -> Option<f64> {
+        let d = self.d();
+        match self.gains.get(law) {
+            LawGains::Pd(g) => Some(d / g.kp),
+            LawGains::Bs(g) => Some(d / (g.k1 * (g.k1 + g.k2))),
+            LawGains::Sm(g) => (d.abs() < g.mu).then(|| (d / g.mu).atanh() / g.lambda),
+            _ => None,
+        }
+    }
+}
 
 /// Under wind, a steady x offset (mean over the run's last 20 s) below this counts as "near
 /// zero" [m] — 1% of the 2 m characteristic length.
@@ -37,14 +83,18 @@ fn find<'a>(runs: &'a [RunResult], law: LawKind, traj: &str, cond: &str) -> Opti
         .find(|r| r.law == law && r.trajectory == traj && r.condition == cond)
 }
 
-/// Check the four findings on a set of runs.
-pub fn check(runs: &[RunResult]) -> Vec<Finding> {
+/// Check the four findings on a set of runs, explained from what was flown.
+pub fn check(runs: &[RunResult], flown: &Flown) -> Vec<Finding> {
     vec![
-        finding1(runs),
-        finding2(runs),
+        finding1(runs, flown),
+        finding2(runs, flown),
         finding3(runs),
         finding4(runs),
     ]
+}
+
+fn m(x: Option<f64>) -> String {
+    x.map_or("unbounded".into(), |v| format!("{v:.3} m"))
 }
 
 fn cells_with_all<'a>(
@@ -60,7 +110,7 @@ fn cells_with_all<'a>(
         .collect()
 }
 
-fn finding1(runs: &[RunResult]) -> Finding {
+fn finding1(runs: &[RunResult], flown: &Flown) -> Finding {
     let statement =
         "PID has the lowest altitude MAE and IAE; among non-integral laws SM is best; BS is worst.";
     let cells = cells_with_all(runs, &THESIS_LAWS);
@@ -103,7 +153,23 @@ fn finding1(runs: &[RunResult]) -> Finding {
     );
     d.push_str(&detail.join("; "));
     if !bs_worst {
-        d.push_str(". With Table I's gains BS's altitude loop is stiffer than PD's (s²+7s+7 vs s²+10s+5): under the 10% mass error its steady error is g(1/0.9−1)/7 = 0.156 m against PD's /5 = 0.218 m, so PD, not BS, is worst.");
+        if let (LawGains::Pd(pd), LawGains::Bs(bs)) =
+            (flown.gains.get(LawKind::Pd), flown.gains.get(LawKind::Bs))
+        {
+            d.push_str(&format!(
+                ". With these gains BS's altitude loop (s²+{:.3}s+{:.3}) is stiffer than PD's (s²+{:.3}s+{:.3}): under the model error d = g(1/{:.3}−1) = {:.3} m/s² its steady error is d/{:.3} = {} against PD's d/{:.3} = {}, so PD, not BS, is worst.",
+                bs.k1 + bs.k2,
+                bs.k1 * (bs.k1 + bs.k2),
+                pd.kd,
+                pd.kp,
+                flown.rho,
+                flown.d(),
+                bs.k1 * (bs.k1 + bs.k2),
+                m(flown.steady_error_m(LawKind::Bs)),
+                pd.kp,
+                m(flown.steady_error_m(LawKind::Pd)),
+            ));
+        }
     }
     Finding {
         id: 1,
@@ -113,7 +179,7 @@ fn finding1(runs: &[RunResult]) -> Finding {
     }
 }
 
-fn finding2(runs: &[RunResult]) -> Finding {
+fn finding2(runs: &[RunResult], flown: &Flown) -> Finding {
     let statement = "Only the integral laws settle within 5% in altitude.";
     let cells = cells_with_all(runs, &THESIS_LAWS);
     if cells.is_empty() {
@@ -137,7 +203,7 @@ fn finding2(runs: &[RunResult]) -> Finding {
                     r.law,
                     if settles { "settles" } else { "never settles" },
                     r.metrics.z.mae,
-                    0.05 * 2.0
+                    flown.band_m
                 ));
             }
         }
@@ -148,7 +214,22 @@ fn finding2(runs: &[RunResult]) -> Finding {
         format!("exceptions: {}", detail.join("; "))
     };
     if !holds {
-        d.push_str(". SM's steady altitude error is atanh(g(1/0.9−1)/μ)/λ = 0.044 m, inside the 0.1 m band (the thesis measured 0.1 m, on the band's edge), so SM settles too; PD (0.218 m) and BS (0.156 m) never do.");
+        if let LawGains::Sm(sm) = flown.gains.get(LawKind::Sm) {
+            let e = flown.steady_error_m(LawKind::Sm);
+            d.push_str(&format!(
+                ". SM's steady altitude error is atanh(d/μ)/λ = atanh({:.3}/{:.3})/{:.3} = {}, {} the {:.3} m band (the thesis measured 0.1 m), so SM {}; PD ({}) and BS ({}) {}.",
+                flown.d(),
+                sm.mu,
+                sm.lambda,
+                m(e),
+                if e.is_some_and(|e| e < flown.band_m) { "inside" } else { "outside" },
+                flown.band_m,
+                if e.is_some_and(|e| e < flown.band_m) { "settles too" } else { "does not settle" },
+                m(flown.steady_error_m(LawKind::Pd)),
+                m(flown.steady_error_m(LawKind::Bs)),
+                if [LawKind::Pd, LawKind::Bs].iter().all(|l| flown.steady_error_m(*l).is_some_and(|e| e > flown.band_m)) { "never do" } else { "are inside it too" },
+            ));
+        }
     }
     Finding {
         id: 2,

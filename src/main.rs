@@ -144,6 +144,9 @@ fn main() {
 
 fn run() -> Result<()> {
     let cli = Cli::parse();
+    // Diagnostics (the supervisor's restarts and cleanups) through tracing, like every
+    // process's; results and progress are the command's own output.
+    nodes::init_logging("quadstack");
     match cli.command {
         Command::Compare(a) => cli::compare(cli::CompareOptions {
             laws: a.laws,

@@ -140,9 +140,17 @@ pub fn write_group(
     written.push(name);
     if condition == "mass-step" {
         let name = format!("mass_estimate_{trajectory}_{condition}.png");
+        let title = match runs.iter().find_map(|(r, _)| r.mass_step) {
+            Some(m) => format!(
+                "Mass step {:+.0}% at {} s: altitude error and the controllers' mass estimate",
+                (m.ratio - 1.0) * 100.0,
+                m.at_s
+            ),
+            None => "Mass step: altitude error and the controllers' mass estimate".into(),
+        };
         panels(
             &dir.join(&name),
-            "Mass step at 55 s: altitude error and the controllers' mass estimate",
+            &title,
             &["z error [m]", "mass estimate [kg]"],
             &series,
             &|i, s| {

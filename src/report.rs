@@ -144,7 +144,19 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
 
     let steps: Vec<&RunResult> = runs.iter().filter(|r| r.mass_step.is_some()).collect();
     if !steps.is_empty() {
-        let _ = writeln!(s, "\nMass step: hover at 2 m, true mass +20% at 55 s (thesis Sec. VI: adaptive BS back to zero error 13 s later)");
+        let steps_desc: std::collections::BTreeSet<String> = steps
+            .iter()
+            .filter_map(|r| {
+                r.mass_step
+                    .map(|m| format!("true mass {:+.0}% at {} s", (m.ratio - 1.0) * 100.0, m.at_s))
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "\nMass step: {}, {} (thesis Sec. VI: +20% at 55 s, adaptive BS back to zero error 13 s later)",
+            steps[0].trajectory,
+            steps_desc.into_iter().collect::<Vec<_>>().join("; ")
+        );
         let _ = writeln!(
             s,
             "{:<8} {:>12} {:>12} {:>14} {:>14} {:>10}",

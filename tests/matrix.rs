@@ -11,6 +11,14 @@ use quadstack::compare::{run_all, Matrix};
 use quadstack::findings;
 use quadstack::sim::RunResult;
 
+fn flown() -> findings::Flown {
+    let v = quadstack::config::load_vehicle("iris").unwrap();
+    findings::Flown::of(
+        &Matrix::full().scenarios(&v, &GainSet::defaults()),
+        &GainSet::defaults(),
+    )
+}
+
 fn matrix() -> &'static Vec<RunResult> {
     static RUNS: OnceLock<Vec<RunResult>> = OnceLock::new();
     RUNS.get_or_init(|| {
@@ -53,7 +61,7 @@ fn every_law_stabilises_every_trajectory() {
 
 #[test]
 fn finding_1_pid_lowest_and_sm_best_non_integral_hold_bs_worst_does_not() {
-    let f = &findings::check(matrix())[0];
+    let f = &findings::check(matrix(), &flown())[0];
     assert!(
         f.detail
             .starts_with("PID lowest: yes; SM best non-integral: yes; BS worst: no"),
@@ -88,6 +96,11 @@ fn steady_altitude_errors_match_the_one_dimensional_model() {
         (LawKind::Bs, d / 7.0),
         (LawKind::Sm, (d / 5.0).atanh() / 5.0),
     ];
+    // The findings' explanations compute the same figures from the gains and model flown.
+    for (law, e) in expect {
+        let f = flown().steady_error_m(law).unwrap();
+        assert!((f - e).abs() < 1e-12, "{law}: findings say {f}, model {e}");
+    }
     for (law, e) in expect {
         let got = get(law, "hover", "calm").steady_offset_m[2];
         assert!(
@@ -130,7 +143,7 @@ fn finding_2_only_integral_laws_settle_differs_for_sm_only() {
 
 #[test]
 fn finding_3_wind_x_offset_holds() {
-    let f = &findings::check(matrix())[2];
+    let f = &findings::check(matrix(), &flown())[2];
     assert_eq!(f.holds, Some(true), "{}", f.detail);
     for t in ["hover", "circular"] {
         assert!(
@@ -148,7 +161,7 @@ fn finding_3_wind_x_offset_holds() {
 
 #[test]
 fn finding_4_adaptive_law_recovers_after_the_mass_step() {
-    let f = &findings::check(matrix())[3];
+    let f = &findings::check(matrix(), &flown())[3];
     assert_eq!(f.holds, Some(true), "{}", f.detail);
     let r = get(LawKind::Abs, "hover", "mass-step");
     let m = r.mass_step.unwrap();

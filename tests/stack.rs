@@ -177,7 +177,7 @@ impl Guard {
     }
 }
 
-fn wait_until(what: &str, timeout: Duration, f: impl Fn() -> bool) {
+fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     let deadline = Instant::now() + timeout;
     while !f() {
         assert!(Instant::now() < deadline, "timed out waiting for {what}");

@@ -62,7 +62,7 @@ impl LoopStats {
         let s = &mut self.scratch[..self.n];
         s.copy_from_slice(&self.periods_us[..self.n]);
         s.sort_unstable_by(|a, b| a.total_cmp(b));
-        let q = |p: f64| s[((s.len() - 1) as f64 * p).round() as usize];
+        let q = |p: f64| vehicle::stats::quantile(s, p);
         (q(0.5), q(0.99), s[s.len() - 1])
     }
 }

@@ -8,8 +8,9 @@
 //! - the torque n of eq. (69) and the collective thrust T = T_d r3ᵀ r3d of eq. (48), for the
 //!   built-in plant (mixed into rotor commands by [`vehicle::Mixer`]).
 //!
-//! The `attitude_control` process subscribes to `state`, `thrust_vector_sp` and `gains` and
-//! publishes `rate_thrust_sp` and `actuator`; it runs this same code. No IPC, no clock here.
+//! The `attitude_control` process reads `state` and `thrust_vector_sp` and writes
+//! `rate_thrust_sp` and `actuator`; it runs this same code, with the gains of the deployment's
+//! flight (the inner loop takes no live gain changes yet). No IPC, no clock here.
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};

@@ -32,7 +32,7 @@ fn samples_cross_zenoh_and_bad_ones_are_refused_and_counted() {
     assert_eq!(out.consumers(), 0);
     let mut inbox = bus_b.inbox::<VehicleState>(Topic::State).unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
-    while out.consumers() != (1, 1) {
+    while out.consumers() != 1 {
         assert!(Instant::now() < deadline, "the subscriber never showed up");
     }
 
