@@ -201,13 +201,16 @@ pub(crate) struct BoardIn<T: Message> {
     wait: Wait,
 }
 
+/// A board opened for reading: the board, its reader, the entry and the incarnation.
+type Readable<T> = (Board, Reader, Entry<T>, u64);
+
 /// The newest incarnation's board from `from` on, opened for reading; `None` if none exists.
 fn readable<T: Message>(
     bus: &Bus,
     topic: Topic,
     from: u64,
     wait: Duration,
-) -> Result<Option<(Board, Reader, Entry<T>, u64)>> {
+) -> Result<Option<Readable<T>>> {
     let mut found = None;
     for n in from..MAX_INCARNATIONS {
         match open(bus, &board_name(bus, topic, n)?, wait)? {

@@ -3,7 +3,7 @@
 
 use flight::changes::ChangeWhat;
 use flight::sim::{Applied, Segment};
-use position_control::{LawGains, LawKind, Trajectory, TrajectoryChange};
+use position_control::{LawKind, PositionController, Trajectory, TrajectoryChange};
 use shared_types::*;
 
 pub fn law_index(k: LawKind) -> u32 {
@@ -160,7 +160,7 @@ pub fn segment_of(m: &ReferenceSegment) -> Option<Segment> {
 
 /// A change as the requests carry it (what the supervisor and a ground station send).
 pub enum Request {
-    Gains(GainsRequest),
+    Gains(Box<GainsRequest>),
     Law(LawRequest),
     Trajectory(TrajectoryRequest),
 }
@@ -174,14 +174,14 @@ pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64) -> Request {
                 .map(|(k, v)| (k.clone(), v.as_float().unwrap_or(f64::NAN)))
                 .collect();
             let (gains, count) = named(&pairs);
-            Request::Gains(GainsRequest {
+            Request::Gains(Box::new(GainsRequest {
                 request_id,
                 apply_at_seq: at_seq,
                 law: law_index(*law),
                 count,
                 gains,
                 ..Default::default()
-            })
+            }))
         }
         ChangeWhat::Law(law) => Request::Law(LawRequest {
             request_id,
@@ -230,32 +230,38 @@ pub fn gains_change(m: &GainsRequest) -> Result<ChangeWhat, String> {
     Ok(ChangeWhat::Gains { law, values })
 }
 
-/// The answer to a change request.
+/// Which request an answer is for, and when.
+pub struct Answering {
+    pub what: ChangeKind,
+    pub request_id: u64,
+    /// The plant step it was applied or refused at, and its time [ns].
+    pub seq: u64,
+    pub timestamp_ns: u64,
+}
+
+/// The answer to a change request: the controller's state after it, the gains of the law
+/// it concerned.
 pub fn result_msg(
-    what: ChangeKind,
-    request_id: u64,
-    seq: u64,
-    timestamp_ns: u64,
+    a: &Answering,
     outcome: &Result<Applied, String>,
-    version: u64,
-    active: LawKind,
-    gains: LawGains,
+    controller: &PositionController,
+    concerned: LawKind,
 ) -> ChangeResult {
-    let (g, count) = named(&gains.named());
-    let (accepted, reason, law) = match outcome {
-        Ok(a) => (1, [0; REASON_LEN], law_index(a.law)),
-        Err(r) => (0, put_text(r), law_index(active)),
+    let (gains, count) = named(&controller.gains_of(concerned).named());
+    let (accepted, reason) = match outcome {
+        Ok(_) => (1, [0; REASON_LEN]),
+        Err(r) => (0, put_text(r)),
     };
     ChangeResult {
-        timestamp_ns,
-        seq,
-        request_id,
-        version,
-        what: what as u32,
+        timestamp_ns: a.timestamp_ns,
+        seq: a.seq,
+        request_id: a.request_id,
+        version: controller.version(),
+        what: a.what as u32,
         accepted,
-        law,
+        law: law_index(controller.kind()),
         count,
-        gains: g,
+        gains,
         reason,
     }
 }

@@ -16,7 +16,9 @@ use shared_types::{
     ThrustVectorSetpoint, Topic, TrajectoryRequest, VehicleState,
 };
 
-use crate::convert::{change_of, gains_change, law_index, law_of, result_msg, segment_msg};
+use crate::convert::{
+    change_of, gains_change, law_index, law_of, result_msg, segment_msg, Answering,
+};
 use crate::{period_us, Args, HealthReporter, STALL};
 
 /// Most requests held until their step (the scripted ones of a scenario are limited to it).
@@ -151,16 +153,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                                 tracing::warn!("step {k}: refused change {}: {r}", p.request_id);
                             }
                         }
-                        result_out.send(result_msg(
-                            p.kind,
-                            p.request_id,
-                            k,
-                            m.timestamp_ns,
-                            &outcome,
-                            c.version(),
-                            c.kind(),
-                            c.gains_of(concerned),
-                        ))?;
+                        let answering = Answering {
+                            what: p.kind,
+                            request_id: p.request_id,
+                            seq: k,
+                            timestamp_ns: m.timestamp_ns,
+                        };
+                        result_out.send(result_msg(&answering, &outcome, c, concerned))?;
                     }
                     let sp = side.update(k, &x);
                     let law = side.controller().law();

@@ -145,7 +145,7 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
     )?;
     for (i, c) in d.scenario.changes.iter().enumerate() {
         match request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s)) {
-            Request::Gains(m) => gains.send(m)?,
+            Request::Gains(m) => gains.send(*m)?,
             Request::Law(m) => law.send(m)?,
             Request::Trajectory(m) => traj.send(m)?,
         };
