@@ -13,7 +13,7 @@ use vehicle::State;
 
 use crate::metrics::{AxisSet, Effort, EffortAccumulator, Tracking, WindowMean, ST_BAND};
 use crate::scenario::Scenario;
-use crate::sim::Schedule;
+use crate::schedule::Schedule;
 
 /// Errors beyond this mean the vehicle is lost: the run stops and is marked diverged.
 pub const DIVERGED_M: f64 = 50.0;

@@ -18,4 +18,5 @@ pub mod deployment;
 pub mod judge;
 pub mod metrics;
 pub mod scenario;
+pub mod schedule;
 pub mod sim;

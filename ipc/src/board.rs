@@ -17,8 +17,8 @@ use iceoryx2::prelude::*;
 use shared_types::Topic;
 
 use crate::event::{Wait, Wake};
-use crate::node::{MAX_NODES, MAX_SUBSCRIBERS};
 use crate::port::{Receiver, Sender};
+use crate::settings::{MAX_NODES, MAX_SUBSCRIBERS};
 use crate::{Bus, Message};
 
 /// The value a topic's blackboard holds: the newest message and a write counter (0: never

@@ -14,7 +14,7 @@ use iceoryx2::service::port_factory::event::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 use shared_types::Topic;
 
-use crate::node::{MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS};
+use crate::settings::{MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS};
 use crate::Bus;
 
 pub(crate) fn service(bus: &Bus, topic: Topic) -> Result<PortFactory<ipc::Service>> {

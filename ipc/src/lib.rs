@@ -22,7 +22,9 @@ pub mod link;
 pub mod link_port;
 pub mod node;
 pub mod port;
+pub mod ports;
 pub mod pubsub;
+pub mod settings;
 pub mod signals;
 pub mod stats;
 pub mod udp;
@@ -34,8 +36,9 @@ use iceoryx2::prelude::ZeroCopySend;
 pub use board::Slot;
 pub use inbox::{DuePoll, Inbox, Outbox, Received};
 pub use link::{Link, LinkIn, LinkOut};
-pub use node::{instance_config, Bus, OPEN_WAIT};
+pub use node::{instance_config, Bus};
 pub use port::{Receiver, Sender};
+pub use ports::OPEN_WAIT;
 pub use signals::{
     free_loopback_ports, install_signal_handlers, request_stop, rss_kib, stop_requested, wait_until,
 };

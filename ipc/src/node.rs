@@ -1,32 +1,17 @@
 //! [`Bus`]: the iceoryx2 node of one process in one deployment instance. All its files carry
 //! the instance's prefix (`qs_<instance>_`) and every service is
 //! `quadstack/<instance>/<topic>`, so two instances (or two tests) on one machine never meet.
-//! Also the instance-wide housekeeping: live nodes, dead-node cleanup, purge.
+//! Also the instance-wide housekeeping: live nodes, dead-node cleanup, purge. Which port
+//! carries a topic is chosen in [`crate::ports`].
 
 use std::rc::Rc;
 use std::sync::Arc;
 
 use anyhow::{anyhow, Result};
 use iceoryx2::prelude::*;
-use shared_types::{iceoryx2_prefix, service_name, Delivery, Topic};
+use shared_types::{iceoryx2_prefix, service_name, Topic};
 
-use crate::board::{BoardIn, BoardOut};
 use crate::link::Link;
-use crate::link_port::{LinkReceiver, LinkSender};
-use crate::port::{Receiver, Sender};
-use crate::pubsub::{PubSubIn, PubSubOut};
-use crate::{Inbox, Message, Outbox};
-
-// Service settings, identical in every process (iceoryx2 refuses mismatched ones).
-pub(crate) const MAX_PUBLISHERS: usize = 4;
-pub(crate) const MAX_SUBSCRIBERS: usize = 16;
-pub(crate) const MAX_NODES: usize = 24;
-pub(crate) const BUFFER: usize = 64;
-/// Queued topics keep their last samples for a subscriber that joins late (a restarted
-/// position_control gets the scripted changes again).
-pub(crate) const HISTORY: usize = 16;
-pub(crate) const MAX_NOTIFIERS: usize = 8;
-pub(crate) const MAX_LISTENERS: usize = 16;
 
 /// The node of one process in one deployment instance.
 #[derive(Clone)]
@@ -83,64 +68,13 @@ impl Bus {
         &self.node
     }
 
+    pub(crate) fn link(&self) -> Option<&Arc<dyn Link>> {
+        self.link.as_ref()
+    }
+
     pub(crate) fn service_name(&self, topic: Topic) -> Result<ServiceName> {
         let name = service_name(&self.instance, topic);
         ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))
-    }
-
-    fn link_for(&self, topic: Topic) -> Option<&Arc<dyn Link>> {
-        self.link.as_ref().filter(|_| topic.is_chain())
-    }
-
-    /// The producer's port of `topic` on its transport.
-    pub fn sender<T: Message>(&self, topic: Topic) -> Result<Box<dyn Sender<T>>> {
-        Ok(match (self.link_for(topic), topic.delivery()) {
-            (Some(l), _) => Box::new(LinkSender::new(l.sender(topic.name())?)),
-            (None, Delivery::Newest) => Box::new(BoardOut::<T>::new(self, topic)?),
-            (None, Delivery::Queued) => Box::new(PubSubOut::<T>::new(self, topic)?),
-        })
-    }
-
-    /// The consumer's port of `topic`; `None` while a board's producer has not made it.
-    pub fn receiver<T: Message>(&self, topic: Topic) -> Result<Option<Box<dyn Receiver<T>>>> {
-        Ok(match (self.link_for(topic), topic.delivery()) {
-            (Some(l), _) => Some(Box::new(LinkReceiver::new(l.receiver(topic.name())?))),
-            (None, Delivery::Newest) => {
-                BoardIn::<T>::new(self, topic)?.map(|b| Box::new(b) as Box<dyn Receiver<T>>)
-            }
-            (None, Delivery::Queued) => Some(Box::new(PubSubIn::<T>::new(self, topic)?)),
-        })
-    }
-
-    /// A producer of `topic`.
-    pub fn outbox<T: Message>(&self, topic: Topic) -> Result<Outbox<T>> {
-        Ok(Outbox::new(topic, self.sender(topic)?))
-    }
-
-    /// A consumer of `topic`, waiting up to [`OPEN_WAIT`] for the producer of a board topic
-    /// to create it.
-    pub fn inbox<T: Message>(&self, topic: Topic) -> Result<Inbox<T>> {
-        let deadline = std::time::Instant::now() + OPEN_WAIT;
-        loop {
-            if let Some(port) = self.receiver::<T>(topic)? {
-                return Ok(Inbox::new(topic, port));
-            }
-            if crate::stop_requested() {
-                anyhow::bail!("stopped while waiting for the producer of {}", topic.name());
-            }
-            if std::time::Instant::now() >= deadline {
-                anyhow::bail!(
-                    "no producer created `{}` within {OPEN_WAIT:?}",
-                    topic.name()
-                );
-            }
-            std::thread::sleep(std::time::Duration::from_millis(2));
-        }
-    }
-
-    /// [`Bus::inbox`] without waiting: `None` while the producer has not created the board.
-    pub fn try_inbox<T: Message>(&self, topic: Topic) -> Result<Option<Inbox<T>>> {
-        Ok(self.receiver::<T>(topic)?.map(|p| Inbox::new(topic, p)))
     }
 
     /// Remove the stale resources of dead nodes of this instance; returns how many.
@@ -217,6 +151,3 @@ impl Bus {
         Ok(removed)
     }
 }
-
-/// How long [`Bus::inbox`] waits for the producer of a board topic to create it.
-pub const OPEN_WAIT: std::time::Duration = std::time::Duration::from_secs(20);

@@ -14,8 +14,8 @@ use iceoryx2::prelude::*;
 use shared_types::Topic;
 
 use crate::event::{Wait, Wake};
-use crate::node::{BUFFER, HISTORY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS};
 use crate::port::{Receiver, Sender};
+use crate::settings::{BUFFER, HISTORY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS};
 use crate::{Bus, Message};
 
 type Service<T> =
