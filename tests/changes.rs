@@ -13,8 +13,12 @@ use position_control::controller::SWITCH_BLEND_S;
 use position_control::LawKind;
 
 /// The thrust vector T_d r3d [N] at every position step of the scenario, with the law
-/// switched to `to` at `at_s` (or not).
-fn thrust_vectors(sc: &Scenario, switch: Option<(f64, LawKind)>) -> Vec<Vector3<f64>> {
+/// switched to `to` at `at_s` (or not); with it, the switch offset at each step and the jump
+/// a hard switch would have made.
+fn thrust_vectors(
+    sc: &Scenario,
+    switch: Option<(f64, LawKind)>,
+) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>, f64) {
     let mut plant = PlantSide::new(sc);
     let mut position = PositionSide::new(sc);
     let mut attitude = AttitudeSide::new(sc);
@@ -23,6 +27,7 @@ fn thrust_vectors(sc: &Scenario, switch: Option<(f64, LawKind)>) -> Vec<Vector3<
     let mut sp = initial_setpoint(sc);
     let mut cmd = Command::hover(&sc.vehicle);
     let mut out = Vec::new();
+    let mut offsets = Vec::new();
     for k in 0..sched.steps {
         let truth = plant.truth();
         let sensors = plant.sensors(k);
@@ -35,13 +40,15 @@ fn thrust_vectors(sc: &Scenario, switch: Option<(f64, LawKind)>) -> Vec<Vector3<
             }
             sp = position.update(k, &x);
             out.push(sp.r3d * sp.td);
+            offsets.push(position.controller().switch_offset_n());
         }
         if sched.attitude_due(k) {
             cmd = attitude.update(&x, &sp).1;
         }
         plant.step(k, &cmd);
     }
-    out
+    let jump = position.controller().last_switch_jump_n();
+    (out, offsets, jump)
 }
 
 fn scenario(law: &str, extra: &str) -> Scenario {
@@ -62,30 +69,38 @@ fn a_law_switch_in_flight_adds_no_step_and_then_blends() {
     ] {
         let sc = scenario(from, wind);
         let at = 20.0;
-        let plain = thrust_vectors(&sc, None);
-        let switched = thrust_vectors(&sc, Some((at, to)));
-        let i = (change_step(&plant_schedule(&sc), at) / plant_schedule(&sc).n_pos) as usize;
+        let sched = plant_schedule(&sc);
+        let (plain, _, _) = thrust_vectors(&sc, None);
+        let (switched, offsets, jump) = thrust_vectors(&sc, Some((at, to)));
+        let i = (change_step(&sched, at) / sched.n_pos) as usize;
         // At the switch step: the old law's own output (same state, same reference).
         assert!(
             (switched[i] - plain[i]).norm() < 1e-9,
             "{from}->{to}: switch step"
         );
-        let after: f64 = switched[i + 1..i + 251]
-            .windows(2)
-            .map(|w| (w[1] - w[0]).norm())
-            .fold(0.0, f64::max);
-        // Steps within 1 s after the switch stay small: the offset moves each step by at
-        // most |ΔF| dt/τ, so the largest step is the new law's own motion plus that.
-        let before: f64 = plain[i - 250..i]
-            .windows(2)
-            .map(|w| (w[1] - w[0]).norm())
-            .fold(0.0, f64::max);
-        let dt_pos = plant_schedule(&sc).dt_pos();
+        // After it, the offset (what is left of ΔF after the integrator took its share) only
+        // decays: each step moves it by at most its start · dt/τ, and 5τ later it is < 1%.
+        let start = offsets[i].norm();
+        let share = start * sched.dt_pos() / SWITCH_BLEND_S;
+        for k in i + 1..i + 1 + (5.0 * SWITCH_BLEND_S / sched.dt_pos()) as usize {
+            let moved = (offsets[k] - offsets[k - 1]).norm();
+            assert!(moved <= share + 1e-12, "{from}->{to}: offset moved {moved} > {share}");
+        }
+        let later = offsets[i + (5.0 * SWITCH_BLEND_S / sched.dt_pos()) as usize].norm();
+        assert!(later <= 0.01 * start + 1e-9, "{from}->{to}: offset {later} of {start}");
+        let step = |v: &[Vector3<f64>]| {
+            v.windows(2)
+                .map(|w| (w[1] - w[0]).norm())
+                .fold(0.0, f64::max)
+        };
+        let (before, after) = (step(&plain[i - 250..=i]), step(&switched[i..i + 251]));
         println!(
-            "{from}->{to}: largest thrust-vector step in the 1 s before {before:.4} N, after {after:.4} N (blend share per step ≤ |ΔF|·{:.4})",
-            dt_pos / SWITCH_BLEND_S
+            "{from}->{to}: a hard switch would jump {jump:.3} N; bumpless, the largest thrust-vector step in the second after is {after:.4} N (in the second before {before:.4} N); offset left after the integrator {start:.3} N"
         );
-        assert!(after.is_finite());
+        // Bumpless beats a hard switch wherever the two laws differ noticeably.
+        if jump > 10.0 * before {
+            assert!(after < jump, "{from}->{to}: {after} vs hard {jump}");
+        }
         assert!(
             switched.iter().all(|f| f.norm().is_finite() && f.z > 0.0),
             "{from}->{to}: flies on"

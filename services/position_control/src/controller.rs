@@ -39,6 +39,8 @@ pub struct PositionController {
     pending_switch: Option<LawKind>,
     /// Remaining switch offset on the thrust vector [N], decaying with τ.
     offset_n: Vector3<f64>,
+    /// |ΔF| of the last switch: the step a hard switch would have made [N].
+    last_jump_n: f64,
     /// Configuration version: +1 per applied change.
     version: u64,
 }
@@ -58,6 +60,7 @@ impl PositionController {
             gains,
             pending_switch: None,
             offset_n: Vector3::zeros(),
+            last_jump_n: 0.0,
             version: 0,
         }
     }
@@ -101,6 +104,16 @@ impl PositionController {
         self.version += 1;
     }
 
+    /// The switch offset still added to the law's thrust vector [N] (for logging).
+    pub fn switch_offset_n(&self) -> Vector3<f64> {
+        self.offset_n
+    }
+
+    /// The step a hard switch would have made at the last switch, |F_new − F_old| [N].
+    pub fn last_switch_jump_n(&self) -> f64 {
+        self.last_jump_n
+    }
+
     /// Count a change made beside the controller (a new trajectory) in its version.
     pub fn bump_version(&mut self) {
         self.version += 1;
@@ -114,6 +127,7 @@ impl PositionController {
             let new = new_law.update(x, r, dt);
             let f_old = old.r3d * old.td + self.offset_n * (-dt / SWITCH_BLEND_S).exp();
             let df = f_old - new.r3d * new.td;
+            self.last_jump_n = df.norm();
             let taken = new_law.absorb(df / self.model.mass_kg);
             self.offset_n = df - taken * self.model.mass_kg;
             self.law = new_law;
