@@ -84,10 +84,16 @@ fn a_law_switch_in_flight_adds_no_step_and_then_blends() {
         let share = start * sched.dt_pos() / SWITCH_BLEND_S;
         for k in i + 1..i + 1 + (5.0 * SWITCH_BLEND_S / sched.dt_pos()) as usize {
             let moved = (offsets[k] - offsets[k - 1]).norm();
-            assert!(moved <= share + 1e-12, "{from}->{to}: offset moved {moved} > {share}");
+            assert!(
+                moved <= share + 1e-12,
+                "{from}->{to}: offset moved {moved} > {share}"
+            );
         }
         let later = offsets[i + (5.0 * SWITCH_BLEND_S / sched.dt_pos()) as usize].norm();
-        assert!(later <= 0.01 * start + 1e-9, "{from}->{to}: offset {later} of {start}");
+        assert!(
+            later <= 0.01 * start + 1e-9,
+            "{from}->{to}: offset {later} of {start}"
+        );
         let step = |v: &[Vector3<f64>]| {
             v.windows(2)
                 .map(|w| (w[1] - w[0]).norm())
