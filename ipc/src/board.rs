@@ -290,16 +290,9 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
         w != 0 && w != self.last_written
     }
 
-    /// Drain when going to sleep, not after waking: a sample written before the drain is seen
-    /// by the look after it, one written after wakes the poll; so a woken consumer reads
-    /// shared memory and computes with no system call first.
     #[inline]
     fn block(&mut self, timeout: Duration) -> Result<()> {
-        self.wait.drain()?;
-        if self.has_pending() {
-            return Ok(());
-        }
-        self.wait.sleep(timeout)
+        self.wait.block(timeout, || self.has_pending())
     }
 
     fn producers(&self) -> usize {

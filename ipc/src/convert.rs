@@ -42,81 +42,46 @@ message!(
 message!(ActuatorCommand, torque_frd_nm);
 message!(RateThrustSetpoint, rates_frd_rad_s);
 
-impl Message for ThrustVectorSetpoint {
-    fn timestamp_ns(&self) -> u64 {
-        self.timestamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn is_finite(&self) -> bool {
-        fin(&self.r3d_ned)
-            && fin(&self.r3d_dot_ned)
-            && fin(&self.coupling_ned)
-            && fin(&self.u_ned_m_s2)
-            && fin(&[
-                self.td_n,
-                self.yaw_rad,
-                self.yaw_rate_rad_s,
-                self.mass_estimate_kg,
-            ])
-    }
+/// The message checks of the types whose finiteness is not a list of array fields.
+macro_rules! message_with {
+    ($t:ty, |$m:ident| $finite:expr) => {
+        impl Message for $t {
+            #[inline]
+            fn timestamp_ns(&self) -> u64 {
+                self.timestamp_ns
+            }
+            #[inline]
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            #[inline]
+            fn is_finite(&self) -> bool {
+                let $m = self;
+                $finite
+            }
+        }
+    };
 }
 
-impl Message for Health {
-    fn timestamp_ns(&self) -> u64 {
-        self.timestamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn is_finite(&self) -> bool {
-        fin(&[self.period_p50_us, self.period_p99_us, self.period_max_us])
-            && fin(&self.input_age_us)
-    }
-}
-
-impl Message for GainsRequest {
-    fn timestamp_ns(&self) -> u64 {
-        self.timestamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    /// A NaN gain is passed on, so position_control refuses it with its reason (counted in
-    /// health, answered on change_result) instead of the inbox dropping it silently.
-    fn is_finite(&self) -> bool {
-        true
-    }
-}
-
+message_with!(ThrustVectorSetpoint, |m| fin(&m.r3d_ned)
+    && fin(&m.r3d_dot_ned)
+    && fin(&m.coupling_ned)
+    && fin(&m.u_ned_m_s2)
+    && fin(&[m.td_n, m.yaw_rad, m.yaw_rate_rad_s, m.mass_estimate_kg]));
+message_with!(Health, |m| fin(&[
+    m.period_p50_us,
+    m.period_p99_us,
+    m.period_max_us
+]) && fin(&m.input_age_us));
+// A NaN gain or trajectory parameter is passed on, so position_control refuses it with its
+// reason (counted in health, answered on change_result) instead of the inbox dropping it
+// silently.
+message_with!(GainsRequest, |_m| true);
+message_with!(TrajectoryRequest, |_m| true);
 message!(LawRequest,);
 message!(ChangeResult,);
-
-impl Message for TrajectoryRequest {
-    fn timestamp_ns(&self) -> u64 {
-        self.timestamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    /// As for gains: validated (and refused with a reason) by position_control.
-    fn is_finite(&self) -> bool {
-        true
-    }
-}
-
-impl Message for ReferenceSegment {
-    fn timestamp_ns(&self) -> u64 {
-        self.timestamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn is_finite(&self) -> bool {
-        fin(&[self.start_s]) && spec_finite(&self.trajectory)
-    }
-}
+message_with!(ReferenceSegment, |m| fin(&[m.start_s])
+    && spec_finite(&m.trajectory));
 
 fn spec_finite(s: &TrajectorySpec) -> bool {
     fin(&[

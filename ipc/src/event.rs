@@ -105,6 +105,20 @@ impl Wait {
         }
     }
 
+    /// Go to sleep the way every iceoryx2 consumer does: drain the notifications delivered
+    /// so far, look at the data once more (`pending`: a sample written before the drain is
+    /// seen there, one written after wakes the sleep), then sleep on the listener. So the drain
+    /// happens when a process goes to sleep, not after it wakes: a woken consumer reads
+    /// shared memory and computes with no system call first.
+    #[inline]
+    pub(crate) fn block(&self, timeout: Duration, pending: impl Fn() -> bool) -> Result<()> {
+        self.drain()?;
+        if pending() {
+            return Ok(());
+        }
+        self.sleep(timeout)
+    }
+
     /// Block on the listener's socket until a notification arrives, `timeout` passes or a
     /// signal interrupts.
     #[inline]

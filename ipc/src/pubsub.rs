@@ -125,11 +125,7 @@ impl<T: Message> Receiver<T> for PubSubIn<T> {
         self.subscriber.has_samples().unwrap_or(true)
     }
     fn block(&mut self, timeout: Duration) -> Result<()> {
-        self.wait.drain()?;
-        if self.has_pending() {
-            return Ok(());
-        }
-        self.wait.sleep(timeout)
+        self.wait.block(timeout, || self.has_pending())
     }
     fn producers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()

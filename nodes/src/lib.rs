@@ -122,21 +122,37 @@ pub fn main_with(
     }
 }
 
-/// Logging of every process: `tracing` to stderr, the process name in every line, filtered
-/// by `RUST_LOG` (default `info`; e.g. `RUST_LOG=debug` or `RUST_LOG=nodes::plant=trace`).
-pub fn init_logging(process: &str) {
+/// Logging of every process: `tracing` to stderr, each line starting with the process name
+/// and the level (`position_control INFO: step 5000: applied change 1 (version 1)`),
+/// filtered by `RUST_LOG` (default `info`; e.g. `RUST_LOG=debug`).
+pub fn init_logging(process: &'static str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
-        .with_target(false)
-        .without_time()
-        .compact()
+        .event_format(Prefixed(process))
         .try_init();
-    let span = tracing::info_span!("qs", process = process);
-    // The span stays entered for the life of the process, so every line names it.
-    std::mem::forget(span.entered());
+}
+
+/// The line format: `<process> <LEVEL>: <message and fields>`.
+struct Prefixed(&'static str);
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for Prefixed
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut w: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        write!(w, "{} {}: ", self.0, event.metadata().level())?;
+        ctx.field_format().format_fields(w.by_ref(), event)?;
+        writeln!(w)
+    }
 }
 
 /// Wait (start-up, bounded) until every consumer the process table gives `out`'s topic in

@@ -328,7 +328,6 @@ pub const DEFAULT_GAINS_TOML: &str = include_str!("../../../configs/gains/positi
 /// Gains for every law, as in a gains file with one table per law name.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GainSet {
-    tables: std::collections::BTreeMap<LawKind, toml::Table>,
     gains: std::collections::BTreeMap<LawKind, LawGains>,
 }
 
@@ -338,7 +337,6 @@ impl GainSet {
     pub fn from_toml_str(text: &str) -> Result<Self, FieldError> {
         let root: toml::Table =
             toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
-        let mut tables = std::collections::BTreeMap::new();
         let mut gains = std::collections::BTreeMap::new();
         for (name, value) in root {
             let kind = LawKind::from_name(&name).ok_or_else(|| {
@@ -350,8 +348,7 @@ impl GainSet {
             let toml::Value::Table(t) = value else {
                 return Err(FieldError::new(name, "must be a table of gains"));
             };
-            let g = LawGains::from_toml(kind, t.clone()).map_err(|e| e.within(&name))?;
-            tables.insert(kind, t);
+            let g = LawGains::from_toml(kind, t).map_err(|e| e.within(&name))?;
             gains.insert(kind, g);
         }
         for k in LawKind::ALL {
@@ -362,7 +359,7 @@ impl GainSet {
                 ));
             }
         }
-        Ok(Self { tables, gains })
+        Ok(Self { gains })
     }
 
     /// The shipped defaults.
@@ -383,18 +380,7 @@ impl GainSet {
         kind: LawKind,
         overrides: &toml::Table,
     ) -> Result<LawGains, FieldError> {
-        let mut t = self.tables[&kind].clone();
-        for (k, v) in overrides {
-            if !t.contains_key(k) {
-                let known: Vec<&str> = t.keys().map(|s| s.as_str()).collect();
-                return Err(FieldError::new(
-                    k.clone(),
-                    format!("unknown gain for {kind} (known: {})", known.join(", ")),
-                ));
-            }
-            t.insert(k.clone(), v.clone());
-        }
-        LawGains::from_toml(kind, t)
+        self.get(kind).with_overrides(overrides)
     }
 }
 
