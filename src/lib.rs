@@ -8,7 +8,8 @@
 //! - [`compare`]: the thesis's comparison matrix, run across cores;
 //! - [`report`]: thesis-style tables beside the thesis's own figures, and the findings check;
 //! - [`plots`]: PNG figures like the thesis's Figs. 3, 4, 7, 8;
-//! - [`replay`]: the bare plant driven open-loop from a CSV of thrust and torques.
+//! - [`replay`]: the bare plant driven open-loop from a CSV of thrust and torques;
+//! - [`sweep`]: Monte Carlo campaigns per law, summarised as they stream in.
 
 pub mod bench_ipc;
 pub mod cli;
@@ -17,6 +18,7 @@ pub mod findings;
 pub mod plots;
 pub mod replay;
 pub mod report;
+pub mod sweep;
 pub mod up;
 
 pub use flight::{config, metrics, scenario, sim};

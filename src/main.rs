@@ -30,6 +30,8 @@ enum Command {
     Up(UpArgs),
     /// List the running deployments, their nodes and health.
     Status(StatusArgs),
+    /// Monte Carlo flights per law from a campaign file; the spread of every metric per law.
+    Sweep(SweepArgs),
     /// Benchmarks (timing; not tests).
     Bench(BenchArgs),
 }
@@ -51,6 +53,19 @@ struct UpArgs {
     /// Directory holding the process binaries (default: next to quadstack).
     #[arg(long)]
     bin_dir: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct SweepArgs {
+    /// The campaign TOML file (see configs/campaigns/).
+    #[arg(long)]
+    campaign: PathBuf,
+    /// Write the per-law summary as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the summary and the worst draws as scenario files (worst/*.toml) here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -197,6 +212,25 @@ fn run() -> Result<()> {
             status_line: false,
         }),
         Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
+        Command::Sweep(a) => {
+            let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
+            let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+            let r = quadstack::sweep::sweep(&c, a.out.as_deref(), progress)?;
+            let text = quadstack::sweep::render(&r);
+            print!("{text}");
+            let json = serde_json::to_string_pretty(&r)?;
+            if let Some(dir) = &a.out {
+                std::fs::write(dir.join("sweep.json"), &json)
+                    .with_context(|| format!("{}: cannot write", dir.display()))?;
+                std::fs::write(dir.join("sweep.txt"), &text)
+                    .with_context(|| format!("{}: cannot write", dir.display()))?;
+            }
+            if let Some(p) = &a.json {
+                std::fs::write(p, json)
+                    .with_context(|| format!("{}: cannot write", p.display()))?;
+            }
+            Ok(())
+        }
         Command::Bench(b) => match b.what {
             BenchWhat::Sim(a) => cli::bench_sim(&a),
             BenchWhat::Ipc(a) => quadstack::bench_ipc::bench_ipc(&a),

@@ -30,6 +30,10 @@ fn every_config_file_loads() {
         flight::deployment::Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
+    for p in files("configs/campaigns") {
+        quadstack::sweep::campaign::Campaign::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        n += 1;
+    }
     let pos = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/gains/position.toml"),
     )
@@ -48,7 +52,7 @@ fn every_config_file_loads() {
             .collect();
     for s in &subdirs {
         assert!(
-            ["vehicles", "scenarios", "gains", "deployments"].contains(&s.as_str()),
+            ["vehicles", "scenarios", "gains", "deployments", "campaigns"].contains(&s.as_str()),
             "configs/{s} is not loaded by this test"
         );
     }

@@ -17,6 +17,11 @@ use crate::schedule::Schedule;
 
 /// Errors beyond this mean the vehicle is lost: the run stops and is marked diverged.
 pub const DIVERGED_M: f64 = 50.0;
+/// Touching the ground (z ≥ 0, NED) while the reference is more than this above it is a
+/// crash: the vehicle is lost as surely as at 50 m (before the plant had a ground, such a
+/// flight fell through it and diverged) [m]. A landing's reference comes down to the ground
+/// first, so its touchdown is no crash.
+pub const CRASH_CLEARANCE_M: f64 = 0.2;
 /// Window at the end of a run over which the steady offset is measured [s].
 pub const OFFSET_WINDOW_S: f64 = 20.0;
 
@@ -74,7 +79,8 @@ pub struct RunResult {
     pub steady_offset_m: [f64; 3],
     /// With a mass step only (`null` otherwise).
     pub mass_step: Option<MassStepResult>,
-    /// True when the vehicle was lost (|e| > 50 m or a non-finite state) and the run stopped.
+    /// True when the vehicle was lost (|e| > 50 m, a non-finite state, or a crash into the
+    /// ground away from a landing) and the run stopped.
     pub diverged: bool,
     /// How far the estimate was from the truth (`null` with the truth estimator).
     #[serde(default)]
@@ -229,7 +235,8 @@ impl Judge {
         let pd = self.segment.sample(tn).p;
         let e = p - pd;
         self.t_end = tn;
-        if !e.iter().all(|v| v.is_finite()) || e.norm() > DIVERGED_M {
+        let crashed = p.z >= 0.0 && -pd.z > CRASH_CLEARANCE_M;
+        if !e.iter().all(|v| v.is_finite()) || e.norm() > DIVERGED_M || crashed {
             self.diverged = true;
             return false;
         }

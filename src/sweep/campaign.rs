@@ -1,0 +1,385 @@
+//! A campaign: how many flights per law, and the distributions their conditions are drawn
+//! from. Every draw is a function of (seed, law, index) alone, so a campaign replays exactly
+//! and any subset of its draws (a shard) is the same flights.
+//!
+//! ```toml
+//! name = "envelope"
+//! seed = 1
+//! draws_per_law = 1000
+//! laws = ["PID", "SM"]                    # default: every law
+//! trajectories = ["hover", "circular"]    # drawn uniformly; default: the four shipped
+//! vehicle = "iris"
+//! duration_s = 30.0
+//! safety_bound_m = 5.0                    # an error beyond this counts as leaving the bound
+//! [draw]                                  # each a { fixed = x } or { uniform = [lo, hi] }
+//! mass_estimate_ratio = { uniform = [0.8, 1.2] }
+//! thrust_coefficient_ratio = { uniform = [0.9, 1.1] }
+//! wind_speed_m_s = { uniform = [0.0, 10.0] }
+//! wind_direction_deg = { uniform = [0.0, 360.0] }   # where the air moves towards, from north
+//! turbulence_w20_kt = { uniform = [0.0, 30.0] }
+//! ```
+
+use std::path::Path;
+
+use anyhow::Result;
+use flight::config::{self, ConfigError};
+use flight::scenario::{Disturbances, PlantConfig, Rates, Scenario};
+use hil_bridge::{SensorConfig, WindConfig};
+use position_control::gains::GainSet;
+use position_control::{LawKind, Trajectory};
+use rand::{Rng, SeedableRng};
+use serde::Deserialize;
+use vehicle::{FieldError, Vehicle};
+
+/// One parameter's distribution.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub enum Dist {
+    Fixed(f64),
+    Uniform([f64; 2]),
+}
+
+impl Dist {
+    fn check(&self, field: &str, lo: f64, hi: f64) -> Result<(), FieldError> {
+        let (a, b) = match *self {
+            Dist::Fixed(x) => (x, x),
+            Dist::Uniform([a, b]) => (a, b),
+        };
+        if !a.is_finite() || !b.is_finite() {
+            return Err(FieldError::new(field, "must be finite numbers"));
+        }
+        if a > b || (matches!(self, Dist::Uniform(_)) && a == b) {
+            return Err(FieldError::new(
+                field,
+                format!("empty or inverted range [{a}, {b}] (use fixed for one value)"),
+            ));
+        }
+        if a < lo || b > hi {
+            return Err(FieldError::new(
+                field,
+                format!("must lie within [{lo}, {hi}], got [{a}, {b}]"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn sample(&self, rng: &mut impl Rng) -> f64 {
+        match *self {
+            Dist::Fixed(x) => x,
+            Dist::Uniform([a, b]) => rng.gen_range(a..b),
+        }
+    }
+}
+
+fn fixed(x: f64) -> Dist {
+    Dist::Fixed(x)
+}
+
+/// The drawn conditions (defaults: the evaluation protocol's calm flight).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Draws {
+    #[serde(default = "d_mass")]
+    pub mass_estimate_ratio: Dist,
+    #[serde(default = "d_one")]
+    pub thrust_coefficient_ratio: Dist,
+    #[serde(default = "d_zero")]
+    pub wind_speed_m_s: Dist,
+    #[serde(default = "d_zero")]
+    pub wind_direction_deg: Dist,
+    #[serde(default = "d_zero")]
+    pub turbulence_w20_kt: Dist,
+}
+fn d_mass() -> Dist {
+    fixed(0.9)
+}
+fn d_one() -> Dist {
+    fixed(1.0)
+}
+fn d_zero() -> Dist {
+    fixed(0.0)
+}
+impl Default for Draws {
+    fn default() -> Self {
+        Self {
+            mass_estimate_ratio: d_mass(),
+            thrust_coefficient_ratio: d_one(),
+            wind_speed_m_s: d_zero(),
+            wind_direction_deg: d_zero(),
+            turbulence_w20_kt: d_zero(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CampaignFile {
+    #[serde(default)]
+    name: Option<String>,
+    #[serde(default = "d_seed")]
+    seed: u64,
+    draws_per_law: u64,
+    #[serde(default)]
+    laws: Option<Vec<String>>,
+    #[serde(default)]
+    trajectories: Option<Vec<String>>,
+    #[serde(default = "d_vehicle")]
+    vehicle: String,
+    #[serde(default = "d_duration")]
+    duration_s: f64,
+    #[serde(default = "d_bound")]
+    safety_bound_m: f64,
+    #[serde(default)]
+    draw: Draws,
+}
+fn d_seed() -> u64 {
+    1
+}
+fn d_vehicle() -> String {
+    "iris".into()
+}
+fn d_duration() -> f64 {
+    30.0
+}
+fn d_bound() -> f64 {
+    5.0
+}
+
+/// A validated campaign.
+#[derive(Debug, Clone)]
+pub struct Campaign {
+    pub name: String,
+    pub seed: u64,
+    pub draws_per_law: u64,
+    pub laws: Vec<LawKind>,
+    pub trajectories: Vec<String>,
+    pub vehicle: Vehicle,
+    pub vehicle_name: String,
+    pub duration_s: f64,
+    pub safety_bound_m: f64,
+    pub draw: Draws,
+}
+
+/// The most draws per law a campaign may ask for.
+pub const MAX_DRAWS: u64 = 10_000_000;
+
+impl Campaign {
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = config::read(path)?;
+        Self::from_toml_str(&text, path)
+    }
+
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let f: CampaignFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim().to_string(),
+        })?;
+        let fe = |e: FieldError| ConfigError::field(&file, e);
+        if f.draws_per_law == 0 || f.draws_per_law > MAX_DRAWS {
+            return Err(fe(FieldError::new(
+                "draws_per_law",
+                format!("must be in [1, {MAX_DRAWS}], got {}", f.draws_per_law),
+            )));
+        }
+        let laws = match &f.laws {
+            None => LawKind::ALL.to_vec(),
+            Some(ls) if ls.is_empty() => {
+                return Err(fe(FieldError::new("laws", "must not be empty")))
+            }
+            Some(ls) => ls
+                .iter()
+                .enumerate()
+                .map(|(i, l)| {
+                    LawKind::from_name(l).ok_or_else(|| {
+                        fe(FieldError::new(
+                            format!("laws[{i}]"),
+                            format!("unknown law `{l}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"),
+                        ))
+                    })
+                })
+                .collect::<Result<_, _>>()?,
+        };
+        let trajectories = match &f.trajectories {
+            None => position_control::trajectory::TRAJECTORY_NAMES
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            Some(ts) if ts.is_empty() => {
+                return Err(fe(FieldError::new("trajectories", "must not be empty")))
+            }
+            Some(ts) => {
+                for (i, t) in ts.iter().enumerate() {
+                    if Trajectory::by_name(t).is_none() {
+                        return Err(fe(FieldError::new(
+                            format!("trajectories[{i}]"),
+                            format!("unknown trajectory `{t}` (expected hover, ascending, circular, circular-ascending)"),
+                        )));
+                    }
+                }
+                ts.clone()
+            }
+        };
+        vehicle::validate::positive_up_to("duration_s", f.duration_s, 3600.0).map_err(fe)?;
+        vehicle::validate::positive_up_to("safety_bound_m", f.safety_bound_m, 50.0).map_err(fe)?;
+        let d = &f.draw;
+        d.mass_estimate_ratio
+            .check("draw.mass_estimate_ratio", 0.2, 5.0)
+            .map_err(fe)?;
+        d.thrust_coefficient_ratio
+            .check("draw.thrust_coefficient_ratio", 0.2, 5.0)
+            .map_err(fe)?;
+        d.wind_speed_m_s
+            .check("draw.wind_speed_m_s", 0.0, 40.0)
+            .map_err(fe)?;
+        d.wind_direction_deg
+            .check("draw.wind_direction_deg", -360.0, 720.0)
+            .map_err(fe)?;
+        d.turbulence_w20_kt
+            .check("draw.turbulence_w20_kt", 0.0, 100.0)
+            .map_err(fe)?;
+        let vehicle = if config::BUILTIN_VEHICLES
+            .iter()
+            .any(|(n, _)| *n == f.vehicle)
+        {
+            config::load_vehicle(&f.vehicle)?
+        } else {
+            config::load_vehicle(&config::relative_to(path, &f.vehicle).display().to_string())?
+        };
+        Ok(Self {
+            name: f.name.unwrap_or_else(|| {
+                path.file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            }),
+            seed: f.seed,
+            draws_per_law: f.draws_per_law,
+            laws,
+            trajectories,
+            vehicle_name: f.vehicle,
+            vehicle,
+            duration_s: f.duration_s,
+            safety_bound_m: f.safety_bound_m,
+            draw: f.draw,
+        })
+    }
+
+    /// Draw `index` of `law`: its own generator, seeded by (seed, law, index).
+    pub fn draw(&self, law: LawKind, index: u64) -> Drawn {
+        let law_i = LawKind::ALL.iter().position(|l| *l == law).unwrap_or(0) as u64;
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(
+            self.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(law_i << 40)
+                .wrapping_add(index),
+        );
+        let d = &self.draw;
+        let trajectory = self.trajectories[rng.gen_range(0..self.trajectories.len())].clone();
+        Drawn {
+            law,
+            index,
+            trajectory,
+            mass_estimate_ratio: d.mass_estimate_ratio.sample(&mut rng),
+            thrust_coefficient_ratio: d.thrust_coefficient_ratio.sample(&mut rng),
+            wind_speed_m_s: d.wind_speed_m_s.sample(&mut rng),
+            wind_direction_deg: d.wind_direction_deg.sample(&mut rng),
+            turbulence_w20_kt: d.turbulence_w20_kt.sample(&mut rng),
+            turbulence_seed: rng.gen_range(0..=i64::MAX as u64),
+        }
+    }
+}
+
+/// One drawn flight.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Drawn {
+    pub law: LawKind,
+    pub index: u64,
+    pub trajectory: String,
+    pub mass_estimate_ratio: f64,
+    pub thrust_coefficient_ratio: f64,
+    pub wind_speed_m_s: f64,
+    pub wind_direction_deg: f64,
+    pub turbulence_w20_kt: f64,
+    pub turbulence_seed: u64,
+}
+
+impl Drawn {
+    /// The mean wind, NED [m/s] (moving towards the drawn direction).
+    pub fn wind_mean_ned(&self) -> [f64; 3] {
+        let a = self.wind_direction_deg.to_radians();
+        [
+            self.wind_speed_m_s * a.cos(),
+            self.wind_speed_m_s * a.sin(),
+            0.0,
+        ]
+    }
+
+    /// The scenario it flies (default gains, rates and plant; the truth estimator).
+    pub fn scenario(&self, c: &Campaign, gains: &GainSet) -> Result<Scenario> {
+        let mut s = Scenario::for_matrix(
+            &c.vehicle,
+            gains,
+            self.law,
+            &self.trajectory,
+            flight::scenario::Condition::Calm,
+        )
+        .ok_or_else(|| anyhow::anyhow!("unknown trajectory `{}`", self.trajectory))?;
+        s.name = format!("{}-{}-{}", c.name, self.law, self.index);
+        s.duration_s = c.duration_s;
+        s.mass_estimate_ratio = self.mass_estimate_ratio;
+        s.thrust_coefficient_ratio = self.thrust_coefficient_ratio;
+        s.disturbances = Disturbances {
+            wind: WindConfig {
+                mean_ned_m_s: self.wind_mean_ned(),
+                turbulence_w20_kt: self.turbulence_w20_kt,
+                seed: self.turbulence_seed,
+                ..WindConfig::default()
+            },
+            ..Disturbances::default()
+        };
+        s.rates = Rates::default();
+        s.plant = PlantConfig::default();
+        s.sensors = SensorConfig::default();
+        s.condition = s.derived_condition().into();
+        Ok(s)
+    }
+
+    /// A scenario file that `quadstack sim` flies to the same numbers.
+    pub fn scenario_toml(&self, c: &Campaign) -> String {
+        let tr = Trajectory::by_name(&self.trajectory)
+            .map(|t| {
+                toml::to_string(&t)
+                    .unwrap_or_default()
+                    .lines()
+                    .map(str::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default();
+        let w = self.wind_mean_ned();
+        format!(
+            "# Draw {} of {} in campaign `{}` (seed {}): re-run with `quadstack sim --scenario FILE`.\n\
+             name = \"{}-{}-{}\"\nvehicle = \"{}\"\nlaw = \"{}\"\nduration_s = {:?}\n\
+             mass_estimate_ratio = {:?}\nthrust_coefficient_ratio = {:?}\ntrajectory = {{ {} }}\n\n\
+             [disturbances]\nwind = {{ mean_ned_m_s = [{:?}, {:?}, {:?}], turbulence_w20_kt = {:?}, seed = {} }}\n",
+            self.index,
+            self.law,
+            c.name,
+            c.seed,
+            c.name,
+            self.law,
+            self.index,
+            c.vehicle_name,
+            self.law,
+            c.duration_s,
+            self.mass_estimate_ratio,
+            self.thrust_coefficient_ratio,
+            tr,
+            w[0],
+            w[1],
+            w[2],
+            self.turbulence_w20_kt,
+            self.turbulence_seed
+        )
+    }
+}

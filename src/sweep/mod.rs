@@ -1,0 +1,381 @@
+//! `quadstack sweep --campaign FILE`: Monte Carlo flights per law from a campaign's
+//! distributions ([`campaign`]), flown on every core, judged by the same judge as `compare`,
+//! and summarised per law as they come in — histograms of fixed size, so memory stays flat
+//! as the number of draws grows. The worst draws are kept as scenario files that
+//! `quadstack sim` re-flies to the same numbers.
+
+pub mod campaign;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use hdrhistogram::Histogram;
+use position_control::gains::GainSet;
+use position_control::LawKind;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use campaign::{Campaign, Drawn};
+
+/// Worst draws kept per law.
+const KEEP_WORST: usize = 5;
+/// Histogram resolution: 3 significant digits; values in µ-units (µm, µm·s, ms, µrad/s).
+const SIGFIG: u8 = 3;
+
+/// What one flight contributes.
+#[derive(Debug, Clone)]
+struct Outcome {
+    drawn: Drawn,
+    /// Largest per-axis MAE [m].
+    mae_m: f64,
+    /// Largest per-axis |e| [m] (∞ when diverged).
+    max_error_m: f64,
+    /// Sum of the per-axis settling times [s]; `None`: never settled.
+    st_sum_s: Option<f64>,
+    /// ∫‖ω_d‖ dt [rad].
+    effort_rad: f64,
+    chatter_rad_s: f64,
+    diverged: bool,
+}
+
+/// The running summary of one law.
+#[derive(Debug, Clone)]
+struct LawAgg {
+    n: u64,
+    diverged: u64,
+    left_bound: u64,
+    never_settled: u64,
+    mae: Histogram<u64>,
+    max_error: Histogram<u64>,
+    st_sum: Histogram<u64>,
+    effort: Histogram<u64>,
+    chatter: Histogram<u64>,
+    worst: Vec<Outcome>,
+}
+
+fn hist() -> Histogram<u64> {
+    // An auto-resizing histogram fails to build only for more than 5 significant figures.
+    Histogram::new(SIGFIG).expect("3 significant figures is within hdrhistogram's range")
+}
+
+fn micro(x: f64) -> u64 {
+    (x * 1e6).round().clamp(1.0, 1e12) as u64
+}
+
+impl LawAgg {
+    fn new() -> Self {
+        Self {
+            n: 0,
+            diverged: 0,
+            left_bound: 0,
+            never_settled: 0,
+            mae: hist(),
+            max_error: hist(),
+            st_sum: hist(),
+            effort: hist(),
+            chatter: hist(),
+            worst: Vec::with_capacity(KEEP_WORST + 1),
+        }
+    }
+
+    fn add(&mut self, o: Outcome, bound_m: f64) {
+        self.n += 1;
+        if o.diverged {
+            self.diverged += 1;
+        }
+        if o.diverged || o.max_error_m > bound_m {
+            self.left_bound += 1;
+        }
+        // Diverged flights stop early: their metrics would flatter them, so they count in the
+        // shares, the worst list and the "worst" column (as ∞), not in the distributions.
+        if !o.diverged {
+            let _ = self.mae.record(micro(o.mae_m));
+            let _ = self.max_error.record(micro(o.max_error_m));
+            match o.st_sum_s {
+                Some(s) => {
+                    let _ = self.st_sum.record(micro(s));
+                }
+                None => self.never_settled += 1,
+            }
+            let _ = self.effort.record(micro(o.effort_rad));
+            let _ = self.chatter.record(micro(o.chatter_rad_s));
+        }
+        self.keep_worst(o);
+    }
+
+    fn keep_worst(&mut self, o: Outcome) {
+        self.worst.push(o);
+        self.worst.sort_by(|a, b| {
+            b.max_error_m
+                .total_cmp(&a.max_error_m)
+                .then(a.drawn.index.cmp(&b.drawn.index))
+        });
+        self.worst.truncate(KEEP_WORST);
+    }
+
+    fn merge(mut self, other: LawAgg) -> Self {
+        self.n += other.n;
+        self.diverged += other.diverged;
+        self.left_bound += other.left_bound;
+        self.never_settled += other.never_settled;
+        for (a, b) in [
+            (&mut self.mae, &other.mae),
+            (&mut self.max_error, &other.max_error),
+            (&mut self.st_sum, &other.st_sum),
+            (&mut self.effort, &other.effort),
+            (&mut self.chatter, &other.chatter),
+        ] {
+            let _ = a.add(b);
+        }
+        for o in other.worst {
+            self.keep_worst(o);
+        }
+        self
+    }
+}
+
+/// Median, p90, p99 and worst of one metric over the draws that did not diverge (worst: ∞
+/// as `null` when any diverged).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Spread {
+    pub median: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub worst: Option<f64>,
+}
+
+fn spread(h: &Histogram<u64>, any_diverged: bool) -> Option<Spread> {
+    if h.is_empty() {
+        return None;
+    }
+    let v = |q: f64| h.value_at_quantile(q) as f64 * 1e-6;
+    Some(Spread {
+        median: v(0.5),
+        p90: v(0.9),
+        p99: v(0.99),
+        worst: (!any_diverged).then(|| h.max() as f64 * 1e-6),
+    })
+}
+
+/// One law's summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct LawSummary {
+    pub law: LawKind,
+    pub draws: u64,
+    /// Share of draws that diverged (|e| > 50 m or a non-finite state).
+    pub diverged_share: f64,
+    /// Share that diverged or whose error left the campaign's safety bound.
+    pub left_bound_share: f64,
+    /// Share whose error never settled into the 5% band (among those that did not diverge).
+    pub never_settled_share: f64,
+    /// Largest per-axis MAE [m].
+    pub mae_m: Option<Spread>,
+    /// Largest per-axis |e| [m].
+    pub max_error_m: Option<Spread>,
+    /// Sum of the settling times of the draws that settled [s].
+    pub st_sum_s: Option<Spread>,
+    /// ∫‖ω_d‖ dt [rad].
+    pub effort_rad: Option<Spread>,
+    /// RMS of ω_d above 5 Hz [rad/s].
+    pub chatter_rad_s: Option<Spread>,
+    /// The worst draws (by max error): their index and scenario file (with `--out`).
+    pub worst: Vec<WorstCase>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WorstCase {
+    pub index: u64,
+    pub trajectory: String,
+    pub max_error_m: Option<f64>,
+    pub diverged: bool,
+    pub mass_estimate_ratio: f64,
+    pub thrust_coefficient_ratio: f64,
+    pub wind_mean_ned_m_s: [f64; 3],
+    pub turbulence_w20_kt: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario_file: Option<String>,
+}
+
+/// The `--json` document.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepReport {
+    pub campaign: String,
+    pub seed: u64,
+    pub draws_per_law: u64,
+    pub duration_s: f64,
+    pub safety_bound_m: f64,
+    pub wall_s: f64,
+    /// Vehicle-seconds flown per wall second.
+    pub vehicle_s_per_s: f64,
+    pub laws: Vec<LawSummary>,
+}
+
+fn fly(c: &Campaign, gains: &GainSet, drawn: Drawn) -> Result<Outcome> {
+    let s = drawn.scenario(c, gains)?;
+    let (r, _) = flight::sim::run(&s, None);
+    let axes = [r.metrics.x, r.metrics.y, r.metrics.z];
+    Ok(Outcome {
+        mae_m: axes.iter().map(|a| a.mae).fold(0.0, f64::max),
+        max_error_m: if r.diverged {
+            f64::INFINITY
+        } else {
+            axes.iter().map(|a| a.max).fold(0.0, f64::max)
+        },
+        st_sum_s: r.st_sum_s,
+        effort_rad: r.effort.omega_d_integral_rad,
+        chatter_rad_s: r.effort.chatter_rad_s,
+        diverged: r.diverged,
+        drawn,
+    })
+}
+
+/// Run a campaign; `out` receives the worst draws as scenario files (`worst/`).
+pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepReport> {
+    let gains = GainSet::defaults();
+    let total = c.draws_per_law * c.laws.len() as u64;
+    let bar = if progress {
+        indicatif::ProgressBar::new(total)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} flights ({per_sec}, eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let bound = c.safety_bound_m;
+    let aggs: BTreeMap<LawKind, LawAgg> = (0..total)
+        .into_par_iter()
+        .map(|i| {
+            let law = c.laws[(i / c.draws_per_law) as usize];
+            let o = fly(c, &gains, c.draw(law, i % c.draws_per_law));
+            bar.inc(1);
+            o
+        })
+        .try_fold(BTreeMap::new, |mut acc: BTreeMap<LawKind, LawAgg>, o| {
+            let o = o?;
+            acc.entry(o.drawn.law)
+                .or_insert_with(LawAgg::new)
+                .add(o, bound);
+            Ok::<_, anyhow::Error>(acc)
+        })
+        .try_reduce(BTreeMap::new, |mut a, b| {
+            for (k, v) in b {
+                let merged = match a.remove(&k) {
+                    Some(x) => x.merge(v),
+                    None => v,
+                };
+                a.insert(k, merged);
+            }
+            Ok(a)
+        })?;
+    bar.finish_and_clear();
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir.join("worst"))
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    let mut laws = Vec::new();
+    for law in &c.laws {
+        let Some(a) = aggs.get(law) else { continue };
+        let n = a.n.max(1) as f64;
+        let any = a.diverged > 0;
+        let mut worst = Vec::new();
+        for o in &a.worst {
+            let file = match out {
+                Some(dir) => {
+                    let rel = format!("worst/{}-{}.toml", law, o.drawn.index);
+                    std::fs::write(dir.join(&rel), o.drawn.scenario_toml(c))
+                        .with_context(|| format!("{}: cannot write", dir.join(&rel).display()))?;
+                    Some(rel)
+                }
+                None => None,
+            };
+            worst.push(WorstCase {
+                index: o.drawn.index,
+                trajectory: o.drawn.trajectory.clone(),
+                max_error_m: o.max_error_m.is_finite().then_some(o.max_error_m),
+                diverged: o.diverged,
+                mass_estimate_ratio: o.drawn.mass_estimate_ratio,
+                thrust_coefficient_ratio: o.drawn.thrust_coefficient_ratio,
+                wind_mean_ned_m_s: o.drawn.wind_mean_ned(),
+                turbulence_w20_kt: o.drawn.turbulence_w20_kt,
+                scenario_file: file,
+            });
+        }
+        laws.push(LawSummary {
+            law: *law,
+            draws: a.n,
+            diverged_share: a.diverged as f64 / n,
+            left_bound_share: a.left_bound as f64 / n,
+            never_settled_share: a.never_settled as f64 / (a.n - a.diverged).max(1) as f64,
+            mae_m: spread(&a.mae, any),
+            max_error_m: spread(&a.max_error, any),
+            st_sum_s: spread(&a.st_sum, false),
+            effort_rad: spread(&a.effort, any),
+            chatter_rad_s: spread(&a.chatter, any),
+            worst,
+        });
+    }
+    Ok(SweepReport {
+        campaign: c.name.clone(),
+        seed: c.seed,
+        draws_per_law: c.draws_per_law,
+        duration_s: c.duration_s,
+        safety_bound_m: c.safety_bound_m,
+        wall_s: wall,
+        vehicle_s_per_s: total as f64 * c.duration_s / wall.max(1e-9),
+        laws,
+    })
+}
+
+/// The table `sweep` prints.
+pub fn render(r: &SweepReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "quadstack sweep: campaign {} (seed {}), {} draws per law of {} s, safety bound {} m, in {:.1} s wall ({:.0} vehicle-s per s)",
+        r.campaign, r.seed, r.draws_per_law, r.duration_s, r.safety_bound_m, r.wall_s, r.vehicle_s_per_s
+    );
+    let _ = writeln!(
+        s,
+        "\n{:<8} {:>9} {:>9} {:>9}   {:>25}   {:>25}   {:>17}",
+        "law",
+        "diverged",
+        "left",
+        "unsettld",
+        "max |e| m: p50 p90 p99 worst",
+        "MAE m: p50 p90 p99",
+        "chatter p50 p99"
+    );
+    let f = |x: Option<f64>| x.map_or("inf".to_string(), |v| format!("{v:.3}"));
+    for l in &r.laws {
+        let (m, a, c) = (l.max_error_m, l.mae_m, l.chatter_rad_s);
+        let _ = writeln!(
+            s,
+            "{:<8} {:>8.1}% {:>8.1}% {:>8.1}%   {:>25}   {:>25}   {:>17}",
+            l.law.name(),
+            100.0 * l.diverged_share,
+            100.0 * l.left_bound_share,
+            100.0 * l.never_settled_share,
+            m.map_or("-".into(), |m| format!(
+                "{:.3} {:.3} {:.3} {}",
+                m.median,
+                m.p90,
+                m.p99,
+                f(m.worst)
+            )),
+            a.map_or("-".into(), |a| format!(
+                "{:.3} {:.3} {:.3}",
+                a.median, a.p90, a.p99
+            )),
+            c.map_or("-".into(), |c| format!("{:.3} {:.3}", c.median, c.p99)),
+        );
+    }
+    s
+}

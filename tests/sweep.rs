@@ -1,0 +1,139 @@
+//! `quadstack sweep`: campaigns are validated at load naming the field, replay exactly from
+//! their seed, and their worst draws re-fly with `quadstack sim` to the same numbers. And the
+//! judge counts a crash into the ground as a lost vehicle.
+
+use std::path::Path;
+
+use quadstack::sweep::campaign::Campaign;
+
+fn campaign(text: &str) -> Result<Campaign, String> {
+    Campaign::from_toml_str(text, Path::new("c.toml")).map_err(|e| e.to_string())
+}
+
+const SMALL: &str = "name = \"t\"\nseed = 3\ndraws_per_law = 6\nlaws = [\"PID\", \"SM\"]\nduration_s = 10.0\n\
+[draw]\nmass_estimate_ratio = { uniform = [0.8, 1.2] }\nwind_speed_m_s = { uniform = [0.0, 10.0] }\n\
+wind_direction_deg = { uniform = [0.0, 360.0] }\nturbulence_w20_kt = { uniform = [0.0, 30.0] }\n";
+
+#[test]
+fn bad_campaigns_are_refused_naming_the_file_and_field() {
+    for (text, field) in [
+        ("draws_per_law = 0", "draws_per_law"),
+        ("draws_per_law = 5\ncolour = 1", "colour"),
+        ("draws_per_law = 5\nlaws = [\"LQR\"]", "laws[0]"),
+        ("draws_per_law = 5\nlaws = []", "laws"),
+        (
+            "draws_per_law = 5\ntrajectories = [\"loop\"]",
+            "trajectories[0]",
+        ),
+        (
+            "draws_per_law = 5\n[draw]\nwind_speed_m_s = { uniform = [5.0, 1.0] }",
+            "draw.wind_speed_m_s",
+        ),
+        (
+            "draws_per_law = 5\n[draw]\nwind_speed_m_s = { uniform = [2.0, 2.0] }",
+            "draw.wind_speed_m_s",
+        ),
+        (
+            "draws_per_law = 5\n[draw]\nmass_estimate_ratio = { uniform = [nan, 1.0] }",
+            "draw.mass_estimate_ratio",
+        ),
+        (
+            "draws_per_law = 5\n[draw]\nmass_estimate_ratio = { fixed = 9.0 }",
+            "draw.mass_estimate_ratio",
+        ),
+        (
+            "draws_per_law = 5\n[draw]\nwind_speed_m_s = { normal = [1.0, 2.0] }",
+            "normal",
+        ),
+        ("draws_per_law = 5\nduration_s = -1.0", "duration_s"),
+    ] {
+        let e = campaign(text).expect_err(text);
+        assert!(
+            e.starts_with("c.toml: ") && e.contains(field),
+            "{text}: {e}"
+        );
+    }
+}
+
+#[test]
+fn a_campaign_replays_from_its_seed_and_its_worst_draws_refly() {
+    let c = campaign(SMALL).unwrap();
+    // The shipped smoke campaign flies too.
+    let smoke =
+        Campaign::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/campaigns/smoke.toml"))
+            .unwrap();
+    let r = quadstack::sweep::sweep(&smoke, None, false).unwrap();
+    assert_eq!(r.laws.len(), 2);
+    assert!(r.laws.iter().all(|l| l.draws == 8));
+    let dir = std::env::temp_dir().join(format!("quadstack-sweep-{}", std::process::id()));
+    let a = quadstack::sweep::sweep(&c, Some(&dir), false).unwrap();
+    let b = quadstack::sweep::sweep(&c, None, false).unwrap();
+    let strip = |r: &quadstack::sweep::SweepReport| {
+        let mut v = serde_json::to_value(r).unwrap();
+        v["wall_s"] = 0.into();
+        v["vehicle_s_per_s"] = 0.into();
+        for l in v["laws"].as_array_mut().unwrap() {
+            for w in l["worst"].as_array_mut().unwrap() {
+                w.as_object_mut().unwrap().remove("scenario_file");
+            }
+        }
+        v
+    };
+    assert_eq!(strip(&a), strip(&b), "same seed, same campaign");
+    assert_eq!(a.laws.len(), 2);
+    assert_eq!(a.laws[0].draws, 6);
+    // Each draw is a function of (seed, law, index) alone.
+    assert_eq!(
+        c.draw(position_control::LawKind::Sm, 4),
+        c.draw(position_control::LawKind::Sm, 4)
+    );
+    assert_ne!(
+        c.draw(position_control::LawKind::Sm, 4),
+        c.draw(position_control::LawKind::Sm, 5)
+    );
+    // The worst draw's scenario file flies to the same max error with `sim`'s loader.
+    let w = &a.laws[1].worst[0];
+    let file = dir.join(w.scenario_file.as_ref().unwrap());
+    let s = flight::scenario::Scenario::load(&file).unwrap();
+    let (r, _) = flight::sim::run(&s, None);
+    let max = [r.metrics.x.max, r.metrics.y.max, r.metrics.z.max]
+        .into_iter()
+        .fold(0.0, f64::max);
+    match w.max_error_m {
+        Some(m) => assert_eq!(max, m, "{}", file.display()),
+        None => assert!(r.diverged),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A vehicle on the ground while its reference is in the air has crashed: the judge counts it
+/// as lost (and stops the flight), as it counts one 50 m off; a landing's touchdown is not.
+#[test]
+fn a_crash_into_the_ground_is_a_lost_vehicle_and_a_touchdown_is_not() {
+    let s = flight::scenario::Scenario::from_toml_str(
+        "law = \"PID\"\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }\n",
+        Path::new("h.toml"),
+    )
+    .unwrap();
+    let mut j = flight::judge::Judge::new(&s, None, nalgebra::Vector3::new(0.0, 0.0, -2.0));
+    let w = nalgebra::Vector3::zeros();
+    assert!(j.step(0, &nalgebra::Vector3::new(0.0, 0.0, -1.0), 15.0, &w));
+    assert!(
+        !j.step(1, &nalgebra::Vector3::new(0.0, 0.0, 0.0), 15.0, &w),
+        "crashed"
+    );
+    assert!(j.finish().0.diverged);
+    let mut j = flight::judge::Judge::new(&s, None, nalgebra::Vector3::new(0.0, 0.0, -2.0));
+    j.set_reference(flight::judge::Segment {
+        trajectory: position_control::Trajectory::Land {
+            north_m: 0.0,
+            east_m: 0.0,
+            altitude_m: 2.0,
+            descent_rate_m_s: 1.0,
+        },
+        start_s: 0.0,
+    });
+    // 3 s in, the land's reference is on the ground: touching it is the landing.
+    assert!(j.step(3000, &nalgebra::Vector3::new(0.0, 0.0, 0.0), 0.0, &w));
+    assert!(!j.finish().0.diverged);
+}
