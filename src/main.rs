@@ -56,16 +56,65 @@ struct UpArgs {
 }
 
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
 struct SweepArgs {
+    #[command(subcommand)]
+    merge: Option<SweepSub>,
     /// The campaign TOML file (see configs/campaigns/).
     #[arg(long)]
-    campaign: PathBuf,
+    campaign: Option<PathBuf>,
     /// Write the per-law summary as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Write the summary and the worst draws as scenario files (worst/*.toml) here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Fly only shard I of N (1-based, e.g. a Slurm array's task id) and write its state
+    /// with --shard-out, for `quadstack sweep merge`.
+    #[arg(long, requires = "shard_out")]
+    shard: Option<String>,
+    /// Where a shard's mergeable state goes (JSON).
+    #[arg(long)]
+    shard_out: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum SweepSub {
+    /// Merge the shard files of one campaign into the table a single run gives.
+    Merge {
+        #[arg(long)]
+        campaign: PathBuf,
+        /// The shard files (every shard of the campaign exactly once).
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+/// Print a sweep's table and write its outputs.
+fn sweep_outputs(
+    r: &quadstack::sweep::SweepReport,
+    json: Option<&std::path::Path>,
+    out: Option<&std::path::Path>,
+) -> Result<()> {
+    let text = quadstack::sweep::render(r);
+    print!("{text}");
+    let doc = serde_json::to_string_pretty(r)?;
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        std::fs::write(dir.join("sweep.json"), &doc)
+            .with_context(|| format!("{}: cannot write", dir.display()))?;
+        std::fs::write(dir.join("sweep.txt"), &text)
+            .with_context(|| format!("{}: cannot write", dir.display()))?;
+    }
+    if let Some(p) = json {
+        std::fs::write(p, doc).with_context(|| format!("{}: cannot write", p.display()))?;
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -213,23 +262,53 @@ fn run() -> Result<()> {
         }),
         Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
         Command::Sweep(a) => {
-            let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
+            use quadstack::sweep::{self, campaign::Campaign};
             let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
-            let r = quadstack::sweep::sweep(&c, a.out.as_deref(), progress)?;
-            let text = quadstack::sweep::render(&r);
-            print!("{text}");
-            let json = serde_json::to_string_pretty(&r)?;
-            if let Some(dir) = &a.out {
-                std::fs::write(dir.join("sweep.json"), &json)
-                    .with_context(|| format!("{}: cannot write", dir.display()))?;
-                std::fs::write(dir.join("sweep.txt"), &text)
-                    .with_context(|| format!("{}: cannot write", dir.display()))?;
+            if let Some(SweepSub::Merge {
+                campaign,
+                shards,
+                json,
+                out,
+            }) = a.merge
+            {
+                let c = Campaign::load(&campaign)?;
+                let parts = shards
+                    .iter()
+                    .map(|p| {
+                        let t = std::fs::read_to_string(p)
+                            .with_context(|| format!("{}: cannot read", p.display()))?;
+                        serde_json::from_str(&t)
+                            .with_context(|| format!("{}: not a shard file", p.display()))
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                let r = sweep::merge(&c, &parts, out.as_deref())?;
+                return sweep_outputs(&r, json.as_deref(), out.as_deref());
             }
-            if let Some(p) = &a.json {
-                std::fs::write(p, json)
+            let Some(path) = &a.campaign else {
+                bail!("--campaign FILE is required");
+            };
+            let c = Campaign::load(path)?;
+            if let Some(sh) = &a.shard {
+                let shard = sweep::Shard::parse(sh)?;
+                let r = sweep::sweep_shard(&c, shard, progress)?;
+                let p = a
+                    .shard_out
+                    .as_ref()
+                    .context("--shard needs --shard-out FILE")?;
+                std::fs::write(p, serde_json::to_string(&r)?)
                     .with_context(|| format!("{}: cannot write", p.display()))?;
+                eprintln!(
+                    "shard {}/{}: {} flights in {:.1} s; wrote {}",
+                    shard.index + 1,
+                    shard.count,
+                    r.flights,
+                    r.wall_s,
+                    p.display()
+                );
+                return Ok(());
             }
-            Ok(())
+            let r = sweep::sweep(&c, a.out.as_deref(), progress)?;
+            sweep_outputs(&r, a.json.as_deref(), a.out.as_deref())
         }
         Command::Bench(b) => match b.what {
             BenchWhat::Sim(a) => cli::bench_sim(&a),

@@ -137,3 +137,42 @@ fn a_crash_into_the_ground_is_a_lost_vehicle_and_a_touchdown_is_not() {
     assert!(j.step(3000, &nalgebra::Vector3::new(0.0, 0.0, 0.0), 0.0, &w));
     assert!(!j.finish().0.diverged);
 }
+
+/// A campaign run as shards (an array job) and merged gives the table one run gives; a
+/// shard outside 1..N, a missing or repeated shard, or a shard of another campaign is refused.
+#[test]
+fn two_shards_merged_equal_one_run_and_bad_shards_are_refused() {
+    use quadstack::sweep::{merge, sweep, sweep_shard, Shard, ShardResult};
+    let c = campaign(SMALL).unwrap();
+    let one = sweep(&c, None, false).unwrap();
+    // Through the file format, as `--shard-out` and `sweep merge` pass them.
+    let shard = |s: &str| -> ShardResult {
+        let r = sweep_shard(&c, Shard::parse(s).unwrap(), false).unwrap();
+        serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap()
+    };
+    let (a, b) = (shard("1/2"), shard("2/2"));
+    assert_eq!(a.flights + b.flights, 12);
+    let merged = merge(&c, &[b.clone(), a.clone()], None).unwrap();
+    let strip = |r: &quadstack::sweep::SweepReport| {
+        let mut v = serde_json::to_value(r).unwrap();
+        v["wall_s"] = 0.into();
+        v["vehicle_s_per_s"] = 0.into();
+        v
+    };
+    assert_eq!(strip(&merged), strip(&one));
+    for bad in ["0/2", "3/2", "1/0", "x", "1-2"] {
+        assert!(Shard::parse(bad).is_err(), "{bad}");
+    }
+    let e = merge(&c, std::slice::from_ref(&a), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("shard 2/2 is missing"), "{e}");
+    let e = merge(&c, &[a.clone(), a.clone()], None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("repeated"), "{e}");
+    let mut other = b.clone();
+    other.seed += 1;
+    let e = merge(&c, &[a, other], None).unwrap_err().to_string();
+    assert!(e.contains("seed"), "{e}");
+}

@@ -60,12 +60,17 @@ pub fn load_vehicle(name_or_path: &str) -> Result<Vehicle, ConfigError> {
 }
 
 fn parse_vehicle(file: &str, text: &str) -> Result<Vehicle, ConfigError> {
-    let v: Vehicle = toml::from_str(text).map_err(|e| ConfigError::Parse {
-        file: file.to_string(),
-        message: e.to_string().trim().to_string(),
-    })?;
+    let v: Vehicle = parse(text, file)?;
     v.validate().map_err(|e| ConfigError::field(file, e))?;
     Ok(v)
+}
+
+/// Parse a TOML config, the parser's message (line, key) under the file's name.
+pub fn parse<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e: toml::de::Error| ConfigError::Parse {
+        file: file.to_string(),
+        message: e.to_string().trim().to_string(),
+    })
 }
 
 /// Read a file, naming it on failure.

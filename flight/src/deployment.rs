@@ -186,10 +186,7 @@ impl Deployment {
 
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let d: DeploymentFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim().to_string(),
-        })?;
+        let d: DeploymentFile = config::parse(text, &file)?;
         let field = |f: &str, r: String| ConfigError::Field {
             file: file.clone(),
             field: f.to_string(),

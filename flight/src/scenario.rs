@@ -233,10 +233,7 @@ impl Scenario {
     /// Parse a scenario; `path` names it in errors and anchors a relative vehicle path.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let f: ScenarioFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim().to_string(),
-        })?;
+        let f: ScenarioFile = config::parse(text, &file)?;
         let fe = |e: FieldError| ConfigError::field(&file, e);
         let kind = LawKind::from_name(&f.law).ok_or_else(|| {
             fe(FieldError::new(

@@ -171,10 +171,7 @@ impl Campaign {
 
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let f: CampaignFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim().to_string(),
-        })?;
+        let f: CampaignFile = config::parse(text, &file)?;
         let fe = |e: FieldError| ConfigError::field(&file, e);
         if f.draws_per_law == 0 || f.draws_per_law > MAX_DRAWS {
             return Err(fe(FieldError::new(

@@ -15,7 +15,7 @@ use hdrhistogram::Histogram;
 use position_control::gains::GainSet;
 use position_control::LawKind;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use campaign::{Campaign, Drawn};
 
@@ -231,12 +231,51 @@ fn fly(c: &Campaign, gains: &GainSet, drawn: Drawn) -> Result<Outcome> {
     })
 }
 
-/// Run a campaign; `out` receives the worst draws as scenario files (`worst/`).
-pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepReport> {
+/// One shard of a campaign: the draws whose global index i satisfies i mod count = index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 0-based.
+    pub index: u64,
+    pub count: u64,
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// `I/N` with 1 ≤ I ≤ N (as a cluster scheduler's array index, 1-based).
+    pub fn parse(s: &str) -> Result<Self> {
+        let (i, n) = s
+            .split_once('/')
+            .ok_or_else(|| anyhow::anyhow!("--shard: expected I/N, got `{s}`"))?;
+        let (i, n): (u64, u64) = (
+            i.trim()
+                .parse()
+                .with_context(|| format!("--shard: `{i}` is not a number"))?,
+            n.trim()
+                .parse()
+                .with_context(|| format!("--shard: `{n}` is not a number"))?,
+        );
+        if n == 0 || i == 0 || i > n {
+            anyhow::bail!("--shard: I must be in 1..=N and N ≥ 1, got {i}/{n}");
+        }
+        Ok(Self {
+            index: i - 1,
+            count: n,
+        })
+    }
+}
+
+/// Fly the shard's draws on every core, streaming each into its law's summary.
+fn fly_all(
+    c: &Campaign,
+    shard: Shard,
+    progress: bool,
+) -> Result<(BTreeMap<LawKind, LawAgg>, u64, f64)> {
     let gains = GainSet::defaults();
     let total = c.draws_per_law * c.laws.len() as u64;
+    let mine = (total + shard.count - 1 - shard.index) / shard.count;
     let bar = if progress {
-        indicatif::ProgressBar::new(total)
+        indicatif::ProgressBar::new(mine)
     } else {
         indicatif::ProgressBar::hidden()
     };
@@ -248,9 +287,10 @@ pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepRe
     );
     let t0 = Instant::now();
     let bound = c.safety_bound_m;
-    let aggs: BTreeMap<LawKind, LawAgg> = (0..total)
+    let aggs: BTreeMap<LawKind, LawAgg> = (0..mine)
         .into_par_iter()
-        .map(|i| {
+        .map(|j| {
+            let i = j * shard.count + shard.index;
             let law = c.laws[(i / c.draws_per_law) as usize];
             let o = fly(c, &gains, c.draw(law, i % c.draws_per_law));
             bar.inc(1);
@@ -263,18 +303,189 @@ pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepRe
                 .add(o, bound);
             Ok::<_, anyhow::Error>(acc)
         })
-        .try_reduce(BTreeMap::new, |mut a, b| {
-            for (k, v) in b {
-                let merged = match a.remove(&k) {
-                    Some(x) => x.merge(v),
-                    None => v,
-                };
-                a.insert(k, merged);
-            }
-            Ok(a)
-        })?;
+        .try_reduce(BTreeMap::new, |a, b| Ok(merge_maps(a, b)))?;
     bar.finish_and_clear();
-    let wall = t0.elapsed().as_secs_f64();
+    Ok((aggs, mine, t0.elapsed().as_secs_f64()))
+}
+
+fn merge_maps(
+    mut a: BTreeMap<LawKind, LawAgg>,
+    b: BTreeMap<LawKind, LawAgg>,
+) -> BTreeMap<LawKind, LawAgg> {
+    for (k, v) in b {
+        let merged = match a.remove(&k) {
+            Some(x) => x.merge(v),
+            None => v,
+        };
+        a.insert(k, merged);
+    }
+    a
+}
+
+/// Run a campaign (or one shard of it); `out` receives the worst draws as scenario files
+/// (`worst/`).
+pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepReport> {
+    let (aggs, flights, wall) = fly_all(c, Shard::WHOLE, progress)?;
+    summarise(c, &aggs, flights, wall, out)
+}
+
+/// One shard's state, to be merged (`quadstack sweep merge`): counts, the histograms' buckets
+/// and the worst draws' indices, per law.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShardResult {
+    pub campaign: String,
+    pub seed: u64,
+    pub draws_per_law: u64,
+    pub shard: Shard,
+    pub flights: u64,
+    pub wall_s: f64,
+    pub laws: BTreeMap<String, ShardLaw>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShardLaw {
+    pub n: u64,
+    pub diverged: u64,
+    pub left_bound: u64,
+    pub never_settled: u64,
+    /// Each histogram as (value, count) of its recorded buckets.
+    pub mae: Vec<(u64, u64)>,
+    pub max_error: Vec<(u64, u64)>,
+    pub st_sum: Vec<(u64, u64)>,
+    pub effort: Vec<(u64, u64)>,
+    pub chatter: Vec<(u64, u64)>,
+    /// The worst draws: index, max error [m] (`null`: diverged).
+    pub worst: Vec<(u64, Option<f64>)>,
+}
+
+fn buckets(h: &Histogram<u64>) -> Vec<(u64, u64)> {
+    h.iter_recorded()
+        .map(|v| (v.value_iterated_to(), v.count_at_value()))
+        .collect()
+}
+
+fn refill(b: &[(u64, u64)]) -> Result<Histogram<u64>> {
+    let mut h = hist();
+    for (v, c) in b {
+        h.record_n(*v, *c)
+            .map_err(|e| anyhow::anyhow!("a shard's histogram: {e}"))?;
+    }
+    Ok(h)
+}
+
+/// Fly one shard and return its mergeable state.
+pub fn sweep_shard(c: &Campaign, shard: Shard, progress: bool) -> Result<ShardResult> {
+    let (aggs, flights, wall) = fly_all(c, shard, progress)?;
+    Ok(ShardResult {
+        campaign: c.name.clone(),
+        seed: c.seed,
+        draws_per_law: c.draws_per_law,
+        shard,
+        flights,
+        wall_s: wall,
+        laws: aggs
+            .iter()
+            .map(|(k, a)| {
+                (
+                    k.name().to_string(),
+                    ShardLaw {
+                        n: a.n,
+                        diverged: a.diverged,
+                        left_bound: a.left_bound,
+                        never_settled: a.never_settled,
+                        mae: buckets(&a.mae),
+                        max_error: buckets(&a.max_error),
+                        st_sum: buckets(&a.st_sum),
+                        effort: buckets(&a.effort),
+                        chatter: buckets(&a.chatter),
+                        worst: a
+                            .worst
+                            .iter()
+                            .map(|o| {
+                                (
+                                    o.drawn.index,
+                                    o.max_error_m.is_finite().then_some(o.max_error_m),
+                                )
+                            })
+                            .collect(),
+                    },
+                )
+            })
+            .collect(),
+    })
+}
+
+/// Merge shard results of one campaign into the table a single run gives. Refuses shards of
+/// another campaign or seed, and a set that is not every shard exactly once.
+pub fn merge(c: &Campaign, shards: &[ShardResult], out: Option<&Path>) -> Result<SweepReport> {
+    let Some(first) = shards.first() else {
+        anyhow::bail!("sweep merge: no shard files given");
+    };
+    let n = first.shard.count;
+    let mut seen = vec![false; n as usize];
+    for s in shards {
+        if s.campaign != c.name || s.seed != c.seed || s.draws_per_law != c.draws_per_law {
+            anyhow::bail!(
+                "sweep merge: a shard of campaign `{}` seed {} ({} draws per law), not of `{}` seed {} ({})",
+                s.campaign, s.seed, s.draws_per_law, c.name, c.seed, c.draws_per_law
+            );
+        }
+        if s.shard.count != n || s.shard.index >= n || seen[s.shard.index as usize] {
+            anyhow::bail!(
+                "sweep merge: shard {}/{} is repeated or not of {n}",
+                s.shard.index + 1,
+                s.shard.count
+            );
+        }
+        seen[s.shard.index as usize] = true;
+    }
+    if let Some(missing) = seen.iter().position(|x| !x) {
+        anyhow::bail!("sweep merge: shard {}/{n} is missing", missing + 1);
+    }
+    let mut aggs: BTreeMap<LawKind, LawAgg> = BTreeMap::new();
+    let (mut flights, mut wall) = (0, 0.0f64);
+    for s in shards {
+        flights += s.flights;
+        wall = wall.max(s.wall_s);
+        for (name, l) in &s.laws {
+            let law = LawKind::from_name(name)
+                .ok_or_else(|| anyhow::anyhow!("sweep merge: unknown law `{name}`"))?;
+            let mut a = LawAgg {
+                n: l.n,
+                diverged: l.diverged,
+                left_bound: l.left_bound,
+                never_settled: l.never_settled,
+                mae: refill(&l.mae)?,
+                max_error: refill(&l.max_error)?,
+                st_sum: refill(&l.st_sum)?,
+                effort: refill(&l.effort)?,
+                chatter: refill(&l.chatter)?,
+                worst: Vec::new(),
+            };
+            for (index, max) in &l.worst {
+                a.keep_worst(Outcome {
+                    drawn: c.draw(law, *index),
+                    mae_m: 0.0,
+                    max_error_m: max.unwrap_or(f64::INFINITY),
+                    st_sum_s: None,
+                    effort_rad: 0.0,
+                    chatter_rad_s: 0.0,
+                    diverged: max.is_none(),
+                });
+            }
+            aggs = merge_maps(aggs, [(law, a)].into_iter().collect());
+        }
+    }
+    summarise(c, &aggs, flights, wall, out)
+}
+
+fn summarise(
+    c: &Campaign,
+    aggs: &BTreeMap<LawKind, LawAgg>,
+    flights: u64,
+    wall: f64,
+    out: Option<&Path>,
+) -> Result<SweepReport> {
     if let Some(dir) = out {
         std::fs::create_dir_all(dir.join("worst"))
             .with_context(|| format!("{}: cannot create", dir.display()))?;
@@ -328,7 +539,7 @@ pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepRe
         duration_s: c.duration_s,
         safety_bound_m: c.safety_bound_m,
         wall_s: wall,
-        vehicle_s_per_s: total as f64 * c.duration_s / wall.max(1e-9),
+        vehicle_s_per_s: flights as f64 * c.duration_s / wall.max(1e-9),
         laws,
     })
 }
