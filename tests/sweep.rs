@@ -132,6 +132,8 @@ fn a_crash_into_the_ground_is_a_lost_vehicle_and_a_touchdown_is_not() {
             descent_rate_m_s: 1.0,
         },
         start_s: 0.0,
+        from: None,
+        transfer_s: 0.0,
     });
     // 3 s in, the land's reference is on the ground: touching it is the landing.
     assert!(j.step(3000, &nalgebra::Vector3::new(0.0, 0.0, 0.0), 0.0, &w));

@@ -26,12 +26,31 @@ pub const CRASH_CLEARANCE_M: f64 = 0.2;
 pub const OFFSET_WINDOW_S: f64 = 20.0;
 
 /// A piece of the reference: `trajectory` flown on its own time from flight time `start_s`,
-/// p_d(t) = trajectory(t − start_s).
+/// p_d(t) = trajectory(t − start_s); after a change, taken over from the reference flown
+/// before (`from`, on its own time) over `transfer_s` with a septic smoothstep S,
+/// p_d = from + S (trajectory − from), so the reference's position, velocity, acceleration
+/// and jerk stay continuous — a new trajectory is flown to, not jumped to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {
     pub trajectory: Trajectory,
     pub start_s: f64,
+    /// The trajectory taken over from and its own start [s] (`None`: no transfer).
+    pub from: Option<(Trajectory, f64)>,
+    pub transfer_s: f64,
 }
+
+/// The reference's extra speed during a transfer stays below this [m/s]: the speed the
+/// evaluation's trajectories fly at (the circle 1 m/s, the climb 0.5 m/s), the regime every
+/// law was designed and checked in, so a change of trajectory is no larger an input than the
+/// trajectories themselves.
+pub const TRANSFER_SPEED_M_S: f64 = 1.0;
+/// ... and its extra acceleration below this [m/s²] (the circle's is 0.5 m/s²).
+pub const TRANSFER_ACCEL_M_S2: f64 = 1.0;
+/// The shortest transfer [s].
+pub const TRANSFER_MIN_S: f64 = 1.0;
+/// max |S'| and max |S''| of the septic smoothstep on [0, 1].
+const S1_MAX: f64 = 35.0 / 16.0;
+const S2_MAX: f64 = 7.513;
 
 impl Segment {
     /// The scenario's own trajectory, from t = 0.
@@ -39,11 +58,62 @@ impl Segment {
         Self {
             trajectory: scenario.trajectory,
             start_s: 0.0,
+            from: None,
+            transfer_s: 0.0,
         }
     }
+
+    /// `trajectory` from flight time `t`, taken over from this segment: the transfer lasts
+    /// long enough that the blend adds at most [`TRANSFER_SPEED_M_S`] and
+    /// [`TRANSFER_ACCEL_M_S2`] to the reference, at least [`TRANSFER_MIN_S`]. A change during
+    /// a transfer takes over from that transfer's target.
+    pub fn then(&self, trajectory: Trajectory, t: f64) -> Self {
+        let here = self.sample(t);
+        let there = trajectory.sample(0.0);
+        let dp = (there.p - here.p).norm();
+        let dv = (there.v - here.v).norm();
+        let transfer_s = (S1_MAX * dp / TRANSFER_SPEED_M_S)
+            .max((S2_MAX * dp / TRANSFER_ACCEL_M_S2).sqrt())
+            .max(2.0 * dv / TRANSFER_ACCEL_M_S2)
+            .max(TRANSFER_MIN_S);
+        Self {
+            trajectory,
+            start_s: t,
+            from: Some((self.trajectory, self.start_s)),
+            transfer_s,
+        }
+    }
+
     #[inline]
     pub fn sample(&self, t: f64) -> position_control::Reference {
-        self.trajectory.sample(t - self.start_s)
+        let b = self.trajectory.sample(t - self.start_s);
+        let Some((from, from_start)) = self.from else {
+            return b;
+        };
+        let tau = t - self.start_s;
+        if tau >= self.transfer_s {
+            return b;
+        }
+        let a = from.sample(t - from_start);
+        let big_t = self.transfer_s;
+        let [s0, s1, s2, s3, s4] =
+            position_control::trajectory::smoothstep7_derivatives(tau / big_t);
+        let (d1, d2, d3, d4) = (
+            s1 / big_t,
+            s2 / (big_t * big_t),
+            s3 / (big_t * big_t * big_t),
+            s4 / (big_t * big_t * big_t * big_t),
+        );
+        let (dp, dv, da, dj, ds) = (b.p - a.p, b.v - a.v, b.a - a.a, b.j - a.j, b.s - a.s);
+        position_control::Reference {
+            p: a.p + dp * s0,
+            v: a.v + dv * s0 + dp * d1,
+            a: a.a + da * s0 + dv * (2.0 * d1) + dp * d2,
+            j: a.j + dj * s0 + da * (3.0 * d1) + dv * (3.0 * d2) + dp * d3,
+            s: a.s + ds * s0 + dj * (4.0 * d1) + da * (6.0 * d2) + dv * (4.0 * d3) + dp * d4,
+            yaw: a.yaw + (b.yaw - a.yaw) * s0,
+            yaw_rate: a.yaw_rate + (b.yaw_rate - a.yaw_rate) * s0 + (b.yaw - a.yaw) * d1,
+        }
     }
 }
 

@@ -172,10 +172,7 @@ impl PositionSide {
                 change
                     .validate()
                     .map_err(|e| Refused(format!("trajectory: {e}")))?;
-                let s = Segment {
-                    trajectory: change.resolve(&x.p),
-                    start_s: self.schedule.t(k),
-                };
+                let s = self.segment.then(change.resolve(&x.p), self.schedule.t(k));
                 self.segment = s;
                 self.landed = false;
                 self.controller.bump_version();

@@ -80,8 +80,12 @@ message_with!(GainsRequest, |_m| true);
 message_with!(TrajectoryRequest, |_m| true);
 message!(LawRequest,);
 message!(ChangeResult,);
-message_with!(ReferenceSegment, |m| fin(&[m.start_s])
-    && spec_finite(&m.trajectory));
+message_with!(ReferenceSegment, |m| fin(&[
+    m.start_s,
+    m.from_start_s,
+    m.transfer_s
+]) && spec_finite(&m.trajectory)
+    && spec_finite(&m.from_trajectory));
 
 fn spec_finite(s: &TrajectorySpec) -> bool {
     fin(&[

@@ -142,19 +142,33 @@ pub fn trajectory_of(s: &TrajectorySpec) -> Option<Trajectory> {
 }
 
 pub fn segment_msg(s: &Segment, seq: u64, timestamp_ns: u64, version: u64) -> ReferenceSegment {
+    let (from_trajectory, from_start_s, transfer_s) = match s.from {
+        Some((t, start)) => (spec_of(&t), start, s.transfer_s),
+        None => (TrajectorySpec::default(), 0.0, 0.0),
+    };
     ReferenceSegment {
         timestamp_ns,
         seq,
         version,
         start_s: s.start_s,
         trajectory: spec_of(&s.trajectory),
+        from_trajectory,
+        from_start_s,
+        transfer_s,
     }
 }
 
 pub fn segment_of(m: &ReferenceSegment) -> Option<Segment> {
+    let from = if m.transfer_s > 0.0 {
+        Some((trajectory_of(&m.from_trajectory)?, m.from_start_s))
+    } else {
+        None
+    };
     Some(Segment {
         trajectory: trajectory_of(&m.trajectory)?,
         start_s: m.start_s,
+        from,
+        transfer_s: m.transfer_s,
     })
 }
 

@@ -119,6 +119,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     let x = msg_to_state(&m);
                     collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
                     // Apply what is due, in arrival order.
+                    let answered = health.changes_applied + health.changes_refused;
                     let mut i = 0;
                     while i < pending.len() {
                         if pending[i].at_seq > k {
@@ -160,6 +161,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             timestamp_ns: m.timestamp_ns,
                         };
                         result_out.send(result_msg(&answering, &outcome, c, concerned))?;
+                    }
+                    // A change is reported in health at once, not at the next 10 Hz report.
+                    if health.changes_applied + health.changes_refused != answered {
+                        health.publish()?;
                     }
                     let sp = side.update(k, &x);
                     let law = side.controller().law();

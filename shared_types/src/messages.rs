@@ -292,9 +292,11 @@ impl Default for ChangeResult {
 
 /// The reference position_control flies from step `seq` on: a trajectory with its own time
 /// origin, so anyone (the judge, a ground station) can sample it exactly as the law does:
-/// p_d(t) = trajectory(t − start_s). Published at the start and on every change.
+/// p_d(t) = trajectory(t − start_s); after a change, blended from `from_trajectory` (on its
+/// own time origin `from_start_s`) over `transfer_s` with a septic smoothstep
+/// (`flight::judge::Segment`). Published at the start and on every change.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.ReferenceSegment.v1")]
+#[type_name("quadstack.ReferenceSegment.v2")]
 #[repr(C)]
 pub struct ReferenceSegment {
     pub timestamp_ns: u64,
@@ -306,6 +308,11 @@ pub struct ReferenceSegment {
     pub start_s: f64,
     /// Never `hold` (resolved to `hover-at`).
     pub trajectory: TrajectorySpec,
+    /// The reference taken over from (read when `transfer_s > 0`).
+    pub from_trajectory: TrajectorySpec,
+    pub from_start_s: f64,
+    /// Length of the take-over [s]; 0: none.
+    pub transfer_s: f64,
 }
 
 /// Per-process health, published a few times a second.

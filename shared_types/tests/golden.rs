@@ -190,6 +190,15 @@ fn every_message_has_its_golden_bytes() {
             version: 3,
             start_s: 40.0,
             trajectory: spec(),
+            from_trajectory: TrajectorySpec {
+                kind: TrajectoryKind::Circular as u32,
+                radius_m: 2.0,
+                omega_rad_s: 0.5,
+                altitude_m: 2.0,
+                ..Default::default()
+            },
+            from_start_s: 0.0,
+            transfer_s: 4.8,
         },
     );
     check(

@@ -161,6 +161,27 @@ fn smoothstep7(x: f64) -> [f64; 5] {
     ]
 }
 
+/// The septic smoothstep and its first four derivatives in x: (S, S', S'', S''', S'''') on
+/// [0, 1] (0 and 1 outside it, derivatives 0): for blends whose position, velocity,
+/// acceleration and jerk are continuous at both ends.
+pub fn smoothstep7_derivatives(x: f64) -> [f64; 5] {
+    if x <= 0.0 {
+        return [0.0; 5];
+    }
+    if x >= 1.0 {
+        return [1.0, 0.0, 0.0, 0.0, 0.0];
+    }
+    let [_, s, s1, s2, s3] = smoothstep7(x);
+    let x2 = x * x;
+    [
+        s,
+        s1,
+        s2,
+        s3,
+        840.0 - 10080.0 * x + 25200.0 * x2 - 16800.0 * x2 * x,
+    ]
+}
+
 impl Trajectory {
     /// The default-parameter trajectory of `shared/evaluation.md` with this name.
     pub fn by_name(name: &str) -> Option<Self> {
