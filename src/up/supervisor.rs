@@ -143,12 +143,26 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
         nodes::STARTUP,
         || gains.consumers() >= 1 && law.consumers() >= 1 && traj.consumers() >= 1,
     )?;
+    // Each is sent until it is delivered: a subscriber counted as connected may not take a
+    // sample for a moment after it appears (seen once in CI: 0 of 4 arrived), and position
+    // control is the only reader, so a delivery of 0 means "not yet", never a duplicate.
+    let deadline = std::time::Instant::now() + nodes::STARTUP;
     for (i, c) in d.scenario.changes.iter().enumerate() {
-        match request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s)) {
-            Request::Gains(m) => gains.send(*m)?,
-            Request::Law(m) => law.send(m)?,
-            Request::Trajectory(m) => traj.send(m)?,
-        };
+        let request = request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s));
+        loop {
+            let delivered = match &request {
+                Request::Gains(m) => gains.send(**m)?,
+                Request::Law(m) => law.send(*m)?,
+                Request::Trajectory(m) => traj.send(*m)?,
+            };
+            if delivered >= 1 {
+                break;
+            }
+            if std::time::Instant::now() >= deadline {
+                bail!("position_control did not take scripted change {} within {:?}", i + 1, nodes::STARTUP);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
     Ok(())
 }
