@@ -5,6 +5,7 @@
 //! `quadstack sim` re-flies to the same numbers.
 
 pub mod campaign;
+mod plots;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -21,6 +22,13 @@ use campaign::{Campaign, Drawn};
 
 /// Worst draws kept per law.
 const KEEP_WORST: usize = 5;
+/// Bins of the lost-flight shares: wind speed in 1 m/s from 0 to 40 m/s, mass ratio in 0.05
+/// from 0.2 to 5 (the campaign's ranges).
+pub(crate) const WIND_BIN: f64 = 1.0;
+const WIND_BINS: usize = 40;
+pub(crate) const MASS_LO: f64 = 0.2;
+pub(crate) const MASS_BIN: f64 = 0.05;
+const MASS_BINS: usize = 96;
 /// Histogram resolution: 3 significant digits; values in µ-units (µm, µm·s, ms, µrad/s).
 const SIGFIG: u8 = 3;
 
@@ -53,6 +61,13 @@ struct LawAgg {
     effort: Histogram<u64>,
     chatter: Histogram<u64>,
     worst: Vec<Outcome>,
+    /// (flown, lost) per wind-speed bin and per mass-ratio bin.
+    pub(crate) by_wind: (Vec<u64>, Vec<u64>),
+    pub(crate) by_mass: (Vec<u64>, Vec<u64>),
+}
+
+fn bin(x: f64, lo: f64, width: f64, n: usize) -> usize {
+    (((x - lo) / width).floor().max(0.0) as usize).min(n - 1)
 }
 
 fn hist() -> Histogram<u64> {
@@ -77,11 +92,21 @@ impl LawAgg {
             effort: hist(),
             chatter: hist(),
             worst: Vec::with_capacity(KEEP_WORST + 1),
+            by_wind: (vec![0; WIND_BINS], vec![0; WIND_BINS]),
+            by_mass: (vec![0; MASS_BINS], vec![0; MASS_BINS]),
         }
     }
 
     fn add(&mut self, o: Outcome, bound_m: f64) {
         self.n += 1;
+        let w = bin(o.drawn.wind_speed_m_s, 0.0, WIND_BIN, WIND_BINS);
+        let m = bin(o.drawn.mass_estimate_ratio, MASS_LO, MASS_BIN, MASS_BINS);
+        self.by_wind.0[w] += 1;
+        self.by_mass.0[m] += 1;
+        if o.diverged {
+            self.by_wind.1[w] += 1;
+            self.by_mass.1[m] += 1;
+        }
         if o.diverged {
             self.diverged += 1;
         }
@@ -131,6 +156,16 @@ impl LawAgg {
         }
         for o in other.worst {
             self.keep_worst(o);
+        }
+        for (a, b) in [
+            (&mut self.by_wind.0, &other.by_wind.0),
+            (&mut self.by_wind.1, &other.by_wind.1),
+            (&mut self.by_mass.0, &other.by_mass.0),
+            (&mut self.by_mass.1, &other.by_mass.1),
+        ] {
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += y;
+            }
         }
         self
     }
@@ -182,6 +217,32 @@ pub struct LawSummary {
     pub chatter_rad_s: Option<Spread>,
     /// The worst draws (by max error): their index and scenario file (with `--out`).
     pub worst: Vec<WorstCase>,
+    /// Lost flights per bin of the mean wind speed and of the mass ratio (non-empty bins).
+    pub lost_by_wind_m_s: Vec<Bin>,
+    pub lost_by_mass_ratio: Vec<Bin>,
+}
+
+/// Flown and lost flights in `[from, to)` of a drawn parameter.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Bin {
+    pub from: f64,
+    pub to: f64,
+    pub flown: u64,
+    pub lost: u64,
+}
+
+fn bins(b: &(Vec<u64>, Vec<u64>), lo: f64, width: f64) -> Vec<Bin> {
+    b.0.iter()
+        .zip(&b.1)
+        .enumerate()
+        .filter(|(_, (n, _))| **n > 0)
+        .map(|(i, (n, l))| Bin {
+            from: lo + i as f64 * width,
+            to: lo + (i + 1) as f64 * width,
+            flown: *n,
+            lost: *l,
+        })
+        .collect()
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -356,6 +417,9 @@ pub struct ShardLaw {
     pub chatter: Vec<(u64, u64)>,
     /// The worst draws: index, max error [m] (`null`: diverged).
     pub worst: Vec<(u64, Option<f64>)>,
+    /// (flown, lost) per wind-speed and mass-ratio bin.
+    pub by_wind: (Vec<u64>, Vec<u64>),
+    pub by_mass: (Vec<u64>, Vec<u64>),
 }
 
 fn buckets(h: &Histogram<u64>) -> Vec<(u64, u64)> {
@@ -408,6 +472,8 @@ pub fn sweep_shard(c: &Campaign, shard: Shard, progress: bool) -> Result<ShardRe
                                 )
                             })
                             .collect(),
+                        by_wind: a.by_wind.clone(),
+                        by_mass: a.by_mass.clone(),
                     },
                 )
             })
@@ -461,7 +527,12 @@ pub fn merge(c: &Campaign, shards: &[ShardResult], out: Option<&Path>) -> Result
                 effort: refill(&l.effort)?,
                 chatter: refill(&l.chatter)?,
                 worst: Vec::new(),
+                by_wind: l.by_wind.clone(),
+                by_mass: l.by_mass.clone(),
             };
+            if a.by_wind.0.len() != WIND_BINS || a.by_mass.0.len() != MASS_BINS {
+                anyhow::bail!("sweep merge: a shard of another build (bins differ)");
+            }
             for (index, max) in &l.worst {
                 a.keep_worst(Outcome {
                     drawn: c.draw(law, *index),
@@ -489,6 +560,12 @@ fn summarise(
     if let Some(dir) = out {
         std::fs::create_dir_all(dir.join("worst"))
             .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let laws: Vec<(LawKind, &LawAgg)> = c
+            .laws
+            .iter()
+            .filter_map(|l| aggs.get(l).map(|a| (*l, a)))
+            .collect();
+        plots::write(dir, &laws).map_err(|e| anyhow::anyhow!("sweep plots: {e}"))?;
     }
     let mut laws = Vec::new();
     for law in &c.laws {
@@ -530,6 +607,8 @@ fn summarise(
             effort_rad: spread(&a.effort, any),
             chatter_rad_s: spread(&a.chatter, any),
             worst,
+            lost_by_wind_m_s: bins(&a.by_wind, 0.0, WIND_BIN),
+            lost_by_mass_ratio: bins(&a.by_mass, MASS_LO, MASS_BIN),
         });
     }
     Ok(SweepReport {

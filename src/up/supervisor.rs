@@ -159,7 +159,11 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
                 break;
             }
             if std::time::Instant::now() >= deadline {
-                bail!("position_control did not take scripted change {} within {:?}", i + 1, nodes::STARTUP);
+                bail!(
+                    "position_control did not take scripted change {} within {:?}",
+                    i + 1,
+                    nodes::STARTUP
+                );
             }
             std::thread::sleep(Duration::from_millis(1));
         }
