@@ -91,6 +91,16 @@ fn a_campaign_replays_from_its_seed_and_its_worst_draws_refly() {
         c.draw(position_control::LawKind::Sm, 4),
         c.draw(position_control::LawKind::Sm, 5)
     );
+    // The four figures are drawn.
+    for f in [
+        "boxes.png",
+        "cdf_max_error.png",
+        "lost_vs_wind.png",
+        "lost_vs_mass_ratio.png",
+    ] {
+        let n = std::fs::metadata(dir.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(n > 10_000, "{f}: {n} bytes");
+    }
     // The worst draw's scenario file flies to the same max error with `sim`'s loader.
     let w = &a.laws[1].worst[0];
     let file = dir.join(w.scenario_file.as_ref().unwrap());

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use hdrhistogram::Histogram;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use position_control::LawKind;
 
@@ -11,6 +12,38 @@ use super::{LawAgg, MASS_BIN, MASS_LO, WIND_BIN};
 use crate::plots::{ensure_font, PALETTE};
 
 type Plot = Result<(), Box<dyn std::error::Error>>;
+/// One metric's histogram of a law.
+type Metric = fn(&LawAgg) -> &Histogram<u64>;
+type Chart<'a, X> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<X, RangedCoordf64>>;
+
+/// A law's line with its legend entry, and (after the last law) the legend box.
+fn law_line<'a, X: Ranged<ValueType = f64>>(
+    chart: &mut Chart<'a, X>,
+    i: usize,
+    law: LawKind,
+    pts: Vec<(f64, f64)>,
+) -> Plot {
+    let c = PALETTE[i % PALETTE.len()];
+    chart
+        .draw_series(LineSeries::new(pts, c.stroke_width(2)))?
+        .label(law.name())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    Ok(())
+}
+
+fn legend<'a, X: Ranged<ValueType = f64>>(
+    chart: &mut Chart<'a, X>,
+    at: SeriesLabelPosition,
+) -> Plot {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(at)
+        .draw()?;
+    Ok(())
+}
 
 /// The figures' file names.
 pub const FILES: [&str; 4] = [
@@ -27,7 +60,7 @@ fn q(h: &Histogram<u64>, p: f64) -> f64 {
 /// Per metric, a box per law: whiskers p5-p95, box p25-p75, the median as a line.
 fn boxes(path: &Path, laws: &[(LawKind, &LawAgg)]) -> Plot {
     ensure_font();
-    let metrics: [(&str, fn(&LawAgg) -> &Histogram<u64>); 3] = [
+    let metrics: [(&str, Metric); 3] = [
         ("largest per-axis max |e| [m]", |a| &a.max_error),
         ("largest per-axis MAE [m]", |a| &a.mae),
         ("chattering [rad/s]", |a| &a.chatter),
@@ -122,7 +155,6 @@ fn cdf(path: &Path, laws: &[(LawKind, &LawAgg)]) -> Plot {
         .label_style(("sans-serif", 13))
         .draw()?;
     for (i, (law, a)) in laws.iter().enumerate() {
-        let c = PALETTE[i % PALETTE.len()];
         let n = a.n.max(1) as f64;
         let mut acc = 0u64;
         let pts: Vec<(f64, f64)> = a
@@ -136,18 +168,9 @@ fn cdf(path: &Path, laws: &[(LawKind, &LawAgg)]) -> Plot {
                 )
             })
             .collect();
-        chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(2)))?
-            .label(law.name())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        law_line(&mut chart, i, *law, pts)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present()?;
     Ok(())
 }
@@ -186,24 +209,14 @@ fn lost_vs(
         .label_style(("sans-serif", 13))
         .draw()?;
     for (i, (law, a)) in laws.iter().enumerate() {
-        let c = PALETTE[i % PALETTE.len()];
         let (total, lost) = bins(a);
         let pts: Vec<(f64, f64)> = (first..=last)
             .filter(|&b| total[b] > 0)
             .map(|b| (x_of(b) + width / 2.0, lost[b] as f64 / total[b] as f64))
             .collect();
-        chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(2)))?
-            .label(law.name())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        law_line(&mut chart, i, *law, pts)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present()?;
     Ok(())
 }
