@@ -183,6 +183,18 @@ struct ReplayArgs {
 }
 
 #[derive(Args)]
+struct BenchSweepArgs {
+    /// The campaign flown (e.g. configs/campaigns/envelope.toml).
+    #[arg(long)]
+    campaign: PathBuf,
+    /// Interleaved repeats of the matrix and the campaign.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
 struct BenchArgs {
     #[command(subcommand)]
     what: BenchWhat,
@@ -194,6 +206,8 @@ enum BenchWhat {
     Sim(cli::BenchSimArgs),
     /// Transport latency (iceoryx2 event / poll, UDP), end to end, lockstep speed, memory.
     Ipc(quadstack::bench_ipc::BenchIpcArgs),
+    /// Sweep throughput (vehicle-seconds per wall second) against compare's matrix.
+    Sweep(BenchSweepArgs),
     /// The echo peer of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer(quadstack::bench_ipc::BenchPeerArgs),
@@ -314,6 +328,26 @@ fn run() -> Result<()> {
             BenchWhat::Sim(a) => cli::bench_sim(&a),
             BenchWhat::Ipc(a) => quadstack::bench_ipc::bench_ipc(&a),
             BenchWhat::IpcPeer(a) => quadstack::bench_ipc::peer(&a),
+            BenchWhat::Sweep(a) => {
+                let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
+                let r = quadstack::sweep::bench(&c, a.repeats)?;
+                println!(
+                    "sweep {} ({} flights of {} s) on {} threads, {} repeats interleaved with compare's matrix:",
+                    c.name, r.sweep_flights, c.duration_s, r.threads, r.repeats
+                );
+                for (name, t) in [("sweep", r.sweep), ("compare matrix", r.matrix)] {
+                    println!(
+                        "  {name:<15} wall median {:.2} s / p99 {:.2} s = {:.0} / {:.0} vehicle-s per s",
+                        t.median_wall_s, t.p99_wall_s, t.median_vehicle_s_per_s, t.p99_vehicle_s_per_s
+                    );
+                }
+                println!("  ratio sweep/matrix (medians): {:.2}", r.ratio);
+                if let Some(p) = &a.json {
+                    std::fs::write(p, serde_json::to_string_pretty(&r)?)
+                        .with_context(|| format!("{}: cannot write", p.display()))?;
+                }
+                Ok(())
+            }
         },
     }
 }

@@ -669,3 +669,73 @@ pub fn render(r: &SweepReport) -> String {
     }
     s
 }
+
+/// Throughput of repeated runs: median and p99 of the wall time, and the vehicle-seconds
+/// per wall second at each (the p99 wall time gives the slow end of the throughput).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Throughput {
+    pub median_wall_s: f64,
+    pub p99_wall_s: f64,
+    pub median_vehicle_s_per_s: f64,
+    pub p99_vehicle_s_per_s: f64,
+}
+
+fn throughput(mut walls: Vec<f64>, vehicle_s: f64) -> Throughput {
+    walls.sort_by(|a, b| a.total_cmp(b));
+    let (m, p) = (
+        vehicle::stats::quantile(&walls, 0.5),
+        vehicle::stats::quantile(&walls, 0.99),
+    );
+    Throughput {
+        median_wall_s: m,
+        p99_wall_s: p,
+        median_vehicle_s_per_s: vehicle_s / m,
+        p99_vehicle_s_per_s: vehicle_s / p,
+    }
+}
+
+/// `quadstack bench sweep`: throughput in vehicle-seconds flown per wall second on every
+/// core, for a campaign and, as the baseline in the same run, for `compare`'s matrix
+/// (interleaved repeats, so a slow phase of the machine hits both).
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepBench {
+    pub repeats: usize,
+    pub threads: usize,
+    pub sweep_flights: u64,
+    pub sweep: Throughput,
+    pub matrix_runs: usize,
+    pub matrix: Throughput,
+    /// Sweep over matrix throughput, at the medians.
+    pub ratio: f64,
+}
+
+pub fn bench(c: &Campaign, repeats: usize) -> Result<SweepBench> {
+    if repeats == 0 {
+        anyhow::bail!("--repeats: must be at least 1");
+    }
+    let vehicle = crate::config::load_vehicle("iris")?;
+    let gains = GainSet::defaults();
+    let scenarios = crate::compare::Matrix::full().scenarios(&vehicle, &gains);
+    let matrix_vehicle_s: f64 = scenarios.iter().map(|s| s.duration_s).sum();
+    let (mut sw, mut mx) = (Vec::new(), Vec::new());
+    let mut flights = 0;
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        std::hint::black_box(crate::compare::run_all(&scenarios, None, false));
+        mx.push(t0.elapsed().as_secs_f64());
+        let (_, n, wall) = fly_all(c, Shard::WHOLE, false)?;
+        flights = n;
+        sw.push(wall);
+    }
+    let sweep = throughput(sw, flights as f64 * c.duration_s);
+    let matrix = throughput(mx, matrix_vehicle_s);
+    Ok(SweepBench {
+        repeats,
+        threads: rayon::current_num_threads(),
+        sweep_flights: flights,
+        ratio: sweep.median_vehicle_s_per_s / matrix.median_vehicle_s_per_s,
+        sweep,
+        matrix_runs: scenarios.len(),
+        matrix,
+    })
+}
