@@ -65,6 +65,21 @@ pub fn status(instance: Option<&str>) -> Result<()> {
                     pid.map_or("?".into(), nodes::sched::describe)
                 ),
             }
+            // Live changes (position_control): applied, refused, and why the last one was.
+            if let Some(h) = h.filter(|h| h.changes_applied + h.changes_refused > 0) {
+                let why = shared_types::text(&h.last_refusal);
+                println!(
+                    "  {:<17} changes applied {}, refused {}{}",
+                    "",
+                    h.changes_applied,
+                    h.changes_refused,
+                    if why.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" (last: {why})")
+                    }
+                );
+            }
         }
     }
     Ok(())
