@@ -11,7 +11,7 @@ use estimator::{Complementary, EstimatorKind, Truth};
 use hil_bridge::{Command, Plant, PlantOptions, SensorModel, Wind};
 use nalgebra::Vector3;
 use position_control::gains::GainSet;
-use position_control::{LawGains, LawKind, Model, PositionController, Refused, ThrustVectorSp};
+use position_control::{Model, PositionController, Refused, ThrustVectorSp};
 use vehicle::{SensorSample, State};
 
 use crate::changes::ChangeWhat;
@@ -100,12 +100,8 @@ impl PlantSide {
 /// What an applied change did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Applied {
-    /// The configuration version after it.
+    /// The configuration version after it (the law and gains are the controller's).
     pub version: u64,
-    /// The active law after it.
-    pub law: LawKind,
-    /// The gains of the law the change concerned (the active one for a switch or trajectory).
-    pub gains: LawGains,
     /// A new reference segment, when the trajectory changed.
     pub segment: Option<Segment>,
 }
@@ -159,15 +155,11 @@ impl PositionSide {
     /// refused as a whole, changing nothing, when it does not validate.
     pub fn apply(&mut self, k: u64, x: &State, what: &ChangeWhat) -> Result<Applied, Refused> {
         let mut segment = None;
-        let concerned = match what {
+        match what {
             ChangeWhat::Gains { law, values } => {
                 self.controller.set_gains(*law, values)?;
-                *law
             }
-            ChangeWhat::Law(law) => {
-                self.controller.switch_to(*law);
-                *law
-            }
+            ChangeWhat::Law(law) => self.controller.switch_to(*law),
             ChangeWhat::Trajectory(change) => {
                 change
                     .validate()
@@ -177,13 +169,10 @@ impl PositionSide {
                 self.landed = false;
                 self.controller.bump_version();
                 segment = Some(s);
-                self.controller.kind()
             }
-        };
+        }
         Ok(Applied {
             version: self.controller.version(),
-            law: self.controller.kind(),
-            gains: self.controller.gains_of(concerned),
             segment,
         })
     }
