@@ -143,3 +143,28 @@ fn bad_scripted_changes_are_refused_at_load_naming_the_file_and_field() {
         );
     }
 }
+
+/// Every law flies to a far point, holds, and lands at the fastest descent allowed, in calm
+/// and in wind, without being lost; a law that sits below its reference (PD) touches down
+/// before the reference does, which is a landing, not a crash.
+#[test]
+fn every_law_flies_to_a_point_holds_and_lands() {
+    for law in LawKind::ALL {
+        for wind in [0.0, 5.0] {
+            let text = format!(
+                "law = \"{law}\"\ntrajectory = {{ kind = \"circular\" }}\n\
+                 [disturbances]\nwind = {{ mean_ned_m_s = [{wind:?}, 0.0, 0.0] }}\n\
+                 [[changes]]\nat_s = 20.0\ntrajectory = {{ kind = \"hover-at\", north_m = -3.0, east_m = 4.0, altitude_m = 6.0 }}\n\
+                 [[changes]]\nat_s = 35.0\ntrajectory = {{ kind = \"hold\" }}\n\
+                 [[changes]]\nat_s = 40.0\ntrajectory = {{ kind = \"land\", descent_rate_m_s = 1.5 }}\n"
+            );
+            let s = Scenario::from_toml_str(&text, std::path::Path::new("l.toml")).unwrap();
+            let (r, _) = flight::sim::run(&s, None);
+            assert!(!r.diverged, "{law} in {wind} m/s");
+            assert_eq!(
+                r.effort.thrust_min_n, 0.0,
+                "{law} in {wind} m/s: motors off on the ground"
+            );
+        }
+    }
+}

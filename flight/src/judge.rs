@@ -19,8 +19,9 @@ use crate::schedule::Schedule;
 pub const DIVERGED_M: f64 = 50.0;
 /// Touching the ground (z ≥ 0, NED) while the reference is more than this above it is a
 /// crash: the vehicle is lost as surely as at 50 m (before the plant had a ground, such a
-/// flight fell through it and diverged) [m]. A landing's reference comes down to the ground
-/// first, so its touchdown is no crash.
+/// flight fell through it and diverged) [m]. Not while landing: a law with a steady altitude
+/// error below its reference (PD's 0.22 m under the protocol's mass error) touches down
+/// before its descending reference does, and that is a landing.
 pub const CRASH_CLEARANCE_M: f64 = 0.2;
 /// Window at the end of a run over which the steady offset is measured [s].
 pub const OFFSET_WINDOW_S: f64 = 20.0;
@@ -305,7 +306,8 @@ impl Judge {
         let pd = self.segment.sample(tn).p;
         let e = p - pd;
         self.t_end = tn;
-        let crashed = p.z >= 0.0 && -pd.z > CRASH_CLEARANCE_M;
+        let landing = self.segment.trajectory.touchdown_s().is_some();
+        let crashed = p.z >= 0.0 && !landing && -pd.z > CRASH_CLEARANCE_M;
         if !e.iter().all(|v| v.is_finite()) || e.norm() > DIVERGED_M || crashed {
             self.diverged = true;
             return false;
