@@ -40,6 +40,10 @@ pub struct Change {
     pub what: ChangeWhat,
 }
 
+/// Most scripted changes a scenario may hold: position_control's request queues hold 64
+/// samples each, and every scripted change is sent before the plant starts.
+pub const MAX_CHANGES: usize = 64;
+
 fn law_named(field: &str, v: &toml::Value) -> Result<LawKind, FieldError> {
     let s = v
         .as_str()
@@ -81,6 +85,15 @@ pub fn parse(
     let mut gains = LawKind::ALL.map(|k| defaults.get(k));
     let idx = |k: LawKind| LawKind::ALL.iter().position(|x| *x == k).unwrap_or(0);
     gains[idx(initial.kind())] = initial;
+    if tables.len() > MAX_CHANGES {
+        return Err(FieldError::new(
+            "changes",
+            format!(
+                "at most {MAX_CHANGES} scripted changes, got {}",
+                tables.len()
+            ),
+        ));
+    }
     let mut active = initial.kind();
     let mut out = Vec::with_capacity(tables.len());
     let mut last_at = 0.0;
@@ -205,6 +218,15 @@ mod tests {
             ),
             "mu is SM's, active since 30 s"
         );
+    }
+
+    #[test]
+    fn more_scripted_changes_than_the_queues_hold_are_refused() {
+        let mut sorted = String::new();
+        for i in 0..=MAX_CHANGES {
+            sorted += &format!("[[changes]]\nat_s = {:.1}\nlaw = \"SM\"\n", i as f64 * 0.5);
+        }
+        assert_eq!(changes(&sorted).unwrap_err().field, "changes");
     }
 
     #[test]

@@ -73,9 +73,17 @@ impl<T: Message> Sender<T> for PubSubOut<T> {
                 .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
         }
         self.wake.refresh()?;
-        self.publisher
+        let delivered = self
+            .publisher
             .send_copy(*msg)
-            .map_err(|e| anyhow!("send on {}: {e:?}", self.topic.name()))
+            .map_err(|e| anyhow!("send on {}: {e:?}", self.topic.name()))?;
+        // A subscriber that registered a moment ago may not have been connectable yet: reach
+        // fewer than are counted and the next send reconnects (otherwise it would wait for the
+        // count to change, and miss that subscriber for good).
+        if delivered < n {
+            self.subscribers = usize::MAX;
+        }
+        Ok(delivered)
     }
     fn wake(&mut self) -> Result<()> {
         self.wake.notify()

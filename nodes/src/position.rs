@@ -21,8 +21,9 @@ use crate::convert::{
 };
 use crate::{period_us, Args, HealthReporter, STALL};
 
-/// Most requests held until their step (the scripted ones of a scenario are limited to it).
-pub const MAX_PENDING: usize = 64;
+/// Requests held until their step, reserved up front (a scenario's scripted ones are at most
+/// this many).
+pub const MAX_PENDING: usize = flight::changes::MAX_CHANGES;
 
 /// A request waiting for its step.
 struct Pending {

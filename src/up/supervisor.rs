@@ -144,8 +144,9 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
         || gains.consumers() >= 1 && law.consumers() >= 1 && traj.consumers() >= 1,
     )?;
     // Each is sent until it is delivered: a subscriber counted as connected may not take a
-    // sample for a moment after it appears (seen once in CI: 0 of 4 arrived), and position
-    // control is the only reader, so a delivery of 0 means "not yet", never a duplicate.
+    // sample for a moment after it appears (seen once in CI: 0 of 4 arrived; the outbox then
+    // reconnects on its next send), and position control is the only reader, so a delivery
+    // of 0 means "not yet", never a duplicate.
     let deadline = std::time::Instant::now() + nodes::STARTUP;
     for (i, c) in d.scenario.changes.iter().enumerate() {
         let request = request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s));
