@@ -188,3 +188,44 @@ fn two_shards_merged_equal_one_run_and_bad_shards_are_refused() {
     let e = merge(&c, &[a, other], None).unwrap_err().to_string();
     assert!(e.contains("seed"), "{e}");
 }
+
+/// Issue 9's envelope, at a reduced N: no law is lost anywhere in it. And its hardest corner
+/// on its own — mean wind 7-10 m/s, where before the thrust limit and the roll/pitch-first
+/// allocation 12-28% of the sliding-mode flights were lost (SM, ISM, STSM) — so the test has
+/// the power to see the old failure: 60 draws per law there.
+#[test]
+fn no_law_is_lost_inside_the_envelope() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let path = root.join("configs/campaigns/envelope.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(
+        text.contains("draws_per_law = 1000"),
+        "the shipped N is 1000"
+    );
+    let reduced = text.replace("draws_per_law = 1000", "draws_per_law = 60");
+    let strong = reduced.replace("seed = 1\n", "seed = 7\n").replace(
+        "wind_speed_m_s = { uniform = [0.0, 10.0] }",
+        "wind_speed_m_s = { uniform = [7.0, 10.0] }",
+    );
+    assert_ne!(strong, reduced);
+    for (name, text) in [("envelope", &reduced), ("envelope, 7-10 m/s", &strong)] {
+        let c = Campaign::from_toml_str(text, &path).unwrap();
+        let r = quadstack::sweep::sweep(&c, None, false).unwrap();
+        assert_eq!(r.laws.len(), 9, "every law");
+        for l in &r.laws {
+            assert_eq!(l.draws, 60);
+            assert_eq!(
+                l.diverged_share,
+                0.0,
+                "{name}: {} lost {:.1}% of its flights; worst: {:?}",
+                l.law,
+                100.0 * l.diverged_share,
+                l.worst.first()
+            );
+            // Every flight's largest error is known (finite): the error spread per law is the
+            // README's envelope table.
+            let worst = l.max_error_m.as_ref().and_then(|s| s.worst);
+            assert!(worst.is_some_and(f64::is_finite), "{name}: {}", l.law);
+        }
+    }
+}

@@ -338,6 +338,7 @@ impl Scenario {
             in_range("disturbances.mass_step.at_s", m.at_s, 0.0, self.duration_s)?;
             in_range("disturbances.mass_step.ratio", m.ratio, 0.2, 5.0)?;
         }
+        self.check_cross_term_weight()?;
         self.rates.validate().map_err(|e| e.within("rates"))?;
         self.sensors.validate().map_err(|e| e.within("sensors"))?;
         self.estimator_gains
@@ -350,6 +351,60 @@ impl Scenario {
                     format!(
                         "must be inside the flight [0, {}) s, got {}",
                         self.duration_s, c.at_s
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The largest cross-term weight this flight's law, vehicle and model allow
+    /// ([`attitude_control::stability::weight_bound`]: half the weight at which the loop the
+    /// cross term of eq. 62 closes through the rate loop and the slower motor lag loses
+    /// stability, at the most thrust the outer loop may ask for, T_max/m̂ as the controller
+    /// believes them); `None` for a law without a cross term.
+    pub fn cross_term_bound(&self) -> Option<(f64, f64)> {
+        let outer = self.law.linear_outer()?;
+        let v = &self.vehicle;
+        let n_max = v.max_thrust_n() * self.thrust_coefficient_ratio
+            / (v.mass_kg * self.mass_estimate_ratio);
+        let tau = v.motor_time_constant_up_s.max(v.motor_time_constant_down_s);
+        let a = &self.attitude;
+        let c =
+            attitude_control::stability::weight_bound(&attitude_control::stability::CrossLoop {
+                kz: outer.kz,
+                kv: outer.kv,
+                sz: outer.sz,
+                n: n_max,
+                k3: a.k3,
+                k4: a.k4,
+                tau_s: tau,
+                omega_d_dot_lp_hz: a.omega_d_dot_lp_hz,
+            });
+        Some((c, n_max))
+    }
+
+    fn check_cross_term_weight(&self) -> Result<(), FieldError> {
+        let c = self.attitude.cross_term_weight;
+        if c == 0.0 {
+            return Ok(());
+        }
+        if let Some((bound, n_max)) = self.cross_term_bound() {
+            if c > bound {
+                return Err(FieldError::new(
+                    "attitude_gains.cross_term_weight",
+                    format!(
+                        "{c} is above {bound:.3}, the bound for {} on {} with this model: half \
+                         the weight at which the cross term's loop through the rate loop and the \
+                         {:.0} ms motor lag loses stability at T_max/m̂ = {n_max:.1} m/s² \
+                         (attitude_control::stability)",
+                        self.law.kind(),
+                        self.vehicle.name,
+                        1000.0
+                            * self
+                                .vehicle
+                                .motor_time_constant_up_s
+                                .max(self.vehicle.motor_time_constant_down_s),
                     ),
                 ));
             }
@@ -434,5 +489,59 @@ impl Condition {
     }
     pub fn from_name(s: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|c| c.name() == s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use position_control::LawKind;
+
+    fn scenario(vehicle: &str, law: LawKind, extra: &str) -> Result<Scenario, ConfigError> {
+        let text = format!(
+            "law = \"{law}\"\nvehicle = \"{vehicle}\"\ntrajectory = {{ kind = \"hover\" }}\n{extra}"
+        );
+        Scenario::from_toml_str(&text, Path::new("t.toml"))
+    }
+
+    #[test]
+    fn the_shipped_cross_term_weight_is_inside_its_bound_across_the_envelope() {
+        for (vehicle, _) in config::BUILTIN_VEHICLES {
+            for law in LawKind::ALL {
+                for (mr, kr) in [(0.8, 1.1), (1.0, 1.0), (1.2, 0.9)] {
+                    let extra =
+                        format!("mass_estimate_ratio = {mr}\nthrust_coefficient_ratio = {kr}\n");
+                    let s = scenario(vehicle, law, &extra)
+                        .unwrap_or_else(|e| panic!("{vehicle} {law} {mr} {kr}: {e}"));
+                    if let Some((bound, n_max)) = s.cross_term_bound() {
+                        eprintln!("{vehicle:6} {law:5} m̂/m {mr} k̂/k {kr}: n_max {n_max:5.1} bound {bound:.3}");
+                        assert!(s.attitude.cross_term_weight <= bound);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_cross_term_weight_beyond_the_bound_is_refused_naming_it() {
+        // The thesis's ρ = 1 (c = 1) with the Iris's 25 ms motors.
+        let e = scenario(
+            "iris",
+            LawKind::Sm,
+            "[attitude_gains]\ncross_term_weight = 1.0\n",
+        )
+        .expect_err("c = 1 is beyond the bound");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("t.toml") && msg.contains("attitude_gains.cross_term_weight"),
+            "{msg}"
+        );
+        // The laws without a cross term do not use it.
+        assert!(scenario(
+            "iris",
+            LawKind::Pid,
+            "[attitude_gains]\ncross_term_weight = 1.0\n"
+        )
+        .is_ok());
     }
 }

@@ -11,8 +11,9 @@
 //! - h = Σ_n −|Ω_n| c_d R (v_air,B projected on the body x-y plane) + h_ext
 //!   (Gazebo's rotor drag against the air-relative velocity, plus an external force)
 //!
-//! Rotor speed commands come from the commanded (T, τ) through the inverse mixer, clipped at
-//! [0, Ω_max] — the thrust saturation. With `ideal_actuators` the commanded (T, τ) act
+//! Rotor speed commands come from the commanded (T, τ) through the allocation of
+//! [`Mixer::allocate`]: eq. (3) inverted within [0, Ω_max] — the thrust saturation — with
+//! PX4's priorities when it does not fit (roll/pitch, then collective, then yaw). With `ideal_actuators` the commanded (T, τ) act
 //! directly (no lag, no clipping).
 
 use nalgebra::{SVector, UnitQuaternion, Vector3, Vector4};
@@ -237,10 +238,11 @@ impl Plant {
         self.mixer.forward(&t)
     }
 
-    /// Rotor speed commands for a (T, τ) command: inverse mixer, clipped (saturation).
+    /// Rotor speed commands for a (T, τ) command: the allocation within the rotor limits,
+    /// roll/pitch first ([`Mixer::allocate`]).
     #[inline]
     fn rotor_commands(&self, cmd: &Command) -> Vector4<f64> {
-        let t = self.mixer.inverse(cmd.thrust, &cmd.torque);
+        let t = self.mixer.allocate(cmd.thrust, &cmd.torque);
         let c = self.vehicle.thrust_coefficient;
         Vector4::new(
             (t[0] / c).sqrt(),

@@ -62,8 +62,9 @@ impl Mixer {
         (total, tau)
     }
 
-    /// Rotor thrusts for a wanted (T, τ) (eq. 3 inverted), each clipped to [0, T_max].
-    /// Clipping is the thrust saturation of the rotor speed limit; what is clipped is lost.
+    /// Rotor thrusts for a wanted (T, τ) (eq. 3 inverted), each clipped to [0, T_max]:
+    /// what is clipped is lost, from whichever axis it falls on. [`Self::allocate`] is what
+    /// the plant uses; this plain inverse is kept for the identity it states.
     #[inline]
     pub fn inverse(&self, thrust: f64, tau: &Vector3<f64>) -> RotorThrusts {
         let a = thrust / 4.0;
@@ -77,6 +78,67 @@ impl Mixer {
         }
         out
     }
+
+    /// Rotor thrusts for a wanted (T, τ) within the rotors' [0, T_max], with PX4's priorities
+    /// when they do not fit (the multirotor mixer's desaturation, `MultirotorMixer` /
+    /// `ControlAllocationSequentialDesaturation`, airmode off): roll and pitch first — the
+    /// collective is moved up or down to make room for them, and only if their spread alone
+    /// exceeds the rotors' range are they scaled down — then the collective within what is
+    /// left, then yaw, scaled down to what fits. Inside the limits this is eq. (3) inverted
+    /// exactly ([`Self::inverse`]).
+    ///
+    /// Why: a plain clip takes the lost thrust from whichever axis it falls on. Near full
+    /// collective (a strong wind, a steep tilt) the roll/pitch torque that stops a rotation
+    /// was clipped away, the vehicle kept turning past its setpoint and flipped (issue 9's
+    /// sliding-mode losses in 7-10 m/s winds): attitude is what keeps a multirotor in the air,
+    /// the collective is given up first.
+    #[inline]
+    pub fn allocate(&self, thrust: f64, tau: &Vector3<f64>) -> RotorThrusts {
+        let t_max = self.rotor_thrust_max;
+        let bx = tau.x / (4.0 * self.d);
+        let by = tau.y / (4.0 * self.d);
+        let bz = tau.z / (4.0 * self.k);
+        let mut rp = [0.0; 4];
+        let mut yw = [0.0; 4];
+        for ((r, w), (x, y, spin)) in rp.iter_mut().zip(yw.iter_mut()).zip(GEOMETRY.iter()) {
+            *r = -y * bx + x * by;
+            *w = spin * bz;
+        }
+        // Roll and pitch: scale down only if their spread exceeds the rotors' range.
+        let (lo, hi) = min_max(&rp);
+        let spread = hi - lo;
+        if spread > t_max {
+            let k = t_max / spread;
+            rp.iter_mut().for_each(|r| *r *= k);
+        }
+        let (lo, hi) = min_max(&rp);
+        // The collective per rotor, moved into the range roll and pitch leave: [−lo, t_max − hi].
+        // (max/min, not clamp: after the scaling the bounds may cross by a rounding error.)
+        let a = (thrust / 4.0).max(-lo).min(t_max - hi);
+        // Yaw: the largest share k ∈ [0, 1] of it that keeps every rotor in range.
+        let mut k: f64 = 1.0;
+        for (r, w) in rp.iter().zip(yw.iter()) {
+            let base = a + r;
+            if *w > 0.0 {
+                k = k.min((t_max - base) / w);
+            } else if *w < 0.0 {
+                k = k.min(base / -w);
+            }
+        }
+        let k = k.max(0.0);
+        let mut out = [0.0; 4];
+        for (o, (r, w)) in out.iter_mut().zip(rp.iter().zip(yw.iter())) {
+            *o = (a + r + w * k).clamp(0.0, t_max);
+        }
+        out
+    }
+}
+
+fn min_max(v: &[f64; 4]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(*x), hi.max(*x))
+        })
 }
 
 #[cfg(test)]
@@ -116,9 +178,59 @@ mod tests {
     }
 
     #[test]
+    fn allocation_is_the_inverse_inside_limits() {
+        let m = Mixer::new(&iris());
+        let tau = Vector3::new(0.1, -0.2, 0.05);
+        let (a, b) = (m.allocate(15.0, &tau), m.inverse(15.0, &tau));
+        assert!(
+            a.iter().zip(b.iter()).all(|(x, y)| (x - y).abs() < 1e-12),
+            "{a:?} {b:?}"
+        );
+    }
+
+    #[test]
+    fn allocation_keeps_roll_and_pitch_before_collective_and_yaw() {
+        let m = Mixer::new(&iris());
+        let t_max = 4.0 * m.rotor_thrust_max;
+        // Near full collective with a roll torque the clip would cut: the roll torque stays,
+        // the collective is what gives way.
+        let tau = Vector3::new(0.8, 0.0, 0.0);
+        let (t_clip, tau_clip) = m.forward(&m.inverse(0.98 * t_max, &tau));
+        let (t_alloc, tau_alloc) = m.forward(&m.allocate(0.98 * t_max, &tau));
+        assert!(
+            tau_clip.x < 0.6 * tau.x,
+            "the plain clip loses roll: {tau_clip}"
+        );
+        assert!((tau_alloc.x - tau.x).abs() < 1e-9, "roll kept: {tau_alloc}");
+        assert!(
+            t_alloc < t_clip,
+            "the collective gives way: {t_alloc} vs {t_clip}"
+        );
+        // Yaw is what is scaled when roll/pitch and the collective fill the range.
+        let tau = Vector3::new(0.8, 0.0, 0.5);
+        let (_, tau_alloc) = m.forward(&m.allocate(0.98 * t_max, &tau));
+        assert!((tau_alloc.x - tau.x).abs() < 1e-9);
+        assert!(
+            tau_alloc.z < tau.z && tau_alloc.z >= 0.0,
+            "yaw scaled: {tau_alloc}"
+        );
+        // A roll/pitch demand beyond the rotors' range is scaled with its direction kept.
+        let tau = Vector3::new(50.0, -25.0, 0.0);
+        let t = m.allocate(0.5 * t_max, &tau);
+        assert!(t.iter().all(|x| (0.0..=m.rotor_thrust_max).contains(x)));
+        let (_, back) = m.forward(&t);
+        assert!(
+            (back.x / back.y - tau.x / tau.y).abs() < 1e-9,
+            "direction kept: {back}"
+        );
+    }
+
+    #[test]
     fn saturates() {
         let m = Mixer::new(&iris());
         let t = m.inverse(1000.0, &Vector3::zeros());
+        assert!(t.iter().all(|x| (*x - m.rotor_thrust_max).abs() < 1e-12));
+        let t = m.allocate(1000.0, &Vector3::zeros());
         assert!(t.iter().all(|x| (*x - m.rotor_thrust_max).abs() < 1e-12));
     }
 }

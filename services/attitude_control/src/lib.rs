@@ -12,6 +12,8 @@
 //! `rate_thrust_sp` and `actuator`; it runs this same code, with the gains of the deployment's
 //! flight (the inner loop takes no live gain changes yet). No IPC, no clock here.
 
+pub mod stability;
+
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use vehicle::math::{skew, wrap_pi, yaw};

@@ -158,7 +158,55 @@ fn lim(v: f64) -> Result<f64, FieldError> {
     positive_up_to("integral_limit_m_s2", v, LIM_MAX)
 }
 
+/// A law with a cross term, linearised about its reference (one axis, integrals and
+/// estimates left out): u = kz z1 + kv ż1, and the error it hands the inner loop's cross term,
+/// z2 = sz z1 + ż1. What `attitude_control::stability` needs to bound the cross-term weight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearOuter {
+    pub kz: f64,
+    pub kv: f64,
+    pub sz: f64,
+}
+
 impl LawGains {
+    /// The linearisation of a law that hands the inner loop a cross term; `None` for the laws
+    /// without one (PD, PID, CASCADE: eq. 81). SM's μ tanh(s) has slope μ at s = 0; STSM's
+    /// k_α √|s| sgn(s) has none there, so its chord at |s| = 1 m/s (k_α), or k_α/√φ inside a
+    /// boundary layer φ.
+    pub fn linear_outer(&self) -> Option<LinearOuter> {
+        let bs = |k1: f64, k2: f64| LinearOuter {
+            kz: (k1 + k2) * k1,
+            kv: k1 + k2,
+            sz: k1,
+        };
+        let sm = |lambda: f64, mu: f64, ki: f64| LinearOuter {
+            kz: mu * lambda + ki,
+            kv: lambda + mu,
+            sz: lambda,
+        };
+        match *self {
+            LawGains::Pd(_) | LawGains::Pid(_) | LawGains::Cascade(_) => None,
+            LawGains::Bs(g) => Some(bs(g.k1, g.k2)),
+            LawGains::Abs(g) => Some(bs(g.k1, g.k2)),
+            // u = (k1 + k2) z2 + (1 − k1² + k_i) z1 − …
+            LawGains::Ibs(g) => {
+                let mut l = bs(g.k1, g.k2);
+                l.kz += 1.0 - g.k1 * g.k1 + g.ki;
+                Some(l)
+            }
+            LawGains::Sm(g) => Some(sm(g.lambda, g.mu, 0.0)),
+            LawGains::Ism(g) => Some(sm(g.lambda, g.mu, g.ki)),
+            LawGains::Stsm(g) => {
+                let slope = if g.boundary_layer_m_s > 0.0 {
+                    g.k_alpha / g.boundary_layer_m_s.sqrt()
+                } else {
+                    g.k_alpha
+                };
+                Some(sm(g.lambda, slope, 0.0))
+            }
+        }
+    }
+
     pub fn kind(&self) -> LawKind {
         match self {
             LawGains::Pd(_) => LawKind::Pd,

@@ -25,38 +25,91 @@ pub struct LawTerms {
     pub mass_estimate_kg: f64,
 }
 
-/// Safety envelope applied to every law's virtual control: the thrust axis is kept within
-/// `MAX_TILT` of vertical and the vertical part of u above `MIN_UZ` (no inverted thrust).
-/// Inside it — every trajectory of the evaluation — the laws act exactly as written.
-const MAX_TILT_RAD: f64 = 60.0 * std::f64::consts::PI / 180.0;
-const MIN_UZ: f64 = 0.1 * G;
+/// The thrust-vector limits applied to every law's virtual control u = (T/m̂) r3 (the specific
+/// thrust the law asks for), PX4's order of priorities (`PositionControl::_velocityControl`,
+/// `ControlMath::limitTilt`): the thrust axis within [`MAX_TILT_RAD`] of vertical, no
+/// inverted or vanishing thrust (u_z ≥ [`MIN_UZ`]), and ‖u‖ within what the rotors make as the
+/// controller believes it, T_max/m̂ — the **vertical part first**, keeping a horizontal margin
+/// of [`XY_MARGIN`] of it (PX4's MPC_THR_XY_MARG), the horizontal part gets what is left.
+///
+/// Why here and not only in the inner loop: eq. (48) clamps the collective with the axis kept,
+/// so a saturated request loses vertical thrust exactly when it is needed (a gust pushes the
+/// tilt up, the vehicle sinks); and the cross term of eq. (62), (T_d/m) z2, grows with T_d:
+/// an unlimited T_d made its loop gain grow with the error (issue 9: ISM in a 5 m/s wind asked
+/// for 80 N of a 28 N vehicle and flew away). Inside the limits — every trajectory of the
+/// evaluation — the laws act exactly as written.
+pub const MAX_TILT_RAD: f64 = 60.0 * std::f64::consts::PI / 180.0;
+/// Least vertical specific thrust [m/s²].
+pub const MIN_UZ: f64 = 0.1 * G;
+/// Horizontal thrust margin kept when the vertical part saturates, as a share of T_max.
+pub const XY_MARGIN: f64 = 0.3;
 
-/// Build the setpoint from a virtual control u (eqs. 44, 53, 54, 59).
+/// What [`limit_thrust`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Saturation {
+    /// The tilt or the horizontal thrust was cut.
+    pub horizontal: bool,
+    /// The vertical part was raised to [`MIN_UZ`] or cut to the thrust left.
+    pub vertical: bool,
+}
+
+impl Saturation {
+    pub fn any(self) -> bool {
+        self.horizontal || self.vertical
+    }
+}
+
+/// Limit a specific-thrust request u [m/s²] (NED, u_z > 0 holds the vehicle up) to the tilt
+/// `max_tilt`, u_z ≥ `min_uz` and ‖u‖ ≤ `n_max` = T_max/m̂, vertical first with a horizontal
+/// margin `xy_margin`·n_max (PX4's `_velocityControl` saturation, with its MPC_THR_XY_MARG).
+pub fn limit_thrust(
+    u: Vector3<f64>,
+    n_max: f64,
+    min_uz: f64,
+    max_tilt: f64,
+    xy_margin: f64,
+) -> (Vector3<f64>, Saturation) {
+    let mut sat = Saturation::default();
+    let h = (u.x * u.x + u.y * u.y).sqrt();
+    // Vertical first, but leave the horizontal part up to the margin.
+    let h_alloc = h.min(xy_margin * n_max);
+    let uz_max = (n_max * n_max - h_alloc * h_alloc).max(0.0).sqrt();
+    let uz = if u.z > uz_max {
+        sat.vertical = true;
+        uz_max
+    } else if u.z < min_uz {
+        sat.vertical = true;
+        min_uz.min(uz_max)
+    } else {
+        u.z
+    };
+    // The horizontal part: within the tilt, and within the thrust that is left.
+    let h_max = (uz * max_tilt.tan()).min((n_max * n_max - uz * uz).max(0.0).sqrt());
+    let k = if h > h_max {
+        sat.horizontal = true;
+        h_max / h
+    } else {
+        1.0
+    };
+    (Vector3::new(u.x * k, u.y * k, uz), sat)
+}
+
+/// Build the setpoint from a virtual control u (eqs. 44, 53, 54, 59), within
+/// [`limit_thrust`]'s limits for a vehicle of believed mass `mass` and thrust `max_thrust`.
+/// The cross term the inner loop uses is (T_d/m̂) z2 with the limited T_d; while saturated
+/// ṙ3d is left out (u is then not the law's, and its derivative is not u's).
 fn thrust_vector(
     u: Vector3<f64>,
     u_dot: Vector3<f64>,
     mass: f64,
+    max_thrust: f64,
     coupling_err: Vector3<f64>,
     r: &Reference,
-    max_tilt: f64,
 ) -> ThrustVectorSp {
-    let mut uc = u;
-    let mut clamped = false;
-    if uc.z < MIN_UZ {
-        uc.z = MIN_UZ;
-        clamped = true;
-    }
-    let h = (uc.x * uc.x + uc.y * uc.y).sqrt();
-    let h_max = uc.z * max_tilt.tan();
-    if h > h_max {
-        let k = h_max / h;
-        uc.x *= k;
-        uc.y *= k;
-        clamped = true;
-    }
+    let (uc, sat) = limit_thrust(u, max_thrust / mass, MIN_UZ, MAX_TILT_RAD, XY_MARGIN);
     let n = uc.norm();
     let r3d = uc / n;
-    let r3d_dot = if clamped {
+    let r3d_dot = if sat.any() {
         Vector3::zeros()
     } else {
         (u_dot - r3d * r3d.dot(&u_dot)) / n
@@ -107,9 +160,9 @@ impl Pd {
             u,
             u_dot,
             self.model.mass_kg,
+            self.model.max_thrust_n,
             Vector3::zeros(),
             r,
-            MAX_TILT_RAD,
         )
     }
 }
@@ -143,9 +196,9 @@ impl Pid {
             u,
             u_dot,
             self.model.mass_kg,
+            self.model.max_thrust_n,
             Vector3::zeros(),
             r,
-            MAX_TILT_RAD,
         )
     }
 }
@@ -174,7 +227,7 @@ impl Bs {
             integral: Vector3::zeros(),
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, z2, r, MAX_TILT_RAD)
+        thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, z2, r)
     }
 }
 
@@ -206,7 +259,7 @@ impl Ibs {
             integral: self.xi * g.ki,
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, z2, r, MAX_TILT_RAD)
+        thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, z2, r)
     }
 }
 
@@ -235,7 +288,7 @@ impl Sm {
             integral: Vector3::zeros(),
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, s, r, MAX_TILT_RAD)
+        thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, s, r)
     }
 }
 
@@ -268,7 +321,7 @@ impl Ism {
             integral: self.xi * g.ki,
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, s, r, MAX_TILT_RAD)
+        thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, s, r)
     }
 }
 
@@ -322,7 +375,7 @@ impl Stsm {
             integral: self.nu,
             mass_estimate_kg: self.model.mass_kg,
         };
-        thrust_vector(u, u_dot, self.model.mass_kg, s, r, MAX_TILT_RAD)
+        thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, s, r)
     }
 }
 
@@ -349,7 +402,7 @@ impl Abs {
         let u = z2 * (g.k1 + g.k2) + e3() * G - r.a;
         let u_dot = z2d * (g.k1 + g.k2) - r.j;
         let mass = 1.0 / self.alpha_hat;
-        let sp = thrust_vector(u, u_dot, mass, z2, r, MAX_TILT_RAD);
+        let sp = thrust_vector(u, u_dot, mass, self.model.max_thrust_n, z2, r);
         // Adapt with the thrust vector actually requested.
         let f = sp.r3d * sp.td;
         let a_min = 1.0 / (self.model.mass_kg * g.mass_max_ratio);
@@ -383,8 +436,9 @@ impl Abs {
 /// ```
 /// with the integral's z part held within ±g and frozen while the thrust saturates in the
 /// direction of the error (PX4's vertical anti-windup). The hover thrust is m̂ g (PX4's hover
-/// thrust estimator is not modelled); PX4's horizontal thrust margin and tracking anti-windup
-/// are not modelled either (the evaluation never saturates horizontally).
+/// thrust estimator is not modelled). The thrust vector is saturated as PX4 does, vertical
+/// first with MPC_THR_XY_MARG ([`limit_thrust`]), with PX4's horizontal tracking anti-windup
+/// (gain 2/MPC_XY_VEL_P_ACC) while the horizontal part is cut.
 #[derive(Debug, Clone)]
 pub struct Cascade {
     pub gains: CascadeGains,
@@ -417,24 +471,44 @@ impl Cascade {
         let a_sp = r.a + kv.component_mul(&e) + self.vel_int - kd.component_mul(&self.vel_dot_lp);
 
         let tilt = g.tilt_max_deg.to_radians();
-        let u = Vector3::new(-a_sp.x, -a_sp.y, G - a_sp.z);
         // Direction from the decoupled vector (−a_x, −a_y, g); magnitude from the z part.
         let dir_src = Vector3::new(-a_sp.x, -a_sp.y, G);
-        let mut r3d = dir_src.normalize();
+        let mut dir = dir_src.normalize();
         let cos_max = tilt.cos();
-        if r3d.z < cos_max {
-            let hz = Vector3::new(r3d.x, r3d.y, 0.0).normalize();
-            r3d = Vector3::z() * cos_max + hz * tilt.sin();
+        if dir.z < cos_max {
+            let hz = Vector3::new(dir.x, dir.y, 0.0).normalize();
+            dir = Vector3::z() * cos_max + hz * tilt.sin();
         }
+        let m = self.model.mass_kg;
         let t_max = self.model.max_thrust_n;
         let t_min = g.thrust_min_ratio * t_max;
-        let td_raw = self.model.mass_kg * (G - a_sp.z) / r3d.z;
-        let td = td_raw.clamp(t_min, t_max);
+        let td_raw = m * (G - a_sp.z) / dir.z;
+        // The thrust vector, then PX4's saturation: vertical first with the horizontal margin
+        // (`_velocityControl`); the collective never below MPC_THR_MIN.
+        let f = dir * (td_raw.max(t_min) / m);
+        let (uc, sat) = limit_thrust(f, t_max / m, t_min * cos_max / m, tilt, XY_MARGIN);
+        let n = uc.norm();
+        let r3d = uc / n;
+        let td = m * n;
 
         // Vertical anti-windup (PX4): do not integrate further into a saturated thrust.
         let mut e_int = e;
-        if (td_raw <= t_min && e.z >= 0.0) || (td_raw >= t_max && e.z <= 0.0) {
+        if (td_raw <= t_min && e.z >= 0.0) || ((td_raw >= t_max || f.z > uc.z) && e.z <= 0.0) {
             e_int.z = 0.0;
+        }
+        // Horizontal tracking anti-windup (PX4, after Rundqwist 1990): while the horizontal
+        // acceleration is cut, the integrator is driven back by the part not produced.
+        if sat.horizontal {
+            let a_xy = nalgebra::Vector2::new(a_sp.x, a_sp.y);
+            let produced = nalgebra::Vector2::new(-uc.x, -uc.y);
+            let limited = if a_xy.norm_squared() > produced.norm_squared() {
+                produced
+            } else {
+                a_xy
+            };
+            let arw = (a_xy - limited) * (2.0 / g.xy_vel_p);
+            e_int.x -= arw.x;
+            e_int.y -= arw.y;
         }
         self.vel_int += ki.component_mul(&e_int) * dt;
         self.vel_int.z = self.vel_int.z.clamp(-G, G);
@@ -443,8 +517,11 @@ impl Cascade {
         let v_sp_dot = r.a + kp.component_mul(&(r.v - x.v));
         let a_sp_dot = r.j + kv.component_mul(&(v_sp_dot - x.a));
         let src_dot = Vector3::new(-a_sp_dot.x, -a_sp_dot.y, 0.0);
-        let n = dir_src.norm();
-        let r3d_dot = (src_dot - r3d * r3d.dot(&src_dot)) / n;
+        let r3d_dot = if sat.any() {
+            Vector3::zeros()
+        } else {
+            (src_dot - r3d * r3d.dot(&src_dot)) / dir_src.norm()
+        };
 
         self.terms = LawTerms {
             z1: x.p - r.p,
@@ -457,7 +534,7 @@ impl Cascade {
             r3d,
             r3d_dot,
             coupling: Vector3::zeros(),
-            u,
+            u: uc,
             yaw: r.yaw,
             yaw_rate: r.yaw_rate,
         }
