@@ -37,6 +37,7 @@
 use std::path::Path;
 
 use attitude_control::AttitudeGains;
+use nalgebra::Vector3;
 use estimator::{ComplementaryGains, EstimatorKind};
 use hil_bridge::{SensorConfig, WindConfig};
 use position_control::gains::GainSet;
@@ -187,15 +188,38 @@ pub struct PlantConfig {
     pub drag: bool,
     #[serde(default)]
     pub ideal_actuators: bool,
+    /// Where the vehicle starts, from the reference's first point, NED [m] (at rest, level).
+    #[serde(default)]
+    pub initial_offset_ned_m: [f64; 3],
+    /// The true motors' time constants over the vehicle file's (the controller keeps the
+    /// file's: an actuator-lag model error) [-].
+    #[serde(default = "one")]
+    pub motor_lag_ratio: f64,
 }
 fn yes() -> bool {
     true
+}
+impl PlantConfig {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        finite3("initial_offset_ned_m", self.initial_offset_ned_m)?;
+        let o = Vector3::from(self.initial_offset_ned_m);
+        if o.norm() > 50.0 {
+            return Err(FieldError::new(
+                "initial_offset_ned_m",
+                format!("must be within 50 m, got {:.1} m", o.norm()),
+            ));
+        }
+        in_range("motor_lag_ratio", self.motor_lag_ratio, 0.2, 5.0)?;
+        Ok(())
+    }
 }
 impl Default for PlantConfig {
     fn default() -> Self {
         Self {
             drag: true,
             ideal_actuators: false,
+            initial_offset_ned_m: [0.0; 3],
+            motor_lag_ratio: 1.0,
         }
     }
 }
@@ -339,6 +363,17 @@ impl Scenario {
             in_range("disturbances.mass_step.ratio", m.ratio, 0.2, 5.0)?;
         }
         self.check_cross_term_weight()?;
+        self.plant.validate().map_err(|e| e.within("plant"))?;
+        let start = self.trajectory.sample(0.0).p + Vector3::from(self.plant.initial_offset_ned_m);
+        if start.z >= 0.0 {
+            return Err(FieldError::new(
+                "plant.initial_offset_ned_m",
+                format!(
+                    "starts the vehicle {:.2} m below the ground (z = 0, NED: up is negative)",
+                    start.z
+                ),
+            ));
+        }
         self.rates.validate().map_err(|e| e.within("rates"))?;
         self.sensors.validate().map_err(|e| e.within("sensors"))?;
         self.estimator_gains

@@ -34,18 +34,21 @@ pub struct PlantSide {
 }
 
 impl PlantSide {
-    /// The plant at rest on the first reference point.
+    /// The plant at rest on the first reference point (plus the scenario's initial offset),
+    /// with its motors' lag scaled by `plant.motor_lag_ratio`.
     pub fn new(scenario: &Scenario) -> Self {
-        let v = &scenario.vehicle;
+        let mut v = scenario.vehicle.clone();
+        v.motor_time_constant_up_s *= scenario.plant.motor_lag_ratio;
+        v.motor_time_constant_down_s *= scenario.plant.motor_lag_ratio;
         let r0 = scenario.trajectory.sample(0.0);
         let mut plant = Plant::new(
-            v,
+            &v,
             PlantOptions {
                 ideal_actuators: scenario.plant.ideal_actuators,
                 drag: scenario.plant.drag,
                 ground: true,
             },
-            r0.p,
+            r0.p + Vector3::from(scenario.plant.initial_offset_ned_m),
         );
         plant.set_external_force(Vector3::from(scenario.disturbances.force_ned_n));
         Self {

@@ -17,6 +17,11 @@
 //! wind_speed_m_s = { uniform = [0.0, 10.0] }
 //! wind_direction_deg = { uniform = [0.0, 360.0] }   # where the air moves towards, from north
 //! turbulence_w20_kt = { uniform = [0.0, 30.0] }
+//! initial_offset_m = { uniform = [0.0, 1.0] }       # start this far from the reference, any direction
+//! motor_lag_ratio = { uniform = [1.0, 2.0] }        # the true motors this much slower
+//! # with estimator = "complementary" (top level), the sensors too:
+//! sensor_noise_scale = { uniform = [0.5, 3.0] }     # every noise and bias of the default sensors
+//! fix_delay_s = { uniform = [0.0, 0.1] }            # the pose fix's delay
 //! ```
 
 use std::path::Path;
@@ -26,6 +31,7 @@ use flight::config::{self, ConfigError};
 use flight::scenario::{Disturbances, PlantConfig, Rates, Scenario};
 use hil_bridge::{SensorConfig, WindConfig};
 use position_control::gains::GainSet;
+use estimator::EstimatorKind;
 use position_control::{LawKind, Trajectory};
 use rand::{Rng, SeedableRng};
 use serde::Deserialize;
@@ -89,6 +95,17 @@ pub struct Draws {
     pub wind_direction_deg: Dist,
     #[serde(default = "d_zero")]
     pub turbulence_w20_kt: Dist,
+    #[serde(default = "d_zero")]
+    pub initial_offset_m: Dist,
+    #[serde(default = "d_one")]
+    pub motor_lag_ratio: Dist,
+    #[serde(default = "d_one")]
+    pub sensor_noise_scale: Dist,
+    #[serde(default = "d_fix_delay")]
+    pub fix_delay_s: Dist,
+}
+fn d_fix_delay() -> Dist {
+    fixed(SensorConfig::default().fix_delay_s)
 }
 fn d_mass() -> Dist {
     fixed(0.9)
@@ -107,6 +124,10 @@ impl Default for Draws {
             wind_speed_m_s: d_zero(),
             wind_direction_deg: d_zero(),
             turbulence_w20_kt: d_zero(),
+            initial_offset_m: d_zero(),
+            motor_lag_ratio: d_one(),
+            sensor_noise_scale: d_one(),
+            fix_delay_s: d_fix_delay(),
         }
     }
 }
@@ -129,6 +150,8 @@ struct CampaignFile {
     duration_s: f64,
     #[serde(default = "d_bound")]
     safety_bound_m: f64,
+    #[serde(default)]
+    estimator: EstimatorKind,
     #[serde(default)]
     draw: Draws,
 }
@@ -157,6 +180,8 @@ pub struct Campaign {
     pub vehicle_name: String,
     pub duration_s: f64,
     pub safety_bound_m: f64,
+    /// The estimator every draw flies with (the sensor draws need `complementary`).
+    pub estimator: EstimatorKind,
     pub draw: Draws,
 }
 
@@ -235,6 +260,23 @@ impl Campaign {
         d.turbulence_w20_kt
             .check("draw.turbulence_w20_kt", 0.0, 100.0)
             .map_err(fe)?;
+        d.initial_offset_m
+            .check("draw.initial_offset_m", 0.0, 10.0)
+            .map_err(fe)?;
+        d.motor_lag_ratio
+            .check("draw.motor_lag_ratio", 0.2, 5.0)
+            .map_err(fe)?;
+        d.sensor_noise_scale
+            .check("draw.sensor_noise_scale", 0.0, 20.0)
+            .map_err(fe)?;
+        d.fix_delay_s.check("draw.fix_delay_s", 0.0, 1.0).map_err(fe)?;
+        let sensors_drawn = d.sensor_noise_scale != d_one() || d.fix_delay_s != d_fix_delay();
+        if sensors_drawn && f.estimator == EstimatorKind::Truth {
+            return Err(fe(FieldError::new(
+                "draw.sensor_noise_scale",
+                "sensor draws need estimator = \"complementary\" (the truth estimator reads no sensor)",
+            )));
+        }
         let vehicle = if config::BUILTIN_VEHICLES
             .iter()
             .any(|(n, _)| *n == f.vehicle)
@@ -257,6 +299,7 @@ impl Campaign {
             vehicle,
             duration_s: f.duration_s,
             safety_bound_m: f.safety_bound_m,
+            estimator: f.estimator,
             draw: f.draw,
         })
     }
@@ -282,6 +325,19 @@ impl Campaign {
             wind_direction_deg: d.wind_direction_deg.sample(&mut rng),
             turbulence_w20_kt: d.turbulence_w20_kt.sample(&mut rng),
             turbulence_seed: rng.gen_range(0..=i64::MAX as u64),
+            // Drawn after the first ones, so adding them kept every earlier campaign's draws.
+            initial_offset_ned_m: {
+                let r = d.initial_offset_m.sample(&mut rng);
+                // A direction uniform on the sphere.
+                let z: f64 = rng.gen_range(-1.0..1.0);
+                let a: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
+                let h = (1.0 - z * z).sqrt();
+                [r * h * a.cos(), r * h * a.sin(), r * z]
+            },
+            motor_lag_ratio: d.motor_lag_ratio.sample(&mut rng),
+            sensor_noise_scale: d.sensor_noise_scale.sample(&mut rng),
+            fix_delay_s: d.fix_delay_s.sample(&mut rng),
+            sensor_seed: rng.gen_range(0..=i64::MAX as u64),
         }
     }
 }
@@ -298,6 +354,11 @@ pub struct Drawn {
     pub wind_direction_deg: f64,
     pub turbulence_w20_kt: f64,
     pub turbulence_seed: u64,
+    pub initial_offset_ned_m: [f64; 3],
+    pub motor_lag_ratio: f64,
+    pub sensor_noise_scale: f64,
+    pub fix_delay_s: f64,
+    pub sensor_seed: u64,
 }
 
 impl Drawn {
@@ -335,10 +396,32 @@ impl Drawn {
             ..Disturbances::default()
         };
         s.rates = Rates::default();
-        s.plant = PlantConfig::default();
-        s.sensors = SensorConfig::default();
+        s.plant = PlantConfig {
+            initial_offset_ned_m: self.initial_offset_ned_m,
+            motor_lag_ratio: self.motor_lag_ratio,
+            ..PlantConfig::default()
+        };
+        s.estimator = c.estimator;
+        s.sensors = self.sensors();
         s.condition = s.derived_condition().into();
         Ok(s)
+    }
+
+    /// The default sensors with every noise and bias scaled, the drawn fix delay and seed.
+    pub fn sensors(&self) -> SensorConfig {
+        let d = SensorConfig::default();
+        let k = self.sensor_noise_scale;
+        SensorConfig {
+            accel_noise_m_s2: d.accel_noise_m_s2 * k,
+            accel_bias_m_s2: d.accel_bias_m_s2.map(|b| b * k),
+            gyro_noise_rad_s: d.gyro_noise_rad_s * k,
+            gyro_bias_rad_s: d.gyro_bias_rad_s.map(|b| b * k),
+            fix_delay_s: self.fix_delay_s,
+            fix_position_noise_m: d.fix_position_noise_m * k,
+            fix_attitude_noise_rad: d.fix_attitude_noise_rad * k,
+            seed: self.sensor_seed,
+            ..d
+        }
     }
 
     /// A scenario file that `quadstack sim` flies to the same numbers.
@@ -354,7 +437,14 @@ impl Drawn {
             })
             .unwrap_or_default();
         let w = self.wind_mean_ned();
-        format!(
+        let o = self.initial_offset_ned_m;
+        let sn = self.sensors();
+        let sensors = toml::to_string(&sn).unwrap_or_default();
+        let estimator = match c.estimator {
+            EstimatorKind::Truth => "truth",
+            EstimatorKind::Complementary => "complementary",
+        };
+        let head = format!(
             "# Draw {} of {} in campaign `{}` (seed {}): re-run with `quadstack sim --scenario FILE`.\n\
              name = \"{}-{}-{}\"\nvehicle = \"{}\"\nlaw = \"{}\"\nduration_s = {:?}\n\
              mass_estimate_ratio = {:?}\nthrust_coefficient_ratio = {:?}\ntrajectory = {{ {} }}\n\n\
@@ -377,6 +467,15 @@ impl Drawn {
             w[2],
             self.turbulence_w20_kt,
             self.turbulence_seed
+        );
+        format!(
+            "{head}\n[plant]\ninitial_offset_ned_m = [{:?}, {:?}, {:?}]\nmotor_lag_ratio = {:?}\n\n[sensors]\n{sensors}",
+            o[0], o[1], o[2], self.motor_lag_ratio
+        )
+        .replacen(
+            "trajectory = {",
+            &format!("estimator = \"{estimator}\"\ntrajectory = {{"),
+            1,
         )
     }
 }
