@@ -46,6 +46,19 @@ fn bad_campaigns_are_refused_naming_the_file_and_field() {
             "normal",
         ),
         ("draws_per_law = 5\nduration_s = -1.0", "duration_s"),
+        (
+            "draws_per_law = 5\n[draw]\nfix_delay_s = { uniform = [0.0, 0.1] }",
+            "draw.sensor_noise_scale",
+        ),
+        ("draws_per_law = 5\nestimator = \"kalman\"", "estimator"),
+        (
+            "draws_per_law = 5\n[draw]\nmotor_lag_ratio = { uniform = [0.1, 2.0] }",
+            "draw.motor_lag_ratio",
+        ),
+        (
+            "draws_per_law = 5\n[draw]\ninitial_offset_m = { uniform = [-1.0, 1.0] }",
+            "draw.initial_offset_m",
+        ),
     ] {
         let e = campaign(text).expect_err(text);
         assert!(
@@ -228,4 +241,50 @@ fn no_law_is_lost_inside_the_envelope() {
             assert!(worst.is_some_and(f64::is_finite), "{name}: {}", l.law);
         }
     }
+}
+
+/// The new draws reach the flight: a start off the reference, slower motors and late, noisy
+/// sensors through the complementary filter; the worst draw's scenario file re-flies exactly.
+#[test]
+fn offset_motor_lag_and_sensor_draws_are_flown_and_replay_from_their_files() {
+    let text = "name = \"d\"\nseed = 5\ndraws_per_law = 3\nlaws = [\"PID\"]\nduration_s = 8.0\n\
+        trajectories = [\"hover\"]\nestimator = \"complementary\"\n[draw]\n\
+        initial_offset_m = { uniform = [0.5, 1.0] }\nmotor_lag_ratio = { uniform = [1.5, 2.0] }\n\
+        sensor_noise_scale = { uniform = [1.0, 3.0] }\nfix_delay_s = { uniform = [0.05, 0.1] }\n";
+    let c = campaign(text).unwrap();
+    let d = c.draw(position_control::LawKind::Pid, 0);
+    let off = nalgebra::Vector3::from(d.initial_offset_ned_m).norm();
+    assert!((0.5..1.0).contains(&off), "{off}");
+    assert!((1.5..2.0).contains(&d.motor_lag_ratio));
+    let s = d
+        .scenario(&c, &position_control::gains::GainSet::defaults())
+        .unwrap();
+    assert_eq!(s.estimator, estimator::EstimatorKind::Complementary);
+    assert!((0.05..0.1).contains(&s.sensors.fix_delay_s));
+    // The start is off by the drawn offset: the first error sample is that far.
+    let (r, _) = flight::sim::run(&s, None);
+    let max = [r.metrics.x.max, r.metrics.y.max, r.metrics.z.max]
+        .into_iter()
+        .fold(0.0, f64::max);
+    assert!(
+        max >= off / 3f64.sqrt() - 1e-9,
+        "max error {max} for an offset of {off}"
+    );
+    assert!(!r.diverged);
+    let dir = std::env::temp_dir().join(format!("quadstack-draws-{}", std::process::id()));
+    let rep = quadstack::sweep::sweep(&c, Some(&dir), false).unwrap();
+    let w = &rep.laws[0].worst[0];
+    let file = dir.join(w.scenario_file.as_ref().unwrap());
+    let s2 = flight::scenario::Scenario::load(&file).unwrap();
+    assert_eq!(
+        s2.plant.motor_lag_ratio,
+        c.draw(position_control::LawKind::Pid, w.index)
+            .motor_lag_ratio
+    );
+    let (r2, _) = flight::sim::run(&s2, None);
+    let max2 = [r2.metrics.x.max, r2.metrics.y.max, r2.metrics.z.max]
+        .into_iter()
+        .fold(0.0, f64::max);
+    assert_eq!(Some(max2), w.max_error_m, "{}", file.display());
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -37,9 +37,9 @@
 use std::path::Path;
 
 use attitude_control::AttitudeGains;
-use nalgebra::Vector3;
 use estimator::{ComplementaryGains, EstimatorKind};
 use hil_bridge::{SensorConfig, WindConfig};
+use nalgebra::Vector3;
 use position_control::gains::GainSet;
 use position_control::{LawGains, LawKind, Trajectory};
 use serde::{Deserialize, Serialize};
@@ -555,6 +555,27 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_start_under_the_ground_or_a_bad_motor_lag_is_refused() {
+        // The hover reference is at 2 m: 3 m down is under the ground.
+        let e = scenario(
+            "iris",
+            LawKind::Pid,
+            "[plant]\ninitial_offset_ned_m = [0.0, 0.0, 3.0]\n",
+        )
+        .expect_err("under the ground");
+        assert!(e.to_string().contains("plant.initial_offset_ned_m"), "{e}");
+        let e =
+            scenario("iris", LawKind::Pid, "[plant]\nmotor_lag_ratio = nan\n").expect_err("NaN");
+        assert!(e.to_string().contains("plant.motor_lag_ratio"), "{e}");
+        assert!(scenario(
+            "iris",
+            LawKind::Pid,
+            "[plant]\ninitial_offset_ned_m = [1.0, 0.0, 0.5]\nmotor_lag_ratio = 2.0\n"
+        )
+        .is_ok());
     }
 
     #[test]

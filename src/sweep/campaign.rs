@@ -27,11 +27,11 @@
 use std::path::Path;
 
 use anyhow::Result;
+use estimator::EstimatorKind;
 use flight::config::{self, ConfigError};
 use flight::scenario::{Disturbances, PlantConfig, Rates, Scenario};
 use hil_bridge::{SensorConfig, WindConfig};
 use position_control::gains::GainSet;
-use estimator::EstimatorKind;
 use position_control::{LawKind, Trajectory};
 use rand::{Rng, SeedableRng};
 use serde::Deserialize;
@@ -269,7 +269,9 @@ impl Campaign {
         d.sensor_noise_scale
             .check("draw.sensor_noise_scale", 0.0, 20.0)
             .map_err(fe)?;
-        d.fix_delay_s.check("draw.fix_delay_s", 0.0, 1.0).map_err(fe)?;
+        d.fix_delay_s
+            .check("draw.fix_delay_s", 0.0, 1.0)
+            .map_err(fe)?;
         let sensors_drawn = d.sensor_noise_scale != d_one() || d.fix_delay_s != d_fix_delay();
         if sensors_drawn && f.estimator == EstimatorKind::Truth {
             return Err(fe(FieldError::new(
