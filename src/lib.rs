@@ -9,7 +9,8 @@
 //! - [`report`]: thesis-style tables beside the thesis's own figures, and the findings check;
 //! - [`plots`]: PNG figures like the thesis's Figs. 3, 4, 7, 8;
 //! - [`replay`]: the bare plant driven open-loop from a CSV of thrust and torques;
-//! - [`sweep`]: Monte Carlo campaigns per law, summarised as they stream in.
+//! - [`sweep`]: Monte Carlo campaigns per law, summarised as they stream in;
+//! - [`tune`]: a law's gains optimised over a campaign's draws, validated on held-out ones.
 
 pub mod bench_ipc;
 pub mod cli;
@@ -19,6 +20,7 @@ pub mod plots;
 pub mod replay;
 pub mod report;
 pub mod sweep;
+pub mod tune;
 pub mod up;
 
 pub use flight::{config, metrics, scenario, sim};

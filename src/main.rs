@@ -32,6 +32,8 @@ enum Command {
     Status(StatusArgs),
     /// Monte Carlo flights per law from a campaign file; the spread of every metric per law.
     Sweep(SweepArgs),
+    /// Optimise a law's gains over a campaign's draws (Nelder-Mead), validated on held-out draws.
+    Tune(TuneArgs),
     /// Benchmarks (timing; not tests).
     Bench(BenchArgs),
 }
@@ -76,6 +78,37 @@ struct SweepArgs {
     /// Where a shard's mergeable state goes (JSON).
     #[arg(long)]
     shard_out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct TuneArgs {
+    /// The law to tune (PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE).
+    #[arg(long)]
+    law: String,
+    /// The campaign whose draws train and validate (see configs/campaigns/).
+    #[arg(long)]
+    campaign: PathBuf,
+    /// Training draws (the campaign's draws 0..N of the law).
+    #[arg(long, default_value_t = 24)]
+    train: u64,
+    /// Held-out validation draws (the next ones).
+    #[arg(long, default_value_t = 48)]
+    validate: u64,
+    /// Nelder-Mead iterations at most.
+    #[arg(long, default_value_t = 40)]
+    iters: u64,
+    /// Weight of the mean rate effort ∫‖ω_d‖dt/T [m per rad/s] in the objective.
+    #[arg(long, default_value_t = 0.05)]
+    effort_weight: f64,
+    /// Weight of the chattering [m per rad/s] in the objective.
+    #[arg(long, default_value_t = 0.1)]
+    chatter_weight: f64,
+    /// Write the tuned gains here, as a gains file a scenario's `gains_file` takes.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -323,6 +356,37 @@ fn run() -> Result<()> {
             }
             let r = sweep::sweep(&c, a.out.as_deref(), progress)?;
             sweep_outputs(&r, a.json.as_deref(), a.out.as_deref())
+        }
+        Command::Tune(a) => {
+            use quadstack::sweep::campaign::Campaign;
+            let law = position_control::LawKind::from_name(&a.law).with_context(|| {
+                format!(
+                    "--law: unknown law `{}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
+                    a.law
+                )
+            })?;
+            let c = Campaign::load(&a.campaign)?;
+            let r = quadstack::tune::tune(
+                &c,
+                &quadstack::tune::TuneOptions {
+                    law,
+                    train: a.train,
+                    validate: a.validate,
+                    iters: a.iters,
+                    effort_weight: a.effort_weight,
+                    chatter_weight: a.chatter_weight,
+                },
+                a.out.as_deref(),
+            )?;
+            print!("{}", quadstack::tune::render(&r));
+            if let Some(p) = &a.out {
+                println!("wrote {}", p.display());
+            }
+            if let Some(p) = &a.json {
+                std::fs::write(p, serde_json::to_string_pretty(&r)?)
+                    .with_context(|| format!("{}: cannot write", p.display()))?;
+            }
+            Ok(())
         }
         Command::Bench(b) => match b.what {
             BenchWhat::Sim(a) => cli::bench_sim(&a),

@@ -8,6 +8,7 @@
 //! duration_s = 60.0
 //! mass_estimate_ratio = 0.9        # the controller believes m is 10% less than it is
 //! trajectory = { kind = "circular", radius_m = 2.0, omega_rad_s = 0.5, altitude_m = 2.0 }
+//! gains_file = "tuned.toml"        # optional: this law's table of a gains file (`quadstack tune`)
 //! [gains]                          # overrides of configs/gains/position.toml for this law
 //! ki = 4.0
 //! [attitude_gains]                 # overrides of configs/gains/attitude.toml
@@ -65,6 +66,10 @@ pub struct ScenarioFile {
     pub mass_estimate_ratio: f64,
     #[serde(default = "one")]
     pub thrust_coefficient_ratio: f64,
+    /// A gains file (one table per law, e.g. what `quadstack tune` writes): its table for
+    /// this law overrides configs/gains/position.toml; `[gains]` then overrides both.
+    #[serde(default)]
+    pub gains_file: Option<String>,
     #[serde(default)]
     pub gains: toml::Table,
     #[serde(default)]
@@ -286,8 +291,25 @@ impl Scenario {
             }
             config::load_vehicle(&p.display().to_string())?
         };
-        let law = GainSet::defaults()
-            .with_overrides(kind, &f.gains)
+        let mut base = GainSet::defaults().get(kind);
+        if let Some(g) = &f.gains_file {
+            let p = config::relative_to(path, g);
+            let text =
+                config::read(&p).map_err(|e| fe(FieldError::new("gains_file", e.to_string())))?;
+            let gf = p.display().to_string();
+            let root: toml::Table = config::parse(&text, &gf)?;
+            let Some(toml::Value::Table(t)) = root.get(kind.name()) else {
+                return Err(fe(FieldError::new(
+                    "gains_file",
+                    format!("{gf} has no [{}] table", kind.name()),
+                )));
+            };
+            base = base
+                .with_overrides(t)
+                .map_err(|e| ConfigError::field(&gf, e.within(kind.name())))?;
+        }
+        let law = base
+            .with_overrides(&f.gains)
             .map_err(|e| fe(e.within("gains")))?;
         let attitude = AttitudeGains::defaults()
             .with_overrides(&f.attitude_gains)
