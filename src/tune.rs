@@ -22,7 +22,6 @@ use anyhow::{bail, Context, Result};
 use argmin::core::{CostFunction, Executor, State};
 use argmin::solver::neldermead::NelderMead;
 use flight::scenario::Scenario;
-use position_control::gains::GainSet;
 use position_control::{LawGains, LawKind};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -141,13 +140,13 @@ impl Objective<'_> {
     }
 
     fn scenarios(&self, g: LawGains, draws: std::ops::Range<u64>) -> Result<Vec<Scenario>> {
-        let base = GainSet::defaults();
+        let base = &self.campaign.gains;
         draws
             .map(|i| {
                 let mut s = self
                     .campaign
                     .draw(self.law, i)
-                    .scenario(self.campaign, &base)?;
+                    .scenario(self.campaign, base)?;
                 s.law = g;
                 Ok(s)
             })
@@ -247,7 +246,7 @@ pub fn tune(c: &Campaign, o: &TuneOptions, out: Option<&Path>) -> Result<TuneRep
     if !c.laws.contains(&o.law) {
         bail!("campaign `{}` does not fly {}", c.name, o.law);
     }
-    let shipped = GainSet::defaults().get(o.law);
+    let shipped = c.gains.get(o.law);
     let obj = Objective {
         campaign: c,
         law: o.law,
@@ -288,7 +287,9 @@ pub fn tune(c: &Campaign, o: &TuneOptions, out: Option<&Path>) -> Result<TuneRep
         o.law,
         LawKind::Pd | LawKind::Pid | LawKind::Bs | LawKind::Sm
     );
-    let shipped_label = if thesis {
+    let shipped_label = if c.gains_file.is_some() {
+        "the campaign's gains_file"
+    } else if thesis {
         "shipped = thesis (Table I / Sec. V)"
     } else {
         "shipped"

@@ -59,6 +59,10 @@ fn bad_campaigns_are_refused_naming_the_file_and_field() {
             "draws_per_law = 5\n[draw]\ninitial_offset_m = { uniform = [-1.0, 1.0] }",
             "draw.initial_offset_m",
         ),
+        (
+            "draws_per_law = 5\ngains_file = \"nope.toml\"",
+            "gains_file",
+        ),
     ] {
         let e = campaign(text).expect_err(text);
         assert!(

@@ -82,6 +82,16 @@ pub fn read(path: &Path) -> Result<String, ConfigError> {
 }
 
 /// Resolve a path relative to a base file's directory (for `vehicle = "my.toml"` in a scenario).
+/// The shipped gains with a (partial) gains file's tables applied; errors name the file and
+/// `LAW.key`.
+pub fn load_gains_file(path: &Path) -> Result<position_control::gains::GainSet, ConfigError> {
+    let file = path.display().to_string();
+    let root: toml::Table = parse(&read(path)?, &file)?;
+    position_control::gains::GainSet::defaults()
+        .with_tables(&root)
+        .map_err(|e| ConfigError::field(&file, e))
+}
+
 pub fn relative_to(base: &Path, p: &str) -> PathBuf {
     let candidate = Path::new(p);
     if candidate.is_absolute() {

@@ -294,19 +294,16 @@ impl Scenario {
         let mut base = GainSet::defaults().get(kind);
         if let Some(g) = &f.gains_file {
             let p = config::relative_to(path, g);
-            let text =
-                config::read(&p).map_err(|e| fe(FieldError::new("gains_file", e.to_string())))?;
-            let gf = p.display().to_string();
-            let root: toml::Table = config::parse(&text, &gf)?;
-            let Some(toml::Value::Table(t)) = root.get(kind.name()) else {
+            let set = config::load_gains_file(&p)
+                .map_err(|e| fe(FieldError::new("gains_file", e.to_string())))?;
+            let root: toml::Table = config::parse(&config::read(&p)?, &p.display().to_string())?;
+            if !root.contains_key(kind.name()) {
                 return Err(fe(FieldError::new(
                     "gains_file",
-                    format!("{gf} has no [{}] table", kind.name()),
+                    format!("{} has no [{}] table", p.display(), kind.name()),
                 )));
-            };
-            base = base
-                .with_overrides(t)
-                .map_err(|e| ConfigError::field(&gf, e.within(kind.name())))?;
+            }
+            base = set.get(kind);
         }
         let law = base
             .with_overrides(&f.gains)

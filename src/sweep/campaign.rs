@@ -11,6 +11,7 @@
 //! vehicle = "iris"
 //! duration_s = 30.0
 //! safety_bound_m = 5.0                    # an error beyond this counts as leaving the bound
+//! gains_file = "tuned.toml"               # optional: fly these gains (e.g. `quadstack tune`'s)
 //! [draw]                                  # each a { fixed = x } or { uniform = [lo, hi] }
 //! mass_estimate_ratio = { uniform = [0.8, 1.2] }
 //! thrust_coefficient_ratio = { uniform = [0.9, 1.1] }
@@ -153,6 +154,8 @@ struct CampaignFile {
     #[serde(default)]
     estimator: EstimatorKind,
     #[serde(default)]
+    gains_file: Option<String>,
+    #[serde(default)]
     draw: Draws,
 }
 fn d_seed() -> u64 {
@@ -182,6 +185,10 @@ pub struct Campaign {
     pub safety_bound_m: f64,
     /// The estimator every draw flies with (the sensor draws need `complementary`).
     pub estimator: EstimatorKind,
+    /// The gains every draw flies: the shipped ones, with `gains_file`'s tables applied.
+    pub gains: GainSet,
+    /// The gains file, when the campaign names one.
+    pub gains_file: Option<std::path::PathBuf>,
     pub draw: Draws,
 }
 
@@ -287,6 +294,12 @@ impl Campaign {
         } else {
             config::load_vehicle(&config::relative_to(path, &f.vehicle).display().to_string())?
         };
+        let gains_file = f.gains_file.as_ref().map(|g| config::relative_to(path, g));
+        let gains = match &gains_file {
+            None => GainSet::defaults(),
+            Some(p) => config::load_gains_file(p)
+                .map_err(|e| fe(FieldError::new("gains_file", e.to_string())))?,
+        };
         Ok(Self {
             name: f.name.unwrap_or_else(|| {
                 path.file_stem()
@@ -302,6 +315,8 @@ impl Campaign {
             duration_s: f.duration_s,
             safety_bound_m: f.safety_bound_m,
             estimator: f.estimator,
+            gains,
+            gains_file,
             draw: f.draw,
         })
     }
@@ -470,8 +485,20 @@ impl Drawn {
             self.turbulence_w20_kt,
             self.turbulence_seed
         );
+        let gains = if c.gains_file.is_some() {
+            let t: toml::Table = c
+                .gains
+                .get(self.law)
+                .named()
+                .into_iter()
+                .map(|(k, v)| (k, toml::Value::Float(v)))
+                .collect();
+            format!("\n[gains]\n{}", toml::to_string(&t).unwrap_or_default())
+        } else {
+            String::new()
+        };
         format!(
-            "{head}\n[plant]\ninitial_offset_ned_m = [{:?}, {:?}, {:?}]\nmotor_lag_ratio = {:?}\n\n[sensors]\n{sensors}",
+            "{head}{gains}\n[plant]\ninitial_offset_ned_m = [{:?}, {:?}, {:?}]\nmotor_lag_ratio = {:?}\n\n[sensors]\n{sensors}",
             o[0], o[1], o[2], self.motor_lag_ratio
         )
         .replacen(

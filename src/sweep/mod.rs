@@ -332,7 +332,7 @@ fn fly_all(
     shard: Shard,
     progress: bool,
 ) -> Result<(BTreeMap<LawKind, LawAgg>, u64, f64)> {
-    let gains = GainSet::defaults();
+    let gains = c.gains.clone();
     let total = c.draws_per_law * c.laws.len() as u64;
     let mine = (total + shard.count - 1 - shard.index) / shard.count;
     let bar = if progress {
@@ -714,7 +714,7 @@ pub fn bench(c: &Campaign, repeats: usize) -> Result<SweepBench> {
         anyhow::bail!("--repeats: must be at least 1");
     }
     let vehicle = crate::config::load_vehicle("iris")?;
-    let gains = GainSet::defaults();
+    let gains = c.gains.clone();
     let scenarios = crate::compare::Matrix::full().scenarios(&vehicle, &gains);
     let matrix_vehicle_s: f64 = scenarios.iter().map(|s| s.duration_s).sum();
     let (mut sw, mut mx) = (Vec::new(), Vec::new());

@@ -421,6 +421,30 @@ impl GainSet {
         self.gains[&kind]
     }
 
+    /// These gains with a partial gains file's tables applied (`[SM]`, `[PID]`, ...: each
+    /// overrides keys of its law, e.g. what `quadstack tune` writes). Unknown laws and keys,
+    /// NaN and out-of-range values are refused naming `LAW.key`; nothing is changed on error.
+    pub fn with_tables(&self, root: &toml::Table) -> Result<Self, FieldError> {
+        let mut out = self.clone();
+        for (name, value) in root {
+            let kind = LawKind::from_name(name).ok_or_else(|| {
+                FieldError::new(
+                    name.clone(),
+                    "unknown law (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
+                )
+            })?;
+            let toml::Value::Table(t) = value else {
+                return Err(FieldError::new(name.clone(), "must be a table of gains"));
+            };
+            let g = self
+                .get(kind)
+                .with_overrides(t)
+                .map_err(|e| e.within(name))?;
+            out.gains.insert(kind, g);
+        }
+        Ok(out)
+    }
+
     /// The gains of `kind` with some keys replaced (e.g. a scenario's `[gains]` table).
     /// Unknown keys, NaN and out-of-range values are refused; nothing is changed on error.
     pub fn with_overrides(
