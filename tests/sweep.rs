@@ -292,3 +292,22 @@ fn offset_motor_lag_and_sensor_draws_are_flown_and_replay_from_their_files() {
     assert_eq!(Some(max2), w.max_error_m, "{}", file.display());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Issue 9's reported case: ISM on the circle in a steady 5 m/s wind towards (4, −3, 0) m/s.
+/// It was lost within 1.5 s (43 m off); now it tracks the circle.
+#[test]
+fn the_reported_ism_breeze_flies() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let s =
+        flight::scenario::Scenario::load(&root.join("configs/scenarios/ism-breeze.toml")).unwrap();
+    let (r, _) = flight::sim::run(&s, None);
+    assert!(!r.diverged);
+    let max = [r.metrics.x.max, r.metrics.y.max, r.metrics.z.max]
+        .into_iter()
+        .fold(0.0, f64::max);
+    let mae = [r.metrics.x.mae, r.metrics.y.mae, r.metrics.z.mae]
+        .into_iter()
+        .fold(0.0, f64::max);
+    // The circle's start (at rest while the reference moves at 1 m/s) is its largest error.
+    assert!(max < 0.5 && mae < 0.02, "max {max} m, MAE {mae} m");
+}

@@ -294,8 +294,16 @@ pub fn run(scenario: &Scenario, record_hz: Option<f64>) -> (RunResult, Option<Re
     let mut cmd = Command::hover(&scenario.vehicle);
     let mut thrust = scenario.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
+    // With the truth estimator nothing reads the sensors: they are not sampled (6% of a
+    // flight's time; the sensor model's own generator makes the results the same either way).
+    let idle = SensorSample {
+        t_s: 0.0,
+        accel: Vector3::zeros(),
+        gyro: Vector3::zeros(),
+        fix: None,
+    };
     for k in 0..sched.steps {
-        let sensors = plant.sensors(k);
+        let sensors = if fusing { plant.sensors(k) } else { idle };
         let truth = plant.truth();
         let x = estimator.update(&truth, &sensors);
         if fusing {
