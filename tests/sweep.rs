@@ -311,3 +311,35 @@ fn the_reported_ism_breeze_flies() {
     // The circle's start (at rest while the reference moves at 1 m/s) is its largest error.
     assert!(max < 0.5 && mae < 0.02, "max {max} m, MAE {mae} m");
 }
+
+/// Trajectory parameters are drawn too, and the scenario file carries them.
+#[test]
+fn trajectory_parameters_are_drawn() {
+    let text = "name = \"tp\"\ndraws_per_law = 4\nlaws = [\"BS\"]\ntrajectories = [\"circular\"]\n\
+        [draw]\ncircle_radius_m = { uniform = [1.0, 3.0] }\ncircle_omega_rad_s = { uniform = [0.25, 1.0] }\n\
+        altitude_m = { uniform = [1.0, 5.0] }\n";
+    let c = campaign(text).unwrap();
+    let d = c.draw(position_control::LawKind::Bs, 2);
+    let Some(position_control::Trajectory::Circular {
+        radius_m,
+        omega_rad_s,
+        altitude_m,
+    }) = d.trajectory()
+    else {
+        panic!("a circle");
+    };
+    assert!((1.0..3.0).contains(&radius_m) && radius_m != 2.0);
+    assert!((0.25..1.0).contains(&omega_rad_s));
+    assert!((1.0..5.0).contains(&altitude_m));
+    let file = c.name.clone() + ".toml";
+    let path = std::env::temp_dir().join(format!("{}-{file}", std::process::id()));
+    std::fs::write(&path, d.scenario_toml(&c)).unwrap();
+    let s = flight::scenario::Scenario::load(&path).unwrap();
+    assert_eq!(Some(s.trajectory), d.trajectory());
+    let _ = std::fs::remove_file(&path);
+    assert!(
+        campaign("draws_per_law = 2\n[draw]\ncircle_radius_m = { uniform = [0.0, 1.0] }")
+            .unwrap_err()
+            .contains("draw.circle_radius_m")
+    );
+}

@@ -23,6 +23,9 @@
 //! # with estimator = "complementary" (top level), the sensors too:
 //! sensor_noise_scale = { uniform = [0.5, 3.0] }     # every noise and bias of the default sensors
 //! fix_delay_s = { uniform = [0.0, 0.1] }            # the pose fix's delay
+//! circle_radius_m = { uniform = [1.0, 4.0] }        # the circular trajectories' radius,
+//! circle_omega_rad_s = { uniform = [0.25, 1.0] }    # their angular rate,
+//! altitude_m = { uniform = [1.0, 5.0] }             # and hover's and circular's altitude
 //! ```
 
 use std::path::Path;
@@ -104,6 +107,21 @@ pub struct Draws {
     pub sensor_noise_scale: Dist,
     #[serde(default = "d_fix_delay")]
     pub fix_delay_s: Dist,
+    #[serde(default = "d_radius")]
+    pub circle_radius_m: Dist,
+    #[serde(default = "d_omega")]
+    pub circle_omega_rad_s: Dist,
+    #[serde(default = "d_altitude")]
+    pub altitude_m: Dist,
+}
+fn d_radius() -> Dist {
+    fixed(2.0)
+}
+fn d_omega() -> Dist {
+    fixed(0.5)
+}
+fn d_altitude() -> Dist {
+    fixed(2.0)
 }
 fn d_fix_delay() -> Dist {
     fixed(SensorConfig::default().fix_delay_s)
@@ -129,6 +147,9 @@ impl Default for Draws {
             motor_lag_ratio: d_one(),
             sensor_noise_scale: d_one(),
             fix_delay_s: d_fix_delay(),
+            circle_radius_m: d_radius(),
+            circle_omega_rad_s: d_omega(),
+            altitude_m: d_altitude(),
         }
     }
 }
@@ -279,6 +300,15 @@ impl Campaign {
         d.fix_delay_s
             .check("draw.fix_delay_s", 0.0, 1.0)
             .map_err(fe)?;
+        d.circle_radius_m
+            .check("draw.circle_radius_m", 0.1, 50.0)
+            .map_err(fe)?;
+        d.circle_omega_rad_s
+            .check("draw.circle_omega_rad_s", 0.01, 5.0)
+            .map_err(fe)?;
+        d.altitude_m
+            .check("draw.altitude_m", 0.5, 100.0)
+            .map_err(fe)?;
         let sensors_drawn = d.sensor_noise_scale != d_one() || d.fix_delay_s != d_fix_delay();
         if sensors_drawn && f.estimator == EstimatorKind::Truth {
             return Err(fe(FieldError::new(
@@ -355,6 +385,9 @@ impl Campaign {
             sensor_noise_scale: d.sensor_noise_scale.sample(&mut rng),
             fix_delay_s: d.fix_delay_s.sample(&mut rng),
             sensor_seed: rng.gen_range(0..=i64::MAX as u64),
+            circle_radius_m: d.circle_radius_m.sample(&mut rng),
+            circle_omega_rad_s: d.circle_omega_rad_s.sample(&mut rng),
+            altitude_m: d.altitude_m.sample(&mut rng),
         }
     }
 }
@@ -376,6 +409,9 @@ pub struct Drawn {
     pub sensor_noise_scale: f64,
     pub fix_delay_s: f64,
     pub sensor_seed: u64,
+    pub circle_radius_m: f64,
+    pub circle_omega_rad_s: f64,
+    pub altitude_m: f64,
 }
 
 impl Drawn {
@@ -389,6 +425,33 @@ impl Drawn {
         ]
     }
 
+    /// The drawn trajectory: the named one with the drawn radius, rate and altitude.
+    pub fn trajectory(&self) -> Option<Trajectory> {
+        let mut t = Trajectory::by_name(&self.trajectory)?;
+        match &mut t {
+            Trajectory::Hover { altitude_m } => *altitude_m = self.altitude_m,
+            Trajectory::Circular {
+                radius_m,
+                omega_rad_s,
+                altitude_m,
+            } => {
+                *radius_m = self.circle_radius_m;
+                *omega_rad_s = self.circle_omega_rad_s;
+                *altitude_m = self.altitude_m;
+            }
+            Trajectory::CircularAscending {
+                radius_m,
+                omega_rad_s,
+                ..
+            } => {
+                *radius_m = self.circle_radius_m;
+                *omega_rad_s = self.circle_omega_rad_s;
+            }
+            _ => {}
+        }
+        Some(t)
+    }
+
     /// The scenario it flies (default gains, rates and plant; the truth estimator).
     pub fn scenario(&self, c: &Campaign, gains: &GainSet) -> Result<Scenario> {
         let mut s = Scenario::for_matrix(
@@ -400,6 +463,9 @@ impl Drawn {
         )
         .ok_or_else(|| anyhow::anyhow!("unknown trajectory `{}`", self.trajectory))?;
         s.name = format!("{}-{}-{}", c.name, self.law, self.index);
+        if let Some(t) = self.trajectory() {
+            s.trajectory = t;
+        }
         s.duration_s = c.duration_s;
         s.mass_estimate_ratio = self.mass_estimate_ratio;
         s.thrust_coefficient_ratio = self.thrust_coefficient_ratio;
@@ -443,7 +509,8 @@ impl Drawn {
 
     /// A scenario file that `quadstack sim` flies to the same numbers.
     pub fn scenario_toml(&self, c: &Campaign) -> String {
-        let tr = Trajectory::by_name(&self.trajectory)
+        let tr = self
+            .trajectory()
             .map(|t| {
                 toml::to_string(&t)
                     .unwrap_or_default()
