@@ -73,6 +73,14 @@ impl Dist {
         Ok(())
     }
 
+    /// The smallest and largest value it gives.
+    pub fn bounds(&self) -> (f64, f64) {
+        match *self {
+            Dist::Fixed(x) => (x, x),
+            Dist::Uniform([a, b]) => (a, b),
+        }
+    }
+
     fn sample(&self, rng: &mut impl Rng) -> f64 {
         match *self {
             Dist::Fixed(x) => x,
@@ -213,6 +221,9 @@ pub struct Campaign {
     pub draw: Draws,
 }
 
+/// How far above the ground a drawn start must stay [m].
+pub const START_CLEARANCE_M: f64 = 0.5;
+
 /// The most draws per law a campaign may ask for.
 pub const MAX_DRAWS: u64 = 10_000_000;
 
@@ -309,6 +320,31 @@ impl Campaign {
         d.altitude_m
             .check("draw.altitude_m", 0.5, 100.0)
             .map_err(fe)?;
+        // A start off the reference must stay clear of the ground: a vehicle started a few
+        // centimetres up with a downward transient is a crash of the campaign, not of the law.
+        let (_, off_max) = d.initial_offset_m.bounds();
+        let (alt_min, _) = d.altitude_m.bounds();
+        for t in &trajectories {
+            let Some(mut tr) = Trajectory::by_name(t) else {
+                continue;
+            };
+            if let Trajectory::Hover { altitude_m } | Trajectory::Circular { altitude_m, .. } =
+                &mut tr
+            {
+                *altitude_m = alt_min;
+            }
+            let h = -tr.sample(0.0).p.z;
+            if off_max > h - START_CLEARANCE_M {
+                return Err(fe(FieldError::new(
+                    "draw.initial_offset_m",
+                    format!(
+                        "up to {off_max} m could start the vehicle within {START_CLEARANCE_M} m of \
+                         the ground: `{t}` starts {h} m up (keep it at most {:.2} m)",
+                        h - START_CLEARANCE_M
+                    ),
+                )));
+            }
+        }
         let sensors_drawn = d.sensor_noise_scale != d_one() || d.fix_delay_s != d_fix_delay();
         if sensors_drawn && f.estimator == EstimatorKind::Truth {
             return Err(fe(FieldError::new(
