@@ -34,6 +34,13 @@ enum Command {
     Sweep(SweepArgs),
     /// Optimise a law's gains over a campaign's draws (Nelder-Mead), validated on held-out draws.
     Tune(TuneArgs),
+    /// The ground station over Zenoh: runs `gcs` of services/ground_link (built with
+    /// `cargo build --release -p ground_link`), so this binary links no Zenoh.
+    #[command(disable_help_flag = true)]
+    Gcs {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Benchmarks (timing; not tests).
     Bench(BenchArgs),
 }
@@ -387,6 +394,20 @@ fn run() -> Result<()> {
                     .with_context(|| format!("{}: cannot write", p.display()))?;
             }
             Ok(())
+        }
+        Command::Gcs { args } => {
+            let exe = std::env::current_exe()?
+                .parent()
+                .map(|d| d.join("gcs"))
+                .context("no directory of quadstack")?;
+            if !exe.exists() {
+                bail!(
+                    "{}: the ground station is not built; build it with `cargo build --release -p ground_link`",
+                    exe.display()
+                );
+            }
+            let status = std::process::Command::new(&exe).args(&args).status()?;
+            std::process::exit(status.code().unwrap_or(1));
         }
         Command::Bench(b) => match b.what {
             BenchWhat::Sim(a) => cli::bench_sim(&a),

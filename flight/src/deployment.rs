@@ -11,6 +11,11 @@
 //! # due_poll = { lead_us = 20, window_us = 100 }   # realtime, iceoryx2: poll near due time
 //! [scheduling]                 # optional, Linux: CPU affinity and SCHED_FIFO priority
 //! hil_bridge = { cpus = [1], fifo_priority = 40 }   # fifo_priority: realtime only
+//! [ground_link]                # if processes has "ground_link" (services/ground_link)
+//! listen = "tcp/127.0.0.1:7447"   # the Zenoh endpoint (default: loopback only)
+//! vehicle_id = "sim-lockstep"  # key space quadstack/<vehicle_id>/... (default: the name)
+//! telemetry_hz = 50.0
+//! encoding = "wire"            # or "json"
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
 //! estimator = "truth"          # or "complementary" (the flight's estimator)
@@ -111,7 +116,55 @@ struct DeploymentFile {
     due_poll: Option<DuePollFile>,
     #[serde(default)]
     scheduling: BTreeMap<String, SchedFile>,
+    #[serde(default)]
+    ground_link: GroundLinkFile,
     flight: toml::Table,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GroundLinkFile {
+    #[serde(default)]
+    listen: Option<String>,
+    #[serde(default)]
+    vehicle_id: Option<String>,
+    #[serde(default)]
+    telemetry_hz: Option<f64>,
+    #[serde(default)]
+    encoding: Option<Encoding>,
+}
+
+/// How ground_link encodes telemetry (the sample's Zenoh encoding says which).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Encoding {
+    /// The stack's wire codec (shared_types::wire), `application/octet-stream`.
+    #[default]
+    Wire,
+    /// JSON, `application/json`.
+    Json,
+}
+
+/// `[ground_link]`: where the ground link listens and who it says it is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroundLink {
+    /// The Zenoh endpoint it listens on (default `tcp/127.0.0.1:7447`: loopback only).
+    pub listen: String,
+    /// The vehicle's id in the key space `quadstack/<vehicle_id>/...` (default: the name).
+    pub vehicle_id: String,
+    /// `telemetry/state` and `telemetry/tracking` rate [Hz] (default 50).
+    pub telemetry_hz: f64,
+    pub encoding: Encoding,
+}
+
+/// The ground link's default endpoint: loopback only, so nothing is reachable from outside
+/// unless the deployment says so.
+pub const GROUND_LINK_LISTEN: &str = "tcp/127.0.0.1:7447";
+
+fn key_chunk_ok(s: &str) -> bool {
+    !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
 /// `[scheduling]` entries as written (wide integers, so a bad value is refused by the range
@@ -166,6 +219,7 @@ pub struct Deployment {
     pub due_poll_us: Option<(u64, u64)>,
     /// Per process (by name): CPU affinity and real-time priority; absent = OS default.
     pub scheduling: BTreeMap<String, Sched>,
+    pub ground_link: GroundLink,
     pub scenario: Scenario,
 }
 
@@ -339,6 +393,46 @@ impl Deployment {
                 format!("`{name}`: use letters, digits, - and _ only"),
             ));
         }
+        let g = &d.ground_link;
+        let listen = g
+            .listen
+            .clone()
+            .unwrap_or_else(|| GROUND_LINK_LISTEN.into());
+        let endpoint_ok = listen.split_once('/').is_some_and(|(proto, addr)| {
+            matches!(proto, "tcp" | "tls" | "udp") && addr.contains(':')
+        });
+        if !endpoint_ok {
+            return Err(field(
+                "ground_link.listen",
+                format!("`{listen}` is not a Zenoh endpoint such as tcp/127.0.0.1:7447"),
+            ));
+        }
+        let vehicle_id = g.vehicle_id.clone().unwrap_or_else(|| name.clone());
+        if !key_chunk_ok(&vehicle_id) {
+            return Err(field(
+                "ground_link.vehicle_id",
+                format!("`{vehicle_id}`: use letters, digits, - and _ only (it is a key chunk)"),
+            ));
+        }
+        let telemetry_hz = g.telemetry_hz.unwrap_or(50.0);
+        if !(telemetry_hz.is_finite() && telemetry_hz > 0.0 && telemetry_hz <= 1000.0) {
+            return Err(field(
+                "ground_link.telemetry_hz",
+                format!("must be in (0, 1000] Hz, got {telemetry_hz}"),
+            ));
+        }
+        if processes.contains(&Process::GroundLink) && d.transport != Transport::Iceoryx2 {
+            return Err(field(
+                "processes",
+                "ground_link reads the stack over iceoryx2: use transport = \"iceoryx2\"".into(),
+            ));
+        }
+        let ground_link = GroundLink {
+            listen,
+            vehicle_id,
+            telemetry_hz,
+            encoding: g.encoding.unwrap_or_default(),
+        };
         Ok(Self {
             name,
             mode: d.mode,
@@ -348,6 +442,7 @@ impl Deployment {
             transport: d.transport,
             due_poll_us: d.due_poll.map(|p| (p.lead_us, p.window_us)),
             scheduling,
+            ground_link,
             scenario,
         })
     }

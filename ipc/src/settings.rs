@@ -1,6 +1,8 @@
 //! iceoryx2 service settings, identical in every process (iceoryx2 refuses mismatched ones).
 
-pub const MAX_PUBLISHERS: usize = 4;
+/// Health has one publisher per process (five with ground_link), requests two (the supervisor
+/// and ground_link).
+pub const MAX_PUBLISHERS: usize = 8;
 pub const MAX_SUBSCRIBERS: usize = 16;
 pub const MAX_NODES: usize = 24;
 pub const BUFFER: usize = 64;

@@ -114,6 +114,9 @@ pub fn main_with(
             Process::Estimator => estimator_node::run(&d, &args),
             Process::PositionControl => position::run(&d, &args),
             Process::AttitudeControl => attitude::run(&d, &args),
+            Process::GroundLink => Err(anyhow::anyhow!(
+                "ground_link is its own binary (services/ground_link), not a node of this crate"
+            )),
         }
     });
     if let Err(e) = r {

@@ -118,6 +118,8 @@ pub enum Process {
     PositionControl = 2,
     #[serde(rename = "attitude_control")]
     AttitudeControl = 3,
+    #[serde(rename = "ground_link")]
+    GroundLink = 4,
 }
 
 /// When a process uses a topic.
@@ -131,13 +133,17 @@ pub enum When {
     /// Read when someone produces it (requests from the supervisor or a ground station);
     /// never required.
     IfProduced,
+    /// Watched, as a monitor watches (the ground link's telemetry): never required, and its
+    /// producer does not wait for this reader at start-up — a ground station is never on the
+    /// control chain's critical path.
+    Monitoring,
 }
 
 impl When {
     /// Whether the use applies to a flight with (`fusing`) or without a fusing estimator.
     pub fn applies(self, fusing: bool) -> bool {
         match self {
-            When::Always | When::IfProduced => true,
+            When::Always | When::IfProduced | When::Monitoring => true,
             When::TruthEstimator => !fusing,
             When::FusingEstimator => fusing,
         }
@@ -181,7 +187,7 @@ pub struct ProcessKind {
 }
 
 /// Every process kind, in start order.
-pub const PROCESS_TABLE: [ProcessKind; 4] = [
+pub const PROCESS_TABLE: [ProcessKind; 5] = [
     ProcessKind {
         process: Process::AttitudeControl,
         name: "attitude_control",
@@ -224,6 +230,28 @@ pub const PROCESS_TABLE: [ProcessKind; 4] = [
         start_order: 2,
         plant_side: false,
     },
+    // The one network-facing process (services/ground_link): it watches the flight and turns
+    // a ground station's requests into position_control's live changes. Started before the
+    // plant so it is up when the flight begins; nothing waits for it.
+    ProcessKind {
+        process: Process::GroundLink,
+        name: "ground_link",
+        binary: "ground_link",
+        short: "gnd",
+        inputs: &[
+            uses(Topic::Monitor, When::Monitoring),
+            uses(Topic::Reference, When::Monitoring),
+            uses(Topic::ChangeResult, When::Monitoring),
+            uses(Topic::Health, When::Monitoring),
+        ],
+        outputs: &[
+            uses(Topic::Gains, When::IfProduced),
+            uses(Topic::Law, When::IfProduced),
+            uses(Topic::Trajectory, When::IfProduced),
+        ],
+        start_order: 3,
+        plant_side: false,
+    },
     ProcessKind {
         process: Process::HilBridge,
         name: "hil_bridge",
@@ -241,7 +269,7 @@ pub const PROCESS_TABLE: [ProcessKind; 4] = [
             uses(Topic::Sensors, When::FusingEstimator),
             always(Topic::Monitor),
         ],
-        start_order: 3,
+        start_order: 4,
         plant_side: true,
     },
 ];
@@ -286,9 +314,17 @@ impl ProcessKind {
     }
     /// Whether it must have a producer of `topic` (an input it cannot do without).
     pub fn needs(&self, topic: Topic, fusing: bool) -> bool {
+        self.inputs.iter().any(|u| {
+            u.topic == topic
+                && !matches!(u.when, When::IfProduced | When::Monitoring)
+                && u.when.applies(fusing)
+        })
+    }
+    /// Whether a producer of `topic` waits for it at start-up (it reads it, not as a monitor).
+    pub fn awaited_on(&self, topic: Topic, fusing: bool) -> bool {
         self.inputs
             .iter()
-            .any(|u| u.topic == topic && u.when != When::IfProduced && u.when.applies(fusing))
+            .any(|u| u.topic == topic && u.when != When::Monitoring && u.when.applies(fusing))
     }
     pub fn writes(&self, topic: Topic, fusing: bool) -> bool {
         self.outputs
@@ -317,7 +353,7 @@ impl Graph {
     pub fn consumers(&self, topic: Topic) -> usize {
         self.processes
             .iter()
-            .filter(|p| p.kind().reads(topic, self.fusing))
+            .filter(|p| p.kind().awaited_on(topic, self.fusing))
             .count()
     }
     /// Whether a process of the deployment produces `topic`.

@@ -24,13 +24,18 @@ pub fn pinned_scheduling() -> Result<(String, String)> {
     // Priority rising downstream along the chain (position 10 < estimator 20 < attitude 30
     // < plant 40): each hand-over is a preemption on the one CPU.
     let prio = |p: Process| match p {
-        Process::PositionControl => 10,
-        Process::Estimator => 20,
-        Process::AttitudeControl => 30,
-        Process::HilBridge => 40,
+        Process::PositionControl => Some(10),
+        Process::Estimator => Some(20),
+        Process::AttitudeControl => Some(30),
+        Process::HilBridge => Some(40),
+        // Not on the control chain: the bench's stacks do not run it.
+        Process::GroundLink => None,
     };
     for k in shared_types::PROCESS_TABLE {
-        let (p, prio) = (k.name, prio(k.process));
+        let Some(prio) = prio(k.process) else {
+            continue;
+        };
+        let p = k.name;
         if fifo {
             t += &format!("{p} = {{ cpus = [{cpu}], fifo_priority = {prio} }}\n");
         } else {

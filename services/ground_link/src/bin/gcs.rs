@@ -1,0 +1,173 @@
+//! `gcs`: the ground station (`quadstack gcs ...` runs it). Connects as a Zenoh client to a
+//! vehicle's ground link (or a router) and reads or changes it. A refusal or a timeout prints
+//! the reason and exits non-zero.
+
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Result};
+use clap::{Parser, Subcommand};
+use serde_json::{json, Value};
+use zenoh::Wait;
+
+#[derive(Parser)]
+#[command(name = "gcs", about = "quadstack ground station over Zenoh")]
+struct Cli {
+    /// The endpoint to connect to (a vehicle's ground link or a router).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: String,
+    /// The vehicle's id (key space quadstack/<vehicle>/...).
+    #[arg(long, default_value = "sim-lockstep")]
+    vehicle: String,
+    /// How long to wait for an answer [s].
+    #[arg(long, default_value_t = 5.0)]
+    timeout: f64,
+    #[command(subcommand)]
+    what: What,
+}
+
+#[derive(Subcommand)]
+enum What {
+    /// Print the vehicle's telemetry as it arrives (JSON lines); `--count N` stops after N.
+    Watch {
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// Gains of a law.
+    Gains {
+        #[command(subcommand)]
+        op: GainsOp,
+    },
+    /// Switch the active law (bumpless).
+    Law {
+        #[command(subcommand)]
+        op: LawOp,
+    },
+    /// Fly a trajectory: KIND [NAME=VALUE...] (circular radius_m=2 omega_rad_s=0.5, hover-at ...).
+    Trajectory { kind: String, values: Vec<String> },
+    /// Hold the current position.
+    Hold,
+    /// Land where the vehicle is.
+    Land,
+}
+
+#[derive(Subcommand)]
+enum GainsOp {
+    Get { law: String },
+    Set { law: String, values: Vec<String> },
+}
+
+#[derive(Subcommand)]
+enum LawOp {
+    Set { name: String },
+}
+
+fn pairs(values: &[String]) -> Result<serde_json::Map<String, Value>> {
+    let mut m = serde_json::Map::new();
+    for v in values {
+        let (k, x) = v
+            .split_once('=')
+            .ok_or_else(|| anyhow!("`{v}`: expected NAME=VALUE"))?;
+        let val = match x.parse::<f64>() {
+            Ok(f) => json!(f),
+            Err(_) => json!(x),
+        };
+        m.insert(k.to_string(), val);
+    }
+    Ok(m)
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("gcs: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("connect/endpoints", format!("[\"{}\"]", cli.connect)),
+    ] {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
+    }
+    let session = zenoh::open(c)
+        .wait()
+        .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
+    let key = |s: &str| format!("quadstack/{}/{s}", cli.vehicle);
+    let timeout = Duration::from_secs_f64(cli.timeout);
+    let query = |suffix: &str, body: Option<Value>| -> Result<Value> {
+        let mut g = session.get(key(suffix)).timeout(timeout);
+        if let Some(b) = body {
+            g = g.payload(b.to_string());
+        }
+        let replies = g.wait().map_err(|e| anyhow!("query {suffix}: {e}"))?;
+        let Ok(r) = replies.recv() else {
+            bail!(
+                "no answer from vehicle `{}` on {suffix} within {timeout:?}",
+                cli.vehicle
+            );
+        };
+        let bytes = match r.result() {
+            Ok(s) => s.payload().to_bytes().to_vec(),
+            Err(e) => e.payload().to_bytes().to_vec(),
+        };
+        let v: Value = serde_json::from_slice(&bytes)
+            .map_err(|e| anyhow!("{suffix}: the answer is not JSON: {e}"))?;
+        Ok(v)
+    };
+    let print = |v: Value| -> Result<()> {
+        println!("{v}");
+        if v.get("ok") == Some(&Value::Bool(true)) {
+            Ok(())
+        } else {
+            bail!(
+                "refused: {}",
+                v.get("error")
+                    .and_then(Value::as_str)
+                    .unwrap_or("(no reason given)")
+            )
+        }
+    };
+    match cli.what {
+        What::Watch { count } => {
+            let sub = session
+                .declare_subscriber(key("telemetry/**"))
+                .wait()
+                .map_err(|e| anyhow!("subscribing: {e}"))?;
+            let mut n = 0;
+            while count.is_none_or(|c| n < c) {
+                let s = sub.recv().map_err(|e| anyhow!("telemetry: {e}"))?;
+                let body = s.payload().to_bytes();
+                let shown = match std::str::from_utf8(&body) {
+                    Ok(t) if t.starts_with('{') || t.starts_with('[') => t.to_string(),
+                    _ => format!("\"<{} bytes, wire codec>\"", body.len()),
+                };
+                println!("{{\"key\": \"{}\", \"value\": {shown}}}", s.key_expr());
+                n += 1;
+            }
+            Ok(())
+        }
+        What::Gains {
+            op: GainsOp::Get { law },
+        } => print(query(&format!("gains/{law}"), None)?),
+        What::Gains {
+            op: GainsOp::Set { law, values },
+        } => print(query(
+            &format!("gains/{law}/set"),
+            Some(Value::Object(pairs(&values)?)),
+        )?),
+        What::Law {
+            op: LawOp::Set { name },
+        } => print(query("control/law", Some(json!({ "law": name })))?),
+        What::Trajectory { kind, values } => {
+            let mut m = pairs(&values)?;
+            m.insert("kind".into(), json!(kind));
+            print(query("setpoint/trajectory", Some(Value::Object(m)))?)
+        }
+        What::Hold => print(query("setpoint/trajectory", Some(json!({"kind": "hold"})))?),
+        What::Land => print(query("setpoint/trajectory", Some(json!({"kind": "land"})))?),
+    }
+}

@@ -1,0 +1,470 @@
+//! `ground_link`: the one network-facing process of a deployment. It watches the flight on
+//! the stack's shared-memory topics like a monitor (nothing on the control chain waits for
+//! it) and speaks Zenoh 1.x to ground stations, under `quadstack/<vehicle_id>/`:
+//!
+//! | key | kind | body |
+//! |---|---|---|
+//! | `telemetry/state` | published at `telemetry_hz` | position, velocity, attitude, rates |
+//! | `telemetry/health` | published at 1 Hz | each process's health |
+//! | `telemetry/control` | published on change and at 1 Hz | active law, its gains, version |
+//! | `gains/<LAW>` | queryable | that law's gains and the version |
+//! | `gains/<LAW>/set` | queryable | `{"kp": 6.0, ...}` → `{"ok": true, "applied": {...}, "version": N}` |
+//! | `gains/<LAW>/applied` | published after each applied set | the law's gains after it |
+//! | `control/law` | queryable | `{"law": "SM"}` |
+//! | `setpoint/trajectory` | queryable | `{"kind": "circular", ...}`, `{"kind": "hold"}`, `{"kind": "land"}` |
+//!
+//! A request is validated here first ([`requests`]: the load-time rules) and refused with the
+//! reason, nothing sent; otherwise it goes to position_control as a live change, and the
+//! reply is sent when position_control's `change_result` for it arrives — after it was
+//! applied at a loop boundary, not when it was received. Telemetry is best-effort with
+//! congestion control Drop (a slow subscriber never stalls this process, and this process is
+//! never on the control chain anyway); replies are reliable. Zenoh runs its network on its
+//! own tokio runtime; this process's one thread reads the stack, answers queries from the
+//! queryables' channels and publishes, never blocking on a client.
+
+pub mod requests;
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use flight::changes::ChangeWhat;
+use flight::deployment::{Deployment, Encoding, GroundLink};
+use ipc::{Inbox, Outbox};
+use nodes::convert::{law_index, law_of, request_of, Request};
+use position_control::gains::GainSet;
+use position_control::LawKind;
+use serde_json::{json, Value};
+use shared_types::{
+    text, ChangeResult, GainsRequest, Health, LawRequest, Process, Topic, TrajectoryRequest,
+    VehicleState,
+};
+use zenoh::bytes::Encoding as ZEncoding;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::{Query, Queryable};
+use zenoh::Wait;
+
+/// How long a request waits for position_control's answer before it is answered with a
+/// timeout.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+/// Request ids of the ground link start here (the supervisor's scripted changes count from 1).
+pub const REQUEST_ID_BASE: u64 = 1 << 40;
+
+/// The Zenoh configuration of the ground link: a peer listening on the deployment's
+/// endpoint, multicast scouting off, connecting to nobody (ground stations connect to it).
+pub fn zenoh_config(g: &GroundLink) -> Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("listen/endpoints", format!("[\"{}\"]", g.listen)),
+    ] {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
+    }
+    Ok(c)
+}
+
+/// The key of `suffix` for vehicle `id`.
+pub fn key(id: &str, suffix: &str) -> String {
+    format!("quadstack/{id}/{suffix}")
+}
+
+/// A request sent to position_control, waiting for its answer.
+struct Pending {
+    query: Query,
+    what: Kind,
+    deadline: Instant,
+}
+
+#[derive(Clone, Copy)]
+enum Kind {
+    Gains(LawKind),
+    /// The law asked for: it is active from position_control's next loop step on (the
+    /// answer comes at the step that hands over).
+    Law(LawKind),
+    Trajectory,
+}
+
+/// What the ground link knows of position_control's configuration.
+struct Control {
+    gains: GainSet,
+    active: LawKind,
+    version: u64,
+}
+
+impl Control {
+    fn json(&self) -> Value {
+        json!({
+            "law": self.active.name(),
+            "gains": gains_json(&self.gains, self.active),
+            "version": self.version,
+        })
+    }
+}
+
+fn gains_json(g: &GainSet, law: LawKind) -> Value {
+    Value::Object(
+        g.get(law)
+            .named()
+            .into_iter()
+            .map(|(k, v)| (k, json!(v)))
+            .collect(),
+    )
+}
+
+fn state_json(s: &VehicleState) -> Value {
+    json!({
+        "t_s": s.timestamp_ns as f64 * 1e-9,
+        "seq": s.seq,
+        "position_ned_m": s.p_ned_m,
+        "velocity_ned_m_s": s.v_ned_m_s,
+        "attitude_wxyz": s.q_wxyz,
+        "rates_frd_rad_s": s.w_frd_rad_s,
+    })
+}
+
+fn health_json(h: &Health) -> Value {
+    json!({
+        "process": Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
+        "iterations": h.iterations,
+        "period_p99_us": h.period_p99_us,
+        "deadline_misses": h.deadline_misses,
+        "rejected_inputs": h.rejected_inputs,
+        "rss_kib": h.rss_kib,
+        "changes_applied": h.changes_applied,
+        "changes_refused": h.changes_refused,
+    })
+}
+
+fn error(e: impl std::fmt::Display) -> Vec<u8> {
+    json!({"ok": false, "error": e.to_string()})
+        .to_string()
+        .into_bytes()
+}
+
+/// Requests answered and refused, for this process's health.
+#[derive(Default)]
+struct Counts {
+    answered: u64,
+    refused: u64,
+    last_refusal: String,
+}
+
+/// The process: run until stopped.
+pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
+    let g = &d.ground_link;
+    let id = g.vehicle_id.clone();
+    let bus = nodes::bus(args, Process::GroundLink)?;
+    let mut health = nodes::HealthReporter::new(&bus, Process::GroundLink, d.mode, 1000.0)?;
+    let session = zenoh::open(zenoh_config(g)?)
+        .wait()
+        .map_err(|e| anyhow!("opening the zenoh session on {}: {e}", g.listen))?;
+    tracing::info!("vehicle `{id}` on {} (keys quadstack/{id}/...)", g.listen);
+
+    let telemetry = |suffix: &str| {
+        session
+            .declare_publisher(key(&id, suffix))
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::DataLow)
+            .wait()
+            .map_err(|e| anyhow!("zenoh publisher {suffix}: {e}"))
+    };
+    let pub_state = telemetry("telemetry/state")?;
+    let pub_health = telemetry("telemetry/health")?;
+    let pub_control = telemetry("telemetry/control")?;
+    let queryable =
+        |suffix: &str| -> Result<Queryable<zenoh::handlers::FifoChannelHandler<Query>>> {
+            session
+                .declare_queryable(key(&id, suffix))
+                .wait()
+                .map_err(|e| anyhow!("zenoh queryable {suffix}: {e}"))
+        };
+    let q_gains = queryable("gains/**")?;
+    let q_control = queryable("control/**")?;
+    let q_setpoint = queryable("setpoint/**")?;
+
+    let mut gains_out: Outbox<GainsRequest> = bus.outbox(Topic::Gains)?;
+    let mut law_out: Outbox<LawRequest> = bus.outbox(Topic::Law)?;
+    let mut traj_out: Outbox<TrajectoryRequest> = bus.outbox(Topic::Trajectory)?;
+    let mut results: Inbox<ChangeResult> = bus.inbox(Topic::ChangeResult)?;
+    let mut health_in: Inbox<Health> = bus.inbox::<Health>(Topic::Health)?.unordered();
+    let mut monitor: Option<Inbox<VehicleState>> = None;
+
+    let mut control = Control {
+        gains: GainSet::defaults()
+            .with_tables(&{
+                let mut t = toml::Table::new();
+                let own: toml::Table = d
+                    .scenario
+                    .law
+                    .named()
+                    .into_iter()
+                    .map(|(k, v)| (k, toml::Value::Float(v)))
+                    .collect();
+                t.insert(d.scenario.law.kind().name().into(), toml::Value::Table(own));
+                t
+            })
+            .map_err(|e| anyhow!("the flight's gains: {e}"))?,
+        active: d.scenario.law.kind(),
+        version: 0,
+    };
+    let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
+    let mut next_id = REQUEST_ID_BASE;
+    let mut healths: BTreeMap<u32, Health> = BTreeMap::new();
+    let mut counts = Counts::default();
+    let period = Duration::from_secs_f64(1.0 / g.telemetry_hz);
+    let (mut next_state, mut next_slow) = (Instant::now(), Instant::now());
+    let mut last_state: Option<VehicleState> = None;
+
+    while !ipc::stop_requested() {
+        let now = Instant::now();
+        // The flight's state (the plant's monitor topic, once the plant has created it).
+        if monitor.is_none() {
+            monitor = bus.try_inbox(Topic::Monitor)?;
+        }
+        if let Some(m) = monitor.as_mut() {
+            if let Some(s) = m.latest()? {
+                last_state = Some(s);
+            }
+        }
+        while let Some(h) = health_in.try_next()? {
+            healths.insert(h.process, h);
+        }
+        // position_control's answers.
+        while let Some(r) = results.try_next()? {
+            control.version = r.version;
+            if let Some(l) = law_of(r.law) {
+                control.active = l;
+            }
+            let Some(p) = pending.remove(&r.request_id) else {
+                continue;
+            };
+            let reply = answer(&mut control, &p, &r);
+            if let Kind::Gains(l) = p.what {
+                if r.accepted == 1 {
+                    let _ = session
+                        .put(key(&id, &format!("gains/{l}/applied")), reply.clone())
+                        .encoding(ZEncoding::APPLICATION_JSON)
+                        .wait();
+                }
+            }
+            if r.accepted == 1 {
+                counts.answered += 1;
+            } else {
+                counts.refused += 1;
+                counts.last_refusal = text(&r.reason);
+            }
+            reply_to(&p.query, reply);
+            publish_control(&pub_control, &control);
+        }
+        // Requests that position_control has not answered in time.
+        let late: Vec<u64> = pending
+            .iter()
+            .filter(|(_, p)| now >= p.deadline)
+            .map(|(k, _)| *k)
+            .collect();
+        for k in late {
+            if let Some(p) = pending.remove(&k) {
+                counts.refused += 1;
+                reply_to(&p.query, error("position_control did not answer in time"));
+            }
+        }
+        // New queries.
+        for q in [&q_gains, &q_control, &q_setpoint] {
+            while let Ok(Some(query)) = q.try_recv() {
+                let prefix = key(&id, "");
+                let suffix = query
+                    .key_expr()
+                    .as_str()
+                    .strip_prefix(&prefix)
+                    .unwrap_or("")
+                    .to_string();
+                let body: Vec<u8> = query
+                    .payload()
+                    .map(|p| p.to_bytes().to_vec())
+                    .unwrap_or_default();
+                match handle(&suffix, &body, &control) {
+                    Ok(Handled::Reply(v)) => reply_to(&query, v.to_string().into_bytes()),
+                    Ok(Handled::Send(what, kind)) => {
+                        next_id += 1;
+                        let sent = match request_of(&what, next_id, 0) {
+                            Request::Gains(m) => gains_out.send(*m),
+                            Request::Law(m) => law_out.send(m),
+                            Request::Trajectory(m) => traj_out.send(m),
+                        };
+                        match sent {
+                            Ok(n) if n >= 1 => {
+                                pending.insert(
+                                    next_id,
+                                    Pending {
+                                        query,
+                                        what: kind,
+                                        deadline: now + ANSWER_TIMEOUT,
+                                    },
+                                );
+                            }
+                            Ok(_) => {
+                                counts.refused += 1;
+                                reply_to(&query, error("position_control is not listening"));
+                            }
+                            Err(e) => {
+                                counts.refused += 1;
+                                reply_to(&query, error(format!("sending the request: {e}")));
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        counts.refused += 1;
+                        counts.last_refusal = e.clone();
+                        reply_to(&query, error(e));
+                    }
+                }
+            }
+        }
+        // Telemetry.
+        if now >= next_state {
+            next_state += period;
+            if next_state < now {
+                next_state = now + period;
+            }
+            if let Some(s) = &last_state {
+                let _ = match d.ground_link.encoding {
+                    Encoding::Json => pub_state
+                        .put(state_json(s).to_string())
+                        .encoding(ZEncoding::APPLICATION_JSON)
+                        .wait(),
+                    Encoding::Wire => match shared_types::wire::encode(s) {
+                        Ok(b) => pub_state
+                            .put(b)
+                            .encoding(ZEncoding::APPLICATION_OCTET_STREAM)
+                            .wait(),
+                        Err(_) => Ok(()),
+                    },
+                };
+            }
+        }
+        if now >= next_slow {
+            next_slow = now + Duration::from_secs(1);
+            let hs: Vec<Value> = healths.values().map(health_json).collect();
+            let _ = pub_health
+                .put(Value::Array(hs).to_string())
+                .encoding(ZEncoding::APPLICATION_JSON)
+                .wait();
+            publish_control(&pub_control, &control);
+        }
+        health.stats.iterations += 1;
+        health.changes_applied = counts.answered;
+        health.changes_refused = counts.refused;
+        health.last_refusal = shared_types::put_text(&counts.last_refusal);
+        health.maybe_publish()?;
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    health.publish_final()?;
+    Ok(())
+}
+
+enum Handled {
+    Reply(Value),
+    Send(ChangeWhat, Kind),
+}
+
+/// One query: answered at once (a get, a refusal) or a change to send.
+fn handle(suffix: &str, body: &[u8], c: &Control) -> Result<Handled, String> {
+    let parts: Vec<&str> = suffix.split('/').collect();
+    match parts.as_slice() {
+        ["gains", law] => {
+            let l = requests::law(law)?;
+            Ok(Handled::Reply(json!({
+                "ok": true,
+                "law": l.name(),
+                "gains": gains_json(&c.gains, l),
+                "version": c.version,
+                "active": l == c.active,
+            })))
+        }
+        ["gains", law, "set"] => {
+            let l = requests::law(law)?;
+            Ok(Handled::Send(
+                requests::gains_set(l, &c.gains, body)?,
+                Kind::Gains(l),
+            ))
+        }
+        ["control", "law"] => {
+            let what = requests::law_set(body)?;
+            let ChangeWhat::Law(l) = what else {
+                return Err("not a law".into());
+            };
+            Ok(Handled::Send(what, Kind::Law(l)))
+        }
+        ["setpoint", "trajectory"] => Ok(Handled::Send(
+            requests::trajectory_set(body)?,
+            Kind::Trajectory,
+        )),
+        _ => Err(format!("unknown key `{suffix}`")),
+    }
+}
+
+/// The reply to an answered request, and what it changes in the ground link's view.
+fn answer(c: &mut Control, p: &Pending, r: &ChangeResult) -> Vec<u8> {
+    if r.accepted != 1 {
+        return error(text(&r.reason));
+    }
+    match p.what {
+        Kind::Gains(l) => {
+            let mut t = toml::Table::new();
+            for g in &r.gains[..(r.count as usize).min(r.gains.len())] {
+                t.insert(text(&g.name), toml::Value::Float(g.value));
+            }
+            let mut root = toml::Table::new();
+            root.insert(l.name().into(), toml::Value::Table(t));
+            if let Ok(g) = c.gains.with_tables(&root) {
+                c.gains = g;
+            }
+            json!({"ok": true, "law": l.name(), "applied": gains_json(&c.gains, l), "version": r.version})
+                .to_string()
+                .into_bytes()
+        }
+        Kind::Law(l) => {
+            c.active = l;
+            json!({"ok": true, "law": l.name(), "version": r.version})
+                .to_string()
+                .into_bytes()
+        }
+        Kind::Trajectory => json!({"ok": true, "version": r.version})
+            .to_string()
+            .into_bytes(),
+    }
+}
+
+fn reply_to(q: &Query, body: Vec<u8>) {
+    let k = q.key_expr().clone();
+    if let Err(e) = q
+        .reply(k, body)
+        .encoding(ZEncoding::APPLICATION_JSON)
+        .wait()
+    {
+        tracing::warn!("reply on {}: {e}", q.key_expr());
+    }
+}
+
+fn publish_control(p: &zenoh::pubsub::Publisher<'_>, c: &Control) {
+    let _ = p
+        .put(c.json().to_string())
+        .encoding(ZEncoding::APPLICATION_JSON)
+        .wait();
+}
+
+/// The law index of a kind (for tests and the CLI).
+pub fn law_number(k: LawKind) -> u32 {
+    law_index(k)
+}
+
+/// Load the deployment, apply this process's scheduling, run.
+pub fn start(args: nodes::Args) -> Result<()> {
+    let d = Deployment::load(&args.deployment).with_context(|| "loading the deployment")?;
+    if let Some(s) = d.scheduling.get(Process::GroundLink.name()) {
+        nodes::sched::apply(Process::GroundLink.name(), s)?;
+    }
+    run(&d, &args)
+}

@@ -1,0 +1,155 @@
+//! A ground station's request bodies (JSON) turned into the stack's live changes, validated
+//! before anything is sent: what position_control would refuse is refused here first, with
+//! the same reason, and nothing is sent.
+
+use flight::changes::ChangeWhat;
+use position_control::gains::GainSet;
+use position_control::{LawKind, TrajectoryChange};
+use serde_json::Value;
+
+/// The largest request body accepted [bytes].
+pub const MAX_PAYLOAD: usize = 64 * 1024;
+
+/// Parse a body as a JSON object.
+pub fn object(payload: &[u8]) -> Result<serde_json::Map<String, Value>, String> {
+    if payload.len() > MAX_PAYLOAD {
+        return Err(format!(
+            "payload of {} bytes exceeds {MAX_PAYLOAD}",
+            payload.len()
+        ));
+    }
+    match serde_json::from_slice::<Value>(payload) {
+        Ok(Value::Object(m)) => Ok(m),
+        Ok(other) => Err(format!("expected a JSON object, got {}", kind_of(&other))),
+        Err(e) => Err(format!("not JSON: {e}")),
+    }
+}
+
+fn kind_of(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}
+
+/// The law named in a key (`gains/<LAW>`), or why not.
+pub fn law(name: &str) -> Result<LawKind, String> {
+    LawKind::from_name(name).ok_or_else(|| {
+        format!(
+            "unknown law `{name}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
+        )
+    })
+}
+
+/// `gains/<LAW>/set` with `{"kp": 6.0, ...}`: validated against `current` (the law's gains
+/// now) exactly as a gains file at load.
+pub fn gains_set(law: LawKind, current: &GainSet, payload: &[u8]) -> Result<ChangeWhat, String> {
+    let m = object(payload)?;
+    if m.is_empty() {
+        return Err("no gains given".into());
+    }
+    let mut values = toml::Table::new();
+    for (k, v) in &m {
+        let Some(x) = v.as_f64() else {
+            return Err(format!("{k}: expected a number, got {}", kind_of(v)));
+        };
+        values.insert(k.clone(), toml::Value::Float(x));
+    }
+    current
+        .get(law)
+        .with_overrides(&values)
+        .map_err(|e| e.to_string())?;
+    Ok(ChangeWhat::Gains { law, values })
+}
+
+/// `control/law` with `{"law": "SM"}`.
+pub fn law_set(payload: &[u8]) -> Result<ChangeWhat, String> {
+    let m = object(payload)?;
+    let name = match m.get("law") {
+        Some(Value::String(s)) => s,
+        Some(v) => return Err(format!("law: expected a string, got {}", kind_of(v))),
+        None => return Err("law: missing".into()),
+    };
+    if let Some(k) = m.keys().find(|k| *k != "law") {
+        return Err(format!("unknown key `{k}` (expected law)"));
+    }
+    Ok(ChangeWhat::Law(law(name)?))
+}
+
+/// `setpoint/trajectory` with `{"kind": "circular", "radius_m": 2.0, ...}`, `{"kind": "hold"}`
+/// or `{"kind": "land"}`: the trajectory kinds of a scenario's `[[changes]]`.
+pub fn trajectory_set(payload: &[u8]) -> Result<ChangeWhat, String> {
+    let m = object(payload)?;
+    let mut t = toml::Table::new();
+    for (k, v) in &m {
+        let tv = match v {
+            Value::String(s) => toml::Value::String(s.clone()),
+            Value::Number(n) => match n.as_f64() {
+                Some(x) => toml::Value::Float(x),
+                None => return Err(format!("{k}: not a finite number")),
+            },
+            other => {
+                return Err(format!(
+                    "{k}: expected a number or a string, got {}",
+                    kind_of(other)
+                ))
+            }
+        };
+        t.insert(k.clone(), tv);
+    }
+    TrajectoryChange::from_toml(&t)
+        .map(ChangeWhat::Trajectory)
+        .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_bodies_are_refused_with_a_reason() {
+        let g = GainSet::defaults();
+        for (body, want) in [
+            (&b"{\"kp\": 6.0, \"kd\": 10.0}"[..], None),
+            (b"{\"kp\": -1.0}", Some("kp")),
+            (b"{\"kq\": 1.0}", Some("kq")),
+            (b"{\"ki\": 60.0}", Some("unstable")),
+            (b"{\"kp\": \"6\"}", Some("expected a number")),
+            (b"{}", Some("no gains")),
+            (b"[1, 2]", Some("JSON object")),
+            (b"{\"kp\": 6.0", Some("not JSON")),
+            (b"\xff\xfe", Some("not JSON")),
+            (b"{\"kp\": 1e999}", Some("not JSON")),
+        ] {
+            let r = gains_set(LawKind::Pid, &g, body);
+            match want {
+                None => assert!(r.is_ok(), "{r:?}"),
+                Some(w) => {
+                    let e = r.expect_err(&String::from_utf8_lossy(body));
+                    assert!(e.contains(w), "{}: {e}", String::from_utf8_lossy(body));
+                }
+            }
+        }
+        let big = vec![b' '; MAX_PAYLOAD + 1];
+        assert!(gains_set(LawKind::Pid, &g, &big)
+            .unwrap_err()
+            .contains("exceeds"));
+        assert!(law_set(b"{\"law\": \"LQR\"}")
+            .unwrap_err()
+            .contains("unknown law"));
+        assert!(law_set(b"{\"law\": 3}")
+            .unwrap_err()
+            .contains("expected a string"));
+        assert!(matches!(
+            law_set(b"{\"law\": \"SM\"}"),
+            Ok(ChangeWhat::Law(LawKind::Sm))
+        ));
+        assert!(trajectory_set(b"{\"kind\": \"hold\"}").is_ok());
+        assert!(trajectory_set(b"{\"kind\": \"loop\"}").is_err());
+        assert!(trajectory_set(b"{\"kind\": \"circular\", \"radius_m\": -2.0}").is_err());
+    }
+}
