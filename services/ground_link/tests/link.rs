@@ -2,61 +2,11 @@
 //! loopback: gains read and set (the reply after position_control applied them), bad
 //! requests refused with a reason and nothing changed, a law switch, telemetry.
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Output};
-use std::time::{Duration, Instant};
+mod common;
 
-fn quadstack() -> PathBuf {
-    // target/release/deps/link-… → target/release/quadstack (the workspace build makes it).
-    let exe = std::env::current_exe().unwrap();
-    exe.parent().unwrap().parent().unwrap().join("quadstack")
-}
+use std::process::Output;
 
-struct Stack {
-    child: Option<Child>,
-    instance: String,
-}
-
-impl Drop for Stack {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            // SIGTERM first: the supervisor stops its processes; then make sure.
-            unsafe {
-                libc::kill(c.id() as i32, libc::SIGTERM);
-            }
-            let deadline = Instant::now() + Duration::from_secs(5);
-            while Instant::now() < deadline {
-                if let Ok(Some(_)) = c.try_wait() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        if let Ok(nodes) = ipc::Bus::live_nodes(&self.instance) {
-            for (_, pid) in nodes.into_iter().flat_map(|(n, p)| p.map(|p| (n, p))) {
-                unsafe {
-                    libc::kill(pid, libc::SIGKILL);
-                }
-            }
-        }
-        let _ = ipc::Bus::purge(&self.instance);
-    }
-}
-
-fn gcs(port: u16, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_gcs"))
-        .arg("--connect")
-        .arg(format!("tcp/127.0.0.1:{port}"))
-        .arg("--vehicle")
-        .arg("t1")
-        .arg("--timeout")
-        .arg("2")
-        .args(args)
-        .output()
-        .unwrap()
-}
+use common::gcs;
 
 fn json(o: &Output) -> serde_json::Value {
     let s = String::from_utf8_lossy(&o.stdout);
@@ -65,44 +15,9 @@ fn json(o: &Output) -> serde_json::Value {
 
 #[test]
 fn a_ground_station_reads_and_changes_a_flying_stack() {
-    let port = ipc::free_loopback_ports(1).unwrap()[0];
-    let instance = format!("gl{}", std::process::id());
-    let dir = std::env::temp_dir().join(format!("quadstack-gl-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dep = dir.join("d.toml");
-    std::fs::write(
-        &dep,
-        format!(
-            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
-             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\nencoding = \"json\"\n\
-             [flight]\nlaw = \"PID\"\nduration_s = 120.0\ntrajectory = {{ kind = \"hover\" }}\n"
-        ),
-    )
-    .unwrap();
-    let child = Command::new(quadstack())
-        .arg("up")
-        .arg("--deployment")
-        .arg(&dep)
-        .arg("--instance")
-        .arg(&instance)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let _stack = Stack {
-        child: Some(child),
-        instance,
-    };
+    let (_stack, port) = common::start("gl");
     // Up when the ground link answers.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let first = loop {
-        let o = gcs(port, &["gains", "get", "PID"]);
-        if o.status.success() {
-            break json(&o);
-        }
-        assert!(Instant::now() < deadline, "the ground link never answered");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let first = common::ready(port);
     assert_eq!(first["gains"]["kp"], 5.0);
     assert_eq!(first["version"], 0);
 
@@ -145,5 +60,4 @@ fn a_ground_station_reads_and_changes_a_flying_stack() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("quadstack/t1/telemetry/state"), "{out}");
     assert!(out.contains("position_ned_m"), "{out}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,0 +1,125 @@
+//! A stack with a ground link, started for a test and stopped (children reaped) on drop.
+
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+pub fn quadstack() -> PathBuf {
+    // target/release/deps/link-… → target/release/quadstack (the workspace build makes it).
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().unwrap().parent().unwrap().join("quadstack")
+}
+
+pub struct Stack {
+    child: Option<Child>,
+    instance: String,
+    dir: PathBuf,
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // SIGTERM first: the supervisor stops its processes; then make sure.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        if let Ok(nodes) = ipc::Bus::live_nodes(&self.instance) {
+            for (_, pid) in nodes.into_iter().flat_map(|(n, p)| p.map(|p| (n, p))) {
+                unsafe {
+                    libc::kill(pid, libc::SIGKILL);
+                }
+            }
+        }
+        let _ = ipc::Bus::purge(&self.instance);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Start `quadstack up` on a real-time deployment with a ground link on a free loopback
+/// port, vehicle id `t1`, JSON telemetry; returns the guard and the port.
+pub fn start(tag: &str) -> (Stack, u16) {
+    let port = ipc::free_loopback_ports(1).unwrap()[0];
+    let instance = format!("{tag}{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dep = dir.join("d.toml");
+    std::fs::write(
+        &dep,
+        format!(
+            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
+             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\nencoding = \"json\"\n\
+             [flight]\nlaw = \"PID\"\nduration_s = 120.0\ntrajectory = {{ kind = \"hover\" }}\n"
+        ),
+    )
+    .unwrap();
+    let child = Command::new(quadstack())
+        .arg("up")
+        .arg("--deployment")
+        .arg(&dep)
+        .arg("--instance")
+        .arg(&instance)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    (
+        Stack {
+            child: Some(child),
+            instance,
+            dir,
+        },
+        port,
+    )
+}
+
+/// Wait (with a deadline) until `ready` holds.
+pub fn wait_until(what: &str, deadline: Duration, mut ready: impl FnMut() -> bool) {
+    let end = Instant::now() + deadline;
+    while !ready() {
+        assert!(Instant::now() < end, "{what}: not within {deadline:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// `gcs --connect tcp/127.0.0.1:<port> --vehicle t1 --timeout 2 ARGS...`
+pub fn gcs(port: u16, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_gcs"))
+        .arg("--connect")
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .arg("--vehicle")
+        .arg("t1")
+        .arg("--timeout")
+        .arg("2")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Wait until the ground link answers a gains query; returns the answer.
+pub fn ready(port: u16) -> serde_json::Value {
+    let mut first = serde_json::Value::Null;
+    wait_until("the ground link answering", Duration::from_secs(30), || {
+        let o = gcs(port, &["gains", "get", "PID"]);
+        first = serde_json::from_str(
+            String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .next()
+                .unwrap_or("null"),
+        )
+        .unwrap_or(serde_json::Value::Null);
+        o.status.success()
+    });
+    first
+}
