@@ -58,7 +58,11 @@ pub(super) fn flight_scheduled(
     let dir = std::env::temp_dir().join(format!("quadstack-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let p = dir.join("d.toml");
-    let processes: Vec<String> = Process::names().map(|n| format!("\"{n}\"")).collect();
+    // The control chain: the ground link is not on it (and reads iceoryx2 only).
+    let processes: Vec<String> = Process::names()
+        .filter(|n| *n != Process::GroundLink.name())
+        .map(|n| format!("\"{n}\""))
+        .collect();
     std::fs::write(
         &p,
         format!(

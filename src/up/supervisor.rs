@@ -98,6 +98,10 @@ impl<'a> Launcher<'a> {
                 self.p.bin_dir.join("zenoh_node"),
                 "cargo build --release -p zenoh_transport",
             ),
+            None if process == Process::GroundLink => (
+                self.p.bin_dir.join(kind.binary),
+                "cargo build --release -p ground_link",
+            ),
             None => (self.p.bin_dir.join(kind.binary), "cargo build --release"),
         };
         if !exe.exists() {
