@@ -16,6 +16,7 @@
 //! vehicle_id = "sim-lockstep"  # key space quadstack/<vehicle_id>/... (default: the name)
 //! telemetry_hz = 50.0
 //! encoding = "wire"            # or "json"
+//! geofence = { radius_m = 50.0, min_altitude_m = 0.3, max_altitude_m = 30.0, max_speed_m_s = 5.0, max_accel_m_s2 = 5.0 }
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
 //! estimator = "truth"          # or "complementary" (the flight's estimator)
@@ -132,6 +133,51 @@ struct GroundLinkFile {
     telemetry_hz: Option<f64>,
     #[serde(default)]
     encoding: Option<Encoding>,
+    #[serde(default)]
+    geofence: Option<Geofence>,
+}
+
+/// Where and how fast a ground station may send the vehicle (`[ground_link] geofence`): a
+/// cylinder about the origin (home), and limits on the reference's speed and acceleration.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Geofence {
+    #[serde(default = "d_fence_radius")]
+    pub radius_m: f64,
+    #[serde(default = "d_fence_min")]
+    pub min_altitude_m: f64,
+    #[serde(default = "d_fence_max")]
+    pub max_altitude_m: f64,
+    #[serde(default = "d_fence_speed")]
+    pub max_speed_m_s: f64,
+    #[serde(default = "d_fence_accel")]
+    pub max_accel_m_s2: f64,
+}
+fn d_fence_radius() -> f64 {
+    50.0
+}
+fn d_fence_min() -> f64 {
+    0.3
+}
+fn d_fence_max() -> f64 {
+    30.0
+}
+fn d_fence_speed() -> f64 {
+    5.0
+}
+fn d_fence_accel() -> f64 {
+    5.0
+}
+impl Default for Geofence {
+    fn default() -> Self {
+        Self {
+            radius_m: d_fence_radius(),
+            min_altitude_m: d_fence_min(),
+            max_altitude_m: d_fence_max(),
+            max_speed_m_s: d_fence_speed(),
+            max_accel_m_s2: d_fence_accel(),
+        }
+    }
 }
 
 /// How ground_link encodes telemetry (the sample's Zenoh encoding says which).
@@ -155,6 +201,7 @@ pub struct GroundLink {
     /// `telemetry/state` and `telemetry/tracking` rate [Hz] (default 50).
     pub telemetry_hz: f64,
     pub encoding: Encoding,
+    pub geofence: Geofence,
 }
 
 /// The ground link's default endpoint: loopback only, so nothing is reachable from outside
@@ -427,11 +474,36 @@ impl Deployment {
                 "ground_link reads the stack over iceoryx2: use transport = \"iceoryx2\"".into(),
             ));
         }
+        let geofence = g.geofence.unwrap_or_default();
+        for (f, v, lo, hi) in [
+            ("radius_m", geofence.radius_m, 0.1, 10_000.0),
+            ("min_altitude_m", geofence.min_altitude_m, 0.0, 10_000.0),
+            ("max_altitude_m", geofence.max_altitude_m, 0.1, 10_000.0),
+            ("max_speed_m_s", geofence.max_speed_m_s, 0.01, 100.0),
+            ("max_accel_m_s2", geofence.max_accel_m_s2, 0.01, 100.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(field(
+                    &format!("ground_link.geofence.{f}"),
+                    format!("must be in [{lo}, {hi}], got {v}"),
+                ));
+            }
+        }
+        if geofence.min_altitude_m >= geofence.max_altitude_m {
+            return Err(field(
+                "ground_link.geofence.min_altitude_m",
+                format!(
+                    "must be below max_altitude_m ({}), got {}",
+                    geofence.max_altitude_m, geofence.min_altitude_m
+                ),
+            ));
+        }
         let ground_link = GroundLink {
             listen,
             vehicle_id,
             telemetry_hz,
             encoding: g.encoding.unwrap_or_default(),
+            geofence,
         };
         Ok(Self {
             name,

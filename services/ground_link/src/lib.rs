@@ -5,6 +5,7 @@
 //! | key | kind | body |
 //! |---|---|---|
 //! | `telemetry/state` | published at `telemetry_hz` | position, velocity, attitude, rates |
+//! | `telemetry/tracking` | published at `telemetry_hz` | the reference at the state's time and the error |
 //! | `telemetry/health` | published at 1 Hz | each process's health |
 //! | `telemetry/control` | published on change and at 1 Hz | active law, its gains, version |
 //! | `gains/<LAW>` | queryable | that law's gains and the version |
@@ -17,8 +18,10 @@
 //! reason, nothing sent; otherwise it goes to position_control as a live change, and the
 //! reply is sent when position_control's `change_result` for it arrives — after it was
 //! applied at a loop boundary, not when it was received. Telemetry is best-effort with
-//! congestion control Drop (a slow subscriber never stalls this process, and this process is
-//! never on the control chain anyway); replies are reliable. Zenoh runs its network on its
+//! congestion control Drop and priority DataLow (a slow subscriber never stalls this
+//! process, and this process is never on the control chain anyway); a reply carries the QoS
+//! of its query, and `gcs` queries reliably (congestion control Block), express, at priority
+//! InteractiveHigh, above telemetry; `gains/<LAW>/applied` is published the same way. Zenoh runs its network on its
 //! own tokio runtime; this process's one thread reads the stack, answers queries from the
 //! queryables' channels and publishes, never blocking on a client.
 
@@ -29,15 +32,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 use flight::changes::ChangeWhat;
-use flight::deployment::{Deployment, Encoding, GroundLink};
+use flight::deployment::{Deployment, Encoding, Geofence, GroundLink};
 use ipc::{Inbox, Outbox};
 use nodes::convert::{law_index, law_of, request_of, Request};
 use position_control::gains::GainSet;
 use position_control::LawKind;
 use serde_json::{json, Value};
 use shared_types::{
-    text, ChangeResult, GainsRequest, Health, LawRequest, Process, Topic, TrajectoryRequest,
-    VehicleState,
+    text, ChangeResult, GainsRequest, Health, LawRequest, Process, ReferenceSegment, Topic,
+    TrajectoryRequest, VehicleState,
 };
 use zenoh::bytes::Encoding as ZEncoding;
 use zenoh::qos::{CongestionControl, Priority};
@@ -171,6 +174,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
             .map_err(|e| anyhow!("zenoh publisher {suffix}: {e}"))
     };
     let pub_state = telemetry("telemetry/state")?;
+    let pub_tracking = telemetry("telemetry/tracking")?;
     let pub_health = telemetry("telemetry/health")?;
     let pub_control = telemetry("telemetry/control")?;
     let queryable =
@@ -190,6 +194,8 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
     let mut results: Inbox<ChangeResult> = bus.inbox(Topic::ChangeResult)?;
     let mut health_in: Inbox<Health> = bus.inbox::<Health>(Topic::Health)?.unordered();
     let mut monitor: Option<Inbox<VehicleState>> = None;
+    let mut references: Inbox<ReferenceSegment> = bus.inbox(Topic::Reference)?;
+    let mut segment = flight::judge::Segment::initial(&d.scenario);
 
     let mut control = Control {
         gains: GainSet::defaults()
@@ -231,6 +237,11 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
         while let Some(h) = health_in.try_next()? {
             healths.insert(h.process, h);
         }
+        while let Some(m) = references.try_next()? {
+            if let Some(seg) = nodes::convert::segment_of(&m) {
+                segment = seg;
+            }
+        }
         // position_control's answers.
         while let Some(r) = results.try_next()? {
             control.version = r.version;
@@ -243,9 +254,13 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
             let reply = answer(&mut control, &p, &r);
             if let Kind::Gains(l) = p.what {
                 if r.accepted == 1 {
+                    // As the replies: reliable, express, above telemetry.
                     let _ = session
                         .put(key(&id, &format!("gains/{l}/applied")), reply.clone())
                         .encoding(ZEncoding::APPLICATION_JSON)
+                        .congestion_control(CongestionControl::Block)
+                        .priority(Priority::InteractiveHigh)
+                        .express(true)
                         .wait();
                 }
             }
@@ -284,7 +299,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                     .payload()
                     .map(|p| p.to_bytes().to_vec())
                     .unwrap_or_default();
-                match handle(&suffix, &body, &control) {
+                match handle(&suffix, &body, &control, &g.geofence) {
                     Ok(Handled::Reply(v)) => reply_to(&query, v.to_string().into_bytes()),
                     Ok(Handled::Send(what, kind)) => {
                         next_id += 1;
@@ -329,6 +344,24 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                 next_state = now + period;
             }
             if let Some(s) = &last_state {
+                let r = segment.sample(s.timestamp_ns as f64 * 1e-9);
+                let e = [
+                    s.p_ned_m[0] - r.p.x,
+                    s.p_ned_m[1] - r.p.y,
+                    s.p_ned_m[2] - r.p.z,
+                ];
+                let _ = pub_tracking
+                    .put(
+                        json!({
+                            "t_s": s.timestamp_ns as f64 * 1e-9,
+                            "reference_ned_m": [r.p.x, r.p.y, r.p.z],
+                            "reference_velocity_ned_m_s": [r.v.x, r.v.y, r.v.z],
+                            "error_ned_m": e,
+                        })
+                        .to_string(),
+                    )
+                    .encoding(ZEncoding::APPLICATION_JSON)
+                    .wait();
                 let _ = match d.ground_link.encoding {
                     Encoding::Json => pub_state
                         .put(state_json(s).to_string())
@@ -370,7 +403,7 @@ enum Handled {
 }
 
 /// One query: answered at once (a get, a refusal) or a change to send.
-fn handle(suffix: &str, body: &[u8], c: &Control) -> Result<Handled, String> {
+fn handle(suffix: &str, body: &[u8], c: &Control, fence: &Geofence) -> Result<Handled, String> {
     let parts: Vec<&str> = suffix.split('/').collect();
     match parts.as_slice() {
         ["gains", law] => {
@@ -398,7 +431,7 @@ fn handle(suffix: &str, body: &[u8], c: &Control) -> Result<Handled, String> {
             Ok(Handled::Send(what, Kind::Law(l)))
         }
         ["setpoint", "trajectory"] => Ok(Handled::Send(
-            requests::trajectory_set(body)?,
+            requests::trajectory_set(body, fence)?,
             Kind::Trajectory,
         )),
         _ => Err(format!("unknown key `{suffix}`")),

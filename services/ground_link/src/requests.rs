@@ -3,6 +3,7 @@
 //! the same reason, and nothing is sent.
 
 use flight::changes::ChangeWhat;
+use flight::deployment::Geofence;
 use position_control::gains::GainSet;
 use position_control::{LawKind, TrajectoryChange};
 use serde_json::Value;
@@ -80,9 +81,59 @@ pub fn law_set(payload: &[u8]) -> Result<ChangeWhat, String> {
     Ok(ChangeWhat::Law(law(name)?))
 }
 
+/// How far ahead a trajectory is checked against the geofence [s] (a climbing one that
+/// leaves it later than this is not refused; the ground station holds or lands it).
+pub const FENCE_HORIZON_S: f64 = 600.0;
+
+/// A trajectory inside the geofence and the limits: sampled every 50 ms over
+/// [`FENCE_HORIZON_S`]; the first violation, with its time, is the reason.
+pub fn check_fence(t: &position_control::Trajectory, f: &Geofence) -> Result<(), String> {
+    let steps = (FENCE_HORIZON_S / 0.05) as u32;
+    for i in 0..=steps {
+        let time = f64::from(i) * 0.05;
+        let r = t.sample(time);
+        let horizontal = (r.p.x * r.p.x + r.p.y * r.p.y).sqrt();
+        let alt = -r.p.z;
+        let why = if horizontal > f.radius_m {
+            Some(format!(
+                "{horizontal:.1} m from home, beyond the geofence's {} m",
+                f.radius_m
+            ))
+        } else if alt > f.max_altitude_m {
+            Some(format!(
+                "altitude {alt:.1} m above the geofence's {} m",
+                f.max_altitude_m
+            ))
+        } else if alt < f.min_altitude_m {
+            Some(format!(
+                "altitude {alt:.2} m below the geofence's {} m",
+                f.min_altitude_m
+            ))
+        } else if r.v.norm() > f.max_speed_m_s {
+            Some(format!(
+                "speed {:.2} m/s above the limit {} m/s",
+                r.v.norm(),
+                f.max_speed_m_s
+            ))
+        } else if r.a.norm() > f.max_accel_m_s2 {
+            Some(format!(
+                "acceleration {:.2} m/s² above the limit {} m/s²",
+                r.a.norm(),
+                f.max_accel_m_s2
+            ))
+        } else {
+            None
+        };
+        if let Some(w) = why {
+            return Err(format!("the trajectory reaches {w} at t = {time:.1} s"));
+        }
+    }
+    Ok(())
+}
+
 /// `setpoint/trajectory` with `{"kind": "circular", "radius_m": 2.0, ...}`, `{"kind": "hold"}`
-/// or `{"kind": "land"}`: the trajectory kinds of a scenario's `[[changes]]`.
-pub fn trajectory_set(payload: &[u8]) -> Result<ChangeWhat, String> {
+/// or `{"kind": "land"}`: the trajectory kinds of a scenario's `[[changes]]`, inside `fence`.
+pub fn trajectory_set(payload: &[u8], fence: &Geofence) -> Result<ChangeWhat, String> {
     let m = object(payload)?;
     let mut t = toml::Table::new();
     for (k, v) in &m {
@@ -101,9 +152,11 @@ pub fn trajectory_set(payload: &[u8]) -> Result<ChangeWhat, String> {
         };
         t.insert(k.clone(), tv);
     }
-    TrajectoryChange::from_toml(&t)
-        .map(ChangeWhat::Trajectory)
-        .map_err(|e| e.to_string())
+    let change = TrajectoryChange::from_toml(&t).map_err(|e| e.to_string())?;
+    if let TrajectoryChange::Fly(tr) = &change {
+        check_fence(tr, fence)?;
+    }
+    Ok(ChangeWhat::Trajectory(change))
 }
 
 #[cfg(test)]
@@ -148,8 +201,36 @@ mod tests {
             law_set(b"{\"law\": \"SM\"}"),
             Ok(ChangeWhat::Law(LawKind::Sm))
         ));
-        assert!(trajectory_set(b"{\"kind\": \"hold\"}").is_ok());
-        assert!(trajectory_set(b"{\"kind\": \"loop\"}").is_err());
-        assert!(trajectory_set(b"{\"kind\": \"circular\", \"radius_m\": -2.0}").is_err());
+        let f = Geofence::default();
+        assert!(trajectory_set(b"{\"kind\": \"hold\"}", &f).is_ok());
+        assert!(trajectory_set(b"{\"kind\": \"loop\"}", &f).is_err());
+        assert!(trajectory_set(b"{\"kind\": \"circular\", \"radius_m\": -2.0}", &f).is_err());
+        assert!(trajectory_set(b"{\"kind\": \"circular\", \"radius_m\": 2.0}", &f).is_ok());
+        for (body, why) in [
+            (
+                &b"{\"kind\": \"hover-at\", \"north_m\": 80.0}"[..],
+                "geofence",
+            ),
+            (
+                b"{\"kind\": \"hover-at\", \"altitude_m\": 40.0}",
+                "above the geofence",
+            ),
+            (
+                b"{\"kind\": \"circular\", \"radius_m\": 10.0, \"omega_rad_s\": 1.0}",
+                "speed",
+            ),
+            (
+                b"{\"kind\": \"circular\", \"radius_m\": 2.0, \"omega_rad_s\": 1.8}",
+                "acceleration",
+            ),
+            // circular-ascending climbs 0.1 m/s from 1 m: through 30 m after 290 s.
+            (
+                b"{\"kind\": \"circular-ascending\"}",
+                "above the geofence's 30 m at t = 290",
+            ),
+        ] {
+            let e = trajectory_set(body, &f).expect_err(&String::from_utf8_lossy(body));
+            assert!(e.contains(why), "{}: {e}", String::from_utf8_lossy(body));
+        }
     }
 }

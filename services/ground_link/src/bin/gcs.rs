@@ -48,6 +48,15 @@ enum What {
     Hold,
     /// Land where the vehicle is.
     Land,
+    /// Timing, not a test: gain-change round trips (query sent → applied in position_control
+    /// → reply received), alternating kp between two values of LAW's current one and 1.1×
+    /// it, against gains-get round trips (answered by the ground link alone) interleaved.
+    Bench {
+        #[arg(long, default_value = "PID")]
+        law: String,
+        #[arg(long, default_value_t = 200)]
+        count: usize,
+    },
 }
 
 #[derive(Subcommand)]
@@ -99,7 +108,13 @@ fn run(cli: Cli) -> Result<()> {
     let key = |s: &str| format!("quadstack/{}/{s}", cli.vehicle);
     let timeout = Duration::from_secs_f64(cli.timeout);
     let query = |suffix: &str, body: Option<Value>| -> Result<Value> {
-        let mut g = session.get(key(suffix)).timeout(timeout);
+        // Commands: reliable, express, above telemetry (the reply carries the query's QoS).
+        let mut g = session
+            .get(key(suffix))
+            .timeout(timeout)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .priority(zenoh::qos::Priority::InteractiveHigh)
+            .express(true);
         if let Some(b) = body {
             g = g.payload(b.to_string());
         }
@@ -166,6 +181,46 @@ fn run(cli: Cli) -> Result<()> {
             let mut m = pairs(&values)?;
             m.insert("kind".into(), json!(kind));
             print(query("setpoint/trajectory", Some(Value::Object(m)))?)
+        }
+        What::Bench { law, count } => {
+            let now = query(&format!("gains/{law}"), None)?;
+            let name = if law == "SM" || law == "ISM" {
+                "mu"
+            } else {
+                "kp"
+            };
+            let base = now["gains"][name]
+                .as_f64()
+                .ok_or_else(|| anyhow!("{law} has no gain {name}"))?;
+            let (mut set_us, mut get_us) = (Vec::new(), Vec::new());
+            for i in 0..count {
+                let v = if i % 2 == 0 { base * 1.1 } else { base };
+                let t0 = std::time::Instant::now();
+                let r = query(&format!("gains/{law}/set"), Some(json!({ name: v })))?;
+                set_us.push(t0.elapsed().as_secs_f64() * 1e6);
+                if r["ok"] != Value::Bool(true) {
+                    bail!("refused during the bench: {r}");
+                }
+                let t0 = std::time::Instant::now();
+                query(&format!("gains/{law}"), None)?;
+                get_us.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+            let pct = |v: &mut Vec<f64>, q: f64| {
+                v.sort_by(f64::total_cmp);
+                v[((v.len() - 1) as f64 * q).round() as usize]
+            };
+            let (s50, s99) = (pct(&mut set_us, 0.5), pct(&mut set_us, 0.99));
+            let (g50, g99) = (pct(&mut get_us, 0.5), pct(&mut get_us, 0.99));
+            println!(
+                "{}",
+                json!({
+                    "count": count,
+                    "gain_set_round_trip_us": {"p50": s50, "p99": s99},
+                    "gains_get_round_trip_us": {"p50": g50, "p99": g99},
+                    "ratio_set_over_get": {"p50": s50 / g50, "p99": s99 / g99},
+                })
+            );
+            Ok(())
         }
         What::Hold => print(query("setpoint/trajectory", Some(json!({"kind": "hold"})))?),
         What::Land => print(query("setpoint/trajectory", Some(json!({"kind": "land"})))?),

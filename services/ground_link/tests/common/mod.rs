@@ -13,7 +13,7 @@ pub fn quadstack() -> PathBuf {
 }
 
 pub struct Stack {
-    child: Option<Child>,
+    pub child: Option<Child>,
     instance: String,
     dir: PathBuf,
 }
@@ -50,6 +50,21 @@ impl Drop for Stack {
 /// Start `quadstack up` on a real-time deployment with a ground link on a free loopback
 /// port, vehicle id `t1`, JSON telemetry; returns the guard and the port.
 pub fn start(tag: &str) -> (Stack, u16) {
+    start_with(
+        tag,
+        "realtime",
+        "law = \"PID\"\nduration_s = 120.0\ntrajectory = { kind = \"hover\" }",
+        None,
+    )
+}
+
+/// [`start`] with the mode and the `[flight]` table given, and `--json` to `json`.
+pub fn start_with(
+    tag: &str,
+    mode: &str,
+    flight: &str,
+    json: Option<&std::path::Path>,
+) -> (Stack, u16) {
     let port = ipc::free_loopback_ports(1).unwrap()[0];
     let instance = format!("{tag}{}", std::process::id());
     let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
@@ -58,18 +73,22 @@ pub fn start(tag: &str) -> (Stack, u16) {
     std::fs::write(
         &dep,
         format!(
-            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
+            "mode = \"{mode}\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
              [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\nencoding = \"json\"\n\
-             [flight]\nlaw = \"PID\"\nduration_s = 120.0\ntrajectory = {{ kind = \"hover\" }}\n"
+             [flight]\n{flight}\n"
         ),
     )
     .unwrap();
-    let child = Command::new(quadstack())
-        .arg("up")
+    let mut cmd = Command::new(quadstack());
+    cmd.arg("up")
         .arg("--deployment")
         .arg(&dep)
         .arg("--instance")
-        .arg(&instance)
+        .arg(&instance);
+    if let Some(j) = json {
+        cmd.arg("--json").arg(j);
+    }
+    let child = cmd
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
