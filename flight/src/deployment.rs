@@ -13,6 +13,7 @@
 //! hil_bridge = { cpus = [1], fifo_priority = 40 }   # fifo_priority: realtime only
 //! [ground_link]                # if processes has "ground_link" (services/ground_link)
 //! listen = "tcp/127.0.0.1:7447"   # the Zenoh endpoint (default: loopback only)
+//! connect = ["tcp/10.0.0.1:7447"]  # routers of a fleet (default: none)
 //! vehicle_id = "sim-lockstep"  # key space quadstack/<vehicle_id>/... (default: the name)
 //! telemetry_hz = 50.0
 //! encoding = "wire"            # or "json"
@@ -128,6 +129,8 @@ struct GroundLinkFile {
     #[serde(default)]
     listen: Option<String>,
     #[serde(default)]
+    connect: Vec<String>,
+    #[serde(default)]
     vehicle_id: Option<String>,
     #[serde(default)]
     telemetry_hz: Option<f64>,
@@ -196,6 +199,9 @@ pub enum Encoding {
 pub struct GroundLink {
     /// The Zenoh endpoint it listens on (default `tcp/127.0.0.1:7447`: loopback only).
     pub listen: String,
+    /// Routers it connects to (a fleet: every vehicle's ground link reaches the ground
+    /// stations through them); empty by default.
+    pub connect: Vec<String>,
     /// The vehicle's id in the key space `quadstack/<vehicle_id>/...` (default: the name).
     pub vehicle_id: String,
     /// `telemetry/state` and `telemetry/tracking` rate [Hz] (default 50).
@@ -500,6 +506,7 @@ impl Deployment {
         }
         let ground_link = GroundLink {
             listen,
+            connect: g.connect.clone(),
             vehicle_id,
             telemetry_hz,
             encoding: g.encoding.unwrap_or_default(),

@@ -54,13 +54,20 @@ pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
 pub const REQUEST_ID_BASE: u64 = 1 << 40;
 
 /// The Zenoh configuration of the ground link: a peer listening on the deployment's
-/// endpoint, multicast scouting off, connecting to nobody (ground stations connect to it).
+/// endpoint, multicast scouting off, connecting to the deployment's routers if any (a
+/// fleet); ground stations connect to it or to a router.
 pub fn zenoh_config(g: &GroundLink) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
+    let connect: Vec<String> = g.connect.iter().map(|e| format!("\"{e}\"")).collect();
     for (k, v) in [
         ("mode", "\"peer\"".to_string()),
         ("scouting/multicast/enabled", "false".to_string()),
         ("listen/endpoints", format!("[\"{}\"]", g.listen)),
+        ("connect/endpoints", format!("[{}]", connect.join(","))),
+        (
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".to_string(),
+        ),
     ] {
         c.insert_json5(k, &v)
             .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;

@@ -32,6 +32,22 @@ enum What {
         #[arg(long)]
         count: Option<u64>,
     },
+    /// Every vehicle seen (through a router or a vehicle): a live table of position, error,
+    /// law and health, once a second; `--seconds S` stops after S, `--json` prints the table
+    /// as one JSON object per second instead.
+    Fleet {
+        #[arg(long)]
+        seconds: Option<f64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// A Zenoh router on ENDPOINT, for a fleet: vehicles' ground links connect to it
+    /// (`[ground_link] connect`), ground stations too (a session in router mode, not zenohd:
+    /// see the README).
+    Router {
+        #[arg(long, default_value = "tcp/127.0.0.1:7446")]
+        listen: String,
+    },
     /// Gains of a law.
     Gains {
         #[command(subcommand)]
@@ -92,7 +108,127 @@ fn main() {
     }
 }
 
+fn router(listen: &str) -> Result<()> {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"router\"".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("listen/endpoints", format!("[\"{listen}\"]")),
+    ] {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
+    }
+    let _session = zenoh::open(c)
+        .wait()
+        .map_err(|e| anyhow!("router on {listen}: {e}"))?;
+    eprintln!("gcs router: listening on {listen}");
+    loop {
+        std::thread::sleep(Duration::from_secs(3600));
+    }
+}
+
+/// What the fleet table shows of one vehicle.
+#[derive(Default, Clone)]
+struct Seen {
+    position: Option<Value>,
+    error: Option<Value>,
+    law: Option<String>,
+    version: Option<u64>,
+    processes: usize,
+    misses: u64,
+}
+
+fn fleet(session: &zenoh::Session, seconds: Option<f64>, as_json: bool) -> Result<()> {
+    let sub = session
+        .declare_subscriber("quadstack/*/telemetry/**")
+        .wait()
+        .map_err(|e| anyhow!("subscribing: {e}"))?;
+    let start = std::time::Instant::now();
+    let mut table: std::collections::BTreeMap<String, Seen> = Default::default();
+    let mut last_print = std::time::Instant::now();
+    loop {
+        if seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) {
+            break;
+        }
+        if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(100)) {
+            let k = s.key_expr().as_str().to_string();
+            let parts: Vec<&str> = k.split('/').collect();
+            if parts.len() < 4 {
+                continue;
+            }
+            let e = table.entry(parts[1].to_string()).or_default();
+            let v: Option<Value> = serde_json::from_slice(&s.payload().to_bytes()).ok();
+            match (parts[3], v) {
+                ("state", Some(v)) => e.position = v.get("position_ned_m").cloned(),
+                ("state", None) => {}
+                ("tracking", Some(v)) => e.error = v.get("error_ned_m").cloned(),
+                ("control", Some(v)) => {
+                    e.law = v.get("law").and_then(Value::as_str).map(str::to_string);
+                    e.version = v.get("version").and_then(Value::as_u64);
+                }
+                ("health", Some(Value::Array(hs))) => {
+                    e.processes = hs.len();
+                    e.misses = hs
+                        .iter()
+                        .filter_map(|h| h.get("deadline_misses").and_then(Value::as_u64))
+                        .sum();
+                }
+                _ => {}
+            }
+        }
+        if last_print.elapsed() >= Duration::from_secs(1) {
+            last_print = std::time::Instant::now();
+            print_fleet(&table, as_json);
+        }
+    }
+    print_fleet(&table, as_json);
+    Ok(())
+}
+
+fn print_fleet(t: &std::collections::BTreeMap<String, Seen>, as_json: bool) {
+    if as_json {
+        let m: serde_json::Map<String, Value> = t
+            .iter()
+            .map(|(id, s)| {
+                (
+                    id.clone(),
+                    json!({"position_ned_m": s.position, "error_ned_m": s.error, "law": s.law,
+                           "version": s.version, "processes": s.processes, "deadline_misses": s.misses}),
+                )
+            })
+            .collect();
+        println!("{}", Value::Object(m));
+        return;
+    }
+    println!(
+        "{:<16} {:>26} {:>22} {:>8} {:>7} {:>10}",
+        "vehicle", "position NED m", "error m", "law", "procs", "misses"
+    );
+    let f3 = |v: &Option<Value>| match v.as_ref().and_then(Value::as_array) {
+        Some(a) => a
+            .iter()
+            .map(|x| format!("{:7.2}", x.as_f64().unwrap_or(f64::NAN)))
+            .collect::<Vec<_>>()
+            .join(" "),
+        None => "-".into(),
+    };
+    for (id, s) in t {
+        println!(
+            "{:<16} {:>26} {:>22} {:>8} {:>7} {:>10}",
+            id,
+            f3(&s.position),
+            f3(&s.error),
+            s.law.as_deref().unwrap_or("-"),
+            s.processes,
+            s.misses
+        );
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
+    if let What::Router { listen } = &cli.what {
+        return router(listen);
+    }
     let mut c = zenoh::Config::default();
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
@@ -147,6 +283,8 @@ fn run(cli: Cli) -> Result<()> {
         }
     };
     match cli.what {
+        What::Fleet { seconds, json } => fleet(&session, seconds, json),
+        What::Router { .. } => Ok(()),
         What::Watch { count } => {
             let sub = session
                 .declare_subscriber(key("telemetry/**"))

@@ -65,6 +65,23 @@ pub fn start_with(
     flight: &str,
     json: Option<&std::path::Path>,
 ) -> (Stack, u16) {
+    start_gl(
+        tag,
+        mode,
+        "vehicle_id = \"t1\"\nencoding = \"json\"",
+        flight,
+        json,
+    )
+}
+
+/// [`start_with`] with the `[ground_link]` lines (besides `listen`) given.
+pub fn start_gl(
+    tag: &str,
+    mode: &str,
+    ground_link: &str,
+    flight: &str,
+    json: Option<&std::path::Path>,
+) -> (Stack, u16) {
     let port = ipc::free_loopback_ports(1).unwrap()[0];
     let instance = format!("{tag}{}", std::process::id());
     let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
@@ -74,7 +91,7 @@ pub fn start_with(
         &dep,
         format!(
             "mode = \"{mode}\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
-             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\nencoding = \"json\"\n\
+             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\n{ground_link}\n\
              [flight]\n{flight}\n"
         ),
     )
