@@ -134,7 +134,27 @@ fn state_json(s: &VehicleState) -> Value {
     })
 }
 
+/// This process's CPU time so far (user + system) [s], from /proc/self/stat.
+fn own_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces) start after its ')'.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    Some(ticks / hz.max(1.0))
+}
+
 fn health_json(h: &Health) -> Value {
+    let mut v = health_fields(h);
+    if h.process == Process::GroundLink as u32 {
+        v["cpu_s"] = json!(own_cpu_s());
+    }
+    v
+}
+
+fn health_fields(h: &Health) -> Value {
     json!({
         "process": Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
         "iterations": h.iterations,

@@ -41,6 +41,18 @@ enum What {
         #[arg(long)]
         json: bool,
     },
+    /// Timing, not a test: the control loops' deadline misses and period p99 (from the
+    /// vehicle's health telemetry) and the ground link's CPU share, with no extra telemetry
+    /// subscribers and with `--subscribers N` client sessions each subscribed to all of the
+    /// vehicle's telemetry, in interleaved phases of `--seconds S`, `--repeats R` times.
+    Load {
+        #[arg(long, default_value_t = 20)]
+        subscribers: usize,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
     /// A Zenoh router on ENDPOINT, for a fleet: vehicles' ground links connect to it
     /// (`[ground_link] connect`), ground stations too (a session in router mode, not zenohd:
     /// see the README).
@@ -225,6 +237,105 @@ fn print_fleet(t: &std::collections::BTreeMap<String, Seen>, as_json: bool) {
     }
 }
 
+/// One phase of `load`: the health telemetry over `seconds`.
+fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value> {
+    let sub = session
+        .declare_subscriber(format!("quadstack/{vehicle}/telemetry/health"))
+        .wait()
+        .map_err(|e| anyhow!("subscribing to health: {e}"))?;
+    let start = std::time::Instant::now();
+    let mut first: Option<Vec<Value>> = None;
+    let mut last: Option<Vec<Value>> = None;
+    let mut p99_max: std::collections::BTreeMap<String, f64> = Default::default();
+    let (mut t_first, mut t_last) = (0.0, 0.0);
+    while start.elapsed().as_secs_f64() < seconds {
+        if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(200)) {
+            let Ok(Value::Array(hs)) = serde_json::from_slice::<Value>(&s.payload().to_bytes())
+            else {
+                continue;
+            };
+            let t = start.elapsed().as_secs_f64();
+            for h in &hs {
+                let name = h["process"].as_str().unwrap_or("?").to_string();
+                let p = h["period_p99_us"].as_f64().unwrap_or(0.0);
+                let e = p99_max.entry(name).or_insert(0.0);
+                *e = e.max(p);
+            }
+            if first.is_none() {
+                first = Some(hs.clone());
+                t_first = t;
+            }
+            last = Some(hs);
+            t_last = t;
+        }
+    }
+    let (Some(a), Some(b)) = (first, last) else {
+        bail!("no health telemetry from vehicle `{vehicle}` in {seconds} s");
+    };
+    let find = |hs: &[Value], n: &str| hs.iter().find(|h| h["process"] == n).cloned();
+    let mut out = serde_json::Map::new();
+    for h in &b {
+        let n = h["process"].as_str().unwrap_or("?");
+        let Some(h0) = find(&a, n) else { continue };
+        let misses = h["deadline_misses"].as_u64().unwrap_or(0)
+            - h0["deadline_misses"].as_u64().unwrap_or(0);
+        let mut e = json!({"deadline_misses": misses, "period_p99_us_max": p99_max.get(n)});
+        if let (Some(c1), Some(c0)) = (h["cpu_s"].as_f64(), h0["cpu_s"].as_f64()) {
+            e["cpu_share"] = json!((c1 - c0) / (t_last - t_first).max(1e-3));
+        }
+        out.insert(n.to_string(), e);
+    }
+    Ok(Value::Object(out))
+}
+
+fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: usize) -> Result<()> {
+    // The subscribers' sessions are opened once; a phase "with" declares a subscription to
+    // all of the vehicle's telemetry in each, a phase "without" has none.
+    let t0 = std::time::Instant::now();
+    let mut sessions = Vec::new();
+    for _ in 0..n {
+        let mut c = zenoh::Config::default();
+        for (k, v) in [
+            ("mode", "\"client\"".to_string()),
+            ("scouting/multicast/enabled", "false".to_string()),
+            ("connect/endpoints", format!("[\"{}\"]", cli.connect)),
+        ] {
+            c.insert_json5(k, &v)
+                .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
+        }
+        sessions.push(
+            zenoh::open(c)
+                .wait()
+                .map_err(|e| anyhow!("subscriber session: {e}"))?,
+        );
+    }
+    eprintln!("{n} sessions open in {:.1} s", t0.elapsed().as_secs_f64());
+    let mut phases = Vec::new();
+    for r in 0..repeats {
+        let quiet = phase(session, &cli.vehicle, seconds)?;
+        let subs = sessions
+            .iter()
+            .map(|s| {
+                s.declare_subscriber(format!("quadstack/{}/telemetry/**", cli.vehicle))
+                    .wait()
+                    .map_err(|e| anyhow!("subscribing: {e}"))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let loaded = phase(session, &cli.vehicle, seconds)?;
+        let received: usize = subs.iter().map(|sub| sub.len()).sum();
+        drop(subs);
+        eprintln!("repeat {} of {repeats} done", r + 1);
+        phases.push(
+            json!({"without": quiet, "with": loaded, "samples_queued_at_subscribers": received}),
+        );
+    }
+    println!(
+        "{}",
+        json!({"subscribers": n, "seconds_per_phase": seconds, "repeats": phases})
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     if let What::Router { listen } = &cli.what {
         return router(listen);
@@ -283,6 +394,11 @@ fn run(cli: Cli) -> Result<()> {
         }
     };
     match cli.what {
+        What::Load {
+            subscribers,
+            seconds,
+            repeats,
+        } => load(&cli, &session, subscribers, seconds, repeats),
         What::Fleet { seconds, json } => fleet(&session, seconds, json),
         What::Router { .. } => Ok(()),
         What::Watch { count } => {
