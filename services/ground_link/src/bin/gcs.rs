@@ -294,17 +294,8 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     let t0 = std::time::Instant::now();
     let mut sessions = Vec::new();
     for _ in 0..n {
-        let mut c = zenoh::Config::default();
-        for (k, v) in [
-            ("mode", "\"client\"".to_string()),
-            ("scouting/multicast/enabled", "false".to_string()),
-            ("connect/endpoints", format!("[\"{}\"]", cli.connect)),
-        ] {
-            c.insert_json5(k, &v)
-                .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
-        }
         sessions.push(
-            zenoh::open(c)
+            zenoh::open(client_config(&cli.connect)?)
                 .wait()
                 .map_err(|e| anyhow!("subscriber session: {e}"))?,
         );
@@ -336,20 +327,25 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     Ok(())
 }
 
-fn run(cli: Cli) -> Result<()> {
-    if let What::Router { listen } = &cli.what {
-        return router(listen);
-    }
+/// A Zenoh client connecting to `endpoint` only (multicast scouting off).
+fn client_config(endpoint: &str) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
         ("scouting/multicast/enabled", "false".to_string()),
-        ("connect/endpoints", format!("[\"{}\"]", cli.connect)),
+        ("connect/endpoints", format!("[\"{endpoint}\"]")),
     ] {
         c.insert_json5(k, &v)
             .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
     }
-    let session = zenoh::open(c)
+    Ok(c)
+}
+
+fn run(cli: Cli) -> Result<()> {
+    if let What::Router { listen } = &cli.what {
+        return router(listen);
+    }
+    let session = zenoh::open(client_config(&cli.connect)?)
         .wait()
         .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
     let key = |s: &str| format!("quadstack/{}/{s}", cli.vehicle);
