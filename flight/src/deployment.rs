@@ -17,6 +17,8 @@
 //! vehicle_id = "sim-lockstep"  # key space quadstack/<vehicle_id>/... (default: the name)
 //! telemetry_hz = 50.0
 //! encoding = "wire"            # or "json"
+//! zenoh_config = "../zenoh/ground-link-acl.json5"   # access control (optional)
+//! usrpwd_dictionary = "/etc/quadstack/users.txt"    # user:password lines (optional)
 //! geofence = { radius_m = 50.0, min_altitude_m = 0.3, max_altitude_m = 30.0, max_speed_m_s = 5.0, max_accel_m_s2 = 5.0 }
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
@@ -138,6 +140,10 @@ struct GroundLinkFile {
     encoding: Option<Encoding>,
     #[serde(default)]
     geofence: Option<Geofence>,
+    #[serde(default)]
+    zenoh_config: Option<String>,
+    #[serde(default)]
+    usrpwd_dictionary: Option<String>,
 }
 
 /// Where and how fast a ground station may send the vehicle (`[ground_link] geofence`): a
@@ -208,6 +214,12 @@ pub struct GroundLink {
     pub telemetry_hz: f64,
     pub encoding: Encoding,
     pub geofence: Geofence,
+    /// A Zenoh configuration file (JSON5) the session starts from — the access control
+    /// (`configs/zenoh/ground-link-acl.json5`); mode, endpoints and scouting are the
+    /// deployment's. Resolved against the deployment file.
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// The user/password dictionary (`user:password` lines) clients must authenticate with.
+    pub usrpwd_dictionary: Option<std::path::PathBuf>,
 }
 
 /// The ground link's default endpoint: loopback only, so nothing is reachable from outside
@@ -504,7 +516,25 @@ impl Deployment {
                 ),
             ));
         }
+        let existing =
+            |f: &str, p: &Option<String>| -> Result<Option<std::path::PathBuf>, ConfigError> {
+                match p {
+                    None => Ok(None),
+                    Some(p) => {
+                        let q = config::relative_to(path, p);
+                        if q.is_file() {
+                            Ok(Some(q))
+                        } else {
+                            Err(field(f, format!("{}: no such file", q.display())))
+                        }
+                    }
+                }
+            };
+        let zenoh_config = existing("ground_link.zenoh_config", &g.zenoh_config)?;
+        let usrpwd_dictionary = existing("ground_link.usrpwd_dictionary", &g.usrpwd_dictionary)?;
         let ground_link = GroundLink {
+            zenoh_config,
+            usrpwd_dictionary,
             listen,
             connect: g.connect.clone(),
             vehicle_id,

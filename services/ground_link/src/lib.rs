@@ -57,7 +57,18 @@ pub const REQUEST_ID_BASE: u64 = 1 << 40;
 /// endpoint, multicast scouting off, connecting to the deployment's routers if any (a
 /// fleet); ground stations connect to it or to a router.
 pub fn zenoh_config(g: &GroundLink) -> Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
+    let mut c = match &g.zenoh_config {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| anyhow!("zenoh configuration {}: {e}", p.display()))?,
+        None => zenoh::Config::default(),
+    };
+    if let Some(d) = &g.usrpwd_dictionary {
+        c.insert_json5(
+            "transport/auth/usrpwd/dictionary_file",
+            &serde_json::to_string(&d.display().to_string())?,
+        )
+        .map_err(|e| anyhow!("zenoh config usrpwd dictionary: {e}"))?;
+    }
     let connect: Vec<String> = g.connect.iter().map(|e| format!("\"{e}\"")).collect();
     for (k, v) in [
         ("mode", "\"peer\"".to_string()),

@@ -21,6 +21,10 @@ struct Cli {
     /// How long to wait for an answer [s].
     #[arg(long, default_value_t = 5.0)]
     timeout: f64,
+    /// User name for an authenticated session (Zenoh user/password); the password is read
+    /// from the environment variable QUADSTACK_GCS_PASSWORD, never from the command line.
+    #[arg(long)]
+    user: Option<String>,
     #[command(subcommand)]
     what: What,
 }
@@ -295,7 +299,7 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     let mut sessions = Vec::new();
     for _ in 0..n {
         sessions.push(
-            zenoh::open(client_config(&cli.connect)?)
+            zenoh::open(client_config(&cli.connect, cli.user.as_deref())?)
                 .wait()
                 .map_err(|e| anyhow!("subscriber session: {e}"))?,
         );
@@ -327,9 +331,21 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     Ok(())
 }
 
-/// A Zenoh client connecting to `endpoint` only (multicast scouting off).
-fn client_config(endpoint: &str) -> Result<zenoh::Config> {
+/// A Zenoh client connecting to `endpoint` only (multicast scouting off), authenticated as
+/// `user` when given (password from QUADSTACK_GCS_PASSWORD).
+fn client_config(endpoint: &str, user: Option<&str>) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
+    if let Some(u) = user {
+        let pw = std::env::var("QUADSTACK_GCS_PASSWORD")
+            .map_err(|_| anyhow!("--user {u}: set the password in QUADSTACK_GCS_PASSWORD"))?;
+        for (k, v) in [
+            ("transport/auth/usrpwd/user", u.to_string()),
+            ("transport/auth/usrpwd/password", pw),
+        ] {
+            c.insert_json5(k, &serde_json::to_string(&v)?)
+                .map_err(|e| anyhow!("zenoh config {k}: {e}"))?;
+        }
+    }
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
         ("scouting/multicast/enabled", "false".to_string()),
@@ -345,7 +361,7 @@ fn run(cli: Cli) -> Result<()> {
     if let What::Router { listen } = &cli.what {
         return router(listen);
     }
-    let session = zenoh::open(client_config(&cli.connect)?)
+    let session = zenoh::open(client_config(&cli.connect, cli.user.as_deref())?)
         .wait()
         .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
     let key = |s: &str| format!("quadstack/{}/{s}", cli.vehicle);
