@@ -50,9 +50,19 @@ fn every_config_file_loads() {
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
+    // configs/zenoh (Zenoh configurations) is loaded by services/ground_link's tests: zenoh
+    // stays out of this package.
     for s in &subdirs {
         assert!(
-            ["vehicles", "scenarios", "gains", "deployments", "campaigns"].contains(&s.as_str()),
+            [
+                "vehicles",
+                "scenarios",
+                "gains",
+                "deployments",
+                "campaigns",
+                "zenoh"
+            ]
+            .contains(&s.as_str()),
             "configs/{s} is not loaded by this test"
         );
     }

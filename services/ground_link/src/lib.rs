@@ -539,3 +539,18 @@ pub fn start(args: nodes::Args) -> Result<()> {
     }
     run(&d, &args)
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_shipped_zenoh_configuration_loads() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/zenoh");
+        let mut n = 0;
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            zenoh::Config::from_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            n += 1;
+        }
+        assert!(n >= 1);
+    }
+}
