@@ -19,6 +19,7 @@
 //! encoding = "wire"            # or "json"
 //! zenoh_config = "../zenoh/ground-link-acl.json5"   # access control (optional)
 //! usrpwd_dictionary = "/etc/quadstack/users.txt"    # user:password lines (optional)
+//! tls_certificate = "cert.pem"   # with listen = "tls/HOST:PORT" (and tls_private_key)
 //! geofence = { radius_m = 50.0, min_altitude_m = 0.3, max_altitude_m = 30.0, max_speed_m_s = 5.0, max_accel_m_s2 = 5.0 }
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
@@ -144,6 +145,10 @@ struct GroundLinkFile {
     zenoh_config: Option<String>,
     #[serde(default)]
     usrpwd_dictionary: Option<String>,
+    #[serde(default)]
+    tls_certificate: Option<String>,
+    #[serde(default)]
+    tls_private_key: Option<String>,
 }
 
 /// Where and how fast a ground station may send the vehicle (`[ground_link] geofence`): a
@@ -220,6 +225,8 @@ pub struct GroundLink {
     pub zenoh_config: Option<std::path::PathBuf>,
     /// The user/password dictionary (`user:password` lines) clients must authenticate with.
     pub usrpwd_dictionary: Option<std::path::PathBuf>,
+    /// A `tls/...` listener's certificate chain and private key (PEM).
+    pub tls: Option<(std::path::PathBuf, std::path::PathBuf)>,
 }
 
 /// The ground link's default endpoint: loopback only, so nothing is reachable from outside
@@ -532,9 +539,29 @@ impl Deployment {
             };
         let zenoh_config = existing("ground_link.zenoh_config", &g.zenoh_config)?;
         let usrpwd_dictionary = existing("ground_link.usrpwd_dictionary", &g.usrpwd_dictionary)?;
+        let tls = match (
+            existing("ground_link.tls_certificate", &g.tls_certificate)?,
+            existing("ground_link.tls_private_key", &g.tls_private_key)?,
+        ) {
+            (Some(c), Some(k)) => Some((c, k)),
+            (None, None) => None,
+            _ => {
+                return Err(field(
+                    "ground_link.tls_certificate",
+                    "tls_certificate and tls_private_key go together".into(),
+                ))
+            }
+        };
+        if listen.starts_with("tls/") != tls.is_some() {
+            return Err(field(
+                "ground_link.listen",
+                format!("`{listen}`: a tls/ endpoint needs tls_certificate and tls_private_key, and they need a tls/ endpoint"),
+            ));
+        }
         let ground_link = GroundLink {
             zenoh_config,
             usrpwd_dictionary,
+            tls,
             listen,
             connect: g.connect.clone(),
             vehicle_id,

@@ -62,6 +62,15 @@ pub fn zenoh_config(g: &GroundLink) -> Result<zenoh::Config> {
             .map_err(|e| anyhow!("zenoh configuration {}: {e}", p.display()))?,
         None => zenoh::Config::default(),
     };
+    if let Some((cert, key)) = &g.tls {
+        for (k, v) in [
+            ("transport/link/tls/listen_certificate", cert),
+            ("transport/link/tls/listen_private_key", key),
+        ] {
+            c.insert_json5(k, &serde_json::to_string(&v.display().to_string())?)
+                .map_err(|e| anyhow!("zenoh config {k}: {e}"))?;
+        }
+    }
     if let Some(d) = &g.usrpwd_dictionary {
         c.insert_json5(
             "transport/auth/usrpwd/dictionary_file",

@@ -25,6 +25,10 @@ struct Cli {
     /// from the environment variable QUADSTACK_GCS_PASSWORD, never from the command line.
     #[arg(long)]
     user: Option<String>,
+    /// For a `tls/...` endpoint: the CA certificate (PEM) the vehicle's certificate must be
+    /// signed by.
+    #[arg(long)]
+    ca: Option<std::path::PathBuf>,
     #[command(subcommand)]
     what: What,
 }
@@ -299,9 +303,13 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     let mut sessions = Vec::new();
     for _ in 0..n {
         sessions.push(
-            zenoh::open(client_config(&cli.connect, cli.user.as_deref())?)
-                .wait()
-                .map_err(|e| anyhow!("subscriber session: {e}"))?,
+            zenoh::open(client_config(
+                &cli.connect,
+                cli.user.as_deref(),
+                cli.ca.as_deref(),
+            )?)
+            .wait()
+            .map_err(|e| anyhow!("subscriber session: {e}"))?,
         );
     }
     eprintln!("{n} sessions open in {:.1} s", t0.elapsed().as_secs_f64());
@@ -333,8 +341,19 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
 
 /// A Zenoh client connecting to `endpoint` only (multicast scouting off), authenticated as
 /// `user` when given (password from QUADSTACK_GCS_PASSWORD).
-fn client_config(endpoint: &str, user: Option<&str>) -> Result<zenoh::Config> {
+fn client_config(
+    endpoint: &str,
+    user: Option<&str>,
+    ca: Option<&std::path::Path>,
+) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
+    if let Some(ca) = ca {
+        c.insert_json5(
+            "transport/link/tls/root_ca_certificate",
+            &serde_json::to_string(&ca.display().to_string())?,
+        )
+        .map_err(|e| anyhow!("zenoh config root_ca_certificate: {e}"))?;
+    }
     if let Some(u) = user {
         let pw = std::env::var("QUADSTACK_GCS_PASSWORD")
             .map_err(|_| anyhow!("--user {u}: set the password in QUADSTACK_GCS_PASSWORD"))?;
@@ -361,9 +380,13 @@ fn run(cli: Cli) -> Result<()> {
     if let What::Router { listen } = &cli.what {
         return router(listen);
     }
-    let session = zenoh::open(client_config(&cli.connect, cli.user.as_deref())?)
-        .wait()
-        .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
+    let session = zenoh::open(client_config(
+        &cli.connect,
+        cli.user.as_deref(),
+        cli.ca.as_deref(),
+    )?)
+    .wait()
+    .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
     let key = |s: &str| format!("quadstack/{}/{s}", cli.vehicle);
     let timeout = Duration::from_secs_f64(cli.timeout);
     let query = |suffix: &str, body: Option<Value>| -> Result<Value> {

@@ -83,6 +83,26 @@ pub fn start_gl(
     json: Option<&std::path::Path>,
 ) -> (Stack, u16) {
     let port = ipc::free_loopback_ports(1).unwrap()[0];
+    let s = start_listen(
+        tag,
+        mode,
+        &format!("tcp/127.0.0.1:{port}"),
+        ground_link,
+        flight,
+        json,
+    );
+    (s, port)
+}
+
+/// [`start_gl`] listening on `listen`.
+pub fn start_listen(
+    tag: &str,
+    mode: &str,
+    listen: &str,
+    ground_link: &str,
+    flight: &str,
+    json: Option<&std::path::Path>,
+) -> Stack {
     let instance = format!("{tag}{}", std::process::id());
     let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -91,7 +111,7 @@ pub fn start_gl(
         &dep,
         format!(
             "mode = \"{mode}\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
-             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\n{ground_link}\n\
+             [ground_link]\nlisten = \"{listen}\"\n{ground_link}\n\
              [flight]\n{flight}\n"
         ),
     )
@@ -110,14 +130,11 @@ pub fn start_gl(
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    (
-        Stack {
-            child: Some(child),
-            instance,
-            dir,
-        },
-        port,
-    )
+    Stack {
+        child: Some(child),
+        instance,
+        dir,
+    }
 }
 
 /// Wait (with a deadline) until `ready` holds.
