@@ -134,7 +134,26 @@ pub fn check_fence(t: &position_control::Trajectory, f: &Geofence) -> Result<(),
 /// `setpoint/trajectory` with `{"kind": "circular", "radius_m": 2.0, ...}`, `{"kind": "hold"}`
 /// or `{"kind": "land"}`: the trajectory kinds of a scenario's `[[changes]]`, inside `fence`.
 pub fn trajectory_set(payload: &[u8], fence: &Geofence) -> Result<ChangeWhat, String> {
-    let m = object(payload)?;
+    let mut m = object(payload)?;
+    // `{"kind": "hover", "position_ned_m": [n, e, d]}`: hover at that point (hover-at).
+    if m.get("kind").and_then(Value::as_str) == Some("hover") {
+        if let Some(p) = m.remove("position_ned_m") {
+            let xs: Vec<f64> = p
+                .as_array()
+                .map(|a| a.iter().filter_map(Value::as_f64).collect())
+                .unwrap_or_default();
+            let [n, e, d] = xs[..] else {
+                return Err("position_ned_m: expected three numbers [north, east, down]".into());
+            };
+            if m.len() > 1 {
+                return Err("hover with position_ned_m takes no other keys".into());
+            }
+            m.insert("kind".into(), Value::String("hover-at".into()));
+            m.insert("north_m".into(), serde_json::json!(n));
+            m.insert("east_m".into(), serde_json::json!(e));
+            m.insert("altitude_m".into(), serde_json::json!(-d));
+        }
+    }
     let mut t = toml::Table::new();
     for (k, v) in &m {
         let tv = match v {
@@ -203,6 +222,24 @@ mod tests {
         ));
         let f = Geofence::default();
         assert!(trajectory_set(b"{\"kind\": \"hold\"}", &f).is_ok());
+        let hover = trajectory_set(
+            b"{\"kind\": \"hover\", \"position_ned_m\": [1.0, 2.0, -3.0]}",
+            &f,
+        );
+        assert!(
+            matches!(
+                hover,
+                Ok(ChangeWhat::Trajectory(TrajectoryChange::Fly(
+                    position_control::Trajectory::HoverAt { north_m, east_m, altitude_m }
+                ))) if north_m == 1.0 && east_m == 2.0 && altitude_m == 3.0
+            ),
+            "{hover:?}"
+        );
+        assert!(
+            trajectory_set(b"{\"kind\": \"hover\", \"position_ned_m\": [1.0]}", &f)
+                .unwrap_err()
+                .contains("three numbers")
+        );
         assert!(trajectory_set(b"{\"kind\": \"loop\"}", &f).is_err());
         assert!(trajectory_set(b"{\"kind\": \"circular\", \"radius_m\": -2.0}", &f).is_err());
         assert!(trajectory_set(b"{\"kind\": \"circular\", \"radius_m\": 2.0}", &f).is_ok());

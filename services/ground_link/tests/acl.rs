@@ -63,7 +63,7 @@ fn only_the_authenticated_ground_station_changes_gains() {
         );
     }
     // The viewer: telemetry yes, a gain change gets no answer (denied), nothing changes.
-    let o = gcs_as(port, viewer, &["watch", "--count", "4"]);
+    let o = gcs_as(port, viewer, &["watch", "--raw", "--count", "4"]);
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stdout).contains("telemetry/state"));
     let o = gcs_as(port, viewer, &["gains", "set", "PID", "kp=6"]);

@@ -50,7 +50,7 @@ fn a_ground_station_sees_three_vehicles_through_one_router() {
             let o = Command::new(env!("CARGO_BIN_EXE_gcs"))
                 .arg("--connect")
                 .arg(format!("tcp/127.0.0.1:{rport}"))
-                .args(["fleet", "--seconds", "2", "--json"])
+                .args(["watch", "--seconds", "2", "--json"])
                 .output()
                 .unwrap();
             let out = String::from_utf8_lossy(&o.stdout);

@@ -67,7 +67,7 @@ fn a_flood_of_bad_requests_changes_nothing_in_lockstep() {
         ),
         ("nothing/here", b"{}".to_vec()),
     ];
-    let (mut sent, mut refused, mut accepted) = (0u64, 0u64, 0u64);
+    let (mut sent, mut refused, mut accepted, mut timeouts) = (0u64, 0u64, 0u64, 0u64);
     let mut inflight = Vec::new();
     while b.child.as_mut().unwrap().try_wait().unwrap().is_none() {
         let (k, body) = &bodies[sent as usize % bodies.len()];
@@ -86,7 +86,12 @@ fn a_flood_of_bad_requests_changes_nothing_in_lockstep() {
                         Ok(s) => s.payload().to_bytes().to_vec(),
                         Err(e) => e.payload().to_bytes().to_vec(),
                     };
-                    let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+                    // Zenoh's own error reply (a query timed out under the flood) is not
+                    // JSON: not an acceptance either.
+                    let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
+                        timeouts += 1;
+                        continue;
+                    };
                     if v["ok"] == true {
                         accepted += 1;
                     } else {
@@ -98,7 +103,9 @@ fn a_flood_of_bad_requests_changes_nothing_in_lockstep() {
         }
     }
     wait_exit(&mut b);
-    eprintln!("flood: {sent} requests sent, {refused} refusals back during the flight");
+    eprintln!(
+        "flood: {sent} requests sent, {refused} refusals back during the flight, {timeouts} timed out"
+    );
     assert_eq!(accepted, 0, "a bad request was accepted");
     assert!(
         refused >= 50,

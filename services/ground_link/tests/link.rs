@@ -55,7 +55,7 @@ fn a_ground_station_reads_and_changes_a_flying_stack() {
     assert_eq!(json(&o)["version"], 2);
 
     // Telemetry: the state (JSON, as the deployment asks) and the control summary.
-    let o = gcs(port, &["watch", "--count", "40"]);
+    let o = gcs(port, &["watch", "--raw", "--count", "40"]);
     assert!(o.status.success());
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("quadstack/t1/telemetry/state"), "{out}");

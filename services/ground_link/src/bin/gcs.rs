@@ -15,9 +15,10 @@ struct Cli {
     /// The endpoint to connect to (a vehicle's ground link or a router).
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     connect: String,
-    /// The vehicle's id (key space quadstack/<vehicle>/...).
-    #[arg(long, default_value = "sim-lockstep")]
-    vehicle: String,
+    /// The vehicle's id (key space quadstack/<vehicle>/...); `watch` without it shows every
+    /// vehicle seen.
+    #[arg(long)]
+    vehicle: Option<String>,
     /// How long to wait for an answer [s].
     #[arg(long, default_value_t = 5.0)]
     timeout: f64,
@@ -35,25 +36,30 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum What {
-    /// Print the vehicle's telemetry as it arrives (JSON lines); `--count N` stops after N.
+    /// A live table of every vehicle seen (through a router or a vehicle) — position, error,
+    /// law and health — once a second, or of one with `--vehicle ID`; `--seconds S` stops
+    /// after S, `--json` prints the table as one JSON object per second; `--raw` prints one
+    /// vehicle's telemetry samples as they arrive (JSON lines; `--count N` stops after N).
+    #[command(alias = "fleet")]
     Watch {
-        #[arg(long)]
-        count: Option<u64>,
-    },
-    /// Every vehicle seen (through a router or a vehicle): a live table of position, error,
-    /// law and health, once a second; `--seconds S` stops after S, `--json` prints the table
-    /// as one JSON object per second instead.
-    Fleet {
         #[arg(long)]
         seconds: Option<f64>,
         #[arg(long)]
         json: bool,
+        #[arg(long)]
+        raw: bool,
+        #[arg(long)]
+        count: Option<u64>,
     },
     /// Timing, not a test: the control loops' deadline misses and period p99 (from the
     /// vehicle's health telemetry) and the ground link's CPU share, with no extra telemetry
     /// subscribers and with `--subscribers N` client sessions each subscribed to all of the
     /// vehicle's telemetry, in interleaved phases of `--seconds S`, `--repeats R` times.
     Load {
+        /// Instead of subscribers, flood the ground link with bad gain requests in the
+        /// "with" phases.
+        #[arg(long)]
+        flood: bool,
         #[arg(long, default_value_t = 20)]
         subscribers: usize,
         #[arg(long, default_value_t = 10.0)]
@@ -158,9 +164,14 @@ struct Seen {
     misses: u64,
 }
 
-fn fleet(session: &zenoh::Session, seconds: Option<f64>, as_json: bool) -> Result<()> {
+fn fleet(
+    session: &zenoh::Session,
+    vehicle: Option<&str>,
+    seconds: Option<f64>,
+    as_json: bool,
+) -> Result<()> {
     let sub = session
-        .declare_subscriber("quadstack/*/telemetry/**")
+        .declare_subscriber(format!("quadstack/{}/telemetry/**", vehicle.unwrap_or("*")))
         .wait()
         .map_err(|e| anyhow!("subscribing: {e}"))?;
     let start = std::time::Instant::now();
@@ -296,7 +307,15 @@ fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value>
     Ok(Value::Object(out))
 }
 
-fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: usize) -> Result<()> {
+fn load(
+    cli: &Cli,
+    session: &zenoh::Session,
+    vehicle: &str,
+    n: usize,
+    seconds: f64,
+    repeats: usize,
+    flood: bool,
+) -> Result<()> {
     // The subscribers' sessions are opened once; a phase "with" declares a subscription to
     // all of the vehicle's telemetry in each, a phase "without" has none.
     let t0 = std::time::Instant::now();
@@ -315,16 +334,59 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     eprintln!("{n} sessions open in {:.1} s", t0.elapsed().as_secs_f64());
     let mut phases = Vec::new();
     for r in 0..repeats {
-        let quiet = phase(session, &cli.vehicle, seconds)?;
+        let quiet = phase(session, vehicle, seconds)?;
+        if flood {
+            // The "with" phase under a flood of bad requests from one session, as fast as it
+            // can send them (each refused by the ground link, none reaching position_control).
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let sent = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+            let flooder = {
+                let (stop, sent) = (stop.clone(), sent.clone());
+                let s = zenoh::open(client_config(
+                    &cli.connect,
+                    cli.user.as_deref(),
+                    cli.ca.as_deref(),
+                )?)
+                .wait()
+                .map_err(|e| anyhow!("flood session: {e}"))?;
+                let key = format!("quadstack/{vehicle}/gains/PID/set");
+                std::thread::spawn(move || {
+                    let mut inflight = Vec::new();
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        if let Ok(r) = s
+                            .get(key.as_str())
+                            .payload("{\"kp\": -1.0}")
+                            .timeout(Duration::from_secs(1))
+                            .wait()
+                        {
+                            inflight.push(r);
+                        }
+                        sent.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if inflight.len() >= 64 {
+                            for r in inflight.drain(..) {
+                                let _ = r.recv();
+                            }
+                        }
+                    }
+                })
+            };
+            let loaded = phase(session, vehicle, seconds)?;
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            let _ = flooder.join();
+            let n = sent.load(std::sync::atomic::Ordering::Relaxed);
+            eprintln!("repeat {} of {repeats} done ({n} bad requests)", r + 1);
+            phases.push(json!({"without": quiet, "with": loaded, "bad_requests_sent": n}));
+            continue;
+        }
         let subs = sessions
             .iter()
             .map(|s| {
-                s.declare_subscriber(format!("quadstack/{}/telemetry/**", cli.vehicle))
+                s.declare_subscriber(format!("quadstack/{vehicle}/telemetry/**"))
                     .wait()
                     .map_err(|e| anyhow!("subscribing: {e}"))
             })
             .collect::<Result<Vec<_>>>()?;
-        let loaded = phase(session, &cli.vehicle, seconds)?;
+        let loaded = phase(session, vehicle, seconds)?;
         let received: usize = subs.iter().map(|sub| sub.len()).sum();
         drop(subs);
         eprintln!("repeat {} of {repeats} done", r + 1);
@@ -334,7 +396,7 @@ fn load(cli: &Cli, session: &zenoh::Session, n: usize, seconds: f64, repeats: us
     }
     println!(
         "{}",
-        json!({"subscribers": n, "seconds_per_phase": seconds, "repeats": phases})
+        json!({"subscribers": if flood { 0 } else { n }, "flood": flood, "seconds_per_phase": seconds, "repeats": phases})
     );
     Ok(())
 }
@@ -387,7 +449,15 @@ fn run(cli: Cli) -> Result<()> {
     )?)
     .wait()
     .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
-    let key = |s: &str| format!("quadstack/{}/{s}", cli.vehicle);
+    let needs_vehicle = !matches!(
+        cli.what,
+        What::Watch { raw: false, .. } | What::Router { .. }
+    );
+    if needs_vehicle && cli.vehicle.is_none() {
+        bail!("--vehicle ID is required for this command");
+    }
+    let vehicle = cli.vehicle.clone().unwrap_or_default();
+    let key = |s: &str| format!("quadstack/{vehicle}/{s}");
     let timeout = Duration::from_secs_f64(cli.timeout);
     let query = |suffix: &str, body: Option<Value>| -> Result<Value> {
         // Commands: reliable, express, above telemetry (the reply carries the query's QoS).
@@ -404,7 +474,7 @@ fn run(cli: Cli) -> Result<()> {
         let Ok(r) = replies.recv() else {
             bail!(
                 "no answer from vehicle `{}` on {suffix} within {timeout:?}",
-                cli.vehicle
+                vehicle
             );
         };
         let bytes = match r.result() {
@@ -430,13 +500,27 @@ fn run(cli: Cli) -> Result<()> {
     };
     match cli.what {
         What::Load {
+            flood,
             subscribers,
             seconds,
             repeats,
-        } => load(&cli, &session, subscribers, seconds, repeats),
-        What::Fleet { seconds, json } => fleet(&session, seconds, json),
+        } => load(
+            &cli,
+            &session,
+            &vehicle,
+            subscribers,
+            seconds,
+            repeats,
+            flood,
+        ),
+        What::Watch {
+            seconds,
+            json,
+            raw: false,
+            ..
+        } => fleet(&session, cli.vehicle.as_deref(), seconds, json),
         What::Router { .. } => Ok(()),
-        What::Watch { count } => {
+        What::Watch { count, .. } => {
             let sub = session
                 .declare_subscriber(key("telemetry/**"))
                 .wait()
