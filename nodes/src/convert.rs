@@ -14,7 +14,8 @@ pub fn law_of(i: u32) -> Option<LawKind> {
     LawKind::ALL.get(i as usize).copied()
 }
 
-fn named(values: &[(String, f64)]) -> ([NamedGain; MAX_GAINS], u32) {
+/// Gains as the messages carry them: up to MAX_GAINS named values and their count.
+pub fn named(values: &[(String, f64)]) -> ([NamedGain; MAX_GAINS], u32) {
     let mut out = [NamedGain::default(); MAX_GAINS];
     let n = values.len().min(MAX_GAINS);
     for (slot, (k, v)) in out.iter_mut().zip(values) {

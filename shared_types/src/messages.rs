@@ -389,3 +389,36 @@ pub fn text(field: &[u8]) -> String {
     let end = field.iter().position(|b| *b == 0).unwrap_or(field.len());
     String::from_utf8_lossy(&field[..end]).into_owned()
 }
+
+/// The ground link's `telemetry/tracking`: the reference position_control flies at a state's
+/// time, and the error.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("quadstack.Tracking.v1")]
+#[repr(C)]
+pub struct Tracking {
+    /// Time of the state [ns].
+    pub timestamp_ns: u64,
+    /// Plant step of the state.
+    pub seq: u64,
+    /// p_d, NED [m].
+    pub reference_ned_m: [f64; 3],
+    /// ṗ_d, NED [m/s].
+    pub reference_velocity_ned_m_s: [f64; 3],
+    /// p − p_d, NED [m].
+    pub error_ned_m: [f64; 3],
+}
+
+/// The ground link's `telemetry/control`: the active law, its gains and the configuration
+/// version.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("quadstack.ControlSummary.v1")]
+#[repr(C)]
+pub struct ControlSummary {
+    pub timestamp_ns: u64,
+    pub version: u64,
+    /// The active law (index).
+    pub law: u32,
+    /// How many of `gains` are set.
+    pub count: u32,
+    pub gains: [NamedGain; MAX_GAINS],
+}

@@ -55,6 +55,8 @@ wire_pod!(
     crate::ChangeResult,
     crate::ReferenceSegment,
     crate::Health,
+    crate::Tracking,
+    crate::ControlSummary,
 );
 
 /// Why a buffer was refused.

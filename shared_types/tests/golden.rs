@@ -73,6 +73,26 @@ fn check<T: Wire + PartialEq + std::fmt::Debug>(file: &str, msg: T) {
 #[test]
 fn every_message_has_its_golden_bytes() {
     check(
+        "tracking",
+        Tracking {
+            timestamp_ns: 5_000_000,
+            seq: 5,
+            reference_ned_m: [2.0, 0.0, -2.0],
+            reference_velocity_ned_m_s: [0.0, 1.0, 0.0],
+            error_ned_m: [0.01, -0.02, 0.03],
+        },
+    );
+    check(
+        "control_summary",
+        ControlSummary {
+            timestamp_ns: 6,
+            version: 3,
+            law: 1,
+            count: 2,
+            gains: gains(),
+        },
+    );
+    check(
         "sensors",
         Sensors {
             timestamp_ns: 1_000_000,

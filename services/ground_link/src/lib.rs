@@ -318,7 +318,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                 counts.last_refusal = text(&r.reason);
             }
             reply_to(&p.query, reply);
-            publish_control(&pub_control, &control);
+            publish_control(&pub_control, &control, d.ground_link.encoding);
         }
         // Requests that position_control has not answered in time.
         let late: Vec<u64> = pending
@@ -397,41 +397,48 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                     s.p_ned_m[1] - r.p.y,
                     s.p_ned_m[2] - r.p.z,
                 ];
-                let _ = pub_tracking
-                    .put(
-                        json!({
-                            "t_s": s.timestamp_ns as f64 * 1e-9,
-                            "reference_ned_m": [r.p.x, r.p.y, r.p.z],
-                            "reference_velocity_ned_m_s": [r.v.x, r.v.y, r.v.z],
-                            "error_ned_m": e,
-                        })
-                        .to_string(),
-                    )
-                    .encoding(ZEncoding::APPLICATION_JSON)
-                    .wait();
-                let _ = match d.ground_link.encoding {
-                    Encoding::Json => pub_state
-                        .put(state_json(s).to_string())
-                        .encoding(ZEncoding::APPLICATION_JSON)
-                        .wait(),
-                    Encoding::Wire => match shared_types::wire::encode(s) {
-                        Ok(b) => pub_state
-                            .put(b)
-                            .encoding(ZEncoding::APPLICATION_OCTET_STREAM)
-                            .wait(),
-                        Err(_) => Ok(()),
-                    },
+                let tracking = shared_types::Tracking {
+                    timestamp_ns: s.timestamp_ns,
+                    seq: s.seq,
+                    reference_ned_m: [r.p.x, r.p.y, r.p.z],
+                    reference_velocity_ned_m_s: [r.v.x, r.v.y, r.v.z],
+                    error_ned_m: e,
                 };
+                let json_tracking = || {
+                    json!({
+                        "t_s": s.timestamp_ns as f64 * 1e-9,
+                        "reference_ned_m": tracking.reference_ned_m,
+                        "reference_velocity_ned_m_s": tracking.reference_velocity_ned_m_s,
+                        "error_ned_m": e,
+                    })
+                };
+                put(
+                    &pub_tracking,
+                    d.ground_link.encoding,
+                    &tracking,
+                    json_tracking,
+                );
+                put(&pub_state, d.ground_link.encoding, s, || state_json(s));
             }
         }
         if now >= next_slow {
             next_slow = now + Duration::from_secs(1);
-            let hs: Vec<Value> = healths.values().map(health_json).collect();
-            let _ = pub_health
-                .put(Value::Array(hs).to_string())
-                .encoding(ZEncoding::APPLICATION_JSON)
-                .wait();
-            publish_control(&pub_control, &control);
+            match d.ground_link.encoding {
+                Encoding::Json => {
+                    let hs: Vec<Value> = healths.values().map(health_json).collect();
+                    let _ = pub_health
+                        .put(Value::Array(hs).to_string())
+                        .encoding(ZEncoding::APPLICATION_JSON)
+                        .wait();
+                }
+                // One wire-codec `Health` sample per process.
+                Encoding::Wire => {
+                    for h in healths.values() {
+                        put(&pub_health, Encoding::Wire, h, || Value::Null);
+                    }
+                }
+            }
+            publish_control(&pub_control, &control, d.ground_link.encoding);
         }
         health.stats.iterations += 1;
         health.changes_applied = counts.answered;
@@ -528,11 +535,40 @@ fn reply_to(q: &Query, body: Vec<u8>) {
     }
 }
 
-fn publish_control(p: &zenoh::pubsub::Publisher<'_>, c: &Control) {
-    let _ = p
-        .put(c.json().to_string())
-        .encoding(ZEncoding::APPLICATION_JSON)
-        .wait();
+fn publish_control(p: &zenoh::pubsub::Publisher<'_>, c: &Control, enc: Encoding) {
+    let named = c.gains.get(c.active).named();
+    let (gains, count) = nodes::convert::named(&named);
+    let m = shared_types::ControlSummary {
+        timestamp_ns: 0,
+        version: c.version,
+        law: law_index(c.active),
+        count,
+        gains,
+    };
+    put(p, enc, &m, || c.json());
+}
+
+/// Publish `msg` in the deployment's encoding: the wire codec (`application/octet-stream`)
+/// or JSON (`application/json`, from `json`). Best-effort: a failure is the next sample's.
+fn put<T: shared_types::wire::Wire>(
+    p: &zenoh::pubsub::Publisher<'_>,
+    enc: Encoding,
+    msg: &T,
+    json: impl FnOnce() -> Value,
+) {
+    let _ = match enc {
+        Encoding::Json => p
+            .put(json().to_string())
+            .encoding(ZEncoding::APPLICATION_JSON)
+            .wait(),
+        Encoding::Wire => match shared_types::wire::encode(msg) {
+            Ok(b) => p
+                .put(b)
+                .encoding(ZEncoding::APPLICATION_OCTET_STREAM)
+                .wait(),
+            Err(_) => Ok(()),
+        },
+    };
 }
 
 /// The law index of a kind (for tests and the CLI).

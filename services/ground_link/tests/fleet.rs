@@ -1,6 +1,6 @@
 //! A fleet: three stacks (vehicle ids 1-3) on one machine, each ground link connected to one
 //! Zenoh router (`gcs router`, a session in router mode), and one ground station connected
-//! to the router that sees all three.
+//! to the router that sees all three, in either telemetry encoding.
 
 mod common;
 
@@ -34,8 +34,11 @@ fn a_ground_station_sees_three_vehicles_through_one_router() {
             common::start_gl(
                 &format!("fl{i}x"),
                 "realtime",
+                // Vehicle 2 in the default encoding (the wire codec), the others in JSON: the
+                // ground station reads both.
                 &format!(
-                    "vehicle_id = \"{i}\"\nencoding = \"json\"\ntelemetry_hz = 10.0\nconnect = [\"tcp/127.0.0.1:{rport}\"]"
+                    "vehicle_id = \"{i}\"\n{}\ntelemetry_hz = 10.0\nconnect = [\"tcp/127.0.0.1:{rport}\"]",
+                    if i == 2 { "" } else { "encoding = \"json\"" }
                 ),
                 flight,
                 None,
@@ -66,6 +69,7 @@ fn a_ground_station_sees_three_vehicles_through_one_router() {
     );
     for id in ["1", "2", "3"] {
         assert_eq!(last[id]["processes"], 5, "{last}");
+        assert!(last[id]["error_ned_m"].is_array(), "{last}");
     }
     drop(router);
 }

@@ -162,6 +162,7 @@ struct Seen {
     version: Option<u64>,
     processes: usize,
     misses: u64,
+    health: std::collections::BTreeMap<String, u64>,
 }
 
 fn fleet(
@@ -188,7 +189,7 @@ fn fleet(
                 continue;
             }
             let e = table.entry(parts[1].to_string()).or_default();
-            let v: Option<Value> = serde_json::from_slice(&s.payload().to_bytes()).ok();
+            let v = sample_json(&s);
             match (parts[3], v) {
                 ("state", Some(v)) => e.position = v.get("position_ned_m").cloned(),
                 ("state", None) => {}
@@ -198,11 +199,13 @@ fn fleet(
                     e.version = v.get("version").and_then(Value::as_u64);
                 }
                 ("health", Some(Value::Array(hs))) => {
-                    e.processes = hs.len();
-                    e.misses = hs
-                        .iter()
-                        .filter_map(|h| h.get("deadline_misses").and_then(Value::as_u64))
-                        .sum();
+                    for h in hs {
+                        let n = h["process"].as_str().unwrap_or("?").to_string();
+                        e.health
+                            .insert(n, h["deadline_misses"].as_u64().unwrap_or(0));
+                    }
+                    e.processes = e.health.len();
+                    e.misses = e.health.values().sum();
                 }
                 _ => {}
             }
@@ -263,48 +266,91 @@ fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value>
         .wait()
         .map_err(|e| anyhow!("subscribing to health: {e}"))?;
     let start = std::time::Instant::now();
-    let mut first: Option<Vec<Value>> = None;
-    let mut last: Option<Vec<Value>> = None;
+    // Per process: its first and last report in the phase (time, report), the worst p99.
+    let mut first: std::collections::BTreeMap<String, (f64, Value)> = Default::default();
+    let mut last: std::collections::BTreeMap<String, (f64, Value)> = Default::default();
     let mut p99_max: std::collections::BTreeMap<String, f64> = Default::default();
-    let (mut t_first, mut t_last) = (0.0, 0.0);
     while start.elapsed().as_secs_f64() < seconds {
         if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(200)) {
-            let Ok(Value::Array(hs)) = serde_json::from_slice::<Value>(&s.payload().to_bytes())
-            else {
+            let Some(Value::Array(hs)) = sample_json(&s) else {
                 continue;
             };
             let t = start.elapsed().as_secs_f64();
-            for h in &hs {
+            for h in hs {
                 let name = h["process"].as_str().unwrap_or("?").to_string();
                 let p = h["period_p99_us"].as_f64().unwrap_or(0.0);
-                let e = p99_max.entry(name).or_insert(0.0);
+                let e = p99_max.entry(name.clone()).or_insert(0.0);
                 *e = e.max(p);
+                first.entry(name.clone()).or_insert((t, h.clone()));
+                last.insert(name, (t, h));
             }
-            if first.is_none() {
-                first = Some(hs.clone());
-                t_first = t;
-            }
-            last = Some(hs);
-            t_last = t;
         }
     }
-    let (Some(a), Some(b)) = (first, last) else {
+    if last.is_empty() {
         bail!("no health telemetry from vehicle `{vehicle}` in {seconds} s");
-    };
-    let find = |hs: &[Value], n: &str| hs.iter().find(|h| h["process"] == n).cloned();
+    }
     let mut out = serde_json::Map::new();
-    for h in &b {
-        let n = h["process"].as_str().unwrap_or("?");
-        let Some(h0) = find(&a, n) else { continue };
+    for (n, (t1, h)) in &last {
+        let Some((t0, h0)) = first.get(n) else {
+            continue;
+        };
         let misses = h["deadline_misses"].as_u64().unwrap_or(0)
             - h0["deadline_misses"].as_u64().unwrap_or(0);
         let mut e = json!({"deadline_misses": misses, "period_p99_us_max": p99_max.get(n)});
         if let (Some(c1), Some(c0)) = (h["cpu_s"].as_f64(), h0["cpu_s"].as_f64()) {
-            e["cpu_share"] = json!((c1 - c0) / (t_last - t_first).max(1e-3));
+            e["cpu_share"] = json!((c1 - c0) / (t1 - t0).max(1e-3));
         }
         out.insert(n.to_string(), e);
     }
     Ok(Value::Object(out))
+}
+
+/// A telemetry sample as JSON, whichever encoding it came in: JSON as is, the wire codec
+/// decoded by its key (`state` VehicleState, `tracking` Tracking, `control` ControlSummary,
+/// `health` one process's Health, returned as a one-element array like the JSON form).
+fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
+    let bytes = s.payload().to_bytes();
+    if s.encoding().to_string().starts_with("application/json") {
+        return serde_json::from_slice(&bytes).ok();
+    }
+    use shared_types::wire::decode;
+    let key = s.key_expr().as_str();
+    let what = key.rsplit('/').next()?;
+    Some(match what {
+        "state" => {
+            let m: shared_types::VehicleState = decode(&bytes).ok()?;
+            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "seq": m.seq, "position_ned_m": m.p_ned_m,
+                   "velocity_ned_m_s": m.v_ned_m_s, "attitude_wxyz": m.q_wxyz,
+                   "rates_frd_rad_s": m.w_frd_rad_s})
+        }
+        "tracking" => {
+            let m: shared_types::Tracking = decode(&bytes).ok()?;
+            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "reference_ned_m": m.reference_ned_m,
+                   "reference_velocity_ned_m_s": m.reference_velocity_ned_m_s,
+                   "error_ned_m": m.error_ned_m})
+        }
+        "control" => {
+            let m: shared_types::ControlSummary = decode(&bytes).ok()?;
+            let gains: serde_json::Map<String, Value> = m.gains
+                [..(m.count as usize).min(m.gains.len())]
+                .iter()
+                .map(|g| (shared_types::text(&g.name), json!(g.value)))
+                .collect();
+            json!({"law": nodes::convert::law_of(m.law).map(|l| l.name()), "gains": gains,
+                   "version": m.version})
+        }
+        "health" => {
+            let h: shared_types::Health = decode(&bytes).ok()?;
+            json!([{
+                "process": shared_types::Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
+                "iterations": h.iterations, "period_p99_us": h.period_p99_us,
+                "deadline_misses": h.deadline_misses, "rejected_inputs": h.rejected_inputs,
+                "rss_kib": h.rss_kib, "changes_applied": h.changes_applied,
+                "changes_refused": h.changes_refused,
+            }])
+        }
+        _ => return None,
+    })
 }
 
 fn load(
@@ -528,11 +574,9 @@ fn run(cli: Cli) -> Result<()> {
             let mut n = 0;
             while count.is_none_or(|c| n < c) {
                 let s = sub.recv().map_err(|e| anyhow!("telemetry: {e}"))?;
-                let body = s.payload().to_bytes();
-                let shown = match std::str::from_utf8(&body) {
-                    Ok(t) if t.starts_with('{') || t.starts_with('[') => t.to_string(),
-                    _ => format!("\"<{} bytes, wire codec>\"", body.len()),
-                };
+                let shown = sample_json(&s)
+                    .map(|v| v.to_string())
+                    .unwrap_or_else(|| format!("\"<{} bytes>\"", s.payload().len()));
                 println!("{{\"key\": \"{}\", \"value\": {shown}}}", s.key_expr());
                 n += 1;
             }
