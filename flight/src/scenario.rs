@@ -422,7 +422,7 @@ impl Scenario {
         let v = &self.vehicle;
         let n_max = v.max_thrust_n() * self.thrust_coefficient_ratio
             / (v.mass_kg * self.mass_estimate_ratio);
-        let tau = v.motor_time_constant_up_s.max(v.motor_time_constant_down_s);
+        let tau = self.slower_motor_s();
         let a = &self.attitude;
         let c =
             attitude_control::stability::weight_bound(&attitude_control::stability::CrossLoop {
@@ -436,6 +436,12 @@ impl Scenario {
                 omega_d_dot_lp_hz: a.omega_d_dot_lp_hz,
             });
         Some((c, n_max))
+    }
+
+    /// The slower of the vehicle's motor time constants [s].
+    fn slower_motor_s(&self) -> f64 {
+        let v = &self.vehicle;
+        v.motor_time_constant_up_s.max(v.motor_time_constant_down_s)
     }
 
     fn check_cross_term_weight(&self) -> Result<(), FieldError> {
@@ -454,11 +460,7 @@ impl Scenario {
                          (attitude_control::stability)",
                         self.law.kind(),
                         self.vehicle.name,
-                        1000.0
-                            * self
-                                .vehicle
-                                .motor_time_constant_up_s
-                                .max(self.vehicle.motor_time_constant_down_s),
+                        1000.0 * self.slower_motor_s(),
                     ),
                 ));
             }

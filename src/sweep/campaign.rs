@@ -51,10 +51,7 @@ pub enum Dist {
 
 impl Dist {
     fn check(&self, field: &str, lo: f64, hi: f64) -> Result<(), FieldError> {
-        let (a, b) = match *self {
-            Dist::Fixed(x) => (x, x),
-            Dist::Uniform([a, b]) => (a, b),
-        };
+        let (a, b) = self.bounds();
         if !a.is_finite() || !b.is_finite() {
             return Err(FieldError::new(field, "must be finite numbers"));
         }
@@ -284,42 +281,27 @@ impl Campaign {
         vehicle::validate::positive_up_to("duration_s", f.duration_s, 3600.0).map_err(fe)?;
         vehicle::validate::positive_up_to("safety_bound_m", f.safety_bound_m, 50.0).map_err(fe)?;
         let d = &f.draw;
-        d.mass_estimate_ratio
-            .check("draw.mass_estimate_ratio", 0.2, 5.0)
-            .map_err(fe)?;
-        d.thrust_coefficient_ratio
-            .check("draw.thrust_coefficient_ratio", 0.2, 5.0)
-            .map_err(fe)?;
-        d.wind_speed_m_s
-            .check("draw.wind_speed_m_s", 0.0, 40.0)
-            .map_err(fe)?;
-        d.wind_direction_deg
-            .check("draw.wind_direction_deg", -360.0, 720.0)
-            .map_err(fe)?;
-        d.turbulence_w20_kt
-            .check("draw.turbulence_w20_kt", 0.0, 100.0)
-            .map_err(fe)?;
-        d.initial_offset_m
-            .check("draw.initial_offset_m", 0.0, 10.0)
-            .map_err(fe)?;
-        d.motor_lag_ratio
-            .check("draw.motor_lag_ratio", 0.2, 5.0)
-            .map_err(fe)?;
-        d.sensor_noise_scale
-            .check("draw.sensor_noise_scale", 0.0, 20.0)
-            .map_err(fe)?;
-        d.fix_delay_s
-            .check("draw.fix_delay_s", 0.0, 1.0)
-            .map_err(fe)?;
-        d.circle_radius_m
-            .check("draw.circle_radius_m", 0.1, 50.0)
-            .map_err(fe)?;
-        d.circle_omega_rad_s
-            .check("draw.circle_omega_rad_s", 0.01, 5.0)
-            .map_err(fe)?;
-        d.altitude_m
-            .check("draw.altitude_m", 0.5, 100.0)
-            .map_err(fe)?;
+        for (name, dist, lo, hi) in [
+            ("mass_estimate_ratio", d.mass_estimate_ratio, 0.2, 5.0),
+            (
+                "thrust_coefficient_ratio",
+                d.thrust_coefficient_ratio,
+                0.2,
+                5.0,
+            ),
+            ("wind_speed_m_s", d.wind_speed_m_s, 0.0, 40.0),
+            ("wind_direction_deg", d.wind_direction_deg, -360.0, 720.0),
+            ("turbulence_w20_kt", d.turbulence_w20_kt, 0.0, 100.0),
+            ("initial_offset_m", d.initial_offset_m, 0.0, 10.0),
+            ("motor_lag_ratio", d.motor_lag_ratio, 0.2, 5.0),
+            ("sensor_noise_scale", d.sensor_noise_scale, 0.0, 20.0),
+            ("fix_delay_s", d.fix_delay_s, 0.0, 1.0),
+            ("circle_radius_m", d.circle_radius_m, 0.1, 50.0),
+            ("circle_omega_rad_s", d.circle_omega_rad_s, 0.01, 5.0),
+            ("altitude_m", d.altitude_m, 0.5, 100.0),
+        ] {
+            dist.check(&format!("draw.{name}"), lo, hi).map_err(fe)?;
+        }
         // A start off the reference must stay clear of the ground: a vehicle started a few
         // centimetres up with a downward transient is a crash of the campaign, not of the law.
         let (_, off_max) = d.initial_offset_m.bounds();

@@ -53,6 +53,17 @@ pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
 /// Request ids of the ground link start here (the supervisor's scripted changes count from 1).
 pub const REQUEST_ID_BASE: u64 = 1 << 40;
 
+/// Set Zenoh configuration entries (`path`, value); each value is written as JSON, so strings
+/// and paths are quoted and arrays are arrays.
+pub fn configure(c: &mut zenoh::Config, entries: &[(&str, Value)]) -> Result<()> {
+    for (k, v) in entries {
+        // The value is not in the message: it may be a password.
+        c.insert_json5(k, &v.to_string())
+            .map_err(|e| anyhow!("zenoh config {k}: {e}"))?;
+    }
+    Ok(())
+}
+
 /// The Zenoh configuration of the ground link: a peer listening on the deployment's
 /// endpoint, multicast scouting off, connecting to the deployment's routers if any (a
 /// fleet); ground stations connect to it or to a router.
@@ -63,35 +74,33 @@ pub fn zenoh_config(g: &GroundLink) -> Result<zenoh::Config> {
         None => zenoh::Config::default(),
     };
     if let Some((cert, key)) = &g.tls {
-        for (k, v) in [
-            ("transport/link/tls/listen_certificate", cert),
-            ("transport/link/tls/listen_private_key", key),
-        ] {
-            c.insert_json5(k, &serde_json::to_string(&v.display().to_string())?)
-                .map_err(|e| anyhow!("zenoh config {k}: {e}"))?;
-        }
+        configure(
+            &mut c,
+            &[
+                ("transport/link/tls/listen_certificate", json!(cert)),
+                ("transport/link/tls/listen_private_key", json!(key)),
+            ],
+        )?;
     }
     if let Some(d) = &g.usrpwd_dictionary {
-        c.insert_json5(
-            "transport/auth/usrpwd/dictionary_file",
-            &serde_json::to_string(&d.display().to_string())?,
-        )
-        .map_err(|e| anyhow!("zenoh config usrpwd dictionary: {e}"))?;
+        configure(
+            &mut c,
+            &[("transport/auth/usrpwd/dictionary_file", json!(d))],
+        )?;
     }
-    let connect: Vec<String> = g.connect.iter().map(|e| format!("\"{e}\"")).collect();
-    for (k, v) in [
-        ("mode", "\"peer\"".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("listen/endpoints", format!("[\"{}\"]", g.listen)),
-        ("connect/endpoints", format!("[{}]", connect.join(","))),
-        (
-            "connect/retry",
-            "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".to_string(),
-        ),
-    ] {
-        c.insert_json5(k, &v)
-            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
-    }
+    configure(
+        &mut c,
+        &[
+            ("mode", json!("peer")),
+            ("scouting/multicast/enabled", json!(false)),
+            ("listen/endpoints", json!([g.listen])),
+            ("connect/endpoints", json!(g.connect)),
+            (
+                "connect/retry",
+                json!({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}),
+            ),
+        ],
+    )?;
     Ok(c)
 }
 
@@ -569,11 +578,6 @@ fn put<T: shared_types::wire::Wire>(
             Err(_) => Ok(()),
         },
     };
-}
-
-/// The law index of a kind (for tests and the CLI).
-pub fn law_number(k: LawKind) -> u32 {
-    law_index(k)
 }
 
 /// Load the deployment, apply this process's scheduling, run.

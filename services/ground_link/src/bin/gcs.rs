@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail, Result};
 use clap::{Parser, Subcommand};
+use ground_link::configure;
 use serde_json::{json, Value};
 use zenoh::Wait;
 
@@ -136,14 +137,14 @@ fn main() {
 
 fn router(listen: &str) -> Result<()> {
     let mut c = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"router\"".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("listen/endpoints", format!("[\"{listen}\"]")),
-    ] {
-        c.insert_json5(k, &v)
-            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
-    }
+    configure(
+        &mut c,
+        &[
+            ("mode", json!("router")),
+            ("scouting/multicast/enabled", json!(false)),
+            ("listen/endpoints", json!([listen])),
+        ],
+    )?;
     let _session = zenoh::open(c)
         .wait()
         .map_err(|e| anyhow!("router on {listen}: {e}"))?;
@@ -456,31 +457,30 @@ fn client_config(
 ) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     if let Some(ca) = ca {
-        c.insert_json5(
-            "transport/link/tls/root_ca_certificate",
-            &serde_json::to_string(&ca.display().to_string())?,
-        )
-        .map_err(|e| anyhow!("zenoh config root_ca_certificate: {e}"))?;
+        configure(
+            &mut c,
+            &[("transport/link/tls/root_ca_certificate", json!(ca))],
+        )?;
     }
     if let Some(u) = user {
         let pw = std::env::var("QUADSTACK_GCS_PASSWORD")
             .map_err(|_| anyhow!("--user {u}: set the password in QUADSTACK_GCS_PASSWORD"))?;
-        for (k, v) in [
-            ("transport/auth/usrpwd/user", u.to_string()),
-            ("transport/auth/usrpwd/password", pw),
-        ] {
-            c.insert_json5(k, &serde_json::to_string(&v)?)
-                .map_err(|e| anyhow!("zenoh config {k}: {e}"))?;
-        }
+        configure(
+            &mut c,
+            &[
+                ("transport/auth/usrpwd/user", json!(u)),
+                ("transport/auth/usrpwd/password", json!(pw)),
+            ],
+        )?;
     }
-    for (k, v) in [
-        ("mode", "\"client\"".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("connect/endpoints", format!("[\"{endpoint}\"]")),
-    ] {
-        c.insert_json5(k, &v)
-            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
-    }
+    configure(
+        &mut c,
+        &[
+            ("mode", json!("client")),
+            ("scouting/multicast/enabled", json!(false)),
+            ("connect/endpoints", json!([endpoint])),
+        ],
+    )?;
     Ok(c)
 }
 
