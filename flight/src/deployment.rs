@@ -123,7 +123,164 @@ struct DeploymentFile {
     scheduling: BTreeMap<String, SchedFile>,
     #[serde(default)]
     ground_link: GroundLinkFile,
+    #[serde(default)]
+    mavlink: Option<MavlinkFile>,
     flight: toml::Table,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MavlinkFile {
+    connection: String,
+    #[serde(default)]
+    system_id: Option<i64>,
+    #[serde(default)]
+    component_id: Option<i64>,
+    #[serde(default)]
+    target_system: Option<i64>,
+    #[serde(default)]
+    setpoint_hz: Option<f64>,
+    #[serde(default)]
+    estimate_hz: Option<f64>,
+    #[serde(default)]
+    estimate: Option<EstimateSource>,
+    #[serde(default)]
+    hover_thrust: Option<f64>,
+    #[serde(default)]
+    estimate_hover_thrust: Option<bool>,
+    #[serde(default)]
+    link_timeout_s: Option<f64>,
+    #[serde(default)]
+    estimate_timeout_s: Option<f64>,
+    #[serde(default)]
+    offboard: Option<bool>,
+    #[serde(default)]
+    arm: Option<bool>,
+    #[serde(default)]
+    at_end: Option<AtEnd>,
+    #[serde(default)]
+    signing_key: Option<String>,
+    #[serde(default)]
+    signing_link_id: Option<i64>,
+}
+
+/// Where the MAVLink bridge reaches PX4 (`[mavlink] connection`), in the connection-string
+/// form of MAVSDK and rust-mavlink.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MavlinkAddress {
+    /// `udpin:HOST:PORT`: listen; answer whoever sent last (PX4 SITL sends to 14540).
+    UdpIn(std::net::SocketAddr),
+    /// `udpout:HOST:PORT`: send to PX4 there.
+    UdpOut(std::net::SocketAddr),
+    /// `tcpin:HOST:PORT`: listen, serve one PX4 at a time.
+    TcpIn(std::net::SocketAddr),
+    /// `tcpout:HOST:PORT`: connect (and reconnect) to PX4.
+    TcpOut(std::net::SocketAddr),
+    /// `serial:/dev/ttyACM0:921600`: a serial port at a baud rate (8N1, no flow control).
+    Serial { path: std::path::PathBuf, baud: u32 },
+}
+
+impl MavlinkAddress {
+    /// Parse a connection string; the error says what is wrong with it.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let (scheme, rest) = s.split_once(':').ok_or_else(|| {
+            format!(
+                "`{s}`: expected SCHEME:ADDRESS with SCHEME udpin, udpout, tcpin, tcpout or serial"
+            )
+        })?;
+        let sock = || -> Result<std::net::SocketAddr, String> {
+            use std::net::ToSocketAddrs;
+            rest.to_socket_addrs()
+                .map_err(|e| format!("`{s}`: `{rest}` is not HOST:PORT ({e})"))?
+                .next()
+                .ok_or_else(|| format!("`{s}`: `{rest}` resolves to no address"))
+        };
+        Ok(match scheme {
+            "udpin" => Self::UdpIn(sock()?),
+            "udpout" | "udp" => Self::UdpOut(sock()?),
+            "tcpin" => Self::TcpIn(sock()?),
+            "tcpout" | "tcp" => Self::TcpOut(sock()?),
+            "serial" => {
+                let (path, baud) = rest.rsplit_once(':').ok_or_else(|| {
+                    format!("`{s}`: expected serial:PATH:BAUD, e.g. serial:/dev/ttyACM0:921600")
+                })?;
+                let baud: u32 = baud
+                    .parse()
+                    .map_err(|_| format!("`{s}`: baud rate `{baud}` is not a number"))?;
+                if !(1200..=4_000_000).contains(&baud) || path.is_empty() {
+                    return Err(format!(
+                        "`{s}`: expected serial:PATH:BAUD with a baud rate in [1200, 4000000]"
+                    ));
+                }
+                Self::Serial {
+                    path: path.into(),
+                    baud,
+                }
+            }
+            other => {
+                return Err(format!(
+                    "`{s}`: unknown scheme `{other}` (udpin, udpout, tcpin, tcpout, serial)"
+                ))
+            }
+        })
+    }
+}
+
+/// Which of PX4's estimate messages the bridge asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimateSource {
+    /// ODOMETRY: position, velocity, attitude and rates in one message.
+    #[default]
+    Odometry,
+    /// LOCAL_POSITION_NED + ATTITUDE_QUATERNION (older PX4, or a thinner link).
+    LocalPosition,
+}
+
+/// What the bridge asks PX4 to do when the flight's duration is over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AtEnd {
+    /// MAV_CMD_NAV_LAND: PX4 lands where it is.
+    #[default]
+    Land,
+    /// PX4's hold (AUTO.LOITER).
+    Hold,
+    /// Nothing: the setpoint stream stops and PX4's offboard-loss failsafe acts.
+    Nothing,
+}
+
+/// `[mavlink]`: the MAVLink bridge's link to PX4 (deployments with `mavlink_bridge`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mavlink {
+    pub connection: MavlinkAddress,
+    /// The bridge's own ids: an onboard controller (default system 1, component 191,
+    /// MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub system_id: u8,
+    pub component_id: u8,
+    /// PX4's system id; `None`: the first autopilot heard.
+    pub target_system: Option<u8>,
+    /// SET_ATTITUDE_TARGET rate [Hz], in [50, attitude_hz] (default: the attitude rate).
+    pub setpoint_hz: f64,
+    /// The rate asked of PX4's estimate [Hz] (default: the attitude rate).
+    pub estimate_hz: f64,
+    pub estimate: EstimateSource,
+    /// The normalised thrust that holds hover (PX4's MPC_THR_HOVER convention).
+    pub hover_thrust: f64,
+    /// Estimate it in flight from HIGHRES_IMU, starting from `hover_thrust`.
+    pub estimate_hover_thrust: bool,
+    /// No frame from PX4 for this long: the link is lost [s].
+    pub link_timeout_s: f64,
+    /// An estimate older than this is stale: not passed on [s].
+    pub estimate_timeout_s: f64,
+    /// Ask for offboard once the setpoint stream has run 1 s, then arm (if `arm`).
+    pub auto_offboard: bool,
+    pub auto_arm: bool,
+    pub at_end: AtEnd,
+    /// A MAVLink 2 signing key file (32 bytes, raw or as 64 hex digits): sign every frame,
+    /// accept only frames signed with it.
+    pub signing_key: Option<std::path::PathBuf>,
+    pub signing_link_id: u8,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -292,6 +449,8 @@ pub struct Deployment {
     /// Per process (by name): CPU affinity and real-time priority; absent = OS default.
     pub scheduling: BTreeMap<String, Sched>,
     pub ground_link: GroundLink,
+    /// `[mavlink]`, when the deployment runs `mavlink_bridge`.
+    pub mavlink: Option<Mavlink>,
     pub scenario: Scenario,
 }
 
@@ -338,10 +497,24 @@ impl Deployment {
             }
             processes.push(kind);
         }
-        if !processes.iter().any(|p| p.kind().plant_side) {
+        let plant_sides: Vec<&str> = processes
+            .iter()
+            .filter(|p| p.kind().plant_side)
+            .map(|p| p.name())
+            .collect();
+        if plant_sides.is_empty() {
             return Err(field(
                 "processes",
-                "no plant side: one of them must be the plant (hil_bridge)".into(),
+                "no plant side: one of them must be the plant (hil_bridge, or mavlink_bridge for a PX4)".into(),
+            ));
+        }
+        if plant_sides.len() > 1 {
+            return Err(field(
+                "processes",
+                format!(
+                    "two plant sides ({}): a flight has one",
+                    plant_sides.join(" and ")
+                ),
             ));
         }
         if d.poll_us > 10_000 {
@@ -450,6 +623,57 @@ impl Deployment {
                 ),
             ));
         }
+        if let Some((topic, a, b)) = graph.second_producer() {
+            return Err(field(
+                "processes",
+                format!(
+                    "both {} and {} write `{}`; it takes one producer{}",
+                    a.name(),
+                    b.name(),
+                    topic.name(),
+                    if b == Process::MavlinkBridge || a == Process::MavlinkBridge {
+                        " (with PX4, PX4's estimate is the state: leave the estimator out)"
+                    } else {
+                        ""
+                    }
+                ),
+            ));
+        }
+        let mavlink = if processes.contains(&Process::MavlinkBridge) {
+            if d.mode != Mode::Realtime {
+                return Err(field(
+                    "mode",
+                    "mavlink_bridge flies a real PX4: use mode = \"realtime\"".into(),
+                ));
+            }
+            if scenario.estimator != estimator::EstimatorKind::Truth {
+                return Err(field(
+                    "flight.estimator",
+                    "with mavlink_bridge, PX4's estimate is the state: leave estimator out (or \"truth\")".into(),
+                ));
+            }
+            if d.transport != Transport::Iceoryx2 {
+                return Err(field(
+                    "transport",
+                    "mavlink_bridge runs over iceoryx2 only".into(),
+                ));
+            }
+            let m = d.mavlink.as_ref().ok_or_else(|| {
+                field(
+                    "mavlink",
+                    "mavlink_bridge needs a [mavlink] section with at least `connection`".into(),
+                )
+            })?;
+            Some(mavlink_of(m, &scenario, path, &field)?)
+        } else {
+            if d.mavlink.is_some() {
+                return Err(field(
+                    "mavlink",
+                    "a [mavlink] section without mavlink_bridge in processes".into(),
+                ));
+            }
+            None
+        };
         let name = d.name.unwrap_or_else(|| {
             path.file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -579,7 +803,100 @@ impl Deployment {
             due_poll_us: d.due_poll.map(|p| (p.lead_us, p.window_us)),
             scheduling,
             ground_link,
+            mavlink,
             scenario,
         })
     }
+}
+
+fn mavlink_of(
+    m: &MavlinkFile,
+    scenario: &Scenario,
+    path: &Path,
+    field: &dyn Fn(&str, String) -> ConfigError,
+) -> Result<Mavlink, ConfigError> {
+    let connection =
+        MavlinkAddress::parse(&m.connection).map_err(|e| field("mavlink.connection", e))?;
+    let id = |f: &str, v: Option<i64>, default: u8, lo: i64| -> Result<u8, ConfigError> {
+        match v {
+            None => Ok(default),
+            Some(v) if (lo..=255).contains(&v) => Ok(v as u8),
+            Some(v) => Err(field(
+                &format!("mavlink.{f}"),
+                format!("must be in [{lo}, 255], got {v}"),
+            )),
+        }
+    };
+    let system_id = id("system_id", m.system_id, 1, 1)?;
+    let component_id = id("component_id", m.component_id, 191, 1)?;
+    let target_system = match m.target_system {
+        None => None,
+        Some(v) => Some(id("target_system", Some(v), 1, 1)?),
+    };
+    let att_hz = scenario.rates.attitude_hz as f64;
+    let rate = |f: &str, v: Option<f64>, lo: f64, hi: f64| -> Result<f64, ConfigError> {
+        let v = v.unwrap_or(att_hz);
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(field(
+                &format!("mavlink.{f}"),
+                format!("must be in [{lo}, {hi}] Hz (at most the attitude rate), got {v}"),
+            ))
+        }
+    };
+    let setpoint_hz = rate("setpoint_hz", m.setpoint_hz, 50.0, att_hz)?;
+    let estimate_hz = rate("estimate_hz", m.estimate_hz, 10.0, att_hz)?;
+    let hover_thrust = m.hover_thrust.unwrap_or(0.5);
+    if !(hover_thrust.is_finite() && (0.05..=0.95).contains(&hover_thrust)) {
+        return Err(field(
+            "mavlink.hover_thrust",
+            format!("must be in [0.05, 0.95] (PX4's MPC_THR_HOVER), got {hover_thrust}"),
+        ));
+    }
+    let secs = |f: &str, v: Option<f64>, d: f64, lo: f64, hi: f64| -> Result<f64, ConfigError> {
+        let v = v.unwrap_or(d);
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(field(
+                &format!("mavlink.{f}"),
+                format!("must be in [{lo}, {hi}] s, got {v}"),
+            ))
+        }
+    };
+    let link_timeout_s = secs("link_timeout_s", m.link_timeout_s, 0.5, 0.05, 0.5)?;
+    let estimate_timeout_s = secs("estimate_timeout_s", m.estimate_timeout_s, 0.1, 0.01, 1.0)?;
+    let signing_key = match &m.signing_key {
+        None => None,
+        Some(p) => {
+            let q = config::relative_to(path, p);
+            if !q.is_file() {
+                return Err(field(
+                    "mavlink.signing_key",
+                    format!("{}: no such file", q.display()),
+                ));
+            }
+            Some(q)
+        }
+    };
+    let signing_link_id = id("signing_link_id", m.signing_link_id, 0, 0)?;
+    Ok(Mavlink {
+        connection,
+        system_id,
+        component_id,
+        target_system,
+        setpoint_hz,
+        estimate_hz,
+        estimate: m.estimate.unwrap_or_default(),
+        hover_thrust,
+        estimate_hover_thrust: m.estimate_hover_thrust.unwrap_or(false),
+        link_timeout_s,
+        estimate_timeout_s,
+        auto_offboard: m.offboard.unwrap_or(false),
+        auto_arm: m.arm.unwrap_or(false),
+        at_end: m.at_end.unwrap_or_default(),
+        signing_key,
+        signing_link_id,
+    })
 }

@@ -64,6 +64,18 @@ impl Segment {
         }
     }
 
+    /// A real vehicle's start: `trajectory` flown to, from a hold at `p` (where the vehicle
+    /// is, on the ground say) at flight time `t` — see [`Segment::then`].
+    pub fn take_off(trajectory: Trajectory, t: f64, p: &Vector3<f64>) -> Self {
+        let here = Self {
+            trajectory: position_control::TrajectoryChange::Hold.resolve(p),
+            start_s: t,
+            from: None,
+            transfer_s: 0.0,
+        };
+        here.then(trajectory, t)
+    }
+
     /// `trajectory` from flight time `t`, taken over from this segment: the transfer lasts
     /// long enough that the blend adds at most [`TRANSFER_SPEED_M_S`] and
     /// [`TRANSFER_ACCEL_M_S2`] to the reference, at least [`TRANSFER_MIN_S`]. A change during

@@ -154,6 +154,17 @@ impl PositionSide {
         sp
     }
 
+    /// A real vehicle starts where it is (on the ground, say), not at the trajectory's start:
+    /// the scenario's trajectory is flown *to* from a hold at `x`, as after a change of
+    /// trajectory ([`Segment::then`]), so the take-off is bounded by the transfer's speed and
+    /// acceleration. Returns the reference from now on.
+    pub fn start_from(&mut self, k: u64, x: &State) -> Segment {
+        let t = self.schedule.t(k);
+        self.segment = Segment::take_off(self.segment.trajectory, t, &x.p);
+        self.controller.bump_version();
+        self.segment
+    }
+
     /// Apply a change at the position step k (before its update), with the vehicle at `x`;
     /// refused as a whole, changing nothing, when it does not validate.
     pub fn apply(&mut self, k: u64, x: &State, what: &ChangeWhat) -> Result<Applied, Refused> {

@@ -298,4 +298,8 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
     fn producers(&self) -> usize {
         self.board.dynamic_config().number_of_writers()
     }
+
+    fn wake_fd(&self) -> Option<i32> {
+        Some(self.wait.fd())
+    }
 }

@@ -79,6 +79,11 @@ message_with!(Health, |m| fin(&[
 message_with!(GainsRequest, |_m| true);
 message_with!(TrajectoryRequest, |_m| true);
 message!(LawRequest,);
+message_with!(LinkStatus, |m| fin(&[
+    m.estimate_age_s,
+    m.setpoint_rate_hz,
+    m.hover_thrust
+]));
 message!(ChangeResult,);
 message_with!(ReferenceSegment, |m| fin(&[
     m.start_s,

@@ -119,6 +119,12 @@ impl Wait {
         self.sleep(timeout)
     }
 
+    /// The listener's descriptor.
+    pub(crate) fn fd(&self) -> i32 {
+        // SAFETY: the descriptor belongs to the listener, which outlives its use by the caller.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
     /// Block on the listener's socket until a notification arrives, `timeout` passes or a
     /// signal interrupts.
     #[inline]

@@ -192,6 +192,41 @@ impl<T: Message> Inbox<T> {
         }
     }
 
+    /// [`Inbox::wait_next`], woken also when `other` (a descriptor: an eventfd, a socket) becomes
+    /// readable: then `Received::Timeout` comes back at once and the caller looks at its other
+    /// source (and drains `other`). For a loop with two inputs, e.g. the MAVLink bridge's
+    /// setpoints and its link. Without a wake-up descriptor (UDP, Zenoh ports) it polls
+    /// `other` every millisecond.
+    pub fn wait_next_or(&mut self, timeout: Duration, other: i32) -> Result<Received<T>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(m) = self.try_next()? {
+                return Ok(Received::Message(m));
+            }
+            if stop_requested() {
+                return Ok(Received::Stop);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(Received::Timeout);
+            }
+            let left = (deadline - now).min(SLICE);
+            // Drain the wake-ups delivered so far (a zero-length block), look once more, then
+            // sleep on both descriptors.
+            self.port.block(Duration::ZERO)?;
+            if self.port.has_pending() {
+                continue;
+            }
+            let ready = match self.port.wake_fd() {
+                Some(fd) => crate::poll_fds(&[fd, other], left)?,
+                None => crate::poll_fds(&[other], left.min(Duration::from_millis(1)))? << 1,
+            };
+            if ready & 2 != 0 {
+                return Ok(Received::Timeout);
+            }
+        }
+    }
+
     /// Poll (yielding the CPU between polls, unless told not to) until something is pending
     /// or `until` passes; then take the next valid sample, if any.
     #[inline]

@@ -57,6 +57,38 @@ pub trait Message:
 
 /// Wait until `fd` is readable, `timeout` passes or a signal interrupts (that is not an
 /// error: the caller looks at its stop flag).
+/// Wait until one of `fds` is readable, `timeout` passes or a signal interrupts; returns which
+/// are readable (bit i for fds[i], at most 32).
+pub fn poll_fds(fds: &[i32], timeout: Duration) -> std::io::Result<u32> {
+    let mut p = [libc::pollfd {
+        fd: -1,
+        events: libc::POLLIN,
+        revents: 0,
+    }; 32];
+    let n = fds.len().min(32);
+    for (i, fd) in fds.iter().take(n).enumerate() {
+        p[i].fd = *fd;
+    }
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: n valid pollfds, a valid timespec, no signal mask change.
+    let r = unsafe { libc::ppoll(p.as_mut_ptr(), n as libc::nfds_t, &ts, std::ptr::null()) };
+    if r < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(e);
+        }
+        return Ok(0);
+    }
+    Ok(p[..n]
+        .iter()
+        .enumerate()
+        .filter(|(_, q)| q.revents & libc::POLLIN != 0)
+        .fold(0, |m, (i, _)| m | (1 << i)))
+}
+
 pub fn poll_fd(fd: i32, timeout: Duration) -> std::io::Result<()> {
     let mut fds = libc::pollfd {
         fd,

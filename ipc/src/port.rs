@@ -35,4 +35,9 @@ pub trait Receiver<T: Message> {
     fn block(&mut self, timeout: Duration) -> Result<()>;
     /// Connected producers (0 where the transport cannot tell).
     fn producers(&self) -> usize;
+    /// The descriptor a wake-up arrives on, where there is one (iceoryx2's listener), so a
+    /// consumer can sleep on it together with another source.
+    fn wake_fd(&self) -> Option<i32> {
+        None
+    }
 }

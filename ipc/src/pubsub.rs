@@ -138,4 +138,7 @@ impl<T: Message> Receiver<T> for PubSubIn<T> {
     fn producers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
     }
+    fn wake_fd(&self) -> Option<i32> {
+        Some(self.wait.fd())
+    }
 }

@@ -111,6 +111,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         anyhow::bail!("only {seen} of the scenario's {scripted} scripted changes arrived");
     }
     ref_out.send(segment_msg(&side.segment(), 0, 0, 0))?;
+    // A real vehicle (PX4 through the MAVLink bridge) starts where it is: the trajectory is
+    // flown to from there.
+    let mut take_off = d.graph().plant_side() == Some(Process::MavlinkBridge);
     loop {
         match state_in.wait_next(STALL)? {
             Received::Message(m) => {
@@ -118,6 +121,19 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     health.stats.tick();
                     let k = m.seq;
                     let x = msg_to_state(&m);
+                    if take_off {
+                        take_off = false;
+                        let s = side.start_from(k, &x);
+                        let version = side.controller().version();
+                        ref_out.send(segment_msg(&s, k, m.timestamp_ns, version))?;
+                        tracing::info!(
+                            "step {k}: the trajectory is flown to from ({:.2}, {:.2}, {:.2}) m NED over {:.1} s",
+                            x.p.x,
+                            x.p.y,
+                            x.p.z,
+                            s.transfer_s
+                        );
+                    }
                     collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
                     // Apply what is due, in arrival order.
                     let answered = health.changes_applied + health.changes_refused;

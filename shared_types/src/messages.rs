@@ -422,3 +422,84 @@ pub struct ControlSummary {
     pub count: u32,
     pub gains: [NamedGain; MAX_GAINS],
 }
+
+/// The MAVLink bridge's view of its link to PX4 (`link_status`, 10 Hz and on every change):
+/// who PX4 is, its mode and arming, the estimate's age, the setpoint stream, and every frame
+/// counted by what became of it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("quadstack.LinkStatus.v1")]
+#[repr(C)]
+pub struct LinkStatus {
+    /// Since the bridge started (monotonic) [ns].
+    pub timestamp_ns: u64,
+    pub seq: u64,
+    /// PX4's system and component id (0 until its first heartbeat).
+    pub px4_system_id: u32,
+    pub px4_component_id: u32,
+    /// 1 while frames from PX4 arrive within the link timeout.
+    pub link_up: u32,
+    /// PX4's heartbeat: armed (1/0) and custom mode (PX4 main mode in bits 16-23, sub mode in
+    /// bits 24-31; offboard = main mode 6).
+    pub armed: u32,
+    pub custom_mode: u32,
+    /// The bridge's phase: 0 waiting for PX4, 1 streaming idle setpoints, 2 flying (chain
+    /// setpoints forwarded), 3 ended.
+    pub phase: u32,
+    /// The MAVLink version PX4 speaks to us (1 or 2; 0 unknown).
+    pub mavlink_version: u32,
+    pub _pad: u32,
+    /// Age of PX4's last estimate [s] (−1: none yet).
+    pub estimate_age_s: f64,
+    /// SET_ATTITUDE_TARGET sent, and their rate over the last second [Hz].
+    pub setpoints_sent: u64,
+    pub setpoint_rate_hz: f64,
+    /// The normalised thrust that holds hover (configured, or estimated in flight).
+    pub hover_thrust: f64,
+    /// Frames: parsed and accepted; with a bad checksum; with a message id the dialect does not
+    /// know; from another system than PX4's; unsigned or wrongly signed while signing is on;
+    /// whose payload did not decode; bytes skipped between frames.
+    pub frames_ok: u64,
+    pub frames_bad_crc: u64,
+    pub frames_unknown_id: u64,
+    pub frames_foreign: u64,
+    pub frames_unsigned: u64,
+    pub frames_undecodable: u64,
+    pub bytes_skipped: u64,
+    /// Frames dropped because the bridge's loop fell behind the link (a flood).
+    pub frames_dropped: u64,
+    /// Commands refused by PX4 (or unanswered) so far, and why the last one was.
+    pub commands_refused: u64,
+    #[serde(with = "serde_big_array::BigArray")]
+    pub last_refusal: [u8; REASON_LEN],
+}
+
+impl Default for LinkStatus {
+    fn default() -> Self {
+        Self {
+            timestamp_ns: 0,
+            seq: 0,
+            px4_system_id: 0,
+            px4_component_id: 0,
+            link_up: 0,
+            armed: 0,
+            custom_mode: 0,
+            phase: 0,
+            mavlink_version: 0,
+            _pad: 0,
+            estimate_age_s: -1.0,
+            setpoints_sent: 0,
+            setpoint_rate_hz: 0.0,
+            hover_thrust: 0.0,
+            frames_ok: 0,
+            frames_bad_crc: 0,
+            frames_unknown_id: 0,
+            frames_foreign: 0,
+            frames_unsigned: 0,
+            frames_undecodable: 0,
+            bytes_skipped: 0,
+            frames_dropped: 0,
+            commands_refused: 0,
+            last_refusal: [0; REASON_LEN],
+        }
+    }
+}

@@ -28,6 +28,8 @@ pub enum Topic {
     /// position_control's answer to each change request (ChangeResult).
     ChangeResult,
     Health,
+    /// The MAVLink bridge's link to PX4 (LinkStatus).
+    LinkStatus,
     /// Benchmark round trips (`quadstack bench ipc`).
     BenchPing,
     BenchHop,
@@ -61,6 +63,7 @@ impl Topic {
             Topic::Trajectory => "trajectory",
             Topic::ChangeResult => "change_result",
             Topic::Health => "health",
+            Topic::LinkStatus => "link_status",
             Topic::BenchPing => "bench_ping",
             Topic::BenchHop => "bench_hop",
             Topic::BenchPong => "bench_pong",
@@ -74,7 +77,8 @@ impl Topic {
             | Topic::Trajectory
             | Topic::ChangeResult
             | Topic::Reference
-            | Topic::Health => Delivery::Queued,
+            | Topic::Health
+            | Topic::LinkStatus => Delivery::Queued,
             _ => Delivery::Newest,
         }
     }
@@ -120,6 +124,8 @@ pub enum Process {
     AttitudeControl = 3,
     #[serde(rename = "ground_link")]
     GroundLink = 4,
+    #[serde(rename = "mavlink_bridge")]
+    MavlinkBridge = 5,
 }
 
 /// When a process uses a topic.
@@ -187,7 +193,7 @@ pub struct ProcessKind {
 }
 
 /// Every process kind, in start order.
-pub const PROCESS_TABLE: [ProcessKind; 5] = [
+pub const PROCESS_TABLE: [ProcessKind; 6] = [
     ProcessKind {
         process: Process::AttitudeControl,
         name: "attitude_control",
@@ -268,6 +274,27 @@ pub const PROCESS_TABLE: [ProcessKind; 5] = [
             uses(Topic::Truth, When::TruthEstimator),
             uses(Topic::Sensors, When::FusingEstimator),
             always(Topic::Monitor),
+        ],
+        start_order: 4,
+        plant_side: true,
+    },
+    // A real PX4 (or PX4 SITL) in the built-in plant's place (services/mavlink_bridge): PX4's
+    // estimate is the state (no estimator process), the inner loop's rate setpoints go to
+    // PX4's rate loop. It paces nothing: the flight runs on PX4's estimate stream.
+    ProcessKind {
+        process: Process::MavlinkBridge,
+        name: "mavlink_bridge",
+        binary: "mavlink_bridge",
+        short: "px4",
+        inputs: &[
+            always(Topic::RateThrustSp),
+            always(Topic::ThrustVectorSp),
+            always(Topic::Reference),
+        ],
+        outputs: &[
+            always(Topic::State),
+            always(Topic::Monitor),
+            always(Topic::LinkStatus),
         ],
         start_order: 4,
         plant_side: true,
@@ -377,6 +404,26 @@ impl Graph {
             }
         }
         Ok(())
+    }
+    /// Two processes of the deployment writing the same newest-value topic (one producer per
+    /// blackboard: `state` from both an estimator and PX4, say), the first such pair.
+    pub fn second_producer(&self) -> Option<(Topic, Process, Process)> {
+        let mut ps = self.start_order();
+        ps.sort_by_key(|p| p.kind().start_order);
+        for (i, a) in ps.iter().enumerate() {
+            for u in a.kind().outputs {
+                if u.topic.delivery() != Delivery::Newest || !u.when.applies(self.fusing) {
+                    continue;
+                }
+                if let Some(b) = ps[i + 1..]
+                    .iter()
+                    .find(|b| b.kind().writes(u.topic, self.fusing))
+                {
+                    return Some((u.topic, *a, *b));
+                }
+            }
+        }
+        None
     }
     /// The processes in start order.
     pub fn start_order(&self) -> Vec<Process> {

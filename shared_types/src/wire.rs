@@ -57,6 +57,7 @@ wire_pod!(
     crate::Health,
     crate::Tracking,
     crate::ControlSummary,
+    crate::LinkStatus,
 );
 
 /// Why a buffer was refused.

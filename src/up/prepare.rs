@@ -120,6 +120,13 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
             "duration_s".into(),
             toml::Value::Float(d.scenario.duration_s),
         );
+        if let Some(toml::Value::String(g)) = f.get("gains_file").cloned() {
+            let abs = flight::config::relative_to(&opts.deployment, &g);
+            f.insert(
+                "gains_file".into(),
+                toml::Value::String(abs.display().to_string()),
+            );
+        }
         if let Some(toml::Value::String(v)) = f.get("vehicle").cloned() {
             if !flight::config::BUILTIN_VEHICLES
                 .iter()
@@ -132,6 +139,41 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
                 );
             }
         }
+    }
+    // Files named relative to the deployment, as resolved at load (so they still resolve
+    // from the copy).
+    let set = |doc: &mut toml::Table, table: &str, key: &str, v: Option<&Path>| {
+        if let (Some(toml::Value::Table(t)), Some(v)) = (doc.get_mut(table), v) {
+            t.insert(key.into(), toml::Value::String(v.display().to_string()));
+        }
+    };
+    let g = &d.ground_link;
+    set(
+        &mut doc,
+        "ground_link",
+        "zenoh_config",
+        g.zenoh_config.as_deref(),
+    );
+    set(
+        &mut doc,
+        "ground_link",
+        "usrpwd_dictionary",
+        g.usrpwd_dictionary.as_deref(),
+    );
+    set(
+        &mut doc,
+        "ground_link",
+        "tls_certificate",
+        g.tls.as_ref().map(|t| t.0.as_path()),
+    );
+    set(
+        &mut doc,
+        "ground_link",
+        "tls_private_key",
+        g.tls.as_ref().map(|t| t.1.as_path()),
+    );
+    if let Some(m) = &d.mavlink {
+        set(&mut doc, "mavlink", "signing_key", m.signing_key.as_deref());
     }
     let p = work.join(opts.deployment.file_name().unwrap_or_default());
     std::fs::write(&p, toml::to_string(&doc)?)?;

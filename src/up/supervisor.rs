@@ -102,6 +102,10 @@ impl<'a> Launcher<'a> {
                 self.p.bin_dir.join(kind.binary),
                 "cargo build --release -p ground_link",
             ),
+            None if process == Process::MavlinkBridge => (
+                self.p.bin_dir.join(kind.binary),
+                "cargo build --release -p mavlink_bridge",
+            ),
             None => (self.p.bin_dir.join(kind.binary), "cargo build --release"),
         };
         if !exe.exists() {

@@ -1,0 +1,872 @@
+//! The bridge's logic, without I/O: frames from PX4 in, the inner loop's rate setpoints in,
+//! time in; MAVLink messages and events out. The process ([`crate::node`]) moves the bytes and
+//! the shared-memory samples; everything that decides — who PX4 is, whether the link is up,
+//! which command is outstanding and what PX4 answered, when offboard may be asked for, when the
+//! flight starts and ends, how thrust is normalised — is here, and tested without sockets.
+//!
+//! The sequence (PX4's offboard rules, docs.px4.io "Offboard Mode"):
+//! 1. heartbeat at 1 Hz as an onboard controller, from the start;
+//! 2. PX4 found from its heartbeat (an autopilot; `target_system` if set); its streams
+//!    requested with MAV_CMD_SET_MESSAGE_INTERVAL, each COMMAND_ACK checked;
+//! 3. a setpoint stream of the bridge's own (zero rates, zero thrust) while not flying, so PX4
+//!    may switch to offboard; offboard (MAV_CMD_DO_SET_MODE, custom main mode 6) is asked for
+//!    only after that stream has run more than 1 s; then arming (MAV_CMD_COMPONENT_ARM_DISARM);
+//! 4. the flight starts when PX4's heartbeat says armed and offboard: from then on PX4's
+//!    estimate goes to the chain as `state` and the inner loop's `rate_thrust_sp` becomes the
+//!    stream;
+//! 5. link lost (no frame from PX4 within the link timeout): the stream stops, so PX4's own
+//!    offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) acts; when frames come back, the
+//!    stream resumes — offboard is not asked for again by itself (PX4's failsafe has taken
+//!    over; re-engaging is the operator's call);
+//! 6. after the flight's duration: land (or hold, or nothing) as the deployment says.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use flight::deployment::{AtEnd, EstimateSource, Mavlink};
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult,
+    MavSeverity, MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+};
+use mavlink::MavlinkVersion;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use shared_types::RateThrustSetpoint;
+use vehicle::State;
+
+/// PX4's custom main modes (px4_custom_mode.h).
+pub const PX4_MAIN_OFFBOARD: u8 = 6;
+pub const PX4_MAIN_AUTO: u8 = 4;
+pub const PX4_SUB_AUTO_LOITER: u8 = 3;
+/// How long the bridge's stream must have run before offboard is asked for [s].
+pub const STREAM_BEFORE_OFFBOARD_S: f64 = 1.0;
+/// A command unanswered this long is sent again, up to [`COMMAND_TRIES`] times.
+pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
+pub const COMMAND_TRIES: u32 = 3;
+/// The hover-thrust estimate's time constant [s].
+pub const HOVER_TAU_S: f64 = 2.0;
+
+/// PX4's main mode in a heartbeat's custom mode.
+pub fn main_mode(custom_mode: u32) -> u8 {
+    ((custom_mode >> 16) & 0xff) as u8
+}
+
+/// PX4's flight mode by name (px4_custom_mode.h).
+pub fn mode_name(custom_mode: u32) -> &'static str {
+    let sub = ((custom_mode >> 24) & 0xff) as u8;
+    match main_mode(custom_mode) {
+        1 => "MANUAL",
+        2 => "ALTCTL",
+        3 => "POSCTL",
+        4 => match sub {
+            1 => "AUTO.READY",
+            2 => "AUTO.TAKEOFF",
+            3 => "AUTO.LOITER",
+            4 => "AUTO.MISSION",
+            5 => "AUTO.RTL",
+            6 => "AUTO.LAND",
+            8 => "AUTO.FOLLOW_TARGET",
+            9 => "AUTO.PRECLAND",
+            _ => "AUTO",
+        },
+        5 => "ACRO",
+        6 => "OFFBOARD",
+        7 => "STABILIZED",
+        _ => "unknown",
+    }
+}
+
+/// What the bridge is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Phase {
+    /// No heartbeat from PX4 yet.
+    WaitPx4 = 0,
+    /// PX4 known; the bridge's own setpoint stream runs; waiting for armed + offboard.
+    Idle = 1,
+    /// Armed and offboard: PX4's estimate goes to the chain, its setpoints to PX4.
+    Flying = 2,
+    /// The flight's duration is over (or PX4 disarmed during it).
+    Ended = 3,
+}
+
+/// A command for PX4.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Request {
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: message id at a rate [Hz].
+    Interval {
+        id: u32,
+        hz: f64,
+    },
+    Offboard,
+    Arm,
+    Disarm,
+    Land,
+    Hold,
+}
+
+impl std::fmt::Display for Request {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Request::Interval { id, hz } => write!(f, "message {id} at {hz} Hz"),
+            Request::Offboard => write!(f, "offboard mode"),
+            Request::Arm => write!(f, "arming"),
+            Request::Disarm => write!(f, "disarming"),
+            Request::Land => write!(f, "land"),
+            Request::Hold => write!(f, "hold"),
+        }
+    }
+}
+
+impl Request {
+    fn command(&self) -> (MavCmd, [f32; 7]) {
+        let nan = f32::NAN;
+        match *self {
+            Request::Interval { id, hz } => (
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [id as f32, (1e6 / hz) as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            Request::Offboard => (
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [
+                    MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                    PX4_MAIN_OFFBOARD as f32,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            ),
+            Request::Hold => (
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [
+                    MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                    PX4_MAIN_AUTO as f32,
+                    PX4_SUB_AUTO_LOITER as f32,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            ),
+            Request::Arm => (
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            Request::Disarm => (
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            Request::Land => (
+                MavCmd::MAV_CMD_NAV_LAND,
+                [0.0, 0.0, 0.0, nan, nan, nan, nan],
+            ),
+        }
+    }
+}
+
+/// What the bridge wants done.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// A message for PX4.
+    Send(MavMessage),
+    /// A fresh estimate of PX4's (NED/FRD), with PX4's time of it [ns of PX4's boot clock].
+    Estimate {
+        state: State,
+        px4_time_ns: u64,
+    },
+    /// Armed and offboard: the flight starts now.
+    FlightStarted,
+    /// The flight is over.
+    FlightEnded,
+    Info(String),
+    Warn(String),
+    /// PX4 accepted a request.
+    Accepted(Request),
+    /// PX4 refused a request (or never answered), with PX4's result code and reason.
+    Refused {
+        request: Request,
+        reason: String,
+    },
+}
+
+/// PX4 as heard.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Px4 {
+    pub system_id: u8,
+    pub component_id: u8,
+    pub armed: bool,
+    pub custom_mode: u32,
+    pub version: MavlinkVersion,
+}
+
+struct InFlight {
+    request: Request,
+    command: MavCmd,
+    params: [f32; 7],
+    sent_at: Duration,
+    tries: u32,
+}
+
+/// Counters beyond the framing's.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeCounters {
+    /// Frames from another system than PX4's.
+    pub foreign: u64,
+    /// Payloads that did not decode, or estimates refused (non-finite, a frame we cannot
+    /// read).
+    pub undecodable: u64,
+    pub setpoints_sent: u64,
+    /// Rate setpoints from the chain refused (non-finite).
+    pub setpoints_refused: u64,
+    pub commands_refused: u64,
+}
+
+/// The bridge.
+pub struct Bridge {
+    cfg: Mavlink,
+    /// T that holds hover in the controller's model, m̂ g [N]: thrust is normalised against it.
+    hover_thrust_n: f64,
+    duration: Duration,
+    pub phase: Phase,
+    pub px4: Option<Px4>,
+    last_rx: Option<Duration>,
+    pub link_up: bool,
+    queue: VecDeque<Request>,
+    inflight: Option<InFlight>,
+    stream_since: Option<Duration>,
+    last_sp: Option<Duration>,
+    next_sp_s: Option<f64>,
+    rate_window: (Duration, u64),
+    pub setpoint_rate_hz: f64,
+    last_heartbeat: Option<Duration>,
+    offboard_asked: bool,
+    arm_asked: bool,
+    lpn: Option<(Duration, u64, Vector3<f64>, Vector3<f64>)>,
+    att: Option<(Duration, u64, UnitQuaternion<f64>, Vector3<f64>)>,
+    pub last_estimate: Option<Duration>,
+    /// The normalised thrust that holds hover.
+    pub hover: f64,
+    last_thrust_norm: f64,
+    last_imu: Option<Duration>,
+    pub flight_start: Option<Duration>,
+    status_text: Option<(Duration, String)>,
+    pub counters: BridgeCounters,
+    pub last_refusal: String,
+    warned_frame: bool,
+}
+
+impl Bridge {
+    /// A bridge for `cfg`, normalising thrust against `hover_thrust_n` (m̂ g), ending the
+    /// flight after `duration`.
+    pub fn new(cfg: Mavlink, hover_thrust_n: f64, duration: Duration) -> Self {
+        Self {
+            hover: cfg.hover_thrust,
+            cfg,
+            hover_thrust_n,
+            duration,
+            phase: Phase::WaitPx4,
+            px4: None,
+            last_rx: None,
+            link_up: false,
+            queue: VecDeque::new(),
+            inflight: None,
+            stream_since: None,
+            last_sp: None,
+            next_sp_s: None,
+            rate_window: (Duration::ZERO, 0),
+            setpoint_rate_hz: 0.0,
+            last_heartbeat: None,
+            offboard_asked: false,
+            arm_asked: false,
+            lpn: None,
+            att: None,
+            last_estimate: None,
+            last_thrust_norm: 0.0,
+            last_imu: None,
+            flight_start: None,
+            status_text: None,
+            counters: BridgeCounters::default(),
+            last_refusal: String::new(),
+            warned_frame: false,
+        }
+    }
+
+    pub fn config(&self) -> &Mavlink {
+        &self.cfg
+    }
+
+    /// Queue a command for PX4 (one is outstanding at a time, as PX4 expects).
+    pub fn request(&mut self, r: Request) {
+        self.queue.push_back(r);
+    }
+
+    /// Whether a command is queued or waiting for its answer.
+    pub fn busy(&self) -> bool {
+        self.inflight.is_some() || !self.queue.is_empty()
+    }
+
+    /// Whether the estimate is stale (none yet, or older than the estimate timeout).
+    pub fn estimate_stale(&self, now: Duration) -> bool {
+        self.last_estimate
+            .is_none_or(|t| now.saturating_sub(t).as_secs_f64() > self.cfg.estimate_timeout_s)
+    }
+
+    /// The thrust normalisation (PX4's MPC_THR_HOVER convention): u = h · T / (m̂ g), so the
+    /// controller's hover thrust maps to the normalised thrust that holds hover; in [0, 1].
+    pub fn normalise(&self, thrust_n: f64) -> f64 {
+        (self.hover * thrust_n / self.hover_thrust_n).clamp(0.0, 1.0)
+    }
+
+    fn header_ids(&self) -> (u8, u8) {
+        self.px4.map_or((0, 0), |p| (p.system_id, p.component_id))
+    }
+
+    fn time_boot_ms(now: Duration) -> u32 {
+        now.as_millis() as u32
+    }
+
+    fn attitude_target(&self, now: Duration, rates: [f32; 3], thrust: f32) -> MavMessage {
+        let (ts, tc) = self.header_ids();
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            time_boot_ms: Self::time_boot_ms(now),
+            q: [1.0, 0.0, 0.0, 0.0],
+            body_roll_rate: rates[0],
+            body_pitch_rate: rates[1],
+            body_yaw_rate: rates[2],
+            thrust,
+            target_system: ts,
+            target_component: tc,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+            ..SET_ATTITUDE_TARGET_DATA::DEFAULT
+        })
+    }
+
+    fn count_sent(&mut self, now: Duration) {
+        self.counters.setpoints_sent += 1;
+        self.last_sp = Some(now);
+        if self.stream_since.is_none() {
+            self.stream_since = Some(now);
+        }
+        let (start, n) = self.rate_window;
+        if now.saturating_sub(start) >= Duration::from_secs(1) {
+            self.setpoint_rate_hz = n as f64 / now.saturating_sub(start).as_secs_f64();
+            self.rate_window = (now, 1);
+        } else {
+            self.rate_window = (start, n + 1);
+        }
+    }
+
+    /// Whether a setpoint may go now: the stream keeps a schedule at `setpoint_hz`, and a
+    /// setpoint up to 30% of a period early counts for its slot (estimates arrive with jitter;
+    /// at setpoint_hz = the attitude rate every one goes, at half of it every other).
+    fn due(&mut self, now: Duration) -> bool {
+        let period = 1.0 / self.cfg.setpoint_hz;
+        let t = now.as_secs_f64();
+        match self.next_sp_s {
+            Some(next) if t < next - 0.3 * period => false,
+            Some(next) => {
+                // Late by more than a period (a pause): the schedule starts again from now.
+                self.next_sp_s = Some(if t > next + period {
+                    t + period
+                } else {
+                    next + period
+                });
+                true
+            }
+            None => {
+                self.next_sp_s = Some(t + period);
+                true
+            }
+        }
+    }
+
+    /// The inner loop's setpoint: forwarded as SET_ATTITUDE_TARGET while flying, the link up
+    /// and the stream due (at most `setpoint_hz`). Non-finite setpoints are refused and
+    /// counted.
+    pub fn on_setpoint(&mut self, now: Duration, sp: &RateThrustSetpoint) -> Option<MavMessage> {
+        if self.phase != Phase::Flying || !self.link_up {
+            return None;
+        }
+        if !(sp.rates_frd_rad_s.iter().all(|r| r.is_finite()) && sp.thrust_n.is_finite()) {
+            self.counters.setpoints_refused += 1;
+            return None;
+        }
+        if !self.due(now) {
+            return None;
+        }
+        let u = self.normalise(sp.thrust_n);
+        self.last_thrust_norm = u;
+        let r = sp.rates_frd_rad_s;
+        let m = self.attitude_target(now, [r[0] as f32, r[1] as f32, r[2] as f32], u as f32);
+        self.count_sent(now);
+        Some(m)
+    }
+
+    /// A frame from the link, decoded.
+    pub fn on_message(
+        &mut self,
+        now: Duration,
+        system_id: u8,
+        component_id: u8,
+        version: MavlinkVersion,
+        msg: &MavMessage,
+        out: &mut Vec<Event>,
+    ) {
+        let Some(px4) = self.px4.as_mut() else {
+            if let MavMessage::HEARTBEAT(h) = msg {
+                let autopilot = h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+                    && !matches!(
+                        h.mavtype,
+                        MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+                    );
+                if autopilot && self.cfg.target_system.is_none_or(|t| t == system_id) {
+                    self.px4 = Some(Px4 {
+                        system_id,
+                        component_id,
+                        armed: h
+                            .base_mode
+                            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                        custom_mode: h.custom_mode,
+                        version,
+                    });
+                    self.last_rx = Some(now);
+                    self.link_up = true;
+                    self.phase = Phase::Idle;
+                    out.push(Event::Info(format!(
+                        "PX4 found: system {system_id} component {component_id} ({:?}, MAVLink {}), mode {}",
+                        h.autopilot,
+                        if version == MavlinkVersion::V1 { 1 } else { 2 },
+                        mode_name(h.custom_mode)
+                    )));
+                    self.request_streams();
+                    return;
+                }
+            }
+            self.counters.foreign += 1;
+            return;
+        };
+        if system_id != px4.system_id {
+            self.counters.foreign += 1;
+            return;
+        }
+        px4.version = version;
+        self.last_rx = Some(now);
+        if !self.link_up {
+            self.link_up = true;
+            out.push(Event::Info(
+                "link back: frames from PX4 again; the setpoint stream resumes".into(),
+            ));
+        }
+        match msg {
+            MavMessage::HEARTBEAT(h) if component_id == px4.component_id => {
+                let armed = h
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                if armed != px4.armed {
+                    out.push(Event::Info(format!(
+                        "PX4 {}",
+                        if armed { "armed" } else { "disarmed" }
+                    )));
+                }
+                if h.custom_mode != px4.custom_mode {
+                    out.push(Event::Info(format!(
+                        "PX4 mode {} -> {}",
+                        mode_name(px4.custom_mode),
+                        mode_name(h.custom_mode)
+                    )));
+                }
+                px4.armed = armed;
+                px4.custom_mode = h.custom_mode;
+            }
+            MavMessage::COMMAND_ACK(a) => {
+                self.on_ack(now, a.command, a.result, a.result_param2, out)
+            }
+            MavMessage::STATUSTEXT(s) => {
+                let text = s
+                    .text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                let warn = (s.severity as u32) <= MavSeverity::MAV_SEVERITY_WARNING as u32;
+                out.push(if warn {
+                    Event::Warn(format!("PX4: {text}"))
+                } else {
+                    Event::Info(format!("PX4: {text}"))
+                });
+                if warn {
+                    self.status_text = Some((now, text));
+                }
+            }
+            MavMessage::ODOMETRY(o) if self.cfg.estimate == EstimateSource::Odometry => {
+                match odometry_state(o) {
+                    Ok(state) => {
+                        self.last_estimate = Some(now);
+                        out.push(Event::Estimate {
+                            state,
+                            px4_time_ns: o.time_usec.saturating_mul(1000),
+                        });
+                    }
+                    Err(e) => self.refuse_estimate(e, out),
+                }
+            }
+            MavMessage::LOCAL_POSITION_NED(l)
+                if self.cfg.estimate == EstimateSource::LocalPosition =>
+            {
+                let p = Vector3::new(l.x as f64, l.y as f64, l.z as f64);
+                let v = Vector3::new(l.vx as f64, l.vy as f64, l.vz as f64);
+                if p.iter().chain(v.iter()).all(|x| x.is_finite()) {
+                    self.lpn = Some((now, l.time_boot_ms as u64 * 1_000_000, p, v));
+                    self.combine(now, out);
+                } else {
+                    self.refuse_estimate("LOCAL_POSITION_NED with non-finite fields".into(), out);
+                }
+            }
+            MavMessage::ATTITUDE_QUATERNION(a)
+                if self.cfg.estimate == EstimateSource::LocalPosition =>
+            {
+                match quaternion(&[a.q1, a.q2, a.q3, a.q4]) {
+                    Some(q) => {
+                        let w = Vector3::new(
+                            a.rollspeed as f64,
+                            a.pitchspeed as f64,
+                            a.yawspeed as f64,
+                        );
+                        if w.iter().all(|x| x.is_finite()) {
+                            self.att = Some((now, a.time_boot_ms as u64 * 1_000_000, q, w));
+                            self.combine(now, out);
+                        } else {
+                            self.refuse_estimate(
+                                "ATTITUDE_QUATERNION with non-finite rates".into(),
+                                out,
+                            );
+                        }
+                    }
+                    None => self.refuse_estimate(
+                        "ATTITUDE_QUATERNION that is not a unit quaternion".into(),
+                        out,
+                    ),
+                }
+            }
+            MavMessage::HIGHRES_IMU(i) => self.on_imu(now, i.zacc as f64),
+            _ => {}
+        }
+    }
+
+    fn refuse_estimate(&mut self, reason: String, out: &mut Vec<Event>) {
+        self.counters.undecodable += 1;
+        if !self.warned_frame {
+            self.warned_frame = true;
+            out.push(Event::Warn(format!(
+                "estimate refused: {reason} (further ones only counted)"
+            )));
+        }
+    }
+
+    /// LOCAL_POSITION_NED + ATTITUDE_QUATERNION: one state once both are fresh, stamped with the
+    /// newer one's time.
+    fn combine(&mut self, now: Duration, out: &mut Vec<Event>) {
+        let (Some((tl, pl, p, v)), Some((ta, pa, q, w))) = (self.lpn, self.att) else {
+            return;
+        };
+        let fresh =
+            |t: Duration| now.saturating_sub(t).as_secs_f64() <= self.cfg.estimate_timeout_s;
+        if !(fresh(tl) && fresh(ta)) {
+            return;
+        }
+        self.last_estimate = Some(now);
+        out.push(Event::Estimate {
+            state: State {
+                p,
+                v,
+                a: Vector3::zeros(),
+                q,
+                w,
+            },
+            px4_time_ns: pl.max(pa),
+        });
+    }
+
+    /// HIGHRES_IMU's specific force along body z: f_z = −T/m, and with PX4's linear thrust model
+    /// T = (u/h) m g, the hover thrust h = u g / (−f_z); low-passed with τ = 2 s while flying
+    /// with the thrust well inside (0, 1) and the vehicle carried by it (f_z < −0.3 g).
+    fn on_imu(&mut self, now: Duration, f_z: f64) {
+        let last = self.last_imu.replace(now);
+        if !self.cfg.estimate_hover_thrust || self.phase != Phase::Flying || !f_z.is_finite() {
+            return;
+        }
+        let u = self.last_thrust_norm;
+        if !(0.05..=0.95).contains(&u) || f_z > -0.3 * vehicle::G {
+            return;
+        }
+        let Some(last) = last else { return };
+        let dt = now.saturating_sub(last).as_secs_f64().min(0.1);
+        let h = u * vehicle::G / -f_z;
+        self.hover += (dt / HOVER_TAU_S) * (h - self.hover);
+        self.hover = self.hover.clamp(0.05, 0.95);
+    }
+
+    fn on_ack(
+        &mut self,
+        now: Duration,
+        command: MavCmd,
+        result: MavResult,
+        result_param2: i32,
+        out: &mut Vec<Event>,
+    ) {
+        let Some(f) = self.inflight.as_ref() else {
+            return;
+        };
+        if f.command != command {
+            return;
+        }
+        let request = f.request;
+        match result {
+            MavResult::MAV_RESULT_ACCEPTED => {
+                self.inflight = None;
+                if request == Request::Offboard && self.cfg.auto_arm && !self.arm_asked {
+                    self.arm_asked = true;
+                    self.queue.push_back(Request::Arm);
+                }
+                out.push(Event::Accepted(request));
+            }
+            MavResult::MAV_RESULT_IN_PROGRESS => {
+                if let Some(f) = self.inflight.as_mut() {
+                    f.sent_at = now;
+                }
+            }
+            other => {
+                self.inflight = None;
+                let mut reason = format!("PX4 refused {request}: {other:?}");
+                if result_param2 != 0 {
+                    reason.push_str(&format!(" (result_param2 {result_param2})"));
+                }
+                if let Some((t, text)) = &self.status_text {
+                    if now.saturating_sub(*t) < Duration::from_secs(2) {
+                        reason.push_str(&format!(" — \"{text}\""));
+                    }
+                }
+                self.refuse(request, reason, out);
+            }
+        }
+    }
+
+    fn refuse(&mut self, request: Request, reason: String, out: &mut Vec<Event>) {
+        self.counters.commands_refused += 1;
+        self.last_refusal = reason.clone();
+        out.push(Event::Refused { request, reason });
+    }
+
+    fn request_streams(&mut self) {
+        let hz = self.cfg.estimate_hz;
+        match self.cfg.estimate {
+            EstimateSource::Odometry => self.queue.push_back(Request::Interval { id: 331, hz }),
+            EstimateSource::LocalPosition => {
+                self.queue.push_back(Request::Interval { id: 32, hz });
+                self.queue.push_back(Request::Interval { id: 31, hz });
+            }
+        }
+        if self.cfg.estimate_hover_thrust {
+            self.queue
+                .push_back(Request::Interval { id: 105, hz: 50.0 });
+        }
+    }
+
+    fn command_message(&self, f: &InFlight) -> MavMessage {
+        let (ts, tc) = self.header_ids();
+        let p = f.params;
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command: f.command,
+            target_system: ts,
+            target_component: tc,
+            confirmation: (f.tries - 1).min(255) as u8,
+        })
+    }
+
+    /// The heartbeat of an onboard controller.
+    pub fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    /// Time passes: heartbeat, link timeout, the idle stream, commands and their retries,
+    /// offboard and arming, the flight's start and end.
+    pub fn tick(&mut self, now: Duration, out: &mut Vec<Event>) {
+        if self
+            .last_heartbeat
+            .is_none_or(|t| now.saturating_sub(t) >= Duration::from_secs(1))
+        {
+            self.last_heartbeat = Some(now);
+            out.push(Event::Send(Self::heartbeat()));
+        }
+        let Some(px4) = self.px4 else {
+            return;
+        };
+        if self.link_up
+            && self
+                .last_rx
+                .is_some_and(|t| now.saturating_sub(t).as_secs_f64() > self.cfg.link_timeout_s)
+        {
+            self.link_up = false;
+            self.stream_since = None;
+            out.push(Event::Warn(format!(
+                "link lost: no frame from PX4 for {:.0} ms; the setpoint stream stops so that PX4's offboard-loss failsafe acts",
+                self.cfg.link_timeout_s * 1e3
+            )));
+        }
+        // A stream that paused (link, or the chain) starts its 1 s again.
+        if self
+            .last_sp
+            .is_some_and(|t| now.saturating_sub(t) > Duration::from_millis(500))
+        {
+            self.stream_since = None;
+        }
+        if !self.link_up {
+            return;
+        }
+        // The bridge's own stream while not flying.
+        if self.phase == Phase::Idle && self.due(now) {
+            let m = self.attitude_target(now, [0.0; 3], 0.0);
+            self.count_sent(now);
+            out.push(Event::Send(m));
+        }
+        // Commands: one outstanding, retried, given up on.
+        if let Some(f) = self.inflight.as_mut() {
+            if now.saturating_sub(f.sent_at) >= COMMAND_TIMEOUT {
+                if f.tries < COMMAND_TRIES {
+                    f.tries += 1;
+                    f.sent_at = now;
+                    let m = self
+                        .command_message(self.inflight.as_ref().unwrap_or_else(|| unreachable!()));
+                    out.push(Event::Send(m));
+                } else {
+                    let request = f.request;
+                    self.inflight = None;
+                    self.refuse(
+                        request,
+                        format!(
+                            "no COMMAND_ACK from PX4 for {request} after {COMMAND_TRIES} tries"
+                        ),
+                        out,
+                    );
+                }
+            }
+        }
+        if self.inflight.is_none() {
+            if let Some(request) = self.queue.pop_front() {
+                let (command, params) = request.command();
+                let f = InFlight {
+                    request,
+                    command,
+                    params,
+                    sent_at: now,
+                    tries: 1,
+                };
+                out.push(Event::Send(self.command_message(&f)));
+                self.inflight = Some(f);
+            }
+        }
+        let offboard = main_mode(px4.custom_mode) == PX4_MAIN_OFFBOARD;
+        match self.phase {
+            Phase::Idle => {
+                let streamed = self.stream_since.is_some_and(|t| {
+                    now.saturating_sub(t).as_secs_f64() > STREAM_BEFORE_OFFBOARD_S
+                });
+                if self.cfg.auto_offboard && !self.offboard_asked && streamed {
+                    self.offboard_asked = true;
+                    self.queue.push_back(Request::Offboard);
+                }
+                if px4.armed && offboard {
+                    self.phase = Phase::Flying;
+                    self.flight_start = Some(now);
+                    out.push(Event::FlightStarted);
+                }
+            }
+            Phase::Flying => {
+                let t = now.saturating_sub(self.flight_start.unwrap_or(now));
+                if !px4.armed {
+                    self.phase = Phase::Ended;
+                    out.push(Event::Warn(
+                        "PX4 disarmed during the flight: the flight ends".into(),
+                    ));
+                    out.push(Event::FlightEnded);
+                } else if t >= self.duration {
+                    self.phase = Phase::Ended;
+                    match self.cfg.at_end {
+                        AtEnd::Land => self.queue.push_back(Request::Land),
+                        AtEnd::Hold => self.queue.push_back(Request::Hold),
+                        AtEnd::Nothing => {}
+                    }
+                    out.push(Event::FlightEnded);
+                }
+            }
+            Phase::WaitPx4 | Phase::Ended => {}
+        }
+    }
+
+    /// Whether a request is for the running flight's mode or arming (reported to the
+    /// operator) rather than a stream request.
+    pub fn offboard_asked(&self) -> bool {
+        self.offboard_asked
+    }
+}
+
+/// A unit quaternion from MAVLink's [w, x, y, z], if it is one (norm within 10%; normalised).
+pub fn quaternion(q: &[f32; 4]) -> Option<UnitQuaternion<f64>> {
+    let q = Quaternion::new(q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64);
+    let n = q.norm();
+    (n.is_finite() && (0.9..=1.1).contains(&n)).then(|| UnitQuaternion::from_quaternion(q))
+}
+
+/// ODOMETRY as a state in NED/FRD: pose in MAV_FRAME_LOCAL_NED (PX4's), velocity in the child
+/// frame (MAVLink: "in child_frame_id"): BODY_FRD is rotated to NED, LOCAL_NED taken as it is.
+pub fn odometry_state(o: &mavlink::dialects::common::ODOMETRY_DATA) -> Result<State, String> {
+    if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
+        return Err(format!(
+            "ODOMETRY in frame {:?} (LOCAL_NED expected)",
+            o.frame_id
+        ));
+    }
+    let q = quaternion(&o.q).ok_or("ODOMETRY with a quaternion that is not a unit one")?;
+    let p = Vector3::new(o.x as f64, o.y as f64, o.z as f64);
+    let vc = Vector3::new(o.vx as f64, o.vy as f64, o.vz as f64);
+    let v = match o.child_frame_id {
+        MavFrame::MAV_FRAME_BODY_FRD => q * vc,
+        MavFrame::MAV_FRAME_LOCAL_NED => vc,
+        other => {
+            return Err(format!(
+                "ODOMETRY velocity in frame {other:?} (BODY_FRD or LOCAL_NED expected)"
+            ))
+        }
+    };
+    let w = Vector3::new(o.rollspeed as f64, o.pitchspeed as f64, o.yawspeed as f64);
+    if !p
+        .iter()
+        .chain(v.iter())
+        .chain(w.iter())
+        .all(|x| x.is_finite())
+    {
+        return Err("ODOMETRY with non-finite fields".into());
+    }
+    Ok(State {
+        p,
+        v,
+        a: Vector3::zeros(),
+        q,
+        w,
+    })
+}

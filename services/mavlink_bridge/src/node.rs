@@ -1,0 +1,577 @@
+//! The `mavlink_bridge` process: the plant side of a deployment that flies a real PX4. A
+//! receiving thread cuts the link's bytes into checked frames ([`crate::frame`]) and hands the
+//! decoded messages over a bounded channel (full: dropped and counted, never blocking the
+//! link); the loop waits on the inner loop's `rate_thrust_sp` (iceoryx2 event, so a setpoint
+//! leaves for PX4 as soon as it is published), takes the link's messages, and runs the
+//! [`Bridge`]: PX4's estimate out as `state` (while flying) and `monitor`, setpoints out as
+//! SET_ATTITUDE_TARGET, `link_status` at 10 Hz and on every change, `health` as every
+//! process. The judge of the in-process flight scores the flight from PX4's estimate.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use flight::deployment::Deployment;
+use flight::judge::{FlightOutcome, Judge, Percentiles, Segment};
+use ipc::convert::state_to_msg;
+use ipc::Received;
+use mavlink::dialects::common::MavMessage;
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, SigningConfig, SigningData};
+use nalgebra::Vector3;
+use nodes::convert::segment_of;
+use nodes::{Args, HealthReporter};
+use shared_types::{
+    put_text, LinkStatus, Process, RateThrustSetpoint, ReferenceSegment, ThrustVectorSetpoint,
+    Topic, VehicleState,
+};
+
+use crate::bridge::{Bridge, Event, Phase};
+use crate::frame::{self, Counters, Parser};
+use crate::transport::{self, Got, Tx};
+
+/// The longest the loop sleeps (waiting for a setpoint or a frame) before it looks at the
+/// clock: the idle stream and the link timeout need no finer grain.
+const POLL: Duration = Duration::from_millis(2);
+/// Messages from the link waiting for the loop; beyond, dropped and counted.
+const CHANNEL: usize = 1024;
+/// After the flight: how long the bridge waits for PX4's answer to the end command.
+const END_GRACE: Duration = Duration::from_secs(3);
+
+struct Incoming {
+    at: Instant,
+    system_id: u8,
+    component_id: u8,
+    version: MavlinkVersion,
+    msg: MavMessage,
+}
+
+/// What the receiving thread counted, shared with the loop.
+#[derive(Default)]
+struct Shared {
+    counters: Mutex<Counters>,
+    undecodable: AtomicU64,
+    dropped: AtomicU64,
+}
+
+fn signing(d: &Deployment, outgoing: bool) -> Result<Option<SigningData>> {
+    let Some(m) = &d.mavlink else { return Ok(None) };
+    let Some(path) = &m.signing_key else {
+        return Ok(None);
+    };
+    let key = frame::read_key(path)?;
+    Ok(Some(SigningData::from_config(SigningConfig::new(
+        key,
+        m.signing_link_id,
+        outgoing,
+        false,
+    ))))
+}
+
+/// An eventfd the receiving thread signals after it handed messages over: the loop sleeps on it
+/// and on the setpoint topic's wake-up at once, so a frame is taken the moment it arrives.
+struct Doorbell(i32);
+
+impl Doorbell {
+    fn new() -> Result<Self> {
+        // SAFETY: eventfd has no memory arguments; the descriptor is owned here.
+        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+        if fd < 0 {
+            anyhow::bail!("eventfd: {}", std::io::Error::last_os_error());
+        }
+        Ok(Self(fd))
+    }
+    fn ring(&self) {
+        let one: u64 = 1;
+        // SAFETY: writes 8 bytes from a live u64 to our own descriptor.
+        unsafe {
+            libc::write(self.0, (&one as *const u64).cast(), 8);
+        }
+    }
+    fn clear(&self) {
+        let mut v: u64 = 0;
+        // SAFETY: reads 8 bytes into a live u64 from our own non-blocking descriptor.
+        unsafe {
+            libc::read(self.0, (&mut v as *mut u64).cast(), 8);
+        }
+    }
+}
+
+impl Drop for Doorbell {
+    fn drop(&mut self) {
+        // SAFETY: closes our own descriptor once.
+        unsafe {
+            libc::close(self.0);
+        }
+    }
+}
+
+fn spawn_receiver(
+    mut rx: transport::Rx,
+    parser_signing: Option<SigningData>,
+    stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
+    bell: Arc<Doorbell>,
+) -> Result<(Receiver<Incoming>, std::thread::JoinHandle<()>)> {
+    let (tx, rxc) = sync_channel::<Incoming>(CHANNEL);
+    let h = std::thread::Builder::new()
+        .name("mavlink-rx".into())
+        .spawn(move || {
+            let mut parser = Parser::new(parser_signing);
+            let mut buf = vec![0u8; 64 * 1024];
+            while !stop.load(Ordering::Relaxed) {
+                let got = match rx.read(&mut buf) {
+                    Ok(g) => g,
+                    Err(e) => {
+                        tracing::warn!("link read: {e}");
+                        std::thread::sleep(Duration::from_millis(100));
+                        continue;
+                    }
+                };
+                let (n, datagram) = match got {
+                    Got::Stream(n) => (n, false),
+                    Got::Datagram(n) => (n, true),
+                    Got::Nothing => continue,
+                };
+                parser.push(&buf[..n]);
+                let at = Instant::now();
+                let mut handed = false;
+                while let Some(f) = parser.next_frame() {
+                    match f.decode() {
+                        Ok(msg) => {
+                            let item = Incoming {
+                                at,
+                                system_id: f.system_id,
+                                component_id: f.component_id,
+                                version: f.version,
+                                msg,
+                            };
+                            match tx.try_send(item) {
+                                Ok(()) => handed = true,
+                                Err(TrySendError::Full(_)) => {
+                                    shared.dropped.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(TrySendError::Disconnected(_)) => return,
+                            }
+                        }
+                        Err(_) => {
+                            shared.undecodable.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                }
+                if handed {
+                    bell.ring();
+                }
+                if datagram {
+                    parser.end_datagram();
+                }
+                *shared.counters.lock().unwrap_or_else(|e| e.into_inner()) = parser.counters;
+            }
+        })
+        .context("starting the receiving thread")?;
+    Ok((rxc, h))
+}
+
+/// Maps PX4's clock onto this one: offset = the smallest (receive time − PX4 time) seen, let
+/// drift upward by 100 ppm (two quartz clocks), so a late frame does not pull it.
+#[derive(Default)]
+struct ClockMap {
+    offset_ns: Option<i128>,
+    last: Option<Instant>,
+}
+
+impl ClockMap {
+    fn local_ns(&mut self, rx_ns: i128, px4_ns: u64, at: Instant) -> i128 {
+        let sample = rx_ns - px4_ns as i128;
+        let drift = self.last.map_or(0, |l| {
+            (at.saturating_duration_since(l).as_nanos() as i128) / 10_000
+        });
+        self.last = Some(at);
+        let o = match self.offset_ns {
+            Some(o) if (o + drift) < sample => o + drift,
+            _ => sample,
+        };
+        self.offset_ns = Some(o);
+        px4_ns as i128 + o
+    }
+}
+
+pub fn run(d: &Deployment, args: &Args) -> Result<()> {
+    let cfg = d
+        .mavlink
+        .clone()
+        .context("the deployment has no [mavlink] section")?;
+    let sc = &d.scenario;
+    let tx_signing = signing(d, true)?;
+    let (rx, tx) = transport::open(&cfg.connection)?;
+    tracing::info!(
+        "link {:?}; this bridge is system {} component {}",
+        cfg.connection,
+        cfg.system_id,
+        cfg.component_id
+    );
+    let bus = nodes::bus(args, Process::MavlinkBridge)?;
+    let removed = bus.cleanup_dead_nodes();
+    if removed > 0 {
+        tracing::info!("removed the stale resources of {removed} dead node(s)");
+    }
+    // Inputs first (their producers started before this, the plant side, and wait for it),
+    // then the outputs and their consumers.
+    let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
+    let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+    let mut ref_in = bus.inbox::<ReferenceSegment>(Topic::Reference)?.unordered();
+    let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
+    let mut monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
+    let mut link_out = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
+    nodes::await_consumers(d, &mut state_out)?;
+    let mut health = HealthReporter::new(
+        &bus,
+        Process::MavlinkBridge,
+        d.mode,
+        1e6 / cfg.estimate_hz * 2.0,
+    )?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let shared = Arc::new(Shared::default());
+    let bell = Arc::new(Doorbell::new()?);
+    let (incoming, rx_thread) = spawn_receiver(
+        rx,
+        signing(d, false)?,
+        stop.clone(),
+        shared.clone(),
+        bell.clone(),
+    )?;
+
+    let hover_n = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
+    let mut bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(sc.duration_s));
+    if cfg.auto_offboard {
+        tracing::info!(
+            "offboard is asked for once the setpoint stream has run 1 s{}",
+            if cfg.auto_arm { ", then arming" } else { "" }
+        );
+    }
+    let t0 = Instant::now();
+    let dt_ns = 1_000_000_000 / sc.rates.plant_hz as u64;
+    let mut raw = MAVLinkV2MessageRaw::new();
+    let mut seq: u8 = 0;
+    let mut send = |m: &MavMessage, tx: &Tx| -> Result<bool> {
+        let header = MavHeader {
+            system_id: cfg.system_id as u32,
+            component_id: cfg.component_id,
+            sequence: seq,
+        };
+        seq = seq.wrapping_add(1);
+        let bytes = frame::encode(&mut raw, header, m, tx_signing.as_ref());
+        Ok(tx.send(bytes)?)
+    };
+    let mut events: Vec<Event> = Vec::with_capacity(64);
+    let mut clock = ClockMap::default();
+    let mut judge: Option<Judge> = None;
+    let mut flight_t0: Option<Instant> = None;
+    let mut last_k: Option<u64> = None;
+    let mut last_ts: u64 = 0;
+    let mut last_monitor: Option<Instant> = None;
+    let mut thrust = hover_n;
+    let mut omega_d = Vector3::zeros();
+    let mut ended_at: Option<Instant> = None;
+    let mut last_status: Option<Instant> = None;
+    let mut status_seq = 0u64;
+    let mut last_shape = (false, Phase::WaitPx4, false);
+    // Latency: PX4's estimate received → the setpoint computed from it leaves the socket,
+    // and the bridge's own part (rate_thrust_sp received → sent) [µs].
+    let mut est_rx: Vec<(u64, Instant)> = vec![(u64::MAX, t0); 256];
+    let mut e2e: Vec<f64> = Vec::with_capacity(1 << 20);
+    let mut own: Vec<f64> = Vec::with_capacity(1 << 20);
+    let mut completed = true;
+    let mut just_started = false;
+
+    loop {
+        if ipc::stop_requested() {
+            completed = false;
+            break;
+        }
+        // 1. A setpoint from the inner loop: straight to PX4.
+        let woken = rate_in.wait_next_or(POLL, bell.0)?;
+        bell.clear();
+        if let Received::Message(sp) = woken {
+            let got = Instant::now();
+            let now = got - t0;
+            if let Some(m) = bridge.on_setpoint(now, &sp) {
+                if send(&m, &tx)? {
+                    let sent = Instant::now();
+                    if own.len() < own.capacity() {
+                        own.push((sent - got).as_secs_f64() * 1e6);
+                    }
+                    let (k, at) = est_rx[(sp.seq % 256) as usize];
+                    if k == sp.seq && e2e.len() < e2e.capacity() {
+                        e2e.push((sent - at).as_secs_f64() * 1e6);
+                    }
+                }
+                thrust = sp.thrust_n;
+                omega_d = Vector3::from(sp.rates_frd_rad_s);
+                if let Some(j) = judge.as_mut() {
+                    j.record_command(sp.seq, thrust, &omega_d);
+                }
+            }
+        }
+        // 2. The link.
+        while let Ok(inc) = incoming.try_recv() {
+            let now = inc.at.saturating_duration_since(t0);
+            bridge.on_message(
+                now,
+                inc.system_id,
+                inc.component_id,
+                inc.version,
+                &inc.msg,
+                &mut events,
+            );
+            for e in events.drain(..) {
+                match e {
+                    Event::Estimate { state, px4_time_ns } => {
+                        let rx_ns = inc.at.saturating_duration_since(t0).as_nanos() as i128;
+                        let local = clock.local_ns(rx_ns, px4_time_ns, inc.at);
+                        if last_monitor.is_none_or(|t| {
+                            inc.at.saturating_duration_since(t) >= Duration::from_millis(20)
+                        }) {
+                            last_monitor = Some(inc.at);
+                            let ts = local.max(0) as u64;
+                            monitor_out.send(state_to_msg(&state, ts, ts / dt_ns))?;
+                        }
+                        let Some(ft0) = flight_t0 else { continue };
+                        if bridge.phase != Phase::Flying {
+                            continue;
+                        }
+                        let start_ns = ft0.saturating_duration_since(t0).as_nanos() as i128;
+                        let t_ns = (local - start_ns).max(0) as u64;
+                        let Some(k) = step_of(t_ns, dt_ns, last_k) else {
+                            continue; // two estimates in one step: the first one stands
+                        };
+                        let ts = t_ns.max(last_ts + 1);
+                        last_k = Some(k);
+                        last_ts = ts;
+                        est_rx[(k % 256) as usize] = (k, inc.at);
+                        state_out.send(state_to_msg(&state, ts, k))?;
+                        health.stats.tick();
+                        // The judge starts with the reference position_control starts with: the
+                        // trajectory flown to from where the vehicle is.
+                        let j = judge.get_or_insert_with(|| {
+                            let mut j = Judge::new(sc, None, state.p);
+                            j.set_reference(Segment::take_off(sc.trajectory, 0.0, &state.p));
+                            j
+                        });
+                        while let Some(r) = ref_in.try_next()? {
+                            if let Some(s) = segment_of(&r) {
+                                j.set_reference(s);
+                            }
+                        }
+                        if let Some(s) = sp_in.latest()? {
+                            j.set_mass_estimate(s.mass_estimate_kg);
+                        }
+                        if !j.step(k, &state.p, thrust, &omega_d) {
+                            tracing::warn!(
+                                "the judge scores the flight lost at t = {:.2} s (error beyond {} m or a crash); PX4 keeps flying",
+                                t_ns as f64 * 1e-9,
+                                flight::judge::DIVERGED_M
+                            );
+                        }
+                    }
+                    other => handle(
+                        other,
+                        &mut send,
+                        &tx,
+                        &mut health,
+                        &mut flight_t0,
+                        &mut ended_at,
+                        &mut just_started,
+                    )?,
+                }
+            }
+        }
+        // 3. Time.
+        let now = Instant::now();
+        bridge.tick(now - t0, &mut events);
+        for e in events.drain(..) {
+            handle(
+                e,
+                &mut send,
+                &tx,
+                &mut health,
+                &mut flight_t0,
+                &mut ended_at,
+                &mut just_started,
+            )?;
+        }
+        if just_started {
+            // What position_control published before the flight (its initial reference) is
+            // not what it flies: it starts from where PX4 is, on the first state.
+            just_started = false;
+            while ref_in.try_next()?.is_some() {}
+        }
+        // 4. Reports.
+        let counters = *shared.counters.lock().unwrap_or_else(|e| e.into_inner());
+        let shape = (
+            bridge.link_up,
+            bridge.phase,
+            bridge.estimate_stale(now - t0),
+        );
+        if shape != last_shape
+            || last_status
+                .is_none_or(|t| now.saturating_duration_since(t) >= Duration::from_millis(100))
+        {
+            last_shape = shape;
+            last_status = Some(now);
+            status_seq += 1;
+            link_out.send(link_status(
+                &bridge,
+                &counters,
+                &shared,
+                now - t0,
+                status_seq,
+            ))?;
+        }
+        health.rejected = counters.bad_crc
+            + counters.unsigned
+            + bridge.counters.foreign
+            + bridge.counters.undecodable
+            + bridge.counters.setpoints_refused
+            + shared.undecodable.load(Ordering::Relaxed);
+        health.input_age_us[0] = bridge
+            .last_estimate
+            .map_or(0.0, |t| (now - t0).saturating_sub(t).as_secs_f64() * 1e6);
+        health.input_age_us[1] = rate_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
+        health.maybe_publish()?;
+        if let Some(e) = ended_at {
+            if !bridge.busy() || now.saturating_duration_since(e) > END_GRACE {
+                break;
+            }
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    let _ = rx_thread.join();
+    health.publish_final()?;
+    let wall = t0.elapsed().as_secs_f64();
+    let flown = flight_t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    tracing::info!(
+        "{} setpoints sent; hover thrust {:.3} ({}); frames: {:?}",
+        bridge.counters.setpoints_sent,
+        bridge.hover,
+        if cfg.estimate_hover_thrust {
+            "estimated in flight"
+        } else {
+            "configured"
+        },
+        *shared.counters.lock().unwrap_or_else(|e| e.into_inner())
+    );
+    if let Some(e2) = Percentiles::of(&mut e2e.clone()) {
+        tracing::info!(
+            "PX4 estimate in → SET_ATTITUDE_TARGET out: p50 {:.0} µs, p99 {:.0} µs; the bridge's own part (rate_thrust_sp → socket): {:?}",
+            e2.p50,
+            e2.p99,
+            Percentiles::of(&mut own).map(|p| (p.p50, p.p99))
+        );
+    }
+    if let (Some(path), Some(j)) = (&args.result, judge) {
+        let (result, _) = j.finish();
+        let outcome = FlightOutcome {
+            result,
+            completed: completed && flight_t0.is_some(),
+            wall_s: wall,
+            realtime_factor: if flown > 0.0 {
+                sc.duration_s.min(flown) / flown
+            } else {
+                0.0
+            },
+            end_to_end_us: Percentiles::of(&mut e2e),
+        };
+        let bytes = shared_types::wire::encode(&outcome)?;
+        std::fs::write(path, bytes)
+            .with_context(|| format!("{}: cannot write the flight outcome", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The plant step of an estimate at flight time `t_ns` (steps of `dt_ns`, one per estimate
+/// at the estimate rate): the nearest step, or the step after the last one if that is at most
+/// ¾ of a step ahead of the estimate's time — so estimates arriving with jitter around a
+/// step's edge each get a step of their own and the step count keeps to the clock; `None`
+/// for a second estimate within one step.
+pub fn step_of(t_ns: u64, dt_ns: u64, last: Option<u64>) -> Option<u64> {
+    let nearest = (t_ns + dt_ns / 2) / dt_ns;
+    match last {
+        None => Some(nearest),
+        Some(l) if nearest > l => Some(nearest),
+        Some(l) if (l + 1) * dt_ns <= t_ns + 3 * dt_ns / 4 => Some(l + 1),
+        Some(_) => None,
+    }
+}
+
+fn handle(
+    e: Event,
+    send: &mut impl FnMut(&MavMessage, &Tx) -> Result<bool>,
+    tx: &Tx,
+    health: &mut HealthReporter,
+    flight_t0: &mut Option<Instant>,
+    ended_at: &mut Option<Instant>,
+    started: &mut bool,
+) -> Result<()> {
+    match e {
+        Event::Send(m) => {
+            send(&m, tx)?;
+        }
+        Event::FlightStarted => {
+            *flight_t0 = Some(Instant::now());
+            *started = true;
+            tracing::info!("armed and offboard: the flight starts; PX4's estimate is the state");
+        }
+        Event::FlightEnded => {
+            *ended_at = Some(Instant::now());
+            tracing::info!("the flight is over");
+        }
+        Event::Info(s) => tracing::info!("{s}"),
+        Event::Warn(s) => tracing::warn!("{s}"),
+        Event::Accepted(r) => tracing::info!("PX4 accepted {r}"),
+        Event::Refused { reason, .. } => {
+            tracing::warn!("{reason}");
+            health.changes_refused += 1;
+            health.last_refusal = put_text(&reason);
+        }
+        Event::Estimate { .. } => {}
+    }
+    Ok(())
+}
+
+fn link_status(b: &Bridge, c: &Counters, shared: &Shared, now: Duration, seq: u64) -> LinkStatus {
+    let px4 = b.px4;
+    LinkStatus {
+        timestamp_ns: now.as_nanos() as u64,
+        seq,
+        px4_system_id: px4.map_or(0, |p| p.system_id as u32),
+        px4_component_id: px4.map_or(0, |p| p.component_id as u32),
+        link_up: b.link_up as u32,
+        armed: px4.is_some_and(|p| p.armed) as u32,
+        custom_mode: px4.map_or(0, |p| p.custom_mode),
+        phase: b.phase as u32,
+        mavlink_version: px4.map_or(0, |p| match p.version {
+            MavlinkVersion::V1 => 1,
+            MavlinkVersion::V2 => 2,
+        }),
+        _pad: 0,
+        estimate_age_s: b
+            .last_estimate
+            .map_or(-1.0, |t| now.saturating_sub(t).as_secs_f64()),
+        setpoints_sent: b.counters.setpoints_sent,
+        setpoint_rate_hz: b.setpoint_rate_hz,
+        hover_thrust: b.hover,
+        frames_ok: c.frames_ok,
+        frames_bad_crc: c.bad_crc,
+        frames_unknown_id: c.unknown_id,
+        frames_foreign: b.counters.foreign,
+        frames_unsigned: c.unsigned,
+        frames_undecodable: shared.undecodable.load(Ordering::Relaxed) + b.counters.undecodable,
+        bytes_skipped: c.bytes_skipped,
+        frames_dropped: shared.dropped.load(Ordering::Relaxed),
+        commands_refused: b.counters.commands_refused,
+        last_refusal: put_text(&b.last_refusal),
+    }
+}

@@ -1,0 +1,268 @@
+//! The link's bytes: UDP (in: listen and answer the last sender; out: send to PX4), TCP (in:
+//! serve one PX4 at a time; out: connect and reconnect) and serial ports. A reader half for the
+//! receiving thread, a writer half for the loop; reads time out every 100 ms so the thread
+//! notices a stop, and a TCP peer that goes away is waited for again (the link-loss rule then
+//! applies, nothing restarts).
+
+use std::io::{self, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use flight::deployment::MavlinkAddress;
+
+const READ_TIMEOUT: Duration = Duration::from_millis(100);
+
+/// What a read gave.
+pub enum Got {
+    /// Bytes of a stream (serial, TCP).
+    Stream(usize),
+    /// One datagram (UDP): a frame never spans two.
+    Datagram(usize),
+    /// Nothing within the read timeout.
+    Nothing,
+}
+
+enum RxKind {
+    /// The socket, and whether replies follow the last sender (udpin).
+    Udp(UdpSocket, bool),
+    TcpOut(SocketAddr, Option<TcpStream>),
+    TcpIn(TcpListener, Option<TcpStream>),
+    Serial(Box<dyn serialport::SerialPort>),
+}
+
+/// The receiving half.
+pub struct Rx {
+    kind: RxKind,
+    writer: Arc<Tx>,
+}
+
+enum TxKind {
+    Udp(UdpSocket),
+    Stream(Mutex<Option<Box<dyn Write + Send>>>),
+}
+
+/// The sending half.
+pub struct Tx {
+    kind: TxKind,
+    /// UDP: where to send (udpout: PX4; udpin: whoever sent last).
+    peer: Mutex<Option<SocketAddr>>,
+}
+
+impl Tx {
+    /// Send one frame; `Ok(false)` when there is nobody to send to yet.
+    pub fn send(&self, bytes: &[u8]) -> io::Result<bool> {
+        match &self.kind {
+            TxKind::Udp(s) => {
+                let peer = *self.peer.lock().unwrap_or_else(|e| e.into_inner());
+                match peer {
+                    Some(p) => match s.send_to(bytes, p) {
+                        Ok(_) => Ok(true),
+                        // The peer's port is closed (PX4 gone): the link-loss rule handles it.
+                        Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(false),
+                        Err(e) => Err(e),
+                    },
+                    None => Ok(false),
+                }
+            }
+            TxKind::Stream(w) => {
+                let mut w = w.lock().unwrap_or_else(|e| e.into_inner());
+                match w.as_mut() {
+                    Some(s) => match s.write_all(bytes) {
+                        Ok(()) => Ok(true),
+                        Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(false),
+                        Err(_) => {
+                            // A broken TCP peer: drop it; the reader waits for the next.
+                            *w = None;
+                            Ok(false)
+                        }
+                    },
+                    None => Ok(false),
+                }
+            }
+        }
+    }
+}
+
+/// Open the link.
+pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
+    let udp = |s: UdpSocket, peer: Option<SocketAddr>| -> Result<(Rx, Arc<Tx>)> {
+        let follow = peer.is_none();
+        s.set_read_timeout(Some(READ_TIMEOUT))?;
+        let tx = Arc::new(Tx {
+            kind: TxKind::Udp(s.try_clone()?),
+            peer: Mutex::new(peer),
+        });
+        Ok((
+            Rx {
+                kind: RxKind::Udp(s, follow),
+                writer: tx.clone(),
+            },
+            tx,
+        ))
+    };
+    let stream_tx = || {
+        Arc::new(Tx {
+            kind: TxKind::Stream(Mutex::new(None)),
+            peer: Mutex::new(None),
+        })
+    };
+    match addr {
+        MavlinkAddress::UdpIn(a) => {
+            let s = UdpSocket::bind(a).with_context(|| format!("udpin: binding {a}"))?;
+            udp(s, None)
+        }
+        MavlinkAddress::UdpOut(a) => {
+            let local: SocketAddr = if a.ip().is_loopback() {
+                "127.0.0.1:0".parse()?
+            } else {
+                "0.0.0.0:0".parse()?
+            };
+            let s = UdpSocket::bind(local).context("udpout: binding a local port")?;
+            udp(s, Some(*a))
+        }
+        MavlinkAddress::TcpOut(a) => {
+            let tx = stream_tx();
+            Ok((
+                Rx {
+                    kind: RxKind::TcpOut(*a, None),
+                    writer: tx.clone(),
+                },
+                tx,
+            ))
+        }
+        MavlinkAddress::TcpIn(a) => {
+            let l = TcpListener::bind(a).with_context(|| format!("tcpin: binding {a}"))?;
+            l.set_nonblocking(true)?;
+            let tx = stream_tx();
+            Ok((
+                Rx {
+                    kind: RxKind::TcpIn(l, None),
+                    writer: tx.clone(),
+                },
+                tx,
+            ))
+        }
+        MavlinkAddress::Serial { path, baud } => {
+            let port = serialport::new(path.to_string_lossy(), *baud)
+                .timeout(READ_TIMEOUT)
+                .data_bits(serialport::DataBits::Eight)
+                .parity(serialport::Parity::None)
+                .stop_bits(serialport::StopBits::One)
+                .flow_control(serialport::FlowControl::None)
+                .open()
+                .with_context(|| format!("serial: opening {} at {baud} baud", path.display()))?;
+            let w = port
+                .try_clone()
+                .context("serial: a second handle for writing")?;
+            let tx = Arc::new(Tx {
+                kind: TxKind::Stream(Mutex::new(Some(Box::new(w)))),
+                peer: Mutex::new(None),
+            });
+            Ok((
+                Rx {
+                    kind: RxKind::Serial(port),
+                    writer: tx.clone(),
+                },
+                tx,
+            ))
+        }
+    }
+}
+
+fn set_writer(tx: &Tx, s: &TcpStream) -> io::Result<()> {
+    s.set_nodelay(true)?;
+    s.set_read_timeout(Some(READ_TIMEOUT))?;
+    let w = s.try_clone()?;
+    if let TxKind::Stream(m) = &tx.kind {
+        *m.lock().unwrap_or_else(|e| e.into_inner()) = Some(Box::new(w));
+    }
+    Ok(())
+}
+
+impl Rx {
+    /// Read what arrived (blocks at most ~100 ms).
+    pub fn read(&mut self, buf: &mut [u8]) -> io::Result<Got> {
+        let timeout = |e: &io::Error| {
+            matches!(
+                e.kind(),
+                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+            )
+        };
+        match &mut self.kind {
+            RxKind::Udp(s, follow) => match s.recv_from(buf) {
+                Ok((n, from)) => {
+                    let mut peer = self.writer.peer.lock().unwrap_or_else(|e| e.into_inner());
+                    if *follow || peer.is_none() {
+                        *peer = Some(from);
+                    }
+                    Ok(Got::Datagram(n))
+                }
+                Err(e) if timeout(&e) => Ok(Got::Nothing),
+                // A datagram refused earlier (ICMP port unreachable) surfaces here.
+                Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(Got::Nothing),
+                Err(e) => Err(e),
+            },
+            RxKind::TcpOut(addr, stream) => {
+                if stream.is_none() {
+                    match TcpStream::connect_timeout(addr, Duration::from_millis(500)) {
+                        Ok(s) => {
+                            set_writer(&self.writer, &s)?;
+                            *stream = Some(s);
+                        }
+                        Err(_) => {
+                            std::thread::sleep(READ_TIMEOUT);
+                            return Ok(Got::Nothing);
+                        }
+                    }
+                }
+                Self::read_stream(stream, buf, &timeout)
+            }
+            RxKind::TcpIn(l, stream) => {
+                if stream.is_none() {
+                    match l.accept() {
+                        Ok((s, _)) => {
+                            s.set_nonblocking(false)?;
+                            set_writer(&self.writer, &s)?;
+                            *stream = Some(s);
+                        }
+                        Err(e) if timeout(&e) => {
+                            std::thread::sleep(Duration::from_millis(20));
+                            return Ok(Got::Nothing);
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
+                Self::read_stream(stream, buf, &timeout)
+            }
+            RxKind::Serial(p) => match p.read(buf) {
+                Ok(n) => Ok(Got::Stream(n)),
+                Err(e) if timeout(&e) => Ok(Got::Nothing),
+                Err(e) => Err(e),
+            },
+        }
+    }
+
+    fn read_stream(
+        stream: &mut Option<TcpStream>,
+        buf: &mut [u8],
+        timeout: &dyn Fn(&io::Error) -> bool,
+    ) -> io::Result<Got> {
+        let Some(s) = stream.as_mut() else {
+            return Ok(Got::Nothing);
+        };
+        match s.read(buf) {
+            Ok(0) => {
+                *stream = None;
+                Ok(Got::Nothing)
+            }
+            Ok(n) => Ok(Got::Stream(n)),
+            Err(e) if timeout(&e) => Ok(Got::Nothing),
+            Err(_) => {
+                *stream = None;
+                Ok(Got::Nothing)
+            }
+        }
+    }
+}
