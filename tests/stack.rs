@@ -92,22 +92,7 @@ impl Drop for Guard {
             let _ = c.kill();
             let _ = c.wait();
         }
-        if let Ok(nodes) = ipc::Bus::live_nodes(&self.instance) {
-            for (_, pid) in nodes.into_iter().flat_map(|(n, p)| p.map(|p| (n, p))) {
-                unsafe {
-                    libc::kill(pid, libc::SIGKILL);
-                }
-            }
-        }
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while ipc::Bus::live_nodes(&self.instance)
-            .map(|n| !n.is_empty())
-            .unwrap_or(false)
-            && Instant::now() < deadline
-        {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        let _ = ipc::Bus::purge(&self.instance);
+        let _ = ipc::Bus::kill_and_purge(&self.instance);
     }
 }
 
@@ -695,6 +680,73 @@ fn a_deployment_without_a_producer_for_a_needed_topic_is_refused() {
         e.contains("processes") && e.contains("`state`") && e.contains("attitude_control"),
         "{e}"
     );
+}
+
+#[test]
+fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
+    let _serial = serial();
+    let good = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
+    let px4 = "processes = [\"mavlink_bridge\", \"position_control\", \"attitude_control\"]";
+    let link = "[mavlink]\nconnection = \"udpin:0.0.0.0:14540\"";
+    // (the deployment's head, what the error names)
+    let cases = [
+        // PX4's estimate is the state: an estimator would be a second producer.
+        (
+            format!("mode = \"realtime\"\nprocesses = [\"mavlink_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n{link}"),
+            "both estimator and mavlink_bridge write `state`",
+        ),
+        (
+            format!("mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"mavlink_bridge\", \"position_control\", \"attitude_control\"]\n{link}"),
+            "two plant sides",
+        ),
+        (format!("mode = \"lockstep\"\n{px4}\n{link}"), "mode"),
+        (format!("mode = \"realtime\"\n{px4}"), "[mavlink] section"),
+        (
+            format!("mode = \"realtime\"\n{px4}\n[mavlink]\nconnection = \"bluetooth:1\""),
+            "unknown scheme `bluetooth`",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n[mavlink]\nconnection = \"serial:/dev/ttyACM0:fast\""),
+            "baud rate `fast`",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n[mavlink]\nconnection = \"udpin:nowhere\""),
+            "mavlink.connection",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nsetpoint_hz = 20.0"),
+            "mavlink.setpoint_hz",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nhover_thrust = nan"),
+            "mavlink.hover_thrust",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nlink_timeout_s = 2.0"),
+            "mavlink.link_timeout_s",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nsystem_id = 0"),
+            "mavlink.system_id",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nsigning_key = \"/nonexistent/key\""),
+            "mavlink.signing_key",
+        ),
+        (
+            format!("mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n{link}"),
+            "without mavlink_bridge",
+        ),
+    ];
+    for (head, names) in cases {
+        let e = refused(good, &head);
+        assert!(e.contains(names), "{head}\n=> {e}");
+    }
+    let e = refused(
+        &format!("{good}\nestimator = \"complementary\""),
+        &format!("mode = \"realtime\"\n{px4}\n{link}"),
+    );
+    assert!(e.contains("flight.estimator"), "{e}");
 }
 
 #[test]

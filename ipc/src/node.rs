@@ -109,6 +109,26 @@ impl Bus {
     /// and event files under /tmp/iceoryx2). Only for an instance with no live node: then all
     /// of them are stale, and deleting them does not depend on iceoryx2 being able to open a
     /// segment a killed process left half-built. Returns how many files were removed.
+    /// Tests and tools: SIGKILL every live node of an instance (whatever the supervisor left),
+    /// wait (bounded, 5 s) until none is live, then [`Bus::purge`] its files.
+    pub fn kill_and_purge(instance: &str) -> Result<usize> {
+        if let Ok(nodes) = Self::live_nodes(instance) {
+            for pid in nodes.into_iter().filter_map(|(_, p)| p) {
+                // SAFETY: kill(2) with a pid and a signal number; no memory involved.
+                unsafe {
+                    libc::kill(pid, libc::SIGKILL);
+                }
+            }
+        }
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while Self::live_nodes(instance).is_ok_and(|n| !n.is_empty())
+            && std::time::Instant::now() < deadline
+        {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        Self::purge(instance)
+    }
+
     pub fn purge(instance: &str) -> Result<usize> {
         if !Self::live_nodes(instance)?.is_empty() {
             anyhow::bail!("instance `{instance}` has live nodes: not purging its files");

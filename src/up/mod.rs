@@ -75,6 +75,58 @@ impl HealthSummary {
     }
 }
 
+/// The MAVLink bridge's last link status, as reported in `--json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct LinkSummary {
+    pub px4_system_id: u32,
+    pub link_up: bool,
+    pub armed: bool,
+    pub custom_mode: u32,
+    pub phase: u32,
+    pub mavlink_version: u32,
+    pub estimate_age_s: f64,
+    pub setpoints_sent: u64,
+    pub setpoint_rate_hz: f64,
+    pub hover_thrust: f64,
+    pub frames_ok: u64,
+    pub frames_bad_crc: u64,
+    pub frames_unknown_id: u64,
+    pub frames_foreign: u64,
+    pub frames_unsigned: u64,
+    pub frames_undecodable: u64,
+    pub bytes_skipped: u64,
+    pub frames_dropped: u64,
+    pub commands_refused: u64,
+    pub last_refusal: String,
+}
+
+impl LinkSummary {
+    fn of(l: &shared_types::LinkStatus) -> Self {
+        Self {
+            px4_system_id: l.px4_system_id,
+            link_up: l.link_up == 1,
+            armed: l.armed == 1,
+            custom_mode: l.custom_mode,
+            phase: l.phase,
+            mavlink_version: l.mavlink_version,
+            estimate_age_s: l.estimate_age_s,
+            setpoints_sent: l.setpoints_sent,
+            setpoint_rate_hz: l.setpoint_rate_hz,
+            hover_thrust: l.hover_thrust,
+            frames_ok: l.frames_ok,
+            frames_bad_crc: l.frames_bad_crc,
+            frames_unknown_id: l.frames_unknown_id,
+            frames_foreign: l.frames_foreign,
+            frames_unsigned: l.frames_unsigned,
+            frames_undecodable: l.frames_undecodable,
+            bytes_skipped: l.bytes_skipped,
+            frames_dropped: l.frames_dropped,
+            commands_refused: l.commands_refused,
+            last_refusal: shared_types::text(&l.last_refusal),
+        }
+    }
+}
+
 /// The `--json` document of `up`: compare's run format plus the stack's own figures.
 #[derive(Debug, Serialize)]
 pub struct UpReport<'a> {
@@ -84,6 +136,8 @@ pub struct UpReport<'a> {
     pub realtime_factor: f64,
     pub completed: bool,
     pub end_to_end_us: Option<Percentiles>,
+    /// The MAVLink bridge's link to PX4, when the deployment flies one.
+    pub link: Option<LinkSummary>,
 }
 
 /// Run a deployment to the end of its flight (or until Ctrl-C / SIGTERM).
@@ -169,6 +223,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             realtime_factor: outcome.realtime_factor,
             completed: outcome.completed,
             end_to_end_us: outcome.end_to_end_us,
+            link: ended.link.as_ref().map(LinkSummary::of),
         };
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;

@@ -14,7 +14,7 @@ use flight::sim::change_step;
 use ipc::{Bus, Received};
 use nodes::convert::{request_of, Request};
 use shared_types::{
-    GainsRequest, Health, LawRequest, Process, Topic, TrajectoryRequest, VehicleState,
+    GainsRequest, Health, LawRequest, LinkStatus, Process, Topic, TrajectoryRequest, VehicleState,
 };
 
 use super::prepare::{remove_dead_nodes_bounded, Prepared};
@@ -186,6 +186,8 @@ pub(super) struct Ended {
     pub restarts: BTreeMap<&'static str, u32>,
     /// Why it ended, if not by the plant side finishing the flight.
     pub outcome_note: Option<String>,
+    /// The MAVLink bridge's last link status (deployments that fly a PX4).
+    pub link: Option<LinkStatus>,
 }
 
 pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
@@ -194,6 +196,10 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     let mut health_in = bus.inbox::<Health>(Topic::Health)?.unordered();
     // The plant side creates `monitor` when it starts: opened once it exists.
     let mut monitor_in: Option<ipc::Inbox<VehicleState>> = None;
+    // The MAVLink bridge's link status, once the bridge has created it.
+    let flies_px4 = d.processes.contains(&Process::MavlinkBridge);
+    let mut link_in: Option<ipc::Inbox<LinkStatus>> = None;
+    let mut link: Option<LinkStatus> = None;
     let launcher = Launcher::new(p)?;
     let mut children = Children(Vec::new());
     for process in d.graph().start_order() {
@@ -243,6 +249,18 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
             Some(i) => i.latest()?,
             None => None,
         };
+        if flies_px4 {
+            if link_in.is_none() {
+                link_in = bus
+                    .try_inbox::<LinkStatus>(Topic::LinkStatus)?
+                    .map(|i| i.unordered());
+            }
+            if let Some(i) = link_in.as_mut() {
+                while let Some(l) = i.try_next()? {
+                    link = Some(l);
+                }
+            }
+        }
         // Reap and restart.
         for proc in children.0.iter_mut() {
             let Some(status) = proc.child.as_mut().map(|c| c.try_wait()).transpose()? else {
@@ -275,7 +293,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
         }
         if tty && last_status.elapsed() > Duration::from_millis(200) {
             last_status = Instant::now();
-            status_line(started, d, x.as_ref(), &health);
+            status_line(started, d, x.as_ref(), &health, link.as_ref());
         }
     }
     if tty {
@@ -293,10 +311,16 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     while let Some(h) = health_in.try_next()? {
         take(h, &mut health);
     }
+    if let Some(i) = link_in.as_mut() {
+        while let Some(l) = i.try_next()? {
+            link = Some(l);
+        }
+    }
     Ok(Ended {
         health,
         restarts,
         outcome_note: note,
+        link,
     })
 }
 
@@ -307,6 +331,7 @@ fn status_line(
     d: &flight::deployment::Deployment,
     x: Option<&VehicleState>,
     health: &BTreeMap<&'static str, Health>,
+    link: Option<&LinkStatus>,
 ) {
     let sc = &d.scenario;
     let mut line = format!(
@@ -322,6 +347,15 @@ fn status_line(
             t, x.p_ned_m[0], x.p_ned_m[1], x.p_ned_m[2],
         ));
     }
+    if let Some(l) = link {
+        line.push_str(&format!(
+            "| PX4 {} {} {} sp {:.0} Hz ",
+            if l.link_up == 1 { "link" } else { "LINK LOST" },
+            if l.armed == 1 { "armed" } else { "disarmed" },
+            mavlink_bridge_mode(l.custom_mode),
+            l.setpoint_rate_hz
+        ));
+    }
     for (n, h) in health {
         let short = Process::from_name(n).map_or(*n, |p| p.kind().short);
         line.push_str(&format!(
@@ -331,4 +365,19 @@ fn status_line(
     }
     eprint!("{line}\x1b[K");
     let _ = std::io::stderr().flush();
+}
+
+/// PX4's main mode by name, from a heartbeat's custom mode (px4_custom_mode.h; the bridge's
+/// own table lives in services/mavlink_bridge, which this crate does not link).
+fn mavlink_bridge_mode(custom_mode: u32) -> &'static str {
+    match (custom_mode >> 16) & 0xff {
+        1 => "MANUAL",
+        2 => "ALTCTL",
+        3 => "POSCTL",
+        4 => "AUTO",
+        5 => "ACRO",
+        6 => "OFFBOARD",
+        7 => "STABILIZED",
+        _ => "-",
+    }
 }

@@ -870,3 +870,383 @@ pub fn odometry_state(o: &mavlink::dialects::common::ODOMETRY_DATA) -> Result<St
         w,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flight::deployment::MavlinkAddress;
+    use mavlink::dialects::common::{MavResult, COMMAND_ACK_DATA};
+
+    fn cfg() -> Mavlink {
+        Mavlink {
+            connection: MavlinkAddress::parse("udpin:127.0.0.1:14540").unwrap(),
+            system_id: 1,
+            component_id: 191,
+            target_system: None,
+            setpoint_hz: 100.0,
+            estimate_hz: 100.0,
+            estimate: EstimateSource::Odometry,
+            hover_thrust: 0.4,
+            estimate_hover_thrust: false,
+            link_timeout_s: 0.5,
+            estimate_timeout_s: 0.1,
+            auto_offboard: true,
+            auto_arm: true,
+            at_end: AtEnd::Land,
+            signing_key: None,
+            signing_link_id: 0,
+        }
+    }
+
+    fn px4_heartbeat(armed: bool, custom_mode: u32) -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: if armed {
+                MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                    | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            } else {
+                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            },
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    fn ms(t: u64) -> Duration {
+        Duration::from_millis(t)
+    }
+
+    fn commands(out: &[Event]) -> Vec<MavCmd> {
+        out.iter()
+            .filter_map(|e| match e {
+                Event::Send(MavMessage::COMMAND_LONG(c)) => Some(c.command),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn ack(b: &mut Bridge, t: u64, command: MavCmd, result: MavResult, out: &mut Vec<Event>) {
+        let m = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            ..COMMAND_ACK_DATA::DEFAULT
+        });
+        b.on_message(ms(t), 1, 1, MavlinkVersion::V2, &m, out);
+    }
+
+    #[test]
+    fn thrust_is_normalised_so_the_models_hover_thrust_is_pxs_hover_thrust() {
+        let b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        assert!((b.normalise(15.0) - 0.4).abs() < 1e-12);
+        assert!((b.normalise(7.5) - 0.2).abs() < 1e-12);
+        assert_eq!(b.normalise(100.0), 1.0);
+        assert_eq!(b.normalise(-3.0), 0.0);
+    }
+
+    #[test]
+    fn offboard_only_after_a_second_of_stream_then_arming_then_the_flight() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        b.tick(ms(0), &mut out);
+        assert!(matches!(out[0], Event::Send(MavMessage::HEARTBEAT(_))));
+        // Nothing else before PX4 is heard: no setpoints to nobody.
+        assert_eq!(out.len(), 1);
+        out.clear();
+        b.on_message(
+            ms(5),
+            1,
+            1,
+            MavlinkVersion::V1,
+            &px4_heartbeat(false, 3 << 16),
+            &mut out,
+        );
+        assert_eq!(b.phase, Phase::Idle);
+        // The ODOMETRY interval first, acknowledged; the idle stream meanwhile.
+        let mut t = 10;
+        b.tick(ms(t), &mut out);
+        assert_eq!(commands(&out), vec![MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL]);
+        ack(
+            &mut b,
+            t + 2,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &mut out,
+        );
+        out.clear();
+        let mut asked = None;
+        while t < 1500 {
+            t += 10;
+            // PX4 keeps talking (its heartbeat stands for its streams).
+            b.on_message(
+                ms(t),
+                1,
+                1,
+                MavlinkVersion::V2,
+                &px4_heartbeat(false, 3 << 16),
+                &mut out,
+            );
+            b.tick(ms(t), &mut out);
+            if commands(&out).contains(&MavCmd::MAV_CMD_DO_SET_MODE) && asked.is_none() {
+                asked = Some(t);
+            }
+        }
+        let sps = out
+            .iter()
+            .filter(|e| matches!(e, Event::Send(MavMessage::SET_ATTITUDE_TARGET(_))))
+            .count();
+        assert!(sps >= 140, "idle stream at 100 Hz: {sps}");
+        let asked = asked.expect("offboard asked for");
+        assert!(
+            asked > 1010 && asked < 1100,
+            "offboard asked at {asked} ms: after 1 s of stream"
+        );
+        assert_eq!(b.phase, Phase::Idle, "not flying before PX4 says so");
+        out.clear();
+        ack(
+            &mut b,
+            t,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &mut out,
+        );
+        b.tick(ms(t + 1), &mut out);
+        assert_eq!(commands(&out), vec![MavCmd::MAV_CMD_COMPONENT_ARM_DISARM]);
+        ack(
+            &mut b,
+            t + 3,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &mut out,
+        );
+        b.on_message(
+            ms(t + 4),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(true, 6 << 16),
+            &mut out,
+        );
+        out.clear();
+        b.tick(ms(t + 5), &mut out);
+        assert!(out.contains(&Event::FlightStarted));
+        assert_eq!(b.phase, Phase::Flying);
+        // Flying: the chain's setpoints go out, NaN ones never.
+        let sp = RateThrustSetpoint {
+            rates_frd_rad_s: [0.1, -0.2, 0.3],
+            thrust_n: 15.0,
+            ..Default::default()
+        };
+        match b.on_setpoint(ms(t + 20), &sp) {
+            Some(MavMessage::SET_ATTITUDE_TARGET(a)) => {
+                assert_eq!(
+                    a.type_mask,
+                    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+                );
+                assert!((a.thrust - 0.4).abs() < 1e-6);
+                assert_eq!(
+                    [a.body_roll_rate, a.body_pitch_rate, a.body_yaw_rate],
+                    [0.1, -0.2, 0.3]
+                );
+                assert_eq!((a.target_system, a.target_component), (1, 1));
+            }
+            other => panic!("{other:?}"),
+        }
+        let bad = RateThrustSetpoint {
+            thrust_n: f64::NAN,
+            ..sp
+        };
+        assert!(b.on_setpoint(ms(t + 40), &bad).is_none());
+        assert_eq!(b.counters.setpoints_refused, 1);
+    }
+
+    #[test]
+    fn a_silent_px4_is_a_lost_link_the_stream_stops_and_resumes_when_it_talks_again() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        b.on_message(
+            ms(0),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(false, 0),
+            &mut out,
+        );
+        for t in (10..=400).step_by(10) {
+            b.tick(ms(t), &mut out);
+        }
+        assert!(b.link_up);
+        out.clear();
+        for t in (410..=1000).step_by(10) {
+            b.tick(ms(t), &mut out);
+        }
+        assert!(!b.link_up, "no frame for 0.5 s: lost");
+        let lost_at = out
+            .iter()
+            .position(|e| matches!(e, Event::Warn(w) if w.starts_with("link lost")))
+            .expect("reported");
+        assert!(
+            !out[lost_at..]
+                .iter()
+                .any(|e| matches!(e, Event::Send(MavMessage::SET_ATTITUDE_TARGET(_)))),
+            "no setpoint after the loss"
+        );
+        out.clear();
+        b.on_message(
+            ms(1200),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(false, 0),
+            &mut out,
+        );
+        assert!(b.link_up);
+        b.tick(ms(1205), &mut out);
+        assert!(out
+            .iter()
+            .any(|e| matches!(e, Event::Send(MavMessage::SET_ATTITUDE_TARGET(_)))));
+    }
+
+    #[test]
+    fn an_unanswered_command_is_tried_three_times_then_reported_and_the_next_goes() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        b.on_message(
+            ms(0),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(false, 0),
+            &mut out,
+        );
+        let mut sent = 0;
+        let mut refused = None;
+        for t in (1..=2000).step_by(10) {
+            b.on_message(
+                ms(t),
+                1,
+                1,
+                MavlinkVersion::V2,
+                &px4_heartbeat(false, 0),
+                &mut out,
+            );
+            out.clear();
+            b.tick(ms(t), &mut out);
+            sent += commands(&out)
+                .iter()
+                .filter(|c| **c == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                .count();
+            for e in &out {
+                if let Event::Refused { reason, .. } = e {
+                    refused.get_or_insert((t, reason.clone()));
+                }
+            }
+        }
+        assert_eq!(sent, 3);
+        let (t, reason) = refused.expect("reported");
+        assert!((1500..1600).contains(&t), "given up at {t} ms");
+        assert!(
+            reason.contains("no COMMAND_ACK") && reason.contains("message 331"),
+            "{reason}"
+        );
+        assert_eq!(b.counters.commands_refused, 1);
+    }
+
+    #[test]
+    fn a_refusal_carries_px4s_result_and_its_statustext() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        b.on_message(
+            ms(0),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(false, 0),
+            &mut out,
+        );
+        b.request(Request::Arm);
+        b.queue.retain(|r| *r == Request::Arm);
+        b.tick(ms(1), &mut out);
+        let text = mavlink::dialects::common::STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+            text: "Arming denied: Preflight checks failed".into(),
+            ..Default::default()
+        };
+        b.on_message(
+            ms(2),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &MavMessage::STATUSTEXT(text),
+            &mut out,
+        );
+        out.clear();
+        ack(
+            &mut b,
+            3,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_DENIED,
+            &mut out,
+        );
+        let reason = out
+            .iter()
+            .find_map(|e| match e {
+                Event::Refused { reason, .. } => Some(reason.clone()),
+                _ => None,
+            })
+            .expect("refused");
+        assert_eq!(
+            reason,
+            "PX4 refused arming: MAV_RESULT_DENIED — \"Arming denied: Preflight checks failed\""
+        );
+    }
+
+    #[test]
+    fn frames_of_another_system_are_counted_and_ignored() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        b.on_message(
+            ms(0),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(false, 0),
+            &mut out,
+        );
+        b.on_message(
+            ms(1),
+            42,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(true, 6 << 16),
+            &mut out,
+        );
+        assert_eq!(b.counters.foreign, 1);
+        assert!(!b.px4.unwrap().armed);
+    }
+
+    #[test]
+    fn odometry_velocity_in_the_body_frame_is_rotated_to_ned() {
+        use mavlink::dialects::common::ODOMETRY_DATA;
+        // Yawed 90°: body forward is east.
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let o = ODOMETRY_DATA {
+            x: 1.0,
+            y: 2.0,
+            z: -3.0,
+            q: [h, 0.0, 0.0, h],
+            vx: 1.0,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            ..ODOMETRY_DATA::DEFAULT
+        };
+        let s = odometry_state(&o).unwrap();
+        assert!((s.v - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-6, "{}", s.v);
+        assert_eq!(s.p, Vector3::new(1.0, 2.0, -3.0));
+        let nan = ODOMETRY_DATA { vy: f32::NAN, ..o };
+        assert!(odometry_state(&nan).is_err());
+        let not_unit = ODOMETRY_DATA { q: [0.0; 4], ..o };
+        assert!(odometry_state(&not_unit).is_err());
+    }
+}

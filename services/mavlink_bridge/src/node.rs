@@ -575,3 +575,29 @@ fn link_status(b: &Bridge, c: &Counters, shared: &Shared, now: Duration, seq: u6
         last_refusal: put_text(&b.last_refusal),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::step_of;
+
+    #[test]
+    fn estimates_with_jitter_each_get_a_step_and_the_count_keeps_to_the_clock() {
+        let dt = 10_000_000;
+        // 100 Hz with ±3 ms of jitter, then a pair 0.4 ms apart (a burst: the second waits
+        // for the next step), then the stream on time again [µs].
+        let times_us = [
+            0u64, 13_000, 17_000, 31_000, 39_000, 52_000, 60_000, 60_400, 70_000,
+        ];
+        let mut last = None;
+        let mut ks = vec![];
+        for t in times_us {
+            if let Some(k) = step_of(t * 1000, dt, last) {
+                ks.push(k);
+                last = Some(k);
+            }
+        }
+        assert_eq!(ks, vec![0, 1, 2, 3, 4, 5, 6, 7]);
+        // A gap (estimates lost) jumps to the clock's step.
+        assert_eq!(step_of(120_000_000, dt, Some(7)), Some(12));
+    }
+}

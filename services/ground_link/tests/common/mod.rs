@@ -35,14 +35,7 @@ impl Drop for Stack {
             let _ = c.kill();
             let _ = c.wait();
         }
-        if let Ok(nodes) = ipc::Bus::live_nodes(&self.instance) {
-            for (_, pid) in nodes.into_iter().flat_map(|(n, p)| p.map(|p| (n, p))) {
-                unsafe {
-                    libc::kill(pid, libc::SIGKILL);
-                }
-            }
-        }
-        let _ = ipc::Bus::purge(&self.instance);
+        let _ = ipc::Bus::kill_and_purge(&self.instance);
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }

@@ -61,10 +61,15 @@ def main():
     ap.add_argument("--silent-at", type=float, default=None,
                     help="seconds after arming: stop sending anything (link loss)")
     ap.add_argument("--silent-for", type=float, default=1.5)
+    ap.add_argument("--no-ack", action="store_true", help="never answer a command")
+    ap.add_argument("--sign", default=None, help="MAVLink 2 signing key, 64 hex digits")
     a = ap.parse_args()
 
     conn = mavutil.mavlink_connection(a.connect, baud=a.baud, source_system=1,
                                       source_component=1, dialect="common")
+    if a.sign:
+        # Sign what we send; frames that are not signed with the key are not accepted.
+        conn.setup_signing(bytes.fromhex(a.sign), sign_outgoing=True)
     other = mav.MAVLink(None, srcSystem=42, srcComponent=1)
     other.robust_parsing = True
     stop = {"now": False}
@@ -142,6 +147,8 @@ def main():
                     rep["setpoints_while_flying"] += 1
                     w_sp = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
                     u = m.thrust
+            elif typ == "COMMAND_LONG" and a.no_ack:
+                rep.setdefault("unanswered", []).append(m.command)
             elif typ == "COMMAND_LONG":
                 c = m.command
                 if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -175,7 +182,7 @@ def main():
                         rep["sequence"].append("arm")
                         if a.refuse_arm:
                             conn.mav.statustext_send(mav.MAV_SEVERITY_CRITICAL,
-                                                     b"Arming denied: Resolve system health failures first")
+                                                     b"Arming denied: Preflight checks failed")
                             ack(c, mav.MAV_RESULT_DENIED)
                         else:
                             armed = True
@@ -265,6 +272,13 @@ def main():
             if not heard_v2:
                 rep["sent_mavlink1"] += 1
         usec = int(t * 1e6)
+        # PX4 streams several messages on an onboard link unasked (ATTITUDE among them).
+        if t >= next_send.get("attitude", 0.0):
+            next_send["attitude"] = t + 0.1
+            roll = math.atan2(2 * (q[0] * q[1] + q[2] * q[3]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+            pitch = math.asin(max(-1.0, min(1.0, 2 * (q[0] * q[2] - q[3] * q[1]))))
+            yaw = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+            conn.mav.attitude_send(int(t * 1e3), roll, pitch, yaw, w[0], w[1], w[2])
         for mid, hz in intervals.items():
             if hz <= 0:
                 continue

@@ -1,0 +1,451 @@
+//! The MAVLink bridge against an independent peer: `peers/px4_standin.py`, a stand-in PX4
+//! written with pymavlink (PyPI), over UDP and over a serial pty pair (socat). `.ci/run` makes
+//! a venv with pymavlink and sets QUADSTACK_PYTHON; without it these tests say so and do
+//! nothing. They run one at a time (a lock): each flies in real time.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn quadstack() -> PathBuf {
+    // target/release/deps/px4_peer-… → target/release/quadstack (the workspace build makes it).
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().unwrap().parent().unwrap().join("quadstack")
+}
+
+fn python() -> Option<PathBuf> {
+    let p = std::env::var_os("QUADSTACK_PYTHON").map(PathBuf::from);
+    if p.is_none() {
+        eprintln!(
+            "QUADSTACK_PYTHON is not set: the pymavlink peer test did not run (.ci/run sets it)"
+        );
+    }
+    p
+}
+
+fn standin() -> &'static str {
+    concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/px4_standin.py")
+}
+
+/// Children killed and reaped, the instance's shared memory purged, on drop.
+struct Guard {
+    children: Vec<Child>,
+    instance: String,
+    dir: PathBuf,
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        for c in self.children.iter_mut() {
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        for c in self.children.iter_mut() {
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = ipc::Bus::kill_and_purge(&self.instance);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+struct Flight {
+    guard: Guard,
+    log: PathBuf,
+    json: PathBuf,
+    report: PathBuf,
+}
+
+impl Flight {
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+    fn report(&self) -> Value {
+        let text = std::fs::read_to_string(&self.report)
+            .unwrap_or_else(|e| panic!("no stand-in report ({e}); up's log:\n{}", self.log()));
+        serde_json::from_str(&text).unwrap()
+    }
+    fn json(&self) -> Value {
+        let text = std::fs::read_to_string(&self.json)
+            .unwrap_or_else(|e| panic!("no up --json ({e}); up's log:\n{}", self.log()));
+        serde_json::from_str(&text).unwrap()
+    }
+    /// Wait (with a deadline) until up's log contains `what`.
+    fn wait_log(&self, what: &str, within: Duration) -> String {
+        let end = Instant::now() + within;
+        loop {
+            let log = self.log();
+            if log.contains(what) {
+                return log;
+            }
+            assert!(
+                Instant::now() < end,
+                "`{what}` not in up's log within {within:?}:\n{log}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    /// Wait for every child to exit (the stand-in ends after its duration, up after the land).
+    fn wait_all(&mut self, within: Duration) {
+        let end = Instant::now() + within;
+        for c in self.guard.children.iter_mut() {
+            loop {
+                if c.try_wait().unwrap().is_some() {
+                    break;
+                }
+                assert!(
+                    Instant::now() < end,
+                    "a process still runs after {within:?}"
+                );
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+}
+
+/// Start `quadstack up` on a px4-offboard deployment with `mavlink` lines (besides the
+/// connection) and a `flight` table, and the stand-in with `args` on `peer`.
+fn fly(
+    tag: &str,
+    connection: &str,
+    mavlink: &str,
+    flight: &str,
+    python: &Path,
+    peer: &str,
+    args: &[&str],
+) -> Flight {
+    let instance = format!("{tag}{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dep = dir.join("d.toml");
+    std::fs::write(
+        &dep,
+        format!(
+            "mode = \"realtime\"\nprocesses = [\"mavlink_bridge\", \"position_control\", \"attitude_control\"]\n\
+             restart = {{ policy = \"never\" }}\n\
+             [mavlink]\nconnection = \"{connection}\"\n{mavlink}\n\
+             [flight]\n{flight}\n\
+             [flight.rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n"
+        ),
+    )
+    .unwrap();
+    let log = dir.join("up.log");
+    let json = dir.join("up.json");
+    let report = dir.join("report.json");
+    let up = Command::new(quadstack())
+        .arg("up")
+        .arg("--deployment")
+        .arg(&dep)
+        .arg("--instance")
+        .arg(&instance)
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::fs::File::create(dir.join("up.out")).unwrap())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut guard = Guard {
+        children: vec![up],
+        instance,
+        dir,
+    };
+    let f = Flight {
+        guard: Guard {
+            children: vec![],
+            instance: String::new(),
+            dir: PathBuf::new(),
+        },
+        log: log.clone(),
+        json: json.clone(),
+        report: report.clone(),
+    };
+    // The bridge listens before the stand-in talks (over UDP a first heartbeat would be lost,
+    // which PX4's next one repairs anyway).
+    f.wait_log("this bridge is system", Duration::from_secs(30));
+    let peer = Command::new(python)
+        .arg(standin())
+        .arg("--connect")
+        .arg(peer)
+        .arg("--report")
+        .arg(&report)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(guard.dir.join("peer.log")).unwrap())
+        .spawn()
+        .unwrap();
+    guard.children.push(peer);
+    Flight { guard, ..f }
+}
+
+fn udp_port() -> u16 {
+    ipc::free_loopback_ports(1).unwrap()[0]
+}
+
+fn f64s(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_stand_in_px4_is_flown_offboard_over_udp_and_the_link_loss_hands_over_to_its_failsafe() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    let port = udp_port();
+    let mut f = fly(
+        "mbu",
+        &format!("udpin:127.0.0.1:{port}"),
+        "offboard = true\narm = true\nhover_thrust = 0.5\nestimate_hover_thrust = true",
+        "law = \"PID\"\nduration_s = 14.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
+        &py,
+        &format!("udpout:127.0.0.1:{port}"),
+        // The stand-in's vehicle needs 0.42 to hover (the bridge is told 0.5 and estimates it);
+        // it goes silent 9 s after arming, for 1.5 s.
+        &[
+            "--hover-thrust",
+            "0.42",
+            "--silent-at",
+            "9",
+            "--silent-for",
+            "1.5",
+            "--duration",
+            "22",
+        ],
+    );
+    f.wait_all(Duration::from_secs(60));
+    let r = f.report();
+    let log = f.log();
+    // The heartbeat: an onboard controller, its own ids, 1 Hz.
+    assert_eq!(r["heartbeat_type"], 18, "MAV_TYPE_ONBOARD_CONTROLLER");
+    assert_eq!(r["heartbeat_ids"], serde_json::json!([1, 191]));
+    let hb = f64s(&r["heartbeat_times"]);
+    let gaps: Vec<f64> = hb.windows(2).map(|w| w[1] - w[0]).collect();
+    let mut sorted = gaps.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        (median - 1.0).abs() < 0.1,
+        "heartbeat every {median} s: {gaps:?}"
+    );
+    // PX4 found from a MAVLink 1 heartbeat, then 2.
+    assert!(r["sent_mavlink1"].as_u64().unwrap() >= 1);
+    assert!(log.contains("MAVLink 1)"), "{log}");
+    // The streams, each acknowledged.
+    assert_eq!(r["intervals"]["331"], 100.0);
+    assert_eq!(r["intervals"]["105"], 50.0);
+    assert!(log.contains("PX4 accepted message 331 at 100 Hz"), "{log}");
+    // Mode then arm; the mode asked for only after > 1 s of stream.
+    assert_eq!(r["sequence"], serde_json::json!(["offboard", "arm"]));
+    let stream_s = r["mode_requests"][0]["stream_s"].as_f64().unwrap();
+    assert!(
+        stream_s > 1.0,
+        "offboard asked after {stream_s} s of stream"
+    );
+    assert_eq!(r["arm_requests"][0]["mode"], 6 << 16, "armed in offboard");
+    // The setpoint stream: rates only, to PX4, at the configured 100 Hz while flying.
+    assert_eq!(
+        r["type_masks"],
+        serde_json::json!([128]),
+        "ATTITUDE_IGNORE only"
+    );
+    assert_eq!(r["targets"], serde_json::json!([[1, 1]]));
+    let armed = r["armed_at"].as_f64().unwrap();
+    let st = f64s(&r["setpoint_times"]);
+    let n = st
+        .iter()
+        .filter(|t| **t > armed + 1.0 && **t < armed + 8.0)
+        .count();
+    let rate = n as f64 / 7.0;
+    assert!(rate >= 90.0, "setpoint rate while flying {rate} Hz");
+    assert!(f64s(&r["thrusts"]).iter().all(|u| (0.0..=1.0).contains(u)));
+    // Thrust normalisation: hovering, the vehicle gets the thrust that holds it (0.42), and
+    // the bridge's estimate of it found that value from 0.5.
+    let hu = f64s(&r["hover_u"]);
+    let tail = &hu[hu.len() - hu.len() / 4..];
+    let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+    assert!(
+        (mean - 0.42).abs() < 0.02,
+        "hovering at normalised thrust {mean}"
+    );
+    let j = f.json();
+    let hover = j["link"]["hover_thrust"].as_f64().unwrap();
+    assert!((hover - 0.42).abs() < 0.03, "hover thrust estimate {hover}");
+    // Link loss: the stream stopped at once (no estimate, no setpoint), the bridge noticed
+    // within its 0.5 s timeout, PX4's failsafe took over after its 1 s, and when the link
+    // came back the stream resumed without a restart.
+    let silence = &r["silence"];
+    assert_eq!(
+        silence["setpoints_during"],
+        serde_json::json!([]),
+        "{silence}"
+    );
+    assert!(
+        log.contains("link lost: no frame from PX4 for 500 ms"),
+        "{log}"
+    );
+    assert!(log.contains("link back"), "{log}");
+    let failsafe = r["failsafe_at"]
+        .as_f64()
+        .expect("PX4's offboard-loss failsafe acted");
+    assert!(failsafe > silence["start"].as_f64().unwrap());
+    let resumed = silence["resumed_at"].as_f64().expect("the stream resumed");
+    assert!(
+        resumed - silence["end"].as_f64().unwrap() < 0.5,
+        "{silence}"
+    );
+    // The end: land, on the ground, disarmed.
+    assert_eq!(r["land_requests"], 1);
+    assert!(r["landed_at"].as_f64().is_some() && r["armed_final"] == false);
+    // What the link carried besides: counted, not read.
+    let link = &j["link"];
+    assert!(link["frames_bad_crc"].as_u64().unwrap() > 0, "{link}");
+    assert!(link["frames_unknown_id"].as_u64().unwrap() > 0, "{link}");
+    assert!(link["frames_foreign"].as_u64().unwrap() > 0, "{link}");
+    assert_eq!(link["frames_dropped"], 0);
+    // The judge scored the flight from PX4's estimate, in compare's format.
+    let run = &j["runs"][0];
+    assert_eq!(run["diverged"], false, "{run}");
+    let mae_z = run["metrics"]["z"]["mae"].as_f64().unwrap();
+    assert!(mae_z < 0.15, "altitude MAE {mae_z} m");
+}
+
+#[test]
+fn a_refused_arming_is_reported_with_px4s_result_and_reason() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    let port = udp_port();
+    let f = fly(
+        "mbr",
+        &format!("udpin:127.0.0.1:{port}"),
+        "offboard = true\narm = true",
+        "law = \"PID\"\nduration_s = 30.0\ntrajectory = { kind = \"hover\" }",
+        &py,
+        &format!("udpout:127.0.0.1:{port}"),
+        &["--refuse-arm", "--duration", "20"],
+    );
+    let log = f.wait_log("PX4 refused arming", Duration::from_secs(30));
+    assert!(
+        log.contains(
+            "PX4 refused arming: MAV_RESULT_DENIED — \"Arming denied: Preflight checks failed\""
+        ),
+        "{log}"
+    );
+    assert!(!log.contains("the flight starts"), "{log}");
+}
+
+#[test]
+fn a_px4_that_never_answers_is_reported_and_nothing_stalls() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    let port = udp_port();
+    let f = fly(
+        "mbn",
+        &format!("udpin:127.0.0.1:{port}"),
+        "offboard = true\narm = true",
+        "law = \"PID\"\nduration_s = 30.0\ntrajectory = { kind = \"hover\" }",
+        &py,
+        &format!("udpout:127.0.0.1:{port}"),
+        &["--no-ack", "--duration", "20"],
+    );
+    f.wait_log(
+        "no COMMAND_ACK from PX4 for message 331 at 100 Hz after 3 tries",
+        Duration::from_secs(30),
+    );
+    // Still alive: the next request (offboard, after 1 s of stream) goes out and is given up
+    // on in turn; the flight never starts.
+    let log = f.wait_log(
+        "no COMMAND_ACK from PX4 for offboard mode after 3 tries",
+        Duration::from_secs(10),
+    );
+    assert!(!log.contains("the flight starts"), "{log}");
+    assert!(!log.contains("ERROR"), "{log}");
+}
+
+#[test]
+fn over_a_serial_pty_with_signing_and_the_local_position_estimate() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    if Command::new("socat").arg("-V").output().is_err() {
+        panic!("socat is not installed (apt-get install socat; .ci/run installs it)");
+    }
+    let dir = std::env::temp_dir().join(format!("quadstack-pty-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (a, b) = (dir.join("bridge"), dir.join("px4"));
+    let socat = Command::new("socat")
+        .arg(format!("pty,raw,echo=0,link={}", a.display()))
+        .arg(format!("pty,raw,echo=0,link={}", b.display()))
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let _socat = Guard {
+        children: vec![socat],
+        instance: format!("pty{}", std::process::id()),
+        dir: dir.clone(),
+    };
+    let end = Instant::now() + Duration::from_secs(10);
+    while !(a.exists() && b.exists()) {
+        assert!(Instant::now() < end, "socat made no pty pair");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let key = "42".repeat(32);
+    let key_file = dir.join("key.hex");
+    std::fs::write(&key_file, &key).unwrap();
+    let mut f = fly(
+        "mbs",
+        &format!("serial:{}:921600", a.display()),
+        &format!(
+            "offboard = true\narm = true\nestimate = \"local-position\"\nsigning_key = \"{}\"",
+            key_file.display()
+        ),
+        "law = \"SM\"\nduration_s = 8.0\ntrajectory = { kind = \"hover\", altitude_m = 1.5 }",
+        &py,
+        &b.display().to_string(),
+        &["--sign", &key, "--duration", "16"],
+    );
+    f.wait_all(Duration::from_secs(60));
+    let r = f.report();
+    // The stand-in accepts signed frames only: the whole sequence went through.
+    assert_eq!(
+        r["sequence"],
+        serde_json::json!(["offboard", "arm"]),
+        "{}",
+        f.log()
+    );
+    assert_eq!(r["intervals"]["32"], 100.0);
+    assert_eq!(r["intervals"]["31"], 100.0);
+    let armed = r["armed_at"].as_f64().unwrap();
+    let st = f64s(&r["setpoint_times"]);
+    let n = st
+        .iter()
+        .filter(|t| **t > armed + 1.0 && **t < armed + 6.0)
+        .count();
+    assert!(
+        n as f64 / 5.0 >= 90.0,
+        "setpoint rate {} Hz",
+        n as f64 / 5.0
+    );
+    assert_eq!(r["land_requests"], 1);
+    let j = f.json();
+    // The stand-in's unsigned noise was refused as unsigned.
+    assert!(
+        j["link"]["frames_unsigned"].as_u64().unwrap() > 0,
+        "{}",
+        j["link"]
+    );
+    assert_eq!(j["runs"][0]["diverged"], false);
+}
