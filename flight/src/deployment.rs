@@ -162,6 +162,8 @@ struct MavlinkFile {
     signing_key: Option<String>,
     #[serde(default)]
     signing_link_id: Option<i64>,
+    #[serde(default)]
+    imu_acceleration: Option<bool>,
 }
 
 /// Where the MAVLink bridge reaches PX4 (`[mavlink] connection`), in the connection-string
@@ -281,6 +283,11 @@ pub struct Mavlink {
     /// accept only frames signed with it.
     pub signing_key: Option<std::path::PathBuf>,
     pub signing_link_id: u8,
+    /// Give the laws the acceleration from HIGHRES_IMU (R f + g e3) instead of none. Off by
+    /// default: on PX4 SITL (SIH) it closes a loop tilt → lateral acceleration → the laws'
+    /// ṙ3d feed-forward → rates through PX4's rate loop (~90 ms lag there) and doubles the
+    /// rate chatter (README, "Flying a real PX4").
+    pub imu_acceleration: bool,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -898,5 +905,6 @@ fn mavlink_of(
         at_end: m.at_end.unwrap_or_default(),
         signing_key,
         signing_link_id,
+        imu_acceleration: m.imu_acceleration.unwrap_or(false),
     })
 }

@@ -110,6 +110,11 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
     })
 }
 
+/// `p` made absolute (against the working directory): the copy lives elsewhere.
+fn absolute(p: &Path) -> PathBuf {
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
 /// The deployment file with the duration override applied (a relative vehicle path made
 /// absolute, so it still resolves from the copy).
 fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBuf> {
@@ -121,7 +126,7 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
             toml::Value::Float(d.scenario.duration_s),
         );
         if let Some(toml::Value::String(g)) = f.get("gains_file").cloned() {
-            let abs = flight::config::relative_to(&opts.deployment, &g);
+            let abs = absolute(&flight::config::relative_to(&opts.deployment, &g));
             f.insert(
                 "gains_file".into(),
                 toml::Value::String(abs.display().to_string()),
@@ -132,7 +137,7 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
                 .iter()
                 .any(|(n, _)| *n == v)
             {
-                let abs = flight::config::relative_to(&opts.deployment, &v);
+                let abs = absolute(&flight::config::relative_to(&opts.deployment, &v));
                 f.insert(
                     "vehicle".into(),
                     toml::Value::String(abs.display().to_string()),
@@ -144,7 +149,10 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
     // from the copy).
     let set = |doc: &mut toml::Table, table: &str, key: &str, v: Option<&Path>| {
         if let (Some(toml::Value::Table(t)), Some(v)) = (doc.get_mut(table), v) {
-            t.insert(key.into(), toml::Value::String(v.display().to_string()));
+            t.insert(
+                key.into(),
+                toml::Value::String(absolute(v).display().to_string()),
+            );
         }
     };
     let g = &d.ground_link;

@@ -249,6 +249,9 @@ pub struct Bridge {
     pub hover: f64,
     last_thrust_norm: f64,
     last_imu: Option<Duration>,
+    hover_means: Option<(f64, f64)>,
+    /// HIGHRES_IMU's specific force (FRD) and when it came: the estimate's acceleration.
+    imu: Option<(Duration, Vector3<f64>)>,
     pub flight_start: Option<Duration>,
     status_text: Option<(Duration, String)>,
     pub counters: BridgeCounters,
@@ -284,6 +287,8 @@ impl Bridge {
             last_estimate: None,
             last_thrust_norm: 0.0,
             last_imu: None,
+            hover_means: None,
+            imu: None,
             flight_start: None,
             status_text: None,
             counters: BridgeCounters::default(),
@@ -501,7 +506,8 @@ impl Bridge {
             }
             MavMessage::ODOMETRY(o) if self.cfg.estimate == EstimateSource::Odometry => {
                 match odometry_state(o) {
-                    Ok(state) => {
+                    Ok(mut state) => {
+                        state.a = self.acceleration(now, &state.q);
                         self.last_estimate = Some(now);
                         out.push(Event::Estimate {
                             state,
@@ -549,8 +555,29 @@ impl Bridge {
                     ),
                 }
             }
-            MavMessage::HIGHRES_IMU(i) => self.on_imu(now, i.zacc as f64),
+            MavMessage::HIGHRES_IMU(i) => {
+                let f = Vector3::new(i.xacc as f64, i.yacc as f64, i.zacc as f64);
+                if f.iter().all(|x| x.is_finite()) {
+                    self.imu = Some((now, f));
+                    self.on_imu(now, f.z);
+                }
+            }
             _ => {}
+        }
+    }
+
+    /// The acceleration p̈ = R f + g e3 (NED) from HIGHRES_IMU's specific force, if asked for
+    /// (`imu_acceleration`) and fresh (as the stack's own IMU estimator does); zero otherwise,
+    /// as PX4's estimate carries none.
+    fn acceleration(&self, now: Duration, q: &UnitQuaternion<f64>) -> Vector3<f64> {
+        match self.imu {
+            Some((t, f))
+                if self.cfg.imu_acceleration
+                    && now.saturating_sub(t).as_secs_f64() <= self.cfg.estimate_timeout_s =>
+            {
+                q * f + Vector3::new(0.0, 0.0, vehicle::G)
+            }
+            _ => Vector3::zeros(),
         }
     }
 
@@ -580,7 +607,7 @@ impl Bridge {
             state: State {
                 p,
                 v,
-                a: Vector3::zeros(),
+                a: self.acceleration(now, &q),
                 q,
                 w,
             },
@@ -602,9 +629,14 @@ impl Bridge {
         }
         let Some(last) = last else { return };
         let dt = now.saturating_sub(last).as_secs_f64().min(0.1);
-        let h = u * vehicle::G / -f_z;
-        self.hover += (dt / HOVER_TAU_S) * (h - self.hover);
-        self.hover = self.hover.clamp(0.05, 0.95);
+        // The ratio of the low-passed thrust command and specific force (not the low-passed
+        // ratio: with the vehicle moving, u and f_z vary and lag each other, and the mean of a
+        // ratio is biased where the ratio of means is not).
+        let a = dt / HOVER_TAU_S;
+        let (mu, mf) = self.hover_means.get_or_insert((u, -f_z));
+        *mu += a * (u - *mu);
+        *mf += a * (-f_z - *mf);
+        self.hover = (*mu * vehicle::G / *mf).clamp(0.05, 0.95);
     }
 
     fn on_ack(
@@ -667,10 +699,9 @@ impl Bridge {
                 self.queue.push_back(Request::Interval { id: 31, hz });
             }
         }
-        if self.cfg.estimate_hover_thrust {
-            self.queue
-                .push_back(Request::Interval { id: 105, hz: 50.0 });
-        }
+        // HIGHRES_IMU: the acceleration the laws' derivative terms use, and the hover-thrust
+        // estimate.
+        self.queue.push_back(Request::Interval { id: 105, hz });
     }
 
     fn command_message(&self, f: &InFlight) -> MavMessage {
@@ -895,6 +926,7 @@ mod tests {
             at_end: AtEnd::Land,
             signing_key: None,
             signing_link_id: 0,
+            imu_acceleration: false,
         }
     }
 
