@@ -79,6 +79,7 @@ message_with!(Health, |m| fin(&[
 message_with!(GainsRequest, |_m| true);
 message_with!(TrajectoryRequest, |_m| true);
 message!(LawRequest,);
+message!(VehicleCommand,);
 message_with!(LinkStatus, |m| fin(&[
     m.estimate_age_s,
     m.setpoint_rate_hz,

@@ -50,17 +50,45 @@ mod tests {
             assert_eq!(k.process.kind(), k, "{}", k.name);
             assert_eq!(Process::from_name(k.name), Some(k.process));
             assert_eq!(Process::from_index(k.process as u32), Some(k.process));
-            assert_eq!(k.start_order as usize, i, "the table is in start order");
+            if i > 0 {
+                assert!(
+                    PROCESS_TABLE[i - 1].start_order <= k.start_order,
+                    "the table is in start order"
+                );
+            }
         }
-        assert_eq!(
-            PROCESS_TABLE.iter().filter(|k| k.plant_side).count(),
-            1,
-            "one plant side today"
-        );
-        let all = Graph {
-            processes: PROCESS_TABLE.iter().map(|k| k.process).collect(),
+        // Two plant sides, one per deployment: the built-in plant or PX4.
+        assert_eq!(PROCESS_TABLE.iter().filter(|k| k.plant_side).count(), 2);
+        let px4 = Graph {
+            processes: vec![
+                Process::MavlinkBridge,
+                Process::PositionControl,
+                Process::AttitudeControl,
+                Process::GroundLink,
+            ],
             fusing: false,
         };
+        assert_eq!(px4.check(), Ok(()));
+        assert_eq!(px4.second_producer(), None);
+        assert_eq!(px4.consumers(Topic::State), 2);
+        assert_eq!(px4.plant_side(), Some(Process::MavlinkBridge));
+        let both = Graph {
+            processes: vec![Process::MavlinkBridge, Process::Estimator],
+            fusing: false,
+        };
+        assert_eq!(
+            both.second_producer(),
+            Some((Topic::State, Process::Estimator, Process::MavlinkBridge))
+        );
+        let all = Graph {
+            processes: PROCESS_TABLE
+                .iter()
+                .map(|k| k.process)
+                .filter(|p| *p != Process::MavlinkBridge)
+                .collect(),
+            fusing: false,
+        };
+        assert_eq!(all.second_producer(), None);
         assert_eq!(all.check(), Ok(()));
         assert_eq!(all.consumers(Topic::State), 2);
         assert_eq!(all.consumers(Topic::ThrustVectorSp), 2);

@@ -243,6 +243,60 @@ pub enum ChangeKind {
     Gains = 1,
     Law = 2,
     Trajectory = 3,
+    /// A command for PX4 ([`VehicleCommand`]), answered by the MAVLink bridge.
+    Vehicle = 4,
+}
+
+/// What a ground station asks of PX4 through the MAVLink bridge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum VehicleCommandKind {
+    /// MAV_CMD_COMPONENT_ARM_DISARM 1.
+    Arm = 1,
+    /// MAV_CMD_COMPONENT_ARM_DISARM 0.
+    Disarm = 2,
+    /// MAV_CMD_DO_SET_MODE, PX4 custom main mode 6.
+    Offboard = 3,
+    /// MAV_CMD_NAV_LAND: PX4's own landing (AUTO.LAND).
+    Land = 4,
+    /// PX4's hold (AUTO.LOITER).
+    Hold = 5,
+}
+
+impl VehicleCommandKind {
+    pub const ALL: [Self; 5] = [
+        Self::Arm,
+        Self::Disarm,
+        Self::Offboard,
+        Self::Land,
+        Self::Hold,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Arm => "arm",
+            Self::Disarm => "disarm",
+            Self::Offboard => "offboard",
+            Self::Land => "land",
+            Self::Hold => "hold",
+        }
+    }
+    pub fn from_index(i: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| *k as u32 == i)
+    }
+}
+
+/// A ground station's command for PX4 (`vehicle_command`), answered on `change_result` with
+/// what = [`ChangeKind::Vehicle`] once PX4 acknowledged it (or refused, with its reason).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("quadstack.VehicleCommand.v1")]
+#[repr(C)]
+pub struct VehicleCommand {
+    pub timestamp_ns: u64,
+    pub seq: u64,
+    pub request_id: u64,
+    /// [`VehicleCommandKind`].
+    pub command: u32,
+    pub _pad: u32,
 }
 
 /// The answer to a change request, published by position_control once it has applied (or

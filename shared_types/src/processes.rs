@@ -30,6 +30,8 @@ pub enum Topic {
     Health,
     /// The MAVLink bridge's link to PX4 (LinkStatus).
     LinkStatus,
+    /// A ground station's commands for PX4 (VehicleCommand).
+    VehicleCommand,
     /// Benchmark round trips (`quadstack bench ipc`).
     BenchPing,
     BenchHop,
@@ -64,6 +66,7 @@ impl Topic {
             Topic::ChangeResult => "change_result",
             Topic::Health => "health",
             Topic::LinkStatus => "link_status",
+            Topic::VehicleCommand => "vehicle_command",
             Topic::BenchPing => "bench_ping",
             Topic::BenchHop => "bench_hop",
             Topic::BenchPong => "bench_pong",
@@ -78,7 +81,8 @@ impl Topic {
             | Topic::ChangeResult
             | Topic::Reference
             | Topic::Health
-            | Topic::LinkStatus => Delivery::Queued,
+            | Topic::LinkStatus
+            | Topic::VehicleCommand => Delivery::Queued,
             _ => Delivery::Newest,
         }
     }
@@ -254,6 +258,7 @@ pub const PROCESS_TABLE: [ProcessKind; 6] = [
             uses(Topic::Gains, When::IfProduced),
             uses(Topic::Law, When::IfProduced),
             uses(Topic::Trajectory, When::IfProduced),
+            uses(Topic::VehicleCommand, When::IfProduced),
         ],
         start_order: 3,
         plant_side: false,
@@ -290,11 +295,13 @@ pub const PROCESS_TABLE: [ProcessKind; 6] = [
             always(Topic::RateThrustSp),
             always(Topic::ThrustVectorSp),
             always(Topic::Reference),
+            uses(Topic::VehicleCommand, When::IfProduced),
         ],
         outputs: &[
             always(Topic::State),
             always(Topic::Monitor),
             always(Topic::LinkStatus),
+            always(Topic::ChangeResult),
         ],
         start_order: 4,
         plant_side: true,

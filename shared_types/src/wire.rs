@@ -58,6 +58,7 @@ wire_pod!(
     crate::Tracking,
     crate::ControlSummary,
     crate::LinkStatus,
+    crate::VehicleCommand,
 );
 
 /// Why a buffer was refused.

@@ -242,4 +242,43 @@ fn every_message_has_its_golden_bytes() {
             last_refusal: put_text("unknown gain `kq`"),
         },
     );
+    check(
+        "link_status",
+        LinkStatus {
+            timestamp_ns: 17,
+            seq: 3,
+            px4_system_id: 1,
+            px4_component_id: 1,
+            link_up: 1,
+            armed: 1,
+            custom_mode: 6 << 16,
+            phase: 2,
+            mavlink_version: 2,
+            _pad: 0,
+            estimate_age_s: 0.004,
+            setpoints_sent: 1234,
+            setpoint_rate_hz: 99.5,
+            hover_thrust: 0.51,
+            frames_ok: 5000,
+            frames_bad_crc: 2,
+            frames_unknown_id: 7,
+            frames_foreign: 1,
+            frames_unsigned: 0,
+            frames_undecodable: 0,
+            bytes_skipped: 40,
+            frames_dropped: 0,
+            commands_refused: 1,
+            last_refusal: put_text("PX4 refused arming: MAV_RESULT_DENIED"),
+        },
+    );
+    check(
+        "vehicle_command",
+        VehicleCommand {
+            timestamp_ns: 18,
+            seq: 1,
+            request_id: 1 << 40,
+            command: VehicleCommandKind::Arm as u32,
+            _pad: 0,
+        },
+    );
 }

@@ -13,6 +13,7 @@
 //! | `gains/<LAW>/applied` | published after each applied set | the law's gains after it |
 //! | `control/law` | queryable | `{"law": "SM"}` |
 //! | `setpoint/trajectory` | queryable | `{"kind": "circular", ...}`, `{"kind": "hold"}`, `{"kind": "land"}` |
+//! | `control/vehicle` | queryable | `{"command": "arm"}` (disarm, offboard, land, hold): PX4, through the MAVLink bridge; answered once PX4 acknowledged it |
 //!
 //! A request is validated here first ([`requests`]: the load-time rules) and refused with the
 //! reason, nothing sent; otherwise it goes to position_control as a live change, and the
@@ -123,6 +124,8 @@ enum Kind {
     /// answer comes at the step that hands over).
     Law(LawKind),
     Trajectory,
+    /// A command for PX4, answered by the MAVLink bridge.
+    Vehicle(shared_types::VehicleCommandKind),
 }
 
 /// What the ground link knows of position_control's configuration.
@@ -247,6 +250,8 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
     let mut gains_out: Outbox<GainsRequest> = bus.outbox(Topic::Gains)?;
     let mut law_out: Outbox<LawRequest> = bus.outbox(Topic::Law)?;
     let mut traj_out: Outbox<TrajectoryRequest> = bus.outbox(Topic::Trajectory)?;
+    let mut vehicle_out: Outbox<shared_types::VehicleCommand> =
+        bus.outbox(Topic::VehicleCommand)?;
     let mut results: Inbox<ChangeResult> = bus.inbox(Topic::ChangeResult)?;
     let mut health_in: Inbox<Health> = bus.inbox::<Health>(Topic::Health)?.unordered();
     let mut monitor: Option<Inbox<VehicleState>> = None;
@@ -300,9 +305,12 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
         }
         // position_control's answers.
         while let Some(r) = results.try_next()? {
-            control.version = r.version;
-            if let Some(l) = law_of(r.law) {
-                control.active = l;
+            // position_control's answers carry its configuration; the MAVLink bridge's do not.
+            if r.what != shared_types::ChangeKind::Vehicle as u32 {
+                control.version = r.version;
+                if let Some(l) = law_of(r.law) {
+                    control.active = l;
+                }
             }
             let Some(p) = pending.remove(&r.request_id) else {
                 continue;
@@ -338,7 +346,15 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
         for k in late {
             if let Some(p) = pending.remove(&k) {
                 counts.refused += 1;
-                reply_to(&p.query, error("position_control did not answer in time"));
+                reply_to(
+                    &p.query,
+                    error(match p.what {
+                        Kind::Vehicle(_) => {
+                            "the MAVLink bridge did not answer in time (PX4 unanswered?)"
+                        }
+                        _ => "position_control did not answer in time",
+                    }),
+                );
             }
         }
         // New queries.
@@ -382,6 +398,38 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                             Err(e) => {
                                 counts.refused += 1;
                                 reply_to(&query, error(format!("sending the request: {e}")));
+                            }
+                        }
+                    }
+                    Ok(Handled::Vehicle(c)) => {
+                        next_id += 1;
+                        let m = shared_types::VehicleCommand {
+                            request_id: next_id,
+                            command: c as u32,
+                            ..Default::default()
+                        };
+                        match vehicle_out.send(m) {
+                            Ok(n) if n >= 1 => {
+                                pending.insert(
+                                    next_id,
+                                    Pending {
+                                        query,
+                                        what: Kind::Vehicle(c),
+                                        // PX4 may take three tries of 0.5 s to answer.
+                                        deadline: now + ANSWER_TIMEOUT + Duration::from_secs(2),
+                                    },
+                                );
+                            }
+                            Ok(_) => {
+                                counts.refused += 1;
+                                reply_to(
+                                    &query,
+                                    error("no MAVLink bridge is listening: this deployment flies no PX4"),
+                                );
+                            }
+                            Err(e) => {
+                                counts.refused += 1;
+                                reply_to(&query, error(format!("sending the command: {e}")));
                             }
                         }
                     }
@@ -463,6 +511,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
 enum Handled {
     Reply(Value),
     Send(ChangeWhat, Kind),
+    Vehicle(shared_types::VehicleCommandKind),
 }
 
 /// One query: answered at once (a get, a refusal) or a change to send.
@@ -493,6 +542,7 @@ fn handle(suffix: &str, body: &[u8], c: &Control, fence: &Geofence) -> Result<Ha
             };
             Ok(Handled::Send(what, Kind::Law(l)))
         }
+        ["control", "vehicle"] => Ok(Handled::Vehicle(requests::vehicle_command(body)?)),
         ["setpoint", "trajectory"] => Ok(Handled::Send(
             requests::trajectory_set(body, fence)?,
             Kind::Trajectory,
@@ -528,6 +578,9 @@ fn answer(c: &mut Control, p: &Pending, r: &ChangeResult) -> Vec<u8> {
                 .into_bytes()
         }
         Kind::Trajectory => json!({"ok": true, "version": r.version})
+            .to_string()
+            .into_bytes(),
+        Kind::Vehicle(c) => json!({"ok": true, "command": c.name()})
             .to_string()
             .into_bytes(),
     }

@@ -68,6 +68,26 @@ pub fn gains_set(law: LawKind, current: &GainSet, payload: &[u8]) -> Result<Chan
 }
 
 /// `control/law` with `{"law": "SM"}`.
+/// `control/vehicle`: `{"command": "arm" | "disarm" | "offboard" | "land" | "hold"}` — a
+/// command for PX4, through the MAVLink bridge.
+pub fn vehicle_command(payload: &[u8]) -> Result<shared_types::VehicleCommandKind, String> {
+    let m = object(payload)?;
+    let name = match m.get("command") {
+        Some(Value::String(s)) => s,
+        Some(v) => return Err(format!("command: expected a string, got {}", kind_of(v))),
+        None => return Err("command: missing".into()),
+    };
+    if let Some(k) = m.keys().find(|k| *k != "command") {
+        return Err(format!("unknown key `{k}` (expected command)"));
+    }
+    shared_types::VehicleCommandKind::ALL
+        .into_iter()
+        .find(|k| k.name() == name)
+        .ok_or_else(|| {
+            format!("command: unknown `{name}` (expected arm, disarm, offboard, land or hold)")
+        })
+}
+
 pub fn law_set(payload: &[u8]) -> Result<ChangeWhat, String> {
     let m = object(payload)?;
     let name = match m.get("law") {
@@ -181,6 +201,21 @@ pub fn trajectory_set(payload: &[u8], fence: &Geofence) -> Result<ChangeWhat, St
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vehicle_commands_are_named_and_nothing_else_is_taken() {
+        assert_eq!(
+            vehicle_command(br#"{"command": "arm"}"#),
+            Ok(shared_types::VehicleCommandKind::Arm)
+        );
+        let e = vehicle_command(br#"{"command": "flip"}"#).unwrap_err();
+        assert!(e.contains("unknown `flip`"), "{e}");
+        let e = vehicle_command(br#"{"command": "arm", "force": true}"#).unwrap_err();
+        assert!(e.contains("unknown key `force`"), "{e}");
+        let e = vehicle_command(br#"{"command": 3}"#).unwrap_err();
+        assert!(e.contains("expected a string"), "{e}");
+        assert!(vehicle_command(b"{").is_err());
+    }
 
     #[test]
     fn bad_bodies_are_refused_with_a_reason() {

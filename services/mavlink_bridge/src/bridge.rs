@@ -995,17 +995,22 @@ mod tests {
             &mut out,
         );
         assert_eq!(b.phase, Phase::Idle);
-        // The ODOMETRY interval first, acknowledged; the idle stream meanwhile.
+        // The ODOMETRY and HIGHRES_IMU intervals first, one at a time, each acknowledged; the
+        // idle stream meanwhile.
         let mut t = 10;
-        b.tick(ms(t), &mut out);
-        assert_eq!(commands(&out), vec![MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL]);
-        ack(
-            &mut b,
-            t + 2,
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            MavResult::MAV_RESULT_ACCEPTED,
-            &mut out,
-        );
+        for _ in 0..2 {
+            out.clear();
+            b.tick(ms(t), &mut out);
+            assert_eq!(commands(&out), vec![MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL]);
+            ack(
+                &mut b,
+                t + 2,
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                MavResult::MAV_RESULT_ACCEPTED,
+                &mut out,
+            );
+            t += 5;
+        }
         out.clear();
         let mut asked = None;
         while t < 1500 {
@@ -1165,9 +1170,13 @@ mod tests {
             );
             out.clear();
             b.tick(ms(t), &mut out);
-            sent += commands(&out)
+            // The ODOMETRY request (message 331) only: the next one follows its giving up.
+            sent += out
                 .iter()
-                .filter(|c| **c == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                .filter(|e| {
+                    matches!(e, Event::Send(MavMessage::COMMAND_LONG(c))
+                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && c.param1 == 331.0)
+                })
                 .count();
             for e in &out {
                 if let Event::Refused { reason, .. } = e {

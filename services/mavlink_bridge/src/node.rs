@@ -23,11 +23,11 @@ use nalgebra::Vector3;
 use nodes::convert::segment_of;
 use nodes::{Args, HealthReporter};
 use shared_types::{
-    put_text, LinkStatus, Process, RateThrustSetpoint, ReferenceSegment, ThrustVectorSetpoint,
-    Topic, VehicleState,
+    put_text, ChangeKind, ChangeResult, LinkStatus, Process, RateThrustSetpoint, ReferenceSegment,
+    ThrustVectorSetpoint, Topic, VehicleCommand, VehicleCommandKind, VehicleState,
 };
 
-use crate::bridge::{Bridge, Event, Phase};
+use crate::bridge::{Bridge, Event, Phase, Request};
 use crate::frame::{self, Counters, Parser};
 use crate::transport::{self, Got, Tx};
 
@@ -221,6 +221,18 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     let mut ref_in = bus.inbox::<ReferenceSegment>(Topic::Reference)?.unordered();
+    // A ground station's commands (through the ground link, when the deployment runs it),
+    // answered on change_result once PX4 acknowledged them.
+    let mut command_in = if d.processes.contains(&Process::GroundLink) {
+        Some(
+            bus.inbox::<VehicleCommand>(Topic::VehicleCommand)?
+                .unordered(),
+        )
+    } else {
+        None
+    };
+    let mut answer_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
+    let mut asked: std::collections::VecDeque<(u64, Request)> = std::collections::VecDeque::new();
     let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
     let mut monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
     let mut link_out = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
@@ -376,22 +388,52 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             );
                         }
                     }
-                    other => handle(
-                        other,
-                        &mut send,
-                        &tx,
-                        &mut health,
-                        &mut flight_t0,
-                        &mut ended_at,
-                        &mut just_started,
-                    )?,
+                    other => {
+                        answer_ground(&other, &mut asked, &mut answer_out)?;
+                        handle(
+                            other,
+                            &mut send,
+                            &tx,
+                            &mut health,
+                            &mut flight_t0,
+                            &mut ended_at,
+                            &mut just_started,
+                        )?;
+                    }
                 }
             }
         }
-        // 3. Time.
+        // 3. A ground station's commands.
+        if let Some(inbox) = command_in.as_mut() {
+            while let Some(c) = inbox.try_next()? {
+                let request = VehicleCommandKind::from_index(c.command).map(|k| match k {
+                    VehicleCommandKind::Arm => Request::Arm,
+                    VehicleCommandKind::Disarm => Request::Disarm,
+                    VehicleCommandKind::Offboard => Request::Offboard,
+                    VehicleCommandKind::Land => Request::Land,
+                    VehicleCommandKind::Hold => Request::Hold,
+                });
+                let refusal = match (request, bridge.px4.is_some(), bridge.link_up) {
+                    (None, _, _) => Some(format!("unknown vehicle command {}", c.command)),
+                    (_, false, _) => Some("no PX4 heard yet".to_string()),
+                    (_, _, false) => Some("the link to PX4 is lost".to_string()),
+                    (Some(r), true, true) => {
+                        tracing::info!("a ground station asks for {r}");
+                        bridge.request(r);
+                        asked.push_back((c.request_id, r));
+                        None
+                    }
+                };
+                if let Some(reason) = refusal {
+                    answer_out.send(vehicle_answer(c.request_id, false, &reason))?;
+                }
+            }
+        }
+        // 4. Time.
         let now = Instant::now();
         bridge.tick(now - t0, &mut events);
         for e in events.drain(..) {
+            answer_ground(&e, &mut asked, &mut answer_out)?;
             handle(
                 e,
                 &mut send,
@@ -408,7 +450,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             just_started = false;
             while ref_in.try_next()?.is_some() {}
         }
-        // 4. Reports.
+        // 5. Reports.
         let counters = *shared.counters.lock().unwrap_or_else(|e| e.into_inner());
         let shape = (
             bridge.link_up,
@@ -539,6 +581,37 @@ fn handle(
         Event::Estimate { .. } => {}
     }
     Ok(())
+}
+
+/// PX4's answer (or the bridge's giving up) to a ground station's command goes back to it on
+/// change_result: the oldest asked request of the same kind.
+fn answer_ground(
+    e: &Event,
+    asked: &mut std::collections::VecDeque<(u64, Request)>,
+    out: &mut ipc::Outbox<ChangeResult>,
+) -> Result<()> {
+    let (r, ok, reason) = match e {
+        Event::Accepted(r) => (*r, true, String::new()),
+        Event::Refused { request, reason } => (*request, false, reason.clone()),
+        _ => return Ok(()),
+    };
+    if let Some(i) = asked.iter().position(|(_, q)| *q == r) {
+        if let Some((id, _)) = asked.remove(i) {
+            out.send(vehicle_answer(id, ok, &reason))?;
+        }
+    }
+    Ok(())
+}
+
+/// The answer to a ground station's vehicle command.
+fn vehicle_answer(request_id: u64, accepted: bool, reason: &str) -> ChangeResult {
+    ChangeResult {
+        request_id,
+        what: ChangeKind::Vehicle as u32,
+        accepted: accepted as u32,
+        reason: put_text(reason),
+        ..Default::default()
+    }
 }
 
 fn link_status(b: &Bridge, c: &Counters, shared: &Shared, now: Duration, seq: u64) -> LinkStatus {

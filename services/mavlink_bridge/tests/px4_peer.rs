@@ -121,21 +121,27 @@ impl Flight {
 fn fly(
     tag: &str,
     connection: &str,
+    ground_link: Option<u16>,
     mavlink: &str,
     flight: &str,
-    python: &Path,
-    peer: &str,
-    args: &[&str],
+    (python, peer, args): (&Path, &str, &[&str]),
 ) -> Flight {
     let instance = format!("{tag}{}", std::process::id());
     let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let dep = dir.join("d.toml");
+    let (gl_process, gl_section) = match ground_link {
+        Some(port) => (
+            ", \"ground_link\"",
+            format!("[ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\n"),
+        ),
+        None => ("", String::new()),
+    };
     std::fs::write(
         &dep,
         format!(
-            "mode = \"realtime\"\nprocesses = [\"mavlink_bridge\", \"position_control\", \"attitude_control\"]\n\
-             restart = {{ policy = \"never\" }}\n\
+            "mode = \"realtime\"\nprocesses = [\"mavlink_bridge\", \"position_control\", \"attitude_control\"{gl_process}]\n\
+             restart = {{ policy = \"never\" }}\n{gl_section}\
              [mavlink]\nconnection = \"{connection}\"\n{mavlink}\n\
              [flight]\n{flight}\n\
              [flight.rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n"
@@ -210,22 +216,25 @@ fn a_stand_in_px4_is_flown_offboard_over_udp_and_the_link_loss_hands_over_to_its
     let mut f = fly(
         "mbu",
         &format!("udpin:127.0.0.1:{port}"),
+        None,
         "offboard = true\narm = true\nhover_thrust = 0.5\nestimate_hover_thrust = true",
         "law = \"PID\"\nduration_s = 14.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
-        &py,
-        &format!("udpout:127.0.0.1:{port}"),
         // The stand-in's vehicle needs 0.42 to hover (the bridge is told 0.5 and estimates it);
         // it goes silent 9 s after arming, for 1.5 s.
-        &[
-            "--hover-thrust",
-            "0.42",
-            "--silent-at",
-            "9",
-            "--silent-for",
-            "1.5",
-            "--duration",
-            "22",
-        ],
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &[
+                "--hover-thrust",
+                "0.42",
+                "--silent-at",
+                "9",
+                "--silent-for",
+                "1.5",
+                "--duration",
+                "22",
+            ],
+        ),
     );
     f.wait_all(Duration::from_secs(60));
     let r = f.report();
@@ -332,11 +341,14 @@ fn a_refused_arming_is_reported_with_px4s_result_and_reason() {
     let f = fly(
         "mbr",
         &format!("udpin:127.0.0.1:{port}"),
+        None,
         "offboard = true\narm = true",
         "law = \"PID\"\nduration_s = 30.0\ntrajectory = { kind = \"hover\" }",
-        &py,
-        &format!("udpout:127.0.0.1:{port}"),
-        &["--refuse-arm", "--duration", "20"],
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &["--refuse-arm", "--duration", "20"],
+        ),
     );
     let log = f.wait_log("PX4 refused arming", Duration::from_secs(30));
     assert!(
@@ -356,11 +368,14 @@ fn a_px4_that_never_answers_is_reported_and_nothing_stalls() {
     let f = fly(
         "mbn",
         &format!("udpin:127.0.0.1:{port}"),
+        None,
         "offboard = true\narm = true",
         "law = \"PID\"\nduration_s = 30.0\ntrajectory = { kind = \"hover\" }",
-        &py,
-        &format!("udpout:127.0.0.1:{port}"),
-        &["--no-ack", "--duration", "20"],
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &["--no-ack", "--duration", "20"],
+        ),
     );
     f.wait_log(
         "no COMMAND_ACK from PX4 for message 331 at 100 Hz after 3 tries",
@@ -408,14 +423,17 @@ fn over_a_serial_pty_with_signing_and_the_local_position_estimate() {
     let mut f = fly(
         "mbs",
         &format!("serial:{}:921600", a.display()),
+        None,
         &format!(
             "offboard = true\narm = true\nestimate = \"local-position\"\nsigning_key = \"{}\"",
             key_file.display()
         ),
         "law = \"SM\"\nduration_s = 8.0\ntrajectory = { kind = \"hover\", altitude_m = 1.5 }",
-        &py,
-        &b.display().to_string(),
-        &["--sign", &key, "--duration", "16"],
+        (
+            &py,
+            &b.display().to_string(),
+            &["--sign", &key, "--duration", "16"],
+        ),
     );
     f.wait_all(Duration::from_secs(60));
     let r = f.report();
@@ -448,4 +466,68 @@ fn over_a_serial_pty_with_signing_and_the_local_position_estimate() {
         j["link"]
     );
     assert_eq!(j["runs"][0]["diverged"], false);
+}
+
+#[test]
+fn a_ground_station_asks_px4_for_offboard_and_arming_and_hears_its_answers() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    let port = udp_port();
+    let zport = udp_port();
+    // The operator commands: no automatic offboard or arming.
+    let f = fly(
+        "mbg",
+        &format!("udpin:127.0.0.1:{port}"),
+        Some(zport),
+        "offboard = false\narm = false",
+        "law = \"PID\"\nduration_s = 30.0\ntrajectory = { kind = \"hover\" }",
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &["--refuse-arm", "--duration", "25"],
+        ),
+    );
+    f.wait_log("PX4 accepted message 331", Duration::from_secs(30));
+    let gcs = |args: &[&str]| {
+        let o = Command::new(quadstack().with_file_name("gcs"))
+            .args([
+                "--connect",
+                &format!("tcp/127.0.0.1:{zport}"),
+                "--vehicle",
+                "t1",
+            ])
+            .args(["--timeout", "8"])
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr),
+        )
+    };
+    // Offboard once the bridge's stream has run (> 1 s since PX4 was found).
+    let end = Instant::now() + Duration::from_secs(20);
+    loop {
+        let (ok, out) = gcs(&["offboard"]);
+        if ok {
+            assert!(out.contains("\"command\":\"offboard\""), "{out}");
+            break;
+        }
+        assert!(Instant::now() < end, "offboard never accepted: {out}");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    let (ok, out) = gcs(&["arm"]);
+    assert!(!ok, "arming is refused by this PX4: {out}");
+    assert!(
+        out.contains("MAV_RESULT_DENIED") && out.contains("Arming denied: Preflight checks failed"),
+        "{out}"
+    );
+    let (ok, out) = gcs(&["disarm"]);
+    assert!(ok, "{out}");
+    let log = f.log();
+    assert!(
+        log.contains("a ground station asks for offboard mode"),
+        "{log}"
+    );
+    assert!(log.contains("a ground station asks for arming"), "{log}");
 }

@@ -87,10 +87,24 @@ enum What {
     },
     /// Fly a trajectory: KIND [NAME=VALUE...] (circular radius_m=2 omega_rad_s=0.5, hover-at ...).
     Trajectory { kind: String, values: Vec<String> },
-    /// Hold the current position.
-    Hold,
-    /// Land where the vehicle is.
-    Land,
+    /// Hold the current position (quadstack's law holds; `--px4`: PX4's own hold, AUTO.LOITER).
+    Hold {
+        #[arg(long)]
+        px4: bool,
+    },
+    /// Land where the vehicle is (quadstack's law lands and stops the motors; `--px4`: PX4's
+    /// own landing, AUTO.LAND).
+    Land {
+        #[arg(long)]
+        px4: bool,
+    },
+    /// PX4 (through the MAVLink bridge): arm. Answered once PX4 acknowledged it, or refused
+    /// with PX4's result and reason.
+    Arm,
+    /// PX4: disarm.
+    Disarm,
+    /// PX4: switch to offboard (quadstack's laws fly; the setpoint stream must be running).
+    Offboard,
     /// Timing, not a test: gain-change round trips (query sent → applied in position_control
     /// → reply received), alternating kp between two values of LAW's current one and 1.1×
     /// it, against gains-get round trips (answered by the ground link alone) interleaved.
@@ -639,7 +653,26 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        What::Hold => print(query("setpoint/trajectory", Some(json!({"kind": "hold"})))?),
-        What::Land => print(query("setpoint/trajectory", Some(json!({"kind": "land"})))?),
+        What::Hold { px4: false } => {
+            print(query("setpoint/trajectory", Some(json!({"kind": "hold"})))?)
+        }
+        What::Land { px4: false } => {
+            print(query("setpoint/trajectory", Some(json!({"kind": "land"})))?)
+        }
+        What::Hold { px4: true } => {
+            print(query("control/vehicle", Some(json!({"command": "hold"})))?)
+        }
+        What::Land { px4: true } => {
+            print(query("control/vehicle", Some(json!({"command": "land"})))?)
+        }
+        What::Arm => print(query("control/vehicle", Some(json!({"command": "arm"})))?),
+        What::Disarm => print(query(
+            "control/vehicle",
+            Some(json!({"command": "disarm"})),
+        )?),
+        What::Offboard => print(query(
+            "control/vehicle",
+            Some(json!({"command": "offboard"})),
+        )?),
     }
 }
