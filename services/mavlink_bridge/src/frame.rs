@@ -92,9 +92,11 @@ pub struct Counters {
     pub bytes_skipped: u64,
 }
 
-/// Whether a message id is in the common dialect.
+/// Whether a message id is in the common dialect. The CRC_EXTRA table answers 0 for an
+/// unknown id, so only an id whose CRC_EXTRA is 0 needs the (slower) full lookup.
+#[inline]
 pub fn known(id: u32) -> bool {
-    MavMessage::default_message_from_id(id).is_some()
+    MavMessage::extra_crc(id) != 0 || MavMessage::default_message_from_id(id).is_some()
 }
 
 /// A MAVLink stream (serial, TCP) or sequence of datagrams (UDP) cut into checked frames.
