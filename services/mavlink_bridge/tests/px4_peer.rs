@@ -74,8 +74,14 @@ impl Flight {
         std::fs::read_to_string(&self.log).unwrap_or_default()
     }
     fn report(&self) -> Value {
-        let text = std::fs::read_to_string(&self.report)
-            .unwrap_or_else(|e| panic!("no stand-in report ({e}); up's log:\n{}", self.log()));
+        let text = std::fs::read_to_string(&self.report).unwrap_or_else(|e| {
+            let peer = std::fs::read_to_string(self.report.with_file_name("peer.log"));
+            panic!(
+                "no stand-in report ({e}); the stand-in's stderr:\n{}\nup's log:\n{}",
+                peer.unwrap_or_default(),
+                self.log()
+            )
+        });
         serde_json::from_str(&text).unwrap()
     }
     fn json(&self) -> Value {
@@ -256,7 +262,10 @@ fn a_stand_in_px4_is_flown_offboard_over_udp_and_the_link_loss_hands_over_to_its
     assert!(log.contains("MAVLink 1)"), "{log}");
     // The streams, each acknowledged.
     assert_eq!(r["intervals"]["331"], 100.0);
-    assert_eq!(r["intervals"]["105"], 50.0);
+    assert_eq!(
+        r["intervals"]["105"], 100.0,
+        "HIGHRES_IMU at the estimate rate"
+    );
     assert!(log.contains("PX4 accepted message 331 at 100 Hz"), "{log}");
     // Mode then arm; the mode asked for only after > 1 s of stream.
     assert_eq!(r["sequence"], serde_json::json!(["offboard", "arm"]));
@@ -530,4 +539,40 @@ fn a_ground_station_asks_px4_for_offboard_and_arming_and_hears_its_answers() {
         "{log}"
     );
     assert!(log.contains("a ground station asks for arming"), "{log}");
+}
+
+#[test]
+fn over_tcp_the_bridge_serves_a_connecting_px4() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    let port = udp_port();
+    let mut f = fly(
+        "mbt",
+        &format!("tcpin:127.0.0.1:{port}"),
+        None,
+        "offboard = true\narm = true",
+        "law = \"PD\"\nduration_s = 6.0\ntrajectory = { kind = \"hover\", altitude_m = 1.0 }",
+        (&py, &format!("tcp:127.0.0.1:{port}"), &["--duration", "14"]),
+    );
+    f.wait_all(Duration::from_secs(60));
+    let r = f.report();
+    assert_eq!(
+        r["sequence"],
+        serde_json::json!(["offboard", "arm"]),
+        "{}",
+        f.log()
+    );
+    let armed = r["armed_at"].as_f64().unwrap();
+    let st = f64s(&r["setpoint_times"]);
+    let n = st
+        .iter()
+        .filter(|t| **t > armed + 1.0 && **t < armed + 5.0)
+        .count();
+    assert!(
+        n as f64 / 4.0 >= 90.0,
+        "setpoint rate {} Hz",
+        n as f64 / 4.0
+    );
+    assert_eq!(r["land_requests"], 1);
+    assert_eq!(f.json()["runs"][0]["diverged"], false);
 }

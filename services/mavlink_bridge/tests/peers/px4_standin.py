@@ -67,6 +67,11 @@ def main():
 
     conn = mavutil.mavlink_connection(a.connect, baud=a.baud, source_system=1,
                                       source_component=1, dialect="common")
+    # On a serial line nobody may be reading any more (the bridge ends with its flight): a
+    # write that cannot go within 50 ms gives up (pymavlink then drops it), as a UDP datagram
+    # to nobody would be lost; without this the stand-in blocks on a full pty.
+    if hasattr(conn, "port") and hasattr(conn.port, "write_timeout"):
+        conn.port.write_timeout = 0.05
     if a.sign:
         # Sign what we send; frames that are not signed with the key are not accepted.
         conn.setup_signing(bytes.fromhex(a.sign), sign_outgoing=True)
@@ -115,7 +120,12 @@ def main():
         quiet = silence is not None and silence[0] <= t < silence[1]
         # Receive everything pending.
         while True:
-            m = conn.recv_match(blocking=False)
+            try:
+                m = conn.recv_match(blocking=False)
+            except OSError:
+                # A TCP peer that went away (the bridge ends with its flight): PX4 carries on.
+                rep["peer_gone_at"] = rep.get("peer_gone_at") or t
+                m = None
             if m is None:
                 break
             typ = m.get_type()
