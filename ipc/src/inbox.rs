@@ -213,12 +213,16 @@ impl<T: Message> Inbox<T> {
             let left = (deadline - now).min(SLICE);
             // Drain the wake-ups delivered so far (a zero-length block), look once more, then
             // sleep on both descriptors.
-            self.port.block(Duration::ZERO)?;
-            if self.port.has_pending() {
-                continue;
-            }
             let ready = match self.port.wake_fd() {
-                Some(fd) => crate::poll_fds(&[fd, other], left)?,
+                Some(fd) => {
+                    self.port.block(Duration::ZERO)?;
+                    if self.port.has_pending() {
+                        continue;
+                    }
+                    crate::poll_fds(&[fd, other], left)?
+                }
+                // No wake-up descriptor (a link port, whose `has_pending` cannot tell): look
+                // at `other` every millisecond.
                 None => crate::poll_fds(&[other], left.min(Duration::from_millis(1)))? << 1,
             };
             if ready & 2 != 0 {

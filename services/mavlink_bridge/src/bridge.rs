@@ -44,6 +44,15 @@ pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
 pub const COMMAND_TRIES: u32 = 3;
 /// The hover-thrust estimate's time constant [s].
 pub const HOVER_TAU_S: f64 = 2.0;
+/// The deployment's own offboard or arming, refused, is asked for again after this.
+pub const AUTO_RETRY: Duration = Duration::from_secs(2);
+/// A ground station's command not sent to PX4 by then is dropped (the ground link gives up
+/// after 5 s; a late arming is worse than none).
+pub const REQUEST_EXPIRY: Duration = Duration::from_secs(4);
+/// Height above the flight's start from which the vehicle counts as airborne (the hover
+/// thrust is estimated only then: on the ground the specific force is −g whatever the
+/// thrust) [m].
+pub const AIRBORNE_M: f64 = 0.3;
 
 /// PX4's main mode in a heartbeat's custom mode.
 pub fn main_mode(custom_mode: u32) -> u8 {
@@ -257,6 +266,14 @@ pub struct Bridge {
     pub counters: BridgeCounters,
     pub last_refusal: String,
     warned_frame: bool,
+    /// The time of the last call (for retries scheduled from answers).
+    now: Duration,
+    retry_at: Option<Duration>,
+    /// Requests with the time they were queued (ground stations' expire).
+    queued_at: VecDeque<(Duration, bool)>,
+    /// The estimate's last height and the flight's start height (NED z) [m].
+    last_z: Option<f64>,
+    start_z: Option<f64>,
 }
 
 impl Bridge {
@@ -294,6 +311,11 @@ impl Bridge {
             counters: BridgeCounters::default(),
             last_refusal: String::new(),
             warned_frame: false,
+            now: Duration::ZERO,
+            retry_at: None,
+            queued_at: VecDeque::new(),
+            last_z: None,
+            start_z: None,
         }
     }
 
@@ -301,9 +323,24 @@ impl Bridge {
         &self.cfg
     }
 
-    /// Queue a command for PX4 (one is outstanding at a time, as PX4 expects).
+    /// Queue a ground station's command for PX4 (one is outstanding at a time, as PX4
+    /// expects): disarm goes to the front; one not sent within [`REQUEST_EXPIRY`] is dropped
+    /// and reported.
     pub fn request(&mut self, r: Request) {
+        if r == Request::Disarm {
+            self.queue.push_front(r);
+            self.queued_at.push_front((self.now, true));
+        } else {
+            self.queue.push_back(r);
+            self.queued_at.push_back((self.now, true));
+        }
+    }
+
+    /// Queue the bridge's own command (streams, the deployment's offboard and arming, the
+    /// end): it does not expire.
+    fn own(&mut self, r: Request) {
         self.queue.push_back(r);
+        self.queued_at.push_back((self.now, false));
     }
 
     /// Whether a command is queued or waiting for its answer.
@@ -418,6 +455,7 @@ impl Bridge {
         msg: &MavMessage,
         out: &mut Vec<Event>,
     ) {
+        self.now = self.now.max(now);
         let Some(px4) = self.px4.as_mut() else {
             if let MavMessage::HEARTBEAT(h) = msg {
                 let autopilot = h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
@@ -455,6 +493,11 @@ impl Bridge {
             self.counters.foreign += 1;
             return;
         }
+        if component_id != px4.component_id {
+            // Another component of PX4's system (a camera, a router's other client): it says
+            // nothing about PX4's link, and its acknowledgements are not PX4's answers.
+            return;
+        }
         px4.version = version;
         self.last_rx = Some(now);
         if !self.link_up {
@@ -464,7 +507,7 @@ impl Bridge {
             ));
         }
         match msg {
-            MavMessage::HEARTBEAT(h) if component_id == px4.component_id => {
+            MavMessage::HEARTBEAT(h) => {
                 let armed = h
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
@@ -484,7 +527,12 @@ impl Bridge {
                 px4.armed = armed;
                 px4.custom_mode = h.custom_mode;
             }
-            MavMessage::COMMAND_ACK(a) => {
+            // PX4 sends acknowledgements for every component it has heard on the link
+            // (mavlink_main.cpp): only those addressed to this bridge (or to nobody) count.
+            MavMessage::COMMAND_ACK(a)
+                if (a.target_system == 0 || a.target_system == self.cfg.system_id)
+                    && (a.target_component == 0 || a.target_component == self.cfg.component_id) =>
+            {
                 self.on_ack(now, a.command, a.result, a.result_param2, out)
             }
             MavMessage::STATUSTEXT(s) => {
@@ -508,6 +556,7 @@ impl Bridge {
                 match odometry_state(o) {
                     Ok(mut state) => {
                         state.a = self.acceleration(now, &state.q);
+                        self.last_z = Some(state.p.z);
                         self.last_estimate = Some(now);
                         out.push(Event::Estimate {
                             state,
@@ -603,6 +652,7 @@ impl Bridge {
             return;
         }
         self.last_estimate = Some(now);
+        self.last_z = Some(p.z);
         out.push(Event::Estimate {
             state: State {
                 p,
@@ -624,7 +674,9 @@ impl Bridge {
             return;
         }
         let u = self.last_thrust_norm;
-        if !(0.05..=0.95).contains(&u) || f_z > -0.3 * vehicle::G {
+        let airborne =
+            matches!((self.last_z, self.start_z), (Some(z), Some(z0)) if z0 - z > AIRBORNE_M);
+        if !airborne || !(0.05..=0.95).contains(&u) || f_z > -0.3 * vehicle::G {
             return;
         }
         let Some(last) = last else { return };
@@ -657,9 +709,18 @@ impl Bridge {
         match result {
             MavResult::MAV_RESULT_ACCEPTED => {
                 self.inflight = None;
+                // What PX4 accepted is its state from now on, not a heartbeat (≤ 1 s) later:
+                // an offboard accepted while PX4 flies must get the chain's setpoints at once.
+                if let Some(px4) = self.px4.as_mut() {
+                    match request {
+                        Request::Offboard => px4.custom_mode = (PX4_MAIN_OFFBOARD as u32) << 16,
+                        Request::Arm => px4.armed = true,
+                        _ => {}
+                    }
+                }
                 if request == Request::Offboard && self.cfg.auto_arm && !self.arm_asked {
                     self.arm_asked = true;
-                    self.queue.push_back(Request::Arm);
+                    self.own(Request::Arm);
                 }
                 out.push(Event::Accepted(request));
             }
@@ -685,6 +746,19 @@ impl Bridge {
     }
 
     fn refuse(&mut self, request: Request, reason: String, out: &mut Vec<Event>) {
+        // The deployment's own offboard and arming are asked for again after a pause (PX4
+        // refuses for a while after boot, until its estimate is valid).
+        match request {
+            Request::Offboard if self.cfg.auto_offboard => {
+                self.offboard_asked = false;
+                self.retry_at = Some(self.now + AUTO_RETRY);
+            }
+            Request::Arm if self.cfg.auto_arm => {
+                self.arm_asked = false;
+                self.retry_at = Some(self.now + AUTO_RETRY);
+            }
+            _ => {}
+        }
         self.counters.commands_refused += 1;
         self.last_refusal = reason.clone();
         out.push(Event::Refused { request, reason });
@@ -693,15 +767,15 @@ impl Bridge {
     fn request_streams(&mut self) {
         let hz = self.cfg.estimate_hz;
         match self.cfg.estimate {
-            EstimateSource::Odometry => self.queue.push_back(Request::Interval { id: 331, hz }),
+            EstimateSource::Odometry => self.own(Request::Interval { id: 331, hz }),
             EstimateSource::LocalPosition => {
-                self.queue.push_back(Request::Interval { id: 32, hz });
-                self.queue.push_back(Request::Interval { id: 31, hz });
+                self.own(Request::Interval { id: 32, hz });
+                self.own(Request::Interval { id: 31, hz });
             }
         }
         // HIGHRES_IMU: the acceleration the laws' derivative terms use, and the hover-thrust
         // estimate.
-        self.queue.push_back(Request::Interval { id: 105, hz });
+        self.own(Request::Interval { id: 105, hz });
     }
 
     fn command_message(&self, f: &InFlight) -> MavMessage {
@@ -737,6 +811,7 @@ impl Bridge {
     /// Time passes: heartbeat, link timeout, the idle stream, commands and their retries,
     /// offboard and arming, the flight's start and end.
     pub fn tick(&mut self, now: Duration, out: &mut Vec<Event>) {
+        self.now = now;
         if self
             .last_heartbeat
             .is_none_or(|t| now.saturating_sub(t) >= Duration::from_secs(1))
@@ -769,9 +844,13 @@ impl Bridge {
         if !self.link_up {
             return;
         }
-        // The bridge's own stream while not flying.
+        // The bridge's own stream while not flying: zero rates, and zero thrust on the ground
+        // — but the hover thrust once PX4 is armed: were offboard engaged in the air (from
+        // position mode, say) before the chain's first setpoint, PX4 must not be told to cut
+        // its thrust.
         if self.phase == Phase::Idle && self.due(now) {
-            let m = self.attitude_target(now, [0.0; 3], 0.0);
+            let thrust = if px4.armed { self.hover as f32 } else { 0.0 };
+            let m = self.attitude_target(now, [0.0; 3], thrust);
             self.count_sent(now);
             out.push(Event::Send(m));
         }
@@ -797,8 +876,31 @@ impl Bridge {
                 }
             }
         }
-        if self.inflight.is_none() {
+        // A ground station's command that waited too long is dropped, not sent late.
+        while let (Some((at, expires)), Some(r)) = (self.queued_at.front(), self.queue.front()) {
+            if !(*expires && now.saturating_sub(*at) > REQUEST_EXPIRY) {
+                break;
+            }
+            let r = *r;
+            self.queue.pop_front();
+            self.queued_at.pop_front();
+            self.refuse(
+                r,
+                format!(
+                    "{r}: not sent to PX4 within {REQUEST_EXPIRY:?} (others before it); dropped"
+                ),
+                out,
+            );
+        }
+        // Offboard only with the stream running > 1 s (it may have paused since it was
+        // queued, with the link).
+        let streamed = self
+            .stream_since
+            .is_some_and(|t| now.saturating_sub(t).as_secs_f64() > STREAM_BEFORE_OFFBOARD_S);
+        let held = self.queue.front() == Some(&Request::Offboard) && !streamed;
+        if self.inflight.is_none() && !held {
             if let Some(request) = self.queue.pop_front() {
+                self.queued_at.pop_front();
                 let (command, params) = request.command();
                 let f = InFlight {
                     request,
@@ -814,16 +916,24 @@ impl Bridge {
         let offboard = main_mode(px4.custom_mode) == PX4_MAIN_OFFBOARD;
         match self.phase {
             Phase::Idle => {
-                let streamed = self.stream_since.is_some_and(|t| {
-                    now.saturating_sub(t).as_secs_f64() > STREAM_BEFORE_OFFBOARD_S
-                });
-                if self.cfg.auto_offboard && !self.offboard_asked && streamed {
+                let retry_ok = self.retry_at.is_none_or(|t| now >= t);
+                if self.cfg.auto_offboard
+                    && !self.offboard_asked
+                    && streamed
+                    && retry_ok
+                    && !offboard
+                {
                     self.offboard_asked = true;
-                    self.queue.push_back(Request::Offboard);
+                    self.own(Request::Offboard);
+                }
+                if self.cfg.auto_arm && offboard && !px4.armed && !self.arm_asked && retry_ok {
+                    self.arm_asked = true;
+                    self.own(Request::Arm);
                 }
                 if px4.armed && offboard {
                     self.phase = Phase::Flying;
                     self.flight_start = Some(now);
+                    self.start_z = self.last_z;
                     out.push(Event::FlightStarted);
                 }
             }
@@ -838,8 +948,8 @@ impl Bridge {
                 } else if t >= self.duration {
                     self.phase = Phase::Ended;
                     match self.cfg.at_end {
-                        AtEnd::Land => self.queue.push_back(Request::Land),
-                        AtEnd::Hold => self.queue.push_back(Request::Hold),
+                        AtEnd::Land => self.own(Request::Land),
+                        AtEnd::Hold => self.own(Request::Hold),
                         AtEnd::Nothing => {}
                     }
                     out.push(Event::FlightEnded);
@@ -1208,6 +1318,7 @@ mod tests {
         );
         b.request(Request::Arm);
         b.queue.retain(|r| *r == Request::Arm);
+        b.queued_at.truncate(1);
         b.tick(ms(1), &mut out);
         let text = mavlink::dialects::common::STATUSTEXT_DATA {
             severity: MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -1289,5 +1400,110 @@ mod tests {
         assert!(odometry_state(&nan).is_err());
         let not_unit = ODOMETRY_DATA { q: [0.0; 4], ..o };
         assert!(odometry_state(&not_unit).is_err());
+    }
+
+    #[test]
+    fn offboard_engaged_in_the_air_holds_thrust_and_flies_on_the_acknowledgement() {
+        let mut c = cfg();
+        c.auto_offboard = false;
+        c.auto_arm = false;
+        let mut b = Bridge::new(c, 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        // PX4 armed in position mode, flying.
+        b.on_message(
+            ms(0),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(true, 3 << 16),
+            &mut out,
+        );
+        out.clear();
+        b.tick(ms(10), &mut out);
+        let thrust = out.iter().find_map(|e| match e {
+            Event::Send(MavMessage::SET_ATTITUDE_TARGET(a)) => Some(a.thrust),
+            _ => None,
+        });
+        assert_eq!(
+            thrust,
+            Some(0.4),
+            "armed: the idle stream holds the hover thrust"
+        );
+        for t in (20..1300).step_by(10) {
+            b.on_message(
+                ms(t),
+                1,
+                1,
+                MavlinkVersion::V2,
+                &px4_heartbeat(true, 3 << 16),
+                &mut out,
+            );
+            b.tick(ms(t), &mut out);
+        }
+        b.inflight = None;
+        b.queue.clear();
+        b.queued_at.clear();
+        b.request(Request::Offboard);
+        out.clear();
+        b.tick(ms(1300), &mut out);
+        assert_eq!(commands(&out), vec![MavCmd::MAV_CMD_DO_SET_MODE]);
+        ack(
+            &mut b,
+            1305,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &mut out,
+        );
+        out.clear();
+        b.tick(ms(1306), &mut out);
+        assert!(out.contains(&Event::FlightStarted), "no heartbeat needed");
+    }
+
+    #[test]
+    fn acknowledgements_for_other_components_and_late_ground_commands_are_not_taken() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mut out = vec![];
+        b.on_message(
+            ms(0),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(false, 0),
+            &mut out,
+        );
+        b.tick(ms(1), &mut out);
+        // PX4's answer to QGroundControl (component 190 of system 255), not to us.
+        let other = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            result: MavResult::MAV_RESULT_ACCEPTED,
+            target_system: 255,
+            target_component: 190,
+            ..COMMAND_ACK_DATA::DEFAULT
+        });
+        out.clear();
+        b.on_message(ms(2), 1, 1, MavlinkVersion::V2, &other, &mut out);
+        assert!(out.is_empty(), "{out:?}");
+        assert!(b.busy());
+        // An arming asked for while PX4 answers nothing, behind the stream requests and a
+        // hold: dropped before it is ever sent.
+        b.request(Request::Hold);
+        b.request(Request::Arm);
+        let mut sent_arm = false;
+        let mut dropped = false;
+        for t in (10..6000).step_by(10) {
+            b.on_message(
+                ms(t),
+                1,
+                1,
+                MavlinkVersion::V2,
+                &px4_heartbeat(false, 0),
+                &mut out,
+            );
+            out.clear();
+            b.tick(ms(t), &mut out);
+            sent_arm |= commands(&out).contains(&MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+            dropped |= out.iter().any(|e| matches!(e, Event::Refused { request: Request::Arm, reason } if reason.contains("dropped")));
+        }
+        assert!(dropped && !sent_arm);
     }
 }

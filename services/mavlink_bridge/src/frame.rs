@@ -111,6 +111,9 @@ pub struct Parser {
 
 /// The buffer: room for several maximal frames (a datagram carries at most ~1500 bytes).
 const BUF: usize = 8 * 1024;
+/// The most a caller should push at once: what the buffer holds beside one frame kept
+/// waiting for its end.
+pub const PUSH_MAX: usize = BUF - MAX_FRAME;
 
 impl Parser {
     pub fn new(signing: Option<SigningData>) -> Self {

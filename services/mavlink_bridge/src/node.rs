@@ -129,42 +129,50 @@ fn spawn_receiver(
                         continue;
                     }
                 };
-                let (n, datagram) = match got {
-                    Got::Stream(n) => (n, false),
-                    Got::Datagram(n) => (n, true),
+                let (n, from) = match got {
+                    Got::Stream(n) => (n, None),
+                    Got::Datagram(n, from) => (n, Some(from)),
                     Got::Nothing => continue,
                 };
-                parser.push(&buf[..n]);
                 let at = Instant::now();
                 let mut handed = false;
-                while let Some(f) = parser.next_frame() {
-                    match f.decode() {
-                        Ok(msg) => {
-                            let item = Incoming {
-                                at,
-                                system_id: f.system_id,
-                                component_id: f.component_id,
-                                version: f.version,
-                                msg,
-                            };
-                            match tx.try_send(item) {
-                                Ok(()) => handed = true,
-                                Err(TrySendError::Full(_)) => {
-                                    shared.dropped.fetch_add(1, Ordering::Relaxed);
+                let before = parser.counters.frames_ok;
+                // In pieces the parser's buffer holds (a stream read after a stall can be
+                // larger than it).
+                for piece in buf[..n].chunks(frame::PUSH_MAX) {
+                    parser.push(piece);
+                    while let Some(f) = parser.next_frame() {
+                        match f.decode() {
+                            Ok(msg) => {
+                                let item = Incoming {
+                                    at,
+                                    system_id: f.system_id,
+                                    component_id: f.component_id,
+                                    version: f.version,
+                                    msg,
+                                };
+                                match tx.try_send(item) {
+                                    Ok(()) => handed = true,
+                                    Err(TrySendError::Full(_)) => {
+                                        shared.dropped.fetch_add(1, Ordering::Relaxed);
+                                    }
+                                    Err(TrySendError::Disconnected(_)) => return,
                                 }
-                                Err(TrySendError::Disconnected(_)) => return,
                             }
-                        }
-                        Err(_) => {
-                            shared.undecodable.fetch_add(1, Ordering::Relaxed);
+                            Err(_) => {
+                                shared.undecodable.fetch_add(1, Ordering::Relaxed);
+                            }
                         }
                     }
                 }
                 if handed {
                     bell.ring();
                 }
-                if datagram {
+                if let Some(from) = from {
                     parser.end_datagram();
+                    if parser.counters.frames_ok > before {
+                        rx.heard_from(from);
+                    }
                 }
                 *shared.counters.lock().unwrap_or_else(|e| e.into_inner()) = parser.counters;
             }
@@ -267,6 +275,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let dt_ns = 1_000_000_000 / sc.rates.plant_hz as u64;
     let mut raw = MAVLinkV2MessageRaw::new();
     let mut seq: u8 = 0;
+    let mut send_errors: u64 = 0;
     let mut send = |m: &MavMessage, tx: &Tx| -> Result<bool> {
         let header = MavHeader {
             system_id: cfg.system_id as u32,
@@ -275,7 +284,18 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         };
         seq = seq.wrapping_add(1);
         let bytes = frame::encode(&mut raw, header, m, tx_signing.as_ref());
-        Ok(tx.send(bytes)?)
+        // A link error (no route, a full buffer) loses this frame and is counted; it never
+        // ends the process (the link-loss rule covers a link that stays broken).
+        match tx.send(bytes) {
+            Ok(sent) => Ok(sent),
+            Err(e) => {
+                send_errors += 1;
+                if send_errors.is_power_of_two() {
+                    tracing::warn!("link send: {e} ({send_errors} so far)");
+                }
+                Ok(false)
+            }
+        }
     };
     let mut events: Vec<Event> = Vec::with_capacity(64);
     let mut clock = ClockMap::default();
@@ -297,6 +317,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut own: Vec<f64> = Vec::with_capacity(1 << 20);
     let mut completed = true;
     let mut just_started = false;
+    let mut stale: u64 = 0;
 
     loop {
         if ipc::stop_requested() {
@@ -343,6 +364,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     Event::Estimate { state, px4_time_ns } => {
                         let rx_ns = inc.at.saturating_duration_since(t0).as_nanos() as i128;
                         let local = clock.local_ns(rx_ns, px4_time_ns, inc.at);
+                        // Older than the estimate timeout when it arrived (PX4's clock mapped
+                        // onto ours): not passed on.
+                        let now_ns = t0.elapsed().as_nanos() as i128;
+                        if (now_ns - local) as f64 * 1e-9 > cfg.estimate_timeout_s {
+                            stale += 1;
+                            continue;
+                        }
                         if last_monitor.is_none_or(|t| {
                             inc.at.saturating_duration_since(t) >= Duration::from_millis(20)
                         }) {
@@ -494,6 +522,12 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     health.publish_final()?;
     let wall = t0.elapsed().as_secs_f64();
     let flown = flight_t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    if stale > 0 {
+        tracing::warn!(
+            "{stale} estimates arrived older than {} s and were not passed on",
+            cfg.estimate_timeout_s
+        );
+    }
     tracing::info!(
         "{} setpoints sent; hover thrust {:.3} ({}); frames: {:?}",
         bridge.counters.setpoints_sent,

@@ -18,8 +18,8 @@ const READ_TIMEOUT: Duration = Duration::from_millis(100);
 pub enum Got {
     /// Bytes of a stream (serial, TCP).
     Stream(usize),
-    /// One datagram (UDP): a frame never spans two.
-    Datagram(usize),
+    /// One datagram (UDP) and its sender: a frame never spans two.
+    Datagram(usize, SocketAddr),
     /// Nothing within the read timeout.
     Nothing,
 }
@@ -46,6 +46,8 @@ enum TxKind {
 /// The sending half.
 pub struct Tx {
     kind: TxKind,
+    /// TCP: a broken stream is dropped and the next peer awaited; a serial port is kept.
+    reconnects: bool,
     /// UDP: where to send (udpout: PX4; udpin: whoever sent last).
     peer: Mutex<Option<SocketAddr>>,
 }
@@ -71,12 +73,22 @@ impl Tx {
                 match w.as_mut() {
                     Some(s) => match s.write_all(bytes) {
                         Ok(()) => Ok(true),
-                        Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(false),
-                        Err(_) => {
+                        // A full buffer (a peer that stopped reading, a slow serial line):
+                        // this frame is lost, the link is kept.
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                            ) =>
+                        {
+                            Ok(false)
+                        }
+                        Err(_) if self.reconnects => {
                             // A broken TCP peer: drop it; the reader waits for the next.
                             *w = None;
                             Ok(false)
                         }
+                        Err(e) => Err(e),
                     },
                     None => Ok(false),
                 }
@@ -92,6 +104,7 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
         s.set_read_timeout(Some(READ_TIMEOUT))?;
         let tx = Arc::new(Tx {
             kind: TxKind::Udp(s.try_clone()?),
+            reconnects: false,
             peer: Mutex::new(peer),
         });
         Ok((
@@ -105,6 +118,7 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
     let stream_tx = || {
         Arc::new(Tx {
             kind: TxKind::Stream(Mutex::new(None)),
+            reconnects: true,
             peer: Mutex::new(None),
         })
     };
@@ -114,10 +128,11 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
             udp(s, None)
         }
         MavlinkAddress::UdpOut(a) => {
-            let local: SocketAddr = if a.ip().is_loopback() {
-                "127.0.0.1:0".parse()?
-            } else {
-                "0.0.0.0:0".parse()?
+            let local: SocketAddr = match (a.is_ipv6(), a.ip().is_loopback()) {
+                (false, true) => "127.0.0.1:0".parse()?,
+                (false, false) => "0.0.0.0:0".parse()?,
+                (true, true) => "[::1]:0".parse()?,
+                (true, false) => "[::]:0".parse()?,
             };
             let s = UdpSocket::bind(local).context("udpout: binding a local port")?;
             udp(s, Some(*a))
@@ -158,6 +173,7 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
                 .context("serial: a second handle for writing")?;
             let tx = Arc::new(Tx {
                 kind: TxKind::Stream(Mutex::new(Some(Box::new(w)))),
+                reconnects: false,
                 peer: Mutex::new(None),
             });
             Ok((
@@ -171,9 +187,14 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
     }
 }
 
+/// A TCP write blocks at most this long (a peer that stopped reading loses frames, it does
+/// not stall the loop).
+const WRITE_TIMEOUT: Duration = Duration::from_millis(10);
+
 fn set_writer(tx: &Tx, s: &TcpStream) -> io::Result<()> {
     s.set_nodelay(true)?;
     s.set_read_timeout(Some(READ_TIMEOUT))?;
+    s.set_write_timeout(Some(WRITE_TIMEOUT))?;
     let w = s.try_clone()?;
     if let TxKind::Stream(m) = &tx.kind {
         *m.lock().unwrap_or_else(|e| e.into_inner()) = Some(Box::new(w));
@@ -182,6 +203,14 @@ fn set_writer(tx: &Tx, s: &TcpStream) -> io::Result<()> {
 }
 
 impl Rx {
+    /// udpin: answer `from` — called for a datagram that carried a checked frame, so noise or a
+    /// stray datagram does not redirect the link (udpout keeps its configured peer).
+    pub fn heard_from(&self, from: SocketAddr) {
+        if let RxKind::Udp(_, true) = self.kind {
+            *self.writer.peer.lock().unwrap_or_else(|e| e.into_inner()) = Some(from);
+        }
+    }
+
     /// Read what arrived (blocks at most ~100 ms).
     pub fn read(&mut self, buf: &mut [u8]) -> io::Result<Got> {
         let timeout = |e: &io::Error| {
@@ -191,14 +220,8 @@ impl Rx {
             )
         };
         match &mut self.kind {
-            RxKind::Udp(s, follow) => match s.recv_from(buf) {
-                Ok((n, from)) => {
-                    let mut peer = self.writer.peer.lock().unwrap_or_else(|e| e.into_inner());
-                    if *follow || peer.is_none() {
-                        *peer = Some(from);
-                    }
-                    Ok(Got::Datagram(n))
-                }
+            RxKind::Udp(s, _) => match s.recv_from(buf) {
+                Ok((n, from)) => Ok(Got::Datagram(n, from)),
                 Err(e) if timeout(&e) => Ok(Got::Nothing),
                 // A datagram refused earlier (ICMP port unreachable) surfaces here.
                 Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(Got::Nothing),

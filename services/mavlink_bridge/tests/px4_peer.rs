@@ -306,12 +306,15 @@ fn a_stand_in_px4_is_flown_offboard_over_udp_and_the_link_loss_hands_over_to_its
     // Link loss: the stream stopped at once (no estimate, no setpoint), the bridge noticed
     // within its 0.5 s timeout, PX4's failsafe took over after its 1 s, and when the link
     // came back the stream resumed without a restart.
+    // (A setpoint answering the last estimate before the silence may still arrive: within
+    // 50 ms of its start, nothing after.)
     let silence = &r["silence"];
-    assert_eq!(
-        silence["setpoints_during"],
-        serde_json::json!([]),
-        "{silence}"
-    );
+    let start = silence["start"].as_f64().unwrap();
+    let late: Vec<f64> = f64s(&silence["setpoints_during"])
+        .into_iter()
+        .filter(|t| *t > start + 0.05)
+        .collect();
+    assert!(late.is_empty(), "setpoints during PX4's silence: {late:?}");
     assert!(
         log.contains("link lost: no frame from PX4 for 500 ms"),
         "{log}"

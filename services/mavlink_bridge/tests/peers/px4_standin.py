@@ -265,8 +265,9 @@ def main():
             if rep["silence"] is None:
                 rep["silence"] = {"start": silence[0], "end": silence[1],
                                   "setpoints_during": []}
-            if last_sp is not None and last_sp >= silence[0]:
-                rep["silence"]["setpoints_during"].append(last_sp)
+            during = rep["silence"]["setpoints_during"]
+            if last_sp is not None and last_sp >= silence[0] and (not during or during[-1] != last_sp):
+                during.append(last_sp)
             time.sleep(0.002)
             continue
         if silence is not None and rep["silence"] is not None and "resumed_at" not in rep["silence"] and t >= silence[1] and last_sp is not None and last_sp > silence[1]:
@@ -296,10 +297,10 @@ def main():
                 continue
             next_send[mid] = max(next_send.get(mid, 0.0) + 1.0 / hz, t)
             if mid == 331:
-                vb = [sum(R[j][i] * v[j] for j in range(3)) for i in range(3)]
+                # As PX4 (streams/ODOMETRY.hpp): pose and velocity in LOCAL_NED.
                 cov = [float("nan")] + [0.0] * 20
-                conn.mav.odometry_send(usec, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD,
-                                       p[0], p[1], p[2], list(q), vb[0], vb[1], vb[2],
+                conn.mav.odometry_send(usec, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_NED,
+                                       p[0], p[1], p[2], list(q), v[0], v[1], v[2],
                                        w[0], w[1], w[2], cov, cov)
                 rep["odometry_sent"] += 1
             elif mid == 32:
