@@ -619,17 +619,6 @@ impl Deployment {
             processes: processes.clone(),
             fusing: scenario.estimator != estimator::EstimatorKind::Truth,
         };
-        if let Err(u) = graph.check() {
-            return Err(field(
-                "processes",
-                format!(
-                    "topic `{}` that {} needs has no producer among {}",
-                    u.topic.name(),
-                    u.needed_by.name(),
-                    d.processes.join(", ")
-                ),
-            ));
-        }
         if let Some((topic, a, b)) = graph.second_producer() {
             return Err(field(
                 "processes",
@@ -643,6 +632,17 @@ impl Deployment {
                     } else {
                         ""
                     }
+                ),
+            ));
+        }
+        if let Err(u) = graph.check() {
+            return Err(field(
+                "processes",
+                format!(
+                    "topic `{}` that {} needs has no producer among {}",
+                    u.topic.name(),
+                    u.needed_by.name(),
+                    d.processes.join(", ")
                 ),
             ));
         }
