@@ -181,27 +181,34 @@ fn spawn_receiver(
     Ok((rxc, h))
 }
 
-/// Maps PX4's clock onto this one: offset = the smallest (receive time − PX4 time) seen, let
-/// drift upward by 100 ppm (two quartz clocks), so a late frame does not pull it.
+/// Maps PX4's clock onto this one: offset = the smallest (receive time − PX4 time) over the
+/// last two windows of [`CLOCK_WINDOW`] — the transport's fastest delivery, so a late frame
+/// does not pull it, while a drift between the clocks (PX4 SITL's clock runs at its own rate)
+/// is followed within two windows.
 #[derive(Default)]
 struct ClockMap {
-    offset_ns: Option<i128>,
-    last: Option<Instant>,
+    window: Option<(Instant, i128)>,
+    previous: Option<i128>,
 }
+
+const CLOCK_WINDOW: Duration = Duration::from_secs(2);
 
 impl ClockMap {
     fn local_ns(&mut self, rx_ns: i128, px4_ns: u64, at: Instant) -> i128 {
         let sample = rx_ns - px4_ns as i128;
-        let drift = self.last.map_or(0, |l| {
-            (at.saturating_duration_since(l).as_nanos() as i128) / 10_000
-        });
-        self.last = Some(at);
-        let o = match self.offset_ns {
-            Some(o) if (o + drift) < sample => o + drift,
-            _ => sample,
+        let (start, min) = match self.window {
+            Some((start, min)) if at.saturating_duration_since(start) < CLOCK_WINDOW => {
+                (start, min.min(sample))
+            }
+            Some((_, min)) => {
+                self.previous = Some(min);
+                (at, sample)
+            }
+            None => (at, sample),
         };
-        self.offset_ns = Some(o);
-        px4_ns as i128 + o
+        self.window = Some((start, min));
+        let offset = self.previous.map_or(min, |p| p.min(min));
+        px4_ns as i128 + offset
     }
 }
 
@@ -318,6 +325,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut completed = true;
     let mut just_started = false;
     let mut stale: u64 = 0;
+    let mut judged_lost = false;
 
     loop {
         if ipc::stop_requested() {
@@ -408,7 +416,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         if let Some(s) = sp_in.latest()? {
                             j.set_mass_estimate(s.mass_estimate_kg);
                         }
-                        if !j.step(k, &state.p, thrust, &omega_d) {
+                        if !judged_lost && !j.step(k, &state.p, thrust, &omega_d) {
+                            judged_lost = true;
                             tracing::warn!(
                                 "the judge scores the flight lost at t = {:.2} s (error beyond {} m or a crash); PX4 keeps flying",
                                 t_ns as f64 * 1e-9,
@@ -685,7 +694,33 @@ fn link_status(b: &Bridge, c: &Counters, shared: &Shared, now: Duration, seq: u6
 
 #[cfg(test)]
 mod tests {
-    use super::step_of;
+    use super::{step_of, ClockMap};
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn the_clock_map_follows_a_drifting_px4_clock_and_a_late_frame_shows_its_age() {
+        // PX4's clock 0.5% slow against ours (PX4 SITL seen so), 100 Hz estimates delivered
+        // 0.2-1 ms after they were made, for a minute; one frame 150 ms late.
+        let mut c = ClockMap::default();
+        let t0 = Instant::now();
+        let mut worst: f64 = 0.0;
+        for k in 0..6000u64 {
+            let ours = k as f64 * 0.01;
+            let px4_ns = (ours * 0.995 * 1e9) as u64 + 5_000_000_000;
+            let delay = 0.0002 + 0.0008 * ((k * 7919 % 100) as f64 / 100.0);
+            let late = if k == 4000 { 0.15 } else { 0.0 };
+            let rx = ours + delay + late;
+            let at = t0 + Duration::from_secs_f64(rx);
+            let local = c.local_ns((rx * 1e9) as i128, px4_ns, at);
+            let age = rx - local as f64 * 1e-9;
+            if k == 4000 {
+                assert!(age > 0.1, "a frame 150 ms late is seen old: {age}");
+            } else if k > 10 {
+                worst = worst.max(age);
+            }
+        }
+        assert!(worst < 0.03, "ages stay small: worst {worst} s");
+    }
 
     #[test]
     fn estimates_with_jitter_each_get_a_step_and_the_count_keeps_to_the_clock() {
