@@ -579,3 +579,47 @@ fn over_tcp_the_bridge_serves_a_connecting_px4() {
     assert_eq!(r["land_requests"], 1);
     assert_eq!(f.json()["runs"][0]["diverged"], false);
 }
+
+#[test]
+fn a_flood_on_the_link_is_counted_and_the_flight_goes_on() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python() else { return };
+    let port = udp_port();
+    let mut f = fly(
+        "mbf",
+        &format!("udpin:127.0.0.1:{port}"),
+        None,
+        "offboard = true\narm = true",
+        "law = \"PID\"\nduration_s = 9.0\ntrajectory = { kind = \"hover\", altitude_m = 1.5 }",
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &["--flood-at", "4", "--flood-for", "3", "--duration", "16"],
+        ),
+    );
+    f.wait_all(Duration::from_secs(60));
+    let r = f.report();
+    let flood = &r["flood"];
+    let (start, end) = (
+        flood["start"].as_f64().unwrap(),
+        flood["end"].as_f64().unwrap(),
+    );
+    let sent = flood["sent"].as_u64().unwrap();
+    assert!(sent > 10_000, "a flood: {sent} datagrams");
+    // The stream held through it (the stand-in's own loop slows under the flood, so the bar
+    // is PX4's minimum, not the configured rate).
+    let st = f64s(&r["setpoint_times"]);
+    let n = st.iter().filter(|t| **t > start && **t < end).count();
+    let rate = n as f64 / (end - start);
+    assert!(rate >= 20.0, "setpoints during the flood: {rate} Hz");
+    assert_eq!(r["land_requests"], 1, "the flight ran to its end");
+    let j = f.json();
+    let link = &j["link"];
+    eprintln!(
+        "flood: {sent} datagrams in {:.1} s, setpoints {rate:.0} Hz meanwhile; link {link}",
+        end - start
+    );
+    assert!(link["frames_foreign"].as_u64().unwrap() > 5_000, "{link}");
+    assert!(link["bytes_skipped"].as_u64().unwrap() > 100_000, "{link}");
+    assert_eq!(j["runs"][0]["diverged"], false);
+}

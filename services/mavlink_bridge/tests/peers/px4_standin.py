@@ -62,6 +62,9 @@ def main():
                     help="seconds after arming: stop sending anything (link loss)")
     ap.add_argument("--silent-for", type=float, default=1.5)
     ap.add_argument("--no-ack", action="store_true", help="never answer a command")
+    ap.add_argument("--flood-at", type=float, default=None,
+                    help="seconds after arming: flood the link (another system's heartbeats and noise)")
+    ap.add_argument("--flood-for", type=float, default=2.0)
     ap.add_argument("--sign", default=None, help="MAVLink 2 signing key, 64 hex digits")
     a = ap.parse_args()
 
@@ -313,6 +316,15 @@ def main():
                 fb = [sum(R[j][i] * sf[j] for j in range(3)) for i in range(3)]
                 conn.mav.highres_imu_send(usec, fb[0], fb[1], fb[2], w[0], w[1], w[2],
                                           0, 0, 0, 1013.0, 0, 0, 20.0, 0)
+        if a.flood_at is not None and rep["armed_at"] is not None:
+            fs = rep["armed_at"] + a.flood_at
+            if fs <= t < fs + a.flood_for:
+                fl = rep.setdefault("flood", {"start": fs, "end": fs + a.flood_for, "sent": 0})
+                hb = other.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 0, 0).pack(other)
+                for _ in range(50):
+                    conn.write(hb)
+                    conn.write(bytes([0xFD, 0xFF]) + os.urandom(60))
+                fl["sent"] += 100
         if t >= next_noise:
             next_noise = t + 2.0
             # A message id the common dialect does not know (42000), a bad checksum, and a
