@@ -499,15 +499,23 @@ impl Bridge {
             return;
         }
         px4.version = version;
+        let mut back = false;
         self.last_rx = Some(now);
         if !self.link_up {
             self.link_up = true;
             out.push(Event::Info(
                 "link back: frames from PX4 again; the setpoint stream resumes".into(),
             ));
+            // PX4 may have rebooted meanwhile (a serial flight controller re-plugged): its
+            // streams are asked for again (harmless if they still run).
+            back = true;
+        }
+        if back {
+            self.request_streams();
         }
         match msg {
             MavMessage::HEARTBEAT(h) => {
+                let Some(px4) = self.px4.as_mut() else { return };
                 let armed = h
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);

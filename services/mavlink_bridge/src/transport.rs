@@ -29,7 +29,12 @@ enum RxKind {
     Udp(UdpSocket, bool),
     TcpOut(SocketAddr, Option<TcpStream>),
     TcpIn(TcpListener, Option<TcpStream>),
-    Serial(Box<dyn serialport::SerialPort>),
+    /// The port (None while it is gone: unplugged, and being reopened), its path and baud.
+    Serial(
+        Option<Box<dyn serialport::SerialPort>>,
+        std::path::PathBuf,
+        u32,
+    ),
 }
 
 /// The receiving half.
@@ -160,13 +165,7 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
             ))
         }
         MavlinkAddress::Serial { path, baud } => {
-            let port = serialport::new(path.to_string_lossy(), *baud)
-                .timeout(READ_TIMEOUT)
-                .data_bits(serialport::DataBits::Eight)
-                .parity(serialport::Parity::None)
-                .stop_bits(serialport::StopBits::One)
-                .flow_control(serialport::FlowControl::None)
-                .open()
+            let port = open_serial(path, *baud)
                 .with_context(|| format!("serial: opening {} at {baud} baud", path.display()))?;
             let w = port
                 .try_clone()
@@ -178,7 +177,7 @@ pub fn open(addr: &MavlinkAddress) -> Result<(Rx, Arc<Tx>)> {
             });
             Ok((
                 Rx {
-                    kind: RxKind::Serial(port),
+                    kind: RxKind::Serial(Some(port), path.clone(), *baud),
                     writer: tx.clone(),
                 },
                 tx,
@@ -259,11 +258,33 @@ impl Rx {
                 }
                 Self::read_stream(stream, buf, &timeout)
             }
-            RxKind::Serial(p) => match p.read(buf) {
-                Ok(n) => Ok(Got::Stream(n)),
-                Err(e) if timeout(&e) => Ok(Got::Nothing),
-                Err(e) => Err(e),
-            },
+            RxKind::Serial(port, path, baud) => {
+                let Some(p) = port.as_mut() else {
+                    // Gone (a USB flight controller unplugged or rebooting): reopen, and hand the
+                    // writer the new handle; the link-loss rule holds meanwhile.
+                    std::thread::sleep(Duration::from_millis(500));
+                    if let Ok(p) = open_serial(path, *baud) {
+                        if let (TxKind::Stream(m), Ok(w)) = (&self.writer.kind, p.try_clone()) {
+                            *m.lock().unwrap_or_else(|e| e.into_inner()) = Some(Box::new(w));
+                        }
+                        tracing::info!("serial: {} open again", path.display());
+                        *port = Some(p);
+                    }
+                    return Ok(Got::Nothing);
+                };
+                match p.read(buf) {
+                    Ok(n) => Ok(Got::Stream(n)),
+                    Err(e) if timeout(&e) => Ok(Got::Nothing),
+                    Err(e) => {
+                        tracing::warn!("serial: {}: {e}; reopening", path.display());
+                        *port = None;
+                        if let TxKind::Stream(m) = &self.writer.kind {
+                            *m.lock().unwrap_or_else(|e| e.into_inner()) = None;
+                        }
+                        Ok(Got::Nothing)
+                    }
+                }
+            }
         }
     }
 
@@ -288,4 +309,17 @@ impl Rx {
             }
         }
     }
+}
+
+fn open_serial(
+    path: &std::path::Path,
+    baud: u32,
+) -> serialport::Result<Box<dyn serialport::SerialPort>> {
+    serialport::new(path.to_string_lossy(), baud)
+        .timeout(READ_TIMEOUT)
+        .data_bits(serialport::DataBits::Eight)
+        .parity(serialport::Parity::None)
+        .stop_bits(serialport::StopBits::One)
+        .flow_control(serialport::FlowControl::None)
+        .open()
 }
