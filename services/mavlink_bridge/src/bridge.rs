@@ -126,6 +126,19 @@ impl std::fmt::Display for Request {
     }
 }
 
+impl From<shared_types::VehicleCommandKind> for Request {
+    fn from(k: shared_types::VehicleCommandKind) -> Self {
+        use shared_types::VehicleCommandKind as K;
+        match k {
+            K::Arm => Request::Arm,
+            K::Disarm => Request::Disarm,
+            K::Offboard => Request::Offboard,
+            K::Land => Request::Land,
+            K::Hold => Request::Hold,
+        }
+    }
+}
+
 impl Request {
     fn command(&self) -> (MavCmd, [f32; 7]) {
         let nan = f32::NAN;
@@ -317,10 +330,6 @@ impl Bridge {
             last_z: None,
             start_z: None,
         }
-    }
-
-    pub fn config(&self) -> &Mavlink {
-        &self.cfg
     }
 
     /// Queue a ground station's command for PX4 (one is outstanding at a time, as PX4
@@ -966,12 +975,6 @@ impl Bridge {
             Phase::WaitPx4 | Phase::Ended => {}
         }
     }
-
-    /// Whether a request is for the running flight's mode or arming (reported to the
-    /// operator) rather than a stream request.
-    pub fn offboard_asked(&self) -> bool {
-        self.offboard_asked
-    }
 }
 
 /// A unit quaternion from MAVLink's [w, x, y, z], if it is one (norm within 10%; normalised).
@@ -1064,6 +1067,18 @@ mod tests {
         })
     }
 
+    /// PX4's heartbeat (armed, custom mode) arrives at `t` ms.
+    fn heard(b: &mut Bridge, t: u64, armed: bool, custom_mode: u32, out: &mut Vec<Event>) {
+        b.on_message(
+            ms(t),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &px4_heartbeat(armed, custom_mode),
+            out,
+        );
+    }
+
     fn ms(t: u64) -> Duration {
         Duration::from_millis(t)
     }
@@ -1134,14 +1149,7 @@ mod tests {
         while t < 1500 {
             t += 10;
             // PX4 keeps talking (its heartbeat stands for its streams).
-            b.on_message(
-                ms(t),
-                1,
-                1,
-                MavlinkVersion::V2,
-                &px4_heartbeat(false, 3 << 16),
-                &mut out,
-            );
+            heard(&mut b, t, false, 3 << 16, &mut out);
             b.tick(ms(t), &mut out);
             if commands(&out).contains(&MavCmd::MAV_CMD_DO_SET_MODE) && asked.is_none() {
                 asked = Some(t);
@@ -1175,14 +1183,7 @@ mod tests {
             MavResult::MAV_RESULT_ACCEPTED,
             &mut out,
         );
-        b.on_message(
-            ms(t + 4),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(true, 6 << 16),
-            &mut out,
-        );
+        heard(&mut b, t + 4, true, 6 << 16, &mut out);
         out.clear();
         b.tick(ms(t + 5), &mut out);
         assert!(out.contains(&Event::FlightStarted));
@@ -1220,14 +1221,7 @@ mod tests {
     fn a_silent_px4_is_a_lost_link_the_stream_stops_and_resumes_when_it_talks_again() {
         let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
         let mut out = vec![];
-        b.on_message(
-            ms(0),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(false, 0),
-            &mut out,
-        );
+        heard(&mut b, 0, false, 0, &mut out);
         for t in (10..=400).step_by(10) {
             b.tick(ms(t), &mut out);
         }
@@ -1248,14 +1242,7 @@ mod tests {
             "no setpoint after the loss"
         );
         out.clear();
-        b.on_message(
-            ms(1200),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(false, 0),
-            &mut out,
-        );
+        heard(&mut b, 1200, false, 0, &mut out);
         assert!(b.link_up);
         b.tick(ms(1205), &mut out);
         assert!(out
@@ -1267,25 +1254,11 @@ mod tests {
     fn an_unanswered_command_is_tried_three_times_then_reported_and_the_next_goes() {
         let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
         let mut out = vec![];
-        b.on_message(
-            ms(0),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(false, 0),
-            &mut out,
-        );
+        heard(&mut b, 0, false, 0, &mut out);
         let mut sent = 0;
         let mut refused = None;
         for t in (1..=2000).step_by(10) {
-            b.on_message(
-                ms(t),
-                1,
-                1,
-                MavlinkVersion::V2,
-                &px4_heartbeat(false, 0),
-                &mut out,
-            );
+            heard(&mut b, t, false, 0, &mut out);
             out.clear();
             b.tick(ms(t), &mut out);
             // The ODOMETRY request (message 331) only: the next one follows its giving up.
@@ -1316,14 +1289,7 @@ mod tests {
     fn a_refusal_carries_px4s_result_and_its_statustext() {
         let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
         let mut out = vec![];
-        b.on_message(
-            ms(0),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(false, 0),
-            &mut out,
-        );
+        heard(&mut b, 0, false, 0, &mut out);
         b.request(Request::Arm);
         b.queue.retain(|r| *r == Request::Arm);
         b.queued_at.truncate(1);
@@ -1366,14 +1332,7 @@ mod tests {
     fn frames_of_another_system_are_counted_and_ignored() {
         let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
         let mut out = vec![];
-        b.on_message(
-            ms(0),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(false, 0),
-            &mut out,
-        );
+        heard(&mut b, 0, false, 0, &mut out);
         b.on_message(
             ms(1),
             42,
@@ -1418,14 +1377,7 @@ mod tests {
         let mut b = Bridge::new(c, 15.0, Duration::from_secs(10));
         let mut out = vec![];
         // PX4 armed in position mode, flying.
-        b.on_message(
-            ms(0),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(true, 3 << 16),
-            &mut out,
-        );
+        heard(&mut b, 0, true, 3 << 16, &mut out);
         out.clear();
         b.tick(ms(10), &mut out);
         let thrust = out.iter().find_map(|e| match e {
@@ -1438,14 +1390,7 @@ mod tests {
             "armed: the idle stream holds the hover thrust"
         );
         for t in (20..1300).step_by(10) {
-            b.on_message(
-                ms(t),
-                1,
-                1,
-                MavlinkVersion::V2,
-                &px4_heartbeat(true, 3 << 16),
-                &mut out,
-            );
+            heard(&mut b, t, true, 3 << 16, &mut out);
             b.tick(ms(t), &mut out);
         }
         b.inflight = None;
@@ -1471,14 +1416,7 @@ mod tests {
     fn acknowledgements_for_other_components_and_late_ground_commands_are_not_taken() {
         let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
         let mut out = vec![];
-        b.on_message(
-            ms(0),
-            1,
-            1,
-            MavlinkVersion::V2,
-            &px4_heartbeat(false, 0),
-            &mut out,
-        );
+        heard(&mut b, 0, false, 0, &mut out);
         b.tick(ms(1), &mut out);
         // PX4's answer to QGroundControl (component 190 of system 255), not to us.
         let other = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -1499,14 +1437,7 @@ mod tests {
         let mut sent_arm = false;
         let mut dropped = false;
         for t in (10..6000).step_by(10) {
-            b.on_message(
-                ms(t),
-                1,
-                1,
-                MavlinkVersion::V2,
-                &px4_heartbeat(false, 0),
-                &mut out,
-            );
+            heard(&mut b, t, false, 0, &mut out);
             out.clear();
             b.tick(ms(t), &mut out);
             sent_arm |= commands(&out).contains(&MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);

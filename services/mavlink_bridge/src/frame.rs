@@ -49,25 +49,12 @@ impl std::fmt::Debug for Frame {
 }
 
 impl Frame {
-    /// The whole frame as received.
-    pub fn bytes(&self) -> &[u8] {
-        &self.bytes[..self.len]
-    }
-
     pub fn payload(&self) -> &[u8] {
         let (start, n) = match self.version {
             MavlinkVersion::V1 => (6, self.bytes[1] as usize),
             MavlinkVersion::V2 => (10, self.bytes[1] as usize),
         };
         &self.bytes[start..start + n]
-    }
-
-    pub fn header(&self) -> MavHeader {
-        MavHeader {
-            system_id: self.system_id as u32,
-            component_id: self.component_id,
-            sequence: self.sequence,
-        }
     }
 
     /// The message, decoded with the common dialect.
@@ -279,13 +266,6 @@ pub fn encode<'a>(
     buf.raw_bytes()
 }
 
-/// A MAVLink 1 frame of `msg` (tests: PX4 speaks 1 until it hears 2).
-pub fn encode_v1(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
-    let mut raw = mavlink::MAVLinkV1MessageRaw::new();
-    raw.serialize_message(header, msg);
-    raw.raw_bytes().to_vec()
-}
-
 /// The signing key in a file: 32 raw bytes, or 64 hex digits (whitespace around ignored).
 pub fn read_key(path: &std::path::Path) -> anyhow::Result<[u8; 32]> {
     let bytes = std::fs::read(path)
@@ -334,6 +314,13 @@ mod tests {
             sequence: 7,
         }
     }
+    /// A MAVLink 1 frame of `msg` (tests: PX4 speaks 1 until it hears 2).
+    fn encode_v1(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+        let mut raw = mavlink::MAVLinkV1MessageRaw::new();
+        raw.serialize_message(header, msg);
+        raw.raw_bytes().to_vec()
+    }
+
     fn v2(msg: &MavMessage) -> Vec<u8> {
         let mut raw = MAVLinkV2MessageRaw::new();
         encode(&mut raw, header(), msg, None).to_vec()

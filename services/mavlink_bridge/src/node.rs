@@ -246,8 +246,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     } else {
         None
     };
-    let mut answer_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
-    let mut asked: std::collections::VecDeque<(u64, Request)> = std::collections::VecDeque::new();
+    let mut ground = Ground {
+        out: bus.outbox::<ChangeResult>(Topic::ChangeResult)?,
+        asked: std::collections::VecDeque::new(),
+    };
     let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
     let mut monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
     let mut link_out = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
@@ -307,13 +309,12 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut events: Vec<Event> = Vec::with_capacity(64);
     let mut clock = ClockMap::default();
     let mut judge: Option<Judge> = None;
-    let mut flight_t0: Option<Instant> = None;
+    let mut flight = FlightMarks::default();
     let mut last_k: Option<u64> = None;
     let mut last_ts: u64 = 0;
     let mut last_monitor: Option<Instant> = None;
     let mut thrust = hover_n;
     let mut omega_d = Vector3::zeros();
-    let mut ended_at: Option<Instant> = None;
     let mut last_status: Option<Instant> = None;
     let mut status_seq = 0u64;
     let mut last_shape = (false, Phase::WaitPx4, false);
@@ -323,7 +324,6 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut e2e: Vec<f64> = Vec::with_capacity(1 << 20);
     let mut own: Vec<f64> = Vec::with_capacity(1 << 20);
     let mut completed = true;
-    let mut just_started = false;
     let mut stale: u64 = 0;
     let mut judged_lost = false;
 
@@ -386,7 +386,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             let ts = local.max(0) as u64;
                             monitor_out.send(state_to_msg(&state, ts, ts / dt_ns))?;
                         }
-                        let Some(ft0) = flight_t0 else { continue };
+                        let Some(ft0) = flight.t0 else { continue };
                         if bridge.phase != Phase::Flying {
                             continue;
                         }
@@ -425,31 +425,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             );
                         }
                     }
-                    other => {
-                        answer_ground(&other, &mut asked, &mut answer_out)?;
-                        handle(
-                            other,
-                            &mut send,
-                            &tx,
-                            &mut health,
-                            &mut flight_t0,
-                            &mut ended_at,
-                            &mut just_started,
-                        )?;
-                    }
+                    other => handle(other, &mut send, &tx, &mut health, &mut flight, &mut ground)?,
                 }
             }
         }
         // 3. A ground station's commands.
         if let Some(inbox) = command_in.as_mut() {
             while let Some(c) = inbox.try_next()? {
-                let request = VehicleCommandKind::from_index(c.command).map(|k| match k {
-                    VehicleCommandKind::Arm => Request::Arm,
-                    VehicleCommandKind::Disarm => Request::Disarm,
-                    VehicleCommandKind::Offboard => Request::Offboard,
-                    VehicleCommandKind::Land => Request::Land,
-                    VehicleCommandKind::Hold => Request::Hold,
-                });
+                let request = VehicleCommandKind::from_index(c.command).map(Request::from);
                 let refusal = match (request, bridge.px4.is_some(), bridge.link_up) {
                     (None, _, _) => Some(format!("unknown vehicle command {}", c.command)),
                     (_, false, _) => Some("no PX4 heard yet".to_string()),
@@ -457,12 +440,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     (Some(r), true, true) => {
                         tracing::info!("a ground station asks for {r}");
                         bridge.request(r);
-                        asked.push_back((c.request_id, r));
+                        ground.asked.push_back((c.request_id, r));
                         None
                     }
                 };
                 if let Some(reason) = refusal {
-                    answer_out.send(vehicle_answer(c.request_id, false, &reason))?;
+                    ground
+                        .out
+                        .send(vehicle_answer(c.request_id, false, &reason))?;
                 }
             }
         }
@@ -470,21 +455,12 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         let now = Instant::now();
         bridge.tick(now - t0, &mut events);
         for e in events.drain(..) {
-            answer_ground(&e, &mut asked, &mut answer_out)?;
-            handle(
-                e,
-                &mut send,
-                &tx,
-                &mut health,
-                &mut flight_t0,
-                &mut ended_at,
-                &mut just_started,
-            )?;
+            handle(e, &mut send, &tx, &mut health, &mut flight, &mut ground)?;
         }
-        if just_started {
+        if flight.just_started {
             // What position_control published before the flight (its initial reference) is
             // not what it flies: it starts from where PX4 is, on the first state.
-            just_started = false;
+            flight.just_started = false;
             while ref_in.try_next()?.is_some() {}
         }
         // 5. Reports.
@@ -520,7 +496,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             .map_or(0.0, |t| (now - t0).saturating_sub(t).as_secs_f64() * 1e6);
         health.input_age_us[1] = rate_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
-        if let Some(e) = ended_at {
+        if let Some(e) = flight.ended_at {
             if !bridge.busy() || now.saturating_duration_since(e) > END_GRACE {
                 break;
             }
@@ -530,7 +506,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let _ = rx_thread.join();
     health.publish_final()?;
     let wall = t0.elapsed().as_secs_f64();
-    let flown = flight_t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    let flown = flight.t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
     if stale > 0 {
         tracing::warn!(
             "{stale} estimates arrived older than {} s and were not passed on",
@@ -548,7 +524,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         },
         *shared.counters.lock().unwrap_or_else(|e| e.into_inner())
     );
-    if let Some(e2) = Percentiles::of(&mut e2e.clone()) {
+    let e2e = Percentiles::of(&mut e2e);
+    if let Some(e2) = e2e {
         tracing::info!(
             "PX4 estimate in → SET_ATTITUDE_TARGET out: p50 {:.0} µs, p99 {:.0} µs; the bridge's own part (rate_thrust_sp → socket): {:?}",
             e2.p50,
@@ -560,14 +537,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         let (result, _) = j.finish();
         let outcome = FlightOutcome {
             result,
-            completed: completed && flight_t0.is_some(),
+            completed: completed && flight.t0.is_some(),
             wall_s: wall,
             realtime_factor: if flown > 0.0 {
                 sc.duration_s.min(flown) / flown
             } else {
                 0.0
             },
-            end_to_end_us: Percentiles::of(&mut e2e),
+            end_to_end_us: e2e,
         };
         let bytes = shared_types::wire::encode(&outcome)?;
         std::fs::write(path, bytes)
@@ -591,26 +568,55 @@ pub fn step_of(t_ns: u64, dt_ns: u64, last: Option<u64>) -> Option<u64> {
     }
 }
 
+/// When the flight started and ended, and whether it has just started (the loop then drops
+/// the references position_control published before it).
+#[derive(Default)]
+struct FlightMarks {
+    t0: Option<Instant>,
+    ended_at: Option<Instant>,
+    just_started: bool,
+}
+
+/// Ground stations' commands waiting for PX4's answer, and where the answers go.
+struct Ground {
+    out: ipc::Outbox<ChangeResult>,
+    asked: std::collections::VecDeque<(u64, Request)>,
+}
+
+/// One event of the bridge: sent, logged, marked, and PX4's answer (or the bridge's giving
+/// up) to a ground station's command sent back to it on change_result — to the oldest asked
+/// request of the same kind.
 fn handle(
     e: Event,
     send: &mut impl FnMut(&MavMessage, &Tx) -> Result<bool>,
     tx: &Tx,
     health: &mut HealthReporter,
-    flight_t0: &mut Option<Instant>,
-    ended_at: &mut Option<Instant>,
-    started: &mut bool,
+    flight: &mut FlightMarks,
+    ground: &mut Ground,
 ) -> Result<()> {
+    let answered = match &e {
+        Event::Accepted(r) => Some((*r, true, "")),
+        Event::Refused { request, reason } => Some((*request, false, reason.as_str())),
+        _ => None,
+    };
+    if let Some((r, ok, reason)) = answered {
+        if let Some(i) = ground.asked.iter().position(|(_, q)| *q == r) {
+            if let Some((id, _)) = ground.asked.remove(i) {
+                ground.out.send(vehicle_answer(id, ok, reason))?;
+            }
+        }
+    }
     match e {
         Event::Send(m) => {
             send(&m, tx)?;
         }
         Event::FlightStarted => {
-            *flight_t0 = Some(Instant::now());
-            *started = true;
+            flight.t0 = Some(Instant::now());
+            flight.just_started = true;
             tracing::info!("armed and offboard: the flight starts; PX4's estimate is the state");
         }
         Event::FlightEnded => {
-            *ended_at = Some(Instant::now());
+            flight.ended_at = Some(Instant::now());
             tracing::info!("the flight is over");
         }
         Event::Info(s) => tracing::info!("{s}"),
@@ -622,26 +628,6 @@ fn handle(
             health.last_refusal = put_text(&reason);
         }
         Event::Estimate { .. } => {}
-    }
-    Ok(())
-}
-
-/// PX4's answer (or the bridge's giving up) to a ground station's command goes back to it on
-/// change_result: the oldest asked request of the same kind.
-fn answer_ground(
-    e: &Event,
-    asked: &mut std::collections::VecDeque<(u64, Request)>,
-    out: &mut ipc::Outbox<ChangeResult>,
-) -> Result<()> {
-    let (r, ok, reason) = match e {
-        Event::Accepted(r) => (*r, true, String::new()),
-        Event::Refused { request, reason } => (*request, false, reason.clone()),
-        _ => return Ok(()),
-    };
-    if let Some(i) = asked.iter().position(|(_, q)| *q == r) {
-        if let Some((id, _)) = asked.remove(i) {
-            out.send(vehicle_answer(id, ok, &reason))?;
-        }
     }
     Ok(())
 }
