@@ -23,6 +23,8 @@ pub struct CompareOptions {
     pub vehicle: String,
     pub json: Option<PathBuf>,
     pub out: Option<PathBuf>,
+    /// PX4 SITL's `px4` binary: adds the `PX4` row (PX4's own controllers on our plant).
+    pub px4: Option<PathBuf>,
 }
 
 /// The JSON document of compare and sim.
@@ -31,6 +33,107 @@ pub struct Report<'a> {
     pub runs: &'a [RunResult],
     #[serde(skip_serializing_if = "<[Finding]>::is_empty")]
     pub findings: &'a [Finding],
+    /// Other controllers on the same plant, judged alike (`PX4` with `compare --px4`).
+    #[serde(skip_serializing_if = "<[OtherRun]>::is_empty")]
+    pub others: &'a [OtherRun],
+}
+
+/// A run flown by another controller than the laws.
+#[derive(Debug, Clone, Serialize)]
+pub struct OtherRun {
+    pub controller: String,
+    #[serde(flatten)]
+    pub run: RunResult,
+    /// Simulated seconds per wall second (PX4 in lockstep).
+    pub speed: f64,
+}
+
+/// The environment variable that names PX4 SITL's binary for compare's `PX4` row.
+pub const PX4_ENV: &str = "QUADSTACK_PX4";
+
+/// The PX4 row: each calm and wind cell of the matrix flown by PX4 SITL on the plant
+/// (`px4_sim --matrix`, lockstep, PX4's position controller from offboard position setpoints
+/// of the same trajectory), one after the other (PX4 takes the simulator port).
+fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>> {
+    let exe = std::env::current_exe()?;
+    let sim = exe
+        .parent()
+        .map(|d| d.join("px4_sim"))
+        .context("no directory around quadstack")?;
+    if !sim.exists() {
+        bail!(
+            "{}: not found; build it with `cargo build --release -p mavlink_bridge`",
+            sim.display()
+        );
+    }
+    if !px4.is_file() {
+        bail!(
+            "--px4 {}: no such file (PX4-Autopilot/build/px4_sitl_default/bin/px4)",
+            px4.display()
+        );
+    }
+    let dir = std::env::temp_dir().join(format!("quadstack-compare-px4-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut out = Vec::new();
+    for c in &matrix.conditions {
+        if *c == Condition::MassStep {
+            eprintln!("PX4 row: the mass step is not flown (PX4's hover-thrust estimator is its own adaptive part; see the README)");
+            continue;
+        }
+        for t in &matrix.trajectories {
+            let cell = format!("{t}:{}", c.name());
+            let result = dir.join(format!("{t}-{}.bin", c.name()));
+            let log = dir.join(format!("{t}-{}.log", c.name()));
+            eprintln!(
+                "PX4 row: flying {cell} with PX4 SITL in lockstep (log {})",
+                log.display()
+            );
+            let t0 = Instant::now();
+            let status = std::process::Command::new(&sim)
+                .arg("--matrix")
+                .arg(&cell)
+                .arg("--vehicle")
+                .arg(vehicle)
+                .arg("--px4")
+                .arg(px4)
+                .arg("--offboard")
+                .arg("udpin:0.0.0.0:14540")
+                .arg("--px4-workdir")
+                .arg(dir.join(format!("px4-{t}-{}", c.name())))
+                .arg("--timeout-s")
+                .arg("60")
+                .arg("--result")
+                .arg(&result)
+                .stdout(std::process::Stdio::null())
+                .stderr(std::fs::File::create(&log)?)
+                .status()
+                .context("running px4_sim")?;
+            if !status.success() {
+                let text = std::fs::read_to_string(&log).unwrap_or_default();
+                let tail: Vec<&str> = text.lines().rev().take(8).collect();
+                bail!(
+                    "PX4 row, {cell}: px4_sim failed ({status}); the end of its log ({}):\n{}",
+                    log.display(),
+                    tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                );
+            }
+            let bytes = std::fs::read(&result)?;
+            let o: flight::judge::FlightOutcome = shared_types::wire::decode(&bytes)
+                .with_context(|| format!("{}: not a flight outcome", result.display()))?;
+            eprintln!(
+                "PX4 row: {cell} flown in {:.0} s wall ({:.2}× real time){}",
+                t0.elapsed().as_secs_f64(),
+                o.realtime_factor,
+                if o.completed { "" } else { ", NOT completed" }
+            );
+            out.push(OtherRun {
+                controller: "PX4".into(),
+                run: o.result,
+                speed: o.realtime_factor,
+            });
+        }
+    }
+    Ok(out)
 }
 
 /// Rate of the recorded time series written with `--out` [Hz].
@@ -91,7 +194,19 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
     let runs: Vec<RunResult> = results.iter().map(|(r, _)| r.clone()).collect();
     let flown = findings::Flown::of(&scenarios, &GainSet::defaults());
     let found = findings::check(&runs, &flown);
-    let text = crate::report::render(&runs, &found);
+    let px4 = opts
+        .px4
+        .clone()
+        .or_else(|| std::env::var_os(PX4_ENV).map(PathBuf::from));
+    let others = match &px4 {
+        Some(p) => px4_rows(p, &matrix, &opts.vehicle)?,
+        None => Vec::new(),
+    };
+    let rows: Vec<(String, RunResult)> = others
+        .iter()
+        .map(|o| (o.controller.clone(), o.run.clone()))
+        .collect();
+    let text = crate::report::render_with(&runs, &found, &rows);
     let ratios: std::collections::BTreeSet<String> = scenarios
         .iter()
         .map(|s| format!("{}", s.mass_estimate_ratio))
@@ -105,10 +220,14 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
         rayon::current_num_threads()
     );
     print!("{text}");
+    if px4.is_none() {
+        println!("\n(the PX4 row is skipped: give --px4 PATH/px4 or set {PX4_ENV} to fly PX4 SITL's own controllers on this plant — README, \"quadstack as PX4's simulator\")");
+    }
     finish_outputs(
         &runs,
         &found,
         &results,
+        &others,
         &text,
         opts.json.as_deref(),
         opts.out.as_deref(),
@@ -134,13 +253,14 @@ pub fn sim(path: &Path, json: Option<&Path>, out: Option<&Path>) -> Result<()> {
     let text = crate::report::render(&runs, &[]);
     print!("{text}");
     let results = vec![(runs[0].clone(), rec)];
-    finish_outputs(&runs, &[], &results, &text, json, out)
+    finish_outputs(&runs, &[], &results, &[], &text, json, out)
 }
 
 fn finish_outputs(
     runs: &[RunResult],
     found: &[Finding],
     results: &[(RunResult, Option<Recording>)],
+    others: &[OtherRun],
     text: &str,
     json: Option<&Path>,
     out: Option<&Path>,
@@ -148,6 +268,7 @@ fn finish_outputs(
     let doc = serde_json::to_string_pretty(&Report {
         runs,
         findings: found,
+        others,
     })?;
     if let Some(p) = json {
         std::fs::write(p, &doc).with_context(|| format!("{}: cannot write", p.display()))?;

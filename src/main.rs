@@ -184,6 +184,11 @@ struct CompareArgs {
     /// Write CSV time series, PNG figures and the report into this directory.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// PX4 SITL's binary (PX4-Autopilot/build/px4_sitl_default/bin/px4; or QUADSTACK_PX4):
+    /// adds a `PX4` row — PX4's own controllers flying the same plant, trajectories and wind
+    /// (quadstack as PX4's simulator, lockstep).
+    #[arg(long)]
+    px4: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -273,6 +278,7 @@ fn run() -> Result<()> {
             vehicle: a.vehicle,
             json: a.json,
             out: a.out,
+            px4: a.px4,
         }),
         Command::Sim(a) => cli::sim(&a.scenario, a.json.as_deref(), a.out.as_deref()),
         Command::PlantReplay(a) => {

@@ -42,6 +42,22 @@ fn opt(v: Option<f64>) -> String {
 
 /// The full text report.
 pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
+    render_with(runs, findings, &[])
+}
+
+/// The report with rows flown by another controller beside the laws: `(name, run)`, e.g.
+/// `("PX4", …)` — PX4's own cascade on the same plant (`compare --px4`), judged alike.
+pub fn render_with(
+    law_runs: &[RunResult],
+    findings: &[Finding],
+    others: &[(String, RunResult)],
+) -> String {
+    let runs: Vec<RunResult> = law_runs
+        .iter()
+        .cloned()
+        .chain(others.iter().map(|(_, r)| r.clone()))
+        .collect();
+    let runs = &runs[..];
     let thesis = thesis_results();
     let mut s = String::new();
     let conditions: Vec<&str> = ["calm", "wind"]
@@ -57,13 +73,25 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
         }
         v
     };
-    let laws: Vec<LawKind> = LawKind::ALL
+    // The laws' rows, then the other controllers' (by name, in the order given).
+    let mut laws: Vec<Row> = LawKind::ALL
         .into_iter()
-        .filter(|l| runs.iter().any(|r| r.law == *l))
+        .filter(|l| law_runs.iter().any(|r| r.law == *l))
+        .map(Row::Law)
         .collect();
-    let get = |l: LawKind, t: &str, c: &str| {
-        runs.iter()
-            .find(|r| r.law == l && r.trajectory == t && r.condition == c)
+    for (name, _) in others {
+        if !laws.contains(&Row::Other(name.as_str())) {
+            laws.push(Row::Other(name.as_str()));
+        }
+    }
+    let get = |l: Row, t: &str, c: &str| match l {
+        Row::Law(l) => law_runs
+            .iter()
+            .find(|r| r.law == l && r.trajectory == t && r.condition == c),
+        Row::Other(n) => others
+            .iter()
+            .find(|(o, r)| o == n && r.trajectory == t && r.condition == c)
+            .map(|(_, r)| r),
     };
 
     for (metric, unit, pick) in [
@@ -91,12 +119,15 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
                 for l in &laws {
                     let Some(r) = get(*l, t, c) else { continue };
                     let m = &r.metrics;
-                    let th = thesis.get(&(
-                        c.to_string(),
-                        t.clone(),
-                        l.name().to_string(),
-                        metric.to_string(),
-                    ));
+                    let th = match l {
+                        Row::Law(_) => thesis.get(&(
+                            c.to_string(),
+                            t.clone(),
+                            l.name().to_string(),
+                            metric.to_string(),
+                        )),
+                        Row::Other(_) => None,
+                    };
                     let ths = th.map_or(String::new(), |v| {
                         format!("{:>7} {:>7} {:>7}", fmt_t(v[0]), fmt_t(v[1]), fmt_t(v[2]))
                     });
@@ -142,7 +173,7 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
         }
     }
 
-    let steps: Vec<&RunResult> = runs.iter().filter(|r| r.mass_step.is_some()).collect();
+    let steps: Vec<&RunResult> = law_runs.iter().filter(|r| r.mass_step.is_some()).collect();
     if !steps.is_empty() {
         let steps_desc: std::collections::BTreeSet<String> = steps
             .iter()
@@ -208,7 +239,7 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
         }
     }
 
-    let est: Vec<&RunResult> = runs.iter().filter(|r| r.estimation.is_some()).collect();
+    let est: Vec<&RunResult> = law_runs.iter().filter(|r| r.estimation.is_some()).collect();
     if !est.is_empty() {
         let _ = writeln!(
             s,
@@ -237,6 +268,22 @@ pub fn render(runs: &[RunResult], findings: &[Finding]) -> String {
         }
     }
     s
+}
+
+/// A row of the tables: one of the laws, or another controller judged alike.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Row<'a> {
+    Law(LawKind),
+    Other(&'a str),
+}
+
+impl Row<'_> {
+    fn name(&self) -> &str {
+        match self {
+            Row::Law(l) => l.name(),
+            Row::Other(n) => n,
+        }
+    }
 }
 
 fn fmt_t(v: f64) -> String {

@@ -750,6 +750,73 @@ fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
 }
 
 #[test]
+fn px4_simulator_deployments_with_a_wrong_shape_or_setting_are_refused() {
+    let _serial = serial();
+    let good = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
+    let sim = "mode = \"lockstep\"\nprocesses = [\"px4_sim\"]";
+    let cases = [
+        // PX4 estimates and controls: quadstack's chain would have no state to read.
+        (
+            "mode = \"lockstep\"\nprocesses = [\"px4_sim\", \"position_control\", \"attitude_control\"]".to_string(),
+            "has no producer",
+        ),
+        (
+            "mode = \"lockstep\"\nprocesses = [\"px4_sim\", \"hil_bridge\"]".to_string(),
+            "two plant sides",
+        ),
+        (
+            format!("{sim}\n[hil]\nlisten = \"udpin:0.0.0.0:4560\""),
+            "use tcpin:HOST:PORT",
+        ),
+        (
+            format!("{sim}\n[hil]\nsensor_hz = 300.0"),
+            "does not divide the plant rate",
+        ),
+        (format!("{sim}\n[hil]\ngps_hz = 0.0"), "hil.gps_hz"),
+        (format!("{sim}\n[hil]\ngps_hz = nan"), "hil.gps_hz"),
+        (
+            format!("{sim}\n[hil]\nhome = {{ lat_deg = 91.0, lon_deg = 8.5, alt_m = 488.0 }}"),
+            "hil.home.lat_deg",
+        ),
+        (
+            format!("{sim}\n[hil]\nmag_field_gauss = [0.0, 0.0, 0.0]"),
+            "hil.mag_field_gauss",
+        ),
+        (
+            format!("{sim}\n[hil]\noffboard = \"carrier-pigeon:1\""),
+            "hil.offboard",
+        ),
+        (format!("{sim}\n[hil]\nsetpoint_hz = 50.0"), "set `offboard` too"),
+        (
+            format!("{sim}\n[hil]\npx4 = \"/nonexistent/px4\""),
+            "hil.px4",
+        ),
+        (format!("{sim}\n[hil]\nbogus = 1"), "bogus"),
+        (
+            "mode = \"lockstep\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[hil]\nsensor_hz = 250.0".to_string(),
+            "without px4_sim",
+        ),
+    ];
+    for (head, names) in cases {
+        let e = refused(good, &head);
+        assert!(e.contains(names), "{head}\n=> {e}");
+    }
+    let e = refused(&format!("{good}\nestimator = \"complementary\""), sim);
+    assert!(e.contains("flight.estimator"), "{e}");
+    let e = refused(
+        &format!("{good}\nplant = {{ ideal_actuators = true }}"),
+        sim,
+    );
+    assert!(e.contains("ideal_actuators"), "{e}");
+    // The shipped one: defaults filled in, the offboard link set.
+    let d = Deployment::load(&root().join("configs/deployments/px4-hil.toml")).unwrap();
+    let h = d.hil.unwrap();
+    assert_eq!(h.listen.port(), 4560);
+    assert_eq!(h.sensor_substeps(d.scenario.rates.plant_hz), 4);
+    assert!(h.offboard.is_some());
+}
+
+#[test]
 fn every_shipped_deployment_loads() {
     let _serial = serial();
     for e in std::fs::read_dir(root().join("configs/deployments")).unwrap() {

@@ -125,6 +125,8 @@ struct DeploymentFile {
     ground_link: GroundLinkFile,
     #[serde(default)]
     mavlink: Option<MavlinkFile>,
+    #[serde(default)]
+    hil: Option<crate::hil::HilFile>,
     flight: toml::Table,
 }
 
@@ -458,6 +460,8 @@ pub struct Deployment {
     pub ground_link: GroundLink,
     /// `[mavlink]`, when the deployment runs `mavlink_bridge`.
     pub mavlink: Option<Mavlink>,
+    /// `[hil]`, when the deployment runs `px4_sim` (the plant as PX4's simulator).
+    pub hil: Option<crate::hil::Hil>,
     pub scenario: Scenario,
 }
 
@@ -512,7 +516,7 @@ impl Deployment {
         if plant_sides.is_empty() {
             return Err(field(
                 "processes",
-                "no plant side: one of them must be the plant (hil_bridge, or mavlink_bridge for a PX4)".into(),
+                "no plant side: one of them must be the plant (hil_bridge; mavlink_bridge to fly a PX4; px4_sim to be PX4's simulator)".into(),
             ));
         }
         if plant_sides.len() > 1 {
@@ -681,6 +685,33 @@ impl Deployment {
             }
             None
         };
+        let hil = if processes.contains(&Process::Px4Sim) {
+            if scenario.estimator != estimator::EstimatorKind::Truth {
+                return Err(field(
+                    "flight.estimator",
+                    "with px4_sim, PX4 estimates the state itself from the simulated sensors: leave estimator out (or \"truth\")".into(),
+                ));
+            }
+            if scenario.plant.ideal_actuators {
+                return Err(field(
+                    "flight.plant.ideal_actuators",
+                    "px4_sim drives the rotors from PX4's actuator outputs: ideal actuators (a commanded thrust and torque) have no meaning there".into(),
+                ));
+            }
+            if d.transport != Transport::Iceoryx2 {
+                return Err(field("transport", "px4_sim runs over iceoryx2 only".into()));
+            }
+            let h = d.hil.clone().unwrap_or_default();
+            Some(crate::hil::Hil::from_file(&h, &scenario, path, &field)?)
+        } else {
+            if d.hil.is_some() {
+                return Err(field(
+                    "hil",
+                    "a [hil] section without px4_sim in processes".into(),
+                ));
+            }
+            None
+        };
         let name = d.name.unwrap_or_else(|| {
             path.file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -811,6 +842,7 @@ impl Deployment {
             scheduling,
             ground_link,
             mavlink,
+            hil,
             scenario,
         })
     }

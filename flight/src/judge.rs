@@ -231,6 +231,9 @@ pub struct Judge {
     step_peak: f64,
     step_last_out: Option<f64>,
     diverged: bool,
+    /// The vehicle has been clear of the ground (a flight that starts on it — a real
+    /// vehicle's take-off — cannot crash before it has left it).
+    airborne: bool,
     t_end: f64,
     mass_estimate_kg: f64,
     recording: Option<(u64, Vec<Sample>)>,
@@ -265,6 +268,7 @@ impl Judge {
             step_peak: 0.0,
             step_last_out: None,
             diverged: false,
+            airborne: -p0.z > CRASH_CLEARANCE_M,
             t_end: 0.0,
             mass_estimate_kg: scenario.vehicle.mass_kg * scenario.mass_estimate_ratio,
             recording,
@@ -319,7 +323,8 @@ impl Judge {
         let e = p - pd;
         self.t_end = tn;
         let landing = self.segment.trajectory.touchdown_s().is_some();
-        let crashed = p.z >= 0.0 && !landing && -pd.z > CRASH_CLEARANCE_M;
+        self.airborne |= -p.z > CRASH_CLEARANCE_M;
+        let crashed = self.airborne && p.z >= 0.0 && !landing && -pd.z > CRASH_CLEARANCE_M;
         if !e.iter().all(|v| v.is_finite()) || e.norm() > DIVERGED_M || crashed {
             self.diverged = true;
             return false;

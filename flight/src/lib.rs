@@ -15,6 +15,7 @@
 pub mod changes;
 pub mod config;
 pub mod deployment;
+pub mod hil;
 pub mod judge;
 pub mod metrics;
 pub mod scenario;

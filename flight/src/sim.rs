@@ -85,6 +85,22 @@ impl PlantSide {
     /// Advance step k with the rotor command held; returns the true position at t_{k+1}.
     #[inline]
     pub fn step(&mut self, k: u64, cmd: &Command) -> Vector3<f64> {
+        let wind = self.disturb(k);
+        self.plant.step(cmd, &wind, self.schedule.dt);
+        self.plant.state().p
+    }
+
+    /// Advance step k with rotor speed commands held (PX4 as the controller,
+    /// [`Plant::step_rotors`]); returns the true position at t_{k+1}.
+    pub fn step_rotors(&mut self, k: u64, rotor_cmd: &nalgebra::Vector4<f64>) -> Vector3<f64> {
+        let wind = self.disturb(k);
+        self.plant.step_rotors(rotor_cmd, &wind, self.schedule.dt);
+        self.plant.state().p
+    }
+
+    /// The disturbances of step k: the mass step when due, and the wind over the step.
+    #[inline]
+    fn disturb(&mut self, k: u64) -> Vector3<f64> {
         let sc = &self.scenario;
         let t = self.schedule.t(k);
         if let Some(m) = sc.disturbances.mass_step {
@@ -94,9 +110,17 @@ impl PlantSide {
             }
         }
         let altitude = -self.plant.state().p.z;
-        let wind = self.wind.step(altitude, self.schedule.dt);
-        self.plant.step(cmd, &wind, self.schedule.dt);
-        self.plant.state().p
+        self.wind.step(altitude, self.schedule.dt)
+    }
+
+    /// The plant, to place the vehicle (on the ground for PX4) before the flight.
+    pub fn plant_mut(&mut self) -> &mut Plant {
+        &mut self.plant
+    }
+
+    /// The wind now (NED) [m/s].
+    pub fn wind(&self) -> Vector3<f64> {
+        self.wind.current()
     }
 }
 

@@ -327,6 +327,35 @@ impl Plant {
         } else {
             self.rotor_commands(cmd)
         };
+        self.integrate(cmd, &rotor_cmd, wind_ned, dt);
+    }
+
+    /// Advance by `dt` with rotor speed commands Ω_cmd held (PX4 as the controller: its
+    /// actuator outputs mapped to rotor speeds, HIL_ACTUATOR_CONTROLS): each is clipped to
+    /// [0, Ω_max] and reached through the motor lag. Needs real actuators (with
+    /// `ideal_actuators` a rotor command has no meaning; the plant then holds its rotors).
+    pub fn step_rotors(&mut self, rotor_cmd: &Vector4<f64>, wind_ned: &Vector3<f64>, dt: f64) {
+        let max = self.vehicle.rotor_speed_max_rad_s;
+        let rotor_cmd = rotor_cmd.map(|w| {
+            if w.is_finite() {
+                w.clamp(0.0, max)
+            } else {
+                0.0
+            }
+        });
+        // With ideal actuators the wrench would be the (T, τ) command's: the rotors' own.
+        let (thrust, torque) = self.rotor_wrench();
+        self.integrate(&Command { thrust, torque }, &rotor_cmd, wind_ned, dt);
+    }
+
+    fn integrate(
+        &mut self,
+        cmd: &Command,
+        rotor_cmd: &Vector4<f64>,
+        wind_ned: &Vector3<f64>,
+        dt: f64,
+    ) {
+        let rotor_cmd = *rotor_cmd;
         let x = self.state.pack();
         let k1 = self.derivative(&x, cmd, &rotor_cmd, wind_ned);
         let k2 = self.derivative(&(x + k1 * (0.5 * dt)), cmd, &rotor_cmd, wind_ned);
@@ -410,6 +439,38 @@ mod tests {
             p.step(&up, &Vector3::zeros(), 0.001);
         }
         assert!(p.state().p.z < -0.01 && !p.on_ground());
+    }
+
+    #[test]
+    fn rotor_speed_commands_rest_climb_and_clip() {
+        let v = iris();
+        let mut p = Plant::new(&v, PlantOptions::default(), Vector3::zeros());
+        p.set_rotor_speeds(0.0);
+        for _ in 0..1000 {
+            p.step_rotors(&Vector4::zeros(), &Vector3::zeros(), 0.001);
+        }
+        assert!(p.on_ground() && p.state().p.z == 0.0);
+        assert!((p.specific_force_body().z + G).abs() < 1e-9);
+        // Commands beyond Ω_max are clipped: full speed, the thrust of the rotor limit.
+        let full = Vector4::repeat(2.0 * v.rotor_speed_max_rad_s);
+        for _ in 0..1000 {
+            p.step_rotors(&full, &Vector3::zeros(), 0.001);
+        }
+        assert!(p.state().rotor.max() <= v.rotor_speed_max_rad_s + 1e-9);
+        let (t, tau) = p.rotor_wrench();
+        assert!(
+            (t - v.max_thrust_n()).abs() < 0.01 * v.max_thrust_n(),
+            "{t}"
+        );
+        assert!(tau.norm() < 1e-6);
+        assert!(
+            p.state().p.z < -0.5,
+            "climbs at full speed: {}",
+            p.state().p.z
+        );
+        // A NaN command is a stopped rotor, never a NaN state.
+        p.step_rotors(&Vector4::repeat(f64::NAN), &Vector3::zeros(), 0.001);
+        assert!(p.state().p.iter().all(|x| x.is_finite()));
     }
 
     fn iris() -> Vehicle {

@@ -117,8 +117,9 @@ pub fn main_with(
             Process::GroundLink => Err(anyhow::anyhow!(
                 "ground_link is its own binary (services/ground_link), not a node of this crate"
             )),
-            Process::MavlinkBridge => Err(anyhow::anyhow!(
-                "mavlink_bridge is its own binary (services/mavlink_bridge), not a node of this crate"
+            Process::MavlinkBridge | Process::Px4Sim => Err(anyhow::anyhow!(
+                "{} is a binary of services/mavlink_bridge, not a node of this crate",
+                process.name()
             )),
         }
     });

@@ -58,7 +58,7 @@ mod tests {
             }
         }
         // Two plant sides, one per deployment: the built-in plant or PX4.
-        assert_eq!(PROCESS_TABLE.iter().filter(|k| k.plant_side).count(), 2);
+        assert_eq!(PROCESS_TABLE.iter().filter(|k| k.plant_side).count(), 3);
         let px4 = Graph {
             processes: vec![
                 Process::MavlinkBridge,
@@ -84,7 +84,7 @@ mod tests {
             processes: PROCESS_TABLE
                 .iter()
                 .map(|k| k.process)
-                .filter(|p| *p != Process::MavlinkBridge)
+                .filter(|p| !matches!(p, Process::MavlinkBridge | Process::Px4Sim))
                 .collect(),
             fusing: false,
         };

@@ -130,6 +130,8 @@ pub enum Process {
     GroundLink = 4,
     #[serde(rename = "mavlink_bridge")]
     MavlinkBridge = 5,
+    #[serde(rename = "px4_sim")]
+    Px4Sim = 6,
 }
 
 /// When a process uses a topic.
@@ -197,7 +199,7 @@ pub struct ProcessKind {
 }
 
 /// Every process kind, in start order.
-pub const PROCESS_TABLE: [ProcessKind; 6] = [
+pub const PROCESS_TABLE: [ProcessKind; 7] = [
     ProcessKind {
         process: Process::AttitudeControl,
         name: "attitude_control",
@@ -303,6 +305,20 @@ pub const PROCESS_TABLE: [ProcessKind; 6] = [
             always(Topic::LinkStatus),
             always(Topic::ChangeResult),
         ],
+        start_order: 4,
+        plant_side: true,
+    },
+    // The built-in plant as PX4's simulator (services/mavlink_bridge, `px4_sim`): PX4 (SITL
+    // or a board in HIL mode) connects to it on TCP 4560 and flies the plant with its own
+    // estimator and controllers; no quadstack controller runs. It paces nothing of ours:
+    // lockstep follows PX4's actuator messages.
+    ProcessKind {
+        process: Process::Px4Sim,
+        name: "px4_sim",
+        binary: "px4_sim",
+        short: "sim",
+        inputs: &[],
+        outputs: &[always(Topic::Monitor), always(Topic::LinkStatus)],
         start_order: 4,
         plant_side: true,
     },

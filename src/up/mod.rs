@@ -168,11 +168,16 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         Mode::Realtime => "realtime",
     };
     let result = &outcome.result;
+    let flown_by = if d.processes.contains(&shared_types::Process::Px4Sim) {
+        "PX4".to_string()
+    } else {
+        result.law.to_string()
+    };
     println!(
         "quadstack up: {} ({}), {} on {}, {:.1} s flown{} at {:.1}x real time",
         d.name,
         mode,
-        result.law,
+        flown_by,
         result.trajectory,
         result.duration_s,
         if outcome.completed {
@@ -182,10 +187,13 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         },
         outcome.realtime_factor
     );
-    print!(
-        "{}",
+    // PX4's own controllers flew (quadstack as PX4's simulator): its row, not a law's.
+    let text = if d.processes.contains(&shared_types::Process::Px4Sim) {
+        crate::report::render_with(&[], &[], &[("PX4".to_string(), result.clone())])
+    } else {
         crate::report::render(std::slice::from_ref(result), &[])
-    );
+    };
+    print!("{text}");
     if let Some(e) = &outcome.end_to_end_us {
         println!(
             "\nEnd to end (plant publishes step k -> actuator command k back), µs: p50 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} steps)",

@@ -102,7 +102,7 @@ impl<'a> Launcher<'a> {
                 self.p.bin_dir.join(kind.binary),
                 "cargo build --release -p ground_link",
             ),
-            None if process == Process::MavlinkBridge => (
+            None if matches!(process, Process::MavlinkBridge | Process::Px4Sim) => (
                 self.p.bin_dir.join(kind.binary),
                 "cargo build --release -p mavlink_bridge",
             ),
@@ -197,7 +197,8 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     // The plant side creates `monitor` when it starts: opened once it exists.
     let mut monitor_in: Option<ipc::Inbox<VehicleState>> = None;
     // The MAVLink bridge's link status, once the bridge has created it.
-    let flies_px4 = d.processes.contains(&Process::MavlinkBridge);
+    let flies_px4 =
+        d.processes.contains(&Process::MavlinkBridge) || d.processes.contains(&Process::Px4Sim);
     let mut link_in: Option<ipc::Inbox<LinkStatus>> = None;
     let mut link: Option<LinkStatus> = None;
     let launcher = Launcher::new(p)?;

@@ -26,7 +26,8 @@ use std::time::Duration;
 use flight::deployment::{AtEnd, EstimateSource, Mavlink};
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult,
-    MavSeverity, MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+    MavSeverity, MavState, MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::MavlinkVersion;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -287,6 +288,20 @@ pub struct Bridge {
     /// The estimate's last height and the flight's start height (NED z) [m].
     last_z: Option<f64>,
     start_z: Option<f64>,
+    /// What the setpoint stream carries.
+    pub stream: Stream,
+    /// The position stream's target while not flying (PX4's local NED) [m].
+    pub hold: Vector3<f64>,
+}
+
+/// The setpoint stream's kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    /// SET_ATTITUDE_TARGET: body rates and normalised thrust (quadstack's laws fly PX4).
+    Attitude,
+    /// SET_POSITION_TARGET_LOCAL_NED: position, velocity and acceleration (PX4's own
+    /// controllers fly a trajectory; the simulator's offboard link).
+    Position,
 }
 
 impl Bridge {
@@ -329,6 +344,8 @@ impl Bridge {
             queued_at: VecDeque::new(),
             last_z: None,
             start_z: None,
+            stream: Stream::Attitude,
+            hold: Vector3::zeros(),
         }
     }
 
@@ -391,6 +408,65 @@ impl Bridge {
             type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
             ..SET_ATTITUDE_TARGET_DATA::DEFAULT
         })
+    }
+
+    fn position_target(
+        &self,
+        now: Duration,
+        p: &Vector3<f64>,
+        v: &Vector3<f64>,
+        a: &Vector3<f64>,
+    ) -> MavMessage {
+        let (ts, tc) = self.header_ids();
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: Self::time_boot_ms(now),
+            x: p.x as f32,
+            y: p.y as f32,
+            z: p.z as f32,
+            vx: v.x as f32,
+            vy: v.y as f32,
+            vz: v.z as f32,
+            afx: a.x as f32,
+            afy: a.y as f32,
+            afz: a.z as f32,
+            yaw: 0.0,
+            yaw_rate: 0.0,
+            target_system: ts,
+            target_component: tc,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            // Position, velocity and acceleration all used (feed-forward), yaw held at 0.
+            type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        })
+    }
+
+    /// The trajectory's reference (PX4's local NED): forwarded as
+    /// SET_POSITION_TARGET_LOCAL_NED while flying, the link up and the stream due. A
+    /// non-finite reference is refused and counted.
+    pub fn on_position(
+        &mut self,
+        now: Duration,
+        p: &Vector3<f64>,
+        v: &Vector3<f64>,
+        a: &Vector3<f64>,
+    ) -> Option<MavMessage> {
+        if self.phase != Phase::Flying || !self.link_up {
+            return None;
+        }
+        if !p
+            .iter()
+            .chain(v.iter())
+            .chain(a.iter())
+            .all(|x| x.is_finite())
+        {
+            self.counters.setpoints_refused += 1;
+            return None;
+        }
+        if !self.due(now) {
+            return None;
+        }
+        let m = self.position_target(now, p, v, a);
+        self.count_sent(now);
+        Some(m)
     }
 
     fn count_sent(&mut self, now: Duration) {
@@ -867,7 +943,12 @@ impl Bridge {
         // its thrust.
         if self.phase == Phase::Idle && self.due(now) {
             let thrust = if px4.armed { self.hover as f32 } else { 0.0 };
-            let m = self.attitude_target(now, [0.0; 3], thrust);
+            let m = match self.stream {
+                Stream::Attitude => self.attitude_target(now, [0.0; 3], thrust),
+                Stream::Position => {
+                    self.position_target(now, &self.hold, &Vector3::zeros(), &Vector3::zeros())
+                }
+            };
             self.count_sent(now);
             out.push(Event::Send(m));
         }

@@ -7,14 +7,19 @@
 //! - [`transport`]: UDP, TCP and serial links from connection strings;
 //! - [`bridge`]: the logic (PX4 found, streams requested, offboard then arming, link loss,
 //!   thrust normalisation, the flight's start and end), without I/O;
-//! - [`node`]: the process around it (iceoryx2 topics, the judge).
+//! - [`node`]: the process around it (iceoryx2 topics, the judge);
+//! - [`hil`] and [`sim`]: the other direction — the built-in plant as PX4's simulator
+//!   (`px4_sim`: TCP 4560, HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION out,
+//!   HIL_ACTUATOR_CONTROLS in, lockstep), PX4's own controllers judged on the thesis's plant.
 //!
 //! The `mavlink` crate (rust-mavlink 0.21, common dialect) gives the message types, their
 //! payloads, CRC_EXTRA, the checksum and signing.
 
 pub mod bridge;
 pub mod frame;
+pub mod hil;
 pub mod node;
+pub mod sim;
 pub mod transport;
 
 pub use mavlink;

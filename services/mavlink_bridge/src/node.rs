@@ -39,23 +39,23 @@ const CHANNEL: usize = 1024;
 /// After the flight: how long the bridge waits for PX4's answer to the end command.
 const END_GRACE: Duration = Duration::from_secs(3);
 
-struct Incoming {
-    at: Instant,
-    system_id: u8,
-    component_id: u8,
-    version: MavlinkVersion,
-    msg: MavMessage,
+pub(crate) struct Incoming {
+    pub at: Instant,
+    pub system_id: u8,
+    pub component_id: u8,
+    pub version: MavlinkVersion,
+    pub msg: MavMessage,
 }
 
 /// What the receiving thread counted, shared with the loop.
 #[derive(Default)]
-struct Shared {
-    counters: Mutex<Counters>,
-    undecodable: AtomicU64,
-    dropped: AtomicU64,
+pub(crate) struct Shared {
+    pub counters: Mutex<Counters>,
+    pub undecodable: AtomicU64,
+    pub dropped: AtomicU64,
 }
 
-fn signing(d: &Deployment, outgoing: bool) -> Result<Option<SigningData>> {
+pub(crate) fn signing(d: &Deployment, outgoing: bool) -> Result<Option<SigningData>> {
     let Some(m) = &d.mavlink else { return Ok(None) };
     let Some(path) = &m.signing_key else {
         return Ok(None);
@@ -71,10 +71,10 @@ fn signing(d: &Deployment, outgoing: bool) -> Result<Option<SigningData>> {
 
 /// An eventfd the receiving thread signals after it handed messages over: the loop sleeps on it
 /// and on the setpoint topic's wake-up at once, so a frame is taken the moment it arrives.
-struct Doorbell(i32);
+pub(crate) struct Doorbell(i32);
 
 impl Doorbell {
-    fn new() -> Result<Self> {
+    pub fn new() -> Result<Self> {
         // SAFETY: eventfd has no memory arguments; the descriptor is owned here.
         let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
         if fd < 0 {
@@ -107,7 +107,7 @@ impl Drop for Doorbell {
     }
 }
 
-fn spawn_receiver(
+pub(crate) fn spawn_receiver(
     mut rx: transport::Rx,
     parser_signing: Option<SigningData>,
     stop: Arc<AtomicBool>,
@@ -643,7 +643,13 @@ fn vehicle_answer(request_id: u64, accepted: bool, reason: &str) -> ChangeResult
     }
 }
 
-fn link_status(b: &Bridge, c: &Counters, shared: &Shared, now: Duration, seq: u64) -> LinkStatus {
+pub(crate) fn link_status(
+    b: &Bridge,
+    c: &Counters,
+    shared: &Shared,
+    now: Duration,
+    seq: u64,
+) -> LinkStatus {
     let px4 = b.px4;
     LinkStatus {
         timestamp_ns: now.as_nanos() as u64,

@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+mod common;
+
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn quadstack() -> PathBuf {
@@ -91,18 +93,7 @@ impl Flight {
     }
     /// Wait (with a deadline) until up's log contains `what`.
     fn wait_log(&self, what: &str, within: Duration) -> String {
-        let end = Instant::now() + within;
-        loop {
-            let log = self.log();
-            if log.contains(what) {
-                return log;
-            }
-            assert!(
-                Instant::now() < end,
-                "`{what}` not in up's log within {within:?}:\n{log}"
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
+        common::wait_log(&self.log, "up", what, within)
     }
     /// Wait for every child to exit (the stand-in ends after its duration, up after the land).
     fn wait_all(&mut self, within: Duration) {
