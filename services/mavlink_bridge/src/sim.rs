@@ -50,6 +50,8 @@ use crate::transport;
 /// component 51 for its own messages; PX4 does not check them).
 const SIM_SYSTEM: u8 = 1;
 const SIM_COMPONENT: u8 = 51;
+/// The environment variable naming PX4 SITL's binary (also read by `compare --px4`).
+pub const PX4_ENV: &str = "QUADSTACK_PX4";
 /// After the flight's end: how long (simulated) the plant keeps PX4 flying while it lands.
 const LANDING_S: f64 = 20.0;
 
@@ -68,6 +70,9 @@ pub struct SimOutcome {
     pub speed: f64,
     /// Real time: HIL_SENSOR send instants against their schedule [µs].
     pub sensor_jitter_us: Option<Percentiles>,
+    /// Lockstep: wall time from one HIL_SENSOR to the next once PX4 steps [µs] — PX4's
+    /// compute plus ours plus the two socket hops.
+    pub lockstep_period_us: Option<Percentiles>,
     pub counters: SimCounters,
 }
 
@@ -393,9 +398,9 @@ struct Flight {
     lost: bool,
 }
 
-/// Settled at the trajectory's start: within this distance [m] and speed [m/s] ...
-const SETTLE_BAND_M: f64 = 0.05;
-const SETTLE_SPEED_M_S: f64 = 0.05;
+/// Settled at the trajectory's start: within the judge's own settling band (5% of the
+/// trajectory's characteristic length, [`flight::metrics::ST_BAND`]) and slower than that
+/// band per second ...
 /// ... for this long [s]; the judged part starts anyway after [`CLIMB_MAX_S`].
 const SETTLE_HOLD_S: f64 = 2.0;
 const CLIMB_MAX_S: f64 = 30.0;
@@ -500,6 +505,8 @@ pub fn simulate(
     let mut stepped_wall = Duration::ZERO;
     let mut stepped_sim = 0.0;
     let mut jitter: Vec<f64> = Vec::with_capacity(1 << 16);
+    let mut periods: Vec<f64> = Vec::with_capacity(1 << 16);
+    let mut last_send: Option<Instant> = None;
     let mut completed = false;
     let t_dt = 1.0 / plant_hz as f64;
     // What PX4 was sent once the plant steps (lockstep: a function of the scenario and PX4's
@@ -662,6 +669,7 @@ pub fn simulate(
                     c.parser.counters.bytes_skipped
                 );
                 client = None;
+                last_send = None;
                 cmd = None;
                 waiting_since = Instant::now();
                 continue 'run;
@@ -745,6 +753,12 @@ pub fn simulate(
                 specific_force: plant.specific_force_body(),
                 airspeed: (st.v - side.wind()).norm(),
             };
+            if lockstep && !booting {
+                let at = Instant::now();
+                if let Some(l) = last_send.replace(at) {
+                    periods.push((at - l).as_secs_f64() * 1e6);
+                }
+            }
             let mut d = (!booting).then_some(&mut digest);
             let mut r = c.send(&mut raw, &sensors.sensor(t_us, &truth), d.as_deref_mut());
             counters.sensors_sent += 1;
@@ -768,6 +782,7 @@ pub fn simulate(
                     now.as_secs_f64()
                 );
                 client = None;
+                last_send = None;
                 cmd = None;
                 waiting_since = Instant::now();
             }
@@ -861,8 +876,8 @@ pub fn simulate(
                 if f.judge.is_none() {
                     // To the trajectory's start, and settle there.
                     let r0 = sc.trajectory.sample(0.0);
-                    let near = (truth.p - r0.p).norm() < SETTLE_BAND_M
-                        && truth.v.norm() < SETTLE_SPEED_M_S;
+                    let band = flight::metrics::ST_BAND * sc.trajectory.characteristic_length_m();
+                    let near = (truth.p - r0.p).norm() < band && truth.v.norm() < band;
                     f.settled_since = if near {
                         f.settled_since.or(Some(t_now))
                     } else {
@@ -873,7 +888,7 @@ pub fn simulate(
                     if settled || late {
                         if late && !settled {
                             tracing::warn!(
-                                "PX4 did not settle within {SETTLE_BAND_M} m of the trajectory's start in {CLIMB_MAX_S} s: judged from where it is"
+                                "PX4 did not settle within {band:.2} m of the trajectory's start in {CLIMB_MAX_S} s: judged from where it is"
                             );
                         }
                         tracing::info!(
@@ -1009,20 +1024,50 @@ pub fn simulate(
             end_to_end_us: None,
         }
     });
+    let lockstep_period_us = Percentiles::of(&mut periods);
+    if let Some(p) = &lockstep_period_us {
+        tracing::info!(
+            "lockstep period (HIL_SENSOR to HIL_SENSOR, wall): p50 {:.0} µs, p99 {:.0} µs",
+            p.p50,
+            p.p99
+        );
+    }
     Ok(SimOutcome {
         outcome,
         speed,
         sensor_jitter_us,
+        lockstep_period_us,
         counters,
     })
 }
 
 /// The process in a deployment (`quadstack up`).
 pub fn run(d: &flight::deployment::Deployment, args: &nodes::Args) -> Result<()> {
-    let hil = d
+    let mut hil = d
         .hil
         .clone()
         .context("the deployment has no [hil] section")?;
+    // PX4 SITL started here when the deployment names no binary but the environment does
+    // (as for `compare --px4`).
+    if hil.px4.is_none() {
+        if let Some(p) = std::env::var_os(PX4_ENV) {
+            let binary = PathBuf::from(p);
+            if !binary.is_file() {
+                anyhow::bail!("{PX4_ENV}={}: no such file", binary.display());
+            }
+            hil.px4 = Some(Px4Launch {
+                binary,
+                airframe: flight::hil::PX4_HIL_AIRFRAME,
+            });
+        }
+    }
+    if hil.px4.is_none() {
+        tracing::info!(
+            "waiting for PX4 on tcp {} (start it: PX4_SYS_AUTOSTART={} px4 -d; or set {PX4_ENV})",
+            hil.listen,
+            flight::hil::PX4_HIL_AIRFRAME
+        );
+    }
     let bus = nodes::bus(args, Process::Px4Sim)?;
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
