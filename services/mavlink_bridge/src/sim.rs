@@ -555,10 +555,11 @@ pub fn simulate(
             match listener.accept() {
                 Ok((s, peer)) => {
                     counters.second_clients_refused += 1;
-                    tracing::warn!(
+                    last_refusal = format!(
                         "a second client from {peer} refused: PX4 from {} is being served",
                         client.as_ref().map_or("?".into(), |c| c.peer.to_string())
                     );
+                    tracing::warn!("{last_refusal}");
                     let _ = s.shutdown(std::net::Shutdown::Both);
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
@@ -662,6 +663,7 @@ pub fn simulate(
             }
             if let Some(why) = gone {
                 counters.clients_dropped += 1;
+                last_refusal = format!("PX4 link dropped at t = {now_sim:.2} s: {why}");
                 tracing::warn!(
                     "PX4 link dropped at t = {now_sim:.2} s: {why}; the rotors stop, the next connection is served ({} frames, {} with a bad checksum, {} bytes skipped)",
                     c.parser.counters.frames_ok,

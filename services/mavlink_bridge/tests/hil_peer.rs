@@ -202,6 +202,11 @@ fn a_pymavlink_client_gets_px4s_sensors_and_flies_the_plant_in_lockstep() {
         f(r, "disarmed_vz_cm_s") > f(r, "full_vz_cm_s") + 300.0,
         "{r}"
     );
+    // It falls back, rests on the ground (never below it, no bounce) and takes off again.
+    assert_eq!(r["landed_alt_mm"].as_i64(), Some(488_000), "{r}");
+    assert_eq!(r["landed_vz_cm_s"].as_i64(), Some(0), "{r}");
+    assert!(r["lowest_alt_mm"].as_i64().unwrap() >= 488_000, "{r}");
+    assert!(r["again_alt_mm"].as_i64().unwrap() > 489_000, "{r}");
     // Lockstep is deterministic: the same answers give the same sensor stream, bit for bit
     // (time_usec aside: how long PX4's boot took on the wall clock moves the clock's start).
     // The server's digest covers every HIL_SENSOR/GPS/STATE payload it sent once the plant
@@ -217,7 +222,7 @@ fn a_pymavlink_client_gets_px4s_sensors_and_flies_the_plant_in_lockstep() {
         .unwrap()
         .parse()
         .unwrap();
-    assert!(n >= 700, "{d0}");
+    assert!(n >= 1700, "{d0}");
 }
 
 #[test]

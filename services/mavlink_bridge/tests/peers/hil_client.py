@@ -148,6 +148,18 @@ def check(port):
     # Full outputs but disarmed: the rotors stop, the climb ends.
     f.step([1, 1, 1, 1], False, 250)
     out["disarmed_vz_cm_s"] = f.vz
+    # Still disarmed: it falls back onto the ground and rests there (no sinking, no bounce).
+    lowest = None
+    for _ in range(750):
+        f.step([0, 0, 0, 0], False, 1)
+        if f.alt_mm is not None:
+            lowest = f.alt_mm if lowest is None else min(lowest, f.alt_mm)
+    out["landed_alt_mm"] = f.alt_mm
+    out["landed_vz_cm_s"] = f.vz
+    out["lowest_alt_mm"] = lowest
+    # And takes off again.
+    f.step([1, 1, 1, 1], True, 250)
+    out["again_alt_mm"] = f.alt_mm
     out["lockstep_sensor_dt_us"] = sorted(set(f.sensor_dt))
     out["sensors_between_gps"] = sorted(set(f.gps_between[1:]))
     out["lockstep_digest"] = f.digest.hexdigest()
