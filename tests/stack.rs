@@ -186,6 +186,24 @@ fn lockstep_processes_equal_the_in_process_run() {
         "law = \"BS\"\nduration_s = 15.0\ntrajectory = { kind = \"circular\" }\n[disturbances]\nwind = { mean_ned_m_s = [4.0, 0.0, 0.0], turbulence_w20_kt = 15.0, seed = 3 }\n",
     );
     let (_, v) = run_up(&dep, &instance("equiv"));
+    // A clean exit leaves no iceoryx2 file of the instance behind (shared memory, node and
+    // service files; before, its node-id segment stayed in /dev/shm, one per instance).
+    let prefix = shared_types::iceoryx2_prefix(&instance("equiv"));
+    let mut left = Vec::new();
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/nodes",
+        "/tmp/iceoryx2/services",
+    ] {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            if n.starts_with(&prefix) {
+                left.push(format!("{dir}/{n}"));
+            }
+        }
+    }
+    assert!(left.is_empty(), "left behind: {left:?}");
     let d = Deployment::load(&dep).unwrap();
     let (inproc, _) = flight::sim::run(&d.scenario, None);
     for (i, a) in ["x", "y", "z"].iter().enumerate() {

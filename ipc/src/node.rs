@@ -1,5 +1,5 @@
 //! [`Bus`]: the iceoryx2 node of one process in one deployment instance. All its files carry
-//! the instance's prefix (`qs_<instance>_`) and every service is
+//! the instance's prefix (`qs_<instance>.`) and every service is
 //! `quadstack/<instance>/<topic>`, so two instances (or two tests) on one machine never meet.
 //! Also the instance-wide housekeeping: live nodes, dead-node cleanup, purge. Which port
 //! carries a topic is chosen in [`crate::ports`].
@@ -151,6 +151,24 @@ impl Bus {
         let mut n = 0;
         walk(std::path::Path::new("/dev/shm"), &prefix, &mut n);
         walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut n);
+        // A node's directory is named by its id alone (no prefix): once its files are gone it
+        // is empty and left behind. Empty ones older than a few seconds are nobody's (a node
+        // being created fills its directory at once).
+        if let Ok(rd) = std::fs::read_dir("/tmp/iceoryx2/nodes") {
+            for e in rd.flatten() {
+                let p = e.path();
+                let old = e
+                    .metadata()
+                    .and_then(|m| m.modified())
+                    .ok()
+                    .and_then(|t| t.elapsed().ok())
+                    .is_some_and(|age| age > std::time::Duration::from_secs(5));
+                let empty = std::fs::read_dir(&p).is_ok_and(|mut d| d.next().is_none());
+                if old && empty && std::fs::remove_dir(&p).is_ok() {
+                    n += 1;
+                }
+            }
+        }
         Ok(n)
     }
 

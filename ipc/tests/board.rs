@@ -101,7 +101,7 @@ fn a_corrupted_board_is_skipped_and_the_next_one_used() {
     let first = Bus::open(&inst, "first").unwrap();
     let old = first.outbox::<VehicleState>(Topic::Monitor).unwrap();
     let want = format!("service_name = \"quadstack/{inst}/monitor/b0\"");
-    let prefix = format!("qs_{inst}_");
+    let prefix = shared_types::iceoryx2_prefix(&inst);
     let config = std::fs::read_dir("/tmp/iceoryx2/services")
         .unwrap()
         .flatten()

@@ -109,9 +109,11 @@ pub fn service_name(instance: &str, topic: Topic) -> String {
 }
 
 /// The iceoryx2 `global.prefix` for an instance: every shared-memory and node file starts
-/// with it, so node lists and dead-node cleanup see only this instance.
+/// with it, so node lists, dead-node cleanup and purges see only this instance.
 pub fn iceoryx2_prefix(instance: &str) -> String {
-    format!("qs_{instance}_")
+    // Ended by a character no instance name has (letters, digits, - and _), so one
+    // instance's prefix is never the start of another's: "qs_a." is not "qs_a_b.".
+    format!("qs_{instance}.")
 }
 
 /// The process kinds.

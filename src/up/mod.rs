@@ -144,6 +144,14 @@ pub struct UpReport<'a> {
 pub fn up(opts: &UpOptions) -> Result<()> {
     let prepared = prepare::prepare(opts)?;
     let ended = supervisor::supervise(opts, &prepared)?;
+    // Every process is reaped and the supervisor's own node closed: what iceoryx2 leaves of
+    // the instance (its node-id management segment, empty node directories) goes too, so
+    // runs do not pile files up in /dev/shm (unless another node of the instance is live —
+    // a `status` attached — then the next start cleans up).
+    match ipc::Bus::purge(&prepared.instance) {
+        Ok(n) => tracing::debug!("removed {n} iceoryx2 file(s) of `{}`", prepared.instance),
+        Err(e) => tracing::debug!("{e}"),
+    }
     let d = &prepared.deployment;
     if let Some(o) = &ended.outcome_note {
         eprintln!("quadstack up: {o}");

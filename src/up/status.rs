@@ -85,7 +85,7 @@ pub fn status(instance: Option<&str>) -> Result<()> {
     Ok(())
 }
 
-/// Instance names seen in iceoryx2's files (prefix `qs_<instance>_`).
+/// Instance names seen in iceoryx2's files (prefix `qs_<instance>.`).
 fn discover_instances() -> Vec<String> {
     let mut out: Vec<String> = Vec::new();
     for dir in [
@@ -98,7 +98,7 @@ fn discover_instances() -> Vec<String> {
             for e in rd.flatten() {
                 let n = e.file_name().to_string_lossy().into_owned();
                 if let Some(rest) = n.strip_prefix("qs_") {
-                    if let Some(pos) = rest.rfind('_') {
+                    if let Some(pos) = rest.find('.') {
                         let inst = rest[..pos].to_string();
                         if !inst.is_empty() && !out.contains(&inst) {
                             out.push(inst);
