@@ -15,6 +15,7 @@
 pub mod changes;
 pub mod config;
 pub mod deployment;
+pub mod fuzz;
 pub mod hil;
 pub mod judge;
 pub mod metrics;

@@ -31,22 +31,7 @@ fn shipped(dir: &str) -> Vec<(PathBuf, String)> {
 const ALPHABET: &[u8] = b"=[]{}\"'.,#\n -_0123456789eE+naninfxyz";
 
 fn mutate(text: &str, edits: &[(usize, u8, u8)]) -> String {
-    let mut b = text.as_bytes().to_vec();
-    for &(at, what, c) in edits {
-        if b.is_empty() {
-            break;
-        }
-        let i = at % b.len();
-        let c = ALPHABET[c as usize % ALPHABET.len()];
-        match what % 3 {
-            0 => b[i] = c,
-            1 => b.insert(i, c),
-            _ => {
-                b.remove(i);
-            }
-        }
-    }
-    String::from_utf8_lossy(&b).into_owned()
+    String::from_utf8_lossy(&flight::fuzz::mutate(text.as_bytes(), edits, ALPHABET)).into_owned()
 }
 
 fn load_both(text: &str, path: &Path) {

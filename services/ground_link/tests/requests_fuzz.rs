@@ -21,22 +21,7 @@ const VALID: &[&[u8]] = &[
 const ALPHABET: &[u8] = b"{}[]\":,. -+eE0123456789naNIfktrulsx\\";
 
 fn mutate(body: &[u8], edits: &[(usize, u8, u8)]) -> Vec<u8> {
-    let mut b = body.to_vec();
-    for &(at, what, c) in edits {
-        if b.is_empty() {
-            break;
-        }
-        let i = at % b.len();
-        let c = ALPHABET[c as usize % ALPHABET.len()];
-        match what % 3 {
-            0 => b[i] = c,
-            1 => b.insert(i, c),
-            _ => {
-                b.remove(i);
-            }
-        }
-    }
-    b
+    flight::fuzz::mutate(body, edits, ALPHABET)
 }
 
 fn every_request(body: &[u8]) {
