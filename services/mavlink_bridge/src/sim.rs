@@ -312,6 +312,8 @@ struct Offboard {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
     raw: MAVLinkV2MessageRaw,
+    /// Our system and component id on the link (the config's).
+    ids: (u8, u8),
     seq: u8,
     events: Vec<Event>,
     /// truth − PX4's local position, averaged on the ground before the flight (PX4's local
@@ -339,6 +341,7 @@ impl Offboard {
         );
         Ok(Self {
             bridge,
+            ids: (cfg.system_id, cfg.component_id),
             tx,
             incoming,
             shared,
@@ -356,8 +359,8 @@ impl Offboard {
 
     fn send(&mut self, m: &MavMessage) {
         let header = MavHeader {
-            system_id: self.bridge_ids().0 as u32,
-            component_id: self.bridge_ids().1,
+            system_id: self.ids.0 as u32,
+            component_id: self.ids.1,
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
@@ -365,10 +368,6 @@ impl Offboard {
         if let Err(e) = self.tx.send(bytes) {
             tracing::debug!("offboard send: {e}");
         }
-    }
-
-    fn bridge_ids(&self) -> (u8, u8) {
-        (1, 191)
     }
 }
 
@@ -503,7 +502,6 @@ pub fn simulate(
     let mut flight: Option<Flight> = None;
     let mut first_actuator_s: Option<f64> = None;
     let mut stepped_wall = Duration::ZERO;
-    let mut stepped_sim = 0.0;
     let mut jitter: Vec<f64> = Vec::with_capacity(1 << 16);
     let mut periods: Vec<f64> = Vec::with_capacity(1 << 16);
     let mut last_send: Option<Instant> = None;
@@ -791,7 +789,6 @@ pub fn simulate(
         }
         if first_actuator_s.is_some() {
             stepped_wall += step_t0.elapsed();
-            stepped_sim += substeps as f64 * t_dt;
         }
 
         // The offboard link, on simulated time (PX4's clock in lockstep).
@@ -962,6 +959,7 @@ pub fn simulate(
             p.health.rejected = counters.actuators_refused;
             if !last_refusal.is_empty() {
                 p.health.last_refusal = shared_types::put_text(&last_refusal);
+                last_refusal.clear();
             }
             p.health.stats.tick();
             p.health.maybe_publish()?;
@@ -991,7 +989,6 @@ pub fn simulate(
         counters.second_clients_refused,
         counters.clients_dropped
     );
-    let _ = stepped_sim;
     tracing::info!(
         "sensor stream digest {:016x} over {digested} HIL_SENSOR since the plant first stepped",
         digest.finish()
