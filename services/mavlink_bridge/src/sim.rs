@@ -489,6 +489,7 @@ pub fn simulate(
 
     let mut counters = SimCounters::default();
     let mut last_refusal = String::new();
+    let mut drop_after: Option<String> = None;
     let mut raw = MAVLinkV2MessageRaw::new();
     let mut buf = vec![0u8; 64 * 1024];
     let mut events: Vec<ClientEvent> = Vec::with_capacity(16);
@@ -636,6 +637,7 @@ pub fn simulate(
                 }
             }
             let mut gone = None;
+            let mut fresh = false;
             for e in events.drain(..) {
                 match e {
                     ClientEvent::Actuators(a) => {
@@ -655,9 +657,16 @@ pub fn simulate(
                             );
                         }
                         cmd = Some(a);
+                        fresh = true;
                     }
                     ClientEvent::Gone(why) => gone = Some(why),
                 }
+            }
+            // Actuator messages that came before the peer hung up are flown first (in
+            // lockstep, whether the close is seen in the same read or the next must not
+            // change what is simulated); the drop follows the step.
+            if fresh && gone.is_some() {
+                drop_after = gone.take();
             }
             if let Some(why) = gone {
                 counters.clients_dropped += 1;
@@ -775,7 +784,18 @@ pub fn simulate(
             if r.is_ok() && n_sensor.is_multiple_of(hb_every) {
                 r = c.send(&mut raw, &heartbeat(), None);
             }
-            if let Err(e) = r {
+            if let Some(why) = drop_after.take() {
+                counters.clients_dropped += 1;
+                last_refusal = format!("PX4 link dropped at t = {:.2} s: {why}", now.as_secs_f64());
+                tracing::warn!(
+                    "PX4 link dropped at t = {:.2} s: {why}; the rotors stop, the next connection is served",
+                    now.as_secs_f64()
+                );
+                client = None;
+                last_send = None;
+                cmd = None;
+                waiting_since = Instant::now();
+            } else if let Err(e) = r {
                 counters.clients_dropped += 1;
                 tracing::warn!(
                     "PX4 link dropped at t = {:.2} s: sending: {e}",
