@@ -237,8 +237,21 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
 /// `quadstack sim --scenario FILE`.
 pub fn sim(path: &Path, json: Option<&Path>, out: Option<&Path>) -> Result<()> {
     let scenario = Scenario::load(path)?;
+    if let Some((i, f)) = scenario
+        .faults
+        .iter()
+        .enumerate()
+        .find(|(_, f)| !f.in_process())
+    {
+        anyhow::bail!(
+            "{}: faults[{i}]: a `{}` fault needs the processes: fly it with `quadstack up` (a deployment) or `quadstack chaos`",
+            path.display(),
+            f.name()
+        );
+    }
     let record = out.map(|_| RECORD_HZ);
-    let (r, rec) = crate::sim::run(&scenario, record);
+    let flown = flight::sim::fly(&scenario, record);
+    let (r, rec) = (flown.result, flown.recording);
     println!(
         "quadstack sim: {} — {} on {} ({}), vehicle {}, {} s, mass_estimate_ratio {}",
         scenario.name,
@@ -250,10 +263,48 @@ pub fn sim(path: &Path, json: Option<&Path>, out: Option<&Path>) -> Result<()> {
         scenario.mass_estimate_ratio
     );
     let runs = vec![r];
-    let text = crate::report::render(&runs, &[]);
+    let mut text = crate::report::render(&runs, &[]);
+    if let Some(f) = &flown.faults {
+        text.push_str(&fault_lines(f, &flown.transitions));
+    }
     print!("{text}");
     let results = vec![(runs[0].clone(), rec)];
     finish_outputs(&runs, &[], &results, &[], &text, json, out)
+}
+
+/// What a flight's faults did, for `sim` and `up`.
+pub fn fault_lines(
+    f: &flight::failsafe::FaultReport,
+    transitions: &[(
+        f64,
+        &'static str,
+        flight::failsafe::Mode,
+        flight::failsafe::Mode,
+    )],
+) -> String {
+    let s = |x: Option<f64>| x.map_or("never".to_string(), |v| format!("{v:.3} s"));
+    let mut out = format!(
+        "\nFaults: {} — detected after {}, recovered after {}, max deviation {:.3} m, worst failsafe {}\n",
+        flight::failsafe::outcome(f),
+        s(f.detected_after_s),
+        s(f.recovered_after_s),
+        f.max_deviation_m,
+        flight::failsafe::Mode::from_index(f.worst_mode).map_or("?", |m| m.name()),
+    );
+    for (t, who, from, to) in transitions.iter().take(20) {
+        out.push_str(&format!(
+            "  {t:>8.3} s  {who}: {} -> {}\n",
+            from.name(),
+            to.name()
+        ));
+    }
+    if transitions.len() > 20 {
+        out.push_str(&format!(
+            "  ... {} more transitions\n",
+            transitions.len() - 20
+        ));
+    }
+    out
 }
 
 fn finish_outputs(

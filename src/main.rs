@@ -41,8 +41,34 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
+    /// Fly a campaign of faults (kill, stop, drop, corrupt, ...) against the process stack,
+    /// one case each; print detection, recovery, deviation and outcome per case.
+    Chaos(ChaosArgs),
     /// Benchmarks (timing; not tests).
     Bench(BenchArgs),
+    /// A load for a chaos fault (started by the supervisor): `load cpu` spins until killed,
+    /// `load memory MIB` holds and touches that much memory until killed.
+    #[command(hide = true)]
+    Load { what: String, mib: Option<u64> },
+}
+
+#[derive(Args)]
+struct ChaosArgs {
+    /// The campaign file (see configs/chaos/).
+    #[arg(long)]
+    campaign: PathBuf,
+    /// Write one object per case as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Fly the campaign's realtime_deployment instead of its (lockstep) deployment.
+    #[arg(long)]
+    realtime: bool,
+    /// Directory holding the process binaries (default: next to quadstack).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Exit non-zero if any case ends `lost` or leaves shared-memory files.
+    #[arg(long)]
+    check: bool,
 }
 
 #[derive(Args)]
@@ -319,7 +345,21 @@ fn run() -> Result<()> {
             instance: a.instance,
             bin_dir: a.bin_dir,
             status_line: false,
+            faults: Vec::new(),
         }),
+        Command::Chaos(a) => {
+            let r = quadstack::chaos::chaos(&quadstack::chaos::ChaosOptions {
+                campaign: a.campaign,
+                json: a.json,
+                realtime: a.realtime,
+                bin_dir: a.bin_dir,
+            })?;
+            if a.check {
+                quadstack::chaos::check(&r)?;
+            }
+            Ok(())
+        }
+        Command::Load { what, mib } => load(&what, mib),
         Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
         Command::Sweep(a) => {
             use quadstack::sweep::{self, campaign::Campaign};
@@ -440,5 +480,30 @@ fn run() -> Result<()> {
                 Ok(())
             }
         },
+    }
+}
+
+/// The body of a load fault's process.
+fn load(what: &str, mib: Option<u64>) -> Result<()> {
+    match (what, mib) {
+        ("cpu", None) => {
+            let mut x: u64 = 1;
+            loop {
+                x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+            }
+        }
+        ("memory", Some(mib)) => {
+            let n = (mib as usize) << 20;
+            let mut v = vec![0u8; n];
+            loop {
+                // Touch every page again and again, so it stays resident.
+                for i in (0..n).step_by(4096) {
+                    v[i] = v[i].wrapping_add(1);
+                }
+                std::hint::black_box(&v);
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        }
+        _ => bail!("load: `cpu` or `memory MIB`"),
     }
 }

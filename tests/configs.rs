@@ -34,6 +34,17 @@ fn every_config_file_loads() {
         quadstack::sweep::campaign::Campaign::load(&p).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
+    // configs/chaos: the campaigns (each checks every case against its deployments) and the
+    // stacks they fly.
+    for p in files("configs/chaos") {
+        let text = std::fs::read_to_string(&p).unwrap();
+        if text.contains("[[cases]]") {
+            quadstack::chaos::Campaign::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        } else {
+            flight::deployment::Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        }
+        n += 1;
+    }
     let pos = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/gains/position.toml"),
     )
@@ -60,6 +71,7 @@ fn every_config_file_loads() {
                 "gains",
                 "deployments",
                 "campaigns",
+                "chaos",
                 "zenoh"
             ]
             .contains(&s.as_str()),

@@ -1020,7 +1020,7 @@ fn restart_over(transport: &str) {
         sp_age < 50_000.0,
         "{transport}: attitude's setpoint is {sp_age} µs old at the end"
     );
-    assert_eq!(v["runs"][0]["diverged"], false, "{transport}");
+    assert_eq!(v["runs"][0]["diverged"], false, "{transport}: {stderr}");
 }
 
 #[test]

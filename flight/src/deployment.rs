@@ -34,7 +34,7 @@ use serde::Deserialize;
 
 use crate::config::{self, ConfigError};
 use crate::scenario::Scenario;
-use shared_types::{Graph, Process};
+use shared_types::{Graph, Process, Topic};
 
 /// How the loops are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -127,6 +127,9 @@ struct DeploymentFile {
     mavlink: Option<MavlinkFile>,
     #[serde(default)]
     hil: Option<crate::hil::HilFile>,
+    /// Faults injected in flight, besides the flight's own `[[flight.faults]]`.
+    #[serde(default)]
+    faults: Vec<toml::Table>,
     flight: toml::Table,
 }
 
@@ -603,7 +606,7 @@ impl Deployment {
             );
         }
         let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
-        let scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
+        let mut scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
             ConfigError::Field {
                 file,
                 field,
@@ -819,6 +822,58 @@ impl Deployment {
                 "ground_link.listen",
                 format!("`{listen}`: a tls/ endpoint needs tls_certificate and tls_private_key, and they need a tls/ endpoint"),
             ));
+        }
+        // The deployment's faults join the flight's; each must name a process that runs and a
+        // topic that flows in this deployment.
+        let own = crate::faults::parse(&d.faults, scenario.duration_s)
+            .map_err(|e| field(&e.field, e.reason))?;
+        let n_flight = scenario.faults.len();
+        scenario.faults.extend(own);
+        for (i, f) in scenario.faults.iter().enumerate() {
+            let at = if i < n_flight {
+                format!("flight.faults[{i}]")
+            } else {
+                format!("faults[{}]", i - n_flight)
+            };
+            if let Some(p) = f.process() {
+                if !processes.contains(&p) {
+                    return Err(field(
+                        &format!("{at}.process"),
+                        format!(
+                            "`{}` does not run in this deployment ({})",
+                            p.name(),
+                            d.processes.join(", ")
+                        ),
+                    ));
+                }
+            }
+            if let Some(t) = f.topic() {
+                if !graph.produced(t) {
+                    return Err(field(
+                        &format!("{at}.topic"),
+                        format!(
+                            "`{}` does not flow in this deployment{}",
+                            t.name(),
+                            match t {
+                                Topic::Truth => " (it is the truth estimator's input; this flight fuses sensors)",
+                                Topic::Sensors => " (it is a fusing estimator's input; this flight uses the truth estimator)",
+                                _ => "",
+                            }
+                        ),
+                    ));
+                }
+            }
+            let plant_side = graph.plant_side();
+            if f.layer() == crate::faults::Layer::Plant && plant_side != Some(Process::HilBridge) {
+                return Err(field(
+                    &format!("{at}.kind"),
+                    format!(
+                        "a `{}` fault changes the built-in plant; this deployment's plant side is {}",
+                        f.name(),
+                        plant_side.map_or("none", |p| p.name())
+                    ),
+                ));
+            }
         }
         let ground_link = GroundLink {
             zenoh_config,

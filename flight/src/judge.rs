@@ -239,6 +239,7 @@ pub struct Judge {
     recording: Option<(u64, Vec<Sample>)>,
     est_sq: [f64; 3],
     est_n: u64,
+    last_error: Vector3<f64>,
 }
 
 impl Judge {
@@ -274,8 +275,14 @@ impl Judge {
             recording,
             est_sq: [0.0; 3],
             est_n: 0,
+            last_error: Vector3::zeros(),
             scenario: scenario.clone(),
         }
+    }
+
+    /// The position error (NED) of the last judged step [m].
+    pub fn last_error(&self) -> Vector3<f64> {
+        self.last_error
     }
 
     /// The reference from now on (position control published a new segment).
@@ -321,6 +328,7 @@ impl Judge {
         let tn = self.schedule.t(k + 1);
         let pd = self.segment.sample(tn).p;
         let e = p - pd;
+        self.last_error = e;
         self.t_end = tn;
         let landing = self.segment.trajectory.touchdown_s().is_some();
         self.airborne |= -p.z > CRASH_CLEARANCE_M;
@@ -424,10 +432,12 @@ pub struct FlightOutcome {
     pub realtime_factor: f64,
     /// Real time: plant publishes step k → the actuator command of step k is back [µs].
     pub end_to_end_us: Option<Percentiles>,
+    /// A flight with faults: what they did (`quadstack chaos`).
+    pub faults: Option<crate::failsafe::FaultReport>,
 }
 
 impl shared_types::wire::Wire for FlightOutcome {
     fn wire_name() -> &'static str {
-        "quadstack.FlightOutcome.v1"
+        "quadstack.FlightOutcome.v2"
     }
 }

@@ -9,12 +9,16 @@
 //! - [`judge`]: a flight's metrics from what was flown (truth, reference, commands), the
 //!   same for every plant side, and the typed [`judge::FlightOutcome`];
 //! - [`changes`]: changes in flight (gains, law, trajectory), scripted or live;
+//! - [`faults`]: faults injected at given times (`[[faults]]`), and [`failsafe`]: the
+//!   failsafes as one state machine, with the checks that refuse implausible input;
 //! - [`deployment`]: which processes (from the process table), mode, transport, scheduling;
 //! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort, chattering, online.
 
 pub mod changes;
 pub mod config;
 pub mod deployment;
+pub mod failsafe;
+pub mod faults;
 pub mod fuzz;
 pub mod hil;
 pub mod judge;

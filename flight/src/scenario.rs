@@ -92,6 +92,9 @@ pub struct ScenarioFile {
     /// Changes in flight, in time order (see [`crate::changes`]).
     #[serde(default)]
     pub changes: Vec<toml::Table>,
+    /// Faults injected in flight (see [`crate::faults`]).
+    #[serde(default)]
+    pub faults: Vec<toml::Table>,
 }
 
 fn default_vehicle() -> String {
@@ -248,6 +251,8 @@ pub struct Scenario {
     pub estimator_gains: ComplementaryGains,
     /// Scripted changes, validated against the flight.
     pub changes: Vec<Change>,
+    /// Faults injected in flight, validated against the flight ([`crate::faults`]).
+    pub faults: Vec<crate::faults::Fault>,
     /// The condition label used in reports (calm, wind, mass-step, or custom).
     pub condition: String,
 }
@@ -331,12 +336,14 @@ impl Scenario {
             sensors: f.sensors,
             estimator_gains: f.estimator_gains,
             changes: Vec::new(),
+            faults: Vec::new(),
             condition: String::new(),
         };
         let mut s = s;
         s.condition = s.derived_condition().into();
         s.validate().map_err(fe)?;
         s.changes = changes::parse(&f.changes, s.law, s.duration_s).map_err(fe)?;
+        s.faults = crate::faults::parse(&f.faults, s.duration_s).map_err(fe)?;
         Ok(s)
     }
 
@@ -506,6 +513,7 @@ impl Scenario {
             sensors: SensorConfig::default(),
             estimator_gains: ComplementaryGains::default(),
             changes: Vec::new(),
+            faults: Vec::new(),
             condition: condition.name().into(),
         })
     }

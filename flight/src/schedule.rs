@@ -47,3 +47,60 @@ impl Schedule {
         self.n_att as f64 * self.dt
     }
 }
+
+/// When a loop that runs every `n` plant steps is due: on the first sample at or past its
+/// next step. In lockstep every due step's sample arrives (the plant waits for the chain), so
+/// this is `k % n == 0`; in real time a topic holds the newest value and a consumer that was
+/// kept off the CPU may see step k+1 without step k: the loop then runs on k+1 instead of
+/// skipping a whole period. (The law still integrates with its nominal period: a run one
+/// step late is off by 1/n of a period in its integral and derivative terms, as any
+/// real-time jitter is.)
+#[derive(Debug, Clone, Copy)]
+pub struct Due {
+    n: u64,
+    next: u64,
+}
+
+impl Due {
+    pub fn every(n: u64) -> Self {
+        Self {
+            n: n.max(1),
+            next: 0,
+        }
+    }
+
+    /// Whether the loop runs on the sample of step `k` (and if so, the next due step moves on).
+    pub fn take(&mut self, k: u64) -> bool {
+        if k < self.next {
+            return false;
+        }
+        self.next = (k / self.n + 1) * self.n;
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Due;
+
+    #[test]
+    fn a_loop_is_due_on_its_steps_and_on_the_first_sample_past_a_skipped_one() {
+        let mut d = Due::every(4);
+        let ran: Vec<u64> = (0..13).filter(|&k| d.take(k)).collect();
+        assert_eq!(
+            ran,
+            vec![0, 4, 8, 12],
+            "every sample seen: exactly the multiples"
+        );
+        let mut d = Due::every(4);
+        let ran: Vec<u64> = [0, 1, 2, 3, 5, 6, 9, 13, 14, 16]
+            .into_iter()
+            .filter(|&k| d.take(k))
+            .collect();
+        assert_eq!(
+            ran,
+            vec![0, 5, 9, 13, 16],
+            "4, 8 and 12 skipped: the next sample runs"
+        );
+    }
+}

@@ -15,11 +15,18 @@ use position_control::{Model, PositionController, Refused, ThrustVectorSp};
 use vehicle::{SensorSample, State};
 
 use crate::changes::ChangeWhat;
+use crate::failsafe::{
+    finite_sensors, finite_sp, finite_state, AttitudeFailsafe, EscFailsafe, FaultReport,
+    FaultTracker, Mode, SampleCheck, StateCheck,
+};
+use crate::faults::{fault_step, FaultKind, Layer, Stamped, TopicFault};
 pub use crate::judge::{
     EstimationError, Judge, MassStepResult, Recording, RunResult, Sample, Segment, OFFSET_WINDOW_S,
 };
 use crate::scenario::Scenario;
+use crate::schedule::Due;
 pub use crate::schedule::Schedule;
+use shared_types::Topic;
 
 /// The plant side of a flight: the plant, the wind and the disturbances (the external force,
 /// the mass step), the sensor model. The plant process is a shell around this; the judge is
@@ -31,6 +38,11 @@ pub struct PlantSide {
     wind: Wind,
     step_applied: bool,
     sensors: SensorModel,
+    /// The plant faults ([`crate::faults`]) by step, in order, and the next to land.
+    faults: Vec<(u64, FaultKind)>,
+    next_fault: usize,
+    /// A gust in progress: its velocity (NED) and the step it ends at.
+    gust: Option<(Vector3<f64>, u64)>,
 }
 
 impl PlantSide {
@@ -51,8 +63,19 @@ impl PlantSide {
             r0.p + Vector3::from(scenario.plant.initial_offset_ned_m),
         );
         plant.set_external_force(Vector3::from(scenario.disturbances.force_ned_n));
+        let schedule = Schedule::new(&scenario.rates, scenario.duration_s);
+        let mut faults: Vec<(u64, FaultKind)> = scenario
+            .faults
+            .iter()
+            .filter(|f| f.layer() == Layer::Plant)
+            .map(|f| (fault_step(schedule.dt, f.at_s), f.kind))
+            .collect();
+        faults.sort_by_key(|f| f.0);
         Self {
-            schedule: Schedule::new(&scenario.rates, scenario.duration_s),
+            faults,
+            next_fault: 0,
+            gust: None,
+            schedule,
             plant,
             wind: Wind::new(scenario.disturbances.wind),
             step_applied: false,
@@ -109,8 +132,43 @@ impl PlantSide {
                 self.step_applied = true;
             }
         }
+        while let Some(&(at, kind)) = self.faults.get(self.next_fault) {
+            if at > k {
+                break;
+            }
+            self.next_fault += 1;
+            match kind {
+                FaultKind::ImuBias {
+                    accel_m_s2,
+                    gyro_rad_s,
+                } => self.sensors.add_bias(accel_m_s2, gyro_rad_s),
+                FaultKind::Gust {
+                    velocity_ned_m_s,
+                    duration_s,
+                } => {
+                    let end = fault_step(self.schedule.dt, t + duration_s);
+                    self.gust = Some((Vector3::from(velocity_ned_m_s), end));
+                }
+                FaultKind::MotorLoss {
+                    rotor,
+                    thrust_ratio,
+                } => self.plant.set_rotor_thrust_ratio(rotor, thrust_ratio),
+                FaultKind::MassStep { ratio } => self
+                    .plant
+                    .set_mass_kg(self.scenario.vehicle.mass_kg * ratio),
+                _ => {}
+            }
+        }
         let altitude = -self.plant.state().p.z;
-        self.wind.step(altitude, self.schedule.dt)
+        let wind = self.wind.step(altitude, self.schedule.dt);
+        match self.gust {
+            Some((g, end)) if k < end => wind + g,
+            Some(_) => {
+                self.gust = None;
+                wind
+            }
+            None => wind,
+        }
     }
 
     /// The plant, to place the vehicle (on the ground for PX4) before the flight.
@@ -310,51 +368,53 @@ pub fn change_step(schedule: &Schedule, at_s: f64) -> u64 {
 }
 
 /// Fly one scenario in-process, lockstep: the same sides the processes run, in one loop,
-/// with the scenario's scripted changes applied at their steps.
+/// with the scenario's scripted changes applied at their steps (and its faults injected,
+/// [`fly`]).
 pub fn run(scenario: &Scenario, record_hz: Option<f64>) -> (RunResult, Option<Recording>) {
-    let mut plant = PlantSide::new(scenario);
-    let mut judge = plant.judge(record_hz);
-    let mut position = PositionSide::new(scenario);
-    let mut attitude = AttitudeSide::new(scenario);
-    let mut estimator = EstimatorSide::new(scenario);
-    let fusing = scenario.estimator != EstimatorKind::Truth;
-    let sched = plant.schedule;
-    let changes: Vec<(u64, &ChangeWhat)> = scenario
-        .changes
-        .iter()
-        .map(|c| (change_step(&sched, c.at_s), &c.what))
-        .collect();
-    let mut next_change = 0;
+    let f = fly(scenario, record_hz);
+    (f.result, f.recording)
+}
+
+/// A flight's result, its recording, and what its faults did.
+#[derive(Debug, Clone)]
+pub struct Flown {
+    pub result: RunResult,
+    pub recording: Option<Recording>,
+    /// With faults: detection, recovery, deviation, outcome ([`crate::failsafe`]).
+    pub faults: Option<FaultReport>,
+    /// With faults: the failsafe transitions (attitude loop, plant ESCs) in flight.
+    pub transitions: Vec<(f64, &'static str, Mode, Mode)>,
+}
+
+/// [`run`], with the faults' report. Process faults (kill, stop, load) need the processes:
+/// the caller refuses them ([`Scenario::faults`] holds them all).
+pub fn fly(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
+    if scenario.faults.iter().any(|f| f.in_process()) {
+        return fly_faulted(scenario, record_hz);
+    }
+    let Sides {
+        mut plant,
+        mut judge,
+        mut position,
+        mut attitude,
+        mut estimator,
+        fusing,
+        sched,
+    } = Sides::new(scenario, record_hz);
+    let mut changes = Scripted::new(scenario, &sched);
     let mut sp = initial_setpoint(scenario);
     let mut cmd = Command::hover(&scenario.vehicle);
     let mut thrust = scenario.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
-    // With the truth estimator nothing reads the sensors: they are not sampled (6% of a
-    // flight's time; the sensor model's own generator makes the results the same either way).
-    let idle = SensorSample {
-        t_s: 0.0,
-        accel: Vector3::zeros(),
-        gyro: Vector3::zeros(),
-        fix: None,
-    };
     for k in 0..sched.steps {
-        let sensors = if fusing { plant.sensors(k) } else { idle };
+        let sensors = if fusing { plant.sensors(k) } else { IDLE };
         let truth = plant.truth();
         let x = estimator.update(&truth, &sensors);
         if fusing {
             judge.record_estimate(&x, &truth);
         }
         if sched.position_due(k) {
-            while next_change < changes.len() && changes[next_change].0 <= k {
-                // Scripted changes were validated at load; one refused here is a defect of
-                // that check, and the flight goes on without it (as the stack's would).
-                if let Ok(a) = position.apply(k, &x, changes[next_change].1) {
-                    if let Some(s) = a.segment {
-                        judge.set_reference(s);
-                    }
-                }
-                next_change += 1;
-            }
+            changes.apply_due(k, &x, &mut position, &mut judge);
             sp = position.update(k, &x);
             judge.set_mass_estimate(position.controller().law().terms().mass_estimate_kg);
         }
@@ -370,5 +430,302 @@ pub fn run(scenario: &Scenario, record_hz: Option<f64>) -> (RunResult, Option<Re
             break;
         }
     }
-    judge.finish()
+    let (result, recording) = judge.finish();
+    Flown {
+        result,
+        recording,
+        faults: None,
+        transitions: Vec::new(),
+    }
+}
+
+/// The sides of one in-process flight and its judge.
+struct Sides {
+    plant: PlantSide,
+    judge: Judge,
+    position: PositionSide,
+    attitude: AttitudeSide,
+    estimator: EstimatorSide,
+    fusing: bool,
+    sched: Schedule,
+}
+
+impl Sides {
+    fn new(scenario: &Scenario, record_hz: Option<f64>) -> Self {
+        let plant = PlantSide::new(scenario);
+        Self {
+            judge: plant.judge(record_hz),
+            position: PositionSide::new(scenario),
+            attitude: AttitudeSide::new(scenario),
+            estimator: EstimatorSide::new(scenario),
+            fusing: scenario.estimator != EstimatorKind::Truth,
+            sched: plant.schedule,
+            plant,
+        }
+    }
+}
+
+/// With the truth estimator nothing reads the sensors: they are not sampled (6% of a
+/// flight's time; the sensor model's own generator makes the results the same either way).
+const IDLE: SensorSample = SensorSample {
+    t_s: 0.0,
+    accel: Vector3::new(0.0, 0.0, 0.0),
+    gyro: Vector3::new(0.0, 0.0, 0.0),
+    fix: None,
+};
+
+/// The scenario's scripted changes, applied at their steps.
+struct Scripted<'a> {
+    changes: Vec<(u64, &'a ChangeWhat)>,
+    next: usize,
+}
+
+impl<'a> Scripted<'a> {
+    fn new(scenario: &'a Scenario, sched: &Schedule) -> Self {
+        Self {
+            changes: scenario
+                .changes
+                .iter()
+                .map(|c| (change_step(sched, c.at_s), &c.what))
+                .collect(),
+            next: 0,
+        }
+    }
+
+    fn apply_due(&mut self, k: u64, x: &State, position: &mut PositionSide, judge: &mut Judge) {
+        while self.next < self.changes.len() && self.changes[self.next].0 <= k {
+            // Scripted changes were validated at load; one refused here is a defect of that
+            // check, and the flight goes on without it (as the stack's would).
+            if let Ok(a) = position.apply(k, x, self.changes[self.next].1) {
+                if let Some(s) = a.segment {
+                    judge.set_reference(s);
+                }
+            }
+            self.next += 1;
+        }
+    }
+}
+
+/// The in-process flight with faults: each topic's samples pass the injector
+/// ([`TopicFault`]) and the checks of their consumer, each loop runs on the first good sample
+/// at or past its due step ([`Due`], as the processes do), the attitude loop flies its
+/// failsafe ([`AttitudeFailsafe`]) and the plant its ESC timeout ([`EscFailsafe`]) — the
+/// same code the processes run at their ports.
+fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
+    let Sides {
+        mut plant,
+        mut judge,
+        mut position,
+        mut attitude,
+        mut estimator,
+        fusing,
+        sched,
+    } = Sides::new(scenario, record_hz);
+    let dt = sched.dt;
+    let faults = &scenario.faults;
+    let mut changes = Scripted::new(scenario, &sched);
+    let mut truth_in = TopicFault::<State>::new(faults, Topic::Truth, dt);
+    let mut sensors_in = TopicFault::<SensorSample>::new(faults, Topic::Sensors, dt);
+    let mut state_pos = TopicFault::<State>::new(faults, Topic::State, dt);
+    let mut state_att = state_pos.clone();
+    let mut sp_in = TopicFault::<ThrustVectorSp>::new(faults, Topic::ThrustVectorSp, dt);
+    let mut act_in = TopicFault::<Command>::new(faults, Topic::Actuator, dt);
+    let mut est_check = SampleCheck::default();
+    let mut pos_check = StateCheck::default();
+    let mut att_check = StateCheck::default();
+    let mut sp_check = SampleCheck::default();
+    let mut act_check = SampleCheck::default();
+    let mut pos_due = Due::every(sched.n_pos);
+    let mut att_due = Due::every(sched.n_att);
+    let v = &scenario.vehicle;
+    let mut att_fs = AttitudeFailsafe::new(
+        sched.n_pos,
+        sched.n_att,
+        dt,
+        v.mass_kg * scenario.mass_estimate_ratio * vehicle::G,
+        v.max_thrust_n(),
+    );
+    let mut esc = EscFailsafe::new(sched.n_att);
+    let first_fault = faults
+        .iter()
+        .filter(|f| f.in_process())
+        .map(|f| fault_step(dt, f.at_s))
+        .min()
+        .unwrap_or(0);
+    let mut tracker = FaultTracker::new(first_fault, dt);
+    let mut transitions = Vec::new();
+    let mut sp = initial_setpoint(scenario);
+    let mut held = Command::hover(v);
+    let mut thrust = v.hover_thrust_n();
+    let mut omega_d = Vector3::zeros();
+    let stamp = |k: u64| k * sched.dt_ns;
+    let mut refusals = 0u64;
+    let mut last_estimate: Option<State> = None;
+    let mut x_att = plant.truth();
+    for k in 0..sched.steps {
+        let truth = plant.truth();
+        // The estimator's input: the truth or the sensors of step k.
+        let input = if fusing {
+            let s = plant.sensors(k);
+            sensors_in
+                .apply(Stamped {
+                    seq: k,
+                    timestamp_ns: stamp(k),
+                    value: s,
+                })
+                .map(|s| {
+                    (
+                        s.seq,
+                        s.timestamp_ns,
+                        truth,
+                        s.value,
+                        finite_sensors(&s.value),
+                    )
+                })
+        } else {
+            truth_in
+                .apply(Stamped {
+                    seq: k,
+                    timestamp_ns: stamp(k),
+                    value: truth,
+                })
+                .map(|s| (s.seq, s.timestamp_ns, s.value, IDLE, finite_state(&s.value)))
+        };
+        let estimate = match input {
+            // The estimate goes out as step k's, whatever (delayed) sample it came from.
+            Some((seq, ts, t, s, finite)) if est_check.check(seq, ts, finite).is_ok() => {
+                let x = estimator.update(&t, &s);
+                if fusing {
+                    judge.record_estimate(&x, &truth);
+                }
+                last_estimate = Some(x);
+                Some(Stamped {
+                    seq: k,
+                    timestamp_ns: stamp(k),
+                    value: x,
+                })
+            }
+            // A refused input: the estimator publishes its last estimate again (its consumers
+            // see a stuck estimate), as the process does.
+            _ => last_estimate.map(|x| Stamped {
+                seq: k,
+                timestamp_ns: stamp(k),
+                value: x,
+            }),
+        };
+        // Position control: it answers every due step of the samples it takes — with a
+        // setpoint, or with none when its state was lost or refused (the lockstep answer
+        // that lets attitude control go on).
+        let mut sp_out: Option<Option<Stamped<ThrustVectorSp>>> = None;
+        if let Some(e) = estimate {
+            let got = state_pos
+                .apply(e)
+                .filter(|s| pos_check.check(s.seq, s.timestamp_ns, &s.value).is_ok());
+            if pos_due.take(e.seq) {
+                sp_out = Some(got.map(|s| {
+                    changes.apply_due(e.seq, &s.value, &mut position, &mut judge);
+                    let out = position.update(e.seq, &s.value);
+                    judge.set_mass_estimate(position.controller().law().terms().mass_estimate_kg);
+                    Stamped {
+                        seq: e.seq,
+                        timestamp_ns: e.timestamp_ns,
+                        value: out,
+                    }
+                }));
+            }
+        }
+        // Attitude control: its setpoint input, then its loop on the last good state.
+        match sp_out {
+            Some(Some(s)) => match sp_in.apply(s) {
+                Some(s)
+                    if sp_check
+                        .check(s.seq, s.timestamp_ns, finite_sp(&s.value))
+                        .is_ok() =>
+                {
+                    att_fs.good_setpoint(s.seq, &s.value);
+                    sp = s.value;
+                }
+                _ => att_fs.bad_setpoint(),
+            },
+            Some(None) => att_fs.bad_setpoint(),
+            None => {}
+        }
+        let mut cmd_out = None;
+        if let Some(e) = estimate {
+            if let Some(s) = state_att
+                .apply(e)
+                .filter(|s| att_check.check(s.seq, s.timestamp_ns, &s.value).is_ok())
+            {
+                att_fs.good_state(e.seq);
+                x_att = s.value;
+            }
+            if att_due.take(e.seq) {
+                let before = att_fs.mode;
+                let used = att_fs.step(e.seq, &x_att, &sp);
+                if att_fs.mode != before {
+                    transitions.push((sched.t(k), "attitude_control", before, att_fs.mode));
+                }
+                let (out, mut c) = attitude.update(&x_att, &used);
+                if att_fs.mode == Mode::MotorsOff {
+                    c.thrust = 0.0;
+                }
+                if att_fs.mode == Mode::MotorsOff || att_fs.blind() {
+                    c.torque = Vector3::zeros();
+                }
+                thrust = out.thrust_n;
+                omega_d = out.omega_d;
+                judge.record_command(k, thrust, &omega_d);
+                cmd_out = Some(Stamped {
+                    seq: e.seq,
+                    timestamp_ns: e.timestamp_ns,
+                    value: c,
+                });
+            }
+        }
+        // The plant: its actuator input and its ESC timeout.
+        if let Some(c) = cmd_out.and_then(|c| act_in.apply(c)) {
+            let finite = c.value.thrust.is_finite() && c.value.torque.iter().all(|x| x.is_finite());
+            if act_check.check(c.seq, c.timestamp_ns, finite).is_ok() {
+                esc.good_command(c.seq);
+                held = c.value;
+            }
+        }
+        let before = esc.mode;
+        let cmd = esc.fly(k, &held);
+        if esc.mode != before {
+            transitions.push((sched.t(k), "hil_bridge", before, esc.mode));
+        }
+        let p = plant.step(k, &cmd);
+        let alive = judge.step(k, &p, thrust, &omega_d);
+        let refused = est_check.refused
+            + pos_check.refused
+            + att_check.refused
+            + sp_check.refused
+            + act_check.refused;
+        let noticed = refused > refusals;
+        refusals = refused;
+        let worst = att_fs.mode.max(esc.mode).max(if noticed {
+            Mode::Degraded
+        } else {
+            Mode::Nominal
+        });
+        tracker.step(
+            k,
+            &judge.last_error(),
+            worst,
+            plant.plant().state().v.z,
+            plant.plant().on_ground(),
+        );
+        if !alive {
+            tracker.lost();
+            break;
+        }
+    }
+    let (result, recording) = judge.finish();
+    Flown {
+        result,
+        recording,
+        faults: Some(tracker.report()),
+        transitions,
+    }
 }

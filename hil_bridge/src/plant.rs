@@ -149,6 +149,9 @@ pub struct Plant {
     inv_tau_down: f64,
     /// External disturbance force in NED [N] (part of h).
     external_force: Vector3<f64>,
+    /// Each rotor's thrust coefficient [N s²/rad²]: the vehicle's, times what a damaged rotor
+    /// keeps ([`Plant::set_rotor_thrust_ratio`]).
+    rotor_coefficient: Vector4<f64>,
     /// Acceleration at the end of the last step (NED) [m/s²].
     accel: Vector3<f64>,
     time_s: f64,
@@ -175,8 +178,17 @@ impl Plant {
             inv_tau_up: 1.0 / vehicle.motor_time_constant_up_s,
             inv_tau_down: 1.0 / vehicle.motor_time_constant_down_s,
             external_force: Vector3::zeros(),
+            rotor_coefficient: Vector4::repeat(vehicle.thrust_coefficient),
             accel: Vector3::zeros(),
             time_s: 0.0,
+        }
+    }
+
+    /// Rotor `i` (the mixer's order) produces `ratio` of its thrust from now on (a damaged
+    /// propeller or a weak motor: a fault). The controller is not told.
+    pub fn set_rotor_thrust_ratio(&mut self, i: usize, ratio: f64) {
+        if i < 4 && ratio.is_finite() {
+            self.rotor_coefficient[i] = self.vehicle.thrust_coefficient * ratio.clamp(0.0, 1.0);
         }
     }
 
@@ -228,12 +240,12 @@ impl Plant {
 
     #[inline]
     fn wrench_from_rotors(&self, rotor: &Vector4<f64>) -> (f64, Vector3<f64>) {
-        let c = self.vehicle.thrust_coefficient;
+        let c = &self.rotor_coefficient;
         let t = [
-            c * rotor[0] * rotor[0],
-            c * rotor[1] * rotor[1],
-            c * rotor[2] * rotor[2],
-            c * rotor[3] * rotor[3],
+            c[0] * rotor[0] * rotor[0],
+            c[1] * rotor[1] * rotor[1],
+            c[2] * rotor[2] * rotor[2],
+            c[3] * rotor[3] * rotor[3],
         ];
         self.mixer.forward(&t)
     }

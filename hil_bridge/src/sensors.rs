@@ -94,6 +94,14 @@ impl SensorModel {
         }
     }
 
+    /// The IMU's biases step by these amounts (FRD) and stay (a fault).
+    pub fn add_bias(&mut self, accel_m_s2: [f64; 3], gyro_rad_s: [f64; 3]) {
+        for i in 0..3 {
+            self.cfg.accel_bias_m_s2[i] += accel_m_s2[i];
+            self.cfg.gyro_bias_rad_s[i] += gyro_rad_s[i];
+        }
+    }
+
     fn n3(&mut self, sigma: f64) -> Vector3<f64> {
         let mut v = Vector3::zeros();
         for x in v.iter_mut() {

@@ -39,8 +39,6 @@ message!(
     q_wxyz,
     w_frd_rad_s
 );
-message!(ActuatorCommand, torque_frd_nm);
-message!(RateThrustSetpoint, rates_frd_rad_s);
 
 /// The message checks of the types whose finiteness is not a list of array fields.
 macro_rules! message_with {
@@ -73,6 +71,11 @@ message_with!(Health, |m| fin(&[
     m.period_p99_us,
     m.period_max_us
 ]) && fin(&m.input_age_us));
+message_with!(ActuatorCommand, |m| fin(&m.torque_frd_nm)
+    && m.thrust_n.is_finite());
+message_with!(RateThrustSetpoint, |m| fin(&m.rates_frd_rad_s)
+    && m.thrust_n.is_finite()
+    && m.thrust_normalised.is_finite());
 // A NaN gain or trajectory parameter is passed on, so position_control refuses it with its
 // reason (counted in health, answered on change_result) instead of the inbox dropping it
 // silently.
@@ -153,7 +156,7 @@ pub fn sp_to_msg(
         yaw_rate_rad_s: sp.yaw_rate,
         mass_estimate_kg,
         law,
-        _pad: 0,
+        no_output: 0,
     }
 }
 

@@ -129,6 +129,29 @@ impl Bus {
         Self::purge(instance)
     }
 
+    /// The iceoryx2 files of an instance still in /dev/shm and /tmp/iceoryx2.
+    pub fn leftovers(instance: &str) -> Vec<String> {
+        let prefix = iceoryx2_prefix(instance);
+        fn walk(dir: &std::path::Path, prefix: &str, out: &mut Vec<String>) {
+            let Ok(rd) = std::fs::read_dir(dir) else {
+                return;
+            };
+            for e in rd.flatten() {
+                let p = e.path();
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with(prefix) {
+                    out.push(p.display().to_string());
+                } else if p.is_dir() {
+                    walk(&p, prefix, out);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        walk(std::path::Path::new("/dev/shm"), &prefix, &mut out);
+        walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut out);
+        out
+    }
+
     pub fn purge(instance: &str) -> Result<usize> {
         if !Self::live_nodes(instance)?.is_empty() {
             anyhow::bail!("instance `{instance}` has live nodes: not purging its files");

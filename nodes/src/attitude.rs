@@ -1,24 +1,26 @@
 //! The `attitude_control` process: `state` and `thrust_vector_sp` in, `rate_thrust_sp` and
 //! `actuator` out, at the attitude rate. In lockstep, on a step where the position law runs,
-//! it waits for that step's setpoint; in real time it uses the newest one, and without one
-//! newer than the staleness bound it holds level and descends slowly (design.md §6).
+//! it waits for that step's setpoint while position control answers; in real time it uses
+//! the newest one. Each input passes the fault injector and the checks of the in-process
+//! flight, and the failsafe ([`flight::failsafe::AttitudeFailsafe`]) decides what is flown:
+//! the law's setpoint, a level hold, a landing at a bounded rate, motors off (design.md §6).
+//! Its mode travels with every actuator command and in health.
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use flight::deployment::{Deployment, Mode};
+use flight::failsafe::{finite_sp, AttitudeFailsafe, Mode as Failsafe, SampleCheck, StateCheck};
+use flight::faults::{Stamped, TopicFault};
 use flight::sim::{initial_setpoint, AttitudeSide};
 use ipc::convert::{msg_to_sp, msg_to_state};
 use ipc::Received;
 use shared_types::{
-    ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic, VehicleState,
+    put_text, ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic,
+    VehicleState,
 };
 use vehicle::ThrustVectorSp;
 
-use crate::{period_us, Args, HealthReporter, STALL};
-
-/// A position setpoint older than this many position periods is treated as lost.
-const STALE_PERIODS: u64 = 5;
-/// Fraction of hover thrust used to descend when the position input is lost.
-const LAND_THRUST_RATIO: f64 = 0.95;
+use crate::inject::ProcessFaults;
+use crate::{period_us, Args, HealthReporter, Waited, STALL};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::AttitudeControl)?;
@@ -31,11 +33,26 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         .inbox::<VehicleState>(Topic::State)?
         .with_spin(crate::spin(d))
         .with_due_poll(crate::due_poll(d));
-    let mut side = AttitudeSide::new(&d.scenario);
+    let sc = &d.scenario;
+    let mut side = AttitudeSide::new(sc);
     let sched = side.schedule;
-    let mut sp = initial_setpoint(&d.scenario);
-    let mut sp_seq: Option<u64> = None;
-    let hover = d.scenario.vehicle.mass_kg * d.scenario.mass_estimate_ratio * vehicle::G;
+    let mut sp = initial_setpoint(sc);
+    let hover = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
+    let mut failsafe = AttitudeFailsafe::new(
+        sched.n_pos,
+        sched.n_att,
+        sched.dt,
+        hover,
+        sc.vehicle.max_thrust_n(),
+    )
+    .with_grace(crate::grace_steps(d));
+    // The same injectors and checks the in-process flight puts at these ports.
+    let mut state_fault = TopicFault::<vehicle::State>::new(&sc.faults, Topic::State, sched.dt);
+    let mut sp_fault =
+        TopicFault::<ThrustVectorSp>::new(&sc.faults, Topic::ThrustVectorSp, sched.dt);
+    let mut state_check = StateCheck::default();
+    let mut sp_check = SampleCheck::default();
+    let mut inject = ProcessFaults::new(d, Process::AttitudeControl, args.restarts);
     let mut health = HealthReporter::new(
         &bus,
         Process::AttitudeControl,
@@ -43,6 +60,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         2.0 * period_us(d, sched.n_att),
     )?;
     let mut due = crate::Due::every(sched.n_att);
+    // Lockstep: wait for each position step's setpoint while position control answers; after
+    // it did not (gone, or stalled past PATIENCE) take what comes without waiting until it
+    // answers again.
+    let mut waiting = d.mode == Mode::Lockstep;
+    let mut chain = crate::Chain::new(d, args, Process::AttitudeControl);
+    // The last good state (a refused one is not flown on).
+    let mut x = vehicle::State::at_rest(nalgebra::Vector3::from(sc.trajectory.sample(0.0).p));
     loop {
         let m = match state_in.wait_next(STALL)? {
             Received::Message(m) => m,
@@ -54,34 +78,107 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             }
             Received::Stop => break,
         };
+        inject.at(m.seq);
+        let got = state_fault.apply(Stamped {
+            seq: m.seq,
+            timestamp_ns: m.timestamp_ns,
+            value: msg_to_state(&m),
+        });
+        if let Some(s) = got {
+            match state_check.check(s.seq, s.timestamp_ns, &s.value) {
+                Ok(()) => {
+                    failsafe.good_state(m.seq);
+                    x = s.value;
+                }
+                Err(r) => {
+                    health.last_refusal = put_text(&format!("state {}: {}", s.seq, r.reason()));
+                }
+            }
+        }
+        // Every due step of a sample taken is answered, on the last good state.
         if !due.take(m.seq) {
             continue;
         }
         health.stats.tick();
         let k = m.seq;
-        if d.mode == Mode::Lockstep && sched.position_due(k) {
-            match sp_in.wait_for(STALL, |s| s.seq >= k)? {
-                Received::Message(s) => {
-                    sp = msg_to_sp(&s);
-                    sp_seq = Some(s.seq);
+        let position_step = sched.position_due(k);
+        let received = if waiting && position_step {
+            match wait_setpoint(&mut sp_in, &mut chain, k)? {
+                Waited::Got(m) => Some(m),
+                Waited::Stop => break,
+                Waited::GaveUp(why) => {
+                    waiting = false;
+                    tracing::warn!(
+                        "step {k}: no thrust_vector_sp ({why}); flying on without waiting"
+                    );
+                    None
                 }
-                Received::Timeout => bail!("no thrust_vector_sp for step {k} within {STALL:?}"),
-                Received::Stop => break,
             }
-        } else if let Some(s) = sp_in.latest()? {
-            sp = msg_to_sp(&s);
-            sp_seq = Some(s.seq);
-        }
-        // Position input lost (real time): hold level, descend at a bounded rate.
-        let used: ThrustVectorSp = match sp_seq {
-            Some(s) if k.saturating_sub(s) > STALE_PERIODS * sched.n_pos => {
-                health.stats.miss();
-                ThrustVectorSp::level(LAND_THRUST_RATIO * hover)
-            }
-            _ => sp,
+        } else {
+            sp_in.latest()?
         };
-        let x = msg_to_state(&m);
-        let (out, cmd) = side.update(&x, &used);
+        let sample = received.and_then(|m| {
+            sp_fault.apply(Stamped {
+                seq: m.seq,
+                timestamp_ns: m.timestamp_ns,
+                value: msg_to_sp(&m),
+            })
+        });
+        match sample {
+            Some(s) if received.is_some_and(|m| m.no_output == 1) => {
+                let _ = s;
+                failsafe.bad_setpoint();
+            }
+            Some(s) => match sp_check.check(s.seq, s.timestamp_ns, finite_sp(&s.value)) {
+                Ok(()) => {
+                    failsafe.good_setpoint(s.seq, &s.value);
+                    sp = s.value;
+                    if !waiting && d.mode == Mode::Lockstep {
+                        waiting = true;
+                        tracing::info!(
+                            "step {k}: position control answers again (its step {})",
+                            s.seq
+                        );
+                    }
+                }
+                Err(r) => {
+                    failsafe.bad_setpoint();
+                    health.last_refusal =
+                        put_text(&format!("thrust_vector_sp {}: {}", s.seq, r.reason()));
+                }
+            },
+            // One that did not come is the failsafe's watch to judge.
+            None => {}
+        }
+        let before = failsafe.mode;
+        let used = failsafe.step(k, &x, &sp);
+        if failsafe.mode != before {
+            health.failsafe = failsafe.mode as u32;
+            health.failsafe_changes += 1;
+            // A missed sample (degraded) is routine in real time; hold, land and motors off
+            // are reported at once.
+            if failsafe.mode.max(before) >= Failsafe::Hold {
+                tracing::warn!(
+                    "step {k}: failsafe {} -> {}",
+                    before.name(),
+                    failsafe.mode.name()
+                );
+                health.publish()?;
+            } else {
+                tracing::debug!(
+                    "step {k}: failsafe {} -> {}",
+                    before.name(),
+                    failsafe.mode.name()
+                );
+            }
+        }
+        let (out, mut cmd) = side.update(&x, &used);
+        if failsafe.mode == Failsafe::MotorsOff {
+            cmd.thrust = 0.0;
+        }
+        if failsafe.mode == Failsafe::MotorsOff || failsafe.blind() {
+            cmd.torque = nalgebra::Vector3::zeros();
+        }
         // The rate setpoint is written first and woken last: the plant reads it after the
         // actuator command it waits on, so its wake-up stays off the critical path.
         rate_out.post(RateThrustSetpoint {
@@ -96,13 +193,26 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             seq: k,
             thrust_n: cmd.thrust,
             torque_frd_nm: cmd.torque.into(),
+            failsafe: failsafe.mode as u32,
+            no_output: 0,
         })?;
         rate_out.wake()?;
-        health.rejected = state_in.rejected() + sp_in.rejected();
+        health.rejected =
+            state_in.rejected() + sp_in.rejected() + state_check.refused + sp_check.refused;
         health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.input_age_us[1] = sp_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
     }
     health.publish_final()?;
     Ok(())
+}
+
+/// Wait for the setpoint of step `k` (lockstep) while the chain is whole
+/// ([`crate::wait_input`]).
+fn wait_setpoint(
+    sp_in: &mut ipc::Inbox<ThrustVectorSetpoint>,
+    chain: &mut crate::Chain,
+    k: u64,
+) -> Result<Waited<ThrustVectorSetpoint>> {
+    crate::wait_input(sp_in, chain, |s| s.seq >= k)
 }

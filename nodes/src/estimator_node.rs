@@ -10,7 +10,10 @@ use ipc::convert::{msg_to_sensors, msg_to_state, state_to_msg};
 use ipc::Received;
 use shared_types::{Process, Sensors, Topic, VehicleState};
 
+use crate::inject::ProcessFaults;
 use crate::{Args, HealthReporter, STALL};
+use flight::failsafe::{finite_sensors, finite_state, SampleCheck};
+use flight::faults::{Stamped, TopicFault};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::Estimator)?;
@@ -24,6 +27,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         d.mode,
         1e6 / d.scenario.rates.plant_hz as f64 * 2.0,
     )?;
+    let faults = &d.scenario.faults;
+    let mut inject = ProcessFaults::new(d, Process::Estimator, args.restarts);
+    let mut check = SampleCheck::default();
     match d.scenario.estimator {
         EstimatorKind::Truth => {
             let inbox = bus
@@ -36,8 +42,18 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 gyro: nalgebra::Vector3::zeros(),
                 fix: None,
             };
+            let mut fault = TopicFault::<vehicle::State>::new(faults, Topic::Truth, sched.dt);
             serve(inbox, &mut state_out, &mut health, |m| {
-                side.update(&msg_to_state(m), &no_sensors)
+                inject.at(m.seq);
+                let s = fault.apply(Stamped {
+                    seq: m.seq,
+                    timestamp_ns: m.timestamp_ns,
+                    value: msg_to_state(m),
+                })?;
+                check
+                    .check(s.seq, s.timestamp_ns, finite_state(&s.value))
+                    .ok()?;
+                Some(side.update(&s.value, &no_sensors))
             })?;
         }
         EstimatorKind::Complementary => {
@@ -46,8 +62,19 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 .with_spin(crate::spin(d))
                 .with_due_poll(crate::due_poll(d));
             let unused = vehicle::State::at_rest(nalgebra::Vector3::zeros());
+            let mut fault =
+                TopicFault::<vehicle::SensorSample>::new(faults, Topic::Sensors, sched.dt);
             serve(inbox, &mut state_out, &mut health, |m| {
-                side.update(&unused, &msg_to_sensors(m, sched.dt, sched.dt_ns))
+                inject.at(m.seq);
+                let s = fault.apply(Stamped {
+                    seq: m.seq,
+                    timestamp_ns: m.timestamp_ns,
+                    value: msg_to_sensors(m, sched.dt, sched.dt_ns),
+                })?;
+                check
+                    .check(s.seq, s.timestamp_ns, finite_sensors(&s.value))
+                    .ok()?;
+                Some(side.update(&unused, &s.value))
             })?;
         }
     }
@@ -60,14 +87,28 @@ fn serve<T: ipc::Message>(
     mut inbox: ipc::Inbox<T>,
     state_out: &mut ipc::Outbox<VehicleState>,
     health: &mut HealthReporter,
-    mut estimate: impl FnMut(&T) -> vehicle::State,
+    mut estimate: impl FnMut(&T) -> Option<vehicle::State>,
 ) -> Result<()> {
+    let mut last: Option<vehicle::State> = None;
     loop {
         match inbox.wait_next(STALL)? {
             Received::Message(m) => {
                 health.stats.tick();
-                let e = estimate(&m);
-                state_out.send(state_to_msg(&e, m.timestamp_ns(), m.seq()))?;
+                // For a sample the fault injector took or the check refused, the last estimate
+                // goes out again (its consumers see a stuck estimate), as in-process.
+                // The estimate goes out as the step of the sample taken, whatever (delayed)
+                // sample it came from.
+                match estimate(&m) {
+                    Some(e) => {
+                        last = Some(e);
+                        state_out.send(state_to_msg(&e, m.timestamp_ns(), m.seq()))?;
+                    }
+                    None => {
+                        if let Some(e) = &last {
+                            state_out.send(state_to_msg(e, m.timestamp_ns(), m.seq()))?;
+                        }
+                    }
+                }
             }
             Received::Timeout => health.stats.miss(),
             Received::Stop => return Ok(()),

@@ -24,6 +24,7 @@
 pub mod attitude;
 pub mod convert;
 pub mod estimator_node;
+pub mod inject;
 pub mod plant;
 pub mod position;
 pub mod sched;
@@ -35,7 +36,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Parser;
 use flight::deployment::{Deployment, Mode, Transport};
-use ipc::{Bus, Link, LoopStats, Message, Outbox};
+use ipc::{Bus, Link, LoopStats, Message, Outbox, Received};
 use shared_types::{Health, Process, REASON_LEN};
 
 /// Arguments every process takes (the supervisor passes them).
@@ -50,12 +51,141 @@ pub struct Args {
     /// hil_bridge only: write the flight's result (compare's run format) here at the end.
     #[arg(long)]
     pub result: Option<PathBuf>,
+    /// How many times the supervisor has restarted this process (a restarted process does
+    /// not inject its process faults again).
+    #[arg(long, default_value_t = 0)]
+    pub restarts: u32,
 }
 
 /// How long a lockstep consumer waits for its input before it reports a stall.
 pub const STALL: Duration = Duration::from_secs(2);
 /// How often `health` is published.
 pub const HEALTH_PERIOD: Duration = Duration::from_millis(100);
+/// Lockstep: how long a consumer waits for a step's input before it looks whether the chain
+/// is still whole ([`Chain::broken`]): a healthy chain answers within microseconds, a few
+/// milliseconds on a loaded machine.
+pub const LOOK_AFTER: Duration = Duration::from_millis(50);
+/// Lockstep: the longest a consumer waits on a chain that looks whole (every process live and
+/// running) before it flies on without its input: a process that hangs.
+pub const PATIENCE: Duration = STALL;
+
+/// What waiting for a lockstep input gave.
+pub enum Waited<T> {
+    Got(T),
+    Stop,
+    /// A process of the chain is gone or stopped, or nothing came within [`PATIENCE`].
+    GaveUp(String),
+}
+
+/// The control chain of a deployment, as a waiting consumer sees it: is every process of it
+/// the one that was there (its iceoryx2 node live, the same pid: not killed and restarted
+/// meanwhile) and running (not stopped: SIGSTOP)? Simulated time does not pass while a
+/// lockstep consumer waits, so it may wait as long as the chain is whole; when a process is
+/// gone, restarted or stopped, the sample will not come from it. (A restart faster than
+/// [`LOOK_AFTER`] would go unnoticed; on the machines measured it takes 50-300 ms.)
+pub struct Chain {
+    instance: String,
+    processes: Vec<&'static str>,
+    /// The pids of the processes when the chain last answered.
+    pids: Option<Vec<i32>>,
+}
+
+impl Chain {
+    pub fn new(d: &Deployment, args: &Args, me: Process) -> Self {
+        Self {
+            instance: args.instance.clone(),
+            processes: d
+                .processes
+                .iter()
+                .filter(|p| **p != me && **p != Process::GroundLink)
+                .map(|p| p.name())
+                .collect(),
+            pids: None,
+        }
+    }
+
+    fn pids(&self) -> Option<Vec<Option<i32>>> {
+        let live = Bus::live_nodes(&self.instance).ok()?;
+        Some(
+            self.processes
+                .iter()
+                .map(|p| live.iter().find(|(n, _)| n == p).and_then(|(_, pid)| *pid))
+                .collect(),
+        )
+    }
+
+    /// The chain answered: remember who is in it (allocates; the first time only, and after
+    /// a break).
+    fn answered(&mut self) {
+        if self.pids.is_none() {
+            self.pids = self
+                .pids()
+                .filter(|v| v.iter().all(Option::is_some))
+                .map(|v| v.into_iter().flatten().collect());
+        }
+    }
+
+    /// Why the chain is broken, if it is (allocates: called only after [`LOOK_AFTER`]).
+    pub fn broken(&mut self) -> Option<String> {
+        let now = self.pids()?;
+        let why = self.processes.iter().enumerate().find_map(|(i, p)| {
+            let Some(pid) = now[i] else {
+                return Some(format!("{p} is gone"));
+            };
+            if self.pids.as_ref().is_some_and(|was| was[i] != pid) {
+                return Some(format!("{p} was restarted"));
+            }
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            match stat
+                .rsplit_once(')')
+                .and_then(|(_, r)| r.trim().chars().next())
+            {
+                Some('T') | Some('t') => Some(format!("{p} is stopped")),
+                Some('Z') | Some('X') => Some(format!("{p} is gone")),
+                _ => None,
+            }
+        });
+        if why.is_some() {
+            // Who answers next is the chain from then on.
+            self.pids = None;
+        }
+        why
+    }
+}
+
+/// Wait (lockstep) for a sample satisfying `pred` while the chain is whole, at most
+/// [`PATIENCE`].
+pub fn wait_input<T: ipc::Message>(
+    inbox: &mut ipc::Inbox<T>,
+    chain: &mut Chain,
+    pred: impl Fn(&T) -> bool + Copy,
+) -> Result<Waited<T>> {
+    let start = Instant::now();
+    let deadline = start + PATIENCE;
+    let mut slice = LOOK_AFTER;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(Waited::GaveUp(format!(
+                "nothing within {PATIENCE:?} from a chain that looks whole"
+            )));
+        }
+        match inbox.wait_for(left.min(slice), pred)? {
+            Received::Message(m) => {
+                chain.answered();
+                return Ok(Waited::Got(m));
+            }
+            Received::Stop => return Ok(Waited::Stop),
+            Received::Timeout => {
+                if let Some(why) = chain.broken() {
+                    return Ok(Waited::GaveUp(why));
+                }
+                slice = Duration::from_millis(10);
+            }
+        }
+    }
+}
+
 /// How long a process waits at start-up for its consumers.
 pub const STARTUP: Duration = Duration::from_secs(20);
 
@@ -178,36 +308,7 @@ pub fn await_consumers<T: Message>(d: &Deployment, out: &mut Outbox<T>) -> Resul
     ipc::wait_until(&what, STARTUP, || out.consumers() >= want)
 }
 
-/// When a loop that runs every `n` plant steps is due: on the first sample at or past its
-/// next step. In lockstep every due step's sample arrives (the plant waits for the chain), so
-/// this is `k % n == 0`; in real time a topic holds the newest value and a consumer that was
-/// kept off the CPU may see step k+1 without step k: the loop then runs on k+1 instead of
-/// skipping a whole period. (The law still integrates with its nominal period: a run one
-/// step late is off by 1/n of a period in its integral and derivative terms, as any
-/// real-time jitter is.)
-#[derive(Debug, Clone, Copy)]
-pub struct Due {
-    n: u64,
-    next: u64,
-}
-
-impl Due {
-    pub fn every(n: u64) -> Self {
-        Self {
-            n: n.max(1),
-            next: 0,
-        }
-    }
-
-    /// Whether the loop runs on the sample of step `k` (and if so, the next due step moves on).
-    pub fn take(&mut self, k: u64) -> bool {
-        if k < self.next {
-            return false;
-        }
-        self.next = (k / self.n + 1) * self.n;
-        true
-    }
-}
+pub use flight::schedule::Due;
 
 /// Health reporting of one process.
 pub struct HealthReporter {
@@ -228,6 +329,9 @@ pub struct HealthReporter {
     pub changes_applied: u64,
     pub changes_refused: u64,
     pub last_refusal: [u8; REASON_LEN],
+    /// The process's failsafe mode (`flight::failsafe::Mode`) and its changes.
+    pub failsafe: u32,
+    pub failsafe_changes: u32,
 }
 
 impl HealthReporter {
@@ -252,6 +356,8 @@ impl HealthReporter {
             changes_applied: 0,
             changes_refused: 0,
             last_refusal: [0; REASON_LEN],
+            failsafe: 0,
+            failsafe_changes: 0,
         })
     }
 
@@ -300,6 +406,8 @@ impl HealthReporter {
             seq: self.seq,
             process: self.process as u32,
             mode: self.mode,
+            failsafe: self.failsafe,
+            failsafe_changes: self.failsafe_changes,
             period_p50_us: p50,
             period_p99_us: p99,
             period_max_us: max,
@@ -338,33 +446,18 @@ pub fn due_poll(d: &Deployment) -> Option<ipc::DuePoll> {
     })
 }
 
+/// The failsafes' real-time grace ([`flight::failsafe::REALTIME_GRACE_S`]) in plant steps;
+/// none in lockstep.
+pub fn grace_steps(d: &Deployment) -> u64 {
+    match d.mode {
+        Mode::Lockstep => 0,
+        Mode::Realtime => {
+            (flight::failsafe::REALTIME_GRACE_S * d.scenario.rates.plant_hz as f64).round() as u64
+        }
+    }
+}
+
 /// Period of a loop running every `n` plant steps [µs].
 pub fn period_us(d: &Deployment, n: u64) -> f64 {
     1e6 * n as f64 / d.scenario.rates.plant_hz as f64
-}
-
-#[cfg(test)]
-mod tests {
-    use super::Due;
-
-    #[test]
-    fn a_loop_is_due_on_its_steps_and_on_the_first_sample_past_a_skipped_one() {
-        let mut d = Due::every(4);
-        let ran: Vec<u64> = (0..13).filter(|&k| d.take(k)).collect();
-        assert_eq!(
-            ran,
-            vec![0, 4, 8, 12],
-            "every sample seen: exactly the multiples"
-        );
-        let mut d = Due::every(4);
-        let ran: Vec<u64> = [0, 1, 2, 3, 5, 6, 9, 13, 14, 16]
-            .into_iter()
-            .filter(|&k| d.take(k))
-            .collect();
-        assert_eq!(
-            ran,
-            vec![0, 5, 9, 13, 16],
-            "4, 8 and 12 skipped: the next sample runs"
-        );
-    }
 }

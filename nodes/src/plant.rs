@@ -7,8 +7,10 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use flight::deployment::{Deployment, Mode};
+use flight::failsafe::{EscFailsafe, FaultTracker, Mode as Failsafe, SampleCheck};
+use flight::faults::{fault_step, Stamped, TopicFault};
 use flight::judge::{FlightOutcome, Percentiles};
 use flight::sim::PlantSide;
 use hil_bridge::Command;
@@ -16,15 +18,12 @@ use ipc::convert::{sensors_to_msg, state_to_msg};
 use ipc::Received;
 use nalgebra::Vector3;
 use shared_types::{
-    ActuatorCommand, Process, RateThrustSetpoint, ReferenceSegment, Sensors, ThrustVectorSetpoint,
-    Topic, VehicleState,
+    put_text, ActuatorCommand, Process, RateThrustSetpoint, ReferenceSegment, Sensors,
+    ThrustVectorSetpoint, Topic, VehicleState,
 };
 
 use crate::convert::segment_of;
-use crate::{period_us, Args, HealthReporter, STALL};
-
-/// A command older than this many attitude periods is treated as lost (real time).
-const STALE_PERIODS: u64 = 5;
+use crate::{period_us, Args, HealthReporter, Waited, STALL};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::HilBridge)?;
@@ -54,8 +53,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut judge = side.judge(None);
     let sched = side.schedule;
     let mut health = HealthReporter::new(&bus, Process::HilBridge, d.mode, 2.0 * period_us(d, 1))?;
-    let mut cmd = Command::hover(&sc.vehicle);
-    let mut cmd_seq: Option<u64> = None;
+    let mut held = Command::hover(&sc.vehicle);
     let mut thrust = sc.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
     let t0 = Instant::now();
@@ -63,6 +61,22 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let monitor_every = (sc.rates.plant_hz as u64 / 50).max(1);
     // End-to-end latencies (real time), reserved up front: no allocation in the loop.
     let mut e2e: Vec<f64> = Vec::with_capacity(if d.mode == Mode::Realtime { 1 << 20 } else { 0 });
+    // The actuator port: the fault injector and check of the in-process flight, and the
+    // ESCs' command timeout (rotors to zero while commands are lost).
+    let mut act_fault = TopicFault::<(Command, u32)>::new(&sc.faults, Topic::Actuator, sched.dt);
+    let mut act_check = SampleCheck::default();
+    let mut esc = EscFailsafe::new(sched.n_att).with_grace(crate::grace_steps(d));
+    // The attitude loop's failsafe mode, from its last command.
+    let mut att_mode = Failsafe::Nominal;
+    let first_fault = sc.faults.iter().map(|f| fault_step(sched.dt, f.at_s)).min();
+    let mut tracker = first_fault.map(|k| FaultTracker::new(k, sched.dt));
+    let mut refusals = 0u64;
+    // Lockstep: wait for each attitude step's command while the chain answers; when it does
+    // not (a process gone or stalled), fly on the ESC failsafe without waiting, paced on the
+    // clock (so a restart takes its real time in flight time too), until it answers again.
+    let mut waiting = true;
+    let mut chain = crate::Chain::new(d, args, Process::HilBridge);
+    let mut paced_from: Option<(Instant, u64)> = None;
 
     for k in 0..sched.steps {
         if ipc::stop_requested() {
@@ -70,58 +84,57 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             break;
         }
         let ts = k * sched.dt_ns;
+        let outage = !waiting || att_mode >= Failsafe::Hold || esc.mode == Failsafe::MotorsOff;
         if d.mode == Mode::Realtime {
             // Pace on the monotonic clock: step k starts at t0 + k·dt.
-            let due = t0 + Duration::from_nanos(ts);
-            let now = Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
-            }
+            sleep_until(t0 + Duration::from_nanos(ts));
+        } else if outage {
+            let (at, k0) = *paced_from.get_or_insert((Instant::now(), k));
+            sleep_until(at + Duration::from_nanos((k - k0) * sched.dt_ns));
+        } else {
+            paced_from = None;
         }
         health.stats.tick();
         let x = side.truth();
         let sensors = side.sensors(k);
         let sent = Instant::now();
         chain_out.send(&x, &sensors, k, &sched)?;
+        let mut received: Option<ActuatorCommand> = None;
         match d.mode {
             Mode::Lockstep => {
                 if sched.attitude_due(k) {
-                    let mut resent = 0;
-                    let a = loop {
-                        match act_in.wait_for(STALL, |m| m.seq == k)? {
-                            Received::Message(a) => break a,
-                            Received::Stop => {
+                    if waiting {
+                        match crate::wait_input(&mut act_in, &mut chain, |m| m.seq >= k)? {
+                            Waited::Got(a) => received = Some(a),
+                            Waited::Stop => {
                                 completed = false;
-                                break ActuatorCommand::default();
+                                break;
                             }
-                            Received::Timeout => {
-                                // A consumer died or restarted: publish step k again so the
-                                // chain can pick it up; give up after a while.
+                            Waited::GaveUp(why) => {
+                                waiting = false;
                                 health.stats.miss();
-                                tracing::debug!(
-                                    "step {k}: no actuator after {STALL:?}; actuator producers {}",
-                                    act_in.producers()
+                                tracing::warn!(
+                                    "step {k}: no actuator command ({why}); the ESCs' timeout flies, paced on the clock"
                                 );
-                                resent += 1;
-                                if resent > 10 {
-                                    bail!("no actuator command for step {k} after {resent} tries");
-                                }
-                                chain_out.send(&x, &sensors, k, &sched)?;
                             }
                         }
-                    };
-                    if !completed {
-                        break;
+                    } else {
+                        received = act_in.latest()?;
                     }
-                    cmd = Command {
-                        thrust: a.thrust_n,
-                        torque: Vector3::from(a.torque_frd_nm),
-                    };
-                    cmd_seq = Some(k);
-                    // The same step's rate setpoint was sent just before the actuator command.
-                    if let Received::Message(r) = rate_in.wait_for(STALL, |m| m.seq >= k)? {
-                        thrust = r.thrust_n;
-                        omega_d = Vector3::from(r.rates_frd_rad_s);
+                    if received.is_some() {
+                        // The same step's rate setpoint was sent just before the command.
+                        let r = if waiting {
+                            match rate_in.wait_for(STALL, |m| m.seq >= k)? {
+                                Received::Message(r) => Some(r),
+                                _ => None,
+                            }
+                        } else {
+                            rate_in.latest()?
+                        };
+                        if let Some(r) = r {
+                            thrust = r.thrust_n;
+                            omega_d = Vector3::from(r.rates_frd_rad_s);
+                        }
                     }
                     if sched.position_due(k) {
                         // Position control sent any new reference before this setpoint.
@@ -138,7 +151,15 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 }
                 // The estimate of step k (the attitude loop has used it by now).
                 if let Some(inbox) = state_in.as_mut() {
-                    if let Received::Message(e) = inbox.wait_for(STALL, |m| m.seq >= k)? {
+                    let e = if waiting {
+                        match inbox.wait_for(STALL, |m| m.seq >= k)? {
+                            Received::Message(e) => Some(e),
+                            _ => None,
+                        }
+                    } else {
+                        inbox.latest()?
+                    };
+                    if let Some(e) = e {
                         judge.record_estimate(&ipc::convert::msg_to_state(&e), &x);
                     }
                 }
@@ -165,12 +186,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         }
                     }
                 }
-                if let Some(a) = act_in.latest()? {
-                    cmd = Command {
-                        thrust: a.thrust_n,
-                        torque: Vector3::from(a.torque_frd_nm),
-                    };
-                    cmd_seq = Some(a.seq);
+                received = act_in.latest()?;
+                if received.is_some() {
                     if let Some(r) = rate_in.latest()? {
                         thrust = r.thrust_n;
                         omega_d = Vector3::from(r.rates_frd_rad_s);
@@ -182,26 +199,83 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         judge.record_command(k, thrust, &omega_d);
                     }
                 }
-                // Command lost: rotors to a safe state (off).
-                if let Some(s) = cmd_seq {
-                    if k.saturating_sub(s) > STALE_PERIODS * sched.n_att {
-                        health.stats.miss();
-                        cmd = Command {
-                            thrust: 0.0,
-                            torque: Vector3::zeros(),
-                        };
+            }
+        }
+        // The actuator port: injector, check, ESC timeout.
+        let sample = received.filter(|a| a.no_output == 0).and_then(|a| {
+            act_fault.apply(Stamped {
+                seq: a.seq,
+                timestamp_ns: a.timestamp_ns,
+                value: (
+                    Command {
+                        thrust: a.thrust_n,
+                        torque: Vector3::from(a.torque_frd_nm),
+                    },
+                    a.failsafe,
+                ),
+            })
+        });
+        if let Some(s) = sample {
+            let (c, mode) = s.value;
+            let finite = c.thrust.is_finite() && c.torque.iter().all(|v| v.is_finite());
+            match act_check.check(s.seq, s.timestamp_ns, finite) {
+                Ok(()) => {
+                    esc.good_command(s.seq);
+                    held = c;
+                    att_mode = Failsafe::from_index(mode).unwrap_or(Failsafe::Nominal);
+                    if !waiting && d.mode == Mode::Lockstep && att_mode < Failsafe::Hold {
+                        waiting = true;
+                        tracing::info!("step {k}: the chain answers again (its step {})", s.seq);
                     }
                 }
+                Err(r) => {
+                    health.last_refusal = put_text(&format!("actuator {}: {}", s.seq, r.reason()));
+                }
             }
+        }
+        let before = esc.mode;
+        let cmd = esc.fly(k, &held);
+        if esc.mode != before {
+            if esc.mode.max(before) == Failsafe::MotorsOff {
+                tracing::warn!(
+                    "step {k}: ESC failsafe {} -> {}",
+                    before.name(),
+                    esc.mode.name()
+                );
+            }
+            health.failsafe = esc.mode as u32;
+            health.failsafe_changes += 1;
         }
         // The live status's sample, off the critical path: after this step's command.
         if k.is_multiple_of(monitor_every) {
             monitor_out.send(state_to_msg(&x, ts, k))?;
         }
-        health.rejected = act_in.rejected() + rate_in.rejected() + sp_in.rejected();
+        health.rejected =
+            act_in.rejected() + rate_in.rejected() + sp_in.rejected() + act_check.refused;
         health.input_age_us[0] = act_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         let p = side.step(k, &cmd);
-        if !judge.step(k, &p, thrust, &omega_d) {
+        let alive = judge.step(k, &p, thrust, &omega_d);
+        if let Some(t) = tracker.as_mut() {
+            let noticed = act_check.refused > refusals;
+            refusals = act_check.refused;
+            let worst = esc.mode.max(att_mode).max(if noticed {
+                Failsafe::Degraded
+            } else {
+                Failsafe::Nominal
+            });
+            let plant = side.plant();
+            t.step(
+                k,
+                &judge.last_error(),
+                worst,
+                plant.state().v.z,
+                plant.on_ground(),
+            );
+            if !alive {
+                t.lost();
+            }
+        }
+        if !alive {
             break;
         }
         health.maybe_publish()?;
@@ -216,12 +290,20 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             wall_s: wall,
             realtime_factor: sc.duration_s / wall.max(1e-9),
             end_to_end_us: Percentiles::of(&mut e2e),
+            faults: tracker.map(|t| t.report()),
         };
         let bytes = shared_types::wire::encode(&outcome)?;
         std::fs::write(path, bytes)
             .with_context(|| format!("{}: cannot write the flight outcome", path.display()))?;
     }
     Ok(())
+}
+
+fn sleep_until(due: Instant) {
+    let now = Instant::now();
+    if due > now {
+        std::thread::sleep(due - now);
+    }
 }
 
 /// The plant's output to the estimator: its truth, or its sensors (a fusing estimator).

@@ -8,6 +8,8 @@
 use anyhow::Result;
 use flight::changes::ChangeWhat;
 use flight::deployment::Deployment;
+use flight::failsafe::StateCheck;
+use flight::faults::{Stamped, TopicFault};
 use flight::sim::PositionSide;
 use ipc::convert::{msg_to_state, sp_to_msg};
 use ipc::{Inbox, Received};
@@ -19,6 +21,7 @@ use shared_types::{
 use crate::convert::{
     change_of, gains_change, law_index, law_of, result_msg, segment_msg, Answering,
 };
+use crate::inject::ProcessFaults;
 use crate::{period_us, Args, HealthReporter, STALL};
 
 /// Requests held until their step, reserved up front (a scenario's scripted ones are at most
@@ -95,6 +98,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         2.0 * period_us(d, sched.n_pos),
     )?;
     let mut due = crate::Due::every(sched.n_pos);
+    // The same injector and check the in-process flight puts at this port.
+    let mut state_fault =
+        TopicFault::<vehicle::State>::new(&d.scenario.faults, Topic::State, sched.dt);
+    let mut state_check = StateCheck::default();
+    let mut inject = ProcessFaults::new(d, Process::PositionControl, args.restarts);
     let mut pending: Vec<Pending> = Vec::with_capacity(MAX_PENDING);
     // The scripted changes were sent before the plant started: have them all before step 0,
     // so a lockstep flight applies each at its step (start-up only, bounded).
@@ -117,10 +125,42 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     loop {
         match state_in.wait_next(STALL)? {
             Received::Message(m) => {
-                if due.take(m.seq) {
+                inject.at(m.seq);
+                let sample = state_fault
+                    .apply(Stamped {
+                        seq: m.seq,
+                        timestamp_ns: m.timestamp_ns,
+                        value: msg_to_state(&m),
+                    })
+                    .filter(
+                        |s| match state_check.check(s.seq, s.timestamp_ns, &s.value) {
+                            Ok(()) => true,
+                            Err(r) => {
+                                health.last_refusal =
+                                    put_text(&format!("state {}: {}", s.seq, r.reason()));
+                                false
+                            }
+                        },
+                    );
+                // Every due step of a sample taken is answered: with a setpoint, or — its
+                // state refused — with none (`no_output`), so attitude control goes on.
+                let due_now = due.take(m.seq);
+                if due_now && sample.is_none() {
+                    health.stats.tick();
+                    let mut none = sp_to_msg(
+                        &vehicle::ThrustVectorSp::level(0.0),
+                        m.timestamp_ns,
+                        m.seq,
+                        law_index(side.controller().law().kind()),
+                        side.controller().law().terms().mass_estimate_kg,
+                    );
+                    none.no_output = 1;
+                    sp_out.send(none)?;
+                }
+                if let Some(s) = sample.filter(|_| due_now) {
                     health.stats.tick();
                     let k = m.seq;
-                    let x = msg_to_state(&m);
+                    let x = s.value;
                     if take_off {
                         take_off = false;
                         let s = side.start_from(k, &x);
@@ -200,7 +240,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             }
             Received::Stop => break,
         }
-        health.rejected = state_in.rejected();
+        health.rejected = state_in.rejected() + state_check.refused;
         health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
     }

@@ -57,7 +57,7 @@ pub struct VehicleState {
 
 /// Output of the position law: the thrust-vector setpoint (thesis eqs. 44, 53, 54, 59).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.ThrustVectorSetpoint.v1")]
+#[type_name("quadstack.ThrustVectorSetpoint.v2")]
 #[repr(C)]
 pub struct ThrustVectorSetpoint {
     /// Time of the state it was computed from [ns].
@@ -80,7 +80,10 @@ pub struct ThrustVectorSetpoint {
     pub mass_estimate_kg: f64,
     /// Which law (index, see the module doc).
     pub law: u32,
-    pub _pad: u32,
+    /// 1: position control ran on this step but has no setpoint (its state input was
+    /// refused); the lockstep answer that lets its consumer go on without waiting. 0: a
+    /// setpoint.
+    pub no_output: u32,
 }
 
 /// Body rates and thrust: what a PX4 rate loop takes (SET_ATTITUDE_TARGET).
@@ -100,7 +103,7 @@ pub struct RateThrustSetpoint {
 
 /// What the built-in plant's rotors receive.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.ActuatorCommand.v1")]
+#[type_name("quadstack.ActuatorCommand.v2")]
 #[repr(C)]
 pub struct ActuatorCommand {
     pub timestamp_ns: u64,
@@ -109,6 +112,12 @@ pub struct ActuatorCommand {
     pub thrust_n: f64,
     /// Body torque τ, FRD [N m].
     pub torque_frd_nm: [f64; 3],
+    /// The attitude loop's failsafe mode when it computed this (`flight::failsafe::Mode`:
+    /// 0 nominal, 1 degraded, 2 hold, 3 land, 4 motors-off).
+    pub failsafe: u32,
+    /// 1: no command for this step (reserved for a producer that has none; the plant then
+    /// counts it as missing). 0: a command.
+    pub no_output: u32,
 }
 
 /// Longest gain name [bytes].
@@ -371,7 +380,7 @@ pub struct ReferenceSegment {
 
 /// Per-process health, published a few times a second.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.Health.v2")]
+#[type_name("quadstack.Health.v3")]
 #[repr(C)]
 pub struct Health {
     pub timestamp_ns: u64,
@@ -380,6 +389,10 @@ pub struct Health {
     pub process: u32,
     /// 0 lockstep, 1 real time.
     pub mode: u32,
+    /// The process's failsafe mode (`flight::failsafe::Mode`: 0 nominal, 1 degraded, 2 hold,
+    /// 3 land, 4 motors-off) and how many times it changed.
+    pub failsafe: u32,
+    pub failsafe_changes: u32,
     /// Loop period over the last window: median, 99th percentile and maximum [µs].
     pub period_p50_us: f64,
     pub period_p99_us: f64,
@@ -411,6 +424,8 @@ impl Default for Health {
             seq: 0,
             process: 0,
             mode: 0,
+            failsafe: 0,
+            failsafe_changes: 0,
             period_p50_us: 0.0,
             period_p99_us: 0.0,
             period_max_us: 0.0,

@@ -132,7 +132,7 @@ fn every_message_has_its_golden_bytes() {
             yaw_rate_rad_s: -0.5,
             mass_estimate_kg: 1.4,
             law: 1,
-            _pad: 0,
+            no_output: 1,
         },
     );
     check(
@@ -152,6 +152,8 @@ fn every_message_has_its_golden_bytes() {
             seq: 10,
             thrust_n: 15.0,
             torque_frd_nm: [0.01, -0.02, 0.0],
+            failsafe: 2,
+            no_output: 0,
         },
     );
     check(
@@ -228,6 +230,8 @@ fn every_message_has_its_golden_bytes() {
             seq: 2,
             process: Process::PositionControl as u32,
             mode: 1,
+            failsafe: 3,
+            failsafe_changes: 2,
             period_p50_us: 4000.0,
             period_p99_us: 4100.0,
             period_max_us: 4500.0,

@@ -34,6 +34,8 @@ pub struct UpOptions {
     pub bin_dir: Option<PathBuf>,
     /// Print the live status line even when stderr is not a terminal.
     pub status_line: bool,
+    /// Faults added to the deployment's (`quadstack chaos`), as `[[faults]]` entries.
+    pub faults: Vec<toml::Table>,
 }
 
 /// The last health of a process, as reported in `--json`.
@@ -140,8 +142,16 @@ pub struct UpReport<'a> {
     pub link: Option<LinkSummary>,
 }
 
-/// Run a deployment to the end of its flight (or until Ctrl-C / SIGTERM).
-pub fn up(opts: &UpOptions) -> Result<()> {
+/// What a run of the stack left: its deployment as prepared, how it ended, the plant side's
+/// flight outcome (if it wrote one).
+pub(crate) struct Flew {
+    pub prepared: prepare::Prepared,
+    pub ended: supervisor::Ended,
+    pub outcome: Option<FlightOutcome>,
+}
+
+/// Prepare, supervise to the end, clean up: the part of `up` that `chaos` runs per case.
+pub(crate) fn fly(opts: &UpOptions) -> Result<Flew> {
     let prepared = prepare::prepare(opts)?;
     let ended = supervisor::supervise(opts, &prepared)?;
     // Every process is reaped and the supervisor's own node closed: what iceoryx2 leaves of
@@ -152,16 +162,30 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         Ok(n) => tracing::debug!("removed {n} iceoryx2 file(s) of `{}`", prepared.instance),
         Err(e) => tracing::debug!("{e}"),
     }
-    let d = &prepared.deployment;
-    if let Some(o) = &ended.outcome_note {
-        eprintln!("quadstack up: {o}");
-    }
     let outcome: Option<FlightOutcome> = std::fs::read(&prepared.result_path)
         .ok()
         .map(|b| shared_types::wire::decode::<FlightOutcome>(&b))
         .transpose()
         .context("reading the plant side's flight outcome")?;
     let _ = std::fs::remove_dir_all(&prepared.work);
+    Ok(Flew {
+        prepared,
+        ended,
+        outcome,
+    })
+}
+
+/// Run a deployment to the end of its flight (or until Ctrl-C / SIGTERM).
+pub fn up(opts: &UpOptions) -> Result<()> {
+    let Flew {
+        prepared,
+        ended,
+        outcome,
+    } = fly(opts)?;
+    let d = &prepared.deployment;
+    if let Some(o) = &ended.outcome_note {
+        eprintln!("quadstack up: {o}");
+    }
     let Some(outcome) = outcome else {
         bail!(
             "the flight did not finish: {}",
@@ -202,6 +226,9 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         crate::report::render(std::slice::from_ref(result), &[])
     };
     print!("{text}");
+    if let Some(f) = &outcome.faults {
+        print!("{}", crate::cli::fault_lines(f, &[]));
+    }
     if let Some(e) = &outcome.end_to_end_us {
         println!(
             "\nEnd to end (plant publishes step k -> actuator command k back), µs: p50 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} steps)",

@@ -12,7 +12,7 @@ use shared_types::Process;
 
 use super::UpOptions;
 
-pub(super) struct Prepared {
+pub(crate) struct Prepared {
     pub deployment: Deployment,
     pub instance: String,
     /// The deployment file the children read.
@@ -95,8 +95,13 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
 
     let work = std::env::temp_dir().join(format!("quadstack-{instance}-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
-    let dep_path = if opts.duration.is_some() {
-        with_duration(opts, &deployment, &work)?
+    let dep_path = if opts.duration.is_some() || !opts.faults.is_empty() {
+        let p = with_duration(opts, &deployment, &work)?;
+        if !opts.faults.is_empty() {
+            // The added faults are checked as the deployment's own (processes, topics, times).
+            deployment = Deployment::load(&p)?;
+        }
+        p
     } else {
         opts.deployment.clone()
     };
@@ -115,7 +120,7 @@ fn absolute(p: &Path) -> PathBuf {
     std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
 }
 
-/// The deployment file with the duration override applied (a relative vehicle path made
+/// The deployment file with the duration override and the added faults applied (a relative vehicle path made
 /// absolute, so it still resolves from the copy).
 fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBuf> {
     let text = std::fs::read_to_string(&opts.deployment)?;
@@ -182,6 +187,14 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
     );
     if let Some(m) = &d.mavlink {
         set(&mut doc, "mavlink", "signing_key", m.signing_key.as_deref());
+    }
+    if !opts.faults.is_empty() {
+        let mut all = match doc.remove("faults") {
+            Some(toml::Value::Array(a)) => a,
+            _ => Vec::new(),
+        };
+        all.extend(opts.faults.iter().cloned().map(toml::Value::Table));
+        doc.insert("faults".into(), toml::Value::Array(all));
     }
     let p = work.join(opts.deployment.file_name().unwrap_or_default());
     std::fs::write(&p, toml::to_string(&doc)?)?;

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use flight::deployment::{RestartPolicy, Transport, ZENOH_CONNECT_ENV, ZENOH_LISTEN_ENV};
+use flight::faults::FaultKind;
 use flight::sim::change_step;
 use ipc::{Bus, Received};
 use nodes::convert::{request_of, Request};
@@ -91,7 +92,7 @@ impl<'a> Launcher<'a> {
         Ok(Self { p, zenoh_ports })
     }
 
-    fn spawn(&self, process: Process) -> Result<Child> {
+    fn spawn(&self, process: Process, restarts: u32) -> Result<Child> {
         let kind = process.kind();
         let (exe, build) = match &self.zenoh_ports {
             Some(_) => (
@@ -126,6 +127,9 @@ impl<'a> Launcher<'a> {
             .arg(&self.p.dep_path)
             .arg("--instance")
             .arg(&self.p.instance);
+        if restarts > 0 {
+            cmd.arg("--restarts").arg(restarts.to_string());
+        }
         if kind.plant_side {
             cmd.arg("--result").arg(&self.p.result_path);
         }
@@ -181,7 +185,7 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
 }
 
 /// What the run ended with.
-pub(super) struct Ended {
+pub(crate) struct Ended {
     pub health: BTreeMap<&'static str, Health>,
     pub restarts: BTreeMap<&'static str, u32>,
     /// Why it ended, if not by the plant side finishing the flight.
@@ -206,7 +210,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     for process in d.graph().start_order() {
         children.0.push(Proc {
             process,
-            child: Some(launcher.spawn(process)?),
+            child: Some(launcher.spawn(process, 0)?),
             restarts: 0,
         });
         if process == Process::PositionControl {
@@ -214,6 +218,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
         }
     }
     let started = Instant::now();
+    let mut faults = FaultRunner::new(d);
     let mut health: BTreeMap<&'static str, Health> = BTreeMap::new();
     let tty = std::io::stderr().is_terminal() || opts.status_line;
     let mut last_status = Instant::now();
@@ -229,8 +234,14 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
             note = Some("stopped by signal".into());
             break;
         }
-        // Wake on health (a few per second per process) or every 100 ms.
-        match health_in.wait_next(Duration::from_millis(100))? {
+        // Wake on health (a few per second per process) or every 100 ms (10 ms while a
+        // fault is to be served: a stopped process to continue, a load to start or end).
+        let tick = if faults.pending() {
+            Duration::from_millis(10)
+        } else {
+            Duration::from_millis(100)
+        };
+        match health_in.wait_next(tick)? {
             Received::Message(h) => {
                 take(h, &mut health);
                 while let Some(h) = health_in.try_next()? {
@@ -262,6 +273,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
                 }
             }
         }
+        faults.serve(&children.0, x.as_ref());
         // Reap and restart.
         for proc in children.0.iter_mut() {
             let Some(status) = proc.child.as_mut().map(|c| c.try_wait()).transpose()? else {
@@ -289,8 +301,8 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
                 proc.restarts + 1,
                 d.restart.max_restarts
             );
-            proc.child = Some(launcher.spawn(proc.process)?);
             proc.restarts += 1;
+            proc.child = Some(launcher.spawn(proc.process, proc.restarts)?);
         }
         if tty && last_status.elapsed() > Duration::from_millis(200) {
             last_status = Instant::now();
@@ -306,6 +318,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
         .iter()
         .map(|c| (c.process.name(), c.restarts))
         .collect();
+    faults.end();
     stop_all(&mut children.0, Duration::from_secs(2));
     drop(children);
     let _ = remove_dead_nodes_bounded(&p.instance, Duration::from_secs(2));
@@ -380,5 +393,175 @@ fn mavlink_bridge_mode(custom_mode: u32) -> &'static str {
         6 => "OFFBOARD",
         7 => "STABILIZED",
         _ => "-",
+    }
+}
+
+/// The faults the supervisor serves: a process that stopped itself (a `stop` fault, raised at
+/// its step: `nodes::inject`) is continued after the fault's duration; a `cpu_hog` or
+/// `memory_pressure` load runs from its flight time (read on `monitor`) for its duration.
+struct FaultRunner {
+    /// Stop durations still to serve, per process, in order.
+    stops: BTreeMap<Process, std::collections::VecDeque<f64>>,
+    /// Stopped processes and when to continue them.
+    stopped: Vec<(i32, Instant)>,
+    /// Loads still to start: (flight time, kind), in order.
+    loads: std::collections::VecDeque<(f64, FaultKind)>,
+    /// Running loads and when they end.
+    running: Vec<(Vec<Child>, Instant)>,
+}
+
+impl FaultRunner {
+    fn new(d: &flight::deployment::Deployment) -> Self {
+        let mut stops: BTreeMap<Process, std::collections::VecDeque<f64>> = BTreeMap::new();
+        let mut faults: Vec<&flight::faults::Fault> = d.scenario.faults.iter().collect();
+        faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        let mut loads = std::collections::VecDeque::new();
+        for f in faults {
+            match f.kind {
+                FaultKind::Stop {
+                    process,
+                    duration_s,
+                } => stops.entry(process).or_default().push_back(duration_s),
+                FaultKind::CpuHog { .. } | FaultKind::MemoryPressure { .. } => {
+                    loads.push_back((f.at_s, f.kind))
+                }
+                _ => {}
+            }
+        }
+        Self {
+            stops,
+            stopped: Vec::new(),
+            loads,
+            running: Vec::new(),
+        }
+    }
+
+    fn pending(&self) -> bool {
+        self.stops.values().any(|q| !q.is_empty())
+            || !self.stopped.is_empty()
+            || !self.loads.is_empty()
+            || !self.running.is_empty()
+    }
+
+    fn serve(&mut self, procs: &[Proc], monitor: Option<&VehicleState>) {
+        // A child that stopped itself: continue it after its stop's duration.
+        for p in procs {
+            let Some(q) = self.stops.get_mut(&p.process) else {
+                continue;
+            };
+            let Some(c) = &p.child else { continue };
+            if q.is_empty() {
+                continue;
+            }
+            let pid = c.id() as i32;
+            // SAFETY: waitid(2) on our own child; WSTOPPED without WEXITED only reports a
+            // stop, so std's own reaping of an exit is untouched.
+            let stopped = unsafe {
+                let mut info: libc::siginfo_t = std::mem::zeroed();
+                libc::waitid(
+                    libc::P_PID,
+                    pid as libc::id_t,
+                    &mut info,
+                    libc::WSTOPPED | libc::WNOHANG,
+                ) == 0
+                    && info.si_pid() == pid
+            };
+            if stopped {
+                if let Some(d) = q.pop_front() {
+                    tracing::warn!(
+                        "{} stopped (fault); continuing it in {d} s",
+                        p.process.name()
+                    );
+                    self.stopped
+                        .push((pid, Instant::now() + Duration::from_secs_f64(d)));
+                }
+            }
+        }
+        let now = Instant::now();
+        self.stopped.retain(|&(pid, at)| {
+            if now < at {
+                return true;
+            }
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(pid, libc::SIGCONT);
+            }
+            false
+        });
+        // Loads, on flight time.
+        let t = monitor.map(|x| x.timestamp_ns as f64 * 1e-9);
+        while let (Some(&(at, kind)), Some(t)) = (self.loads.front(), t) {
+            if t < at {
+                break;
+            }
+            self.loads.pop_front();
+            match start_load(kind) {
+                Ok((children, d)) => self
+                    .running
+                    .push((children, Instant::now() + Duration::from_secs_f64(d))),
+                Err(e) => tracing::error!("cannot start the load fault: {e:#}"),
+            }
+        }
+        let now = Instant::now();
+        self.running.retain_mut(|(children, until)| {
+            if now < *until {
+                return true;
+            }
+            for c in children.iter_mut() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+            false
+        });
+    }
+
+    /// Continue anything still stopped and end every load.
+    fn end(&mut self) {
+        for (pid, _) in self.stopped.drain(..) {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(pid, libc::SIGCONT);
+            }
+        }
+        for (children, _) in self.running.iter_mut() {
+            for c in children.iter_mut() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+        self.running.clear();
+    }
+}
+
+/// A load: busy processes at normal priority (one per CPU unless told), or one process that
+/// holds and touches memory (this executable's hidden `load` subcommand). Returns the
+/// children and the duration.
+fn start_load(kind: FaultKind) -> Result<(Vec<Child>, f64)> {
+    let exe = std::env::current_exe()?;
+    match kind {
+        FaultKind::CpuHog {
+            threads,
+            duration_s,
+        } => {
+            let n = if threads == 0 {
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            } else {
+                threads
+            };
+            tracing::warn!("load fault: {n} busy process(es) for {duration_s} s");
+            let mut out = Vec::with_capacity(n);
+            for _ in 0..n {
+                out.push(Command::new(&exe).args(["load", "cpu"]).spawn()?);
+            }
+            Ok((out, duration_s))
+        }
+        FaultKind::MemoryPressure { mib, duration_s } => {
+            tracing::warn!("load fault: {mib} MiB held and touched for {duration_s} s");
+            let c = Command::new(&exe)
+                .args(["load", "memory", &mib.to_string()])
+                .spawn()?;
+            Ok((vec![c], duration_s))
+        }
+        _ => bail!("not a load fault"),
     }
 }

@@ -545,6 +545,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 0.0
             },
             end_to_end_us: e2e,
+            faults: None,
         };
         let bytes = shared_types::wire::encode(&outcome)?;
         std::fs::write(path, bytes)

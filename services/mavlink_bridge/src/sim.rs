@@ -493,6 +493,11 @@ pub fn simulate(
     let mut raw = MAVLinkV2MessageRaw::new();
     let mut buf = vec![0u8; 64 * 1024];
     let mut events: Vec<ClientEvent> = Vec::with_capacity(16);
+    // Lockstep: one sensor period per actuator message. Messages that came together (a client
+    // answering sensors queued while it booted) are flown one per step, never merged, so what
+    // is simulated does not depend on how the socket delivered them.
+    let mut queued: std::collections::VecDeque<Actuators> =
+        std::collections::VecDeque::with_capacity(16);
     let mut client: Option<Client> = None;
     let mut cmd: Option<Actuators> = None;
     let mut k: u64 = 0; // plant steps so far
@@ -570,7 +575,9 @@ pub fn simulate(
         // came by the step's deadline.
         if let Some(c) = client.as_mut() {
             events.clear();
-            if lockstep && c.stepping {
+            if lockstep && c.stepping && !queued.is_empty() {
+                // This step's command came with an earlier one.
+            } else if lockstep && c.stepping {
                 let t0 = Instant::now();
                 loop {
                     let left =
@@ -656,10 +663,22 @@ pub fn simulate(
                                 }
                             );
                         }
-                        cmd = Some(a);
-                        fresh = true;
+                        if lockstep {
+                            if queued.len() < queued.capacity() {
+                                queued.push_back(a);
+                            }
+                        } else {
+                            cmd = Some(a);
+                            fresh = true;
+                        }
                     }
                     ClientEvent::Gone(why) => gone = Some(why),
+                }
+            }
+            if lockstep {
+                if let Some(a) = queued.pop_front() {
+                    cmd = Some(a);
+                    fresh = true;
                 }
             }
             // Actuator messages that came before the peer hung up are flown first (in
@@ -680,6 +699,7 @@ pub fn simulate(
                 client = None;
                 last_send = None;
                 cmd = None;
+                queued.clear();
                 waiting_since = Instant::now();
                 continue 'run;
             }
@@ -784,7 +804,12 @@ pub fn simulate(
             if r.is_ok() && n_sensor.is_multiple_of(hb_every) {
                 r = c.send(&mut raw, &heartbeat(), None);
             }
-            if let Some(why) = drop_after.take() {
+            // A peer that hung up with actuator messages still queued: they are flown (and
+            // their sensors digested, the writes failing or not) before the drop.
+            let peer_gone = drop_after.is_some();
+            if peer_gone && !queued.is_empty() {
+                // Not yet: the queue drains first.
+            } else if let Some(why) = drop_after.take() {
                 counters.clients_dropped += 1;
                 last_refusal = format!("PX4 link dropped at t = {:.2} s: {why}", now.as_secs_f64());
                 tracing::warn!(
@@ -794,8 +819,9 @@ pub fn simulate(
                 client = None;
                 last_send = None;
                 cmd = None;
+                queued.clear();
                 waiting_since = Instant::now();
-            } else if let Err(e) = r {
+            } else if let (Err(e), false) = (r, peer_gone) {
                 counters.clients_dropped += 1;
                 tracing::warn!(
                     "PX4 link dropped at t = {:.2} s: sending: {e}",
@@ -804,6 +830,7 @@ pub fn simulate(
                 client = None;
                 last_send = None;
                 cmd = None;
+                queued.clear();
                 waiting_since = Instant::now();
             }
         }
@@ -1041,6 +1068,7 @@ pub fn simulate(
             wall_s: wall,
             realtime_factor: speed,
             end_to_end_us: None,
+            faults: None,
         }
     });
     let lockstep_period_us = Percentiles::of(&mut periods);

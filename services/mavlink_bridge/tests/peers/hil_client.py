@@ -191,7 +191,9 @@ def bad(port):
     f.step([0, 0, 0, 0], True, 50)
     alt0 = f.alt_mm
     # Garbage: random bytes and a frame with a broken checksum; the server keeps serving.
-    m.write(os.urandom(300))
+    # No MAVLink start byte (0xFD, 0xFE) in the garbage: one could claim a length that swallows
+    # the NaN answer below into a frame with a bad checksum (seen once in CI).
+    m.write(bytes(b for b in os.urandom(900) if b not in (0xFD, 0xFE))[:300])
     bogus = bytearray(mav.MAVLink_hil_actuator_controls_message(1, [1.0] * 16, ARMED, 0).pack(m.mav))
     bogus[-1] ^= 0xFF
     m.write(bytes(bogus))

@@ -1,0 +1,838 @@
+//! The failsafes as one state machine, the same in-process and in every process
+//! (design.md §6):
+//!
+//! ```text
+//!            input missed            input lost (> 2 more consumer periods late)
+//!  Nominal ───────────────▶ Degraded ─────────────────────────▶ Hold ──(HOLD_S)──▶ Land ──(landed)──▶ MotorsOff
+//!     ▲  ◀── a good sample ───┘                                   │                   │
+//!     └───────────── RECOVER_SAMPLES good samples in a row ───────┴───────────────────┘
+//! ```
+//!
+//! - **Nominal**: every input fresh and plausible; the law's output is flown as it is.
+//! - **Degraded**: the last due sample did not come or was refused, but the input is not lost
+//!   yet: the last good one is used (a zero-order hold over a missed sample).
+//! - **Hold** (position setpoints lost, at the attitude loop): level, vertical velocity held
+//!   at zero with the thrust that held the vehicle before the loss, for [`HOLD_S`] — a
+//!   restarted position_control picks the flight up from here without a descent.
+//! - **Land**: level, descending at [`LAND_SPEED_M_S`] (a bounded rate, PX4's
+//!   MPC_LAND_SPEED is 0.7 m/s), until the vehicle stops descending for [`LANDED_S`].
+//! - **MotorsOff**: rotors commanded to zero (after a landing; or at the plant, when the
+//!   attitude loop's commands are lost: the ESCs' own timeout, the built-in plant's safe
+//!   state). After a landing it stays; at the plant it ends when commands come back.
+//! - Back to **Nominal** from Degraded at the next good sample, from Hold and Land after
+//!   [`RECOVER_SAMPLES`] good samples in a row (a producer that answers steadily again).
+//!
+//! A consumer notices a stale or invalid input within 3 of its own periods: the input is
+//! *lost* at the consumer's first run more than 2 of its periods after the sample that did
+//! not come was due ([`Watch`]). A sample is refused when it is not finite, when its seq or
+//! timestamp does not move forward ([`SampleCheck`]), and a state also when it jumps further
+//! than any vehicle can move in the time between, or is bit-for-bit stuck while airborne
+//! ([`StateCheck`]).
+
+use nalgebra::Vector3;
+use vehicle::{State, ThrustVectorSp, G};
+
+/// The failsafe modes, by severity (their numbers go into `health` and telemetry).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
+#[repr(u32)]
+pub enum Mode {
+    #[default]
+    Nominal = 0,
+    Degraded = 1,
+    Hold = 2,
+    Land = 3,
+    MotorsOff = 4,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Nominal => "nominal",
+            Mode::Degraded => "degraded",
+            Mode::Hold => "hold",
+            Mode::Land => "land",
+            Mode::MotorsOff => "motors-off",
+        }
+    }
+    pub fn from_index(i: u32) -> Option<Self> {
+        [
+            Mode::Nominal,
+            Mode::Degraded,
+            Mode::Hold,
+            Mode::Land,
+            Mode::MotorsOff,
+        ]
+        .get(i as usize)
+        .copied()
+    }
+}
+
+/// How many of its own periods a consumer takes at most to notice a lost input.
+pub const DETECT_PERIODS: u64 = 3;
+/// How long the attitude loop holds before it lands [s].
+pub const HOLD_S: f64 = 1.0;
+/// The failsafe landing's descent rate [m/s].
+pub const LAND_SPEED_M_S: f64 = 0.5;
+/// Vertical velocity loop gain of hold and land [1/s]: a 0.5 s time constant, well inside
+/// the attitude loop's bandwidth so that the level attitude is held first.
+pub const VZ_GAIN: f64 = 2.0;
+/// Not descending (vz below 0.1 m/s) this long while landing = landed [s].
+pub const LANDED_S: f64 = 1.0;
+/// Thrust of a blind descent, relative to the holding thrust: sinks at about 0.1 g.
+pub const BLIND_THRUST_RATIO: f64 = 0.9;
+/// Good samples in a row that end Hold or Land.
+pub const RECOVER_SAMPLES: u32 = 3;
+/// The most acceleration a multirotor can have (4 g), for the jump check [m/s²].
+pub const MAX_ACCEL_M_S2: f64 = 4.0 * G;
+/// What an estimate may move beyond that between two samples (estimator corrections) [m],
+/// [m/s].
+pub const JUMP_MARGIN_M: f64 = 0.2;
+pub const JUMP_MARGIN_M_S: f64 = 2.0;
+/// Samples in a row bit-for-bit equal = a stuck estimate (while airborne).
+pub const STUCK_SAMPLES: u32 = 3;
+
+/// Why a sample was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    NotFinite,
+    SeqNotForward,
+    TimeNotForward,
+    Jump,
+    Stuck,
+}
+
+impl Refusal {
+    pub fn reason(self) -> &'static str {
+        match self {
+            Refusal::NotFinite => "a field is not finite",
+            Refusal::SeqNotForward => "its seq does not move forward",
+            Refusal::TimeNotForward => "its timestamp does not move forward",
+            Refusal::Jump => "it jumps further than a vehicle can move",
+            Refusal::Stuck => "the estimate is stuck (bit-for-bit the same while airborne)",
+        }
+    }
+}
+
+/// The ordering check of any periodic input: seq and timestamp strictly forward.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SampleCheck {
+    last: Option<(u64, u64)>,
+    pub refused: u64,
+}
+
+impl SampleCheck {
+    pub fn check(&mut self, seq: u64, timestamp_ns: u64, finite: bool) -> Result<(), Refusal> {
+        let r = if !finite {
+            Err(Refusal::NotFinite)
+        } else {
+            match self.last {
+                Some((s, _)) if seq <= s => Err(Refusal::SeqNotForward),
+                Some((_, t)) if timestamp_ns <= t => Err(Refusal::TimeNotForward),
+                _ => Ok(()),
+            }
+        };
+        match r {
+            Ok(()) => self.last = Some((seq, timestamp_ns)),
+            Err(_) => self.refused += 1,
+        }
+        r
+    }
+}
+
+/// The plausibility check of a state estimate: ordering, finiteness, no jump a vehicle cannot
+/// make, not stuck while airborne.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StateCheck {
+    order: SampleCheck,
+    good: Option<(u64, State)>,
+    prev_raw: Option<State>,
+    same: u32,
+    pub refused: u64,
+    pub last_refusal: Option<Refusal>,
+}
+
+/// Every field of a state is finite.
+pub fn finite_state(x: &State) -> bool {
+    x.p.iter()
+        .chain(x.v.iter())
+        .chain(x.a.iter())
+        .chain(x.w.iter())
+        .chain(x.q.coords.iter())
+        .all(|v| v.is_finite())
+}
+
+/// Every field of a sensor sample is finite.
+pub fn finite_sensors(s: &vehicle::SensorSample) -> bool {
+    s.accel.iter().chain(s.gyro.iter()).all(|v| v.is_finite())
+        && s.fix
+            .is_none_or(|f| f.p.iter().chain(f.q.coords.iter()).all(|v| v.is_finite()))
+}
+
+/// Every field of a thrust-vector setpoint is finite.
+pub fn finite_sp(sp: &ThrustVectorSp) -> bool {
+    sp.td.is_finite()
+        && sp
+            .r3d
+            .iter()
+            .chain(sp.r3d_dot.iter())
+            .chain(sp.coupling.iter())
+            .chain(sp.u.iter())
+            .all(|v| v.is_finite())
+        && sp.yaw.is_finite()
+        && sp.yaw_rate.is_finite()
+}
+
+fn bits_equal(a: &State, b: &State) -> bool {
+    a.p == b.p && a.v == b.v && a.q.coords == b.q.coords && a.w == b.w
+}
+
+impl StateCheck {
+    pub fn check(&mut self, seq: u64, timestamp_ns: u64, x: &State) -> Result<(), Refusal> {
+        let r = self.check_inner(seq, timestamp_ns, x);
+        if let Err(e) = r {
+            self.refused += 1;
+            self.last_refusal = Some(e);
+        }
+        r
+    }
+
+    fn check_inner(&mut self, seq: u64, timestamp_ns: u64, x: &State) -> Result<(), Refusal> {
+        let finite = finite_state(x);
+        if finite {
+            let same = self.prev_raw.is_some_and(|p| bits_equal(&p, x));
+            self.same = if same { self.same + 1 } else { 0 };
+            self.prev_raw = Some(*x);
+        }
+        self.order.check(seq, timestamp_ns, finite)?;
+        if self.same + 1 >= STUCK_SAMPLES && -x.p.z > 0.05 {
+            return Err(Refusal::Stuck);
+        }
+        if let Some((t0, g)) = self.good {
+            let dt = (timestamp_ns.saturating_sub(t0)) as f64 * 1e-9;
+            let predicted = g.p + g.v * dt;
+            let reach = 0.5 * MAX_ACCEL_M_S2 * dt * dt + JUMP_MARGIN_M;
+            if (x.p - predicted).norm() > reach
+                || (x.v - g.v).norm() > MAX_ACCEL_M_S2 * dt + JUMP_MARGIN_M_S
+            {
+                return Err(Refusal::Jump);
+            }
+        }
+        self.good = Some((timestamp_ns, *x));
+        Ok(())
+    }
+}
+
+/// The freshness of one input at its consumer, in plant steps.
+#[derive(Debug, Clone, Copy)]
+pub struct Watch {
+    input_period: u64,
+    consumer_period: u64,
+    last_good: u64,
+    grace: u64,
+}
+
+impl Watch {
+    /// An input produced every `input_period` plant steps, read every `consumer_period`;
+    /// counted as fresh at step 0.
+    pub fn new(input_period: u64, consumer_period: u64) -> Self {
+        Self {
+            input_period: input_period.max(1),
+            consumer_period: consumer_period.max(1),
+            last_good: 0,
+            grace: 0,
+        }
+    }
+    /// Real time: this many plant steps more before a sample counts as missed or the input
+    /// as lost ([`REALTIME_GRACE_S`]).
+    pub fn with_grace(mut self, steps: u64) -> Self {
+        self.grace = steps;
+        self
+    }
+    /// A good sample of step `k` was used.
+    pub fn good(&mut self, k: u64) {
+        self.last_good = self.last_good.max(k);
+    }
+    /// The last due sample is missing (or refused): not there after its due step (at the due
+    /// step itself a real-time producer may still be computing it).
+    pub fn missed(&self, k: u64) -> bool {
+        k > self.last_good + self.input_period + self.grace
+    }
+    /// More than 2 consumer periods past the due time of a sample that did not come.
+    pub fn lost(&self, k: u64) -> bool {
+        k > self.last_good
+            + self.input_period
+            + (DETECT_PERIODS - 1) * self.consumer_period
+            + self.grace
+    }
+    pub fn last_good(&self) -> u64 {
+        self.last_good
+    }
+}
+
+/// Real time: how much later than its due time a sample may come before it counts as missed
+/// [s]. On a shared 2-core machine a loop is kept off the CPU for a few milliseconds now and
+/// then (loop periods p99 2.3 ms, max 4.6 ms measured on this VM idle, more under load): with
+/// 3 periods of a 1 kHz loop as the only bound, the ESCs would time out every few tenths of a
+/// second. 20 ms of a held command move a hovering vehicle by millimetres (½ g t² = 2 mm with
+/// the motors off), so the failsafe acts on real losses and not on scheduling. Lockstep
+/// needs none: nothing is late there.
+pub const REALTIME_GRACE_S: f64 = 0.02;
+
+/// A change of mode, for reports (`detected_after_s`, `recovered_after_s`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transition {
+    pub k: u64,
+    pub from: Mode,
+    pub to: Mode,
+}
+
+/// Enter `to` at step `k` if it is not the mode already; returns whether it changed.
+fn change(
+    mode: &mut Mode,
+    last: &mut Option<Transition>,
+    transitions: &mut u64,
+    k: u64,
+    to: Mode,
+) -> bool {
+    if to == *mode {
+        return false;
+    }
+    *last = Some(Transition { k, from: *mode, to });
+    *transitions += 1;
+    *mode = to;
+    true
+}
+
+/// The attitude loop's failsafe on its position setpoint input.
+#[derive(Debug, Clone)]
+pub struct AttitudeFailsafe {
+    pub mode: Mode,
+    sp: Watch,
+    state: Watch,
+    /// Flying without a state (it is lost): level thrust, zero torque, since this step.
+    blind_since: Option<u64>,
+    dt: f64,
+    entered: u64,
+    good_run: u32,
+    /// The vertical thrust [N] that held the vehicle: the last good setpoint's.
+    hold_thrust_n: f64,
+    hover_estimate_n: f64,
+    max_thrust_n: f64,
+    slow_since: Option<u64>,
+    pub last: Option<Transition>,
+    pub transitions: u64,
+}
+
+impl AttitudeFailsafe {
+    /// `n_pos`, `n_att`: the loops' periods in plant steps; `dt` the plant step [s];
+    /// `hover_estimate_n` = m̂ g; `max_thrust_n` the vehicle's.
+    pub fn new(n_pos: u64, n_att: u64, dt: f64, hover_estimate_n: f64, max_thrust_n: f64) -> Self {
+        Self {
+            mode: Mode::Nominal,
+            sp: Watch::new(n_pos, n_att),
+            state: Watch::new(1, n_att),
+            blind_since: None,
+            dt,
+            entered: 0,
+            good_run: 0,
+            hold_thrust_n: hover_estimate_n,
+            hover_estimate_n,
+            max_thrust_n,
+            slow_since: None,
+            last: None,
+            transitions: 0,
+        }
+    }
+
+    /// Real time: [`REALTIME_GRACE_S`] in plant steps on both inputs.
+    pub fn with_grace(mut self, steps: u64) -> Self {
+        self.sp = self.sp.with_grace(steps);
+        self.state = self.state.with_grace(steps);
+        self
+    }
+
+    fn enter(&mut self, k: u64, to: Mode) {
+        if change(&mut self.mode, &mut self.last, &mut self.transitions, k, to) {
+            self.entered = k;
+        }
+    }
+
+    /// A good setpoint of step `k` arrived (after the checks).
+    pub fn good_setpoint(&mut self, k: u64, sp: &ThrustVectorSp) {
+        self.sp.good(k);
+        self.good_run = self.good_run.saturating_add(1);
+        // The vertical component of a good setpoint, bounded: what holds the vehicle up.
+        let vertical = sp.td * sp.r3d.z;
+        self.hold_thrust_n =
+            vertical.clamp(0.5 * self.hover_estimate_n, 1.5 * self.hover_estimate_n);
+    }
+
+    /// A setpoint was refused (not finite, not forward, or no setpoint: `no_output`). One
+    /// that merely did not come is the [`Watch`]'s to judge.
+    pub fn bad_setpoint(&mut self) {
+        self.good_run = 0;
+    }
+
+    /// A good state of step `k` arrived (after the checks).
+    pub fn good_state(&mut self, k: u64) {
+        self.state.good(k);
+    }
+
+    /// Whether the loop flies blind (its state lost): the caller then commands zero torque
+    /// with the thrust [`AttitudeFailsafe::step`] returns.
+    pub fn blind(&self) -> bool {
+        self.blind_since.is_some()
+    }
+
+    /// The mode at step `k` (an attitude step) and what to fly, with `x` the last good state:
+    /// the law's setpoint `sp` in Nominal and Degraded (a missed state or setpoint: the last
+    /// good one is used), a level vertical-velocity hold or landing when the setpoints are
+    /// lost. With the state lost the loop cannot close: it flies blind — level thrust
+    /// slightly under the holding thrust, zero torque ([`AttitudeFailsafe::blind`]), reported
+    /// as Land — for at most [`HOLD_S`], then stops the motors (a vehicle that has not known
+    /// its state for a second cannot be flown).
+    pub fn step(&mut self, k: u64, x: &State, sp: &ThrustVectorSp) -> ThrustVectorSp {
+        if self.mode != Mode::MotorsOff && self.state.lost(k) {
+            let since = *self.blind_since.get_or_insert(k);
+            if (k - since) as f64 * self.dt >= HOLD_S {
+                self.enter(k, Mode::MotorsOff);
+            } else {
+                self.enter(k, Mode::Land);
+                return ThrustVectorSp::level(BLIND_THRUST_RATIO * self.hold_thrust_n);
+            }
+        }
+        if self.blind_since.is_some() && self.mode != Mode::MotorsOff {
+            // The state is back: the setpoints decide again.
+            self.blind_since = None;
+            self.enter(k, Mode::Degraded);
+        }
+        let lost = self.sp.lost(k);
+        // A run of good samples is broken by one that did not come in time (the Watch knows:
+        // in real time a setpoint computed at the same step may still be on its way) or by a
+        // refused one (`bad_setpoint`).
+        if self.sp.missed(k) {
+            self.good_run = 0;
+        }
+        match self.mode {
+            Mode::MotorsOff => {}
+            Mode::Nominal | Mode::Degraded => {
+                if lost {
+                    self.enter(k, Mode::Hold);
+                } else if self.sp.missed(k) || self.state.missed(k) {
+                    self.enter(k, Mode::Degraded);
+                } else {
+                    self.enter(k, Mode::Nominal);
+                }
+            }
+            Mode::Hold | Mode::Land => {
+                if !lost && self.good_run >= RECOVER_SAMPLES {
+                    self.enter(k, Mode::Nominal);
+                } else if self.mode == Mode::Hold && (k - self.entered) as f64 * self.dt >= HOLD_S {
+                    self.enter(k, Mode::Land);
+                    self.slow_since = None;
+                }
+            }
+        }
+        if self.mode == Mode::Land {
+            if x.v.z < 0.1 {
+                let since = *self.slow_since.get_or_insert(k);
+                if (k - since) as f64 * self.dt >= LANDED_S {
+                    self.enter(k, Mode::MotorsOff);
+                }
+            } else {
+                self.slow_since = None;
+            }
+        }
+        match self.mode {
+            Mode::Nominal | Mode::Degraded => *sp,
+            Mode::Hold => self.level(x, 0.0),
+            Mode::Land => self.level(x, LAND_SPEED_M_S),
+            Mode::MotorsOff => ThrustVectorSp::level(0.0),
+        }
+    }
+
+    /// Level, vertical velocity (NED, down positive) driven to `vz_ref`.
+    fn level(&self, x: &State, vz_ref: f64) -> ThrustVectorSp {
+        let t = self.hold_thrust_n * (1.0 + VZ_GAIN * (x.v.z - vz_ref) / G);
+        ThrustVectorSp::level(t.clamp(0.0, self.max_thrust_n))
+    }
+}
+
+/// The plant's failsafe on its actuator input (the ESCs' command timeout): commands lost →
+/// rotors to zero until commands come back.
+#[derive(Debug, Clone)]
+pub struct EscFailsafe {
+    pub mode: Mode,
+    cmd: Watch,
+    pub last: Option<Transition>,
+    pub transitions: u64,
+}
+
+impl EscFailsafe {
+    /// Commands every `n_att` plant steps, checked every step; "lost" within 3 of the attitude
+    /// loop's periods.
+    pub fn new(n_att: u64) -> Self {
+        Self {
+            mode: Mode::Nominal,
+            cmd: Watch::new(n_att, n_att),
+            last: None,
+            transitions: 0,
+        }
+    }
+
+    /// Real time: [`REALTIME_GRACE_S`] in plant steps.
+    pub fn with_grace(mut self, steps: u64) -> Self {
+        self.cmd = self.cmd.with_grace(steps);
+        self
+    }
+
+    pub fn good_command(&mut self, k: u64) {
+        self.cmd.good(k);
+    }
+
+    /// The mode at plant step `k`: MotorsOff while commands are lost.
+    pub fn step(&mut self, k: u64) -> Mode {
+        let to = if self.cmd.lost(k) {
+            Mode::MotorsOff
+        } else if self.cmd.missed(k) {
+            Mode::Degraded
+        } else {
+            Mode::Nominal
+        };
+        change(&mut self.mode, &mut self.last, &mut self.transitions, k, to);
+        self.mode
+    }
+
+    /// What the rotors get at plant step `k`: the last good command, or zero while commands
+    /// are lost.
+    pub fn fly(&mut self, k: u64, held: &hil_bridge::Command) -> hil_bridge::Command {
+        if self.step(k) == Mode::MotorsOff {
+            hil_bridge::Command {
+                thrust: 0.0,
+                torque: Vector3::zeros(),
+            }
+        } else {
+            *held
+        }
+    }
+}
+
+/// What a fault did to a flight: the chaos campaign's figures.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct FaultReport {
+    /// From the fault to the first consumer leaving Nominal [s] (None: never noticed).
+    pub detected_after_s: Option<f64>,
+    /// From the fault to every failsafe Nominal again and the tracking error back under
+    /// the recovery band for [`RECOVERED_HOLD_S`] [s] (None: never).
+    pub recovered_after_s: Option<f64>,
+    /// Largest position error from the fault on [m].
+    pub max_deviation_m: f64,
+    /// From the fault to the rotors commanded off (None: never) [s].
+    pub motors_off_after_s: Option<f64>,
+    /// The worst mode any failsafe reached.
+    pub worst_mode: u32,
+    /// The vehicle touched the ground under a failsafe landing (at a bounded rate).
+    pub landed: bool,
+    /// The vehicle was lost: diverged, crashed, or touched down faster than a landing.
+    pub lost: bool,
+}
+
+/// Tracking error under which a flight counts as tracking again [m] (the judge's 5% band of
+/// a 2 m trajectory).
+pub const RECOVERY_BAND_M: f64 = 0.1;
+/// How long it must stay under it [s].
+pub const RECOVERED_HOLD_S: f64 = 0.2;
+/// Fastest touchdown that counts as a landing [m/s].
+pub const MAX_TOUCHDOWN_M_S: f64 = 1.0;
+
+/// Builds a [`FaultReport`] step by step.
+#[derive(Debug, Clone)]
+pub struct FaultTracker {
+    fault_k: u64,
+    dt: f64,
+    report: FaultReport,
+    under_since: Option<u64>,
+    airborne: bool,
+}
+
+impl FaultTracker {
+    pub fn new(fault_k: u64, dt: f64) -> Self {
+        Self {
+            fault_k,
+            dt,
+            report: FaultReport::default(),
+            under_since: None,
+            airborne: true,
+        }
+    }
+
+    /// After plant step `k`: the error, the worst mode of all failsafes now, the true vertical
+    /// velocity and whether the vehicle is on the ground.
+    pub fn step(&mut self, k: u64, error: &Vector3<f64>, mode: Mode, vz: f64, on_ground: bool) {
+        if k < self.fault_k {
+            return;
+        }
+        let t = (k - self.fault_k) as f64 * self.dt;
+        let r = &mut self.report;
+        r.max_deviation_m = r.max_deviation_m.max(error.norm());
+        r.worst_mode = r.worst_mode.max(mode as u32);
+        if mode != Mode::Nominal && r.detected_after_s.is_none() {
+            r.detected_after_s = Some(t);
+        }
+        if mode == Mode::MotorsOff && r.motors_off_after_s.is_none() {
+            r.motors_off_after_s = Some(t);
+        }
+        if on_ground && self.airborne {
+            self.airborne = false;
+            if r.worst_mode >= Mode::Land as u32 && vz <= MAX_TOUCHDOWN_M_S {
+                r.landed = true;
+            } else {
+                r.lost = true;
+            }
+        }
+        if r.recovered_after_s.is_none() && !on_ground {
+            if mode == Mode::Nominal && error.norm() <= RECOVERY_BAND_M {
+                let since = *self.under_since.get_or_insert(k);
+                if (k - since) as f64 * self.dt >= RECOVERED_HOLD_S {
+                    r.recovered_after_s = Some((since - self.fault_k) as f64 * self.dt);
+                }
+            } else {
+                self.under_since = None;
+            }
+        }
+    }
+
+    /// The vehicle was lost (the judge stopped the flight).
+    pub fn lost(&mut self) {
+        if !self.report.landed {
+            self.report.lost = true;
+        }
+    }
+
+    pub fn report(&self) -> FaultReport {
+        self.report
+    }
+
+    /// `recovered`, `landed` or `lost`.
+    pub fn outcome(&self) -> &'static str {
+        outcome(&self.report)
+    }
+}
+
+/// The chaos table's outcome of a report.
+pub fn outcome(r: &FaultReport) -> &'static str {
+    if r.lost {
+        "lost"
+    } else if r.landed {
+        "landed"
+    } else if r.recovered_after_s.is_some() || r.detected_after_s.is_none() {
+        "recovered"
+    } else {
+        "lost"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hover_state(z: f64, vz: f64) -> State {
+        State {
+            p: Vector3::new(0.0, 0.0, z),
+            v: Vector3::new(0.0, 0.0, vz),
+            ..State::at_rest(Vector3::zeros())
+        }
+    }
+
+    #[test]
+    fn a_lost_setpoint_is_noticed_within_three_attitude_periods_then_hold_land_off() {
+        // 1 kHz plant, position every 10 steps, attitude every 4.
+        let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0);
+        let sp = ThrustVectorSp::level(14.0);
+        // Descending at the landing rate (as it would under Land).
+        let x = hover_state(-2.0, LAND_SPEED_M_S);
+        let mut last_sp = 0;
+        let mut lost_at = None;
+        for k in (0..4000).step_by(4) {
+            if k % 10 == 0 && k < 1000 {
+                f.good_setpoint(k, &sp);
+                last_sp = k;
+            }
+            f.good_state(k);
+            f.step(k, &x, &sp);
+            if f.mode >= Mode::Hold && lost_at.is_none() {
+                lost_at = Some(k);
+            }
+        }
+        // The first missing setpoint was due at last_sp + 10.
+        let due = last_sp + 10;
+        let lost_at = lost_at.unwrap();
+        assert!(
+            lost_at > due && lost_at <= due + 3 * 4,
+            "due {due}, noticed {lost_at}"
+        );
+        assert_eq!(
+            f.mode,
+            Mode::Land,
+            "holds 1 s, then lands (still airborne here)"
+        );
+        // Landed: not descending for 1 s.
+        let ground = hover_state(0.0, 0.0);
+        for k in (4000..5200).step_by(4) {
+            f.good_state(k);
+            f.step(k, &ground, &sp);
+        }
+        assert_eq!(f.mode, Mode::MotorsOff);
+        f.good_state(5200);
+        assert_eq!(f.step(5200, &ground, &sp).td, 0.0);
+    }
+
+    #[test]
+    fn hold_keeps_level_and_vertical_velocity_and_recovers_on_steady_setpoints() {
+        let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0);
+        let sp = ThrustVectorSp::level(13.0);
+        f.good_setpoint(0, &sp);
+        for k in (0..200).step_by(4) {
+            f.good_state(k);
+            f.step(k, &hover_state(-2.0, 0.0), &sp);
+        }
+        assert_eq!(f.mode, Mode::Hold);
+        f.good_state(200);
+        let falling = f.step(200, &hover_state(-2.0, 0.5), &sp);
+        f.good_state(204);
+        let still = f.step(204, &hover_state(-2.0, 0.0), &sp);
+        assert_eq!(still.td, 13.0, "the thrust that held it");
+        assert!(falling.td > still.td, "more thrust when sinking");
+        assert_eq!(falling.r3d, Vector3::z(), "level");
+        for (i, k) in [210u64, 220, 230].into_iter().enumerate() {
+            f.good_setpoint(k, &sp);
+            f.good_state(k);
+            f.step(k, &hover_state(-2.0, 0.0), &sp);
+            assert_eq!(
+                f.mode == Mode::Nominal,
+                i == 2,
+                "three good ones end the hold"
+            );
+        }
+    }
+
+    #[test]
+    fn a_lost_state_flies_blind_then_stops_the_motors_and_a_returning_state_recovers() {
+        let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0);
+        let sp = ThrustVectorSp::level(14.0);
+        let x = hover_state(-2.0, 0.0);
+        for k in (0..100).step_by(4) {
+            f.good_setpoint(k, &sp);
+            f.good_state(k);
+            f.step(k, &x, &sp);
+        }
+        assert_eq!(f.mode, Mode::Nominal);
+        // No good state from step 100 on (setpoints keep coming).
+        let mut blind_at = None;
+        for k in (100..400).step_by(4) {
+            f.good_setpoint(k, &sp);
+            let out = f.step(k, &x, &sp);
+            if f.blind() && blind_at.is_none() {
+                blind_at = Some(k);
+                assert!((out.td - BLIND_THRUST_RATIO * 14.0).abs() < 1e-9);
+                assert_eq!(f.mode, Mode::Land);
+            }
+        }
+        let blind_at = blind_at.unwrap();
+        assert!(
+            blind_at > 97 && blind_at <= 97 + 12,
+            "last good state 96: {blind_at}"
+        );
+        // It comes back within the second: the setpoints fly again.
+        f.good_state(400);
+        f.good_setpoint(400, &sp);
+        f.step(400, &x, &sp);
+        assert!(!f.blind());
+        assert!(f.mode <= Mode::Degraded, "{:?}", f.mode);
+        // Lost for a whole second: motors off, and that stays.
+        for k in (404..1600).step_by(4) {
+            f.step(k, &x, &sp);
+        }
+        assert_eq!(f.mode, Mode::MotorsOff);
+        f.good_state(1600);
+        f.step(1600, &x, &sp);
+        assert_eq!(f.mode, Mode::MotorsOff);
+    }
+
+    #[test]
+    fn the_esc_timeout_stops_the_rotors_within_three_attitude_periods_and_resumes() {
+        let mut e = EscFailsafe::new(4);
+        e.good_command(100);
+        let mut off_at = None;
+        for k in 100..200 {
+            if e.step(k) == Mode::MotorsOff && off_at.is_none() {
+                off_at = Some(k);
+            }
+        }
+        let off_at = off_at.unwrap();
+        assert!(off_at > 104 && off_at <= 104 + 12, "{off_at}");
+        e.good_command(200);
+        assert_eq!(e.step(200), Mode::Nominal);
+    }
+
+    #[test]
+    fn implausible_states_are_refused() {
+        let mut c = StateCheck::default();
+        let ms = 1_000_000;
+        let x = hover_state(-2.0, 0.0);
+        assert!(c.check(1, ms, &x).is_ok());
+        let mut nan = x;
+        nan.v.x = f64::NAN;
+        assert_eq!(c.check(2, 2 * ms, &nan), Err(Refusal::NotFinite));
+        assert_eq!(c.check(1, 3 * ms, &x), Err(Refusal::SeqNotForward));
+        assert_eq!(c.check(3, ms, &x), Err(Refusal::TimeNotForward));
+        let mut jump = x;
+        jump.p.x += 1.0;
+        assert_eq!(c.check(4, 4 * ms, &jump), Err(Refusal::Jump));
+        let mut moved = x;
+        moved.p.x += 1e-4;
+        assert!(c.check(5, 5 * ms, &moved).is_ok(), "a small, possible move");
+        // Bit-for-bit the same three times while airborne.
+        assert!(c.check(6, 6 * ms, &moved).is_ok());
+        assert_eq!(c.check(7, 7 * ms, &moved), Err(Refusal::Stuck));
+        // On the ground a still state is a still vehicle.
+        let mut g = StateCheck::default();
+        let ground = hover_state(0.0, 0.0);
+        for k in 1..10 {
+            assert!(g.check(k, k * ms, &ground).is_ok());
+        }
+    }
+
+    #[test]
+    fn a_report_says_recovered_landed_or_lost() {
+        let mut t = FaultTracker::new(100, 1e-3);
+        let small = Vector3::new(0.01, 0.0, 0.0);
+        let big = Vector3::new(0.3, 0.0, 0.0);
+        for k in 0..100 {
+            t.step(k, &big, Mode::Hold, 0.0, false);
+        }
+        assert_eq!(
+            t.report().detected_after_s,
+            None,
+            "before the fault nothing counts"
+        );
+        for k in 100..150 {
+            t.step(k, &big, Mode::Hold, 0.0, false);
+        }
+        for k in 150..600 {
+            t.step(k, &small, Mode::Nominal, 0.0, false);
+        }
+        let r = t.report();
+        assert_eq!(r.detected_after_s, Some(0.0));
+        assert!((r.recovered_after_s.unwrap() - 0.05).abs() < 1e-9);
+        assert!((r.max_deviation_m - 0.3).abs() < 1e-12);
+        assert_eq!(t.outcome(), "recovered");
+        let mut l = FaultTracker::new(0, 1e-3);
+        l.step(0, &big, Mode::Land, 0.5, false);
+        l.step(1, &big, Mode::Land, 0.5, true);
+        assert_eq!(l.outcome(), "landed");
+        let mut c = FaultTracker::new(0, 1e-3);
+        c.step(0, &big, Mode::MotorsOff, 5.0, true);
+        assert_eq!(c.outcome(), "lost");
+    }
+}

@@ -1,0 +1,855 @@
+//! Faults injected into a flight at given times (`[[faults]]` in a scenario or a deployment,
+//! `quadstack chaos`), one process or topic at a time:
+//!
+//! ```toml
+//! [[faults]]
+//! at_s = 10.0
+//! kind = "kill"                 # SIGKILL; the supervisor restarts it (processes only)
+//! process = "position_control"
+//! [[faults]]
+//! at_s = 12.0
+//! kind = "stop"                 # SIGSTOP, SIGCONT after duration_s (processes only)
+//! process = "estimator"
+//! duration_s = 0.3
+//! [[faults]]
+//! at_s = 15.0
+//! kind = "drop"                 # or delay (latency_ms), corrupt (corrupt = ...), freeze
+//! topic = "thrust_vector_sp"
+//! rate = 1.0                    # the share of samples lost
+//! duration_s = 0.5
+//! [[faults]]
+//! at_s = 20.0
+//! kind = "motor_loss"           # or imu_bias, gust, mass_step (the plant side)
+//! rotor = 1                     # 1..4, the vehicle's rotor order
+//! thrust_ratio = 0.7
+//! ```
+//!
+//! Where each lands:
+//! - **topic faults** (`delay`, `drop`, `corrupt`, `freeze`) at the port seam of every
+//!   consumer of the topic, after the transport and before the sample is used
+//!   ([`TopicFault`]): the in-process flight and every process apply the same injector, and its
+//!   decisions depend only on the sample's step (`seq`), so a lockstep case replays
+//!   identically. The consumer's checks and failsafe ([`crate::failsafe`]) then see what a real
+//!   fault would show them;
+//! - **plant faults** (`imu_bias`, `gust`, `motor_loss`, `mass_step`) in the plant side
+//!   ([`crate::sim::PlantSide`]) at the first step at or after `at_s`;
+//! - **process faults** (`kill`, `stop`) and **load** (`cpu_hog`, `memory_pressure`) need the
+//!   processes: the supervisor (`quadstack up`, `quadstack chaos`) injects them; the in-process
+//!   `sim` refuses them.
+//!
+//! Every entry is checked at load; a bad one is refused naming the file and the field
+//! (`faults[2].rate`), and nothing of the flight starts.
+
+use shared_types::{Process, Topic};
+use vehicle::FieldError;
+
+/// What a corrupted sample carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Corruption {
+    /// A NaN in its first floating-point field.
+    Nan,
+    /// Its timestamp stuck at the fault's start (seq and payload fresh).
+    Stale,
+    /// Its timestamp 1 ms before the previous sample's.
+    Backward,
+    /// The previous sample's seq again (payload fresh).
+    Repeat,
+}
+
+impl Corruption {
+    pub const ALL: [Corruption; 4] = [
+        Corruption::Nan,
+        Corruption::Stale,
+        Corruption::Backward,
+        Corruption::Repeat,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Corruption::Nan => "nan",
+            Corruption::Stale => "stale",
+            Corruption::Backward => "backward",
+            Corruption::Repeat => "repeat",
+        }
+    }
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|c| c.name() == s)
+    }
+}
+
+/// One fault.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultKind {
+    /// SIGKILL of a process (the supervisor restarts it under the restart policy).
+    Kill { process: Process },
+    /// SIGSTOP of a process, SIGCONT after `duration_s`.
+    Stop { process: Process, duration_s: f64 },
+    /// Every sample of `topic` reaches its consumers `latency_s` late.
+    Delay {
+        topic: Topic,
+        latency_s: f64,
+        duration_s: f64,
+    },
+    /// A share `rate` of the samples of `topic` is lost.
+    Drop {
+        topic: Topic,
+        rate: f64,
+        duration_s: f64,
+    },
+    /// Every sample of `topic` is corrupted.
+    Corrupt {
+        topic: Topic,
+        how: Corruption,
+        duration_s: f64,
+    },
+    /// The producer alive, its value stuck: samples keep coming (fresh seq and timestamp) with
+    /// the payload of the fault's first sample.
+    Freeze { topic: Topic, duration_s: f64 },
+    /// The IMU's bias steps by these amounts (FRD) and stays.
+    ImuBias {
+        accel_m_s2: [f64; 3],
+        gyro_rad_s: [f64; 3],
+    },
+    /// A gust: this wind velocity (NED) is added for `duration_s`.
+    Gust {
+        velocity_ned_m_s: [f64; 3],
+        duration_s: f64,
+    },
+    /// One rotor (index 0..3, the mixer's order) keeps `thrust_ratio` of its thrust.
+    MotorLoss { rotor: usize, thrust_ratio: f64 },
+    /// The true mass becomes `ratio` × the vehicle's.
+    MassStep { ratio: f64 },
+    /// `threads` busy processes at normal priority for `duration_s` (0: one per CPU).
+    CpuHog { threads: usize, duration_s: f64 },
+    /// A process that allocates and touches `mib` MiB for `duration_s`.
+    MemoryPressure { mib: u64, duration_s: f64 },
+}
+
+/// Where a fault is injected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layer {
+    /// At the consumers of a topic.
+    Topic(Topic),
+    /// The plant side.
+    Plant,
+    /// A process, by the supervisor.
+    Process(Process),
+    /// The machine, by the supervisor.
+    Load,
+}
+
+/// A fault at a flight time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    /// Flight time [s]; injected at the first plant step at or after it.
+    pub at_s: f64,
+    pub kind: FaultKind,
+}
+
+/// The fault kinds by name, as written in `kind = "..."`.
+pub const KINDS: [&str; 12] = [
+    "kill",
+    "stop",
+    "delay",
+    "drop",
+    "corrupt",
+    "freeze",
+    "imu_bias",
+    "gust",
+    "motor_loss",
+    "mass_step",
+    "cpu_hog",
+    "memory_pressure",
+];
+
+/// The topics a topic fault may name: the periodic control chain.
+pub const FAULT_TOPICS: [Topic; 5] = [
+    Topic::Truth,
+    Topic::Sensors,
+    Topic::State,
+    Topic::ThrustVectorSp,
+    Topic::Actuator,
+];
+
+/// The processes a process fault may name. The plant side is the simulated world (or the
+/// link to PX4), not a part of the vehicle's software that can fail and restart.
+pub const FAULT_PROCESSES: [Process; 4] = [
+    Process::Estimator,
+    Process::PositionControl,
+    Process::AttitudeControl,
+    Process::GroundLink,
+];
+
+/// Longest latency a delay fault may add (the consumers' delay line is sized for it) [s].
+pub const MAX_LATENCY_S: f64 = 0.5;
+
+impl Fault {
+    pub fn name(&self) -> &'static str {
+        match self.kind {
+            FaultKind::Kill { .. } => "kill",
+            FaultKind::Stop { .. } => "stop",
+            FaultKind::Delay { .. } => "delay",
+            FaultKind::Drop { .. } => "drop",
+            FaultKind::Corrupt { .. } => "corrupt",
+            FaultKind::Freeze { .. } => "freeze",
+            FaultKind::ImuBias { .. } => "imu_bias",
+            FaultKind::Gust { .. } => "gust",
+            FaultKind::MotorLoss { .. } => "motor_loss",
+            FaultKind::MassStep { .. } => "mass_step",
+            FaultKind::CpuHog { .. } => "cpu_hog",
+            FaultKind::MemoryPressure { .. } => "memory_pressure",
+        }
+    }
+
+    pub fn layer(&self) -> Layer {
+        match self.kind {
+            FaultKind::Kill { process } | FaultKind::Stop { process, .. } => {
+                Layer::Process(process)
+            }
+            FaultKind::Delay { topic, .. }
+            | FaultKind::Drop { topic, .. }
+            | FaultKind::Corrupt { topic, .. }
+            | FaultKind::Freeze { topic, .. } => Layer::Topic(topic),
+            FaultKind::ImuBias { .. }
+            | FaultKind::Gust { .. }
+            | FaultKind::MotorLoss { .. }
+            | FaultKind::MassStep { .. } => Layer::Plant,
+            FaultKind::CpuHog { .. } | FaultKind::MemoryPressure { .. } => Layer::Load,
+        }
+    }
+
+    /// How long it lasts [s] (0: a step that stays, or a kill).
+    pub fn duration_s(&self) -> f64 {
+        match self.kind {
+            FaultKind::Stop { duration_s, .. }
+            | FaultKind::Delay { duration_s, .. }
+            | FaultKind::Drop { duration_s, .. }
+            | FaultKind::Corrupt { duration_s, .. }
+            | FaultKind::Freeze { duration_s, .. }
+            | FaultKind::Gust { duration_s, .. }
+            | FaultKind::CpuHog { duration_s, .. }
+            | FaultKind::MemoryPressure { duration_s, .. } => duration_s,
+            _ => 0.0,
+        }
+    }
+
+    /// The process it targets, if any.
+    pub fn process(&self) -> Option<Process> {
+        match self.layer() {
+            Layer::Process(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// The topic it targets, if any.
+    pub fn topic(&self) -> Option<Topic> {
+        match self.layer() {
+            Layer::Topic(t) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// Whether the in-process flight can inject it (topic and plant faults).
+    pub fn in_process(&self) -> bool {
+        matches!(self.layer(), Layer::Topic(_) | Layer::Plant)
+    }
+}
+
+/// The fields each kind takes besides `at_s` and `kind`.
+fn fields_of(kind: &str) -> &'static [&'static str] {
+    match kind {
+        "kill" => &["process"],
+        "stop" => &["process", "duration_s"],
+        "delay" => &["topic", "latency_ms", "duration_s"],
+        "drop" => &["topic", "rate", "duration_s"],
+        "corrupt" => &["topic", "corrupt", "duration_s"],
+        "freeze" => &["topic", "duration_s"],
+        "imu_bias" => &["accel_m_s2", "gyro_rad_s"],
+        "gust" => &["velocity_ned_m_s", "duration_s"],
+        "motor_loss" => &["rotor", "thrust_ratio"],
+        "mass_step" => &["ratio"],
+        "cpu_hog" => &["threads", "duration_s"],
+        "memory_pressure" => &["mib", "duration_s"],
+        _ => &[],
+    }
+}
+
+struct Entry<'a> {
+    t: &'a toml::Table,
+    at: String,
+}
+
+impl Entry<'_> {
+    fn field(&self, name: &str) -> String {
+        format!("{}.{name}", self.at)
+    }
+    fn err(&self, name: &str, reason: impl Into<String>) -> FieldError {
+        FieldError::new(self.field(name), reason)
+    }
+    fn f64(&self, name: &str, default: Option<f64>) -> Result<f64, FieldError> {
+        let x = match self.t.get(name) {
+            None => default.ok_or_else(|| self.err(name, "missing"))?,
+            Some(toml::Value::Float(x)) => *x,
+            Some(toml::Value::Integer(i)) => *i as f64,
+            Some(_) => return Err(self.err(name, "must be a number")),
+        };
+        if !x.is_finite() {
+            return Err(self.err(name, format!("must be finite, got {x}")));
+        }
+        Ok(x)
+    }
+    fn in_range(&self, name: &str, x: f64, lo: f64, hi: f64) -> Result<f64, FieldError> {
+        if !(lo..=hi).contains(&x) {
+            return Err(self.err(name, format!("must be in [{lo}, {hi}], got {x}")));
+        }
+        Ok(x)
+    }
+    fn int(&self, name: &str, default: Option<i64>) -> Result<i64, FieldError> {
+        match self.t.get(name) {
+            None => default.ok_or_else(|| self.err(name, "missing")),
+            Some(toml::Value::Integer(i)) => Ok(*i),
+            Some(_) => Err(self.err(name, "must be an integer")),
+        }
+    }
+    fn str(&self, name: &str) -> Result<&str, FieldError> {
+        match self.t.get(name) {
+            None => Err(self.err(name, "missing")),
+            Some(toml::Value::String(s)) => Ok(s),
+            Some(_) => Err(self.err(name, "must be a string")),
+        }
+    }
+    fn vec3(&self, name: &str) -> Result<[f64; 3], FieldError> {
+        let Some(v) = self.t.get(name) else {
+            return Ok([0.0; 3]);
+        };
+        let a = v
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .ok_or_else(|| self.err(name, "must be an array of 3 numbers"))?;
+        let mut out = [0.0; 3];
+        for (i, x) in a.iter().enumerate() {
+            let x = x
+                .as_float()
+                .or_else(|| x.as_integer().map(|i| i as f64))
+                .ok_or_else(|| self.err(&format!("{name}[{i}]"), "must be a number"))?;
+            if !x.is_finite() {
+                return Err(self.err(&format!("{name}[{i}]"), "must be finite"));
+            }
+            out[i] = x;
+        }
+        Ok(out)
+    }
+    fn process(&self) -> Result<Process, FieldError> {
+        let s = self.str("process")?;
+        let names = FAULT_PROCESSES.map(|p| p.name()).join(", ");
+        let p = Process::from_name(s).ok_or_else(|| {
+            self.err(
+                "process",
+                format!("unknown process `{s}` (expected one of {names})"),
+            )
+        })?;
+        if !FAULT_PROCESSES.contains(&p) {
+            return Err(self.err(
+                "process",
+                format!(
+                    "`{s}` is the plant side (the simulated world or the link to PX4), not a part of the vehicle's software that fails and restarts (expected one of {names})"
+                ),
+            ));
+        }
+        Ok(p)
+    }
+    fn topic(&self) -> Result<Topic, FieldError> {
+        let s = self.str("topic")?;
+        let names = FAULT_TOPICS.map(|t| t.name()).join(", ");
+        FAULT_TOPICS
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| {
+                self.err(
+                    "topic",
+                    format!("unknown topic `{s}` (expected one of {names}: the control chain)"),
+                )
+            })
+    }
+    /// A duration that must keep the fault inside the flight.
+    fn duration(&self, at_s: f64, flight_s: f64) -> Result<f64, FieldError> {
+        let d = self.f64("duration_s", None)?;
+        if d <= 0.0 {
+            return Err(self.err("duration_s", format!("must be positive, got {d}")));
+        }
+        if at_s + d > flight_s + 1e-9 {
+            return Err(self.err(
+                "duration_s",
+                format!(
+                    "the fault would end at {:.3} s, after the flight's {flight_s} s",
+                    at_s + d
+                ),
+            ));
+        }
+        Ok(d)
+    }
+}
+
+/// Parse and check `[[faults]]` entries of a flight of `flight_s` seconds, in the order given
+/// (each entry's field path starts with `faults[i]`).
+pub fn parse(entries: &[toml::Table], flight_s: f64) -> Result<Vec<Fault>, FieldError> {
+    let mut out = Vec::with_capacity(entries.len());
+    for (i, t) in entries.iter().enumerate() {
+        let e = Entry {
+            t,
+            at: format!("faults[{i}]"),
+        };
+        let kind = e.str("kind")?;
+        if !KINDS.contains(&kind) {
+            return Err(e.err(
+                "kind",
+                format!(
+                    "unknown fault `{kind}` (expected one of {})",
+                    KINDS.join(", ")
+                ),
+            ));
+        }
+        let takes = fields_of(kind);
+        for key in t.keys() {
+            if key != "at_s" && key != "kind" && !takes.contains(&key.as_str()) {
+                return Err(e.err(
+                    key,
+                    format!(
+                        "unknown field for a `{kind}` fault (it takes at_s, kind, {})",
+                        takes.join(", ")
+                    ),
+                ));
+            }
+        }
+        let at_s = e.f64("at_s", None)?;
+        if !(0.0..flight_s).contains(&at_s) {
+            return Err(e.err(
+                "at_s",
+                format!("{at_s} s is outside the flight [0, {flight_s}) s"),
+            ));
+        }
+        let kind = match kind {
+            "kill" => FaultKind::Kill {
+                process: e.process()?,
+            },
+            "stop" => FaultKind::Stop {
+                process: e.process()?,
+                duration_s: e.duration(at_s, flight_s)?,
+            },
+            "delay" => {
+                let ms = e.f64("latency_ms", None)?;
+                e.in_range("latency_ms", ms, 0.0, MAX_LATENCY_S * 1e3)?;
+                if ms <= 0.0 {
+                    return Err(e.err("latency_ms", format!("must be positive, got {ms}")));
+                }
+                FaultKind::Delay {
+                    topic: e.topic()?,
+                    latency_s: ms * 1e-3,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
+            "drop" => {
+                let rate = e.f64("rate", None)?;
+                e.in_range("rate", rate, 0.0, 1.0)?;
+                FaultKind::Drop {
+                    topic: e.topic()?,
+                    rate,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
+            "corrupt" => {
+                let s = e.str("corrupt")?;
+                let how = Corruption::from_name(s).ok_or_else(|| {
+                    e.err(
+                        "corrupt",
+                        format!(
+                            "unknown corruption `{s}` (expected one of {})",
+                            Corruption::ALL.map(|c| c.name()).join(", ")
+                        ),
+                    )
+                })?;
+                FaultKind::Corrupt {
+                    topic: e.topic()?,
+                    how,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
+            "freeze" => FaultKind::Freeze {
+                topic: e.topic()?,
+                duration_s: e.duration(at_s, flight_s)?,
+            },
+            "imu_bias" => {
+                let accel_m_s2 = e.vec3("accel_m_s2")?;
+                let gyro_rad_s = e.vec3("gyro_rad_s")?;
+                for (i, a) in accel_m_s2.iter().enumerate() {
+                    e.in_range(&format!("accel_m_s2[{i}]"), *a, -20.0, 20.0)?;
+                }
+                for (i, g) in gyro_rad_s.iter().enumerate() {
+                    e.in_range(&format!("gyro_rad_s[{i}]"), *g, -2.0, 2.0)?;
+                }
+                FaultKind::ImuBias {
+                    accel_m_s2,
+                    gyro_rad_s,
+                }
+            }
+            "gust" => {
+                let v = e.vec3("velocity_ned_m_s")?;
+                for (i, x) in v.iter().enumerate() {
+                    e.in_range(&format!("velocity_ned_m_s[{i}]"), *x, -30.0, 30.0)?;
+                }
+                FaultKind::Gust {
+                    velocity_ned_m_s: v,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
+            "motor_loss" => {
+                let r = e.int("rotor", None)?;
+                if !(1..=4).contains(&r) {
+                    return Err(e.err("rotor", format!("must be 1..4, got {r}")));
+                }
+                let ratio = e.f64("thrust_ratio", None)?;
+                e.in_range("thrust_ratio", ratio, 0.0, 1.0)?;
+                FaultKind::MotorLoss {
+                    rotor: (r - 1) as usize,
+                    thrust_ratio: ratio,
+                }
+            }
+            "mass_step" => {
+                let ratio = e.f64("ratio", None)?;
+                e.in_range("ratio", ratio, 0.5, 2.0)?;
+                FaultKind::MassStep { ratio }
+            }
+            "cpu_hog" => {
+                let n = e.int("threads", Some(0))?;
+                if !(0..=64).contains(&n) {
+                    return Err(e.err("threads", format!("must be in [0, 64], got {n}")));
+                }
+                FaultKind::CpuHog {
+                    threads: n as usize,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
+            "memory_pressure" => {
+                let mib = e.int("mib", None)?;
+                if !(1..=65_536).contains(&mib) {
+                    return Err(e.err("mib", format!("must be in [1, 65536], got {mib}")));
+                }
+                FaultKind::MemoryPressure {
+                    mib: mib as u64,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
+            _ => unreachable!("checked against KINDS above"),
+        };
+        out.push(Fault { at_s, kind });
+    }
+    Ok(out)
+}
+
+/// The plant step at which a fault at `at_s` lands: the first at or after it.
+pub fn fault_step(dt: f64, at_s: f64) -> u64 {
+    (at_s / dt - 1e-9).ceil().max(0.0) as u64
+}
+
+/// A uniform number in [0, 1) from a step and a fault's index: the drop decision of a sample,
+/// the same in every consumer and every run.
+fn unit_hash(seq: u64, salt: u64) -> f64 {
+    // SplitMix64's finaliser.
+    let mut z = seq
+        .wrapping_add(salt.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// A sample as a consumer sees it: its step, its timestamp, its value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped<T> {
+    pub seq: u64,
+    pub timestamp_ns: u64,
+    pub value: T,
+}
+
+/// A value a corruption can poison with a NaN.
+pub trait Poison {
+    fn poison(&mut self);
+}
+
+impl Poison for vehicle::State {
+    fn poison(&mut self) {
+        self.p.x = f64::NAN;
+    }
+}
+impl Poison for vehicle::ThrustVectorSp {
+    fn poison(&mut self) {
+        self.td = f64::NAN;
+    }
+}
+impl Poison for hil_bridge::Command {
+    fn poison(&mut self) {
+        self.thrust = f64::NAN;
+    }
+}
+/// An actuator command with the attitude loop's failsafe mode (the plant's port).
+impl Poison for (hil_bridge::Command, u32) {
+    fn poison(&mut self) {
+        self.0.thrust = f64::NAN;
+    }
+}
+impl Poison for vehicle::SensorSample {
+    fn poison(&mut self) {
+        self.accel.x = f64::NAN;
+    }
+}
+
+/// The faults of one topic at one consumer: the same in-process and in a process.
+/// No allocation per sample (the delay line is reserved up front).
+#[derive(Debug, Clone)]
+pub struct TopicFault<T> {
+    windows: Vec<(u64, u64, FaultKind, u64)>,
+    dt_ns: u64,
+    line: std::collections::VecDeque<Stamped<T>>,
+    frozen: Option<T>,
+    stale_ts: Option<u64>,
+    last: Option<(u64, u64)>,
+    /// Samples this injector dropped, corrupted, froze or delayed.
+    pub touched: u64,
+}
+
+impl<T: Copy + Poison> TopicFault<T> {
+    /// The faults of `faults` on `topic`, for a flight with plant step `dt` [s].
+    pub fn new(faults: &[Fault], topic: Topic, dt: f64) -> Self {
+        let mut windows = Vec::new();
+        let mut max_latency = 0.0f64;
+        for (i, f) in faults.iter().enumerate() {
+            if f.topic() != Some(topic) {
+                continue;
+            }
+            let k0 = fault_step(dt, f.at_s);
+            let k1 = fault_step(dt, f.at_s + f.duration_s());
+            if let FaultKind::Delay { latency_s, .. } = f.kind {
+                max_latency = max_latency.max(latency_s);
+            }
+            windows.push((k0, k1, f.kind, i as u64));
+        }
+        let cap = if max_latency > 0.0 {
+            (max_latency / dt).ceil() as usize + 2
+        } else {
+            0
+        };
+        Self {
+            windows,
+            dt_ns: (dt * 1e9).round() as u64,
+            line: std::collections::VecDeque::with_capacity(cap),
+            frozen: None,
+            stale_ts: None,
+            last: None,
+            touched: 0,
+        }
+    }
+
+    /// Whether any fault is scheduled on this topic.
+    pub fn any(&self) -> bool {
+        !self.windows.is_empty()
+    }
+
+    /// What the consumer gets for the sample `s` (None: nothing arrives).
+    #[inline]
+    pub fn apply(&mut self, s: Stamped<T>) -> Option<Stamped<T>> {
+        if self.windows.is_empty() {
+            return Some(s);
+        }
+        let k = s.seq;
+        let active = self.windows.iter().find(|w| k >= w.0 && k < w.1).copied();
+        let prev = self.last;
+        self.last = Some((s.seq, s.timestamp_ns));
+        let Some((k0, _, kind, salt)) = active else {
+            self.frozen = None;
+            self.stale_ts = None;
+            if !self.line.is_empty() {
+                // The delay ended: what was held is delivered late, in order, the newest wins.
+                self.line.clear();
+            }
+            return Some(s);
+        };
+        self.touched += 1;
+        match kind {
+            FaultKind::Drop { rate, .. } => (unit_hash(k, salt) >= rate).then_some(s),
+            FaultKind::Freeze { .. } => {
+                let v = *self.frozen.get_or_insert(s.value);
+                Some(Stamped { value: v, ..s })
+            }
+            FaultKind::Corrupt { how, .. } => {
+                let mut out = s;
+                match how {
+                    Corruption::Nan => out.value.poison(),
+                    Corruption::Stale => {
+                        out.timestamp_ns = *self.stale_ts.get_or_insert(s.timestamp_ns);
+                    }
+                    Corruption::Backward => {
+                        let p = prev.map_or(s.timestamp_ns, |p| p.1);
+                        out.timestamp_ns = p.saturating_sub(1_000_000);
+                    }
+                    Corruption::Repeat => {
+                        out.seq = prev.map_or(s.seq, |p| p.0);
+                    }
+                }
+                let _ = k0;
+                Some(out)
+            }
+            FaultKind::Delay { latency_s, .. } => {
+                let lat = (latency_s * 1e9).round() as u64;
+                if self.line.len() == self.line.capacity() {
+                    self.line.pop_front();
+                }
+                self.line.push_back(s);
+                // The newest held sample that is at least `latency` old by now.
+                let now = s.timestamp_ns.max(k * self.dt_ns);
+                let mut out = None;
+                while let Some(f) = self.line.front() {
+                    if f.timestamp_ns + lat <= now {
+                        out = self.line.pop_front();
+                    } else {
+                        break;
+                    }
+                }
+                out
+            }
+            _ => Some(s),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn one(text: &str) -> Result<Vec<Fault>, FieldError> {
+        let t: toml::Table = toml::from_str(text).unwrap();
+        parse(&[t], 20.0)
+    }
+
+    #[test]
+    fn every_kind_parses() {
+        for text in [
+            "at_s = 1.0\nkind = \"kill\"\nprocess = \"position_control\"",
+            "at_s = 1.0\nkind = \"stop\"\nprocess = \"estimator\"\nduration_s = 0.5",
+            "at_s = 1.0\nkind = \"delay\"\ntopic = \"state\"\nlatency_ms = 20\nduration_s = 1",
+            "at_s = 1.0\nkind = \"drop\"\ntopic = \"actuator\"\nrate = 0.5\nduration_s = 1",
+            "at_s = 1.0\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"nan\"\nduration_s = 1",
+            "at_s = 1.0\nkind = \"freeze\"\ntopic = \"state\"\nduration_s = 1",
+            "at_s = 1.0\nkind = \"imu_bias\"\naccel_m_s2 = [0.5, 0, 0]",
+            "at_s = 1.0\nkind = \"gust\"\nvelocity_ned_m_s = [5, 0, 0]\nduration_s = 2",
+            "at_s = 1.0\nkind = \"motor_loss\"\nrotor = 2\nthrust_ratio = 0.8",
+            "at_s = 1.0\nkind = \"mass_step\"\nratio = 1.2",
+            "at_s = 1.0\nkind = \"cpu_hog\"\nduration_s = 5",
+            "at_s = 1.0\nkind = \"memory_pressure\"\nmib = 256\nduration_s = 5",
+        ] {
+            let f = one(text).unwrap_or_else(|e| panic!("{text}: {e:?}"));
+            assert_eq!(f.len(), 1);
+            assert!(text.contains(f[0].name()), "{text}");
+        }
+    }
+
+    #[test]
+    fn bad_entries_are_refused_naming_the_field() {
+        for (text, field, says) in [
+            ("at_s = 1.0\nkind = \"explode\"", "faults[0].kind", "unknown fault"),
+            ("at_s = 1.0\nkind = \"kill\"\nprocess = \"nope\"", "faults[0].process", "unknown process"),
+            ("at_s = 1.0\nkind = \"kill\"\nprocess = \"hil_bridge\"", "faults[0].process", "plant side"),
+            ("at_s = 1.0\nkind = \"drop\"\ntopic = \"gains\"\nrate = 0.5\nduration_s = 1", "faults[0].topic", "unknown topic"),
+            ("at_s = 1.0\nkind = \"drop\"\ntopic = \"state\"\nrate = -0.5\nduration_s = 1", "faults[0].rate", "must be in"),
+            ("at_s = 1.0\nkind = \"drop\"\ntopic = \"state\"\nrate = nan\nduration_s = 1", "faults[0].rate", "finite"),
+            ("at_s = 25.0\nkind = \"kill\"\nprocess = \"estimator\"", "faults[0].at_s", "outside the flight"),
+            ("at_s = -1.0\nkind = \"kill\"\nprocess = \"estimator\"", "faults[0].at_s", "outside the flight"),
+            ("at_s = 19.0\nkind = \"stop\"\nprocess = \"estimator\"\nduration_s = 2", "faults[0].duration_s", "after the flight"),
+            ("at_s = 1.0\nkind = \"stop\"\nprocess = \"estimator\"\nduration_s = -2", "faults[0].duration_s", "positive"),
+            ("at_s = 1.0\nkind = \"kill\"\nprocess = \"estimator\"\nrate = 1", "faults[0].rate", "unknown field"),
+            ("at_s = 1.0\nkind = \"delay\"\ntopic = \"state\"\nlatency_ms = 900\nduration_s = 1", "faults[0].latency_ms", "must be in"),
+            ("at_s = 1.0\nkind = \"motor_loss\"\nrotor = 5\nthrust_ratio = 0.5", "faults[0].rotor", "1..4"),
+            ("at_s = 1.0\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"bits\"\nduration_s = 1", "faults[0].corrupt", "unknown corruption"),
+            ("kind = \"kill\"\nprocess = \"estimator\"", "faults[0].at_s", "missing"),
+        ] {
+            let e = one(text).expect_err(text);
+            assert_eq!(e.field, field, "{text}: {e:?}");
+            assert!(e.reason.contains(says), "{text}: {e:?}");
+        }
+    }
+
+    fn s(k: u64) -> Stamped<vehicle::State> {
+        let mut x = vehicle::State::at_rest(nalgebra::Vector3::zeros());
+        x.p.x = k as f64;
+        Stamped {
+            seq: k,
+            timestamp_ns: k * 1_000_000,
+            value: x,
+        }
+    }
+
+    fn injector(text: &str) -> TopicFault<vehicle::State> {
+        TopicFault::new(&one(text).unwrap(), Topic::State, 1e-3)
+    }
+
+    #[test]
+    fn drops_are_deterministic_and_at_their_rate() {
+        let mut a =
+            injector("at_s = 1.0\nkind = \"drop\"\ntopic = \"state\"\nrate = 0.3\nduration_s = 10");
+        let mut b = a.clone();
+        let got_a: Vec<bool> = (0..20_000).map(|k| a.apply(s(k)).is_some()).collect();
+        let got_b: Vec<bool> = (0..20_000).map(|k| b.apply(s(k)).is_some()).collect();
+        assert_eq!(got_a, got_b);
+        assert!(
+            got_a[..1000].iter().all(|x| *x),
+            "nothing dropped before the fault"
+        );
+        assert!(
+            got_a[11_000..].iter().all(|x| *x),
+            "nothing dropped after it"
+        );
+        let lost = got_a[1000..11_000].iter().filter(|x| !**x).count();
+        assert!(
+            (2700..3300).contains(&lost),
+            "{lost} of 10000 lost at rate 0.3"
+        );
+    }
+
+    #[test]
+    fn freeze_delay_and_corruptions_do_what_they_say() {
+        let mut f =
+            injector("at_s = 0.01\nkind = \"freeze\"\ntopic = \"state\"\nduration_s = 0.01");
+        let out: Vec<_> = (0..30).map(|k| f.apply(s(k)).unwrap()).collect();
+        assert_eq!(
+            out[15].value.p.x, 10.0,
+            "stuck at the first sample of the fault"
+        );
+        assert_eq!(out[15].seq, 15, "seq goes on");
+        assert_eq!(out[25].value.p.x, 25.0, "released after");
+
+        let mut d = injector(
+            "at_s = 0.01\nkind = \"delay\"\ntopic = \"state\"\nlatency_ms = 5\nduration_s = 0.02",
+        );
+        let out: Vec<_> = (0..40).map(|k| d.apply(s(k))).collect();
+        assert!(out[9].is_some_and(|x| x.seq == 9));
+        assert!(out[12].is_none(), "nothing 5 ms old yet");
+        assert_eq!(out[20].unwrap().seq, 15, "5 steps late");
+        assert_eq!(out[35].unwrap().seq, 35, "on time after");
+
+        let mut n = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"nan\"\nduration_s = 0.01");
+        let out: Vec<_> = (0..30).map(|k| n.apply(s(k)).unwrap()).collect();
+        assert!(out[12].value.p.x.is_nan() && out[25].value.p.x.is_finite());
+
+        let mut r = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"repeat\"\nduration_s = 0.01");
+        let out: Vec<_> = (0..30).map(|k| r.apply(s(k)).unwrap()).collect();
+        assert_eq!(out[12].seq, 11);
+
+        let mut b = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"backward\"\nduration_s = 0.01");
+        let out: Vec<_> = (0..30).map(|k| b.apply(s(k)).unwrap()).collect();
+        assert_eq!(out[12].timestamp_ns, 10_000_000);
+
+        let mut st = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"stale\"\nduration_s = 0.01");
+        let out: Vec<_> = (0..30).map(|k| st.apply(s(k)).unwrap()).collect();
+        assert_eq!(out[15].timestamp_ns, 10_000_000);
+        assert_eq!(out[15].seq, 15);
+    }
+}

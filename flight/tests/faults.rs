@@ -1,0 +1,174 @@
+//! Faults flown in-process (`quadstack sim`): the injectors, checks and failsafes the
+//! processes run at their ports, on real flights of the built-in plant. Every figure comes
+//! from the flight.
+
+use std::path::Path;
+
+use flight::failsafe::{outcome, FaultReport, Mode};
+use flight::scenario::Scenario;
+use flight::sim::{fly, Flown};
+
+fn scenario(extra: &str) -> Scenario {
+    let text = format!(
+        "law = \"PID\"\nduration_s = 10.0\ntrajectory = {{ kind = \"hover\", altitude_m = 2.0 }}\n{extra}"
+    );
+    Scenario::from_toml_str(&text, Path::new("faults-test.toml")).unwrap()
+}
+
+fn flown(extra: &str) -> (Flown, FaultReport) {
+    let f = fly(&scenario(extra), None);
+    let r = f.faults.expect("a flight with faults reports them");
+    (f, r)
+}
+
+fn first(f: &Flown, who: &str, to: Mode) -> Option<f64> {
+    f.transitions
+        .iter()
+        .find(|t| t.1 == who && t.3 == to)
+        .map(|t| t.0)
+}
+
+#[test]
+fn the_faulted_chain_with_nothing_injected_flies_exactly_the_plain_flight() {
+    // A drop of rate 0 on every topic switches the whole fault path on (injectors, checks,
+    // failsafes, the loops' due logic) without touching a sample.
+    let mut extra = String::new();
+    for t in ["truth", "state", "thrust_vector_sp", "actuator"] {
+        extra.push_str(&format!(
+            "[[faults]]\nat_s = 1.0\nkind = \"drop\"\ntopic = \"{t}\"\nrate = 0.0\nduration_s = 8.0\n"
+        ));
+    }
+    for traj in ["hover", "circular"] {
+        let with = Scenario::from_toml_str(
+            &format!("law = \"SM\"\nduration_s = 10.0\ntrajectory = {{ kind = \"{traj}\" }}\n[disturbances]\nwind = {{ mean_ned_m_s = [4.0, 0.0, 0.0], turbulence_w20_kt = 15.0, seed = 3 }}\n{extra}"),
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        let mut plain = with.clone();
+        plain.faults.clear();
+        let a = fly(&with, None);
+        let b = fly(&plain, None);
+        assert!(a.faults.is_some() && b.faults.is_none());
+        assert_eq!(a.result.metrics, b.result.metrics, "{traj}");
+        assert_eq!(a.result.effort, b.result.effort, "{traj}");
+        assert!(a.transitions.is_empty(), "{traj}: {:?}", a.transitions);
+        let r = a.faults.unwrap();
+        assert_eq!(r.detected_after_s, None, "{traj}: nothing to notice");
+        assert_eq!(outcome(&r), "recovered");
+    }
+}
+
+#[test]
+fn lost_position_setpoints_hold_within_three_attitude_periods_and_recover() {
+    // Every thrust_vector_sp lost for 0.5 s at 4 s (plant 1 kHz, attitude 250 Hz, position
+    // 100 Hz by default).
+    let (f, r) = flown(
+        "[[faults]]\nat_s = 4.0\nkind = \"drop\"\ntopic = \"thrust_vector_sp\"\nrate = 1.0\nduration_s = 0.5\n",
+    );
+    let hold = first(&f, "attitude_control", Mode::Hold).expect("held");
+    // The first setpoint that did not come was due at 4.0 s.
+    assert!(
+        hold > 4.0 && hold <= 4.0 + 3.0 * 0.004 + 1e-9,
+        "hold at {hold}"
+    );
+    assert_eq!(outcome(&r), "recovered", "{r:?}");
+    let rec = r.recovered_after_s.unwrap();
+    assert!(rec < 1.0, "tracking again {rec} s after the fault");
+    assert!(r.max_deviation_m < 0.2, "{r:?}");
+    assert_eq!(
+        r.worst_mode,
+        Mode::Hold as u32,
+        "0.5 s is inside the hold: no landing"
+    );
+}
+
+#[test]
+fn setpoints_lost_for_good_land_at_a_bounded_rate() {
+    let (f, r) = flown(
+        "[[faults]]\nat_s = 3.0\nkind = \"drop\"\ntopic = \"thrust_vector_sp\"\nrate = 1.0\nduration_s = 7.0\n",
+    );
+    let hold = first(&f, "attitude_control", Mode::Hold).unwrap();
+    let land = first(&f, "attitude_control", Mode::Land)
+        .unwrap_or_else(|| panic!("{:?} {r:?}", f.transitions));
+    assert!(
+        (land - hold - flight::failsafe::HOLD_S).abs() < 0.01,
+        "{hold} {land}"
+    );
+    assert!(r.landed, "{r:?} {:?}", f.transitions);
+    assert_eq!(outcome(&r), "landed");
+    // It came down the whole 2 m (the judge ends the flight at the touchdown).
+    assert!(r.max_deviation_m > 1.9, "{r:?}");
+}
+
+#[test]
+fn lost_actuator_commands_stop_the_rotors_within_three_attitude_periods() {
+    let (f, r) = flown(
+        "[[faults]]\nat_s = 4.0\nkind = \"drop\"\ntopic = \"actuator\"\nrate = 1.0\nduration_s = 0.1\n",
+    );
+    let off = first(&f, "hil_bridge", Mode::MotorsOff).expect("rotors stopped");
+    assert!(off > 4.0 && off <= 4.0 + 3.0 * 0.004 + 1e-9, "{off}");
+    let back = f
+        .transitions
+        .iter()
+        .find(|t| t.1 == "hil_bridge" && t.2 == Mode::MotorsOff)
+        .map(|t| t.0)
+        .unwrap();
+    assert!((back - 4.1).abs() < 0.005, "commands back at 4.1 s: {back}");
+    assert!(
+        r.motors_off_after_s.is_some_and(|t| t <= 0.012 + 1e-9),
+        "{r:?}"
+    );
+    // 0.1 s without thrust from 2 m: it drops and comes back.
+    assert_eq!(outcome(&r), "recovered", "{r:?}");
+    assert!(r.max_deviation_m > 0.02 && r.max_deviation_m < 0.5, "{r:?}");
+}
+
+#[test]
+fn a_nan_burst_and_a_frozen_estimate_are_refused_and_flown_through() {
+    let (_, r) = flown(
+        "[[faults]]\nat_s = 4.0\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"nan\"\nduration_s = 0.2\n",
+    );
+    assert_eq!(r.detected_after_s, Some(0.0), "refused at once: {r:?}");
+    assert_eq!(outcome(&r), "recovered", "{r:?}");
+    assert!(r.max_deviation_m < 0.5, "{r:?}");
+    let (f, r) =
+        flown("[[faults]]\nat_s = 4.0\nkind = \"freeze\"\ntopic = \"state\"\nduration_s = 0.5\n");
+    // Stuck for 3 samples (3 ms) is refused; the loops then fly blind until it moves again.
+    assert!(r.detected_after_s.is_some_and(|t| t <= 0.004), "{r:?}");
+    assert!(
+        first(&f, "attitude_control", Mode::Land).is_some(),
+        "{:?}",
+        f.transitions
+    );
+    assert_eq!(outcome(&r), "recovered", "{r:?}");
+    for how in ["stale", "backward", "repeat"] {
+        let (_, r) = flown(&format!(
+            "[[faults]]\nat_s = 4.0\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"{how}\"\nduration_s = 0.2\n"
+        ));
+        assert!(
+            r.detected_after_s.is_some_and(|t| t <= 0.001),
+            "{how}: {r:?}"
+        );
+        assert_eq!(outcome(&r), "recovered", "{how}: {r:?}");
+    }
+}
+
+#[test]
+fn plant_faults_land_at_their_time_and_the_law_holds() {
+    // A rotor at 70%: the mixer does not know; PID's integrator takes the difference.
+    let (_, r) =
+        flown("[[faults]]\nat_s = 4.0\nkind = \"motor_loss\"\nrotor = 1\nthrust_ratio = 0.7\n");
+    assert_eq!(outcome(&r), "recovered", "{r:?}");
+    assert!(r.max_deviation_m > 0.01, "the loss is felt: {r:?}");
+    let (_, r) = flown(
+        "[[faults]]\nat_s = 4.0\nkind = \"gust\"\nvelocity_ned_m_s = [8.0, 0.0, 0.0]\nduration_s = 2.0\n",
+    );
+    assert!(r.max_deviation_m > 0.02 && r.max_deviation_m < 1.0, "{r:?}");
+    let (_, r) = flown("[[faults]]\nat_s = 4.0\nkind = \"mass_step\"\nratio = 1.3\n");
+    assert!(r.max_deviation_m > 0.02 && !r.lost, "{r:?}");
+    // Nothing happens before the fault's time.
+    let (f, _) =
+        flown("[[faults]]\nat_s = 9.5\nkind = \"motor_loss\"\nrotor = 2\nthrust_ratio = 0.0\n");
+    let plain = fly(&scenario(""), None);
+    assert!(f.result.metrics.z.mae > plain.result.metrics.z.mae);
+}
