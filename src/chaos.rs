@@ -132,6 +132,8 @@ pub struct CaseResult {
     pub at_s: f64,
     pub detected_after_s: Option<f64>,
     pub recovered_after_s: Option<f64>,
+    /// Control back and the error under the judge's 5% band (0.1 m) again [s].
+    pub settled_after_s: Option<f64>,
     /// From the fault to the rotors commanded off, if they were [s].
     pub motors_off_after_s: Option<f64>,
     pub max_deviation_m: f64,
@@ -199,6 +201,7 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
             at_s: f.at_s,
             detected_after_s: None,
             recovered_after_s: None,
+            settled_after_s: None,
             motors_off_after_s: None,
             max_deviation_m: f64::NAN,
             outcome: "lost".into(),
@@ -214,6 +217,7 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
                     Some(rep) => {
                         r.detected_after_s = rep.detected_after_s;
                         r.recovered_after_s = rep.recovered_after_s;
+                        r.settled_after_s = rep.settled_after_s;
                         r.motors_off_after_s = rep.motors_off_after_s;
                         r.max_deviation_m = rep.max_deviation_m;
                         r.outcome = flight::failsafe::outcome(&rep).into();
@@ -283,14 +287,15 @@ pub fn describe(f: &flight::faults::Fault) -> String {
 pub fn table(results: &[CaseResult]) -> String {
     let s = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
     let mut out = String::from(
-        "\n| case | fault | detected [s] | recovered [s] | max deviation [m] | outcome | restarts | leftover |\n|---|---|---|---|---|---|---|---|\n",
+        "\n| case | fault | detected [s] | recovered [s] | settled [s] | max deviation [m] | outcome | restarts | leftover |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for (i, r) in results.iter().enumerate() {
         out.push_str(&format!(
-            "| {i} | {} | {} | {} | {:.3} | {} | {} | {} |\n",
+            "| {i} | {} | {} | {} | {} | {:.3} | {} | {} | {} |\n",
             r.fault,
             s(r.detected_after_s),
             s(r.recovered_after_s),
+            s(r.settled_after_s),
             r.max_deviation_m,
             r.outcome,
             r.restarts,

@@ -284,10 +284,11 @@ pub fn fault_lines(
 ) -> String {
     let s = |x: Option<f64>| x.map_or("never".to_string(), |v| format!("{v:.3} s"));
     let mut out = format!(
-        "\nFaults: {} — detected after {}, recovered after {}, max deviation {:.3} m, worst failsafe {}\n",
+        "\nFaults: {} — detected after {}, recovered after {}, settled after {}, max deviation {:.3} m, worst failsafe {}\n",
         flight::failsafe::outcome(f),
         s(f.detected_after_s),
         s(f.recovered_after_s),
+        s(f.settled_after_s),
         f.max_deviation_m,
         flight::failsafe::Mode::from_index(f.worst_mode).map_or("?", |m| m.name()),
     );

@@ -357,7 +357,8 @@ impl AttitudeFailsafe {
         }
     }
 
-    /// A good setpoint of step `k` arrived (after the checks).
+    /// A good setpoint arrived at step `k` (after the checks). Freshness is arrival: a stream
+    /// that keeps coming, late or not, is alive (its lateness shows in the flight).
     pub fn good_setpoint(&mut self, k: u64, sp: &ThrustVectorSp) {
         self.sp.good(k);
         self.good_run = self.good_run.saturating_add(1);
@@ -486,6 +487,7 @@ impl EscFailsafe {
         self
     }
 
+    /// A good command arrived at plant step `k`.
     pub fn good_command(&mut self, k: u64) {
         self.cmd.good(k);
     }
@@ -522,9 +524,13 @@ impl EscFailsafe {
 pub struct FaultReport {
     /// From the fault to the first consumer leaving Nominal [s] (None: never noticed).
     pub detected_after_s: Option<f64>,
-    /// From the fault to every failsafe Nominal again and the tracking error back under
-    /// the recovery band for [`RECOVERED_HOLD_S`] [s] (None: never).
+    /// From the fault to control back for good: every failsafe nominal from then on, for at
+    /// least [`RECOVERED_HOLD_S`] [s] (0: no failsafe acted; None: not back by the end).
     pub recovered_after_s: Option<f64>,
+    /// From the fault to tracking settled again: control back and the position error under
+    /// the judge's 5% band ([`RECOVERY_BAND_M`]) from then on [s] (a restarted law's
+    /// integrator, say, takes a while).
+    pub settled_after_s: Option<f64>,
     /// Largest position error from the fault on [m].
     pub max_deviation_m: f64,
     /// From the fault to the rotors commanded off (None: never) [s].
@@ -551,8 +557,14 @@ pub struct FaultTracker {
     fault_k: u64,
     dt: f64,
     report: FaultReport,
-    under_since: Option<u64>,
     airborne: bool,
+    /// The vertical velocity of the step before (the ground stops the vehicle at contact).
+    last_vz: f64,
+    /// The last step at which a failsafe was not nominal (or the vehicle on the ground), and
+    /// the last at which the error was above the band.
+    last_out: Option<u64>,
+    last_off_band: Option<u64>,
+    end_k: u64,
 }
 
 impl FaultTracker {
@@ -561,18 +573,25 @@ impl FaultTracker {
             fault_k,
             dt,
             report: FaultReport::default(),
-            under_since: None,
             airborne: true,
+            last_vz: 0.0,
+            last_out: None,
+            last_off_band: None,
+            end_k: fault_k,
         }
     }
 
     /// After plant step `k`: the error, the worst mode of all failsafes now, the true vertical
-    /// velocity and whether the vehicle is on the ground.
+    /// velocity and whether the vehicle is on the ground (a touchdown is judged by the
+    /// velocity of the step before it: the ground stops the vehicle).
     pub fn step(&mut self, k: u64, error: &Vector3<f64>, mode: Mode, vz: f64, on_ground: bool) {
+        let touchdown_vz = self.last_vz;
+        self.last_vz = vz;
         if k < self.fault_k {
             return;
         }
         let t = (k - self.fault_k) as f64 * self.dt;
+        self.end_k = k;
         let r = &mut self.report;
         r.max_deviation_m = r.max_deviation_m.max(error.norm());
         r.worst_mode = r.worst_mode.max(mode as u32);
@@ -584,21 +603,17 @@ impl FaultTracker {
         }
         if on_ground && self.airborne {
             self.airborne = false;
-            if r.worst_mode >= Mode::Land as u32 && vz <= MAX_TOUCHDOWN_M_S {
+            if r.worst_mode >= Mode::Land as u32 && touchdown_vz <= MAX_TOUCHDOWN_M_S {
                 r.landed = true;
             } else {
                 r.lost = true;
             }
         }
-        if r.recovered_after_s.is_none() && !on_ground {
-            if mode == Mode::Nominal && error.norm() <= RECOVERY_BAND_M {
-                let since = *self.under_since.get_or_insert(k);
-                if (k - since) as f64 * self.dt >= RECOVERED_HOLD_S {
-                    r.recovered_after_s = Some((since - self.fault_k) as f64 * self.dt);
-                }
-            } else {
-                self.under_since = None;
-            }
+        if mode != Mode::Nominal || on_ground {
+            self.last_out = Some(k);
+        }
+        if error.norm() > RECOVERY_BAND_M {
+            self.last_off_band = Some(k);
         }
     }
 
@@ -609,13 +624,27 @@ impl FaultTracker {
         }
     }
 
+    /// The report so far: recovered once every failsafe is nominal and has stayed so for
+    /// [`RECOVERED_HOLD_S`], settled once the error is under the band too (after 0 s: the
+    /// fault never took it out).
     pub fn report(&self) -> FaultReport {
-        self.report
+        let mut r = self.report;
+        let back = |last: Option<u64>| match last {
+            _ if r.lost || r.landed => None,
+            None => Some(0.0),
+            Some(l) if (self.end_k - l) as f64 * self.dt >= RECOVERED_HOLD_S => {
+                Some((l + 1 - self.fault_k) as f64 * self.dt)
+            }
+            Some(_) => None,
+        };
+        r.recovered_after_s = back(self.last_out);
+        r.settled_after_s = back(self.last_out.max(self.last_off_band));
+        r
     }
 
     /// `recovered`, `landed` or `lost`.
     pub fn outcome(&self) -> &'static str {
-        outcome(&self.report)
+        outcome(&self.report())
     }
 }
 
@@ -625,7 +654,7 @@ pub fn outcome(r: &FaultReport) -> &'static str {
         "lost"
     } else if r.landed {
         "landed"
-    } else if r.recovered_after_s.is_some() || r.detected_after_s.is_none() {
+    } else if r.recovered_after_s.is_some() {
         "recovered"
     } else {
         "lost"
@@ -824,15 +853,16 @@ mod tests {
         }
         let r = t.report();
         assert_eq!(r.detected_after_s, Some(0.0));
-        assert!((r.recovered_after_s.unwrap() - 0.05).abs() < 1e-9);
+        assert!((r.recovered_after_s.unwrap() - 0.05).abs() < 1e-9, "{r:?}");
         assert!((r.max_deviation_m - 0.3).abs() < 1e-12);
         assert_eq!(t.outcome(), "recovered");
         let mut l = FaultTracker::new(0, 1e-3);
         l.step(0, &big, Mode::Land, 0.5, false);
-        l.step(1, &big, Mode::Land, 0.5, true);
+        l.step(1, &big, Mode::Land, 0.0, true);
         assert_eq!(l.outcome(), "landed");
         let mut c = FaultTracker::new(0, 1e-3);
-        c.step(0, &big, Mode::MotorsOff, 5.0, true);
-        assert_eq!(c.outcome(), "lost");
+        c.step(0, &big, Mode::MotorsOff, 5.0, false);
+        c.step(1, &big, Mode::MotorsOff, 0.0, true);
+        assert_eq!(c.outcome(), "lost", "5 m/s into the ground is no landing");
     }
 }

@@ -50,9 +50,9 @@ pub enum Corruption {
     Nan,
     /// Its timestamp stuck at the fault's start (seq and payload fresh).
     Stale,
-    /// Its timestamp 1 ms before the previous sample's.
+    /// Its timestamp 1 ms before the previous one's: time runs backwards.
     Backward,
-    /// The previous sample's seq again (payload fresh).
+    /// The seq of the sample before the fault, again and again (payload fresh).
     Repeat,
 }
 
@@ -612,6 +612,9 @@ pub struct TopicFault<T> {
     line: std::collections::VecDeque<Stamped<T>>,
     frozen: Option<T>,
     stale_ts: Option<u64>,
+    /// Backward: the last timestamp given out; repeat: the seq given out again and again.
+    back_ts: Option<u64>,
+    repeat_seq: Option<u64>,
     last: Option<(u64, u64)>,
     /// Samples this injector dropped, corrupted, froze or delayed.
     pub touched: u64,
@@ -644,6 +647,8 @@ impl<T: Copy + Poison> TopicFault<T> {
             line: std::collections::VecDeque::with_capacity(cap),
             frozen: None,
             stale_ts: None,
+            back_ts: None,
+            repeat_seq: None,
             last: None,
             touched: 0,
         }
@@ -667,6 +672,8 @@ impl<T: Copy + Poison> TopicFault<T> {
         let Some((k0, _, kind, salt)) = active else {
             self.frozen = None;
             self.stale_ts = None;
+            self.back_ts = None;
+            self.repeat_seq = None;
             if !self.line.is_empty() {
                 // The delay ended: what was held is delivered late, in order, the newest wins.
                 self.line.clear();
@@ -688,11 +695,14 @@ impl<T: Copy + Poison> TopicFault<T> {
                         out.timestamp_ns = *self.stale_ts.get_or_insert(s.timestamp_ns);
                     }
                     Corruption::Backward => {
-                        let p = prev.map_or(s.timestamp_ns, |p| p.1);
-                        out.timestamp_ns = p.saturating_sub(1_000_000);
+                        // Each 1 ms before the one given out before it: time runs backwards.
+                        let base = self.back_ts.or(prev.map(|p| p.1)).unwrap_or(s.timestamp_ns);
+                        out.timestamp_ns = base.saturating_sub(1_000_000);
+                        self.back_ts = Some(out.timestamp_ns);
                     }
                     Corruption::Repeat => {
-                        out.seq = prev.map_or(s.seq, |p| p.0);
+                        // The seq of the sample before the fault, again and again.
+                        out.seq = *self.repeat_seq.get_or_insert(prev.map_or(s.seq, |p| p.0));
                     }
                 }
                 let _ = k0;
@@ -841,11 +851,19 @@ mod tests {
 
         let mut r = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"repeat\"\nduration_s = 0.01");
         let out: Vec<_> = (0..30).map(|k| r.apply(s(k)).unwrap()).collect();
-        assert_eq!(out[12].seq, 11);
+        assert_eq!(
+            (out[10].seq, out[12].seq, out[19].seq, out[20].seq),
+            (9, 9, 9, 20)
+        );
 
         let mut b = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"backward\"\nduration_s = 0.01");
         let out: Vec<_> = (0..30).map(|k| b.apply(s(k)).unwrap()).collect();
-        assert_eq!(out[12].timestamp_ns, 10_000_000);
+        assert_eq!(out[10].timestamp_ns, 8_000_000);
+        assert_eq!(
+            out[12].timestamp_ns, 6_000_000,
+            "backwards, each 1 ms before the last"
+        );
+        assert_eq!(out[20].timestamp_ns, 20_000_000);
 
         let mut st = injector("at_s = 0.01\nkind = \"corrupt\"\ntopic = \"state\"\ncorrupt = \"stale\"\nduration_s = 0.01");
         let out: Vec<_> = (0..30).map(|k| st.apply(s(k)).unwrap()).collect();

@@ -642,7 +642,7 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
                         .check(s.seq, s.timestamp_ns, finite_sp(&s.value))
                         .is_ok() =>
                 {
-                    att_fs.good_setpoint(s.seq, &s.value);
+                    att_fs.good_setpoint(k, &s.value);
                     sp = s.value;
                 }
                 _ => att_fs.bad_setpoint(),
@@ -686,7 +686,7 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
         if let Some(c) = cmd_out.and_then(|c| act_in.apply(c)) {
             let finite = c.value.thrust.is_finite() && c.value.torque.iter().all(|x| x.is_finite());
             if act_check.check(c.seq, c.timestamp_ns, finite).is_ok() {
-                esc.good_command(c.seq);
+                esc.good_command(k);
                 held = c.value;
             }
         }

@@ -131,7 +131,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             }
             Some(s) => match sp_check.check(s.seq, s.timestamp_ns, finite_sp(&s.value)) {
                 Ok(()) => {
-                    failsafe.good_setpoint(s.seq, &s.value);
+                    failsafe.good_setpoint(k, &s.value);
                     sp = s.value;
                     if !waiting && d.mode == Mode::Lockstep {
                         waiting = true;

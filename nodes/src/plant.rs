@@ -220,7 +220,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             let finite = c.thrust.is_finite() && c.torque.iter().all(|v| v.is_finite());
             match act_check.check(s.seq, s.timestamp_ns, finite) {
                 Ok(()) => {
-                    esc.good_command(s.seq);
+                    esc.good_command(k);
                     held = c;
                     att_mode = Failsafe::from_index(mode).unwrap_or(Failsafe::Nominal);
                     if !waiting && d.mode == Mode::Lockstep && att_mode < Failsafe::Hold {

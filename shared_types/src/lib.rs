@@ -34,7 +34,10 @@ mod tests {
             8 * 2 + 8 * 3 * 2 + 8 * 4 + 8 * 3 + 8 + 8
         );
         assert_eq!(std::mem::size_of::<VehicleState>(), 8 * 2 + 8 * 16);
-        assert_eq!(std::mem::size_of::<ActuatorCommand>(), 8 * 2 + 8 * 4);
+        assert_eq!(
+            std::mem::size_of::<ActuatorCommand>(),
+            8 * 2 + 8 * 4 + 4 * 2
+        );
         assert_eq!(std::mem::size_of::<RateThrustSetpoint>(), 8 * 2 + 8 * 5);
         assert_eq!(
             std::mem::size_of::<ThrustVectorSetpoint>(),
