@@ -52,9 +52,13 @@ pub struct HealthSummary {
     pub loop_allocations: u64,
     pub changes_applied: u64,
     pub changes_refused: u64,
-    /// Why the last change was refused (empty if none was).
+    /// Why the last change or input was refused (empty if none was).
     pub last_refusal: String,
     pub restarts: u32,
+    /// The failsafe mode at the end (`nominal`, `degraded`, `hold`, `land`, `motors-off`)
+    /// and how often it changed.
+    pub failsafe: &'static str,
+    pub failsafe_changes: u32,
 }
 
 impl HealthSummary {
@@ -71,6 +75,8 @@ impl HealthSummary {
             loop_allocations: h.loop_allocations,
             changes_applied: h.changes_applied,
             changes_refused: h.changes_refused,
+            failsafe: flight::failsafe::Mode::from_index(h.failsafe).map_or("?", |m| m.name()),
+            failsafe_changes: h.failsafe_changes,
             last_refusal: shared_types::text(&h.last_refusal),
             restarts,
         }
@@ -254,7 +260,13 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             s.restarts
         );
         if !s.last_refusal.is_empty() {
-            println!("  {:<17} last refused change: {}", "", s.last_refusal);
+            println!("  {:<17} last refusal: {}", "", s.last_refusal);
+        }
+        if s.failsafe_changes > 0 {
+            println!(
+                "  {:<17} failsafe {} at the end, {} changes",
+                "", s.failsafe, s.failsafe_changes
+            );
         }
         health.insert(name.to_string(), s);
     }

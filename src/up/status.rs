@@ -65,6 +65,16 @@ pub fn status(instance: Option<&str>) -> Result<()> {
                     pid.map_or("?".into(), nodes::sched::describe)
                 ),
             }
+            // The failsafe (attitude_control, the plant's ESCs): its mode when not nominal,
+            // and how often it changed.
+            if let Some(h) = h.filter(|h| h.failsafe != 0 || h.failsafe_changes > 0) {
+                println!(
+                    "  {:<17} failsafe {} ({} changes)",
+                    "",
+                    flight::failsafe::Mode::from_index(h.failsafe).map_or("?", |m| m.name()),
+                    h.failsafe_changes
+                );
+            }
             // Live changes (position_control): applied, refused, and why the last one was.
             if let Some(h) = h.filter(|h| h.changes_applied + h.changes_refused > 0) {
                 let why = shared_types::text(&h.last_refusal);
