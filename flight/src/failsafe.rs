@@ -148,7 +148,6 @@ pub struct StateCheck {
     prev_raw: Option<State>,
     same: u32,
     pub refused: u64,
-    pub last_refusal: Option<Refusal>,
 }
 
 /// Every field of a state is finite.
@@ -189,9 +188,8 @@ fn bits_equal(a: &State, b: &State) -> bool {
 impl StateCheck {
     pub fn check(&mut self, seq: u64, timestamp_ns: u64, x: &State) -> Result<(), Refusal> {
         let r = self.check_inner(seq, timestamp_ns, x);
-        if let Err(e) = r {
+        if r.is_err() {
             self.refused += 1;
-            self.last_refusal = Some(e);
         }
         r
     }
@@ -263,9 +261,6 @@ impl Watch {
             + self.input_period
             + (DETECT_PERIODS - 1) * self.consumer_period
             + self.grace
-    }
-    pub fn last_good(&self) -> u64 {
-        self.last_good
     }
 }
 

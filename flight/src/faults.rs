@@ -616,8 +616,6 @@ pub struct TopicFault<T> {
     back_ts: Option<u64>,
     repeat_seq: Option<u64>,
     last: Option<(u64, u64)>,
-    /// Samples this injector dropped, corrupted, froze or delayed.
-    pub touched: u64,
 }
 
 impl<T: Copy + Poison> TopicFault<T> {
@@ -650,7 +648,6 @@ impl<T: Copy + Poison> TopicFault<T> {
             back_ts: None,
             repeat_seq: None,
             last: None,
-            touched: 0,
         }
     }
 
@@ -669,7 +666,7 @@ impl<T: Copy + Poison> TopicFault<T> {
         let active = self.windows.iter().find(|w| k >= w.0 && k < w.1).copied();
         let prev = self.last;
         self.last = Some((s.seq, s.timestamp_ns));
-        let Some((k0, _, kind, salt)) = active else {
+        let Some((_, _, kind, salt)) = active else {
             self.frozen = None;
             self.stale_ts = None;
             self.back_ts = None;
@@ -680,7 +677,6 @@ impl<T: Copy + Poison> TopicFault<T> {
             }
             return Some(s);
         };
-        self.touched += 1;
         match kind {
             FaultKind::Drop { rate, .. } => (unit_hash(k, salt) >= rate).then_some(s),
             FaultKind::Freeze { .. } => {
@@ -705,7 +701,6 @@ impl<T: Copy + Poison> TopicFault<T> {
                         out.seq = *self.repeat_seq.get_or_insert(prev.map_or(s.seq, |p| p.0));
                     }
                 }
-                let _ = k0;
                 Some(out)
             }
             FaultKind::Delay { latency_s, .. } => {
