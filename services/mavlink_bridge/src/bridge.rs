@@ -231,6 +231,14 @@ struct InFlight {
     tries: u32,
 }
 
+/// How early (a share of the stream's period) a setpoint may come and still go
+/// ([`Bridge::due`]): the inner loop's jitter on a loaded machine.
+const SP_EARLY: f64 = 0.3;
+/// The most setpoints the stream sends back to back after a pause ([`Bridge::due`]): one late
+/// setpoint and the next on time. The stream's bytes over any window W stay within
+/// (SP_BURST + SP_EARLY + W·setpoint_hz) messages, which a serial link is sized for.
+const SP_BURST: f64 = 2.0;
+
 /// Counters beyond the framing's.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BridgeCounters {
@@ -242,6 +250,9 @@ pub struct BridgeCounters {
     pub setpoints_sent: u64,
     /// Rate setpoints from the chain refused (non-finite).
     pub setpoints_refused: u64,
+    /// Rate setpoints from the chain not sent because the stream was not due
+    /// (`setpoint_hz` below the attitude rate, or a burst after a pause).
+    pub setpoints_not_due: u64,
     pub commands_refused: u64,
 }
 
@@ -259,7 +270,11 @@ pub struct Bridge {
     inflight: Option<InFlight>,
     stream_since: Option<Duration>,
     last_sp: Option<Duration>,
-    next_sp_s: Option<f64>,
+    /// The stream's budget ([`Bridge::due`]): setpoints it may send now, and when it was
+    /// last refilled [s].
+    sp_budget: Option<(f64, f64)>,
+    /// The inner loop's rate [Hz], when known ([`Bridge::with_inner_loop_hz`]).
+    inner_loop_hz: Option<f64>,
     rate_window: (Duration, u64),
     pub setpoint_rate_hz: f64,
     last_heartbeat: Option<Duration>,
@@ -305,6 +320,13 @@ pub enum Stream {
 }
 
 impl Bridge {
+    /// The inner loop's rate (the deployment's attitude rate): a stream at that rate is not
+    /// thinned ([`Bridge::setpoint_due`]).
+    pub fn with_inner_loop_hz(mut self, hz: f64) -> Self {
+        self.inner_loop_hz = Some(hz);
+        self
+    }
+
     /// A bridge for `cfg`, normalising thrust against `hover_thrust_n` (m̂ g), ending the
     /// flight after `duration`.
     pub fn new(cfg: Mavlink, hover_thrust_n: f64, duration: Duration) -> Self {
@@ -321,7 +343,8 @@ impl Bridge {
             inflight: None,
             stream_since: None,
             last_sp: None,
-            next_sp_s: None,
+            sp_budget: None,
+            inner_loop_hz: None,
             rate_window: (Duration::ZERO, 0),
             setpoint_rate_hz: 0.0,
             last_heartbeat: None,
@@ -484,28 +507,31 @@ impl Bridge {
         }
     }
 
-    /// Whether a setpoint may go now: the stream keeps a schedule at `setpoint_hz`, and a
-    /// setpoint up to 30% of a period early counts for its slot (estimates arrive with jitter;
-    /// at setpoint_hz = the attitude rate every one goes, at half of it every other).
+    /// Whether a setpoint may go now: a budget refilled at `setpoint_hz` (a token bucket),
+    /// so the stream averages at most `setpoint_hz` however fast the inner loop runs (at half
+    /// the attitude rate every other setpoint goes), while jitter costs no setpoint: one up to
+    /// [`SP_EARLY`] of a period early still goes, and after a late one (the chain or the link
+    /// paused) the next goes even if it follows closely, up to [`SP_BURST`] in a row. A
+    /// schedule that restarts after every late setpoint dropped the one after it: with the
+    /// stream at the attitude rate, 5% of the setpoints on a loaded machine.
     fn due(&mut self, now: Duration) -> bool {
-        let period = 1.0 / self.cfg.setpoint_hz;
+        let hz = self.cfg.setpoint_hz;
         let t = now.as_secs_f64();
-        match self.next_sp_s {
-            Some(next) if t < next - 0.3 * period => false,
-            Some(next) => {
-                // Late by more than a period (a pause): the schedule starts again from now.
-                self.next_sp_s = Some(if t > next + period {
-                    t + period
-                } else {
-                    next + period
-                });
-                true
-            }
-            None => {
-                self.next_sp_s = Some(t + period);
-                true
-            }
-        }
+        let (budget, at) = self.sp_budget.unwrap_or((1.0, t));
+        let budget = (budget + (t - at).max(0.0) * hz).min(SP_BURST);
+        let go = budget >= 1.0 - SP_EARLY;
+        self.sp_budget = Some((if go { budget - 1.0 } else { budget }, t));
+        go
+    }
+
+    /// Whether the inner loop's setpoint goes: every one when the loop runs no faster than
+    /// the stream (`setpoint_hz` = the attitude rate, the default) — the loop's own pace
+    /// bounds the stream then, and thinning it would only drop setpoints to jitter — else
+    /// the stream's budget ([`Bridge::due`]) thins it to `setpoint_hz`.
+    fn setpoint_due(&mut self, now: Duration) -> bool {
+        self.inner_loop_hz
+            .is_some_and(|hz| hz <= self.cfg.setpoint_hz)
+            || self.due(now)
     }
 
     /// The inner loop's setpoint: forwarded as SET_ATTITUDE_TARGET while flying, the link up
@@ -519,7 +545,8 @@ impl Bridge {
             self.counters.setpoints_refused += 1;
             return None;
         }
-        if !self.due(now) {
+        if !self.setpoint_due(now) {
+            self.counters.setpoints_not_due += 1;
             return None;
         }
         let u = self.normalise(sp.thrust_n);
@@ -1180,6 +1207,53 @@ mod tests {
             ..COMMAND_ACK_DATA::DEFAULT
         });
         b.on_message(ms(t), 1, 1, MavlinkVersion::V2, &m, out);
+    }
+
+    #[test]
+    fn the_stream_keeps_every_jittered_setpoint_at_its_rate_and_thins_a_faster_loop() {
+        // The inner loop at the stream's rate (100 Hz) as on a loaded machine: up to 3 ms
+        // early or late, and every 100 ms a setpoint 1.5 periods late with the next 1 ms
+        // after it. Every one goes (the stream restarting its schedule after a late one
+        // dropped the next: 5% of the setpoints under load).
+        let jittered = |k: u64| -> Duration {
+            let nominal = k as i64 * 10_000;
+            let t = match k % 10 {
+                9 => nominal + 15_000,
+                0 if k > 0 => nominal + 6_000,
+                _ => nominal + [0i64, 3000, -3000, 2000, -1000][(k % 5) as usize],
+            };
+            Duration::from_micros(t as u64)
+        };
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10)).with_inner_loop_hz(100.0);
+        let sent = (0..1000).filter(|&k| b.setpoint_due(jittered(k))).count();
+        assert_eq!(
+            sent, 1000,
+            "every setpoint of the inner loop at setpoint_hz goes"
+        );
+        // The budget alone keeps a mildly jittered stream whole (±1.5 ms at 100 Hz).
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10));
+        let mild = [0u64, 1500, 0, 3000, 1500];
+        let sent = (0..1000u64)
+            .filter(|&k| b.due(Duration::from_micros(k * 10_000 + mild[(k % 5) as usize])))
+            .count();
+        assert_eq!(sent, 1000, "a mildly jittered stream at setpoint_hz");
+        // A 500 Hz inner loop: thinned to 100 Hz on average, never more than 2 in a row.
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(10)).with_inner_loop_hz(500.0);
+        let (mut sent, mut run, mut longest) = (0u32, 0u32, 0u32);
+        for k in 0..5000u64 {
+            if b.setpoint_due(Duration::from_micros(k * 2000)) {
+                sent += 1;
+                run += 1;
+                longest = longest.max(run);
+            } else {
+                run = 0;
+            }
+        }
+        assert!(
+            (990..=1010).contains(&sent),
+            "{sent} setpoints in 10 s at 100 Hz"
+        );
+        assert!(longest <= 2, "{longest} in a row");
     }
 
     #[test]

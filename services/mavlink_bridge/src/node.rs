@@ -273,7 +273,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     )?;
 
     let hover_n = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
-    let mut bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(sc.duration_s));
+    let mut bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(sc.duration_s))
+        .with_inner_loop_hz(sc.rates.attitude_hz as f64);
     if cfg.auto_offboard {
         tracing::info!(
             "offboard is asked for once the setpoint stream has run 1 s{}",
@@ -514,8 +515,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         );
     }
     tracing::info!(
-        "{} setpoints sent; hover thrust {:.3} ({}); frames: {:?}",
+        "{} setpoints sent, {} not due (the stream keeps to setpoint_hz); hover thrust {:.3} ({}); frames: {:?}",
         bridge.counters.setpoints_sent,
+        bridge.counters.setpoints_not_due,
         bridge.hover,
         if cfg.estimate_hover_thrust {
             "estimated in flight"

@@ -457,9 +457,18 @@ fn over_a_serial_pty_with_signing_and_the_local_position_estimate() {
         .count();
     assert!(
         n as f64 / 5.0 >= 90.0,
-        "setpoint rate {} Hz",
-        n as f64 / 5.0
+        "setpoint rate {} Hz; gaps over 15 ms at {:?}; {}",
+        n as f64 / 5.0,
+        st.windows(2)
+            .filter(|w| w[1] - w[0] > 0.015)
+            .map(|w| (w[0], w[1] - w[0]))
+            .collect::<Vec<_>>(),
+        f.log()
     );
+    // What the bridge's stream limiter held back (for the record of a run; see the log).
+    if let Some(l) = f.log().lines().find(|l| l.contains("setpoints sent")) {
+        eprintln!("{l}");
+    }
     assert_eq!(r["land_requests"], 1);
     let j = f.json();
     // The stand-in's unsigned noise was refused as unsigned.
