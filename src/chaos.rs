@@ -191,6 +191,7 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
             bin_dir: opts.bin_dir.clone(),
             status_line: false,
             faults: vec![case.clone()],
+            keep_awake: Vec::new(),
         };
         let flew = crate::up::fly(&up);
         let leftover = ipc::Bus::leftovers(&instance).len();

@@ -13,6 +13,7 @@
 //! - [`tune`]: a law's gains optimised over a campaign's draws, validated on held-out ones.
 
 pub mod bench_ipc;
+pub mod bench_loops;
 pub mod chaos;
 pub mod cli;
 pub mod compare;

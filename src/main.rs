@@ -47,7 +47,8 @@ enum Command {
     /// Benchmarks (timing; not tests).
     Bench(BenchArgs),
     /// A load for a chaos fault (started by the supervisor): `load cpu` spins until killed,
-    /// `load memory MIB` holds and touches that much memory until killed.
+    /// `load memory MIB` holds and touches that much memory until killed; `load awake CPU`
+    /// keeps a CPU from idling (a deployment's `keep_awake`).
     #[command(hide = true)]
     Load { what: String, mib: Option<u64> },
 }
@@ -88,6 +89,10 @@ struct UpArgs {
     /// Directory holding the process binaries (default: next to quadstack).
     #[arg(long)]
     bin_dir: Option<PathBuf>,
+    /// Keep these CPUs from idling while the stack runs (real time; added to the
+    /// deployment's `keep_awake`), e.g. `--keep-awake 1` or `--keep-awake 0,1`.
+    #[arg(long, value_delimiter = ',')]
+    keep_awake: Vec<usize>,
 }
 
 #[derive(Args)]
@@ -279,6 +284,8 @@ enum BenchWhat {
     Ipc(quadstack::bench_ipc::BenchIpcArgs),
     /// Sweep throughput (vehicle-seconds per wall second) against compare's matrix.
     Sweep(BenchSweepArgs),
+    /// Deadline misses of every control loop in real time, idle and beside a CPU hog.
+    Loops(quadstack::bench_loops::BenchLoopsArgs),
     /// The echo peer of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer(quadstack::bench_ipc::BenchPeerArgs),
@@ -346,6 +353,7 @@ fn run() -> Result<()> {
             bin_dir: a.bin_dir,
             status_line: false,
             faults: Vec::new(),
+            keep_awake: a.keep_awake,
         }),
         Command::Chaos(a) => {
             let r = quadstack::chaos::chaos(&quadstack::chaos::ChaosOptions {
@@ -459,6 +467,7 @@ fn run() -> Result<()> {
             BenchWhat::Sim(a) => cli::bench_sim(&a),
             BenchWhat::Ipc(a) => quadstack::bench_ipc::bench_ipc(&a),
             BenchWhat::IpcPeer(a) => quadstack::bench_ipc::peer(&a),
+            BenchWhat::Loops(a) => quadstack::bench_loops::bench_loops(&a).map(|_| ()),
             BenchWhat::Sweep(a) => {
                 let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
                 let r = quadstack::sweep::bench(&c, a.repeats)?;
@@ -485,7 +494,14 @@ fn run() -> Result<()> {
 
 /// The body of a load fault's process.
 fn load(what: &str, mib: Option<u64>) -> Result<()> {
+    // A load outlives nothing: it dies with the supervisor that started it, also when that
+    // is SIGKILLed.
+    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+    }
     match (what, mib) {
+        ("awake", Some(cpu)) => nodes::sched::keep_awake(cpu as usize),
         ("cpu", None) => {
             let mut x: u64 = 1;
             loop {
@@ -504,6 +520,6 @@ fn load(what: &str, mib: Option<u64>) -> Result<()> {
                 std::thread::sleep(std::time::Duration::from_millis(50));
             }
         }
-        _ => bail!("load: `cpu` or `memory MIB`"),
+        _ => bail!("load: `cpu`, `memory MIB` or `awake CPU`"),
     }
 }

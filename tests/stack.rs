@@ -410,6 +410,42 @@ fn refused(flight: &str, head: &str) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// The pids whose parent is `pid`.
+fn children_of(pid: i32) -> Vec<i32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
+        .filter(|c| {
+            std::fs::read_to_string(format!("/proc/{c}/stat")).is_ok_and(|s| {
+                // pid (comm) state ppid ...: comm may hold spaces, so after the last ')'.
+                s.rsplit_once(')')
+                    .and_then(|(_, rest)| rest.split_whitespace().nth(1)?.parse::<i32>().ok())
+                    == Some(pid)
+            })
+        })
+        .collect()
+}
+
+fn cmdline(pid: i32) -> String {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|b| {
+            String::from_utf8_lossy(&b)
+                .replace('\0', " ")
+                .trim()
+                .to_string()
+        })
+        .unwrap_or_default()
+}
+
+/// Whether `pid` exists and is not a zombie.
+fn running(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X")
+    })
+}
+
 #[test]
 fn bad_deployments_are_refused_before_anything_starts() {
     let _serial = serial();
@@ -519,6 +555,20 @@ fn bad_deployments_are_refused_before_anything_starts() {
         let e = refused(good, &format!("{head}\n{entry}"));
         assert!(e.contains(field) && e.contains(why), "{entry}: {e}");
     }
+    // keep_awake: real time only, CPUs in range, once each, and this machine's.
+    for (mode, cpus, field, why) in [
+        ("lockstep", "[0]", "keep_awake[0]", "realtime"),
+        ("realtime", "[0, 0]", "keep_awake[1]", "twice"),
+        ("realtime", "[-1]", "keep_awake[0]", "out of range"),
+        ("realtime", "[1000]", "keep_awake[0]", "not available"),
+        ("realtime", "\"all\"", "keep_awake", "invalid type"),
+    ] {
+        let e = refused(
+            good,
+            &format!("mode = \"{mode}\"\n{procs}\nkeep_awake = {cpus}"),
+        );
+        assert!(e.contains(field) && e.contains(why), "{cpus}: {e}");
+    }
 }
 
 /// `[scheduling]` is applied by every process to itself: its CPU affinity always, SCHED_FIFO
@@ -540,7 +590,7 @@ fn scheduling_is_applied_to_every_process() {
     std::fs::write(
         &p,
         format!(
-            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[scheduling]\nhil_bridge = {{ cpus = [{cpu}]{} }}\nattitude_control = {{ cpus = [{cpu}]{} }}\nestimator = {{ cpus = [{cpu}]{} }}\nposition_control = {{ cpus = [{cpu}]{} }}\n[flight]\nlaw = \"PID\"\nduration_s = 600.0\ntrajectory = {{ kind = \"hover\" }}\n",
+            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\nkeep_awake = [{cpu}]\n[scheduling]\nhil_bridge = {{ cpus = [{cpu}]{} }}\nattitude_control = {{ cpus = [{cpu}]{} }}\nestimator = {{ cpus = [{cpu}]{} }}\nposition_control = {{ cpus = [{cpu}]{} }}\n[flight]\nlaw = \"PID\"\nduration_s = 600.0\ntrajectory = {{ kind = \"hover\" }}\n",
             prio(40),
             prio(30),
             prio(20),
@@ -597,9 +647,34 @@ fn scheduling_is_applied_to_every_process() {
     };
     assert!(line.ends_with(&want), "status shows `{want}`: {line}");
     // The supervisor itself keeps the default scheduling.
-    let (policy, _, _) = nodes::sched::of_pid(g.child.as_ref().unwrap().id() as i32).unwrap();
+    let sup = g.child.as_ref().unwrap().id() as i32;
+    let (policy, _, _) = nodes::sched::of_pid(sup).unwrap();
     assert_eq!(policy, libc::SCHED_OTHER);
+    // Real time: every control process runs with (at most) 1 ns of timer slack, not 50 µs.
+    for name in [
+        "hil_bridge",
+        "attitude_control",
+        "estimator",
+        "position_control",
+    ] {
+        let pid = nodes.iter().find(|(n, _)| n == name).and_then(|(_, p)| *p);
+        let slack = std::fs::read_to_string(format!("/proc/{}/timerslack_ns", pid.unwrap()));
+        // (A SCHED_FIFO thread has none: the kernel reports 0.)
+        let slack: u64 = slack.unwrap().trim().parse().unwrap();
+        assert!(slack <= 1, "{name}: timer slack {slack} ns");
+    }
+    // keep_awake: the supervisor's spinner on that CPU, at SCHED_IDLE (it yields to all).
+    let spinner = children_of(sup)
+        .into_iter()
+        .find(|&c| cmdline(c).ends_with(&format!("load awake {cpu}")))
+        .unwrap_or_else(|| panic!("no keep_awake spinner among {:?}", children_of(sup)));
+    let (policy, _, cpus) = nodes::sched::of_pid(spinner).unwrap();
+    assert_eq!((policy, cpus), (libc::SCHED_IDLE, cpu.to_string()));
+    // The supervisor SIGKILLed (the guard's drop): the spinner dies with it.
     drop(g);
+    wait_until("the spinner to end", Duration::from_secs(10), || {
+        !running(spinner)
+    });
     if !fifo {
         // Not permitted here: asking for it is refused before anything starts.
         let e = refused(

@@ -9,6 +9,7 @@
 //! poll_us = 100                # lockstep: poll this long for an input before blocking
 //! transport = "iceoryx2"       # or "udp", "zenoh": what carries the control chain
 //! # due_poll = { lead_us = 20, window_us = 100 }   # realtime, iceoryx2: poll near due time
+//! # keep_awake = [1]           # realtime: keep these CPUs from idling (see Deployment)
 //! [scheduling]                 # optional, Linux: CPU affinity and SCHED_FIFO priority
 //! hil_bridge = { cpus = [1], fifo_priority = 40 }   # fifo_priority: realtime only
 //! [ground_link]                # if processes has "ground_link" (services/ground_link)
@@ -121,6 +122,8 @@ struct DeploymentFile {
     due_poll: Option<DuePollFile>,
     #[serde(default)]
     scheduling: BTreeMap<String, SchedFile>,
+    #[serde(default)]
+    keep_awake: Vec<i64>,
     #[serde(default)]
     ground_link: GroundLinkFile,
     #[serde(default)]
@@ -460,6 +463,14 @@ pub struct Deployment {
     pub due_poll_us: Option<(u64, u64)>,
     /// Per process (by name): CPU affinity and real-time priority; absent = OS default.
     pub scheduling: BTreeMap<String, Sched>,
+    /// Real time: CPUs kept from idling while the stack runs (`keep_awake = [1]`). An idle
+    /// CPU drops into a C-state, and waking from a deep one takes tens to hundreds of µs on
+    /// bare metal (a halted vCPU waits for its host); a loop that sleeps between periods pays
+    /// it whenever its CPU had nothing else to do. The supervisor runs a spinner on each
+    /// (SCHED_IDLE: every other task preempts it at once) and asks for zero CPU wake-up
+    /// latency (`/dev/cpu_dma_latency`, where permitted) — cyclictest's practice. Costs the
+    /// CPU's idle time (power, and a host's CPU on a VM); measured in the README.
+    pub keep_awake: Vec<usize>,
     pub ground_link: GroundLink,
     /// `[mavlink]`, when the deployment runs `mavlink_bridge`.
     pub mavlink: Option<Mavlink>,
@@ -604,6 +615,24 @@ impl Deployment {
                     fifo_priority,
                 },
             );
+        }
+        let mut keep_awake = Vec::with_capacity(d.keep_awake.len());
+        for (i, &c) in d.keep_awake.iter().enumerate() {
+            let f = format!("keep_awake[{i}]");
+            if d.mode != Mode::Realtime {
+                return Err(field(
+                    &f,
+                    "only applies to mode = \"realtime\" (lockstep does not sleep between periods)"
+                        .into(),
+                ));
+            }
+            if !(0..=MAX_CPU as i64).contains(&c) {
+                return Err(field(&f, format!("CPU {c} is out of range [0, {MAX_CPU}]")));
+            }
+            if d.keep_awake[..i].contains(&c) {
+                return Err(field(&f, format!("CPU {c} is listed twice")));
+            }
+            keep_awake.push(c as usize);
         }
         let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
         let mut scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
@@ -895,6 +924,7 @@ impl Deployment {
             transport: d.transport,
             due_poll_us: d.due_poll.map(|p| (p.lead_us, p.window_us)),
             scheduling,
+            keep_awake,
             ground_link,
             mavlink,
             hil,

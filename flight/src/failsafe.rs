@@ -91,6 +91,99 @@ pub const JUMP_MARGIN_M_S: f64 = 2.0;
 /// Samples in a row bit-for-bit equal = a stuck estimate (while airborne).
 pub const STUCK_SAMPLES: u32 = 3;
 
+/// A tilt beyond the limit that the attitude loop could not level within this long stops
+/// the motors [s]. The thrust-axis loop's time constant is 1/k3 ≈ 0.14 s (eq. 62, Table I's
+/// k3 = 7/s): a vehicle just past the limit and still under control is back under it within
+/// one or two; one still beyond it after 0.5 s (more than three) is not under control (a
+/// flip, two rotors lost) — PX4's failure detector trips on a tilt beyond FD_FAIL_R/P after
+/// FD_FAIL_R_TTRI = 0.3 s.
+pub const TILT_OFF_S: f64 = 0.5;
+/// Back under the tilt limit this long = leveled [s] (a tumbling vehicle crosses it for
+/// moments only).
+pub const LEVELED_S: f64 = 0.1;
+/// The trim estimate's low-pass time constant [s]: long against the attitude and position
+/// loops' sample-to-sample noise, short against a flight's changes of mass or wind.
+pub const TRIM_TAU_S: f64 = 0.3;
+
+/// The flight's limits (a scenario's `limits = { ... }`, `[flight.limits]` in a deployment):
+/// the attitude loop's failsafe watches the state against them. Leaving the geofence or
+/// tilting beyond `max_tilt_rad` latches a landing — level, descending at
+/// [`LAND_SPEED_M_S`], motors off once landed — that does not end when the setpoints are good
+/// (the law is what took the vehicle there); a tilt that cannot be leveled within
+/// [`TILT_OFF_S`] stops the motors. The fence is around the local frame's origin (PX4's
+/// home / EKF origin; the trajectories' centre): a horizontal radius from it and a height
+/// above the ground (NED z = 0). None set: nothing is watched.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Limits {
+    /// The largest tilt of the body's thrust axis from the vertical [rad].
+    pub max_tilt_rad: Option<f64>,
+    /// The largest horizontal distance from the origin [m].
+    pub fence_radius_m: Option<f64>,
+    /// The largest height above the ground [m].
+    pub fence_max_altitude_m: Option<f64>,
+}
+
+/// Which limit a state breaks, with by how much.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Breach {
+    /// Tilt [rad].
+    Tilt(f64),
+    /// Horizontal distance from the origin [m].
+    FenceRadius(f64),
+    /// Height above the ground [m].
+    FenceAltitude(f64),
+}
+
+impl Breach {
+    pub fn describe(&self, l: &Limits) -> String {
+        match *self {
+            Breach::Tilt(t) => format!(
+                "tilt {:.0}° beyond limits.max_tilt_deg {:.0}°",
+                t.to_degrees(),
+                l.max_tilt_rad.unwrap_or(0.0).to_degrees()
+            ),
+            Breach::FenceRadius(r) => format!(
+                "{r:.1} m from the origin, beyond limits.fence_radius_m {}",
+                l.fence_radius_m.unwrap_or(0.0)
+            ),
+            Breach::FenceAltitude(h) => format!(
+                "{h:.1} m above the ground, beyond limits.fence_max_altitude_m {}",
+                l.fence_max_altitude_m.unwrap_or(0.0)
+            ),
+        }
+    }
+}
+
+impl Limits {
+    pub fn any(&self) -> bool {
+        self.max_tilt_rad.is_some()
+            || self.fence_radius_m.is_some()
+            || self.fence_max_altitude_m.is_some()
+    }
+
+    /// The tilt of `x` [rad]: the angle between the body's z axis and NED down.
+    pub fn tilt(x: &State) -> f64 {
+        (x.q * Vector3::z()).z.clamp(-1.0, 1.0).acos()
+    }
+
+    /// The first limit `x` breaks.
+    pub fn breach(&self, x: &State) -> Option<Breach> {
+        let tilt = Self::tilt(x);
+        if self.max_tilt_rad.is_some_and(|m| tilt > m) {
+            return Some(Breach::Tilt(tilt));
+        }
+        let r = x.p.xy().norm();
+        if self.fence_radius_m.is_some_and(|m| r > m) {
+            return Some(Breach::FenceRadius(r));
+        }
+        let h = -x.p.z;
+        if self.fence_max_altitude_m.is_some_and(|m| h > m) {
+            return Some(Breach::FenceAltitude(h));
+        }
+        None
+    }
+}
+
 /// Why a sample was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refusal {
@@ -309,11 +402,24 @@ pub struct AttitudeFailsafe {
     dt: f64,
     entered: u64,
     good_run: u32,
-    /// The vertical thrust [N] that held the vehicle: the last good setpoint's.
+    /// The vertical thrust [N] that holds the vehicle (its trim): estimated while the law
+    /// flies, frozen while a failsafe does.
     hold_thrust_n: f64,
+    /// The last good setpoint's vertical thrust [N].
+    sp_vertical_n: f64,
     hover_estimate_n: f64,
     max_thrust_n: f64,
     slow_since: Option<u64>,
+    /// The step of the last call of `step`.
+    last_step: Option<u64>,
+    limits: Limits,
+    /// The first limit broken (latched: the flight lands).
+    pub breach: Option<Breach>,
+    /// A tilt breach: when it began, since when the vehicle is back under the limit, and
+    /// whether it has been leveled.
+    tilt_breach: Option<u64>,
+    level_since: Option<u64>,
+    leveled: bool,
     pub last: Option<Transition>,
     pub transitions: u64,
 }
@@ -331,12 +437,30 @@ impl AttitudeFailsafe {
             entered: 0,
             good_run: 0,
             hold_thrust_n: hover_estimate_n,
+            sp_vertical_n: hover_estimate_n,
             hover_estimate_n,
             max_thrust_n,
             slow_since: None,
+            last_step: None,
+            limits: Limits::default(),
+            breach: None,
+            tilt_breach: None,
+            level_since: None,
+            leveled: false,
             last: None,
             transitions: 0,
         }
+    }
+
+    /// The flight's limits ([`Limits`]).
+    pub fn with_limits(mut self, limits: Limits) -> Self {
+        self.limits = limits;
+        self
+    }
+
+    /// The limits watched.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
     }
 
     /// Real time: [`REALTIME_GRACE_S`] in plant steps on both inputs.
@@ -357,10 +481,17 @@ impl AttitudeFailsafe {
     pub fn good_setpoint(&mut self, k: u64, sp: &ThrustVectorSp) {
         self.sp.good(k);
         self.good_run = self.good_run.saturating_add(1);
-        // The vertical component of a good setpoint, bounded: what holds the vehicle up.
-        let vertical = sp.td * sp.r3d.z;
-        self.hold_thrust_n =
-            vertical.clamp(0.5 * self.hover_estimate_n, 1.5 * self.hover_estimate_n);
+        self.sp_vertical_n = sp.td * sp.r3d.z;
+    }
+
+    /// The trim: the vertical thrust that holds the vehicle, from the law's vertical thrust
+    /// T and the vertical acceleration it gave (NED, down positive): m (g − a_z) = T, so
+    /// m g = T g / (g − a_z) — the thrust of a climb or a descent is not taken for the trim —
+    /// low-passed over [`TRIM_TAU_S`] and bounded to [0.5, 1.5] × m̂ g.
+    fn track_trim(&mut self, x: &State, dt: f64) {
+        let trim = self.sp_vertical_n * G / (G - x.a.z).max(0.3 * G);
+        let trim = trim.clamp(0.5 * self.hover_estimate_n, 1.5 * self.hover_estimate_n);
+        self.hold_thrust_n += (dt / TRIM_TAU_S).min(1.0) * (trim - self.hold_thrust_n);
     }
 
     /// A setpoint was refused (not finite, not forward, or no setpoint: `no_output`). One
@@ -402,6 +533,42 @@ impl AttitudeFailsafe {
             self.blind_since = None;
             self.enter(k, Mode::Degraded);
         }
+        if self.limits.any() && self.mode != Mode::MotorsOff {
+            let now = self.limits.breach(x);
+            if self.breach.is_none() {
+                self.breach = now;
+            }
+            if self.breach.is_some() {
+                // Latched: land (a Hold under way lands now).
+                if self.mode < Mode::Land {
+                    self.enter(k, Mode::Land);
+                    self.slow_since = None;
+                }
+                // A tilt: leveled once back under the limit for LEVELED_S; not leveled within
+                // TILT_OFF_S of the breach, the motors stop (a tumbling vehicle passes under
+                // the limit only for moments).
+                let tilted = matches!(now, Some(Breach::Tilt(_)));
+                if tilted && self.tilt_breach.is_none() {
+                    self.tilt_breach = Some(k);
+                }
+                if let (Some(at), false) = (self.tilt_breach, self.leveled) {
+                    if tilted {
+                        self.level_since = None;
+                    } else {
+                        let since = *self.level_since.get_or_insert(k);
+                        self.leveled = (k - since) as f64 * self.dt >= LEVELED_S;
+                    }
+                    if !self.leveled && (k - at) as f64 * self.dt >= TILT_OFF_S {
+                        self.enter(k, Mode::MotorsOff);
+                    }
+                }
+            }
+        }
+        if matches!(self.mode, Mode::Nominal | Mode::Degraded) && x.a.z.is_finite() {
+            let dt = self.dt * (k.saturating_sub(self.last_step.unwrap_or(k))).max(1) as f64;
+            self.track_trim(x, dt);
+        }
+        self.last_step = Some(k);
         let lost = self.sp.lost(k);
         // A run of good samples is broken by one that did not come in time (the Watch knows:
         // in real time a setpoint computed at the same step may still be on its way) or by a
@@ -421,7 +588,7 @@ impl AttitudeFailsafe {
                 }
             }
             Mode::Hold | Mode::Land => {
-                if !lost && self.good_run >= RECOVER_SAMPLES {
+                if !lost && self.good_run >= RECOVER_SAMPLES && self.breach.is_none() {
                     self.enter(k, Mode::Nominal);
                 } else if self.mode == Mode::Hold && (k - self.entered) as f64 * self.dt >= HOLD_S {
                     self.enter(k, Mode::Land);
@@ -715,20 +882,32 @@ mod tests {
     fn hold_keeps_level_and_vertical_velocity_and_recovers_on_steady_setpoints() {
         let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0);
         let sp = ThrustVectorSp::level(13.0);
-        f.good_setpoint(0, &sp);
-        for k in (0..200).step_by(4) {
+        // 2 s of a steady hover on 13 N (m̂ g is 14 N: the trim is learnt), then no more
+        // setpoints.
+        for k in (0..2000).step_by(4) {
+            if k % 10 == 0 {
+                f.good_setpoint(k, &sp);
+            }
+            f.good_state(k);
+            f.step(k, &hover_state(-2.0, 0.0), &sp);
+        }
+        for k in (2000..2200).step_by(4) {
             f.good_state(k);
             f.step(k, &hover_state(-2.0, 0.0), &sp);
         }
         assert_eq!(f.mode, Mode::Hold);
-        f.good_state(200);
-        let falling = f.step(200, &hover_state(-2.0, 0.5), &sp);
-        f.good_state(204);
-        let still = f.step(204, &hover_state(-2.0, 0.0), &sp);
-        assert_eq!(still.td, 13.0, "the thrust that held it");
+        f.good_state(2200);
+        let falling = f.step(2200, &hover_state(-2.0, 0.5), &sp);
+        f.good_state(2204);
+        let still = f.step(2204, &hover_state(-2.0, 0.0), &sp);
+        assert!(
+            (still.td - 13.0).abs() < 0.01,
+            "the thrust that held it: {}",
+            still.td
+        );
         assert!(falling.td > still.td, "more thrust when sinking");
         assert_eq!(falling.r3d, Vector3::z(), "level");
-        for (i, k) in [210u64, 220, 230].into_iter().enumerate() {
+        for (i, k) in [2210u64, 2220, 2230].into_iter().enumerate() {
             f.good_setpoint(k, &sp);
             f.good_state(k);
             f.step(k, &hover_state(-2.0, 0.0), &sp);
@@ -738,6 +917,24 @@ mod tests {
                 "three good ones end the hold"
             );
         }
+    }
+
+    #[test]
+    fn the_trim_is_the_thrust_that_holds_not_the_thrust_of_a_climb() {
+        // A climb: 1.3 × the 14 N that holds the vehicle, accelerating up at 0.3 g: the trim
+        // stays 14 N (T g / (g − a_z)), where the setpoint's thrust alone would say 18.2.
+        let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 12.0, 40.0);
+        let sp = ThrustVectorSp::level(1.3 * 14.0);
+        let mut climbing = hover_state(-2.0, -0.5);
+        climbing.a = Vector3::new(0.0, 0.0, -0.3 * G);
+        for k in (0..2000).step_by(4) {
+            if k % 10 == 0 {
+                f.good_setpoint(k, &sp);
+            }
+            f.good_state(k);
+            f.step(k, &climbing, &sp);
+        }
+        assert!((f.hold_thrust_n - 14.0).abs() < 0.01, "{}", f.hold_thrust_n);
     }
 
     #[test]

@@ -27,6 +27,10 @@
 //! fix_rate_hz = 50.0
 //! [estimator_gains]                # the complementary filter's bandwidths
 //! position_omega = 4.0
+//! [limits]                         # the failsafe's tilt and geofence (crate::failsafe::Limits)
+//! max_tilt_deg = 45.0
+//! fence_radius_m = 10.0
+//! fence_max_altitude_m = 5.0
 //! [[changes]]                      # scripted changes in flight (crate::changes)
 //! at_s = 30.0
 //! law = "SM"
@@ -95,6 +99,46 @@ pub struct ScenarioFile {
     /// Faults injected in flight (see [`crate::faults`]).
     #[serde(default)]
     pub faults: Vec<toml::Table>,
+    /// The flight's tilt and geofence limits ([`crate::failsafe::Limits`]).
+    #[serde(default)]
+    pub limits: LimitsFile,
+}
+
+/// `limits = { max_tilt_deg = 45.0, fence_radius_m = 10.0, fence_max_altitude_m = 5.0 }`:
+/// each optional; the fence is around the local frame's origin, its height above the ground.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsFile {
+    #[serde(default)]
+    pub max_tilt_deg: Option<f64>,
+    #[serde(default)]
+    pub fence_radius_m: Option<f64>,
+    #[serde(default)]
+    pub fence_max_altitude_m: Option<f64>,
+}
+
+impl LimitsFile {
+    /// Checked: a tilt in (0, 90]°, a positive radius and height (finite).
+    pub fn limits(&self) -> Result<crate::failsafe::Limits, FieldError> {
+        let positive = |f: &str, v: Option<f64>, hi: f64| -> Result<Option<f64>, FieldError> {
+            match v {
+                Some(x) if !(x.is_finite() && x > 0.0 && x <= hi) => Err(FieldError::new(
+                    format!("limits.{f}"),
+                    format!("must be in (0, {hi}], got {x}"),
+                )),
+                _ => Ok(v),
+            }
+        };
+        Ok(crate::failsafe::Limits {
+            max_tilt_rad: positive("max_tilt_deg", self.max_tilt_deg, 90.0)?.map(f64::to_radians),
+            fence_radius_m: positive("fence_radius_m", self.fence_radius_m, 1.0e5)?,
+            fence_max_altitude_m: positive(
+                "fence_max_altitude_m",
+                self.fence_max_altitude_m,
+                1.0e4,
+            )?,
+        })
+    }
 }
 
 fn default_vehicle() -> String {
@@ -253,6 +297,8 @@ pub struct Scenario {
     pub changes: Vec<Change>,
     /// Faults injected in flight, validated against the flight ([`crate::faults`]).
     pub faults: Vec<crate::faults::Fault>,
+    /// Tilt and geofence limits the attitude loop's failsafe watches (none by default).
+    pub limits: crate::failsafe::Limits,
     /// The condition label used in reports (calm, wind, mass-step, or custom).
     pub condition: String,
 }
@@ -337,6 +383,7 @@ impl Scenario {
             estimator_gains: f.estimator_gains,
             changes: Vec::new(),
             faults: Vec::new(),
+            limits: f.limits.limits().map_err(fe)?,
             condition: String::new(),
         };
         let mut s = s;
@@ -514,6 +561,7 @@ impl Scenario {
             estimator_gains: ComplementaryGains::default(),
             changes: Vec::new(),
             faults: Vec::new(),
+            limits: Default::default(),
             condition: condition.name().into(),
         })
     }

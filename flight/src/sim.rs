@@ -389,7 +389,7 @@ pub struct Flown {
 /// [`run`], with the faults' report. Process faults (kill, stop, load) need the processes:
 /// the caller refuses them ([`Scenario::faults`] holds them all).
 pub fn fly(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
-    if scenario.faults.iter().any(|f| f.in_process()) {
+    if scenario.faults.iter().any(|f| f.in_process()) || scenario.limits.any() {
         return fly_faulted(scenario, record_hz);
     }
     let Sides {
@@ -544,7 +544,8 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
         dt,
         v.mass_kg * scenario.mass_estimate_ratio * vehicle::G,
         v.max_thrust_n(),
-    );
+    )
+    .with_limits(scenario.limits);
     let mut esc = EscFailsafe::new(sched.n_att);
     let first_fault = faults
         .iter()
@@ -725,7 +726,11 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
     Flown {
         result,
         recording,
-        faults: Some(tracker.report()),
+        // A flight with limits and no faults has nothing to report recovery from.
+        faults: faults
+            .iter()
+            .any(|f| f.in_process())
+            .then(|| tracker.report()),
         transitions,
     }
 }

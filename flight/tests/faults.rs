@@ -172,3 +172,143 @@ fn plant_faults_land_at_their_time_and_the_law_holds() {
     let plain = fly(&scenario(""), None);
     assert!(f.result.metrics.z.mae > plain.result.metrics.z.mae);
 }
+
+/// The attitude loop's mode changes of a flight: (time, mode).
+fn attitude_modes(f: &Flown) -> Vec<(f64, Mode)> {
+    f.transitions
+        .iter()
+        .filter(|t| t.1 == "attitude_control")
+        .map(|t| (t.0, t.3))
+        .collect()
+}
+
+#[test]
+fn leaving_the_geofence_lands_and_stops_the_motors_for_good() {
+    // A hover at 1 m inside a fence 1.5 m high, told at 3 s to hover at 2.5 m: the climb
+    // crosses the fence, the vehicle lands (good setpoints keep coming: the landing is
+    // latched), motors off once down.
+    let climb = Scenario::from_toml_str(
+        "law = \"PID\"\nduration_s = 20.0\ntrajectory = { kind = \"hover\", altitude_m = 1.0 }\n[limits]\nfence_max_altitude_m = 1.5\n[[changes]]\nat_s = 3.0\ntrajectory = { kind = \"hover\", altitude_m = 2.5 }\n",
+        Path::new("climb.toml"),
+    )
+    .unwrap();
+    let f = fly(&climb, Some(100.0));
+    let modes = attitude_modes(&f);
+    // Land, and nothing after it (the judge ends the flight at the touchdown).
+    assert_eq!(
+        modes.iter().map(|m| m.1).collect::<Vec<_>>(),
+        vec![Mode::Land],
+        "{modes:?}"
+    );
+    // Crossed on the climb after 3 s; then down, at about the landing rate.
+    let land = modes[0].0;
+    assert!(land > 3.0 && land < 5.0, "{modes:?}");
+    let rec = f.recording.expect("recorded");
+    let at = |t: f64| {
+        rec.samples
+            .iter()
+            .find(|s| s.t >= t)
+            .unwrap_or_else(|| rec.samples.last().unwrap())
+    };
+    let top = rec.samples.iter().map(|s| -s.p.z).fold(0.0, f64::max);
+    assert!(top > 1.5 && top < 2.0, "over the fence, not far: {top} m");
+    let last = rec.samples.last().unwrap();
+    assert!(-last.p.z < 0.1, "down: {:?}", last.p);
+    let (a, b) = (at(land + 1.5), at(land + 2.5));
+    let rate = (b.p.z - a.p.z) / (b.t - a.t);
+    assert!(
+        (rate - flight::failsafe::LAND_SPEED_M_S).abs() < 0.15,
+        "descending at {rate} m/s"
+    );
+    // Horizontal: a 2 m circle around the origin inside a 1.5 m fence lands the same way.
+    let circle = Scenario::from_toml_str(
+        "law = \"PID\"\nduration_s = 20.0\ntrajectory = { kind = \"circular\" }\n[limits]\nfence_radius_m = 1.5\n",
+        Path::new("fence.toml"),
+    )
+    .unwrap();
+    let f = fly(&circle, None);
+    let modes = attitude_modes(&f);
+    assert_eq!(
+        modes.iter().map(|m| m.1).collect::<Vec<_>>(),
+        vec![Mode::Land],
+        "{modes:?}"
+    );
+    // Inside generous limits the same flight is the plain one, bit for bit.
+    let roomy = Scenario::from_toml_str(
+        "law = \"PID\"\nduration_s = 20.0\ntrajectory = { kind = \"circular\" }\n[limits]\nfence_radius_m = 10.0\nfence_max_altitude_m = 10.0\nmax_tilt_deg = 45.0\n",
+        Path::new("roomy.toml"),
+    )
+    .unwrap();
+    let mut plain = roomy.clone();
+    plain.limits = Default::default();
+    let (a, b) = (fly(&roomy, None), fly(&plain, None));
+    assert!(a.transitions.is_empty(), "{:?}", a.transitions);
+    assert_eq!(a.result.metrics, b.result.metrics);
+}
+
+#[test]
+fn a_tilt_that_cannot_be_leveled_stops_the_motors_and_one_that_can_lands() {
+    // Both front rotors dead at 4 s (1 and 3: front-right and front-left): the vehicle
+    // pitches past 30° and cannot be leveled — the loop lands, and the motors stop TILT_OFF_S
+    // after the breach. (One rotor lost, or a diagonal pair, the loop still levels the
+    // vehicle — it falls level, landing as best it can, motors on.)
+    // Hovering at 10 m, so the fall outlasts TILT_OFF_S.
+    let high = Scenario::from_toml_str(
+        "law = \"PID\"\nduration_s = 10.0\ntrajectory = { kind = \"hover\", altitude_m = 10.0 }\n[limits]\nmax_tilt_deg = 30.0\n[[faults]]\nat_s = 4.0\nkind = \"motor_loss\"\nrotor = 1\nthrust_ratio = 0.0\n[[faults]]\nat_s = 4.0\nkind = \"motor_loss\"\nrotor = 3\nthrust_ratio = 0.0\n",
+        Path::new("tilt.toml"),
+    )
+    .unwrap();
+    let f = fly(&high, None);
+    let modes = attitude_modes(&f);
+    let land = modes
+        .iter()
+        .find(|m| m.1 == Mode::Land)
+        .unwrap_or_else(|| panic!("{modes:?}"));
+    let off = modes
+        .iter()
+        .find(|m| m.1 == Mode::MotorsOff)
+        .unwrap_or_else(|| panic!("{modes:?}"));
+    assert!(
+        land.0 > 4.0 && land.0 < 4.5,
+        "breach soon after the loss: {modes:?}"
+    );
+    let after = off.0 - land.0;
+    assert!(
+        (flight::failsafe::TILT_OFF_S - 0.01..flight::failsafe::TILT_OFF_S + 0.05).contains(&after),
+        "motors off {after} s after the breach: {modes:?}"
+    );
+    // A 6 m/s gust tilts the vehicle past 10° but the loop levels it: it lands, motors
+    // still on until it is down (not TILT_OFF_S after the breach).
+    let f = fly(
+        &scenario(
+            "[limits]\nmax_tilt_deg = 10.0\n[[faults]]\nat_s = 4.0\nkind = \"gust\"\nvelocity_ned_m_s = [6.0, 0.0, 0.0]\nduration_s = 1.0\n",
+        ),
+        None,
+    );
+    let modes = attitude_modes(&f);
+    let land = modes
+        .iter()
+        .find(|m| m.1 == Mode::Land)
+        .unwrap_or_else(|| panic!("the gust tilts past 10°: {modes:?}"));
+    if let Some(off) = modes.iter().find(|m| m.1 == Mode::MotorsOff) {
+        assert!(off.0 - land.0 > 1.0, "landed first: {modes:?}");
+    }
+}
+
+#[test]
+fn bad_limits_are_refused_naming_the_field() {
+    for (limits, field) in [
+        ("max_tilt_deg = 0.0", "limits.max_tilt_deg"),
+        ("max_tilt_deg = 120.0", "limits.max_tilt_deg"),
+        ("fence_radius_m = nan", "limits.fence_radius_m"),
+        ("fence_max_altitude_m = -1.0", "limits.fence_max_altitude_m"),
+        ("fence_height_m = 3.0", "fence_height_m"),
+    ] {
+        let text =
+            format!("law = \"PID\"\ntrajectory = {{ kind = \"hover\" }}\n[limits]\n{limits}\n");
+        let e = Scenario::from_toml_str(&text, Path::new("l.toml"))
+            .expect_err(limits)
+            .to_string();
+        assert!(e.contains("l.toml") && e.contains(field), "{limits}: {e}");
+    }
+}

@@ -15,6 +15,9 @@ pub struct LoopStats {
     pub iterations: u64,
     pub deadline_misses: u64,
     deadline_us: f64,
+    /// [`LoopStats::tick_sample`]: the wall time a release stamped 0 would have had, the
+    /// earliest seen (so the path's least latency is no lateness).
+    anchor: Option<Instant>,
 }
 
 impl LoopStats {
@@ -29,6 +32,7 @@ impl LoopStats {
             iterations: 0,
             deadline_misses: 0,
             deadline_us,
+            anchor: None,
         }
     }
 
@@ -44,6 +48,46 @@ impl LoopStats {
             if p > self.deadline_us {
                 self.deadline_misses += 1;
             }
+        }
+        self.last = Some(now);
+        self.iterations += 1;
+    }
+
+    /// Mark the start of an iteration that serves the sample released at `release_ns` on
+    /// the flight's clock (a step's timestamp, k·dt), and judge it against its schedule
+    /// rather than its predecessor: it misses its deadline when it starts more than one
+    /// period (half of `deadline_us`) after its release, measured from the earliest start
+    /// seen relative to the releases (the path's least latency is not lateness). A loop woken
+    /// late and catching up then counts every step it served late, once each; a period
+    /// measured from the previous start counts the late one only, and a late wake-up again in
+    /// every consumer down the chain as a short period follows it.
+    #[inline]
+    pub fn tick_sample(&mut self, release_ns: u64) {
+        self.tick_sample_at(Instant::now(), release_ns);
+    }
+
+    /// [`LoopStats::tick_sample`] with the start time given.
+    pub fn tick_sample_at(&mut self, now: Instant, release_ns: u64) {
+        let release = std::time::Duration::from_nanos(release_ns);
+        let expected = match self.anchor {
+            Some(a) => a + release,
+            None => now,
+        };
+        let late_us = if now <= expected {
+            // As early as ever: the anchor moves to it.
+            self.anchor = now.checked_sub(release).or(self.anchor);
+            0.0
+        } else {
+            (now - expected).as_secs_f64() * 1e6
+        };
+        if let Some(prev) = self.last {
+            let p = (now - prev).as_secs_f64() * 1e6;
+            self.periods_us[self.head] = p;
+            self.head = (self.head + 1) % WINDOW;
+            self.n = (self.n + 1).min(WINDOW);
+        }
+        if late_us > 0.5 * self.deadline_us {
+            self.deadline_misses += 1;
         }
         self.last = Some(now);
         self.iterations += 1;
@@ -70,6 +114,31 @@ impl LoopStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_late_wake_up_misses_every_step_it_serves_late_and_latency_is_not_lateness() {
+        // 1 ms periods (deadline 2 ms); releases stamped k ms, served with a constant path
+        // latency, and step 10 woken 3.5 ms late and 11-13 caught up at once after it.
+        let mut s = LoopStats::new(2000.0);
+        let t0 = Instant::now();
+        let mut at = |k: u64, late_us: u64| {
+            let start = t0 + std::time::Duration::from_micros(k * 1000 + 80 + late_us);
+            s.tick_sample_at(start, k * 1_000_000);
+        };
+        for k in 0..10 {
+            at(k, 0);
+        }
+        at(10, 3500);
+        at(11, 2510);
+        at(12, 1520);
+        at(13, 530);
+        for k in 14..20 {
+            at(k, 0);
+        }
+        assert_eq!(s.iterations, 20);
+        // 10 (3.5 ms), 11 (2.5), 12 (1.5) started more than a period late; 13 (0.53) not.
+        assert_eq!(s.deadline_misses, 3);
+    }
 
     #[test]
     fn percentiles_of_a_known_window() {

@@ -45,7 +45,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         hover,
         sc.vehicle.max_thrust_n(),
     )
-    .with_grace(crate::grace_steps(d));
+    .with_grace(crate::grace_steps(d))
+    .with_limits(sc.limits);
     // The same injectors and checks the in-process flight puts at these ports.
     let mut state_fault = TopicFault::<vehicle::State>::new(&sc.faults, Topic::State, sched.dt);
     let mut sp_fault =
@@ -99,7 +100,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         if !due.take(m.seq) {
             continue;
         }
-        health.stats.tick();
+        health.stats.tick_sample(m.timestamp_ns);
         let k = m.seq;
         let position_step = sched.position_due(k);
         let received = if waiting && position_step {
@@ -151,7 +152,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             None => {}
         }
         let before = failsafe.mode;
+        let breached = failsafe.breach.is_some();
         let used = failsafe.step(k, &x, &sp);
+        if let (false, Some(b)) = (breached, failsafe.breach) {
+            let why = b.describe(failsafe.limits());
+            tracing::warn!("step {k}: {why}: landing");
+            health.last_refusal = put_text(&why);
+        }
         if failsafe.mode != before {
             health.failsafe = failsafe.mode as u32;
             health.failsafe_changes += 1;

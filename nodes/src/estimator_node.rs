@@ -93,7 +93,7 @@ fn serve<T: ipc::Message>(
     loop {
         match inbox.wait_next(STALL)? {
             Received::Message(m) => {
-                health.stats.tick();
+                health.stats.tick_sample(m.timestamp_ns());
                 // For a sample the fault injector took or the check refused, the last estimate
                 // goes out again (its consumers see a stuck estimate), as in-process.
                 // The estimate goes out as the step of the sample taken, whatever (delayed)

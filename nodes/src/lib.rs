@@ -236,6 +236,9 @@ pub fn main_with(
         if let Some(s) = d.scheduling.get(process.name()) {
             sched::apply(process.name(), s)?;
         }
+        if d.mode == flight::deployment::Mode::Realtime {
+            sched::tight_timers();
+        }
         let link = open_link(&d, &args)
             .with_context(|| format!("opening transport `{}`", d.transport.name()))?;
         let _ = LINK.set(link);

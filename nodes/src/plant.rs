@@ -56,7 +56,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut held = Command::hover(&sc.vehicle);
     let mut thrust = sc.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
-    let t0 = Instant::now();
+    // Real time: step k starts at the pacer's start + k·dt (absolute deadlines).
+    let pacer = crate::sched::Pacer::start();
+    let t0 = pacer.started;
     let mut completed = true;
     let monitor_every = (sc.rates.plant_hz as u64 / 50).max(1);
     // End-to-end latencies (real time), reserved up front: no allocation in the loop.
@@ -87,14 +89,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         let outage = !waiting || att_mode >= Failsafe::Hold || esc.mode == Failsafe::MotorsOff;
         if d.mode == Mode::Realtime {
             // Pace on the monotonic clock: step k starts at t0 + k·dt.
-            sleep_until(t0 + Duration::from_nanos(ts));
+            pacer.sleep_until(Duration::from_nanos(ts));
         } else if outage {
             let (at, k0) = *paced_from.get_or_insert((Instant::now(), k));
             sleep_until(at + Duration::from_nanos((k - k0) * sched.dt_ns));
         } else {
             paced_from = None;
         }
-        health.stats.tick();
+        health.stats.tick_sample(ts);
         let x = side.truth();
         let sensors = side.sensors(k);
         let sent = Instant::now();

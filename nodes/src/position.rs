@@ -146,7 +146,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 // state refused — with none (`no_output`), so attitude control goes on.
                 let due_now = due.take(m.seq);
                 if due_now && sample.is_none() {
-                    health.stats.tick();
+                    health.stats.tick_sample(m.timestamp_ns);
                     let mut none = sp_to_msg(
                         &vehicle::ThrustVectorSp::level(0.0),
                         m.timestamp_ns,
@@ -158,7 +158,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     sp_out.send(none)?;
                 }
                 if let Some(s) = sample.filter(|_| due_now) {
-                    health.stats.tick();
+                    health.stats.tick_sample(m.timestamp_ns);
                     let k = m.seq;
                     let x = s.value;
                     if take_off {

@@ -52,11 +52,16 @@ pub fn fifo_permitted(priority: u8) -> bool {
 /// Check a deployment's scheduling against this machine, before anything starts; the error
 /// names the file and the field.
 pub fn check(d: &Deployment, file: &std::path::Path) -> Result<()> {
-    if d.scheduling.is_empty() {
+    if d.scheduling.is_empty() && d.keep_awake.is_empty() {
         return Ok(());
     }
     let file = file.display();
     let cpus = available_cpus()?;
+    for (i, c) in d.keep_awake.iter().enumerate() {
+        if !cpus.contains(c) {
+            bail!("{file}: keep_awake[{i}]: CPU {c} is not available here (available: {cpus:?})");
+        }
+    }
     for (p, s) in &d.scheduling {
         for (i, c) in s.cpus.iter().enumerate() {
             if !cpus.contains(c) {
@@ -143,5 +148,123 @@ pub fn describe(pid: i32) -> String {
             format!("{p} cpu {cpus}")
         }
         Err(_) => "?".to_string(),
+    }
+}
+
+/// Keep CPU `cpu` from idling until this process is killed (`quadstack up` runs one per
+/// entry of the deployment's `keep_awake`): pinned to it at SCHED_IDLE, the lowest policy
+/// (any other runnable task preempts it at once), it spins, so the CPU never idles and a
+/// sleeping control loop is not woken from a deep C-state. It also holds a PM QoS
+/// request for zero CPU wake-up latency (`/dev/cpu_dma_latency`, root only; the request
+/// lasts while the file is open) for CPUs with C-states. Dies with its parent.
+pub fn keep_awake(cpu: usize) -> Result<()> {
+    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+    }
+    apply(
+        "keep_awake",
+        &Sched {
+            cpus: vec![cpu],
+            fifo_priority: None,
+        },
+    )?;
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: a valid sched_param; pid 0 is the calling thread.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
+        bail!(
+            "keep_awake CPU {cpu}: sched_setscheduler(SCHED_IDLE): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    let _qos = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .and_then(|mut f| {
+            use std::io::Write;
+            f.write_all(&0i32.to_ne_bytes())?;
+            Ok(f)
+        })
+        .map_err(|e| tracing::debug!("/dev/cpu_dma_latency: {e} (spinning only)"))
+        .ok();
+    loop {
+        std::hint::spin_loop();
+    }
+}
+
+/// Timer slack of 1 ns for the calling thread (and the threads it starts): the kernel may
+/// otherwise defer a timed wake-up of a time-sharing thread by up to 50 µs to batch it with
+/// others (SCHED_FIFO threads have none). Real time only; measured in the README.
+pub fn tight_timers() {
+    // SAFETY: prctl with PR_SET_TIMERSLACK only sets a value on this thread.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong);
+    }
+}
+
+/// A loop's pacing on absolute deadlines of CLOCK_MONOTONIC (the clock `Instant` reads on
+/// Linux): `sleep_until(offset)` returns at `start + offset`, with `clock_nanosleep`'s
+/// TIMER_ABSTIME, so a preemption between reading the clock and going to sleep cannot make
+/// the sleep longer (a relative sleep computed from `now` would oversleep by it).
+pub struct Pacer {
+    start: libc::timespec,
+    /// The `Instant` read together with `start` (just before it).
+    pub started: std::time::Instant,
+}
+
+impl Pacer {
+    pub fn start() -> Self {
+        // The Instant first: `start` is not before it, so `started + offset` is never later
+        // than the deadline slept to.
+        let started = std::time::Instant::now();
+        let mut start = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: a valid timespec to write.
+        unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut start) };
+        Self { start, started }
+    }
+
+    /// Sleep until `offset` after the start (return at once if that is past).
+    pub fn sleep_until(&self, offset: std::time::Duration) {
+        let ns = self.start.tv_nsec as u128 + offset.as_nanos();
+        let due = libc::timespec {
+            tv_sec: self.start.tv_sec + (ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+        };
+        loop {
+            // SAFETY: a valid timespec; no remainder is asked for with TIMER_ABSTIME.
+            let r = unsafe {
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &due,
+                    std::ptr::null_mut(),
+                )
+            };
+            // Interrupted by a signal (SIGTERM: the loop looks at its stop flag next): done.
+            if r != libc::EINTR || ipc::stop_requested() {
+                break;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Pacer;
+    use std::time::Duration;
+
+    #[test]
+    fn a_pacer_never_wakes_before_its_deadline() {
+        let p = Pacer::start();
+        for k in 1..=20u64 {
+            let due = Duration::from_micros(500 * k);
+            p.sleep_until(due);
+            assert!(p.started.elapsed() >= due, "step {k} woke early");
+        }
+        // A deadline in the past returns at once (no sleep, no error).
+        p.sleep_until(Duration::ZERO);
     }
 }

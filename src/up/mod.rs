@@ -36,6 +36,8 @@ pub struct UpOptions {
     pub status_line: bool,
     /// Faults added to the deployment's (`quadstack chaos`), as `[[faults]]` entries.
     pub faults: Vec<toml::Table>,
+    /// CPUs added to the deployment's `keep_awake` (`up --keep-awake`, `bench loops`).
+    pub keep_awake: Vec<usize>,
 }
 
 /// The last health of a process, as reported in `--json`.

@@ -95,16 +95,19 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
 
     let work = std::env::temp_dir().join(format!("quadstack-{instance}-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
-    let dep_path = if opts.duration.is_some() || !opts.faults.is_empty() {
-        let p = with_duration(opts, &deployment, &work)?;
-        if !opts.faults.is_empty() {
-            // The added faults are checked as the deployment's own (processes, topics, times).
-            deployment = Deployment::load(&p)?;
-        }
-        p
-    } else {
-        opts.deployment.clone()
-    };
+    let dep_path =
+        if opts.duration.is_some() || !opts.faults.is_empty() || !opts.keep_awake.is_empty() {
+            let p = with_duration(opts, &deployment, &work)?;
+            if !opts.faults.is_empty() || !opts.keep_awake.is_empty() {
+                // The added faults and CPUs are checked as the deployment's own (processes,
+                // topics, times; the mode, CPUs this machine has).
+                deployment = Deployment::load(&p)?;
+                nodes::sched::check(&deployment, &opts.deployment)?;
+            }
+            p
+        } else {
+            opts.deployment.clone()
+        };
     Ok(Prepared {
         result_path: work.join("outcome.bin"),
         deployment,
@@ -195,6 +198,22 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
         };
         all.extend(opts.faults.iter().cloned().map(toml::Value::Table));
         doc.insert("faults".into(), toml::Value::Array(all));
+    }
+    if !opts.keep_awake.is_empty() {
+        let mut cpus = d.keep_awake.clone();
+        for c in &opts.keep_awake {
+            if !cpus.contains(c) {
+                cpus.push(*c);
+            }
+        }
+        doc.insert(
+            "keep_awake".into(),
+            toml::Value::Array(
+                cpus.into_iter()
+                    .map(|c| toml::Value::Integer(c as i64))
+                    .collect(),
+            ),
+        );
     }
     let p = work.join(opts.deployment.file_name().unwrap_or_default());
     std::fs::write(&p, toml::to_string(&doc)?)?;

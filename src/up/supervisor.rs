@@ -206,6 +206,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     let mut link_in: Option<ipc::Inbox<LinkStatus>> = None;
     let mut link: Option<LinkStatus> = None;
     let launcher = Launcher::new(p)?;
+    let _awake = KeepAwake::start(&d.keep_awake)?;
     let mut children = Children(Vec::new());
     for process in d.graph().start_order() {
         children.0.push(Proc {
@@ -530,6 +531,38 @@ impl FaultRunner {
             }
         }
         self.running.clear();
+    }
+}
+
+/// The deployment's `keep_awake` spinners (this executable's hidden `load awake CPU`),
+/// killed and reaped when the supervisor ends (and dying with it if it is killed).
+struct KeepAwake(Vec<Child>);
+
+impl KeepAwake {
+    fn start(cpus: &[usize]) -> Result<Self> {
+        let exe = std::env::current_exe()?;
+        let mut out = Self(Vec::with_capacity(cpus.len()));
+        for c in cpus {
+            out.0.push(
+                Command::new(&exe)
+                    .args(["load", "awake", &c.to_string()])
+                    .spawn()
+                    .with_context(|| format!("keep_awake: starting the spinner of CPU {c}"))?,
+            );
+        }
+        if !cpus.is_empty() {
+            tracing::info!("keep_awake: CPUs {cpus:?} kept from idling");
+        }
+        Ok(out)
+    }
+}
+
+impl Drop for KeepAwake {
+    fn drop(&mut self) {
+        for c in self.0.iter_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
     }
 }
 

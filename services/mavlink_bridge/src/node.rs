@@ -401,7 +401,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         last_ts = ts;
                         est_rx[(k % 256) as usize] = (k, inc.at);
                         state_out.send(state_to_msg(&state, ts, k))?;
-                        health.stats.tick();
+                        health.stats.tick_sample(ts);
                         // The judge starts with the reference position_control starts with: the
                         // trajectory flown to from where the vehicle is.
                         let j = judge.get_or_insert_with(|| {

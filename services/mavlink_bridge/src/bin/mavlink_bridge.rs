@@ -18,6 +18,9 @@ fn main() {
         if let Some(s) = d.scheduling.get(Process::MavlinkBridge.name()) {
             nodes::sched::apply(Process::MavlinkBridge.name(), s)?;
         }
+        if d.mode == flight::deployment::Mode::Realtime {
+            nodes::sched::tight_timers();
+        }
         mavlink_bridge::node::run(&d, &args)
     });
     if let Err(e) = r {

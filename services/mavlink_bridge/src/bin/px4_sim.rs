@@ -137,6 +137,9 @@ fn main() {
             if let Some(s) = d.scheduling.get(Process::Px4Sim.name()) {
                 nodes::sched::apply(Process::Px4Sim.name(), s)?;
             }
+            if d.mode == flight::deployment::Mode::Realtime {
+                nodes::sched::tight_timers();
+            }
             mavlink_bridge::sim::run(&d, &args)
         } else {
             standalone(&Standalone::parse())

@@ -1,0 +1,212 @@
+//! `quadstack bench loops`: the deadline misses of every control loop of a real-time stack,
+//! on an idle machine and beside a CPU hog (a busy process at normal priority on every CPU),
+//! for each deployment given — and each again with CPUs kept awake (`--keep-awake`).
+//!
+//! A loop misses its deadline when it starts serving a sample more than one of its periods
+//! after the sample's release (`ipc::LoopStats::tick_sample`). Each flight is a `quadstack up`
+//! of the deployment for `--duration` seconds; the figures are each process's last health.
+//! The variants run interleaved (`--repeats`), so a phase of the machine touches them alike.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use serde::Serialize;
+
+use crate::up::{fly, UpOptions};
+
+#[derive(clap::Args, Debug)]
+pub struct BenchLoopsArgs {
+    /// Real-time deployments to fly (default: sim-realtime.toml and sim-realtime-pinned.toml).
+    #[arg(long)]
+    pub deployment: Vec<PathBuf>,
+    /// Flight time per run [s].
+    #[arg(long, default_value_t = 60.0)]
+    pub duration: f64,
+    /// Also fly each deployment with these CPUs kept awake (e.g. `--keep-awake 1`).
+    #[arg(long, value_delimiter = ',')]
+    pub keep_awake: Vec<usize>,
+    /// Interleaved repeats of the whole matrix.
+    #[arg(long, default_value_t = 1)]
+    pub repeats: usize,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Directory holding the process binaries (default: next to quadstack).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+}
+
+/// One process's loop in one run.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopFigures {
+    pub process: String,
+    pub iterations: u64,
+    pub deadline_misses: u64,
+    pub miss_percent: f64,
+    pub period_p50_us: f64,
+    pub period_p99_us: f64,
+    pub period_max_us: f64,
+}
+
+/// One run: a deployment (± CPUs kept awake) under one load.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopRun {
+    pub deployment: String,
+    pub keep_awake: Vec<usize>,
+    pub load: &'static str,
+    pub repeat: usize,
+    pub completed: bool,
+    /// Why the flight ended early (a process exited, ...), if it did.
+    pub note: Option<String>,
+    pub end_to_end_p50_us: Option<f64>,
+    pub end_to_end_p99_us: Option<f64>,
+    pub loops: Vec<LoopFigures>,
+}
+
+const CHAIN: [&str; 5] = [
+    "hil_bridge",
+    "estimator",
+    "position_control",
+    "attitude_control",
+    "mavlink_bridge",
+];
+
+pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
+    if !(a.duration.is_finite() && a.duration >= 2.0) {
+        bail!("--duration: at least 2 s, got {}", a.duration);
+    }
+    if a.repeats == 0 {
+        bail!("--repeats: at least 1");
+    }
+    let deployments = if a.deployment.is_empty() {
+        vec![
+            PathBuf::from("configs/deployments/sim-realtime.toml"),
+            PathBuf::from("configs/deployments/sim-realtime-pinned.toml"),
+        ]
+    } else {
+        a.deployment.clone()
+    };
+    for d in &deployments {
+        let dep = flight::deployment::Deployment::load(d)?;
+        if dep.mode != flight::deployment::Mode::Realtime {
+            bail!(
+                "{}: not a real-time deployment (lockstep has no deadlines)",
+                d.display()
+            );
+        }
+    }
+    let mut variants: Vec<(PathBuf, Vec<usize>)> =
+        deployments.iter().map(|d| (d.clone(), vec![])).collect();
+    if !a.keep_awake.is_empty() {
+        variants.extend(
+            deployments
+                .iter()
+                .map(|d| (d.clone(), a.keep_awake.clone())),
+        );
+    }
+    let mut hog = toml::Table::new();
+    hog.insert("kind".into(), "cpu_hog".into());
+    hog.insert("at_s".into(), 0.0.into());
+    hog.insert("duration_s".into(), a.duration.into());
+    hog.insert("threads".into(), 0.into());
+    let mut runs = Vec::new();
+    for repeat in 0..a.repeats {
+        for (dep, awake) in &variants {
+            for (load, faults) in [("idle", vec![]), ("cpu hog", vec![hog.clone()])] {
+                let label = format!(
+                    "{}{}",
+                    dep.file_name().unwrap_or_default().to_string_lossy(),
+                    if awake.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" + keep_awake {awake:?}")
+                    }
+                );
+                eprintln!("bench loops: {label}, {load}, {} s ...", a.duration);
+                let flew = fly(&UpOptions {
+                    deployment: dep.clone(),
+                    duration: Some(a.duration),
+                    json: None,
+                    instance: Some(format!("bench-loops-{}", std::process::id())),
+                    bin_dir: a.bin_dir.clone(),
+                    status_line: false,
+                    faults,
+                    keep_awake: awake.clone(),
+                })?;
+                let loops = CHAIN
+                    .iter()
+                    .filter_map(|p| {
+                        let h = flew.ended.health.get(p)?;
+                        Some(LoopFigures {
+                            process: p.to_string(),
+                            iterations: h.iterations,
+                            deadline_misses: h.deadline_misses,
+                            miss_percent: 100.0 * h.deadline_misses as f64
+                                / h.iterations.max(1) as f64,
+                            period_p50_us: h.period_p50_us,
+                            period_p99_us: h.period_p99_us,
+                            period_max_us: h.period_max_us,
+                        })
+                    })
+                    .collect();
+                let e2e = flew.outcome.as_ref().and_then(|o| o.end_to_end_us);
+                runs.push(LoopRun {
+                    deployment: label,
+                    keep_awake: awake.clone(),
+                    load,
+                    repeat,
+                    completed: flew.outcome.as_ref().is_some_and(|o| o.completed),
+                    note: flew.ended.outcome_note.clone(),
+                    end_to_end_p50_us: e2e.map(|p| p.p50),
+                    end_to_end_p99_us: e2e.map(|p| p.p99),
+                    loops,
+                });
+            }
+        }
+    }
+    print_table(&runs);
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&runs)?)?;
+    }
+    Ok(runs)
+}
+
+fn print_table(runs: &[LoopRun]) {
+    println!(
+        "Deadline misses (an iteration started more than one period after its sample's release), per control loop:"
+    );
+    println!(
+        "{:<44} {:<8} {:<17} {:>9} {:>7} {:>8} {:>9} {:>9}",
+        "deployment", "load", "loop", "iters", "misses", "miss %", "p99 µs", "max µs"
+    );
+    for r in runs {
+        for l in &r.loops {
+            println!(
+                "{:<44} {:<8} {:<17} {:>9} {:>7} {:>8.3} {:>9.0} {:>9.0}",
+                r.deployment,
+                r.load,
+                l.process,
+                l.iterations,
+                l.deadline_misses,
+                l.miss_percent,
+                l.period_p99_us,
+                l.period_max_us
+            );
+        }
+        if let (Some(p50), Some(p99)) = (r.end_to_end_p50_us, r.end_to_end_p99_us) {
+            println!(
+                "{:<44} {:<8} end to end p50 {p50:.0} µs, p99 {p99:.0} µs{}",
+                r.deployment,
+                r.load,
+                if r.completed { "" } else { " (not completed)" }
+            );
+        }
+        if !r.completed {
+            println!(
+                "{:<44} {:<8} NOT COMPLETED: {}",
+                r.deployment,
+                r.load,
+                r.note.as_deref().unwrap_or("the flight did not finish")
+            );
+        }
+    }
+}
