@@ -251,6 +251,12 @@ fn bad_clients_are_dropped_or_refused_and_the_next_is_served() {
         "{r}"
     );
     let log = s.log();
-    assert!(log.contains("closed the connection"), "{log}");
+    // Its going away was noticed: a FIN ("closed the connection"), or a RST when the client
+    // closed with our frames still unread in its receive buffer (TCP's rule; the order of
+    // that race is the machine's).
+    assert!(
+        log.contains("closed the connection") || log.contains("Connection reset by peer"),
+        "{log}"
+    );
     assert!(!log.contains("panicked"), "{log}");
 }

@@ -260,9 +260,12 @@ fn a_stand_in_px4_is_flown_offboard_over_udp_and_the_link_loss_hands_over_to_its
     assert!(log.contains("PX4 accepted message 331 at 100 Hz"), "{log}");
     // Mode then arm; the mode asked for only after > 1 s of stream.
     assert_eq!(r["sequence"], serde_json::json!(["offboard", "arm"]));
+    // The bridge asks after more than 1 s of its stream by its own clock (unit-tested in
+    // bridge.rs); the stand-in times both at receipt, each up to a loop of its (2 ms sleeps,
+    // late by a few ms on a loaded machine: 0.994 s seen once in a full-suite run).
     let stream_s = r["mode_requests"][0]["stream_s"].as_f64().unwrap();
     assert!(
-        stream_s > 1.0,
+        stream_s > mavlink_bridge::bridge::STREAM_BEFORE_OFFBOARD_S - 0.05,
         "offboard asked after {stream_s} s of stream"
     );
     assert_eq!(r["arm_requests"][0]["mode"], 6 << 16, "armed in offboard");
