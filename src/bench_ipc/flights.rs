@@ -58,11 +58,17 @@ pub(super) fn flight_scheduled(
     let dir = std::env::temp_dir().join(format!("quadstack-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let p = dir.join("d.toml");
-    // The control chain: the ground link is not on it (and reads iceoryx2 only).
-    let processes: Vec<String> = Process::names()
-        .filter(|n| *n != Process::GroundLink.name())
-        .map(|n| format!("\"{n}\""))
-        .collect();
+    // The control chain on the built-in plant: not the ground link (off the chain, iceoryx2
+    // only), nor the plant sides that fly a PX4 (mavlink_bridge, px4_sim).
+    let processes: Vec<String> = [
+        Process::HilBridge,
+        Process::Estimator,
+        Process::PositionControl,
+        Process::AttitudeControl,
+    ]
+    .iter()
+    .map(|p| format!("\"{}\"", p.name()))
+    .collect();
     std::fs::write(
         &p,
         format!(

@@ -122,8 +122,17 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
                     sched,
                     &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
                 )?;
-                if let Some(e) = v.end_to_end_us {
-                    runs.entry((sname, t)).or_default().push(e);
+                // A run whose chain answered only a few steps in time (it came up late, or
+                // a stall) measures nothing: reported, not counted in the median.
+                let steps = (a.stack_seconds * 1000.0) as u64;
+                match v.end_to_end_us {
+                    Some(e) if e.n * 10 >= steps => {
+                        runs.entry((sname, t)).or_default().push(e);
+                    }
+                    e => eprintln!(
+                        "  (not counted: {} end-to-end samples of {steps} steps)",
+                        e.map_or(0, |e| e.n)
+                    ),
                 }
                 if *t == "iceoryx2" && *sname == "default" {
                     rt = Some(v);
