@@ -500,6 +500,11 @@ fn load(what: &str, mib: Option<u64>) -> Result<()> {
     unsafe {
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
     }
+    // The supervisor may have died before the request was made: then this was reparented.
+    // SAFETY: getppid has no preconditions.
+    if unsafe { libc::getppid() } == 1 {
+        return Ok(());
+    }
     match (what, mib) {
         ("awake", Some(cpu)) => nodes::sched::keep_awake(cpu as usize),
         ("cpu", None) => {

@@ -15,7 +15,7 @@
 //!   at zero with the thrust that held the vehicle before the loss, for [`HOLD_S`] — a
 //!   restarted position_control picks the flight up from here without a descent.
 //! - **Land**: level, descending at [`LAND_SPEED_M_S`] (a bounded rate, PX4's
-//!   MPC_LAND_SPEED is 0.7 m/s), until the vehicle stops descending for [`LANDED_S`].
+//!   MPC_LAND_SPEED is 0.7 m/s), until the vehicle neither descends nor climbs for [`LANDED_S`].
 //! - **MotorsOff**: rotors commanded to zero (after a landing; or at the plant, when the
 //!   attitude loop's commands are lost: the ESCs' own timeout, the built-in plant's safe
 //!   state). After a landing it stays; at the plant it ends when commands come back.
@@ -76,7 +76,7 @@ pub const LAND_SPEED_M_S: f64 = 0.5;
 /// Vertical velocity loop gain of hold and land [1/s]: a 0.5 s time constant, well inside
 /// the attitude loop's bandwidth so that the level attitude is held first.
 pub const VZ_GAIN: f64 = 2.0;
-/// Not descending (vz below 0.1 m/s) this long while landing = landed [s].
+/// Neither descending nor climbing (|vz| below 0.1 m/s) this long while landing = landed [s].
 pub const LANDED_S: f64 = 1.0;
 /// Thrust of a blind descent, relative to the holding thrust: sinks at about 0.1 g.
 pub const BLIND_THRUST_RATIO: f64 = 0.9;
@@ -520,6 +520,8 @@ impl AttitudeFailsafe {
     /// its state for a second cannot be flown).
     pub fn step(&mut self, k: u64, x: &State, sp: &ThrustVectorSp) -> ThrustVectorSp {
         if self.mode != Mode::MotorsOff && self.state.lost(k) {
+            // The trim is tracked again only from a step the law flies after this one.
+            self.last_step = None;
             let since = *self.blind_since.get_or_insert(k);
             if (k - since) as f64 * self.dt >= HOLD_S {
                 self.enter(k, Mode::MotorsOff);
@@ -529,9 +531,14 @@ impl AttitudeFailsafe {
             }
         }
         if self.blind_since.is_some() && self.mode != Mode::MotorsOff {
-            // The state is back: the setpoints decide again.
+            // The state is back: the setpoints decide again (a latched breach lands on).
             self.blind_since = None;
-            self.enter(k, Mode::Degraded);
+            let to = if self.breach.is_some() {
+                Mode::Land
+            } else {
+                Mode::Degraded
+            };
+            self.enter(k, to);
         }
         if self.limits.any() && self.mode != Mode::MotorsOff {
             let now = self.limits.breach(x);
@@ -548,8 +555,11 @@ impl AttitudeFailsafe {
                 // TILT_OFF_S of the breach, the motors stop (a tumbling vehicle passes under
                 // the limit only for moments).
                 let tilted = matches!(now, Some(Breach::Tilt(_)));
-                if tilted && self.tilt_breach.is_none() {
+                // A new tilt after a leveled one starts the rule again.
+                if tilted && (self.tilt_breach.is_none() || self.leveled) {
                     self.tilt_breach = Some(k);
+                    self.leveled = false;
+                    self.level_since = None;
                 }
                 if let (Some(at), false) = (self.tilt_breach, self.leveled) {
                     if tilted {
@@ -558,17 +568,25 @@ impl AttitudeFailsafe {
                         let since = *self.level_since.get_or_insert(k);
                         self.leveled = (k - since) as f64 * self.dt >= LEVELED_S;
                     }
-                    if !self.leveled && (k - at) as f64 * self.dt >= TILT_OFF_S {
+                    // Past the deadline a vehicle tilted beyond the limit stops; one back under
+                    // it is given LEVELED_S to show it stays there.
+                    if !self.leveled && tilted && (k - at) as f64 * self.dt >= TILT_OFF_S {
                         self.enter(k, Mode::MotorsOff);
                     }
                 }
             }
         }
+        // The trim from consecutive steps the law flies (not across a failsafe: its thrust
+        // is not the law's, and its acceleration not the setpoint's).
         if matches!(self.mode, Mode::Nominal | Mode::Degraded) && x.a.z.is_finite() {
-            let dt = self.dt * (k.saturating_sub(self.last_step.unwrap_or(k))).max(1) as f64;
-            self.track_trim(x, dt);
+            if let Some(prev) = self.last_step {
+                let dt = self.dt * k.saturating_sub(prev).max(1) as f64;
+                self.track_trim(x, dt);
+            }
+            self.last_step = Some(k);
+        } else {
+            self.last_step = None;
         }
-        self.last_step = Some(k);
         let lost = self.sp.lost(k);
         // A run of good samples is broken by one that did not come in time (the Watch knows:
         // in real time a setpoint computed at the same step may still be on its way) or by a
@@ -597,7 +615,9 @@ impl AttitudeFailsafe {
             }
         }
         if self.mode == Mode::Land {
-            if x.v.z < 0.1 {
+            // Neither descending nor climbing (a landing begun in a climb is not landed while
+            // the climb slows down).
+            if x.v.z.abs() < 0.1 {
                 let since = *self.slow_since.get_or_insert(k);
                 if (k - since) as f64 * self.dt >= LANDED_S {
                     self.enter(k, Mode::MotorsOff);
@@ -867,7 +887,7 @@ mod tests {
             Mode::Land,
             "holds 1 s, then lands (still airborne here)"
         );
-        // Landed: not descending for 1 s.
+        // Landed: neither descending nor climbing for 1 s.
         let ground = hover_state(0.0, 0.0);
         for k in (4000..5200).step_by(4) {
             f.good_state(k);
@@ -917,6 +937,65 @@ mod tests {
                 "three good ones end the hold"
             );
         }
+    }
+
+    #[test]
+    fn a_tilt_beyond_the_limit_lands_a_second_one_after_leveling_counts_again() {
+        let limits = Limits {
+            max_tilt_rad: Some(30f64.to_radians()),
+            ..Limits::default()
+        };
+        let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0).with_limits(limits);
+        let sp = ThrustVectorSp::level(14.0);
+        let level = hover_state(-5.0, 0.0);
+        // Landing: descending at the landing rate, so never "landed" in this test.
+        let descending = hover_state(-5.0, LAND_SPEED_M_S);
+        let tilted = State {
+            q: nalgebra::UnitQuaternion::from_euler_angles(0.7, 0.0, 0.0),
+            ..descending
+        };
+        let run = |f: &mut AttitudeFailsafe, from: u64, to: u64, x: &State| {
+            for k in (from..to).step_by(4) {
+                f.good_setpoint(k, &sp);
+                f.good_state(k);
+                f.step(k, x, &sp);
+            }
+        };
+        run(&mut f, 0, 1000, &level);
+        assert_eq!(f.mode, Mode::Nominal);
+        // 40° for 0.2 s, then level: land (latched), motors on.
+        run(&mut f, 1000, 1200, &tilted);
+        assert_eq!(f.mode, Mode::Land);
+        run(&mut f, 1200, 2000, &descending);
+        assert_eq!(f.mode, Mode::Land, "leveled: still landing, not nominal");
+        // Tilted again and held there: motors off TILT_OFF_S after this second breach.
+        run(&mut f, 2000, 2480, &tilted);
+        assert_eq!(f.mode, Mode::Land, "not before TILT_OFF_S");
+        run(&mut f, 2480, 2520, &tilted);
+        assert_eq!(f.mode, Mode::MotorsOff);
+    }
+
+    #[test]
+    fn a_landing_begun_in_a_climb_is_not_landed_while_the_climb_slows() {
+        let limits = Limits {
+            fence_max_altitude_m: Some(1.5),
+            ..Limits::default()
+        };
+        let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0).with_limits(limits);
+        let sp = ThrustVectorSp::level(14.0);
+        // Over the fence climbing at 3 m/s for 1.5 s (longer than LANDED_S): still landing.
+        for k in (0..1500).step_by(4) {
+            f.good_setpoint(k, &sp);
+            f.good_state(k);
+            f.step(k, &hover_state(-1.6, -3.0), &sp);
+        }
+        assert_eq!(f.mode, Mode::Land);
+        // On the ground (not moving) for LANDED_S: motors off.
+        for k in (1500..2600).step_by(4) {
+            f.good_state(k);
+            f.step(k, &hover_state(0.0, 0.0), &sp);
+        }
+        assert_eq!(f.mode, Mode::MotorsOff);
     }
 
     #[test]

@@ -18,6 +18,8 @@ pub struct LoopStats {
     /// [`LoopStats::tick_sample`]: the wall time a release stamped 0 would have had, the
     /// earliest seen (so the path's least latency is no lateness).
     anchor: Option<Instant>,
+    /// Whether there is a schedule to be late against (real time; lockstep has none).
+    scheduled: bool,
 }
 
 impl LoopStats {
@@ -33,7 +35,15 @@ impl LoopStats {
             deadline_misses: 0,
             deadline_us,
             anchor: None,
+            scheduled: true,
         }
+    }
+
+    /// Lockstep: no schedule, so [`LoopStats::tick_sample`] counts no misses (simulated time
+    /// runs as fast as the chain computes; only explicit [`LoopStats::miss`]es count).
+    pub fn unscheduled(mut self) -> Self {
+        self.scheduled = false;
+        self
     }
 
     /// Mark the start of an iteration.
@@ -86,7 +96,7 @@ impl LoopStats {
             self.head = (self.head + 1) % WINDOW;
             self.n = (self.n + 1).min(WINDOW);
         }
-        if late_us > 0.5 * self.deadline_us {
+        if self.scheduled && late_us > 0.5 * self.deadline_us {
             self.deadline_misses += 1;
         }
         self.last = Some(now);

@@ -353,7 +353,10 @@ impl HealthReporter {
             own_allocations: 0,
             per_iter: 0,
             frozen: false,
-            stats: LoopStats::new(deadline_us),
+            stats: match mode {
+                Mode::Realtime => LoopStats::new(deadline_us),
+                Mode::Lockstep => LoopStats::new(deadline_us).unscheduled(),
+            },
             rejected: 0,
             input_age_us: [0.0; 4],
             changes_applied: 0,

@@ -234,9 +234,12 @@ struct InFlight {
 /// How early (a share of the stream's period) a setpoint may come and still go
 /// ([`Bridge::due`]): the inner loop's jitter on a loaded machine.
 const SP_EARLY: f64 = 0.3;
-/// The most setpoints the stream sends back to back after a pause ([`Bridge::due`]): one late
-/// setpoint and the next on time. The stream's bytes over any window W stay within
-/// (SP_BURST + SP_EARLY + W·setpoint_hz) messages, which a serial link is sized for.
+/// The most setpoints the thinned stream sends back to back after a pause ([`Bridge::due`]):
+/// one late setpoint and the next on time. A thinned stream's bytes over any window W stay
+/// within (SP_BURST + SP_EARLY + W·setpoint_hz) messages, which a serial link is sized for.
+/// A stream at the inner loop's rate is not thinned ([`Bridge::setpoint_due`]): its bound is
+/// the loop's, one setpoint per estimate — a backlog of estimates after a link hiccup goes out
+/// as a burst as long as the backlog.
 const SP_BURST: f64 = 2.0;
 
 /// Counters beyond the framing's.
