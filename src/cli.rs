@@ -290,7 +290,7 @@ pub fn fault_lines(
         s(f.recovered_after_s),
         s(f.settled_after_s),
         f.max_deviation_m,
-        flight::failsafe::Mode::from_index(f.worst_mode).map_or("?", |m| m.name()),
+        flight::failsafe::Mode::name_of(f.worst_mode),
     );
     for (t, who, from, to) in transitions.iter().take(20) {
         out.push_str(&format!(

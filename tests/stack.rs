@@ -415,14 +415,7 @@ fn children_of(pid: i32) -> Vec<i32> {
     std::fs::read_dir("/proc")
         .unwrap()
         .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
-        .filter(|c| {
-            std::fs::read_to_string(format!("/proc/{c}/stat")).is_ok_and(|s| {
-                // pid (comm) state ppid ...: comm may hold spaces, so after the last ')'.
-                s.rsplit_once(')')
-                    .and_then(|(_, rest)| rest.split_whitespace().nth(1)?.parse::<i32>().ok())
-                    == Some(pid)
-            })
-        })
+        .filter(|&c| nodes::proc_stat(c).is_some_and(|(_, ppid)| ppid == pid))
         .collect()
 }
 
@@ -439,11 +432,7 @@ fn cmdline(pid: i32) -> String {
 
 /// Whether `pid` exists and is not a zombie.
 fn running(pid: i32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
-        s.rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().next())
-            .is_some_and(|state| state != "Z" && state != "X")
-    })
+    nodes::proc_stat(pid).is_some_and(|(state, _)| state != 'Z' && state != 'X')
 }
 
 #[test]

@@ -54,6 +54,12 @@ impl Mode {
             Mode::MotorsOff => "motors-off",
         }
     }
+    /// The name of the mode numbered `i` (as health and actuator commands carry it), `?` for
+    /// a number that is none.
+    pub fn name_of(i: u32) -> &'static str {
+        Self::from_index(i).map_or("?", Self::name)
+    }
+
     pub fn from_index(i: u32) -> Option<Self> {
         [
             Mode::Nominal,

@@ -49,18 +49,28 @@ impl LoopStats {
     /// Mark the start of an iteration.
     #[inline]
     pub fn tick(&mut self) {
-        let now = Instant::now();
-        if let Some(prev) = self.last {
+        if self
+            .record(Instant::now())
+            .is_some_and(|p| p > self.deadline_us)
+        {
+            self.deadline_misses += 1;
+        }
+    }
+
+    /// An iteration starting at `now`: its period (from the previous start) into the window;
+    /// returns it [µs] (none for the first).
+    #[inline]
+    fn record(&mut self, now: Instant) -> Option<f64> {
+        let period = self.last.map(|prev| {
             let p = (now - prev).as_secs_f64() * 1e6;
             self.periods_us[self.head] = p;
             self.head = (self.head + 1) % WINDOW;
             self.n = (self.n + 1).min(WINDOW);
-            if p > self.deadline_us {
-                self.deadline_misses += 1;
-            }
-        }
+            p
+        });
         self.last = Some(now);
         self.iterations += 1;
+        period
     }
 
     /// Mark the start of an iteration that serves the sample released at `release_ns` on
@@ -90,17 +100,10 @@ impl LoopStats {
         } else {
             (now - expected).as_secs_f64() * 1e6
         };
-        if let Some(prev) = self.last {
-            let p = (now - prev).as_secs_f64() * 1e6;
-            self.periods_us[self.head] = p;
-            self.head = (self.head + 1) % WINDOW;
-            self.n = (self.n + 1).min(WINDOW);
-        }
+        self.record(now);
         if self.scheduled && late_us > 0.5 * self.deadline_us {
             self.deadline_misses += 1;
         }
-        self.last = Some(now);
-        self.iterations += 1;
     }
 
     /// Count a missed deadline that is not a period (e.g. an input that came too late).

@@ -135,13 +135,9 @@ impl Chain {
             if self.pids.as_ref().is_some_and(|was| was[i] != pid) {
                 return Some(format!("{p} was restarted"));
             }
-            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-            match stat
-                .rsplit_once(')')
-                .and_then(|(_, r)| r.trim().chars().next())
-            {
-                Some('T') | Some('t') => Some(format!("{p} is stopped")),
-                Some('Z') | Some('X') => Some(format!("{p} is gone")),
+            match proc_stat(pid)?.0 {
+                'T' | 't' => Some(format!("{p} is stopped")),
+                'Z' | 'X' => Some(format!("{p} is gone")),
                 _ => None,
             }
         });
@@ -151,6 +147,16 @@ impl Chain {
         }
         why
     }
+}
+
+/// A process's state letter (`R`, `S`, `T` stopped, `Z` zombie, ...) and parent pid, from
+/// `/proc/<pid>/stat` (`pid (comm) state ppid ...`; comm may hold spaces and parentheses, so
+/// the fields are read after the last `)`); none if it is gone.
+pub fn proc_stat(pid: i32) -> Option<(char, i32)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let mut fields = stat.rsplit_once(')')?.1.split_whitespace();
+    let state = fields.next()?.chars().next()?;
+    Some((state, fields.next()?.parse().ok()?))
 }
 
 /// Wait (lockstep) for a sample satisfying `pred` while the chain is whole, at most

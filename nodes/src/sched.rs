@@ -33,11 +33,16 @@ pub fn try_fifo(priority: u8) -> std::result::Result<(), std::io::Error> {
 
 /// SCHED_FIFO at `priority` for the calling thread.
 fn set_fifo(priority: u8) -> std::result::Result<(), std::io::Error> {
+    set_policy(libc::SCHED_FIFO, priority)
+}
+
+/// Scheduling `policy` at `priority` for the calling thread.
+fn set_policy(policy: libc::c_int, priority: u8) -> std::result::Result<(), std::io::Error> {
     let param = libc::sched_param {
         sched_priority: priority as libc::c_int,
     };
     // SAFETY: a valid sched_param; pid 0 is the calling thread.
-    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+    if unsafe { libc::sched_setscheduler(0, policy, &param) } == 0 {
         Ok(())
     } else {
         Err(std::io::Error::last_os_error())
@@ -156,12 +161,9 @@ pub fn describe(pid: i32) -> String {
 /// (any other runnable task preempts it at once), it spins, so the CPU never idles and a
 /// sleeping control loop is not woken from a deep C-state. It also holds a PM QoS
 /// request for zero CPU wake-up latency (`/dev/cpu_dma_latency`, root only; the request
-/// lasts while the file is open) for CPUs with C-states. Dies with its parent.
+/// lasts while the file is open) for CPUs with C-states. Its process (`quadstack load
+/// awake CPU`) dies with the supervisor that started it.
 pub fn keep_awake(cpu: usize) -> Result<()> {
-    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
-    unsafe {
-        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-    }
     apply(
         "keep_awake",
         &Sched {
@@ -169,13 +171,8 @@ pub fn keep_awake(cpu: usize) -> Result<()> {
             fifo_priority: None,
         },
     )?;
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: a valid sched_param; pid 0 is the calling thread.
-    if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
-        bail!(
-            "keep_awake CPU {cpu}: sched_setscheduler(SCHED_IDLE): {}",
-            std::io::Error::last_os_error()
-        );
+    if let Err(e) = set_policy(libc::SCHED_IDLE, 0) {
+        bail!("keep_awake CPU {cpu}: sched_setscheduler(SCHED_IDLE): {e}");
     }
     let _qos = std::fs::OpenOptions::new()
         .write(true)

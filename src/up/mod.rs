@@ -77,7 +77,7 @@ impl HealthSummary {
             loop_allocations: h.loop_allocations,
             changes_applied: h.changes_applied,
             changes_refused: h.changes_refused,
-            failsafe: flight::failsafe::Mode::from_index(h.failsafe).map_or("?", |m| m.name()),
+            failsafe: flight::failsafe::Mode::name_of(h.failsafe),
             failsafe_changes: h.failsafe_changes,
             last_refusal: shared_types::text(&h.last_refusal),
             restarts,

@@ -95,19 +95,21 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
 
     let work = std::env::temp_dir().join(format!("quadstack-{instance}-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
-    let dep_path =
-        if opts.duration.is_some() || !opts.faults.is_empty() || !opts.keep_awake.is_empty() {
-            let p = with_duration(opts, &deployment, &work)?;
-            if !opts.faults.is_empty() || !opts.keep_awake.is_empty() {
-                // The added faults and CPUs are checked as the deployment's own (processes,
-                // topics, times; the mode, CPUs this machine has).
-                deployment = Deployment::load(&p)?;
+    let added = !opts.faults.is_empty() || !opts.keep_awake.is_empty();
+    let dep_path = if opts.duration.is_some() || added {
+        let p = with_duration(opts, &deployment, &work)?;
+        if added {
+            // The added faults and CPUs are checked as the deployment's own (processes,
+            // topics, times; the mode), the CPUs against this machine.
+            deployment = Deployment::load(&p)?;
+            if !opts.keep_awake.is_empty() {
                 nodes::sched::check(&deployment, &opts.deployment)?;
             }
-            p
-        } else {
-            opts.deployment.clone()
-        };
+        }
+        p
+    } else {
+        opts.deployment.clone()
+    };
     Ok(Prepared {
         result_path: work.join("outcome.bin"),
         deployment,

@@ -71,7 +71,7 @@ pub fn status(instance: Option<&str>) -> Result<()> {
                 println!(
                     "  {:<17} failsafe {} ({} changes)",
                     "",
-                    flight::failsafe::Mode::from_index(h.failsafe).map_or("?", |m| m.name()),
+                    flight::failsafe::Mode::name_of(h.failsafe),
                     h.failsafe_changes
                 );
             }

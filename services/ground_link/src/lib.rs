@@ -190,7 +190,7 @@ fn health_fields(h: &Health) -> Value {
     json!({
         "process": Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
         "iterations": h.iterations,
-        "failsafe": flight::failsafe::Mode::from_index(h.failsafe).map_or("?", |m| m.name()),
+        "failsafe": flight::failsafe::Mode::name_of(h.failsafe),
         "failsafe_changes": h.failsafe_changes,
         "period_p99_us": h.period_p99_us,
         "deadline_misses": h.deadline_misses,
