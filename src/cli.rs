@@ -23,6 +23,8 @@ pub struct CompareOptions {
     pub vehicle: String,
     pub json: Option<PathBuf>,
     pub out: Option<PathBuf>,
+    /// Record every run as MCAP into this directory.
+    pub record: Option<PathBuf>,
     /// PX4 SITL's `px4` binary: adds the `PX4` row (PX4's own controllers on our plant).
     pub px4: Option<PathBuf>,
 }
@@ -189,7 +191,10 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
     let scenarios = matrix.scenarios(&vehicle, &GainSet::defaults());
     let record = opts.out.as_ref().map(|_| RECORD_HZ);
     let t0 = Instant::now();
-    let results = run_all(&scenarios, record, true);
+    let results = match &opts.record {
+        Some(dir) => crate::record::record_all(&scenarios, record, dir)?,
+        None => run_all(&scenarios, record, true),
+    };
     let wall = t0.elapsed();
     let runs: Vec<RunResult> = results.iter().map(|(r, _)| r.clone()).collect();
     let flown = findings::Flown::of(&scenarios, &GainSet::defaults());
@@ -235,7 +240,12 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
 }
 
 /// `quadstack sim --scenario FILE`.
-pub fn sim(path: &Path, json: Option<&Path>, out: Option<&Path>) -> Result<()> {
+pub fn sim(
+    path: &Path,
+    json: Option<&Path>,
+    out: Option<&Path>,
+    record_to: Option<&Path>,
+) -> Result<()> {
     let scenario = Scenario::load(path)?;
     if let Some((i, f)) = scenario
         .faults
@@ -250,7 +260,31 @@ pub fn sim(path: &Path, json: Option<&Path>, out: Option<&Path>) -> Result<()> {
         );
     }
     let record = out.map(|_| RECORD_HZ);
-    let flown = flight::sim::fly(&scenario, record);
+    let flown = match record_to {
+        Some(file) => {
+            let text = std::fs::read(path).unwrap_or_default();
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let (f, s) = crate::record::fly_recorded(
+                &scenario,
+                record,
+                file,
+                "quadstack sim",
+                Some((&name, &text)),
+            )?;
+            eprintln!(
+                "recorded {} messages on {} channels to {} ({} bytes)",
+                s.messages.values().sum::<u64>(),
+                s.messages.len(),
+                file.display(),
+                std::fs::metadata(file).map(|m| m.len()).unwrap_or(0)
+            );
+            f
+        }
+        None => flight::sim::fly(&scenario, record),
+    };
     let (r, rec) = (flown.result, flown.recording);
     println!(
         "quadstack sim: {} — {} on {} ({}), vehicle {}, {} s, mass_estimate_ratio {}",

@@ -8,6 +8,7 @@
 //! - [`compare`]: the thesis's comparison matrix, run across cores;
 //! - [`report`]: thesis-style tables beside the thesis's own figures, and the findings check;
 //! - [`plots`]: PNG figures like the thesis's Figs. 3, 4, 7, 8;
+//! - [`record`]: in-process flights recorded as MCAP (the recorder process's channels);
 //! - [`replay`]: the bare plant driven open-loop from a CSV of thrust and torques;
 //! - [`sweep`]: Monte Carlo campaigns per law, summarised as they stream in;
 //! - [`tune`]: a law's gains optimised over a campaign's draws, validated on held-out ones.
@@ -19,6 +20,7 @@ pub mod cli;
 pub mod compare;
 pub mod findings;
 pub mod plots;
+pub mod record;
 pub mod replay;
 pub mod report;
 pub mod sweep;

@@ -215,6 +215,10 @@ struct CompareArgs {
     /// Write CSV time series, PNG figures and the report into this directory.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Record every run as an MCAP file (`<trajectory>_<condition>_<law>.mcap`) into this
+    /// directory: every topic, for Foxglove or PlotJuggler.
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// PX4 SITL's binary (PX4-Autopilot/build/px4_sitl_default/bin/px4; or QUADSTACK_PX4):
     /// adds a `PX4` row — PX4's own controllers flying the same plant, trajectories and wind
     /// (quadstack as PX4's simulator, lockstep).
@@ -231,6 +235,9 @@ struct SimArgs {
     json: Option<PathBuf>,
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Record the flight as an MCAP file (every topic, for Foxglove or PlotJuggler).
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -311,9 +318,15 @@ fn run() -> Result<()> {
             vehicle: a.vehicle,
             json: a.json,
             out: a.out,
+            record: a.record,
             px4: a.px4,
         }),
-        Command::Sim(a) => cli::sim(&a.scenario, a.json.as_deref(), a.out.as_deref()),
+        Command::Sim(a) => cli::sim(
+            &a.scenario,
+            a.json.as_deref(),
+            a.out.as_deref(),
+            a.record.as_deref(),
+        ),
         Command::PlantReplay(a) => {
             if !(a.rate_hz.is_finite() && a.rate_hz >= 10.0 && a.rate_hz <= 100_000.0) {
                 bail!("--rate-hz: must be in [10, 100000], got {}", a.rate_hz);

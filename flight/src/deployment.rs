@@ -22,6 +22,8 @@
 //! usrpwd_dictionary = "/etc/quadstack/users.txt"    # user:password lines (optional)
 //! tls_certificate = "cert.pem"   # with listen = "tls/HOST:PORT" (and tls_private_key)
 //! geofence = { radius_m = 50.0, min_altitude_m = 0.3, max_altitude_m = 30.0, max_speed_m_s = 5.0, max_accel_m_s2 = 5.0 }
+//! [recorder]                   # if processes has "recorder" (or `up --record FILE`)
+//! path = "flight.mcap"         # the MCAP file (relative to this file)
 //! [flight]                     # a scenario, in the scenario file format
 //! law = "PID"
 //! estimator = "truth"          # or "complementary" (the flight's estimator)
@@ -130,6 +132,8 @@ struct DeploymentFile {
     mavlink: Option<MavlinkFile>,
     #[serde(default)]
     hil: Option<crate::hil::HilFile>,
+    #[serde(default)]
+    recorder: Option<RecorderFile>,
     /// Faults injected in flight, besides the flight's own `[[flight.faults]]`.
     #[serde(default)]
     faults: Vec<toml::Table>,
@@ -436,6 +440,19 @@ pub struct Sched {
 /// The largest CPU index an affinity can name (glibc's CPU_SETSIZE).
 pub const MAX_CPU: usize = 1023;
 
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecorderFile {
+    path: String,
+}
+
+/// `[recorder]`: where the `recorder` process writes the flight's MCAP file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recorder {
+    /// Resolved against the deployment file's folder.
+    pub path: std::path::PathBuf,
+}
+
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct DuePollFile {
@@ -476,6 +493,8 @@ pub struct Deployment {
     pub mavlink: Option<Mavlink>,
     /// `[hil]`, when the deployment runs `px4_sim` (the plant as PX4's simulator).
     pub hil: Option<crate::hil::Hil>,
+    /// `[recorder]`, when the deployment runs `recorder`.
+    pub recorder: Option<Recorder>,
     pub scenario: Scenario,
 }
 
@@ -744,6 +763,35 @@ impl Deployment {
             }
             None
         };
+        let recorder = match (processes.contains(&Process::Recorder), &d.recorder) {
+            (true, Some(r)) => {
+                if r.path.trim().is_empty() {
+                    return Err(field("recorder.path", "empty: name the MCAP file".into()));
+                }
+                let p = config::relative_to(path, &r.path);
+                if p.is_dir() {
+                    return Err(field(
+                        "recorder.path",
+                        format!("`{}` is a directory: name the MCAP file", p.display()),
+                    ));
+                }
+                Some(Recorder { path: p })
+            }
+            (true, None) => {
+                return Err(field(
+                    "recorder",
+                    "recorder is in processes but there is no [recorder] section with its path"
+                        .into(),
+                ))
+            }
+            (false, Some(_)) => {
+                return Err(field(
+                    "recorder",
+                    "a [recorder] section without recorder in processes".into(),
+                ))
+            }
+            (false, None) => None,
+        };
         let name = d.name.unwrap_or_else(|| {
             path.file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -928,6 +976,7 @@ impl Deployment {
             ground_link,
             mavlink,
             hil,
+            recorder,
             scenario,
         })
     }

@@ -389,8 +389,44 @@ pub struct Flown {
 /// [`run`], with the faults' report. Process faults (kill, stop, load) need the processes:
 /// the caller refuses them ([`Scenario::faults`] holds them all).
 pub fn fly(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
+    fly_tapped(scenario, record_hz, &mut NoTap)
+}
+
+/// What an in-process flight shows of its topics: each sample the processes would publish,
+/// when they would publish it (the flight recorder's view, `quadstack sim --record`). `k` is
+/// the plant step. Every method does nothing unless implemented.
+pub trait Tap {
+    /// The plant's true state at the start of step `k` (the `truth` topic).
+    fn truth(&mut self, _k: u64, _x: &State) {}
+    /// The sensor sample of step `k`, with a fusing estimator.
+    fn sensors(&mut self, _k: u64, _s: &SensorSample) {}
+    /// The estimate published for step `k` (`state`).
+    fn estimate(&mut self, _k: u64, _x: &State) {}
+    /// Position control's output (`thrust_vector_sp`).
+    fn setpoint(&mut self, _k: u64, _sp: &ThrustVectorSp, _c: &PositionController) {}
+    /// The inner loop's output (`rate_thrust_sp`, `actuator`), in the failsafe's mode.
+    fn command(&mut self, _k: u64, _out: &AttitudeOutput, _cmd: &Command, _mode: Mode) {}
+    /// The reference flown from step `k` on (`reference`), with the configuration's version.
+    fn reference(&mut self, _k: u64, _segment: &Segment, _version: u64) {}
+    /// A scripted change, applied or refused (`change_result`).
+    fn change(
+        &mut self,
+        _k: u64,
+        _what: &ChangeWhat,
+        _outcome: &Result<Applied, Refused>,
+        _c: &PositionController,
+    ) {
+    }
+}
+
+/// A flight nobody watches.
+pub struct NoTap;
+impl Tap for NoTap {}
+
+/// [`fly`], showing its topics to `tap`.
+pub fn fly_tapped<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T) -> Flown {
     if scenario.faults.iter().any(|f| f.in_process()) || scenario.limits.any() {
-        return fly_faulted(scenario, record_hz);
+        return fly_faulted(scenario, record_hz, tap);
     }
     let Sides {
         mut plant,
@@ -406,20 +442,28 @@ pub fn fly(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
     let mut cmd = Command::hover(&scenario.vehicle);
     let mut thrust = scenario.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
+    tap.reference(0, &position.segment(), position.controller().version());
     for k in 0..sched.steps {
         let sensors = if fusing { plant.sensors(k) } else { IDLE };
         let truth = plant.truth();
+        tap.truth(k, &truth);
+        if fusing {
+            tap.sensors(k, &sensors);
+        }
         let x = estimator.update(&truth, &sensors);
+        tap.estimate(k, &x);
         if fusing {
             judge.record_estimate(&x, &truth);
         }
         if sched.position_due(k) {
-            changes.apply_due(k, &x, &mut position, &mut judge);
+            changes.apply_due(k, &x, &mut position, &mut judge, tap);
             sp = position.update(k, &x);
+            tap.setpoint(k, &sp, position.controller());
             judge.set_mass_estimate(position.controller().law().terms().mass_estimate_kg);
         }
         if sched.attitude_due(k) {
             let (out, c) = attitude.update(&x, &sp);
+            tap.command(k, &out, &c, Mode::Nominal);
             cmd = c;
             thrust = out.thrust_n;
             omega_d = out.omega_d;
@@ -492,13 +536,24 @@ impl<'a> Scripted<'a> {
         }
     }
 
-    fn apply_due(&mut self, k: u64, x: &State, position: &mut PositionSide, judge: &mut Judge) {
+    fn apply_due<T: Tap>(
+        &mut self,
+        k: u64,
+        x: &State,
+        position: &mut PositionSide,
+        judge: &mut Judge,
+        tap: &mut T,
+    ) {
         while self.next < self.changes.len() && self.changes[self.next].0 <= k {
             // Scripted changes were validated at load; one refused here is a defect of that
             // check, and the flight goes on without it (as the stack's would).
-            if let Ok(a) = position.apply(k, x, self.changes[self.next].1) {
+            let what = self.changes[self.next].1;
+            let outcome = position.apply(k, x, what);
+            tap.change(k, what, &outcome, position.controller());
+            if let Ok(a) = outcome {
                 if let Some(s) = a.segment {
                     judge.set_reference(s);
+                    tap.reference(k, &s, a.version);
                 }
             }
             self.next += 1;
@@ -511,7 +566,7 @@ impl<'a> Scripted<'a> {
 /// at or past its due step ([`Due`], as the processes do), the attitude loop flies its
 /// failsafe ([`AttitudeFailsafe`]) and the plant its ESC timeout ([`EscFailsafe`]) — the
 /// same code the processes run at their ports.
-fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
+fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T) -> Flown {
     let Sides {
         mut plant,
         mut judge,
@@ -563,11 +618,14 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
     let mut refusals = 0u64;
     let mut last_estimate: Option<State> = None;
     let mut x_att = plant.truth();
+    tap.reference(0, &position.segment(), position.controller().version());
     for k in 0..sched.steps {
         let truth = plant.truth();
+        tap.truth(k, &truth);
         // The estimator's input: the truth or the sensors of step k.
         let input = if fusing {
             let s = plant.sensors(k);
+            tap.sensors(k, &s);
             sensors_in
                 .apply(Stamped {
                     seq: k,
@@ -600,6 +658,7 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
                     judge.record_estimate(&x, &truth);
                 }
                 last_estimate = Some(x);
+                tap.estimate(k, &x);
                 Some(Stamped {
                     seq: k,
                     timestamp_ns: stamp(k),
@@ -608,10 +667,13 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
             }
             // A refused input: the estimator publishes its last estimate again (its consumers
             // see a stuck estimate), as the process does.
-            _ => last_estimate.map(|x| Stamped {
-                seq: k,
-                timestamp_ns: stamp(k),
-                value: x,
+            _ => last_estimate.map(|x| {
+                tap.estimate(k, &x);
+                Stamped {
+                    seq: k,
+                    timestamp_ns: stamp(k),
+                    value: x,
+                }
             }),
         };
         // Position control: it answers every due step of the samples it takes — with a
@@ -624,8 +686,9 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
                 .filter(|s| pos_check.check(s.seq, s.timestamp_ns, &s.value).is_ok());
             if pos_due.take(e.seq) {
                 sp_out = Some(got.map(|s| {
-                    changes.apply_due(e.seq, &s.value, &mut position, &mut judge);
+                    changes.apply_due(e.seq, &s.value, &mut position, &mut judge, tap);
                     let out = position.update(e.seq, &s.value);
+                    tap.setpoint(e.seq, &out, position.controller());
                     judge.set_mass_estimate(position.controller().law().terms().mass_estimate_kg);
                     Stamped {
                         seq: e.seq,
@@ -673,6 +736,7 @@ fn fly_faulted(scenario: &Scenario, record_hz: Option<f64>) -> Flown {
                 if att_fs.mode == Mode::MotorsOff || att_fs.blind() {
                     c.torque = Vector3::zeros();
                 }
+                tap.command(e.seq, &out, &c, att_fs.mode);
                 thrust = out.thrust_n;
                 omega_d = out.omega_d;
                 judge.record_command(k, thrust, &omega_d);

@@ -245,6 +245,23 @@ pub fn gains_change(m: &GainsRequest) -> Result<ChangeWhat, String> {
     Ok(ChangeWhat::Gains { law, values })
 }
 
+/// The reference a state is judged against, at the state's time, and the error (the ground
+/// link's `telemetry/tracking`, the recorder's `/tracking`).
+pub fn tracking(segment: &Segment, s: &shared_types::VehicleState) -> shared_types::Tracking {
+    let r = segment.sample(s.timestamp_ns as f64 * 1e-9);
+    shared_types::Tracking {
+        timestamp_ns: s.timestamp_ns,
+        seq: s.seq,
+        reference_ned_m: [r.p.x, r.p.y, r.p.z],
+        reference_velocity_ned_m_s: [r.v.x, r.v.y, r.v.z],
+        error_ned_m: [
+            s.p_ned_m[0] - r.p.x,
+            s.p_ned_m[1] - r.p.y,
+            s.p_ned_m[2] - r.p.z,
+        ],
+    }
+}
+
 /// Which request an answer is for, and when.
 pub struct Answering {
     pub what: ChangeKind,

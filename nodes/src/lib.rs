@@ -27,6 +27,7 @@ pub mod estimator_node;
 pub mod inject;
 pub mod plant;
 pub mod position;
+pub mod recorder;
 pub mod sched;
 
 use std::path::PathBuf;
@@ -253,6 +254,7 @@ pub fn main_with(
             Process::Estimator => estimator_node::run(&d, &args),
             Process::PositionControl => position::run(&d, &args),
             Process::AttitudeControl => attitude::run(&d, &args),
+            Process::Recorder => recorder::run(&d, &args),
             Process::GroundLink => Err(anyhow::anyhow!(
                 "ground_link is its own binary (services/ground_link), not a node of this crate"
             )),

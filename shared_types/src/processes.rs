@@ -134,6 +134,8 @@ pub enum Process {
     MavlinkBridge = 5,
     #[serde(rename = "px4_sim")]
     Px4Sim = 6,
+    #[serde(rename = "recorder")]
+    Recorder = 7,
 }
 
 /// When a process uses a topic.
@@ -201,7 +203,7 @@ pub struct ProcessKind {
 }
 
 /// Every process kind, in start order.
-pub const PROCESS_TABLE: [ProcessKind; 7] = [
+pub const PROCESS_TABLE: [ProcessKind; 8] = [
     ProcessKind {
         process: Process::AttitudeControl,
         name: "attitude_control",
@@ -264,6 +266,34 @@ pub const PROCESS_TABLE: [ProcessKind; 7] = [
             uses(Topic::Trajectory, When::IfProduced),
             uses(Topic::VehicleCommand, When::IfProduced),
         ],
+        start_order: 3,
+        plant_side: false,
+    },
+    // The flight recorder (nodes::recorder, `up --record`): every topic into an MCAP file, as
+    // a monitor — nothing waits for it, and what it misses it counts.
+    ProcessKind {
+        process: Process::Recorder,
+        name: "recorder",
+        binary: "recorder",
+        short: "rec",
+        inputs: &[
+            uses(Topic::Truth, When::Monitoring),
+            uses(Topic::Sensors, When::Monitoring),
+            uses(Topic::State, When::Monitoring),
+            uses(Topic::Monitor, When::Monitoring),
+            uses(Topic::ThrustVectorSp, When::Monitoring),
+            uses(Topic::RateThrustSp, When::Monitoring),
+            uses(Topic::Actuator, When::Monitoring),
+            uses(Topic::Reference, When::Monitoring),
+            uses(Topic::Gains, When::Monitoring),
+            uses(Topic::Law, When::Monitoring),
+            uses(Topic::Trajectory, When::Monitoring),
+            uses(Topic::ChangeResult, When::Monitoring),
+            uses(Topic::Health, When::Monitoring),
+            uses(Topic::LinkStatus, When::Monitoring),
+            uses(Topic::VehicleCommand, When::Monitoring),
+        ],
+        outputs: &[],
         start_order: 3,
         plant_side: false,
     },

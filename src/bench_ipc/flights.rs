@@ -29,7 +29,7 @@ pub fn pinned_scheduling() -> Result<(String, String)> {
         Process::AttitudeControl => Some(30),
         Process::HilBridge => Some(40),
         // Not on the control chain: the bench's stacks do not run it.
-        Process::GroundLink | Process::MavlinkBridge | Process::Px4Sim => None,
+        Process::GroundLink | Process::MavlinkBridge | Process::Px4Sim | Process::Recorder => None,
     };
     for k in shared_types::PROCESS_TABLE {
         let Some(prio) = prio(k.process) else {

@@ -450,19 +450,8 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                 next_state = now + period;
             }
             if let Some(s) = &last_state {
-                let r = segment.sample(s.timestamp_ns as f64 * 1e-9);
-                let e = [
-                    s.p_ned_m[0] - r.p.x,
-                    s.p_ned_m[1] - r.p.y,
-                    s.p_ned_m[2] - r.p.z,
-                ];
-                let tracking = shared_types::Tracking {
-                    timestamp_ns: s.timestamp_ns,
-                    seq: s.seq,
-                    reference_ned_m: [r.p.x, r.p.y, r.p.z],
-                    reference_velocity_ned_m_s: [r.v.x, r.v.y, r.v.z],
-                    error_ned_m: e,
-                };
+                let tracking = nodes::convert::tracking(&segment, s);
+                let e = tracking.error_ned_m;
                 let json_tracking = || {
                     json!({
                         "t_s": s.timestamp_ns as f64 * 1e-9,

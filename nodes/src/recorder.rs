@@ -1,0 +1,425 @@
+//! The flight recorder: every topic of a flight into one MCAP file ([`recorder::Log`]).
+//!
+//! Two writers, one set of channels: the `recorder` process reads a running stack's topics
+//! ([`run`]: `quadstack up --record`), and [`InProcess`] is shown an in-process flight's
+//! samples ([`flight::sim::Tap`]: `quadstack sim --record`, `compare --record`). Both hand
+//! the same messages to [`FlightRecorder`], which adds the derived channels (the tracking
+//! error, the poses and transforms Foxglove's 3-D panel shows).
+//!
+//! The process reads as a monitor: nothing waits for it, and a recorder that falls behind
+//! a newest-value topic misses samples — counted from the gaps in their seq, reported in its
+//! health and in the file's `recorder` metadata, never silent. A write that fails (a full
+//! disk, an unwritable path) is reported in health and the log; the flight goes on.
+
+use std::io::{Seek, Write};
+use std::time::Duration;
+
+use anyhow::Result;
+use attitude_control::AttitudeOutput;
+use flight::changes::ChangeWhat;
+use flight::deployment::Deployment;
+use flight::failsafe::Mode;
+use flight::judge::Segment;
+use flight::scenario::Scenario;
+use flight::sim::{Applied, Tap};
+use hil_bridge::Command;
+use ipc::convert::{sensors_to_msg, sp_to_msg, state_to_msg};
+use ipc::{Inbox, Message, Received};
+use position_control::{PositionController, Refused, ThrustVectorSp};
+use recorder::{Log, LogError, Summary};
+use shared_types::{
+    put_text, ActuatorCommand, ChangeKind, ChangeResult, GainsRequest, Health, LawRequest,
+    LinkStatus, Process, RateThrustSetpoint, ReferenceSegment, Sensors, ThrustVectorSetpoint,
+    Topic, TrajectoryRequest, VehicleCommand, VehicleState,
+};
+use vehicle::{SensorSample, State};
+
+use crate::convert::{law_index, result_msg, segment_msg, segment_of, tracking, Answering};
+
+/// The monitor topic's rate [Hz of flight time] (the plant's).
+pub const MONITOR_HZ: u64 = 50;
+/// The derived channels' period [ns of flight time]: the poses, the transform and the
+/// tracking error at 100 Hz — what a 3-D view and the thesis's error plots need (the
+/// `--out` CSV series are 100 Hz too); the topics themselves are recorded at full rate.
+pub const DERIVED_PERIOD_NS: u64 = 10_000_000;
+
+/// A flight's log and what it derives from the messages.
+pub struct FlightRecorder<W: Write + Seek> {
+    log: Option<Log<W>>,
+    segment: Segment,
+    /// The first write error: the log stops there (the flight goes on).
+    pub error: Option<String>,
+    /// Messages handed to it (written or not).
+    pub messages: u64,
+    next_derived_ns: u64,
+}
+
+impl<W: Write + Seek> FlightRecorder<W> {
+    /// A recorder of a flight of `scenario`; `what` and `attachment` describe it (metadata
+    /// `quadstack`, the deployment or scenario file as an attachment).
+    pub fn new(
+        log: Log<W>,
+        scenario: &Scenario,
+        source: &str,
+        attachment: Option<(&str, &[u8])>,
+    ) -> Self {
+        let mut r = Self {
+            log: Some(log),
+            segment: Segment::initial(scenario),
+            error: None,
+            messages: 0,
+            next_derived_ns: 0,
+        };
+        let meta: std::collections::BTreeMap<String, String> = [
+            ("source", source.to_string()),
+            ("scenario", scenario.name.clone()),
+            ("vehicle", scenario.vehicle.name.clone()),
+            ("law", scenario.law.kind().name().to_string()),
+            ("trajectory", scenario.trajectory.name().to_string()),
+            ("condition", scenario.condition.clone()),
+            ("duration_s", scenario.duration_s.to_string()),
+            ("plant_hz", scenario.rates.plant_hz.to_string()),
+            (
+                "mass_estimate_ratio",
+                scenario.mass_estimate_ratio.to_string(),
+            ),
+            ("estimator", format!("{:?}", scenario.estimator)),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        r.write(|l| l.metadata("quadstack", meta));
+        if let Some((name, data)) = attachment {
+            r.write(|l| l.attach(name, "application/toml", data));
+        }
+        r
+    }
+
+    fn write(&mut self, f: impl FnOnce(&mut Log<W>) -> Result<(), LogError>) {
+        if let Some(l) = self.log.as_mut() {
+            if let Err(e) = f(l) {
+                tracing::error!("recording stopped: {e}");
+                self.error = Some(e.to_string());
+                self.log = None;
+            }
+        }
+    }
+
+    /// A message of `topic` (not a state: [`Self::state`]; not a reference:
+    /// [`Self::reference`]).
+    pub fn message<M: Message>(&mut self, topic: Topic, m: &M) {
+        self.messages += 1;
+        self.write(|l| l.message(topic, m));
+    }
+
+    /// A state: on `state` (the estimate: its pose, the transform, the tracking error at
+    /// 100 Hz, [`DERIVED_PERIOD_NS`]),
+    /// `monitor` (the truth at 50 Hz: its pose) or `truth`.
+    pub fn state(&mut self, topic: Topic, s: &VehicleState) {
+        self.message(topic, s);
+        match topic {
+            Topic::State if s.timestamp_ns >= self.next_derived_ns => {
+                self.next_derived_ns =
+                    s.timestamp_ns - s.timestamp_ns % DERIVED_PERIOD_NS + DERIVED_PERIOD_NS;
+                let tr = tracking(&self.segment, s);
+                self.write(|l| {
+                    l.pose("/vehicle/pose", s, true)?;
+                    l.tracking(&tr)
+                });
+            }
+            Topic::Monitor => self.write(|l| l.pose("/truth/pose", s, false)),
+            _ => {}
+        }
+    }
+
+    /// The reference flown from now on.
+    pub fn reference(&mut self, m: &ReferenceSegment) {
+        if let Some(s) = segment_of(m) {
+            self.segment = s;
+        }
+        self.message(Topic::Reference, m);
+    }
+
+    /// What is written so far.
+    pub fn summary(&self) -> Option<Summary> {
+        self.log.as_ref().map(Log::summary)
+    }
+
+    /// Close the file (its summary and footer); the error that stopped it, if any.
+    pub fn finish(self) -> Result<Summary, String> {
+        match (self.log, self.error) {
+            (_, Some(e)) => Err(e),
+            (Some(l), None) => l.finish().map_err(|e| e.to_string()),
+            (None, None) => Err("no log".into()),
+        }
+    }
+}
+
+/// An in-process flight's recorder: the samples the processes would publish, stamped as
+/// they stamp them (step k at k·dt).
+pub struct InProcess<W: Write + Seek> {
+    pub recorder: FlightRecorder<W>,
+    dt: f64,
+    dt_ns: u64,
+    fusing: bool,
+    monitor_every: u64,
+    changes: u64,
+}
+
+impl<W: Write + Seek> InProcess<W> {
+    pub fn new(recorder: FlightRecorder<W>, scenario: &Scenario) -> Self {
+        let sched = flight::sim::Schedule::new(&scenario.rates, scenario.duration_s);
+        Self {
+            recorder,
+            dt: sched.dt,
+            dt_ns: sched.dt_ns,
+            fusing: scenario.estimator != estimator::EstimatorKind::Truth,
+            monitor_every: (scenario.rates.plant_hz as u64 / MONITOR_HZ).max(1),
+            changes: 0,
+        }
+    }
+}
+
+impl<W: Write + Seek> Tap for InProcess<W> {
+    fn truth(&mut self, k: u64, x: &State) {
+        let m = state_to_msg(x, k * self.dt_ns, k);
+        if !self.fusing {
+            self.recorder.state(Topic::Truth, &m);
+        }
+        if k.is_multiple_of(self.monitor_every) {
+            self.recorder.state(Topic::Monitor, &m);
+        }
+    }
+    fn sensors(&mut self, k: u64, s: &SensorSample) {
+        let fix_seq = s.fix.map(|f| (f.t_meas_s / self.dt).round() as u64);
+        let m: Sensors = sensors_to_msg(s, k, self.dt_ns, fix_seq);
+        self.recorder.message(Topic::Sensors, &m);
+    }
+    fn estimate(&mut self, k: u64, x: &State) {
+        self.recorder
+            .state(Topic::State, &state_to_msg(x, k * self.dt_ns, k));
+    }
+    fn setpoint(&mut self, k: u64, sp: &ThrustVectorSp, c: &PositionController) {
+        let law = c.law();
+        let m = sp_to_msg(
+            sp,
+            k * self.dt_ns,
+            k,
+            law_index(law.kind()),
+            law.terms().mass_estimate_kg,
+        );
+        self.recorder.message(Topic::ThrustVectorSp, &m);
+    }
+    fn command(&mut self, k: u64, out: &AttitudeOutput, cmd: &Command, mode: Mode) {
+        let ts = k * self.dt_ns;
+        self.recorder.message(
+            Topic::RateThrustSp,
+            &RateThrustSetpoint {
+                timestamp_ns: ts,
+                seq: k,
+                rates_frd_rad_s: out.omega_d.into(),
+                thrust_n: out.thrust_n,
+                thrust_normalised: out.thrust_normalised,
+            },
+        );
+        self.recorder.message(
+            Topic::Actuator,
+            &ActuatorCommand {
+                timestamp_ns: ts,
+                seq: k,
+                thrust_n: cmd.thrust,
+                torque_frd_nm: cmd.torque.into(),
+                failsafe: mode as u32,
+                no_output: 0,
+            },
+        );
+    }
+    fn reference(&mut self, k: u64, segment: &Segment, version: u64) {
+        self.recorder
+            .reference(&segment_msg(segment, k, k * self.dt_ns, version));
+    }
+    fn change(
+        &mut self,
+        k: u64,
+        what: &ChangeWhat,
+        outcome: &Result<Applied, Refused>,
+        c: &PositionController,
+    ) {
+        // Request ids as the supervisor numbers the scripted changes: from 1.
+        self.changes += 1;
+        let (kind, concerned) = match what {
+            ChangeWhat::Gains { law, .. } => (ChangeKind::Gains, *law),
+            ChangeWhat::Law(_) => (ChangeKind::Law, c.kind()),
+            ChangeWhat::Trajectory(_) => (ChangeKind::Trajectory, c.kind()),
+        };
+        let a = Answering {
+            what: kind,
+            request_id: self.changes,
+            seq: k,
+            timestamp_ns: k * self.dt_ns,
+        };
+        let outcome = outcome
+            .as_ref()
+            .map(|a| Applied {
+                version: a.version,
+                segment: a.segment,
+            })
+            .map_err(|e| e.0.clone());
+        let m: ChangeResult = result_msg(&a, &outcome, c, concerned);
+        self.recorder.message(Topic::ChangeResult, &m);
+    }
+}
+
+/// How long the process waits for a state before it looks at its other topics.
+const WAKE: Duration = Duration::from_millis(5);
+
+/// One topic the process reads, opened once its producer has created it.
+struct Reading<M: Message> {
+    topic: Topic,
+    inbox: Option<Inbox<M>>,
+}
+
+impl<M: Message> Reading<M> {
+    fn new(topic: Topic) -> Self {
+        Self { topic, inbox: None }
+    }
+    /// Everything new (a board: the newest, once; a queue: all of it).
+    fn drain(&mut self, bus: &ipc::Bus, mut f: impl FnMut(&M)) -> Result<()> {
+        if self.inbox.is_none() {
+            self.inbox = bus.try_inbox(self.topic)?;
+        }
+        if let Some(i) = self.inbox.as_mut() {
+            while let Some(m) = i.try_next()? {
+                f(&m);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The `recorder` process: every topic of the deployment into `[recorder] path`, until the
+/// flight ends (SIGTERM from the supervisor); the file is then finished.
+pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
+    let Some(cfg) = d.recorder.as_ref() else {
+        anyhow::bail!("the deployment has no [recorder] section (its path)");
+    };
+    let bus = crate::bus(args, Process::Recorder)?;
+    let mut health = crate::HealthReporter::new(&bus, Process::Recorder, d.mode, 1000.0)?;
+    let attachment = std::fs::read(&args.deployment).ok();
+    let name = args
+        .deployment
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "deployment.toml".into());
+    // A restarted recorder must not overwrite what its predecessor wrote.
+    let path = if args.restarts > 0 {
+        cfg.path.with_extension(format!("{}.mcap", args.restarts))
+    } else {
+        cfg.path.clone()
+    };
+    let mut rec = match Log::create(&path) {
+        Ok(l) => FlightRecorder::new(
+            l,
+            &d.scenario,
+            "recorder process",
+            attachment.as_deref().map(|a| (name.as_str(), a)),
+        ),
+        Err(e) => {
+            // The flight goes on without a log: reported in health, and the process stays
+            // up (reading nothing) so the supervisor does not restart it in a loop.
+            tracing::error!("{e}");
+            health.last_refusal = put_text(&format!("not recording: {e}"));
+            while !ipc::stop_requested() {
+                health.maybe_publish()?;
+                std::thread::sleep(crate::HEALTH_PERIOD);
+            }
+            health.publish_final()?;
+            return Ok(());
+        }
+    };
+    tracing::info!("recording every topic to {}", path.display());
+    let mut state = Reading::<VehicleState>::new(Topic::State);
+    let mut truth = Reading::<VehicleState>::new(Topic::Truth);
+    let mut monitor = Reading::<VehicleState>::new(Topic::Monitor);
+    let mut sensors = Reading::<Sensors>::new(Topic::Sensors);
+    let mut tv = Reading::<ThrustVectorSetpoint>::new(Topic::ThrustVectorSp);
+    let mut rate = Reading::<RateThrustSetpoint>::new(Topic::RateThrustSp);
+    let mut act = Reading::<ActuatorCommand>::new(Topic::Actuator);
+    let mut reference = Reading::<ReferenceSegment>::new(Topic::Reference);
+    let mut results = Reading::<ChangeResult>::new(Topic::ChangeResult);
+    let mut gains = Reading::<GainsRequest>::new(Topic::Gains);
+    let mut law = Reading::<LawRequest>::new(Topic::Law);
+    let mut traj = Reading::<TrajectoryRequest>::new(Topic::Trajectory);
+    let mut vcmd = Reading::<VehicleCommand>::new(Topic::VehicleCommand);
+    let mut link = Reading::<LinkStatus>::new(Topic::LinkStatus);
+    let mut healths = bus.inbox::<Health>(Topic::Health)?.unordered();
+    let mut reported_missed = 0;
+    while !ipc::stop_requested() {
+        // The state is the fastest topic of the chain: wake on it, then take what else is
+        // new (the plant's samples of the same step, the setpoints of the last).
+        if state.inbox.is_none() {
+            state.inbox = bus.try_inbox(Topic::State)?;
+        }
+        match state.inbox.as_mut() {
+            Some(i) => match i.wait_next(WAKE)? {
+                Received::Message(m) => rec.state(Topic::State, &m),
+                Received::Timeout => {}
+                Received::Stop => break,
+            },
+            None => std::thread::sleep(WAKE),
+        }
+        state.drain(&bus, |m| rec.state(Topic::State, m))?;
+        truth.drain(&bus, |m| rec.state(Topic::Truth, m))?;
+        monitor.drain(&bus, |m| rec.state(Topic::Monitor, m))?;
+        sensors.drain(&bus, |m| rec.message(Topic::Sensors, m))?;
+        tv.drain(&bus, |m| rec.message(Topic::ThrustVectorSp, m))?;
+        rate.drain(&bus, |m| rec.message(Topic::RateThrustSp, m))?;
+        act.drain(&bus, |m| rec.message(Topic::Actuator, m))?;
+        reference.drain(&bus, |m| rec.reference(m))?;
+        results.drain(&bus, |m| rec.message(Topic::ChangeResult, m))?;
+        gains.drain(&bus, |m| rec.message(Topic::Gains, m))?;
+        law.drain(&bus, |m| rec.message(Topic::Law, m))?;
+        traj.drain(&bus, |m| rec.message(Topic::Trajectory, m))?;
+        vcmd.drain(&bus, |m| rec.message(Topic::VehicleCommand, m))?;
+        link.drain(&bus, |m| rec.message(Topic::LinkStatus, m))?;
+        while let Some(h) = healths.try_next()? {
+            rec.message(Topic::Health, &h);
+        }
+        health.stats.iterations = rec.messages;
+        if let Some(e) = &rec.error {
+            health.last_refusal = put_text(&format!("recording stopped: {e}"));
+        } else if let Some(s) = rec.summary() {
+            let missed = s.missed_total();
+            if missed != reported_missed {
+                reported_missed = missed;
+                health.rejected = missed;
+                health.last_refusal = put_text(&format!("{missed} samples missed"));
+            }
+        }
+        health.maybe_publish()?;
+    }
+    match rec.finish() {
+        Ok(s) => {
+            let missed: Vec<String> = s
+                .missed
+                .iter()
+                .filter(|(_, n)| **n > 0)
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect();
+            tracing::info!(
+                "wrote {} messages on {} channels to {}; samples missed: {}",
+                s.messages.values().sum::<u64>(),
+                s.messages.len(),
+                path.display(),
+                if missed.is_empty() {
+                    "none".to_string()
+                } else {
+                    missed.join(", ")
+                }
+            );
+        }
+        Err(e) => tracing::error!("{}: the log is incomplete: {e}", path.display()),
+    }
+    health.publish_final()?;
+    Ok(())
+}
