@@ -131,6 +131,7 @@ pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
                     status_line: false,
                     faults,
                     keep_awake: awake.clone(),
+                    record: None,
                 })?;
                 let loops = CHAIN
                     .iter()

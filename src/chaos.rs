@@ -192,6 +192,7 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
             status_line: false,
             faults: vec![case.clone()],
             keep_awake: Vec::new(),
+            record: None,
         };
         let flew = crate::up::fly(&up);
         let leftover = ipc::Bus::leftovers(&instance).len();

@@ -93,6 +93,9 @@ struct UpArgs {
     /// deployment's `keep_awake`), e.g. `--keep-awake 1` or `--keep-awake 0,1`.
     #[arg(long, value_delimiter = ',')]
     keep_awake: Vec<usize>,
+    /// Record the flight to this MCAP file (every topic; the `recorder` process is added).
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -367,6 +370,7 @@ fn run() -> Result<()> {
             status_line: false,
             faults: Vec::new(),
             keep_awake: a.keep_awake,
+            record: a.record,
         }),
         Command::Chaos(a) => {
             let r = quadstack::chaos::chaos(&quadstack::chaos::ChaosOptions {

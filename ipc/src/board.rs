@@ -194,6 +194,8 @@ pub(crate) struct BoardIn<T: Message> {
     _reader: Reader,
     entry: Entry<T>,
     last_written: u64,
+    /// Writes overwritten before this reader saw them (a reader slower than its producer).
+    skipped: u64,
     /// Which producer incarnation's board this is.
     incarnation: u64,
     checked: Instant,
@@ -248,6 +250,7 @@ impl<T: Message> BoardIn<T> {
             _reader: reader,
             entry,
             last_written: 0,
+            skipped: 0,
             incarnation: n,
             checked: Instant::now(),
             gone_since: None,
@@ -261,6 +264,11 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
     fn next(&mut self, _rejected: &mut u64) -> Result<Option<T>> {
         let slot = *self.entry.get();
         if slot.written != 0 && slot.written != self.last_written {
+            // Counted from this reader's first read of the board on: a write counter that
+            // advanced by more than one passed writes by unseen.
+            if self.last_written != 0 && slot.written > self.last_written + 1 {
+                self.skipped += slot.written - self.last_written - 1;
+            }
             self.last_written = slot.written;
             return Ok(Some(slot.msg));
         }
@@ -301,5 +309,9 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
 
     fn wake_fd(&self) -> Option<i32> {
         Some(self.wait.fd())
+    }
+
+    fn skipped(&self) -> u64 {
+        self.skipped
     }
 }

@@ -315,6 +315,11 @@ impl<T: Message> Inbox<T> {
         self.rejected
     }
 
+    /// Samples written that this reader never saw ([`Receiver::skipped`]).
+    pub fn skipped(&self) -> u64 {
+        self.port.skipped()
+    }
+
     /// Time since the last valid sample arrived.
     pub fn age(&self) -> Option<Duration> {
         self.received_at.map(|t| t.elapsed())

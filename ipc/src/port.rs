@@ -40,4 +40,9 @@ pub trait Receiver<T: Message> {
     fn wake_fd(&self) -> Option<i32> {
         None
     }
+    /// Samples the producer wrote that this reader never saw, overwritten first (a newest-
+    /// value topic read slower than it is written); 0 where the transport cannot tell.
+    fn skipped(&self) -> u64 {
+        0
+    }
 }

@@ -12,7 +12,7 @@
 //! disk, an unwritable path) is reported in health and the log; the flight goes on.
 
 use std::io::{Seek, Write};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use attitude_control::AttitudeOutput;
@@ -138,6 +138,13 @@ impl<W: Write + Seek> FlightRecorder<W> {
             self.segment = s;
         }
         self.message(Topic::Reference, m);
+    }
+
+    /// Samples of `topic` its reader never saw.
+    pub fn set_missed(&mut self, topic: Topic, n: u64) {
+        if let Some(l) = self.log.as_mut() {
+            l.set_missed(topic, n);
+        }
     }
 
     /// What is written so far.
@@ -272,33 +279,105 @@ impl<W: Write + Seek> Tap for InProcess<W> {
 
 /// How long the process waits for a state before it looks at its other topics.
 const WAKE: Duration = Duration::from_millis(5);
+/// Samples the reading thread may hold ahead of the writing thread (≈ 2 s of the chain at
+/// 1 kHz): a slow disk or a long zstd chunk never makes the reader miss a sample.
+const QUEUE: usize = 16_384;
+/// The writing thread's nice value: below the reader and the control processes.
+const WRITER_NICE: i32 = 10;
+
+/// How often a topic not yet created by its producer is looked for: looking for a service
+/// that is not there walks iceoryx2's files (measured: ~3 ms for a few topics, which cost
+/// the reader a state sample every time), so only topics the deployment produces are looked
+/// for, at start-up.
+const LOOK_EVERY: Duration = Duration::from_millis(50);
 
 /// One topic the process reads, opened once its producer has created it.
 struct Reading<M: Message> {
     topic: Topic,
     inbox: Option<Inbox<M>>,
+    next_look: Instant,
+    /// Produced in this deployment (a newest-value topic nobody writes is never looked for;
+    /// a queue is opened at once, whoever sends on it later).
+    wanted: bool,
 }
 
 impl<M: Message> Reading<M> {
-    fn new(topic: Topic) -> Self {
-        Self { topic, inbox: None }
+    fn new(topic: Topic, d: &Deployment) -> Self {
+        Self {
+            topic,
+            inbox: None,
+            next_look: Instant::now(),
+            wanted: topic.delivery() == shared_types::Delivery::Queued || d.graph().produced(topic),
+        }
+    }
+    fn open(&mut self, bus: &ipc::Bus) -> Result<()> {
+        if self.wanted && self.inbox.is_none() && Instant::now() >= self.next_look {
+            self.inbox = bus.try_inbox(self.topic)?;
+            self.next_look = Instant::now() + LOOK_EVERY;
+        }
+        Ok(())
+    }
+    /// Samples written that this reader never saw.
+    fn skipped(&self) -> u64 {
+        self.inbox.as_ref().map_or(0, Inbox::skipped)
     }
     /// Everything new (a board: the newest, once; a queue: all of it).
-    fn drain(&mut self, bus: &ipc::Bus, mut f: impl FnMut(&M)) -> Result<()> {
-        if self.inbox.is_none() {
-            self.inbox = bus.try_inbox(self.topic)?;
-        }
+    fn drain(&mut self, bus: &ipc::Bus, mut f: impl FnMut(M)) -> Result<()> {
+        self.open(bus)?;
         if let Some(i) = self.inbox.as_mut() {
             while let Some(m) = i.try_next()? {
-                f(&m);
+                f(m);
             }
         }
         Ok(())
     }
 }
 
+/// A sample, handed from the reading thread to the writing one (a copy of the POD message).
+enum Sample {
+    State(Topic, VehicleState),
+    Sensors(Sensors),
+    ThrustVector(ThrustVectorSetpoint),
+    Rate(RateThrustSetpoint),
+    Actuator(ActuatorCommand),
+    Reference(ReferenceSegment),
+    Result(Box<ChangeResult>),
+    Gains(Box<GainsRequest>),
+    Law(LawRequest),
+    Trajectory(TrajectoryRequest),
+    Vehicle(VehicleCommand),
+    Link(Box<LinkStatus>),
+    Health(Box<Health>),
+    /// Samples never seen, per topic, so far.
+    Missed(Vec<(Topic, u64)>),
+}
+
+fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
+    match s {
+        Sample::State(t, m) => rec.state(t, &m),
+        Sample::Sensors(m) => rec.message(Topic::Sensors, &m),
+        Sample::ThrustVector(m) => rec.message(Topic::ThrustVectorSp, &m),
+        Sample::Rate(m) => rec.message(Topic::RateThrustSp, &m),
+        Sample::Actuator(m) => rec.message(Topic::Actuator, &m),
+        Sample::Reference(m) => rec.reference(&m),
+        Sample::Result(m) => rec.message(Topic::ChangeResult, &*m),
+        Sample::Gains(m) => rec.message(Topic::Gains, &*m),
+        Sample::Law(m) => rec.message(Topic::Law, &m),
+        Sample::Trajectory(m) => rec.message(Topic::Trajectory, &m),
+        Sample::Vehicle(m) => rec.message(Topic::VehicleCommand, &m),
+        Sample::Link(m) => rec.message(Topic::LinkStatus, &*m),
+        Sample::Health(m) => rec.message(Topic::Health, &*m),
+        Sample::Missed(v) => {
+            for (t, n) in v {
+                rec.set_missed(t, n);
+            }
+        }
+    }
+}
+
 /// The `recorder` process: every topic of the deployment into `[recorder] path`, until the
-/// flight ends (SIGTERM from the supervisor); the file is then finished.
+/// flight ends (SIGTERM from the supervisor); the file is then finished. One thread reads
+/// (wakes on each state, copies what is new), another encodes and writes.
 pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
     let Some(cfg) = d.recorder.as_ref() else {
         anyhow::bail!("the deployment has no [recorder] section (its path)");
@@ -317,7 +396,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
     } else {
         cfg.path.clone()
     };
-    let mut rec = match Log::create(&path) {
+    let rec = match Log::create(&path) {
         Ok(l) => FlightRecorder::new(
             l,
             &d.scenario,
@@ -338,87 +417,128 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
         }
     };
     tracing::info!("recording every topic to {}", path.display());
-    let mut state = Reading::<VehicleState>::new(Topic::State);
-    let mut truth = Reading::<VehicleState>::new(Topic::Truth);
-    let mut monitor = Reading::<VehicleState>::new(Topic::Monitor);
-    let mut sensors = Reading::<Sensors>::new(Topic::Sensors);
-    let mut tv = Reading::<ThrustVectorSetpoint>::new(Topic::ThrustVectorSp);
-    let mut rate = Reading::<RateThrustSetpoint>::new(Topic::RateThrustSp);
-    let mut act = Reading::<ActuatorCommand>::new(Topic::Actuator);
-    let mut reference = Reading::<ReferenceSegment>::new(Topic::Reference);
-    let mut results = Reading::<ChangeResult>::new(Topic::ChangeResult);
-    let mut gains = Reading::<GainsRequest>::new(Topic::Gains);
-    let mut law = Reading::<LawRequest>::new(Topic::Law);
-    let mut traj = Reading::<TrajectoryRequest>::new(Topic::Trajectory);
-    let mut vcmd = Reading::<VehicleCommand>::new(Topic::VehicleCommand);
-    let mut link = Reading::<LinkStatus>::new(Topic::LinkStatus);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Sample>(QUEUE);
+    let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
+    let failed_w = failed.clone();
+    let shown = path.display().to_string();
+    let writer = std::thread::Builder::new()
+        .name("recorder-writer".into())
+        .spawn(move || {
+            // Encoding yields to the reading thread (and to the control loops).
+            crate::sched::background_thread(WRITER_NICE);
+            let mut rec = rec;
+            for s in rx {
+                write_sample(&mut rec, s);
+                if let (Some(e), Ok(mut f)) = (&rec.error, failed_w.lock()) {
+                    if f.is_none() {
+                        *f = Some(e.clone());
+                    }
+                }
+            }
+            match rec.finish() {
+                Ok(s) => {
+                    let missed: Vec<String> = s
+                        .missed
+                        .iter()
+                        .filter(|(_, n)| **n > 0)
+                        .map(|(k, n)| format!("{k} {n}"))
+                        .collect();
+                    tracing::info!(
+                        "wrote {} messages on {} channels to {shown}; samples missed: {}",
+                        s.messages.values().sum::<u64>(),
+                        s.messages.len(),
+                        if missed.is_empty() {
+                            "none".to_string()
+                        } else {
+                            missed.join(", ")
+                        }
+                    );
+                }
+                Err(e) => tracing::error!("{shown}: the log is incomplete: {e}"),
+            }
+        })?;
+    let mut state = Reading::<VehicleState>::new(Topic::State, d);
+    let mut truth = Reading::<VehicleState>::new(Topic::Truth, d);
+    let mut monitor = Reading::<VehicleState>::new(Topic::Monitor, d);
+    let mut sensors = Reading::<Sensors>::new(Topic::Sensors, d);
+    let mut tv = Reading::<ThrustVectorSetpoint>::new(Topic::ThrustVectorSp, d);
+    let mut rate = Reading::<RateThrustSetpoint>::new(Topic::RateThrustSp, d);
+    let mut act = Reading::<ActuatorCommand>::new(Topic::Actuator, d);
+    let mut reference = Reading::<ReferenceSegment>::new(Topic::Reference, d);
+    let mut results = Reading::<ChangeResult>::new(Topic::ChangeResult, d);
+    let mut gains = Reading::<GainsRequest>::new(Topic::Gains, d);
+    let mut law = Reading::<LawRequest>::new(Topic::Law, d);
+    let mut traj = Reading::<TrajectoryRequest>::new(Topic::Trajectory, d);
+    let mut vcmd = Reading::<VehicleCommand>::new(Topic::VehicleCommand, d);
+    let mut link = Reading::<LinkStatus>::new(Topic::LinkStatus, d);
     let mut healths = bus.inbox::<Health>(Topic::Health)?.unordered();
-    let mut reported_missed = 0;
+    let mut reported_missed = 0u64;
+    let (queued, dropped) = (std::cell::Cell::new(0u64), std::cell::Cell::new(0u64));
+    let send = |s: Sample| {
+        queued.set(queued.get() + 1);
+        if tx.try_send(s).is_err() {
+            dropped.set(dropped.get() + 1);
+        }
+    };
     while !ipc::stop_requested() {
         // The state is the fastest topic of the chain: wake on it, then take what else is
         // new (the plant's samples of the same step, the setpoints of the last).
-        if state.inbox.is_none() {
-            state.inbox = bus.try_inbox(Topic::State)?;
-        }
+        state.open(&bus)?;
         match state.inbox.as_mut() {
             Some(i) => match i.wait_next(WAKE)? {
-                Received::Message(m) => rec.state(Topic::State, &m),
+                Received::Message(m) => send(Sample::State(Topic::State, m)),
                 Received::Timeout => {}
                 Received::Stop => break,
             },
             None => std::thread::sleep(WAKE),
         }
-        state.drain(&bus, |m| rec.state(Topic::State, m))?;
-        truth.drain(&bus, |m| rec.state(Topic::Truth, m))?;
-        monitor.drain(&bus, |m| rec.state(Topic::Monitor, m))?;
-        sensors.drain(&bus, |m| rec.message(Topic::Sensors, m))?;
-        tv.drain(&bus, |m| rec.message(Topic::ThrustVectorSp, m))?;
-        rate.drain(&bus, |m| rec.message(Topic::RateThrustSp, m))?;
-        act.drain(&bus, |m| rec.message(Topic::Actuator, m))?;
-        reference.drain(&bus, |m| rec.reference(m))?;
-        results.drain(&bus, |m| rec.message(Topic::ChangeResult, m))?;
-        gains.drain(&bus, |m| rec.message(Topic::Gains, m))?;
-        law.drain(&bus, |m| rec.message(Topic::Law, m))?;
-        traj.drain(&bus, |m| rec.message(Topic::Trajectory, m))?;
-        vcmd.drain(&bus, |m| rec.message(Topic::VehicleCommand, m))?;
-        link.drain(&bus, |m| rec.message(Topic::LinkStatus, m))?;
+        state.drain(&bus, |m| send(Sample::State(Topic::State, m)))?;
+        truth.drain(&bus, |m| send(Sample::State(Topic::Truth, m)))?;
+        monitor.drain(&bus, |m| send(Sample::State(Topic::Monitor, m)))?;
+        sensors.drain(&bus, |m| send(Sample::Sensors(m)))?;
+        tv.drain(&bus, |m| send(Sample::ThrustVector(m)))?;
+        rate.drain(&bus, |m| send(Sample::Rate(m)))?;
+        act.drain(&bus, |m| send(Sample::Actuator(m)))?;
+        reference.drain(&bus, |m| send(Sample::Reference(m)))?;
+        results.drain(&bus, |m| send(Sample::Result(Box::new(m))))?;
+        gains.drain(&bus, |m| send(Sample::Gains(Box::new(m))))?;
+        law.drain(&bus, |m| send(Sample::Law(m)))?;
+        traj.drain(&bus, |m| send(Sample::Trajectory(m)))?;
+        vcmd.drain(&bus, |m| send(Sample::Vehicle(m)))?;
+        link.drain(&bus, |m| send(Sample::Link(Box::new(m))))?;
         while let Some(h) = healths.try_next()? {
-            rec.message(Topic::Health, &h);
+            send(Sample::Health(Box::new(h)));
         }
-        health.stats.iterations = rec.messages;
-        if let Some(e) = &rec.error {
+        let missed = vec![
+            (Topic::State, state.skipped()),
+            (Topic::Truth, truth.skipped()),
+            (Topic::Monitor, monitor.skipped()),
+            (Topic::Sensors, sensors.skipped()),
+            (Topic::ThrustVectorSp, tv.skipped()),
+            (Topic::RateThrustSp, rate.skipped()),
+            (Topic::Actuator, act.skipped()),
+        ];
+        let total: u64 = missed.iter().map(|m| m.1).sum::<u64>() + dropped.get();
+        health.stats.iterations = queued.get();
+        if let Some(e) = failed.lock().ok().and_then(|f| f.clone()) {
             health.last_refusal = put_text(&format!("recording stopped: {e}"));
-        } else if let Some(s) = rec.summary() {
-            let missed = s.missed_total();
-            if missed != reported_missed {
-                reported_missed = missed;
-                health.rejected = missed;
-                health.last_refusal = put_text(&format!("{missed} samples missed"));
-            }
+        } else if total != reported_missed {
+            reported_missed = total;
+            send(Sample::Missed(missed));
+            health.rejected = total;
+            health.last_refusal = put_text(&format!(
+                "{total} samples missed ({} behind the writer)",
+                dropped.get()
+            ));
         }
         health.maybe_publish()?;
     }
-    match rec.finish() {
-        Ok(s) => {
-            let missed: Vec<String> = s
-                .missed
-                .iter()
-                .filter(|(_, n)| **n > 0)
-                .map(|(k, n)| format!("{k} {n}"))
-                .collect();
-            tracing::info!(
-                "wrote {} messages on {} channels to {}; samples missed: {}",
-                s.messages.values().sum::<u64>(),
-                s.messages.len(),
-                path.display(),
-                if missed.is_empty() {
-                    "none".to_string()
-                } else {
-                    missed.join(", ")
-                }
-            );
-        }
-        Err(e) => tracing::error!("{}: the log is incomplete: {e}", path.display()),
+    drop(tx);
+    if writer.join().is_err() {
+        tracing::error!(
+            "the writing thread panicked: {} is incomplete",
+            path.display()
+        );
     }
     health.publish_final()?;
     Ok(())

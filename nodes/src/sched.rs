@@ -49,6 +49,17 @@ fn set_policy(policy: libc::c_int, priority: u8) -> std::result::Result<(), std:
     }
 }
 
+/// The calling thread to the normal policy at `nice` (a background thread of a real-time
+/// process: the recorder's writer, which must never delay its reader).
+pub fn background_thread(nice: i32) {
+    let _ = set_policy(libc::SCHED_OTHER, 0);
+    // SAFETY: setpriority on the calling thread's own id.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice);
+    }
+}
+
 /// [`try_fifo`] as a yes or no.
 pub fn fifo_permitted(priority: u8) -> bool {
     try_fifo(priority).is_ok()

@@ -17,9 +17,9 @@
 //! Log and publish times are the messages' own timestamps (flight time, ns from the
 //! flight's start). Chunks are zstd-compressed. Metadata `quadstack` (what flew), `recorder`
 //! (per channel: messages written and samples missed) and the deployment or scenario as an
-//! attachment. A reader that falls behind a newest-value topic sees a gap in its `seq`:
-//! [`Log::finish`] counts the samples missed per channel ([`SeqCount`]), writes them in the
-//! `recorder` metadata and returns them.
+//! attachment. A reader that falls behind a newest-value topic never sees some of its
+//! samples: the writer of the log says how many per channel ([`Log::set_missed`], from the
+//! topic's write counter), and [`Log::finish`] writes them in the `recorder` metadata.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -56,54 +56,13 @@ pub enum LogError {
     Json(#[from] serde_json::Error),
 }
 
-/// One channel's sample count, and the samples it missed: the seq of a newest-value topic
-/// advances by a fixed stride (1 per plant step for `state`, `n_pos` steps for
-/// `thrust_vector_sp`, ...); a gap is a sample the reader never saw.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
-pub struct SeqCount {
-    pub received: u64,
-    pub first_seq: u64,
-    pub last_seq: u64,
-    /// The smallest forward step of seq seen: the producer's stride.
-    pub stride: u64,
-    /// Samples whose seq did not increase (a restarted producer repeating a step).
-    pub repeated: u64,
-}
-
-impl SeqCount {
-    pub fn observe(&mut self, seq: u64) {
-        if self.received == 0 {
-            self.first_seq = seq;
-        } else if seq > self.last_seq {
-            let d = seq - self.last_seq;
-            if self.stride == 0 || d < self.stride {
-                self.stride = d;
-            }
-        } else {
-            self.repeated += 1;
-        }
-        self.last_seq = self.last_seq.max(seq);
-        self.received += 1;
-    }
-
-    /// Samples between the first and the last seen that were never received, at the
-    /// stride seen.
-    pub fn missed(&self) -> u64 {
-        if self.stride == 0 {
-            return 0;
-        }
-        let expected = (self.last_seq - self.first_seq) / self.stride + 1;
-        expected.saturating_sub(self.received - self.repeated)
-    }
-}
-
 /// What a finished log holds, per channel.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Summary {
     /// Messages written per channel.
     pub messages: BTreeMap<String, u64>,
-    /// Per channel whose seq is counted (the newest-value topics and `health` per process):
-    /// samples missed.
+    /// Per channel read from a newest-value topic: samples its producer wrote that the
+    /// reader never saw ([`Log::set_missed`]).
     pub missed: BTreeMap<String, u64>,
     pub bytes: u64,
     /// Log time of the last message [ns].
@@ -127,7 +86,7 @@ pub struct Log<W: Write + Seek> {
     /// channel → (id, messages written).
     channels: BTreeMap<String, (u16, u64)>,
     schemas: BTreeMap<String, u16>,
-    seqs: BTreeMap<String, SeqCount>,
+    missed: BTreeMap<String, u64>,
     sequence: u32,
     next_static_tf_ns: u64,
     end_ns: u64,
@@ -161,7 +120,7 @@ impl<W: Write + Seek> Log<W> {
             w,
             channels: BTreeMap::new(),
             schemas: BTreeMap::new(),
-            seqs: BTreeMap::new(),
+            missed: BTreeMap::new(),
             sequence: 0,
             next_static_tf_ns: 0,
             end_ns: 0,
@@ -218,22 +177,10 @@ impl<W: Write + Seek> Log<W> {
         Ok(())
     }
 
-    /// One message of `topic`, on `/<topic>`; its seq is counted for the newest-value topics
-    /// (and per producer for `health`).
+    /// One message of `topic`, on `/<topic>`.
     pub fn message<M: ipc::Message>(&mut self, topic: Topic, m: &M) -> Result<(), LogError> {
         let v = message_json(m)?;
         let channel = channel_of(topic);
-        let counted = match topic.delivery() {
-            shared_types::Delivery::Newest => Some(channel.clone()),
-            shared_types::Delivery::Queued if topic == Topic::Health => v
-                .get("process")
-                .and_then(Value::as_u64)
-                .map(|p| format!("{channel}#{p}")),
-            _ => None,
-        };
-        if let Some(k) = counted {
-            self.seqs.entry(k).or_default().observe(m.seq());
-        }
         let schema = || schema_of(M::wire_name(), &v);
         self.write_value(&channel, M::wire_name(), &v, &schema, m.timestamp_ns())
     }
@@ -339,6 +286,12 @@ impl<W: Write + Seek> Log<W> {
         Ok(())
     }
 
+    /// How many samples of `topic` its reader never saw (the write counter of a newest-value
+    /// topic, `ipc::Inbox::skipped`): kept in the `recorder` metadata.
+    pub fn set_missed(&mut self, topic: Topic, n: u64) {
+        self.missed.insert(channel_of(topic), n);
+    }
+
     /// What has been written so far.
     pub fn summary(&self) -> Summary {
         Summary {
@@ -347,11 +300,7 @@ impl<W: Write + Seek> Log<W> {
                 .iter()
                 .map(|(k, (_, n))| (k.clone(), *n))
                 .collect(),
-            missed: self
-                .seqs
-                .iter()
-                .map(|(k, c)| (k.clone(), c.missed()))
-                .collect(),
+            missed: self.missed.clone(),
             bytes: 0,
             end_ns: self.end_ns,
         }

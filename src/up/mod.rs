@@ -38,6 +38,9 @@ pub struct UpOptions {
     pub faults: Vec<toml::Table>,
     /// CPUs added to the deployment's `keep_awake` (`up --keep-awake`, `bench loops`).
     pub keep_awake: Vec<usize>,
+    /// Record the flight to this MCAP file: the `recorder` process is added to the
+    /// deployment (`up --record`).
+    pub record: Option<PathBuf>,
 }
 
 /// The last health of a process, as reported in `--json`.

@@ -95,7 +95,7 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
 
     let work = std::env::temp_dir().join(format!("quadstack-{instance}-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
-    let added = !opts.faults.is_empty() || !opts.keep_awake.is_empty();
+    let added = !opts.faults.is_empty() || !opts.keep_awake.is_empty() || opts.record.is_some();
     let dep_path = if opts.duration.is_some() || added {
         let p = with_duration(opts, &deployment, &work)?;
         if added {
@@ -216,6 +216,25 @@ fn with_duration(opts: &UpOptions, d: &Deployment, work: &Path) -> Result<PathBu
                     .collect(),
             ),
         );
+    }
+    if let Some(file) = &opts.record {
+        let mut ps = match doc.remove("processes") {
+            Some(toml::Value::Array(a)) => a,
+            _ => Vec::new(),
+        };
+        let name = toml::Value::String(Process::Recorder.name().into());
+        if !ps.contains(&name) {
+            ps.push(name);
+        }
+        doc.insert("processes".into(), toml::Value::Array(ps));
+        let mut r = toml::Table::new();
+        r.insert(
+            "path".into(),
+            toml::Value::String(absolute(file).display().to_string()),
+        );
+        doc.insert("recorder".into(), toml::Value::Table(r));
+    } else if let Some(r) = &d.recorder {
+        set(&mut doc, "recorder", "path", Some(r.path.as_path()));
     }
     let p = work.join(opts.deployment.file_name().unwrap_or_default());
     std::fs::write(&p, toml::to_string(&doc)?)?;
