@@ -36,6 +36,10 @@ type EntryMut<T> = iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, Slo
 type Reader = iceoryx2::port::reader::Reader<ipc::Service, u64>;
 type Entry<T> = iceoryx2::port::reader::EntryHandle<ipc::Service, u64, Slot<T>>;
 
+/// The lower bits of a board's write counter count its writes (2³² writes: 50 days at 1 kHz).
+const WRITES_BITS: u32 = 32;
+const WRITES_MASK: u64 = (1 << WRITES_BITS) - 1;
+
 /// The key of the one entry of every board.
 const KEY: u64 = 0;
 /// How long a board's producer must have been gone before its readers look for a restarted
@@ -138,13 +142,15 @@ impl<T: Message> BoardOut<T> {
             })?;
             match writer.entry::<Slot<T>>(&KEY) {
                 Ok(entry) => {
-                    // Unique across restarts of the producer, so a reader never takes a new
-                    // write for one it has seen.
+                    // The incarnation's second in the upper half (unique across restarts of
+                    // the producer, so a reader never takes a new write for one it has
+                    // seen), the count of writes in the lower half (so a reader that comes
+                    // late knows how many it never saw).
                     let start = std::time::SystemTime::now()
                         .duration_since(std::time::UNIX_EPOCH)
-                        .map(|d| d.as_nanos() as u64)
-                        .unwrap_or(1)
-                        .max(1);
+                        .map(|d| d.as_secs() << WRITES_BITS)
+                        .unwrap_or(0)
+                        .max(1 << WRITES_BITS);
                     return Ok(Self {
                         _board: board,
                         _writer: writer,
@@ -264,11 +270,14 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
     fn next(&mut self, _rejected: &mut u64) -> Result<Option<T>> {
         let slot = *self.entry.get();
         if slot.written != 0 && slot.written != self.last_written {
-            // Counted from this reader's first read of the board on: a write counter that
-            // advanced by more than one passed writes by unseen.
-            if self.last_written != 0 && slot.written > self.last_written + 1 {
-                self.skipped += slot.written - self.last_written - 1;
-            }
+            // A write counter that advanced by more than one passed writes by unseen; at
+            // this reader's first read of the board, the writes before it.
+            let before = if self.last_written == 0 {
+                slot.written & WRITES_MASK
+            } else {
+                slot.written.wrapping_sub(self.last_written)
+            };
+            self.skipped += before.saturating_sub(1);
             self.last_written = slot.written;
             return Ok(Some(slot.msg));
         }

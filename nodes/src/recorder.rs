@@ -285,10 +285,12 @@ const QUEUE: usize = 16_384;
 /// The writing thread's nice value: below the reader and the control processes.
 const WRITER_NICE: i32 = 10;
 
-/// How often a topic not yet created by its producer is looked for: looking for a service
-/// that is not there walks iceoryx2's files (measured: ~3 ms for a few topics, which cost
-/// the reader a state sample every time), so only topics the deployment produces are looked
-/// for, at start-up.
+/// How often a topic not yet created by its producer is looked for: first after 1 ms, then
+/// ever less often up to every 50 ms. Looking for a service that is not there walks
+/// iceoryx2's files (measured: ~3 ms for a few topics, which cost the reader a state sample
+/// every time), so only topics the deployment produces are looked for, and a producer that
+/// never comes costs little.
+const LOOK_FIRST: Duration = Duration::from_millis(1);
 const LOOK_EVERY: Duration = Duration::from_millis(50);
 
 /// One topic the process reads, opened once its producer has created it.
@@ -296,6 +298,7 @@ struct Reading<M: Message> {
     topic: Topic,
     inbox: Option<Inbox<M>>,
     next_look: Instant,
+    look_after: Duration,
     /// Produced in this deployment (a newest-value topic nobody writes is never looked for;
     /// a queue is opened at once, whoever sends on it later).
     wanted: bool,
@@ -307,13 +310,15 @@ impl<M: Message> Reading<M> {
             topic,
             inbox: None,
             next_look: Instant::now(),
+            look_after: LOOK_FIRST,
             wanted: topic.delivery() == shared_types::Delivery::Queued || d.graph().produced(topic),
         }
     }
     fn open(&mut self, bus: &ipc::Bus) -> Result<()> {
         if self.wanted && self.inbox.is_none() && Instant::now() >= self.next_look {
             self.inbox = bus.try_inbox(self.topic)?;
-            self.next_look = Instant::now() + LOOK_EVERY;
+            self.next_look = Instant::now() + self.look_after;
+            self.look_after = (self.look_after * 2).min(LOOK_EVERY);
         }
         Ok(())
     }
@@ -533,6 +538,23 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
         }
         health.maybe_publish()?;
     }
+    // The flight has ended: what its producers wrote last.
+    state.drain(&bus, |m| send(Sample::State(Topic::State, m)))?;
+    truth.drain(&bus, |m| send(Sample::State(Topic::Truth, m)))?;
+    monitor.drain(&bus, |m| send(Sample::State(Topic::Monitor, m)))?;
+    sensors.drain(&bus, |m| send(Sample::Sensors(m)))?;
+    tv.drain(&bus, |m| send(Sample::ThrustVector(m)))?;
+    rate.drain(&bus, |m| send(Sample::Rate(m)))?;
+    act.drain(&bus, |m| send(Sample::Actuator(m)))?;
+    send(Sample::Missed(vec![
+        (Topic::State, state.skipped()),
+        (Topic::Truth, truth.skipped()),
+        (Topic::Monitor, monitor.skipped()),
+        (Topic::Sensors, sensors.skipped()),
+        (Topic::ThrustVectorSp, tv.skipped()),
+        (Topic::RateThrustSp, rate.skipped()),
+        (Topic::Actuator, act.skipped()),
+    ]));
     drop(tx);
     if writer.join().is_err() {
         tracing::error!(
