@@ -23,6 +23,7 @@ pub mod plots;
 pub mod record;
 pub mod replay;
 pub mod report;
+pub mod report_html;
 pub mod sweep;
 pub mod tune;
 pub mod up;

@@ -24,6 +24,9 @@ enum Command {
     Compare(CompareArgs),
     /// Fly one scenario from a TOML file.
     Sim(SimArgs),
+    /// An HTML report (one file, figures inline) from a compare JSON or `--out` folder, or a
+    /// recorded flight (MCAP).
+    Report(ReportArgs),
     /// Drive the bare plant open-loop from a CSV of thrust and torques.
     PlantReplay(ReplayArgs),
     /// Start every process of a deployment (iceoryx2), supervise them, print the flight's metrics.
@@ -230,6 +233,16 @@ struct CompareArgs {
 }
 
 #[derive(Args)]
+struct ReportArgs {
+    /// A compare JSON (`--json`, `results.json`), a `compare --out` folder, or an MCAP flight
+    /// log (`--record`).
+    input: PathBuf,
+    /// The folder to write report.html (and its figures) into.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
 struct SimArgs {
     /// The scenario TOML file (see configs/scenarios/).
     #[arg(long)]
@@ -330,6 +343,11 @@ fn run() -> Result<()> {
             a.out.as_deref(),
             a.record.as_deref(),
         ),
+        Command::Report(a) => {
+            let f = quadstack::report_html::report(&a.input, &a.out)?;
+            println!("wrote {}", f.display());
+            Ok(())
+        }
         Command::PlantReplay(a) => {
             if !(a.rate_hz.is_finite() && a.rate_hz >= 10.0 && a.rate_hz <= 100_000.0) {
                 bail!("--rate-hz: must be in [10, 100000], got {}", a.rate_hz);
