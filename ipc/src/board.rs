@@ -36,6 +36,9 @@ type EntryMut<T> = iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, Slo
 type Reader = iceoryx2::port::reader::Reader<ipc::Service, u64>;
 type Entry<T> = iceoryx2::port::reader::EntryHandle<ipc::Service, u64, Slot<T>>;
 
+/// How often a watcher (a reader without a listener) looks for a new write while it waits.
+const WATCH_POLL: Duration = Duration::from_micros(200);
+
 /// The lower bits of a board's write counter count its writes (2³² writes: 50 days at 1 kHz).
 const WRITES_BITS: u32 = 32;
 const WRITES_MASK: u64 = (1 << WRITES_BITS) - 1;
@@ -206,7 +209,9 @@ pub(crate) struct BoardIn<T: Message> {
     incarnation: u64,
     checked: Instant,
     gone_since: Option<Instant>,
-    wait: Wait,
+    /// The wake-up listener; `None` for a watcher that only polls (its producer then pays
+    /// nothing for it: every listener costs the producer a notification per write).
+    wait: Option<Wait>,
 }
 
 /// A board opened for reading: the board, its reader, the entry and the incarnation.
@@ -244,8 +249,12 @@ fn readable<T: Message>(
 impl<T: Message> BoardIn<T> {
     /// `None` while the producer has not created the board. The listener is created first,
     /// so a producer that sees it can also wake it.
-    pub(crate) fn new(bus: &Bus, topic: Topic) -> Result<Option<Self>> {
-        let wait = Wait::new(bus, topic)?;
+    pub(crate) fn new(bus: &Bus, topic: Topic, listen: bool) -> Result<Option<Self>> {
+        let wait = if listen {
+            Some(Wait::new(bus, topic)?)
+        } else {
+            None
+        };
         let Some((board, reader, entry, n)) = readable::<T>(bus, topic, 0, CREATION_WAIT)? else {
             return Ok(None);
         };
@@ -309,7 +318,28 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
 
     #[inline]
     fn block(&mut self, timeout: Duration) -> Result<()> {
-        self.wait.block(timeout, || self.has_pending())
+        match &mut self.wait {
+            Some(w) => {
+                let entry = &self.entry;
+                let last = self.last_written;
+                w.block(timeout, || {
+                    let x = entry.get().written;
+                    x != 0 && x != last
+                })
+            }
+            // A watcher polls.
+            None => {
+                let deadline = Instant::now() + timeout;
+                while !self.has_pending() && !crate::stop_requested() {
+                    let now = Instant::now();
+                    if now >= deadline {
+                        break;
+                    }
+                    std::thread::sleep((deadline - now).min(WATCH_POLL));
+                }
+                Ok(())
+            }
+        }
     }
 
     fn producers(&self) -> usize {
@@ -317,7 +347,7 @@ impl<T: Message> Receiver<T> for BoardIn<T> {
     }
 
     fn wake_fd(&self) -> Option<i32> {
-        Some(self.wait.fd())
+        self.wait.as_ref().map(Wait::fd)
     }
 
     fn skipped(&self) -> u64 {

@@ -36,10 +36,22 @@ impl Bus {
         Ok(match (self.link_for(topic), topic.delivery()) {
             (Some(l), _) => Some(Box::new(LinkReceiver::new(l.receiver(topic.name())?))),
             (None, Delivery::Newest) => {
-                BoardIn::<T>::new(self, topic)?.map(|b| Box::new(b) as Box<dyn Receiver<T>>)
+                BoardIn::<T>::new(self, topic, true)?.map(|b| Box::new(b) as Box<dyn Receiver<T>>)
             }
             (None, Delivery::Queued) => Some(Box::new(PubSubIn::<T>::new(self, topic)?)),
         })
+    }
+
+    /// A watcher of `topic` (a monitor, the recorder): on iceoryx2 a board reader without a
+    /// wake-up listener, so its producer pays nothing for it — it polls instead; `None`
+    /// while the producer has not made the board. Other topics and transports: as
+    /// [`Bus::try_inbox`].
+    pub fn try_watch<T: Message>(&self, topic: Topic) -> Result<Option<Inbox<T>>> {
+        if self.link_for(topic).is_none() && topic.delivery() == Delivery::Newest {
+            return Ok(BoardIn::<T>::new(self, topic, false)?
+                .map(|b| Inbox::new(topic, Box::new(b) as Box<dyn Receiver<T>>)));
+        }
+        self.try_inbox(topic)
     }
 
     /// A producer of `topic`.

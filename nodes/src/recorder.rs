@@ -302,6 +302,9 @@ struct Reading<M: Message> {
     /// Produced in this deployment (a newest-value topic nobody writes is never looked for;
     /// a queue is opened at once, whoever sends on it later).
     wanted: bool,
+    /// With a wake-up listener (which costs its producer a notification per write) or as a
+    /// watcher that polls ([`ipc::Bus::try_watch`]).
+    listen: bool,
 }
 
 impl<M: Message> Reading<M> {
@@ -312,11 +315,21 @@ impl<M: Message> Reading<M> {
             next_look: Instant::now(),
             look_after: LOOK_FIRST,
             wanted: topic.delivery() == shared_types::Delivery::Queued || d.graph().produced(topic),
+            listen: false,
         }
+    }
+    /// Woken by its producer.
+    fn listening(mut self) -> Self {
+        self.listen = true;
+        self
     }
     fn open(&mut self, bus: &ipc::Bus) -> Result<()> {
         if self.wanted && self.inbox.is_none() && Instant::now() >= self.next_look {
-            self.inbox = bus.try_inbox(self.topic)?;
+            self.inbox = if self.listen {
+                bus.try_inbox(self.topic)?
+            } else {
+                bus.try_watch(self.topic)?
+            };
             self.next_look = Instant::now() + self.look_after;
             self.look_after = (self.look_after * 2).min(LOOK_EVERY);
         }
@@ -462,7 +475,12 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
                 Err(e) => tracing::error!("{shown}: the log is incomplete: {e}"),
             }
         })?;
+    // Lockstep runs the chain as fast as it can: the reader is woken by each state. Real
+    // time: it polls every board (200 µs), so no control process pays a wake-up for it.
     let mut state = Reading::<VehicleState>::new(Topic::State, d);
+    if d.mode == flight::deployment::Mode::Lockstep {
+        state = state.listening();
+    }
     let mut truth = Reading::<VehicleState>::new(Topic::Truth, d);
     let mut monitor = Reading::<VehicleState>::new(Topic::Monitor, d);
     let mut sensors = Reading::<Sensors>::new(Topic::Sensors, d);
