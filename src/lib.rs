@@ -26,6 +26,7 @@ pub mod report;
 pub mod report_html;
 pub mod sweep;
 pub mod tune;
+pub mod ulog;
 pub mod up;
 
 pub use flight::{config, metrics, scenario, sim};

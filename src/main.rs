@@ -27,6 +27,8 @@ enum Command {
     /// An HTML report (one file, figures inline) from a compare JSON or `--out` folder, or a
     /// recorded flight (MCAP).
     Report(ReportArgs),
+    /// A recorded flight (MCAP) as a PX4 ULog file, for Flight Review and pyulog.
+    Export(ExportArgs),
     /// Drive the bare plant open-loop from a CSV of thrust and torques.
     PlantReplay(ReplayArgs),
     /// Start every process of a deployment (iceoryx2), supervise them, print the flight's metrics.
@@ -233,6 +235,15 @@ struct CompareArgs {
 }
 
 #[derive(Args)]
+struct ExportArgs {
+    /// The recorded flight (`--record`).
+    input: PathBuf,
+    /// Write it as ULog here.
+    #[arg(long)]
+    ulog: PathBuf,
+}
+
+#[derive(Args)]
 struct ReportArgs {
     /// A compare JSON (`--json`, `results.json`), a `compare --out` folder, or an MCAP flight
     /// log (`--record`).
@@ -343,6 +354,11 @@ fn run() -> Result<()> {
             a.out.as_deref(),
             a.record.as_deref(),
         ),
+        Command::Export(a) => {
+            let n = quadstack::ulog::export(&a.input, &a.ulog)?;
+            println!("wrote {} ({n} samples)", a.ulog.display());
+            Ok(())
+        }
         Command::Report(a) => {
             let f = quadstack::report_html::report(&a.input, &a.out)?;
             println!("wrote {}", f.display());

@@ -27,6 +27,18 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// `quadstack sim --scenario SC --record FILE`, which must succeed.
+fn sim_record(scenario: &Path, file: &Path) {
+    let o = bin()
+        .args(["sim", "--scenario"])
+        .arg(scenario)
+        .arg("--record")
+        .arg(file)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 /// A 4 s circle with the fusing estimator (so `sensors` flies), a gain change and a new
 /// trajectory: every topic of an in-process flight has messages.
 const SCENARIO: &str = r#"
@@ -103,14 +115,7 @@ fn sim_records_every_topic_and_the_independent_reader_reads_what_was_published()
     let sc = d.join("recorded.toml");
     std::fs::write(&sc, SCENARIO).unwrap();
     let file = d.join("flight.mcap");
-    let o = bin()
-        .args(["sim", "--scenario"])
-        .arg(&sc)
-        .arg("--record")
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    sim_record(&sc, &file);
     let scenario = flight::scenario::Scenario::load(&sc).unwrap();
     let published = capture(&scenario);
     // What the schedule publishes: 4 s at the plant's 1 kHz, the position loop at its rate,
@@ -294,7 +299,9 @@ fn up_records_the_running_stack_and_counts_what_it_missed() {
         v["channels"]["/state"]["count"].as_u64(),
         Some(got.len() as u64)
     );
-    assert_eq!(v["channels"]["/gains"]["count"].as_u64(), Some(1));
+    // The scripted changes are sent before the recorder starts: they are in the log as
+    // position_control's answers.
+    assert_eq!(v["channels"]["/change_result"]["count"].as_u64(), Some(2));
     assert_eq!(v["metadata"]["quadstack"]["source"], "recorder process");
 }
 
@@ -335,14 +342,7 @@ fn truncated_foreign_and_absent_logs_are_refused_with_the_reason() {
     let sc = d.join("s.toml");
     std::fs::write(&sc, short(SCENARIO)).unwrap();
     let good = d.join("good.mcap");
-    let o = bin()
-        .args(["sim", "--scenario"])
-        .arg(&sc)
-        .arg("--record")
-        .arg(&good)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    sim_record(&sc, &good);
     let bytes = std::fs::read(&good).unwrap();
     let cut = d.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
@@ -371,4 +371,74 @@ fn truncated_foreign_and_absent_logs_are_refused_with_the_reason() {
 
 fn mcap_writer(p: &Path) -> recorder::Log<std::io::BufWriter<std::fs::File>> {
     recorder::Log::create(p).unwrap()
+}
+
+#[test]
+fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
+    let d = tmp("ulog");
+    let sc = d.join("s.toml");
+    std::fs::write(&sc, short(SCENARIO)).unwrap();
+    let log = d.join("f.mcap");
+    sim_record(&sc, &log);
+    let ulg = d.join("f.ulg");
+    let o = bin()
+        .arg("export")
+        .arg(&log)
+        .arg("--ulog")
+        .arg(&ulg)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ours = recorder::read(&log).unwrap();
+    let states = ours.messages("/state");
+    // A file that is not a flight is refused, nothing written.
+    let bad = d.join("bad.ulg");
+    let o = bin()
+        .arg("export")
+        .arg(&sc)
+        .arg("--ulog")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && !bad.exists());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not an MCAP file"));
+    let Some(python) = std::env::var_os("QUADSTACK_PYTHON") else {
+        eprintln!("QUADSTACK_PYTHON is not set: pyulog did not read the export (.ci/run sets it)");
+        return;
+    };
+    let o = Command::new(python)
+        .arg(root().join("python/read_ulog.py"))
+        .arg(&ulg)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "read_ulog.py: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let lp = &v["topics"]["vehicle_local_position"];
+    assert_eq!(lp["count"].as_u64(), Some(states.len() as u64), "{v}");
+    let p0 = states[0].1["p_ned_m"][2].as_f64().unwrap() as f32;
+    assert_eq!(lp["first"]["z"].as_f64().unwrap() as f32, p0);
+    assert_eq!(
+        lp["last_timestamp_us"].as_u64(),
+        Some(states.last().unwrap().0 / 1000)
+    );
+    for t in [
+        "vehicle_attitude",
+        "vehicle_angular_velocity",
+        "vehicle_local_position_setpoint",
+        "vehicle_rates_setpoint",
+    ] {
+        assert!(
+            v["topics"][t]["count"].as_u64().unwrap_or(0) > 0,
+            "{t}: {v}"
+        );
+    }
+    assert_eq!(
+        v["topics"]["vehicle_rates_setpoint"]["count"].as_u64(),
+        Some(ours.messages("/rate_thrust_sp").len() as u64)
+    );
+    assert_eq!(v["info"]["sys_name"], "quadstack");
 }
