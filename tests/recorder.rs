@@ -442,3 +442,39 @@ fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
     );
     assert_eq!(v["info"]["sys_name"], "quadstack");
 }
+
+#[test]
+fn a_full_disk_stops_the_log_not_the_flight_and_health_says_so() {
+    // /dev/full takes the file's creation and refuses every write (ENOSPC), as a full disk.
+    if !Path::new("/dev/full").exists() {
+        eprintln!("no /dev/full here: the full-disk case did not run");
+        return;
+    }
+    let d = tmp("full");
+    let dep = d.join("d.toml");
+    std::fs::write(
+        &dep,
+        format!(
+            "mode = \"lockstep\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n[flight]\n{}\n",
+            nest(&stack_flight())
+        ),
+    )
+    .unwrap();
+    let inst = format!("t{}-recfull", std::process::id());
+    let json = d.join("up.json");
+    let o = bin()
+        .args(["up", "--deployment"])
+        .arg(&dep)
+        .args(["--instance", &inst, "--json"])
+        .arg(&json)
+        .args(["--record", "/dev/full"])
+        .output()
+        .unwrap();
+    let _ = ipc::Bus::kill_and_purge(&inst);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let up: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(up["runs"][0]["diverged"], false, "{up}");
+    let why = up["health"]["recorder"]["last_refusal"].as_str().unwrap();
+    assert!(why.contains("recording stopped"), "{why}");
+    assert!(why.contains("No space left"), "{why}");
+}

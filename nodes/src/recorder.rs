@@ -98,8 +98,20 @@ impl<W: Write + Seek> FlightRecorder<W> {
     fn write(&mut self, f: impl FnOnce(&mut Log<W>) -> Result<(), LogError>) {
         if let Some(l) = self.log.as_mut() {
             if let Err(e) = f(l) {
-                tracing::error!("recording stopped: {e}");
-                self.error = Some(e.to_string());
+                // The cause first (no space left on device, ...: health carries 96 bytes),
+                // then the operation that met it.
+                let mut root = None;
+                let mut src = std::error::Error::source(&e);
+                while let Some(c) = src {
+                    root = Some(c.to_string());
+                    src = c.source();
+                }
+                let why = match root {
+                    Some(r) => format!("{r} ({e})"),
+                    None => e.to_string(),
+                };
+                tracing::error!("recording stopped: {why}");
+                self.error = Some(why);
                 self.log = None;
             }
         }
@@ -472,7 +484,12 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
                         }
                     );
                 }
-                Err(e) => tracing::error!("{shown}: the log is incomplete: {e}"),
+                Err(e) => {
+                    tracing::error!("{shown}: the log is incomplete: {e}");
+                    if let Ok(mut f) = failed_w.lock() {
+                        f.get_or_insert(e);
+                    }
+                }
             }
         })?;
     // Lockstep runs the chain as fast as it can: the reader is woken by each state. Real
@@ -579,6 +596,9 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
             "the writing thread panicked: {} is incomplete",
             path.display()
         );
+    }
+    if let Some(e) = failed.lock().ok().and_then(|f| f.clone()) {
+        health.last_refusal = put_text(&format!("recording stopped: {e}"));
     }
     health.publish_final()?;
     Ok(())
