@@ -9,6 +9,7 @@
 //! | `estimator` | `truth` or `sensors` | `state`, `health` | [`flight::sim::EstimatorSide`] |
 //! | `position_control` | `state`, `gains`, `control_law`, `trajectory` | `thrust_vector_sp`, `reference`, `change_result`, `health` | [`flight::sim::PositionSide`] |
 //! | `attitude_control` | `state`, `thrust_vector_sp` | `rate_thrust_sp`, `actuator`, `health` | [`flight::sim::AttitudeSide`] |
+//! | `recorder` | every topic, as a monitor | `health` | the flight as MCAP (the `recorder` crate's `Log`, [`crate::recorder`]) |
 //!
 //! Every process reads the same deployment file and derives the same schedule. Lockstep: the
 //! plant publishes the state of step k and waits for the actuator command of step k; every
