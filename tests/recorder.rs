@@ -162,6 +162,17 @@ fn sim_records_every_topic_and_the_independent_reader_reads_what_was_published()
         ours.metadata["recorder"]["messages /state"],
         steps.to_string()
     );
+    // The applied changes, in the metadata too.
+    let changes = &ours.metadata["changes"];
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    assert!(
+        changes["request 1"].starts_with("gains at 1.000 s (step 1000): applied, version 1"),
+        "{changes:?}"
+    );
+    assert!(
+        changes["request 2"].contains("trajectory at 2.000 s"),
+        "{changes:?}"
+    );
     assert_eq!(ours.attachments[0].0, "recorded.toml");
     assert_eq!(ours.attachments[0].2, SCENARIO.as_bytes());
     let results = ours.messages("/change_result");

@@ -51,6 +51,8 @@ pub struct FlightRecorder<W: Write + Seek> {
     pub error: Option<String>,
     /// Messages handed to it (written or not).
     pub messages: u64,
+    /// The changes answered in flight, for the `changes` metadata.
+    changes: Vec<(String, String)>,
     next_derived_ns: u64,
 }
 
@@ -68,6 +70,7 @@ impl<W: Write + Seek> FlightRecorder<W> {
             segment: Segment::initial(scenario),
             error: None,
             messages: 0,
+            changes: Vec::new(),
             next_derived_ns: 0,
         };
         let meta: std::collections::BTreeMap<String, String> = [
@@ -164,8 +167,38 @@ impl<W: Write + Seek> FlightRecorder<W> {
         self.log.as_ref().map(Log::summary)
     }
 
-    /// Close the file (its summary and footer); the error that stopped it, if any.
-    pub fn finish(self) -> Result<Summary, String> {
+    /// A change's answer: on `/change_result`, and kept for the `changes` metadata.
+    pub fn change(&mut self, m: &ChangeResult) {
+        self.message(Topic::ChangeResult, m);
+        let what = match m.what {
+            1 => "gains",
+            2 => "law",
+            3 => "trajectory",
+            4 => "vehicle command",
+            _ => "change",
+        };
+        let outcome = if m.accepted == 1 {
+            format!("applied, version {}", m.version)
+        } else {
+            format!("refused: {}", shared_types::text(&m.reason))
+        };
+        self.changes.push((
+            format!("request {}", m.request_id),
+            format!(
+                "{what} at {:.3} s (step {}): {outcome}",
+                m.timestamp_ns as f64 * 1e-9,
+                m.seq
+            ),
+        ));
+    }
+
+    /// Close the file (the `changes` metadata, its summary and footer); the error that
+    /// stopped it, if any.
+    pub fn finish(mut self) -> Result<Summary, String> {
+        if !self.changes.is_empty() {
+            let changes = std::mem::take(&mut self.changes).into_iter().collect();
+            self.write(|l| l.metadata("changes", changes));
+        }
         match (self.log, self.error) {
             (_, Some(e)) => Err(e),
             (Some(l), None) => l.finish().map_err(|e| e.to_string()),
@@ -285,7 +318,7 @@ impl<W: Write + Seek> Tap for InProcess<W> {
             })
             .map_err(|e| e.0.clone());
         let m: ChangeResult = result_msg(&a, &outcome, c, concerned);
-        self.recorder.message(Topic::ChangeResult, &m);
+        self.recorder.change(&m);
     }
 }
 
@@ -390,7 +423,7 @@ fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
         Sample::Rate(m) => rec.message(Topic::RateThrustSp, &m),
         Sample::Actuator(m) => rec.message(Topic::Actuator, &m),
         Sample::Reference(m) => rec.reference(&m),
-        Sample::Result(m) => rec.message(Topic::ChangeResult, &*m),
+        Sample::Result(m) => rec.change(&m),
         Sample::Gains(m) => rec.message(Topic::Gains, &*m),
         Sample::Law(m) => rec.message(Topic::Law, &m),
         Sample::Trajectory(m) => rec.message(Topic::Trajectory, &m),
