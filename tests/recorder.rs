@@ -12,6 +12,13 @@ use hil_bridge::Command as Cmd;
 use serde_json::Value;
 use vehicle::State;
 
+/// One at a time: the lockstep recorder shares two cores with its stack, and a flight
+/// recorded beside it would take its CPU.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_quadstack"))
 }
@@ -111,6 +118,7 @@ fn independent(file: &Path) -> Option<Value> {
 
 #[test]
 fn sim_records_every_topic_and_the_independent_reader_reads_what_was_published() {
+    let _serial = serial();
     let d = tmp("sim");
     let sc = d.join("recorded.toml");
     std::fs::write(&sc, SCENARIO).unwrap();
@@ -245,6 +253,7 @@ fn stack_flight() -> String {
 
 #[test]
 fn up_records_the_running_stack_and_counts_what_it_missed() {
+    let _serial = serial();
     let d = tmp("up");
     let dep = d.join("d.toml");
     std::fs::write(
@@ -318,6 +327,7 @@ fn up_records_the_running_stack_and_counts_what_it_missed() {
 
 #[test]
 fn an_unwritable_log_is_reported_in_health_and_the_flight_goes_on() {
+    let _serial = serial();
     let d = tmp("unwritable");
     let dep = d.join("d.toml");
     std::fs::write(
@@ -349,6 +359,7 @@ fn an_unwritable_log_is_reported_in_health_and_the_flight_goes_on() {
 
 #[test]
 fn truncated_foreign_and_absent_logs_are_refused_with_the_reason() {
+    let _serial = serial();
     let d = tmp("bad");
     let sc = d.join("s.toml");
     std::fs::write(&sc, short(SCENARIO)).unwrap();
@@ -386,6 +397,7 @@ fn mcap_writer(p: &Path) -> recorder::Log<std::io::BufWriter<std::fs::File>> {
 
 #[test]
 fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
+    let _serial = serial();
     let d = tmp("ulog");
     let sc = d.join("s.toml");
     std::fs::write(&sc, short(SCENARIO)).unwrap();
@@ -456,6 +468,7 @@ fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
 
 #[test]
 fn a_full_disk_stops_the_log_not_the_flight_and_health_says_so() {
+    let _serial = serial();
     // /dev/full takes the file's creation and refuses every write (ENOSPC), as a full disk.
     if !Path::new("/dev/full").exists() {
         eprintln!("no /dev/full here: the full-disk case did not run");

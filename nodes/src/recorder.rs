@@ -396,6 +396,62 @@ impl<M: Message> Reading<M> {
     }
 }
 
+/// The newest-value topics the recorder reads, whose missed samples it counts.
+struct ChainReadings {
+    state: Reading<VehicleState>,
+    truth: Reading<VehicleState>,
+    monitor: Reading<VehicleState>,
+    sensors: Reading<Sensors>,
+    tv: Reading<ThrustVectorSetpoint>,
+    rate: Reading<RateThrustSetpoint>,
+    act: Reading<ActuatorCommand>,
+}
+
+impl ChainReadings {
+    fn new(d: &Deployment) -> Self {
+        // Lockstep runs the chain as fast as it can: the reader is woken by each state. Real
+        // time: it polls every board (200 µs), so no control process pays a wake-up for it.
+        let mut state = Reading::new(Topic::State, d);
+        if d.mode == flight::deployment::Mode::Lockstep {
+            state = state.listening();
+        }
+        Self {
+            state,
+            truth: Reading::new(Topic::Truth, d),
+            monitor: Reading::new(Topic::Monitor, d),
+            sensors: Reading::new(Topic::Sensors, d),
+            tv: Reading::new(Topic::ThrustVectorSp, d),
+            rate: Reading::new(Topic::RateThrustSp, d),
+            act: Reading::new(Topic::Actuator, d),
+        }
+    }
+    /// What is new on each.
+    fn drain(&mut self, bus: &ipc::Bus, send: &impl Fn(Sample)) -> Result<()> {
+        self.state
+            .drain(bus, |m| send(Sample::State(Topic::State, m)))?;
+        self.truth
+            .drain(bus, |m| send(Sample::State(Topic::Truth, m)))?;
+        self.monitor
+            .drain(bus, |m| send(Sample::State(Topic::Monitor, m)))?;
+        self.sensors.drain(bus, |m| send(Sample::Sensors(m)))?;
+        self.tv.drain(bus, |m| send(Sample::ThrustVector(m)))?;
+        self.rate.drain(bus, |m| send(Sample::Rate(m)))?;
+        self.act.drain(bus, |m| send(Sample::Actuator(m)))
+    }
+    /// Samples never seen, per topic.
+    fn missed(&self) -> Vec<(Topic, u64)> {
+        vec![
+            (Topic::State, self.state.skipped()),
+            (Topic::Truth, self.truth.skipped()),
+            (Topic::Monitor, self.monitor.skipped()),
+            (Topic::Sensors, self.sensors.skipped()),
+            (Topic::ThrustVectorSp, self.tv.skipped()),
+            (Topic::RateThrustSp, self.rate.skipped()),
+            (Topic::Actuator, self.act.skipped()),
+        ]
+    }
+}
+
 /// A sample, handed from the reading thread to the writing one (a copy of the POD message).
 enum Sample {
     State(Topic, VehicleState),
@@ -525,18 +581,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
                 }
             }
         })?;
-    // Lockstep runs the chain as fast as it can: the reader is woken by each state. Real
-    // time: it polls every board (200 µs), so no control process pays a wake-up for it.
-    let mut state = Reading::<VehicleState>::new(Topic::State, d);
-    if d.mode == flight::deployment::Mode::Lockstep {
-        state = state.listening();
-    }
-    let mut truth = Reading::<VehicleState>::new(Topic::Truth, d);
-    let mut monitor = Reading::<VehicleState>::new(Topic::Monitor, d);
-    let mut sensors = Reading::<Sensors>::new(Topic::Sensors, d);
-    let mut tv = Reading::<ThrustVectorSetpoint>::new(Topic::ThrustVectorSp, d);
-    let mut rate = Reading::<RateThrustSetpoint>::new(Topic::RateThrustSp, d);
-    let mut act = Reading::<ActuatorCommand>::new(Topic::Actuator, d);
+    let mut chain = ChainReadings::new(d);
     let mut reference = Reading::<ReferenceSegment>::new(Topic::Reference, d);
     let mut results = Reading::<ChangeResult>::new(Topic::ChangeResult, d);
     let mut gains = Reading::<GainsRequest>::new(Topic::Gains, d);
@@ -556,8 +601,8 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
     while !ipc::stop_requested() {
         // The state is the fastest topic of the chain: wake on it, then take what else is
         // new (the plant's samples of the same step, the setpoints of the last).
-        state.open(&bus)?;
-        match state.inbox.as_mut() {
+        chain.state.open(&bus)?;
+        match chain.state.inbox.as_mut() {
             Some(i) => match i.wait_next(WAKE)? {
                 Received::Message(m) => send(Sample::State(Topic::State, m)),
                 Received::Timeout => {}
@@ -565,13 +610,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
             },
             None => std::thread::sleep(WAKE),
         }
-        state.drain(&bus, |m| send(Sample::State(Topic::State, m)))?;
-        truth.drain(&bus, |m| send(Sample::State(Topic::Truth, m)))?;
-        monitor.drain(&bus, |m| send(Sample::State(Topic::Monitor, m)))?;
-        sensors.drain(&bus, |m| send(Sample::Sensors(m)))?;
-        tv.drain(&bus, |m| send(Sample::ThrustVector(m)))?;
-        rate.drain(&bus, |m| send(Sample::Rate(m)))?;
-        act.drain(&bus, |m| send(Sample::Actuator(m)))?;
+        chain.drain(&bus, &send)?;
         reference.drain(&bus, |m| send(Sample::Reference(m)))?;
         results.drain(&bus, |m| send(Sample::Result(Box::new(m))))?;
         gains.drain(&bus, |m| send(Sample::Gains(Box::new(m))))?;
@@ -582,15 +621,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
         while let Some(h) = healths.try_next()? {
             send(Sample::Health(Box::new(h)));
         }
-        let missed = vec![
-            (Topic::State, state.skipped()),
-            (Topic::Truth, truth.skipped()),
-            (Topic::Monitor, monitor.skipped()),
-            (Topic::Sensors, sensors.skipped()),
-            (Topic::ThrustVectorSp, tv.skipped()),
-            (Topic::RateThrustSp, rate.skipped()),
-            (Topic::Actuator, act.skipped()),
-        ];
+        let missed = chain.missed();
         let total: u64 = missed.iter().map(|m| m.1).sum::<u64>() + dropped.get();
         health.stats.iterations = queued.get();
         if let Some(e) = failed.lock().ok().and_then(|f| f.clone()) {
@@ -607,22 +638,8 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
         health.maybe_publish()?;
     }
     // The flight has ended: what its producers wrote last.
-    state.drain(&bus, |m| send(Sample::State(Topic::State, m)))?;
-    truth.drain(&bus, |m| send(Sample::State(Topic::Truth, m)))?;
-    monitor.drain(&bus, |m| send(Sample::State(Topic::Monitor, m)))?;
-    sensors.drain(&bus, |m| send(Sample::Sensors(m)))?;
-    tv.drain(&bus, |m| send(Sample::ThrustVector(m)))?;
-    rate.drain(&bus, |m| send(Sample::Rate(m)))?;
-    act.drain(&bus, |m| send(Sample::Actuator(m)))?;
-    send(Sample::Missed(vec![
-        (Topic::State, state.skipped()),
-        (Topic::Truth, truth.skipped()),
-        (Topic::Monitor, monitor.skipped()),
-        (Topic::Sensors, sensors.skipped()),
-        (Topic::ThrustVectorSp, tv.skipped()),
-        (Topic::RateThrustSp, rate.skipped()),
-        (Topic::Actuator, act.skipped()),
-    ]));
+    chain.drain(&bus, &send)?;
+    send(Sample::Missed(chain.missed()));
     drop(tx);
     if writer.join().is_err() {
         tracing::error!(
