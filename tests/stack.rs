@@ -29,13 +29,19 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 /// Write a deployment file with the given flight and mode.
-/// The flight's sub-tables (`[rates]`, `[disturbances]`) become `[flight.rates]`, ...
+/// The flight's sub-tables (`[rates]`, `[disturbances]`) become `[flight.rates]`, ..., and
+/// its arrays of tables (`[[changes]]`) `[[flight.changes]]`.
 fn nest(flight: &str) -> String {
     flight
         .lines()
-        .map(|l| match l.strip_prefix('[') {
-            Some(rest) => format!("[flight.{rest}"),
-            None => l.to_string(),
+        .map(|l| {
+            if let Some(rest) = l.strip_prefix("[[") {
+                format!("[[flight.{rest}")
+            } else if let Some(rest) = l.strip_prefix('[') {
+                format!("[flight.{rest}")
+            } else {
+                l.to_string()
+            }
         })
         .collect::<Vec<_>>()
         .join("\n")
@@ -1090,6 +1096,34 @@ fn restart_over(transport: &str) {
 #[test]
 fn a_crashed_process_is_restarted_and_the_flight_completes() {
     restart_over("iceoryx2");
+}
+
+/// A position_control killed after the scenario's scripted changes were applied gets them
+/// back when it is restarted (the supervisor keeps their publishers for the whole flight, and
+/// the topics' history hands them to the new subscriber): it flies on with the changed gains
+/// and trajectory instead of refusing to start ("only 0 of 2 scripted changes arrived",
+/// three times, then no position loop at all).
+#[test]
+fn a_restarted_position_control_gets_the_scripted_changes_back() {
+    let _serial = serial();
+    let p = deployment(
+        "restart-scripted",
+        "lockstep",
+        "law = \"PID\"\nduration_s = 5.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }\n\
+         [[changes]]\nat_s = 1.0\ngains = { kp = 6.0 }\n\
+         [[changes]]\nat_s = 2.0\ntrajectory = { kind = \"hover\", altitude_m = 2.5 }\n\
+         [[faults]]\nkind = \"kill\"\nprocess = \"position_control\"\nat_s = 3.0\n",
+    );
+    let (o, v) = run_up(&p, &instance("restart-scripted"));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(v["completed"], true, "{stderr}");
+    let pos = &v["health"]["position_control"];
+    assert_eq!(pos["restarts"], 1, "{pos}\n{stderr}");
+    // The restarted process applied both again (its counters are its own).
+    assert_eq!(pos["changes_applied"], 2, "{pos}\n{stderr}");
+    assert_eq!(pos["changes_refused"], 0, "{pos}");
+    assert!(stderr.contains("scripted changes given back"), "{stderr}");
+    assert_eq!(v["runs"][0]["diverged"], false, "{stderr}");
 }
 
 /// The same over Zenoh: the restarted `zenoh_node` listens on its port again and reconnects

@@ -56,6 +56,12 @@ impl<T: Message> Outbox<T> {
     pub fn consumers(&mut self) -> usize {
         self.port.consumers()
     }
+
+    /// Connect to consumers that joined since the last send, without sending ([`Sender::connect`]):
+    /// a queued topic's history reaches a restarted consumer.
+    pub fn connect(&mut self) -> Result<()> {
+        self.port.connect()
+    }
 }
 
 /// What an inbox wait ended with.

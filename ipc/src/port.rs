@@ -20,6 +20,12 @@ pub trait Sender<T: Message> {
     fn wake(&mut self) -> Result<()>;
     /// Consumers connected now (a producer waits for its consumers at start-up).
     fn consumers(&mut self) -> usize;
+    /// Connect to consumers that joined since the last send, without sending: a queued topic
+    /// hands a new consumer its history here (a restarted consumer of a producer that is
+    /// otherwise quiet). Wakes them if anything was handed over.
+    fn connect(&mut self) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// The consumer's end of a topic.

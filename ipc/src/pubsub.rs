@@ -62,16 +62,26 @@ impl<T: Message> PubSubOut<T> {
     }
 }
 
+impl<T: Message> PubSubOut<T> {
+    /// A subscriber joined or left: reconnect (which hands a new one the history). Returns the
+    /// subscribers counted and whether it reconnected.
+    fn reconnect(&mut self) -> Result<(usize, bool)> {
+        let n = self.service.dynamic_config().number_of_subscribers();
+        if n == self.subscribers {
+            return Ok((n, false));
+        }
+        self.subscribers = n;
+        self.publisher
+            .update_connections()
+            .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+        Ok((n, true))
+    }
+}
+
 impl<T: Message> Sender<T> for PubSubOut<T> {
     fn post(&mut self, msg: &T) -> Result<usize> {
-        // A subscriber joined or left: reconnect first, so no sample is lost to it.
-        let n = self.service.dynamic_config().number_of_subscribers();
-        if n != self.subscribers {
-            self.subscribers = n;
-            self.publisher
-                .update_connections()
-                .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
-        }
+        // Reconnect first, so no sample is lost to a subscriber that just joined.
+        let (n, _) = self.reconnect()?;
         self.wake.refresh()?;
         let delivered = self
             .publisher
@@ -93,6 +103,13 @@ impl<T: Message> Sender<T> for PubSubOut<T> {
             .dynamic_config()
             .number_of_subscribers()
             .min(self.wake.listeners())
+    }
+    fn connect(&mut self) -> Result<()> {
+        if self.reconnect()?.1 {
+            self.wake.refresh()?;
+            self.wake.notify()?;
+        }
+        Ok(())
     }
 }
 

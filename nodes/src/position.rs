@@ -116,7 +116,17 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(1));
     };
     if seen < scripted {
-        anyhow::bail!("only {seen} of the scenario's {scripted} scripted changes arrived");
+        // A first start without them would fly another flight than the scenario's. A restart
+        // (the topics' history gave back the last 16 per topic) flies on with what it has:
+        // a position loop with an older tuning beats none.
+        if args.restarts == 0 {
+            anyhow::bail!("only {seen} of the scenario's {scripted} scripted changes arrived");
+        }
+        tracing::warn!(
+            "restarted: {seen} of the scenario's {scripted} scripted changes given back; flying on"
+        );
+    } else if args.restarts > 0 && scripted > 0 {
+        tracing::info!("restarted: the scenario's {scripted} scripted changes given back");
     }
     ref_out.send(segment_msg(&side.segment(), 0, 0, 0))?;
     // A real vehicle (PX4 through the MAVLink bridge) starts where it is: the trajectory is

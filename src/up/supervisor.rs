@@ -141,32 +141,55 @@ impl<'a> Launcher<'a> {
 /// Send the scenario's scripted changes to position control, each for the step at which the
 /// in-process flight applies it (request ids 1, 2, ... in order). Sent once its request
 /// inboxes exist and before the plant starts, so a lockstep flight applies them exactly.
-fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
+/// The supervisor's ends of the change topics, kept for the whole flight: a sample is
+/// readable only while its publisher lives (a subscriber that has not yet connected to a
+/// publisher that is gone never sees what it sent — once in ~30 lockstep runs position_control
+/// got 1 of 2 scripted changes, then refused to fly), and the topics' history (16 per topic)
+/// hands a restarted position_control the changes again.
+struct ScriptedChanges {
+    gains: ipc::Outbox<GainsRequest>,
+    law: ipc::Outbox<LawRequest>,
+    traj: ipc::Outbox<TrajectoryRequest>,
+}
+
+impl ScriptedChanges {
+    /// Hand new subscribers (a restarted position_control, the recorder) the history.
+    fn connect(&mut self) -> Result<()> {
+        self.gains.connect()?;
+        self.law.connect()?;
+        self.traj.connect()
+    }
+}
+
+/// Send the scenario's scripted changes to position_control, each until it is delivered.
+fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<Option<ScriptedChanges>> {
     let d = &p.deployment;
     if d.scenario.changes.is_empty() {
-        return Ok(());
+        return Ok(None);
     }
     let sched = flight::sim::Schedule::new(&d.scenario.rates, d.scenario.duration_s);
-    let mut gains = bus.outbox::<GainsRequest>(Topic::Gains)?;
-    let mut law = bus.outbox::<LawRequest>(Topic::Law)?;
-    let mut traj = bus.outbox::<TrajectoryRequest>(Topic::Trajectory)?;
+    let mut out = ScriptedChanges {
+        gains: bus.outbox::<GainsRequest>(Topic::Gains)?,
+        law: bus.outbox::<LawRequest>(Topic::Law)?,
+        traj: bus.outbox::<TrajectoryRequest>(Topic::Trajectory)?,
+    };
     ipc::wait_until(
         "position_control to read its change requests",
         nodes::STARTUP,
-        || gains.consumers() >= 1 && law.consumers() >= 1 && traj.consumers() >= 1,
+        || out.gains.consumers() >= 1 && out.law.consumers() >= 1 && out.traj.consumers() >= 1,
     )?;
     // Each is sent until it is delivered: a subscriber counted as connected may not take a
     // sample for a moment after it appears (seen once in CI: 0 of 4 arrived; the outbox then
-    // reconnects on its next send), and position control is the only reader, so a delivery
-    // of 0 means "not yet", never a duplicate.
+    // reconnects on its next send), and position control is the only reader yet (the recorder
+    // starts after it), so a delivery of 0 means "not yet", never a duplicate.
     let deadline = std::time::Instant::now() + nodes::STARTUP;
     for (i, c) in d.scenario.changes.iter().enumerate() {
         let request = request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s));
         loop {
             let delivered = match &request {
-                Request::Gains(m) => gains.send(**m)?,
-                Request::Law(m) => law.send(*m)?,
-                Request::Trajectory(m) => traj.send(*m)?,
+                Request::Gains(m) => out.gains.send(**m)?,
+                Request::Law(m) => out.law.send(*m)?,
+                Request::Trajectory(m) => out.traj.send(*m)?,
             };
             if delivered >= 1 {
                 break;
@@ -181,7 +204,7 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<()> {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    Ok(())
+    Ok(Some(out))
 }
 
 /// What the run ended with.
@@ -208,6 +231,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     let launcher = Launcher::new(p)?;
     let _awake = KeepAwake::start(&d.keep_awake)?;
     let mut children = Children(Vec::new());
+    let mut scripted: Option<ScriptedChanges> = None;
     for process in d.graph().start_order() {
         children.0.push(Proc {
             process,
@@ -215,7 +239,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
             restarts: 0,
         });
         if process == Process::PositionControl {
-            send_scripted_changes(&bus, p)?;
+            scripted = send_scripted_changes(&bus, p)?;
         }
     }
     let started = Instant::now();
@@ -304,6 +328,9 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
             );
             proc.restarts += 1;
             proc.child = Some(launcher.spawn(proc.process, proc.restarts)?);
+        }
+        if let Some(s) = scripted.as_mut() {
+            s.connect()?;
         }
         if tty && last_status.elapsed() > Duration::from_millis(200) {
             last_status = Instant::now();
