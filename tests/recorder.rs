@@ -3,6 +3,8 @@
 //! sets QUADSTACK_PYTHON) and by our own reader. Channels, schemas, message counts per topic
 //! against what the flight published, and the values round trip exactly.
 
+mod common;
+use common::nest;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -227,22 +229,6 @@ fn sim_records_every_topic_and_the_independent_reader_reads_what_was_published()
         let k = t[0].as_u64().unwrap();
         assert_eq!(published.thrust[&k], t[1].as_f64().unwrap(), "thrust {k}");
     }
-}
-
-fn nest(flight: &str) -> String {
-    flight
-        .lines()
-        .map(|l| {
-            if let Some(rest) = l.strip_prefix("[[") {
-                format!("[[flight.{rest}")
-            } else if let Some(rest) = l.strip_prefix('[') {
-                format!("[flight.{rest}")
-            } else {
-                l.to_string()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n")
 }
 
 /// The scenario without the fusing estimator (lockstep processes fly it bit for bit as the

@@ -2,6 +2,8 @@
 //! own instance name (its own iceoryx2 prefix and services), kills and reaps what it started,
 //! and waits on conditions with a deadline.
 
+mod common;
+use common::nest;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
@@ -29,24 +31,6 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 /// Write a deployment file with the given flight and mode.
-/// The flight's sub-tables (`[rates]`, `[disturbances]`) become `[flight.rates]`, ..., and
-/// its arrays of tables (`[[changes]]`) `[[flight.changes]]`.
-fn nest(flight: &str) -> String {
-    flight
-        .lines()
-        .map(|l| {
-            if let Some(rest) = l.strip_prefix("[[") {
-                format!("[[flight.{rest}")
-            } else if let Some(rest) = l.strip_prefix('[') {
-                format!("[flight.{rest}")
-            } else {
-                l.to_string()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n")
-}
-
 fn deployment(name: &str, mode: &str, flight: &str) -> PathBuf {
     let flight = nest(flight);
     let p = tmp(name).join("d.toml");
