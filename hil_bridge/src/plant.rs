@@ -113,7 +113,7 @@ fn unpack(x: &X) -> Unpacked {
 }
 
 /// R = rot(q/|q|) for a quaternion not yet renormalised (eq. 7 from the quaternion).
-#[inline]
+#[inline(always)]
 fn rotation(q: &nalgebra::Quaternion<f64>) -> nalgebra::Matrix3<f64> {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     let s = 2.0 / (w * w + x * x + y * y + z * z);
@@ -140,8 +140,10 @@ pub struct Plant {
     mixer: Mixer,
     options: PlantOptions,
     state: PlantState,
-    /// Current true mass [kg] (changes with a mass step).
+    /// Current true mass [kg] (changes with a mass step), and its inverse (the acceleration
+    /// is evaluated five times a step).
     mass: f64,
+    inv_mass: f64,
     inertia: Vector3<f64>,
     /// 1/J, 1/τ_up, 1/τ_down: the derivative runs four times a step, so divisions are hoisted.
     inv_inertia: Vector3<f64>,
@@ -173,6 +175,7 @@ impl Plant {
                 rotor: Vector4::repeat(hover_rotor),
             },
             mass: vehicle.mass_kg,
+            inv_mass: 1.0 / vehicle.mass_kg,
             inertia: Vector3::from(vehicle.inertia_kg_m2),
             inv_inertia: Vector3::from(vehicle.inertia_kg_m2).map(|j| 1.0 / j),
             inv_tau_up: 1.0 / vehicle.motor_time_constant_up_s,
@@ -216,6 +219,7 @@ impl Plant {
     /// is taken to sit at the centre of mass.
     pub fn set_mass_kg(&mut self, m: f64) {
         self.mass = m;
+        self.inv_mass = 1.0 / m;
     }
     /// Set the external disturbance force (NED, N), added to the drag in h.
     pub fn set_external_force(&mut self, f: Vector3<f64>) {
@@ -238,7 +242,7 @@ impl Plant {
         self.wrench_from_rotors(&self.state.rotor)
     }
 
-    #[inline]
+    #[inline(always)]
     fn wrench_from_rotors(&self, rotor: &Vector4<f64>) -> (f64, Vector3<f64>) {
         let c = &self.rotor_coefficient;
         let t = [
@@ -266,7 +270,7 @@ impl Plant {
 
     /// Translational acceleration p̈ (eq. 12) at velocity `v`, attitude `r` and rotor speeds
     /// `rotor` (or the commanded thrust with ideal actuators). Returns (p̈, T, τ).
-    #[inline]
+    #[inline(always)]
     fn accel(
         &self,
         v: &Vector3<f64>,
@@ -290,12 +294,11 @@ impl Plant {
             h += r * f_b;
         }
         let r3 = r.column(2).into_owned();
-        let inv_m = 1.0 / self.mass;
-        (e3() * G + (h - r3 * thrust) * inv_m, torque) // eq. (12)
+        (e3() * G + (h - r3 * thrust) * self.inv_mass, torque) // eq. (12)
     }
 
     /// x' = f(x) for a held command and wind.
-    #[inline]
+    #[inline(always)]
     fn derivative(&self, x: &X, cmd: &Command, rotor_cmd: &Vector4<f64>, wind: &Vector3<f64>) -> X {
         let (_p, v, q, w, rotor) = unpack(x);
         let r = rotation(&q);

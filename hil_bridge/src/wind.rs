@@ -73,49 +73,92 @@ impl Dryden {
 
     /// Advance by `dt` and return the gust (u, v, w) [m/s] in the wind axes.
     pub fn step(&mut self, p: &DrydenParams, airspeed: f64, dt: f64) -> [f64; 3] {
+        self.step_with(&DrydenFilters::new(p, airspeed, dt))
+    }
+
+    /// Advance one step of the filters `f` ([`DrydenFilters::new`]): what [`Dryden::step`]
+    /// does, its coefficients computed once (three `exp` and seven square roots a step saved;
+    /// the same arithmetic in the same order, so the same gusts to the bit).
+    #[inline]
+    pub fn step_with(&mut self, f: &DrydenFilters) -> [f64; 3] {
         let n: [f64; 3] = [
             StandardNormal.sample(&mut self.rng),
             StandardNormal.sample(&mut self.rng),
             StandardNormal.sample(&mut self.rng),
         ];
-        // u: x' = -(V/L) x + σ √(2V/(πL)) · w(t); output x. Exact discretisation.
-        let a = airspeed / p.length[0];
-        let phi = (-a * dt).exp();
-        self.u = phi * self.u + p.sigma[0] * (1.0 - phi * phi).sqrt() * n[0];
-        let v_out = Self::second_order(&mut self.v, p.sigma[1], p.length[1], airspeed, dt, n[1]);
-        let w_out = Self::second_order(&mut self.w, p.sigma[2], p.length[2], airspeed, dt, n[2]);
+        self.u = f.u_phi * self.u + f.u_gain * n[0];
+        let v_out = f.v.step(&mut self.v, n[1]);
+        let w_out = f.w.step(&mut self.w, n[2]);
         [self.u, v_out, w_out]
     }
+}
 
-    /// H(s) = K (1 + √3 T s)/(1 + T s)², T = L/V, K = σ √(L/(πV)), as x' = A x + B w with
-    /// A = [[0, 1], [−1/T², −2/T]], B = [0, 1], y = (K/T²) (x₁ + √3 T x₂), and white noise
-    /// w of two-sided intensity π. The noise is applied as an exactly-integrated constant
-    /// over the step (zero-order hold of N(0, π/dt)): at dt ≪ T the output variance is σ².
-    fn second_order(
-        x: &mut Vector2<f64>,
-        sigma: f64,
-        length: f64,
-        airspeed: f64,
-        dt: f64,
-        n: f64,
-    ) -> f64 {
+/// The shaping filters' discrete coefficients for one set of intensities and scales, one
+/// airspeed and one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DrydenFilters {
+    /// u: x' = -(V/L) x + σ √(2V/(πL)) · w(t), discretised exactly: x ← φ x + σ √(1−φ²) n.
+    u_phi: f64,
+    u_gain: f64,
+    v: SecondOrder,
+    w: SecondOrder,
+}
+
+impl DrydenFilters {
+    pub fn new(p: &DrydenParams, airspeed: f64, dt: f64) -> Self {
+        let a = airspeed / p.length[0];
+        let phi = (-a * dt).exp();
+        Self {
+            u_phi: phi,
+            u_gain: p.sigma[0] * (1.0 - phi * phi).sqrt(),
+            v: SecondOrder::new(p.sigma[1], p.length[1], airspeed, dt),
+            w: SecondOrder::new(p.sigma[2], p.length[2], airspeed, dt),
+        }
+    }
+}
+
+/// H(s) = K (1 + √3 T s)/(1 + T s)², T = L/V, K = σ √(L/(πV)), as x' = A x + B w with
+/// A = [[0, 1], [−1/T², −2/T]], B = [0, 1], y = (K/T²) (x₁ + √3 T x₂), and white noise
+/// w of two-sided intensity π. The noise is applied as an exactly-integrated constant
+/// over the step (zero-order hold of N(0, π/dt)): at dt ≪ T the output variance is σ².
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SecondOrder {
+    /// Transition for the repeated pole at −λ, λ = 1/T.
+    phi: Matrix2<f64>,
+    /// Input integral ∫₀^dt e^{Aτ} B dτ for B = [0, 1].
+    g: Vector2<f64>,
+    /// √(π/dt): a standard normal sample to the held noise's level.
+    noise: f64,
+    /// K λ² and √3 T of the output.
+    out: f64,
+    lead: f64,
+}
+
+impl SecondOrder {
+    fn new(sigma: f64, length: f64, airspeed: f64, dt: f64) -> Self {
         let t = length / airspeed;
         let lam = 1.0 / t;
         let e = (-lam * dt).exp();
-        // Transition for a repeated pole at −λ.
-        let phi = Matrix2::new(
-            e * (1.0 + lam * dt),
-            e * dt,
-            -lam * lam * e * dt,
-            e * (1.0 - lam * dt),
-        );
-        // Input integral ∫₀^dt e^{Aτ} B dτ for B = [0, 1].
-        let g0 = (1.0 - e * (1.0 + lam * dt)) / (lam * lam);
-        let g1 = dt * e;
-        let w = n * (std::f64::consts::PI / dt).sqrt();
-        *x = phi * *x + Vector2::new(g0, g1) * w;
         let k = sigma * (length / (std::f64::consts::PI * airspeed)).sqrt();
-        k * lam * lam * (x[0] + 3f64.sqrt() * t * x[1])
+        Self {
+            phi: Matrix2::new(
+                e * (1.0 + lam * dt),
+                e * dt,
+                -lam * lam * e * dt,
+                e * (1.0 - lam * dt),
+            ),
+            g: Vector2::new((1.0 - e * (1.0 + lam * dt)) / (lam * lam), dt * e),
+            noise: (std::f64::consts::PI / dt).sqrt(),
+            out: k * lam * lam,
+            lead: 3f64.sqrt() * t,
+        }
+    }
+
+    #[inline]
+    fn step(&self, x: &mut Vector2<f64>, n: f64) -> f64 {
+        let w = n * self.noise;
+        *x = self.phi * *x + self.g * w;
+        self.out * (x[0] + self.lead * x[1])
     }
 }
 
@@ -181,9 +224,9 @@ pub struct Wind {
     axis_v: Vector3<f64>,
     airspeed: f64,
     current: Vector3<f64>,
-    /// Turbulence parameters and the altitude they were computed at (recomputed when the
-    /// altitude moves by more than [`PARAMS_REFRESH_M`]).
-    params: Option<(f64, DrydenParams)>,
+    /// The altitude and step the filters were computed for (recomputed when the altitude
+    /// moves by more than [`PARAMS_REFRESH_M`] or the step changes).
+    filters: Option<(f64, f64, DrydenFilters)>,
 }
 
 /// Altitude change that triggers a recomputation of the Dryden intensities and scales [m].
@@ -205,7 +248,7 @@ impl Wind {
             axis_v,
             airspeed: mean.norm().max(cfg.min_airspeed_m_s),
             current: mean,
-            params: None,
+            filters: None,
             cfg,
         }
     }
@@ -223,15 +266,16 @@ impl Wind {
             self.current = mean;
             return mean;
         }
-        let params = match self.params {
-            Some((h, p)) if (h - altitude_m).abs() <= PARAMS_REFRESH_M => p,
+        let filters = match self.filters {
+            Some((h, at, f)) if (h - altitude_m).abs() <= PARAMS_REFRESH_M && at == dt => f,
             _ => {
                 let p = DrydenParams::low_altitude(altitude_m, self.cfg.turbulence_w20_kt);
-                self.params = Some((altitude_m, p));
-                p
+                let f = DrydenFilters::new(&p, self.airspeed, dt);
+                self.filters = Some((altitude_m, dt, f));
+                f
             }
         };
-        let g = self.dryden.step(&params, self.airspeed, dt);
+        let g = self.dryden.step_with(&filters);
         self.current = mean + self.axis_u * g[0] + self.axis_v * g[1] + Vector3::z() * g[2];
         self.current
     }

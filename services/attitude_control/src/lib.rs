@@ -105,6 +105,8 @@ pub struct AttitudeController {
     max_thrust_n: f64,
     prev_omega_d: Option<Vector3<f64>>,
     omega_d_dot: Vector3<f64>,
+    /// The low-pass's coefficient and the (step, cut-off) it is for: an `exp` a step saved.
+    lp: (f64, f64, f64),
 }
 
 impl AttitudeController {
@@ -117,6 +119,7 @@ impl AttitudeController {
             max_thrust_n: vehicle.max_thrust_n(),
             prev_omega_d: None,
             omega_d_dot: Vector3::zeros(),
+            lp: (f64::NAN, f64::NAN, 0.0),
         }
     }
 
@@ -155,8 +158,11 @@ impl AttitudeController {
         if g.omega_d_dot_lp_hz > 0.0 {
             if let Some(prev) = self.prev_omega_d {
                 let raw = (omega_d - prev) / dt;
-                let a = 1.0 - (-2.0 * std::f64::consts::PI * g.omega_d_dot_lp_hz * dt).exp();
-                self.omega_d_dot += (raw - self.omega_d_dot) * a;
+                if self.lp.0 != dt || self.lp.1 != g.omega_d_dot_lp_hz {
+                    let a = 1.0 - (-2.0 * std::f64::consts::PI * g.omega_d_dot_lp_hz * dt).exp();
+                    self.lp = (dt, g.omega_d_dot_lp_hz, a);
+                }
+                self.omega_d_dot += (raw - self.omega_d_dot) * self.lp.2;
             }
         }
         self.prev_omega_d = Some(omega_d);
