@@ -284,8 +284,18 @@ fn up_records_the_running_stack_and_counts_what_it_missed() {
             .get(&format!("missed {ch}"))
             .map_or(0, |n| n.parse().unwrap())
     };
+    // Read but dropped before the writer (its queue full), all channels together: counted too.
+    let dropped: u64 = ours.metadata["recorder"]["dropped (writer queue full)"]
+        .parse()
+        .unwrap();
     let got = ours.messages("/state");
-    assert_eq!(got.len() as u64 + missed("/state"), steps, "/state");
+    let seen = got.len() as u64 + missed("/state");
+    assert!(
+        seen <= steps && seen + dropped >= steps,
+        "/state: {} recorded, {} missed, {dropped} dropped of {steps}",
+        got.len(),
+        missed("/state")
+    );
     assert!(
         got.len() as u64 > steps / 2,
         "the recorder kept up with less than half the states"

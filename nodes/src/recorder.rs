@@ -162,6 +162,13 @@ impl<W: Write + Seek> FlightRecorder<W> {
         }
     }
 
+    /// Samples read but dropped before the writer (its queue full).
+    pub fn set_dropped(&mut self, n: u64) {
+        if let Some(l) = self.log.as_mut() {
+            l.set_dropped(n);
+        }
+    }
+
     /// What is written so far.
     pub fn summary(&self) -> Option<Summary> {
         self.log.as_ref().map(Log::summary)
@@ -467,8 +474,8 @@ enum Sample {
     Vehicle(VehicleCommand),
     Link(Box<LinkStatus>),
     Health(Box<Health>),
-    /// Samples never seen, per topic, so far.
-    Missed(Vec<(Topic, u64)>),
+    /// Samples never seen, per topic, so far; and those read but dropped before the writer.
+    Missed(Vec<(Topic, u64)>, u64),
 }
 
 fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
@@ -486,10 +493,11 @@ fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
         Sample::Vehicle(m) => rec.message(Topic::VehicleCommand, &m),
         Sample::Link(m) => rec.message(Topic::LinkStatus, &*m),
         Sample::Health(m) => rec.message(Topic::Health, &*m),
-        Sample::Missed(v) => {
+        Sample::Missed(v, dropped) => {
             for (t, n) in v {
                 rec.set_missed(t, n);
             }
+            rec.set_dropped(dropped);
         }
     }
 }
@@ -628,7 +636,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
             health.last_refusal = put_text(&format!("recording stopped: {e}"));
         } else if total != reported_missed {
             reported_missed = total;
-            send(Sample::Missed(missed));
+            send(Sample::Missed(missed, dropped.get()));
             health.rejected = total;
             health.last_refusal = put_text(&format!(
                 "{total} samples missed ({} behind the writer)",
@@ -639,7 +647,9 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
     }
     // The flight has ended: what its producers wrote last.
     chain.drain(&bus, &send)?;
-    send(Sample::Missed(chain.missed()));
+    // The last count waits for room (the writer is draining): the file's metadata has it even
+    // when the queue was full to the end. An error means the writer has gone (it panicked).
+    let _ = tx.send(Sample::Missed(chain.missed(), dropped.get()));
     drop(tx);
     if writer.join().is_err() {
         tracing::error!(

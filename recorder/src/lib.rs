@@ -64,6 +64,9 @@ pub struct Summary {
     /// Per channel read from a newest-value topic: samples its producer wrote that the
     /// reader never saw ([`Log::set_missed`]).
     pub missed: BTreeMap<String, u64>,
+    /// Samples the recorder read but could not write in time (its writer's queue was full),
+    /// all channels together ([`Log::set_dropped`]).
+    pub dropped: u64,
     pub bytes: u64,
     /// Log time of the last message [ns].
     pub end_ns: u64,
@@ -71,7 +74,7 @@ pub struct Summary {
 
 impl Summary {
     pub fn missed_total(&self) -> u64 {
-        self.missed.values().sum()
+        self.missed.values().sum::<u64>() + self.dropped
     }
 }
 
@@ -87,6 +90,7 @@ pub struct Log<W: Write + Seek> {
     channels: BTreeMap<String, (u16, u64)>,
     schemas: BTreeMap<String, u16>,
     missed: BTreeMap<String, u64>,
+    dropped: u64,
     sequence: u32,
     next_static_tf_ns: u64,
     end_ns: u64,
@@ -121,6 +125,7 @@ impl<W: Write + Seek> Log<W> {
             channels: BTreeMap::new(),
             schemas: BTreeMap::new(),
             missed: BTreeMap::new(),
+            dropped: 0,
             sequence: 0,
             next_static_tf_ns: 0,
             end_ns: 0,
@@ -292,6 +297,12 @@ impl<W: Write + Seek> Log<W> {
         self.missed.insert(channel_of(topic), n);
     }
 
+    /// How many samples were read but dropped before the writer (its queue full): kept in
+    /// the `recorder` metadata as `dropped (writer queue full)`.
+    pub fn set_dropped(&mut self, n: u64) {
+        self.dropped = n;
+    }
+
     /// What has been written so far.
     pub fn summary(&self) -> Summary {
         Summary {
@@ -301,6 +312,7 @@ impl<W: Write + Seek> Log<W> {
                 .map(|(k, (_, n))| (k.clone(), *n))
                 .collect(),
             missed: self.missed.clone(),
+            dropped: self.dropped,
             bytes: 0,
             end_ns: self.end_ns,
         }
@@ -317,6 +329,7 @@ impl<W: Write + Seek> Log<W> {
         for (k, n) in &s.missed {
             m.insert(format!("missed {k}"), n.to_string());
         }
+        m.insert("dropped (writer queue full)".into(), s.dropped.to_string());
         self.metadata("recorder", m)?;
         self.w.finish()?;
         Ok(s)
