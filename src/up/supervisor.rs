@@ -232,6 +232,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     let _awake = KeepAwake::start(&d.keep_awake)?;
     let mut children = Children(Vec::new());
     let mut scripted: Option<ScriptedChanges> = None;
+    let mut connect_failed = false;
     for process in d.graph().start_order() {
         children.0.push(Proc {
             process,
@@ -329,8 +330,17 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
             proc.restarts += 1;
             proc.child = Some(launcher.spawn(proc.process, proc.restarts)?);
         }
+        // A failed hand-over (a subscriber's connection could not be made) is not worth the
+        // flight: said once, tried again every tick.
         if let Some(s) = scripted.as_mut() {
-            s.connect()?;
+            match s.connect() {
+                Ok(()) => connect_failed = false,
+                Err(e) if !connect_failed => {
+                    connect_failed = true;
+                    tracing::warn!("handing the scripted changes to a new reader: {e}");
+                }
+                Err(_) => {}
+            }
         }
         if tty && last_status.elapsed() > Duration::from_millis(200) {
             last_status = Instant::now();
