@@ -216,6 +216,16 @@ struct Counts {
 }
 
 /// The process: run until stopped.
+/// Whether a position_control node of this instance is alive (its iceoryx2 node; a failed
+/// look counts as alive: the request then goes out and is answered or times out).
+fn position_control_alive(bus: &ipc::Bus) -> bool {
+    ipc::Bus::live_nodes(bus.instance()).map_or(true, |nodes| {
+        nodes
+            .iter()
+            .any(|(name, _)| name == Process::PositionControl.name())
+    })
+}
+
 pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
     let g = &d.ground_link;
     let id = g.vehicle_id.clone();
@@ -375,6 +385,15 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                     .unwrap_or_default();
                 match handle(&suffix, &body, &control, &g.geofence) {
                     Ok(Handled::Reply(v)) => reply_to(&query, v.to_string().into_bytes()),
+                    // Only to a running position_control: a request sent while none is
+                    // (a restart's window) would stay in the topic's history and be applied
+                    // by the next one, after the operator was told it was not; and the
+                    // flight recorder reads these topics too, so a delivery alone does not
+                    // say position_control heard it.
+                    Ok(Handled::Send(..)) if !position_control_alive(&bus) => {
+                        counts.refused += 1;
+                        reply_to(&query, error("position_control is not running"));
+                    }
                     Ok(Handled::Send(what, kind)) => {
                         next_id += 1;
                         let sent = match request_of(&what, next_id, 0) {

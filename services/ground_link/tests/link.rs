@@ -61,3 +61,76 @@ fn a_ground_station_reads_and_changes_a_flying_stack() {
     assert!(out.contains("quadstack/t1/telemetry/state"), "{out}");
     assert!(out.contains("position_ned_m"), "{out}");
 }
+
+/// Kills and reaps its processes, and removes the instance, on drop.
+struct Procs(Vec<std::process::Child>, String);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = ipc::Bus::kill_and_purge(&self.1);
+    }
+}
+
+/// With no position_control running (the window of a restart, here: none started), a change
+/// is refused at once, naming why, and never sent: it cannot wait in the topic's history for
+/// the next position_control to apply after the operator was told it was not. The flight
+/// recorder reads the change topics too, so its delivery must not pass for position_control's.
+#[test]
+fn a_change_with_no_position_control_running_is_refused_and_not_sent() {
+    let dir = std::env::temp_dir().join(format!("quadstack-glnopos-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = ipc::free_loopback_ports(1).unwrap()[0];
+    let dep = dir.join("d.toml");
+    std::fs::write(
+        &dep,
+        format!(
+            "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\", \"recorder\"]\n\
+             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\nencoding = \"json\"\n\
+             [recorder]\npath = \"{}\"\n\
+             [flight]\nlaw = \"PID\"\nduration_s = 60.0\ntrajectory = {{ kind = \"hover\" }}\n",
+            dir.join("rec.mcap").display()
+        ),
+    )
+    .unwrap();
+    let instance = format!("glnopos{}", std::process::id());
+    let bin = common::quadstack().parent().unwrap().to_path_buf();
+    let spawn = |name: &str| {
+        std::process::Command::new(bin.join(name))
+            .arg("--deployment")
+            .arg(&dep)
+            .arg("--instance")
+            .arg(&instance)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let procs = Procs(
+        vec![spawn("recorder"), spawn("ground_link")],
+        instance.clone(),
+    );
+    common::ready(port);
+    // The recorder is reading the gains topic: a send would be delivered to it.
+    common::wait_until(
+        "the recorder's node",
+        std::time::Duration::from_secs(30),
+        || {
+            ipc::Bus::live_nodes(&instance)
+                .unwrap()
+                .iter()
+                .any(|(n, _)| n == "recorder")
+        },
+    );
+    let o = gcs(port, &["gains", "set", "PID", "kp=6"]);
+    assert!(!o.status.success(), "accepted with no position_control");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("position_control is not running"), "{err}");
+    let v = json(&gcs(port, &["gains", "get", "PID"]));
+    assert_eq!(v["gains"]["kp"], 5.0, "{v}");
+    drop(procs);
+    let _ = std::fs::remove_dir_all(&dir);
+}
