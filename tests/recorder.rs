@@ -4,7 +4,7 @@
 //! against what the flight published, and the values round trip exactly.
 
 mod common;
-use common::nest;
+use common::{nest, serial};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,13 +13,6 @@ use flight::sim::Tap;
 use hil_bridge::Command as Cmd;
 use serde_json::Value;
 use vehicle::State;
-
-/// One at a time: the lockstep recorder shares two cores with its stack, and a flight
-/// recorded beside it would take its CPU.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_quadstack"))

@@ -3,18 +3,12 @@
 //! and waits on conditions with a deadline.
 
 mod common;
-use common::nest;
+use common::{nest, serial};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
 use flight::deployment::Deployment;
-
-/// The stacks of these tests run one at a time: each is several processes on a 2-core machine.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -70,10 +70,11 @@ impl<T: Message> PubSubOut<T> {
         if n == self.subscribers {
             return Ok((n, false));
         }
-        self.subscribers = n;
+        // Counted only once connected, so a failed attempt is made again next time.
         self.publisher
             .update_connections()
             .map_err(|e| anyhow!("connecting on {}: {e:?}", self.topic.name()))?;
+        self.subscribers = n;
         Ok((n, true))
     }
 }

@@ -177,13 +177,7 @@ impl<W: Write + Seek> FlightRecorder<W> {
     /// A change's answer: on `/change_result`, and kept for the `changes` metadata.
     pub fn change(&mut self, m: &ChangeResult) {
         self.message(Topic::ChangeResult, m);
-        let what = match m.what {
-            1 => "gains",
-            2 => "law",
-            3 => "trajectory",
-            4 => "vehicle command",
-            _ => "change",
-        };
+        let what = ChangeKind::from_index(m.what).map_or("change", ChangeKind::name);
         let outcome = if m.accepted == 1 {
             format!("applied, version {}", m.version)
         } else {
@@ -571,14 +565,15 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
                         .map(|(k, n)| format!("{k} {n}"))
                         .collect();
                     tracing::info!(
-                        "wrote {} messages on {} channels to {shown}; samples missed: {}",
+                        "wrote {} messages on {} channels to {shown}; samples missed: {}; dropped before the writer: {}",
                         s.messages.values().sum::<u64>(),
                         s.messages.len(),
                         if missed.is_empty() {
                             "none".to_string()
                         } else {
                             missed.join(", ")
-                        }
+                        },
+                        s.dropped
                     );
                 }
                 Err(e) => {

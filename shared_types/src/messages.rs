@@ -256,6 +256,27 @@ pub enum ChangeKind {
     Vehicle = 4,
 }
 
+impl ChangeKind {
+    pub const ALL: [ChangeKind; 4] = [
+        ChangeKind::Gains,
+        ChangeKind::Law,
+        ChangeKind::Trajectory,
+        ChangeKind::Vehicle,
+    ];
+    pub fn from_index(i: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| *k as u32 == i)
+    }
+    /// What the change is, in words (logs, the recorder's `changes` metadata).
+    pub fn name(self) -> &'static str {
+        match self {
+            ChangeKind::Gains => "gains",
+            ChangeKind::Law => "law",
+            ChangeKind::Trajectory => "trajectory",
+            ChangeKind::Vehicle => "vehicle command",
+        }
+    }
+}
+
 /// What a ground station asks of PX4 through the MAVLink bridge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]

@@ -138,9 +138,6 @@ impl<'a> Launcher<'a> {
     }
 }
 
-/// Send the scenario's scripted changes to position control, each for the step at which the
-/// in-process flight applies it (request ids 1, 2, ... in order). Sent once its request
-/// inboxes exist and before the plant starts, so a lockstep flight applies them exactly.
 /// The supervisor's ends of the change topics, kept for the whole flight: a sample is
 /// readable only while its publisher lives (a subscriber that has not yet connected to a
 /// publisher that is gone never sees what it sent — once in ~30 lockstep runs position_control
@@ -161,7 +158,9 @@ impl ScriptedChanges {
     }
 }
 
-/// Send the scenario's scripted changes to position_control, each until it is delivered.
+/// Send the scenario's scripted changes to position control, each for the step at which the
+/// in-process flight applies it (request ids 1, 2, ... in order). Sent once its request
+/// inboxes exist and before the plant starts, so a lockstep flight applies them exactly.
 fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<Option<ScriptedChanges>> {
     let d = &p.deployment;
     if d.scenario.changes.is_empty() {

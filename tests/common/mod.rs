@@ -18,3 +18,10 @@ pub fn nest(flight: &str) -> String {
         .collect::<Vec<_>>()
         .join("\n")
 }
+
+/// The flights of one test binary run one at a time: each is several processes (or a
+/// recorder beside its stack) on a 2-core machine, and a flight beside it would take its CPU.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}

@@ -215,7 +215,6 @@ struct Counts {
     last_refusal: String,
 }
 
-/// The process: run until stopped.
 /// Whether a position_control node of this instance is alive (its iceoryx2 node; a failed
 /// look counts as alive: the request then goes out and is answered or times out).
 fn position_control_alive(bus: &ipc::Bus) -> bool {
@@ -226,6 +225,7 @@ fn position_control_alive(bus: &ipc::Bus) -> bool {
     })
 }
 
+/// The process: run until stopped.
 pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
     let g = &d.ground_link;
     let id = g.vehicle_id.clone();
