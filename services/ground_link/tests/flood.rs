@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-const FLIGHT: &str = "law = \"PID\"\nduration_s = 900.0\ntrajectory = { kind = \"circular\" }";
+const FLIGHT: &str = "law = \"PID\"\nduration_s = 240.0\ntrajectory = { kind = \"circular\" }";
 
 fn wait_exit(s: &mut common::Stack) {
     let c = s.child.as_mut().unwrap();
