@@ -11,6 +11,27 @@ fn fin(xs: &[f64]) -> bool {
     xs.iter().all(|x| x.is_finite())
 }
 
+/// A message type's ports, compiled here (see [`Message::open_sender`]).
+macro_rules! ports {
+    () => {
+        #[inline(never)]
+        fn open_sender(
+            bus: &crate::Bus,
+            topic: Topic,
+        ) -> anyhow::Result<Box<dyn crate::Sender<Self>>> {
+            crate::ports::open_sender::<Self>(bus, topic)
+        }
+        #[inline(never)]
+        fn open_receiver(
+            bus: &crate::Bus,
+            topic: Topic,
+            listen: bool,
+        ) -> anyhow::Result<Option<Box<dyn crate::Receiver<Self>>>> {
+            crate::ports::open_receiver::<Self>(bus, topic, listen)
+        }
+    };
+}
+
 macro_rules! message {
     ($t:ty, $($field:ident),*) => {
         impl Message for $t {
@@ -20,6 +41,7 @@ macro_rules! message {
             fn seq(&self) -> u64 { self.seq }
             #[inline]
             fn is_finite(&self) -> bool { true $(&& fin(&self.$field[..]))* }
+            ports!();
         }
     };
 }
@@ -57,6 +79,7 @@ macro_rules! message_with {
                 let $m = self;
                 $finite
             }
+            ports!();
         }
     };
 }

@@ -32,6 +32,7 @@ pub mod udp;
 use std::time::Duration;
 
 use iceoryx2::prelude::ZeroCopySend;
+use shared_types::Topic;
 
 pub use board::Slot;
 pub use inbox::{DuePoll, Inbox, Outbox, Received};
@@ -53,6 +54,18 @@ pub trait Message:
     fn seq(&self) -> u64;
     /// Every floating-point field is finite.
     fn is_finite(&self) -> bool;
+    /// This type's producer port on `topic` ([`Bus::sender`]). Implemented for each message
+    /// type in this crate ([`convert`]), so the transports' generic code is compiled here
+    /// once per type and not again in every crate that opens a port.
+    #[doc(hidden)]
+    fn open_sender(bus: &Bus, topic: Topic) -> anyhow::Result<Box<dyn Sender<Self>>>;
+    /// This type's consumer port on `topic` ([`Bus::receiver`], [`Bus::try_watch`]).
+    #[doc(hidden)]
+    fn open_receiver(
+        bus: &Bus,
+        topic: Topic,
+        listen: bool,
+    ) -> anyhow::Result<Option<Box<dyn Receiver<Self>>>>;
 }
 
 /// Wait until `fd` is readable, `timeout` passes or a signal interrupts (that is not an

@@ -17,6 +17,36 @@ use crate::{Bus, Inbox, Message, Outbox};
 /// How long [`Bus::inbox`] waits for the producer of a board topic to create it.
 pub const OPEN_WAIT: std::time::Duration = std::time::Duration::from_secs(20);
 
+/// The producer's port of `topic` for `T`. Generic, but called only from `T`'s
+/// [`Message::open_sender`] in this crate ([`crate::convert`]): iceoryx2's generic services are
+/// compiled once, in `ipc`, rather than again in every crate that opens a port (which, with
+/// release builds not sharing generic instances between crates, nearly doubled the build of
+/// `nodes`, `ground_link` and the tests that start a bus).
+pub(crate) fn open_sender<T: Message>(bus: &Bus, topic: Topic) -> Result<Box<dyn Sender<T>>> {
+    Ok(match (bus.link_for(topic), topic.delivery()) {
+        (Some(l), _) => Box::new(LinkSender::new(l.sender(topic.name())?)),
+        (None, Delivery::Newest) => Box::new(BoardOut::<T>::new(bus, topic)?),
+        (None, Delivery::Queued) => Box::new(PubSubOut::<T>::new(bus, topic)?),
+    })
+}
+
+/// The consumer's port of `topic` for `T` (`None` while a board's producer has not made it);
+/// `listen`: a board reader with a wake-up listener (a watcher polls without one). As
+/// [`open_sender`], called only from [`Message::open_receiver`].
+pub(crate) fn open_receiver<T: Message>(
+    bus: &Bus,
+    topic: Topic,
+    listen: bool,
+) -> Result<Option<Box<dyn Receiver<T>>>> {
+    Ok(match (bus.link_for(topic), topic.delivery()) {
+        (Some(l), _) => Some(Box::new(LinkReceiver::new(l.receiver(topic.name())?))),
+        (None, Delivery::Newest) => {
+            BoardIn::<T>::new(bus, topic, listen)?.map(|b| Box::new(b) as Box<dyn Receiver<T>>)
+        }
+        (None, Delivery::Queued) => Some(Box::new(PubSubIn::<T>::new(bus, topic)?)),
+    })
+}
+
 impl Bus {
     fn link_for(&self, topic: Topic) -> Option<&Arc<dyn Link>> {
         self.link().filter(|_| topic.is_chain())
@@ -24,22 +54,12 @@ impl Bus {
 
     /// The producer's port of `topic` on its transport.
     pub fn sender<T: Message>(&self, topic: Topic) -> Result<Box<dyn Sender<T>>> {
-        Ok(match (self.link_for(topic), topic.delivery()) {
-            (Some(l), _) => Box::new(LinkSender::new(l.sender(topic.name())?)),
-            (None, Delivery::Newest) => Box::new(BoardOut::<T>::new(self, topic)?),
-            (None, Delivery::Queued) => Box::new(PubSubOut::<T>::new(self, topic)?),
-        })
+        T::open_sender(self, topic)
     }
 
     /// The consumer's port of `topic`; `None` while a board's producer has not made it.
     pub fn receiver<T: Message>(&self, topic: Topic) -> Result<Option<Box<dyn Receiver<T>>>> {
-        Ok(match (self.link_for(topic), topic.delivery()) {
-            (Some(l), _) => Some(Box::new(LinkReceiver::new(l.receiver(topic.name())?))),
-            (None, Delivery::Newest) => {
-                BoardIn::<T>::new(self, topic, true)?.map(|b| Box::new(b) as Box<dyn Receiver<T>>)
-            }
-            (None, Delivery::Queued) => Some(Box::new(PubSubIn::<T>::new(self, topic)?)),
-        })
+        T::open_receiver(self, topic, true)
     }
 
     /// A watcher of `topic` (a monitor, the recorder): on iceoryx2 a board reader without a
@@ -47,11 +67,7 @@ impl Bus {
     /// while the producer has not made the board. Other topics and transports: as
     /// [`Bus::try_inbox`].
     pub fn try_watch<T: Message>(&self, topic: Topic) -> Result<Option<Inbox<T>>> {
-        if self.link_for(topic).is_none() && topic.delivery() == Delivery::Newest {
-            return Ok(BoardIn::<T>::new(self, topic, false)?
-                .map(|b| Inbox::new(topic, Box::new(b) as Box<dyn Receiver<T>>)));
-        }
-        self.try_inbox(topic)
+        Ok(T::open_receiver(self, topic, false)?.map(|p| Inbox::new(topic, p)))
     }
 
     /// A producer of `topic`.
