@@ -5,7 +5,8 @@
 //!
 //! - [`link::ZenohLink`] and the `zenoh_node` binary: the stack's processes with their
 //!   control chain over Zenoh, the same process code (`nodes`) around the same laws and plant;
-//! - `zenoh_bench`: the Zenoh side of `quadstack bench ipc`'s one-hop and ring measurements.
+//! - the Zenoh side of `quadstack bench ipc`'s one-hop and ring measurements is the
+//!   `zenoh_bench` package beside this one (`transports/zenoh_bench`).
 //!
 //! The ground station gateway (`services/ground_link`) is a different thing: it bridges the
 //! stack to remote ground stations and comes with its own issue.
