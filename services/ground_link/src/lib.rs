@@ -26,6 +26,7 @@
 //! own tokio runtime; this process's one thread reads the stack, answers queries from the
 //! queryables' channels and publishes, never blocking on a client.
 
+pub mod client;
 pub mod requests;
 
 use std::collections::BTreeMap;

@@ -6,7 +6,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use zenoh::Wait;
+use ground_link::client;
 
 const FLIGHT: &str = "law = \"PID\"\nduration_s = 240.0\ntrajectory = { kind = \"circular\" }";
 
@@ -39,13 +39,8 @@ fn a_flood_of_bad_requests_changes_nothing_in_lockstep() {
 
     let (mut b, port) = common::start_with("fb", "lockstep", FLIGHT, Some(&jb));
     common::ready(port);
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"client\"").unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
-        .unwrap();
-    let session = zenoh::open(c).wait().unwrap();
+    let c = client::client_config(&format!("tcp/127.0.0.1:{port}"), None, None).unwrap();
+    let session = client::open(c).unwrap();
     let big = vec![b'{'; 70 * 1024];
     let bodies: Vec<(&str, Vec<u8>)> = vec![
         ("gains/PID/set", b"{\"kp\": -1.0}".to_vec()),
@@ -71,12 +66,14 @@ fn a_flood_of_bad_requests_changes_nothing_in_lockstep() {
     let mut inflight = Vec::new();
     while b.child.as_mut().unwrap().try_wait().unwrap().is_none() {
         let (k, body) = &bodies[sent as usize % bodies.len()];
-        let r = session
-            .get(format!("quadstack/t1/{k}"))
-            .payload(body.clone())
-            .timeout(Duration::from_secs(2))
-            .wait()
-            .unwrap();
+        let r = client::query(
+            &session,
+            &format!("quadstack/t1/{k}"),
+            Some(body.clone()),
+            Duration::from_secs(2),
+            false,
+        )
+        .unwrap();
         inflight.push(r);
         sent += 1;
         if inflight.len() >= 32 {

@@ -6,9 +6,9 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail, Result};
 use clap::{Parser, Subcommand};
+use ground_link::client::{self, client_config};
 use ground_link::configure;
 use serde_json::{json, Value};
-use zenoh::Wait;
 
 #[derive(Parser)]
 #[command(name = "gcs", about = "quadstack ground station over Zenoh")]
@@ -159,9 +159,7 @@ fn router(listen: &str) -> Result<()> {
             ("listen/endpoints", json!([listen])),
         ],
     )?;
-    let _session = zenoh::open(c)
-        .wait()
-        .map_err(|e| anyhow!("router on {listen}: {e}"))?;
+    let _session = client::open(c).map_err(|e| anyhow!("router on {listen}: {e}"))?;
     eprintln!("gcs router: listening on {listen}");
     loop {
         std::thread::sleep(Duration::from_secs(3600));
@@ -186,10 +184,10 @@ fn fleet(
     seconds: Option<f64>,
     as_json: bool,
 ) -> Result<()> {
-    let sub = session
-        .declare_subscriber(format!("quadstack/{}/telemetry/**", vehicle.unwrap_or("*")))
-        .wait()
-        .map_err(|e| anyhow!("subscribing: {e}"))?;
+    let sub = client::subscribe(
+        session,
+        &format!("quadstack/{}/telemetry/**", vehicle.unwrap_or("*")),
+    )?;
     let start = std::time::Instant::now();
     let mut table: std::collections::BTreeMap<String, Seen> = Default::default();
     let mut last_print = std::time::Instant::now();
@@ -276,10 +274,7 @@ fn print_fleet(t: &std::collections::BTreeMap<String, Seen>, as_json: bool) {
 
 /// One phase of `load`: the health telemetry over `seconds`.
 fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value> {
-    let sub = session
-        .declare_subscriber(format!("quadstack/{vehicle}/telemetry/health"))
-        .wait()
-        .map_err(|e| anyhow!("subscribing to health: {e}"))?;
+    let sub = client::subscribe(session, &format!("quadstack/{vehicle}/telemetry/health"))?;
     let start = std::time::Instant::now();
     // Per process: its first and last report in the phase (time, report), the worst p99.
     let mut first: std::collections::BTreeMap<String, (f64, Value)> = Default::default();
@@ -383,12 +378,11 @@ fn load(
     let mut sessions = Vec::new();
     for _ in 0..n {
         sessions.push(
-            zenoh::open(client_config(
+            client::open(client_config(
                 &cli.connect,
                 cli.user.as_deref(),
                 cli.ca.as_deref(),
             )?)
-            .wait()
             .map_err(|e| anyhow!("subscriber session: {e}"))?,
         );
     }
@@ -403,23 +397,23 @@ fn load(
             let sent = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
             let flooder = {
                 let (stop, sent) = (stop.clone(), sent.clone());
-                let s = zenoh::open(client_config(
+                let s = client::open(client_config(
                     &cli.connect,
                     cli.user.as_deref(),
                     cli.ca.as_deref(),
                 )?)
-                .wait()
                 .map_err(|e| anyhow!("flood session: {e}"))?;
                 let key = format!("quadstack/{vehicle}/gains/PID/set");
                 std::thread::spawn(move || {
                     let mut inflight = Vec::new();
                     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                        if let Ok(r) = s
-                            .get(key.as_str())
-                            .payload("{\"kp\": -1.0}")
-                            .timeout(Duration::from_secs(1))
-                            .wait()
-                        {
+                        if let Ok(r) = client::query(
+                            &s,
+                            &key,
+                            Some(b"{\"kp\": -1.0}".to_vec()),
+                            Duration::from_secs(1),
+                            false,
+                        ) {
                             inflight.push(r);
                         }
                         sent.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -441,11 +435,7 @@ fn load(
         }
         let subs = sessions
             .iter()
-            .map(|s| {
-                s.declare_subscriber(format!("quadstack/{vehicle}/telemetry/**"))
-                    .wait()
-                    .map_err(|e| anyhow!("subscribing: {e}"))
-            })
+            .map(|s| client::subscribe(s, &format!("quadstack/{vehicle}/telemetry/**")))
             .collect::<Result<Vec<_>>>()?;
         let loaded = phase(session, vehicle, seconds)?;
         let received: usize = subs.iter().map(|sub| sub.len()).sum();
@@ -462,52 +452,15 @@ fn load(
     Ok(())
 }
 
-/// A Zenoh client connecting to `endpoint` only (multicast scouting off), authenticated as
-/// `user` when given (password from QUADSTACK_GCS_PASSWORD).
-fn client_config(
-    endpoint: &str,
-    user: Option<&str>,
-    ca: Option<&std::path::Path>,
-) -> Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    if let Some(ca) = ca {
-        configure(
-            &mut c,
-            &[("transport/link/tls/root_ca_certificate", json!(ca))],
-        )?;
-    }
-    if let Some(u) = user {
-        let pw = std::env::var("QUADSTACK_GCS_PASSWORD")
-            .map_err(|_| anyhow!("--user {u}: set the password in QUADSTACK_GCS_PASSWORD"))?;
-        configure(
-            &mut c,
-            &[
-                ("transport/auth/usrpwd/user", json!(u)),
-                ("transport/auth/usrpwd/password", json!(pw)),
-            ],
-        )?;
-    }
-    configure(
-        &mut c,
-        &[
-            ("mode", json!("client")),
-            ("scouting/multicast/enabled", json!(false)),
-            ("connect/endpoints", json!([endpoint])),
-        ],
-    )?;
-    Ok(c)
-}
-
 fn run(cli: Cli) -> Result<()> {
     if let What::Router { listen } = &cli.what {
         return router(listen);
     }
-    let session = zenoh::open(client_config(
+    let session = client::open(client_config(
         &cli.connect,
         cli.user.as_deref(),
         cli.ca.as_deref(),
     )?)
-    .wait()
     .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
     let needs_vehicle = !matches!(
         cli.what,
@@ -521,16 +474,13 @@ fn run(cli: Cli) -> Result<()> {
     let timeout = Duration::from_secs_f64(cli.timeout);
     let query = |suffix: &str, body: Option<Value>| -> Result<Value> {
         // Commands: reliable, express, above telemetry (the reply carries the query's QoS).
-        let mut g = session
-            .get(key(suffix))
-            .timeout(timeout)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .priority(zenoh::qos::Priority::InteractiveHigh)
-            .express(true);
-        if let Some(b) = body {
-            g = g.payload(b.to_string());
-        }
-        let replies = g.wait().map_err(|e| anyhow!("query {suffix}: {e}"))?;
+        let replies = client::query(
+            &session,
+            &key(suffix),
+            body.map(|b| b.to_string().into_bytes()),
+            timeout,
+            true,
+        )?;
         let Ok(r) = replies.recv() else {
             bail!(
                 "no answer from vehicle `{}` on {suffix} within {timeout:?}",
@@ -581,10 +531,7 @@ fn run(cli: Cli) -> Result<()> {
         } => fleet(&session, cli.vehicle.as_deref(), seconds, json),
         What::Router { .. } => Ok(()),
         What::Watch { count, .. } => {
-            let sub = session
-                .declare_subscriber(key("telemetry/**"))
-                .wait()
-                .map_err(|e| anyhow!("subscribing: {e}"))?;
+            let sub = client::subscribe(&session, &key("telemetry/**"))?;
             let mut n = 0;
             while count.is_none_or(|c| n < c) {
                 let s = sub.recv().map_err(|e| anyhow!("telemetry: {e}"))?;
