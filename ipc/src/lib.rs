@@ -46,7 +46,8 @@ pub use signals::{
 pub use stats::LoopStats;
 
 /// A message an inbox can check: finite fields, a timestamp, a step; and the wire codec's
-/// name for it.
+/// name for it. Implemented here for every message of `shared_types` ([`convert`]), and only
+/// here: its ports are opened through it.
 pub trait Message:
     Copy + Default + std::fmt::Debug + ZeroCopySend + shared_types::wire::Wire + 'static
 {
