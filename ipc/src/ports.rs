@@ -19,9 +19,9 @@ pub const OPEN_WAIT: std::time::Duration = std::time::Duration::from_secs(20);
 
 /// The producer's port of `topic` for `T`. Generic, but called only from `T`'s
 /// [`Message::open_sender`] in this crate ([`crate::convert`]): iceoryx2's generic services are
-/// compiled once, in `ipc`, rather than again in every crate that opens a port (which, with
-/// release builds not sharing generic instances between crates, nearly doubled the build of
-/// `nodes`, `ground_link` and the tests that start a bus).
+/// compiled once, in `ipc`, rather than again in every crate that opens a port (release builds
+/// share no generic instances between crates: that was half of `nodes`' build, a third of
+/// `ground_link`'s, and most of each test harness that starts a bus).
 pub(crate) fn open_sender<T: Message>(bus: &Bus, topic: Topic) -> Result<Box<dyn Sender<T>>> {
     Ok(match (bus.link_for(topic), topic.delivery()) {
         (Some(l), _) => Box::new(LinkSender::new(l.sender(topic.name())?)),

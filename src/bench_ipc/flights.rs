@@ -118,9 +118,7 @@ pub(super) fn zenoh_node_built() -> bool {
         .and_then(|e| e.parent().map(|d| d.join("zenoh_node").exists()))
         .unwrap_or(false);
     if !built {
-        eprintln!(
-            "zenoh_node not built (cargo build --release -p zenoh_transport): no Zenoh stack"
-        );
+        eprintln!("zenoh_node not built (cargo build --release --workspace): no Zenoh stack");
     }
     built
 }

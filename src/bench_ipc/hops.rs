@@ -165,8 +165,9 @@ pub(super) fn udp_ring(n: usize) -> Result<Vec<f64>> {
 
 /// Zenoh (peer mode, TCP loopback) through the `zenoh_bench` binary (its own package: the root
 /// package links no zenoh): `hops` = 1 (echo) or 2 relays + the origin (a 3-hop ring).
-/// Returns round trips [µs], or None when the binary is not built (`cargo build --release -p
-/// zenoh_bench`).
+/// Returns round trips [µs], or None when the binary is not built (`cargo build --release
+/// --workspace`: after the test command only `zenoh_bench` is left to build; `-p zenoh_bench`
+/// alone would build zenoh again with fewer features).
 pub(super) fn zenoh_round_trips(n: usize, relays: usize) -> Result<Option<Vec<f64>>> {
     let dir = std::env::current_exe()?
         .parent()
@@ -174,7 +175,7 @@ pub(super) fn zenoh_round_trips(n: usize, relays: usize) -> Result<Option<Vec<f6
         .unwrap_or_default();
     let exe = dir.join("zenoh_bench");
     if !exe.exists() {
-        eprintln!("zenoh_bench not built (cargo build --release -p zenoh_bench): no Zenoh hops");
+        eprintln!("zenoh_bench not built (cargo build --release --workspace): no Zenoh hops");
         return Ok(None);
     }
     let ports = ipc::free_loopback_ports(relays + 1)?;

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use vehicle::stats::Percentiles;
 
-pub(super) const NOTES: &str = "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via zenoh_transport's zenoh_node), median_us the median over the interleaved runs in runs_us; pinned = the chain on one CPU with SCHED_FIFO along it (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh's hops absent when zenoh_bench is not built (cargo build --release -p zenoh_bench), its stack when zenoh_transport is not (-p zenoh_transport)";
+pub(super) const NOTES: &str = "one hop = round trip / 2 at 1 kHz with a 136-byte message; end_to_end = plant publishes step k until actuator k is back (real time, all loops 1 kHz, the whole stack over that transport: iceoryx2, UDP loopback, Zenoh peer TCP loopback via zenoh_transport's zenoh_node), median_us the median over the interleaved runs in runs_us; pinned = the chain on one CPU with SCHED_FIFO along it (see scheduling); ring3 = three processes in a ring relaying the message (the chain's shape plant -> estimator -> attitude -> plant, without the control computation), round trip; zenoh's hops absent when zenoh_bench is not built, its stack when zenoh_transport's zenoh_node is not (cargo build --release --workspace builds both)";
 
 /// `bench ipc --json`: every figure typed.
 #[derive(Debug, Serialize)]

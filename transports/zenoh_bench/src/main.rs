@@ -1,5 +1,5 @@
 //! `zenoh_bench`: the Zenoh side of `quadstack bench ipc` (zenoh stays out of the root package:
-//! build it with `cargo build --release -p zenoh_bench`, next to `quadstack`).
+//! `cargo build --release --workspace` puts it next to `quadstack`).
 //!
 //! - `zenoh_bench relay --listen P --connect Q... --from KEY --to KEY`: re-publish every sample
 //!   of `from` on `to`.
