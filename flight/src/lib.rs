@@ -14,6 +14,7 @@
 //! - [`deployment`]: which processes (from the process table), mode, transport, scheduling;
 //! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort, chattering, online.
 
+pub mod batch;
 pub mod changes;
 pub mod config;
 pub mod deployment;

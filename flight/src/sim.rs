@@ -123,7 +123,7 @@ impl PlantSide {
 
     /// The disturbances of step k: the mass step when due, and the wind over the step.
     #[inline]
-    fn disturb(&mut self, k: u64) -> Vector3<f64> {
+    pub(crate) fn disturb(&mut self, k: u64) -> Vector3<f64> {
         let sc = &self.scenario;
         let t = self.schedule.t(k);
         if let Some(m) = sc.disturbances.mass_step {
@@ -428,58 +428,116 @@ pub fn fly_tapped<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut
     if scenario.faults.iter().any(|f| f.in_process()) || scenario.limits.any() {
         return fly_faulted(scenario, record_hz, tap);
     }
-    let Sides {
-        mut plant,
-        mut judge,
-        mut position,
-        mut attitude,
-        mut estimator,
-        fusing,
-        sched,
-    } = Sides::new(scenario, record_hz);
-    let mut changes = Scripted::new(scenario, &sched);
-    let mut sp = initial_setpoint(scenario);
-    let mut cmd = Command::hover(&scenario.vehicle);
-    let mut thrust = scenario.vehicle.hover_thrust_n();
-    let mut omega_d = Vector3::zeros();
-    tap.reference(0, &position.segment(), position.controller().version());
-    for k in 0..sched.steps {
-        let sensors = if fusing { plant.sensors(k) } else { IDLE };
-        let truth = plant.truth();
-        tap.truth(k, &truth);
-        if fusing {
-            tap.sensors(k, &sensors);
-        }
-        let x = estimator.update(&truth, &sensors);
-        tap.estimate(k, &x);
-        if fusing {
-            judge.record_estimate(&x, &truth);
-        }
-        if sched.position_due(k) {
-            changes.apply_due(k, &x, &mut position, &mut judge, tap);
-            sp = position.update(k, &x);
-            tap.setpoint(k, &sp, position.controller());
-            judge.set_mass_estimate(position.controller().law().terms().mass_estimate_kg);
-        }
-        if sched.attitude_due(k) {
-            let (out, c) = attitude.update(&x, &sp);
-            tap.command(k, &out, &c, Mode::Nominal);
-            cmd = c;
-            thrust = out.thrust_n;
-            omega_d = out.omega_d;
-            judge.record_command(k, thrust, &omega_d);
-        }
-        let p = plant.step(k, &cmd);
-        if !judge.step(k, &p, thrust, &omega_d) {
+    let mut f = Nominal::new(scenario, record_hz, tap);
+    for k in 0..f.sched.steps {
+        let cmd = f.control(k, tap);
+        let p = f.plant.step(k, &cmd);
+        if !f.judge(k, &p) {
             break;
         }
     }
-    let (result, recording) = judge.finish();
-    Flown {
-        result,
-        recording,
-        faults: None,
-        transitions: Vec::new(),
+    f.finish()
+}
+
+/// A flight without in-process faults or limits, one plant step at a time: the loops at
+/// their rates before the plant step ([`Nominal::control`]), the judge after it
+/// ([`Nominal::judge`]). [`fly_tapped`] steps the plant between them alone; a batch
+/// ([`crate::batch`]) steps the plants of several such flights together.
+pub(crate) struct Nominal<'a> {
+    pub(crate) plant: PlantSide,
+    judge: Judge,
+    position: PositionSide,
+    attitude: AttitudeSide,
+    estimator: EstimatorSide,
+    fusing: bool,
+    pub(crate) sched: Schedule,
+    changes: Scripted<'a>,
+    sp: ThrustVectorSp,
+    cmd: Command,
+    thrust: f64,
+    omega_d: Vector3<f64>,
+}
+
+impl<'a> Nominal<'a> {
+    pub(crate) fn new<T: Tap>(scenario: &'a Scenario, record_hz: Option<f64>, tap: &mut T) -> Self {
+        let Sides {
+            plant,
+            judge,
+            position,
+            attitude,
+            estimator,
+            fusing,
+            sched,
+        } = Sides::new(scenario, record_hz);
+        tap.reference(0, &position.segment(), position.controller().version());
+        Self {
+            changes: Scripted::new(scenario, &sched),
+            sp: initial_setpoint(scenario),
+            cmd: Command::hover(&scenario.vehicle),
+            thrust: scenario.vehicle.hover_thrust_n(),
+            omega_d: Vector3::zeros(),
+            plant,
+            judge,
+            position,
+            attitude,
+            estimator,
+            fusing,
+            sched,
+        }
+    }
+
+    /// Step k up to the plant: sensors, estimate, the position loop and the inner loop when
+    /// due. Returns the command the plant holds over the step.
+    #[inline]
+    pub(crate) fn control<T: Tap>(&mut self, k: u64, tap: &mut T) -> Command {
+        let sensors = if self.fusing {
+            self.plant.sensors(k)
+        } else {
+            IDLE
+        };
+        let truth = self.plant.truth();
+        tap.truth(k, &truth);
+        if self.fusing {
+            tap.sensors(k, &sensors);
+        }
+        let x = self.estimator.update(&truth, &sensors);
+        tap.estimate(k, &x);
+        if self.fusing {
+            self.judge.record_estimate(&x, &truth);
+        }
+        if self.sched.position_due(k) {
+            self.changes
+                .apply_due(k, &x, &mut self.position, &mut self.judge, tap);
+            self.sp = self.position.update(k, &x);
+            tap.setpoint(k, &self.sp, self.position.controller());
+            self.judge
+                .set_mass_estimate(self.position.controller().law().terms().mass_estimate_kg);
+        }
+        if self.sched.attitude_due(k) {
+            let (out, c) = self.attitude.update(&x, &self.sp);
+            tap.command(k, &out, &c, Mode::Nominal);
+            self.cmd = c;
+            self.thrust = out.thrust_n;
+            self.omega_d = out.omega_d;
+            self.judge.record_command(k, self.thrust, &self.omega_d);
+        }
+        self.cmd
+    }
+
+    /// Judge the position `p` the plant step k reached; false once the vehicle is lost.
+    #[inline]
+    pub(crate) fn judge(&mut self, k: u64, p: &Vector3<f64>) -> bool {
+        self.judge.step(k, p, self.thrust, &self.omega_d)
+    }
+
+    pub(crate) fn finish(self) -> Flown {
+        let (result, recording) = self.judge.finish();
+        Flown {
+            result,
+            recording,
+            faults: None,
+            transitions: Vec::new(),
+        }
     }
 }
 

@@ -10,10 +10,13 @@
 //! runs as fast as the machine allows and replays exactly. The plant process (and later the
 //! PX4 HIL simulator and the MAVLink bridge) are thin shells around this library.
 
+pub mod batch;
+pub mod lanes;
 pub mod plant;
 pub mod sensors;
 pub mod wind;
 
+pub use batch::{BatchError, PlantBatch};
 pub use plant::{Command, Plant, PlantOptions, PlantState};
 pub use sensors::{SensorConfig, SensorModel};
 pub use wind::{Dryden, DrydenParams, Wind, WindConfig};

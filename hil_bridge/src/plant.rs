@@ -16,8 +16,10 @@
 //! PX4's priorities when it does not fit (roll/pitch, then collective, then yaw). With `ideal_actuators` the commanded (T, τ) act
 //! directly (no lag, no clipping).
 
-use nalgebra::{SVector, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{UnitQuaternion, Vector3, Vector4};
 use vehicle::{math::e3, Mixer, State, Vehicle, G};
+
+use crate::lanes::{self, Inputs, Params, L, X};
 
 /// What the attitude loop commands: collective thrust and body torque.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,64 +75,75 @@ pub struct PlantState {
     pub rotor: Vector4<f64>,
 }
 
-type X = SVector<f64, 17>;
-
 impl PlantState {
-    fn pack(&self) -> X {
+    /// The state as one lane of [`lanes::X`]: p, v, q (w, i, j, k), ω, rotor speeds.
+    fn pack(&self) -> X<1> {
         let q = self.q.quaternion();
-        let mut x = X::zeros();
-        x.fixed_rows_mut::<3>(0).copy_from(&self.p);
-        x.fixed_rows_mut::<3>(3).copy_from(&self.v);
-        x[6] = q.w;
-        x[7] = q.i;
-        x[8] = q.j;
-        x[9] = q.k;
-        x.fixed_rows_mut::<3>(10).copy_from(&self.w);
-        x.fixed_rows_mut::<4>(13).copy_from(&self.rotor);
-        x
+        let v = [
+            self.p.x,
+            self.p.y,
+            self.p.z,
+            self.v.x,
+            self.v.y,
+            self.v.z,
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            self.w.x,
+            self.w.y,
+            self.w.z,
+            self.rotor[0],
+            self.rotor[1],
+            self.rotor[2],
+            self.rotor[3],
+        ];
+        v.map(|v| L([v]))
+    }
+
+    /// Back from a lane; the quaternion is already unit ([`lanes::rk4`] renormalises it).
+    fn unpack(x: &[f64; 17]) -> Self {
+        Self {
+            p: Vector3::new(x[0], x[1], x[2]),
+            v: Vector3::new(x[3], x[4], x[5]),
+            q: UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(x[6], x[7], x[8], x[9])),
+            w: Vector3::new(x[10], x[11], x[12]),
+            rotor: Vector4::new(x[13], x[14], x[15], x[16]),
+        }
     }
 }
 
-/// Unpacked state: p, v, q (not renormalised), ω, rotor speeds.
-type Unpacked = (
-    Vector3<f64>,
-    Vector3<f64>,
-    nalgebra::Quaternion<f64>,
-    Vector3<f64>,
-    Vector4<f64>,
-);
-
-/// Unpacked view used inside the derivative (quaternion not renormalised).
+/// A step's held inputs as one lane.
 #[inline]
-fn unpack(x: &X) -> Unpacked {
-    (
-        x.fixed_rows::<3>(0).into_owned(),
-        x.fixed_rows::<3>(3).into_owned(),
-        nalgebra::Quaternion::new(x[6], x[7], x[8], x[9]),
-        x.fixed_rows::<3>(10).into_owned(),
-        x.fixed_rows::<4>(13).into_owned(),
-    )
+fn inputs(cmd: &Command, rotor_cmd: &Vector4<f64>, wind: &Vector3<f64>) -> Inputs<1> {
+    let one = |v: f64| L([v]);
+    Inputs {
+        rotor_cmd: [rotor_cmd[0], rotor_cmd[1], rotor_cmd[2], rotor_cmd[3]].map(one),
+        thrust: one(cmd.thrust),
+        torque: [one(cmd.torque.x), one(cmd.torque.y), one(cmd.torque.z)],
+        wind: [one(wind.x), one(wind.y), one(wind.z)],
+    }
 }
 
-/// R = rot(q/|q|) for a quaternion not yet renormalised (eq. 7 from the quaternion).
-#[inline(always)]
-fn rotation(q: &nalgebra::Quaternion<f64>) -> nalgebra::Matrix3<f64> {
-    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
-    let s = 2.0 / (w * w + x * x + y * y + z * z);
-    let (xx, yy, zz) = (x * x * s, y * y * s, z * z * s);
-    let (xy, xz, yz) = (x * y * s, x * z * s, y * z * s);
-    let (wx, wy, wz) = (w * x * s, w * y * s, w * z * s);
-    nalgebra::Matrix3::new(
-        1.0 - yy - zz,
-        xy - wz,
-        xz + wy,
-        xy + wz,
-        1.0 - xx - zz,
-        yz - wx,
-        xz - wy,
-        yz + wx,
-        1.0 - xx - yy,
-    )
+/// The RK4 step's parameters of a vehicle with these options.
+pub(crate) fn params_of(vehicle: &Vehicle, options: &PlantOptions) -> Params<1> {
+    let mixer = Mixer::new(vehicle);
+    let j = vehicle.inertia_kg_m2;
+    let one = |v: f64| L([v]);
+    Params {
+        inv_mass: one(1.0 / vehicle.mass_kg),
+        inertia: j.map(one),
+        inv_inertia: j.map(|j| one(1.0 / j)),
+        inv_tau_up: one(1.0 / vehicle.motor_time_constant_up_s),
+        inv_tau_down: one(1.0 / vehicle.motor_time_constant_down_s),
+        rotor_coefficient: [one(vehicle.thrust_coefficient); 4],
+        arm: one(mixer.d),
+        moment: one(mixer.k),
+        drag_coefficient: one(vehicle.rotor_drag_coefficient),
+        external_force: [one(0.0); 3],
+        ideal_actuators: options.ideal_actuators,
+        drag: options.drag,
+    }
 }
 
 /// The plant: vehicle, options, state and the time-varying parts (mass, external force).
@@ -140,20 +153,14 @@ pub struct Plant {
     mixer: Mixer,
     options: PlantOptions,
     state: PlantState,
-    /// Current true mass [kg] (changes with a mass step), and its inverse (the acceleration
-    /// is evaluated five times a step).
+    /// Current true mass [kg] (changes with a mass step).
     mass: f64,
-    inv_mass: f64,
-    inertia: Vector3<f64>,
-    /// 1/J, 1/τ_up, 1/τ_down: the derivative runs four times a step, so divisions are hoisted.
-    inv_inertia: Vector3<f64>,
-    inv_tau_up: f64,
-    inv_tau_down: f64,
-    /// External disturbance force in NED [N] (part of h).
-    external_force: Vector3<f64>,
-    /// Each rotor's thrust coefficient [N s²/rad²]: the vehicle's, times what a damaged rotor
-    /// keeps ([`Plant::set_rotor_thrust_ratio`]).
-    rotor_coefficient: Vector4<f64>,
+    /// What the RK4 step reads: 1/m, J, 1/J, 1/τ_up, 1/τ_down (the derivative runs four
+    /// times a step, so divisions are hoisted), each rotor's thrust coefficient (the vehicle's
+    /// times what a damaged rotor keeps, [`Plant::set_rotor_thrust_ratio`]), the external
+    /// force (part of h), the options — one lane of [`crate::lanes`].
+    params: Params<1>,
+    params_changes: u64,
     /// Acceleration at the end of the last step (NED) [m/s²].
     accel: Vector3<f64>,
     time_s: f64,
@@ -175,13 +182,8 @@ impl Plant {
                 rotor: Vector4::repeat(hover_rotor),
             },
             mass: vehicle.mass_kg,
-            inv_mass: 1.0 / vehicle.mass_kg,
-            inertia: Vector3::from(vehicle.inertia_kg_m2),
-            inv_inertia: Vector3::from(vehicle.inertia_kg_m2).map(|j| 1.0 / j),
-            inv_tau_up: 1.0 / vehicle.motor_time_constant_up_s,
-            inv_tau_down: 1.0 / vehicle.motor_time_constant_down_s,
-            external_force: Vector3::zeros(),
-            rotor_coefficient: Vector4::repeat(vehicle.thrust_coefficient),
+            params: params_of(vehicle, &options),
+            params_changes: 0,
             accel: Vector3::zeros(),
             time_s: 0.0,
         }
@@ -191,7 +193,9 @@ impl Plant {
     /// propeller or a weak motor: a fault). The controller is not told.
     pub fn set_rotor_thrust_ratio(&mut self, i: usize, ratio: f64) {
         if i < 4 && ratio.is_finite() {
-            self.rotor_coefficient[i] = self.vehicle.thrust_coefficient * ratio.clamp(0.0, 1.0);
+            self.params.rotor_coefficient[i] =
+                L::splat(self.vehicle.thrust_coefficient * ratio.clamp(0.0, 1.0));
+            self.params_changes += 1;
         }
     }
 
@@ -219,11 +223,13 @@ impl Plant {
     /// is taken to sit at the centre of mass.
     pub fn set_mass_kg(&mut self, m: f64) {
         self.mass = m;
-        self.inv_mass = 1.0 / m;
+        self.params.inv_mass = L::splat(1.0 / m);
+        self.params_changes += 1;
     }
     /// Set the external disturbance force (NED, N), added to the drag in h.
     pub fn set_external_force(&mut self, f: Vector3<f64>) {
-        self.external_force = f;
+        self.params.external_force = [L::splat(f.x), L::splat(f.y), L::splat(f.z)];
+        self.params_changes += 1;
     }
 
     /// The state as a perfect estimator would report it.
@@ -244,7 +250,7 @@ impl Plant {
 
     #[inline(always)]
     fn wrench_from_rotors(&self, rotor: &Vector4<f64>) -> (f64, Vector3<f64>) {
-        let c = &self.rotor_coefficient;
+        let c = self.params.rotor_coefficient.map(|c| c.0[0]);
         let t = [
             c[0] * rotor[0] * rotor[0],
             c[1] * rotor[1] * rotor[1],
@@ -268,80 +274,10 @@ impl Plant {
         )
     }
 
-    /// Translational acceleration p̈ (eq. 12) at velocity `v`, attitude `r` and rotor speeds
-    /// `rotor` (or the commanded thrust with ideal actuators). Returns (p̈, T, τ).
-    #[inline(always)]
-    fn accel(
-        &self,
-        v: &Vector3<f64>,
-        r: &nalgebra::Matrix3<f64>,
-        rotor: &Vector4<f64>,
-        cmd: &Command,
-        wind: &Vector3<f64>,
-    ) -> (Vector3<f64>, Vector3<f64>) {
-        let (thrust, torque) = if self.options.ideal_actuators {
-            (cmd.thrust, cmd.torque)
-        } else {
-            self.wrench_from_rotors(rotor)
-        };
-        // h: rotor drag (Gazebo form) against the air-relative velocity, plus the external force.
-        let mut h = self.external_force;
-        if self.options.drag {
-            let v_air_b = r.tr_mul(&(v - wind));
-            let speed_sum = rotor.abs().sum();
-            let f_b = Vector3::new(v_air_b.x, v_air_b.y, 0.0)
-                * (-speed_sum * self.vehicle.rotor_drag_coefficient);
-            h += r * f_b;
-        }
-        let r3 = r.column(2).into_owned();
-        (e3() * G + (h - r3 * thrust) * self.inv_mass, torque) // eq. (12)
-    }
-
-    /// x' = f(x) for a held command and wind.
-    #[inline(always)]
-    fn derivative(&self, x: &X, cmd: &Command, rotor_cmd: &Vector4<f64>, wind: &Vector3<f64>) -> X {
-        let (_p, v, q, w, rotor) = unpack(x);
-        let r = rotation(&q);
-        let (acc, torque) = self.accel(&v, &r, &rotor, cmd, wind);
-
-        let wq = nalgebra::Quaternion::new(0.0, w.x, w.y, w.z);
-        let qdot = q * wq * 0.5;
-
-        let j = &self.inertia;
-        let jw = j.component_mul(&w);
-        let wdot = (torque - w.cross(&jw)).component_mul(&self.inv_inertia); // eq. (14)
-
-        let mut rdot = Vector4::zeros();
-        if !self.options.ideal_actuators {
-            for i in 0..4 {
-                // Branch-free choice of τ_up / τ_down: the comparison flips often in flight
-                // and a mispredicted branch here costs more than the arithmetic.
-                let up = f64::from(u8::from(rotor_cmd[i] > rotor[i]));
-                let inv_tau = self.inv_tau_down + up * (self.inv_tau_up - self.inv_tau_down);
-                rdot[i] = (rotor_cmd[i] - rotor[i]) * inv_tau;
-            }
-        }
-
-        let mut dx = X::zeros();
-        dx.fixed_rows_mut::<3>(0).copy_from(&v);
-        dx.fixed_rows_mut::<3>(3).copy_from(&acc);
-        dx[6] = qdot.w;
-        dx[7] = qdot.i;
-        dx[8] = qdot.j;
-        dx[9] = qdot.k;
-        dx.fixed_rows_mut::<3>(10).copy_from(&wdot);
-        dx.fixed_rows_mut::<4>(13).copy_from(&rdot);
-        dx
-    }
-
     /// Advance by `dt` seconds with the command and the wind velocity (NED, m/s) held: one
     /// classical RK4 step, then the quaternion is renormalised. No allocation.
     pub fn step(&mut self, cmd: &Command, wind_ned: &Vector3<f64>, dt: f64) {
-        let rotor_cmd = if self.options.ideal_actuators {
-            Vector4::zeros()
-        } else {
-            self.rotor_commands(cmd)
-        };
+        let rotor_cmd = self.rotor_commands_for(cmd);
         self.integrate(cmd, &rotor_cmd, wind_ned, dt);
     }
 
@@ -370,28 +306,42 @@ impl Plant {
         wind_ned: &Vector3<f64>,
         dt: f64,
     ) {
-        let rotor_cmd = *rotor_cmd;
-        let x = self.state.pack();
-        let k1 = self.derivative(&x, cmd, &rotor_cmd, wind_ned);
-        let k2 = self.derivative(&(x + k1 * (0.5 * dt)), cmd, &rotor_cmd, wind_ned);
-        let k3 = self.derivative(&(x + k2 * (0.5 * dt)), cmd, &rotor_cmd, wind_ned);
-        let k4 = self.derivative(&(x + k3 * dt), cmd, &rotor_cmd, wind_ned);
-        let xn = x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
-        let (p, v, q, w, rotor) = unpack(&xn);
-        self.state = PlantState {
-            p,
-            v,
-            q: UnitQuaternion::from_quaternion(q),
-            w,
-            rotor,
-        };
+        let u = inputs(cmd, rotor_cmd, wind_ned);
+        let mut x = self.state.pack();
+        let a = lanes::rk4(&self.params, &mut x, &u, dt);
+        self.finish_step(&x.map(|v| v.0[0]), &a.map(|v| v.0[0]), dt);
+    }
+
+    /// Take the RK4 step's new state and acceleration (from [`Self::integrate`] or a lane of
+    /// [`crate::PlantBatch`]): then the ground, then the clock. Returns whether the ground
+    /// changed the state.
+    pub(crate) fn finish_step(&mut self, x: &[f64; 17], accel: &[f64; 3], dt: f64) -> bool {
+        self.state = PlantState::unpack(x);
         // The acceleration the IMU would see at the new state with the command still held.
-        let r = self.state.q.to_rotation_matrix().into_inner();
-        self.accel = self
-            .accel(&self.state.v, &r, &self.state.rotor, cmd, wind_ned)
-            .0;
-        self.ground_contact();
+        self.accel = Vector3::from(*accel);
+        let touched = self.ground_contact();
         self.time_s += dt;
+        touched
+    }
+
+    /// The rotor speed commands a (T, τ) command becomes (none with ideal actuators).
+    pub(crate) fn rotor_commands_for(&self, cmd: &Command) -> Vector4<f64> {
+        if self.options.ideal_actuators {
+            Vector4::zeros()
+        } else {
+            self.rotor_commands(cmd)
+        }
+    }
+
+    /// The RK4 step's parameters, and how many times they have changed (a mass step, a
+    /// motor loss, a new external force): a batch takes them again when this moves.
+    pub(crate) fn params(&self) -> (&Params<1>, u64) {
+        (&self.params, self.params_changes)
+    }
+
+    /// The state as the RK4 step packs it.
+    pub(crate) fn packed(&self) -> [f64; 17] {
+        self.state.pack().map(|v| v.0[0])
     }
 
     /// The ground, flat at z = 0 (NED): an inelastic contact. A vehicle that reaches it stops
@@ -399,9 +349,9 @@ impl Plant {
     /// (friction), the body rates too (it rests on its legs), and the ground's normal force
     /// cancels whatever would push it further down, so the accelerometer reads the specific
     /// force of standing still. No flight of the comparison comes near it; a `land` does.
-    fn ground_contact(&mut self) {
+    fn ground_contact(&mut self) -> bool {
         if !self.options.ground || self.state.p.z < 0.0 {
-            return;
+            return false;
         }
         self.state.p.z = 0.0;
         if self.accel.z >= 0.0 || self.state.v.z >= 0.0 {
@@ -409,6 +359,7 @@ impl Plant {
             self.state.w = Vector3::zeros();
             self.accel = Vector3::new(0.0, 0.0, self.accel.z.min(0.0));
         }
+        true
     }
 
     /// Whether the vehicle is resting on the ground.
@@ -502,14 +453,6 @@ mod tests {
             },
             Vector3::new(0.0, 0.0, -2.0),
         )
-    }
-
-    #[test]
-    fn rotation_matches_nalgebra() {
-        let q = UnitQuaternion::from_euler_angles(0.3, -0.7, 2.1);
-        let scaled = q.into_inner() * 1.3;
-        let r = rotation(&scaled);
-        assert!((r - q.to_rotation_matrix().into_inner()).norm() < 1e-12);
     }
 
     #[test]

@@ -273,11 +273,24 @@ pub struct SweepReport {
     pub laws: Vec<LawSummary>,
 }
 
-fn fly(c: &Campaign, gains: &GainSet, drawn: Drawn) -> Result<Outcome> {
-    let s = drawn.scenario(c, gains)?;
-    let (r, _) = flight::sim::run(&s, None);
+/// Fly a group of draws together ([`flight::batch`]: the plants in lanes, each result the
+/// draw's own).
+fn fly_group(c: &Campaign, gains: &GainSet, drawn: Vec<Drawn>) -> Result<Vec<Outcome>> {
+    let scenarios = drawn
+        .iter()
+        .map(|d| d.scenario(c, gains))
+        .collect::<Result<Vec<_>>>()?;
+    let results = flight::batch::run_all(&scenarios);
+    Ok(drawn
+        .into_iter()
+        .zip(results)
+        .map(|(drawn, r)| outcome(drawn, &r))
+        .collect())
+}
+
+fn outcome(drawn: Drawn, r: &flight::judge::RunResult) -> Outcome {
     let axes = [r.metrics.x, r.metrics.y, r.metrics.z];
-    Ok(Outcome {
+    Outcome {
         mae_m: axes.iter().map(|a| a.mae).fold(0.0, f64::max),
         max_error_m: if r.diverged {
             f64::INFINITY
@@ -289,7 +302,7 @@ fn fly(c: &Campaign, gains: &GainSet, drawn: Drawn) -> Result<Outcome> {
         chatter_rad_s: r.effort.chatter_rad_s,
         diverged: r.diverged,
         drawn,
-    })
+    }
 }
 
 /// One shard of a campaign: the draws whose global index i satisfies i mod count = index.
@@ -348,20 +361,29 @@ fn fly_all(
     );
     let t0 = Instant::now();
     let bound = c.safety_bound_m;
-    let aggs: BTreeMap<LawKind, LawAgg> = (0..mine)
+    let lanes = flight::batch::LANES as u64;
+    let aggs: BTreeMap<LawKind, LawAgg> = (0..mine.div_ceil(lanes))
         .into_par_iter()
-        .map(|j| {
-            let i = j * shard.count + shard.index;
-            let law = c.laws[(i / c.draws_per_law) as usize];
-            let o = fly(c, &gains, c.draw(law, i % c.draws_per_law));
-            bar.inc(1);
+        .map(|g| {
+            let drawn = (g * lanes..((g + 1) * lanes).min(mine))
+                .map(|j| {
+                    let i = j * shard.count + shard.index;
+                    let law = c.laws[(i / c.draws_per_law) as usize];
+                    c.draw(law, i % c.draws_per_law)
+                })
+                .collect();
+            let o = fly_group(c, &gains, drawn);
+            if let Ok(o) = &o {
+                bar.inc(o.len() as u64);
+            }
             o
         })
         .try_fold(BTreeMap::new, |mut acc: BTreeMap<LawKind, LawAgg>, o| {
-            let o = o?;
-            acc.entry(o.drawn.law)
-                .or_insert_with(LawAgg::new)
-                .add(o, bound);
+            for o in o? {
+                acc.entry(o.drawn.law)
+                    .or_insert_with(LawAgg::new)
+                    .add(o, bound);
+            }
             Ok::<_, anyhow::Error>(acc)
         })
         .try_reduce(BTreeMap::new, |a, b| Ok(merge_maps(a, b)))?;
