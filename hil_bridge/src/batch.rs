@@ -10,7 +10,11 @@
 
 use nalgebra::Vector3;
 
+use vehicle::mixer::Allocation;
+
 use crate::lanes::{self, Inputs, Params, L, X};
+
+type V3<const N: usize> = [L<N>; 3];
 use crate::plant::{Command, Plant};
 
 /// N plants' RK4 state and parameters, lane i being `plants[i]` of [`PlantBatch::step`].
@@ -74,6 +78,12 @@ impl<const N: usize> PlantBatch<N> {
                 arm: zero,
                 moment: zero,
                 drag_coefficient: zero,
+                allocation: Allocation {
+                    arm: zero,
+                    moment: zero,
+                    rotor_thrust_max: zero,
+                },
+                thrust_coefficient: zero,
                 external_force: [zero; 3],
                 ideal_actuators: p0.ideal_actuators,
                 drag: p0.drag,
@@ -112,6 +122,13 @@ impl<const N: usize> PlantBatch<N> {
         one(&mut b.arm, &p.arm);
         one(&mut b.moment, &p.moment);
         one(&mut b.drag_coefficient, &p.drag_coefficient);
+        one(&mut b.allocation.arm, &p.allocation.arm);
+        one(&mut b.allocation.moment, &p.allocation.moment);
+        one(
+            &mut b.allocation.rotor_thrust_max,
+            &p.allocation.rotor_thrust_max,
+        );
+        one(&mut b.thrust_coefficient, &p.thrust_coefficient);
         self.changes[i] = changes;
     }
 
@@ -135,18 +152,14 @@ impl<const N: usize> PlantBatch<N> {
             if plant.params().1 != self.changes[i] {
                 self.take_params(i, plant);
             }
-            let r = plant.rotor_commands_for(cmd);
             let u = &mut self.u;
-            for k in 0..4 {
-                u.rotor_cmd[k].0[i] = r[k];
-            }
             u.thrust.0[i] = cmd.thrust;
             for k in 0..3 {
                 u.torque[k].0[i] = cmd.torque[k];
                 u.wind[k].0[i] = wind[k];
             }
         }
-        let a = rk4_best(&self.params, &mut self.x, &self.u, dt);
+        let a = step_best(&self.params, &mut self.x, &mut self.u, dt);
         for (i, plant) in plants.iter_mut().enumerate() {
             let x: [f64; 17] = std::array::from_fn(|k| self.x[k].0[i]);
             let acc = [a[0].0[i], a[1].0[i], a[2].0[i]];
@@ -158,33 +171,34 @@ impl<const N: usize> PlantBatch<N> {
     }
 }
 
-/// [`lanes::rk4`] compiled for the widest vectors the CPU has.
+/// [`lanes::step_commanded`] (the rotor allocation, then RK4) compiled for the widest vectors
+/// the CPU has.
 #[inline]
-fn rk4_best<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &Inputs<N>, dt: f64) -> [L<N>; 3] {
+fn step_best<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &mut Inputs<N>, dt: f64) -> V3<N> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F, checked just above.
-            return unsafe { rk4_avx512(p, x, u, dt) };
+            return unsafe { step_avx512(p, x, u, dt) };
         }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2, checked just above.
-            return unsafe { rk4_avx2(p, x, u, dt) };
+            return unsafe { step_avx2(p, x, u, dt) };
         }
     }
-    lanes::rk4(p, x, u, dt)
+    lanes::step_commanded(p, x, u, dt)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn rk4_avx512<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &Inputs<N>, dt: f64) -> [L<N>; 3] {
-    lanes::rk4(p, x, u, dt)
+fn step_avx512<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &mut Inputs<N>, dt: f64) -> V3<N> {
+    lanes::step_commanded(p, x, u, dt)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn rk4_avx2<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &Inputs<N>, dt: f64) -> [L<N>; 3] {
-    lanes::rk4(p, x, u, dt)
+fn step_avx2<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &mut Inputs<N>, dt: f64) -> V3<N> {
+    lanes::step_commanded(p, x, u, dt)
 }
 
 #[cfg(test)]

@@ -11,81 +11,9 @@
 //! flight to the bit as the vehicle flown alone (`tests::lanes_equal_one_vehicle_alone`, and
 //! `compare`/`sweep` JSON compared before and after).
 
-use std::ops::{Add, Div, Mul, Neg, Sub};
-
+pub use vehicle::lanes::L;
+use vehicle::mixer::{allocate_lanes, Allocation};
 use vehicle::G;
-
-/// N values, one per vehicle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[repr(transparent)]
-pub struct L<const N: usize>(pub [f64; N]);
-
-impl<const N: usize> L<N> {
-    #[inline(always)]
-    pub fn splat(v: f64) -> Self {
-        Self([v; N])
-    }
-    #[inline(always)]
-    fn map(self, f: impl Fn(f64) -> f64) -> Self {
-        let mut o = self.0;
-        for v in o.iter_mut() {
-            *v = f(*v);
-        }
-        Self(o)
-    }
-    #[inline(always)]
-    fn zip(self, r: Self, f: impl Fn(f64, f64) -> f64) -> Self {
-        let mut o = self.0;
-        for (a, b) in o.iter_mut().zip(r.0.iter()) {
-            *a = f(*a, *b);
-        }
-        Self(o)
-    }
-    #[inline(always)]
-    fn sqrt(self) -> Self {
-        self.map(f64::sqrt)
-    }
-    #[inline(always)]
-    fn abs(self) -> Self {
-        self.map(f64::abs)
-    }
-    /// 1.0 where self > r, else 0.0.
-    #[inline(always)]
-    fn gt01(self, r: Self) -> Self {
-        self.zip(r, |a, b| f64::from(u8::from(a > b)))
-    }
-}
-
-macro_rules! lane_op {
-    ($tr:ident, $f:ident, $op:tt) => {
-        impl<const N: usize> $tr for L<N> {
-            type Output = Self;
-            #[inline(always)]
-            fn $f(self, r: Self) -> Self {
-                self.zip(r, |a, b| a $op b)
-            }
-        }
-        impl<const N: usize> $tr<f64> for L<N> {
-            type Output = Self;
-            #[inline(always)]
-            fn $f(self, r: f64) -> Self {
-                self.map(|a| a $op r)
-            }
-        }
-    };
-}
-lane_op!(Add, add, +);
-lane_op!(Sub, sub, -);
-lane_op!(Mul, mul, *);
-lane_op!(Div, div, /);
-
-impl<const N: usize> Neg for L<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn neg(self) -> Self {
-        self.map(|a| -a)
-    }
-}
 
 type V3<const N: usize> = [L<N>; 3];
 /// Row-major 3×3: `m[row][col]`.
@@ -107,6 +35,10 @@ pub struct Params<const N: usize> {
     pub arm: L<N>,
     pub moment: L<N>,
     pub drag_coefficient: L<N>,
+    /// The rotor allocation's geometry and limit ([`vehicle::Mixer`]), and the thrust
+    /// coefficient the rotor speed commands are computed with (the vehicle's, undamaged).
+    pub allocation: Allocation<N>,
+    pub thrust_coefficient: L<N>,
     /// External force, NED [N].
     pub external_force: V3<N>,
     /// The same for every lane of a batch.
@@ -309,6 +241,29 @@ pub fn rk4<const N: usize>(p: &Params<N>, x: &mut X<N>, u: &Inputs<N>, dt: f64) 
     let v = [x[3], x[4], x[5]];
     let rotor = [x[13], x[14], x[15], x[16]];
     accel(p, &v, &r, &rotor, u).0
+}
+
+/// Rotor speed commands for a commanded (T, τ): the allocation within the rotor limits, roll
+/// and pitch first ([`vehicle::Mixer::allocate`]), then Ω = √(T_n / c_T). None with ideal
+/// actuators (the command then acts directly).
+#[inline(always)]
+pub fn rotor_commands<const N: usize>(p: &Params<N>, thrust: L<N>, torque: &V3<N>) -> [L<N>; 4] {
+    if p.ideal_actuators {
+        return [L::splat(0.0); 4];
+    }
+    allocate_lanes(&p.allocation, thrust, torque).map(|t| (t / p.thrust_coefficient).sqrt())
+}
+
+/// One step with the (T, τ) command held: its rotor speed commands, then [`rk4`].
+#[inline(always)]
+pub fn step_commanded<const N: usize>(
+    p: &Params<N>,
+    x: &mut X<N>,
+    u: &mut Inputs<N>,
+    dt: f64,
+) -> V3<N> {
+    u.rotor_cmd = rotor_commands(p, u.thrust, &u.torque);
+    rk4(p, x, u, dt)
 }
 
 #[cfg(test)]

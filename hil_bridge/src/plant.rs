@@ -19,6 +19,8 @@
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 use vehicle::{math::e3, Mixer, State, Vehicle, G};
 
+use vehicle::mixer::Allocation;
+
 use crate::lanes::{self, Inputs, Params, L, X};
 
 /// What the attitude loop commands: collective thrust and body torque.
@@ -140,6 +142,12 @@ pub(crate) fn params_of(vehicle: &Vehicle, options: &PlantOptions) -> Params<1> 
         arm: one(mixer.d),
         moment: one(mixer.k),
         drag_coefficient: one(vehicle.rotor_drag_coefficient),
+        allocation: Allocation {
+            arm: one(mixer.d),
+            moment: one(mixer.k),
+            rotor_thrust_max: one(mixer.rotor_thrust_max),
+        },
+        thrust_coefficient: one(vehicle.thrust_coefficient),
         external_force: [one(0.0); 3],
         ideal_actuators: options.ideal_actuators,
         drag: options.drag,
@@ -264,20 +272,16 @@ impl Plant {
     /// roll/pitch first ([`Mixer::allocate`]).
     #[inline]
     fn rotor_commands(&self, cmd: &Command) -> Vector4<f64> {
-        let t = self.mixer.allocate(cmd.thrust, &cmd.torque);
-        let c = self.vehicle.thrust_coefficient;
-        Vector4::new(
-            (t[0] / c).sqrt(),
-            (t[1] / c).sqrt(),
-            (t[2] / c).sqrt(),
-            (t[3] / c).sqrt(),
-        )
+        let one = |v: f64| L([v]);
+        let torque = [one(cmd.torque.x), one(cmd.torque.y), one(cmd.torque.z)];
+        let r = lanes::rotor_commands(&self.params, one(cmd.thrust), &torque);
+        Vector4::new(r[0].0[0], r[1].0[0], r[2].0[0], r[3].0[0])
     }
 
     /// Advance by `dt` seconds with the command and the wind velocity (NED, m/s) held: one
     /// classical RK4 step, then the quaternion is renormalised. No allocation.
     pub fn step(&mut self, cmd: &Command, wind_ned: &Vector3<f64>, dt: f64) {
-        let rotor_cmd = self.rotor_commands_for(cmd);
+        let rotor_cmd = self.rotor_commands(cmd);
         self.integrate(cmd, &rotor_cmd, wind_ned, dt);
     }
 
@@ -322,15 +326,6 @@ impl Plant {
         let touched = self.ground_contact();
         self.time_s += dt;
         touched
-    }
-
-    /// The rotor speed commands a (T, τ) command becomes (none with ideal actuators).
-    pub(crate) fn rotor_commands_for(&self, cmd: &Command) -> Vector4<f64> {
-        if self.options.ideal_actuators {
-            Vector4::zeros()
-        } else {
-            self.rotor_commands(cmd)
-        }
     }
 
     /// The RK4 step's parameters, and how many times they have changed (a mass step, a

@@ -12,6 +12,7 @@
 //!
 //! No IPC, no clock, no I/O beyond parsing a TOML string handed in.
 
+pub mod lanes;
 pub mod math;
 pub mod mixer;
 pub mod params;

@@ -15,6 +15,7 @@
 
 use nalgebra::Vector3;
 
+use crate::lanes::L;
 use crate::Vehicle;
 
 /// Thrust of each rotor [N], PX4 order.
@@ -94,51 +95,80 @@ impl Mixer {
     /// the collective is given up first.
     #[inline]
     pub fn allocate(&self, thrust: f64, tau: &Vector3<f64>) -> RotorThrusts {
-        let t_max = self.rotor_thrust_max;
-        let bx = tau.x / (4.0 * self.d);
-        let by = tau.y / (4.0 * self.d);
-        let bz = tau.z / (4.0 * self.k);
-        let mut rp = [0.0; 4];
-        let mut yw = [0.0; 4];
-        for ((r, w), (x, y, spin)) in rp.iter_mut().zip(yw.iter_mut()).zip(GEOMETRY.iter()) {
-            *r = -y * bx + x * by;
-            *w = spin * bz;
-        }
-        // Roll and pitch: scale down only if their spread exceeds the rotors' range.
-        let (lo, hi) = min_max(&rp);
-        let spread = hi - lo;
-        if spread > t_max {
-            let k = t_max / spread;
-            rp.iter_mut().for_each(|r| *r *= k);
-        }
-        let (lo, hi) = min_max(&rp);
-        // The collective per rotor, moved into the range roll and pitch leave: [−lo, t_max − hi].
-        // (max/min, not clamp: after the scaling the bounds may cross by a rounding error.)
-        let a = (thrust / 4.0).max(-lo).min(t_max - hi);
-        // Yaw: the largest share k ∈ [0, 1] of it that keeps every rotor in range.
-        let mut k: f64 = 1.0;
-        for (r, w) in rp.iter().zip(yw.iter()) {
-            let base = a + r;
-            if *w > 0.0 {
-                k = k.min((t_max - base) / w);
-            } else if *w < 0.0 {
-                k = k.min(base / -w);
-            }
-        }
-        let k = k.max(0.0);
-        let mut out = [0.0; 4];
-        for (o, (r, w)) in out.iter_mut().zip(rp.iter().zip(yw.iter())) {
-            *o = (a + r + w * k).clamp(0.0, t_max);
-        }
-        out
+        let one = |v: f64| L([v]);
+        allocate_lanes(
+            &Allocation {
+                arm: one(self.d),
+                moment: one(self.k),
+                rotor_thrust_max: one(self.rotor_thrust_max),
+            },
+            one(thrust),
+            &[one(tau.x), one(tau.y), one(tau.z)],
+        )
+        .map(|t| t.0[0])
     }
 }
 
-fn min_max(v: &[f64; 4]) -> (f64, f64) {
-    v.iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
-            (lo.min(*x), hi.max(*x))
-        })
+/// What the allocation needs of N vehicles: [`Mixer`]'s lever arm, moment constant and rotor
+/// thrust limit, lane by lane.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Allocation<const N: usize> {
+    pub arm: L<N>,
+    pub moment: L<N>,
+    pub rotor_thrust_max: L<N>,
+}
+
+/// [`Mixer::allocate`] for N vehicles at once (lane n of the result is vehicle n's rotor
+/// thrusts): every branch of the scalar form is taken lane by lane, as a selection between
+/// both sides, so each lane is what [`Mixer::allocate`] gives that vehicle alone.
+#[inline(always)]
+pub fn allocate_lanes<const N: usize>(
+    m: &Allocation<N>,
+    thrust: L<N>,
+    tau: &[L<N>; 3],
+) -> [L<N>; 4] {
+    let t_max = m.rotor_thrust_max;
+    let bx = tau[0] / (m.arm * 4.0);
+    let by = tau[1] / (m.arm * 4.0);
+    let bz = tau[2] / (m.moment * 4.0);
+    let mut rp = [L::splat(0.0); 4];
+    let mut yw = [L::splat(0.0); 4];
+    for ((r, w), (x, y, spin)) in rp.iter_mut().zip(yw.iter_mut()).zip(GEOMETRY.iter()) {
+        *r = bx * -y + by * *x;
+        *w = bz * *spin;
+    }
+    // Roll and pitch: scale down only if their spread exceeds the rotors' range.
+    let (lo, hi) = min_max(&rp);
+    let spread = hi - lo;
+    let k = t_max / spread;
+    for r in rp.iter_mut() {
+        *r = (*r * k).if_gt(spread, t_max, *r);
+    }
+    let (lo, hi) = min_max(&rp);
+    // The collective per rotor, moved into the range roll and pitch leave: [−lo, t_max − hi].
+    // (max/min, not clamp: after the scaling the bounds may cross by a rounding error.)
+    let a = (thrust / 4.0).max(-lo).min(t_max - hi);
+    // Yaw: the largest share k ∈ [0, 1] of it that keeps every rotor in range.
+    let zero = L::splat(0.0);
+    let mut k = L::splat(1.0);
+    for (r, w) in rp.iter().zip(yw.iter()) {
+        let base = a + *r;
+        let down = k.min(base / -*w).if_gt(zero, *w, k);
+        k = k.min((t_max - base) / *w).if_gt(*w, zero, down);
+    }
+    let k = k.max(zero);
+    let mut out = [zero; 4];
+    for (o, (r, w)) in out.iter_mut().zip(rp.iter().zip(yw.iter())) {
+        *o = (a + *r + *w * k).clamp(zero, t_max);
+    }
+    out
+}
+
+fn min_max<const N: usize>(v: &[L<N>; 4]) -> (L<N>, L<N>) {
+    v.iter().fold(
+        (L::splat(f64::INFINITY), L::splat(f64::NEG_INFINITY)),
+        |(lo, hi), x| (lo.min(*x), hi.max(*x)),
+    )
 }
 
 #[cfg(test)]
