@@ -456,6 +456,10 @@ pub(crate) struct Nominal<'a> {
     cmd: Command,
     thrust: f64,
     omega_d: Vector3<f64>,
+    /// The next steps the position and inner loops are due at ([`Schedule::position_due`]
+    /// and [`Schedule::attitude_due`] for steps taken in order, without a division a step).
+    next_pos: u64,
+    next_att: u64,
 }
 
 impl<'a> Nominal<'a> {
@@ -476,6 +480,8 @@ impl<'a> Nominal<'a> {
             cmd: Command::hover(&scenario.vehicle),
             thrust: scenario.vehicle.hover_thrust_n(),
             omega_d: Vector3::zeros(),
+            next_pos: 0,
+            next_att: 0,
             plant,
             judge,
             position,
@@ -487,9 +493,10 @@ impl<'a> Nominal<'a> {
     }
 
     /// Step k up to the plant: sensors, estimate, the position loop and the inner loop when
-    /// due. Returns the command the plant holds over the step.
+    /// due. Returns the command the plant holds over the step. Steps come in order, from 0.
     #[inline]
     pub(crate) fn control<T: Tap>(&mut self, k: u64, tap: &mut T) -> Command {
+        debug_assert!(k <= self.next_pos && k <= self.next_att, "steps in order");
         let sensors = if self.fusing {
             self.plant.sensors(k)
         } else {
@@ -505,7 +512,8 @@ impl<'a> Nominal<'a> {
         if self.fusing {
             self.judge.record_estimate(&x, &truth);
         }
-        if self.sched.position_due(k) {
+        if k == self.next_pos {
+            self.next_pos += self.sched.n_pos;
             self.changes
                 .apply_due(k, &x, &mut self.position, &mut self.judge, tap);
             self.sp = self.position.update(k, &x);
@@ -513,7 +521,8 @@ impl<'a> Nominal<'a> {
             self.judge
                 .set_mass_estimate(self.position.controller().law().terms().mass_estimate_kg);
         }
-        if self.sched.attitude_due(k) {
+        if k == self.next_att {
+            self.next_att += self.sched.n_att;
             let (out, c) = self.attitude.update(&x, &self.sp);
             tap.command(k, &out, &c, Mode::Nominal);
             self.cmd = c;
