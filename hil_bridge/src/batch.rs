@@ -75,8 +75,6 @@ impl<const N: usize> PlantBatch<N> {
                 inv_tau_up: zero,
                 inv_tau_down: zero,
                 rotor_coefficient: [zero; 4],
-                arm: zero,
-                moment: zero,
                 drag_coefficient: zero,
                 allocation: Allocation {
                     arm: zero,
@@ -119,8 +117,6 @@ impl<const N: usize> PlantBatch<N> {
         for k in 0..4 {
             one(&mut b.rotor_coefficient[k], &p.rotor_coefficient[k]);
         }
-        one(&mut b.arm, &p.arm);
-        one(&mut b.moment, &p.moment);
         one(&mut b.drag_coefficient, &p.drag_coefficient);
         one(&mut b.allocation.arm, &p.allocation.arm);
         one(&mut b.allocation.moment, &p.allocation.moment);

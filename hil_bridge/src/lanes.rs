@@ -31,11 +31,9 @@ pub struct Params<const N: usize> {
     pub inv_tau_down: L<N>,
     /// Each rotor's thrust coefficient [N s²/rad²].
     pub rotor_coefficient: [L<N>; 4],
-    /// The mixer's lever arm ℓ/√2 and moment constant k_m [m] ([`vehicle::Mixer`]).
-    pub arm: L<N>,
-    pub moment: L<N>,
     pub drag_coefficient: L<N>,
-    /// The rotor allocation's geometry and limit ([`vehicle::Mixer`]), and the thrust
+    /// The mixer's lever arm ℓ/√2, moment constant k_m and rotor thrust limit
+    /// ([`vehicle::Mixer`]; eq. 3 forward and the allocation), and the thrust
     /// coefficient the rotor speed commands are computed with (the vehicle's, undamaged).
     pub allocation: Allocation<N>,
     pub thrust_coefficient: L<N>,
@@ -89,9 +87,9 @@ fn wrench<const N: usize>(p: &Params<N>, rotor: &[L<N>; 4]) -> (L<N>, V3<N>) {
         let t = p.rotor_coefficient[n] * rotor[n] * rotor[n];
         let (x, y, spin) = GEOMETRY[n];
         total = total + t;
-        tau[0] = tau[0] - L::splat(y) * p.arm * t;
-        tau[1] = tau[1] + L::splat(x) * p.arm * t;
-        tau[2] = tau[2] + L::splat(spin) * p.moment * t;
+        tau[0] = tau[0] - L::splat(y) * p.allocation.arm * t;
+        tau[1] = tau[1] + L::splat(x) * p.allocation.arm * t;
+        tau[2] = tau[2] + L::splat(spin) * p.allocation.moment * t;
     }
     (total, tau)
 }

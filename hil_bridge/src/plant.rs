@@ -139,8 +139,6 @@ pub(crate) fn params_of(vehicle: &Vehicle, options: &PlantOptions) -> Params<1> 
         inv_tau_up: one(1.0 / vehicle.motor_time_constant_up_s),
         inv_tau_down: one(1.0 / vehicle.motor_time_constant_down_s),
         rotor_coefficient: [one(vehicle.thrust_coefficient); 4],
-        arm: one(mixer.d),
-        moment: one(mixer.k),
         drag_coefficient: one(vehicle.rotor_drag_coefficient),
         allocation: Allocation {
             arm: one(mixer.d),
