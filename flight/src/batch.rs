@@ -11,8 +11,6 @@
 use hil_bridge::{Command, Plant, PlantBatch};
 use nalgebra::Vector3;
 
-use attitude_control::lanes::{Input, Lanes, Output};
-
 use crate::judge::RunResult;
 use crate::scenario::Scenario;
 use crate::sim::{self, NoTap, Nominal};
@@ -41,7 +39,6 @@ fn shareable(chunk: &[Scenario]) -> bool {
     chunk.iter().all(|s| {
         nominal(s)
             && s.rates.plant_hz == first.rates.plant_hz
-            && s.rates.attitude_hz == first.rates.attitude_hz
             && s.plant.ideal_actuators == first.plant.ideal_actuators
             && s.plant.drag == first.plant.drag
     })
@@ -62,39 +59,13 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
     let dt = flights[0].sched.dt;
     let steps: [u64; LANES] = std::array::from_fn(|i| flights[i].sched.steps);
     let mut flying: [bool; LANES] = std::array::from_fn(|i| i < n && steps[i] > 0);
-    let each: [Lanes<1>; LANES] =
-        std::array::from_fn(|i| flights[i].attitude().controller().lane());
-    let mut inner = Lanes::<LANES>::gather(&each.each_ref());
-    let dt_att = flights[0].sched.dt_att();
-    let mut input =
-        Input::<LANES>::splat(&Input::of(&flights[0].plant.truth(), flights[0].setpoint()));
-    let mut due = [false; LANES];
     let mut cmds = [Command::hover(&chunk[0].vehicle); LANES];
     let mut winds = [Vector3::zeros(); LANES];
     let mut k = 0;
     while flying.iter().any(|f| *f) {
-        // Up to the inner loop, each flight alone; the inner loops in lanes (all due at the
-        // same steps: one attitude rate); then each flight's command.
-        for (i, f) in flights.iter_mut().enumerate() {
-            due[i] = false;
-            if flying[i] {
-                if let Some(x) = f.outer(k, &mut tap) {
-                    input.set(i, &Input::of(&x, f.setpoint()));
-                    due[i] = true;
-                }
-            }
-        }
-        if due.iter().any(|d| *d) {
-            let out = inner_best(&mut inner, &input, dt_att);
-            for (i, f) in flights.iter_mut().enumerate() {
-                if due[i] {
-                    f.inner(k, &out.lane(i), &mut tap);
-                }
-            }
-        }
         for (i, f) in flights.iter_mut().enumerate() {
             if flying[i] {
-                cmds[i] = f.cmd();
+                cmds[i] = f.control(k, &mut tap);
                 winds[i] = f.plant.disturb(k);
             }
         }
@@ -113,35 +84,6 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
         .take(n)
         .map(|f| f.finish().result)
         .collect()
-}
-
-/// The inner loops' step ([`Lanes::update`]) compiled for the widest vectors the CPU has.
-#[inline]
-fn inner_best(l: &mut Lanes<LANES>, x: &Input<LANES>, dt: f64) -> Output<LANES> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F, checked just above.
-            return unsafe { inner_avx512(l, x, dt) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, checked just above.
-            return unsafe { inner_avx2(l, x, dt) };
-        }
-    }
-    l.update(x, dt)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn inner_avx512(l: &mut Lanes<LANES>, x: &Input<LANES>, dt: f64) -> Output<LANES> {
-    l.update(x, dt)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn inner_avx2(l: &mut Lanes<LANES>, x: &Input<LANES>, dt: f64) -> Output<LANES> {
-    l.update(x, dt)
 }
 
 #[cfg(test)]

@@ -303,36 +303,20 @@ impl AttitudeSide {
     /// rotors receive: with a thrust-coefficient error they make 1/ratio of what is asked.
     #[inline]
     pub fn update(&mut self, x: &State, sp: &ThrustVectorSp) -> (AttitudeOutput, Command) {
-        let out = self.update_output(x, sp);
-        let cmd = self.command(&out, sp);
-        (out, cmd)
-    }
-
-    /// The inner loop's step alone (its command: [`Self::command`]).
-    #[inline]
-    pub fn update_output(&mut self, x: &State, sp: &ThrustVectorSp) -> AttitudeOutput {
-        self.attitude.update(x, sp, self.schedule.dt_att())
-    }
-
-    /// The rotor command of the inner loop's output `out` for the setpoint `sp`.
-    #[inline]
-    pub fn command(&self, out: &AttitudeOutput, sp: &ThrustVectorSp) -> Command {
+        let out = self.attitude.update(x, sp, self.schedule.dt_att());
         // T_d = 0: the motors are stopped (landed), no torque either.
         if sp.td <= 0.0 {
-            return Command {
+            let off = Command {
                 thrust: 0.0,
                 torque: Vector3::zeros(),
             };
+            return (out, off);
         }
-        Command {
+        let cmd = Command {
             thrust: out.thrust_n * self.thrust_scale,
             torque: out.torque * self.thrust_scale,
-        }
-    }
-
-    /// The inner loop's controller (its lane, for a batch of them).
-    pub fn controller(&self) -> &AttitudeController {
-        &self.attitude
+        };
+        (out, cmd)
     }
 }
 
@@ -512,17 +496,6 @@ impl<'a> Nominal<'a> {
     /// due. Returns the command the plant holds over the step. Steps come in order, from 0.
     #[inline]
     pub(crate) fn control<T: Tap>(&mut self, k: u64, tap: &mut T) -> Command {
-        if let Some(x) = self.outer(k, tap) {
-            let out = self.attitude.update_output(&x, &self.sp);
-            self.inner(k, &out, tap);
-        }
-        self.cmd
-    }
-
-    /// Step k up to the inner loop: sensors, estimate, the position loop when due. Returns
-    /// the estimate when the inner loop is due (on it and [`Self::setpoint`]).
-    #[inline]
-    pub(crate) fn outer<T: Tap>(&mut self, k: u64, tap: &mut T) -> Option<State> {
         debug_assert!(k <= self.next_pos && k <= self.next_att, "steps in order");
         let sensors = if self.fusing {
             self.plant.sensors(k)
@@ -550,35 +523,14 @@ impl<'a> Nominal<'a> {
         }
         if k == self.next_att {
             self.next_att += self.sched.n_att;
-            return Some(x);
+            let (out, c) = self.attitude.update(&x, &self.sp);
+            tap.command(k, &out, &c, Mode::Nominal);
+            self.cmd = c;
+            self.thrust = out.thrust_n;
+            self.omega_d = out.omega_d;
+            self.judge.record_command(k, self.thrust, &self.omega_d);
         }
-        None
-    }
-
-    /// The rotor command held now.
-    pub(crate) fn cmd(&self) -> Command {
         self.cmd
-    }
-
-    /// The setpoint the inner loop flies.
-    pub(crate) fn setpoint(&self) -> &ThrustVectorSp {
-        &self.sp
-    }
-
-    /// The inner loop's controller.
-    pub(crate) fn attitude(&self) -> &AttitudeSide {
-        &self.attitude
-    }
-
-    /// The inner loop's output `out` of step k: the rotor command from now on.
-    #[inline]
-    pub(crate) fn inner<T: Tap>(&mut self, k: u64, out: &AttitudeOutput, tap: &mut T) {
-        let c = self.attitude.command(out, &self.sp);
-        tap.command(k, out, &c, Mode::Nominal);
-        self.cmd = c;
-        self.thrust = out.thrust_n;
-        self.omega_d = out.omega_d;
-        self.judge.record_command(k, self.thrust, &self.omega_d);
     }
 
     /// Judge the position `p` the plant step k reached; false once the vehicle is lost.
