@@ -8,8 +8,8 @@
 //! nalgebra evaluates the same expressions in (its 3-vector dot, its matrix-vector product as
 //! column sums, its quaternion product, its unit-quaternion normalisation and rotation
 //! matrix) — and Rust never fuses a multiply and an add, so a lane of the batch is the same
-//! flight to the bit as the vehicle flown alone (`tests::lanes_equal_one_vehicle_alone`, and
-//! `compare`/`sweep` JSON compared before and after).
+//! flight to the bit as the vehicle flown alone (`crate::batch::tests::lanes_equal_each_plant_alone`,
+//! and `compare`/`sweep` JSON compared before and after).
 
 pub use vehicle::lanes::L;
 use vehicle::mixer::{allocate_lanes, Allocation};
