@@ -51,13 +51,13 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
     let mut tap = NoTap;
     let mut flights: [Nominal; LANES] =
         std::array::from_fn(|i| Nominal::new(&chunk[i.min(n - 1)], None, &mut tap));
-    let plants: [&Plant; LANES] = std::array::from_fn(|i| flights[i].plant.plant());
+    let plants: [&Plant; LANES] = std::array::from_fn(|i| flights[i].sides.plant.plant());
     let Ok(mut batch) = PlantBatch::<LANES>::new(&plants) else {
         // `shareable` checked what the batch needs; fly alone if it still refuses.
         return chunk.iter().map(|s| sim::run(s, None).0).collect();
     };
-    let dt = flights[0].sched.dt;
-    let steps: [u64; LANES] = std::array::from_fn(|i| flights[i].sched.steps);
+    let dt = flights[0].sides.sched.dt;
+    let steps: [u64; LANES] = std::array::from_fn(|i| flights[i].sides.sched.steps);
     let mut flying: [bool; LANES] = std::array::from_fn(|i| i < n && steps[i] > 0);
     let mut cmds = [Command::hover(&chunk[0].vehicle); LANES];
     let mut winds = [Vector3::zeros(); LANES];
@@ -66,14 +66,14 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
         for (i, f) in flights.iter_mut().enumerate() {
             if flying[i] {
                 cmds[i] = f.control(k, &mut tap);
-                winds[i] = f.plant.disturb(k);
+                winds[i] = f.sides.plant.disturb(k);
             }
         }
-        let mut plants = flights.each_mut().map(|f| f.plant.plant_mut());
+        let mut plants = flights.each_mut().map(|f| f.sides.plant.plant_mut());
         batch.step(&mut plants, &cmds, &winds, dt);
         for (i, f) in flights.iter_mut().enumerate() {
             if flying[i] {
-                let p = f.plant.plant().state().p;
+                let p = f.sides.plant.plant().state().p;
                 flying[i] = f.judge(k, &p) && k + 1 < steps[i];
             }
         }

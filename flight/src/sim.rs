@@ -429,9 +429,9 @@ pub fn fly_tapped<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut
         return fly_faulted(scenario, record_hz, tap);
     }
     let mut f = Nominal::new(scenario, record_hz, tap);
-    for k in 0..f.sched.steps {
+    for k in 0..f.sides.sched.steps {
         let cmd = f.control(k, tap);
-        let p = f.plant.step(k, &cmd);
+        let p = f.sides.plant.step(k, &cmd);
         if !f.judge(k, &p) {
             break;
         }
@@ -444,13 +444,7 @@ pub fn fly_tapped<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut
 /// ([`Nominal::judge`]). [`fly_tapped`] steps the plant between them alone; a batch
 /// ([`crate::batch`]) steps the plants of several such flights together.
 pub(crate) struct Nominal<'a> {
-    pub(crate) plant: PlantSide,
-    judge: Judge,
-    position: PositionSide,
-    attitude: AttitudeSide,
-    estimator: EstimatorSide,
-    fusing: bool,
-    pub(crate) sched: Schedule,
+    pub(crate) sides: Sides,
     changes: Scripted<'a>,
     sp: ThrustVectorSp,
     cmd: Command,
@@ -464,31 +458,18 @@ pub(crate) struct Nominal<'a> {
 
 impl<'a> Nominal<'a> {
     pub(crate) fn new<T: Tap>(scenario: &'a Scenario, record_hz: Option<f64>, tap: &mut T) -> Self {
-        let Sides {
-            plant,
-            judge,
-            position,
-            attitude,
-            estimator,
-            fusing,
-            sched,
-        } = Sides::new(scenario, record_hz);
+        let sides = Sides::new(scenario, record_hz);
+        let position = &sides.position;
         tap.reference(0, &position.segment(), position.controller().version());
         Self {
-            changes: Scripted::new(scenario, &sched),
+            changes: Scripted::new(scenario, &sides.sched),
             sp: initial_setpoint(scenario),
             cmd: Command::hover(&scenario.vehicle),
             thrust: scenario.vehicle.hover_thrust_n(),
             omega_d: Vector3::zeros(),
             next_pos: 0,
             next_att: 0,
-            plant,
-            judge,
-            position,
-            attitude,
-            estimator,
-            fusing,
-            sched,
+            sides,
         }
     }
 
@@ -497,38 +478,35 @@ impl<'a> Nominal<'a> {
     #[inline]
     pub(crate) fn control<T: Tap>(&mut self, k: u64, tap: &mut T) -> Command {
         debug_assert!(k <= self.next_pos && k <= self.next_att, "steps in order");
-        let sensors = if self.fusing {
-            self.plant.sensors(k)
-        } else {
-            IDLE
-        };
-        let truth = self.plant.truth();
+        let s = &mut self.sides;
+        let sensors = if s.fusing { s.plant.sensors(k) } else { IDLE };
+        let truth = s.plant.truth();
         tap.truth(k, &truth);
-        if self.fusing {
+        if s.fusing {
             tap.sensors(k, &sensors);
         }
-        let x = self.estimator.update(&truth, &sensors);
+        let x = s.estimator.update(&truth, &sensors);
         tap.estimate(k, &x);
-        if self.fusing {
-            self.judge.record_estimate(&x, &truth);
+        if s.fusing {
+            s.judge.record_estimate(&x, &truth);
         }
         if k == self.next_pos {
-            self.next_pos += self.sched.n_pos;
+            self.next_pos += s.sched.n_pos;
             self.changes
-                .apply_due(k, &x, &mut self.position, &mut self.judge, tap);
-            self.sp = self.position.update(k, &x);
-            tap.setpoint(k, &self.sp, self.position.controller());
-            self.judge
-                .set_mass_estimate(self.position.controller().law().terms().mass_estimate_kg);
+                .apply_due(k, &x, &mut s.position, &mut s.judge, tap);
+            self.sp = s.position.update(k, &x);
+            tap.setpoint(k, &self.sp, s.position.controller());
+            s.judge
+                .set_mass_estimate(s.position.controller().law().terms().mass_estimate_kg);
         }
         if k == self.next_att {
-            self.next_att += self.sched.n_att;
-            let (out, c) = self.attitude.update(&x, &self.sp);
+            self.next_att += s.sched.n_att;
+            let (out, c) = s.attitude.update(&x, &self.sp);
             tap.command(k, &out, &c, Mode::Nominal);
             self.cmd = c;
             self.thrust = out.thrust_n;
             self.omega_d = out.omega_d;
-            self.judge.record_command(k, self.thrust, &self.omega_d);
+            s.judge.record_command(k, self.thrust, &self.omega_d);
         }
         self.cmd
     }
@@ -536,11 +514,11 @@ impl<'a> Nominal<'a> {
     /// Judge the position `p` the plant step k reached; false once the vehicle is lost.
     #[inline]
     pub(crate) fn judge(&mut self, k: u64, p: &Vector3<f64>) -> bool {
-        self.judge.step(k, p, self.thrust, &self.omega_d)
+        self.sides.judge.step(k, p, self.thrust, &self.omega_d)
     }
 
     pub(crate) fn finish(self) -> Flown {
-        let (result, recording) = self.judge.finish();
+        let (result, recording) = self.sides.judge.finish();
         Flown {
             result,
             recording,
@@ -551,14 +529,14 @@ impl<'a> Nominal<'a> {
 }
 
 /// The sides of one in-process flight and its judge.
-struct Sides {
-    plant: PlantSide,
+pub(crate) struct Sides {
+    pub(crate) plant: PlantSide,
     judge: Judge,
     position: PositionSide,
     attitude: AttitudeSide,
     estimator: EstimatorSide,
     fusing: bool,
-    sched: Schedule,
+    pub(crate) sched: Schedule,
 }
 
 impl Sides {

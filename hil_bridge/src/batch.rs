@@ -138,12 +138,11 @@ impl<const N: usize> PlantBatch<N> {
     /// [`Plant::step`] does each alone.
     pub fn step(
         &mut self,
-        plants: &mut [&mut Plant],
-        cmds: &[Command],
-        winds: &[Vector3<f64>],
+        plants: &mut [&mut Plant; N],
+        cmds: &[Command; N],
+        winds: &[Vector3<f64>; N],
         dt: f64,
     ) {
-        assert!(plants.len() == N && cmds.len() == N && winds.len() == N);
         for (i, ((plant, cmd), wind)) in plants.iter().zip(cmds).zip(winds).enumerate() {
             if plant.params().1 != self.changes[i] {
                 self.take_params(i, plant);
@@ -254,8 +253,13 @@ mod tests {
             for ((p, c), w) in alone.iter_mut().zip(&cmds).zip(&winds) {
                 p.step(c, w, 1e-3);
             }
-            let mut refs: Vec<&mut Plant> = batched.iter_mut().collect();
-            batch.step(&mut refs, &cmds, &winds, 1e-3);
+            let mut refs = batched.iter_mut();
+            let mut refs: [&mut Plant; 8] = std::array::from_fn(|_| refs.next().unwrap());
+            let (cmds, winds) = (
+                &cmds[..].try_into().unwrap(),
+                &winds[..].try_into().unwrap(),
+            );
+            batch.step(&mut refs, cmds, winds, 1e-3);
         }
         for (i, (a, b)) in alone.iter().zip(&batched).enumerate() {
             assert_eq!(a.state(), b.state(), "lane {i}");

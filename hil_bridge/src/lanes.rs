@@ -96,7 +96,7 @@ fn unit_rotation<const N: usize>(w: L<N>, i: L<N>, j: L<N>, k: L<N>) -> M3<N> {
 
 /// Collective thrust and body torque of the rotors (eq. 3 forward, T_n = c_T Ω_n²).
 #[inline(always)]
-fn wrench<const N: usize>(p: &Params<N>, rotor: &[L<N>; 4]) -> (L<N>, V3<N>) {
+pub fn wrench<const N: usize>(p: &Params<N>, rotor: &[L<N>; 4]) -> (L<N>, V3<N>) {
     let zero = L::splat(0.0);
     let mut total = zero;
     let mut tau = [zero; 3];

@@ -156,7 +156,6 @@ pub(crate) fn params_of(vehicle: &Vehicle, options: &PlantOptions) -> Params<1> 
 #[derive(Debug, Clone)]
 pub struct Plant {
     vehicle: Vehicle,
-    mixer: Mixer,
     options: PlantOptions,
     state: PlantState,
     /// Current true mass [kg] (changes with a mass step).
@@ -177,7 +176,6 @@ impl Plant {
     pub fn new(vehicle: &Vehicle, options: PlantOptions, p: Vector3<f64>) -> Self {
         let hover_rotor = (vehicle.hover_thrust_n() / 4.0 / vehicle.thrust_coefficient).sqrt();
         Self {
-            mixer: Mixer::new(vehicle),
             vehicle: vehicle.clone(),
             options,
             state: PlantState {
@@ -249,21 +247,11 @@ impl Plant {
         }
     }
 
-    /// Collective thrust and torque the rotors produce now.
+    /// Collective thrust and torque the rotors produce now (eq. 3 forward, [`lanes::wrench`]).
     pub fn rotor_wrench(&self) -> (f64, Vector3<f64>) {
-        self.wrench_from_rotors(&self.state.rotor)
-    }
-
-    #[inline(always)]
-    fn wrench_from_rotors(&self, rotor: &Vector4<f64>) -> (f64, Vector3<f64>) {
-        let c = self.params.rotor_coefficient.map(|c| c.0[0]);
-        let t = [
-            c[0] * rotor[0] * rotor[0],
-            c[1] * rotor[1] * rotor[1],
-            c[2] * rotor[2] * rotor[2],
-            c[3] * rotor[3] * rotor[3],
-        ];
-        self.mixer.forward(&t)
+        let r = self.state.rotor;
+        let (t, tau) = lanes::wrench(&self.params, &[r[0], r[1], r[2], r[3]].map(|w| L([w])));
+        (t.0[0], Vector3::new(tau[0].0[0], tau[1].0[0], tau[2].0[0]))
     }
 
     /// Rotor speed commands for a (T, τ) command: the allocation within the rotor limits,
