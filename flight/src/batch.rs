@@ -1,15 +1,23 @@
-//! Several flights at once on one core: each flight's loops, estimator and judge run as they
-//! do alone ([`crate::sim::fly`], the same code), and their plants are stepped together by
-//! [`hil_bridge::PlantBatch`], [`LANES`] vehicles side by side in vector registers. Each
+//! Several flights at once on one core: each flight's estimator, position loop and judge run
+//! as they do alone ([`crate::sim::fly`], the same code), and their plants are stepped
+//! together by [`hil_bridge::PlantBatch`], [`LANES`] vehicles side by side in vector
+//! registers. Where every flight of a batch flies the truth at one inner-loop rate, their
+//! inner loops step in lanes too ([`attitude_control::lanes`]) on the attitude the batch
+//! holds, and their commands go to the batch in lanes: only the setpoints (when a position
+//! loop ran) and the judge's thrust and ω_d cross between the flights and the lanes. Each
 //! result is the one the flight gives alone, to the bit (`tests::a_batch_flies_as_each_alone`);
-//! what changes is the time: the plant's RK4 step is most of a flight's.
+//! what changes is the time.
 //!
 //! `quadstack sweep` flies its draws this way. A flight that cannot share a batch — faults
 //! the in-process injector handles, failsafe limits, a plant rate or plant options unlike the
 //! others' — flies alone.
 
+use attitude_control::lanes::{Input, Lanes, Output};
+use estimator::EstimatorKind;
+use hil_bridge::lanes::{L, X};
 use hil_bridge::{Command, Plant, PlantBatch};
 use nalgebra::Vector3;
+use position_control::ThrustVectorSp;
 
 use crate::judge::RunResult;
 use crate::scenario::Scenario;
@@ -44,8 +52,93 @@ fn shareable(chunk: &[Scenario]) -> bool {
     })
 }
 
+/// Whether these flights' inner loops can step in lanes on the batch's state: each flies the
+/// truth (so its estimate is its plant's state, which the batch holds in lanes) and all at one
+/// inner-loop rate (so their inner loops are due at the same steps).
+fn inner_shareable(chunk: &[Scenario]) -> bool {
+    let first = &chunk[0];
+    chunk.iter().all(|s| {
+        s.estimator == EstimatorKind::Truth && s.rates.attitude_hz == first.rates.attitude_hz
+    })
+}
+
+/// The inner loops of a batch, stepped in lanes: their controllers, their inputs (the
+/// setpoints taken when a position loop ran, the attitude from the batch's state) and the
+/// command's scale per lane.
+struct Inner {
+    lanes: Lanes<LANES>,
+    input: Input<LANES>,
+    thrust_scale: L<LANES>,
+    dt: f64,
+    /// The last step's outputs.
+    out: Output<LANES>,
+}
+
+impl Inner {
+    fn new(flights: &[Nominal; LANES]) -> Self {
+        let each: [Lanes<1>; LANES] =
+            std::array::from_fn(|i| flights[i].attitude().controller().lane());
+        let mut input = Input::<LANES>::splat(&Input::of(
+            &flights[0].sides.plant.truth(),
+            flights[0].setpoint(),
+        ));
+        for (i, f) in flights.iter().enumerate() {
+            input.set(i, &Input::of(&f.sides.plant.truth(), f.setpoint()));
+        }
+        Self {
+            lanes: Lanes::gather(&each.each_ref()),
+            input,
+            thrust_scale: L(std::array::from_fn(|i| {
+                flights[i].attitude().thrust_scale()
+            })),
+            dt: flights[0].attitude().dt_att(),
+            out: Output::splat(0.0),
+        }
+    }
+
+    /// Lane i flies this setpoint from now on.
+    fn set_setpoint(&mut self, i: usize, sp: &ThrustVectorSp) {
+        let x = &mut self.input;
+        let v3 = |d: &mut [L<LANES>; 3], v: &Vector3<f64>| {
+            for k in 0..3 {
+                d[k].0[i] = v[k];
+            }
+        };
+        x.td.0[i] = sp.td;
+        v3(&mut x.r3d, &sp.r3d);
+        v3(&mut x.r3d_dot, &sp.r3d_dot);
+        v3(&mut x.coupling, &sp.coupling);
+        x.yaw.0[i] = sp.yaw;
+        x.yaw_rate.0[i] = sp.yaw_rate;
+    }
+
+    /// Every lane's inner-loop step on the attitude and rates of `state` (the batch's), and
+    /// the rotor command of each ([`sim::AttitudeSide::update`]: stopped where T_d ≤ 0, else
+    /// scaled by 1/ratio of the thrust coefficient).
+    fn step(&mut self, state: &X<LANES>) -> (L<LANES>, [L<LANES>; 3]) {
+        self.input.q = [state[6], state[7], state[8], state[9]];
+        self.input.w = [state[10], state[11], state[12]];
+        inner_best(&mut self.lanes, &self.input, self.dt, &mut self.out);
+        let out = &self.out;
+        let td = self.input.td;
+        let on = |v: L<LANES>| {
+            L(std::array::from_fn(|i| {
+                if td.0[i] <= 0.0 {
+                    0.0
+                } else {
+                    v.0[i]
+                }
+            }))
+        };
+        let thrust = on(out.thrust_n * self.thrust_scale);
+        let torque = out.torque.map(|t| on(t * self.thrust_scale));
+        (thrust, torque)
+    }
+}
+
 /// Up to [`LANES`] shareable flights in one batch; lanes beyond them fly a copy of the first,
-/// uncontrolled and unjudged, and are dropped.
+/// uncontrolled and unjudged, and are dropped. Where the flights fly the truth, their inner
+/// loops step in lanes too ([`Inner`]), on the state the batch holds.
 fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
     let n = chunk.len();
     let mut tap = NoTap;
@@ -56,6 +149,7 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
         // `shareable` checked what the batch needs; fly alone if it still refuses.
         return chunk.iter().map(|s| sim::run(s, None).0).collect();
     };
+    let mut inner = inner_shareable(chunk).then(|| Inner::new(&flights));
     let dt = flights[0].sides.sched.dt;
     let steps: [u64; LANES] = std::array::from_fn(|i| flights[i].sides.sched.steps);
     let mut flying: [bool; LANES] = std::array::from_fn(|i| i < n && steps[i] > 0);
@@ -63,14 +157,47 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
     let mut winds = [Vector3::zeros(); LANES];
     let mut k = 0;
     while flying.iter().any(|f| *f) {
+        let mut inner_due = false;
         for (i, f) in flights.iter_mut().enumerate() {
             if flying[i] {
-                cmds[i] = f.control(k, &mut tap);
+                match inner.as_mut() {
+                    None => cmds[i] = f.control(k, &mut tap),
+                    Some(inner) => {
+                        let o = f.outer(k, &mut tap);
+                        if o.position_ran {
+                            inner.set_setpoint(i, f.setpoint());
+                        }
+                        inner_due |= o.attitude_due;
+                    }
+                }
                 winds[i] = f.sides.plant.disturb(k);
             }
         }
-        let mut plants = flights.each_mut().map(|f| f.sides.plant.plant_mut());
-        batch.step(&mut plants, &cmds, &winds, dt);
+        match inner.as_mut() {
+            None => {
+                let mut plants = flights.each_mut().map(|f| f.sides.plant.plant_mut());
+                batch.step(&mut plants, &cmds, &winds, dt);
+            }
+            Some(inner) => {
+                if inner_due {
+                    let (thrust, torque) = inner.step(batch.state());
+                    batch.hold(thrust, torque);
+                    let out = &inner.out;
+                    for (i, f) in flights.iter_mut().enumerate() {
+                        if flying[i] {
+                            let w = Vector3::new(
+                                out.omega_d[0].0[i],
+                                out.omega_d[1].0[i],
+                                out.omega_d[2].0[i],
+                            );
+                            f.commanded(k, out.thrust_n.0[i], w);
+                        }
+                    }
+                }
+                let mut plants = flights.each_mut().map(|f| f.sides.plant.plant_mut());
+                batch.step_held(&mut plants, &winds, dt);
+            }
+        }
         for (i, f) in flights.iter_mut().enumerate() {
             if flying[i] {
                 let p = f.sides.plant.plant().state().p;
@@ -86,14 +213,44 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
         .collect()
 }
 
+/// The inner loops' step ([`Lanes::update`]) compiled for the widest vectors the CPU has.
+#[inline]
+fn inner_best(l: &mut Lanes<LANES>, x: &Input<LANES>, dt: f64, out: &mut Output<LANES>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, checked just above.
+            return unsafe { inner_avx512(l, x, dt, out) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { inner_avx2(l, x, dt, out) };
+        }
+    }
+    *out = l.update(x, dt);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn inner_avx512(l: &mut Lanes<LANES>, x: &Input<LANES>, dt: f64, out: &mut Output<LANES>) {
+    *out = l.update(x, dt);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn inner_avx2(l: &mut Lanes<LANES>, x: &Input<LANES>, dt: f64, out: &mut Output<LANES>) {
+    *out = l.update(x, dt);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::path::Path;
 
-    /// Eleven flights (a full batch and a part one): laws, vehicles, trajectories, winds with
-    /// turbulence, model errors and a mass step differ from lane to lane, and one is lost and
-    /// stops early; each result equals the flight flown alone, field by field.
+    /// Eleven flights (a full batch, its inner loops in lanes, and a part one whose inner
+    /// loops step flight by flight): laws, vehicles, trajectories, winds with turbulence,
+    /// model errors, a mass step and the estimator differ from lane to lane, and one is lost
+    /// and stops early; each result equals the flight flown alone, field by field.
     #[test]
     fn a_batch_flies_as_each_alone() {
         let laws = [
@@ -115,8 +272,11 @@ mod tests {
                 } else {
                     ""
                 };
+                // Flight 10 estimates its state: its batch (flights 8-10) steps its inner
+                // loops flight by flight, the first batch in lanes.
+                let estimator = if i == 10 { "complementary" } else { "truth" };
                 let text = format!(
-                    "vehicle = \"{}\"\nlaw = \"{}\"\nduration_s = 6.0\n\
+                    "vehicle = \"{}\"\nlaw = \"{}\"\nduration_s = 6.0\nestimator = \"{estimator}\"\n\
                      mass_estimate_ratio = {}\nthrust_coefficient_ratio = {ratio}\n\
                      trajectory = {trajectory}\n[disturbances]\n\
                      wind = {{ mean_ned_m_s = [{}, {}, 0.0], turbulence_w20_kt = {}, seed = {i} }}\n\
@@ -132,6 +292,8 @@ mod tests {
                     .unwrap_or_else(|e| panic!("{e}\n{text}"))
             })
             .collect();
+        assert!(inner_shareable(&scenarios[..LANES]));
+        assert!(!inner_shareable(&scenarios[LANES..]));
         let together = run_all(&scenarios);
         assert_eq!(together.len(), scenarios.len());
         for (i, (s, r)) in scenarios.iter().zip(&together).enumerate() {

@@ -288,22 +288,41 @@ pub struct AttitudeSide {
     attitude: AttitudeController,
     thrust_scale: f64,
     pub schedule: Schedule,
+    /// The inner loop's period, [`Schedule::dt_att`] once (not a u64 → f64 each step).
+    dt_att: f64,
 }
 
 impl AttitudeSide {
     pub fn new(scenario: &Scenario) -> Self {
+        let schedule = Schedule::new(&scenario.rates, scenario.duration_s);
         Self {
             attitude: AttitudeController::new(scenario.attitude, &scenario.vehicle),
             thrust_scale: 1.0 / scenario.thrust_coefficient_ratio,
-            schedule: Schedule::new(&scenario.rates, scenario.duration_s),
+            dt_att: schedule.dt_att(),
+            schedule,
         }
+    }
+
+    /// The inner loop's controller (a lane of a batch of them: [`AttitudeController::lane`]).
+    pub fn controller(&self) -> &AttitudeController {
+        &self.attitude
+    }
+
+    /// What the command is scaled by: the rotors make 1/ratio of what is asked.
+    pub fn thrust_scale(&self) -> f64 {
+        self.thrust_scale
+    }
+
+    /// The inner loop's period [s].
+    pub fn dt_att(&self) -> f64 {
+        self.dt_att
     }
 
     /// The inner loop on the state at t_k with the latest setpoint. The command is what the
     /// rotors receive: with a thrust-coefficient error they make 1/ratio of what is asked.
     #[inline]
     pub fn update(&mut self, x: &State, sp: &ThrustVectorSp) -> (AttitudeOutput, Command) {
-        let out = self.attitude.update(x, sp, self.schedule.dt_att());
+        let out = self.attitude.update(x, sp, self.dt_att);
         // T_d = 0: the motors are stopped (landed), no torque either.
         if sp.td <= 0.0 {
             let off = Command {
@@ -443,6 +462,14 @@ pub fn fly_tapped<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut
 /// their rates before the plant step ([`Nominal::control`]), the judge after it
 /// ([`Nominal::judge`]). [`fly_tapped`] steps the plant between them alone; a batch
 /// ([`crate::batch`]) steps the plants of several such flights together.
+/// What [`Nominal::outer`] did at a step: the estimate, whether the position loop ran (a new
+/// setpoint) and whether the inner loop is due.
+pub(crate) struct Outer {
+    pub(crate) x: State,
+    pub(crate) position_ran: bool,
+    pub(crate) attitude_due: bool,
+}
+
 pub(crate) struct Nominal<'a> {
     pub(crate) sides: Sides,
     changes: Scripted<'a>,
@@ -477,20 +504,38 @@ impl<'a> Nominal<'a> {
     /// due. Returns the command the plant holds over the step. Steps come in order, from 0.
     #[inline]
     pub(crate) fn control<T: Tap>(&mut self, k: u64, tap: &mut T) -> Command {
+        let outer = self.outer(k, tap);
+        if outer.attitude_due {
+            let (out, c) = self.sides.attitude.update(&outer.x, &self.sp);
+            tap.command(k, &out, &c, Mode::Nominal);
+            self.cmd = c;
+            self.commanded(k, out.thrust_n, out.omega_d);
+        }
+        self.cmd
+    }
+
+    /// Step k up to the inner loop: sensors, estimate, the position loop when due (its
+    /// setpoint then [`Self::setpoint`]). The inner loop, when due, flies the estimate
+    /// returned and the setpoint, and its output goes to [`Self::commanded`].
+    #[inline(always)]
+    pub(crate) fn outer<T: Tap>(&mut self, k: u64, tap: &mut T) -> Outer {
         debug_assert!(k <= self.next_pos && k <= self.next_att, "steps in order");
         let s = &mut self.sides;
-        let sensors = if s.fusing { s.plant.sensors(k) } else { IDLE };
         let truth = s.plant.truth();
         tap.truth(k, &truth);
-        if s.fusing {
+        let x = if s.fusing {
+            let sensors = s.plant.sensors(k);
             tap.sensors(k, &sensors);
-        }
-        let x = s.estimator.update(&truth, &sensors);
+            s.estimator.update(&truth, &sensors)
+        } else {
+            s.estimator.update(&truth, &IDLE)
+        };
         tap.estimate(k, &x);
         if s.fusing {
             s.judge.record_estimate(&x, &truth);
         }
-        if k == self.next_pos {
+        let position_ran = k == self.next_pos;
+        if position_ran {
             self.next_pos += s.sched.n_pos;
             self.changes
                 .apply_due(k, &x, &mut s.position, &mut s.judge, tap);
@@ -499,16 +544,36 @@ impl<'a> Nominal<'a> {
             s.judge
                 .set_mass_estimate(s.position.controller().law().terms().mass_estimate_kg);
         }
-        if k == self.next_att {
+        let attitude_due = k == self.next_att;
+        if attitude_due {
             self.next_att += s.sched.n_att;
-            let (out, c) = s.attitude.update(&x, &self.sp);
-            tap.command(k, &out, &c, Mode::Nominal);
-            self.cmd = c;
-            self.thrust = out.thrust_n;
-            self.omega_d = out.omega_d;
-            s.judge.record_command(k, self.thrust, &self.omega_d);
         }
-        self.cmd
+        Outer {
+            x,
+            position_ran,
+            attitude_due,
+        }
+    }
+
+    /// The inner loop's collective thrust and ω_d of step k (before the thrust-coefficient
+    /// scaling: what the judge's effort and chattering take).
+    #[inline]
+    pub(crate) fn commanded(&mut self, k: u64, thrust_n: f64, omega_d: Vector3<f64>) {
+        self.thrust = thrust_n;
+        self.omega_d = omega_d;
+        self.sides
+            .judge
+            .record_command(k, self.thrust, &self.omega_d);
+    }
+
+    /// The thrust-vector setpoint the inner loop flies.
+    pub(crate) fn setpoint(&self) -> &ThrustVectorSp {
+        &self.sp
+    }
+
+    /// The inner loop's side.
+    pub(crate) fn attitude(&self) -> &AttitudeSide {
+        &self.sides.attitude
     }
 
     /// Judge the position `p` the plant step k reached; false once the vehicle is lost.

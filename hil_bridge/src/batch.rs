@@ -143,15 +143,38 @@ impl<const N: usize> PlantBatch<N> {
         winds: &[Vector3<f64>; N],
         dt: f64,
     ) {
-        for (i, ((plant, cmd), wind)) in plants.iter().zip(cmds).zip(winds).enumerate() {
-            if plant.params().1 != self.changes[i] {
-                self.take_params(i, plant);
-            }
+        for (i, cmd) in cmds.iter().enumerate() {
             let u = &mut self.u;
             u.thrust.0[i] = cmd.thrust;
             for k in 0..3 {
                 u.torque[k].0[i] = cmd.torque[k];
-                u.wind[k].0[i] = wind[k];
+            }
+        }
+        self.step_held(plants, winds, dt);
+    }
+
+    /// The lanes' state now, x = (p, v, q = (w, i, j, k), ω, Ω₁..Ω₄) as [`Plant`] packs it:
+    /// lane i is `plants[i]`'s state to the bit (the ground and a changed state taken again).
+    pub fn state(&self) -> &X<N> {
+        &self.x
+    }
+
+    /// Hold this collective thrust [N] and body torque [N m] in every lane from now on: the
+    /// command of [`Self::step`], given in lanes (by controllers stepped in lanes).
+    pub fn hold(&mut self, thrust: L<N>, torque: V3<N>) {
+        self.u.thrust = thrust;
+        self.u.torque = torque;
+    }
+
+    /// Advance every plant by `dt` with the command last held ([`Self::hold`], [`Self::step`])
+    /// and this wind (NED).
+    pub fn step_held(&mut self, plants: &mut [&mut Plant; N], winds: &[Vector3<f64>; N], dt: f64) {
+        for (i, (plant, wind)) in plants.iter().zip(winds).enumerate() {
+            if plant.params().1 != self.changes[i] {
+                self.take_params(i, plant);
+            }
+            for k in 0..3 {
+                self.u.wind[k].0[i] = wind[k];
             }
         }
         let a = step_best(&self.params, &mut self.x, &mut self.u, dt);

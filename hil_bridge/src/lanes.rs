@@ -11,7 +11,7 @@
 //! flight to the bit as the vehicle flown alone (`crate::batch::tests::lanes_equal_each_plant_alone`,
 //! and `compare`/`sweep` JSON compared before and after).
 
-pub use vehicle::lanes::L;
+pub use vehicle::lanes::{unit_rotation, L};
 use vehicle::mixer::{allocate_lanes, Allocation};
 use vehicle::G;
 
@@ -74,23 +74,6 @@ fn rotation<const N: usize>(w: L<N>, x: L<N>, y: L<N>, z: L<N>) -> M3<N> {
         [one - yy - zz, xy - wz, xz + wy],
         [xy + wz, one - xx - zz, yz - wx],
         [xz - wy, yz + wx, one - xx - yy],
-    ]
-}
-
-/// The rotation matrix of a unit quaternion, in nalgebra's `to_rotation_matrix` order.
-#[inline(always)]
-fn unit_rotation<const N: usize>(w: L<N>, i: L<N>, j: L<N>, k: L<N>) -> M3<N> {
-    let (ww, ii, jj, kk) = (w * w, i * i, j * j, k * k);
-    let ij = i * j * 2.0;
-    let wk = w * k * 2.0;
-    let wj = w * j * 2.0;
-    let ik = i * k * 2.0;
-    let jk = j * k * 2.0;
-    let wi = w * i * 2.0;
-    [
-        [ww + ii - jj - kk, ij - wk, wj + ik],
-        [wk + ij, ww - ii + jj - kk, jk - wi],
-        [ik - wj, wi + jk, ww - ii - jj + kk],
     ]
 }
 

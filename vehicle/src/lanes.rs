@@ -43,7 +43,7 @@ impl<const N: usize> L<N> {
     /// 1.0 where self > r, else 0.0.
     #[inline(always)]
     pub fn gt01(self, r: Self) -> Self {
-        self.zip(r, |a, b| f64::from(u8::from(a > b)))
+        self.zip(r, |a, b| if a > b { 1.0 } else { 0.0 })
     }
     /// `f64::min` lane by lane.
     #[inline(always)]
@@ -104,4 +104,21 @@ impl<const N: usize> Neg for L<N> {
     fn neg(self) -> Self {
         self.map(|a| -a)
     }
+}
+
+/// The rotation matrix of a unit quaternion, in nalgebra's `to_rotation_matrix` order.
+#[inline(always)]
+pub fn unit_rotation<const N: usize>(w: L<N>, i: L<N>, j: L<N>, k: L<N>) -> [[L<N>; 3]; 3] {
+    let (ww, ii, jj, kk) = (w * w, i * i, j * j, k * k);
+    let ij = i * j * 2.0;
+    let wk = w * k * 2.0;
+    let wj = w * j * 2.0;
+    let ik = i * k * 2.0;
+    let jk = j * k * 2.0;
+    let wi = w * i * 2.0;
+    [
+        [ww + ii - jj - kk, ij - wk, wj + ik],
+        [wk + ij, ww - ii + jj - kk, jk - wi],
+        [ik - wj, wi + jk, ww - ii - jj + kk],
+    ]
 }

@@ -12,11 +12,11 @@
 //! `rate_thrust_sp` and `actuator`; it runs this same code, with the gains of the deployment's
 //! flight (the inner loop takes no live gain changes yet). No IPC, no clock here.
 
+pub mod lanes;
 pub mod stability;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use vehicle::math::{skew, wrap_pi, yaw};
 use vehicle::validate::{in_range, positive_up_to};
 use vehicle::{FieldError, State, ThrustVectorSp, Vehicle};
 
@@ -101,87 +101,57 @@ pub struct AttitudeOutput {
 #[derive(Debug, Clone)]
 pub struct AttitudeController {
     pub gains: AttitudeGains,
-    inertia: Vector3<f64>,
-    max_thrust_n: f64,
-    prev_omega_d: Option<Vector3<f64>>,
-    omega_d_dot: Vector3<f64>,
-    /// The low-pass's coefficient and the (step, cut-off) it is for: an `exp` a step saved.
-    lp: (f64, f64, f64),
+    /// What it knows of the vehicle (inertia, thrust limit) and its memory (the last ω_d,
+    /// the low-passed dω_d/dt and the low-pass's coefficient): one lane of [`lanes`].
+    lanes: lanes::Lanes<1>,
 }
 
 impl AttitudeController {
     /// The controller knows the vehicle's inertia and thrust limit (the evaluation's model
     /// error is in the mass, which the outer loop carries).
     pub fn new(gains: AttitudeGains, vehicle: &Vehicle) -> Self {
+        use vehicle::lanes::L;
+        let zero = [L([0.0]); 3];
         Self {
             gains,
-            inertia: Vector3::from(vehicle.inertia_kg_m2),
-            max_thrust_n: vehicle.max_thrust_n(),
-            prev_omega_d: None,
-            omega_d_dot: Vector3::zeros(),
-            lp: (f64::NAN, f64::NAN, 0.0),
+            lanes: lanes::Lanes {
+                gains: lanes::GainLanes::of(&gains),
+                inertia: vehicle.inertia_kg_m2.map(|j| L([j])),
+                max_thrust_n: L([vehicle.max_thrust_n()]),
+                has_prev: [false],
+                prev_omega_d: zero,
+                omega_d_dot: zero,
+                lp: [(f64::NAN, f64::NAN, 0.0)],
+            },
         }
     }
 
     pub fn reset(&mut self) {
-        self.prev_omega_d = None;
-        self.omega_d_dot = Vector3::zeros();
+        self.lanes.has_prev = [false];
+        self.lanes.omega_d_dot = [vehicle::lanes::L([0.0]); 3];
     }
 
-    /// One inner-loop step.
+    /// The controller as a lane, gains included (for a batch of controllers).
+    pub fn lane(&self) -> lanes::Lanes<1> {
+        let mut l = self.lanes;
+        l.gains = lanes::GainLanes::of(&self.gains);
+        l
+    }
+
+    /// One inner-loop step ([`lanes::Lanes::update`], one lane):
+    ///
+    /// - eq. (62): Π ω_d = Π Rᵀ ((T_d/m) S(r3) z2 + S(r3d) ṙ3d − k3 S(r3) z3), the cross term
+    ///   weighted by c = 1/ρ of V3 = V2 + (ρ/2)|z3|² (the thesis has ρ = 1); with no cross
+    ///   term (coupling = 0) this is eq. (81);
+    /// - yaw, the component eq. (62) leaves free: ψ̇ = ψ̇_d − k_ψ (ψ − ψ_d), mapped to the body
+    ///   z rate by eqs. (8)-(9), ψ̇ = (sφ ω_y + cφ ω_z)/cθ, with R32 = cθ sφ, R33 = cθ cφ from
+    ///   eq. (7) (no trigonometry but the yaw's atan2);
+    /// - dω_d/dt for eq. (69): the first difference, low-passed;
+    /// - eq. (69): n = J(−Rᵀ S(r3) z3 − k4 z4 + ω̇_d) + S(ω) J ω, z4 = ω − ω_d;
+    /// - eq. (48): T = T_d r3ᵀ r3d within [0, T_max].
     pub fn update(&mut self, x: &State, sp: &ThrustVectorSp, dt: f64) -> AttitudeOutput {
-        let g = self.gains;
-        let r: Matrix3<f64> = x.r();
-        let r3 = r.column(2).into_owned();
-        let z3 = r3 - sp.r3d;
-        let s_r3 = skew(&r3);
-
-        // Eq. (62): Π ω_d = Π Rᵀ ((T_d/m) S(r3) z2 + S(r3d) ṙ3d − k3 S(r3) z3), the cross term
-        // weighted by c = 1/ρ of V3 = V2 + (ρ/2)|z3|² (the thesis has ρ = 1); with no cross
-        // term (coupling = 0) this is eq. (81).
-        let w_i = s_r3 * sp.coupling * g.cross_term_weight + skew(&sp.r3d) * sp.r3d_dot
-            - s_r3 * z3 * g.k3;
-        let mut omega_d = r.transpose() * w_i;
-
-        // Yaw: the component eq. (62) leaves free. ψ̇ = ψ̇_d − k_ψ (ψ − ψ_d), mapped to the
-        // body z rate by eqs. (8)-(9): ψ̇ = (sφ ω_y + cφ ω_z)/cθ.
-        // From eq. (7): R32 = cθ sφ, R33 = cθ cφ (no trigonometry needed).
-        let ctheta = (r[(2, 1)] * r[(2, 1)] + r[(2, 2)] * r[(2, 2)])
-            .sqrt()
-            .max(1e-6);
-        let (sr, cr) = (r[(2, 1)] / ctheta, r[(2, 2)] / ctheta);
-        let psi = yaw(&r);
-        let psi_dot = sp.yaw_rate - g.yaw_p * wrap_pi(psi - sp.yaw);
-        omega_d.z = (ctheta * psi_dot - sr * omega_d.y) / cr.max(0.1);
-
-        // dω_d/dt for eq. (69): first difference, low-passed.
-        if g.omega_d_dot_lp_hz > 0.0 {
-            if let Some(prev) = self.prev_omega_d {
-                let raw = (omega_d - prev) / dt;
-                if self.lp.0 != dt || self.lp.1 != g.omega_d_dot_lp_hz {
-                    let a = 1.0 - (-2.0 * std::f64::consts::PI * g.omega_d_dot_lp_hz * dt).exp();
-                    self.lp = (dt, g.omega_d_dot_lp_hz, a);
-                }
-                self.omega_d_dot += (raw - self.omega_d_dot) * self.lp.2;
-            }
-        }
-        self.prev_omega_d = Some(omega_d);
-
-        // Eq. (69): n = J(−Rᵀ S(r3) z3 − k4 z4 + ω̇_d) + S(ω) J ω, z4 = ω − ω_d.
-        let z4 = x.w - omega_d;
-        let jw = self.inertia.component_mul(&x.w);
-        let wdot = -(r.transpose() * (s_r3 * z3)) - z4 * g.k4 + self.omega_d_dot;
-        let torque = self.inertia.component_mul(&wdot) + x.w.cross(&jw);
-
-        // Eq. (48): T = T_d r3ᵀ r3d.
-        let thrust = (sp.td * r3.dot(&sp.r3d)).clamp(0.0, self.max_thrust_n);
-        AttitudeOutput {
-            thrust_n: thrust,
-            thrust_normalised: thrust / self.max_thrust_n,
-            torque,
-            omega_d,
-            z3,
-        }
+        self.lanes.gains = lanes::GainLanes::of(&self.gains);
+        self.lanes.update(&lanes::Input::of(x, sp), dt).lane(0)
     }
 }
 
