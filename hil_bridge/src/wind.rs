@@ -266,16 +266,19 @@ impl Wind {
             self.current = mean;
             return mean;
         }
-        let filters = match self.filters {
-            Some((h, at, f)) if (h - altitude_m).abs() <= PARAMS_REFRESH_M && at == dt => f,
-            _ => {
+        let fresh = matches!(self.filters,
+            Some((h, at, _)) if (h - altitude_m).abs() <= PARAMS_REFRESH_M && at == dt);
+        let filters = match &mut self.filters {
+            // Taken where they are (not copied out: ~20 coefficients a step).
+            Some((_, _, f)) if fresh => &*f,
+            slot => {
                 let p = DrydenParams::low_altitude(altitude_m, self.cfg.turbulence_w20_kt);
-                let f = DrydenFilters::new(&p, self.airspeed, dt);
-                self.filters = Some((altitude_m, dt, f));
-                f
+                &slot
+                    .insert((altitude_m, dt, DrydenFilters::new(&p, self.airspeed, dt)))
+                    .2
             }
         };
-        let g = self.dryden.step_with(&filters);
+        let g = self.dryden.step_with(filters);
         self.current = mean + self.axis_u * g[0] + self.axis_v * g[1] + Vector3::z() * g[2];
         self.current
     }
