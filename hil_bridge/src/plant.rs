@@ -305,6 +305,7 @@ impl Plant {
     /// Take the RK4 step's new state and acceleration (from [`Self::integrate`] or a lane of
     /// [`crate::PlantBatch`]): then the ground, then the clock. Returns whether the ground
     /// changed the state.
+    #[inline]
     pub(crate) fn finish_step(&mut self, x: &[f64; 17], accel: &[f64; 3], dt: f64) -> bool {
         self.state = PlantState::unpack(x);
         // The acceleration the IMU would see at the new state with the command still held.
