@@ -458,10 +458,6 @@ pub fn fly_tapped<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut
     f.finish()
 }
 
-/// A flight without in-process faults or limits, one plant step at a time: the loops at
-/// their rates before the plant step ([`Nominal::control`]), the judge after it
-/// ([`Nominal::judge`]). [`fly_tapped`] steps the plant between them alone; a batch
-/// ([`crate::batch`]) steps the plants of several such flights together.
 /// What [`Nominal::outer`] did at a step: the estimate, whether the position loop ran (a new
 /// setpoint) and whether the inner loop is due.
 pub(crate) struct Outer {
@@ -470,6 +466,10 @@ pub(crate) struct Outer {
     pub(crate) attitude_due: bool,
 }
 
+/// A flight without in-process faults or limits, one plant step at a time: the loops at
+/// their rates before the plant step ([`Nominal::control`]), the judge after it
+/// ([`Nominal::judge`]). [`fly_tapped`] steps the plant between them alone; a batch
+/// ([`crate::batch`]) steps the plants of several such flights together.
 pub(crate) struct Nominal<'a> {
     pub(crate) sides: Sides,
     changes: Scripted<'a>,
@@ -556,7 +556,9 @@ impl<'a> Nominal<'a> {
     }
 
     /// The inner loop's collective thrust and ω_d of step k (before the thrust-coefficient
-    /// scaling: what the judge's effort and chattering take).
+    /// scaling: what the judge's effort and chattering take). [`Self::control`] calls it; a
+    /// batch whose inner loops step in lanes calls it instead and holds the rotor command
+    /// itself (the one [`Self::control`] would return).
     #[inline]
     pub(crate) fn commanded(&mut self, k: u64, thrust_n: f64, omega_d: Vector3<f64>) {
         self.thrust = thrust_n;

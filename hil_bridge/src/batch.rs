@@ -154,7 +154,8 @@ impl<const N: usize> PlantBatch<N> {
     }
 
     /// The lanes' state now, x = (p, v, q = (w, i, j, k), ω, Ω₁..Ω₄) as [`Plant`] packs it:
-    /// lane i is `plants[i]`'s state to the bit (the ground and a changed state taken again).
+    /// lane i is `plants[i]`'s state after the last step, to the bit (where the ground moved
+    /// a plant, its state was taken again).
     pub fn state(&self) -> &X<N> {
         &self.x
     }
