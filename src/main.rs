@@ -515,31 +515,54 @@ fn run() -> Result<()> {
             std::process::exit(status.code().unwrap_or(1));
         }
         Command::Bench(b) => match b.what {
-            BenchWhat::Sim(a) => cli::bench_sim(&a),
-            BenchWhat::Ipc(a) => quadstack::bench_ipc::bench_ipc(&a),
             BenchWhat::IpcPeer(a) => quadstack::bench_ipc::peer(&a),
-            BenchWhat::Loops(a) => quadstack::bench_loops::bench_loops(&a).map(|_| ()),
-            BenchWhat::Sweep(a) => {
-                let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
-                let r = quadstack::sweep::bench(&c, a.repeats)?;
-                println!(
+            what => {
+                warn_if_linted_build();
+                bench(what)
+            }
+        },
+    }
+}
+
+/// `.ci/run` compiles the workspace through clippy-driver (`CLIPPY_ARGS` set), which turns
+/// rustc's MIR optimisations off: such a binary runs ≈ 0.7× as fast (README, *Two
+/// commands*). Benchmarks say so instead of printing slow figures silently.
+fn warn_if_linted_build() {
+    if option_env!("CLIPPY_ARGS").is_some() {
+        eprintln!(
+            "warning: this quadstack was compiled by clippy-driver (.ci/run's lint pass), which \
+             turns MIR optimisations off: it runs about 0.7x as fast. Run `cargo build --release` \
+             before benchmarking."
+        );
+    }
+}
+
+fn bench(what: BenchWhat) -> Result<()> {
+    match what {
+        BenchWhat::Sim(a) => cli::bench_sim(&a),
+        BenchWhat::Ipc(a) => quadstack::bench_ipc::bench_ipc(&a),
+        BenchWhat::IpcPeer(a) => quadstack::bench_ipc::peer(&a),
+        BenchWhat::Loops(a) => quadstack::bench_loops::bench_loops(&a).map(|_| ()),
+        BenchWhat::Sweep(a) => {
+            let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
+            let r = quadstack::sweep::bench(&c, a.repeats)?;
+            println!(
                     "sweep {} ({} flights of {} s) on {} threads, {} repeats interleaved with compare's matrix:",
                     c.name, r.sweep_flights, c.duration_s, r.threads, r.repeats
                 );
-                for (name, t) in [("sweep", r.sweep), ("compare matrix", r.matrix)] {
-                    println!(
+            for (name, t) in [("sweep", r.sweep), ("compare matrix", r.matrix)] {
+                println!(
                         "  {name:<15} wall median {:.2} s / p99 {:.2} s = {:.0} / {:.0} vehicle-s per s",
                         t.median_wall_s, t.p99_wall_s, t.median_vehicle_s_per_s, t.p99_vehicle_s_per_s
                     );
-                }
-                println!("  ratio sweep/matrix (medians): {:.2}", r.ratio);
-                if let Some(p) = &a.json {
-                    std::fs::write(p, serde_json::to_string_pretty(&r)?)
-                        .with_context(|| format!("{}: cannot write", p.display()))?;
-                }
-                Ok(())
             }
-        },
+            println!("  ratio sweep/matrix (medians): {:.2}", r.ratio);
+            if let Some(p) = &a.json {
+                std::fs::write(p, serde_json::to_string_pretty(&r)?)
+                    .with_context(|| format!("{}: cannot write", p.display()))?;
+            }
+            Ok(())
+        }
     }
 }
 
