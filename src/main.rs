@@ -514,25 +514,25 @@ fn run() -> Result<()> {
             let status = std::process::Command::new(&exe).args(&args).status()?;
             std::process::exit(status.code().unwrap_or(1));
         }
-        Command::Bench(b) => match b.what {
-            BenchWhat::IpcPeer(a) => quadstack::bench_ipc::peer(&a),
-            what => {
+        Command::Bench(b) => {
+            // The peer is bench ipc's own child: its parent has warned.
+            if !matches!(b.what, BenchWhat::IpcPeer(_)) {
                 warn_if_linted_build();
-                bench(what)
             }
-        },
+            bench(b.what)
+        }
     }
 }
 
 /// `.ci/run` compiles the workspace through clippy-driver (`CLIPPY_ARGS` set), which turns
-/// rustc's MIR optimisations off: such a binary runs ≈ 0.7× as fast (README, *Two
-/// commands*). Benchmarks say so instead of printing slow figures silently.
+/// rustc's MIR optimisations off: such a binary's sweep runs ≈ 0.7× as fast, `compare`
+/// ≈ 0.9× (README, *Two commands*). Benchmarks say so instead of printing slow figures silently.
 fn warn_if_linted_build() {
     if option_env!("CLIPPY_ARGS").is_some() {
         eprintln!(
             "warning: this quadstack was compiled by clippy-driver (.ci/run's lint pass), which \
-             turns MIR optimisations off: it runs about 0.7x as fast. Run `cargo build --release` \
-             before benchmarking."
+             turns MIR optimisations off: the sweep runs about 0.7x as fast, compare 0.9x. Run \
+             `cargo build --release` before benchmarking."
         );
     }
 }
@@ -547,14 +547,14 @@ fn bench(what: BenchWhat) -> Result<()> {
             let c = quadstack::sweep::campaign::Campaign::load(&a.campaign)?;
             let r = quadstack::sweep::bench(&c, a.repeats)?;
             println!(
-                    "sweep {} ({} flights of {} s) on {} threads, {} repeats interleaved with compare's matrix:",
-                    c.name, r.sweep_flights, c.duration_s, r.threads, r.repeats
-                );
+                "sweep {} ({} flights of {} s) on {} threads, {} repeats interleaved with compare's matrix:",
+                c.name, r.sweep_flights, c.duration_s, r.threads, r.repeats
+            );
             for (name, t) in [("sweep", r.sweep), ("compare matrix", r.matrix)] {
                 println!(
-                        "  {name:<15} wall median {:.2} s / p99 {:.2} s = {:.0} / {:.0} vehicle-s per s",
-                        t.median_wall_s, t.p99_wall_s, t.median_vehicle_s_per_s, t.p99_vehicle_s_per_s
-                    );
+                    "  {name:<15} wall median {:.2} s / p99 {:.2} s = {:.0} / {:.0} vehicle-s per s",
+                    t.median_wall_s, t.p99_wall_s, t.median_vehicle_s_per_s, t.p99_vehicle_s_per_s
+                );
             }
             println!("  ratio sweep/matrix (medians): {:.2}", r.ratio);
             if let Some(p) = &a.json {

@@ -58,7 +58,9 @@ fn shareable(chunk: &[Scenario]) -> bool {
 fn inner_shareable(chunk: &[Scenario]) -> bool {
     let first = &chunk[0];
     chunk.iter().all(|s| {
-        s.estimator == EstimatorKind::Truth && s.rates.attitude_hz == first.rates.attitude_hz
+        s.estimator == EstimatorKind::Truth
+            && s.rates.plant_hz == first.rates.plant_hz
+            && s.rates.attitude_hz == first.rates.attitude_hz
     })
 }
 
@@ -78,14 +80,12 @@ impl Inner {
     fn new(flights: &[Nominal; LANES]) -> Self {
         let each: [Lanes<1>; LANES] =
             std::array::from_fn(|i| flights[i].attitude().controller().lane());
-        let mut input = Input::<LANES>::splat(&Input::of(
+        // The attitude and rates are taken from the batch at every step; the setpoints here.
+        let input = Input::<LANES>::splat(&Input::of(
             &flights[0].sides.plant.truth(),
             flights[0].setpoint(),
         ));
-        for (i, f) in flights.iter().enumerate() {
-            input.set(i, &Input::of(&f.sides.plant.truth(), f.setpoint()));
-        }
-        Self {
+        let mut inner = Self {
             lanes: Lanes::gather(&each.each_ref()),
             input,
             thrust_scale: L(std::array::from_fn(|i| {
@@ -93,7 +93,11 @@ impl Inner {
             })),
             dt: flights[0].attitude().dt_att(),
             out: Output::splat(0.0),
+        };
+        for (i, f) in flights.iter().enumerate() {
+            inner.set_setpoint(i, f.setpoint());
         }
+        inner
     }
 
     /// Lane i flies this setpoint from now on.
@@ -136,8 +140,8 @@ impl Inner {
     }
 }
 
-/// Up to [`LANES`] shareable flights in one batch; lanes beyond them fly a copy of the first,
-/// uncontrolled and unjudged, and are dropped. Where the flights fly the truth, their inner
+/// Up to [`LANES`] shareable flights in one batch; lanes beyond them fly a copy of the last,
+/// unjudged (with their inner loops in lanes, on its first setpoint), and are dropped. Where the flights fly the truth, their inner
 /// loops step in lanes too ([`Inner`]), on the state the batch holds.
 fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
     let n = chunk.len();
@@ -248,9 +252,11 @@ mod tests {
     use std::path::Path;
 
     /// Eleven flights (a full batch, its inner loops in lanes, and a part one whose inner
-    /// loops step flight by flight): laws, vehicles, trajectories, winds with turbulence,
-    /// model errors, a mass step and the estimator differ from lane to lane, and one is lost
-    /// and stops early; each result equals the flight flown alone, field by field.
+    /// loops step flight by flight; then three in a part batch in lanes): laws, vehicles,
+    /// trajectories, winds with turbulence, model errors, a mass step and the estimator
+    /// differ from lane to lane; one lands (ground contact, motors off) and two are lost and
+    /// stop early, one in each batch. Each result equals the flight flown alone, field by
+    /// field.
     #[test]
     fn a_batch_flies_as_each_alone() {
         let laws = [
@@ -259,14 +265,21 @@ mod tests {
         let vehicles = ["iris", "x500", "thesis"];
         let scenarios: Vec<Scenario> = (0..11)
             .map(|i| {
-                let trajectory = if i % 2 == 0 {
+                // Flight 3 lands: the ground takes its state and its motors stop (T_d = 0).
+                let trajectory = if i == 3 {
+                    "{ kind = \"land\", altitude_m = 1.0, descent_rate_m_s = 0.7 }"
+                } else if i % 2 == 0 {
                     "{ kind = \"circular\", radius_m = 2.0, omega_rad_s = 0.5, altitude_m = 2.0 }"
                 } else {
                     "{ kind = \"hover\", altitude_m = 2.0 }"
                 };
-                // Lane 9 believes its rotors give three times the thrust they do: it sinks
-                // to the ground and is lost there, before the others end.
-                let ratio = if i == 9 { 3.0 } else { 0.95 + 0.01 * i as f64 };
+                // Flights 7 and 9 believe their rotors give three times the thrust they do:
+                // they sink to the ground and are lost there, before the others end.
+                let ratio = if i == 7 || i == 9 {
+                    3.0
+                } else {
+                    0.95 + 0.01 * i as f64
+                };
                 let mass_step = if i == 4 {
                     "mass_step = { at_s = 3.0, ratio = 1.2 }"
                 } else {
@@ -300,7 +313,22 @@ mod tests {
             let alone = sim::run(s, None).0;
             assert_eq!(format!("{alone:?}"), format!("{r:?}"), "flight {i}");
         }
-        assert!(together[9].diverged, "lane 9 was meant to be lost");
+        assert!(
+            together[7].diverged && together[9].diverged,
+            "7 and 9 were meant to be lost"
+        );
+        assert!(!together[3].diverged, "flight 3 was meant to land");
+        // T_d = 0 once down: the inner loop's thrust is then 0 (the motors stopped).
+        assert_eq!(together[3].effort.thrust_min_n, 0.0, "flight 3 stops its motors");
         assert!(together.iter().filter(|r| !r.diverged).count() >= 9);
+        // A part batch with its inner loops in lanes: five padding lanes beside three flights.
+        assert!(inner_shareable(&scenarios[..3]));
+        for (i, r) in run_all(&scenarios[..3]).iter().enumerate() {
+            assert_eq!(
+                format!("{r:?}"),
+                format!("{:?}", together[i]),
+                "part batch, flight {i}"
+            );
+        }
     }
 }

@@ -469,7 +469,9 @@ pub(crate) struct Outer {
 /// A flight without in-process faults or limits, one plant step at a time: the loops at
 /// their rates before the plant step ([`Nominal::control`]), the judge after it
 /// ([`Nominal::judge`]). [`fly_tapped`] steps the plant between them alone; a batch
-/// ([`crate::batch`]) steps the plants of several such flights together.
+/// ([`crate::batch`]) steps the plants of several such flights together, and may step their
+/// inner loops together too ([`Nominal::outer`] up to the inner loop, then
+/// [`Nominal::commanded`] with its output).
 pub(crate) struct Nominal<'a> {
     pub(crate) sides: Sides,
     changes: Scripted<'a>,

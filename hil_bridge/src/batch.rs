@@ -1,7 +1,9 @@
 //! N plants stepped together: their RK4 state kept in lanes ([`crate::lanes`]) from one step
 //! to the next, so a step moves only what changes — the held commands and the wind in, the
 //! new state out to each [`Plant`] (which the flight reads as the truth, and where the ground,
-//! the clock, the mass step and the motor faults stay). The parameters are taken again only
+//! the clock, the mass step and the motor faults stay). Controllers stepped in lanes too read
+//! the state where it is ([`PlantBatch::state`]) and hold their commands in lanes
+//! ([`PlantBatch::hold`]). The parameters are taken again only
 //! from a plant whose parameters changed ([`Plant::set_mass_kg`] and the like).
 //!
 //! Each lane is the same flight to the bit as its plant stepped alone with [`Plant::step`]
