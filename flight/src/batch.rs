@@ -319,7 +319,10 @@ mod tests {
         );
         assert!(!together[3].diverged, "flight 3 was meant to land");
         // T_d = 0 once down: the inner loop's thrust is then 0 (the motors stopped).
-        assert_eq!(together[3].effort.thrust_min_n, 0.0, "flight 3 stops its motors");
+        assert_eq!(
+            together[3].effort.thrust_min_n, 0.0,
+            "flight 3 stops its motors"
+        );
         assert!(together.iter().filter(|r| !r.diverged).count() >= 9);
         // A part batch with its inner loops in lanes: five padding lanes beside three flights.
         assert!(inner_shareable(&scenarios[..3]));
