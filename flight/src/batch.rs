@@ -17,7 +17,6 @@ use estimator::EstimatorKind;
 use hil_bridge::lanes::{L, X};
 use hil_bridge::{Command, Plant, PlantBatch};
 use nalgebra::Vector3;
-use position_control::ThrustVectorSp;
 
 use crate::judge::RunResult;
 use crate::scenario::Scenario;
@@ -95,54 +94,26 @@ impl Inner {
             out: Output::splat(0.0),
         };
         for (i, f) in flights.iter().enumerate() {
-            inner.set_setpoint(i, f.setpoint());
+            inner.input.set_setpoint(i, f.setpoint());
         }
         inner
     }
 
-    /// Lane i flies this setpoint from now on.
-    fn set_setpoint(&mut self, i: usize, sp: &ThrustVectorSp) {
-        let x = &mut self.input;
-        let v3 = |d: &mut [L<LANES>; 3], v: &Vector3<f64>| {
-            for k in 0..3 {
-                d[k].0[i] = v[k];
-            }
-        };
-        x.td.0[i] = sp.td;
-        v3(&mut x.r3d, &sp.r3d);
-        v3(&mut x.r3d_dot, &sp.r3d_dot);
-        v3(&mut x.coupling, &sp.coupling);
-        x.yaw.0[i] = sp.yaw;
-        x.yaw_rate.0[i] = sp.yaw_rate;
-    }
-
     /// Every lane's inner-loop step on the attitude and rates of `state` (the batch's), and
-    /// the rotor command of each ([`sim::AttitudeSide::update`]: stopped where T_d ≤ 0, else
-    /// scaled by 1/ratio of the thrust coefficient).
+    /// the rotor command of each ([`sim::rotor_command`], as [`sim::AttitudeSide::update`]).
     fn step(&mut self, state: &X<LANES>) -> (L<LANES>, [L<LANES>; 3]) {
         self.input.q = [state[6], state[7], state[8], state[9]];
         self.input.w = [state[10], state[11], state[12]];
         inner_best(&mut self.lanes, &self.input, self.dt, &mut self.out);
         let out = &self.out;
-        let td = self.input.td;
-        let on = |v: L<LANES>| {
-            L(std::array::from_fn(|i| {
-                if td.0[i] <= 0.0 {
-                    0.0
-                } else {
-                    v.0[i]
-                }
-            }))
-        };
-        let thrust = on(out.thrust_n * self.thrust_scale);
-        let torque = out.torque.map(|t| on(t * self.thrust_scale));
-        (thrust, torque)
+        sim::rotor_command(out.thrust_n, &out.torque, self.input.td, self.thrust_scale)
     }
 }
 
 /// Up to [`LANES`] shareable flights in one batch; lanes beyond them fly a copy of the last,
-/// unjudged (with their inner loops in lanes, on its first setpoint), and are dropped. Where the flights fly the truth, their inner
-/// loops step in lanes too ([`Inner`]), on the state the batch holds.
+/// unjudged (with their inner loops in lanes, on its first setpoint), and are dropped. Where
+/// the flights fly the truth, their inner loops step in lanes too ([`Inner`]), on the state
+/// the batch holds.
 fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
     let n = chunk.len();
     let mut tap = NoTap;
@@ -169,7 +140,7 @@ fn fly_lanes(chunk: &[Scenario]) -> Vec<RunResult> {
                     Some(inner) => {
                         let o = f.outer(k, &mut tap);
                         if o.position_ran {
-                            inner.set_setpoint(i, f.setpoint());
+                            inner.input.set_setpoint(i, f.setpoint());
                         }
                         inner_due |= o.attitude_due;
                     }

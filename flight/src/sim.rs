@@ -8,6 +8,7 @@
 
 use attitude_control::{AttitudeController, AttitudeOutput};
 use estimator::{Complementary, EstimatorKind, Truth};
+use hil_bridge::lanes::L;
 use hil_bridge::{Command, Plant, PlantOptions, SensorModel, Wind};
 use nalgebra::Vector3;
 use position_control::gains::GainSet;
@@ -323,20 +324,39 @@ impl AttitudeSide {
     #[inline]
     pub fn update(&mut self, x: &State, sp: &ThrustVectorSp) -> (AttitudeOutput, Command) {
         let out = self.attitude.update(x, sp, self.dt_att);
-        // T_d = 0: the motors are stopped (landed), no torque either.
-        if sp.td <= 0.0 {
-            let off = Command {
-                thrust: 0.0,
-                torque: Vector3::zeros(),
-            };
-            return (out, off);
-        }
+        let one = |v: f64| L([v]);
+        let (thrust, torque) = rotor_command(
+            one(out.thrust_n),
+            &[one(out.torque.x), one(out.torque.y), one(out.torque.z)],
+            one(sp.td),
+            one(self.thrust_scale),
+        );
         let cmd = Command {
-            thrust: out.thrust_n * self.thrust_scale,
-            torque: out.torque * self.thrust_scale,
+            thrust: thrust.0[0],
+            torque: Vector3::new(torque[0].0[0], torque[1].0[0], torque[2].0[0]),
         };
         (out, cmd)
     }
+}
+
+/// The rotor command of inner-loop outputs (thrust [N], torque [N m]), lane by lane: stopped
+/// where T_d ≤ 0 (landed: no torque either), else scaled by `scale` = 1/ratio of the thrust
+/// coefficient. [`AttitudeSide::update`] is its one lane; a batch's inner loops in lanes
+/// ([`crate::batch`]) use it for all of theirs.
+#[inline(always)]
+pub(crate) fn rotor_command<const N: usize>(
+    thrust_n: L<N>,
+    torque: &[L<N>; 3],
+    td: L<N>,
+    scale: L<N>,
+) -> (L<N>, [L<N>; 3]) {
+    let on = |v: L<N>| v.zip(td, |v, td| if td <= 0.0 { 0.0 } else { v });
+    let torque = [
+        on(torque[0] * scale),
+        on(torque[1] * scale),
+        on(torque[2] * scale),
+    ];
+    (on(thrust_n * scale), torque)
 }
 
 /// The estimator side: the truth pass-through or the complementary filter.

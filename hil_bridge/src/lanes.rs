@@ -232,7 +232,14 @@ pub fn rotor_commands<const N: usize>(p: &Params<N>, thrust: L<N>, torque: &V3<N
     if p.ideal_actuators {
         return [L::splat(0.0); 4];
     }
-    allocate_lanes(&p.allocation, thrust, torque).map(|t| (t / p.thrust_coefficient).sqrt())
+    let t = allocate_lanes(&p.allocation, thrust, torque);
+    // Written out, not `array::map`: its closure is not always inlined into the vector
+    // kernel (then called per step, compiled without the kernel's target features).
+    let mut w = [L::splat(0.0); 4];
+    for (w, t) in w.iter_mut().zip(t) {
+        *w = (t / p.thrust_coefficient).sqrt();
+    }
+    w
 }
 
 /// One step with the (T, τ) command held: its rotor speed commands, then [`rk4`].

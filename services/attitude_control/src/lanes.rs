@@ -134,22 +134,30 @@ impl Input<1> {
 }
 
 impl<const N: usize> Input<N> {
-    /// Lane i's input from now on.
+    /// Lane i flies the state `x` and the setpoint `sp` from now on.
     #[inline]
-    pub fn set(&mut self, i: usize, x: &Input<1>) {
-        let put = |d: &mut L<N>, s: &L<1>| d.0[i] = s.0[0];
-        for k in 0..4 {
-            put(&mut self.q[k], &x.q[k]);
+    pub fn set(&mut self, i: usize, x: &vehicle::State, sp: &vehicle::ThrustVectorSp) {
+        let q = x.q.quaternion();
+        for (k, v) in [q.w, q.i, q.j, q.k].into_iter().enumerate() {
+            self.q[k].0[i] = v;
         }
         for k in 0..3 {
-            put(&mut self.w[k], &x.w[k]);
-            put(&mut self.r3d[k], &x.r3d[k]);
-            put(&mut self.r3d_dot[k], &x.r3d_dot[k]);
-            put(&mut self.coupling[k], &x.coupling[k]);
+            self.w[k].0[i] = x.w[k];
         }
-        put(&mut self.td, &x.td);
-        put(&mut self.yaw, &x.yaw);
-        put(&mut self.yaw_rate, &x.yaw_rate);
+        self.set_setpoint(i, sp);
+    }
+
+    /// Lane i flies the setpoint `sp` from now on (its attitude and rates as they are).
+    #[inline]
+    pub fn set_setpoint(&mut self, i: usize, sp: &vehicle::ThrustVectorSp) {
+        for k in 0..3 {
+            self.r3d[k].0[i] = sp.r3d[k];
+            self.r3d_dot[k].0[i] = sp.r3d_dot[k];
+            self.coupling[k].0[i] = sp.coupling[k];
+        }
+        self.td.0[i] = sp.td;
+        self.yaw.0[i] = sp.yaw;
+        self.yaw_rate.0[i] = sp.yaw_rate;
     }
 
     /// Every lane's input the same.
@@ -356,7 +364,7 @@ mod tests {
                 sp.yaw = -3.0 + 0.8 * f;
                 sp.yaw_rate = 0.1 * f;
                 want.push(c.update(&x, &sp, 1e-3));
-                input.set(i, &Input::of(&x, &sp));
+                input.set(i, &x, &sp);
             }
             let got = lanes.update(&input, 1e-3);
             for (i, w) in want.iter().enumerate() {
