@@ -136,6 +136,9 @@ pub struct CaseResult {
     pub settled_after_s: Option<f64>,
     /// From the fault to the rotors commanded off, if they were [s].
     pub motors_off_after_s: Option<f64>,
+    /// The greatest height at which the rotors were commanded off [m] (above 0.05 m: in
+    /// the air — the ESCs' own timeout when attitude_control is gone or stopped).
+    pub motors_off_height_m: Option<f64>,
     pub max_deviation_m: f64,
     /// `recovered`, `landed` or `lost`.
     pub outcome: String,
@@ -205,6 +208,7 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
             recovered_after_s: None,
             settled_after_s: None,
             motors_off_after_s: None,
+            motors_off_height_m: None,
             max_deviation_m: f64::NAN,
             outcome: "lost".into(),
             restarts: 0,
@@ -221,6 +225,7 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
                         r.recovered_after_s = rep.recovered_after_s;
                         r.settled_after_s = rep.settled_after_s;
                         r.motors_off_after_s = rep.motors_off_after_s;
+                        r.motors_off_height_m = rep.motors_off_height_m;
                         r.max_deviation_m = rep.max_deviation_m;
                         r.outcome = flight::failsafe::outcome(&rep).into();
                     }

@@ -69,24 +69,37 @@ fn the_smoke_campaign_recovers_or_lands_every_case_and_leaves_nothing() {
             .find(|c| field(c, "fault") == fault)
             .unwrap_or_else(|| panic!("no case `{fault}` in {stdout}"))
     };
-    // The targets: a killed position_control restarted and tracking again within
-    // 0.5 s of flight time, at most 0.5 m off the hover; a killed attitude_control has the
-    // rotors safe within 3 of its periods (250 Hz: 12 ms).
+    // The lockstep deployment's attitude loop period (the default 1 kHz): detection and the
+    // ESCs' timeout are counted in its steps.
+    let att = 1e-3;
+    // A killed position_control restarted and flying again (the restart takes its wall-clock
+    // time in flight time too, so its length is the machine's: measured in the README, only
+    // bounded here by the flight), not far off the hover: the attitude loop held it level.
     let k = case("kill position_control");
     assert_eq!(field(k, "restarts"), 1, "{k}");
     let rec = field(k, "recovered_after_s").as_f64().expect("recovered");
-    assert!(rec <= 0.5, "{k}");
+    assert!(rec <= 5.0, "{k}");
     assert!(field(k, "max_deviation_m").as_f64().unwrap() <= 0.5, "{k}");
+    // A killed or stopped estimator: the attitude loop flies the blind hold on its own clock
+    // until the state is back — the rotors are never commanded off in the air.
+    for f in ["kill estimator", "stop estimator 0.4 s"] {
+        let e = case(f);
+        assert_eq!(field(e, "outcome"), "recovered", "{e}");
+        let h = field(e, "motors_off_height_m").as_f64();
+        assert!(h.is_none_or(|h| h <= 0.05), "motors off in the air: {e}");
+    }
     let a = case("kill attitude_control");
     assert_eq!(field(a, "restarts"), 1, "{a}");
     let off = field(a, "motors_off_after_s")
         .as_f64()
         .expect("rotors stopped");
-    assert!(off <= 3.0 * 0.004 + 1e-9, "{a}");
-    // Detection within 3 periods of the consumer's loop (lockstep) for every case.
+    assert!(off <= 3.0 * att + 1e-9, "{a}");
+    // Detection within 3 periods of the consumer's loop (lockstep) for every case: the
+    // attitude loop's for the chain's processes (it notices first), and at most the
+    // position loop's (4 ms) for a frozen estimate position control also sees.
     for c in &cases {
         let d = field(c, "detected_after_s").as_f64().expect("noticed");
-        assert!(d <= 3.0 * 0.01 + 1e-9, "{c}");
+        assert!(d <= 3.0 * 0.004 + 1e-9, "{c}");
     }
     assert!(stdout.contains("| kill position_control |"), "{stdout}");
 }

@@ -83,23 +83,42 @@ fn compare_subset_writes_the_documented_json_and_figures() {
     assert!(csv.lines().count() > 5000, "100 Hz for 60 s");
 }
 
+/// Every `configs/scenarios/*.toml` (the seven the README lists) flies through `sim --json`
+/// and writes one run.
 #[test]
 fn sim_runs_every_shipped_scenario_with_json() {
-    for name in ["hover", "circular"] {
+    let dir = root().join("configs/scenarios");
+    let mut scenarios: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    scenarios.sort();
+    assert_eq!(
+        scenarios.len(),
+        7,
+        "the README's shipped scenarios, found {scenarios:?}"
+    );
+    for path in &scenarios {
+        let name = path.file_stem().unwrap().to_string_lossy();
         let d = tmpdir(&format!("sim-{name}"));
         let json = d.join("r.json");
         let o = bin()
             .arg("sim")
             .arg("--scenario")
-            .arg(root().join(format!("configs/scenarios/{name}.toml")))
+            .arg(path)
             .arg("--json")
             .arg(&json)
             .output()
             .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        assert_eq!(v["runs"].as_array().unwrap().len(), 1);
+        assert_eq!(v["runs"].as_array().unwrap().len(), 1, "{name}: {v}");
     }
 }
 

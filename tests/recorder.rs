@@ -92,10 +92,22 @@ fn capture(scenario: &flight::scenario::Scenario) -> Capture {
     c
 }
 
-/// The independent reader's view, when the venv is there.
-fn independent(file: &Path) -> Option<Value> {
+/// `test` did not run all of itself, and why: on the process's stderr itself (libtest
+/// captures `eprintln!`, not a write to the handle), so it shows in every run, and `.ci/run`
+/// fails on it.
+fn not_run(test: &str, why: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "NOT RUN: {test}: {why}");
+}
+
+/// The independent reader's view, when the venv is there (else `test` says it did not run).
+fn independent(test: &str, file: &Path) -> Option<Value> {
     let Some(python) = std::env::var_os("QUADSTACK_PYTHON") else {
-        eprintln!("QUADSTACK_PYTHON is not set: the PyPI mcap reader did not run (.ci/run sets it); our own reader checked the file");
+        not_run(
+            test,
+            "QUADSTACK_PYTHON is not set, the PyPI mcap reader did not run (.ci/run sets it); \
+             our own reader checked the file",
+        );
         return None;
     };
     let o = Command::new(python)
@@ -189,7 +201,12 @@ fn sim_records_every_topic_and_the_independent_reader_reads_what_was_published()
     assert_eq!(kp, Some(serde_json::json!(6.0)), "{}", results[0].1);
 
     // The independent reader.
-    let Some(v) = independent(&file) else { return };
+    let Some(v) = independent(
+        "sim_records_every_topic_and_the_independent_reader_reads_what_was_published",
+        &file,
+    ) else {
+        return;
+    };
     assert_eq!(v["profile"], "quadstack");
     for (ch, n) in &expected {
         let c = &v["channels"][ch];
@@ -271,28 +288,46 @@ fn up_records_the_running_stack_and_counts_what_it_missed() {
     let ours = recorder::read(&file).unwrap();
     assert_eq!(ours.metadata["quadstack"]["source"], "recorder process");
     assert_eq!(ours.attachments[0].0, "d.toml");
-    // Nothing missed silently: every state the estimator wrote was recorded or counted.
+    // Nothing missed silently: every state the estimator wrote was recorded, or never seen
+    // (missed, from the board's write counter), or read but dropped before the writer (its
+    // queue full) — each counted per channel in the metadata, and the three add up exactly.
     let missed = |ch: &str| -> u64 {
         ours.metadata["recorder"]
             .get(&format!("missed {ch}"))
             .map_or(0, |n| n.parse().unwrap())
     };
-    // Read but dropped before the writer (its queue full), all channels together: counted too.
+    // All channels together (a dropped report of the counts included).
     let dropped: u64 = ours.metadata["recorder"]["dropped (writer queue full)"]
         .parse()
         .unwrap();
-    let got = ours.messages("/state");
-    let seen = got.len() as u64 + missed("/state");
+    // And per channel (nodes/src/recorder.rs: every chain topic listed, 0 if none dropped).
+    let dropped_on = ours
+        .metadata
+        .get("dropped (writer queue full)")
+        .unwrap_or_else(|| {
+            panic!(
+                "no per-channel `dropped (writer queue full)` metadata: {:?}",
+                ours.metadata.keys()
+            )
+        });
+    let dropped_state: u64 = dropped_on["/state"].parse().unwrap();
+    let per_channel: u64 = dropped_on.values().map(|n| n.parse::<u64>().unwrap()).sum();
     assert!(
-        seen <= steps && seen + dropped >= steps,
-        "/state: {} recorded, {} missed, {dropped} dropped of {steps}",
+        per_channel <= dropped,
+        "dropped per channel {dropped_on:?} sum to more than the {dropped} dropped in all"
+    );
+    let got = ours.messages("/state");
+    assert_eq!(
+        got.len() as u64 + missed("/state") + dropped_state,
+        steps,
+        "/state: {} recorded + {} missed + {dropped_state} dropped must be the {steps} written",
         got.len(),
         missed("/state")
     );
     // How many it kept beside a lockstep flight on a shared machine is a throughput figure
     // (timing), not a pass/fail bound: printed, and only an empty recording fails.
     eprintln!(
-        "recorder kept {} of {steps} states ({} missed, {dropped} dropped)",
+        "recorder kept {} of {steps} states ({} missed, {dropped_state} dropped)",
         got.len(),
         missed("/state")
     );
@@ -307,7 +342,12 @@ fn up_records_the_running_stack_and_counts_what_it_missed() {
     assert_eq!(ours.messages("/change_result").len(), 2);
     assert!(!ours.messages("/health").is_empty());
 
-    let Some(v) = independent(&file) else { return };
+    let Some(v) = independent(
+        "up_records_the_running_stack_and_counts_what_it_missed",
+        &file,
+    ) else {
+        return;
+    };
     assert_eq!(
         v["channels"]["/state"]["count"].as_u64(),
         Some(got.len() as u64)
@@ -406,7 +446,6 @@ fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let ours = recorder::read(&log).unwrap();
-    let states = ours.messages("/state");
     // A file that is not a flight is refused, nothing written.
     let bad = d.join("bad.ulg");
     let o = bin()
@@ -419,7 +458,10 @@ fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
     assert!(!o.status.success() && !bad.exists());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not an MCAP file"));
     let Some(python) = std::env::var_os("QUADSTACK_PYTHON") else {
-        eprintln!("QUADSTACK_PYTHON is not set: pyulog did not read the export (.ci/run sets it)");
+        not_run(
+            "a_recorded_flight_exports_as_ulog_that_pyulog_reads",
+            "QUADSTACK_PYTHON is not set, pyulog did not read the export (.ci/run sets it)",
+        );
         return;
     };
     let o = Command::new(python)
@@ -433,30 +475,65 @@ fn a_recorded_flight_exports_as_ulog_that_pyulog_reads() {
         String::from_utf8_lossy(&o.stderr)
     );
     let v: Value = serde_json::from_slice(&o.stdout).unwrap();
-    let lp = &v["topics"]["vehicle_local_position"];
-    assert_eq!(lp["count"].as_u64(), Some(states.len() as u64), "{v}");
-    let p0 = states[0].1["p_ned_m"][2].as_f64().unwrap() as f32;
-    assert_eq!(lp["first"]["z"].as_f64().unwrap() as f32, p0);
-    assert_eq!(
-        lp["last_timestamp_us"].as_u64(),
-        Some(states.last().unwrap().0 / 1000)
-    );
-    for t in [
-        "vehicle_attitude",
-        "vehicle_angular_velocity",
-        "vehicle_local_position_setpoint",
-        "vehicle_rates_setpoint",
-    ] {
-        assert!(
-            v["topics"][t]["count"].as_u64().unwrap_or(0) > 0,
-            "{t}: {v}"
+    // Every topic of the export (src/ulog.rs) against its channel: the count, the first and
+    // last timestamps [µs], and one field of the first and the last sample (as the f32 the
+    // export writes).
+    fn at(m: &Value, k: &str, i: usize) -> f32 {
+        m[k][i].as_f64().unwrap() as f32
+    }
+    type Field = fn(&Value) -> f32;
+    let topics: [(&str, &str, &str, Field); 5] = [
+        ("vehicle_local_position", "/state", "z", |m| {
+            at(m, "p_ned_m", 2)
+        }),
+        ("vehicle_attitude", "/state", "q[0]", |m| at(m, "q_wxyz", 0)),
+        ("vehicle_angular_velocity", "/state", "xyz[2]", |m| {
+            at(m, "w_frd_rad_s", 2)
+        }),
+        ("vehicle_local_position_setpoint", "/tracking", "x", |m| {
+            at(m, "reference_ned_m", 0)
+        }),
+        (
+            "vehicle_rates_setpoint",
+            "/rate_thrust_sp",
+            "thrust_body[2]",
+            |m| -(m["thrust_normalised"].as_f64().unwrap() as f32),
+        ),
+    ];
+    for (topic, channel, f, of) in topics {
+        let t = &v["topics"][topic];
+        let msgs = ours.messages(channel);
+        assert!(!msgs.is_empty(), "{channel} is empty");
+        let (first, last) = (&msgs[0], msgs.last().unwrap());
+        assert_eq!(
+            t["count"].as_u64(),
+            Some(msgs.len() as u64),
+            "{topic}: count against {channel}'s: {t}"
+        );
+        assert_eq!(
+            t["first_timestamp_us"].as_u64(),
+            Some(first.0 / 1000),
+            "{topic}: first timestamp: {t}"
+        );
+        assert_eq!(
+            t["last_timestamp_us"].as_u64(),
+            Some(last.0 / 1000),
+            "{topic}: last timestamp: {t}"
+        );
+        assert_eq!(
+            t["first"][f].as_f64().map(|x| x as f32),
+            Some(of(&first.1)),
+            "{topic}.{f}: first sample against {channel}'s {}",
+            first.1
+        );
+        assert_eq!(
+            t["last"][f].as_f64().map(|x| x as f32),
+            Some(of(&last.1)),
+            "{topic}.{f}: last sample against {channel}'s {}",
+            last.1
         );
     }
-    assert_eq!(
-        v["topics"]["vehicle_rates_setpoint"]["count"].as_u64(),
-        Some(ours.messages("/rate_thrust_sp").len() as u64)
-    );
-    assert_eq!(v["info"]["sys_name"], "quadstack");
+    assert_eq!(v["info"]["sys_name"], "quadstack", "{}", v["info"]);
 }
 
 #[test]

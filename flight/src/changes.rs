@@ -19,6 +19,8 @@ use position_control::gains::GainSet;
 use position_control::{LawGains, LawKind, TrajectoryChange};
 use vehicle::FieldError;
 
+use crate::rules::LoopModel;
+
 /// What a change does.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ChangeWhat {
@@ -75,11 +77,14 @@ fn floats(t: &toml::Table) -> Result<toml::Table, FieldError> {
 /// Parse and check the `[[changes]]` of a scenario flying `initial` for `duration_s`: each at
 /// a time inside the flight, in order, exactly one of `gains`, `law`, `trajectory`, and each
 /// valid where it applies (gains against the law active then, after the changes before it),
-/// exactly as the running stack will check it. Errors name `changes[i].field`.
+/// by the rule book loading applies ([`LoopModel::check`]: a law switched to, or a law's new
+/// gains, must fly in `model`'s loop) — exactly as the running stack will check it. Errors
+/// name `changes[i].field`, with loading's message.
 pub fn parse(
     tables: &[toml::Table],
     initial: LawGains,
     duration_s: f64,
+    model: &LoopModel,
 ) -> Result<Vec<Change>, FieldError> {
     let defaults = GainSet::defaults();
     let mut gains = LawKind::ALL.map(|k| defaults.get(k));
@@ -159,10 +164,12 @@ pub fn parse(
                 gains[idx(law)] = gains[idx(law)]
                     .with_overrides(&values)
                     .map_err(|e| within(e.within("gains")))?;
+                model.check(&gains[idx(law)]).map_err(within)?;
                 ChangeWhat::Gains { law, values }
             }
             "law" => {
                 active = law_named("law", &t["law"]).map_err(within)?;
+                model.check(&gains[idx(active)]).map_err(within)?;
                 ChangeWhat::Law(active)
             }
             _ => {
@@ -192,7 +199,17 @@ mod tests {
             changes: Vec<toml::Table>,
         }
         let f: F = toml::from_str(s).unwrap();
-        parse(&f.changes, GainSet::defaults().get(LawKind::Pid), 60.0)
+        let iris = crate::scenario::Scenario::from_toml_str(
+            "law = \"PID\"\ntrajectory = { kind = \"hover\" }\n",
+            std::path::Path::new("t.toml"),
+        )
+        .unwrap();
+        parse(
+            &f.changes,
+            GainSet::defaults().get(LawKind::Pid),
+            60.0,
+            &LoopModel::of(&iris),
+        )
     }
 
     #[test]

@@ -12,15 +12,22 @@
 //! - **Degraded**: the last due sample did not come or was refused, but the input is not lost
 //!   yet: the last good one is used (a zero-order hold over a missed sample).
 //! - **Hold** (position setpoints lost, at the attitude loop): level, vertical velocity held
-//!   at zero with the thrust that held the vehicle before the loss, for [`HOLD_S`] — a
+//!   at zero by a vertical-speed loop that starts on the thrust that held the vehicle before
+//!   the loss and adapts it (integral action, [`VZ_INTEGRAL_GAIN`]), for [`HOLD_S`] — a
 //!   restarted position_control picks the flight up from here without a descent.
 //! - **Land**: level, descending at [`LAND_SPEED_M_S`] (a bounded rate, PX4's
-//!   MPC_LAND_SPEED is 0.7 m/s), until the vehicle neither descends nor climbs for [`LANDED_S`].
-//! - **MotorsOff**: rotors commanded to zero (after a landing; or at the plant, when the
-//!   attitude loop's commands are lost: the ESCs' own timeout, the built-in plant's safe
-//!   state). After a landing it stays; at the plant it ends when commands come back.
+//!   MPC_LAND_SPEED is 0.7 m/s) on the same adapting loop, so the descent holds its speed
+//!   whatever the trim error, until the land detector ([`LandDetector`], PX4's three stages:
+//!   ground contact → maybe landed → landed) says the vehicle is down.
+//! - **MotorsOff**: rotors commanded to zero — after a landing only (on the ground), or for a
+//!   tilt that cannot be leveled (a flip); at the plant, when the attitude loop's commands are
+//!   lost (the ESCs' own timeout, the built-in plant's safe state). After a landing it stays;
+//!   at the plant it ends when commands come back.
 //! - Back to **Nominal** from Degraded at the next good sample, from Hold and Land after
 //!   [`RECOVER_SAMPLES`] good samples in a row (a producer that answers steadily again).
+//! - **Blind** (the state lost, at the attitude loop; reported as Land): level on the held
+//!   trim for [`blind_hold_s`], then a slow blind descent; never motors off, since nothing but
+//!   a state can tell that the vehicle is down.
 //!
 //! A consumer notices a stale or invalid input within 3 of its own periods: the input is
 //! *lost* at the consumer's first run more than 2 of its periods after the sample that did
@@ -79,13 +86,61 @@ pub const DETECT_PERIODS: u64 = 3;
 pub const HOLD_S: f64 = 1.0;
 /// The failsafe landing's descent rate [m/s].
 pub const LAND_SPEED_M_S: f64 = 0.5;
-/// Vertical velocity loop gain of hold and land [1/s]: a 0.5 s time constant, well inside
-/// the attitude loop's bandwidth so that the level attitude is held first.
-pub const VZ_GAIN: f64 = 2.0;
-/// Neither descending nor climbing (|vz| below 0.1 m/s) this long while landing = landed [s].
-pub const LANDED_S: f64 = 1.0;
-/// Thrust of a blind descent, relative to the holding thrust: sinks at about 0.1 g.
-pub const BLIND_THRUST_RATIO: f64 = 0.9;
+/// Vertical-speed loop gain of hold and land [m/s² per m/s]: PX4's MPC_Z_VEL_P_ACC default.
+/// The thrust goes straight to the rotors (level attitude), so the loop's bandwidth is bounded
+/// by the motor lag (12.5-50 ms on the shipped vehicles: 3-11° of phase at 4 rad/s), not by
+/// the attitude loop.
+pub const VZ_GAIN: f64 = 4.0;
+/// Its integral gain [1/s²]: VZ_GAIN²/4. The vertical dynamics are an integrator,
+/// m v̇_z = m g − T (NED); with T = T_i + m̂ K_p e and Ṫ_i = m̂ K_i e (e = v_z − v_ref) a trim
+/// error d = (T_i − m g)/m obeys ë + K_p ė + K_i e = 0: K_i = K_p²/4 is critical damping
+/// (ω_n = 2 rad/s), so a trim error is taken out without overshoot in ≈ 2 s, and a step d of it
+/// costs at most d/(e ω_n) = 0.18 d of speed error (0.45 m/s for a 25% mass step).
+pub const VZ_INTEGRAL_GAIN: f64 = VZ_GAIN * VZ_GAIN / 4.0;
+/// How far the adapted trim may leave the trim held at the loss (bounded integral action):
+/// [0.5, 1.5] × — the bound the trim estimate itself has against m̂ g.
+pub const TRIM_ADAPT: f64 = 0.5;
+/// The land detector (PX4's land_detector, MulticopterLandDetector): no vertical motion is
+/// |v_z| under this [m/s] (LNDMC_Z_VEL_MAX)...
+pub const LAND_Z_VEL_MAX: f64 = 0.25;
+/// ... and no horizontal motion under this [m/s] (LNDMC_XY_VEL_MAX) ...
+pub const LAND_XY_VEL_MAX: f64 = 1.5;
+/// ... no rotation under this [rad/s] (LNDMC_ROT_MAX, 20°/s) ...
+pub const LAND_ROT_MAX: f64 = 20.0 * std::f64::consts::PI / 180.0;
+/// ... low thrust: commanded under this share of the trim held at the loss (LNDMC_LOW_T_THR).
+/// In the air a descent needs about the vehicle's weight — 0.75 × the trim or more for a
+/// trim 25% too high — so only a vehicle the ground carries commands this little while not
+/// moving vertically.
+pub const LAND_LOW_THRUST: f64 = 0.3;
+/// ... each stage held for a third of this [s] (LNDMC_TRIG_TIME).
+pub const LAND_TRIGGER_S: f64 = 1.0;
+/// Where the height above the ground is known (the local frame's z = 0 is the ground: the
+/// built-in plant, PX4's home), maybe-landed also needs it under this [m] — one more
+/// condition, never the only one (an estimate's height may be off by decimetres).
+pub const LAND_NEAR_GROUND_M: f64 = 1.0;
+/// From ground contact on, the landing thrust is spooled down at this share per second of
+/// the loop's thrust, so the low-thrust condition is reached in ≈ 1.5 s whatever the trim.
+/// A ground contact believed in the air (hovering while commanded down, height unknown)
+/// costs little: the vehicle sinks past [`LAND_Z_VEL_MAX`] after √(2·0.25/(0.5 g)) = 0.32 s,
+/// having lost at most 16% of its thrust, and the contact ends (PX4's "twitch").
+pub const GROUND_SPOOL_DOWN_PER_S: f64 = 0.5;
+/// Blind flight (the state lost): how far off the held trim may be [share]: the protocol's
+/// model error (a 10% mass error), what a payload release or a misjudged hover thrust gives.
+pub const BLIND_TRIM_ERROR: f64 = 0.1;
+/// ... and how far a blind hover may drift vertically before it must descend instead [m].
+pub const BLIND_BOUND_M: f64 = 0.5;
+/// How long a level hover on the held trim stays within [`BLIND_BOUND_M`] of its height
+/// without a state when the trim is off by [`BLIND_TRIM_ERROR`]: ½ ε g t² = b, t = √(2b/(ε g))
+/// ≈ 1.0 s [s] — longer than an estimator restart (0.25-0.3 s measured) or a 0.4 s stall, so a
+/// returning state takes the vehicle back from where it was. (Attitude drifts with zero
+/// torque at the rate it had: at a hover, hundredths of a rad/s.)
+pub fn blind_hold_s() -> f64 {
+    (2.0 * BLIND_BOUND_M / (BLIND_TRIM_ERROR * G)).sqrt()
+}
+/// Thrust of the blind descent after [`blind_hold_s`], relative to the held trim: 1 − ε, so
+/// the vehicle comes down (or at worst hovers) whatever its trim error within ε. It is never
+/// cut: without a state nothing can say the vehicle is on the ground.
+pub const BLIND_THRUST_RATIO: f64 = 1.0 - BLIND_TRIM_ERROR;
 /// Good samples in a row that end Hold or Land.
 pub const RECOVER_SAMPLES: u32 = 3;
 /// The most acceleration a multirotor can have (4 g), for the jump check [m/s²].
@@ -397,6 +452,85 @@ fn change(
     true
 }
 
+/// The land detector's stages (PX4's land_detector), in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
+pub enum LandStage {
+    #[default]
+    Airborne,
+    /// Commanded down, but not moving vertically or horizontally (and near the ground where
+    /// its height is known): the landing thrust spools down.
+    GroundContact,
+    /// And the thrust commanded is low and the vehicle does not rotate.
+    MaybeLanded,
+    /// Maybe-landed held for another stage: the motors may stop.
+    Landed,
+}
+
+/// PX4's multicopter land detector, in three stages each held for a third of
+/// [`LAND_TRIGGER_S`]: ground contact (no vertical motion, [`LAND_Z_VEL_MAX`]; no horizontal
+/// motion, [`LAND_XY_VEL_MAX`]; near the ground where that is known) → maybe landed (and the
+/// commanded thrust under [`LAND_LOW_THRUST`] of the trim, no rotation under
+/// [`LAND_ROT_MAX`]) → landed (maybe landed held on). A condition that stops holding drops the
+/// stage at once. Run only while a descent is commanded (PX4's `_in_descend`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LandDetector {
+    pub stage: LandStage,
+    since: Option<u64>,
+}
+
+impl LandDetector {
+    /// The stage after step `k` (steps of `dt` s): `x` the state, `thrust_n` the thrust
+    /// commanded at the step before, `trim_n` the trim it is judged against, `height_known`
+    /// whether z = 0 is the ground.
+    pub fn update(
+        &mut self,
+        k: u64,
+        dt: f64,
+        x: &State,
+        thrust_n: f64,
+        trim_n: f64,
+        height_known: bool,
+    ) -> LandStage {
+        let contact = x.v.z.abs() < LAND_Z_VEL_MAX
+            && x.v.xy().norm() < LAND_XY_VEL_MAX
+            && (!height_known || -x.p.z < LAND_NEAR_GROUND_M);
+        let maybe = contact && thrust_n < LAND_LOW_THRUST * trim_n && x.w.norm() < LAND_ROT_MAX;
+        let holds = if maybe {
+            LandStage::MaybeLanded
+        } else if contact {
+            LandStage::GroundContact
+        } else {
+            LandStage::Airborne
+        };
+        if holds < self.stage && self.stage != LandStage::Landed {
+            self.stage = holds;
+            self.since = None;
+        }
+        let next = match self.stage {
+            LandStage::Airborne => Some((LandStage::GroundContact, contact)),
+            LandStage::GroundContact => Some((LandStage::MaybeLanded, maybe)),
+            LandStage::MaybeLanded => Some((LandStage::Landed, maybe)),
+            LandStage::Landed => None,
+        };
+        match next {
+            Some((to, true)) => {
+                let s = *self.since.get_or_insert(k);
+                if (k - s) as f64 * dt >= LAND_TRIGGER_S / 3.0 {
+                    self.stage = to;
+                    self.since = None;
+                }
+            }
+            _ => self.since = None,
+        }
+        self.stage
+    }
+
+    /// Back to airborne (a landing ended before it was down).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+}
+
 /// The attitude loop's failsafe on its position setpoint input.
 #[derive(Debug, Clone)]
 pub struct AttitudeFailsafe {
@@ -415,9 +549,20 @@ pub struct AttitudeFailsafe {
     sp_vertical_n: f64,
     hover_estimate_n: f64,
     max_thrust_n: f64,
-    slow_since: Option<u64>,
-    /// The step of the last call of `step`.
+    /// The trim adapted by hold's and land's vertical-speed loop (its integral), from the
+    /// trim held at the loss; none while the law flies.
+    trim_i: Option<f64>,
+    /// The landing thrust's spool-down factor (1 until ground contact).
+    spool: f64,
+    /// The thrust commanded at the last step [N] (the land detector's low-thrust condition).
+    last_thrust_n: f64,
+    land: LandDetector,
+    /// Whether NED z = 0 is the ground ([`LAND_NEAR_GROUND_M`]).
+    height_known: bool,
+    /// The step of the last call of `step` while the law flew (the trim's).
     last_step: Option<u64>,
+    /// The step of the last call of `step`.
+    last_any: Option<u64>,
     limits: Limits,
     /// The first limit broken (latched: the flight lands).
     pub breach: Option<Breach>,
@@ -446,8 +591,13 @@ impl AttitudeFailsafe {
             sp_vertical_n: hover_estimate_n,
             hover_estimate_n,
             max_thrust_n,
-            slow_since: None,
+            trim_i: None,
+            spool: 1.0,
+            last_thrust_n: hover_estimate_n,
+            land: LandDetector::default(),
+            height_known: true,
             last_step: None,
+            last_any: None,
             limits: Limits::default(),
             breach: None,
             tilt_breach: None,
@@ -462,6 +612,24 @@ impl AttitudeFailsafe {
     pub fn with_limits(mut self, limits: Limits) -> Self {
         self.limits = limits;
         self
+    }
+
+    /// Whether the local frame's z = 0 is the ground (true by default: the built-in plant's
+    /// flat ground, PX4's home); where it is not, the land detector does without the height.
+    pub fn with_height_known(mut self, known: bool) -> Self {
+        self.height_known = known;
+        self
+    }
+
+    /// The land detector's stage.
+    pub fn land_stage(&self) -> LandStage {
+        self.land.stage
+    }
+
+    /// The trim hold and land fly on now [N]: the adapted one while they fly, else the trim
+    /// held for them.
+    pub fn trim_n(&self) -> f64 {
+        self.trim_i.unwrap_or(self.hold_thrust_n)
     }
 
     /// The limits watched.
@@ -519,22 +687,32 @@ impl AttitudeFailsafe {
 
     /// The mode at step `k` (an attitude step) and what to fly, with `x` the last good state:
     /// the law's setpoint `sp` in Nominal and Degraded (a missed state or setpoint: the last
-    /// good one is used), a level vertical-velocity hold or landing when the setpoints are
-    /// lost. With the state lost the loop cannot close: it flies blind — level thrust
-    /// slightly under the holding thrust, zero torque ([`AttitudeFailsafe::blind`]), reported
-    /// as Land — for at most [`HOLD_S`], then stops the motors (a vehicle that has not known
-    /// its state for a second cannot be flown).
+    /// good one is used), a level vertical-speed hold or landing when the setpoints are lost.
+    /// With the state lost the loop cannot close: it flies blind ([`AttitudeFailsafe::blind`]:
+    /// the caller commands zero torque), reported as Land — level on the held trim for
+    /// [`blind_hold_s`], then a blind descent at [`BLIND_THRUST_RATIO`] of it — and never
+    /// stops the motors (only a state can say the vehicle is down).
     pub fn step(&mut self, k: u64, x: &State, sp: &ThrustVectorSp) -> ThrustVectorSp {
+        let out = self.step_inner(k, x, sp);
+        self.last_thrust_n = out.td;
+        self.last_any = Some(k);
+        out
+    }
+
+    fn step_inner(&mut self, k: u64, x: &State, sp: &ThrustVectorSp) -> ThrustVectorSp {
         if self.mode != Mode::MotorsOff && self.state.lost(k) {
             // The trim is tracked again only from a step the law flies after this one.
             self.last_step = None;
             let since = *self.blind_since.get_or_insert(k);
-            if (k - since) as f64 * self.dt >= HOLD_S {
-                self.enter(k, Mode::MotorsOff);
+            self.enter(k, Mode::Land);
+            self.land.reset();
+            self.spool = 1.0;
+            let ratio = if (k - since) as f64 * self.dt < blind_hold_s() {
+                1.0
             } else {
-                self.enter(k, Mode::Land);
-                return ThrustVectorSp::level(BLIND_THRUST_RATIO * self.hold_thrust_n);
-            }
+                BLIND_THRUST_RATIO
+            };
+            return ThrustVectorSp::level((ratio * self.trim_n()).clamp(0.0, self.max_thrust_n));
         }
         if self.blind_since.is_some() && self.mode != Mode::MotorsOff {
             // The state is back: the setpoints decide again (a latched breach lands on).
@@ -555,7 +733,7 @@ impl AttitudeFailsafe {
                 // Latched: land (a Hold under way lands now).
                 if self.mode < Mode::Land {
                     self.enter(k, Mode::Land);
-                    self.slow_since = None;
+                    self.land.reset();
                 }
                 // A tilt: leveled once back under the limit for LEVELED_S; not leveled within
                 // TILT_OFF_S of the breach, the motors stop (a tumbling vehicle passes under
@@ -616,33 +794,58 @@ impl AttitudeFailsafe {
                     self.enter(k, Mode::Nominal);
                 } else if self.mode == Mode::Hold && (k - self.entered) as f64 * self.dt >= HOLD_S {
                     self.enter(k, Mode::Land);
-                    self.slow_since = None;
+                    self.land.reset();
                 }
             }
         }
+        // The time since the last step, for hold's and land's loop (bounded: a loop that
+        // was not stepped for a while does not integrate the gap).
+        let dt = self.dt * k.saturating_sub(self.last_any.unwrap_or(k)).clamp(1, 100) as f64;
         if self.mode == Mode::Land {
-            // Neither descending nor climbing (a landing begun in a climb is not landed while
-            // the climb slows down).
-            if x.v.z.abs() < 0.1 {
-                let since = *self.slow_since.get_or_insert(k);
-                if (k - since) as f64 * self.dt >= LANDED_S {
-                    self.enter(k, Mode::MotorsOff);
-                }
+            let stage = self.land.update(
+                k,
+                self.dt,
+                x,
+                self.last_thrust_n,
+                self.hold_thrust_n,
+                self.height_known,
+            );
+            if stage == LandStage::Landed {
+                self.enter(k, Mode::MotorsOff);
+            } else if stage >= LandStage::GroundContact {
+                self.spool = (self.spool - GROUND_SPOOL_DOWN_PER_S * dt).max(0.0);
             } else {
-                self.slow_since = None;
+                self.spool = 1.0;
             }
         }
         match self.mode {
-            Mode::Nominal | Mode::Degraded => *sp,
-            Mode::Hold => self.level(x, 0.0),
-            Mode::Land => self.level(x, LAND_SPEED_M_S),
+            Mode::Nominal | Mode::Degraded => {
+                self.trim_i = None;
+                self.spool = 1.0;
+                *sp
+            }
+            Mode::Hold => self.level(x, 0.0, dt),
+            Mode::Land => self.level(x, LAND_SPEED_M_S, dt),
             Mode::MotorsOff => ThrustVectorSp::level(0.0),
         }
     }
 
-    /// Level, vertical velocity (NED, down positive) driven to `vz_ref`.
-    fn level(&self, x: &State, vz_ref: f64) -> ThrustVectorSp {
-        let t = self.hold_thrust_n * (1.0 + VZ_GAIN * (x.v.z - vz_ref) / G);
+    /// Level, vertical velocity (NED, down positive) driven to `vz_ref` by a PI loop on the
+    /// trim ([`VZ_GAIN`], [`VZ_INTEGRAL_GAIN`]): T = s (T_i + m̂ K_p e), Ṫ_i = m̂ K_i e with
+    /// e = v_z − v_ref, m̂ = trim/g, T_i bounded to [`TRIM_ADAPT`] around the held trim (and not
+    /// pushed further into a thrust limit), s the spool-down from ground contact on.
+    fn level(&mut self, x: &State, vz_ref: f64, dt: f64) -> ThrustVectorSp {
+        let held = self.hold_thrust_n;
+        let m_hat = held / G;
+        let e = x.v.z - vz_ref;
+        let ti = *self.trim_i.get_or_insert(held);
+        let raw = ti + m_hat * VZ_GAIN * e;
+        let saturated = (raw >= self.max_thrust_n && e > 0.0) || (raw <= 0.0 && e < 0.0);
+        if !saturated {
+            let next = ti + m_hat * VZ_INTEGRAL_GAIN * e * dt;
+            self.trim_i = Some(next.clamp((1.0 - TRIM_ADAPT) * held, (1.0 + TRIM_ADAPT) * held));
+        }
+        let t = self.spool * raw;
         ThrustVectorSp::level(t.clamp(0.0, self.max_thrust_n))
     }
 }
@@ -729,6 +932,22 @@ pub struct FaultReport {
     pub landed: bool,
     /// The vehicle was lost: diverged, crashed, or touched down faster than a landing.
     pub lost: bool,
+    /// The vertical speed at the touchdown [m/s] (None: it never touched down).
+    pub touchdown_m_s: Option<f64>,
+    /// The greatest height at which the rotors were commanded off [m] (None: never): above
+    /// [`MOTORS_OFF_GROUND_M`] that is motors off in the air.
+    pub motors_off_height_m: Option<f64>,
+}
+
+/// Rotors commanded off at or under this height are off on the ground [m].
+pub const MOTORS_OFF_GROUND_M: f64 = 0.05;
+
+impl FaultReport {
+    /// Whether the rotors were commanded off above [`MOTORS_OFF_GROUND_M`].
+    pub fn motors_off_in_the_air(&self) -> bool {
+        self.motors_off_height_m
+            .is_some_and(|h| h > MOTORS_OFF_GROUND_M)
+    }
 }
 
 /// Tracking error under which a flight counts as tracking again [m] (the judge's 5% band of
@@ -770,9 +989,17 @@ impl FaultTracker {
     }
 
     /// After plant step `k`: the error, the worst mode of all failsafes now, the true vertical
-    /// velocity and whether the vehicle is on the ground (a touchdown is judged by the
+    /// velocity, height and whether the vehicle is on the ground (a touchdown is judged by the
     /// velocity of the step before it: the ground stops the vehicle).
-    pub fn step(&mut self, k: u64, error: &Vector3<f64>, mode: Mode, vz: f64, on_ground: bool) {
+    pub fn step(
+        &mut self,
+        k: u64,
+        error: &Vector3<f64>,
+        mode: Mode,
+        vz: f64,
+        height: f64,
+        on_ground: bool,
+    ) {
         let touchdown_vz = self.last_vz;
         self.last_vz = vz;
         if k < self.fault_k {
@@ -789,8 +1016,13 @@ impl FaultTracker {
         if mode == Mode::MotorsOff && r.motors_off_after_s.is_none() {
             r.motors_off_after_s = Some(t);
         }
+        if mode == Mode::MotorsOff {
+            let h = if on_ground { 0.0 } else { height.max(0.0) };
+            r.motors_off_height_m = Some(r.motors_off_height_m.map_or(h, |m: f64| m.max(h)));
+        }
         if on_ground && self.airborne {
             self.airborne = false;
+            r.touchdown_m_s = Some(touchdown_vz);
             if r.worst_mode >= Mode::Land as u32 && touchdown_vz <= MAX_TOUCHDOWN_M_S {
                 r.landed = true;
             } else {
@@ -893,15 +1125,25 @@ mod tests {
             Mode::Land,
             "holds 1 s, then lands (still airborne here)"
         );
-        // Landed: neither descending nor climbing for 1 s.
+        // On the ground: ground contact, the thrust spooled down, maybe landed, landed —
+        // motors off, and not before a third of LAND_TRIGGER_S per stage.
         let ground = hover_state(0.0, 0.0);
-        for k in (4000..5200).step_by(4) {
+        let mut off_at = None;
+        for k in (4000..7000).step_by(4) {
             f.good_state(k);
             f.step(k, &ground, &sp);
+            if f.mode == Mode::MotorsOff && off_at.is_none() {
+                off_at = Some(k);
+            }
         }
-        assert_eq!(f.mode, Mode::MotorsOff);
-        f.good_state(5200);
-        assert_eq!(f.step(5200, &ground, &sp).td, 0.0);
+        let off_at = off_at.expect("landed");
+        assert!(
+            off_at >= 4000 + 1000 && off_at < 4000 + 3000,
+            "motors off {} s after the touchdown",
+            (off_at - 4000) as f64 * 1e-3
+        );
+        f.good_state(7000);
+        assert_eq!(f.step(7000, &ground, &sp).td, 0.0);
     }
 
     #[test]
@@ -926,8 +1168,9 @@ mod tests {
         let falling = f.step(2200, &hover_state(-2.0, 0.5), &sp);
         f.good_state(2204);
         let still = f.step(2204, &hover_state(-2.0, 0.0), &sp);
+        // The thrust that held it (the one 4 ms step of sinking adds 0.01 N of integral).
         assert!(
-            (still.td - 13.0).abs() < 0.01,
+            (still.td - 13.0).abs() < 0.02,
             "the thrust that held it: {}",
             still.td
         );
@@ -996,8 +1239,8 @@ mod tests {
             f.step(k, &hover_state(-1.6, -3.0), &sp);
         }
         assert_eq!(f.mode, Mode::Land);
-        // On the ground (not moving) for LANDED_S: motors off.
-        for k in (1500..2600).step_by(4) {
+        // On the ground (not moving): motors off once the land detector says landed.
+        for k in (1500..5000).step_by(4) {
             f.good_state(k);
             f.step(k, &hover_state(0.0, 0.0), &sp);
         }
@@ -1023,7 +1266,7 @@ mod tests {
     }
 
     #[test]
-    fn a_lost_state_flies_blind_then_stops_the_motors_and_a_returning_state_recovers() {
+    fn a_lost_state_flies_blind_never_stops_the_motors_and_a_returning_state_recovers() {
         let mut f = AttitudeFailsafe::new(10, 4, 1e-3, 14.0, 40.0);
         let sp = ThrustVectorSp::level(14.0);
         let x = hover_state(-2.0, 0.0);
@@ -1040,7 +1283,7 @@ mod tests {
             let out = f.step(k, &x, &sp);
             if f.blind() && blind_at.is_none() {
                 blind_at = Some(k);
-                assert!((out.td - BLIND_THRUST_RATIO * 14.0).abs() < 1e-9);
+                assert!((out.td - 14.0).abs() < 1e-9, "level on the held trim");
                 assert_eq!(f.mode, Mode::Land);
             }
         }
@@ -1055,14 +1298,35 @@ mod tests {
         f.step(400, &x, &sp);
         assert!(!f.blind());
         assert!(f.mode <= Mode::Degraded, "{:?}", f.mode);
-        // Lost for a whole second: motors off, and that stays.
-        for k in (404..1600).step_by(4) {
-            f.step(k, &x, &sp);
+        // Lost for good: level on the held trim for blind_hold_s, then the blind descent —
+        // and the motors are never stopped blind.
+        let mut thrusts = Vec::new();
+        let mut blind_from = None;
+        for k in (404..20_000).step_by(4) {
+            let t = f.step(k, &x, &sp).td;
+            if f.blind() {
+                blind_from.get_or_insert(k);
+                thrusts.push((k, t));
+                assert_eq!(f.mode, Mode::Land, "step {k}");
+            } else {
+                assert!(blind_from.is_none(), "blind once, blind until a state: {k}");
+            }
         }
-        assert_eq!(f.mode, Mode::MotorsOff);
-        f.good_state(1600);
-        f.step(1600, &x, &sp);
-        assert_eq!(f.mode, Mode::MotorsOff);
+        let blind_from = blind_from.unwrap();
+        assert!(blind_from <= 400 + 12, "last good state 400: {blind_from}");
+        for (k, t) in thrusts {
+            let s = (k.saturating_sub(blind_from)) as f64 * 1e-3;
+            if s < blind_hold_s() - 0.02 {
+                assert!((t - 14.0).abs() < 1e-9, "{k}: {t}");
+            } else if s > blind_hold_s() + 0.02 {
+                assert!((t - BLIND_THRUST_RATIO * 14.0).abs() < 1e-9, "{k}: {t}");
+            }
+        }
+        // The state back: the setpoints fly again.
+        f.good_state(20_000);
+        f.good_setpoint(20_000, &sp);
+        f.step(20_000, &x, &sp);
+        assert!(!f.blind() && f.mode <= Mode::Degraded, "{:?}", f.mode);
     }
 
     #[test]
@@ -1115,7 +1379,7 @@ mod tests {
         let small = Vector3::new(0.01, 0.0, 0.0);
         let big = Vector3::new(0.3, 0.0, 0.0);
         for k in 0..100 {
-            t.step(k, &big, Mode::Hold, 0.0, false);
+            t.step(k, &big, Mode::Hold, 0.0, 2.0, false);
         }
         assert_eq!(
             t.report().detected_after_s,
@@ -1123,10 +1387,10 @@ mod tests {
             "before the fault nothing counts"
         );
         for k in 100..150 {
-            t.step(k, &big, Mode::Hold, 0.0, false);
+            t.step(k, &big, Mode::Hold, 0.0, 2.0, false);
         }
         for k in 150..600 {
-            t.step(k, &small, Mode::Nominal, 0.0, false);
+            t.step(k, &small, Mode::Nominal, 0.0, 2.0, false);
         }
         let r = t.report();
         assert_eq!(r.detected_after_s, Some(0.0));
@@ -1134,12 +1398,128 @@ mod tests {
         assert!((r.max_deviation_m - 0.3).abs() < 1e-12);
         assert_eq!(t.outcome(), "recovered");
         let mut l = FaultTracker::new(0, 1e-3);
-        l.step(0, &big, Mode::Land, 0.5, false);
-        l.step(1, &big, Mode::Land, 0.0, true);
+        l.step(0, &big, Mode::Land, 0.5, 0.001, false);
+        l.step(1, &big, Mode::Land, 0.0, 0.0, true);
         assert_eq!(l.outcome(), "landed");
+        assert_eq!(l.report().touchdown_m_s, Some(0.5));
+        assert_eq!(l.report().motors_off_height_m, None);
         let mut c = FaultTracker::new(0, 1e-3);
-        c.step(0, &big, Mode::MotorsOff, 5.0, false);
-        c.step(1, &big, Mode::MotorsOff, 0.0, true);
+        c.step(0, &big, Mode::MotorsOff, 5.0, 1.2, false);
+        c.step(1, &big, Mode::MotorsOff, 0.0, 0.0, true);
         assert_eq!(c.outcome(), "lost", "5 m/s into the ground is no landing");
+        assert_eq!(c.report().motors_off_height_m, Some(1.2));
+        assert!(c.report().motors_off_in_the_air());
+    }
+    #[test]
+    fn the_blind_hold_lasts_as_long_as_a_ten_percent_trim_error_takes_to_drift_half_a_metre() {
+        let t = blind_hold_s();
+        assert!((0.5 * BLIND_TRIM_ERROR * G * t * t - BLIND_BOUND_M).abs() < 1e-12);
+        assert!(t > 0.9 && t < 1.1, "{t}");
+    }
+
+    #[test]
+    fn the_land_detector_lands_on_the_ground_and_not_in_the_air() {
+        let dt = 1e-3;
+        // Hovering at 5 m, commanded down but not moving (a trim too high), thrust at the
+        // trim: never beyond ground contact, and not even that where the height is known.
+        let air = hover_state(-5.0, 0.0);
+        let mut d = LandDetector::default();
+        for k in 0..5000 {
+            assert_eq!(d.update(k, dt, &air, 14.0, 14.0, true), LandStage::Airborne);
+        }
+        let mut d = LandDetector::default();
+        for k in 0..5000 {
+            assert!(d.update(k, dt, &air, 14.0, 14.0, false) <= LandStage::GroundContact);
+        }
+        // Low thrust in the air is a fall: vertical motion, no contact.
+        let falling = hover_state(-0.5, 2.0);
+        for k in 0..5000 {
+            assert_eq!(
+                d.update(k, dt, &falling, 1.0, 14.0, true),
+                LandStage::Airborne
+            );
+        }
+        // On the ground with low thrust: each stage a third of LAND_TRIGGER_S.
+        let ground = hover_state(0.0, 0.0);
+        let mut d = LandDetector::default();
+        let mut at = Vec::new();
+        let mut last = LandStage::Airborne;
+        for k in 0..2000 {
+            let s = d.update(k, dt, &ground, 2.0, 14.0, true);
+            if s != last {
+                at.push((k, s));
+                last = s;
+            }
+        }
+        assert_eq!(
+            at,
+            vec![
+                (334, LandStage::GroundContact),
+                (669, LandStage::MaybeLanded),
+                (1004, LandStage::Landed)
+            ]
+        );
+        // A rotation or a motion drops the stage at once (short of landed).
+        let mut d = LandDetector::default();
+        for k in 0..700 {
+            d.update(k, dt, &ground, 2.0, 14.0, true);
+        }
+        assert_eq!(d.stage, LandStage::MaybeLanded);
+        let mut spinning = ground;
+        spinning.w = Vector3::new(0.0, 0.0, 1.0);
+        assert_eq!(
+            d.update(700, dt, &spinning, 2.0, 14.0, true),
+            LandStage::GroundContact
+        );
+    }
+
+    /// A vertical point mass, m v̇ = m g − T (NED), flown by hold and land from 5 m with the
+    /// trim held at the loss off by −25 … +25%: the descent settles at the landing speed,
+    /// the touchdown is at most 1 m/s, and the motors stop only on the ground.
+    #[test]
+    fn land_holds_its_descent_speed_whatever_the_trim_and_stops_on_the_ground() {
+        for ratio in [0.75, 0.85, 1.0, 1.15, 1.25] {
+            let trim = 14.0;
+            let m = ratio * trim / G;
+            let dt = 1e-3;
+            let mut f = AttitudeFailsafe::new(10, 4, dt, trim, 4.0 * trim);
+            let sp = ThrustVectorSp::level(trim);
+            let mut x = hover_state(-5.0, 0.0);
+            let mut thrust = trim;
+            let mut touchdown = None;
+            let mut speeds = Vec::new();
+            for k in 0..60_000u64 {
+                if k % 4 == 0 {
+                    if k < 100 && k % 10 == 0 {
+                        f.good_setpoint(k, &sp);
+                    }
+                    f.good_state(k);
+                    thrust = f.step(k, &x, &sp).td;
+                    if f.mode == Mode::MotorsOff {
+                        assert!(-x.p.z < MOTORS_OFF_GROUND_M, "{ratio}: off at {}", -x.p.z);
+                        break;
+                    }
+                }
+                let a = G - thrust / m;
+                x.v.z += a * dt;
+                x.p.z += x.v.z * dt;
+                if x.p.z >= 0.0 {
+                    touchdown.get_or_insert(x.v.z);
+                    x.p.z = 0.0;
+                    x.v.z = 0.0;
+                }
+                if f.mode == Mode::Land && -x.p.z < 3.0 && -x.p.z > 0.5 {
+                    speeds.push(x.v.z);
+                }
+            }
+            assert_eq!(f.mode, Mode::MotorsOff, "{ratio}: landed");
+            let v = touchdown.expect("touched down");
+            assert!(v <= 1.0 && v > 0.3, "{ratio}: touchdown {v} m/s");
+            let last = speeds.last().copied().unwrap();
+            assert!(
+                (last - LAND_SPEED_M_S).abs() < 0.05,
+                "{ratio}: descending at {last} m/s near the ground"
+            );
+        }
     }
 }

@@ -24,6 +24,7 @@ pub mod fuzz;
 pub mod hil;
 pub mod judge;
 pub mod metrics;
+pub mod rules;
 pub mod scenario;
 pub mod schedule;
 pub mod sim;

@@ -389,7 +389,13 @@ impl Scenario {
         let mut s = s;
         s.condition = s.derived_condition().into();
         s.validate().map_err(fe)?;
-        s.changes = changes::parse(&f.changes, s.law, s.duration_s).map_err(fe)?;
+        s.changes = changes::parse(
+            &f.changes,
+            s.law,
+            s.duration_s,
+            &crate::rules::LoopModel::of(&s),
+        )
+        .map_err(fe)?;
         s.faults = crate::faults::parse(&f.faults, s.duration_s).map_err(fe)?;
         Ok(s)
     }
@@ -422,10 +428,8 @@ impl Scenario {
         self.trajectory
             .validate()
             .map_err(|e| e.within("trajectory"))?;
-        self.law.validate().map_err(|e| e.within("gains"))?;
-        self.attitude
-            .validate()
-            .map_err(|e| e.within("attitude_gains"))?;
+        // The rule book every change is checked by too (crate::rules).
+        crate::rules::LoopModel::of(self).check(&self.law)?;
         let d = &self.disturbances;
         d.wind
             .validate()
@@ -435,7 +439,6 @@ impl Scenario {
             in_range("disturbances.mass_step.at_s", m.at_s, 0.0, self.duration_s)?;
             in_range("disturbances.mass_step.ratio", m.ratio, 0.2, 5.0)?;
         }
-        self.check_cross_term_weight()?;
         self.plant.validate().map_err(|e| e.within("plant"))?;
         let start = self.trajectory.sample(0.0).p + Vector3::from(self.plant.initial_offset_ned_m);
         if start.z >= 0.0 {
@@ -466,60 +469,12 @@ impl Scenario {
         Ok(())
     }
 
-    /// The largest cross-term weight this flight's law, vehicle and model allow
-    /// ([`attitude_control::stability::weight_bound`]: half the weight at which the loop the
-    /// cross term of eq. 62 closes through the rate loop and the slower motor lag loses
-    /// stability, at the most thrust the outer loop may ask for, T_max/m̂ as the controller
-    /// believes them); `None` for a law without a cross term.
+    /// The largest cross-term weight this flight's law, vehicle and model allow, with
+    /// T_max/m̂ ([`crate::rules::LoopModel::cross_term_bound`]); `None` for a law without a
+    /// cross term.
     pub fn cross_term_bound(&self) -> Option<(f64, f64)> {
-        let outer = self.law.linear_outer()?;
-        let v = &self.vehicle;
-        let n_max = v.max_thrust_n() * self.thrust_coefficient_ratio
-            / (v.mass_kg * self.mass_estimate_ratio);
-        let tau = self.slower_motor_s();
-        let a = &self.attitude;
-        let c =
-            attitude_control::stability::weight_bound(&attitude_control::stability::CrossLoop {
-                kz: outer.kz,
-                kv: outer.kv,
-                sz: outer.sz,
-                n: n_max,
-                k3: a.k3,
-                k4: a.k4,
-                tau_s: tau,
-                omega_d_dot_lp_hz: a.omega_d_dot_lp_hz,
-            });
-        Some((c, n_max))
-    }
-
-    /// The slower of the vehicle's motor time constants [s].
-    fn slower_motor_s(&self) -> f64 {
-        let v = &self.vehicle;
-        v.motor_time_constant_up_s.max(v.motor_time_constant_down_s)
-    }
-
-    fn check_cross_term_weight(&self) -> Result<(), FieldError> {
-        let c = self.attitude.cross_term_weight;
-        if c == 0.0 {
-            return Ok(());
-        }
-        if let Some((bound, n_max)) = self.cross_term_bound() {
-            if c > bound {
-                return Err(FieldError::new(
-                    "attitude_gains.cross_term_weight",
-                    format!(
-                        "{c} is above {bound:.3}, the bound for {} on {} with this model: half \
-                         the weight at which the cross term's loop through the rate loop and the \
-                         {:.0} ms motor lag loses stability at T_max/m̂ = {n_max:.1} m/s² \
-                         (attitude_control::stability)",
-                        self.law.kind(),
-                        self.vehicle.name,
-                        1000.0 * self.slower_motor_s(),
-                    ),
-                ));
-            }
-        }
-        Ok(())
+        let m = crate::rules::LoopModel::of(self);
+        m.cross_term_bound(&self.law).map(|c| (c, m.n_max))
     }
 
     /// A cell of the comparison matrix: the evaluation protocol's conditions.
@@ -674,6 +629,60 @@ mod tests {
             "iris",
             LawKind::Pid,
             "[attitude_gains]\ncross_term_weight = 1.0\n"
+        )
+        .is_ok());
+    }
+
+    #[test]
+    fn a_scripted_switch_or_gain_change_is_held_to_the_load_time_rules_with_their_message() {
+        // SM loaded with c = 1 is refused; so is a PID flight that switches to SM, or sets
+        // SM's gains, in the same loop — with the same message after its location.
+        let load = scenario(
+            "iris",
+            LawKind::Sm,
+            "[attitude_gains]\ncross_term_weight = 1.0\n",
+        )
+        .unwrap_err()
+        .to_string();
+        let (_, load_msg) = load
+            .split_once("attitude_gains.cross_term_weight: ")
+            .unwrap();
+        for (change, field) in [
+            (
+                "law = \"SM\"",
+                "changes[0].attitude_gains.cross_term_weight",
+            ),
+            (
+                "for_law = \"SM\"\ngains = { mu = 2.0 }",
+                "changes[0].attitude_gains.cross_term_weight",
+            ),
+        ] {
+            let e = scenario(
+                "iris",
+                LawKind::Pid,
+                &format!(
+                    "[attitude_gains]\ncross_term_weight = 1.0\n[[changes]]\nat_s = 5.0\n{change}\n"
+                ),
+            )
+            .expect_err(change)
+            .to_string();
+            let (_, msg) = e
+                .split_once(&format!("{field}: "))
+                .unwrap_or_else(|| panic!("{change}: {e}"));
+            if change.starts_with("law") {
+                assert_eq!(msg, load_msg, "{change}");
+            } else {
+                // The same rule; the bound is that of the new gains (mu moves it).
+                let rule = |m: &str| m.split_once(", the bound").map(|x| x.1.to_string());
+                assert!(msg.starts_with("1 is above "), "{msg}");
+                assert_eq!(rule(msg), rule(load_msg), "{change}");
+            }
+        }
+        // Inside the bound the same switch is accepted.
+        assert!(scenario(
+            "iris",
+            LawKind::Pid,
+            "[[changes]]\nat_s = 5.0\nlaw = \"SM\"\n"
         )
         .is_ok());
     }

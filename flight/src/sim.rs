@@ -202,6 +202,8 @@ pub struct PositionSide {
     segment: Segment,
     landed: bool,
     pub schedule: Schedule,
+    /// The rule book every change is checked by, as loading checked the flight's law.
+    rules: crate::rules::LoopModel,
 }
 
 impl PositionSide {
@@ -216,6 +218,7 @@ impl PositionSide {
             segment: Segment::initial(scenario),
             landed: false,
             schedule: Schedule::new(&scenario.rates, scenario.duration_s),
+            rules: crate::rules::LoopModel::of(scenario),
         }
     }
 
@@ -252,11 +255,24 @@ impl PositionSide {
     /// refused as a whole, changing nothing, when it does not validate.
     pub fn apply(&mut self, k: u64, x: &State, what: &ChangeWhat) -> Result<Applied, Refused> {
         let mut segment = None;
+        // Loading's rule book, with loading's message (`gains.ki: ...`,
+        // `attitude_gains.cross_term_weight: ...`): nothing is applied if it refuses.
         match what {
             ChangeWhat::Gains { law, values } => {
+                let g = self
+                    .controller
+                    .gains_of(*law)
+                    .with_overrides(values)
+                    .map_err(|e| Refused(e.within("gains").to_string()))?;
+                self.rules.check(&g).map_err(|e| Refused(e.to_string()))?;
                 self.controller.set_gains(*law, values)?;
             }
-            ChangeWhat::Law(law) => self.controller.switch_to(*law),
+            ChangeWhat::Law(law) => {
+                self.rules
+                    .check(&self.controller.gains_of(*law))
+                    .map_err(|e| Refused(e.to_string()))?;
+                self.controller.switch_to(*law)
+            }
             ChangeWhat::Trajectory(change) => {
                 change
                     .validate()
@@ -752,6 +768,8 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
     let mut refusals = 0u64;
     let mut last_estimate: Option<State> = None;
     let mut x_att = plant.truth();
+    // Down after a failsafe landing: the judge has ended the judged flight.
+    let mut down = false;
     tap.reference(0, &position.segment(), position.controller().version());
     for k in 0..sched.steps {
         let truth = plant.truth();
@@ -895,7 +913,7 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
             transitions.push((sched.t(k), "hil_bridge", before, esc.mode));
         }
         let p = plant.step(k, &cmd);
-        let alive = judge.step(k, &p, thrust, &omega_d);
+        let alive = down || judge.step(k, &p, thrust, &omega_d);
         let refused = est_check.refused
             + pos_check.refused
             + att_check.refused
@@ -913,10 +931,20 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
             &judge.last_error(),
             worst,
             plant.plant().state().v.z,
+            -plant.plant().state().p.z,
             plant.plant().on_ground(),
         );
         if !alive {
+            // A failsafe landing's touchdown ends the judged flight, not the flight: it goes
+            // on until the failsafe stops the motors on the ground (or the flight's end).
+            if tracker.report().landed && att_fs.mode != Mode::MotorsOff {
+                down = true;
+                continue;
+            }
             tracker.lost();
+            break;
+        }
+        if down && att_fs.mode == Mode::MotorsOff {
             break;
         }
     }

@@ -194,10 +194,11 @@ fn leaving_the_geofence_lands_and_stops_the_motors_for_good() {
     .unwrap();
     let f = fly(&climb, Some(100.0));
     let modes = attitude_modes(&f);
-    // Land, and nothing after it (the judge ends the flight at the touchdown).
+    // Land, then motors off once on the ground (the judge ends the judged flight at the
+    // touchdown; the flight goes on until the land detector stops the motors).
     assert_eq!(
         modes.iter().map(|m| m.1).collect::<Vec<_>>(),
-        vec![Mode::Land],
+        vec![Mode::Land, Mode::MotorsOff],
         "{modes:?}"
     );
     // Crossed on the climb after 3 s; then down, at about the landing rate.
@@ -230,7 +231,7 @@ fn leaving_the_geofence_lands_and_stops_the_motors_for_good() {
     let modes = attitude_modes(&f);
     assert_eq!(
         modes.iter().map(|m| m.1).collect::<Vec<_>>(),
-        vec![Mode::Land],
+        vec![Mode::Land, Mode::MotorsOff],
         "{modes:?}"
     );
     // Inside generous limits the same flight is the plain one, bit for bit.
@@ -311,4 +312,49 @@ fn bad_limits_are_refused_naming_the_field() {
             .to_string();
         assert!(e.contains("l.toml") && e.contains(field), "{limits}: {e}");
     }
+}
+
+/// The issue-27 case and its relatives: hovering at 2 m or 5 m, the position setpoints lost
+/// at 10 s for good, 0.5 s later the true mass 0.75-1.25 × (a payload released or taken on,
+/// a hover thrust misjudged by as much). Every law: the failsafe holds, lands at a bounded
+/// rate on its adapting trim, and stops the motors only on the ground.
+#[test]
+fn a_lost_setpoint_lands_every_law_whatever_the_mass_after_the_loss() {
+    let laws = [
+        "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
+    ];
+    let mut failed = Vec::new();
+    let mut worst_touchdown: f64 = 0.0;
+    for law in laws {
+        for altitude in [2.0, 5.0] {
+            for ratio in [0.75, 0.92, 1.0, 1.1, 1.25] {
+                let text = format!(
+                    "law = \"{law}\"\nduration_s = 40.0\ntrajectory = {{ kind = \"hover\", altitude_m = {altitude} }}\n\
+                     [[faults]]\nat_s = 10.0\nkind = \"drop\"\ntopic = \"thrust_vector_sp\"\nrate = 1.0\nduration_s = 30.0\n\
+                     [[faults]]\nat_s = 10.5\nkind = \"mass_step\"\nratio = {ratio}\n"
+                );
+                let sc = Scenario::from_toml_str(&text, Path::new("land-grid.toml")).unwrap();
+                let f = fly(&sc, None);
+                let r = f.faults.expect("faults reported");
+                let v = r.touchdown_m_s.unwrap_or(f64::INFINITY);
+                worst_touchdown = worst_touchdown.max(v);
+                let ok = r.landed
+                    && !r.lost
+                    && v <= flight::failsafe::MAX_TOUCHDOWN_M_S
+                    && r.motors_off_after_s.is_some()
+                    && !r.motors_off_in_the_air();
+                if !ok {
+                    failed.push(format!(
+                        "{law} {altitude} m × {ratio}: landed {} lost {} touchdown {v:.2} m/s, motors off {:?} at {:?} m",
+                        r.landed, r.lost, r.motors_off_after_s, r.motors_off_height_m
+                    ));
+                }
+            }
+        }
+    }
+    assert!(failed.is_empty(), "{}", failed.join("\n"));
+    assert!(
+        worst_touchdown > 0.3,
+        "a descent, not a drop onto legs: {worst_touchdown}"
+    );
 }

@@ -1,8 +1,9 @@
 //! Which iceoryx2 publish-subscribe paths allocate, measured on `health` (the one topic that
 //! stays publish-subscribe; the control chain uses blackboards, `tests/board.rs`, which do not
-//! allocate): receiving must not. Publishing makes one heap
+//! allocate): receiving must not. Publishing makes exactly one heap
 //! allocation per sample inside iceoryx2 0.10's `send_copy` (also with `loan_uninit` +
-//! `send`, and with history 0) — reported, not hidden; blocking on the event is reported too.
+//! `send`, and with history 0) — asserted, 1000 for 1000 sends, so a change either way (an
+//! upstream fix, or a second allocation) shows; blocking on the event is reported.
 //! The site (found with a breakpoint in the allocator, gdb backtrace): `Publisher::loan_uninit`
 //! → `SampleMutUninit::new` → `ChunkMutSharedState::new` → `Rc::new` (iceoryx2-0.10.0
 //! src/port/details/chunk_mut_shared_state.rs:102 through iceoryx2-cal's single-threaded
@@ -14,8 +15,14 @@ use std::time::Duration;
 #[global_allocator]
 static A: ipc::alloc::Counting = ipc::alloc::Counting;
 
+/// Sends counted one by one.
+const SENDS: u64 = 1000;
+
+/// Each of `SENDS` steady-state sends on `health` allocates exactly once (the loaned sample's
+/// reference count; README, *`quadstack up`*) and receiving allocates nothing; the blocking
+/// wait's allocations are printed, not asserted.
 #[test]
-fn send_and_receive_do_not_allocate_and_the_blocking_wait_is_measured() {
+fn each_send_allocates_once_and_receiving_does_not() {
     let inst = format!("alloc-{}", std::process::id());
     let bus = ipc::Bus::open(&inst, "alloc-probe").unwrap();
     let mut out = bus
@@ -36,7 +43,7 @@ fn send_and_receive_do_not_allocate_and_the_blocking_wait_is_measured() {
     }
     let mut sends = 0;
     let mut receives = 0;
-    for i in 10..1010 {
+    for i in 10..10 + SENDS {
         let a = ipc::alloc::allocations();
         out.send(m(i)).unwrap();
         let b = ipc::alloc::allocations();
@@ -48,16 +55,22 @@ fn send_and_receive_do_not_allocate_and_the_blocking_wait_is_measured() {
         sends += b - a;
         receives += c - b;
     }
-    eprintln!("allocations per 1000: send {sends}, receive {receives}");
+    eprintln!("allocations per {SENDS}: send {sends}, receive {receives}");
     let send_recv = sends + receives;
     let a1 = ipc::alloc::allocations();
     for _ in 0..20 {
         let _ = inbox.wait_next(Duration::from_millis(1)).unwrap();
     }
     let blocking = ipc::alloc::allocations() - a1;
-    eprintln!("allocations: send+receive {send_recv} per 1000, blocking waits {blocking} per 20");
+    eprintln!(
+        "allocations: send+receive {send_recv} per {SENDS}, blocking waits {blocking} per 20"
+    );
     assert_eq!(receives, 0, "receiving allocates");
-    let _ = send_recv;
+    assert_eq!(
+        sends, SENDS,
+        "iceoryx2 0.10 allocates one reference count per loaned sample: {SENDS} sends made \
+         {sends} allocations"
+    );
     drop((inbox, out, bus));
     let _ = ipc::Bus::purge(&inst);
 }

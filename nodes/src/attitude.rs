@@ -5,6 +5,15 @@
 //! flight, and the failsafe ([`flight::failsafe::AttitudeFailsafe`]) decides what is flown:
 //! the law's setpoint, a level hold, a landing at a bounded rate, motors off (design.md §6).
 //! Its mode travels with every actuator command and in health.
+//!
+//! When no state comes, the loop runs on its own clock ([`OwnClock`]): it wakes at its
+//! deadline and steps the failsafe, so a lost state flies the blind hold and descent (not
+//! silence, which the ESCs would answer by stopping the rotors) and a restarted estimator
+//! takes the vehicle back. In lockstep that clock runs only once the chain is found broken
+//! (a process gone or stopped, [`crate::Chain`]): while it is whole, a slow state is waited
+//! for, and the flight stays deterministic.
+
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use flight::deployment::{Deployment, Mode};
@@ -20,7 +29,101 @@ use shared_types::{
 use vehicle::ThrustVectorSp;
 
 use crate::inject::ProcessFaults;
-use crate::{period_us, Args, HealthReporter, Waited, STALL};
+use crate::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, STALL};
+
+/// The attitude loop's own clock: the steps at which it runs when no state comes.
+///
+/// Real time: the step of a state is its release on the plant's clock, so from the arrival
+/// of the last one (step k₀) step k is due at arrival + (k − k₀)·dt — never ahead of the
+/// plant, since arrival is after release. The first step run on the clock is the first
+/// attitude step at least the failsafe's grace past the next state's due step: a state that
+/// is merely late is waited for, as the failsafe's watch would.
+///
+/// Lockstep: simulated time stands still while a consumer waits, so the clock runs only once
+/// the chain is found broken; the plant then paces itself on the clock from the step it was
+/// at, and this clock from the last state it had, started [`CLOCK_LAG`] late so that it
+/// lags the plant's (the two find the chain broken within one of [`crate::wait_input`]'s
+/// 10 ms looks of each other): a restarted estimator's states then come with steps ahead of
+/// the last one run on the clock, and are answered.
+struct OwnClock {
+    lockstep: bool,
+    n_att: u64,
+    dt_ns: u64,
+    grace: u64,
+    /// (when, step): the last state's arrival, or in lockstep the moment (plus the lag) the
+    /// chain was found broken.
+    anchor: Option<(Instant, u64)>,
+    /// Lockstep: running on the clock (the chain was found broken).
+    clocked: bool,
+    /// The last step run (on a state or on the clock).
+    last_k: Option<u64>,
+}
+
+/// Lockstep: how late the own clock starts after the chain is found broken (two looks).
+const CLOCK_LAG: Duration = Duration::from_millis(20);
+
+impl OwnClock {
+    fn new(d: &Deployment, n_att: u64, dt_ns: u64) -> Self {
+        Self {
+            lockstep: d.mode == Mode::Lockstep,
+            n_att,
+            dt_ns,
+            grace: crate::grace_steps(d),
+            anchor: None,
+            clocked: false,
+            last_k: None,
+        }
+    }
+
+    /// A state of step `k` arrived now.
+    fn state(&mut self, k: u64) {
+        self.anchor = Some((Instant::now(), k.max(self.last_k.unwrap_or(0))));
+    }
+
+    /// The next step to run on the clock and when it is due.
+    fn next(&self) -> Option<(u64, Instant)> {
+        let (at, k0) = self.anchor?;
+        let first = if self.lockstep {
+            k0 + 1
+        } else {
+            k0 + self.n_att + self.grace
+        };
+        let after = self.last_k.map_or(first, |l| (l + 1).max(first));
+        let k = after.div_ceil(self.n_att) * self.n_att;
+        Some((k, at + Duration::from_nanos((k - k0) * self.dt_ns)))
+    }
+
+    /// How long to wait for a state before looking at the clock.
+    fn wait(&self) -> Duration {
+        if self.lockstep && !self.clocked {
+            return LOOK_AFTER;
+        }
+        self.next().map_or(STALL, |(_, at)| {
+            at.saturating_duration_since(Instant::now())
+        })
+    }
+
+    /// No state came within [`OwnClock::wait`]: the step to run now, if one is due. In
+    /// lockstep the clock starts when `chain` is found broken.
+    fn due(&mut self, chain: &mut crate::Chain) -> Option<u64> {
+        if self.lockstep && !self.clocked {
+            // Before the first state nothing flies yet; with the plant gone the flight is
+            // over (lockstep has no vehicle without it).
+            self.anchor?;
+            let why = chain.broken()?;
+            if why.starts_with(Process::HilBridge.name()) {
+                return None;
+            }
+            tracing::warn!("no state: {why}; the attitude loop runs on its own clock");
+            self.clocked = true;
+            let k0 = self.anchor.map_or(0, |a| a.1);
+            self.anchor = Some((Instant::now() + CLOCK_LAG, k0));
+            return None;
+        }
+        let (k, at) = self.next()?;
+        (Instant::now() >= at).then_some(k)
+    }
+}
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let bus = crate::bus(args, Process::AttitudeControl)?;
@@ -68,42 +171,55 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut chain = crate::Chain::new(d, args, Process::AttitudeControl);
     // The last good state (a refused one is not flown on).
     let mut x = vehicle::State::at_rest(nalgebra::Vector3::from(sc.trajectory.sample(0.0).p));
+    let mut clock = OwnClock::new(d, sched.n_att, sched.dt_ns);
     loop {
-        let m = match state_in.wait_next(STALL)? {
-            Received::Message(m) => m,
-            Received::Timeout => {
-                health.stats.miss();
-                tracing::debug!("no state within {STALL:?}");
-                health.maybe_publish()?;
-                continue;
+        // The step to run: a state's, or one of the own clock's when no state came.
+        let (k, ts, on_clock) = match state_in.wait_next(clock.wait())? {
+            Received::Message(m) => {
+                inject.at(m.seq);
+                let got = state_fault.apply(Stamped {
+                    seq: m.seq,
+                    timestamp_ns: m.timestamp_ns,
+                    value: msg_to_state(&m),
+                });
+                // A clock that ran past this state's step counts it at its own last step.
+                let at = m.seq.max(clock.last_k.unwrap_or(0));
+                if let Some(s) = got {
+                    match state_check.check(s.seq, s.timestamp_ns, &s.value) {
+                        Ok(()) => {
+                            failsafe.good_state(at);
+                            x = s.value;
+                        }
+                        Err(r) => {
+                            health.last_refusal =
+                                put_text(&format!("state {}: {}", s.seq, r.reason()));
+                        }
+                    }
+                }
+                clock.state(m.seq);
+                // Every due step of a sample taken is answered, on the last good state (a
+                // step the clock already ran is not answered twice).
+                if !due.take(m.seq) || clock.last_k.is_some_and(|l| m.seq <= l) {
+                    continue;
+                }
+                health.stats.tick_sample(m.timestamp_ns);
+                (m.seq, m.timestamp_ns, false)
             }
+            Received::Timeout => match clock.due(&mut chain) {
+                Some(k) => {
+                    health.stats.miss();
+                    (k, k * sched.dt_ns, true)
+                }
+                None => {
+                    health.maybe_publish()?;
+                    continue;
+                }
+            },
             Received::Stop => break,
         };
-        inject.at(m.seq);
-        let got = state_fault.apply(Stamped {
-            seq: m.seq,
-            timestamp_ns: m.timestamp_ns,
-            value: msg_to_state(&m),
-        });
-        if let Some(s) = got {
-            match state_check.check(s.seq, s.timestamp_ns, &s.value) {
-                Ok(()) => {
-                    failsafe.good_state(m.seq);
-                    x = s.value;
-                }
-                Err(r) => {
-                    health.last_refusal = put_text(&format!("state {}: {}", s.seq, r.reason()));
-                }
-            }
-        }
-        // Every due step of a sample taken is answered, on the last good state.
-        if !due.take(m.seq) {
-            continue;
-        }
-        health.stats.tick_sample(m.timestamp_ns);
-        let k = m.seq;
+        clock.last_k = Some(k);
         let position_step = sched.position_due(k);
-        let received = if waiting && position_step {
+        let received = if waiting && position_step && !on_clock && !clock.clocked {
             match wait_setpoint(&mut sp_in, &mut chain, k)? {
                 Waited::Got(m) => Some(m),
                 Waited::Stop => break,
@@ -179,6 +295,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 );
             }
         }
+        if clock.clocked && !on_clock && failsafe.mode < Failsafe::Hold {
+            // The chain answers again (the plant waits for commands again at this mode).
+            clock.clocked = false;
+            tracing::info!("step {k}: states again; the attitude loop off its own clock");
+        }
         let (out, mut cmd) = side.update(&x, &used);
         if failsafe.mode == Failsafe::MotorsOff {
             cmd.thrust = 0.0;
@@ -189,14 +310,14 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         // The rate setpoint is written first and woken last: the plant reads it after the
         // actuator command it waits on, so its wake-up stays off the critical path.
         rate_out.post(RateThrustSetpoint {
-            timestamp_ns: m.timestamp_ns,
+            timestamp_ns: ts,
             seq: k,
             rates_frd_rad_s: out.omega_d.into(),
             thrust_n: out.thrust_n,
             thrust_normalised: out.thrust_normalised,
         })?;
         act_out.send(ActuatorCommand {
-            timestamp_ns: m.timestamp_ns,
+            timestamp_ns: ts,
             seq: k,
             thrust_n: cmd.thrust,
             torque_frd_nm: cmd.torque.into(),

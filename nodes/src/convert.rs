@@ -2,7 +2,7 @@
 //! place they meet). Laws travel by index in `LawKind::ALL` order, gains by name.
 
 use flight::changes::ChangeWhat;
-use flight::sim::{Applied, Segment};
+use flight::sim::Segment;
 use position_control::{LawKind, PositionController, Trajectory, TrajectoryChange};
 use shared_types::*;
 
@@ -180,8 +180,10 @@ pub enum Request {
     Trajectory(TrajectoryRequest),
 }
 
-/// The request for a scripted change, to apply at plant step `at_seq`.
-pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64) -> Request {
+/// The request for a change, to apply at plant step `at_seq` (0: the next position step) and
+/// never after `deadline_ns` ([`shared_types::monotonic_ns`]; a scripted change's is
+/// [`shared_types::DEADLINE_SCRIPTED`]).
+pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64, deadline_ns: u64) -> Request {
     match what {
         ChangeWhat::Gains { law, values } => {
             let pairs: Vec<(String, f64)> = values
@@ -192,6 +194,7 @@ pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64) -> Request {
             Request::Gains(Box::new(GainsRequest {
                 request_id,
                 apply_at_seq: at_seq,
+                deadline_ns,
                 law: law_index(*law),
                 count,
                 gains,
@@ -201,6 +204,7 @@ pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64) -> Request {
         ChangeWhat::Law(law) => Request::Law(LawRequest {
             request_id,
             apply_at_seq: at_seq,
+            deadline_ns,
             law: law_index(*law),
             ..Default::default()
         }),
@@ -220,6 +224,7 @@ pub fn request_of(what: &ChangeWhat, request_id: u64, at_seq: u64) -> Request {
             Request::Trajectory(TrajectoryRequest {
                 request_id,
                 apply_at_seq: at_seq,
+                deadline_ns,
                 trajectory,
                 ..Default::default()
             })
@@ -271,18 +276,43 @@ pub struct Answering {
     pub timestamp_ns: u64,
 }
 
-/// The answer to a change request: the controller's state after it, the gains of the law
-/// it concerned.
+/// What became of a change request.
+pub enum Outcome<'a> {
+    Applied,
+    Refused(&'a str),
+    /// Its deadline had passed when its step came: not applied.
+    Expired,
+}
+
+/// Whose gains the answer to `what` carries: the request's law, a switch's new law, else the
+/// law flown next.
+pub fn concerned(what: Option<&ChangeWhat>, controller: &PositionController) -> LawKind {
+    match what {
+        Some(ChangeWhat::Gains { law, .. }) | Some(ChangeWhat::Law(law)) => *law,
+        _ => controller.target_kind(),
+    }
+}
+
+/// The answer to a change request: the controller's state after it, all the gains of the law
+/// it concerned ([`concerned`]) — so a ground station learns the applied gains from it,
+/// scripted changes included.
 pub fn result_msg(
     a: &Answering,
-    outcome: &Result<Applied, String>,
+    outcome: &Outcome,
     controller: &PositionController,
-    concerned: LawKind,
+    what: Option<&ChangeWhat>,
 ) -> ChangeResult {
-    let (gains, count) = named(&controller.gains_of(concerned).named());
+    let gains_law = concerned(what, controller);
+    let (gains, count) = named(&controller.gains_of(gains_law).named());
     let (accepted, reason) = match outcome {
-        Ok(_) => (1, [0; REASON_LEN]),
-        Err(r) => (0, put_text(r)),
+        Outcome::Applied => (shared_types::CHANGE_APPLIED, [0; CHANGE_REASON_LEN]),
+        Outcome::Refused(r) => (shared_types::CHANGE_REFUSED, put_text(r)),
+        Outcome::Expired => (
+            shared_types::CHANGE_EXPIRED,
+            put_text(
+                "deadline_ns: passed before position_control could apply it (expired); nothing changed",
+            ),
+        ),
     };
     ChangeResult {
         timestamp_ns: a.timestamp_ns,
@@ -291,8 +321,10 @@ pub fn result_msg(
         version: controller.version(),
         what: a.what as u32,
         accepted,
-        law: law_index(controller.kind()),
+        law: law_index(controller.target_kind()),
         count,
+        gains_law: law_index(gains_law),
+        _pad: 0,
         gains,
         reason,
     }

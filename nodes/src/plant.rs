@@ -79,6 +79,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut waiting = true;
     let mut chain = crate::Chain::new(d, args, Process::HilBridge);
     let mut paced_from: Option<(Instant, u64)> = None;
+    // Down after a failsafe landing: the judge has ended the judged flight.
+    let mut down = false;
 
     for k in 0..sched.steps {
         if ipc::stop_requested() {
@@ -256,7 +258,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             act_in.rejected() + rate_in.rejected() + sp_in.rejected() + act_check.refused;
         health.input_age_us[0] = act_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         let p = side.step(k, &cmd);
-        let alive = judge.step(k, &p, thrust, &omega_d);
+        let alive = down || judge.step(k, &p, thrust, &omega_d);
         if let Some(t) = tracker.as_mut() {
             let noticed = act_check.refused > refusals;
             refusals = act_check.refused;
@@ -271,13 +273,23 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 &judge.last_error(),
                 worst,
                 plant.state().v.z,
+                -plant.state().p.z,
                 plant.on_ground(),
             );
             if !alive {
-                t.lost();
+                // A failsafe landing's touchdown ends the judged flight, not the flight: it
+                // goes on until the attitude loop stops the motors on the ground.
+                if t.report().landed && att_mode != Failsafe::MotorsOff {
+                    down = true;
+                } else {
+                    t.lost();
+                }
             }
         }
-        if !alive {
+        if down && att_mode == Failsafe::MotorsOff {
+            break;
+        }
+        if !alive && !down {
             break;
         }
         health.maybe_publish()?;

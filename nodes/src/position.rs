@@ -19,7 +19,7 @@ use shared_types::{
 };
 
 use crate::convert::{
-    change_of, gains_change, law_index, law_of, result_msg, segment_msg, Answering,
+    change_of, gains_change, law_index, law_of, result_msg, segment_msg, Answering, Outcome,
 };
 use crate::inject::ProcessFaults;
 use crate::{period_us, Args, HealthReporter, STALL};
@@ -31,6 +31,8 @@ pub const MAX_PENDING: usize = flight::changes::MAX_CHANGES;
 /// A request waiting for its step.
 struct Pending {
     at_seq: u64,
+    /// Never applied after this ([`shared_types::monotonic_ns`]).
+    deadline_ns: u64,
     request_id: u64,
     kind: ChangeKind,
     what: Result<ChangeWhat, String>,
@@ -45,6 +47,7 @@ fn collect(
     while let Some(m) = gains_in.try_next()? {
         pending.push(Pending {
             at_seq: m.apply_at_seq,
+            deadline_ns: m.deadline_ns,
             request_id: m.request_id,
             kind: ChangeKind::Gains,
             what: gains_change(&m),
@@ -53,6 +56,7 @@ fn collect(
     while let Some(m) = law_in.try_next()? {
         pending.push(Pending {
             at_seq: m.apply_at_seq,
+            deadline_ns: m.deadline_ns,
             request_id: m.request_id,
             kind: ChangeKind::Law,
             what: law_of(m.law)
@@ -63,6 +67,7 @@ fn collect(
     while let Some(m) = traj_in.try_next()? {
         pending.push(Pending {
             at_seq: m.apply_at_seq,
+            deadline_ns: m.deadline_ns,
             request_id: m.request_id,
             kind: ChangeKind::Trajectory,
             what: change_of(&m.trajectory)
@@ -194,16 +199,36 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             continue;
                         }
                         let p = pending.remove(i);
-                        let outcome = match &p.what {
-                            Ok(w) => side.apply(k, &x, w).map_err(|e| e.0),
-                            Err(e) => Err(e.clone()),
+                        // The deadline first: one that passed (position_control stopped or
+                        // busy meanwhile, a request replayed from history after a restart)
+                        // is answered `expired` and changes nothing.
+                        let now = shared_types::monotonic_ns();
+                        let outcome = if p.deadline_ns == shared_types::DEADLINE_MISSING {
+                            Err(Some(
+                                "deadline_ns: missing (a change request carries the time after which it is not applied)"
+                                    .to_string(),
+                            ))
+                        } else if p.deadline_ns != shared_types::DEADLINE_SCRIPTED
+                            && now > p.deadline_ns
+                        {
+                            Err(None)
+                        } else {
+                            match &p.what {
+                                Ok(w) => side.apply(k, &x, w).map_err(|e| Some(e.0)),
+                                Err(e) => Err(Some(e.clone())),
+                            }
                         };
                         let c = side.controller();
-                        let concerned = match &p.what {
-                            Ok(ChangeWhat::Gains { law, .. }) => *law,
-                            _ => c.kind(),
-                        };
                         match &outcome {
+                            Err(None) => {
+                                health.changes_refused += 1;
+                                health.last_refusal = put_text("a change expired before its step");
+                                tracing::warn!(
+                                    "step {k}: change {} expired {:.0} ms before it could be applied; not applied",
+                                    p.request_id,
+                                    now.saturating_sub(p.deadline_ns) as f64 * 1e-6
+                                );
+                            }
                             Ok(a) => {
                                 health.changes_applied += 1;
                                 if let Some(s) = a.segment {
@@ -215,7 +240,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                                     a.version
                                 );
                             }
-                            Err(r) => {
+                            Err(Some(r)) => {
                                 health.changes_refused += 1;
                                 health.last_refusal = put_text(r);
                                 tracing::warn!("step {k}: refused change {}: {r}", p.request_id);
@@ -227,7 +252,17 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             seq: k,
                             timestamp_ns: m.timestamp_ns,
                         };
-                        result_out.send(result_msg(&answering, &outcome, c, concerned))?;
+                        let answer = match &outcome {
+                            Ok(_) => Outcome::Applied,
+                            Err(Some(r)) => Outcome::Refused(r),
+                            Err(None) => Outcome::Expired,
+                        };
+                        result_out.send(result_msg(
+                            &answering,
+                            &answer,
+                            c,
+                            p.what.as_ref().ok(),
+                        ))?;
                     }
                     // A change is reported in health at once, not at the next 10 Hz report.
                     if health.changes_applied + health.changes_refused != answered {

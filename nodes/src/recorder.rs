@@ -8,8 +8,10 @@
 //!
 //! The process reads as a monitor: nothing waits for it, and a recorder that falls behind
 //! a newest-value topic misses samples — counted from the gaps in their seq, reported in its
-//! health and in the file's `recorder` metadata, never silent. A write that fails (a full
-//! disk, an unwritable path) is reported in health and the log; the flight goes on.
+//! health and in the file's `recorder` metadata, never silent; samples it read but could not
+//! hand to its writer in time are counted per channel too (metadata `dropped (writer queue
+//! full)`). A write that fails (a full disk, an unwritable path) is reported in health and the
+//! log; the flight goes on.
 
 use std::io::{Seek, Write};
 use std::time::{Duration, Instant};
@@ -26,7 +28,7 @@ use hil_bridge::Command;
 use ipc::convert::{sensors_to_msg, sp_to_msg, state_to_msg};
 use ipc::{Inbox, Message, Received};
 use position_control::{PositionController, Refused, ThrustVectorSp};
-use recorder::{Log, LogError, Summary};
+use recorder::{channel_of, Log, LogError, Summary};
 use shared_types::{
     put_text, ActuatorCommand, ChangeKind, ChangeResult, GainsRequest, Health, LawRequest,
     LinkStatus, Process, RateThrustSetpoint, ReferenceSegment, Sensors, ThrustVectorSetpoint,
@@ -34,7 +36,9 @@ use shared_types::{
 };
 use vehicle::{SensorSample, State};
 
-use crate::convert::{law_index, result_msg, segment_msg, segment_of, tracking, Answering};
+use crate::convert::{
+    law_index, result_msg, segment_msg, segment_of, tracking, Answering, Outcome,
+};
 
 /// The monitor topic's rate [Hz of flight time] (the plant's).
 pub const MONITOR_HZ: u64 = 50;
@@ -53,6 +57,9 @@ pub struct FlightRecorder<W: Write + Seek> {
     pub messages: u64,
     /// The changes answered in flight, for the `changes` metadata.
     changes: Vec<(String, String)>,
+    /// Samples read but dropped before the writer, per channel ([`Self::set_dropped_on`]),
+    /// for the `dropped (writer queue full)` metadata.
+    dropped_on: std::collections::BTreeMap<String, u64>,
     next_derived_ns: u64,
 }
 
@@ -71,6 +78,7 @@ impl<W: Write + Seek> FlightRecorder<W> {
             error: None,
             messages: 0,
             changes: Vec::new(),
+            dropped_on: std::collections::BTreeMap::new(),
             next_derived_ns: 0,
         };
         let meta: std::collections::BTreeMap<String, String> = [
@@ -169,6 +177,13 @@ impl<W: Write + Seek> FlightRecorder<W> {
         }
     }
 
+    /// Samples of `topic` read but dropped before the writer (its queue full): kept in the
+    /// `dropped (writer queue full)` metadata, one entry per channel, so a channel's recorded
+    /// messages, its missed samples and these add up to what its producer wrote.
+    pub fn set_dropped_on(&mut self, topic: Topic, n: u64) {
+        self.dropped_on.insert(channel_of(topic), n);
+    }
+
     /// What is written so far.
     pub fn summary(&self) -> Option<Summary> {
         self.log.as_ref().map(Log::summary)
@@ -199,6 +214,13 @@ impl<W: Write + Seek> FlightRecorder<W> {
         if !self.changes.is_empty() {
             let changes = std::mem::take(&mut self.changes).into_iter().collect();
             self.write(|l| l.metadata("changes", changes));
+        }
+        if !self.dropped_on.is_empty() {
+            let dropped = std::mem::take(&mut self.dropped_on)
+                .into_iter()
+                .map(|(k, n)| (k, n.to_string()))
+                .collect();
+            self.write(|l| l.metadata("dropped (writer queue full)", dropped));
         }
         match (self.log, self.error) {
             (_, Some(e)) => Err(e),
@@ -300,10 +322,10 @@ impl<W: Write + Seek> Tap for InProcess<W> {
     ) {
         // Request ids as the supervisor numbers the scripted changes: from 1.
         self.changes += 1;
-        let (kind, concerned) = match what {
-            ChangeWhat::Gains { law, .. } => (ChangeKind::Gains, *law),
-            ChangeWhat::Law(_) => (ChangeKind::Law, c.kind()),
-            ChangeWhat::Trajectory(_) => (ChangeKind::Trajectory, c.kind()),
+        let kind = match what {
+            ChangeWhat::Gains { .. } => ChangeKind::Gains,
+            ChangeWhat::Law(_) => ChangeKind::Law,
+            ChangeWhat::Trajectory(_) => ChangeKind::Trajectory,
         };
         let a = Answering {
             what: kind,
@@ -311,14 +333,11 @@ impl<W: Write + Seek> Tap for InProcess<W> {
             seq: k,
             timestamp_ns: k * self.dt_ns,
         };
-        let outcome = outcome
-            .as_ref()
-            .map(|a| Applied {
-                version: a.version,
-                segment: a.segment,
-            })
-            .map_err(|e| e.0.clone());
-        let m: ChangeResult = result_msg(&a, &outcome, c, concerned);
+        let answer = match outcome {
+            Ok(_) => Outcome::Applied,
+            Err(e) => Outcome::Refused(&e.0),
+        };
+        let m: ChangeResult = result_msg(&a, &answer, c, Some(what));
         self.recorder.change(&m);
     }
 }
@@ -468,8 +487,31 @@ enum Sample {
     Vehicle(VehicleCommand),
     Link(Box<LinkStatus>),
     Health(Box<Health>),
-    /// Samples never seen, per topic, so far; and those read but dropped before the writer.
-    Missed(Vec<(Topic, u64)>, u64),
+    /// Samples never seen, per topic, so far; those read but dropped before the writer, all
+    /// together (a dropped `Missed` report included) and per topic.
+    Missed(Vec<(Topic, u64)>, u64, Vec<(Topic, u64)>),
+}
+
+impl Sample {
+    /// The topic it was read from (`None` for a `Missed` report).
+    fn topic(&self) -> Option<Topic> {
+        Some(match self {
+            Sample::State(t, _) => *t,
+            Sample::Sensors(_) => Topic::Sensors,
+            Sample::ThrustVector(_) => Topic::ThrustVectorSp,
+            Sample::Rate(_) => Topic::RateThrustSp,
+            Sample::Actuator(_) => Topic::Actuator,
+            Sample::Reference(_) => Topic::Reference,
+            Sample::Result(_) => Topic::ChangeResult,
+            Sample::Gains(_) => Topic::Gains,
+            Sample::Law(_) => Topic::Law,
+            Sample::Trajectory(_) => Topic::Trajectory,
+            Sample::Vehicle(_) => Topic::VehicleCommand,
+            Sample::Link(_) => Topic::LinkStatus,
+            Sample::Health(_) => Topic::Health,
+            Sample::Missed(..) => return None,
+        })
+    }
 }
 
 fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
@@ -487,11 +529,14 @@ fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
         Sample::Vehicle(m) => rec.message(Topic::VehicleCommand, &m),
         Sample::Link(m) => rec.message(Topic::LinkStatus, &*m),
         Sample::Health(m) => rec.message(Topic::Health, &*m),
-        Sample::Missed(v, dropped) => {
+        Sample::Missed(v, dropped, on) => {
             for (t, n) in v {
                 rec.set_missed(t, n);
             }
             rec.set_dropped(dropped);
+            for (t, n) in on {
+                rec.set_dropped_on(t, n);
+            }
         }
     }
 }
@@ -595,10 +640,25 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
     let mut healths = bus.inbox::<Health>(Topic::Health)?.unordered();
     let mut reported_missed = 0u64;
     let (queued, dropped) = (std::cell::Cell::new(0u64), std::cell::Cell::new(0u64));
+    // Dropped per topic: every chain topic listed (0 until one is dropped), so the file says
+    // 0 rather than nothing.
+    let dropped_on = std::cell::RefCell::new(
+        chain
+            .missed()
+            .into_iter()
+            .map(|(t, _)| (t, 0u64))
+            .collect::<std::collections::BTreeMap<Topic, u64>>(),
+    );
+    let dropped_per_topic =
+        || -> Vec<(Topic, u64)> { dropped_on.borrow().iter().map(|(t, n)| (*t, *n)).collect() };
     let send = |s: Sample| {
         queued.set(queued.get() + 1);
+        let topic = s.topic();
         if tx.try_send(s).is_err() {
             dropped.set(dropped.get() + 1);
+            if let Some(t) = topic {
+                *dropped_on.borrow_mut().entry(t).or_default() += 1;
+            }
         }
     };
     while !ipc::stop_requested() {
@@ -631,7 +691,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
             health.last_refusal = put_text(&format!("recording stopped: {e}"));
         } else if total != reported_missed {
             reported_missed = total;
-            send(Sample::Missed(missed, dropped.get()));
+            send(Sample::Missed(missed, dropped.get(), dropped_per_topic()));
             health.rejected = total;
             health.last_refusal = put_text(&format!(
                 "{total} samples missed ({} behind the writer)",
@@ -644,7 +704,11 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
     chain.drain(&bus, &send)?;
     // The last count waits for room (the writer is draining): the file's metadata has it even
     // when the queue was full to the end. An error means the writer has gone (it panicked).
-    let _ = tx.send(Sample::Missed(chain.missed(), dropped.get()));
+    let _ = tx.send(Sample::Missed(
+        chain.missed(),
+        dropped.get(),
+        dropped_per_topic(),
+    ));
     drop(tx);
     if writer.join().is_err() {
         tracing::error!(

@@ -126,6 +126,27 @@ pub const GAIN_NAME_LEN: usize = 24;
 pub const MAX_GAINS: usize = 16;
 /// Longest refusal reason carried [bytes] (longer ones are cut at a character boundary).
 pub const REASON_LEN: usize = 96;
+/// Longest reason a [`ChangeResult`] carries [bytes]: the rule book's messages whole (the
+/// cross-term bound's is about 250).
+pub const CHANGE_REASON_LEN: usize = 320;
+
+/// A change request's deadline ([`GainsRequest::deadline_ns`]): none given (refused).
+pub const DEADLINE_MISSING: u64 = 0;
+/// A scripted change's deadline: applied at its step whenever that comes (lockstep time does
+/// not run on the clock), never as a live request.
+pub const DEADLINE_SCRIPTED: u64 = u64::MAX;
+
+/// Now on the clock change deadlines are given in: CLOCK_MONOTONIC [ns], one clock for every
+/// process on the machine (the ground link and position_control run side by side).
+pub fn monotonic_ns() -> u64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime only writes the timespec it is given.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
+    (t.tv_sec as u64).saturating_mul(1_000_000_000) + t.tv_nsec as u64
+}
 
 /// One gain by its name in `configs/gains/position.toml` (`kp`, `lambda`, ...), so a reader
 /// cannot misplace a value; the name is UTF-8, NUL-padded.
@@ -142,7 +163,7 @@ pub struct NamedGain {
 /// condition is known); applied at a position-loop boundary with integrators and adaptive
 /// estimates kept, or refused as a whole.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.GainsRequest.v1")]
+#[type_name("quadstack.GainsRequest.v2")]
 #[repr(C)]
 pub struct GainsRequest {
     pub timestamp_ns: u64,
@@ -151,6 +172,10 @@ pub struct GainsRequest {
     pub request_id: u64,
     /// Apply at the first position-loop step at or after this plant step (0: the next one).
     pub apply_at_seq: u64,
+    /// Never apply it after this time ([`monotonic_ns`]): past it position_control answers
+    /// `expired` and changes nothing. [`DEADLINE_MISSING`] is refused; scripted changes carry
+    /// [`DEADLINE_SCRIPTED`].
+    pub deadline_ns: u64,
     /// Which law (index).
     pub law: u32,
     /// How many of `gains` are set.
@@ -160,13 +185,15 @@ pub struct GainsRequest {
 
 /// Switch the active position law, bumplessly.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.LawRequest.v1")]
+#[type_name("quadstack.LawRequest.v2")]
 #[repr(C)]
 pub struct LawRequest {
     pub timestamp_ns: u64,
     pub seq: u64,
     pub request_id: u64,
     pub apply_at_seq: u64,
+    /// As [`GainsRequest::deadline_ns`].
+    pub deadline_ns: u64,
     /// The new law (index).
     pub law: u32,
     pub _pad: u32,
@@ -235,13 +262,15 @@ pub struct TrajectorySpec {
 /// Fly a new trajectory (from its own start, at the time it is applied), hover at a point,
 /// hold, or land.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.TrajectoryRequest.v1")]
+#[type_name("quadstack.TrajectoryRequest.v2")]
 #[repr(C)]
 pub struct TrajectoryRequest {
     pub timestamp_ns: u64,
     pub seq: u64,
     pub request_id: u64,
     pub apply_at_seq: u64,
+    /// As [`GainsRequest::deadline_ns`].
+    pub deadline_ns: u64,
     pub trajectory: TrajectorySpec,
 }
 
@@ -332,7 +361,7 @@ pub struct VehicleCommand {
 /// The answer to a change request, published by position_control once it has applied (or
 /// refused) it: as PX4 echoes PARAM_SET with PARAM_VALUE.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.ChangeResult.v1")]
+#[type_name("quadstack.ChangeResult.v2")]
 #[repr(C)]
 pub struct ChangeResult {
     pub timestamp_ns: u64,
@@ -344,18 +373,29 @@ pub struct ChangeResult {
     pub version: u64,
     /// [`ChangeKind`].
     pub what: u32,
-    /// 1 applied, 0 refused.
+    /// [`CHANGE_APPLIED`], [`CHANGE_REFUSED`] or [`CHANGE_EXPIRED`] (its deadline passed
+    /// before it could be applied: nothing changed).
     pub accepted: u32,
-    /// The active law after it (index).
+    /// The active law after it (index; a switch's new law).
     pub law: u32,
     /// How many of `gains` are set.
     pub count: u32,
-    /// The gains of the request's law after it (all of them).
+    /// Whose gains `gains` are (index): the request's law, a switch's new law.
+    pub gains_law: u32,
+    pub _pad: u32,
+    /// The gains of `gains_law` after it (all of them), applied or not.
     pub gains: [NamedGain; MAX_GAINS],
     /// Why it was refused (UTF-8, NUL-padded); empty when applied.
     #[serde(with = "serde_big_array::BigArray")]
-    pub reason: [u8; REASON_LEN],
+    pub reason: [u8; CHANGE_REASON_LEN],
 }
+
+/// [`ChangeResult::accepted`]: refused, nothing changed.
+pub const CHANGE_REFUSED: u32 = 0;
+/// [`ChangeResult::accepted`]: applied.
+pub const CHANGE_APPLIED: u32 = 1;
+/// [`ChangeResult::accepted`]: its deadline had passed; nothing changed.
+pub const CHANGE_EXPIRED: u32 = 2;
 
 impl Default for ChangeResult {
     fn default() -> Self {
@@ -368,8 +408,10 @@ impl Default for ChangeResult {
             accepted: 0,
             law: 0,
             count: 0,
+            gains_law: 0,
+            _pad: 0,
             gains: [NamedGain::default(); MAX_GAINS],
-            reason: [0; REASON_LEN],
+            reason: [0; CHANGE_REASON_LEN],
         }
     }
 }

@@ -163,6 +163,7 @@ fn every_message_has_its_golden_bytes() {
             seq: 0,
             request_id: 42,
             apply_at_seq: 20_000,
+            deadline_ns: 5_000_000_000,
             law: 1,
             count: 2,
             gains: gains(),
@@ -175,6 +176,7 @@ fn every_message_has_its_golden_bytes() {
             seq: 0,
             request_id: 43,
             apply_at_seq: 30_000,
+            deadline_ns: DEADLINE_SCRIPTED,
             law: 4,
             _pad: 0,
         },
@@ -186,6 +188,7 @@ fn every_message_has_its_golden_bytes() {
             seq: 0,
             request_id: 44,
             apply_at_seq: 40_000,
+            deadline_ns: 6_000_000_000,
             trajectory: spec(),
         },
     );
@@ -200,8 +203,10 @@ fn every_message_has_its_golden_bytes() {
             accepted: 0,
             law: 1,
             count: 2,
+            gains_law: 1,
+            _pad: 0,
             gains: gains(),
-            reason: put_text("ki: the loop is unstable"),
+            reason: put_text("gains.ki: the loop is unstable"),
         },
     );
     check(

@@ -183,7 +183,12 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<Option<ScriptedChang
     // starts after it), so a delivery of 0 means "not yet", never a duplicate.
     let deadline = std::time::Instant::now() + nodes::STARTUP;
     for (i, c) in d.scenario.changes.iter().enumerate() {
-        let request = request_of(&c.what, i as u64 + 1, change_step(&sched, c.at_s));
+        let request = request_of(
+            &c.what,
+            i as u64 + 1,
+            change_step(&sched, c.at_s),
+            shared_types::DEADLINE_SCRIPTED,
+        );
         loop {
             let delivered = match &request {
                 Request::Gains(m) => out.gains.send(**m)?,

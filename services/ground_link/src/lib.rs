@@ -52,6 +52,11 @@ use zenoh::Wait;
 /// How long a request waits for position_control's answer before it is answered with a
 /// timeout.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long after a request's deadline (sent now + [`ANSWER_TIMEOUT`]) its answer is still
+/// waited for before the operator is told "not answered in time": position_control checks
+/// the deadline before it applies a change, so an answer still on its way when the deadline
+/// passes says what happened; past this grace, nothing was applied (it never will be).
+pub const ANSWER_GRACE: Duration = Duration::from_millis(500);
 /// Request ids of the ground link start here (the supervisor's scripted changes count from 1).
 pub const REQUEST_ID_BASE: u64 = 1 << 40;
 
@@ -134,6 +139,35 @@ struct Control {
     gains: GainSet,
     active: LawKind,
     version: u64,
+    /// The rule book position_control checks changes by (flight::rules), for the pre-check.
+    rules: flight::rules::LoopModel,
+}
+
+impl Control {
+    /// Learn what position_control answered: its version and active law, and all the gains
+    /// of the law the answer concerns (whoever asked: a scripted change too).
+    fn learn(&mut self, r: &ChangeResult) {
+        self.version = r.version;
+        if let Some(l) = law_of(r.law) {
+            self.active = l;
+        }
+        let Some(l) = law_of(r.gains_law) else {
+            return;
+        };
+        let mut t = toml::Table::new();
+        for g in &r.gains[..(r.count as usize).min(r.gains.len())] {
+            t.insert(text(&g.name), toml::Value::Float(g.value));
+        }
+        if t.is_empty() {
+            return;
+        }
+        let mut root = toml::Table::new();
+        root.insert(l.name().into(), toml::Value::Table(t));
+        match self.gains.with_tables(&root) {
+            Ok(g) => self.gains = g,
+            Err(e) => tracing::warn!("position_control's gains of {l}: {e}"),
+        }
+    }
 }
 
 impl Control {
@@ -288,6 +322,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
             .map_err(|e| anyhow!("the flight's gains: {e}"))?,
         active: d.scenario.law.kind(),
         version: 0,
+        rules: flight::rules::LoopModel::of(&d.scenario),
     };
     let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
     let mut next_id = REQUEST_ID_BASE;
@@ -320,10 +355,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
         while let Some(r) = results.try_next()? {
             // position_control's answers carry its configuration; the MAVLink bridge's do not.
             if r.what != shared_types::ChangeKind::Vehicle as u32 {
-                control.version = r.version;
-                if let Some(l) = law_of(r.law) {
-                    control.active = l;
-                }
+                control.learn(&r);
             }
             let Some(p) = pending.remove(&r.request_id) else {
                 continue;
@@ -365,7 +397,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                         Kind::Vehicle(_) => {
                             "the MAVLink bridge did not answer in time (PX4 unanswered?)"
                         }
-                        _ => "position_control did not answer in time",
+                        _ => "position_control did not answer in time; the request expired and will not be applied",
                     }),
                 );
             }
@@ -397,7 +429,11 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                     }
                     Ok(Handled::Send(what, kind)) => {
                         next_id += 1;
-                        let sent = match request_of(&what, next_id, 0) {
+                        // position_control never applies it after the time this link
+                        // waits for its answer.
+                        let deadline_ns = shared_types::monotonic_ns()
+                            .saturating_add(ANSWER_TIMEOUT.as_nanos() as u64);
+                        let sent = match request_of(&what, next_id, 0, deadline_ns) {
                             Request::Gains(m) => gains_out.send(*m),
                             Request::Law(m) => law_out.send(m),
                             Request::Trajectory(m) => traj_out.send(m),
@@ -409,7 +445,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                                     Pending {
                                         query,
                                         what: kind,
-                                        deadline: now + ANSWER_TIMEOUT,
+                                        deadline: now + ANSWER_TIMEOUT + ANSWER_GRACE,
                                     },
                                 );
                             }
@@ -542,12 +578,12 @@ fn handle(suffix: &str, body: &[u8], c: &Control, fence: &Geofence) -> Result<Ha
         ["gains", law, "set"] => {
             let l = requests::law(law)?;
             Ok(Handled::Send(
-                requests::gains_set(l, &c.gains, body)?,
+                requests::gains_set(l, &c.gains, &c.rules, body)?,
                 Kind::Gains(l),
             ))
         }
         ["control", "law"] => {
-            let what = requests::law_set(body)?;
+            let what = requests::law_set(&c.gains, &c.rules, body)?;
             let ChangeWhat::Law(l) = what else {
                 return Err("not a law".into());
             };
@@ -563,28 +599,25 @@ fn handle(suffix: &str, body: &[u8], c: &Control, fence: &Geofence) -> Result<Ha
 }
 
 /// The reply to an answered request, and what it changes in the ground link's view.
+/// (The view itself learnt from the answer already: [`Control::learn`].)
 fn answer(c: &mut Control, p: &Pending, r: &ChangeResult) -> Vec<u8> {
-    if r.accepted != 1 {
+    if r.accepted == shared_types::CHANGE_EXPIRED {
+        return json!({"ok": false, "expired": true, "error": text(&r.reason)})
+            .to_string()
+            .into_bytes();
+    }
+    if r.accepted != shared_types::CHANGE_APPLIED {
         return error(text(&r.reason));
     }
     match p.what {
         Kind::Gains(l) => {
-            let mut t = toml::Table::new();
-            for g in &r.gains[..(r.count as usize).min(r.gains.len())] {
-                t.insert(text(&g.name), toml::Value::Float(g.value));
-            }
-            let mut root = toml::Table::new();
-            root.insert(l.name().into(), toml::Value::Table(t));
-            if let Ok(g) = c.gains.with_tables(&root) {
-                c.gains = g;
-            }
             json!({"ok": true, "law": l.name(), "applied": gains_json(&c.gains, l), "version": r.version})
                 .to_string()
                 .into_bytes()
         }
         Kind::Law(l) => {
             c.active = l;
-            json!({"ok": true, "law": l.name(), "version": r.version})
+            json!({"ok": true, "law": l.name(), "applied": gains_json(&c.gains, l), "version": r.version})
                 .to_string()
                 .into_bytes()
         }

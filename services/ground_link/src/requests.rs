@@ -4,6 +4,7 @@
 
 use flight::changes::ChangeWhat;
 use flight::deployment::Geofence;
+use flight::rules::LoopModel;
 use position_control::gains::GainSet;
 use position_control::{LawKind, TrajectoryChange};
 use serde_json::Value;
@@ -47,8 +48,14 @@ pub fn law(name: &str) -> Result<LawKind, String> {
 }
 
 /// `gains/<LAW>/set` with `{"kp": 6.0, ...}`: validated against `current` (the law's gains
-/// now) exactly as a gains file at load.
-pub fn gains_set(law: LawKind, current: &GainSet, payload: &[u8]) -> Result<ChangeWhat, String> {
+/// now) by the rule book loading applies (`flight::rules`: ranges, Routh conditions, the
+/// cross-term bound in `rules`' loop), with its message.
+pub fn gains_set(
+    law: LawKind,
+    current: &GainSet,
+    rules: &LoopModel,
+    payload: &[u8],
+) -> Result<ChangeWhat, String> {
     let m = object(payload)?;
     if m.is_empty() {
         return Err("no gains given".into());
@@ -60,14 +67,14 @@ pub fn gains_set(law: LawKind, current: &GainSet, payload: &[u8]) -> Result<Chan
         };
         values.insert(k.clone(), toml::Value::Float(x));
     }
-    current
+    let g = current
         .get(law)
         .with_overrides(&values)
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| e.within("gains").to_string())?;
+    rules.check(&g).map_err(|e| e.to_string())?;
     Ok(ChangeWhat::Gains { law, values })
 }
 
-/// `control/law` with `{"law": "SM"}`.
 /// `control/vehicle`: `{"command": "arm" | "disarm" | "offboard" | "land" | "hold"}` — a
 /// command for PX4, through the MAVLink bridge.
 pub fn vehicle_command(payload: &[u8]) -> Result<shared_types::VehicleCommandKind, String> {
@@ -88,7 +95,9 @@ pub fn vehicle_command(payload: &[u8]) -> Result<shared_types::VehicleCommandKin
         })
 }
 
-pub fn law_set(payload: &[u8]) -> Result<ChangeWhat, String> {
+/// `control/law` with `{"law": "SM"}`: the law's gains (`current`) must pass the rule book
+/// (`rules`), as at load.
+pub fn law_set(current: &GainSet, rules: &LoopModel, payload: &[u8]) -> Result<ChangeWhat, String> {
     let m = object(payload)?;
     let name = match m.get("law") {
         Some(Value::String(s)) => s,
@@ -98,7 +107,9 @@ pub fn law_set(payload: &[u8]) -> Result<ChangeWhat, String> {
     if let Some(k) = m.keys().find(|k| *k != "law") {
         return Err(format!("unknown key `{k}` (expected law)"));
     }
-    Ok(ChangeWhat::Law(law(name)?))
+    let l = law(name)?;
+    rules.check(&current.get(l)).map_err(|e| e.to_string())?;
+    Ok(ChangeWhat::Law(l))
 }
 
 /// How far ahead a trajectory is checked against the geofence [s] (a climbing one that
@@ -217,9 +228,20 @@ mod tests {
         assert!(vehicle_command(b"{").is_err());
     }
 
+    /// The rule book of the shipped Iris hover (flight::rules), with a cross-term weight.
+    fn rules_with(cross_term_weight: f64) -> LoopModel {
+        let sc = flight::scenario::Scenario::from_toml_str(
+            &format!("law = \"PID\"\ntrajectory = {{ kind = \"hover\" }}\n[attitude_gains]\ncross_term_weight = {cross_term_weight}\n"),
+            std::path::Path::new("t.toml"),
+        )
+        .unwrap();
+        LoopModel::of(&sc)
+    }
+
     #[test]
     fn bad_bodies_are_refused_with_a_reason() {
         let g = GainSet::defaults();
+        let rules = rules_with(0.1);
         for (body, want) in [
             (&b"{\"kp\": 6.0, \"kd\": 10.0}"[..], None),
             (b"{\"kp\": -1.0}", Some("kp")),
@@ -232,7 +254,7 @@ mod tests {
             (b"\xff\xfe", Some("not JSON")),
             (b"{\"kp\": 1e999}", Some("not JSON")),
         ] {
-            let r = gains_set(LawKind::Pid, &g, body);
+            let r = gains_set(LawKind::Pid, &g, &rules, body);
             match want {
                 None => assert!(r.is_ok(), "{r:?}"),
                 Some(w) => {
@@ -242,19 +264,32 @@ mod tests {
             }
         }
         let big = vec![b' '; MAX_PAYLOAD + 1];
-        assert!(gains_set(LawKind::Pid, &g, &big)
+        assert!(gains_set(LawKind::Pid, &g, &rules, &big)
             .unwrap_err()
             .contains("exceeds"));
-        assert!(law_set(b"{\"law\": \"LQR\"}")
+        assert!(law_set(&g, &rules, b"{\"law\": \"LQR\"}")
             .unwrap_err()
             .contains("unknown law"));
-        assert!(law_set(b"{\"law\": 3}")
+        assert!(law_set(&g, &rules, b"{\"law\": 3}")
             .unwrap_err()
             .contains("expected a string"));
         assert!(matches!(
-            law_set(b"{\"law\": \"SM\"}"),
+            law_set(&g, &rules, b"{\"law\": \"SM\"}"),
             Ok(ChangeWhat::Law(LawKind::Sm))
         ));
+        // A switch or gains a load would refuse (SM with c = 1 on the Iris: the cross-term
+        // bound) are refused here with the load's message.
+        let tight = rules_with(1.0);
+        for r in [
+            law_set(&g, &tight, b"{\"law\": \"SM\"}"),
+            gains_set(LawKind::Sm, &g, &tight, b"{\"mu\": 2.0}"),
+        ] {
+            let e = r.unwrap_err();
+            assert!(
+                e.starts_with("attitude_gains.cross_term_weight: 1 is above"),
+                "{e}"
+            );
+        }
         let f = Geofence::default();
         assert!(trajectory_set(b"{\"kind\": \"hold\"}", &f).is_ok());
         let hover = trajectory_set(

@@ -5,7 +5,7 @@
 mod common;
 
 use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 struct Router(std::process::Child);
 
@@ -16,6 +16,12 @@ impl Drop for Router {
     }
 }
 
+/// Three real-time stacks and a router share the machine's cores (two in CI), so the stacks
+/// fly at low rates (the plant 100 Hz, both loops on every step or every other: what a PX4
+/// deployment flies at, `configs/deployments/px4-offboard.toml`), and nothing waits on them
+/// but a generous deadline: each vehicle's whole telemetry row — its position, law, all five
+/// processes and the tracking error — must appear within it, however long the stacks take to
+/// start.
 #[test]
 fn a_ground_station_sees_three_vehicles_through_one_router() {
     let rport = ipc::free_loopback_ports(1).unwrap()[0];
@@ -28,7 +34,9 @@ fn a_ground_station_sees_three_vehicles_through_one_router() {
             .spawn()
             .unwrap(),
     );
-    let flight = "law = \"PID\"\nduration_s = 120.0\ntrajectory = { kind = \"hover\" }";
+    // Longer than the deadline below: the stacks fly until they are dropped.
+    let flight = "law = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }\n\
+                  [flight.rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50";
     let _stacks: Vec<_> = (1..=3)
         .map(|i| {
             common::start_gl(
@@ -45,31 +53,36 @@ fn a_ground_station_sees_three_vehicles_through_one_router() {
             )
         })
         .collect();
-    let mut last = serde_json::Value::Null;
-    common::wait_until(
-        "all three vehicles in the fleet table",
-        Duration::from_secs(60),
-        || {
-            let o = Command::new(env!("CARGO_BIN_EXE_gcs"))
-                .arg("--connect")
-                .arg(format!("tcp/127.0.0.1:{rport}"))
-                .args(["watch", "--seconds", "2", "--json"])
-                .output()
-                .unwrap();
-            let out = String::from_utf8_lossy(&o.stdout);
-            last = out
-                .lines()
-                .last()
-                .and_then(|l| serde_json::from_str(l).ok())
-                .unwrap_or(serde_json::Value::Null);
-            ["1", "2", "3"]
-                .iter()
-                .all(|id| last[id]["position_ned_m"].is_array() && last[id]["law"] == "PID")
-        },
-    );
-    for id in ["1", "2", "3"] {
-        assert_eq!(last[id]["processes"], 5, "{last}");
-        assert!(last[id]["error_ned_m"].is_array(), "{last}");
+    let deadline = Duration::from_secs(180);
+    let end = Instant::now() + deadline;
+    loop {
+        let o = Command::new(env!("CARGO_BIN_EXE_gcs"))
+            .arg("--connect")
+            .arg(format!("tcp/127.0.0.1:{rport}"))
+            .args(["watch", "--seconds", "2", "--json"])
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        let last = out
+            .lines()
+            .last()
+            .and_then(|l| serde_json::from_str(l).ok())
+            .unwrap_or(serde_json::Value::Null);
+        let complete = ["1", "2", "3"].iter().all(|id| {
+            last[id]["position_ned_m"].is_array()
+                && last[id]["law"] == "PID"
+                && last[id]["processes"] == 5
+                && last[id]["error_ned_m"].is_array()
+        });
+        if complete {
+            break;
+        }
+        assert!(
+            Instant::now() < end,
+            "all three vehicles in the fleet table, each with its position, law PID, 5 \
+             processes and the tracking error: not within {deadline:?}; the last table: {last}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
     }
     drop(router);
 }

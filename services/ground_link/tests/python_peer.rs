@@ -1,7 +1,8 @@
 //! An independent client: the PyPI `eclipse-zenoh` package (1.10, the crate's minor) watches a
 //! flying stack's telemetry and sets a gain (`python/ground_station.py`). `.ci/run` makes a
-//! venv with it and sets QUADSTACK_PYTHON to its interpreter; without it this test says so
-//! and does nothing (install: `python3 -m venv V && V/bin/pip install 'eclipse-zenoh==1.10.*'`).
+//! venv with it and sets QUADSTACK_PYTHON to its interpreter; without it this test does
+//! nothing and says so on the process's stderr (`NOT RUN: <test>: ...`, which `.ci/run` fails
+//! on; install: `python3 -m venv V && V/bin/pip install 'eclipse-zenoh==1.10.*'`).
 
 mod common;
 
@@ -10,8 +11,12 @@ use std::process::Command;
 #[test]
 fn the_python_zenoh_client_watches_and_sets_a_gain() {
     let Some(python) = std::env::var_os("QUADSTACK_PYTHON") else {
-        eprintln!(
-            "QUADSTACK_PYTHON is not set: the Python peer test did not run (.ci/run sets it)"
+        // On the process's stderr itself: libtest captures `eprintln!`, not a write to the
+        // handle, so the skip shows in every run.
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "NOT RUN: the_python_zenoh_client_watches_and_sets_a_gain: QUADSTACK_PYTHON is not set, the Python peer did not run (.ci/run sets it)"
         );
         return;
     };

@@ -2,7 +2,8 @@
 //! `peers/hil_client.py`, a stand-in PX4 written with pymavlink (PyPI) that connects to the
 //! HIL port as PX4 SITL does, reads HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION and answers
 //! with HIL_ACTUATOR_CONTROLS. `.ci/run` makes the venv and sets QUADSTACK_PYTHON; without it
-//! these tests say so and do nothing.
+//! these tests do nothing and say so on the process's stderr (`NOT RUN: <test>: ...`, which
+//! `.ci/run` fails on).
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -15,10 +16,16 @@ mod common;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-fn python() -> Option<PathBuf> {
+/// The venv's interpreter; without it, `test` did not run: said on the process's stderr
+/// itself (libtest captures `eprintln!`, not a write to the handle), so it shows in every run.
+fn python(test: &str) -> Option<PathBuf> {
     let p = std::env::var_os("QUADSTACK_PYTHON").map(PathBuf::from);
     if p.is_none() {
-        eprintln!("QUADSTACK_PYTHON is not set: the pymavlink HIL client test did not run (.ci/run sets it)");
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "NOT RUN: {test}: QUADSTACK_PYTHON is not set, the pymavlink HIL client did not run (.ci/run sets it)"
+        );
     }
     p
 }
@@ -139,7 +146,10 @@ fn f(v: &Value, k: &str) -> f64 {
 #[test]
 fn a_pymavlink_client_gets_px4s_sensors_and_flies_the_plant_in_lockstep() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(py) = python() else { return };
+    let Some(py) = python("a_pymavlink_client_gets_px4s_sensors_and_flies_the_plant_in_lockstep")
+    else {
+        return;
+    };
     let runs: Vec<Value> = (0..2)
         .map(|i| {
             let mut s = Server::start(&format!("check{i}"), &[]);
@@ -228,7 +238,9 @@ fn a_pymavlink_client_gets_px4s_sensors_and_flies_the_plant_in_lockstep() {
 #[test]
 fn bad_clients_are_dropped_or_refused_and_the_next_is_served() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(py) = python() else { return };
+    let Some(py) = python("bad_clients_are_dropped_or_refused_and_the_next_is_served") else {
+        return;
+    };
     let s = Server::start("bad", &[]);
     // Connects and sends nothing: dropped after the timeout (3 s) with a reason.
     let r = s.client(&py, "silent");

@@ -71,6 +71,10 @@ impl PositionController {
     pub fn kind(&self) -> LawKind {
         self.law.kind()
     }
+    /// The law flown from the next update on: a switch asked for, else the active one.
+    pub fn target_kind(&self) -> LawKind {
+        self.pending_switch.unwrap_or_else(|| self.law.kind())
+    }
     pub fn version(&self) -> u64 {
         self.version
     }
