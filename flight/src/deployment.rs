@@ -171,6 +171,8 @@ struct MavlinkFile {
     #[serde(default)]
     at_end: Option<AtEnd>,
     #[serde(default)]
+    on_failsafe: Option<OnFailsafe>,
+    #[serde(default)]
     signing_key: Option<String>,
     #[serde(default)]
     signing_link_id: Option<i64>,
@@ -264,6 +266,35 @@ pub enum AtEnd {
     Nothing,
 }
 
+/// What the bridge hands PX4 when the companion computer's chain cannot fly it (the state
+/// lost or stuck, a process of the chain dead, a latched limit breach, a motors-off while
+/// PX4 says it is airborne): the setpoint stream stops in every case, and PX4 is asked into
+/// a mode of its own, which flies on PX4's estimator and failsafes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OnFailsafe {
+    /// AUTO.LOITER: PX4 holds where it is, for the pilot or the operator to take over.
+    Loiter,
+    /// AUTO.LAND (the default): PX4 lands where it is. A companion computer that has lost its
+    /// picture of the vehicle cannot know that anyone is there to take over; landing under
+    /// PX4's own estimator is what needs nobody.
+    #[default]
+    Land,
+    /// Only stop the stream: PX4's offboard-loss failsafe acts after COM_OF_LOSS_T, as
+    /// COM_OBL_RC_ACT says.
+    StopStream,
+}
+
+impl OnFailsafe {
+    pub fn name(self) -> &'static str {
+        match self {
+            OnFailsafe::Loiter => "loiter",
+            OnFailsafe::Land => "land",
+            OnFailsafe::StopStream => "stop-stream",
+        }
+    }
+}
+
 /// `[mavlink]`: the MAVLink bridge's link to PX4 (deployments with `mavlink_bridge`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mavlink {
@@ -291,6 +322,8 @@ pub struct Mavlink {
     pub auto_offboard: bool,
     pub auto_arm: bool,
     pub at_end: AtEnd,
+    /// What PX4 is handed when the chain cannot fly ([`OnFailsafe`]).
+    pub on_failsafe: OnFailsafe,
     /// A MAVLink 2 signing key file (32 bytes, raw or as 64 hex digits): sign every frame,
     /// accept only frames signed with it.
     pub signing_key: Option<std::path::PathBuf>,
@@ -1054,6 +1087,15 @@ fn mavlink_of(
         }
     };
     let signing_link_id = id("signing_link_id", m.signing_link_id, 0, 0)?;
+    if m.arm == Some(true) && matches!(connection, MavlinkAddress::Serial { .. }) {
+        return Err(field(
+            "mavlink.arm",
+            "true is refused on a serial link: that is a real flight controller, and arming \
+             it is the pilot's act (RC, QGroundControl, or `gcs arm`), never a companion \
+             computer's by itself"
+                .into(),
+        ));
+    }
     Ok(Mavlink {
         connection,
         system_id,
@@ -1069,6 +1111,7 @@ fn mavlink_of(
         auto_offboard: m.offboard.unwrap_or(false),
         auto_arm: m.arm.unwrap_or(false),
         at_end: m.at_end.unwrap_or_default(),
+        on_failsafe: m.on_failsafe.unwrap_or_default(),
         signing_key,
         signing_link_id,
         imu_acceleration: m.imu_acceleration.unwrap_or(false),

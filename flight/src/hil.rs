@@ -163,6 +163,7 @@ impl Hil {
             auto_offboard: true,
             auto_arm: true,
             at_end,
+            on_failsafe: crate::deployment::OnFailsafe::StopStream,
             signing_key: None,
             signing_link_id: 0,
             imu_acceleration: false,

@@ -24,7 +24,7 @@ use ipc::convert::{msg_to_sp, msg_to_state};
 use ipc::Received;
 use shared_types::{
     put_text, ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic,
-    VehicleState,
+    VehicleState, CHAIN_BLIND, CHAIN_BREACH,
 };
 use vehicle::ThrustVectorSp;
 
@@ -315,6 +315,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             rates_frd_rad_s: out.omega_d.into(),
             thrust_n: out.thrust_n,
             thrust_normalised: out.thrust_normalised,
+            failsafe: failsafe.mode as u32,
+            flags: if failsafe.blind() { CHAIN_BLIND } else { 0 }
+                | if failsafe.breach.is_some() {
+                    CHAIN_BREACH
+                } else {
+                    0
+                },
         })?;
         act_out.send(ActuatorCommand {
             timestamp_ns: ts,

@@ -295,6 +295,9 @@ impl<W: Write + Seek> Tap for InProcess<W> {
                 rates_frd_rad_s: out.omega_d.into(),
                 thrust_n: out.thrust_n,
                 thrust_normalised: out.thrust_normalised,
+                failsafe: mode as u32,
+                // The in-process flight's blind flag is the failsafe's, not recorded here.
+                flags: 0,
             },
         );
         self.recorder.message(

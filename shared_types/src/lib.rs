@@ -38,7 +38,10 @@ mod tests {
             std::mem::size_of::<ActuatorCommand>(),
             8 * 2 + 8 * 4 + 4 * 2
         );
-        assert_eq!(std::mem::size_of::<RateThrustSetpoint>(), 8 * 2 + 8 * 5);
+        assert_eq!(
+            std::mem::size_of::<RateThrustSetpoint>(),
+            8 * 2 + 8 * 5 + 4 * 2
+        );
         assert_eq!(
             std::mem::size_of::<ThrustVectorSetpoint>(),
             8 * 2 + 8 * 16 + 8

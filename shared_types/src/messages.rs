@@ -88,7 +88,7 @@ pub struct ThrustVectorSetpoint {
 
 /// Body rates and thrust: what a PX4 rate loop takes (SET_ATTITUDE_TARGET).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("quadstack.RateThrustSetpoint.v1")]
+#[type_name("quadstack.RateThrustSetpoint.v2")]
 #[repr(C)]
 pub struct RateThrustSetpoint {
     pub timestamp_ns: u64,
@@ -99,7 +99,19 @@ pub struct RateThrustSetpoint {
     pub thrust_n: f64,
     /// Thrust / maximum thrust [-].
     pub thrust_normalised: f64,
+    /// The attitude loop's failsafe mode when it computed this (`flight::failsafe::Mode`:
+    /// 0 nominal, 1 degraded, 2 hold, 3 land, 4 motors-off): what the MAVLink bridge hands
+    /// PX4 on.
+    pub failsafe: u32,
+    /// [`CHAIN_BLIND`], [`CHAIN_BREACH`]: why the chain cannot fly, when it cannot.
+    pub flags: u32,
 }
+
+/// [`RateThrustSetpoint::flags`]: the attitude loop flies blind (no good state: lost, stuck,
+/// refused).
+pub const CHAIN_BLIND: u32 = 1;
+/// [`RateThrustSetpoint::flags`]: a limit breach is latched (the chain lands on it).
+pub const CHAIN_BREACH: u32 = 2;
 
 /// What the built-in plant's rotors receive.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
@@ -575,7 +587,8 @@ pub struct LinkStatus {
     pub armed: u32,
     pub custom_mode: u32,
     /// The bridge's phase: 0 waiting for PX4, 1 streaming idle setpoints, 2 flying (chain
-    /// setpoints forwarded), 3 ended.
+    /// setpoints forwarded), 3 ended, 4 handed over to PX4 (the chain could not fly it, or PX4
+    /// left offboard: the stream stopped).
     pub phase: u32,
     /// The MAVLink version PX4 speaks to us (1 or 2; 0 unknown).
     pub mavlink_version: u32,

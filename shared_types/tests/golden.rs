@@ -143,6 +143,8 @@ fn every_message_has_its_golden_bytes() {
             rates_frd_rad_s: [0.1, -0.1, 0.0],
             thrust_n: 15.0,
             thrust_normalised: 0.5,
+            failsafe: 3,
+            flags: 1,
         },
     );
     check(

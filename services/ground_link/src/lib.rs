@@ -233,6 +233,8 @@ fn health_fields(h: &Health) -> Value {
         "rss_kib": h.rss_kib,
         "changes_applied": h.changes_applied,
         "changes_refused": h.changes_refused,
+        // The last refusal, or the MAVLink bridge's hand-over to PX4 and why.
+        "last_refusal": shared_types::text(&h.last_refusal),
     })
 }
 

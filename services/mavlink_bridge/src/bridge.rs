@@ -18,16 +18,25 @@
 //!    offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) acts; when frames come back, the
 //!    stream resumes — offboard is not asked for again by itself (PX4's failsafe has taken
 //!    over; re-engaging is the operator's call);
-//! 6. after the flight's duration: land (or hold, or nothing) as the deployment says.
+//! 6. after the flight's duration: land (or hold, or nothing) as the deployment says;
+//! 7. hand-over: when the chain cannot fly PX4 — the state it is given lost or stuck (it flies
+//!    blind), a process of it silent, a limit breach latched, the motors stopped or zero
+//!    thrust while PX4 says it is airborne, PX4's estimate stream stopped — the stream stops
+//!    and PX4 is asked into its own mode (`[mavlink] on_failsafe`: AUTO.LAND, AUTO.LOITER,
+//!    or none: PX4's offboard-loss failsafe). PX4 leaving offboard by itself (its failsafe, the
+//!    pilot's switch) ends the stream the same way. Thrust 0 never goes to a PX4 that says it
+//!    is airborne (EXTENDED_SYS_STATE; no landed state heard counts as airborne). A hand-over
+//!    ends the judged flight; flying again takes a ground station's `offboard`.
 
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use flight::deployment::{AtEnd, EstimateSource, Mavlink};
+use flight::deployment::{AtEnd, EstimateSource, Mavlink, OnFailsafe};
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult,
-    MavSeverity, MavState, MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavLandedState, MavMessage,
+    MavModeFlag, MavResult, MavSeverity, MavState, MavType, PositionTargetTypemask,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::MavlinkVersion;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -38,6 +47,24 @@ use vehicle::State;
 pub const PX4_MAIN_OFFBOARD: u8 = 6;
 pub const PX4_MAIN_AUTO: u8 = 4;
 pub const PX4_SUB_AUTO_LOITER: u8 = 3;
+pub const PX4_SUB_AUTO_LAND: u8 = 6;
+/// The chain silent this long while flying (no `rate_thrust_sp`): a process of it is dead
+/// or stopped [s]. The attitude loop publishes at its own rate even without a state (its own
+/// clock, blind flight), so only a dead or stopped inner loop — or everything before it in
+/// lockstep — falls silent; 0.25 s is 25 periods of the slowest stream (100 Hz), far beyond
+/// the 20 ms a loaded machine delays a real-time loop, and leaves half of the 0.5 s
+/// hand-over budget for PX4's answer to the mode command.
+pub const CHAIN_TIMEOUT_S: f64 = 0.25;
+/// The chain's "blind" counts only once the bridge's estimates have flowed this long [s]: a
+/// chain that still flies blind then refuses what it is given (stuck, jumped); right after
+/// the link came back it has not yet seen a state.
+pub const BLIND_AFTER_ESTIMATES_S: f64 = CHAIN_TIMEOUT_S;
+/// EXTENDED_SYS_STATE (PX4's landed state) asked for at this rate [Hz].
+pub const LANDED_STATE_HZ: f64 = 10.0;
+/// The deployment's own offboard, refused (PX4 refuses it until its estimate is valid after
+/// boot), is asked again [`AUTO_RETRY`] later, this many times in all; then given up with
+/// PX4's reason. A refused arming is never asked again by the bridge itself.
+pub const AUTO_OFFBOARD_TRIES: u32 = 10;
 /// How long the bridge's stream must have run before offboard is asked for [s].
 pub const STREAM_BEFORE_OFFBOARD_S: f64 = 1.0;
 /// A command unanswered this long is sent again, up to [`COMMAND_TRIES`] times.
@@ -97,6 +124,9 @@ pub enum Phase {
     Flying = 2,
     /// The flight's duration is over (or PX4 disarmed during it).
     Ended = 3,
+    /// The chain could not fly PX4 (or PX4 left offboard): the stream stopped, PX4 flies
+    /// in its own mode; a ground station's `offboard` flies again.
+    HandedOver = 4,
 }
 
 /// A command for PX4.
@@ -112,6 +142,9 @@ pub enum Request {
     Disarm,
     Land,
     Hold,
+    /// MAV_CMD_DO_SET_MODE AUTO.LAND (the hand-over's land: a mode PX4 flies, where
+    /// MAV_CMD_NAV_LAND is a mission item).
+    AutoLand,
 }
 
 impl std::fmt::Display for Request {
@@ -123,6 +156,7 @@ impl std::fmt::Display for Request {
             Request::Disarm => write!(f, "disarming"),
             Request::Land => write!(f, "land"),
             Request::Hold => write!(f, "hold"),
+            Request::AutoLand => write!(f, "AUTO.LAND"),
         }
     }
 }
@@ -172,6 +206,18 @@ impl Request {
                     0.0,
                 ],
             ),
+            Request::AutoLand => (
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [
+                    MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                    PX4_MAIN_AUTO as f32,
+                    PX4_SUB_AUTO_LAND as f32,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            ),
             Request::Arm => (
                 MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -202,6 +248,9 @@ pub enum Event {
     FlightStarted,
     /// The flight is over.
     FlightEnded,
+    /// The chain could not fly PX4: the stream stopped and PX4 was handed the vehicle (why,
+    /// and what PX4 was asked to do). The judged flight ends here.
+    HandedOver(String),
     Info(String),
     Warn(String),
     /// PX4 accepted a request.
@@ -221,6 +270,16 @@ pub struct Px4 {
     pub armed: bool,
     pub custom_mode: u32,
     pub version: MavlinkVersion,
+    /// EXTENDED_SYS_STATE's landed state, once PX4 sent one.
+    pub landed_state: Option<MavLandedState>,
+}
+
+impl Px4 {
+    /// Armed and not known to be on the ground: PX4's landed state says in air, taking off or
+    /// landing, or PX4 never said (then airborne is the safe assumption).
+    pub fn airborne(&self) -> bool {
+        self.armed && self.landed_state != Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND)
+    }
 }
 
 struct InFlight {
@@ -229,6 +288,9 @@ struct InFlight {
     params: [f32; 7],
     sent_at: Duration,
     tries: u32,
+    /// A ground station's (its refusal goes back to it; the bridge's own are retried or
+    /// given up by the bridge).
+    ground: bool,
 }
 
 /// How early (a share of the stream's period) a setpoint may come and still go
@@ -310,6 +372,24 @@ pub struct Bridge {
     pub stream: Stream,
     /// The position stream's target while not flying (PX4's local NED) [m].
     pub hold: Vector3<f64>,
+    /// Why the vehicle was last handed to PX4 ([`Phase::HandedOver`]).
+    pub handed_over: Option<String>,
+    /// The chain's last rate setpoint [since start].
+    last_chain_sp: Option<Duration>,
+    /// Since when the estimates flow without a gap longer than the estimate timeout.
+    estimates_since: Option<Duration>,
+    /// The deployment's own offboard requests PX4 refused so far.
+    offboard_refusals: u32,
+    /// ODOMETRY's reset counter last seen, and the offset that keeps the chain's position
+    /// continuous across PX4's estimator resets (chain = PX4 + offset) [m].
+    reset_counter: Option<u8>,
+    pub p_offset: Vector3<f64>,
+    /// The last estimate given to the chain (its frame), for the re-anchoring.
+    last_out: Option<(Duration, Vector3<f64>, Vector3<f64>)>,
+    /// PX4 estimator resets re-anchored.
+    pub resets: u64,
+    /// When the link last came up (PX4 found, or frames again after a loss).
+    link_back_at: Option<Duration>,
 }
 
 /// The setpoint stream's kind.
@@ -372,13 +452,60 @@ impl Bridge {
             start_z: None,
             stream: Stream::Attitude,
             hold: Vector3::zeros(),
+            handed_over: None,
+            last_chain_sp: None,
+            estimates_since: None,
+            offboard_refusals: 0,
+            reset_counter: None,
+            p_offset: Vector3::zeros(),
+            last_out: None,
+            resets: 0,
+            link_back_at: None,
         }
+    }
+
+    /// The vehicle to PX4: the stream stops (on_setpoint and the idle stream send nothing
+    /// outside [`Phase::Flying`] and [`Phase::Idle`]) and PX4 is asked into the mode of
+    /// `on_failsafe`, first in the queue. Only from a flight.
+    fn hand_over(&mut self, why: &str, ask: bool, out: &mut Vec<Event>) {
+        if self.phase != Phase::Flying {
+            return;
+        }
+        self.phase = Phase::HandedOver;
+        let asked = match (ask, self.cfg.on_failsafe) {
+            (false, _) => "PX4 keeps its mode",
+            (true, OnFailsafe::Land) => {
+                self.own_first(Request::AutoLand);
+                "PX4 asked into AUTO.LAND"
+            }
+            (true, OnFailsafe::Loiter) => {
+                self.own_first(Request::Hold);
+                "PX4 asked into AUTO.LOITER"
+            }
+            (true, OnFailsafe::StopStream) => "PX4's offboard-loss failsafe acts (COM_OF_LOSS_T)",
+        };
+        let text = format!(
+            "handed over to PX4: {why}; the setpoint stream stops, {asked}; `gcs offboard` flies again"
+        );
+        self.handed_over = Some(text.clone());
+        out.push(Event::HandedOver(text));
+    }
+
+    /// The bridge's own command, first in line (the hand-over's mode).
+    fn own_first(&mut self, r: Request) {
+        self.queue.push_front(r);
+        self.queued_at.push_front((self.now, false));
     }
 
     /// Queue a ground station's command for PX4 (one is outstanding at a time, as PX4
     /// expects): disarm goes to the front; one not sent within [`REQUEST_EXPIRY`] is dropped
     /// and reported.
     pub fn request(&mut self, r: Request) {
+        if r == Request::Offboard && self.phase == Phase::HandedOver {
+            // Flying again: the idle stream first (PX4 takes offboard only on a running
+            // stream), then offboard as asked.
+            self.phase = Phase::Idle;
+        }
         if r == Request::Disarm {
             self.queue.push_front(r);
             self.queued_at.push_front((self.now, true));
@@ -490,7 +617,7 @@ impl Bridge {
         if !self.due(now) {
             return None;
         }
-        let m = self.position_target(now, p, v, a);
+        let m = self.position_target(now, &(p - self.p_offset), v, a);
         self.count_sent(now);
         Some(m)
     }
@@ -539,13 +666,48 @@ impl Bridge {
 
     /// The inner loop's setpoint: forwarded as SET_ATTITUDE_TARGET while flying, the link up
     /// and the stream due (at most `setpoint_hz`). Non-finite setpoints are refused and
-    /// counted.
-    pub fn on_setpoint(&mut self, now: Duration, sp: &RateThrustSetpoint) -> Option<MavMessage> {
+    /// counted. A chain that cannot fly (blind, a latched breach) hands the vehicle over, and
+    /// so does a zero thrust (or the motors off) while PX4 says it is airborne: that is never
+    /// sent.
+    pub fn on_setpoint(
+        &mut self,
+        now: Duration,
+        sp: &RateThrustSetpoint,
+        out: &mut Vec<Event>,
+    ) -> Option<MavMessage> {
+        self.now = self.now.max(now);
+        self.last_chain_sp = Some(now);
         if self.phase != Phase::Flying || !self.link_up {
             return None;
         }
         if !(sp.rates_frd_rad_s.iter().all(|r| r.is_finite()) && sp.thrust_n.is_finite()) {
             self.counters.setpoints_refused += 1;
+            return None;
+        }
+        let airborne = self.px4.is_some_and(|p| p.airborne());
+        let estimates_flow = self
+            .estimates_since
+            .is_some_and(|t| now.saturating_sub(t).as_secs_f64() >= BLIND_AFTER_ESTIMATES_S);
+        let motors_off = sp.failsafe == flight::failsafe::Mode::MotorsOff as u32;
+        if sp.flags & shared_types::CHAIN_BLIND != 0 && estimates_flow && !self.estimate_stale(now)
+        {
+            self.hand_over(
+                "the chain flies blind on PX4's estimate (refused: stuck or jumped)",
+                true,
+                out,
+            );
+            return None;
+        }
+        if sp.flags & shared_types::CHAIN_BREACH != 0 {
+            self.hand_over("a limit breach is latched", true, out);
+            return None;
+        }
+        if airborne && (motors_off || self.normalise(sp.thrust_n) <= 0.0) {
+            self.hand_over(
+                "the chain commands the motors off (zero thrust) while PX4 says it is airborne",
+                true,
+                out,
+            );
             return None;
         }
         if !self.setpoint_due(now) {
@@ -587,9 +749,11 @@ impl Bridge {
                             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
                         custom_mode: h.custom_mode,
                         version,
+                        landed_state: None,
                     });
                     self.last_rx = Some(now);
                     self.link_up = true;
+                    self.link_back_at = Some(now);
                     self.phase = Phase::Idle;
                     out.push(Event::Info(format!(
                         "PX4 found: system {system_id} component {component_id} ({:?}, MAVLink {}), mode {}",
@@ -618,6 +782,7 @@ impl Bridge {
         self.last_rx = Some(now);
         if !self.link_up {
             self.link_up = true;
+            self.link_back_at = Some(now);
             out.push(Event::Info(
                 "link back: frames from PX4 again; the setpoint stream resumes".into(),
             ));
@@ -648,7 +813,21 @@ impl Bridge {
                     )));
                 }
                 px4.armed = armed;
+                let left = main_mode(px4.custom_mode) == PX4_MAIN_OFFBOARD
+                    && main_mode(h.custom_mode) != PX4_MAIN_OFFBOARD;
                 px4.custom_mode = h.custom_mode;
+                if left && armed && self.phase == Phase::Flying {
+                    let why = format!(
+                        "PX4 left offboard for {} (its failsafe, or the pilot's switch)",
+                        mode_name(h.custom_mode)
+                    );
+                    self.hand_over(&why, false, out);
+                }
+            }
+            MavMessage::EXTENDED_SYS_STATE(e) => {
+                if let Some(px4) = self.px4.as_mut() {
+                    px4.landed_state = Some(e.landed_state);
+                }
             }
             // PX4 sends acknowledgements for every component it has heard on the link
             // (mavlink_main.cpp): only those addressed to this bridge (or to nobody) count.
@@ -679,8 +858,9 @@ impl Bridge {
                 match odometry_state(o) {
                     Ok(mut state) => {
                         state.a = self.acceleration(now, &state.q);
+                        self.reanchor(now, o.reset_counter, &mut state, out);
                         self.last_z = Some(state.p.z);
-                        self.last_estimate = Some(now);
+                        self.estimate_came(now);
                         out.push(Event::Estimate {
                             state,
                             px4_time_ns: o.time_usec.saturating_mul(1000),
@@ -738,6 +918,56 @@ impl Bridge {
         }
     }
 
+    /// The estimate stream stopped while the link carries on: none for [`CHAIN_TIMEOUT_S`]
+    /// (since the last one, the link's return or the flight's start), and frames from PX4
+    /// came more than the estimate timeout after it — so it is the estimate that stopped, not
+    /// the link (a silent link is the link-loss rule's: the stream stops and resumes).
+    fn estimate_stopped(&self, now: Duration) -> bool {
+        let since = self
+            .last_estimate
+            .max(self.link_back_at)
+            .max(self.flight_start);
+        let Some(since) = since else { return false };
+        let gap = now.saturating_sub(since).as_secs_f64();
+        let frames_after = self
+            .last_rx
+            .is_some_and(|r| r.saturating_sub(since).as_secs_f64() > self.cfg.estimate_timeout_s);
+        gap > CHAIN_TIMEOUT_S && frames_after
+    }
+
+    /// An estimate arrives: its time, and since when they flow.
+    fn estimate_came(&mut self, now: Duration) {
+        if self.estimate_stale(now) {
+            self.estimates_since = Some(now);
+        }
+        self.last_estimate = Some(now);
+    }
+
+    /// ODOMETRY's `reset_counter` changed: PX4's estimator reset its position (a GPS switch,
+    /// a fusion restart). The chain's frame is kept: the offset moves so that this estimate
+    /// continues the last one given to the chain (its position advanced by its velocity over
+    /// the gap), and the jump check sees no jump. A velocity reset is passed on as it is
+    /// (a velocity offset would stay wrong for ever): a large one is refused by the chain,
+    /// which then flies blind and the vehicle is handed over.
+    fn reanchor(&mut self, now: Duration, counter: u8, state: &mut State, out: &mut Vec<Event>) {
+        let reset = self.reset_counter.is_some_and(|c| c != counter);
+        self.reset_counter = Some(counter);
+        if reset {
+            if let Some((t, p, v)) = self.last_out {
+                let dt = now.saturating_sub(t).as_secs_f64();
+                let before = self.p_offset;
+                self.p_offset = p + v * dt - state.p;
+                self.resets += 1;
+                out.push(Event::Info(format!(
+                    "PX4's estimator reset (reset_counter {counter}): re-anchored, the offset moves by {:.2} m",
+                    (self.p_offset - before).norm()
+                )));
+            }
+        }
+        state.p += self.p_offset;
+        self.last_out = Some((now, state.p, state.v));
+    }
+
     /// The acceleration p̈ = R f + g e3 (NED) from HIGHRES_IMU's specific force, if asked for
     /// (`imu_acceleration`) and fresh (as the stack's own IMU estimator does); zero otherwise,
     /// as PX4's estimate carries none.
@@ -774,7 +1004,7 @@ impl Bridge {
         if !(fresh(tl) && fresh(ta)) {
             return;
         }
-        self.last_estimate = Some(now);
+        self.estimate_came(now);
         self.last_z = Some(p.z);
         out.push(Event::Estimate {
             state: State {
@@ -829,6 +1059,7 @@ impl Bridge {
             return;
         }
         let request = f.request;
+        let ground = f.ground;
         match result {
             MavResult::MAV_RESULT_ACCEPTED => {
                 self.inflight = None;
@@ -863,22 +1094,32 @@ impl Bridge {
                         reason.push_str(&format!(" — \"{text}\""));
                     }
                 }
-                self.refuse(request, reason, out);
+                self.refuse(request, reason, ground, out);
             }
         }
     }
 
-    fn refuse(&mut self, request: Request, reason: String, out: &mut Vec<Event>) {
-        // The deployment's own offboard and arming are asked for again after a pause (PX4
-        // refuses for a while after boot, until its estimate is valid).
+    fn refuse(&mut self, request: Request, reason: String, ground: bool, out: &mut Vec<Event>) {
+        // The deployment's own offboard is asked for again after a pause (PX4 refuses it for
+        // a while after boot, until its estimate is valid), a bounded number of times; its own
+        // arming never (a refusal is PX4's or the pilot's no — a kill switch — and a retry
+        // would arm the vehicle when the switch is released, with nobody asking).
         match request {
-            Request::Offboard if self.cfg.auto_offboard => {
-                self.offboard_asked = false;
-                self.retry_at = Some(self.now + AUTO_RETRY);
+            Request::Offboard if self.cfg.auto_offboard && !ground => {
+                self.offboard_refusals += 1;
+                if self.offboard_refusals < AUTO_OFFBOARD_TRIES {
+                    self.offboard_asked = false;
+                    self.retry_at = Some(self.now + AUTO_RETRY);
+                } else {
+                    out.push(Event::Warn(format!(
+                        "automatic offboard given up after {AUTO_OFFBOARD_TRIES} refusals ({reason}); `gcs offboard` asks anew"
+                    )));
+                }
             }
-            Request::Arm if self.cfg.auto_arm => {
-                self.arm_asked = false;
-                self.retry_at = Some(self.now + AUTO_RETRY);
+            Request::Arm if self.cfg.auto_arm && !ground => {
+                out.push(Event::Warn(format!(
+                    "{reason}: the bridge does not ask again by itself; arm from the RC, QGroundControl or `gcs arm`"
+                )));
             }
             _ => {}
         }
@@ -899,6 +1140,11 @@ impl Bridge {
         // HIGHRES_IMU: the acceleration the laws' derivative terms use, and the hover-thrust
         // estimate.
         self.own(Request::Interval { id: 105, hz });
+        // EXTENDED_SYS_STATE: whether PX4 is on the ground (thrust 0 is never sent otherwise).
+        self.own(Request::Interval {
+            id: 245,
+            hz: LANDED_STATE_HZ,
+        });
     }
 
     fn command_message(&self, f: &InFlight) -> MavMessage {
@@ -965,7 +1211,32 @@ impl Bridge {
             self.stream_since = None;
         }
         if !self.link_up {
+            self.estimates_since = None;
             return;
+        }
+        if self.phase == Phase::Flying && self.stream == Stream::Attitude {
+            let silent = |t: Option<Duration>| {
+                t.is_none_or(|t| now.saturating_sub(t).as_secs_f64() > CHAIN_TIMEOUT_S)
+            };
+            if silent(self.last_chain_sp.max(self.flight_start)) {
+                self.hand_over(
+                    &format!(
+                        "no rate_thrust_sp from the chain for {:.0} ms (a process of it dead or stopped)",
+                        CHAIN_TIMEOUT_S * 1e3
+                    ),
+                    true,
+                    out,
+                );
+            } else if self.estimate_stopped(now) {
+                self.hand_over(
+                    &format!(
+                        "PX4's estimate stream stopped (none for {:.0} ms while PX4's other frames come)",
+                        CHAIN_TIMEOUT_S * 1e3
+                    ),
+                    true,
+                    out,
+                );
+            }
         }
         // The bridge's own stream while not flying: zero rates, and zero thrust on the ground
         // — but the hover thrust once PX4 is armed: were offboard engaged in the air (from
@@ -992,13 +1263,14 @@ impl Bridge {
                         .command_message(self.inflight.as_ref().unwrap_or_else(|| unreachable!()));
                     out.push(Event::Send(m));
                 } else {
-                    let request = f.request;
+                    let (request, ground) = (f.request, f.ground);
                     self.inflight = None;
                     self.refuse(
                         request,
                         format!(
                             "no COMMAND_ACK from PX4 for {request} after {COMMAND_TRIES} tries"
                         ),
+                        ground,
                         out,
                     );
                 }
@@ -1017,6 +1289,7 @@ impl Bridge {
                 format!(
                     "{r}: not sent to PX4 within {REQUEST_EXPIRY:?} (others before it); dropped"
                 ),
+                true,
                 out,
             );
         }
@@ -1028,7 +1301,7 @@ impl Bridge {
         let held = self.queue.front() == Some(&Request::Offboard) && !streamed;
         if self.inflight.is_none() && !held {
             if let Some(request) = self.queue.pop_front() {
-                self.queued_at.pop_front();
+                let ground = self.queued_at.pop_front().is_some_and(|(_, g)| g);
                 let (command, params) = request.command();
                 let f = InFlight {
                     request,
@@ -1036,6 +1309,7 @@ impl Bridge {
                     params,
                     sent_at: now,
                     tries: 1,
+                    ground,
                 };
                 out.push(Event::Send(self.command_message(&f)));
                 self.inflight = Some(f);
@@ -1060,8 +1334,12 @@ impl Bridge {
                 }
                 if px4.armed && offboard {
                     self.phase = Phase::Flying;
-                    self.flight_start = Some(now);
-                    self.start_z = self.last_z;
+                    // A flight again after a hand-over keeps the first one's clock (the
+                    // chain's steps and the deployment's duration run on).
+                    self.flight_start.get_or_insert(now);
+                    if self.start_z.is_none() {
+                        self.start_z = self.last_z;
+                    }
                     out.push(Event::FlightStarted);
                 }
             }
@@ -1080,6 +1358,13 @@ impl Bridge {
                         AtEnd::Hold => self.own(Request::Hold),
                         AtEnd::Nothing => {}
                     }
+                    out.push(Event::FlightEnded);
+                }
+            }
+            Phase::HandedOver => {
+                let t = now.saturating_sub(self.flight_start.unwrap_or(now));
+                if !px4.armed || t >= self.duration {
+                    self.phase = Phase::Ended;
                     out.push(Event::FlightEnded);
                 }
             }
@@ -1156,6 +1441,7 @@ mod tests {
             auto_offboard: true,
             auto_arm: true,
             at_end: AtEnd::Land,
+            on_failsafe: OnFailsafe::Land,
             signing_key: None,
             signing_link_id: 0,
             imu_acceleration: false,
@@ -1286,10 +1572,10 @@ mod tests {
             &mut out,
         );
         assert_eq!(b.phase, Phase::Idle);
-        // The ODOMETRY and HIGHRES_IMU intervals first, one at a time, each acknowledged; the
+        // The ODOMETRY, HIGHRES_IMU and EXTENDED_SYS_STATE intervals first, one at a time, each acknowledged; the
         // idle stream meanwhile.
         let mut t = 10;
-        for _ in 0..2 {
+        for _ in 0..3 {
             out.clear();
             b.tick(ms(t), &mut out);
             assert_eq!(commands(&out), vec![MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL]);
@@ -1352,7 +1638,7 @@ mod tests {
             thrust_n: 15.0,
             ..Default::default()
         };
-        match b.on_setpoint(ms(t + 20), &sp) {
+        match b.on_setpoint(ms(t + 20), &sp, &mut out) {
             Some(MavMessage::SET_ATTITUDE_TARGET(a)) => {
                 assert_eq!(
                     a.type_mask,
@@ -1371,7 +1657,7 @@ mod tests {
             thrust_n: f64::NAN,
             ..sp
         };
-        assert!(b.on_setpoint(ms(t + 40), &bad).is_none());
+        assert!(b.on_setpoint(ms(t + 40), &bad, &mut out).is_none());
         assert_eq!(b.counters.setpoints_refused, 1);
     }
 

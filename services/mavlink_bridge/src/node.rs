@@ -339,7 +339,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         if let Received::Message(sp) = woken {
             let got = Instant::now();
             let now = got - t0;
-            if let Some(m) = bridge.on_setpoint(now, &sp) {
+            if let Some(m) = bridge.on_setpoint(now, &sp, &mut events) {
                 if send(&m, &tx)? {
                     let sent = Instant::now();
                     if own.len() < own.capacity() {
@@ -417,7 +417,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         if let Some(s) = sp_in.latest()? {
                             j.set_mass_estimate(s.mass_estimate_kg);
                         }
-                        if !judged_lost && !j.step(k, &state.p, thrust, &omega_d) {
+                        if !judged_lost
+                            && !flight.handed_over
+                            && !j.step(k, &state.p, thrust, &omega_d)
+                        {
                             judged_lost = true;
                             tracing::warn!(
                                 "the judge scores the flight lost at t = {:.2} s (error beyond {} m or a crash); PX4 keeps flying",
@@ -578,6 +581,8 @@ struct FlightMarks {
     t0: Option<Instant>,
     ended_at: Option<Instant>,
     just_started: bool,
+    /// The vehicle was handed to PX4: the judge stops there.
+    handed_over: bool,
 }
 
 /// Ground stations' commands waiting for PX4's answer, and where the answers go.
@@ -614,9 +619,18 @@ fn handle(
             send(&m, tx)?;
         }
         Event::FlightStarted => {
-            flight.t0 = Some(Instant::now());
+            // Flying again after a hand-over keeps the first flight's clock: the chain's
+            // steps run on.
+            flight.t0.get_or_insert_with(Instant::now);
             flight.just_started = true;
             tracing::info!("armed and offboard: the flight starts; PX4's estimate is the state");
+        }
+        Event::HandedOver(why) => {
+            // The judge scores the law's flight only: what PX4 flies from here is not it.
+            flight.handed_over = true;
+            tracing::warn!("{why}");
+            health.last_refusal = put_text(&why);
+            health.publish()?;
         }
         Event::FlightEnded => {
             flight.ended_at = Some(Instant::now());

@@ -897,6 +897,7 @@ pub fn simulate(
                             lost: false,
                         });
                     }
+                    Event::HandedOver(why) => tracing::warn!("{why}"),
                     Event::FlightEnded => {
                         // PX4 disarmed (the bridge's own duration is a backstop only).
                         if let Some(f) = flight.as_mut() {

@@ -120,6 +120,7 @@ fn cfg() -> Result<Mavlink> {
         auto_offboard: false,
         auto_arm: false,
         at_end: AtEnd::Nothing,
+        on_failsafe: flight::deployment::OnFailsafe::StopStream,
         signing_key: None,
         signing_link_id: 0,
         imu_acceleration: false,
@@ -146,6 +147,7 @@ fn publisher(instance: String, n: usize, t0: Instant) -> std::thread::JoinHandle
                 rates_frd_rad_s: [0.1, 0.2, 0.3],
                 thrust_n: 15.0,
                 thrust_normalised: 0.5,
+                ..Default::default()
             })?;
         }
         Ok(())
@@ -186,7 +188,7 @@ fn latency(n: usize, through_bridge: bool) -> Result<Vec<f64>> {
             Received::Message(sp) => {
                 if through_bridge {
                     bridge_t += Duration::from_millis(4);
-                    if let Some(m) = bridge.on_setpoint(bridge_t, &sp) {
+                    if let Some(m) = bridge.on_setpoint(bridge_t, &sp, &mut ev) {
                         let header = MavHeader {
                             system_id: 1,
                             component_id: 191,
