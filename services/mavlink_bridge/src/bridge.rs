@@ -59,6 +59,11 @@ pub const CHAIN_TIMEOUT_S: f64 = 0.25;
 /// chain that still flies blind then refuses what it is given (stuck, jumped); right after
 /// the link came back it has not yet seen a state.
 pub const BLIND_AFTER_ESTIMATES_S: f64 = CHAIN_TIMEOUT_S;
+/// The chain's "blind" is believed only when it lasts this long while PX4's estimates keep
+/// coming (each within two of their periods) [s]: a chain that refuses a stuck estimate stays
+/// blind; one that went blind in a gap of the stream leaves it with the next estimate, and a
+/// setpoint computed in between is not a reason to hand over.
+pub const BLIND_PERSIST_S: f64 = 0.1;
 /// EXTENDED_SYS_STATE (PX4's landed state) asked for at this rate [Hz].
 pub const LANDED_STATE_HZ: f64 = 10.0;
 /// The deployment's own offboard, refused (PX4 refuses it until its estimate is valid after
@@ -390,6 +395,8 @@ pub struct Bridge {
     pub resets: u64,
     /// When the link last came up (PX4 found, or frames again after a loss).
     link_back_at: Option<Duration>,
+    /// Since when the chain flies blind on estimates that keep coming.
+    blind_since: Option<Duration>,
 }
 
 /// The setpoint stream's kind.
@@ -461,6 +468,7 @@ impl Bridge {
             last_out: None,
             resets: 0,
             link_back_at: None,
+            blind_since: None,
         }
     }
 
@@ -689,7 +697,17 @@ impl Bridge {
             .estimates_since
             .is_some_and(|t| now.saturating_sub(t).as_secs_f64() >= BLIND_AFTER_ESTIMATES_S);
         let motors_off = sp.failsafe == flight::failsafe::Mode::MotorsOff as u32;
-        if sp.flags & shared_types::CHAIN_BLIND != 0 && estimates_flow && !self.estimate_stale(now)
+        let delivered = self
+            .last_estimate
+            .is_some_and(|t| now.saturating_sub(t).as_secs_f64() <= 2.0 / self.cfg.estimate_hz);
+        if sp.flags & shared_types::CHAIN_BLIND != 0 && estimates_flow && delivered {
+            self.blind_since.get_or_insert(now);
+        } else {
+            self.blind_since = None;
+        }
+        if self
+            .blind_since
+            .is_some_and(|t| now.saturating_sub(t).as_secs_f64() >= BLIND_PERSIST_S)
         {
             self.hand_over(
                 "the chain flies blind on PX4's estimate (refused: stuck or jumped)",
@@ -1888,5 +1906,434 @@ mod tests {
             dropped |= out.iter().any(|e| matches!(e, Event::Refused { request: Request::Arm, reason } if reason.contains("dropped")));
         }
         assert!(dropped && !sent_arm);
+    }
+
+    /// A bridge flying PX4 (armed, offboard, streams acknowledged) at 1 s, its chain at
+    /// 100 Hz; returns the time [ms] reached.
+    fn flying(c: Mavlink) -> (Bridge, u64) {
+        let mut b = Bridge::new(c, 15.0, Duration::from_secs(60)).with_inner_loop_hz(100.0);
+        let mut out = vec![];
+        heard(&mut b, 0, true, 6 << 16, &mut out);
+        b.queue.clear();
+        b.queued_at.clear();
+        b.inflight = None;
+        b.tick(ms(1), &mut out);
+        assert_eq!(b.phase, Phase::Flying);
+        (b, 1)
+    }
+
+    fn odometry(z: f32, vz: f32, reset_counter: u8) -> MavMessage {
+        MavMessage::ODOMETRY(mavlink::dialects::common::ODOMETRY_DATA {
+            z,
+            vz,
+            q: [1.0, 0.0, 0.0, 0.0],
+            reset_counter,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..mavlink::dialects::common::ODOMETRY_DATA::DEFAULT
+        })
+    }
+
+    fn chain_sp(thrust_n: f64, failsafe: u32, flags: u32) -> RateThrustSetpoint {
+        RateThrustSetpoint {
+            thrust_n,
+            failsafe,
+            flags,
+            ..Default::default()
+        }
+    }
+
+    /// What a 10 ms step of a flight sends: the setpoints' thrusts and the mode commands
+    /// (custom main, sub mode).
+    #[derive(Default)]
+    struct Seen {
+        thrusts: Vec<(u64, f32)>,
+        modes: Vec<(u64, u8, u8)>,
+        handed: Option<(u64, String)>,
+    }
+
+    impl Seen {
+        fn take(&mut self, t: u64, sent: Option<MavMessage>, out: &mut Vec<Event>) {
+            if let Some(MavMessage::SET_ATTITUDE_TARGET(a)) = sent {
+                self.thrusts.push((t, a.thrust));
+            }
+            for e in out.drain(..) {
+                match e {
+                    Event::Send(MavMessage::SET_ATTITUDE_TARGET(a)) => {
+                        self.thrusts.push((t, a.thrust))
+                    }
+                    Event::Send(MavMessage::COMMAND_LONG(c))
+                        if c.command == MavCmd::MAV_CMD_DO_SET_MODE =>
+                    {
+                        self.modes.push((t, c.param2 as u8, c.param3 as u8))
+                    }
+                    Event::HandedOver(w) => {
+                        self.handed.get_or_insert((t, w));
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// Fly from `t0` to `t1` [ms]: PX4's heartbeat every second, its estimate from
+    /// `estimate(t)` (None: none sent), HIGHRES_IMU every step, the chain's setpoint from
+    /// `chain(t)`.
+    fn fly_steps(
+        b: &mut Bridge,
+        (t0, t1): (u64, u64),
+        estimate: &dyn Fn(u64) -> Option<MavMessage>,
+        chain: &dyn Fn(u64) -> Option<RateThrustSetpoint>,
+        seen: &mut Seen,
+    ) {
+        let mut out = vec![];
+        for t in (t0..t1).step_by(10) {
+            if t % 1000 == 0 {
+                let mode = b.px4.map_or(6 << 16, |p| p.custom_mode);
+                heard(b, t, true, mode, &mut out);
+            }
+            if let Some(m) = estimate(t) {
+                b.on_message(ms(t), 1, 1, MavlinkVersion::V2, &m, &mut out);
+            }
+            let imu = MavMessage::HIGHRES_IMU(mavlink::dialects::common::HIGHRES_IMU_DATA {
+                zacc: -9.8,
+                ..Default::default()
+            });
+            b.on_message(ms(t), 1, 1, MavlinkVersion::V2, &imu, &mut out);
+            seen.take(t, None, &mut out);
+            if let Some(sp) = chain(t + 2) {
+                let sent = b.on_setpoint(ms(t + 2), &sp, &mut out);
+                seen.take(t + 2, sent, &mut out);
+            }
+            b.tick(ms(t + 5), &mut out);
+            seen.take(t + 5, None, &mut out);
+        }
+    }
+
+    /// The hand-over happened at `from_ms` + at most `within_ms`: no setpoint after it, the
+    /// mode command sent (main 4, sub), and no zero thrust ever.
+    fn handed_over(seen: &Seen, from_ms: u64, within_ms: u64, sub: Option<u8>) -> String {
+        let (at, why) = seen.handed.clone().expect("handed over");
+        assert!(
+            at >= from_ms && at <= from_ms + within_ms,
+            "handed over at {at} ms (the fault at {from_ms}): {why}"
+        );
+        assert!(
+            seen.thrusts.iter().all(|(t, _)| *t <= at),
+            "a setpoint after the hand-over"
+        );
+        assert!(
+            seen.thrusts.iter().all(|(_, u)| *u > 0.0),
+            "zero thrust sent to an airborne PX4"
+        );
+        match sub {
+            Some(sub) => assert!(
+                seen.modes
+                    .iter()
+                    .any(|(t, main, s)| *t >= at && *main == PX4_MAIN_AUTO && *s == sub),
+                "PX4 asked into its mode: {:?}",
+                seen.modes
+            ),
+            None => assert!(seen.modes.is_empty(), "{:?}", seen.modes),
+        }
+        why
+    }
+
+    #[test]
+    fn a_stuck_estimate_is_handed_to_px4s_land_within_half_a_second() {
+        let (mut b, _) = flying(cfg());
+        let mut seen = Seen::default();
+        // PX4's estimate at 2 m, bit-for-bit the same from 3 s on; the chain (its state
+        // check refuses the stuck state) flies blind 60 ms after that.
+        let est = |t: u64| {
+            Some(odometry(
+                -2.0 - if t < 3000 { t as f32 * 1e-5 } else { 0.03 },
+                0.0,
+                0,
+            ))
+        };
+        let chain = |t: u64| {
+            Some(chain_sp(
+                15.0,
+                if t < 3060 { 0 } else { 3 },
+                if t < 3060 {
+                    0
+                } else {
+                    shared_types::CHAIN_BLIND
+                },
+            ))
+        };
+        fly_steps(&mut b, (10, 5000), &est, &chain, &mut seen);
+        let why = handed_over(&seen, 3060, 500, Some(PX4_SUB_AUTO_LAND));
+        assert!(why.contains("blind") && why.contains("AUTO.LAND"), "{why}");
+        assert_eq!(b.phase, Phase::HandedOver);
+    }
+
+    #[test]
+    fn a_stopped_estimate_stream_is_handed_to_px4s_loiter_when_the_deployment_says_so() {
+        let mut c = cfg();
+        c.on_failsafe = OnFailsafe::Loiter;
+        let (mut b, _) = flying(c);
+        let mut seen = Seen::default();
+        // ODOMETRY stops at 3 s; HIGHRES_IMU and the heartbeat go on (the link is up). The
+        // chain flies blind at once — the bridge's estimate is stale, so that is the stream
+        // rule's case, not the blind rule's.
+        let est = |t: u64| (t < 3000).then(|| odometry(-2.0 - t as f32 * 1e-5, 0.0, 0));
+        let chain = |t: u64| {
+            Some(chain_sp(
+                15.0,
+                0,
+                if t < 3030 {
+                    0
+                } else {
+                    shared_types::CHAIN_BLIND
+                },
+            ))
+        };
+        fly_steps(&mut b, (10, 5000), &est, &chain, &mut seen);
+        let why = handed_over(&seen, 3000, 500, Some(PX4_SUB_AUTO_LOITER));
+        assert!(why.contains("estimate stream stopped"), "{why}");
+    }
+
+    #[test]
+    fn an_ekf_reset_is_re_anchored_and_the_flight_goes_on() {
+        let (mut b, _) = flying(cfg());
+        let mut seen = Seen::default();
+        let mut out = vec![];
+        // 2 m up, climbing at 0.5 m/s; at 3 s PX4's estimator resets its height by 3 m
+        // (reset_counter 0 → 1).
+        let mut zs = vec![];
+        for t in (10..5000u64).step_by(10) {
+            let z = -2.0 - 0.5 * t as f32 * 1e-3 + if t >= 3000 { 3.0 } else { 0.0 };
+            let m = odometry(z, -0.5, (t >= 3000) as u8);
+            b.on_message(ms(t), 1, 1, MavlinkVersion::V2, &m, &mut out);
+            for e in out.drain(..) {
+                match e {
+                    Event::Estimate { state, .. } => zs.push(state.p.z),
+                    Event::HandedOver(w) => panic!("{w}"),
+                    _ => {}
+                }
+            }
+            let sent = b.on_setpoint(ms(t + 2), &chain_sp(15.0, 0, 0), &mut out);
+            seen.take(t + 2, sent, &mut out);
+            b.tick(ms(t + 5), &mut out);
+            seen.take(t + 5, None, &mut out);
+        }
+        assert_eq!(b.resets, 1);
+        assert_eq!(b.phase, Phase::Flying);
+        // The chain's height goes on as before the reset: 5 mm per step, no jump.
+        let worst = zs
+            .windows(2)
+            .map(|w| (w[1] - w[0] + 0.005).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 1e-4,
+            "largest departure from the climb per step: {worst} m"
+        );
+        assert!((b.p_offset.z + 3.0).abs() < 0.01, "{}", b.p_offset);
+        assert_eq!(seen.thrusts.len(), 499, "every setpoint went");
+    }
+
+    #[test]
+    fn px4_leaving_offboard_stops_the_stream_at_its_heartbeat_and_offboard_flies_again() {
+        let (mut b, _) = flying(cfg());
+        let mut seen = Seen::default();
+        let est = |t: u64| Some(odometry(-2.0 - t as f32 * 1e-5, 0.0, 0));
+        let chain = |_| Some(chain_sp(15.0, 0, 0));
+        fly_steps(&mut b, (10, 3000), &est, &chain, &mut seen);
+        // The pilot's switch: POSCTL in the heartbeat at 3.0 s.
+        let mut out = vec![];
+        heard(&mut b, 3000, true, 3 << 16, &mut out);
+        seen.take(3000, None, &mut out);
+        fly_steps(&mut b, (3010, 4000), &est, &chain, &mut seen);
+        let why = handed_over(&seen, 3000, 0, None);
+        assert!(why.contains("left offboard for POSCTL"), "{why}");
+        // A ground station's offboard: the idle stream (hover thrust: PX4 is armed), then
+        // offboard asked for after its second, then flying again on PX4's acknowledgement.
+        b.request(Request::Offboard);
+        assert_eq!(b.phase, Phase::Idle);
+        let mut asked = false;
+        for t in (4000..5500u64).step_by(10) {
+            b.tick(ms(t), &mut out);
+            asked |= commands(&out).contains(&MavCmd::MAV_CMD_DO_SET_MODE);
+            assert!(out.iter().all(
+                |e| !matches!(e, Event::Send(MavMessage::SET_ATTITUDE_TARGET(a)) if a.thrust <= 0.0)
+            ));
+            out.clear();
+            b.on_message(
+                ms(t),
+                1,
+                1,
+                MavlinkVersion::V2,
+                &odometry(-2.0, 0.0, 0),
+                &mut out,
+            );
+            out.clear();
+        }
+        assert!(asked, "offboard asked for");
+        ack(
+            &mut b,
+            5500,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &mut out,
+        );
+        b.tick(ms(5501), &mut out);
+        assert!(out.contains(&Event::FlightStarted));
+        assert_eq!(b.phase, Phase::Flying);
+    }
+
+    #[test]
+    fn zero_thrust_never_goes_to_an_airborne_px4_and_goes_once_it_says_landed() {
+        use mavlink::dialects::common::{MavVtolState, EXTENDED_SYS_STATE_DATA};
+        let landed = |s: MavLandedState| {
+            MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: s,
+            })
+        };
+        // PX4 in the air: the chain's motors-off is handed over, not sent.
+        let (mut b, _) = flying(cfg());
+        let mut out = vec![];
+        b.on_message(
+            ms(5),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &landed(MavLandedState::MAV_LANDED_STATE_IN_AIR),
+            &mut out,
+        );
+        assert!(b
+            .on_setpoint(ms(10), &chain_sp(0.0, 4, 0), &mut out)
+            .is_none());
+        assert_eq!(b.phase, Phase::HandedOver);
+        // PX4 never said: airborne is assumed.
+        let (mut b, _) = flying(cfg());
+        assert!(b
+            .on_setpoint(ms(10), &chain_sp(0.0, 3, 0), &mut out)
+            .is_none());
+        assert_eq!(b.phase, Phase::HandedOver);
+        // PX4 on the ground: the landing's motors-off goes (PX4 then disarms itself).
+        let (mut b, _) = flying(cfg());
+        b.on_message(
+            ms(5),
+            1,
+            1,
+            MavlinkVersion::V2,
+            &landed(MavLandedState::MAV_LANDED_STATE_ON_GROUND),
+            &mut out,
+        );
+        match b.on_setpoint(ms(10), &chain_sp(0.0, 4, 0), &mut out) {
+            Some(MavMessage::SET_ATTITUDE_TARGET(a)) => assert_eq!(a.thrust, 0.0),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(b.phase, Phase::Flying);
+    }
+
+    #[test]
+    fn a_silent_chain_or_a_latched_breach_hands_over() {
+        let mut c = cfg();
+        c.on_failsafe = OnFailsafe::StopStream;
+        let (mut b, _) = flying(c);
+        let mut seen = Seen::default();
+        let est = |t: u64| Some(odometry(-2.0 - t as f32 * 1e-5, 0.0, 0));
+        let chain = |t: u64| (t < 2000).then(|| chain_sp(15.0, 0, 0));
+        fly_steps(&mut b, (10, 3000), &est, &chain, &mut seen);
+        let why = handed_over(&seen, 2000, 300, None);
+        assert!(
+            why.contains("no rate_thrust_sp") && why.contains("offboard-loss"),
+            "{why}"
+        );
+        let (mut b, _) = flying(cfg());
+        let mut seen = Seen::default();
+        let chain = |t: u64| {
+            Some(chain_sp(
+                15.0,
+                3,
+                if t < 2000 {
+                    0
+                } else {
+                    shared_types::CHAIN_BREACH
+                },
+            ))
+        };
+        fly_steps(&mut b, (10, 3000), &est, &chain, &mut seen);
+        handed_over(&seen, 2000, 20, Some(PX4_SUB_AUTO_LAND));
+    }
+
+    #[test]
+    fn a_refused_automatic_arming_is_never_asked_again_and_offboard_is_given_up() {
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(60));
+        let mut out = vec![];
+        let mut arms = 0;
+        let mut modes = 0;
+        let mut offboard = false;
+        for t in (0..60_000u64).step_by(10) {
+            if t % 100 == 0 {
+                heard(
+                    &mut b,
+                    t,
+                    false,
+                    if offboard { 6 << 16 } else { 3 << 16 },
+                    &mut out,
+                );
+            }
+            out.clear();
+            b.tick(ms(t), &mut out);
+            for c in commands(&out) {
+                match c {
+                    MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => ack(
+                        &mut b,
+                        t + 1,
+                        c,
+                        MavResult::MAV_RESULT_ACCEPTED,
+                        &mut vec![],
+                    ),
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                        arms += 1;
+                        ack(&mut b, t + 1, c, MavResult::MAV_RESULT_DENIED, &mut vec![]);
+                    }
+                    MavCmd::MAV_CMD_DO_SET_MODE => {
+                        modes += 1;
+                        // Offboard refused 4 times (PX4's estimate not valid yet), then taken.
+                        let r = if modes <= 4 {
+                            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                        } else {
+                            MavResult::MAV_RESULT_ACCEPTED
+                        };
+                        offboard |= modes > 4;
+                        ack(&mut b, t + 1, c, r, &mut vec![]);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        assert_eq!(modes, 5, "offboard asked again after its refusals");
+        assert_eq!(arms, 1, "arming asked once: a refusal is final");
+        // Offboard refused for good: given up after AUTO_OFFBOARD_TRIES.
+        let mut b = Bridge::new(cfg(), 15.0, Duration::from_secs(60));
+        let (mut modes, mut gave_up) = (0, false);
+        for t in (0..60_000u64).step_by(10) {
+            if t % 100 == 0 {
+                heard(&mut b, t, false, 3 << 16, &mut out);
+            }
+            out.clear();
+            b.tick(ms(t), &mut out);
+            for c in commands(&out) {
+                let r = if c == MavCmd::MAV_CMD_DO_SET_MODE {
+                    modes += 1;
+                    MavResult::MAV_RESULT_DENIED
+                } else {
+                    MavResult::MAV_RESULT_ACCEPTED
+                };
+                let mut answered = vec![];
+                ack(&mut b, t + 1, c, r, &mut answered);
+                gave_up |= answered.iter().any(
+                    |e| matches!(e, Event::Warn(w) if w.contains("automatic offboard given up")),
+                );
+            }
+        }
+        assert_eq!(modes, AUTO_OFFBOARD_TRIES);
+        assert!(gave_up);
     }
 }
