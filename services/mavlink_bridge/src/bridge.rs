@@ -323,6 +323,8 @@ pub struct BridgeCounters {
     /// Rate setpoints from the chain not sent because the stream was not due
     /// (`setpoint_hz` below the attitude rate, or a burst after a pause).
     pub setpoints_not_due: u64,
+    /// Rate setpoints from the chain not sent because it flew blind (no state).
+    pub setpoints_blind: u64,
     pub commands_refused: u64,
 }
 
@@ -705,6 +707,12 @@ impl Bridge {
         } else {
             self.blind_since = None;
         }
+        if sp.flags & shared_types::CHAIN_BLIND != 0 {
+            // Blind flight is PX4's to fly, not ours: a setpoint computed without a state is
+            // never sent (PX4 holds the last one until the estimate is back, or the
+            // hand-over below, or its own offboard-loss failsafe).
+            self.counters.setpoints_blind += 1;
+        }
         if self
             .blind_since
             .is_some_and(|t| now.saturating_sub(t).as_secs_f64() >= BLIND_PERSIST_S)
@@ -714,6 +722,9 @@ impl Bridge {
                 true,
                 out,
             );
+            return None;
+        }
+        if sp.flags & shared_types::CHAIN_BLIND != 0 {
             return None;
         }
         if sp.flags & shared_types::CHAIN_BREACH != 0 {

@@ -518,9 +518,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         );
     }
     tracing::info!(
-        "{} setpoints sent, {} not due (the stream keeps to setpoint_hz); hover thrust {:.3} ({}); frames: {:?}",
+        "{} setpoints sent, {} not due (the stream keeps to setpoint_hz), {} flown blind (never sent); hover thrust {:.3} ({}); frames: {:?}",
         bridge.counters.setpoints_sent,
         bridge.counters.setpoints_not_due,
+        bridge.counters.setpoints_blind,
         bridge.hover,
         if cfg.estimate_hover_thrust {
             "estimated in flight"

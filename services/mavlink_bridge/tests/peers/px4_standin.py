@@ -66,6 +66,15 @@ def main():
                     help="seconds after arming: flood the link (another system's heartbeats and noise)")
     ap.add_argument("--flood-for", type=float, default=2.0)
     ap.add_argument("--sign", default=None, help="MAVLink 2 signing key, 64 hex digits")
+    ap.add_argument("--fault", default=None,
+                    choices=["stuck", "stop-estimate", "ekf-reset", "leave-offboard"],
+                    help="at --fault-at s after arming: the estimate frozen bit for bit, the "
+                         "estimate stream stopped (the rest goes on), the estimator's position "
+                         "reset by 3 m (reset_counter + 1), or the pilot's switch to POSCTL")
+    ap.add_argument("--fault-at", type=float, default=6.0)
+    ap.add_argument("--pilot-arms", action="store_true",
+                    help="the pilot arms from the RC once offboard is engaged (a serial link: "
+                         "the bridge never arms a real flight controller by itself)")
     a = ap.parse_args()
 
     conn = mavutil.mavlink_connection(a.connect, baud=a.baud, source_system=1,
@@ -93,7 +102,11 @@ def main():
         "heard_mavlink2_at": None, "sent_mavlink1": 0,
         "armed_at": None, "offboard_at": None, "failsafe_at": None, "landed_at": None,
         "silence": None, "hover_u": [], "odometry_sent": 0, "noise_sent": 0,
+        "fault_at": None, "zero_thrust_airborne": 0, "extended_sys_state_sent": 0,
     }
+    frozen = None
+    reset_offset = 0.0
+    reset_counter = 0
     p = [0.0, 0.0, 0.0]
     v = [0.0, 0.0, 0.0]
     q = (1.0, 0.0, 0.0, 0.0)
@@ -156,6 +169,9 @@ def main():
                 last_sp = t
                 if stream_since is None:
                     stream_since = t
+                if armed and p[2] < -0.05 and m.thrust <= 0.0:
+                    # PX4 says in air (EXTENDED_SYS_STATE) and is told to cut its thrust.
+                    rep["zero_thrust_airborne"] += 1
                 if mode == OFFBOARD and armed:
                     rep["setpoints_while_flying"] += 1
                     w_sp = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
@@ -180,12 +196,18 @@ def main():
                             rep["offboard_at"] = t
                             rep["sequence"].append("offboard")
                             ack(c, mav.MAV_RESULT_ACCEPTED)
+                            if a.pilot_arms and not armed:
+                                armed = True
+                                rep["armed_at"] = t
+                                rep["sequence"].append("pilot arms")
+                                next_hb = t
                         else:
                             conn.mav.statustext_send(mav.MAV_SEVERITY_CRITICAL,
                                                      b"Switching to Offboard is currently not available")
                             ack(c, mav.MAV_RESULT_TEMPORARILY_REJECTED)
                     elif int(m.param2) == 4:
-                        mode = LOITER
+                        mode = LAND if int(m.param3) == 6 else LOITER
+                        rep["mode_requests"][-1]["custom_sub"] = m.param3
                         ack(c, mav.MAV_RESULT_ACCEPTED)
                     else:
                         ack(c, mav.MAV_RESULT_UNSUPPORTED)
@@ -213,6 +235,19 @@ def main():
                 else:
                     ack(c, mav.MAV_RESULT_UNSUPPORTED)
 
+        # The fault, at --fault-at s after arming.
+        if a.fault and rep["armed_at"] is not None and rep["fault_at"] is None \
+                and t >= rep["armed_at"] + a.fault_at:
+            rep["fault_at"] = t
+            if a.fault == "stuck":
+                frozen = (list(p), q, list(v), list(w))
+            elif a.fault == "ekf-reset":
+                reset_offset = 3.0
+                reset_counter += 1
+            elif a.fault == "leave-offboard":
+                mode = (3 << 16)  # POSCTL: the pilot's switch; PX4 tells at once
+                rep["left_offboard_at"] = t
+                next_hb = t
         # PX4's offboard-loss failsafe: no setpoint for 1 s in offboard → hold.
         if mode == OFFBOARD and armed and last_sp is not None and t - last_sp > 1.0:
             mode = LOITER
@@ -227,7 +262,7 @@ def main():
             for i in range(3):
                 w[i] += (w_sp[i] - w[i]) * min(dt / 0.05, 1.0)
             thrust = u
-        elif armed and mode in (LOITER, LAND):
+        elif armed and mode in (LOITER, LAND, 3 << 16):
             # PX4's own controllers: level, hold or descend.
             w = [0.0, 0.0, 0.0]
             q = (1.0, 0.0, 0.0, 0.0)
@@ -300,12 +335,21 @@ def main():
                 continue
             next_send[mid] = max(next_send.get(mid, 0.0) + 1.0 / hz, t)
             if mid == 331:
+                if a.fault == "stop-estimate" and rep["fault_at"] is not None:
+                    continue
                 # As PX4 (streams/ODOMETRY.hpp): pose and velocity in LOCAL_NED.
                 cov = [float("nan")] + [0.0] * 20
+                ep, eq, ev, ew = frozen if frozen is not None else (p, q, v, w)
                 conn.mav.odometry_send(usec, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_NED,
-                                       p[0], p[1], p[2], list(q), v[0], v[1], v[2],
-                                       w[0], w[1], w[2], cov, cov)
+                                       ep[0], ep[1], ep[2] + reset_offset, list(eq),
+                                       ev[0], ev[1], ev[2], ew[0], ew[1], ew[2], cov, cov,
+                                       reset_counter)
                 rep["odometry_sent"] += 1
+            elif mid == 245:
+                landed = (mav.MAV_LANDED_STATE_IN_AIR if armed and p[2] < -0.05
+                          else mav.MAV_LANDED_STATE_ON_GROUND)
+                conn.mav.extended_sys_state_send(mav.MAV_VTOL_STATE_UNDEFINED, landed)
+                rep["extended_sys_state_sent"] += 1
             elif mid == 32:
                 conn.mav.local_position_ned_send(int(t * 1e3), p[0], p[1], p[2], v[0], v[1], v[2])
             elif mid == 31:
