@@ -803,6 +803,14 @@ fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
             format!("mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\"]\n{link}"),
             "without mavlink_bridge",
         ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\non_failsafe = \"hover\""),
+            "on_failsafe",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n[mavlink]\nconnection = \"serial:/dev/ttyACM0:921600\"\narm = true"),
+            "mavlink.arm: true is refused on a serial link",
+        ),
     ];
     for (head, names) in cases {
         let e = refused(good, &head);
@@ -1193,4 +1201,34 @@ fn the_stack_over_udp_computes_the_same_flight() {
 #[test]
 fn the_stack_over_zenoh_computes_the_same_flight() {
     same_flight_over("zenoh");
+}
+
+/// A `kill` and a `stop` of the ground link (a process with no plant step of its own) really
+/// happen: the supervisor raises them at their flight time, restarts the killed one and
+/// continues the stopped one; the flight completes.
+#[test]
+fn the_ground_link_is_killed_and_stopped_when_the_faults_say() {
+    let _serial = serial();
+    let port = ipc::free_loopback_ports(1).unwrap()[0];
+    let p = tmp("gl-faults").join("d.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "mode = \"lockstep\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n\
+             [ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\n\
+             [[faults]]\nkind = \"kill\"\nprocess = \"ground_link\"\nat_s = 2.0\n\
+             [[faults]]\nkind = \"stop\"\nprocess = \"ground_link\"\nat_s = 5.0\nduration_s = 0.5\n\
+             [flight]\nlaw = \"PID\"\nduration_s = 8.0\ntrajectory = {{ kind = \"hover\" }}\n"
+        ),
+    )
+    .unwrap();
+    let (o, v) = run_up(&p, &instance("gl-faults"));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("fault injected: SIGKILL of ground_link")
+            && stderr.contains("fault injected: SIGSTOP of ground_link"),
+        "{stderr}"
+    );
+    assert_eq!(v["completed"], true, "{stderr}");
+    assert_eq!(v["health"]["ground_link"]["restarts"], 1, "{stderr}");
 }

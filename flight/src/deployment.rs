@@ -974,6 +974,15 @@ impl Deployment {
                 }
             }
             let plant_side = graph.plant_side();
+            if f.topic() == Some(Topic::Actuator) && plant_side != Some(Process::HilBridge) {
+                return Err(field(
+                    &format!("{at}.topic"),
+                    format!(
+                        "an `actuator` fault is injected where the built-in plant (hil_bridge) reads it; this deployment's plant side is {}, which reads rate_thrust_sp, so nothing would inject it",
+                        plant_side.map_or("none", |p| p.name())
+                    ),
+                ));
+            }
             if f.layer() == crate::faults::Layer::Plant && plant_side != Some(Process::HilBridge) {
                 return Err(field(
                     &format!("{at}.kind"),

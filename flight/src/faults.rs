@@ -179,6 +179,15 @@ pub const FAULT_PROCESSES: [Process; 4] = [
     Process::GroundLink,
 ];
 
+/// The processes that raise a `kill` or `stop` on themselves at the fault's step (exact in
+/// lockstep: `nodes::inject`); for the others of [`FAULT_PROCESSES`] (the ground link, which
+/// has no plant step) the supervisor raises it at the fault's flight time, read on `monitor`.
+pub const SELF_INJECTING: [Process; 3] = [
+    Process::Estimator,
+    Process::PositionControl,
+    Process::AttitudeControl,
+];
+
 /// Longest latency a delay fault may add (the consumers' delay line is sized for it) [s].
 pub const MAX_LATENCY_S: f64 = 0.5;
 

@@ -450,6 +450,9 @@ struct FaultRunner {
     loads: std::collections::VecDeque<(f64, FaultKind)>,
     /// Running loads and when they end.
     running: Vec<(Vec<Child>, Instant)>,
+    /// Kills and stops the supervisor raises itself (processes that do not raise them at
+    /// their own step, `flight::faults::SELF_INJECTING`): (flight time, kind), in order.
+    signals: std::collections::VecDeque<(f64, FaultKind)>,
 }
 
 impl FaultRunner {
@@ -458,8 +461,15 @@ impl FaultRunner {
         let mut faults: Vec<&flight::faults::Fault> = d.scenario.faults.iter().collect();
         faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
         let mut loads = std::collections::VecDeque::new();
+        let mut signals = std::collections::VecDeque::new();
         for f in faults {
+            let own = f
+                .process()
+                .is_some_and(|p| flight::faults::SELF_INJECTING.contains(&p));
             match f.kind {
+                FaultKind::Kill { .. } | FaultKind::Stop { .. } if !own => {
+                    signals.push_back((f.at_s, f.kind))
+                }
                 FaultKind::Stop {
                     process,
                     duration_s,
@@ -475,6 +485,7 @@ impl FaultRunner {
             stopped: Vec::new(),
             loads,
             running: Vec::new(),
+            signals,
         }
     }
 
@@ -483,6 +494,7 @@ impl FaultRunner {
             || !self.stopped.is_empty()
             || !self.loads.is_empty()
             || !self.running.is_empty()
+            || !self.signals.is_empty()
     }
 
     fn serve(&mut self, procs: &[Proc], monitor: Option<&VehicleState>) {
@@ -530,8 +542,45 @@ impl FaultRunner {
             }
             false
         });
-        // Loads, on flight time.
+        // Loads, and the kills and stops of processes that cannot raise them at a step of
+        // their own, on flight time.
         let t = monitor.map(|x| x.timestamp_ns as f64 * 1e-9);
+        while let (Some(&(at, kind)), Some(t)) = (self.signals.front(), t) {
+            if t < at {
+                break;
+            }
+            self.signals.pop_front();
+            let (process, sig, cont) = match kind {
+                FaultKind::Kill { process } => (process, libc::SIGKILL, None),
+                FaultKind::Stop {
+                    process,
+                    duration_s,
+                } => (process, libc::SIGSTOP, Some(duration_s)),
+                _ => continue,
+            };
+            let Some(pid) = procs
+                .iter()
+                .find(|p| p.process == process)
+                .and_then(|p| p.child.as_ref())
+                .map(|c| c.id() as i32)
+            else {
+                tracing::warn!("fault at {at} s: {} is not running", process.name());
+                continue;
+            };
+            tracing::warn!(
+                "t = {t:.2} s: fault injected: {} of {}",
+                if cont.is_some() { "SIGSTOP" } else { "SIGKILL" },
+                process.name()
+            );
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(pid, sig);
+            }
+            if let Some(d) = cont {
+                self.stopped
+                    .push((pid, Instant::now() + Duration::from_secs_f64(d)));
+            }
+        }
         while let (Some(&(at, kind)), Some(t)) = (self.loads.front(), t) {
             if t < at {
                 break;
