@@ -1138,7 +1138,7 @@ mod tests {
         }
         let off_at = off_at.expect("landed");
         assert!(
-            off_at >= 4000 + 1000 && off_at < 4000 + 3000,
+            (4000 + 1000..4000 + 3000).contains(&off_at),
             "motors off {} s after the touchdown",
             (off_at - 4000) as f64 * 1e-3
         );

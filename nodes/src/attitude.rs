@@ -59,8 +59,7 @@ struct OwnClock {
     last_k: Option<u64>,
 }
 
-/// Lockstep: how late the own clock starts after the chain is found broken (two looks).
-const CLOCK_LAG: Duration = Duration::from_millis(20);
+use crate::CLOCK_LAG;
 
 impl OwnClock {
     fn new(d: &Deployment, n_att: u64, dt_ns: u64) -> Self {

@@ -67,6 +67,15 @@ pub const HEALTH_PERIOD: Duration = Duration::from_millis(100);
 /// is still whole ([`Chain::broken`]): a healthy chain answers within microseconds, a few
 /// milliseconds on a loaded machine.
 pub const LOOK_AFTER: Duration = Duration::from_millis(50);
+/// Lockstep: how late the attitude loop's own clock starts after it found the chain broken
+/// (two of [`wait_input`]'s 10 ms looks), so that its steps lag the plant's.
+pub const CLOCK_LAG: Duration = Duration::from_millis(20);
+/// Lockstep: from the plant giving up on the chain to the attitude loop's own clock serving
+/// it — the attitude loop looks [`LOOK_AFTER`] later at most, one 10 ms look more, then
+/// [`CLOCK_LAG`]. Simulated time does not wait for that bookkeeping (a real attitude loop
+/// never pauses: it flies blind at its next period), so the ESCs hold the last command that
+/// long before their timeout counts — unless the attitude loop itself is what is gone.
+pub const LOCKSTEP_HANDOVER: Duration = Duration::from_millis(50 + 10 + 20);
 /// Lockstep: the longest a consumer waits on a chain that looks whole (every process live and
 /// running) before it flies on without its input: a process that hangs.
 pub const PATIENCE: Duration = STALL;

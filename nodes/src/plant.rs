@@ -117,6 +117,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                             Waited::GaveUp(why) => {
                                 waiting = false;
                                 health.stats.miss();
+                                if !why.starts_with(Process::AttitudeControl.name()) {
+                                    // The attitude loop lives and runs on its own clock
+                                    // soon (`crate::LOCKSTEP_HANDOVER`): the ESCs hold.
+                                    let n =
+                                        crate::LOCKSTEP_HANDOVER.as_nanos() as u64 / sched.dt_ns;
+                                    esc.good_command(k + n);
+                                }
                                 tracing::warn!(
                                     "step {k}: no actuator command ({why}); the ESCs' timeout flies, paced on the clock"
                                 );
