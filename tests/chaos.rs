@@ -97,9 +97,17 @@ fn the_smoke_campaign_recovers_or_lands_every_case_and_leaves_nothing() {
     // Detection within 3 periods of the consumer's loop (lockstep) for every case: the
     // attitude loop's for the chain's processes (it notices first), and at most the
     // position loop's (4 ms) for a frozen estimate position control also sees.
+    // A lost estimator is the exception: in lockstep simulated time stands still until the
+    // attitude loop finds the chain broken and starts its own clock, and the plant sees its
+    // failsafe only then — within nodes::LOCKSTEP_HANDOVER (80 ms), while the ESCs hold.
     for c in &cases {
         let d = field(c, "detected_after_s").as_f64().expect("noticed");
-        assert!(d <= 3.0 * 0.004 + 1e-9, "{c}");
+        let bound = if field(c, "process") == "estimator" {
+            nodes::LOCKSTEP_HANDOVER.as_secs_f64()
+        } else {
+            3.0 * 0.004
+        };
+        assert!(d <= bound + 1e-9, "{c}");
     }
     assert!(stdout.contains("| kill position_control |"), "{stdout}");
 }

@@ -1005,6 +1005,28 @@ impl FaultTracker {
         if k < self.fault_k {
             return;
         }
+        self.step_inner(k, error, mode, height, on_ground, touchdown_vz);
+    }
+
+    /// A producer's failsafe left nominal at its own step `k` (the attitude loop's, carried
+    /// in its command's seq): the detection counts from there, not from when the plant got
+    /// the command (in lockstep the attitude loop's own clock serves the plant only after the
+    /// chain was found broken; its failsafe acted at its step all the same).
+    pub fn noticed_at(&mut self, k: u64) {
+        if k >= self.fault_k && self.report.detected_after_s.is_none() {
+            self.report.detected_after_s = Some((k - self.fault_k) as f64 * self.dt);
+        }
+    }
+
+    fn step_inner(
+        &mut self,
+        k: u64,
+        error: &Vector3<f64>,
+        mode: Mode,
+        height: f64,
+        on_ground: bool,
+        touchdown_vz: f64,
+    ) {
         let t = (k - self.fault_k) as f64 * self.dt;
         self.end_k = k;
         let r = &mut self.report;

@@ -234,6 +234,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     esc.good_command(k);
                     held = c;
                     att_mode = Failsafe::from_index(mode).unwrap_or(Failsafe::Nominal);
+                    if att_mode != Failsafe::Nominal {
+                        if let Some(t) = tracker.as_mut() {
+                            t.noticed_at(s.seq.min(k));
+                        }
+                    }
                     if !waiting && d.mode == Mode::Lockstep && att_mode < Failsafe::Hold {
                         waiting = true;
                         tracing::info!("step {k}: the chain answers again (its step {})", s.seq);
