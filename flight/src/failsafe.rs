@@ -149,7 +149,8 @@ pub const MAX_ACCEL_M_S2: f64 = 4.0 * G;
 /// [m/s].
 pub const JUMP_MARGIN_M: f64 = 0.2;
 pub const JUMP_MARGIN_M_S: f64 = 2.0;
-/// Samples in a row bit-for-bit equal = a stuck estimate (while airborne).
+/// Samples in a row bit-for-bit equal = a stuck estimate (while airborne and moving: see
+/// [`StateCheck`]).
 pub const STUCK_SAMPLES: u32 = 3;
 
 /// A tilt beyond the limit that the attitude loop could not level within this long stops
@@ -301,6 +302,8 @@ pub struct StateCheck {
     good: Option<(u64, State)>,
     prev_raw: Option<State>,
     same: u32,
+    /// The timestamp of the first sample of the current run of equal ones.
+    same_since_ns: u64,
     pub refused: u64,
 }
 
@@ -353,10 +356,20 @@ impl StateCheck {
         if finite {
             let same = self.prev_raw.is_some_and(|p| bits_equal(&p, x));
             self.same = if same { self.same + 1 } else { 0 };
+            if !same {
+                self.same_since_ns = timestamp_ns;
+            }
             self.prev_raw = Some(*x);
         }
         self.order.check(seq, timestamp_ns, finite)?;
-        if self.same + 1 >= STUCK_SAMPLES && -x.p.z > 0.05 {
+        // Stuck: the same bits while the estimate's own velocity or rate says the position or
+        // the attitude should have moved by more than a few of its last bits over the run.
+        // A vehicle at an exact equilibrium (a perfect simulation's hover: v and ω zero, or
+        // too small to move p in f64) is consistent with itself and is not refused; a frozen
+        // estimator of a vehicle in motion, however slow, is.
+        let held_s = timestamp_ns.saturating_sub(self.same_since_ns) as f64 * 1e-9;
+        let moves = (x.v.norm() + x.w.norm()) * held_s > 4.0 * f64::EPSILON * x.p.norm().max(1.0);
+        if self.same + 1 >= STUCK_SAMPLES && -x.p.z > 0.05 && moves {
             return Err(Refusal::Stuck);
         }
         if let Some((t0, g)) = self.good {
@@ -1107,6 +1120,22 @@ pub fn outcome(r: &FaultReport) -> &'static str {
 mod tests {
     use super::*;
 
+    #[test]
+    fn a_frozen_estimate_in_motion_is_stuck_and_an_exact_equilibrium_is_not() {
+        let at = |v: f64| State {
+            v: Vector3::new(v, 0.0, 0.0),
+            ..State::at_rest(Vector3::new(0.0, 0.0, -2.0))
+        };
+        for (v, stuck) in [(0.0, false), (1e-20, false), (1e-3, true)] {
+            let mut c = StateCheck::default();
+            let x = at(v);
+            let refused = (0..10u64)
+                .filter(|&k| c.check(k, 1_000_000 * (k + 1), &x).is_err())
+                .count();
+            assert_eq!(refused > 0, stuck, "v = {v}: {refused} refused");
+        }
+    }
+
     fn hover_state(z: f64, vz: f64) -> State {
         State {
             p: Vector3::new(0.0, 0.0, z),
@@ -1371,7 +1400,8 @@ mod tests {
     fn implausible_states_are_refused() {
         let mut c = StateCheck::default();
         let ms = 1_000_000;
-        let x = hover_state(-2.0, 0.0);
+        // Hovering, sinking at 1 cm/s (a frozen estimate of it should have moved).
+        let x = hover_state(-2.0, 0.01);
         assert!(c.check(1, ms, &x).is_ok());
         let mut nan = x;
         nan.v.x = f64::NAN;
@@ -1384,7 +1414,7 @@ mod tests {
         let mut moved = x;
         moved.p.x += 1e-4;
         assert!(c.check(5, 5 * ms, &moved).is_ok(), "a small, possible move");
-        // Bit-for-bit the same three times while airborne.
+        // Bit-for-bit the same three times while airborne and moving.
         assert!(c.check(6, 6 * ms, &moved).is_ok());
         assert_eq!(c.check(7, 7 * ms, &moved), Err(Refusal::Stuck));
         // On the ground a still state is a still vehicle.

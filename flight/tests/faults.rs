@@ -21,6 +21,11 @@ fn flown(extra: &str) -> (Flown, FaultReport) {
     (f, r)
 }
 
+/// The attitude loop's period of the tests' flights [s] (the default rates).
+fn attitude_period() -> f64 {
+    1.0 / scenario("").rates.attitude_hz as f64
+}
+
 fn first(f: &Flown, who: &str, to: Mode) -> Option<f64> {
     f.transitions
         .iter()
@@ -60,15 +65,17 @@ fn the_faulted_chain_with_nothing_injected_flies_exactly_the_plain_flight() {
 
 #[test]
 fn lost_position_setpoints_hold_within_three_attitude_periods_and_recover() {
-    // Every thrust_vector_sp lost for 0.5 s at 4 s (plant 1 kHz, attitude 250 Hz, position
-    // 100 Hz by default).
+    // Every thrust_vector_sp lost for 0.5 s at 4 s (plant and attitude 1 kHz, position
+    // 250 Hz by default): noticed within 3 of the attitude loop's periods of the due time
+    // of the first setpoint that did not come (README: "within 3 of its own periods").
+    let att = attitude_period();
     let (f, r) = flown(
         "[[faults]]\nat_s = 4.0\nkind = \"drop\"\ntopic = \"thrust_vector_sp\"\nrate = 1.0\nduration_s = 0.5\n",
     );
     let hold = first(&f, "attitude_control", Mode::Hold).expect("held");
     // The first setpoint that did not come was due at 4.0 s.
     assert!(
-        hold > 4.0 && hold <= 4.0 + 3.0 * 0.004 + 1e-9,
+        hold > 4.0 && hold <= 4.0 + 3.0 * att + 1e-9,
         "hold at {hold}"
     );
     assert_eq!(outcome(&r), "recovered", "{r:?}");
@@ -105,8 +112,9 @@ fn lost_actuator_commands_stop_the_rotors_within_three_attitude_periods() {
     let (f, r) = flown(
         "[[faults]]\nat_s = 4.0\nkind = \"drop\"\ntopic = \"actuator\"\nrate = 1.0\nduration_s = 0.1\n",
     );
+    let att = attitude_period();
     let off = first(&f, "hil_bridge", Mode::MotorsOff).expect("rotors stopped");
-    assert!(off > 4.0 && off <= 4.0 + 3.0 * 0.004 + 1e-9, "{off}");
+    assert!(off > 4.0 && off <= 4.0 + 3.0 * att + 1e-9, "{off}");
     let back = f
         .transitions
         .iter()
@@ -115,7 +123,7 @@ fn lost_actuator_commands_stop_the_rotors_within_three_attitude_periods() {
         .unwrap();
     assert!((back - 4.1).abs() < 0.005, "commands back at 4.1 s: {back}");
     assert!(
-        r.motors_off_after_s.is_some_and(|t| t <= 0.012 + 1e-9),
+        r.motors_off_after_s.is_some_and(|t| t <= 3.0 * att + 1e-9),
         "{r:?}"
     );
     // 0.1 s without thrust from 2 m: it drops and comes back.

@@ -134,3 +134,65 @@ fn a_change_with_no_position_control_running_is_refused_and_not_sent() {
     drop(procs);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The pid of `process` in `instance`.
+fn pid_of(instance: &str, process: &str) -> i32 {
+    ipc::Bus::live_nodes(instance)
+        .unwrap()
+        .into_iter()
+        .find(|(n, _)| n == process)
+        .and_then(|(_, p)| p)
+        .unwrap_or_else(|| panic!("{process} is not running"))
+}
+
+/// A request whose deadline passes while position_control is stopped (SIGSTOP) is answered
+/// "not in time" and never applied when position_control runs again: the next change's
+/// answer, which carries all the law's applied gains, still has the old kp.
+#[test]
+fn a_request_whose_deadline_passed_is_never_applied() {
+    let (stack, port) = common::start("gldl");
+    common::ready(port);
+    let pid = pid_of(stack.instance(), "position_control");
+    unsafe {
+        libc::kill(pid, libc::SIGSTOP);
+    }
+    let o = gcs(port, &["gains", "set", "PID", "kp=6"]);
+    unsafe {
+        libc::kill(pid, libc::SIGCONT);
+    }
+    assert!(
+        !o.status.success(),
+        "answered while position_control was stopped"
+    );
+    let o = gcs(port, &["gains", "set", "PID", "kd=5.5"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = json(&o);
+    assert_eq!(v["applied"]["kd"], 5.5, "{v}");
+    assert_eq!(v["applied"]["kp"], 5.0, "the expired kp=6 was applied: {v}");
+    let v = json(&gcs(port, &["gains", "get", "PID"]));
+    assert_eq!(v["gains"]["kp"], 5.0, "{v}");
+}
+
+/// The ground link's view of the gains follows position_control's answers, scripted
+/// `[[changes]]` included: `gains get` shows the scripted gains under the new version.
+#[test]
+fn gains_get_shows_the_scripted_changes() {
+    let (_stack, port) = common::start_with(
+        "glsc",
+        "realtime",
+        "law = \"PID\"\nduration_s = 120.0\ntrajectory = { kind = \"hover\" }\n\
+         [[changes]]\nat_s = 1.0\ngains = { kp = 7.0 }\n",
+        None,
+    );
+    common::ready(port);
+    let mut last = serde_json::Value::Null;
+    common::wait_until(
+        "the scripted kp = 7 in gains get",
+        std::time::Duration::from_secs(30),
+        || {
+            last = json(&gcs(port, &["gains", "get", "PID"]));
+            last["gains"]["kp"] == 7.0
+        },
+    );
+    assert!(last["version"].as_u64().unwrap() >= 1, "{last}");
+}

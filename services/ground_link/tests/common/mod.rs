@@ -18,6 +18,13 @@ pub struct Stack {
     dir: PathBuf,
 }
 
+impl Stack {
+    /// The stack's iceoryx2 instance (for `ipc::Bus::live_nodes`).
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+}
+
 impl Drop for Stack {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
