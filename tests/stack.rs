@@ -969,6 +969,8 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
             };
             g
         },
+        // Applied only before this (a request without one is refused naming deadline_ns).
+        deadline_ns: shared_types::monotonic_ns() + 30_000_000_000,
         ..Default::default()
     };
     let mut results = bus
@@ -986,8 +988,21 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
     gains.send(req("kd", f64::NAN, 7)).unwrap();
     gains.send(req("kq", 1.0, 8)).unwrap();
     gains.send(req("kp", 6.0, 9)).unwrap();
+    // No deadline, and one already past: refused naming deadline_ns, and expired.
+    gains
+        .send(shared_types::GainsRequest {
+            deadline_ns: shared_types::DEADLINE_MISSING,
+            ..req("kp", 7.0, 10)
+        })
+        .unwrap();
+    gains
+        .send(shared_types::GainsRequest {
+            deadline_ns: shared_types::monotonic_ns() - 1,
+            ..req("kp", 8.0, 11)
+        })
+        .unwrap();
     let mut answers = Vec::new();
-    while answers.len() < 3 {
+    while answers.len() < 5 {
         match results.wait_next(Duration::from_secs(10)).unwrap() {
             ipc::Received::Message(r) => answers.push(r),
             other => panic!("no change result: {other:?}"),
@@ -1009,12 +1024,24 @@ fn bad_payloads_are_refused_by_the_consumer_and_counted_in_health() {
         .find(|g| shared_types::text(&g.name) == "kp")
         .map(|g| g.value);
     assert_eq!(kp, Some(6.0), "the applied gains are echoed");
+    assert_eq!(answers[3].accepted, shared_types::CHANGE_REFUSED);
+    assert!(
+        shared_types::text(&answers[3].reason).starts_with("deadline_ns: missing"),
+        "{}",
+        shared_types::text(&answers[3].reason)
+    );
+    assert_eq!(answers[4].accepted, shared_types::CHANGE_EXPIRED);
+    assert_eq!(answers[4].version, 1, "nothing applied after the kp = 6");
     let h = g.health(
         shared_types::Process::PositionControl,
         Duration::from_secs(10),
-        |h| h.changes_refused >= 2 && h.changes_applied >= 1,
+        |h| h.changes_refused >= 4 && h.changes_applied >= 1,
     );
-    assert!(shared_types::text(&h.last_refusal).contains("kq"));
+    assert!(
+        shared_types::text(&h.last_refusal).contains("expired"),
+        "{}",
+        shared_types::text(&h.last_refusal)
+    );
     let a = g.health(
         shared_types::Process::AttitudeControl,
         Duration::from_secs(10),

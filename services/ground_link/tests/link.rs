@@ -156,13 +156,25 @@ fn a_request_whose_deadline_passed_is_never_applied() {
     unsafe {
         libc::kill(pid, libc::SIGSTOP);
     }
-    let o = gcs(port, &["gains", "set", "PID", "kp=6"]);
+    // gcs waits longer than the ground link's answer timeout (3 s) and its grace: the answer
+    // is the ground link's "not in time", given after the deadline passed.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gcs"))
+        .args([
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--vehicle",
+            "t1",
+        ])
+        .args(["--timeout", "8", "gains", "set", "PID", "kp=6"])
+        .output()
+        .unwrap();
     unsafe {
         libc::kill(pid, libc::SIGCONT);
     }
+    let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success(),
-        "answered while position_control was stopped"
+        !o.status.success() && err.contains("did not answer in time"),
+        "answered while position_control was stopped: {err}"
     );
     let o = gcs(port, &["gains", "set", "PID", "kd=5.5"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -181,7 +193,7 @@ fn gains_get_shows_the_scripted_changes() {
         "glsc",
         "realtime",
         "law = \"PID\"\nduration_s = 120.0\ntrajectory = { kind = \"hover\" }\n\
-         [[changes]]\nat_s = 1.0\ngains = { kp = 7.0 }\n",
+         [[flight.changes]]\nat_s = 1.0\ngains = { kp = 7.0 }\n",
         None,
     );
     common::ready(port);

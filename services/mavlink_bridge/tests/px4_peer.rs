@@ -791,6 +791,13 @@ fn px4_leaving_offboard_stops_the_stream_and_ends_the_judged_flight() {
         return;
     };
     let left = r["left_offboard_at"].as_f64().expect("left offboard");
+    let last = f64s(&r["setpoint_times"])
+        .into_iter()
+        .fold(0.0f64, f64::max);
+    eprintln!(
+        "left offboard: last setpoint {:.3} s after PX4's heartbeat said POSCTL",
+        last - left
+    );
     assert!(
         log.contains("handed over to PX4: PX4 left offboard for POSCTL"),
         "{log}"

@@ -473,6 +473,7 @@ fn run(cli: Cli) -> Result<()> {
     let key = |s: &str| format!("quadstack/{vehicle}/{s}");
     let timeout = Duration::from_secs_f64(cli.timeout);
     let query = |suffix: &str, body: Option<Value>| -> Result<Value> {
+        let body_sent = body.is_some();
         // Commands: reliable, express, above telemetry (the reply carries the query's QoS).
         let replies = client::query(
             &session,
@@ -482,8 +483,19 @@ fn run(cli: Cli) -> Result<()> {
             true,
         )?;
         let Ok(r) = replies.recv() else {
+            // A change the vehicle received may still be applied until its deadline (the
+            // ground link's answer timeout, ground_link::ANSWER_TIMEOUT): say so when this
+            // wait was shorter.
+            let late = if body_sent && timeout < ground_link::ANSWER_TIMEOUT {
+                format!(
+                    "; the vehicle may still apply the change until its {:?} deadline (`gains get` or `law get` tells)",
+                    ground_link::ANSWER_TIMEOUT
+                )
+            } else {
+                String::new()
+            };
             bail!(
-                "no answer from vehicle `{}` on {suffix} within {timeout:?}",
+                "no answer from vehicle `{}` on {suffix} within {timeout:?}{late}",
                 vehicle
             );
         };
