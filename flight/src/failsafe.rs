@@ -302,8 +302,8 @@ pub struct StateCheck {
     good: Option<(u64, State)>,
     prev_raw: Option<State>,
     same: u32,
-    /// The timestamp of the first sample of the current run of equal ones.
-    same_since_ns: u64,
+    /// The timestamp of the previous sample checked.
+    prev_ts_ns: u64,
     pub refused: u64,
 }
 
@@ -356,19 +356,18 @@ impl StateCheck {
         if finite {
             let same = self.prev_raw.is_some_and(|p| bits_equal(&p, x));
             self.same = if same { self.same + 1 } else { 0 };
-            if !same {
-                self.same_since_ns = timestamp_ns;
-            }
             self.prev_raw = Some(*x);
         }
+        let prev_ts_ns = std::mem::replace(&mut self.prev_ts_ns, timestamp_ns);
         self.order.check(seq, timestamp_ns, finite)?;
         // Stuck: the same bits while the estimate's own velocity or rate says the position or
-        // the attitude should have moved by more than a few of its last bits over the run.
-        // A vehicle at an exact equilibrium (a perfect simulation's hover: v and ω zero, or
-        // too small to move p in f64) is consistent with itself and is not refused; a frozen
-        // estimator of a vehicle in motion, however slow, is.
-        let held_s = timestamp_ns.saturating_sub(self.same_since_ns) as f64 * 1e-9;
-        let moves = (x.v.norm() + x.w.norm()) * held_s > 4.0 * f64::EPSILON * x.p.norm().max(1.0);
+        // the attitude should have moved. Per sample, an increment under half a unit in the
+        // last place of p (or of q's unit components) is rounded away: a vehicle at an exact
+        // equilibrium (a perfect simulation's hover: v and ω zero, or too small to move p in
+        // f64) is consistent with itself and is not refused; a frozen estimator of a vehicle
+        // in motion, however slow, is.
+        let step_s = timestamp_ns.saturating_sub(prev_ts_ns) as f64 * 1e-9;
+        let moves = (x.v.norm() + x.w.norm()) * step_s > 2.0 * f64::EPSILON * x.p.norm().max(1.0);
         if self.same + 1 >= STUCK_SAMPLES && -x.p.z > 0.05 && moves {
             return Err(Refusal::Stuck);
         }
