@@ -783,13 +783,61 @@ fn an_ekf_reset_is_re_anchored_and_the_flight_runs_to_its_landing() {
 
 #[test]
 fn px4_leaving_offboard_stops_the_stream_and_ends_the_judged_flight() {
-    let Some((r, log)) = fly_fault(
-        "px4_leaving_offboard_stops_the_stream_and_ends_the_judged_flight",
-        "mbo",
-        "leave-offboard",
-    ) else {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python("px4_leaving_offboard_stops_the_stream_and_ends_the_judged_flight")
+    else {
         return;
     };
+    let port = udp_port();
+    let zport = udp_port();
+    let mut f = fly(
+        "mbo",
+        &format!("udpin:127.0.0.1:{port}"),
+        Some(zport),
+        "offboard = true\narm = true\nhover_thrust = 0.5",
+        "law = \"PID\"\nduration_s = 14.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &[
+                "--fault",
+                "leave-offboard",
+                "--fault-at",
+                "5",
+                "--duration",
+                "26",
+            ],
+        ),
+    );
+    // The operator hears it: the bridge's health over the ground link carries the hand-over
+    // (`watch --raw` ends after --count messages; coreutils' timeout bounds it should the
+    // telemetry end first).
+    f.wait_log("handed over to PX4", Duration::from_secs(45));
+    let o = Command::new("timeout")
+        .arg("8")
+        .arg(quadstack().with_file_name("gcs"))
+        .args([
+            "--connect",
+            &format!("tcp/127.0.0.1:{zport}"),
+            "--vehicle",
+            "t1",
+        ])
+        .args(["watch", "--raw", "--count", "5000"])
+        .output()
+        .unwrap();
+    let heard = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        heard.contains("handed over to PX4: PX4 left offboard for POSCTL"),
+        "the ground link's health telemetry: {}",
+        heard
+            .lines()
+            .filter(|l| l.contains("mavlink_bridge"))
+            .take(5)
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    f.wait_all(Duration::from_secs(60));
+    let (r, log) = (f.report(), f.log());
     let left = r["left_offboard_at"].as_f64().expect("left offboard");
     let last = f64s(&r["setpoint_times"])
         .into_iter()

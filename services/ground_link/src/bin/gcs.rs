@@ -357,6 +357,9 @@ fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
                 "deadline_misses": h.deadline_misses, "rejected_inputs": h.rejected_inputs,
                 "rss_kib": h.rss_kib, "changes_applied": h.changes_applied,
                 "changes_refused": h.changes_refused,
+                "failsafe": flight::failsafe::Mode::name_of(h.failsafe),
+                // The last refusal, or the MAVLink bridge's hand-over to PX4 and why.
+                "last_refusal": shared_types::text(&h.last_refusal),
             }])
         }
         _ => return None,
