@@ -188,18 +188,6 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         Ok(()) => {
                             failsafe.good_state(at);
                             x = s.value;
-                            if clock.clocked {
-                                // Lockstep: a good state again, the chain answers: off the
-                                // own clock at once. Left on it, its steps (due 1 step after
-                                // each state's arrival) would pre-empt the state's own steps
-                                // whenever the next state came a few ms late, and fly them
-                                // without it (degraded, blind for a step).
-                                clock.clocked = false;
-                                tracing::info!(
-                                    "state {}: a good state again; the attitude loop off its own clock",
-                                    s.seq
-                                );
-                            }
                         }
                         Err(r) => {
                             health.last_refusal =
