@@ -263,6 +263,10 @@ pub fn describe(f: &flight::faults::Fault) -> String {
             process,
             duration_s,
         } => format!("stop {} {duration_s} s", process.name()),
+        K::Hang {
+            process,
+            duration_s,
+        } => format!("hang {} {duration_s} s", process.name()),
         K::Delay {
             topic, latency_s, ..
         } => format!("delay {} {:.0} ms", topic.name(), latency_s * 1e3),

@@ -38,20 +38,17 @@ fn the_smoke_campaign_recovers_or_lands_every_case_and_leaves_nothing() {
         campaign.to_str().unwrap(),
         "--json",
         json.to_str().unwrap(),
+        "--check",
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stdout}\n{stderr}");
     let cases: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(cases.len(), 8, "{stdout}");
+    assert_eq!(cases.len(), 9, "{stdout}");
     for c in &cases {
         let o = field(c, "outcome").as_str().unwrap();
-        // A restarted estimator's case is asserted below (see there: its outcome is not
-        // yet "recovered" in every lockstep run).
-        if field(c, "process") != "estimator" {
-            assert!(o == "recovered" || o == "landed", "{c}\n{stderr}");
-        }
+        assert!(o == "recovered" || o == "landed", "{c}\n{stderr}");
         assert_eq!(field(c, "leftover_resources"), 0, "{c}");
         for key in [
             "fault",
@@ -85,12 +82,16 @@ fn the_smoke_campaign_recovers_or_lands_every_case_and_leaves_nothing() {
     assert!(field(k, "max_deviation_m").as_f64().unwrap() <= 0.5, "{k}");
     // A killed or stopped estimator: the attitude loop flies the blind hold on its own clock
     // until the state is back — the rotors are never commanded off in the air.
-    // Not "recovered" in every run: after the restart the attitude loop misses a state now
-    // and then in lockstep (degraded, one step of blind land, nominal again), and a blip
-    // late in the flight leaves no "nominal for good" before its end — under investigation;
-    // the fall itself is what is asserted.
-    for f in ["kill estimator", "stop estimator 0.4 s"] {
+    // Recovered, and never a fall: no motors off in the air, the blind hold within 0.1 m.
+    // A hung estimator (alive and running, so the chain looks whole) too: the attitude loop
+    // starts its clock after nodes::PATIENCE without a state, while the ESCs hold.
+    for f in [
+        "kill estimator",
+        "stop estimator 0.4 s",
+        "hang estimator 3 s",
+    ] {
         let e = case(f);
+        assert_eq!(field(e, "outcome"), "recovered", "{e}");
         let h = field(e, "motors_off_height_m").as_f64();
         assert!(h.is_none(), "motors off in the air: {e}");
         let dev = field(e, "max_deviation_m").as_f64().unwrap();
@@ -134,6 +135,11 @@ fn campaigns_with_bad_entries_are_refused_naming_the_field() {
             "kind = \"kill\"\nprocess = \"ground_link\"\nat_s = 1.0",
             "cases[0].process",
             "does not run in this deployment",
+        ),
+        (
+            "kind = \"hang\"\nprocess = \"ground_link\"\nat_s = 1.0\nduration_s = 1.0",
+            "cases[0].process",
+            "a hang is raised by the process itself",
         ),
         (
             "kind = \"drop\"\ntopic = \"gains\"\nrate = 0.5\nat_s = 1.0\nduration_s = 1.0",

@@ -12,6 +12,11 @@
 //! process = "estimator"
 //! duration_s = 0.3
 //! [[faults]]
+//! at_s = 13.0
+//! kind = "hang"                 # alive and running, but answering nothing for duration_s
+//! process = "estimator"         # (a deadlock, a blocking call): the control processes only
+//! duration_s = 3.0
+//! [[faults]]
 //! at_s = 15.0
 //! kind = "drop"                 # or delay (latency_ms), corrupt (corrupt = ...), freeze
 //! topic = "thrust_vector_sp"
@@ -33,7 +38,7 @@
 //!   fault would show them;
 //! - **plant faults** (`imu_bias`, `gust`, `motor_loss`, `mass_step`) in the plant side
 //!   ([`crate::sim::PlantSide`]) at the first step at or after `at_s`;
-//! - **process faults** (`kill`, `stop`) and **load** (`cpu_hog`, `memory_pressure`) need the
+//! - **process faults** (`kill`, `stop`, `hang`) and **load** (`cpu_hog`, `memory_pressure`) need the
 //!   processes: the supervisor (`quadstack up`, `quadstack chaos`) injects them; the in-process
 //!   `sim` refuses them.
 //!
@@ -83,6 +88,9 @@ pub enum FaultKind {
     Kill { process: Process },
     /// SIGSTOP of a process, SIGCONT after `duration_s`.
     Stop { process: Process, duration_s: f64 },
+    /// The process takes no sample for `duration_s` while it lives and runs (a deadlock, a
+    /// blocking call): nothing outside it can tell but a wait. Raised by the process itself.
+    Hang { process: Process, duration_s: f64 },
     /// Every sample of `topic` reaches its consumers `latency_s` late.
     Delay {
         topic: Topic,
@@ -146,9 +154,10 @@ pub struct Fault {
 }
 
 /// The fault kinds by name, as written in `kind = "..."`.
-pub const KINDS: [&str; 12] = [
+pub const KINDS: [&str; 13] = [
     "kill",
     "stop",
+    "hang",
     "delay",
     "drop",
     "corrupt",
@@ -179,7 +188,7 @@ pub const FAULT_PROCESSES: [Process; 4] = [
     Process::GroundLink,
 ];
 
-/// The processes that raise a `kill` or `stop` on themselves at the fault's step (exact in
+/// The processes that raise a `kill`, `stop` or `hang` on themselves at the fault's step (exact in
 /// lockstep: `nodes::inject`); for the others of [`FAULT_PROCESSES`] (the ground link, which
 /// has no plant step) the supervisor raises it at the fault's flight time, read on `monitor`.
 pub const SELF_INJECTING: [Process; 3] = [
@@ -196,6 +205,7 @@ impl Fault {
         match self.kind {
             FaultKind::Kill { .. } => "kill",
             FaultKind::Stop { .. } => "stop",
+            FaultKind::Hang { .. } => "hang",
             FaultKind::Delay { .. } => "delay",
             FaultKind::Drop { .. } => "drop",
             FaultKind::Corrupt { .. } => "corrupt",
@@ -211,9 +221,9 @@ impl Fault {
 
     pub fn layer(&self) -> Layer {
         match self.kind {
-            FaultKind::Kill { process } | FaultKind::Stop { process, .. } => {
-                Layer::Process(process)
-            }
+            FaultKind::Kill { process }
+            | FaultKind::Stop { process, .. }
+            | FaultKind::Hang { process, .. } => Layer::Process(process),
             FaultKind::Delay { topic, .. }
             | FaultKind::Drop { topic, .. }
             | FaultKind::Corrupt { topic, .. }
@@ -230,6 +240,7 @@ impl Fault {
     pub fn duration_s(&self) -> f64 {
         match self.kind {
             FaultKind::Stop { duration_s, .. }
+            | FaultKind::Hang { duration_s, .. }
             | FaultKind::Delay { duration_s, .. }
             | FaultKind::Drop { duration_s, .. }
             | FaultKind::Corrupt { duration_s, .. }
@@ -268,6 +279,7 @@ fn fields_of(kind: &str) -> &'static [&'static str] {
     match kind {
         "kill" => &["process"],
         "stop" => &["process", "duration_s"],
+        "hang" => &["process", "duration_s"],
         "delay" => &["topic", "latency_ms", "duration_s"],
         "drop" => &["topic", "rate", "duration_s"],
         "corrupt" => &["topic", "corrupt", "duration_s"],
@@ -444,6 +456,23 @@ pub fn parse(entries: &[toml::Table], flight_s: f64) -> Result<Vec<Fault>, Field
                 process: e.process()?,
                 duration_s: e.duration(at_s, flight_s)?,
             },
+            "hang" => {
+                let process = e.process()?;
+                if !SELF_INJECTING.contains(&process) {
+                    return Err(e.err(
+                        "process",
+                        format!(
+                            "a hang is raised by the process itself; {} cannot (one of {})",
+                            process.name(),
+                            SELF_INJECTING.map(|p| p.name()).join(", ")
+                        ),
+                    ));
+                }
+                FaultKind::Hang {
+                    process,
+                    duration_s: e.duration(at_s, flight_s)?,
+                }
+            }
             "delay" => {
                 let ms = e.f64("latency_ms", None)?;
                 e.in_range("latency_ms", ms, 0.0, MAX_LATENCY_S * 1e3)?;

@@ -29,7 +29,7 @@ use shared_types::{
 use vehicle::ThrustVectorSp;
 
 use crate::inject::ProcessFaults;
-use crate::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, STALL};
+use crate::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, PATIENCE, STALL};
 
 /// The attitude loop's own clock: the steps at which it runs when no state comes.
 ///
@@ -57,6 +57,8 @@ struct OwnClock {
     clocked: bool,
     /// The last step run (on a state or on the clock).
     last_k: Option<u64>,
+    /// When the last step was run: the wait for the next state since.
+    ran_at: Option<Instant>,
 }
 
 use crate::CLOCK_LAG;
@@ -71,7 +73,14 @@ impl OwnClock {
             anchor: None,
             clocked: false,
             last_k: None,
+            ran_at: None,
         }
+    }
+
+    /// Step `k` is run now.
+    fn ran(&mut self, k: u64) {
+        self.last_k = Some(k);
+        self.ran_at = Some(Instant::now());
     }
 
     /// A state of step `k` arrived now.
@@ -109,7 +118,16 @@ impl OwnClock {
             // Before the first state nothing flies yet; with the plant gone the flight is
             // over (lockstep has no vehicle without it).
             self.anchor?;
-            let why = chain.broken()?;
+            // A process gone or stopped, or one that hangs: no state within PATIENCE from a
+            // chain that looks whole (the plant gives up on it then too, and its ESCs hold
+            // for LOCKSTEP_HANDOVER only: they must hear this clock).
+            let why = match chain.broken() {
+                Some(why) => why,
+                None if self.ran_at.is_some_and(|t| t.elapsed() >= PATIENCE) => {
+                    format!("nothing within {PATIENCE:?} from a chain that looks whole")
+                }
+                None => return None,
+            };
             if why.starts_with(Process::HilBridge.name()) {
                 return None;
             }
@@ -188,6 +206,19 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         Ok(()) => {
                             failsafe.good_state(at);
                             x = s.value;
+                            if clock.clocked && chain.broken().is_none() {
+                                // Lockstep: a good state from a chain that is whole again
+                                // (every process live and running: not the late state of
+                                // one still stopped) — off the own clock at once. Left on
+                                // it, its steps, paced on the wall clock, run ahead of the
+                                // plant that now waits for them, and every state comes for
+                                // a step already run.
+                                clock.clocked = false;
+                                tracing::info!(
+                                    "state {}: the chain answers again; the attitude loop off its own clock",
+                                    s.seq
+                                );
+                            }
                         }
                         Err(r) => {
                             health.last_refusal =
@@ -216,7 +247,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             },
             Received::Stop => break,
         };
-        clock.last_k = Some(k);
+        clock.ran(k);
         let position_step = sched.position_due(k);
         let received = if waiting && position_step && !on_clock && !clock.clocked {
             match wait_setpoint(&mut sp_in, &mut chain, k)? {
@@ -293,11 +324,6 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     failsafe.mode.name()
                 );
             }
-        }
-        if clock.clocked && !on_clock && failsafe.mode < Failsafe::Hold {
-            // The chain answers again (the plant waits for commands again at this mode).
-            clock.clocked = false;
-            tracing::info!("step {k}: states again; the attitude loop off its own clock");
         }
         let (out, mut cmd) = side.update(&x, &used);
         if failsafe.mode == Failsafe::MotorsOff {

@@ -1,5 +1,5 @@
 //! Process faults at an exact step: a process named by a `kill` or `stop` fault raises the
-//! signal itself when it takes the first sample at or past the fault's step, so a lockstep case
+//! signal itself (a `hang` sleeps: alive and running, answering nothing) when it takes the first sample at or past the fault's step, so a lockstep case
 //! replays identically (a SIGKILL raised is the kernel's SIGKILL: no handler, no clean-up, as
 //! from outside). The supervisor restarts a killed process and continues a stopped one after
 //! the fault's duration (`quadstack up`). A restarted process (`--restarts` > 0) does not
@@ -9,7 +9,7 @@ use flight::deployment::Deployment;
 use flight::faults::{fault_step, FaultKind};
 use shared_types::Process;
 
-/// The kill and stop faults of one process, by step.
+/// The kill, stop and hang faults of one process, by step.
 pub struct ProcessFaults {
     due: Vec<(u64, FaultKind)>,
 }
@@ -40,6 +40,11 @@ impl ProcessFaults {
                 return;
             }
             self.due.pop();
+            if let FaultKind::Hang { duration_s, .. } = kind {
+                tracing::warn!("step {k}: fault injected: hang for {duration_s} s");
+                std::thread::sleep(std::time::Duration::from_secs_f64(duration_s));
+                continue;
+            }
             let sig = match kind {
                 FaultKind::Kill { .. } => libc::SIGKILL,
                 FaultKind::Stop { .. } => libc::SIGSTOP,

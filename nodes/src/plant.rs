@@ -79,6 +79,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut waiting = true;
     let mut chain = crate::Chain::new(d, args, Process::HilBridge);
     let mut paced_from: Option<(Instant, u64)> = None;
+    // Lockstep: the newest command taken. One for a step ahead (the attitude loop's own clock
+    // runs ahead of a plant that follows it) answers that step too: waited for again, it
+    // would never come — the attitude loop answers each step once.
+    let mut ahead: Option<ActuatorCommand> = None;
     // Down after a failsafe landing: the judge has ended the judged flight.
     let mut down = false;
 
@@ -107,7 +111,10 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         match d.mode {
             Mode::Lockstep => {
                 if sched.attitude_due(k) {
-                    if waiting {
+                    if waiting && ahead.is_some_and(|a| a.seq >= k) {
+                        // Taken, checked and flown at the last step: it holds this one.
+                        esc.good_command(k);
+                    } else if waiting {
                         match crate::wait_input(&mut act_in, &mut chain, |m| m.seq >= k)? {
                             Waited::Got(a) => received = Some(a),
                             Waited::Stop => {
@@ -133,6 +140,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         received = act_in.latest()?;
                     }
                     if received.is_some() {
+                        ahead = received;
                         // The same step's rate setpoint was sent just before the command.
                         let r = if waiting {
                             match rate_in.wait_for(STALL, |m| m.seq >= k)? {
