@@ -23,6 +23,7 @@ pub mod faults;
 pub mod fuzz;
 pub mod hil;
 pub mod judge;
+pub mod margins;
 pub mod metrics;
 pub mod rules;
 pub mod scenario;

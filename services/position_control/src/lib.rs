@@ -13,6 +13,7 @@
 pub mod controller;
 pub mod gains;
 pub mod laws;
+pub mod linear;
 pub mod trajectory;
 
 use serde::{Deserialize, Serialize};

@@ -1,0 +1,385 @@
+//! Stability margins of a law's gains, from the closed loop that flies them: the law's linear
+//! map about hover ([`position_control::linear`]), the inner loop of eqs. (62) and (69) with
+//! its dω_d/dt first difference and low-pass, the rotors' first-order lag and the plant —
+//! sampled as the flight samples it (plant step dt; the law every `n_pos` steps and the inner
+//! loop every `n_att`, both on the state at the step's start, their commands held over it:
+//! `flight::schedule`).
+//!
+//! Per axis (x and y are the same loop: the laws share their gains, the inertia cancels) the
+//! model is linear and periodic over L = lcm(n_pos, n_att) steps; its monodromy matrix M (the
+//! product of the L step maps) decides stability: every eigenvalue inside the unit circle.
+//! The rightmost pole is s = ln λ / (L dt) of the eigenvalue λ of largest modulus.
+//!
+//! The margins are taken where every outer path crosses one scalar, the specific force the
+//! rotors make: p̈ = −k g θ (horizontal), δp̈_z = −k δ(T/m) (vertical). The gain margins are
+//! the k > 1 and k < 1 nearest 1 at which the loop loses stability (an integral law loses it
+//! at low gain too), the phase margin the least φ for which k = e^{−jφ} does — for a
+//! continuous, single-rate loop exactly the Nyquist margins; here their multirate kin. k is
+//! what a wrong mass or thrust estimate scales, so a gain margin of 2 is a thrust estimate
+//! wrong by 2× in either direction before the loop is lost.
+
+use nalgebra::{Complex, ComplexField, DMatrix, DVector};
+use position_control::linear::{Axis, LinearLaw};
+
+type C = Complex<f64>;
+
+/// The scalars the model is built in: real for the gain margins, complex for the phase.
+pub trait Field: ComplexField<RealField = f64> + Copy {
+    /// The eigenvalue of largest modulus (`None`: the decomposition did not converge).
+    fn dominant(m: DMatrix<Self>) -> Option<C>;
+}
+
+impl Field for f64 {
+    fn dominant(m: DMatrix<f64>) -> Option<C> {
+        let s = nalgebra::Schur::try_new(m, 1e-12, 10_000)?;
+        s.complex_eigenvalues()
+            .iter()
+            .copied()
+            .max_by(|a, b| a.norm().total_cmp(&b.norm()))
+    }
+}
+
+impl Field for C {
+    fn dominant(m: DMatrix<C>) -> Option<C> {
+        let s = nalgebra::Schur::try_new(m, 1e-12, 10_000)?;
+        s.eigenvalues()?
+            .iter()
+            .copied()
+            .max_by(|a, b| a.norm().total_cmp(&b.norm()))
+    }
+}
+
+/// The inner loop (eqs. 62 and 69) as the model needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Inner {
+    pub k3: f64,
+    pub k4: f64,
+    /// The cross-term weight c of eq. (62).
+    pub cross_term_weight: f64,
+    /// The dω_d/dt low-pass cut-off [Hz]; 0: the term is left out.
+    pub omega_d_dot_lp_hz: f64,
+}
+
+/// The plant about hover, one axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisPlant {
+    /// Horizontal: linear drag on the velocity [1/s] (4 Ω_h c_d/m with rotor drag; 0 without).
+    pub drag_per_s: f64,
+    /// The rotors' time constant [s]; `None`: ideal actuators (the command acts at once).
+    pub tau_s: Option<f64>,
+    /// What the commanded torque or thrust makes of itself: horizontal 1/k̂ (the believed
+    /// thrust coefficient's error), vertical b = m̂/(k̂ m) (δ(T/m) per δ(T_d/m̂)).
+    pub gain: f64,
+}
+
+/// One axis's closed loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AxisLoop {
+    pub axis: Axis,
+    pub law: LinearLaw,
+    pub inner: Inner,
+    pub plant: AxisPlant,
+    /// Plant step [s].
+    pub dt: f64,
+    pub n_pos: u64,
+    pub n_att: u64,
+}
+
+/// The margins of one axis (module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisMargins {
+    /// The loop as flown (k = 1) is stable.
+    pub stable: bool,
+    /// The least k > 1 that loses stability (`None`: none up to [`SCAN_MAX`]).
+    pub gain_up: Option<f64>,
+    /// The greatest k < 1 that loses stability, as its inverse 1/k (`None`: none down to
+    /// 1/[`SCAN_MAX`]).
+    pub gain_down: Option<f64>,
+    /// The least phase lag at the edge that loses stability [deg] (`None`: none to 180°).
+    pub phase_deg: Option<f64>,
+    /// The rightmost closed-loop pole, continuous equivalent [1/s].
+    pub pole: C,
+}
+
+impl AxisMargins {
+    /// The gain margin: the smaller of the two directions (∞ if neither).
+    pub fn gain(&self) -> f64 {
+        self.gain_up
+            .unwrap_or(f64::INFINITY)
+            .min(self.gain_down.unwrap_or(f64::INFINITY))
+    }
+    /// The phase margin [deg] (∞ if none).
+    pub fn phase(&self) -> f64 {
+        self.phase_deg.unwrap_or(f64::INFINITY)
+    }
+}
+
+/// The gain range the margins are looked for in (k up to this, down to its inverse).
+pub const SCAN_MAX: f64 = 100.0;
+
+/// Why a loop could not be evaluated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NotEvaluated(pub String);
+
+impl AxisLoop {
+    fn plant_states(&self) -> usize {
+        match (self.axis, self.plant.tau_s.is_some()) {
+            (Axis::Horizontal, true) => 5,
+            (Axis::Horizontal, false) => 4,
+            (Axis::Vertical, true) => 3,
+            (Axis::Vertical, false) => 2,
+        }
+    }
+
+    /// The plant's ZOH-discretised (Φ, Γ) over dt with k at the edge.
+    fn plant_step<T: Field>(&self, k: T) -> (DMatrix<T>, DVector<T>) {
+        let np = self.plant_states();
+        let mut m = DMatrix::<T>::zeros(np + 1, np + 1);
+        let one = T::one();
+        let r = |v: f64| T::from_real(v);
+        m[(0, 1)] = one;
+        match self.axis {
+            Axis::Horizontal => {
+                m[(1, 1)] = r(-self.plant.drag_per_s);
+                m[(1, 2)] = -k * r(vehicle::G);
+                m[(2, 3)] = one;
+                match self.plant.tau_s {
+                    Some(tau) => {
+                        m[(3, 4)] = one;
+                        m[(4, 4)] = r(-1.0 / tau);
+                        m[(4, np)] = r(self.plant.gain / tau);
+                    }
+                    None => m[(3, np)] = r(self.plant.gain),
+                }
+            }
+            Axis::Vertical => match self.plant.tau_s {
+                Some(tau) => {
+                    m[(1, 2)] = -k;
+                    m[(2, 2)] = r(-1.0 / tau);
+                    m[(2, np)] = r(self.plant.gain / tau);
+                }
+                None => m[(1, np)] = -k * r(self.plant.gain),
+            },
+        }
+        let e = (m * r(self.dt)).exp();
+        let phi = e.view((0, 0), (np, np)).into_owned();
+        let gamma = e.view((0, np), (np, 1)).column(0).into_owned();
+        (phi, gamma)
+    }
+
+    /// Indices: plant, law states, held law outputs, inner-loop states.
+    fn layout(&self) -> (usize, usize, usize, usize) {
+        let np = self.plant_states();
+        let nq = self.law.states();
+        let held = np + nq;
+        let n = match self.axis {
+            // θ_d, θ̇_d, χ; then ω_d of the last inner step, the low-passed dω_d/dt, α_c.
+            Axis::Horizontal => held + 6,
+            // δu_z.
+            Axis::Vertical => held + 1,
+        };
+        (np, nq, held, n)
+    }
+
+    /// The monodromy matrix over one period with k at the edge.
+    pub fn monodromy<T: Field>(&self, k: T) -> DMatrix<T> {
+        let (np, nq, held, n) = self.layout();
+        let r = |v: f64| T::from_real(v);
+        let (phi, gamma) = self.plant_step(k);
+        // y = (z1, ż1, z̈1) as rows over the state.
+        let mut y = DMatrix::<T>::zeros(3, n);
+        y[(0, 0)] = r(1.0);
+        y[(1, 1)] = r(1.0);
+        match self.axis {
+            Axis::Horizontal => {
+                y[(2, 2)] = -k * r(vehicle::G);
+                y[(2, 1)] = r(-self.plant.drag_per_s);
+            }
+            Axis::Vertical => match self.plant.tau_s {
+                Some(_) => y[(2, 2)] = -k,
+                None => y[(2, held)] = -k * r(self.plant.gain),
+            },
+        }
+        let cast = |m: &DMatrix<f64>| m.map(r);
+        let (a, b, c, d) = (
+            cast(&self.law.a),
+            cast(&self.law.b),
+            cast(&self.law.c),
+            cast(&self.law.d),
+        );
+        // The position update: q⁺ = A q + B y and the outputs C q + D y, from the old state.
+        let mut pos = DMatrix::<T>::identity(n, n);
+        if nq > 0 {
+            let mut q_rows = &b * &y;
+            for i in 0..nq {
+                for j in 0..nq {
+                    q_rows[(i, np + j)] += a[(i, j)];
+                }
+            }
+            pos.view_mut((np, 0), (nq, n)).copy_from(&q_rows);
+        }
+        let mut outs = &d * &y;
+        for i in 0..3 {
+            for j in 0..nq {
+                outs[(i, np + j)] += c[(i, j)];
+            }
+        }
+        let n_out = if self.axis == Axis::Horizontal { 3 } else { 1 };
+        pos.view_mut((held, 0), (n_out, n))
+            .copy_from(&outs.view((0, 0), (n_out, n)));
+        // The inner-loop update (horizontal): e = θ − θ_d, ω_d = θ̇_d − k3 e + c χ,
+        // f ← f + a ((ω_d − ω_d,prev)/dt_att − f), α_c = −e − k4 (ω − ω_d) + f.
+        let mut att = DMatrix::<T>::identity(n, n);
+        let input = if self.axis == Axis::Horizontal {
+            let g = self.inner;
+            let (td, tdd, chi, prev, f, ac) =
+                (held, held + 1, held + 2, held + 3, held + 4, held + 5);
+            let dt_att = self.n_att as f64 * self.dt;
+            let mut e = DVector::<T>::zeros(n);
+            e[2] = r(1.0);
+            e[td] = r(-1.0);
+            let mut wd = e.map(|v| v * r(-g.k3));
+            wd[tdd] += r(1.0);
+            wd[chi] += r(g.cross_term_weight);
+            let mut f_next = DVector::<T>::zeros(n);
+            if g.omega_d_dot_lp_hz > 0.0 {
+                let al = 1.0 - (-2.0 * std::f64::consts::PI * g.omega_d_dot_lp_hz * dt_att).exp();
+                f_next = wd.map(|v| v * r(al / dt_att));
+                f_next[prev] -= r(al / dt_att);
+                f_next[f] += r(1.0 - al);
+            }
+            let mut w = DVector::<T>::zeros(n);
+            w[3] = r(1.0);
+            let ac_next = -&e - (w - &wd).map(|v| v * r(g.k4)) + &f_next;
+            att.row_mut(prev).copy_from(&wd.transpose());
+            att.row_mut(f).copy_from(&f_next.transpose());
+            att.row_mut(ac).copy_from(&ac_next.transpose());
+            ac
+        } else {
+            held
+        };
+        // The plant step, its input held.
+        let mut step = DMatrix::<T>::identity(n, n);
+        step.view_mut((0, 0), (np, np)).copy_from(&phi);
+        for i in 0..np {
+            step[(i, input)] = gamma[i];
+        }
+        // The period's steps: the plant after the loops due at each.
+        let (n_pos, n_att) = (self.n_pos.max(1), self.n_att.max(1));
+        let period = lcm(n_pos, n_att);
+        let after_att = &step * &att;
+        let after_both = &after_att * &pos;
+        let after_pos = &step * &pos;
+        let mut m: Option<DMatrix<T>> = None;
+        for kk in 0..period {
+            let s = match (kk % n_pos == 0, kk % n_att == 0) {
+                (true, true) => &after_both,
+                (false, true) => &after_att,
+                (true, false) => &after_pos,
+                (false, false) => &step,
+            };
+            m = Some(match m {
+                None => s.clone(),
+                Some(m) => s * m,
+            });
+        }
+        m.unwrap_or_else(|| DMatrix::identity(n, n))
+    }
+
+    /// The eigenvalue of largest modulus of the monodromy with k at the edge.
+    pub fn dominant<T: Field>(&self, k: T) -> Result<C, NotEvaluated> {
+        let m = self.monodromy(k);
+        if m.iter().any(|v| !v.is_finite()) {
+            return Err(NotEvaluated("the loop's matrix is not finite".into()));
+        }
+        T::dominant(m).ok_or_else(|| NotEvaluated("its eigenvalues did not converge".into()))
+    }
+
+    fn period_s(&self) -> f64 {
+        lcm(self.n_pos.max(1), self.n_att.max(1)) as f64 * self.dt
+    }
+
+    fn stable_at<T: Field>(&self, k: T) -> Result<bool, NotEvaluated> {
+        Ok(self.dominant(k)?.norm() < 1.0 - 1e-12)
+    }
+
+    /// The margins (module docs): a scan, then a bisection to 1% (1° of phase).
+    pub fn margins(&self) -> Result<AxisMargins, NotEvaluated> {
+        let l = self.dominant(1.0)?;
+        let pole = l.ln() / C::new(self.period_s(), 0.0);
+        let stable = l.norm() < 1.0 - 1e-12;
+        if !stable {
+            return Ok(AxisMargins {
+                stable,
+                gain_up: Some(1.0),
+                gain_down: Some(1.0),
+                phase_deg: Some(0.0),
+                pole,
+            });
+        }
+        let up = self.edge(|x| x, 1.0, SCAN_MAX, true)?;
+        let down = self.edge(|x| 1.0 / x, 1.0, SCAN_MAX, true)?;
+        let phase = self.edge(
+            |deg: f64| C::from_polar(1.0, -deg.to_radians()),
+            0.0,
+            180.0,
+            false,
+        )?;
+        Ok(AxisMargins {
+            stable,
+            gain_up: up,
+            gain_down: down,
+            phase_deg: phase,
+            pole,
+        })
+    }
+
+    /// The least x in (from, to] with the loop unstable at k(x), stable at `from`: a scan
+    /// (geometric or linear) then bisection.
+    fn edge<T: Field>(
+        &self,
+        k: impl Fn(f64) -> T,
+        from: f64,
+        to: f64,
+        geometric: bool,
+    ) -> Result<Option<f64>, NotEvaluated> {
+        const STEPS: usize = 12;
+        let at = |i: usize| {
+            let t = i as f64 / STEPS as f64;
+            if geometric {
+                from * (to / from).powf(t)
+            } else {
+                from + (to - from) * t
+            }
+        };
+        let mut lo = from;
+        for i in 1..=STEPS {
+            let x = at(i);
+            if !self.stable_at(k(x))? {
+                let mut hi = x;
+                while (hi - lo) > 0.01 * hi.abs().max(1.0) {
+                    let mid = 0.5 * (lo + hi);
+                    if self.stable_at(k(mid))? {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                return Ok(Some(hi));
+            }
+            lo = x;
+        }
+        Ok(None)
+    }
+}
+
+fn lcm(a: u64, b: u64) -> u64 {
+    fn gcd(a: u64, b: u64) -> u64 {
+        if b == 0 {
+            a
+        } else {
+            gcd(b, a % b)
+        }
+    }
+    a / gcd(a, b) * b
+}

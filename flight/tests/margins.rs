@@ -1,0 +1,102 @@
+//! The closed-loop margins of every law's gains (`flight::margins` through
+//! `flight::rules::LoopModel::margins`): the model's limits against the textbook loop, and
+//! the shipped gains' margins.
+
+use std::path::Path;
+
+use flight::rules::LoopModel;
+use flight::scenario::Scenario;
+
+fn scenario(vehicle: &str, law: &str, extra: &str) -> Scenario {
+    let text = format!(
+        "vehicle = \"{vehicle}\"\nlaw = \"{law}\"\nduration_s = 20.0\nmass_estimate_ratio = 0.9\n\
+         trajectory = {{ kind = \"circular\", radius_m = 2.0, omega_rad_s = 0.5, altitude_m = 2.0 }}\n{extra}"
+    );
+    Scenario::from_toml_str(&text, Path::new("margins-test.toml")).unwrap()
+}
+
+/// The roots of a monic polynomial s^n + c[0] s^(n−1) + … + c[n−1] (companion matrix).
+fn roots(c: &[f64]) -> Vec<nalgebra::Complex<f64>> {
+    let n = c.len();
+    let mut m = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for (j, v) in c.iter().enumerate() {
+        m[(0, j)] = -v;
+    }
+    for i in 1..n {
+        m[(i, i - 1)] = 1.0;
+    }
+    m.complex_eigenvalues().iter().copied().collect()
+}
+
+fn rightmost(r: &[nalgebra::Complex<f64>]) -> f64 {
+    r.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// With ideal actuators, every loop at 4 kHz and a stiff inner loop, the sampled model's
+/// rightmost pole tends to the continuous outer loop's: for PID z⃛ + b kd z̈ + b kp ż + b ki z
+/// = 0 with b = m̂/m (the law's specific thrust over the one that holds the vehicle: 0.9
+/// here), for BS (s + k1)(s + k2)-like s² + b(k1+k2) s + b(k1+k2)k1, both axes. A sign error,
+/// a wrong gain at the edge or a misplaced delay moves it.
+#[test]
+fn the_sampled_model_tends_to_the_textbook_loop() {
+    let fast = "[plant]\nideal_actuators = true\ndrag = false\n[rates]\nplant_hz = 4000\n\
+                attitude_hz = 4000\nposition_hz = 4000\n[attitude_gains]\nk3 = 60.0\nk4 = 240.0\n\
+                cross_term_weight = 0.0\n";
+    let b = 0.9;
+    for (law, ideal) in [
+        ("PID", roots(&[b * 10.0, b * 5.0, b * 5.0])),
+        ("BS", roots(&[b * 7.0, b * 7.0])),
+    ] {
+        let s = scenario("iris", law, fast);
+        let m = LoopModel::of(&s).margins(&s.law).unwrap();
+        let want = rightmost(&ideal);
+        for (axis, got) in [("xy", m.xy.pole.re), ("z", m.z.pole.re)] {
+            assert!(
+                (got - want).abs() < 0.03 * want.abs(),
+                "{law} {axis}: model's rightmost pole {got:.4}, the textbook loop's {want:.4}"
+            );
+        }
+    }
+}
+
+/// Every shipped law (configs/gains/position.toml) on both vehicles, with the issue's 10%
+/// mass error: stable, a gain margin of at least 2 both ways and a phase margin of at least
+/// 30° on both axes.
+#[test]
+fn the_shipped_gains_have_margins_on_both_vehicles() {
+    for v in ["iris", "x500"] {
+        for law in [
+            "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
+        ] {
+            let s = scenario(v, law, "");
+            let m = LoopModel::of(&s).margins(&s.law).unwrap();
+            for (axis, a) in [("xy", m.xy), ("z", m.z)] {
+                assert!(
+                    a.stable && a.gain() >= 2.0 && a.phase() >= 30.0,
+                    "{v} {law} {axis}: {a:?}"
+                );
+            }
+        }
+    }
+}
+
+/// Gains the issue flew and lost are unstable or short of margin in the model; the one that
+/// flew well is not.
+#[test]
+fn gains_that_flew_badly_are_short_of_margin() {
+    let m = |law: &str, gain: &str| {
+        let s = scenario("iris", law, &format!("[gains]\n{gain}\n"));
+        LoopModel::of(&s).margins(&s.law).unwrap()
+    };
+    let kp400 = m("PID", "kp = 400.0");
+    assert!(!kp400.xy.stable && kp400.xy.pole.re > 0.0, "{kp400:?}");
+    let ism = m("ISM", "ki = 200.0");
+    assert!(!ism.z.stable, "{ism:?}");
+    let kp150 = m("PID", "kp = 150.0");
+    assert!(kp150.z.phase() < 30.0, "{kp150:?}");
+    let kp60 = m("PID", "kp = 60.0");
+    assert!(
+        kp60.xy.stable && kp60.z.stable && kp60.xy.gain() >= 2.0,
+        "{kp60:?}"
+    );
+}
