@@ -19,6 +19,7 @@ pub mod chaos;
 pub mod cli;
 pub mod compare;
 pub mod findings;
+pub mod gains;
 pub mod plots;
 pub mod record;
 pub mod replay;

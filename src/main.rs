@@ -39,6 +39,10 @@ enum Command {
     Sweep(SweepArgs),
     /// Optimise a law's gains over a campaign's draws (Nelder-Mead), validated on held-out draws.
     Tune(TuneArgs),
+    /// Every law's closed-loop stability margins (`check`), and the model checked against
+    /// flight (`sweep`).
+    #[command(subcommand)]
+    Gains(GainsCommand),
     /// The ground station over Zenoh: runs `gcs` of services/ground_link (built with
     /// `cargo build --release -p ground_link`), so this binary links no Zenoh.
     #[command(disable_help_flag = true)]
@@ -56,6 +60,48 @@ enum Command {
     /// keeps a CPU from idling (a deployment's `keep_awake`).
     #[command(hide = true)]
     Load { what: String, mib: Option<u64> },
+}
+
+#[derive(Subcommand)]
+enum GainsCommand {
+    /// Print each law's gain and phase margins and rightmost poles in the loop of a vehicle or a
+    /// deployment, and whether the rule book accepts its gains.
+    Check(GainsCheckArgs),
+    /// Raise each law's main gains step by step in the in-process flight (hover and circle,
+    /// 20 s, m̂/m 0.9) until the flight is lost or leaves a 1 m bound; print the flown limit
+    /// beside the model's and the rule book's.
+    Sweep(GainsSweepArgs),
+}
+
+#[derive(Args)]
+struct GainsCheckArgs {
+    /// One law only (PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE); default every law.
+    #[arg(long)]
+    law: Option<String>,
+    /// The vehicle (configs/vehicles/NAME.toml or a path; default iris).
+    #[arg(long, conflicts_with = "deployment")]
+    vehicle: Option<String>,
+    /// A deployment: its vehicle, rates, attitude gains and gains.
+    #[arg(long)]
+    deployment: Option<PathBuf>,
+    /// A gains file (one table per law, as `tune --out` writes) over the shipped gains.
+    file: Option<PathBuf>,
+    /// The gain margin to keep, both ways [1, 10].
+    #[arg(long, default_value_t = flight::rules::MARGINS.gain)]
+    gain_margin: f64,
+    /// The phase margin to keep [deg, 0-90].
+    #[arg(long, default_value_t = flight::rules::MARGINS.phase_deg)]
+    phase_margin: f64,
+}
+
+#[derive(Args)]
+struct GainsSweepArgs {
+    /// The vehicles (default iris and x500).
+    #[arg(long, value_delimiter = ',')]
+    vehicles: Option<Vec<String>>,
+    /// Write the rows as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -468,6 +514,73 @@ fn run() -> Result<()> {
             }
             let r = sweep::sweep(&c, a.out.as_deref(), progress)?;
             sweep_outputs(&r, a.json.as_deref(), a.out.as_deref())
+        }
+        Command::Gains(GainsCommand::Check(a)) => {
+            let laws = match &a.law {
+                None => position_control::LawKind::ALL.to_vec(),
+                Some(l) => vec![position_control::LawKind::from_name(l).with_context(|| {
+                    format!(
+                        "--law: unknown law `{l}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
+                    )
+                })?],
+            };
+            let sc = match (&a.deployment, &a.vehicle) {
+                (Some(d), _) => flight::deployment::Deployment::load(d)?.scenario,
+                (None, v) => quadstack::gains::scenario(
+                    v.as_deref().unwrap_or("iris"),
+                    position_control::LawKind::Pid,
+                    "trajectory = { kind = \"hover\" }\n",
+                )?,
+            };
+            let mut gains = position_control::gains::GainSet::defaults();
+            if let Some(f) = &a.file {
+                let text = std::fs::read_to_string(f)
+                    .with_context(|| format!("{}: cannot read", f.display()))?;
+                let root: toml::Table =
+                    toml::from_str(&text).with_context(|| format!("{}: not TOML", f.display()))?;
+                gains = gains
+                    .with_tables(&root)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            }
+            let mut sc = sc;
+            if a.file.is_some() {
+                sc.law = gains.get(sc.law.kind());
+            }
+            let spec = flight::rules::MarginSpec {
+                gain: a.gain_margin,
+                phase_deg: a.phase_margin,
+                ..flight::rules::MARGINS
+            };
+            // Refuse a margin out of its range before anything is printed.
+            flight::rules::LoopModel::of(&sc)
+                .with_spec(spec)
+                .map_err(|e| anyhow::anyhow!("--{}: {}", e.field.replace('_', "-"), e.reason))?;
+            print!(
+                "{}",
+                quadstack::gains::check_table(&sc, &laws, &gains, spec)
+            );
+            Ok(())
+        }
+        Command::Gains(GainsCommand::Sweep(a)) => {
+            let vehicles: Vec<String> = a
+                .vehicles
+                .unwrap_or_else(|| vec!["iris".into(), "x500".into()]);
+            let v: Vec<&str> = vehicles.iter().map(String::as_str).collect();
+            let rows = quadstack::gains::sweep(&v)?;
+            print!("{}", quadstack::gains::sweep_table(&rows));
+            let (within, both) = quadstack::gains::agreement(&rows, 0.2);
+            println!(
+                "\nmodel within 20% of the flown limit: {within} of {both} rows with both; rule book at or below the flown limit: {} of {}",
+                rows.iter()
+                    .filter(|r| r.flown_limit.is_some() && r.rule_limit.is_some_and(|l| l <= r.flown_limit.unwrap_or(0.0)))
+                    .count(),
+                rows.iter().filter(|r| r.flown_limit.is_some()).count()
+            );
+            if let Some(p) = a.json {
+                std::fs::write(&p, serde_json::to_string_pretty(&rows)?)
+                    .with_context(|| format!("{}: cannot write", p.display()))?;
+            }
+            Ok(())
         }
         Command::Tune(a) => {
             use quadstack::sweep::campaign::Campaign;

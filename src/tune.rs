@@ -80,6 +80,9 @@ pub struct Score {
 pub struct Candidate {
     pub label: String,
     pub gains: Vec<(String, f64)>,
+    /// Its closed-loop margins in the rule book's loop (the constraint the search keeps):
+    /// gain margin and phase margin [deg], x,y and z.
+    pub margins: [f64; 4],
     pub train: Score,
     pub validation: Score,
 }
@@ -106,6 +109,8 @@ struct Objective<'a> {
     effort_weight: f64,
     chatter_weight: f64,
     evaluations: std::sync::atomic::AtomicU64,
+    /// The rule book's loop (`flight::rules`): a point outside its margins is infeasible.
+    rules: flight::rules::LoopModel,
 }
 
 impl Objective<'_> {
@@ -136,6 +141,7 @@ impl Objective<'_> {
         }
         let g = self.shipped.with_overrides(&t).map_err(|e| e.to_string())?;
         stability(&g)?;
+        self.rules.check(&g).map_err(|e| e.to_string())?;
         Ok(g)
     }
 
@@ -256,6 +262,7 @@ pub fn tune(c: &Campaign, o: &TuneOptions, out: Option<&Path>) -> Result<TuneRep
         effort_weight: o.effort_weight,
         chatter_weight: o.chatter_weight,
         evaluations: 0.into(),
+        rules: flight::rules::LoopModel::of(&c.draw(o.law, 0).scenario(c, &c.gains)?),
     };
     let validation = o.train..o.train + o.validate;
     let x0: Vec<f64> = obj.shipped_values().iter().map(|v| v.ln()).collect();
@@ -296,9 +303,14 @@ pub fn tune(c: &Campaign, o: &TuneOptions, out: Option<&Path>) -> Result<TuneRep
     };
     let mut candidates = Vec::new();
     for (label, g) in [(shipped_label, shipped), ("tuned", tuned)] {
+        let m = obj
+            .rules
+            .margins(&g)
+            .map_err(|e| anyhow::anyhow!("{label}: {e}"))?;
         candidates.push(Candidate {
             label: label.into(),
             gains: pick(&g, obj.names),
+            margins: [m.xy.gain(), m.xy.phase(), m.z.gain(), m.z.phase()],
             train: obj.score(g, obj.train.clone())?,
             validation: obj.score(g, validation.clone())?,
         });
@@ -369,5 +381,17 @@ pub fn render(r: &TuneReport) -> String {
         );
     }
     s += "(ΣIAE/T, effort, chatter and lost on the held-out draws)\n";
+    s += &format!(
+        "margins (the search keeps gain ≥ {}, phase ≥ {}°; flight::rules::MARGINS):\n",
+        flight::rules::MARGINS.gain,
+        flight::rules::MARGINS.phase_deg
+    );
+    for c in &r.candidates {
+        let [gxy, pxy, gz, pz] = c.margins;
+        s += &format!(
+            "  {:<36} gain x,y {gxy:.2} z {gz:.2}, phase x,y {pxy:.0}° z {pz:.0}°\n",
+            c.label
+        );
+    }
     s
 }

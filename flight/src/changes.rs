@@ -161,10 +161,13 @@ pub fn parse(
                     return Err(within(FieldError::new("gains", "must be a table of gains")));
                 };
                 let values = floats(g).map_err(|e| within(e.within("gains")))?;
+                let before = gains[idx(law)];
                 gains[idx(law)] = gains[idx(law)]
                     .with_overrides(&values)
                     .map_err(|e| within(e.within("gains")))?;
-                model.check(&gains[idx(law)]).map_err(within)?;
+                model
+                    .check_change(&before, &gains[idx(law)])
+                    .map_err(within)?;
                 ChangeWhat::Gains { law, values }
             }
             "law" => {

@@ -686,7 +686,12 @@ impl Deployment {
             }
             keep_awake.push(c as usize);
         }
-        let flight_text = toml::to_string(&d.flight).map_err(|e| field("flight", e.to_string()))?;
+        // With the MAVLink bridge PX4's rate controller executes the attitude loop's rates.
+        let mut flight = d.flight.clone();
+        if processes.contains(&Process::MavlinkBridge) && !flight.contains_key("rate_loop") {
+            flight.insert("rate_loop".into(), toml::Value::String("px4".into()));
+        }
+        let flight_text = toml::to_string(&flight).map_err(|e| field("flight", e.to_string()))?;
         let mut scenario = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
             ConfigError::Field {
                 file,

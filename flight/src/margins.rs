@@ -70,6 +70,10 @@ pub struct AxisPlant {
     /// What the commanded torque or thrust makes of itself: horizontal 1/k̂ (the believed
     /// thrust coefficient's error), vertical b = m̂/(k̂ m) (δ(T/m) per δ(T_d/m̂)).
     pub gain: f64,
+    /// Horizontal: the body rate follows ω_d at once (PX4's rate controller, modelled ideal
+    /// at the attitude rate): the plant is (z1, ż1, θ) with θ̇ = ω_d held, and eq. (69) is
+    /// not flown.
+    pub ideal_rates: bool,
 }
 
 /// One axis's closed loop.
@@ -123,6 +127,9 @@ pub struct NotEvaluated(pub String);
 
 impl AxisLoop {
     fn plant_states(&self) -> usize {
+        if self.axis == Axis::Horizontal && self.plant.ideal_rates {
+            return 3;
+        }
         match (self.axis, self.plant.tau_s.is_some()) {
             (Axis::Horizontal, true) => 5,
             (Axis::Horizontal, false) => 4,
@@ -139,6 +146,11 @@ impl AxisLoop {
         let r = |v: f64| T::from_real(v);
         m[(0, 1)] = one;
         match self.axis {
+            Axis::Horizontal if self.plant.ideal_rates => {
+                m[(1, 1)] = r(-self.plant.drag_per_s);
+                m[(1, 2)] = -k * r(vehicle::G);
+                m[(2, np)] = one;
+            }
             Axis::Horizontal => {
                 m[(1, 1)] = r(-self.plant.drag_per_s);
                 m[(1, 2)] = -k * r(vehicle::G);
@@ -248,13 +260,20 @@ impl AxisLoop {
                 f_next[prev] -= r(al / dt_att);
                 f_next[f] += r(1.0 - al);
             }
-            let mut w = DVector::<T>::zeros(n);
-            w[3] = r(1.0);
-            let ac_next = -&e - (w - &wd).map(|v| v * r(g.k4)) + &f_next;
             att.row_mut(prev).copy_from(&wd.transpose());
-            att.row_mut(f).copy_from(&f_next.transpose());
-            att.row_mut(ac).copy_from(&ac_next.transpose());
-            ac
+            if self.plant.ideal_rates {
+                // The held command is ω_d itself (the `prev` slot); f and α_c are not flown.
+                att.row_mut(f).fill(r(0.0));
+                att.row_mut(ac).fill(r(0.0));
+                prev
+            } else {
+                let mut w = DVector::<T>::zeros(n);
+                w[3] = r(1.0);
+                let ac_next = -&e - (w - &wd).map(|v| v * r(g.k4)) + &f_next;
+                att.row_mut(f).copy_from(&f_next.transpose());
+                att.row_mut(ac).copy_from(&ac_next.transpose());
+                ac
+            }
         } else {
             held
         };
@@ -301,6 +320,34 @@ impl AxisLoop {
 
     fn stable_at<T: Field>(&self, k: T) -> Result<bool, NotEvaluated> {
         Ok(self.dominant(k)?.norm() < 1.0 - 1e-12)
+    }
+
+    /// Whether the loop is stable with a gain margin of at least `gain` both ways and a
+    /// phase margin of at least `phase_deg`: stable at k = 1, at G^(i/3) and G^(−i/3) for
+    /// i = 1..3 and at e^{−jφ} for φ = P/2, P — the cheap test of the rule book (a loop
+    /// that loses stability inside the band and regains it before its end would pass; the
+    /// laws here do not).
+    pub fn meets(&self, gain: f64, phase_deg: f64) -> Result<bool, NotEvaluated> {
+        if !self.stable_at(1.0)? {
+            return Ok(false);
+        }
+        for i in 1..=3 {
+            let k = gain.powf(i as f64 / 3.0);
+            if !self.stable_at(k)? || !self.stable_at(1.0 / k)? {
+                return Ok(false);
+            }
+        }
+        for p in [0.5 * phase_deg, phase_deg] {
+            if p > 0.0 && !self.stable_at(C::from_polar(1.0, -p.to_radians()))? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// Whether the loop is stable as flown (k = 1).
+    pub fn stable(&self) -> Result<bool, NotEvaluated> {
+        self.stable_at(1.0)
     }
 
     /// The margins (module docs): a scan, then a bisection to 1% (1° of phase).

@@ -17,35 +17,94 @@ use vehicle::FieldError;
 use crate::scenario::Scenario;
 
 impl FlightLoop {
-    /// The loop of a flight's scenario.
+    /// `25 ms motors, 250/1000 Hz` for the messages.
+    pub fn describe(&self) -> String {
+        let hz = |n: u64| (1.0 / (n as f64 * self.dt)).round();
+        let motors = self.tau_s.map_or("ideal motors".to_string(), |t| {
+            format!("{:.0} ms motors", 1e3 * t)
+        });
+        format!(
+            "{}{motors}, {}/{} Hz",
+            if self.px4_rates {
+                "PX4's rate loop (ideal), "
+            } else {
+                ""
+            },
+            hz(self.n_pos),
+            hz(self.n_att)
+        )
+    }
+
+    /// The loop the controller believes it flies: the vehicle file's mass as m̂ (so the
+    /// thrust it asks for is the thrust that holds the vehicle, b = 1), its thrust coefficient
+    /// and motor time constant — what the rule book checks. A scenario's model errors
+    /// (`mass_estimate_ratio`, `thrust_coefficient_ratio`, `plant.motor_lag_ratio`) are what
+    /// the margins are for, and a robustness sweep flies gains into them on purpose.
     pub fn of(sc: &Scenario) -> Self {
+        Self::with_errors(sc, false)
+    }
+
+    /// The loop the flight flies, the scenario's model errors included (the sweep's check of
+    /// the model against flight).
+    pub fn flown(sc: &Scenario) -> Self {
+        Self::with_errors(sc, true)
+    }
+
+    fn with_errors(sc: &Scenario, errors: bool) -> Self {
         let v = &sc.vehicle;
         let sched = crate::schedule::Schedule::new(&sc.rates, 1.0);
         let ideal = sc.plant.ideal_actuators;
         let hover_rotor = (v.mass_kg * vehicle::G / (4.0 * v.thrust_coefficient)).sqrt();
+        let e = |x: f64| if errors { x } else { 1.0 };
         Self {
             dt: sched.dt,
             n_pos: sched.n_pos,
             n_att: sched.n_att,
-            mass_estimate_kg: v.mass_kg * sc.mass_estimate_ratio,
+            mass_estimate_kg: v.mass_kg * e(sc.mass_estimate_ratio),
             mass_kg: v.mass_kg,
             thrust_ratio: if ideal {
                 1.0
             } else {
-                sc.thrust_coefficient_ratio
+                e(sc.thrust_coefficient_ratio)
             },
             tau_s: (!ideal).then(|| {
                 v.motor_time_constant_up_s.max(v.motor_time_constant_down_s)
-                    * sc.plant.motor_lag_ratio
+                    * e(sc.plant.motor_lag_ratio)
             }),
             drag_per_s: if sc.plant.drag {
                 4.0 * hover_rotor * v.rotor_drag_coefficient / v.mass_kg
             } else {
                 0.0
             },
+            px4_rates: sc.rate_loop == crate::scenario::RateLoop::Px4,
         }
     }
 }
+
+/// The margins every gain set must keep ([`LoopModel::meets_margins`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarginSpec {
+    /// Gain margin, both ways [-].
+    pub gain: f64,
+    /// Phase margin [deg].
+    pub phase_deg: f64,
+    /// Phase margin of the horizontal loop while the thrust vector saturates [deg].
+    pub saturated_phase_deg: f64,
+}
+
+/// The stated margins: a gain margin of 1.7 (4.6 dB) both ways and 30° of phase on the
+/// linear loops, and 5° of phase on the horizontal loop while the thrust vector saturates
+/// (the model finds that loop's limit up to 6% above the flown one: PD kp on the Iris, 79
+/// against 75). Chosen against flight (`quadstack gains sweep`): with them every gain the
+/// sweep flies out of its 1 m bound or loses is refused (with 2 too), every shipped gain set
+/// and Table I's is accepted, and so are the shipped attitude gains at 100 Hz (the built-in
+/// plant's inner loop there leaves 1.88, which 2 would refuse: the fleet and PX4-rate
+/// deployments fly at 100 Hz).
+pub const MARGINS: MarginSpec = MarginSpec {
+    gain: 1.7,
+    phase_deg: 30.0,
+    saturated_phase_deg: 5.0,
+};
 
 /// The loop a law's gains fly in: the inner loop's gains, the most thrust the outer loop may
 /// ask for as the controller believes it, and the slower motor lag.
@@ -60,6 +119,8 @@ pub struct LoopModel {
     pub vehicle: String,
     /// What the margins' model needs of the flight ([`crate::margins`]).
     pub flight: FlightLoop,
+    /// The margins the rule book keeps ([`MARGINS`] unless told otherwise).
+    pub spec: MarginSpec,
 }
 
 /// The flight a law's margins are computed for: rates, the model errors, the plant.
@@ -78,13 +139,18 @@ pub struct FlightLoop {
     pub tau_s: Option<f64>,
     /// Horizontal drag at hover, 4 Ω_h c_d/m [1/s] (0 without rotor drag).
     pub drag_per_s: f64,
+    /// PX4's rate controller executes the rates (modelled ideal at the attitude rate).
+    pub px4_rates: bool,
 }
 
-/// Both axes' margins ([`crate::margins::AxisMargins`]).
+/// Both axes' margins ([`crate::margins::AxisMargins`]), and the horizontal loop's while the
+/// thrust vector saturates (the law then leaves ṙ3d out: the inner loop tracks the tilt
+/// without its rate — the loop a large error or a gust flies).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopMargins {
     pub xy: crate::margins::AxisMargins,
     pub z: crate::margins::AxisMargins,
+    pub xy_saturated: crate::margins::AxisMargins,
 }
 
 impl LoopModel {
@@ -98,13 +164,49 @@ impl LoopModel {
             tau_s: v.motor_time_constant_up_s.max(v.motor_time_constant_down_s),
             vehicle: v.name.clone(),
             flight: FlightLoop::of(sc),
+            spec: MARGINS,
         }
     }
 
-    /// The margins of the law `g` flown in this loop, both axes (ABS at its model mass and
-    /// at the true one, the worse of the two); an operating point the law cannot hold (hover
-    /// beyond the thrust it believes it has) or a loop that cannot be evaluated is an error.
-    pub fn margins(&self, g: &LawGains) -> Result<LoopMargins, String> {
+    /// This loop with other stated margins, each checked against its range (gain margin
+    /// [1, 10], phases [0, 90]°): the field named in the error is `name` plus the margin's.
+    pub fn with_spec(mut self, spec: MarginSpec) -> Result<Self, FieldError> {
+        let range = |f: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(FieldError::new(
+                    f,
+                    format!("must be within [{lo}, {hi}], got {v}"),
+                ))
+            }
+        };
+        range("gain_margin", spec.gain, 1.0, 10.0)?;
+        range("phase_margin_deg", spec.phase_deg, 0.0, 90.0)?;
+        range(
+            "saturated_phase_margin_deg",
+            spec.saturated_phase_deg,
+            0.0,
+            90.0,
+        )?;
+        self.spec = spec;
+        Ok(self)
+    }
+
+    /// The loop of [`LoopModel::of`] as the flight flies it, with the scenario's model
+    /// errors ([`FlightLoop::flown`]): not the rule book's, the model's check against flight.
+    pub fn flown(sc: &Scenario) -> Self {
+        Self {
+            flight: FlightLoop::flown(sc),
+            ..Self::of(sc)
+        }
+    }
+
+    /// The loops the law `g` flies in (module [`crate::margins`]): per operating point (ABS
+    /// at its model mass and at the true one) the horizontal loop, the vertical loop and the
+    /// horizontal loop while the thrust vector saturates. An operating point the law cannot
+    /// hold (hover beyond the thrust it believes it has) is an error.
+    fn loops(&self, g: &LawGains) -> Result<Vec<[crate::margins::AxisLoop; 3]>, String> {
         use crate::margins::{AxisLoop, AxisPlant, Inner};
         use position_control::linear::{Axis, Operating};
         let f = &self.flight;
@@ -119,7 +221,7 @@ impl LoopModel {
             cross_term_weight: a.cross_term_weight,
             omega_d_dot_lp_hz: a.omega_d_dot_lp_hz,
         };
-        let mut worst: Option<LoopMargins> = None;
+        let mut out = Vec::new();
         for m_law in masses {
             // b: the thrust the law asks for over the thrust that holds the vehicle.
             let b = m_law / (f.thrust_ratio * f.mass_kg);
@@ -137,32 +239,127 @@ impl LoopModel {
                 abs_mass_kg: m_law,
                 acceleration: true,
             };
-            let axis = |axis: Axis, gain: f64, drag: f64| AxisLoop {
+            let axis = |axis: Axis, gain: f64, drag: f64, saturated: bool| AxisLoop {
                 axis,
-                law: g.linearise(axis, &op),
+                law: if saturated {
+                    g.linearise(axis, &op).saturated()
+                } else {
+                    g.linearise(axis, &op)
+                },
                 inner,
                 plant: AxisPlant {
                     drag_per_s: drag,
                     tau_s: f.tau_s,
                     gain,
+                    ideal_rates: f.px4_rates,
                 },
                 dt: f.dt,
                 n_pos: f.n_pos,
                 n_att: f.n_att,
             };
-            let xy = axis(Axis::Horizontal, 1.0 / f.thrust_ratio, f.drag_per_s)
-                .margins()
-                .map_err(|e| format!("cannot be evaluated: {}", e.0))?;
-            let z = axis(Axis::Vertical, b, 0.0)
-                .margins()
-                .map_err(|e| format!("cannot be evaluated: {}", e.0))?;
-            let this = LoopMargins { xy, z };
+            let k = 1.0 / f.thrust_ratio;
+            out.push([
+                axis(Axis::Horizontal, k, f.drag_per_s, false),
+                axis(Axis::Vertical, b, 0.0, false),
+                axis(Axis::Horizontal, k, f.drag_per_s, true),
+            ]);
+        }
+        Ok(out)
+    }
+
+    /// The margins of the law `g` flown in this loop ([`LoopMargins`]; for ABS the worse of
+    /// its two operating points).
+    pub fn margins(&self, g: &LawGains) -> Result<LoopMargins, String> {
+        let eval = |l: &crate::margins::AxisLoop| {
+            l.margins()
+                .map_err(|e| format!("cannot be evaluated: {}", e.0))
+        };
+        let mut worst: Option<LoopMargins> = None;
+        for [xy, z, sat] in self.loops(g)? {
+            let this = LoopMargins {
+                xy: eval(&xy)?,
+                z: eval(&z)?,
+                xy_saturated: eval(&sat)?,
+            };
             let score = |m: &LoopMargins| m.xy.gain().min(m.z.gain());
             if worst.as_ref().is_none_or(|w| score(&this) < score(w)) {
                 worst = Some(this);
             }
         }
         worst.ok_or_else(|| "no operating point".into())
+    }
+
+    /// Whether the law `g` meets the stated margins ([`LoopModel::spec`]): both axes' linear loops
+    /// stable with the gain and phase margin, and the horizontal loop stable while the
+    /// thrust vector saturates. The cheap test ([`crate::margins::AxisLoop::meets`]).
+    pub fn meets_margins(&self, g: &LawGains) -> Result<bool, String> {
+        let e = |e: crate::margins::NotEvaluated| format!("cannot be evaluated: {}", e.0);
+        for [xy, z, sat] in self.loops(g)? {
+            for l in [&xy, &z] {
+                if !l.meets(self.spec.gain, self.spec.phase_deg).map_err(e)? {
+                    return Ok(false);
+                }
+            }
+            if !sat.meets(1.0, self.spec.saturated_phase_deg).map_err(e)? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// Why the law `g` falls short of the stated margins, from its margins (`None`: it does
+    /// not).
+    pub fn margin_shortfall(&self, g: &LawGains) -> Result<Option<String>, String> {
+        let m = self.margins(g)?;
+        let spec = self.spec;
+        let pole = |p: nalgebra::Complex<f64>| format!("{:+.2}{:+.2}j s⁻¹", p.re, p.im);
+        for (axis, a) in [("x,y", m.xy), ("z", m.z)] {
+            if !a.stable {
+                return Ok(Some(format!(
+                    "is unstable on {axis}: pole {}",
+                    pole(a.pole)
+                )));
+            }
+            if a.gain() < spec.gain {
+                let dir =
+                    if a.gain_up.unwrap_or(f64::INFINITY) <= a.gain_down.unwrap_or(f64::INFINITY) {
+                        "more"
+                    } else {
+                        "less"
+                    };
+                return Ok(Some(format!(
+                    "leaves a gain margin of {:.2} on {axis} (stated {}: {:.2}× {dir} specific \
+                     force than the model loses it)",
+                    a.gain(),
+                    spec.gain,
+                    a.gain()
+                )));
+            }
+            if a.phase() < spec.phase_deg {
+                return Ok(Some(format!(
+                    "leaves a phase margin of {:.0}° on {axis} (stated {}°)",
+                    a.phase(),
+                    spec.phase_deg
+                )));
+            }
+        }
+        let sat = m.xy_saturated;
+        if !sat.stable {
+            return Ok(Some(format!(
+                "is unstable on x,y while the thrust vector saturates (the law then leaves ṙ3d \
+                 out): pole {}",
+                pole(sat.pole)
+            )));
+        }
+        if sat.phase() < spec.saturated_phase_deg {
+            return Ok(Some(format!(
+                "leaves a phase margin of {:.0}° on x,y while the thrust vector saturates (the \
+                 law then leaves ṙ3d out; stated {}°)",
+                sat.phase(),
+                spec.saturated_phase_deg
+            )));
+        }
+        Ok(None)
     }
 
     /// The largest cross-term weight the law `g` allows in this loop: half the weight at
@@ -193,9 +390,111 @@ impl LoopModel {
             .validate()
             .map_err(|e| e.within("attitude_gains"))?;
         let c = self.attitude.cross_term_weight;
-        if c == 0.0 {
-            return Ok(());
+        if c != 0.0 {
+            self.check_cross_term(g, c)?;
         }
+        self.check_margins(g)
+    }
+
+    /// [`LoopModel::check`] of a change from the gains `from` (flying, or the defaults a file
+    /// overrides) to `to`: refused the same way, and when it is the margins that refuse, the
+    /// message adds the nearest acceptable value of the gain that changed (field
+    /// `gains.<name>`; of each, on the way from `from` to `to`, when several changed).
+    pub fn check_change(&self, from: &LawGains, to: &LawGains) -> Result<(), FieldError> {
+        let Err(e) = self.check(to) else {
+            return Ok(());
+        };
+        if e.field != "gains" || from.kind() != to.kind() || self.check(from).is_err() {
+            return Err(e);
+        }
+        let a = from.named();
+        let b = to.named();
+        let changed: Vec<(String, f64, f64)> = a
+            .iter()
+            .zip(&b)
+            .filter(|(x, y)| x.1 != y.1)
+            .map(|(x, y)| (x.0.clone(), x.1, y.1))
+            .collect();
+        if changed.is_empty() {
+            return Err(e);
+        }
+        // The gains at t ∈ [0, 1] of the way: geometric where both ends have one sign.
+        let at = |t: f64| -> Option<LawGains> {
+            let mut table = toml::Table::new();
+            for (n, x, y) in &changed {
+                let v = if x * y > 0.0 {
+                    x * (y / x).powf(t)
+                } else {
+                    x + (y - x) * t
+                };
+                table.insert(n.clone(), toml::Value::Float(v));
+            }
+            from.with_overrides(&table).ok()
+        };
+        let ok = |t: f64| at(t).is_some_and(|g| self.check(&g).is_ok());
+        let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
+        for _ in 0..10 {
+            let mid = 0.5 * (lo + hi);
+            if ok(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let Some(near) = at(lo) else {
+            return Err(e);
+        };
+        let values = near.named();
+        let value = |n: &str| {
+            values
+                .iter()
+                .find(|(k, _)| k == n)
+                .map_or(f64::NAN, |v| v.1)
+        };
+        let nearest = changed
+            .iter()
+            .map(|(n, x, _)| format!("{n} {:.3} (from {x})", value(n)))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let field = match changed.as_slice() {
+            [(n, _, _)] => format!("gains.{n}"),
+            _ => "gains".into(),
+        };
+        Err(FieldError::new(
+            field,
+            format!(
+                "{}; the nearest acceptable: {nearest}",
+                e.reason.trim_end_matches(" (flight::margins)")
+            ) + " (flight::margins)",
+        ))
+    }
+
+    /// The stated margins ([`LoopModel::spec`]) on the law `g`: refused naming `gains` and the
+    /// margin that failed.
+    fn check_margins(&self, g: &LawGains) -> Result<(), FieldError> {
+        let refuse = |why: String| {
+            FieldError::new(
+                "gains",
+                format!(
+                    "{} on {} ({}) {why} (flight::margins)",
+                    g.kind(),
+                    self.vehicle,
+                    self.flight.describe(),
+                ),
+            )
+        };
+        match self.meets_margins(g) {
+            Ok(true) => Ok(()),
+            Ok(false) => Err(refuse(
+                self.margin_shortfall(g)
+                    .map_err(refuse)?
+                    .unwrap_or_else(|| "falls short of the stated margins".into()),
+            )),
+            Err(why) => Err(refuse(why)),
+        }
+    }
+
+    fn check_cross_term(&self, g: &LawGains, c: f64) -> Result<(), FieldError> {
         if let Some(bound) = self.cross_term_bound(g) {
             if c > bound {
                 return Err(FieldError::new(

@@ -93,6 +93,11 @@ pub struct ScenarioFile {
     /// The complementary filter's bandwidths.
     #[serde(default)]
     pub estimator_gains: ComplementaryGains,
+    /// What executes the attitude loop's command: `plant` (default: eq. 69's torque on the
+    /// built-in plant) or `px4` (PX4's rate controller; a deployment with the MAVLink bridge
+    /// sets it) — for the margins' model ([`crate::margins`]).
+    #[serde(default)]
+    pub rate_loop: RateLoop,
     /// Changes in flight, in time order (see [`crate::changes`]).
     #[serde(default)]
     pub changes: Vec<toml::Table>,
@@ -276,6 +281,18 @@ impl Default for PlantConfig {
     }
 }
 
+/// What executes the attitude loop's command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RateLoop {
+    /// The built-in plant: eq. (69)'s torque, through the motors' lag.
+    #[default]
+    Plant,
+    /// PX4's rate controller, from the body rates and thrust the bridge sends; modelled as
+    /// tracking them ideally at the attitude rate until it is identified.
+    Px4,
+}
+
 /// A validated scenario, ready to fly.
 #[derive(Debug, Clone)]
 pub struct Scenario {
@@ -293,6 +310,7 @@ pub struct Scenario {
     pub estimator: EstimatorKind,
     pub sensors: SensorConfig,
     pub estimator_gains: ComplementaryGains,
+    pub rate_loop: RateLoop,
     /// Scripted changes, validated against the flight.
     pub changes: Vec<Change>,
     /// Faults injected in flight, validated against the flight ([`crate::faults`]).
@@ -381,6 +399,7 @@ impl Scenario {
             estimator: f.estimator,
             sensors: f.sensors,
             estimator_gains: f.estimator_gains,
+            rate_loop: f.rate_loop,
             changes: Vec::new(),
             faults: Vec::new(),
             limits: f.limits.limits().map_err(fe)?,
@@ -388,7 +407,20 @@ impl Scenario {
         };
         let mut s = s;
         s.condition = s.derived_condition().into();
-        s.validate().map_err(fe)?;
+        s.validate()
+            .map_err(|e| {
+                // Refused by the margins: name the gain [gains] changed and its nearest
+                // acceptable value from the law's defaults (or the gains file's).
+                if e.field == "gains" {
+                    crate::rules::LoopModel::of(&s)
+                        .check_change(&base, &s.law)
+                        .err()
+                        .unwrap_or(e)
+                } else {
+                    e
+                }
+            })
+            .map_err(fe)?;
         s.changes = changes::parse(
             &f.changes,
             s.law,
@@ -428,8 +460,6 @@ impl Scenario {
         self.trajectory
             .validate()
             .map_err(|e| e.within("trajectory"))?;
-        // The rule book every change is checked by too (crate::rules).
-        crate::rules::LoopModel::of(self).check(&self.law)?;
         let d = &self.disturbances;
         d.wind
             .validate()
@@ -455,6 +485,9 @@ impl Scenario {
         self.estimator_gains
             .validate()
             .map_err(|e| e.within("estimator_gains"))?;
+        // The rule book every change is checked by too (crate::rules), on a loop whose every
+        // part has been checked above.
+        crate::rules::LoopModel::of(self).check(&self.law)?;
         for (i, c) in self.changes.iter().enumerate() {
             if c.at_s >= self.duration_s {
                 return Err(FieldError::new(
@@ -514,6 +547,7 @@ impl Scenario {
             estimator: EstimatorKind::Truth,
             sensors: SensorConfig::default(),
             estimator_gains: ComplementaryGains::default(),
+            rate_loop: RateLoop::Plant,
             changes: Vec::new(),
             faults: Vec::new(),
             limits: Default::default(),

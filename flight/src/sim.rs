@@ -259,12 +259,13 @@ impl PositionSide {
         // `attitude_gains.cross_term_weight: ...`): nothing is applied if it refuses.
         match what {
             ChangeWhat::Gains { law, values } => {
-                let g = self
-                    .controller
-                    .gains_of(*law)
+                let from = self.controller.gains_of(*law);
+                let g = from
                     .with_overrides(values)
                     .map_err(|e| Refused(e.within("gains").to_string()))?;
-                self.rules.check(&g).map_err(|e| Refused(e.to_string()))?;
+                self.rules
+                    .check_change(&from, &g)
+                    .map_err(|e| Refused(e.to_string()))?;
                 self.controller.set_gains(*law, values)?;
             }
             ChangeWhat::Law(law) => {

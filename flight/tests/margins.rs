@@ -48,7 +48,7 @@ fn the_sampled_model_tends_to_the_textbook_loop() {
         ("BS", roots(&[b * 7.0, b * 7.0])),
     ] {
         let s = scenario("iris", law, fast);
-        let m = LoopModel::of(&s).margins(&s.law).unwrap();
+        let m = LoopModel::flown(&s).margins(&s.law).unwrap();
         let want = rightmost(&ideal);
         for (axis, got) in [("xy", m.xy.pole.re), ("z", m.z.pole.re)] {
             assert!(
@@ -61,7 +61,7 @@ fn the_sampled_model_tends_to_the_textbook_loop() {
 
 /// Every shipped law (configs/gains/position.toml) on both vehicles, with the issue's 10%
 /// mass error: stable, a gain margin of at least 2 both ways and a phase margin of at least
-/// 30° on both axes.
+/// 30° on both axes (at the default rates: more than the rule book's 1.7).
 #[test]
 fn the_shipped_gains_have_margins_on_both_vehicles() {
     for v in ["iris", "x500"] {
@@ -69,7 +69,7 @@ fn the_shipped_gains_have_margins_on_both_vehicles() {
             "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
         ] {
             let s = scenario(v, law, "");
-            let m = LoopModel::of(&s).margins(&s.law).unwrap();
+            let m = LoopModel::flown(&s).margins(&s.law).unwrap();
             for (axis, a) in [("xy", m.xy), ("z", m.z)] {
                 assert!(
                     a.stable && a.gain() >= 2.0 && a.phase() >= 30.0,
@@ -80,23 +80,60 @@ fn the_shipped_gains_have_margins_on_both_vehicles() {
     }
 }
 
+/// A scenario flying `law` with one gain changed, past the rule book (as `tune` and the sweep
+/// build them): what the model says of gains loading refuses.
+fn with_gain(law: &str, name: &str, value: f64) -> Scenario {
+    let mut s = scenario("iris", law, "");
+    let mut t = toml::Table::new();
+    t.insert(name.into(), toml::Value::Float(value));
+    s.law = s.law.with_overrides(&t).unwrap();
+    s
+}
+
 /// Gains the issue flew and lost are unstable or short of margin in the model; the one that
 /// flew well is not.
 #[test]
 fn gains_that_flew_badly_are_short_of_margin() {
-    let m = |law: &str, gain: &str| {
-        let s = scenario("iris", law, &format!("[gains]\n{gain}\n"));
-        LoopModel::of(&s).margins(&s.law).unwrap()
+    let m = |law: &str, name: &str, v: f64| {
+        let s = with_gain(law, name, v);
+        LoopModel::flown(&s).margins(&s.law).unwrap()
     };
-    let kp400 = m("PID", "kp = 400.0");
+    let kp400 = m("PID", "kp", 400.0);
     assert!(!kp400.xy.stable && kp400.xy.pole.re > 0.0, "{kp400:?}");
-    let ism = m("ISM", "ki = 200.0");
+    let ism = m("ISM", "ki", 200.0);
     assert!(!ism.z.stable, "{ism:?}");
-    let kp150 = m("PID", "kp = 150.0");
+    let kp150 = m("PID", "kp", 150.0);
     assert!(kp150.z.phase() < 30.0, "{kp150:?}");
-    let kp60 = m("PID", "kp = 60.0");
+    let kp60 = m("PID", "kp", 60.0);
     assert!(
         kp60.xy.stable && kp60.z.stable && kp60.xy.gain() >= 2.0,
         "{kp60:?}"
     );
+}
+
+/// The issue's table through loading: PID kp 150 and 400, PD kp 100 and ISM ki 200 refused
+/// naming `gains` and the margin that failed; PID kp 60 accepted.
+#[test]
+fn loading_refuses_gains_short_of_margin_naming_the_margin() {
+    let load = |law: &str, gain: &str| {
+        let text = format!(
+            "vehicle = \"iris\"\nlaw = \"{law}\"\nduration_s = 20.0\nmass_estimate_ratio = 0.9\n\
+             trajectory = {{ kind = \"circular\", radius_m = 2.0, omega_rad_s = 0.5, altitude_m = 2.0 }}\n[gains]\n{gain}\n"
+        );
+        Scenario::from_toml_str(&text, Path::new("m.toml"))
+    };
+    assert!(load("PID", "kp = 60.0").is_ok());
+    for (law, gain) in [
+        ("PID", "kp = 150.0"),
+        ("PID", "kp = 400.0"),
+        ("PD", "kp = 100.0"),
+        ("ISM", "ki = 200.0"),
+    ] {
+        let e = load(law, gain).expect_err(gain).to_string();
+        assert!(
+            e.contains("m.toml: gains: ") && e.contains(law) && e.contains("margin")
+                || e.contains("unstable"),
+            "{law} {gain}: {e}"
+        );
+    }
 }

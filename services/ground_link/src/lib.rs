@@ -9,7 +9,8 @@
 //! | `telemetry/health` | published at 1 Hz | each process's health |
 //! | `telemetry/control` | published on change and at 1 Hz | active law, its gains, version |
 //! | `gains/<LAW>` | queryable | that law's gains and the version |
-//! | `gains/<LAW>/set` | queryable | `{"kp": 6.0, ...}` → `{"ok": true, "applied": {...}, "version": N}` |
+//! | `gains/<LAW>/set` | queryable | `{"kp": 6.0, ...}` → `{"ok": true, "applied": {...}, "version": N, "margins": {...}}` |
+//! | `gains/<LAW>/check` | queryable | the same body, nothing applied → `{"ok": true, "would_apply": {...}, "margins": {...}}` or the refusal |
 //! | `gains/<LAW>/applied` | published after each applied set | the law's gains after it |
 //! | `control/law` | queryable | `{"law": "SM"}` |
 //! | `setpoint/trajectory` | queryable | `{"kind": "circular", ...}`, `{"kind": "hold"}`, `{"kind": "land"}` |
@@ -177,6 +178,37 @@ impl Control {
             "gains": gains_json(&self.gains, self.active),
             "version": self.version,
         })
+    }
+}
+
+/// A law's closed-loop margins in the deployment's loop (`flight::rules::LoopModel::margins`):
+/// per axis the gain margins up and down (null: none within 100×), the phase margin [deg]
+/// (null: none to 180°) and the rightmost pole [1/s]; with a warning when a margin is within
+/// 25% (gain) or 10° (phase) of the rule book's.
+fn margins_json(rules: &flight::rules::LoopModel, g: &position_control::LawGains) -> Value {
+    let axis = |a: &flight::margins::AxisMargins| {
+        json!({
+            "gain_up": a.gain_up,
+            "gain_down": a.gain_down,
+            "phase_deg": a.phase_deg,
+            "pole_per_s": [a.pole.re, a.pole.im],
+        })
+    };
+    match rules.margins(g) {
+        Ok(m) => {
+            let s = rules.spec;
+            let near = m.xy.gain().min(m.z.gain()) < 1.25 * s.gain
+                || m.xy.phase().min(m.z.phase()) < s.phase_deg + 10.0
+                || m.xy_saturated.phase() < s.saturated_phase_deg + 10.0;
+            json!({
+                "xy": axis(&m.xy),
+                "z": axis(&m.z),
+                "xy_saturated_phase_deg": m.xy_saturated.phase_deg,
+                "stated": {"gain": s.gain, "phase_deg": s.phase_deg, "saturated_phase_deg": s.saturated_phase_deg},
+                "warning": near.then_some("near the stated margins"),
+            })
+        }
+        Err(e) => json!({"error": e}),
     }
 }
 
@@ -584,6 +616,28 @@ fn handle(suffix: &str, body: &[u8], c: &Control, fence: &Geofence) -> Result<Ha
                 Kind::Gains(l),
             ))
         }
+        // `gcs gains set --dry-run`: the same rule book, nothing sent; the margins it would
+        // fly with.
+        ["gains", law, "check"] => {
+            let l = requests::law(law)?;
+            let ChangeWhat::Gains { values, .. } =
+                requests::gains_set(l, &c.gains, &c.rules, body)?
+            else {
+                return Err("not a gains change".into());
+            };
+            let g = c
+                .gains
+                .get(l)
+                .with_overrides(&values)
+                .map_err(|e| e.within("gains").to_string())?;
+            Ok(Handled::Reply(json!({
+                "ok": true,
+                "law": l.name(),
+                "dry_run": true,
+                "would_apply": Value::Object(g.named().into_iter().map(|(k, v)| (k, json!(v))).collect()),
+                "margins": margins_json(&c.rules, &g),
+            })))
+        }
         ["control", "law"] => {
             let what = requests::law_set(&c.gains, &c.rules, body)?;
             let ChangeWhat::Law(l) = what else {
@@ -612,16 +666,19 @@ fn answer(c: &mut Control, p: &Pending, r: &ChangeResult) -> Vec<u8> {
         return error(text(&r.reason));
     }
     match p.what {
-        Kind::Gains(l) => {
-            json!({"ok": true, "law": l.name(), "applied": gains_json(&c.gains, l), "version": r.version})
-                .to_string()
-                .into_bytes()
-        }
-        Kind::Law(l) => {
-            c.active = l;
-            json!({"ok": true, "law": l.name(), "applied": gains_json(&c.gains, l), "version": r.version})
-                .to_string()
-                .into_bytes()
+        Kind::Gains(l) | Kind::Law(l) => {
+            if matches!(p.what, Kind::Law(_)) {
+                c.active = l;
+            }
+            json!({
+                "ok": true,
+                "law": l.name(),
+                "applied": gains_json(&c.gains, l),
+                "version": r.version,
+                "margins": margins_json(&c.rules, &c.gains.get(l)),
+            })
+            .to_string()
+            .into_bytes()
         }
         Kind::Trajectory => json!({"ok": true, "version": r.version})
             .to_string()

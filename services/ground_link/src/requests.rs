@@ -67,11 +67,11 @@ pub fn gains_set(
         };
         values.insert(k.clone(), toml::Value::Float(x));
     }
-    let g = current
-        .get(law)
+    let from = current.get(law);
+    let g = from
         .with_overrides(&values)
         .map_err(|e| e.within("gains").to_string())?;
-    rules.check(&g).map_err(|e| e.to_string())?;
+    rules.check_change(&from, &g).map_err(|e| e.to_string())?;
     Ok(ChangeWhat::Gains { law, values })
 }
 

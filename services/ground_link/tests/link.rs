@@ -45,8 +45,35 @@ fn a_ground_station_reads_and_changes_a_flying_stack() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(why), "{args:?}: {err}");
     }
+    // The answer carries the margins the applied gains fly with (the rule book's model).
+    let m = &v["margins"];
+    assert!(m["xy"]["gain_up"].as_f64().is_some_and(|g| g > 1.7), "{v}");
+    assert!(
+        m["z"]["phase_deg"].as_f64().is_some_and(|p| p > 30.0),
+        "{v}"
+    );
+    // A gain short of margin is refused with the margin and the nearest acceptable value;
+    // a dry run answers the margins and applies nothing.
+    let o = gcs(port, &["gains", "set", "PID", "kp=150"]);
+    assert!(!o.status.success(), "kp 150 was accepted");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("gains.kp") && err.contains("margin") && err.contains("nearest acceptable"),
+        "{err}"
+    );
+    let o = gcs(port, &["gains", "set", "--dry-run", "PID", "kp=7"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let d = json(&o);
+    assert_eq!(d["dry_run"], true, "{d}");
+    assert_eq!(d["would_apply"]["kp"], 7.0, "{d}");
+    assert!(d["margins"]["xy"]["phase_deg"].is_number(), "{d}");
+    let o = gcs(port, &["gains", "set", "--dry-run", "PID", "kp=150"]);
+    assert!(!o.status.success(), "a dry run of kp 150 was accepted");
     let v = json(&gcs(port, &["gains", "get", "PID"]));
-    assert_eq!(v["gains"]["kp"], 6.0);
+    assert_eq!(
+        v["gains"]["kp"], 6.0,
+        "nothing applied by the refusal or the dry runs"
+    );
     assert_eq!(v["version"], 1);
 
     let o = gcs(port, &["law", "set", "SM"]);

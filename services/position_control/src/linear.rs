@@ -69,6 +69,15 @@ impl LinearLaw {
         }
     }
 
+    /// The law while its thrust vector saturates: ṙ3d is left out (`laws::thrust_vector`),
+    /// so the inner loop tracks θ_d without its rate.
+    pub fn saturated(&self) -> Self {
+        let mut l = self.clone();
+        l.c.row_mut(1).fill(0.0);
+        l.d.row_mut(1).fill(0.0);
+        l
+    }
+
     /// The number of the law's own states.
     pub fn states(&self) -> usize {
         self.a.nrows()

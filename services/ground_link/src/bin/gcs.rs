@@ -118,8 +118,17 @@ enum What {
 
 #[derive(Subcommand)]
 enum GainsOp {
-    Get { law: String },
-    Set { law: String, values: Vec<String> },
+    Get {
+        law: String,
+    },
+    Set {
+        law: String,
+        values: Vec<String>,
+        /// Check the change against the deployment's rule book and return the margins it
+        /// would fly with; nothing is applied.
+        #[arg(long)]
+        dry_run: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -562,9 +571,14 @@ fn run(cli: Cli) -> Result<()> {
             op: GainsOp::Get { law },
         } => print(query(&format!("gains/{law}"), None)?),
         What::Gains {
-            op: GainsOp::Set { law, values },
+            op:
+                GainsOp::Set {
+                    law,
+                    values,
+                    dry_run,
+                },
         } => print(query(
-            &format!("gains/{law}/set"),
+            &format!("gains/{law}/{}", if dry_run { "check" } else { "set" }),
             Some(Value::Object(pairs(&values)?)),
         )?),
         What::Law {

@@ -1,0 +1,286 @@
+//! `quadstack gains`: every law's closed-loop margins for a vehicle or a deployment
+//! (`check`), and the model checked against flight (`sweep`): each law's main gains raised
+//! step by step in the in-process flight until it is lost or leaves a 1 m bound, beside the
+//! gain at which the model ([`flight::margins`]) says the loop is lost.
+
+use anyhow::{Context, Result};
+use flight::rules::{LoopMargins, LoopModel};
+use flight::scenario::Scenario;
+use position_control::{LawGains, LawKind};
+
+/// The gains swept, per law: the ones that set its bandwidth.
+pub const MAIN_GAINS: [(LawKind, &[&str]); 9] = [
+    (LawKind::Pd, &["kp", "kd"]),
+    (LawKind::Pid, &["kp", "ki"]),
+    (LawKind::Bs, &["k1", "k2"]),
+    (LawKind::Ibs, &["k1", "ki"]),
+    (LawKind::Sm, &["lambda", "mu"]),
+    (LawKind::Abs, &["k1", "gamma"]),
+    (LawKind::Ism, &["ki", "mu"]),
+    (LawKind::Stsm, &["k_alpha", "lambda"]),
+    (LawKind::Cascade, &["xy_p", "xy_vel_p"]),
+];
+
+/// The sweep's step: each value 1.25× the last.
+pub const STEP: f64 = 1.25;
+/// Steps at most (1.25^30 ≈ 800×).
+pub const STEPS: usize = 30;
+/// A flight leaves the bound when any axis's error exceeds this [m].
+pub const BOUND_M: f64 = 1.0;
+
+/// The two trajectories of the sweep.
+pub fn trajectories() -> [(&'static str, &'static str); 2] {
+    [
+        (
+            "hover",
+            "trajectory = { kind = \"hover\", altitude_m = 2.0 }\n\
+             [plant]\ninitial_offset_ned_m = [0.2, -0.2, 0.1]\n",
+        ),
+        (
+            "circle",
+            "trajectory = { kind = \"circular\", radius_m = 2.0, omega_rad_s = 0.5, altitude_m = 2.0 }\n",
+        ),
+    ]
+}
+
+/// The scenario of the sweep (the issue's: 20 s, m̂/m 0.9).
+pub fn scenario(vehicle: &str, law: LawKind, trajectory: &str) -> Result<Scenario> {
+    let text = format!(
+        "vehicle = \"{vehicle}\"\nlaw = \"{}\"\nduration_s = 20.0\nmass_estimate_ratio = 0.9\n{trajectory}",
+        law.name()
+    );
+    Scenario::from_toml_str(&text, std::path::Path::new("gains-sweep.toml"))
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// One gain swept on one vehicle and trajectory.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SweepRow {
+    pub law: LawKind,
+    pub gain: String,
+    pub vehicle: String,
+    pub trajectory: String,
+    pub shipped: f64,
+    /// The first value flown that was lost or left the bound (`None`: none within the sweep).
+    pub flown_limit: Option<f64>,
+    /// The first value the model finds unstable, linear or saturated (`None`: none).
+    pub model_limit: Option<f64>,
+    /// The first value the model finds unstable as linear.
+    pub linear_limit: Option<f64>,
+    /// The first value the rule book refuses ([`flight::rules::LoopModel::check`]).
+    pub rule_limit: Option<f64>,
+}
+
+/// Whether the model says the loop is lost (either loop unstable).
+pub fn unstable(m: &LoopMargins) -> bool {
+    !(m.xy.stable && m.z.stable && m.xy_saturated.stable)
+}
+
+/// Sweep `gain` of `law` (module docs): a scan in steps of [`STEP`], then a bisection to
+/// 1.5% between the last value that holds and the first that does not.
+pub fn sweep_one(vehicle: &str, law: LawKind, gain: &str, traj: (&str, &str)) -> Result<SweepRow> {
+    let base = scenario(vehicle, law, traj.1)?;
+    let shipped = base.law;
+    let v0 = value_of(&shipped, gain).with_context(|| format!("{} has no {gain}", law.name()))?;
+    // The model of the flight as flown (its 10% mass error included), and the rule book's.
+    let model = LoopModel::flown(&base);
+    let rules = LoopModel::of(&base);
+    let with = |v: f64| {
+        let mut t = toml::Table::new();
+        t.insert(gain.to_string(), toml::Value::Float(v));
+        shipped.with_overrides(&t).ok()
+    };
+    let mut values = Vec::new();
+    for i in 0..STEPS {
+        let v = v0 * STEP.powi(i as i32);
+        // Beyond a gain's range the sweep ends.
+        if with(v).is_none() {
+            break;
+        }
+        values.push(v);
+    }
+    let flight_of = |v: f64| {
+        let mut s = base.clone();
+        s.law = with(v).unwrap_or(shipped);
+        s
+    };
+    let lost = |r: &flight::judge::RunResult| {
+        r.diverged || r.metrics.x.max.max(r.metrics.y.max).max(r.metrics.z.max) > BOUND_M
+    };
+    let scenarios: Vec<Scenario> = values.iter().map(|v| flight_of(*v)).collect();
+    let flown = flight::batch::run_all(&scenarios);
+    let flown_limit = flown.iter().position(lost).map(|i| {
+        refine(&values, i, |v| {
+            lost(&flight::sim::run(&flight_of(v), None).0)
+        })
+    });
+    let model_lost = |v: f64, linear_only: bool| match with(v).map(|g| model.margins(&g)) {
+        Some(Ok(m)) if linear_only => !(m.xy.stable && m.z.stable),
+        Some(Ok(m)) => unstable(&m),
+        _ => true,
+    };
+    let first = |linear_only: bool| {
+        values
+            .iter()
+            .position(|v| model_lost(*v, linear_only))
+            .map(|i| refine(&values, i, |v| model_lost(v, linear_only)))
+    };
+    Ok(SweepRow {
+        law,
+        gain: gain.to_string(),
+        vehicle: vehicle.to_string(),
+        trajectory: traj.0.to_string(),
+        shipped: v0,
+        flown_limit,
+        model_limit: first(false),
+        linear_limit: first(true),
+        rule_limit: {
+            let refused = |v: f64| with(v).is_none_or(|g| rules.check(&g).is_err());
+            values
+                .iter()
+                .position(|v| refused(*v))
+                .map(|i| refine(&values, i, refused))
+        },
+    })
+}
+
+/// The first value lost between `values[i-1]` (holds) and `values[i]` (lost), by bisection
+/// on a geometric scale to 1.5%.
+fn refine(values: &[f64], i: usize, lost: impl Fn(f64) -> bool) -> f64 {
+    if i == 0 {
+        return values[0];
+    }
+    let (mut lo, mut hi) = (values[i - 1], values[i]);
+    while hi / lo > 1.015 {
+        let mid = (lo * hi).sqrt();
+        if lost(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    hi
+}
+
+/// A gain's value by its name in the gains file.
+pub fn value_of(g: &LawGains, name: &str) -> Option<f64> {
+    g.named()
+        .into_iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| v)
+}
+
+/// Every row of the sweep.
+pub fn sweep(vehicles: &[&str]) -> Result<Vec<SweepRow>> {
+    let mut rows = Vec::new();
+    for v in vehicles {
+        for (law, gains) in MAIN_GAINS {
+            for gain in gains {
+                for t in trajectories() {
+                    rows.push(sweep_one(v, law, gain, t)?);
+                }
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// The sweep as a table: shipped value, flown limit, model limit, their ratio.
+pub fn sweep_table(rows: &[SweepRow]) -> String {
+    let f = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.3}"));
+    let mut out = String::from(
+        "| law | gain | vehicle | trajectory | shipped | flown limit | model limit | model/flown | linear limit | refused from |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let ratio = match (r.model_limit, r.flown_limit) {
+            (Some(m), Some(f)) => format!("{:.2}", m / f),
+            _ => "-".into(),
+        };
+        out.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.law.name(),
+            r.gain,
+            r.vehicle,
+            r.trajectory,
+            r.shipped,
+            f(r.flown_limit),
+            f(r.model_limit),
+            ratio,
+            f(r.linear_limit),
+            f(r.rule_limit),
+        ));
+    }
+    out
+}
+
+/// `quadstack gains check`: each law's margins in the loop of `sc` (its vehicle, rates,
+/// attitude gains and plant; the model errors left out: the rule book's loop), with the
+/// rule book's verdict.
+pub fn check_table(
+    sc: &Scenario,
+    laws: &[LawKind],
+    gains: &position_control::gains::GainSet,
+    spec: flight::rules::MarginSpec,
+) -> String {
+    let mut model = LoopModel::of(sc);
+    model.spec = spec;
+    let mut out = format!(
+        "quadstack gains check: {} ({}); stated: gain margin ≥ {} both ways, phase ≥ {}° (x,y and z), \
+         phase ≥ {}° while saturated (x,y)\n\n\
+         | law | x,y gain margin (up / down) | x,y phase | z gain margin (up / down) | z phase | saturated x,y phase | rightmost pole x,y / z [1/s] | verdict |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        model.vehicle,
+        model.flight.describe(),
+        spec.gain,
+        spec.phase_deg,
+        spec.saturated_phase_deg
+    );
+    let g = |x: Option<f64>| x.map_or("∞".to_string(), |v| format!("{v:.2}"));
+    let p = |x: Option<f64>| x.map_or("> 180°".to_string(), |v| format!("{v:.0}°"));
+    let pole = |z: nalgebra::Complex<f64>| format!("{:.2}{:+.2}j", z.re, z.im);
+    for law in laws {
+        let gs = if *law == sc.law.kind() {
+            sc.law
+        } else {
+            gains.get(*law)
+        };
+        let verdict = match model.check(&gs) {
+            Ok(()) => "accepted".to_string(),
+            Err(e) => format!("refused: {}", e.reason),
+        };
+        match model.margins(&gs) {
+            Ok(m) => out.push_str(&format!(
+                "| {} | {} / {} | {} | {} / {} | {} | {} | {} / {} | {} |\n",
+                law.name(),
+                g(m.xy.gain_up),
+                g(m.xy.gain_down),
+                p(m.xy.phase_deg),
+                g(m.z.gain_up),
+                g(m.z.gain_down),
+                p(m.z.phase_deg),
+                p(m.xy_saturated.phase_deg),
+                pole(m.xy.pole),
+                pole(m.z.pole),
+                verdict
+            )),
+            Err(e) => out.push_str(&format!(
+                "| {} | - | - | - | - | - | - | {verdict}: {e} |\n",
+                law.name()
+            )),
+        }
+    }
+    out
+}
+
+/// Rows where both limits exist, and how many of them agree within `tolerance` (0.2: 20%).
+pub fn agreement(rows: &[SweepRow], tolerance: f64) -> (usize, usize) {
+    let both: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| Some(r.model_limit? / r.flown_limit?))
+        .collect();
+    let within = both
+        .iter()
+        .filter(|x| (**x - 1.0).abs() <= tolerance)
+        .count();
+    (within, both.len())
+}

@@ -1,0 +1,83 @@
+//! `quadstack gains`: the margin rule against flight (the sweep of `quadstack::gains`), and the
+//! command's output and bad input.
+
+use std::process::Command;
+
+use quadstack::gains::{agreement, sweep};
+
+/// Every law's main gains raised in flight (Iris and x500, hover and circle) until the flight
+/// is lost or leaves 1 m: the rule book refuses every value at and beyond the first such one
+/// and accepts the shipped value; the model's own limit (the linear or the saturated loop
+/// unstable) is within 0.1-2× of the flown one on every row with both — the agreement the
+/// book's table reports row by row (within 20% on the rows it counts).
+#[test]
+fn the_margin_rule_refuses_every_gain_the_sweep_loses_and_accepts_the_shipped_ones() {
+    let rows = sweep(&["iris", "x500"]).unwrap();
+    assert_eq!(
+        rows.len(),
+        2 * 18 * 2,
+        "every law's two main gains, two trajectories"
+    );
+    for r in &rows {
+        let what = format!(
+            "{} {} on {} ({}): flown limit {:?}, refused from {:?}, model {:?}",
+            r.law.name(),
+            r.gain,
+            r.vehicle,
+            r.trajectory,
+            r.flown_limit,
+            r.rule_limit,
+            r.model_limit
+        );
+        if let Some(f) = r.flown_limit {
+            let refused = r.rule_limit.expect(&what);
+            assert!(refused <= f, "a gain the flight loses is accepted: {what}");
+        }
+        assert!(
+            r.rule_limit.is_none_or(|l| l > r.shipped),
+            "the shipped gain is refused: {what}"
+        );
+        if let (Some(m), Some(f)) = (r.model_limit, r.flown_limit) {
+            assert!((0.1..=2.0).contains(&(m / f)), "{what}");
+        }
+    }
+    let (within, both) = agreement(&rows, 0.2);
+    eprintln!("model within 20% of flight: {within} of {both}");
+    assert!(both > 0);
+}
+
+#[test]
+fn gains_check_prints_every_law_and_refuses_a_margin_out_of_range() {
+    let q = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_quadstack"))
+            .arg("gains")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let o = q(&["check", "--vehicle", "x500"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    for law in [
+        "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
+    ] {
+        assert!(
+            out.contains(&format!("| {law} |"))
+                && out
+                    .lines()
+                    .any(|l| l.starts_with(&format!("| {law} |")) && l.ends_with("accepted |")),
+            "{law}: {out}"
+        );
+    }
+    for (args, says) in [
+        (&["check", "--gain-margin", "20"][..], "--gain-margin"),
+        (&["check", "--phase-margin", "nan"], "--phase-margin"),
+        (&["check", "--law", "LQR"], "--law"),
+    ] {
+        let o = q(args);
+        assert!(!o.status.success(), "{args:?} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(o.stdout.is_empty(), "{args:?} printed a table");
+    }
+}
