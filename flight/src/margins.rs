@@ -323,26 +323,52 @@ impl AxisLoop {
     }
 
     /// Whether the loop is stable with a gain margin of at least `gain` both ways and a
-    /// phase margin of at least `phase_deg`: stable at k = 1, at G^(i/3) and G^(−i/3) for
-    /// i = 1..3 and at e^{−jφ} for φ = P/2, P — the cheap test of the rule book (a loop
-    /// that loses stability inside the band and regains it before its end would pass; the
-    /// laws here do not).
+    /// phase margin of at least `phase_deg`: stable at k = 1, at √G, G, 1/√G and 1/G and at
+    /// e^{−jP} — the cheap test of the rule book (a loop that loses stability inside the band
+    /// and regains it before its end would pass; the sweep's laws do not).
     pub fn meets(&self, gain: f64, phase_deg: f64) -> Result<bool, NotEvaluated> {
         if !self.stable_at(1.0)? {
             return Ok(false);
         }
-        for i in 1..=3 {
-            let k = gain.powf(i as f64 / 3.0);
+        if gain > 1.0 {
+            for k in [gain.sqrt(), gain] {
+                if !self.stable_at(k)? || !self.stable_at(1.0 / k)? {
+                    return Ok(false);
+                }
+            }
+        }
+        if phase_deg > 0.0 && !self.stable_at(C::from_polar(1.0, -phase_deg.to_radians()))? {
+            return Ok(false);
+        }
+        Ok(true)
+    }
+
+    /// Whether the loop is stable at √G, G, 1/√G and 1/G (part of [`AxisLoop::meets`]).
+    pub fn meets_gain(&self, gain: f64) -> Result<bool, NotEvaluated> {
+        for k in [gain.sqrt(), gain] {
             if !self.stable_at(k)? || !self.stable_at(1.0 / k)? {
                 return Ok(false);
             }
         }
-        for p in [0.5 * phase_deg, phase_deg] {
-            if p > 0.0 && !self.stable_at(C::from_polar(1.0, -p.to_radians()))? {
-                return Ok(false);
-            }
-        }
         Ok(true)
+    }
+
+    /// Whether the loop is stable at e^{−jP} (part of [`AxisLoop::meets`]).
+    pub fn meets_phase(&self, phase_deg: f64) -> Result<bool, NotEvaluated> {
+        self.stable_at(C::from_polar(1.0, -phase_deg.to_radians()))
+    }
+
+    /// The gain margins up and down (as in [`AxisMargins`]), for a loop stable at k = 1.
+    pub fn gain_margins(&self) -> Result<(Option<f64>, Option<f64>), NotEvaluated> {
+        Ok((
+            self.edge(|x| x, 1.0, SCAN_MAX, true)?,
+            self.edge(|x| 1.0 / x, 1.0, SCAN_MAX, true)?,
+        ))
+    }
+
+    /// The rightmost pole (continuous equivalent) [1/s].
+    pub fn pole(&self) -> Result<C, NotEvaluated> {
+        Ok(self.dominant(1.0)?.ln() / C::new(self.period_s(), 0.0))
     }
 
     /// Whether the loop is stable as flown (k = 1).
@@ -350,7 +376,7 @@ impl AxisLoop {
         self.stable_at(1.0)
     }
 
-    /// The margins (module docs): a scan, then a bisection to 1% (1° of phase).
+    /// The margins (module docs): a scan, then a bisection to 2% (1° of phase).
     pub fn margins(&self) -> Result<AxisMargins, NotEvaluated> {
         let l = self.dominant(1.0)?;
         let pole = l.ln() / C::new(self.period_s(), 0.0);
@@ -366,23 +392,46 @@ impl AxisLoop {
         }
         let up = self.edge(|x| x, 1.0, SCAN_MAX, true)?;
         let down = self.edge(|x| 1.0 / x, 1.0, SCAN_MAX, true)?;
-        let phase = self.edge(
-            |deg: f64| C::from_polar(1.0, -deg.to_radians()),
-            0.0,
-            180.0,
-            false,
-        )?;
         Ok(AxisMargins {
             stable,
             gain_up: up,
             gain_down: down,
-            phase_deg: phase,
+            phase_deg: self.phase_margin()?,
+            pole,
+        })
+    }
+
+    /// The phase margin alone [deg] (`None`: none to 180°), for a loop stable at k = 1.
+    pub fn phase_margin(&self) -> Result<Option<f64>, NotEvaluated> {
+        self.edge(
+            |deg: f64| C::from_polar(1.0, -deg.to_radians()),
+            0.0,
+            180.0,
+            false,
+        )
+    }
+
+    /// Stability, the rightmost pole and the phase margin, without the gain margins (the
+    /// saturated loop's report).
+    pub fn phase_only(&self) -> Result<AxisMargins, NotEvaluated> {
+        let l = self.dominant(1.0)?;
+        let pole = l.ln() / C::new(self.period_s(), 0.0);
+        let stable = l.norm() < 1.0 - 1e-12;
+        Ok(AxisMargins {
+            stable,
+            gain_up: None,
+            gain_down: None,
+            phase_deg: if stable {
+                self.phase_margin()?
+            } else {
+                Some(0.0)
+            },
             pole,
         })
     }
 
     /// The least x in (from, to] with the loop unstable at k(x), stable at `from`: a scan
-    /// (geometric or linear) then bisection.
+    /// (6 geometric steps over the gains, 4 of 45° over the phase) then bisection to 2% (1°).
     fn edge<T: Field>(
         &self,
         k: impl Fn(f64) -> T,
@@ -390,9 +439,10 @@ impl AxisLoop {
         to: f64,
         geometric: bool,
     ) -> Result<Option<f64>, NotEvaluated> {
-        const STEPS: usize = 12;
+        let steps: usize = if geometric { 6 } else { 4 };
+        let tol = |hi: f64| if geometric { 0.02 * hi } else { 1.0 };
         let at = |i: usize| {
-            let t = i as f64 / STEPS as f64;
+            let t = i as f64 / steps as f64;
             if geometric {
                 from * (to / from).powf(t)
             } else {
@@ -400,11 +450,11 @@ impl AxisLoop {
             }
         };
         let mut lo = from;
-        for i in 1..=STEPS {
+        for i in 1..=steps {
             let x = at(i);
             if !self.stable_at(k(x))? {
                 let mut hi = x;
-                while (hi - lo) > 0.01 * hi.abs().max(1.0) {
+                while (hi - lo) > tol(hi) {
                     let mid = 0.5 * (lo + hi);
                     if self.stable_at(k(mid))? {
                         lo = mid;

@@ -270,16 +270,13 @@ impl LoopModel {
     /// The margins of the law `g` flown in this loop ([`LoopMargins`]; for ABS the worse of
     /// its two operating points).
     pub fn margins(&self, g: &LawGains) -> Result<LoopMargins, String> {
-        let eval = |l: &crate::margins::AxisLoop| {
-            l.margins()
-                .map_err(|e| format!("cannot be evaluated: {}", e.0))
-        };
+        let e = |e: crate::margins::NotEvaluated| format!("cannot be evaluated: {}", e.0);
         let mut worst: Option<LoopMargins> = None;
         for [xy, z, sat] in self.loops(g)? {
             let this = LoopMargins {
-                xy: eval(&xy)?,
-                z: eval(&z)?,
-                xy_saturated: eval(&sat)?,
+                xy: xy.margins().map_err(e)?,
+                z: z.margins().map_err(e)?,
+                xy_saturated: sat.phase_only().map_err(e)?,
             };
             let score = |m: &LoopMargins| m.xy.gain().min(m.z.gain());
             if worst.as_ref().is_none_or(|w| score(&this) < score(w)) {
@@ -307,57 +304,58 @@ impl LoopModel {
         Ok(true)
     }
 
-    /// Why the law `g` falls short of the stated margins, from its margins (`None`: it does
-    /// not).
+    /// Why the law `g` falls short of the stated margins (`None`: it does not): the first
+    /// test of [`LoopModel::meets_margins`] that fails, with the margin it found — only that
+    /// one computed (a refusal stays cheap).
     pub fn margin_shortfall(&self, g: &LawGains) -> Result<Option<String>, String> {
-        let m = self.margins(g)?;
+        let e = |e: crate::margins::NotEvaluated| format!("cannot be evaluated: {}", e.0);
         let spec = self.spec;
         let pole = |p: nalgebra::Complex<f64>| format!("{:+.2}{:+.2}j s⁻¹", p.re, p.im);
-        for (axis, a) in [("x,y", m.xy), ("z", m.z)] {
-            if !a.stable {
-                return Ok(Some(format!(
-                    "is unstable on {axis}: pole {}",
-                    pole(a.pole)
-                )));
-            }
-            if a.gain() < spec.gain {
-                let dir =
-                    if a.gain_up.unwrap_or(f64::INFINITY) <= a.gain_down.unwrap_or(f64::INFINITY) {
-                        "more"
+        for [xy, z, sat] in self.loops(g)? {
+            for (axis, l) in [("x,y", &xy), ("z", &z)] {
+                if !l.stable().map_err(e)? {
+                    return Ok(Some(format!(
+                        "is unstable on {axis}: pole {}",
+                        pole(l.pole().map_err(e)?)
+                    )));
+                }
+                if !l.meets_gain(spec.gain).map_err(e)? {
+                    let (up, down) = l.gain_margins().map_err(e)?;
+                    let (up, down) = (up.unwrap_or(f64::INFINITY), down.unwrap_or(f64::INFINITY));
+                    let (gm, dir) = if up <= down {
+                        (up, "more")
                     } else {
-                        "less"
+                        (down, "less")
                     };
+                    return Ok(Some(format!(
+                        "leaves a gain margin of {gm:.2} on {axis} (stated {}: {gm:.2}× {dir} \
+                         specific force than the model loses it)",
+                        spec.gain
+                    )));
+                }
+                if !l.meets_phase(spec.phase_deg).map_err(e)? {
+                    let pm = l.phase_margin().map_err(e)?.unwrap_or(180.0);
+                    return Ok(Some(format!(
+                        "leaves a phase margin of {pm:.0}° on {axis} (stated {}°)",
+                        spec.phase_deg
+                    )));
+                }
+            }
+            if !sat.stable().map_err(e)? {
                 return Ok(Some(format!(
-                    "leaves a gain margin of {:.2} on {axis} (stated {}: {:.2}× {dir} specific \
-                     force than the model loses it)",
-                    a.gain(),
-                    spec.gain,
-                    a.gain()
+                    "is unstable on x,y while the thrust vector saturates (the law then leaves \
+                     ṙ3d out): pole {}",
+                    pole(sat.pole().map_err(e)?)
                 )));
             }
-            if a.phase() < spec.phase_deg {
+            if !sat.meets_phase(spec.saturated_phase_deg).map_err(e)? {
+                let pm = sat.phase_margin().map_err(e)?.unwrap_or(180.0);
                 return Ok(Some(format!(
-                    "leaves a phase margin of {:.0}° on {axis} (stated {}°)",
-                    a.phase(),
-                    spec.phase_deg
+                    "leaves a phase margin of {pm:.0}° on x,y while the thrust vector saturates \
+                     (the law then leaves ṙ3d out; stated {}°)",
+                    spec.saturated_phase_deg
                 )));
             }
-        }
-        let sat = m.xy_saturated;
-        if !sat.stable {
-            return Ok(Some(format!(
-                "is unstable on x,y while the thrust vector saturates (the law then leaves ṙ3d \
-                 out): pole {}",
-                pole(sat.pole)
-            )));
-        }
-        if sat.phase() < spec.saturated_phase_deg {
-            return Ok(Some(format!(
-                "leaves a phase margin of {:.0}° on x,y while the thrust vector saturates (the \
-                 law then leaves ṙ3d out; stated {}°)",
-                sat.phase(),
-                spec.saturated_phase_deg
-            )));
         }
         Ok(None)
     }
@@ -431,9 +429,10 @@ impl LoopModel {
             }
             from.with_overrides(&table).ok()
         };
-        let ok = |t: f64| at(t).is_some_and(|g| self.check(&g).is_ok());
+        // The rule book's verdict without its message (the margins' cheap test).
+        let ok = |t: f64| at(t).is_some_and(|g| self.acceptable(&g));
         let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
-        for _ in 0..10 {
+        for _ in 0..7 {
             let mid = 0.5 * (lo + hi);
             if ok(mid) {
                 lo = mid;
@@ -467,6 +466,15 @@ impl LoopModel {
                 e.reason.trim_end_matches(" (flight::margins)")
             ) + " (flight::margins)",
         ))
+    }
+
+    /// Whether [`LoopModel::check`] accepts `g`, without building its message.
+    fn acceptable(&self, g: &LawGains) -> bool {
+        let c = self.attitude.cross_term_weight;
+        g.validate().is_ok()
+            && self.attitude.validate().is_ok()
+            && (c == 0.0 || self.check_cross_term(g, c).is_ok())
+            && self.meets_margins(g) == Ok(true)
     }
 
     /// The stated margins ([`LoopModel::spec`]) on the law `g`: refused naming `gains` and the

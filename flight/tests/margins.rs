@@ -112,7 +112,8 @@ fn gains_that_flew_badly_are_short_of_margin() {
 }
 
 /// The table through loading: PID kp 150 and 400, PD kp 100 and ISM ki 200 refused
-/// naming `gains` and the margin that failed; PID kp 60 accepted.
+/// naming the gain, the margin that failed and its nearest acceptable value; PID kp 60
+/// accepted.
 #[test]
 fn loading_refuses_gains_short_of_margin_naming_the_margin() {
     let load = |law: &str, gain: &str| {
@@ -130,9 +131,12 @@ fn loading_refuses_gains_short_of_margin_naming_the_margin() {
         ("ISM", "ki = 200.0"),
     ] {
         let e = load(law, gain).expect_err(gain).to_string();
+        let name = gain.split(' ').next().unwrap_or_default();
         assert!(
-            e.contains("m.toml: gains: ") && e.contains(law) && e.contains("margin")
-                || e.contains("unstable"),
+            e.contains(&format!("m.toml: gains.{name}: "))
+                && e.contains(law)
+                && (e.contains("margin") || e.contains("unstable"))
+                && e.contains(&format!("the nearest acceptable: {name} ")),
             "{law} {gain}: {e}"
         );
     }

@@ -122,6 +122,8 @@ struct Pending {
     query: Query,
     what: Kind,
     deadline: Instant,
+    /// The margins of the gains asked for, computed while position_control applies them.
+    margins: Option<Value>,
 }
 
 #[derive(Clone, Copy)]
@@ -474,12 +476,27 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                         };
                         match sent {
                             Ok(n) if n >= 1 => {
+                                // Sent first: the margins of the gains it sets are computed
+                                // while position_control applies them, for the answer.
+                                let margins = match (&what, kind) {
+                                    (ChangeWhat::Gains { values, .. }, Kind::Gains(l)) => control
+                                        .gains
+                                        .get(l)
+                                        .with_overrides(values)
+                                        .ok()
+                                        .map(|g| margins_json(&control.rules, &g)),
+                                    (_, Kind::Law(l)) => {
+                                        Some(margins_json(&control.rules, &control.gains.get(l)))
+                                    }
+                                    _ => None,
+                                };
                                 pending.insert(
                                     next_id,
                                     Pending {
                                         query,
                                         what: kind,
                                         deadline: now + ANSWER_TIMEOUT + ANSWER_GRACE,
+                                        margins,
                                     },
                                 );
                             }
@@ -509,6 +526,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                                         what: Kind::Vehicle(c),
                                         // PX4 may take three tries of 0.5 s to answer.
                                         deadline: now + ANSWER_TIMEOUT + Duration::from_secs(2),
+                                        margins: None,
                                     },
                                 );
                             }
@@ -675,7 +693,7 @@ fn answer(c: &mut Control, p: &Pending, r: &ChangeResult) -> Vec<u8> {
                 "law": l.name(),
                 "applied": gains_json(&c.gains, l),
                 "version": r.version,
-                "margins": margins_json(&c.rules, &c.gains.get(l)),
+                "margins": p.margins.clone().unwrap_or_else(|| margins_json(&c.rules, &c.gains.get(l))),
             })
             .to_string()
             .into_bytes()

@@ -612,19 +612,34 @@ fn run(cli: Cli) -> Result<()> {
                 query(&format!("gains/{law}"), None)?;
                 get_us.push(t0.elapsed().as_secs_f64() * 1e6);
             }
+            // Refused by the margins (the ground link answers alone, with the margin and
+            // the nearest acceptable value): 30× the gain, then 31×.
+            let mut refused_us = Vec::new();
+            for i in 0..count {
+                let v = base * if i % 2 == 0 { 30.0 } else { 31.0 };
+                let t0 = std::time::Instant::now();
+                let r = query(&format!("gains/{law}/set"), Some(json!({ name: v })));
+                refused_us.push(t0.elapsed().as_secs_f64() * 1e6);
+                if r.as_ref().is_ok_and(|r| r["ok"] == Value::Bool(true)) {
+                    bail!("{name} = {v} was accepted during the bench");
+                }
+            }
             let pct = |v: &mut Vec<f64>, q: f64| {
                 v.sort_by(f64::total_cmp);
                 v[((v.len() - 1) as f64 * q).round() as usize]
             };
             let (s50, s99) = (pct(&mut set_us, 0.5), pct(&mut set_us, 0.99));
             let (g50, g99) = (pct(&mut get_us, 0.5), pct(&mut get_us, 0.99));
+            let (r50, r99) = (pct(&mut refused_us, 0.5), pct(&mut refused_us, 0.99));
             println!(
                 "{}",
                 json!({
                     "count": count,
                     "gain_set_round_trip_us": {"p50": s50, "p99": s99},
                     "gains_get_round_trip_us": {"p50": g50, "p99": g99},
+                    "refused_set_round_trip_us": {"p50": r50, "p99": r99},
                     "ratio_set_over_get": {"p50": s50 / g50, "p99": s99 / g99},
+                    "ratio_refused_over_get": {"p50": r50 / g50, "p99": r99 / g99},
                 })
             );
             Ok(())
