@@ -227,8 +227,8 @@ pub fn check_table(
     let mut out = format!(
         "quadstack gains check: {} ({}); stated: gain margin ≥ {} both ways, phase ≥ {}° (x,y and z), \
          phase ≥ {}° while saturated (x,y)\n\n\
-         | law | x,y gain margin (up / down) | x,y phase | z gain margin (up / down) | z phase | saturated x,y phase | rightmost pole x,y / z [1/s] | verdict |\n\
-         |---|---|---|---|---|---|---|---|\n",
+         | law | x,y gain margin (up / down) | x,y phase | z gain margin (up / down) | z phase | saturated x,y phase | rightmost pole x,y / z [1/s] | verdict | main gains accepted up to |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
         model.vehicle,
         model.flight.describe(),
         spec.gain,
@@ -248,9 +248,25 @@ pub fn check_table(
             Ok(()) => "accepted".to_string(),
             Err(e) => format!("refused: {}", e.reason),
         };
+        // How far each main gain may be raised (×100 at most) before the rule refuses it.
+        let headroom = MAIN_GAINS
+            .iter()
+            .find(|(k, _)| k == law)
+            .map(|(_, names)| {
+                names
+                    .iter()
+                    .map(|n| match model.limit_of(&gs, n, 100.0) {
+                        Some(v) => format!("{n} {v:.3}"),
+                        None if model.check(&gs).is_ok() => format!("{n} > 100×"),
+                        None => format!("{n} -"),
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default();
         match model.margins(&gs) {
             Ok(m) => out.push_str(&format!(
-                "| {} | {} / {} | {} | {} / {} | {} | {} | {} / {} | {} |\n",
+                "| {} | {} / {} | {} | {} / {} | {} | {} | {} / {} | {} | {headroom} |\n",
                 law.name(),
                 g(m.xy.gain_up),
                 g(m.xy.gain_down),
@@ -264,7 +280,7 @@ pub fn check_table(
                 verdict
             )),
             Err(e) => out.push_str(&format!(
-                "| {} | - | - | - | - | - | - | {verdict}: {e} |\n",
+                "| {} | - | - | - | - | - | - | {verdict}: {e} | {headroom} |\n",
                 law.name()
             )),
         }

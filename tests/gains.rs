@@ -62,10 +62,12 @@ fn gains_check_prints_every_law_and_refuses_a_margin_out_of_range() {
         "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
     ] {
         assert!(
-            out.contains(&format!("| {law} |"))
-                && out
-                    .lines()
-                    .any(|l| l.starts_with(&format!("| {law} |")) && l.ends_with("accepted |")),
+            out.lines().any(|l| {
+                // Accepted, with each main gain's headroom: a number, not "-".
+                l.starts_with(&format!("| {law} |"))
+                    && l.contains("| accepted |")
+                    && !l.ends_with(" - |")
+            }),
             "{law}: {out}"
         );
     }

@@ -468,6 +468,32 @@ impl LoopModel {
         ))
     }
 
+    /// The largest value of the gain `name` of `g` the rule book accepts, between its value
+    /// (accepted) and `factor` times it, to 1% (`None`: `g` is refused, or the whole way is
+    /// accepted) — the headroom `quadstack gains check` prints.
+    pub fn limit_of(&self, g: &LawGains, name: &str, factor: f64) -> Option<f64> {
+        let v0 = g.named().into_iter().find(|(n, _)| n == name)?.1;
+        let with = |v: f64| {
+            let mut t = toml::Table::new();
+            t.insert(name.into(), toml::Value::Float(v));
+            g.with_overrides(&t).ok()
+        };
+        let ok = |v: f64| with(v).is_some_and(|g| self.acceptable(&g));
+        if !ok(v0) || ok(v0 * factor) {
+            return None;
+        }
+        let (mut lo, mut hi) = (v0, v0 * factor);
+        while hi / lo > 1.01 {
+            let mid = (lo * hi).sqrt();
+            if ok(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Some(lo)
+    }
+
     /// Whether [`LoopModel::check`] accepts `g`, without building its message.
     fn acceptable(&self, g: &LawGains) -> bool {
         let c = self.attitude.cross_term_weight;
