@@ -247,6 +247,9 @@ pub fn sim(
     record_to: Option<&Path>,
 ) -> Result<()> {
     let scenario = Scenario::load(path)?;
+    if let Some(w) = flight::rules::LoopModel::of(&scenario).near_margins(&scenario.law) {
+        eprintln!("warning: {}: {w}", path.display());
+    }
     if let Some((i, f)) = scenario
         .faults
         .iter()

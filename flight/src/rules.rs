@@ -494,6 +494,46 @@ impl LoopModel {
         Some(lo)
     }
 
+    /// The warning for accepted gains near the stated margins (within 25% of the gain margin,
+    /// 10° of a phase margin), as loading prints it and the ground link answers it (`None`:
+    /// not near, or not computable).
+    pub fn near_margins(&self, g: &LawGains) -> Option<String> {
+        let m = self.margins(g).ok()?;
+        let s = self.spec;
+        let mut near = Vec::new();
+        for (axis, a) in [("x,y", m.xy), ("z", m.z)] {
+            if a.gain() < 1.25 * s.gain {
+                near.push(format!(
+                    "gain margin {:.2} on {axis} (stated {})",
+                    a.gain(),
+                    s.gain
+                ));
+            }
+            if a.phase() < s.phase_deg + 10.0 {
+                near.push(format!(
+                    "phase margin {:.0}° on {axis} (stated {}°)",
+                    a.phase(),
+                    s.phase_deg
+                ));
+            }
+        }
+        if m.xy_saturated.phase() < s.saturated_phase_deg + 10.0 {
+            near.push(format!(
+                "phase margin {:.0}° on x,y while saturated (stated {}°)",
+                m.xy_saturated.phase(),
+                s.saturated_phase_deg
+            ));
+        }
+        (!near.is_empty()).then(|| {
+            format!(
+                "{} on {}: accepted, near the stated margins: {} (quadstack gains check)",
+                g.kind(),
+                self.vehicle,
+                near.join(", ")
+            )
+        })
+    }
+
     /// Whether [`LoopModel::check`] accepts `g`, without building its message.
     fn acceptable(&self, g: &LawGains) -> bool {
         let c = self.attitude.cross_term_weight;

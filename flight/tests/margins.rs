@@ -141,3 +141,23 @@ fn loading_refuses_gains_short_of_margin_naming_the_margin() {
         );
     }
 }
+
+/// Accepted gains near the stated margins get a warning (loading prints it, the ground link
+/// answers it): PID kp 60 (8° of phase left on the saturated loop); the shipped gains none.
+#[test]
+fn gains_near_the_margins_are_accepted_with_a_warning() {
+    let s = with_gain("PID", "kp", 60.0);
+    let m = LoopModel::of(&s);
+    assert!(m.check(&s.law).is_ok());
+    let w = m.near_margins(&s.law).expect("a warning");
+    assert!(
+        w.contains("near the stated margins") && w.contains("saturated"),
+        "{w}"
+    );
+    for law in [
+        "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
+    ] {
+        let s = scenario("iris", law, "");
+        assert_eq!(LoopModel::of(&s).near_margins(&s.law), None, "{law}");
+    }
+}

@@ -33,6 +33,10 @@ fn bin_dir(opts: &UpOptions) -> Result<PathBuf> {
 
 pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
     let mut deployment = Deployment::load(&opts.deployment)?;
+    let sc = &deployment.scenario;
+    if let Some(w) = flight::rules::LoopModel::of(sc).near_margins(&sc.law) {
+        tracing::warn!("{}: {w}", opts.deployment.display());
+    }
     if let Some(dur) = opts.duration {
         if !(dur.is_finite() && dur > 0.0 && dur <= 86_400.0) {
             bail!("--duration: must be in (0, 86400] s, got {dur}");

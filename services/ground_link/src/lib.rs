@@ -199,15 +199,13 @@ fn margins_json(rules: &flight::rules::LoopModel, g: &position_control::LawGains
     match rules.margins(g) {
         Ok(m) => {
             let s = rules.spec;
-            let near = m.xy.gain().min(m.z.gain()) < 1.25 * s.gain
-                || m.xy.phase().min(m.z.phase()) < s.phase_deg + 10.0
-                || m.xy_saturated.phase() < s.saturated_phase_deg + 10.0;
+            let near = rules.near_margins(g);
             json!({
                 "xy": axis(&m.xy),
                 "z": axis(&m.z),
                 "xy_saturated_phase_deg": m.xy_saturated.phase_deg,
                 "stated": {"gain": s.gain, "phase_deg": s.phase_deg, "saturated_phase_deg": s.saturated_phase_deg},
-                "warning": near.then_some("near the stated margins"),
+                "warning": near,
             })
         }
         Err(e) => json!({"error": e}),
