@@ -8,7 +8,11 @@
 //! ([`AttitudeGains::validate`]), and for the laws with a cross term the bound on its weight
 //! from the loop it closes through the rate loop and the slower motor lag
 //! ([`attitude_control::stability::weight_bound`]) with the deployment's vehicle and inner
-//! loop — the check a scripted or live switch to SM skipped before.
+//! loop — the check a scripted or live switch to SM skipped before — and, for every law, the
+//! closed-loop margins ([`MARGINS`], [`crate::margins`]): a gain set short of them is refused
+//! naming the margin, and a change ([`LoopModel::check_change`]) with the nearest acceptable
+//! value of the gain it changed. docs/gains.md says how the margins were chosen against
+//! flight.
 
 use attitude_control::AttitudeGains;
 use position_control::LawGains;
