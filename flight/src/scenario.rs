@@ -37,7 +37,9 @@
 //! ```
 //!
 //! `estimator = "truth"` (default) or `"complementary"` (IMU + delayed pose fix) is a
-//! top-level key.
+//! top-level key, and so is `rate_loop = "plant"` (default) or `"px4"` (what executes the
+//! attitude loop's command, for the margins' model: a deployment with the MAVLink bridge
+//! sets `px4`).
 
 use std::path::Path;
 
