@@ -6,7 +6,7 @@
 use anyhow::{Context, Result};
 use flight::rules::{LoopMargins, LoopModel};
 use flight::scenario::Scenario;
-use position_control::{LawGains, LawKind};
+use position_control::LawKind;
 
 /// The gains swept, per law: the ones that set its bandwidth.
 pub const MAIN_GAINS: [(LawKind, &[&str]); 9] = [
@@ -81,15 +81,13 @@ pub fn unstable(m: &LoopMargins) -> bool {
 pub fn sweep_one(vehicle: &str, law: LawKind, gain: &str, traj: (&str, &str)) -> Result<SweepRow> {
     let base = scenario(vehicle, law, traj.1)?;
     let shipped = base.law;
-    let v0 = value_of(&shipped, gain).with_context(|| format!("{} has no {gain}", law.name()))?;
+    let v0 = shipped
+        .value_of(gain)
+        .with_context(|| format!("{} has no {gain}", law.name()))?;
     // The model of the flight as flown (its 10% mass error included), and the rule book's.
     let model = LoopModel::flown(&base);
     let rules = LoopModel::of(&base);
-    let with = |v: f64| {
-        let mut t = toml::Table::new();
-        t.insert(gain.to_string(), toml::Value::Float(v));
-        shipped.with_overrides(&t).ok()
-    };
+    let with = |v: f64| shipped.with_value(gain, v).ok();
     let mut values = Vec::new();
     for i in 0..STEPS {
         let v = v0 * STEP.powi(i as i32);
@@ -160,14 +158,6 @@ fn refine(values: &[f64], i: usize, lost: impl Fn(f64) -> bool) -> f64 {
         }
     }
     hi
-}
-
-/// A gain's value by its name in the gains file.
-pub fn value_of(g: &LawGains, name: &str) -> Option<f64> {
-    g.named()
-        .into_iter()
-        .find(|(n, _)| n == name)
-        .map(|(_, v)| v)
 }
 
 /// Every row of the sweep.

@@ -371,6 +371,15 @@ enum BenchWhat {
     IpcPeer(quadstack::bench_ipc::BenchPeerArgs),
 }
 
+/// A `--law` argument.
+fn law_arg(name: &str) -> Result<position_control::LawKind> {
+    position_control::LawKind::from_name(name).with_context(|| {
+        format!(
+            "--law: unknown law `{name}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
+        )
+    })
+}
+
 fn main() {
     if let Err(e) = run() {
         eprintln!("error: {e:#}");
@@ -518,11 +527,7 @@ fn run() -> Result<()> {
         Command::Gains(GainsCommand::Check(a)) => {
             let laws = match &a.law {
                 None => position_control::LawKind::ALL.to_vec(),
-                Some(l) => vec![position_control::LawKind::from_name(l).with_context(|| {
-                    format!(
-                        "--law: unknown law `{l}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
-                    )
-                })?],
+                Some(l) => vec![law_arg(l)?],
             };
             let sc = match (&a.deployment, &a.vehicle) {
                 (Some(d), _) => flight::deployment::Deployment::load(d)?.scenario,
@@ -532,16 +537,10 @@ fn run() -> Result<()> {
                     "trajectory = { kind = \"hover\" }\n",
                 )?,
             };
-            let mut gains = position_control::gains::GainSet::defaults();
-            if let Some(f) = &a.file {
-                let text = std::fs::read_to_string(f)
-                    .with_context(|| format!("{}: cannot read", f.display()))?;
-                let root: toml::Table =
-                    toml::from_str(&text).with_context(|| format!("{}: not TOML", f.display()))?;
-                gains = gains
-                    .with_tables(&root)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
-            }
+            let gains = match &a.file {
+                Some(f) => flight::config::load_gains_file(f)?,
+                None => position_control::gains::GainSet::defaults(),
+            };
             let mut sc = sc;
             if a.file.is_some() {
                 sc.law = gains.get(sc.law.kind());
@@ -584,12 +583,7 @@ fn run() -> Result<()> {
         }
         Command::Tune(a) => {
             use quadstack::sweep::campaign::Campaign;
-            let law = position_control::LawKind::from_name(&a.law).with_context(|| {
-                format!(
-                    "--law: unknown law `{}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
-                    a.law
-                )
-            })?;
+            let law = law_arg(&a.law)?;
             let c = Campaign::load(&a.campaign)?;
             let r = quadstack::tune::tune(
                 &c,

@@ -288,13 +288,14 @@ impl AxisLoop {
         let period = lcm(n_pos, n_att);
         let after_att = &step * &att;
         let after_both = &after_att * &pos;
-        let after_pos = &step * &pos;
+        // Only when the position rate is not a multiple of the attitude rate's period.
+        let after_pos = (n_pos % n_att != 0).then(|| &step * &pos);
         let mut m: Option<DMatrix<T>> = None;
         for kk in 0..period {
             let s = match (kk % n_pos == 0, kk % n_att == 0) {
                 (true, true) => &after_both,
                 (false, true) => &after_att,
-                (true, false) => &after_pos,
+                (true, false) => after_pos.as_ref().unwrap_or(&step),
                 (false, false) => &step,
             };
             m = Some(match m {
@@ -319,7 +320,7 @@ impl AxisLoop {
     }
 
     fn stable_at<T: Field>(&self, k: T) -> Result<bool, NotEvaluated> {
-        Ok(self.dominant(k)?.norm() < 1.0 - 1e-12)
+        Ok(inside(self.dominant(k)?))
     }
 
     /// Whether the loop is stable with a gain margin of at least `gain` both ways and a
@@ -327,20 +328,9 @@ impl AxisLoop {
     /// e^{−jP} — the cheap test of the rule book (a loop that loses stability inside the band
     /// and regains it before its end would pass; the sweep's laws do not).
     pub fn meets(&self, gain: f64, phase_deg: f64) -> Result<bool, NotEvaluated> {
-        if !self.stable_at(1.0)? {
-            return Ok(false);
-        }
-        if gain > 1.0 {
-            for k in [gain.sqrt(), gain] {
-                if !self.stable_at(k)? || !self.stable_at(1.0 / k)? {
-                    return Ok(false);
-                }
-            }
-        }
-        if phase_deg > 0.0 && !self.stable_at(C::from_polar(1.0, -phase_deg.to_radians()))? {
-            return Ok(false);
-        }
-        Ok(true)
+        Ok(self.stable()?
+            && (gain <= 1.0 || self.meets_gain(gain)?)
+            && (phase_deg <= 0.0 || self.meets_phase(phase_deg)?))
     }
 
     /// Whether the loop is stable at √G, G, 1/√G and 1/G (part of [`AxisLoop::meets`]).
@@ -368,7 +358,12 @@ impl AxisLoop {
 
     /// The rightmost pole (continuous equivalent) [1/s].
     pub fn pole(&self) -> Result<C, NotEvaluated> {
-        Ok(self.dominant(1.0)?.ln() / C::new(self.period_s(), 0.0))
+        Ok(self.pole_of(self.dominant(1.0)?))
+    }
+
+    /// The continuous equivalent s = ln λ / (L dt) of the monodromy's eigenvalue λ.
+    fn pole_of(&self, l: C) -> C {
+        l.ln() / C::new(self.period_s(), 0.0)
     }
 
     /// Whether the loop is stable as flown (k = 1).
@@ -378,27 +373,13 @@ impl AxisLoop {
 
     /// The margins (module docs): a scan, then a bisection to 2% (1° of phase).
     pub fn margins(&self) -> Result<AxisMargins, NotEvaluated> {
-        let l = self.dominant(1.0)?;
-        let pole = l.ln() / C::new(self.period_s(), 0.0);
-        let stable = l.norm() < 1.0 - 1e-12;
-        if !stable {
-            return Ok(AxisMargins {
-                stable,
-                gain_up: Some(1.0),
-                gain_down: Some(1.0),
-                phase_deg: Some(0.0),
-                pole,
-            });
-        }
-        let up = self.edge(|x| x, 1.0, SCAN_MAX, true)?;
-        let down = self.edge(|x| 1.0 / x, 1.0, SCAN_MAX, true)?;
-        Ok(AxisMargins {
-            stable,
-            gain_up: up,
-            gain_down: down,
-            phase_deg: self.phase_margin()?,
-            pole,
-        })
+        let mut m = self.phase_only()?;
+        (m.gain_up, m.gain_down) = if m.stable {
+            self.gain_margins()?
+        } else {
+            (Some(1.0), Some(1.0))
+        };
+        Ok(m)
     }
 
     /// The phase margin alone [deg] (`None`: none to 180°), for a loop stable at k = 1.
@@ -415,8 +396,7 @@ impl AxisLoop {
     /// saturated loop's report).
     pub fn phase_only(&self) -> Result<AxisMargins, NotEvaluated> {
         let l = self.dominant(1.0)?;
-        let pole = l.ln() / C::new(self.period_s(), 0.0);
-        let stable = l.norm() < 1.0 - 1e-12;
+        let stable = inside(l);
         Ok(AxisMargins {
             stable,
             gain_up: None,
@@ -426,7 +406,7 @@ impl AxisLoop {
             } else {
                 Some(0.0)
             },
-            pole,
+            pole: self.pole_of(l),
         })
     }
 
@@ -468,6 +448,11 @@ impl AxisLoop {
         }
         Ok(None)
     }
+}
+
+/// An eigenvalue of the monodromy inside the unit circle: a decaying mode.
+fn inside(l: C) -> bool {
+    l.norm() < 1.0 - 1e-12
 }
 
 fn lcm(a: u64, b: u64) -> u64 {

@@ -100,7 +100,8 @@ pub struct MarginSpec {
 /// linear loops, and 5° of phase on the horizontal loop while the thrust vector saturates
 /// (the model finds that loop's limit up to 6% above the flown one: PD kp on the Iris, 79
 /// against 75). Chosen against flight (`quadstack gains sweep`): with them every gain the
-/// sweep flies out of its 1 m bound or loses is refused (with 2 too), every shipped gain set
+/// sweep flies out of its 1 m bound or loses on the Iris and the x500 is refused (with 2
+/// too; on the thesis vehicle 3 of 28 are not: docs/gains.md), every shipped gain set
 /// and Table I's is accepted, and so are the shipped attitude gains at 100 Hz (the built-in
 /// plant's inner loop there leaves 1.88, which 2 would refuse: the fleet and PX4-rate
 /// deployments fly at 100 Hz).
@@ -173,7 +174,8 @@ impl LoopModel {
     }
 
     /// This loop with other stated margins, each checked against its range (gain margin
-    /// [1, 10], phases [0, 90]°): the field named in the error is `name` plus the margin's.
+    /// [1, 10], phases [0, 90]°); the error names the margin (`gain_margin`, `phase_margin`,
+    /// `saturated_phase_margin`).
     pub fn with_spec(mut self, spec: MarginSpec) -> Result<Self, FieldError> {
         let range = |f: &str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && (lo..=hi).contains(&v) {
@@ -186,9 +188,9 @@ impl LoopModel {
             }
         };
         range("gain_margin", spec.gain, 1.0, 10.0)?;
-        range("phase_margin_deg", spec.phase_deg, 0.0, 90.0)?;
+        range("phase_margin", spec.phase_deg, 0.0, 90.0)?;
         range(
-            "saturated_phase_margin_deg",
+            "saturated_phase_margin",
             spec.saturated_phase_deg,
             0.0,
             90.0,
@@ -214,10 +216,12 @@ impl LoopModel {
         use crate::margins::{AxisLoop, AxisPlant, Inner};
         use position_control::linear::{Axis, Operating};
         let f = &self.flight;
-        let masses: Vec<f64> = match g {
-            LawGains::Abs(_) => vec![f.mass_estimate_kg, f.mass_kg * f.thrust_ratio],
-            _ => vec![f.mass_estimate_kg],
-        };
+        let mut masses = vec![f.mass_estimate_kg];
+        // ABS once adapted (the same point when the model is right).
+        let adapted = f.mass_kg * f.thrust_ratio;
+        if matches!(g, LawGains::Abs(_)) && adapted != f.mass_estimate_kg {
+            masses.push(adapted);
+        }
         let a = &self.attitude;
         let inner = Inner {
             k3: a.k3,
@@ -387,6 +391,19 @@ impl LoopModel {
     /// Every check loading makes on the law `g` flown in this loop, with loading's field
     /// names (`gains.<name>`, `attitude_gains.<name>`) and messages.
     pub fn check(&self, g: &LawGains) -> Result<(), FieldError> {
+        if self.passes(g)? {
+            return Ok(());
+        }
+        let why = self
+            .margin_shortfall(g)
+            .map_err(|why| self.margin_refusal(g, why))?
+            .unwrap_or_else(|| "falls short of the stated margins".into());
+        Err(self.margin_refusal(g, why))
+    }
+
+    /// The rule book without the margins' message: ranges and Routh conditions, the attitude
+    /// gains and the cross term refused as at load; then whether the margins are met.
+    fn passes(&self, g: &LawGains) -> Result<bool, FieldError> {
         g.validate().map_err(|e| e.within("gains"))?;
         self.attitude
             .validate()
@@ -395,7 +412,21 @@ impl LoopModel {
         if c != 0.0 {
             self.check_cross_term(g, c)?;
         }
-        self.check_margins(g)
+        self.meets_margins(g)
+            .map_err(|why| self.margin_refusal(g, why))
+    }
+
+    /// The refusal by the margins ([`LoopModel::spec`]): field `gains`, the loop and why.
+    fn margin_refusal(&self, g: &LawGains, why: String) -> FieldError {
+        FieldError::new(
+            "gains",
+            format!(
+                "{} on {} ({}) {why} (flight::margins)",
+                g.kind(),
+                self.vehicle,
+                self.flight.describe(),
+            ),
+        )
     }
 
     /// [`LoopModel::check`] of a change from the gains `from` (flying, or the defaults a file
@@ -447,16 +478,9 @@ impl LoopModel {
         let Some(near) = at(lo) else {
             return Err(e);
         };
-        let values = near.named();
-        let value = |n: &str| {
-            values
-                .iter()
-                .find(|(k, _)| k == n)
-                .map_or(f64::NAN, |v| v.1)
-        };
         let nearest = changed
             .iter()
-            .map(|(n, x, _)| format!("{n} {:.3} (from {x})", value(n)))
+            .map(|(n, x, _)| format!("{n} {:.3} (from {x})", near.value_of(n).unwrap_or(f64::NAN)))
             .collect::<Vec<_>>()
             .join(", ");
         let field = match changed.as_slice() {
@@ -476,13 +500,8 @@ impl LoopModel {
     /// (accepted) and `factor` times it, to 1% (`None`: `g` is refused, or the whole way is
     /// accepted) — the headroom `quadstack gains check` prints.
     pub fn limit_of(&self, g: &LawGains, name: &str, factor: f64) -> Option<f64> {
-        let v0 = g.named().into_iter().find(|(n, _)| n == name)?.1;
-        let with = |v: f64| {
-            let mut t = toml::Table::new();
-            t.insert(name.into(), toml::Value::Float(v));
-            g.with_overrides(&t).ok()
-        };
-        let ok = |v: f64| with(v).is_some_and(|g| self.acceptable(&g));
+        let v0 = g.value_of(name)?;
+        let ok = |v: f64| g.with_value(name, v).is_ok_and(|g| self.acceptable(&g));
         if !ok(v0) || ok(v0 * factor) {
             return None;
         }
@@ -502,7 +521,11 @@ impl LoopModel {
     /// 10° of a phase margin), as loading prints it and the ground link answers it (`None`:
     /// not near, or not computable).
     pub fn near_margins(&self, g: &LawGains) -> Option<String> {
-        let m = self.margins(g).ok()?;
+        self.near(g, &self.margins(g).ok()?)
+    }
+
+    /// [`LoopModel::near_margins`] from margins already computed for `g`.
+    pub fn near(&self, g: &LawGains, m: &LoopMargins) -> Option<String> {
         let s = self.spec;
         let mut near = Vec::new();
         for (axis, a) in [("x,y", m.xy), ("z", m.z)] {
@@ -540,36 +563,7 @@ impl LoopModel {
 
     /// Whether [`LoopModel::check`] accepts `g`, without building its message.
     fn acceptable(&self, g: &LawGains) -> bool {
-        let c = self.attitude.cross_term_weight;
-        g.validate().is_ok()
-            && self.attitude.validate().is_ok()
-            && (c == 0.0 || self.check_cross_term(g, c).is_ok())
-            && self.meets_margins(g) == Ok(true)
-    }
-
-    /// The stated margins ([`LoopModel::spec`]) on the law `g`: refused naming `gains` and the
-    /// margin that failed.
-    fn check_margins(&self, g: &LawGains) -> Result<(), FieldError> {
-        let refuse = |why: String| {
-            FieldError::new(
-                "gains",
-                format!(
-                    "{} on {} ({}) {why} (flight::margins)",
-                    g.kind(),
-                    self.vehicle,
-                    self.flight.describe(),
-                ),
-            )
-        };
-        match self.meets_margins(g) {
-            Ok(true) => Ok(()),
-            Ok(false) => Err(refuse(
-                self.margin_shortfall(g)
-                    .map_err(refuse)?
-                    .unwrap_or_else(|| "falls short of the stated margins".into()),
-            )),
-            Err(why) => Err(refuse(why)),
-        }
+        matches!(self.passes(g), Ok(true))
     }
 
     fn check_cross_term(&self, g: &LawGains, c: f64) -> Result<(), FieldError> {

@@ -84,9 +84,7 @@ fn the_shipped_gains_have_margins_on_both_vehicles() {
 /// build them): what the model says of gains loading refuses.
 fn with_gain(law: &str, name: &str, value: f64) -> Scenario {
     let mut s = scenario("iris", law, "");
-    let mut t = toml::Table::new();
-    t.insert(name.into(), toml::Value::Float(value));
-    s.law = s.law.with_overrides(&t).unwrap();
+    s.law = s.law.with_value(name, value).unwrap();
     s
 }
 

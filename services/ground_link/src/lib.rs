@@ -199,7 +199,7 @@ fn margins_json(rules: &flight::rules::LoopModel, g: &position_control::LawGains
     match rules.margins(g) {
         Ok(m) => {
             let s = rules.spec;
-            let near = rules.near_margins(g);
+            let near = rules.near(g, &m);
             json!({
                 "xy": axis(&m.xy),
                 "z": axis(&m.z),

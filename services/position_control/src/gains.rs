@@ -291,6 +291,21 @@ impl LawGains {
         LawGains::from_toml(kind, t)
     }
 
+    /// These gains with the one named `name` set to `value` ([`LawGains::with_overrides`]).
+    pub fn with_value(&self, name: &str, value: f64) -> Result<LawGains, FieldError> {
+        let mut t = toml::Table::new();
+        t.insert(name.into(), toml::Value::Float(value));
+        self.with_overrides(&t)
+    }
+
+    /// A gain's value by its name in the gains file.
+    pub fn value_of(&self, name: &str) -> Option<f64> {
+        self.named()
+            .into_iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v)
+    }
+
     /// Range checks; the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
         match *self {

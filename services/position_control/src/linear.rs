@@ -304,15 +304,10 @@ impl LawGains {
     }
 }
 
+/// A law without states of its own (its forms carry no state coefficient).
 fn stateless(axis: Axis, op: &Operating, u: Form<1>, u_dot: Form<1>, z2: Form<1>) -> LinearLaw {
-    let l = assemble(axis, op, [Form::default()], u, u_dot, z2, op.n_hat);
-    // No state: drop the placeholder.
-    LinearLaw {
-        a: DMatrix::zeros(0, 0),
-        b: DMatrix::zeros(0, 3),
-        c: DMatrix::zeros(3, 0),
-        d: l.d,
-    }
+    let y = |f: Form<1>| Form::<0>::y(f.y[0], f.y[1], f.y[2]);
+    assemble(axis, op, [], y(u), y(u_dot), y(z2), op.n_hat)
 }
 
 #[cfg(test)]
