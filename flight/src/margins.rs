@@ -220,7 +220,10 @@ impl AxisLoop {
             cast(&self.law.d),
         );
         // The position update: q⁺ = A q + B y and the outputs C q + D y, from the old state.
-        let mut pos = DMatrix::<T>::identity(n, n);
+        let n_out = if self.axis == Axis::Horizontal { 3 } else { 1 };
+        let mut pos = Rows::new(np..np + nq, n);
+        pos.rows.extend(held..held + n_out);
+        pos.m = DMatrix::<T>::zeros(nq + n_out, n);
         if nq > 0 {
             let mut q_rows = &b * &y;
             for i in 0..nq {
@@ -228,7 +231,7 @@ impl AxisLoop {
                     q_rows[(i, np + j)] += a[(i, j)];
                 }
             }
-            pos.view_mut((np, 0), (nq, n)).copy_from(&q_rows);
+            pos.m.view_mut((0, 0), (nq, n)).copy_from(&q_rows);
         }
         let mut outs = &d * &y;
         for i in 0..3 {
@@ -236,12 +239,12 @@ impl AxisLoop {
                 outs[(i, np + j)] += c[(i, j)];
             }
         }
-        let n_out = if self.axis == Axis::Horizontal { 3 } else { 1 };
-        pos.view_mut((held, 0), (n_out, n))
+        pos.m
+            .view_mut((nq, 0), (n_out, n))
             .copy_from(&outs.view((0, 0), (n_out, n)));
         // The inner-loop update (horizontal): e = θ − θ_d, ω_d = θ̇_d − k3 e + c χ,
         // f ← f + a ((ω_d − ω_d,prev)/dt_att − f), α_c = −e − k4 (ω − ω_d) + f.
-        let mut att = DMatrix::<T>::identity(n, n);
+        let mut att = Rows::new(0..0, n);
         let input = if self.axis == Axis::Horizontal {
             let g = self.inner;
             let (td, tdd, chi, prev, f, ac) =
@@ -260,50 +263,43 @@ impl AxisLoop {
                 f_next[prev] -= r(al / dt_att);
                 f_next[f] += r(1.0 - al);
             }
-            att.row_mut(prev).copy_from(&wd.transpose());
+            att.rows = vec![prev, f, ac];
+            att.m = DMatrix::<T>::zeros(3, n);
+            att.m.row_mut(0).copy_from(&wd.transpose());
             if self.plant.ideal_rates {
                 // The held command is ω_d itself (the `prev` slot); f and α_c are not flown.
-                att.row_mut(f).fill(r(0.0));
-                att.row_mut(ac).fill(r(0.0));
                 prev
             } else {
                 let mut w = DVector::<T>::zeros(n);
                 w[3] = r(1.0);
                 let ac_next = -&e - (w - &wd).map(|v| v * r(g.k4)) + &f_next;
-                att.row_mut(f).copy_from(&f_next.transpose());
-                att.row_mut(ac).copy_from(&ac_next.transpose());
+                att.m.row_mut(1).copy_from(&f_next.transpose());
+                att.m.row_mut(2).copy_from(&ac_next.transpose());
                 ac
             }
         } else {
             held
         };
         // The plant step, its input held.
-        let mut step = DMatrix::<T>::identity(n, n);
-        step.view_mut((0, 0), (np, np)).copy_from(&phi);
+        let mut step = Rows::new(0..np, n);
+        step.m.view_mut((0, 0), (np, np)).copy_from(&phi);
         for i in 0..np {
-            step[(i, input)] = gamma[i];
+            step.m[(i, input)] = gamma[i];
         }
-        // The period's steps: the plant after the loops due at each.
+        // The period's steps: the plant after the loops due at each (each map the identity
+        // but on its own rows, so applied row by row).
         let (n_pos, n_att) = (self.n_pos.max(1), self.n_att.max(1));
-        let period = lcm(n_pos, n_att);
-        let after_att = &step * &att;
-        let after_both = &after_att * &pos;
-        // Only when the position rate is not a multiple of the attitude rate's period.
-        let after_pos = (n_pos % n_att != 0).then(|| &step * &pos);
-        let mut m: Option<DMatrix<T>> = None;
-        for kk in 0..period {
-            let s = match (kk % n_pos == 0, kk % n_att == 0) {
-                (true, true) => &after_both,
-                (false, true) => &after_att,
-                (true, false) => after_pos.as_ref().unwrap_or(&step),
-                (false, false) => &step,
-            };
-            m = Some(match m {
-                None => s.clone(),
-                Some(m) => s * m,
-            });
+        let mut m = DMatrix::<T>::identity(n, n);
+        for kk in 0..lcm(n_pos, n_att) {
+            if kk % n_pos == 0 {
+                pos.apply(&mut m);
+            }
+            if kk % n_att == 0 {
+                att.apply(&mut m);
+            }
+            step.apply(&mut m);
         }
-        m.unwrap_or_else(|| DMatrix::identity(n, n))
+        m
     }
 
     /// The eigenvalue of largest modulus of the monodromy with k at the edge.
@@ -312,7 +308,8 @@ impl AxisLoop {
         if m.iter().any(|v| !v.is_finite()) {
             return Err(NotEvaluated("the loop's matrix is not finite".into()));
         }
-        T::dominant(m).ok_or_else(|| NotEvaluated("its eigenvalues did not converge".into()))
+        T::dominant(without_zero_columns(m))
+            .ok_or_else(|| NotEvaluated("its eigenvalues did not converge".into()))
     }
 
     fn period_s(&self) -> f64 {
@@ -448,6 +445,49 @@ impl AxisLoop {
         }
         Ok(None)
     }
+}
+
+/// A map of the state that is the identity but on `rows`, which it sets to `m` times the
+/// state.
+struct Rows<T: Field> {
+    rows: Vec<usize>,
+    m: DMatrix<T>,
+}
+
+impl<T: Field> Rows<T> {
+    fn new(rows: std::ops::Range<usize>, n: usize) -> Self {
+        let len = rows.len();
+        Self {
+            rows: rows.collect(),
+            m: DMatrix::zeros(len, n),
+        }
+    }
+
+    /// x ← S x for every column x of `acc` (the product S · acc).
+    fn apply(&self, acc: &mut DMatrix<T>) {
+        if self.rows.is_empty() {
+            return;
+        }
+        let new = &self.m * &*acc;
+        for (i, &r) in self.rows.iter().enumerate() {
+            acc.row_mut(r).copy_from(&new.row(i));
+        }
+    }
+}
+
+/// `m` without the states whose column is zero — a value the period overwrites before it
+/// reads it (the held law outputs, α_c): with column j zero, m is block-triangular after a
+/// permutation, and its eigenvalues are those of m without row and column j, and 0. The
+/// dominant eigenvalue is unchanged (or 0 from the empty matrix); the decomposition is
+/// smaller.
+fn without_zero_columns<T: Field>(mut m: DMatrix<T>) -> DMatrix<T> {
+    while let Some(j) = (0..m.ncols()).find(|&j| m.column(j).iter().all(|v| *v == T::zero())) {
+        if m.ncols() == 1 {
+            break;
+        }
+        m = m.remove_row(j).remove_column(j);
+    }
+    m
 }
 
 /// An eigenvalue of the monodromy inside the unit circle: a decaying mode.

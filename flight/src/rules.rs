@@ -437,7 +437,7 @@ impl LoopModel {
         let Err(e) = self.check(to) else {
             return Ok(());
         };
-        if e.field != "gains" || from.kind() != to.kind() || self.check(from).is_err() {
+        if e.field != "gains" || from.kind() != to.kind() {
             return Err(e);
         }
         let a = from.named();
@@ -474,6 +474,11 @@ impl LoopModel {
             } else {
                 hi = mid;
             }
+        }
+        // No accepted point found on the way: only a nearest value if `from` itself is
+        // accepted (asked only now: the flying gains always are, and a refusal stays cheap).
+        if lo == 0.0 && self.check(from).is_err() {
+            return Err(e);
         }
         let Some(near) = at(lo) else {
             return Err(e);

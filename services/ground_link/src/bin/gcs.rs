@@ -108,11 +108,16 @@ enum What {
     /// Timing, not a test: gain-change round trips (query sent → applied in position_control
     /// → reply received), alternating kp between two values of LAW's current one and 1.1×
     /// it, against gains-get round trips (answered by the ground link alone) interleaved.
+    /// Back to back, a change tends to arrive at the same phase of the position loop (it is
+    /// applied at that loop's next step); `--random-phase` pauses a uniform 0-10 ms before
+    /// each, so the changes arrive as an operator's would, at any phase.
     Bench {
         #[arg(long, default_value = "PID")]
         law: String,
         #[arg(long, default_value_t = 200)]
         count: usize,
+        #[arg(long)]
+        random_phase: bool,
     },
 }
 
@@ -589,7 +594,20 @@ fn run(cli: Cli) -> Result<()> {
             m.insert("kind".into(), json!(kind));
             print(query("setpoint/trajectory", Some(Value::Object(m)))?)
         }
-        What::Bench { law, count } => {
+        What::Bench {
+            law,
+            count,
+            random_phase,
+        } => {
+            use rand::Rng;
+            let mut rng = rand::thread_rng();
+            let mut pause = || {
+                if random_phase {
+                    std::thread::sleep(std::time::Duration::from_secs_f64(
+                        rng.gen_range(0.0..0.010),
+                    ));
+                }
+            };
             let now = query(&format!("gains/{law}"), None)?;
             let name = if law == "SM" || law == "ISM" {
                 "mu"
@@ -602,6 +620,7 @@ fn run(cli: Cli) -> Result<()> {
             let (mut set_us, mut get_us) = (Vec::new(), Vec::new());
             for i in 0..count {
                 let v = if i % 2 == 0 { base * 1.1 } else { base };
+                pause();
                 let t0 = std::time::Instant::now();
                 let r = query(&format!("gains/{law}/set"), Some(json!({ name: v })))?;
                 set_us.push(t0.elapsed().as_secs_f64() * 1e6);
@@ -617,6 +636,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut refused_us = Vec::new();
             for i in 0..count {
                 let v = base * if i % 2 == 0 { 30.0 } else { 31.0 };
+                pause();
                 let t0 = std::time::Instant::now();
                 let r = query(&format!("gains/{law}/set"), Some(json!({ name: v })));
                 refused_us.push(t0.elapsed().as_secs_f64() * 1e6);
@@ -628,14 +648,19 @@ fn run(cli: Cli) -> Result<()> {
                 v.sort_by(f64::total_cmp);
                 v[((v.len() - 1) as f64 * q).round() as usize]
             };
-            let (s50, s99) = (pct(&mut set_us, 0.5), pct(&mut set_us, 0.99));
+            let (s50, s90, s99) = (
+                pct(&mut set_us, 0.5),
+                pct(&mut set_us, 0.9),
+                pct(&mut set_us, 0.99),
+            );
             let (g50, g99) = (pct(&mut get_us, 0.5), pct(&mut get_us, 0.99));
             let (r50, r99) = (pct(&mut refused_us, 0.5), pct(&mut refused_us, 0.99));
             println!(
                 "{}",
                 json!({
                     "count": count,
-                    "gain_set_round_trip_us": {"p50": s50, "p99": s99},
+                    "random_phase": random_phase,
+                    "gain_set_round_trip_us": {"p50": s50, "p90": s90, "p99": s99, "max": pct(&mut set_us, 1.0)},
                     "gains_get_round_trip_us": {"p50": g50, "p99": g99},
                     "refused_set_round_trip_us": {"p50": r50, "p99": r99},
                     "ratio_set_over_get": {"p50": s50 / g50, "p99": s99 / g99},
