@@ -18,8 +18,6 @@ use attitude_control::AttitudeGains;
 use position_control::LawGains;
 use vehicle::FieldError;
 
-use crate::scenario::Scenario;
-
 impl FlightLoop {
     /// `25 ms motors, 250/1000 Hz` for the messages.
     pub fn describe(&self) -> String {
@@ -37,51 +35,6 @@ impl FlightLoop {
             hz(self.n_pos),
             hz(self.n_att)
         )
-    }
-
-    /// The loop the controller believes it flies: the vehicle file's mass as m̂ (so the
-    /// thrust it asks for is the thrust that holds the vehicle, b = 1), its thrust coefficient
-    /// and motor time constant — what the rule book checks. A scenario's model errors
-    /// (`mass_estimate_ratio`, `thrust_coefficient_ratio`, `plant.motor_lag_ratio`) are what
-    /// the margins are for, and a robustness sweep flies gains into them on purpose.
-    pub fn of(sc: &Scenario) -> Self {
-        Self::with_errors(sc, false)
-    }
-
-    /// The loop the flight flies, the scenario's model errors included (the sweep's check of
-    /// the model against flight).
-    pub fn flown(sc: &Scenario) -> Self {
-        Self::with_errors(sc, true)
-    }
-
-    fn with_errors(sc: &Scenario, errors: bool) -> Self {
-        let v = &sc.vehicle;
-        let sched = crate::schedule::Schedule::new(&sc.rates, 1.0);
-        let ideal = sc.plant.ideal_actuators;
-        let hover_rotor = (v.mass_kg * vehicle::G / (4.0 * v.thrust_coefficient)).sqrt();
-        let e = |x: f64| if errors { x } else { 1.0 };
-        Self {
-            dt: sched.dt,
-            n_pos: sched.n_pos,
-            n_att: sched.n_att,
-            mass_estimate_kg: v.mass_kg * e(sc.mass_estimate_ratio),
-            mass_kg: v.mass_kg,
-            thrust_ratio: if ideal {
-                1.0
-            } else {
-                e(sc.thrust_coefficient_ratio)
-            },
-            tau_s: (!ideal).then(|| {
-                v.motor_time_constant_up_s.max(v.motor_time_constant_down_s)
-                    * e(sc.plant.motor_lag_ratio)
-            }),
-            drag_per_s: if sc.plant.drag {
-                4.0 * hover_rotor * v.rotor_drag_coefficient / v.mass_kg
-            } else {
-                0.0
-            },
-            px4_rates: sc.rate_loop == crate::scenario::RateLoop::Px4,
-        }
     }
 }
 
@@ -159,20 +112,6 @@ pub struct LoopMargins {
 }
 
 impl LoopModel {
-    /// The loop of a flight (its vehicle, model error and attitude gains).
-    pub fn of(sc: &Scenario) -> Self {
-        let v = &sc.vehicle;
-        Self {
-            attitude: sc.attitude,
-            n_max: v.max_thrust_n() * sc.thrust_coefficient_ratio
-                / (v.mass_kg * sc.mass_estimate_ratio),
-            tau_s: v.motor_time_constant_up_s.max(v.motor_time_constant_down_s),
-            vehicle: v.name.clone(),
-            flight: FlightLoop::of(sc),
-            spec: MARGINS,
-        }
-    }
-
     /// This loop with other stated margins, each checked against its range (gain margin
     /// [1, 10], phases [0, 90]°); the error names the margin (`gain_margin`, `phase_margin`,
     /// `saturated_phase_margin`).
@@ -197,15 +136,6 @@ impl LoopModel {
         )?;
         self.spec = spec;
         Ok(self)
-    }
-
-    /// The loop of [`LoopModel::of`] as the flight flies it, with the scenario's model
-    /// errors ([`FlightLoop::flown`]): not the rule book's, the model's check against flight.
-    pub fn flown(sc: &Scenario) -> Self {
-        Self {
-            flight: FlightLoop::flown(sc),
-            ..Self::of(sc)
-        }
     }
 
     /// The loops the law `g` flies in (module [`crate::margins`]): per operating point (ABS

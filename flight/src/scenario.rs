@@ -55,6 +55,10 @@ use vehicle::{FieldError, Vehicle};
 
 use crate::changes::{self, Change};
 use crate::config::{self, ConfigError};
+use crate::rules::{FlightLoop, LoopModel, MARGINS};
+use crate::schedule::Schedule;
+
+pub use crate::schedule::Rates;
 
 /// The scenario file as written.
 #[derive(Debug, Clone, Deserialize)]
@@ -182,61 +186,6 @@ pub struct MassStep {
     pub at_s: f64,
     /// New mass / old mass [-].
     pub ratio: f64,
-}
-
-/// Loop rates. The plant rate must be a multiple of both loop rates.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Rates {
-    #[serde(default = "d_plant")]
-    pub plant_hz: u32,
-    #[serde(default = "d_att")]
-    pub attitude_hz: u32,
-    #[serde(default = "d_pos")]
-    pub position_hz: u32,
-}
-fn d_plant() -> u32 {
-    1000
-}
-fn d_att() -> u32 {
-    1000
-}
-fn d_pos() -> u32 {
-    250
-}
-impl Default for Rates {
-    fn default() -> Self {
-        Self {
-            plant_hz: d_plant(),
-            attitude_hz: d_att(),
-            position_hz: d_pos(),
-        }
-    }
-}
-
-impl Rates {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let (p, a, o) = (self.plant_hz, self.attitude_hz, self.position_hz);
-        if !(10..=100_000).contains(&p) {
-            return Err(FieldError::new(
-                "plant_hz",
-                format!("must be in [10, 100000], got {p}"),
-            ));
-        }
-        if a == 0 || a > p || p % a != 0 {
-            return Err(FieldError::new(
-                "attitude_hz",
-                format!("must divide the plant rate {p} Hz and not exceed it, got {a}"),
-            ));
-        }
-        if o == 0 || o > a || p % o != 0 {
-            return Err(FieldError::new(
-                "position_hz",
-                format!("must divide the plant rate {p} Hz and not exceed the attitude rate {a} Hz, got {o}"),
-            ));
-        }
-        Ok(())
-    }
 }
 
 /// Which plant effects are modelled.
@@ -414,7 +363,7 @@ impl Scenario {
                 // Refused by the margins: name the gain [gains] changed and its nearest
                 // acceptable value from the law's defaults (or the gains file's).
                 if e.field == "gains" {
-                    crate::rules::LoopModel::of(&s)
+                    LoopModel::of(&s)
                         .check_change(&base, &s.law)
                         .err()
                         .unwrap_or(e)
@@ -423,13 +372,8 @@ impl Scenario {
                 }
             })
             .map_err(fe)?;
-        s.changes = changes::parse(
-            &f.changes,
-            s.law,
-            s.duration_s,
-            &crate::rules::LoopModel::of(&s),
-        )
-        .map_err(fe)?;
+        s.changes =
+            changes::parse(&f.changes, s.law, s.duration_s, &LoopModel::of(&s)).map_err(fe)?;
         s.faults = crate::faults::parse(&f.faults, s.duration_s).map_err(fe)?;
         Ok(s)
     }
@@ -489,7 +433,7 @@ impl Scenario {
             .map_err(|e| e.within("estimator_gains"))?;
         // The rule book every change is checked by too (crate::rules), on a loop whose every
         // part has been checked above.
-        crate::rules::LoopModel::of(self).check(&self.law)?;
+        LoopModel::of(self).check(&self.law)?;
         for (i, c) in self.changes.iter().enumerate() {
             if c.at_s >= self.duration_s {
                 return Err(FieldError::new(
@@ -508,7 +452,7 @@ impl Scenario {
     /// T_max/m̂ ([`crate::rules::LoopModel::cross_term_bound`]); `None` for a law without a
     /// cross term.
     pub fn cross_term_bound(&self) -> Option<(f64, f64)> {
-        let m = crate::rules::LoopModel::of(self);
+        let m = LoopModel::of(self);
         m.cross_term_bound(&self.law).map(|c| (c, m.n_max))
     }
 
@@ -592,6 +536,80 @@ impl Condition {
     }
     pub fn from_name(s: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|c| c.name() == s)
+    }
+}
+
+/// The rule book's loops of a scenario ([`crate::rules`]; the rule book itself knows no
+/// scenario).
+impl FlightLoop {
+    /// The loop the controller believes it flies: the vehicle file's mass as m̂ (so the
+    /// thrust it asks for is the thrust that holds the vehicle, b = 1), its thrust coefficient
+    /// and motor time constant — what the rule book checks. A scenario's model errors
+    /// (`mass_estimate_ratio`, `thrust_coefficient_ratio`, `plant.motor_lag_ratio`) are what
+    /// the margins are for, and a robustness sweep flies gains into them on purpose.
+    pub fn of(sc: &Scenario) -> Self {
+        Self::with_errors(sc, false)
+    }
+
+    /// The loop the flight flies, the scenario's model errors included (the sweep's check of
+    /// the model against flight).
+    pub fn flown(sc: &Scenario) -> Self {
+        Self::with_errors(sc, true)
+    }
+
+    fn with_errors(sc: &Scenario, errors: bool) -> Self {
+        let v = &sc.vehicle;
+        let sched = Schedule::new(&sc.rates, 1.0);
+        let ideal = sc.plant.ideal_actuators;
+        let hover_rotor = (v.mass_kg * vehicle::G / (4.0 * v.thrust_coefficient)).sqrt();
+        let e = |x: f64| if errors { x } else { 1.0 };
+        Self {
+            dt: sched.dt,
+            n_pos: sched.n_pos,
+            n_att: sched.n_att,
+            mass_estimate_kg: v.mass_kg * e(sc.mass_estimate_ratio),
+            mass_kg: v.mass_kg,
+            thrust_ratio: if ideal {
+                1.0
+            } else {
+                e(sc.thrust_coefficient_ratio)
+            },
+            tau_s: (!ideal).then(|| {
+                v.motor_time_constant_up_s.max(v.motor_time_constant_down_s)
+                    * e(sc.plant.motor_lag_ratio)
+            }),
+            drag_per_s: if sc.plant.drag {
+                4.0 * hover_rotor * v.rotor_drag_coefficient / v.mass_kg
+            } else {
+                0.0
+            },
+            px4_rates: sc.rate_loop == RateLoop::Px4,
+        }
+    }
+}
+
+impl LoopModel {
+    /// The loop of a flight (its vehicle, model error and attitude gains).
+    pub fn of(sc: &Scenario) -> Self {
+        let v = &sc.vehicle;
+        Self {
+            attitude: sc.attitude,
+            n_max: v.max_thrust_n() * sc.thrust_coefficient_ratio
+                / (v.mass_kg * sc.mass_estimate_ratio),
+            tau_s: v.motor_time_constant_up_s.max(v.motor_time_constant_down_s),
+            vehicle: v.name.clone(),
+            flight: FlightLoop::of(sc),
+            spec: MARGINS,
+        }
+    }
+
+    /// The loop of [`LoopModel::of`] as the flight flies it, with the scenario's model
+    /// errors ([`FlightLoop::flown`]): not the rule book's, the model's check against flight.
+    pub fn flown(sc: &Scenario) -> Self {
+        Self {
+            flight: FlightLoop::flown(sc),
+            ..Self::of(sc)
+        }
     }
 }
 

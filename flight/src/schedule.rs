@@ -1,6 +1,64 @@
 //! The lockstep schedule: which loop runs at which plant step, derived from the rates alone,
 //! so every process of a deployment computes the same one.
 
+use serde::{Deserialize, Serialize};
+use vehicle::FieldError;
+
+/// Loop rates. The plant rate must be a multiple of both loop rates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rates {
+    #[serde(default = "d_plant")]
+    pub plant_hz: u32,
+    #[serde(default = "d_att")]
+    pub attitude_hz: u32,
+    #[serde(default = "d_pos")]
+    pub position_hz: u32,
+}
+fn d_plant() -> u32 {
+    1000
+}
+fn d_att() -> u32 {
+    1000
+}
+fn d_pos() -> u32 {
+    250
+}
+impl Default for Rates {
+    fn default() -> Self {
+        Self {
+            plant_hz: d_plant(),
+            attitude_hz: d_att(),
+            position_hz: d_pos(),
+        }
+    }
+}
+
+impl Rates {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let (p, a, o) = (self.plant_hz, self.attitude_hz, self.position_hz);
+        if !(10..=100_000).contains(&p) {
+            return Err(FieldError::new(
+                "plant_hz",
+                format!("must be in [10, 100000], got {p}"),
+            ));
+        }
+        if a == 0 || a > p || p % a != 0 {
+            return Err(FieldError::new(
+                "attitude_hz",
+                format!("must divide the plant rate {p} Hz and not exceed it, got {a}"),
+            ));
+        }
+        if o == 0 || o > a || p % o != 0 {
+            return Err(FieldError::new(
+                "position_hz",
+                format!("must divide the plant rate {p} Hz and not exceed the attitude rate {a} Hz, got {o}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Which loop runs at which plant step. Plant step k covers [t_k, t_k+1), t_k = k·dt; the
 /// position law runs when k is a multiple of `n_pos`, the inner loop when k is a multiple of
 /// `n_att`, each on the state at t_k. Every process of a lockstep deployment uses this same
@@ -18,7 +76,7 @@ pub struct Schedule {
 }
 
 impl Schedule {
-    pub fn new(rates: &crate::scenario::Rates, duration_s: f64) -> Self {
+    pub fn new(rates: &Rates, duration_s: f64) -> Self {
         Self {
             dt: 1.0 / rates.plant_hz as f64,
             dt_ns: 1_000_000_000 / rates.plant_hz as u64,
