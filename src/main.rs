@@ -391,7 +391,7 @@ fn run() -> Result<()> {
     let cli = Cli::parse();
     // Diagnostics (the supervisor's restarts and cleanups) through tracing, like every
     // process's; results and progress are the command's own output.
-    nodes::init_logging("quadstack");
+    runtime::init_logging("quadstack");
     match cli.command {
         Command::Compare(a) => cli::compare(cli::CompareOptions {
             laws: a.laws,
@@ -687,7 +687,7 @@ fn load(what: &str, mib: Option<u64>) -> Result<()> {
         return Ok(());
     }
     match (what, mib) {
-        ("awake", Some(cpu)) => nodes::sched::keep_awake(cpu as usize),
+        ("awake", Some(cpu)) => runtime::sched::keep_awake(cpu as usize),
         ("cpu", None) => {
             let mut x: u64 = 1;
             loop {

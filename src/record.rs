@@ -1,5 +1,5 @@
 //! Recording an in-process flight (`quadstack sim --record FILE`, `compare --record DIR`):
-//! the flight shows its topics to [`nodes::recorder::InProcess`], which writes the same MCAP
+//! the flight shows its topics to [`runtime::recorder::InProcess`], which writes the same MCAP
 //! channels the `recorder` process writes from a running stack.
 
 use std::path::{Path, PathBuf};
@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, Context, Result};
 use flight::scenario::Scenario;
 use flight::sim::Flown;
-use nodes::recorder::{FlightRecorder, InProcess};
 use rayon::prelude::*;
+use runtime::recorder::{FlightRecorder, InProcess};
 
 /// Fly `scenario` in-process and record it to `path`; `attachment` is the scenario file
 /// (name, text), kept in the log.

@@ -206,7 +206,7 @@ fn load_mcap(path: &Path) -> Result<Input> {
                     path.display()
                 )
             })?;
-        if let Some(s) = nodes::convert::segment_of(&msg) {
+        if let Some(s) = runtime::convert::segment_of(&msg) {
             segments.push((msg.timestamp_ns as f64 * 1e-9, s));
         }
     }

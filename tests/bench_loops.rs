@@ -24,7 +24,7 @@ fn deployment(mode: &str) -> PathBuf {
 #[test]
 fn every_loop_of_every_variant_is_reported() {
     let json = dir().join("loops.json");
-    let cpu = *nodes::sched::available_cpus().unwrap().last().unwrap();
+    let cpu = *runtime::sched::available_cpus().unwrap().last().unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_quadstack"))
         .args([
             "bench",

@@ -84,7 +84,7 @@ fn the_smoke_campaign_recovers_or_lands_every_case_and_leaves_nothing() {
     // until the state is back — the rotors are never commanded off in the air.
     // Recovered, and never a fall: no motors off in the air, the blind hold within 0.1 m.
     // A hung estimator (alive and running, so the chain looks whole) too: the attitude loop
-    // starts its clock after nodes::PATIENCE without a state, while the ESCs hold.
+    // starts its clock after runtime::PATIENCE without a state, while the ESCs hold.
     for f in [
         "kill estimator",
         "stop estimator 0.4 s",
@@ -108,11 +108,11 @@ fn the_smoke_campaign_recovers_or_lands_every_case_and_leaves_nothing() {
     // position loop's (4 ms) for a frozen estimate position control also sees.
     // A lost estimator is the exception: in lockstep simulated time stands still until the
     // attitude loop finds the chain broken and starts its own clock, and the plant sees its
-    // failsafe only then — within nodes::LOCKSTEP_HANDOVER (80 ms), while the ESCs hold.
+    // failsafe only then — within runtime::LOCKSTEP_HANDOVER (80 ms), while the ESCs hold.
     for c in &cases {
         let d = field(c, "detected_after_s").as_f64().expect("noticed");
         let bound = if field(c, "process") == "estimator" {
-            nodes::LOCKSTEP_HANDOVER.as_secs_f64()
+            runtime::LOCKSTEP_HANDOVER.as_secs_f64()
         } else {
             3.0 * 0.004
         };

@@ -399,7 +399,7 @@ fn children_of(pid: i32) -> Vec<i32> {
     std::fs::read_dir("/proc")
         .unwrap()
         .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
-        .filter(|&c| nodes::proc_stat(c).is_some_and(|(_, ppid)| ppid == pid))
+        .filter(|&c| runtime::proc_stat(c).is_some_and(|(_, ppid)| ppid == pid))
         .collect()
 }
 
@@ -416,7 +416,7 @@ fn cmdline(pid: i32) -> String {
 
 /// Whether `pid` exists and is not a zombie.
 fn running(pid: i32) -> bool {
-    nodes::proc_stat(pid).is_some_and(|(state, _)| state != 'Z' && state != 'X')
+    runtime::proc_stat(pid).is_some_and(|(state, _)| state != 'Z' && state != 'X')
 }
 
 #[test]
@@ -549,9 +549,9 @@ fn bad_deployments_are_refused_before_anything_starts() {
 #[test]
 fn scheduling_is_applied_to_every_process() {
     let _serial = serial();
-    let cpu = *nodes::sched::available_cpus().unwrap().last().unwrap();
+    let cpu = *runtime::sched::available_cpus().unwrap().last().unwrap();
     // One decision for all four: SCHED_FIFO at the highest priority used here.
-    let fifo = nodes::sched::fifo_permitted(40);
+    let fifo = runtime::sched::fifo_permitted(40);
     let prio = |p: u8| {
         if fifo {
             format!(", fifo_priority = {p}")
@@ -591,7 +591,7 @@ fn scheduling_is_applied_to_every_process() {
             .find(|(n, _)| n == name)
             .and_then(|(_, pid)| *pid)
             .unwrap_or_else(|| panic!("{name} not running: {nodes:?}"));
-        let (policy, got, cpus) = nodes::sched::of_pid(pid).unwrap();
+        let (policy, got, cpus) = runtime::sched::of_pid(pid).unwrap();
         assert_eq!(cpus, cpu.to_string(), "{name}: CPU affinity");
         if fifo {
             assert_eq!(
@@ -621,7 +621,7 @@ fn scheduling_is_applied_to_every_process() {
     assert!(line.ends_with(&want), "status shows `{want}`: {line}");
     // The supervisor itself keeps the default scheduling.
     let sup = g.child.as_ref().unwrap().id() as i32;
-    let (policy, _, _) = nodes::sched::of_pid(sup).unwrap();
+    let (policy, _, _) = runtime::sched::of_pid(sup).unwrap();
     assert_eq!(policy, libc::SCHED_OTHER);
     // Real time: every control process runs with (at most) 1 ns of timer slack, not 50 µs.
     for name in [
@@ -641,7 +641,7 @@ fn scheduling_is_applied_to_every_process() {
         .into_iter()
         .find(|&c| cmdline(c).ends_with(&format!("load awake {cpu}")))
         .unwrap_or_else(|| panic!("no keep_awake spinner among {:?}", children_of(sup)));
-    let (policy, _, cpus) = nodes::sched::of_pid(spinner).unwrap();
+    let (policy, _, cpus) = runtime::sched::of_pid(spinner).unwrap();
     assert_eq!((policy, cpus), (libc::SCHED_IDLE, cpu.to_string()));
     // The supervisor SIGKILLed (the guard's drop): the spinner dies with it.
     drop(g);

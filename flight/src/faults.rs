@@ -189,7 +189,7 @@ pub const FAULT_PROCESSES: [Process; 4] = [
 ];
 
 /// The processes that raise a `kill`, `stop` or `hang` on themselves at the fault's step (exact in
-/// lockstep: `nodes::inject`); for the others of [`FAULT_PROCESSES`] (the ground link, which
+/// lockstep: `runtime::inject`); for the others of [`FAULT_PROCESSES`] (the ground link, which
 /// has no plant step) the supervisor raises it at the fault's flight time, read on `monitor`.
 pub const SELF_INJECTING: [Process; 3] = [
     Process::Estimator,

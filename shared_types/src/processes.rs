@@ -269,7 +269,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         start_order: 3,
         plant_side: false,
     },
-    // The flight recorder (nodes::recorder, `up --record`): every topic into an MCAP file, as
+    // The flight recorder (runtime::recorder, `up --record`): every topic into an MCAP file, as
     // a monitor — nothing waits for it, and what it misses it counts.
     ProcessKind {
         process: Process::Recorder,

@@ -16,10 +16,10 @@ pub(super) fn flight(deployment: &str, flight: &str) -> Result<FlightFigures> {
 /// this process may use), SCHED_FIFO plant 40 > attitude 30 > estimator 20 > position 10
 /// where permitted (affinity only otherwise), and a description of it.
 pub fn pinned_scheduling() -> Result<(String, String)> {
-    let cpu = *nodes::sched::available_cpus()?
+    let cpu = *runtime::sched::available_cpus()?
         .last()
         .ok_or_else(|| anyhow::anyhow!("no CPU available"))?;
-    let fifo = nodes::sched::fifo_permitted(40);
+    let fifo = runtime::sched::fifo_permitted(40);
     let mut t = String::from("[scheduling]\n");
     // Priority rising downstream along the chain (position 10 < estimator 20 < attitude 30
     // < plant 40): each hand-over is a preemption on the one CPU.

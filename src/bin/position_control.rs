@@ -1,9 +1,9 @@
 //! The `position_control` process of a quadstack deployment (started by `quadstack up`); see the
-//! `nodes` crate for what it subscribes to and publishes.
+//! `runtime` crate for what it subscribes to and publishes.
 
 #[global_allocator]
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    nodes::main(shared_types::Process::PositionControl);
+    runtime::main(shared_types::Process::PositionControl);
 }

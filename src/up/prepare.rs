@@ -58,7 +58,7 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
     {
         bail!("--instance: `{instance}`: use letters, digits, - and _ only");
     }
-    nodes::sched::check(&deployment, &opts.deployment)?;
+    runtime::sched::check(&deployment, &opts.deployment)?;
     let bin_dir = bin_dir(opts)?;
     ipc::install_signal_handlers()?;
 
@@ -107,7 +107,7 @@ pub(super) fn prepare(opts: &UpOptions) -> Result<Prepared> {
             // topics, times; the mode), the CPUs against this machine.
             deployment = Deployment::load(&p)?;
             if !opts.keep_awake.is_empty() {
-                nodes::sched::check(&deployment, &opts.deployment)?;
+                runtime::sched::check(&deployment, &opts.deployment)?;
             }
         }
         p

@@ -56,13 +56,13 @@ pub fn status(instance: Option<&str>) -> Result<()> {
                     h.rejected_inputs,
                     h.rss_kib as f64 / 1024.0,
                     h.iterations,
-                    pid.map_or("?".into(), nodes::sched::describe)
+                    pid.map_or("?".into(), runtime::sched::describe)
                 ),
                 None => println!(
                     "  {:<17} {:>8}  (no health yet)  {}",
                     name,
                     pid.unwrap_or(-1),
-                    pid.map_or("?".into(), nodes::sched::describe)
+                    pid.map_or("?".into(), runtime::sched::describe)
                 ),
             }
             // The failsafe (attitude_control, the plant's ESCs): its mode when not nominal,

@@ -13,7 +13,7 @@ use flight::deployment::{RestartPolicy, Transport, ZENOH_CONNECT_ENV, ZENOH_LIST
 use flight::faults::FaultKind;
 use flight::sim::change_step;
 use ipc::{Bus, Received};
-use nodes::convert::{request_of, Request};
+use runtime::convert::{request_of, Request};
 use shared_types::{
     GainsRequest, Health, LawRequest, LinkStatus, Process, Topic, TrajectoryRequest, VehicleState,
 };
@@ -174,14 +174,14 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<Option<ScriptedChang
     };
     ipc::wait_until(
         "position_control to read its change requests",
-        nodes::STARTUP,
+        runtime::STARTUP,
         || out.gains.consumers() >= 1 && out.law.consumers() >= 1 && out.traj.consumers() >= 1,
     )?;
     // Each is sent until it is delivered: a subscriber counted as connected may not take a
     // sample for a moment after it appears (seen once in CI: 0 of 4 arrived; the outbox then
     // reconnects on its next send), and position control is the only reader yet (the recorder
     // starts after it), so a delivery of 0 means "not yet", never a duplicate.
-    let deadline = std::time::Instant::now() + nodes::STARTUP;
+    let deadline = std::time::Instant::now() + runtime::STARTUP;
     for (i, c) in d.scenario.changes.iter().enumerate() {
         let request = request_of(
             &c.what,
@@ -202,7 +202,7 @@ fn send_scripted_changes(bus: &Bus, p: &Prepared) -> Result<Option<ScriptedChang
                 bail!(
                     "position_control did not take scripted change {} within {:?}",
                     i + 1,
-                    nodes::STARTUP
+                    runtime::STARTUP
                 );
             }
             std::thread::sleep(Duration::from_millis(1));
@@ -439,7 +439,7 @@ fn mavlink_bridge_mode(custom_mode: u32) -> &'static str {
 }
 
 /// The faults the supervisor serves: a process that stopped itself (a `stop` fault, raised at
-/// its step: `nodes::inject`) is continued after the fault's duration; a `cpu_hog` or
+/// its step: `runtime::inject`) is continued after the fault's duration; a `cpu_hog` or
 /// `memory_pressure` load runs from its flight time (read on `monitor`) for its duration.
 struct FaultRunner {
     /// Stop durations still to serve, per process, in order.

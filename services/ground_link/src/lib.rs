@@ -37,9 +37,9 @@ use anyhow::{anyhow, Context, Result};
 use flight::changes::ChangeWhat;
 use flight::deployment::{Deployment, Encoding, Geofence, GroundLink};
 use ipc::{Inbox, Outbox};
-use nodes::convert::{law_index, law_of, request_of, Request};
 use position_control::gains::GainSet;
 use position_control::LawKind;
+use runtime::convert::{law_index, law_of, request_of, Request};
 use serde_json::{json, Value};
 use shared_types::{
     text, ChangeResult, GainsRequest, Health, LawRequest, Process, ReferenceSegment, Topic,
@@ -295,11 +295,11 @@ fn position_control_alive(bus: &ipc::Bus) -> bool {
 }
 
 /// The process: run until stopped.
-pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
+pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
     let g = &d.ground_link;
     let id = g.vehicle_id.clone();
-    let bus = nodes::bus(args, Process::GroundLink)?;
-    let mut health = nodes::HealthReporter::new(&bus, Process::GroundLink, d.mode, 1000.0)?;
+    let bus = runtime::bus(args, Process::GroundLink)?;
+    let mut health = runtime::HealthReporter::new(&bus, Process::GroundLink, d.mode, 1000.0)?;
     let session = zenoh::open(zenoh_config(g)?)
         .wait()
         .map_err(|e| anyhow!("opening the zenoh session on {}: {e}", g.listen))?;
@@ -381,7 +381,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
             healths.insert(h.process, h);
         }
         while let Some(m) = references.try_next()? {
-            if let Some(seg) = nodes::convert::segment_of(&m) {
+            if let Some(seg) = runtime::convert::segment_of(&m) {
                 segment = seg;
             }
         }
@@ -556,7 +556,7 @@ pub fn run(d: &Deployment, args: &nodes::Args) -> Result<()> {
                 next_state = now + period;
             }
             if let Some(s) = &last_state {
-                let tracking = nodes::convert::tracking(&segment, s);
+                let tracking = runtime::convert::tracking(&segment, s);
                 let e = tracking.error_ned_m;
                 let json_tracking = || {
                     json!({
@@ -718,7 +718,7 @@ fn reply_to(q: &Query, body: Vec<u8>) {
 
 fn publish_control(p: &zenoh::pubsub::Publisher<'_>, c: &Control, enc: Encoding) {
     let named = c.gains.get(c.active).named();
-    let (gains, count) = nodes::convert::named(&named);
+    let (gains, count) = runtime::convert::named(&named);
     let m = shared_types::ControlSummary {
         timestamp_ns: 0,
         version: c.version,
@@ -753,10 +753,10 @@ fn put<T: shared_types::wire::Wire>(
 }
 
 /// Load the deployment, apply this process's scheduling, run.
-pub fn start(args: nodes::Args) -> Result<()> {
+pub fn start(args: runtime::Args) -> Result<()> {
     let d = Deployment::load(&args.deployment).with_context(|| "loading the deployment")?;
     if let Some(s) = d.scheduling.get(Process::GroundLink.name()) {
-        nodes::sched::apply(Process::GroundLink.name(), s)?;
+        runtime::sched::apply(Process::GroundLink.name(), s)?;
     }
     run(&d, &args)
 }

@@ -20,8 +20,8 @@ use ipc::Received;
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, SigningConfig, SigningData};
 use nalgebra::Vector3;
-use nodes::convert::segment_of;
-use nodes::{Args, HealthReporter};
+use runtime::convert::segment_of;
+use runtime::{Args, HealthReporter};
 use shared_types::{
     put_text, ChangeKind, ChangeResult, LinkStatus, Process, RateThrustSetpoint, ReferenceSegment,
     ThrustVectorSetpoint, Topic, VehicleCommand, VehicleCommandKind, VehicleState,
@@ -226,7 +226,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         cfg.system_id,
         cfg.component_id
     );
-    let bus = nodes::bus(args, Process::MavlinkBridge)?;
+    let bus = runtime::bus(args, Process::MavlinkBridge)?;
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
         tracing::info!("removed the stale resources of {removed} dead node(s)");
@@ -253,7 +253,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
     let mut monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
     let mut link_out = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
-    nodes::await_consumers(d, &mut state_out)?;
+    runtime::await_consumers(d, &mut state_out)?;
     let mut health = HealthReporter::new(
         &bus,
         Process::MavlinkBridge,

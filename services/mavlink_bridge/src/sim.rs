@@ -60,7 +60,7 @@ const LANDING_S: f64 = 20.0;
 pub struct Ports {
     pub monitor: ipc::Outbox<VehicleState>,
     pub link: ipc::Outbox<LinkStatus>,
-    pub health: nodes::HealthReporter,
+    pub health: runtime::HealthReporter,
 }
 
 /// What a run of the simulator gives.
@@ -1090,7 +1090,7 @@ pub fn simulate(
 }
 
 /// The process in a deployment (`quadstack up`).
-pub fn run(d: &flight::deployment::Deployment, args: &nodes::Args) -> Result<()> {
+pub fn run(d: &flight::deployment::Deployment, args: &runtime::Args) -> Result<()> {
     let mut hil = d
         .hil
         .clone()
@@ -1116,14 +1116,14 @@ pub fn run(d: &flight::deployment::Deployment, args: &nodes::Args) -> Result<()>
             flight::hil::PX4_HIL_AIRFRAME
         );
     }
-    let bus = nodes::bus(args, Process::Px4Sim)?;
+    let bus = runtime::bus(args, Process::Px4Sim)?;
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
         tracing::info!("removed the stale resources of {removed} dead node(s)");
     }
     let mut monitor = bus.outbox::<VehicleState>(Topic::Monitor)?;
     let link = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
-    nodes::await_consumers(d, &mut monitor)?;
+    runtime::await_consumers(d, &mut monitor)?;
     let lockstep = d.mode == flight::deployment::Mode::Lockstep;
     // A period beyond two sensor periods is a miss in real time; in lockstep PX4 paces.
     let deadline_us = if lockstep {
@@ -1131,7 +1131,7 @@ pub fn run(d: &flight::deployment::Deployment, args: &nodes::Args) -> Result<()>
     } else {
         2e6 / hil.sensor_hz
     };
-    let health = nodes::HealthReporter::new(&bus, Process::Px4Sim, d.mode, deadline_us)?;
+    let health = runtime::HealthReporter::new(&bus, Process::Px4Sim, d.mode, deadline_us)?;
     let workdir = std::env::temp_dir().join(format!("quadstack-px4-{}", args.instance));
     let out = simulate(
         &d.scenario,

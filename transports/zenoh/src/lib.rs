@@ -4,7 +4,7 @@
 //! processes and out of the root package that `compare` builds.
 //!
 //! - [`link::ZenohLink`] and the `zenoh_node` binary: the stack's processes with their
-//!   control chain over Zenoh, the same process code (`nodes`) around the same laws and plant;
+//!   control chain over Zenoh, the same process code (`runtime`) around the same laws and plant;
 //! - the Zenoh side of `quadstack bench ipc`'s one-hop and ring measurements is the
 //!   `zenoh_bench` package beside this one (`transports/zenoh_bench`).
 //!

@@ -360,7 +360,7 @@ fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
                 .iter()
                 .map(|g| (shared_types::text(&g.name), json!(g.value)))
                 .collect();
-            json!({"law": nodes::convert::law_of(m.law).map(|l| l.name()), "gains": gains,
+            json!({"law": runtime::convert::law_of(m.law).map(|l| l.name()), "gains": gains,
                    "version": m.version})
         }
         "health" => {

@@ -105,7 +105,7 @@ fn pct(p: &Option<Percentiles>) -> String {
 }
 
 fn main() -> Result<()> {
-    nodes::init_logging("hil_bench");
+    runtime::init_logging("hil_bench");
     let a = Args::parse();
     let v = flight::config::load_vehicle("iris")?;
     let mut sc = Scenario::for_matrix(

@@ -6,20 +6,20 @@ use flight::deployment::Deployment;
 use shared_types::Process;
 
 fn main() {
-    nodes::init_logging("mavlink_bridge");
+    runtime::init_logging("mavlink_bridge");
     // Stop with the supervisor, as every process of a deployment does.
     // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
     unsafe {
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
     }
-    let args = nodes::Args::parse();
+    let args = runtime::Args::parse();
     let r = ipc::install_signal_handlers().and_then(|_| {
         let d = Deployment::load(&args.deployment).context("loading the deployment")?;
         if let Some(s) = d.scheduling.get(Process::MavlinkBridge.name()) {
-            nodes::sched::apply(Process::MavlinkBridge.name(), s)?;
+            runtime::sched::apply(Process::MavlinkBridge.name(), s)?;
         }
         if d.mode == flight::deployment::Mode::Realtime {
-            nodes::sched::tight_timers();
+            runtime::sched::tight_timers();
         }
         mavlink_bridge::node::run(&d, &args)
     });

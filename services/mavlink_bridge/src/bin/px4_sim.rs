@@ -123,7 +123,7 @@ fn standalone(a: &Standalone) -> Result<()> {
 }
 
 fn main() {
-    nodes::init_logging("px4_sim");
+    runtime::init_logging("px4_sim");
     let in_deployment = std::env::args().any(|a| a == "--deployment");
     let r = ipc::install_signal_handlers().and_then(|_| {
         if in_deployment {
@@ -132,13 +132,13 @@ fn main() {
             unsafe {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
             }
-            let args = nodes::Args::parse();
+            let args = runtime::Args::parse();
             let d = Deployment::load(&args.deployment).context("loading the deployment")?;
             if let Some(s) = d.scheduling.get(Process::Px4Sim.name()) {
-                nodes::sched::apply(Process::Px4Sim.name(), s)?;
+                runtime::sched::apply(Process::Px4Sim.name(), s)?;
             }
             if d.mode == flight::deployment::Mode::Realtime {
-                nodes::sched::tight_timers();
+                runtime::sched::tight_timers();
             }
             mavlink_bridge::sim::run(&d, &args)
         } else {

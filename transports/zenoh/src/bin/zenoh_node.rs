@@ -1,7 +1,7 @@
 //! `zenoh_node PROCESS --deployment FILE --instance ID`: one quadstack process (hil_bridge,
 //! estimator, position_control, attitude_control) with its control chain carried by Zenoh
 //! ([`zenoh_transport::link::ZenohLink`]) instead of iceoryx2. `quadstack up` starts these for a
-//! deployment with `transport = "zenoh"`; the loop code is the same `nodes` code the iceoryx2
+//! deployment with `transport = "zenoh"`; the loop code is the same `runtime` code the iceoryx2
 //! binaries run.
 
 use std::sync::Arc;
@@ -24,7 +24,7 @@ fn main() {
     };
     argv.remove(1);
     argv[0] = format!("zenoh_node {name}").into();
-    nodes::main_with(process, argv, |d, args| {
+    runtime::main_with(process, argv, |d, args| {
         if d.transport != flight::deployment::Transport::Zenoh {
             anyhow::bail!(
                 "zenoh_node carries transport `zenoh` only; the deployment says `{}`",

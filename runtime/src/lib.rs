@@ -1,4 +1,4 @@
-//! `nodes`: the quadstack processes, each a thin shell around one side of the flight loop
+//! `runtime`: the quadstack processes, each a thin shell around one side of the flight loop
 //! (`flight::sim`) with its ports (`ipc`), one entry each in the process table
 //! (`shared_types::PROCESS_TABLE`: what each reads and writes, when it starts, which is the
 //! plant side):
