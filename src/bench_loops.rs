@@ -86,8 +86,8 @@ pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
         a.deployment.clone()
     };
     for d in &deployments {
-        let dep = flight::deployment::Deployment::load(d)?;
-        if dep.mode != flight::deployment::Mode::Realtime {
+        let dep = runtime::deployment::Deployment::load(d)?;
+        if dep.mode != runtime::deployment::Mode::Realtime {
             bail!(
                 "{}: not a real-time deployment (lockstep has no deadlines)",
                 d.display()

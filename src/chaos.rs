@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use flight::config::ConfigError;
-use flight::deployment::Deployment;
+use runtime::deployment::Deployment;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Deserialize)]

@@ -530,7 +530,7 @@ fn run() -> Result<()> {
                 Some(l) => vec![law_arg(l)?],
             };
             let sc = match (&a.deployment, &a.vehicle) {
-                (Some(d), _) => flight::deployment::Deployment::load(d)?.scenario,
+                (Some(d), _) => runtime::deployment::Deployment::load(d)?.scenario,
                 (None, v) => quadstack::gains::scenario(
                     v.as_deref().unwrap_or("iris"),
                     position_control::LawKind::Pid,

@@ -27,7 +27,7 @@ fn every_config_file_loads() {
         n += 1;
     }
     for p in files("configs/deployments") {
-        flight::deployment::Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        runtime::deployment::Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
         n += 1;
     }
     for p in files("configs/campaigns") {
@@ -41,7 +41,7 @@ fn every_config_file_loads() {
         if text.contains("[[cases]]") {
             quadstack::chaos::Campaign::load(&p).unwrap_or_else(|e| panic!("{e}"));
         } else {
-            flight::deployment::Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            runtime::deployment::Deployment::load(&p).unwrap_or_else(|e| panic!("{e}"));
         }
         n += 1;
     }

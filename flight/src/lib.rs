@@ -11,17 +11,14 @@
 //! - [`changes`]: changes in flight (gains, law, trajectory), scripted or live;
 //! - [`faults`]: faults injected at given times (`[[faults]]`), and [`failsafe`]: the
 //!   failsafes as one state machine, with the checks that refuse implausible input;
-//! - [`deployment`]: which processes (from the process table), mode, transport, scheduling;
 //! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort, chattering, online.
 
 pub mod batch;
 pub mod changes;
 pub mod config;
-pub mod deployment;
 pub mod failsafe;
 pub mod faults;
 pub mod fuzz;
-pub mod hil;
 pub mod judge;
 pub mod margins;
 pub mod metrics;

@@ -15,8 +15,8 @@
 
 use std::time::{Duration, Instant};
 
+use crate::deployment::{Deployment, Mode};
 use anyhow::Result;
-use flight::deployment::{Deployment, Mode};
 use flight::failsafe::{finite_sp, AttitudeFailsafe, Mode as Failsafe, SampleCheck, StateCheck};
 use flight::faults::{Stamped, TopicFault};
 use flight::sim::{initial_setpoint, AttitudeSide};

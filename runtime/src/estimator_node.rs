@@ -2,9 +2,9 @@
 //! `state` out (complementary filter) — the same `flight::sim::EstimatorSide` the in-process
 //! loop runs.
 
+use crate::deployment::Deployment;
 use anyhow::Result;
 use estimator::EstimatorKind;
-use flight::deployment::Deployment;
 use flight::sim::{EstimatorSide, Schedule};
 use ipc::convert::{msg_to_sensors, msg_to_state, state_to_msg};
 use ipc::Received;

@@ -5,7 +5,7 @@
 //! the fault's duration (`quadstack up`). A restarted process (`--restarts` > 0) does not
 //! inject again.
 
-use flight::deployment::Deployment;
+use crate::deployment::Deployment;
 use flight::faults::{fault_step, FaultKind};
 use shared_types::Process;
 

@@ -21,11 +21,18 @@
 //! gives its topics is listening, then opens its inputs (waiting for each input's producer);
 //! so the plant starts only once the whole chain below it is listening, and no sample is lost
 //! to a late consumer.
+//!
+//! What every process reads first is here too: the deployment ([`deployment`]: processes,
+//! mode, transport, scheduling, ground link), its `[mavlink]` ([`mavlink`]) and `[hil]`
+//! ([`hil`]) sections — process configuration, which `flight` (no IPC) does not hold.
 
 pub mod attitude;
 pub mod convert;
+pub mod deployment;
 pub mod estimator_node;
+pub mod hil;
 pub mod inject;
+pub mod mavlink;
 pub mod plant;
 pub mod position;
 pub mod recorder;
@@ -35,9 +42,9 @@ use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+use crate::deployment::{Deployment, Mode, Transport};
 use anyhow::{Context, Result};
 use clap::Parser;
-use flight::deployment::{Deployment, Mode, Transport};
 use ipc::{Bus, Link, LoopStats, Message, Outbox, Received};
 use shared_types::{Health, Process, REASON_LEN};
 
@@ -253,7 +260,7 @@ pub fn main_with(
         if let Some(s) = d.scheduling.get(process.name()) {
             sched::apply(process.name(), s)?;
         }
-        if d.mode == flight::deployment::Mode::Realtime {
+        if d.mode == crate::deployment::Mode::Realtime {
             sched::tight_timers();
         }
         let link = open_link(&d, &args)

@@ -7,8 +7,8 @@
 
 use std::time::{Duration, Instant};
 
+use crate::deployment::{Deployment, Mode};
 use anyhow::{Context, Result};
-use flight::deployment::{Deployment, Mode};
 use flight::failsafe::{EscFailsafe, FaultTracker, Mode as Failsafe, SampleCheck};
 use flight::faults::{fault_step, Stamped, TopicFault};
 use flight::judge::{FlightOutcome, Percentiles};

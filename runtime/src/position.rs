@@ -5,9 +5,9 @@
 //! answered on `change_result` with the configuration version; a new reference goes out on
 //! `reference` before the setpoint computed from it.
 
+use crate::deployment::Deployment;
 use anyhow::Result;
 use flight::changes::ChangeWhat;
-use flight::deployment::Deployment;
 use flight::failsafe::StateCheck;
 use flight::faults::{Stamped, TopicFault};
 use flight::sim::PositionSide;

@@ -16,10 +16,10 @@
 use std::io::{Seek, Write};
 use std::time::{Duration, Instant};
 
+use crate::deployment::Deployment;
 use anyhow::Result;
 use attitude_control::AttitudeOutput;
 use flight::changes::ChangeWhat;
-use flight::deployment::Deployment;
 use flight::failsafe::Mode;
 use flight::judge::Segment;
 use flight::scenario::Scenario;
@@ -435,7 +435,7 @@ impl ChainReadings {
         // Lockstep runs the chain as fast as it can: the reader is woken by each state. Real
         // time: it polls every board (200 µs), so no control process pays a wake-up for it.
         let mut state = Reading::new(Topic::State, d);
-        if d.mode == flight::deployment::Mode::Lockstep {
+        if d.mode == crate::deployment::Mode::Lockstep {
             state = state.listening();
         }
         Self {

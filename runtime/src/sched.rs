@@ -4,8 +4,8 @@
 //! ([`check`]); each process applies its own entry first thing ([`apply`]), before it opens
 //! iceoryx2 or a link, so every thread it starts later inherits it.
 
+use crate::deployment::{Deployment, Sched};
 use anyhow::{bail, Result};
-use flight::deployment::{Deployment, Sched};
 
 /// The CPUs this process may run on.
 pub fn available_cpus() -> Result<Vec<usize>> {
@@ -103,10 +103,10 @@ pub fn apply(process: &str, s: &Sched) -> Result<()> {
         // SAFETY: a zeroed cpu_set_t is a valid empty set.
         let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
         for &c in &s.cpus {
-            if c > flight::deployment::MAX_CPU {
+            if c > crate::deployment::MAX_CPU {
                 bail!(
                     "scheduling.{process}.cpus: CPU {c} is out of range [0, {}]",
-                    flight::deployment::MAX_CPU
+                    crate::deployment::MAX_CPU
                 );
             }
             // SAFETY: c < CPU_SETSIZE (checked above), set is a valid cpu_set_t.

@@ -13,9 +13,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use flight::deployment::Mode;
 use flight::judge::{FlightOutcome, Percentiles};
 use flight::sim::RunResult;
+use runtime::deployment::Mode;
 use serde::Serialize;
 use shared_types::Health;
 

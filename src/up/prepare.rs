@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{bail, Result};
-use flight::deployment::Deployment;
 use ipc::Bus;
+use runtime::deployment::Deployment;
 use shared_types::Process;
 
 use super::UpOptions;

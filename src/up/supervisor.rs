@@ -9,11 +9,11 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use flight::deployment::{RestartPolicy, Transport, ZENOH_CONNECT_ENV, ZENOH_LISTEN_ENV};
 use flight::faults::FaultKind;
 use flight::sim::change_step;
 use ipc::{Bus, Received};
 use runtime::convert::{request_of, Request};
+use runtime::deployment::{RestartPolicy, Transport, ZENOH_CONNECT_ENV, ZENOH_LISTEN_ENV};
 use shared_types::{
     GainsRequest, Health, LawRequest, LinkStatus, Process, Topic, TrajectoryRequest, VehicleState,
 };
@@ -384,7 +384,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
 /// reference, each process's loop p99 and deadline misses.
 fn status_line(
     started: Instant,
-    d: &flight::deployment::Deployment,
+    d: &runtime::deployment::Deployment,
     x: Option<&VehicleState>,
     health: &BTreeMap<&'static str, Health>,
     link: Option<&LinkStatus>,
@@ -456,7 +456,7 @@ struct FaultRunner {
 }
 
 impl FaultRunner {
-    fn new(d: &flight::deployment::Deployment) -> Self {
+    fn new(d: &runtime::deployment::Deployment) -> Self {
         let mut stops: BTreeMap<Process, std::collections::VecDeque<f64>> = BTreeMap::new();
         let mut faults: Vec<&flight::faults::Fault> = d.scenario.faults.iter().collect();
         faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));

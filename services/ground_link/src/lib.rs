@@ -35,11 +35,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 use flight::changes::ChangeWhat;
-use flight::deployment::{Deployment, Encoding, Geofence, GroundLink};
 use ipc::{Inbox, Outbox};
 use position_control::gains::GainSet;
 use position_control::LawKind;
 use runtime::convert::{law_index, law_of, request_of, Request};
+use runtime::deployment::{Deployment, Encoding, Geofence, GroundLink};
 use serde_json::{json, Value};
 use shared_types::{
     text, ChangeResult, GainsRequest, Health, LawRequest, Process, ReferenceSegment, Topic,

@@ -3,10 +3,10 @@
 //! the same reason, and nothing is sent.
 
 use flight::changes::ChangeWhat;
-use flight::deployment::Geofence;
 use flight::rules::LoopModel;
 use position_control::gains::GainSet;
 use position_control::{LawKind, TrajectoryChange};
+use runtime::deployment::Geofence;
 use serde_json::Value;
 
 /// The largest request body accepted [bytes].

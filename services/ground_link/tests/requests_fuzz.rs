@@ -4,12 +4,12 @@
 //! panic; a trajectory that passes is inside the geofence.
 
 use flight::changes::ChangeWhat;
-use flight::deployment::Geofence;
 use flight::rules::LoopModel;
 use ground_link::requests::{gains_set, law_set, trajectory_set, vehicle_command, FENCE_HORIZON_S};
 use position_control::gains::GainSet;
 use position_control::{LawKind, TrajectoryChange};
 use proptest::prelude::*;
+use runtime::deployment::Geofence;
 
 const VALID: &[&[u8]] = &[
     br#"{"kp": 6.0, "kd": 10.0}"#,

@@ -31,7 +31,6 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use flight::deployment::{AtEnd, EstimateSource, Mavlink, OnFailsafe};
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavLandedState, MavMessage,
     MavModeFlag, MavResult, MavSeverity, MavState, MavType, PositionTargetTypemask,
@@ -40,6 +39,7 @@ use mavlink::dialects::common::{
 };
 use mavlink::MavlinkVersion;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use runtime::deployment::{AtEnd, EstimateSource, Mavlink, OnFailsafe};
 use shared_types::RateThrustSetpoint;
 use vehicle::State;
 
@@ -1451,8 +1451,8 @@ pub fn odometry_state(o: &mavlink::dialects::common::ODOMETRY_DATA) -> Result<St
 #[cfg(test)]
 mod tests {
     use super::*;
-    use flight::deployment::MavlinkAddress;
     use mavlink::dialects::common::{MavResult, COMMAND_ACK_DATA};
+    use runtime::deployment::MavlinkAddress;
 
     fn cfg() -> Mavlink {
         Mavlink {

@@ -8,7 +8,6 @@
 //! (`MapProjection::reproject`, radius 6 371 km), so PX4's local frame and the plant's agree
 //! where PX4 takes its origin.
 
-use flight::hil::{Hil, Home};
 use mavlink::dialects::common::{
     HilSensorUpdatedFlags, MavMessage, MavModeFlag, HIL_ACTUATOR_CONTROLS_DATA, HIL_GPS_DATA,
     HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA,
@@ -17,6 +16,7 @@ use nalgebra::{Vector3, Vector4};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
+use runtime::hil::{Hil, Home};
 
 /// PX4's Earth radius for the local projection (CONSTANTS_RADIUS_OF_EARTH) [m].
 pub const EARTH_RADIUS_M: f64 = 6_371_000.0;
@@ -255,7 +255,7 @@ mod tests {
     use super::*;
 
     fn home() -> Home {
-        flight::hil::PX4_HOME
+        runtime::hil::PX4_HOME
     }
 
     #[test]

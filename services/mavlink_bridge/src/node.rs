@@ -13,7 +13,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use flight::deployment::Deployment;
 use flight::judge::{FlightOutcome, Judge, Percentiles, Segment};
 use ipc::convert::state_to_msg;
 use ipc::Received;
@@ -21,6 +20,7 @@ use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, SigningConfig, SigningData};
 use nalgebra::Vector3;
 use runtime::convert::segment_of;
+use runtime::deployment::Deployment;
 use runtime::{Args, HealthReporter};
 use shared_types::{
     put_text, ChangeKind, ChangeResult, LinkStatus, Process, RateThrustSetpoint, ReferenceSegment,

@@ -27,7 +27,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use flight::hil::{Hil, Px4Launch};
 use flight::judge::{FlightOutcome, Judge, Percentiles, Segment};
 use flight::scenario::Scenario;
 use flight::sim::PlantSide;
@@ -38,6 +37,7 @@ use mavlink::dialects::common::{
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use nalgebra::{Vector3, Vector4};
+use runtime::hil::{Hil, Px4Launch};
 use shared_types::{LinkStatus, Process, Topic, VehicleState};
 
 use crate::bridge::{Bridge, Event, Phase, Request, Stream};
@@ -326,7 +326,7 @@ struct Offboard {
 }
 
 impl Offboard {
-    fn open(cfg: &flight::deployment::Mavlink, hover_n: f64, duration_s: f64) -> Result<Self> {
+    fn open(cfg: &runtime::deployment::Mavlink, hover_n: f64, duration_s: f64) -> Result<Self> {
         let (rx, tx) = transport::open(&cfg.connection)?;
         let stop = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Shared::default());
@@ -1090,7 +1090,7 @@ pub fn simulate(
 }
 
 /// The process in a deployment (`quadstack up`).
-pub fn run(d: &flight::deployment::Deployment, args: &runtime::Args) -> Result<()> {
+pub fn run(d: &runtime::deployment::Deployment, args: &runtime::Args) -> Result<()> {
     let mut hil = d
         .hil
         .clone()
@@ -1105,7 +1105,7 @@ pub fn run(d: &flight::deployment::Deployment, args: &runtime::Args) -> Result<(
             }
             hil.px4 = Some(Px4Launch {
                 binary,
-                airframe: flight::hil::PX4_HIL_AIRFRAME,
+                airframe: runtime::hil::PX4_HIL_AIRFRAME,
             });
         }
     }
@@ -1113,7 +1113,7 @@ pub fn run(d: &flight::deployment::Deployment, args: &runtime::Args) -> Result<(
         tracing::info!(
             "waiting for PX4 on tcp {} (start it: PX4_SYS_AUTOSTART={} px4 -d; or set {PX4_ENV})",
             hil.listen,
-            flight::hil::PX4_HIL_AIRFRAME
+            runtime::hil::PX4_HIL_AIRFRAME
         );
     }
     let bus = runtime::bus(args, Process::Px4Sim)?;
@@ -1124,7 +1124,7 @@ pub fn run(d: &flight::deployment::Deployment, args: &runtime::Args) -> Result<(
     let mut monitor = bus.outbox::<VehicleState>(Topic::Monitor)?;
     let link = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
     runtime::await_consumers(d, &mut monitor)?;
-    let lockstep = d.mode == flight::deployment::Mode::Lockstep;
+    let lockstep = d.mode == runtime::deployment::Mode::Lockstep;
     // A period beyond two sensor periods is a miss in real time; in lockstep PX4 paces.
     let deadline_us = if lockstep {
         hil.client_timeout_s * 1e6

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use flight::deployment::MavlinkAddress;
+use runtime::deployment::MavlinkAddress;
 
 const READ_TIMEOUT: Duration = Duration::from_millis(100);
 

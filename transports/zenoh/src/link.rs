@@ -17,7 +17,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
-use flight::deployment::{ZENOH_CONNECT_ENV as CONNECT_ENV, ZENOH_LISTEN_ENV as LISTEN_ENV};
+use runtime::deployment::{ZENOH_CONNECT_ENV as CONNECT_ENV, ZENOH_LISTEN_ENV as LISTEN_ENV};
 
 /// One Zenoh session per process, carrying every chain topic of one deployment.
 pub struct ZenohLink {

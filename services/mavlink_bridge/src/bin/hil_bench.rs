@@ -15,13 +15,13 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use flight::deployment::{AtEnd, MavlinkAddress};
-use flight::hil::{Hil, Px4Launch, PX4_HIL_AIRFRAME};
 use flight::scenario::{Condition, Scenario};
 use mavlink::dialects::common::*;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use mavlink_bridge::frame::{self, Parser as FrameParser};
 use mavlink_bridge::sim::{simulate, SimOutcome};
+use runtime::deployment::{AtEnd, MavlinkAddress};
+use runtime::hil::{Hil, Px4Launch, PX4_HIL_AIRFRAME};
 use vehicle::stats::Percentiles;
 
 #[derive(Parser)]

@@ -15,12 +15,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use flight::deployment::{AtEnd, EstimateSource, Mavlink, MavlinkAddress};
 use ipc::Received;
 use mavlink::dialects::common::*;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MavlinkVersion};
 use mavlink_bridge::bridge::{Bridge, Phase};
 use mavlink_bridge::frame::{self, Parser as FrameParser};
+use runtime::deployment::{AtEnd, EstimateSource, Mavlink, MavlinkAddress};
 use shared_types::{RateThrustSetpoint, Topic};
 use vehicle::stats::Percentiles;
 
@@ -120,7 +120,7 @@ fn cfg() -> Result<Mavlink> {
         auto_offboard: false,
         auto_arm: false,
         at_end: AtEnd::Nothing,
-        on_failsafe: flight::deployment::OnFailsafe::StopStream,
+        on_failsafe: runtime::deployment::OnFailsafe::StopStream,
         signing_key: None,
         signing_link_id: 0,
         imu_acceleration: false,

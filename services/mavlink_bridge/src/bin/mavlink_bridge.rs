@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::Parser;
-use flight::deployment::Deployment;
+use runtime::deployment::Deployment;
 use shared_types::Process;
 
 fn main() {
@@ -18,7 +18,7 @@ fn main() {
         if let Some(s) = d.scheduling.get(Process::MavlinkBridge.name()) {
             runtime::sched::apply(Process::MavlinkBridge.name(), s)?;
         }
-        if d.mode == flight::deployment::Mode::Realtime {
+        if d.mode == runtime::deployment::Mode::Realtime {
             runtime::sched::tight_timers();
         }
         mavlink_bridge::node::run(&d, &args)

@@ -9,9 +9,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use flight::deployment::{AtEnd, Deployment, MavlinkAddress};
-use flight::hil::{Hil, Px4Launch, PX4_HIL_AIRFRAME};
 use flight::scenario::{Condition, Scenario};
+use runtime::deployment::{AtEnd, Deployment, MavlinkAddress};
+use runtime::hil::{Hil, Px4Launch, PX4_HIL_AIRFRAME};
 use shared_types::Process;
 
 /// The simulator on its own (no deployment, no iceoryx2).
@@ -137,7 +137,7 @@ fn main() {
             if let Some(s) = d.scheduling.get(Process::Px4Sim.name()) {
                 runtime::sched::apply(Process::Px4Sim.name(), s)?;
             }
-            if d.mode == flight::deployment::Mode::Realtime {
+            if d.mode == runtime::deployment::Mode::Realtime {
                 runtime::sched::tight_timers();
             }
             mavlink_bridge::sim::run(&d, &args)

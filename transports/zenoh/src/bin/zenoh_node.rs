@@ -25,7 +25,7 @@ fn main() {
     argv.remove(1);
     argv[0] = format!("zenoh_node {name}").into();
     runtime::main_with(process, argv, |d, args| {
-        if d.transport != flight::deployment::Transport::Zenoh {
+        if d.transport != runtime::deployment::Transport::Zenoh {
             anyhow::bail!(
                 "zenoh_node carries transport `zenoh` only; the deployment says `{}`",
                 d.transport.name()

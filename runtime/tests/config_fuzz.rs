@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use flight::deployment::Deployment;
 use flight::scenario::Scenario;
 use proptest::prelude::*;
+use runtime::deployment::Deployment;
 
 fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))

@@ -9,9 +9,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::config::{self, ConfigError};
-use crate::deployment::{AtEnd, EstimateSource, Mavlink, MavlinkAddress};
-use crate::scenario::Scenario;
+use flight::config::{self, ConfigError};
+use flight::scenario::Scenario;
+
+use crate::mavlink::{AtEnd, EstimateSource, Mavlink, MavlinkAddress};
 
 /// PX4's home in its SITL worlds (Zurich, Irchel park): the NED origin of the plant.
 pub const PX4_HOME: Home = Home {
@@ -163,7 +164,7 @@ impl Hil {
             auto_offboard: true,
             auto_arm: true,
             at_end,
-            on_failsafe: crate::deployment::OnFailsafe::StopStream,
+            on_failsafe: crate::mavlink::OnFailsafe::StopStream,
             signing_key: None,
             signing_link_id: 0,
             imu_acceleration: false,
