@@ -235,10 +235,16 @@ pub fn bus(args: &Args, process: Process) -> Result<Bus> {
     Ok(Bus::open(&args.instance, process.name())?.with_link(LINK.get().cloned().flatten()))
 }
 
-/// Run one process: parse arguments, load the deployment, run its loop; exit 0 on a clean
-/// stop, 1 with the error on stderr otherwise.
-pub fn main(process: Process) {
-    main_with(process, std::env::args_os(), default_link)
+/// A process's loop: what it runs once the bootstrap has loaded the deployment and set the
+/// process up; it returns when the flight ends or the process is told to stop.
+pub type Loop = fn(&Deployment, &Args) -> Result<()>;
+
+/// The bootstrap of every process of a deployment: parse the arguments, log with the process's
+/// name, die with the supervisor, handle signals, load the deployment, apply the process's
+/// scheduling and (in real time) tight timers, open the transport, then run its loop `run`;
+/// exit 0 on a clean stop, 1 with the error on stderr otherwise.
+pub fn main(process: Process, run: Loop) {
+    main_with(process, std::env::args_os(), default_link, run)
 }
 
 /// [`main`] with the command line and the transport given (`zenoh_node` passes its own).
@@ -246,6 +252,7 @@ pub fn main_with(
     process: Process,
     argv: impl IntoIterator<Item = std::ffi::OsString>,
     open_link: LinkOpener,
+    run: Loop,
 ) {
     let args = Args::parse_from(argv);
     init_logging(process.name());
@@ -266,20 +273,7 @@ pub fn main_with(
         let link = open_link(&d, &args)
             .with_context(|| format!("opening transport `{}`", d.transport.name()))?;
         let _ = LINK.set(link);
-        match process {
-            Process::HilBridge => plant::run(&d, &args),
-            Process::Estimator => estimator_node::run(&d, &args),
-            Process::PositionControl => position::run(&d, &args),
-            Process::AttitudeControl => attitude::run(&d, &args),
-            Process::Recorder => recorder::run(&d, &args),
-            Process::GroundLink => Err(anyhow::anyhow!(
-                "ground_link is its own binary (services/ground_link), not a node of this crate"
-            )),
-            Process::MavlinkBridge | Process::Px4Sim => Err(anyhow::anyhow!(
-                "{} is a binary of services/mavlink_bridge, not a node of this crate",
-                process.name()
-            )),
-        }
+        run(&d, &args)
     });
     if let Err(e) = r {
         tracing::error!("{e:#}");

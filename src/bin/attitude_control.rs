@@ -5,5 +5,8 @@
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    runtime::main(shared_types::Process::AttitudeControl);
+    runtime::main(
+        shared_types::Process::AttitudeControl,
+        runtime::attitude::run,
+    );
 }

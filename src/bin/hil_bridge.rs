@@ -5,5 +5,5 @@
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    runtime::main(shared_types::Process::HilBridge);
+    runtime::main(shared_types::Process::HilBridge, runtime::plant::run);
 }

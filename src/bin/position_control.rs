@@ -5,5 +5,8 @@
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    runtime::main(shared_types::Process::PositionControl);
+    runtime::main(
+        shared_types::Process::PositionControl,
+        runtime::position::run,
+    );
 }

@@ -33,7 +33,7 @@ pub mod requests;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
 use flight::changes::ChangeWhat;
 use ipc::{Inbox, Outbox};
 use position_control::gains::GainSet;
@@ -750,15 +750,6 @@ fn put<T: shared_types::wire::Wire>(
             Err(_) => Ok(()),
         },
     };
-}
-
-/// Load the deployment, apply this process's scheduling, run.
-pub fn start(args: runtime::Args) -> Result<()> {
-    let d = Deployment::load(&args.deployment).with_context(|| "loading the deployment")?;
-    if let Some(s) = d.scheduling.get(Process::GroundLink.name()) {
-        runtime::sched::apply(Process::GroundLink.name(), s)?;
-    }
-    run(&d, &args)
 }
 
 #[cfg(test)]

@@ -10,9 +10,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use flight::scenario::{Condition, Scenario};
-use runtime::deployment::{AtEnd, Deployment, MavlinkAddress};
+use runtime::deployment::{AtEnd, MavlinkAddress};
 use runtime::hil::{Hil, Px4Launch, PX4_HIL_AIRFRAME};
-use shared_types::Process;
 
 /// The simulator on its own (no deployment, no iceoryx2).
 #[derive(Parser, Debug)]
@@ -123,28 +122,13 @@ fn standalone(a: &Standalone) -> Result<()> {
 }
 
 fn main() {
+    // In a deployment, the bootstrap every process shares; standalone, a server of its own.
+    if std::env::args().any(|a| a == "--deployment") {
+        runtime::main(shared_types::Process::Px4Sim, mavlink_bridge::sim::run);
+        return;
+    }
     runtime::init_logging("px4_sim");
-    let in_deployment = std::env::args().any(|a| a == "--deployment");
-    let r = ipc::install_signal_handlers().and_then(|_| {
-        if in_deployment {
-            // Stop with the supervisor, as every process of a deployment does.
-            // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
-            unsafe {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-            }
-            let args = runtime::Args::parse();
-            let d = Deployment::load(&args.deployment).context("loading the deployment")?;
-            if let Some(s) = d.scheduling.get(Process::Px4Sim.name()) {
-                runtime::sched::apply(Process::Px4Sim.name(), s)?;
-            }
-            if d.mode == runtime::deployment::Mode::Realtime {
-                runtime::sched::tight_timers();
-            }
-            mavlink_bridge::sim::run(&d, &args)
-        } else {
-            standalone(&Standalone::parse())
-        }
-    });
+    let r = ipc::install_signal_handlers().and_then(|_| standalone(&Standalone::parse()));
     if let Err(e) = r {
         tracing::error!("{e:#}");
         std::process::exit(1);

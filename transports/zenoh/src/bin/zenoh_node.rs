@@ -18,21 +18,33 @@ fn main() {
         .and_then(|a| a.to_str())
         .unwrap_or_default()
         .to_string();
-    let Some(process) = Process::from_name(&name) else {
-        eprintln!("usage: zenoh_node hil_bridge|estimator|position_control|attitude_control --deployment FILE --instance ID (got `{name}`)");
-        std::process::exit(2);
+    let (process, run): (Process, runtime::Loop) = match Process::from_name(&name) {
+        Some(p @ Process::HilBridge) => (p, runtime::plant::run),
+        Some(p @ Process::Estimator) => (p, runtime::estimator_node::run),
+        Some(p @ Process::PositionControl) => (p, runtime::position::run),
+        Some(p @ Process::AttitudeControl) => (p, runtime::attitude::run),
+        Some(p @ Process::Recorder) => (p, runtime::recorder::run),
+        _ => {
+            eprintln!("usage: zenoh_node hil_bridge|estimator|position_control|attitude_control|recorder --deployment FILE --instance ID (got `{name}`)");
+            std::process::exit(2);
+        }
     };
     argv.remove(1);
     argv[0] = format!("zenoh_node {name}").into();
-    runtime::main_with(process, argv, |d, args| {
-        if d.transport != runtime::deployment::Transport::Zenoh {
-            anyhow::bail!(
-                "zenoh_node carries transport `zenoh` only; the deployment says `{}`",
-                d.transport.name()
-            );
-        }
-        Ok(Some(Arc::new(zenoh_transport::link::ZenohLink::from_env(
-            &args.instance,
-        )?)))
-    });
+    runtime::main_with(
+        process,
+        argv,
+        |d, args| {
+            if d.transport != runtime::deployment::Transport::Zenoh {
+                anyhow::bail!(
+                    "zenoh_node carries transport `zenoh` only; the deployment says `{}`",
+                    d.transport.name()
+                );
+            }
+            Ok(Some(Arc::new(zenoh_transport::link::ZenohLink::from_env(
+                &args.instance,
+            )?)))
+        },
+        run,
+    );
 }
