@@ -1,5 +1,5 @@
 //! Recording an in-process flight (`quadstack sim --record FILE`, `compare --record DIR`):
-//! the flight shows its topics to [`runtime::recorder::InProcess`], which writes the same MCAP
+//! the flight shows its topics to [`recorder_process::InProcess`], which writes the same MCAP
 //! channels the `recorder` process writes from a running stack.
 
 use std::path::{Path, PathBuf};
@@ -8,7 +8,7 @@ use anyhow::{anyhow, Context, Result};
 use flight::scenario::Scenario;
 use flight::sim::Flown;
 use rayon::prelude::*;
-use runtime::recorder::{FlightRecorder, InProcess};
+use recorder_process::{FlightRecorder, InProcess};
 
 /// Fly `scenario` in-process and record it to `path`; `attachment` is the scenario file
 /// (name, text), kept in the log.

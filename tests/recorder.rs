@@ -300,7 +300,7 @@ fn up_records_the_running_stack_and_counts_what_it_missed() {
     let dropped: u64 = ours.metadata["recorder"]["dropped (writer queue full)"]
         .parse()
         .unwrap();
-    // And per channel (runtime/src/recorder.rs: every chain topic listed, 0 if none dropped).
+    // And per channel (services/recorder/src/lib.rs: every chain topic listed, 0 if none dropped).
     let dropped_on = ours
         .metadata
         .get("dropped (writer queue full)")

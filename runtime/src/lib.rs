@@ -1,7 +1,9 @@
-//! `runtime`: the quadstack processes, each a thin shell around one side of the flight loop
-//! (`flight::sim`) with its ports (`ipc`), one entry each in the process table
-//! (`shared_types::PROCESS_TABLE`: what each reads and writes, when it starts, which is the
-//! plant side):
+//! `runtime`: what every quadstack process runs on — the one bootstrap ([`main`]), the bus,
+//! the chain's waits and its own clock ([`Chain`], [`wait_input`]), health, scheduling
+//! ([`sched`]), process faults ([`inject`]) and the message conversions ([`convert`]). Each
+//! process is a crate of its own under `services/` (one entry each in the process table,
+//! `shared_types::PROCESS_TABLE`: what each reads and writes, when it starts, which is the
+//! plant side), a thin shell around one side of the flight loop (`flight::sim`):
 //!
 //! | process | reads | writes | runs |
 //! |---|---|---|---|
@@ -9,7 +11,7 @@
 //! | `estimator` | `truth` or `sensors` | `state`, `health` | [`flight::sim::EstimatorSide`] |
 //! | `position_control` | `state`, `gains`, `control_law`, `trajectory` | `thrust_vector_sp`, `reference`, `change_result`, `health` | [`flight::sim::PositionSide`] |
 //! | `attitude_control` | `state`, `thrust_vector_sp` | `rate_thrust_sp`, `actuator`, `health` | [`flight::sim::AttitudeSide`] |
-//! | `recorder` | every topic, as a monitor | `health` | the flight as MCAP (the `recorder` crate's `Log`, [`crate::recorder`]) |
+//! | `recorder` | every topic, as a monitor | `health` | the flight as MCAP (the `recorder` crate's `Log`; `recorder_process`) |
 //!
 //! Every process reads the same deployment file and derives the same schedule. Lockstep: the
 //! plant publishes the state of step k and waits for the actuator command of step k; every
@@ -26,16 +28,11 @@
 //! mode, transport, scheduling, ground link), its `[mavlink]` ([`mavlink`]) and `[hil]`
 //! ([`hil`]) sections — process configuration, which `flight` (no IPC) does not hold.
 
-pub mod attitude;
 pub mod convert;
 pub mod deployment;
-pub mod estimator_node;
 pub mod hil;
 pub mod inject;
 pub mod mavlink;
-pub mod plant;
-pub mod position;
-pub mod recorder;
 pub mod sched;
 
 use std::path::PathBuf;

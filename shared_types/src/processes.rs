@@ -1,8 +1,10 @@
 //! The topics of the on-board graph and the process table: every process kind declared once
-//! — name, binary, topics in and out, start order, whether it is the plant side — read by the
+//! — name, binary and its package, topics in and out, start order, whether it is the plant
+//! side — read by the
 //! deployment loader (which processes, does every needed topic have a producer), the
 //! supervisor (spawn order, restarts, how many consumers a producer waits for), `status` and
-//! `bench ipc`. Adding a process kind is one entry here and one binary.
+//! `bench ipc`. Adding a process kind is one entry here (and its `Process` variant) and one
+//! crate under `services/`, its loop on `runtime::main`.
 
 use serde::{Deserialize, Serialize};
 
@@ -191,6 +193,9 @@ pub struct ProcessKind {
     pub name: &'static str,
     /// Its binary, next to `quadstack`.
     pub binary: &'static str,
+    /// The package that builds the binary (`cargo build --release -p PACKAGE`; the built-in
+    /// stack's are the workspace's default members, built by `cargo build --release`).
+    pub package: &'static str,
     /// The label of the supervisor's status line.
     pub short: &'static str,
     pub inputs: &'static [Uses],
@@ -208,6 +213,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::AttitudeControl,
         name: "attitude_control",
         binary: "attitude_control",
+        package: "attitude_control_process",
         short: "att",
         inputs: &[always(Topic::State), always(Topic::ThrustVectorSp)],
         outputs: &[always(Topic::RateThrustSp), always(Topic::Actuator)],
@@ -218,6 +224,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::PositionControl,
         name: "position_control",
         binary: "position_control",
+        package: "position_control_process",
         short: "pos",
         inputs: &[
             always(Topic::State),
@@ -237,6 +244,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::Estimator,
         name: "estimator",
         binary: "estimator",
+        package: "estimator_process",
         short: "est",
         inputs: &[
             uses(Topic::Truth, When::TruthEstimator),
@@ -253,6 +261,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::GroundLink,
         name: "ground_link",
         binary: "ground_link",
+        package: "ground_link",
         short: "gnd",
         inputs: &[
             uses(Topic::Monitor, When::Monitoring),
@@ -275,6 +284,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::Recorder,
         name: "recorder",
         binary: "recorder",
+        package: "recorder_process",
         short: "rec",
         inputs: &[
             uses(Topic::Truth, When::Monitoring),
@@ -301,6 +311,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::HilBridge,
         name: "hil_bridge",
         binary: "hil_bridge",
+        package: "hil_bridge_process",
         short: "plant",
         inputs: &[
             always(Topic::Actuator),
@@ -324,6 +335,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::MavlinkBridge,
         name: "mavlink_bridge",
         binary: "mavlink_bridge",
+        package: "mavlink_bridge",
         short: "px4",
         inputs: &[
             always(Topic::RateThrustSp),
@@ -348,6 +360,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::Px4Sim,
         name: "px4_sim",
         binary: "px4_sim",
+        package: "mavlink_bridge",
         short: "sim",
         inputs: &[],
         outputs: &[always(Topic::Monitor), always(Topic::LinkStatus)],

@@ -94,21 +94,11 @@ impl<'a> Launcher<'a> {
 
     fn spawn(&self, process: Process, restarts: u32) -> Result<Child> {
         let kind = process.kind();
-        let (exe, build) = match &self.zenoh_ports {
-            Some(_) => (
-                self.p.bin_dir.join("zenoh_node"),
-                "cargo build --release -p zenoh_transport",
-            ),
-            None if process == Process::GroundLink => (
-                self.p.bin_dir.join(kind.binary),
-                "cargo build --release -p ground_link",
-            ),
-            None if matches!(process, Process::MavlinkBridge | Process::Px4Sim) => (
-                self.p.bin_dir.join(kind.binary),
-                "cargo build --release -p mavlink_bridge",
-            ),
-            None => (self.p.bin_dir.join(kind.binary), "cargo build --release"),
+        let (exe, package) = match &self.zenoh_ports {
+            Some(_) => (self.p.bin_dir.join("zenoh_node"), "zenoh_transport"),
+            None => (self.p.bin_dir.join(kind.binary), kind.package),
         };
+        let build = format!("cargo build --release -p {package}");
         if !exe.exists() {
             bail!(
                 "{}: process binary not found; build it with `{build}`",

@@ -19,11 +19,11 @@ fn main() {
         .unwrap_or_default()
         .to_string();
     let (process, run): (Process, runtime::Loop) = match Process::from_name(&name) {
-        Some(p @ Process::HilBridge) => (p, runtime::plant::run),
-        Some(p @ Process::Estimator) => (p, runtime::estimator_node::run),
-        Some(p @ Process::PositionControl) => (p, runtime::position::run),
-        Some(p @ Process::AttitudeControl) => (p, runtime::attitude::run),
-        Some(p @ Process::Recorder) => (p, runtime::recorder::run),
+        Some(p @ Process::HilBridge) => (p, hil_bridge_process::run),
+        Some(p @ Process::Estimator) => (p, estimator_process::run),
+        Some(p @ Process::PositionControl) => (p, position_control_process::run),
+        Some(p @ Process::AttitudeControl) => (p, attitude_control_process::run),
+        Some(p @ Process::Recorder) => (p, recorder_process::run),
         _ => {
             eprintln!("usage: zenoh_node hil_bridge|estimator|position_control|attitude_control|recorder --deployment FILE --instance ID (got `{name}`)");
             std::process::exit(2);

@@ -10,26 +10,26 @@
 //! deadline and steps the failsafe, so a lost state flies the blind hold and descent (not
 //! silence, which the ESCs would answer by stopping the rotors) and a restarted estimator
 //! takes the vehicle back. In lockstep that clock runs only once the chain is found broken
-//! (a process gone or stopped, [`crate::Chain`]): while it is whole, a slow state is waited
+//! (a process gone or stopped, [`runtime::Chain`]): while it is whole, a slow state is waited
 //! for, and the flight stays deterministic.
 
 use std::time::{Duration, Instant};
 
-use crate::deployment::{Deployment, Mode};
 use anyhow::Result;
 use flight::failsafe::{finite_sp, AttitudeFailsafe, Mode as Failsafe, SampleCheck, StateCheck};
 use flight::faults::{Stamped, TopicFault};
 use flight::sim::{initial_setpoint, AttitudeSide};
 use ipc::convert::{msg_to_sp, msg_to_state};
 use ipc::Received;
+use runtime::deployment::{Deployment, Mode};
 use shared_types::{
     put_text, ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic,
     VehicleState, CHAIN_BLIND, CHAIN_BREACH,
 };
 use vehicle::ThrustVectorSp;
 
-use crate::inject::ProcessFaults;
-use crate::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, PATIENCE, STALL};
+use runtime::inject::ProcessFaults;
+use runtime::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, PATIENCE, STALL};
 
 /// The attitude loop's own clock: the steps at which it runs when no state comes.
 ///
@@ -42,7 +42,7 @@ use crate::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, PATIENCE, STALL
 /// Lockstep: simulated time stands still while a consumer waits, so the clock runs only once
 /// the chain is found broken; the plant then paces itself on the clock from the step it was
 /// at, and this clock from the last state it had, started [`CLOCK_LAG`] late so that it
-/// lags the plant's (the two find the chain broken within one of [`crate::wait_input`]'s
+/// lags the plant's (the two find the chain broken within one of [`runtime::wait_input`]'s
 /// 10 ms looks of each other): a restarted estimator's states then come with steps ahead of
 /// the last one run on the clock, and are answered.
 struct OwnClock {
@@ -61,7 +61,7 @@ struct OwnClock {
     ran_at: Option<Instant>,
 }
 
-use crate::CLOCK_LAG;
+use runtime::CLOCK_LAG;
 
 impl OwnClock {
     fn new(d: &Deployment, n_att: u64, dt_ns: u64) -> Self {
@@ -69,7 +69,7 @@ impl OwnClock {
             lockstep: d.mode == Mode::Lockstep,
             n_att,
             dt_ns,
-            grace: crate::grace_steps(d),
+            grace: runtime::grace_steps(d),
             anchor: None,
             clocked: false,
             last_k: None,
@@ -113,7 +113,7 @@ impl OwnClock {
 
     /// No state came within [`OwnClock::wait`]: the step to run now, if one is due. In
     /// lockstep the clock starts when `chain` is found broken.
-    fn due(&mut self, chain: &mut crate::Chain) -> Option<u64> {
+    fn due(&mut self, chain: &mut runtime::Chain) -> Option<u64> {
         if self.lockstep && !self.clocked {
             // Before the first state nothing flies yet; with the plant gone the flight is
             // over (lockstep has no vehicle without it).
@@ -143,16 +143,16 @@ impl OwnClock {
 }
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = crate::bus(args, Process::AttitudeControl)?;
+    let bus = runtime::bus(args, Process::AttitudeControl)?;
     let mut rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let mut act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
     let mut sp_in = bus
         .inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?
-        .with_spin(crate::spin(d));
+        .with_spin(runtime::spin(d));
     let mut state_in = bus
         .inbox::<VehicleState>(Topic::State)?
-        .with_spin(crate::spin(d))
-        .with_due_poll(crate::due_poll(d));
+        .with_spin(runtime::spin(d))
+        .with_due_poll(runtime::due_poll(d));
     let sc = &d.scenario;
     let mut side = AttitudeSide::new(sc);
     let sched = side.schedule;
@@ -165,7 +165,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         hover,
         sc.vehicle.max_thrust_n(),
     )
-    .with_grace(crate::grace_steps(d))
+    .with_grace(runtime::grace_steps(d))
     .with_limits(sc.limits);
     // The same injectors and checks the in-process flight puts at these ports.
     let mut state_fault = TopicFault::<vehicle::State>::new(&sc.faults, Topic::State, sched.dt);
@@ -180,12 +180,12 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         d.mode,
         2.0 * period_us(d, sched.n_att),
     )?;
-    let mut due = crate::Due::every(sched.n_att);
+    let mut due = runtime::Due::every(sched.n_att);
     // Lockstep: wait for each position step's setpoint while position control answers; after
     // it did not (gone, or stalled past PATIENCE) take what comes without waiting until it
     // answers again.
     let mut waiting = d.mode == Mode::Lockstep;
-    let mut chain = crate::Chain::new(d, args, Process::AttitudeControl);
+    let mut chain = runtime::Chain::new(d, args, Process::AttitudeControl);
     // The last good state (a refused one is not flown on).
     let mut x = vehicle::State::at_rest(nalgebra::Vector3::from(sc.trajectory.sample(0.0).p));
     let mut clock = OwnClock::new(d, sched.n_att, sched.dt_ns);
@@ -368,11 +368,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
 }
 
 /// Wait for the setpoint of step `k` (lockstep) while the chain is whole
-/// ([`crate::wait_input`]).
+/// ([`runtime::wait_input`]).
 fn wait_setpoint(
     sp_in: &mut ipc::Inbox<ThrustVectorSetpoint>,
-    chain: &mut crate::Chain,
+    chain: &mut runtime::Chain,
     k: u64,
 ) -> Result<Waited<ThrustVectorSetpoint>> {
-    crate::wait_input(sp_in, chain, |s| s.seq >= k)
+    runtime::wait_input(sp_in, chain, |s| s.seq >= k)
 }

@@ -5,5 +5,5 @@
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    runtime::main(shared_types::Process::Recorder, runtime::recorder::run);
+    runtime::main(shared_types::Process::Recorder, recorder_process::run);
 }

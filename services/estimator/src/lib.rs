@@ -2,23 +2,23 @@
 //! `state` out (complementary filter) — the same `flight::sim::EstimatorSide` the in-process
 //! loop runs.
 
-use crate::deployment::Deployment;
 use anyhow::Result;
 use estimator::EstimatorKind;
 use flight::sim::{EstimatorSide, Schedule};
 use ipc::convert::{msg_to_sensors, msg_to_state, state_to_msg};
 use ipc::Received;
+use runtime::deployment::Deployment;
 use shared_types::{Process, Sensors, Topic, VehicleState};
 
-use crate::inject::ProcessFaults;
-use crate::{Args, HealthReporter, STALL};
 use flight::failsafe::{finite_sensors, finite_state, SampleCheck};
 use flight::faults::{Stamped, TopicFault};
+use runtime::inject::ProcessFaults;
+use runtime::{Args, HealthReporter, STALL};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = crate::bus(args, Process::Estimator)?;
+    let bus = runtime::bus(args, Process::Estimator)?;
     let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
-    crate::await_consumers(d, &mut state_out)?;
+    runtime::await_consumers(d, &mut state_out)?;
     let sched = Schedule::new(&d.scenario.rates, d.scenario.duration_s);
     let mut side = EstimatorSide::new(&d.scenario);
     let mut health = HealthReporter::new(
@@ -34,8 +34,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         EstimatorKind::Truth => {
             let inbox = bus
                 .inbox::<VehicleState>(Topic::Truth)?
-                .with_spin(crate::spin(d))
-                .with_due_poll(crate::due_poll(d));
+                .with_spin(runtime::spin(d))
+                .with_due_poll(runtime::due_poll(d));
             let no_sensors = vehicle::SensorSample {
                 t_s: 0.0,
                 accel: nalgebra::Vector3::zeros(),
@@ -59,8 +59,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         EstimatorKind::Complementary => {
             let inbox = bus
                 .inbox::<Sensors>(Topic::Sensors)?
-                .with_spin(crate::spin(d))
-                .with_due_poll(crate::due_poll(d));
+                .with_spin(runtime::spin(d))
+                .with_due_poll(runtime::due_poll(d));
             let unused = vehicle::State::at_rest(nalgebra::Vector3::zeros());
             let mut fault =
                 TopicFault::<vehicle::SensorSample>::new(faults, Topic::Sensors, sched.dt);

@@ -16,7 +16,6 @@
 use std::io::{Seek, Write};
 use std::time::{Duration, Instant};
 
-use crate::deployment::Deployment;
 use anyhow::Result;
 use attitude_control::AttitudeOutput;
 use flight::changes::ChangeWhat;
@@ -29,6 +28,7 @@ use ipc::convert::{sensors_to_msg, sp_to_msg, state_to_msg};
 use ipc::{Inbox, Message, Received};
 use position_control::{PositionController, Refused, ThrustVectorSp};
 use recorder::{channel_of, Log, LogError, Summary};
+use runtime::deployment::Deployment;
 use shared_types::{
     put_text, ActuatorCommand, ChangeKind, ChangeResult, GainsRequest, Health, LawRequest,
     LinkStatus, Process, RateThrustSetpoint, ReferenceSegment, Sensors, ThrustVectorSetpoint,
@@ -36,7 +36,7 @@ use shared_types::{
 };
 use vehicle::{SensorSample, State};
 
-use crate::convert::{
+use runtime::convert::{
     law_index, result_msg, segment_msg, segment_of, tracking, Answering, Outcome,
 };
 
@@ -435,7 +435,7 @@ impl ChainReadings {
         // Lockstep runs the chain as fast as it can: the reader is woken by each state. Real
         // time: it polls every board (200 µs), so no control process pays a wake-up for it.
         let mut state = Reading::new(Topic::State, d);
-        if d.mode == crate::deployment::Mode::Lockstep {
+        if d.mode == runtime::deployment::Mode::Lockstep {
             state = state.listening();
         }
         Self {
@@ -547,12 +547,12 @@ fn write_sample<W: Write + Seek>(rec: &mut FlightRecorder<W>, s: Sample) {
 /// The `recorder` process: every topic of the deployment into `[recorder] path`, until the
 /// flight ends (SIGTERM from the supervisor); the file is then finished. One thread reads
 /// (wakes on each state, copies what is new), another encodes and writes.
-pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
+pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
     let Some(cfg) = d.recorder.as_ref() else {
         anyhow::bail!("the deployment has no [recorder] section (its path)");
     };
-    let bus = crate::bus(args, Process::Recorder)?;
-    let mut health = crate::HealthReporter::new(&bus, Process::Recorder, d.mode, 1000.0)?;
+    let bus = runtime::bus(args, Process::Recorder)?;
+    let mut health = runtime::HealthReporter::new(&bus, Process::Recorder, d.mode, 1000.0)?;
     let attachment = std::fs::read(&args.deployment).ok();
     let name = args
         .deployment
@@ -579,7 +579,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
             health.last_refusal = put_text(&format!("not recording: {e}"));
             while !ipc::stop_requested() {
                 health.maybe_publish()?;
-                std::thread::sleep(crate::HEALTH_PERIOD);
+                std::thread::sleep(runtime::HEALTH_PERIOD);
             }
             health.publish_final()?;
             return Ok(());
@@ -594,7 +594,7 @@ pub fn run(d: &Deployment, args: &crate::Args) -> Result<()> {
         .name("recorder-writer".into())
         .spawn(move || {
             // Encoding yields to the reading thread (and to the control loops).
-            crate::sched::background_thread(WRITER_NICE);
+            runtime::sched::background_thread(WRITER_NICE);
             let mut rec = rec;
             for s in rx {
                 write_sample(&mut rec, s);

@@ -1,5 +1,5 @@
 //! The `attitude_control` process of a quadstack deployment (started by `quadstack up`); see the
-//! `runtime` crate for what it subscribes to and publishes.
+//! library of this crate for what it subscribes to and publishes.
 
 #[global_allocator]
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
@@ -7,6 +7,6 @@ static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 fn main() {
     runtime::main(
         shared_types::Process::AttitudeControl,
-        runtime::attitude::run,
+        attitude_control_process::run,
     );
 }

@@ -1,5 +1,5 @@
 //! The `position_control` process of a quadstack deployment (started by `quadstack up`); see the
-//! `runtime` crate for what it subscribes to and publishes.
+//! library of this crate for what it subscribes to and publishes.
 
 #[global_allocator]
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
@@ -7,6 +7,6 @@ static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 fn main() {
     runtime::main(
         shared_types::Process::PositionControl,
-        runtime::position::run,
+        position_control_process::run,
     );
 }

@@ -1,9 +1,9 @@
 //! The `hil_bridge` process of a quadstack deployment (started by `quadstack up`); see the
-//! `runtime` crate for what it subscribes to and publishes.
+//! library of this crate for what it subscribes to and publishes.
 
 #[global_allocator]
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    runtime::main(shared_types::Process::HilBridge, runtime::plant::run);
+    runtime::main(shared_types::Process::HilBridge, hil_bridge_process::run);
 }

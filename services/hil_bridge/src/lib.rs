@@ -7,7 +7,6 @@
 
 use std::time::{Duration, Instant};
 
-use crate::deployment::{Deployment, Mode};
 use anyhow::{Context, Result};
 use flight::failsafe::{EscFailsafe, FaultTracker, Mode as Failsafe, SampleCheck};
 use flight::faults::{fault_step, Stamped, TopicFault};
@@ -17,24 +16,25 @@ use hil_bridge::Command;
 use ipc::convert::{sensors_to_msg, state_to_msg};
 use ipc::Received;
 use nalgebra::Vector3;
+use runtime::deployment::{Deployment, Mode};
 use shared_types::{
     put_text, ActuatorCommand, Process, RateThrustSetpoint, ReferenceSegment, Sensors,
     ThrustVectorSetpoint, Topic, VehicleState,
 };
 
-use crate::convert::segment_of;
-use crate::{period_us, Args, HealthReporter, Waited, STALL};
+use runtime::convert::segment_of;
+use runtime::{period_us, Args, HealthReporter, Waited, STALL};
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = crate::bus(args, Process::HilBridge)?;
+    let bus = runtime::bus(args, Process::HilBridge)?;
     let removed = bus.cleanup_dead_nodes();
     if removed > 0 {
         tracing::info!("removed the stale resources of {removed} dead node(s)");
     }
     let mut act_in = bus
         .inbox::<ActuatorCommand>(Topic::Actuator)?
-        .with_spin(crate::spin(d))
-        .with_due_poll(crate::due_poll(d));
+        .with_spin(runtime::spin(d))
+        .with_due_poll(runtime::due_poll(d));
     let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
     let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     let mut ref_in = bus.inbox::<ReferenceSegment>(Topic::Reference)?.unordered();
@@ -57,7 +57,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut thrust = sc.vehicle.hover_thrust_n();
     let mut omega_d = Vector3::zeros();
     // Real time: step k starts at the pacer's start + k·dt (absolute deadlines).
-    let pacer = crate::sched::Pacer::start();
+    let pacer = runtime::sched::Pacer::start();
     let t0 = pacer.started;
     let mut completed = true;
     let monitor_every = (sc.rates.plant_hz as u64 / 50).max(1);
@@ -67,7 +67,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     // ESCs' command timeout (rotors to zero while commands are lost).
     let mut act_fault = TopicFault::<(Command, u32)>::new(&sc.faults, Topic::Actuator, sched.dt);
     let mut act_check = SampleCheck::default();
-    let mut esc = EscFailsafe::new(sched.n_att).with_grace(crate::grace_steps(d));
+    let mut esc = EscFailsafe::new(sched.n_att).with_grace(runtime::grace_steps(d));
     // The attitude loop's failsafe mode, from its last command.
     let mut att_mode = Failsafe::Nominal;
     let first_fault = sc.faults.iter().map(|f| fault_step(sched.dt, f.at_s)).min();
@@ -77,7 +77,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     // not (a process gone or stalled), fly on the ESC failsafe without waiting, paced on the
     // clock (so a restart takes its real time in flight time too), until it answers again.
     let mut waiting = true;
-    let mut chain = crate::Chain::new(d, args, Process::HilBridge);
+    let mut chain = runtime::Chain::new(d, args, Process::HilBridge);
     let mut paced_from: Option<(Instant, u64)> = None;
     // Lockstep: the newest command taken. One for a step ahead (the attitude loop's own clock
     // runs ahead of a plant that follows it) answers that step too: waited for again, it
@@ -115,7 +115,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                         // Taken, checked and flown at the last step: it holds this one.
                         esc.good_command(k);
                     } else if waiting {
-                        match crate::wait_input(&mut act_in, &mut chain, |m| m.seq >= k)? {
+                        match runtime::wait_input(&mut act_in, &mut chain, |m| m.seq >= k)? {
                             Waited::Got(a) => received = Some(a),
                             Waited::Stop => {
                                 completed = false;
@@ -126,9 +126,9 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                                 health.stats.miss();
                                 if !why.starts_with(Process::AttitudeControl.name()) {
                                     // The attitude loop lives and runs on its own clock
-                                    // soon (`crate::LOCKSTEP_HANDOVER`): the ESCs hold.
+                                    // soon (`runtime::LOCKSTEP_HANDOVER`): the ESCs hold.
                                     let n =
-                                        crate::LOCKSTEP_HANDOVER.as_nanos() as u64 / sched.dt_ns;
+                                        runtime::LOCKSTEP_HANDOVER.as_nanos() as u64 / sched.dt_ns;
                                     esc.good_command(k + n);
                                 }
                                 tracing::warn!(
@@ -357,8 +357,8 @@ impl ChainOut {
 
     fn await_consumers(&mut self, d: &Deployment) -> Result<()> {
         match self {
-            ChainOut::Truth(o) => crate::await_consumers(d, o),
-            ChainOut::Sensors(o) => crate::await_consumers(d, o),
+            ChainOut::Truth(o) => runtime::await_consumers(d, o),
+            ChainOut::Sensors(o) => runtime::await_consumers(d, o),
         }
     }
 

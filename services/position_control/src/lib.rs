@@ -5,7 +5,6 @@
 //! answered on `change_result` with the configuration version; a new reference goes out on
 //! `reference` before the setpoint computed from it.
 
-use crate::deployment::Deployment;
 use anyhow::Result;
 use flight::changes::ChangeWhat;
 use flight::failsafe::StateCheck;
@@ -13,16 +12,17 @@ use flight::faults::{Stamped, TopicFault};
 use flight::sim::PositionSide;
 use ipc::convert::{msg_to_state, sp_to_msg};
 use ipc::{Inbox, Received};
+use runtime::deployment::Deployment;
 use shared_types::{
     put_text, ChangeKind, ChangeResult, GainsRequest, LawRequest, Process, ReferenceSegment,
     ThrustVectorSetpoint, Topic, TrajectoryRequest, VehicleState,
 };
 
-use crate::convert::{
+use runtime::convert::{
     change_of, gains_change, law_index, law_of, result_msg, segment_msg, Answering, Outcome,
 };
-use crate::inject::ProcessFaults;
-use crate::{period_us, Args, HealthReporter, STALL};
+use runtime::inject::ProcessFaults;
+use runtime::{period_us, Args, HealthReporter, STALL};
 
 /// Requests held until their step, reserved up front (a scenario's scripted ones are at most
 /// this many).
@@ -79,7 +79,7 @@ fn collect(
 }
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = crate::bus(args, Process::PositionControl)?;
+    let bus = runtime::bus(args, Process::PositionControl)?;
     // Requests first: the supervisor sends a scenario's scripted changes once these exist.
     let mut gains_in = bus.inbox::<GainsRequest>(Topic::Gains)?.unordered();
     let mut law_in = bus.inbox::<LawRequest>(Topic::Law)?.unordered();
@@ -89,11 +89,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
     let mut ref_out = bus.outbox::<ReferenceSegment>(Topic::Reference)?;
     let mut result_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
-    crate::await_consumers(d, &mut sp_out)?;
-    crate::await_consumers(d, &mut ref_out)?;
+    runtime::await_consumers(d, &mut sp_out)?;
+    runtime::await_consumers(d, &mut ref_out)?;
     let mut state_in = bus
         .inbox::<VehicleState>(Topic::State)?
-        .with_spin(crate::spin(d));
+        .with_spin(runtime::spin(d));
     let mut side = PositionSide::new(&d.scenario);
     let sched = side.schedule;
     let mut health = HealthReporter::new(
@@ -102,7 +102,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         d.mode,
         2.0 * period_us(d, sched.n_pos),
     )?;
-    let mut due = crate::Due::every(sched.n_pos);
+    let mut due = runtime::Due::every(sched.n_pos);
     // The same injector and check the in-process flight puts at this port.
     let mut state_fault =
         TopicFault::<vehicle::State>::new(&d.scenario.faults, Topic::State, sched.dt);

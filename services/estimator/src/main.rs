@@ -1,12 +1,9 @@
 //! The `estimator` process of a quadstack deployment (started by `quadstack up`); see the
-//! `runtime` crate for what it subscribes to and publishes.
+//! library of this crate for what it subscribes to and publishes.
 
 #[global_allocator]
 static ALLOC: ipc::alloc::Counting = ipc::alloc::Counting;
 
 fn main() {
-    runtime::main(
-        shared_types::Process::Estimator,
-        runtime::estimator_node::run,
-    );
+    runtime::main(shared_types::Process::Estimator, estimator_process::run);
 }
