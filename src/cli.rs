@@ -147,11 +147,7 @@ pub fn matrix_from(opts: &CompareOptions) -> Result<Matrix> {
     if let Some(laws) = &opts.laws {
         m.laws = laws
             .iter()
-            .map(|s| {
-                LawKind::from_name(s.trim()).with_context(|| {
-                    format!("--laws: unknown law `{s}` (expected PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)")
-                })
-            })
+            .map(|s| LawKind::parse(s.trim()).context("--laws"))
             .collect::<Result<_>>()?;
     }
     if let Some(ts) = &opts.trajectories {

@@ -373,11 +373,7 @@ enum BenchWhat {
 
 /// A `--law` argument.
 fn law_arg(name: &str) -> Result<position_control::LawKind> {
-    position_control::LawKind::from_name(name).with_context(|| {
-        format!(
-            "--law: unknown law `{name}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
-        )
-    })
+    position_control::LawKind::parse(name).context("--law")
 }
 
 fn main() {

@@ -187,13 +187,8 @@ fn load_mcap(path: &Path) -> Result<Input> {
     let f = recorder::read(path)?;
     let meta = f.metadata.get("quadstack").cloned().unwrap_or_default();
     let get = |k: &str| meta.get(k).cloned().unwrap_or_else(|| "?".into());
-    let law = position_control::LawKind::from_name(&get("law")).ok_or_else(|| {
-        anyhow!(
-            "{}: the log's metadata names no known law (`{}`)",
-            path.display(),
-            get("law")
-        )
-    })?;
+    let law = position_control::LawKind::parse(&get("law"))
+        .with_context(|| format!("{}: the log's metadata", path.display()))?;
     let l = position_control::Trajectory::by_name(&get("trajectory"))
         .map_or(1.0, |t| t.characteristic_length_m());
     // The reference segments, in order, from their messages.

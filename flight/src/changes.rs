@@ -50,14 +50,7 @@ fn law_named(field: &str, v: &toml::Value) -> Result<LawKind, FieldError> {
     let s = v
         .as_str()
         .ok_or_else(|| FieldError::new(field, "must be a law name"))?;
-    LawKind::from_name(s).ok_or_else(|| {
-        FieldError::new(
-            field,
-            format!(
-                "unknown law `{s}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
-            ),
-        )
-    })
+    LawKind::parse(s).map_err(|e| FieldError::new(field, e.to_string()))
 }
 
 /// Gains as floats (an integer in a file, `kp = 6`, is a float gain).

@@ -284,15 +284,7 @@ impl Scenario {
         let file = path.display().to_string();
         let f: ScenarioFile = config::parse(text, &file)?;
         let fe = |e: FieldError| ConfigError::field(&file, e);
-        let kind = LawKind::from_name(&f.law).ok_or_else(|| {
-            fe(FieldError::new(
-                "law",
-                format!(
-                    "unknown law `{}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
-                    f.law
-                ),
-            ))
-        })?;
+        let kind = LawKind::parse(&f.law).map_err(|e| fe(FieldError::new("law", e.to_string())))?;
         let vehicle = if config::BUILTIN_VEHICLES
             .iter()
             .any(|(n, _)| *n == f.vehicle)

@@ -249,12 +249,8 @@ impl Campaign {
                 .iter()
                 .enumerate()
                 .map(|(i, l)| {
-                    LawKind::from_name(l).ok_or_else(|| {
-                        fe(FieldError::new(
-                            format!("laws[{i}]"),
-                            format!("unknown law `{l}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"),
-                        ))
-                    })
+                    LawKind::parse(l)
+                        .map_err(|e| fe(FieldError::new(format!("laws[{i}]"), e.to_string())))
                 })
                 .collect::<Result<_, _>>()?,
         };

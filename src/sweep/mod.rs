@@ -536,8 +536,7 @@ pub fn merge(c: &Campaign, shards: &[ShardResult], out: Option<&Path>) -> Result
         flights += s.flights;
         wall = wall.max(s.wall_s);
         for (name, l) in &s.laws {
-            let law = LawKind::from_name(name)
-                .ok_or_else(|| anyhow::anyhow!("sweep merge: unknown law `{name}`"))?;
+            let law = LawKind::parse(name).context("sweep merge")?;
             let mut a = LawAgg {
                 n: l.n,
                 diverged: l.diverged,

@@ -402,12 +402,8 @@ impl GainSet {
             toml::from_str(text).map_err(|e| FieldError::new("", e.message().to_string()))?;
         let mut gains = std::collections::BTreeMap::new();
         for (name, value) in root {
-            let kind = LawKind::from_name(&name).ok_or_else(|| {
-                FieldError::new(
-                    name.clone(),
-                    "unknown law (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
-                )
-            })?;
+            let kind =
+                LawKind::parse(&name).map_err(|e| FieldError::new(name.clone(), e.to_string()))?;
             let toml::Value::Table(t) = value else {
                 return Err(FieldError::new(name, "must be a table of gains"));
             };
@@ -442,12 +438,8 @@ impl GainSet {
     pub fn with_tables(&self, root: &toml::Table) -> Result<Self, FieldError> {
         let mut out = self.clone();
         for (name, value) in root {
-            let kind = LawKind::from_name(name).ok_or_else(|| {
-                FieldError::new(
-                    name.clone(),
-                    "unknown law (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)",
-                )
-            })?;
+            let kind =
+                LawKind::parse(name).map_err(|e| FieldError::new(name.clone(), e.to_string()))?;
             let toml::Value::Table(t) = value else {
                 return Err(FieldError::new(name.clone(), "must be a table of gains"));
             };

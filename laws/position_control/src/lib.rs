@@ -80,6 +80,13 @@ impl LawKind {
         Self::ALL.into_iter().find(|k| k.name() == s)
     }
 
+    /// Parse an exact law name; the error names it and lists the laws ([`UnknownLaw`]) —
+    /// the one place a law name is read, wherever it comes from (a file, the command line,
+    /// a ground-station request).
+    pub fn parse(s: &str) -> Result<Self, UnknownLaw> {
+        Self::from_name(s).ok_or_else(|| UnknownLaw(s.to_string()))
+    }
+
     /// Laws with integral action (or an adaptive/integrating term) that can remove a
     /// constant force error.
     pub fn has_integral_action(self) -> bool {
@@ -92,6 +99,32 @@ impl LawKind {
                 | LawKind::Cascade
                 | LawKind::Abs
         )
+    }
+}
+
+/// A law name that is none of [`LawKind::ALL`]: `unknown law `X` (expected one of PD, PID,
+/// ...)`, the list from the laws themselves.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownLaw(pub String);
+
+impl std::fmt::Display for UnknownLaw {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let names: Vec<&str> = LawKind::ALL.iter().map(|k| k.name()).collect();
+        write!(
+            f,
+            "unknown law `{}` (expected one of {})",
+            self.0,
+            names.join(", ")
+        )
+    }
+}
+
+impl std::error::Error for UnknownLaw {}
+
+impl std::str::FromStr for LawKind {
+    type Err = UnknownLaw;
+    fn from_str(s: &str) -> Result<Self, UnknownLaw> {
+        Self::parse(s)
     }
 }
 
@@ -109,4 +142,24 @@ pub struct Model {
     pub mass_kg: f64,
     /// The thrust the vehicle can make, as the controller believes [N].
     pub max_thrust_n: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LawKind;
+
+    #[test]
+    fn every_law_parses_by_its_name_and_an_unknown_one_is_named_with_the_laws_listed() {
+        for k in LawKind::ALL {
+            assert_eq!(LawKind::parse(k.name()), Ok(k));
+            assert_eq!(k.name().parse::<LawKind>(), Ok(k));
+        }
+        let e = LawKind::parse("LQR").unwrap_err().to_string();
+        assert!(e.starts_with("unknown law `LQR` (expected one of "), "{e}");
+        for k in LawKind::ALL {
+            assert!(e.contains(k.name()), "{e} does not list {k}");
+        }
+        // Exact names only: no case folding, no surrounding space.
+        assert!(LawKind::parse("pid").is_err() && LawKind::parse(" PID").is_err());
+    }
 }

@@ -40,11 +40,7 @@ fn kind_of(v: &Value) -> &'static str {
 
 /// The law named in a key (`gains/<LAW>`), or why not.
 pub fn law(name: &str) -> Result<LawKind, String> {
-    LawKind::from_name(name).ok_or_else(|| {
-        format!(
-            "unknown law `{name}` (expected one of PD, PID, BS, IBS, SM, ABS, ISM, STSM, CASCADE)"
-        )
-    })
+    LawKind::parse(name).map_err(|e| e.to_string())
 }
 
 /// `gains/<LAW>/set` with `{"kp": 6.0, ...}`: validated against `current` (the law's gains
