@@ -11,6 +11,7 @@
 
 pub mod messages;
 pub mod processes;
+pub mod px4;
 pub mod wire;
 
 pub use messages::*;

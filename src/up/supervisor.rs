@@ -398,7 +398,7 @@ fn status_line(
             "| PX4 {} {} {} sp {:.0} Hz ",
             if l.link_up == 1 { "link" } else { "LINK LOST" },
             if l.armed == 1 { "armed" } else { "disarmed" },
-            mavlink_bridge_mode(l.custom_mode),
+            shared_types::px4::mode_name(l.custom_mode),
             l.setpoint_rate_hz
         ));
     }
@@ -411,21 +411,6 @@ fn status_line(
     }
     eprint!("{line}\x1b[K");
     let _ = std::io::stderr().flush();
-}
-
-/// PX4's main mode by name, from a heartbeat's custom mode (px4_custom_mode.h; the bridge's
-/// own table lives in services/mavlink_bridge, which this crate does not link).
-fn mavlink_bridge_mode(custom_mode: u32) -> &'static str {
-    match (custom_mode >> 16) & 0xff {
-        1 => "MANUAL",
-        2 => "ALTCTL",
-        3 => "POSCTL",
-        4 => "AUTO",
-        5 => "ACRO",
-        6 => "OFFBOARD",
-        7 => "STABILIZED",
-        _ => "-",
-    }
 }
 
 /// The faults the supervisor serves: a process that stopped itself (a `stop` fault, raised at

@@ -43,11 +43,9 @@ use runtime::deployment::{AtEnd, EstimateSource, Mavlink, OnFailsafe};
 use shared_types::RateThrustSetpoint;
 use vehicle::State;
 
-/// PX4's custom main modes (px4_custom_mode.h).
-pub const PX4_MAIN_OFFBOARD: u8 = 6;
-pub const PX4_MAIN_AUTO: u8 = 4;
-pub const PX4_SUB_AUTO_LOITER: u8 = 3;
-pub const PX4_SUB_AUTO_LAND: u8 = 6;
+pub use shared_types::px4::{
+    main_mode, mode_name, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_SUB_AUTO_LAND, PX4_SUB_AUTO_LOITER,
+};
 /// The chain silent this long while flying (no `rate_thrust_sp`): a process of it is dead
 /// or stopped [s]. The attitude loop publishes at its own rate even without a state (its own
 /// clock, blind flight), so only a dead or stopped inner loop — or everything before it in
@@ -86,36 +84,6 @@ pub const REQUEST_EXPIRY: Duration = Duration::from_secs(4);
 /// thrust is estimated only then: on the ground the specific force is −g whatever the
 /// thrust) [m].
 pub const AIRBORNE_M: f64 = 0.3;
-
-/// PX4's main mode in a heartbeat's custom mode.
-pub fn main_mode(custom_mode: u32) -> u8 {
-    ((custom_mode >> 16) & 0xff) as u8
-}
-
-/// PX4's flight mode by name (px4_custom_mode.h).
-pub fn mode_name(custom_mode: u32) -> &'static str {
-    let sub = ((custom_mode >> 24) & 0xff) as u8;
-    match main_mode(custom_mode) {
-        1 => "MANUAL",
-        2 => "ALTCTL",
-        3 => "POSCTL",
-        4 => match sub {
-            1 => "AUTO.READY",
-            2 => "AUTO.TAKEOFF",
-            3 => "AUTO.LOITER",
-            4 => "AUTO.MISSION",
-            5 => "AUTO.RTL",
-            6 => "AUTO.LAND",
-            8 => "AUTO.FOLLOW_TARGET",
-            9 => "AUTO.PRECLAND",
-            _ => "AUTO",
-        },
-        5 => "ACRO",
-        6 => "OFFBOARD",
-        7 => "STABILIZED",
-        _ => "unknown",
-    }
-}
 
 /// What the bridge is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
