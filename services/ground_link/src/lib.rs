@@ -28,6 +28,7 @@
 //! queryables' channels and publishes, never blocking on a client.
 
 pub mod client;
+pub mod keys;
 pub mod requests;
 
 use std::collections::BTreeMap;
@@ -112,10 +113,7 @@ pub fn zenoh_config(g: &GroundLink) -> Result<zenoh::Config> {
     Ok(c)
 }
 
-/// The key of `suffix` for vehicle `id`.
-pub fn key(id: &str, suffix: &str) -> String {
-    format!("quadstack/{id}/{suffix}")
-}
+pub use keys::key;
 
 /// A request sent to position_control, waiting for its answer.
 struct Pending {
@@ -313,10 +311,10 @@ pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
             .wait()
             .map_err(|e| anyhow!("zenoh publisher {suffix}: {e}"))
     };
-    let pub_state = telemetry("telemetry/state")?;
-    let pub_tracking = telemetry("telemetry/tracking")?;
-    let pub_health = telemetry("telemetry/health")?;
-    let pub_control = telemetry("telemetry/control")?;
+    let pub_state = telemetry(keys::STATE)?;
+    let pub_tracking = telemetry(keys::TRACKING)?;
+    let pub_health = telemetry(keys::HEALTH)?;
+    let pub_control = telemetry(keys::CONTROL)?;
     let queryable =
         |suffix: &str| -> Result<Queryable<zenoh::handlers::FifoChannelHandler<Query>>> {
             session
@@ -324,9 +322,9 @@ pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
                 .wait()
                 .map_err(|e| anyhow!("zenoh queryable {suffix}: {e}"))
         };
-    let q_gains = queryable("gains/**")?;
-    let q_control = queryable("control/**")?;
-    let q_setpoint = queryable("setpoint/**")?;
+    let q_gains = queryable(keys::GAINS_ALL)?;
+    let q_control = queryable(keys::CONTROL_ALL)?;
+    let q_setpoint = queryable(keys::SETPOINT_ALL)?;
 
     let mut gains_out: Outbox<GainsRequest> = bus.outbox(Topic::Gains)?;
     let mut law_out: Outbox<LawRequest> = bus.outbox(Topic::Law)?;
@@ -399,7 +397,7 @@ pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
                 if r.accepted == 1 {
                     // As the replies: reliable, express, above telemetry.
                     let _ = session
-                        .put(key(&id, &format!("gains/{l}/applied")), reply.clone())
+                        .put(key(&id, &keys::gains_applied(l.name())), reply.clone())
                         .encoding(ZEncoding::APPLICATION_JSON)
                         .congestion_control(CongestionControl::Block)
                         .priority(Priority::InteractiveHigh)

@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Result};
 use clap::{Parser, Subcommand};
 use ground_link::client::{self, client_config};
-use ground_link::configure;
+use ground_link::{configure, keys};
 use serde_json::{json, Value};
 
 #[derive(Parser)]
@@ -198,10 +198,7 @@ fn fleet(
     seconds: Option<f64>,
     as_json: bool,
 ) -> Result<()> {
-    let sub = client::subscribe(
-        session,
-        &format!("quadstack/{}/telemetry/**", vehicle.unwrap_or("*")),
-    )?;
+    let sub = client::subscribe(session, &keys::key(vehicle.unwrap_or("*"), keys::TELEMETRY))?;
     let start = std::time::Instant::now();
     let mut table: std::collections::BTreeMap<String, Seen> = Default::default();
     let mut last_print = std::time::Instant::now();
@@ -288,7 +285,7 @@ fn print_fleet(t: &std::collections::BTreeMap<String, Seen>, as_json: bool) {
 
 /// One phase of `load`: the health telemetry over `seconds`.
 fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value> {
-    let sub = client::subscribe(session, &format!("quadstack/{vehicle}/telemetry/health"))?;
+    let sub = client::subscribe(session, &keys::key(vehicle, keys::HEALTH))?;
     let start = std::time::Instant::now();
     // Per process: its first and last report in the phase (time, report), the worst p99.
     let mut first: std::collections::BTreeMap<String, (f64, Value)> = Default::default();
@@ -420,7 +417,7 @@ fn load(
                     cli.ca.as_deref(),
                 )?)
                 .map_err(|e| anyhow!("flood session: {e}"))?;
-                let key = format!("quadstack/{vehicle}/gains/PID/set");
+                let key = keys::key(vehicle, &keys::gains_set("PID"));
                 std::thread::spawn(move || {
                     let mut inflight = Vec::new();
                     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -452,7 +449,7 @@ fn load(
         }
         let subs = sessions
             .iter()
-            .map(|s| client::subscribe(s, &format!("quadstack/{vehicle}/telemetry/**")))
+            .map(|s| client::subscribe(s, &keys::key(vehicle, keys::TELEMETRY)))
             .collect::<Result<Vec<_>>>()?;
         let loaded = phase(session, vehicle, seconds)?;
         let received: usize = subs.iter().map(|sub| sub.len()).sum();
@@ -487,7 +484,7 @@ fn run(cli: Cli) -> Result<()> {
         bail!("--vehicle ID is required for this command");
     }
     let vehicle = cli.vehicle.clone().unwrap_or_default();
-    let key = |s: &str| format!("quadstack/{vehicle}/{s}");
+    let key = |s: &str| keys::key(&vehicle, s);
     let timeout = Duration::from_secs_f64(cli.timeout);
     let query = |suffix: &str, body: Option<Value>| -> Result<Value> {
         let body_sent = body.is_some();
@@ -560,7 +557,7 @@ fn run(cli: Cli) -> Result<()> {
         } => fleet(&session, cli.vehicle.as_deref(), seconds, json),
         What::Router { .. } => Ok(()),
         What::Watch { count, .. } => {
-            let sub = client::subscribe(&session, &key("telemetry/**"))?;
+            let sub = client::subscribe(&session, &key(keys::TELEMETRY))?;
             let mut n = 0;
             while count.is_none_or(|c| n < c) {
                 let s = sub.recv().map_err(|e| anyhow!("telemetry: {e}"))?;
@@ -574,7 +571,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         What::Gains {
             op: GainsOp::Get { law },
-        } => print(query(&format!("gains/{law}"), None)?),
+        } => print(query(&keys::gains(&law), None)?),
         What::Gains {
             op:
                 GainsOp::Set {
@@ -583,16 +580,20 @@ fn run(cli: Cli) -> Result<()> {
                     dry_run,
                 },
         } => print(query(
-            &format!("gains/{law}/{}", if dry_run { "check" } else { "set" }),
+            &if dry_run {
+                keys::gains_check(&law)
+            } else {
+                keys::gains_set(&law)
+            },
             Some(Value::Object(pairs(&values)?)),
         )?),
         What::Law {
             op: LawOp::Set { name },
-        } => print(query("control/law", Some(json!({ "law": name })))?),
+        } => print(query(keys::LAW, Some(json!({ "law": name })))?),
         What::Trajectory { kind, values } => {
             let mut m = pairs(&values)?;
             m.insert("kind".into(), json!(kind));
-            print(query("setpoint/trajectory", Some(Value::Object(m)))?)
+            print(query(keys::TRAJECTORY, Some(Value::Object(m)))?)
         }
         What::Bench {
             law,
@@ -608,7 +609,7 @@ fn run(cli: Cli) -> Result<()> {
                     ));
                 }
             };
-            let now = query(&format!("gains/{law}"), None)?;
+            let now = query(&keys::gains(&law), None)?;
             let name = if law == "SM" || law == "ISM" {
                 "mu"
             } else {
@@ -622,13 +623,13 @@ fn run(cli: Cli) -> Result<()> {
                 let v = if i % 2 == 0 { base * 1.1 } else { base };
                 pause();
                 let t0 = std::time::Instant::now();
-                let r = query(&format!("gains/{law}/set"), Some(json!({ name: v })))?;
+                let r = query(&keys::gains_set(&law), Some(json!({ name: v })))?;
                 set_us.push(t0.elapsed().as_secs_f64() * 1e6);
                 if r["ok"] != Value::Bool(true) {
                     bail!("refused during the bench: {r}");
                 }
                 let t0 = std::time::Instant::now();
-                query(&format!("gains/{law}"), None)?;
+                query(&keys::gains(&law), None)?;
                 get_us.push(t0.elapsed().as_secs_f64() * 1e6);
             }
             // Refused by the margins (the ground link answers alone, with the margin and
@@ -638,7 +639,7 @@ fn run(cli: Cli) -> Result<()> {
                 let v = base * if i % 2 == 0 { 30.0 } else { 31.0 };
                 pause();
                 let t0 = std::time::Instant::now();
-                let r = query(&format!("gains/{law}/set"), Some(json!({ name: v })));
+                let r = query(&keys::gains_set(&law), Some(json!({ name: v })));
                 refused_us.push(t0.elapsed().as_secs_f64() * 1e6);
                 if r.as_ref().is_ok_and(|r| r["ok"] == Value::Bool(true)) {
                     bail!("{name} = {v} was accepted during the bench");
@@ -669,26 +670,12 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        What::Hold { px4: false } => {
-            print(query("setpoint/trajectory", Some(json!({"kind": "hold"})))?)
-        }
-        What::Land { px4: false } => {
-            print(query("setpoint/trajectory", Some(json!({"kind": "land"})))?)
-        }
-        What::Hold { px4: true } => {
-            print(query("control/vehicle", Some(json!({"command": "hold"})))?)
-        }
-        What::Land { px4: true } => {
-            print(query("control/vehicle", Some(json!({"command": "land"})))?)
-        }
-        What::Arm => print(query("control/vehicle", Some(json!({"command": "arm"})))?),
-        What::Disarm => print(query(
-            "control/vehicle",
-            Some(json!({"command": "disarm"})),
-        )?),
-        What::Offboard => print(query(
-            "control/vehicle",
-            Some(json!({"command": "offboard"})),
-        )?),
+        What::Hold { px4: false } => print(query(keys::TRAJECTORY, Some(json!({"kind": "hold"})))?),
+        What::Land { px4: false } => print(query(keys::TRAJECTORY, Some(json!({"kind": "land"})))?),
+        What::Hold { px4: true } => print(query(keys::VEHICLE, Some(json!({"command": "hold"})))?),
+        What::Land { px4: true } => print(query(keys::VEHICLE, Some(json!({"command": "land"})))?),
+        What::Arm => print(query(keys::VEHICLE, Some(json!({"command": "arm"})))?),
+        What::Disarm => print(query(keys::VEHICLE, Some(json!({"command": "disarm"})))?),
+        What::Offboard => print(query(keys::VEHICLE, Some(json!({"command": "offboard"})))?),
     }
 }
