@@ -686,6 +686,27 @@ impl AttitudeFailsafe {
         self.good_run = 0;
     }
 
+    /// What the motors get of the inner loop's command `c` in this mode: no thrust with the
+    /// motors off, no torque with the motors off or the loop blind (its state lost).
+    pub fn limit(&self, mut c: hil_bridge::Command) -> hil_bridge::Command {
+        if self.mode == Mode::MotorsOff {
+            c.thrust = 0.0;
+        }
+        if self.mode == Mode::MotorsOff || self.blind() {
+            c.torque = nalgebra::Vector3::zeros();
+        }
+        c
+    }
+
+    /// The setpoint input's answer at step `k` ([`crate::port::Gate`]): a taken setpoint
+    /// is good; one lost to a fault or refused breaks the run of good ones.
+    pub fn setpoint(&mut self, k: u64, passed: &crate::port::Passed<ThrustVectorSp>) {
+        match passed {
+            crate::port::Passed::Taken(s) => self.good_setpoint(k, &s.value),
+            _ => self.bad_setpoint(),
+        }
+    }
+
     /// A good state of step `k` arrived (after the checks).
     pub fn good_state(&mut self, k: u64) {
         self.state.good(k);

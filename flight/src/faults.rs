@@ -609,6 +609,16 @@ pub struct Stamped<T> {
     pub value: T,
 }
 
+impl<T> Stamped<T> {
+    pub fn new(seq: u64, timestamp_ns: u64, value: T) -> Self {
+        Self {
+            seq,
+            timestamp_ns,
+            value,
+        }
+    }
+}
+
 /// A value a corruption can poison with a NaN.
 pub trait Poison {
     fn poison(&mut self);

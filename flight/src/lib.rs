@@ -11,6 +11,8 @@
 //! - [`changes`]: changes in flight (gains, law, trajectory), scripted or live;
 //! - [`faults`]: faults injected at given times (`[[faults]]`), and [`failsafe`]: the
 //!   failsafes as one state machine, with the checks that refuse implausible input;
+//! - [`port`]: the gate at every input port (faults, then the check), the same in the
+//!   processes and in-process;
 //! - [`metrics`]: MAE, IAE, ST, AT, max, RMS, effort, chattering, online.
 
 pub mod batch;
@@ -22,6 +24,7 @@ pub mod fuzz;
 pub mod judge;
 pub mod margins;
 pub mod metrics;
+pub mod port;
 pub mod rules;
 pub mod scenario;
 pub mod schedule;

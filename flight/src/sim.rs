@@ -16,14 +16,12 @@ use position_control::{Model, PositionController, Refused, ThrustVectorSp};
 use vehicle::{SensorSample, State};
 
 use crate::changes::ChangeWhat;
-use crate::failsafe::{
-    finite_sensors, finite_sp, finite_state, AttitudeFailsafe, EscFailsafe, FaultReport,
-    FaultTracker, Mode, SampleCheck, StateCheck,
-};
-use crate::faults::{fault_step, FaultKind, Layer, Stamped, TopicFault};
+use crate::failsafe::{AttitudeFailsafe, EscFailsafe, FaultReport, FaultTracker, Mode};
+use crate::faults::{fault_step, FaultKind, Layer, Stamped};
 pub use crate::judge::{
     EstimationError, Judge, MassStepResult, Recording, RunResult, Sample, Segment, OFFSET_WINDOW_S,
 };
+use crate::port::{Gate, Passed, StateGate};
 use crate::scenario::Scenario;
 use crate::schedule::Due;
 pub use crate::schedule::Schedule;
@@ -712,8 +710,8 @@ impl<'a> Scripted<'a> {
     }
 }
 
-/// The in-process flight with faults: each topic's samples pass the injector
-/// ([`TopicFault`]) and the checks of their consumer, each loop runs on the first good sample
+/// The in-process flight with faults: each topic's samples pass the gate of their consumer
+/// ([`Gate`]: the injector, then the check), each loop runs on the first good sample
 /// at or past its due step ([`Due`], as the processes do), the attitude loop flies its
 /// failsafe ([`AttitudeFailsafe`]) and the plant its ESC timeout ([`EscFailsafe`]) — the
 /// same code the processes run at their ports.
@@ -730,17 +728,12 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
     let dt = sched.dt;
     let faults = &scenario.faults;
     let mut changes = Scripted::new(scenario, &sched);
-    let mut truth_in = TopicFault::<State>::new(faults, Topic::Truth, dt);
-    let mut sensors_in = TopicFault::<SensorSample>::new(faults, Topic::Sensors, dt);
-    let mut state_pos = TopicFault::<State>::new(faults, Topic::State, dt);
+    let mut truth_in = Gate::truth(faults, dt);
+    let mut sensors_in = Gate::sensors(faults, dt);
+    let mut state_pos = StateGate::state(faults, Topic::State, dt);
     let mut state_att = state_pos.clone();
-    let mut sp_in = TopicFault::<ThrustVectorSp>::new(faults, Topic::ThrustVectorSp, dt);
-    let mut act_in = TopicFault::<Command>::new(faults, Topic::Actuator, dt);
-    let mut est_check = SampleCheck::default();
-    let mut pos_check = StateCheck::default();
-    let mut att_check = StateCheck::default();
-    let mut sp_check = SampleCheck::default();
-    let mut act_check = SampleCheck::default();
+    let mut sp_in = Gate::setpoint(faults, dt);
+    let mut act_in = Gate::actuator(faults, dt);
     let mut pos_due = Due::every(sched.n_pos);
     let mut att_due = Due::every(sched.n_att);
     let v = &scenario.vehicle;
@@ -776,57 +769,35 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
         let truth = plant.truth();
         tap.truth(k, &truth);
         // The estimator's input: the truth or the sensors of step k.
-        let input = if fusing {
+        let taken = if fusing {
             let s = plant.sensors(k);
             tap.sensors(k, &s);
             sensors_in
-                .apply(Stamped {
-                    seq: k,
-                    timestamp_ns: stamp(k),
-                    value: s,
-                })
-                .map(|s| {
-                    (
-                        s.seq,
-                        s.timestamp_ns,
-                        truth,
-                        s.value,
-                        finite_sensors(&s.value),
-                    )
-                })
+                .pass(Stamped::new(k, stamp(k), s))
+                .taken()
+                .map(|s| (truth, s.value))
         } else {
             truth_in
-                .apply(Stamped {
-                    seq: k,
-                    timestamp_ns: stamp(k),
-                    value: truth,
-                })
-                .map(|s| (s.seq, s.timestamp_ns, s.value, IDLE, finite_state(&s.value)))
+                .pass(Stamped::new(k, stamp(k), truth))
+                .taken()
+                .map(|s| (s.value, IDLE))
         };
-        let estimate = match input {
+        let estimate = match taken {
             // The estimate goes out as step k's, whatever (delayed) sample it came from.
-            Some((seq, ts, t, s, finite)) if est_check.check(seq, ts, finite).is_ok() => {
+            Some((t, s)) => {
                 let x = estimator.update(&t, &s);
                 if fusing {
                     judge.record_estimate(&x, &truth);
                 }
                 last_estimate = Some(x);
                 tap.estimate(k, &x);
-                Some(Stamped {
-                    seq: k,
-                    timestamp_ns: stamp(k),
-                    value: x,
-                })
+                Some(Stamped::new(k, stamp(k), x))
             }
             // A refused input: the estimator publishes its last estimate again (its consumers
             // see a stuck estimate), as the process does.
-            _ => last_estimate.map(|x| {
+            None => last_estimate.map(|x| {
                 tap.estimate(k, &x);
-                Stamped {
-                    seq: k,
-                    timestamp_ns: stamp(k),
-                    value: x,
-                }
+                Stamped::new(k, stamp(k), x)
             }),
         };
         // Position control: it answers every due step of the samples it takes — with a
@@ -834,9 +805,7 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
         // that lets attitude control go on).
         let mut sp_out: Option<Option<Stamped<ThrustVectorSp>>> = None;
         if let Some(e) = estimate {
-            let got = state_pos
-                .apply(e)
-                .filter(|s| pos_check.check(s.seq, s.timestamp_ns, &s.value).is_ok());
+            let got = state_pos.pass(e).taken();
             if pos_due.take(e.seq) {
                 sp_out = Some(got.map(|s| {
                     changes.apply_due(e.seq, &s.value, &mut position, &mut judge, tap);
@@ -853,26 +822,19 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
         }
         // Attitude control: its setpoint input, then its loop on the last good state.
         match sp_out {
-            Some(Some(s)) => match sp_in.apply(s) {
-                Some(s)
-                    if sp_check
-                        .check(s.seq, s.timestamp_ns, finite_sp(&s.value))
-                        .is_ok() =>
-                {
-                    att_fs.good_setpoint(k, &s.value);
+            Some(Some(s)) => {
+                let passed = sp_in.pass(s);
+                att_fs.setpoint(k, &passed);
+                if let Passed::Taken(s) = passed {
                     sp = s.value;
                 }
-                _ => att_fs.bad_setpoint(),
-            },
+            }
             Some(None) => att_fs.bad_setpoint(),
             None => {}
         }
         let mut cmd_out = None;
         if let Some(e) = estimate {
-            if let Some(s) = state_att
-                .apply(e)
-                .filter(|s| att_check.check(s.seq, s.timestamp_ns, &s.value).is_ok())
-            {
+            if let Some(s) = state_att.pass(e).taken() {
                 att_fs.good_state(e.seq);
                 x_att = s.value;
             }
@@ -882,13 +844,8 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
                 if att_fs.mode != before {
                     transitions.push((sched.t(k), "attitude_control", before, att_fs.mode));
                 }
-                let (out, mut c) = attitude.update(&x_att, &used);
-                if att_fs.mode == Mode::MotorsOff {
-                    c.thrust = 0.0;
-                }
-                if att_fs.mode == Mode::MotorsOff || att_fs.blind() {
-                    c.torque = Vector3::zeros();
-                }
+                let (out, c) = attitude.update(&x_att, &used);
+                let c = att_fs.limit(c);
                 tap.command(e.seq, &out, &c, att_fs.mode);
                 thrust = out.thrust_n;
                 omega_d = out.omega_d;
@@ -901,12 +858,9 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
             }
         }
         // The plant: its actuator input and its ESC timeout.
-        if let Some(c) = cmd_out.and_then(|c| act_in.apply(c)) {
-            let finite = c.value.thrust.is_finite() && c.value.torque.iter().all(|x| x.is_finite());
-            if act_check.check(c.seq, c.timestamp_ns, finite).is_ok() {
-                esc.good_command(k);
-                held = c.value;
-            }
+        if let Some(c) = cmd_out.and_then(|c| act_in.pass(c).taken()) {
+            esc.good_command(k);
+            held = c.value;
         }
         let before = esc.mode;
         let cmd = esc.fly(k, &held);
@@ -915,11 +869,12 @@ fn fly_faulted<T: Tap>(scenario: &Scenario, record_hz: Option<f64>, tap: &mut T)
         }
         let p = plant.step(k, &cmd);
         let alive = down || judge.step(k, &p, thrust, &omega_d);
-        let refused = est_check.refused
-            + pos_check.refused
-            + att_check.refused
-            + sp_check.refused
-            + act_check.refused;
+        let refused = truth_in.refused()
+            + sensors_in.refused()
+            + state_pos.refused()
+            + state_att.refused()
+            + sp_in.refused()
+            + act_in.refused();
         let noticed = refused > refusals;
         refusals = refused;
         let worst = att_fs.mode.max(esc.mode).max(if noticed {

@@ -16,8 +16,9 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use flight::failsafe::{finite_sp, AttitudeFailsafe, Mode as Failsafe, SampleCheck, StateCheck};
-use flight::faults::{Stamped, TopicFault};
+use flight::failsafe::{AttitudeFailsafe, Mode as Failsafe};
+use flight::faults::Stamped;
+use flight::port::{Gate, Passed, StateGate};
 use flight::sim::{initial_setpoint, AttitudeSide};
 use ipc::convert::{msg_to_sp, msg_to_state};
 use ipc::Received;
@@ -26,7 +27,6 @@ use shared_types::{
     put_text, ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic,
     VehicleState, CHAIN_BLIND, CHAIN_BREACH,
 };
-use vehicle::ThrustVectorSp;
 
 use runtime::inject::ProcessFaults;
 use runtime::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, PATIENCE, STALL};
@@ -168,11 +168,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     .with_grace(runtime::grace_steps(d))
     .with_limits(sc.limits);
     // The same injectors and checks the in-process flight puts at these ports.
-    let mut state_fault = TopicFault::<vehicle::State>::new(&sc.faults, Topic::State, sched.dt);
-    let mut sp_fault =
-        TopicFault::<ThrustVectorSp>::new(&sc.faults, Topic::ThrustVectorSp, sched.dt);
-    let mut state_check = StateCheck::default();
-    let mut sp_check = SampleCheck::default();
+    let mut state_gate = StateGate::state(&sc.faults, Topic::State, sched.dt);
+    let mut sp_gate = Gate::setpoint(&sc.faults, sched.dt);
     let mut inject = ProcessFaults::new(d, Process::AttitudeControl, args.restarts);
     let mut health = HealthReporter::new(
         &bus,
@@ -194,37 +191,31 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         let (k, ts, on_clock) = match state_in.wait_next(clock.wait())? {
             Received::Message(m) => {
                 inject.at(m.seq);
-                let got = state_fault.apply(Stamped {
-                    seq: m.seq,
-                    timestamp_ns: m.timestamp_ns,
-                    value: msg_to_state(&m),
-                });
+                let got = state_gate.pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(&m)));
                 // A clock that ran past this state's step counts it at its own last step.
                 let at = m.seq.max(clock.last_k.unwrap_or(0));
-                if let Some(s) = got {
-                    match state_check.check(s.seq, s.timestamp_ns, &s.value) {
-                        Ok(()) => {
-                            failsafe.good_state(at);
-                            x = s.value;
-                            if clock.clocked && chain.broken().is_none() {
-                                // Lockstep: a good state from a chain that is whole again
-                                // (every process live and running: not the late state of
-                                // one still stopped) — off the own clock at once. Left on
-                                // it, its steps, paced on the wall clock, run ahead of the
-                                // plant that now waits for them, and every state comes for
-                                // a step already run.
-                                clock.clocked = false;
-                                tracing::info!(
+                match got {
+                    Passed::Taken(s) => {
+                        failsafe.good_state(at);
+                        x = s.value;
+                        if clock.clocked && chain.broken().is_none() {
+                            // Lockstep: a good state from a chain that is whole again
+                            // (every process live and running: not the late state of
+                            // one still stopped) — off the own clock at once. Left on
+                            // it, its steps, paced on the wall clock, run ahead of the
+                            // plant that now waits for them, and every state comes for
+                            // a step already run.
+                            clock.clocked = false;
+                            tracing::info!(
                                     "state {}: the chain answers again; the attitude loop off its own clock",
                                     s.seq
                                 );
-                            }
-                        }
-                        Err(r) => {
-                            health.last_refusal =
-                                put_text(&format!("state {}: {}", s.seq, r.reason()));
                         }
                     }
+                    Passed::Refused(s, r) => {
+                        health.last_refusal = put_text(&state_gate.describe(s.seq, r));
+                    }
+                    Passed::Lost => {}
                 }
                 clock.state(m.seq);
                 // Every due step of a sample taken is answered, on the last good state (a
@@ -264,38 +255,36 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         } else {
             sp_in.latest()?
         };
-        let sample = received.and_then(|m| {
-            sp_fault.apply(Stamped {
-                seq: m.seq,
-                timestamp_ns: m.timestamp_ns,
-                value: msg_to_sp(&m),
-            })
-        });
-        match sample {
-            Some(s) if received.is_some_and(|m| m.no_output == 1) => {
-                let _ = s;
-                failsafe.bad_setpoint();
-            }
-            Some(s) => match sp_check.check(s.seq, s.timestamp_ns, finite_sp(&s.value)) {
-                Ok(()) => {
-                    failsafe.good_setpoint(k, &s.value);
-                    sp = s.value;
-                    if !waiting && d.mode == Mode::Lockstep {
-                        waiting = true;
-                        tracing::info!(
-                            "step {k}: position control answers again (its step {})",
-                            s.seq
-                        );
-                    }
-                }
-                Err(r) => {
+        // Position control's lockstep "no setpoint" answer passes the faults, and is a bad
+        // setpoint when it arrives; any other passes the gate, whose answer the failsafe is
+        // told as in-process ([`AttitudeFailsafe::setpoint`]). One that did not come is the
+        // failsafe's watch to judge.
+        if let Some(m) = received {
+            let s = Stamped::new(m.seq, m.timestamp_ns, msg_to_sp(&m));
+            if m.no_output == 1 {
+                if sp_gate.inject(s).is_some() {
                     failsafe.bad_setpoint();
-                    health.last_refusal =
-                        put_text(&format!("thrust_vector_sp {}: {}", s.seq, r.reason()));
                 }
-            },
-            // One that did not come is the failsafe's watch to judge.
-            None => {}
+            } else {
+                let passed = sp_gate.pass(s);
+                failsafe.setpoint(k, &passed);
+                match passed {
+                    Passed::Taken(s) => {
+                        sp = s.value;
+                        if !waiting && d.mode == Mode::Lockstep {
+                            waiting = true;
+                            tracing::info!(
+                                "step {k}: position control answers again (its step {})",
+                                s.seq
+                            );
+                        }
+                    }
+                    Passed::Refused(s, r) => {
+                        health.last_refusal = put_text(&sp_gate.describe(s.seq, r));
+                    }
+                    Passed::Lost => {}
+                }
+            }
         }
         let before = failsafe.mode;
         let breached = failsafe.breach.is_some();
@@ -325,13 +314,8 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 );
             }
         }
-        let (out, mut cmd) = side.update(&x, &used);
-        if failsafe.mode == Failsafe::MotorsOff {
-            cmd.thrust = 0.0;
-        }
-        if failsafe.mode == Failsafe::MotorsOff || failsafe.blind() {
-            cmd.torque = nalgebra::Vector3::zeros();
-        }
+        let (out, cmd) = side.update(&x, &used);
+        let cmd = failsafe.limit(cmd);
         // The rate setpoint is written first and woken last: the plant reads it after the
         // actuator command it waits on, so its wake-up stays off the critical path.
         rate_out.post(RateThrustSetpoint {
@@ -358,7 +342,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         })?;
         rate_out.wake()?;
         health.rejected =
-            state_in.rejected() + sp_in.rejected() + state_check.refused + sp_check.refused;
+            state_in.rejected() + sp_in.rejected() + state_gate.refused() + sp_gate.refused();
         health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.input_age_us[1] = sp_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;

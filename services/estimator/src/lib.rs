@@ -10,8 +10,8 @@ use ipc::Received;
 use runtime::deployment::Deployment;
 use shared_types::{Process, Sensors, Topic, VehicleState};
 
-use flight::failsafe::{finite_sensors, finite_state, SampleCheck};
-use flight::faults::{Stamped, TopicFault};
+use flight::faults::Stamped;
+use flight::port::{Check, Gate, Passed};
 use runtime::inject::ProcessFaults;
 use runtime::{Args, HealthReporter, STALL};
 
@@ -29,7 +29,6 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     )?;
     let faults = &d.scenario.faults;
     let mut inject = ProcessFaults::new(d, Process::Estimator, args.restarts);
-    let mut check = SampleCheck::default();
     match d.scenario.estimator {
         EstimatorKind::Truth => {
             let inbox = bus
@@ -42,18 +41,12 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 gyro: nalgebra::Vector3::zeros(),
                 fix: None,
             };
-            let mut fault = TopicFault::<vehicle::State>::new(faults, Topic::Truth, sched.dt);
-            serve(inbox, &mut state_out, &mut health, |m| {
+            let mut gate = Gate::truth(faults, sched.dt);
+            serve(inbox, &mut state_out, &mut health, |m, health| {
                 inject.at(m.seq);
-                let s = fault.apply(Stamped {
-                    seq: m.seq,
-                    timestamp_ns: m.timestamp_ns,
-                    value: msg_to_state(m),
-                })?;
-                check
-                    .check(s.seq, s.timestamp_ns, finite_state(&s.value))
-                    .ok()?;
-                Some(side.update(&s.value, &no_sensors))
+                let s = Stamped::new(m.seq, m.timestamp_ns, msg_to_state(m));
+                let x = taken(&mut gate, s, health);
+                (x.map(|x| side.update(&x, &no_sensors)), gate.refused())
             })?;
         }
         EstimatorKind::Complementary => {
@@ -62,19 +55,16 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 .with_spin(runtime::spin(d))
                 .with_due_poll(runtime::due_poll(d));
             let unused = vehicle::State::at_rest(nalgebra::Vector3::zeros());
-            let mut fault =
-                TopicFault::<vehicle::SensorSample>::new(faults, Topic::Sensors, sched.dt);
-            serve(inbox, &mut state_out, &mut health, |m| {
+            let mut gate = Gate::sensors(faults, sched.dt);
+            serve(inbox, &mut state_out, &mut health, |m, health| {
                 inject.at(m.seq);
-                let s = fault.apply(Stamped {
-                    seq: m.seq,
-                    timestamp_ns: m.timestamp_ns,
-                    value: msg_to_sensors(m, sched.dt, sched.dt_ns),
-                })?;
-                check
-                    .check(s.seq, s.timestamp_ns, finite_sensors(&s.value))
-                    .ok()?;
-                Some(side.update(&unused, &s.value))
+                let s = Stamped::new(
+                    m.seq,
+                    m.timestamp_ns,
+                    msg_to_sensors(m, sched.dt, sched.dt_ns),
+                );
+                let sensors = taken(&mut gate, s, health);
+                (sensors.map(|s| side.update(&unused, &s)), gate.refused())
             })?;
         }
     }
@@ -82,14 +72,32 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     Ok(())
 }
 
-/// The estimator's loop: each input sample in, one state out, until stopped.
+/// The sample through the input's gate; a refusal is health's `last_refusal`.
+fn taken<T: Copy + flight::faults::Poison, C: Check<T>>(
+    gate: &mut Gate<T, C>,
+    s: Stamped<T>,
+    health: &mut HealthReporter,
+) -> Option<T> {
+    match gate.pass(s) {
+        Passed::Taken(s) => Some(s.value),
+        Passed::Refused(s, r) => {
+            health.last_refusal = shared_types::put_text(&gate.describe(s.seq, r));
+            None
+        }
+        Passed::Lost => None,
+    }
+}
+
+/// The estimator's loop: each input sample in, one state out, until stopped. `estimate`
+/// gives the estimate of a sample (none: the gate did not take it) and the gate's refusals.
 fn serve<T: ipc::Message>(
     mut inbox: ipc::Inbox<T>,
     state_out: &mut ipc::Outbox<VehicleState>,
     health: &mut HealthReporter,
-    mut estimate: impl FnMut(&T) -> Option<vehicle::State>,
+    mut estimate: impl FnMut(&T, &mut HealthReporter) -> (Option<vehicle::State>, u64),
 ) -> Result<()> {
     let mut last: Option<vehicle::State> = None;
+    let mut refused = 0;
     loop {
         match inbox.wait_next(STALL)? {
             Received::Message(m) => {
@@ -98,7 +106,10 @@ fn serve<T: ipc::Message>(
                 // goes out again (its consumers see a stuck estimate), as in-process.
                 // The estimate goes out as the step of the sample taken, whatever (delayed)
                 // sample it came from.
-                match estimate(&m) {
+                let (e, r) = estimate(&m, health);
+                // The gate's refusals count in `rejected`, as at the other processes' ports.
+                refused = r;
+                match e {
                     Some(e) => {
                         last = Some(e);
                         state_out.send(state_to_msg(&e, m.timestamp_ns(), m.seq()))?;
@@ -113,7 +124,7 @@ fn serve<T: ipc::Message>(
             Received::Timeout => health.stats.miss(),
             Received::Stop => return Ok(()),
         }
-        health.rejected = inbox.rejected();
+        health.rejected = inbox.rejected() + refused;
         health.input_age_us[0] = inbox.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
     }

@@ -8,9 +8,10 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use flight::failsafe::{EscFailsafe, FaultTracker, Mode as Failsafe, SampleCheck};
-use flight::faults::{fault_step, Stamped, TopicFault};
+use flight::failsafe::{EscFailsafe, FaultTracker, Mode as Failsafe};
+use flight::faults::{fault_step, Stamped};
 use flight::judge::{FlightOutcome, Percentiles};
+use flight::port::{Gate, Passed};
 use flight::sim::PlantSide;
 use hil_bridge::Command;
 use ipc::convert::{sensors_to_msg, state_to_msg};
@@ -65,8 +66,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     let mut e2e: Vec<f64> = Vec::with_capacity(if d.mode == Mode::Realtime { 1 << 20 } else { 0 });
     // The actuator port: the fault injector and check of the in-process flight, and the
     // ESCs' command timeout (rotors to zero while commands are lost).
-    let mut act_fault = TopicFault::<(Command, u32)>::new(&sc.faults, Topic::Actuator, sched.dt);
-    let mut act_check = SampleCheck::default();
+    let mut act_gate = Gate::actuator_with_mode(&sc.faults, sched.dt);
     let mut esc = EscFailsafe::new(sched.n_att).with_grace(runtime::grace_steps(d));
     // The attitude loop's failsafe mode, from its last command.
     let mut att_mode = Failsafe::Nominal;
@@ -221,41 +221,39 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             }
         }
         // The actuator port: injector, check, ESC timeout.
-        let sample = received.filter(|a| a.no_output == 0).and_then(|a| {
-            act_fault.apply(Stamped {
-                seq: a.seq,
-                timestamp_ns: a.timestamp_ns,
-                value: (
+        let passed = received.filter(|a| a.no_output == 0).map(|a| {
+            act_gate.pass(Stamped::new(
+                a.seq,
+                a.timestamp_ns,
+                (
                     Command {
                         thrust: a.thrust_n,
                         torque: Vector3::from(a.torque_frd_nm),
                     },
                     a.failsafe,
                 ),
-            })
+            ))
         });
-        if let Some(s) = sample {
-            let (c, mode) = s.value;
-            let finite = c.thrust.is_finite() && c.torque.iter().all(|v| v.is_finite());
-            match act_check.check(s.seq, s.timestamp_ns, finite) {
-                Ok(()) => {
-                    esc.good_command(k);
-                    held = c;
-                    att_mode = Failsafe::from_index(mode).unwrap_or(Failsafe::Nominal);
-                    if att_mode != Failsafe::Nominal {
-                        if let Some(t) = tracker.as_mut() {
-                            t.noticed_at(s.seq.min(k));
-                        }
-                    }
-                    if !waiting && d.mode == Mode::Lockstep && att_mode < Failsafe::Hold {
-                        waiting = true;
-                        tracing::info!("step {k}: the chain answers again (its step {})", s.seq);
+        match passed {
+            Some(Passed::Taken(s)) => {
+                let (c, mode) = s.value;
+                esc.good_command(k);
+                held = c;
+                att_mode = Failsafe::from_index(mode).unwrap_or(Failsafe::Nominal);
+                if att_mode != Failsafe::Nominal {
+                    if let Some(t) = tracker.as_mut() {
+                        t.noticed_at(s.seq.min(k));
                     }
                 }
-                Err(r) => {
-                    health.last_refusal = put_text(&format!("actuator {}: {}", s.seq, r.reason()));
+                if !waiting && d.mode == Mode::Lockstep && att_mode < Failsafe::Hold {
+                    waiting = true;
+                    tracing::info!("step {k}: the chain answers again (its step {})", s.seq);
                 }
             }
+            Some(Passed::Refused(s, r)) => {
+                health.last_refusal = put_text(&act_gate.describe(s.seq, r));
+            }
+            Some(Passed::Lost) | None => {}
         }
         let before = esc.mode;
         let cmd = esc.fly(k, &held);
@@ -275,13 +273,13 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             monitor_out.send(state_to_msg(&x, ts, k))?;
         }
         health.rejected =
-            act_in.rejected() + rate_in.rejected() + sp_in.rejected() + act_check.refused;
+            act_in.rejected() + rate_in.rejected() + sp_in.rejected() + act_gate.refused();
         health.input_age_us[0] = act_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         let p = side.step(k, &cmd);
         let alive = down || judge.step(k, &p, thrust, &omega_d);
         if let Some(t) = tracker.as_mut() {
-            let noticed = act_check.refused > refusals;
-            refusals = act_check.refused;
+            let noticed = act_gate.refused() > refusals;
+            refusals = act_gate.refused();
             let worst = esc.mode.max(att_mode).max(if noticed {
                 Failsafe::Degraded
             } else {

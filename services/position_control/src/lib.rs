@@ -7,8 +7,8 @@
 
 use anyhow::Result;
 use flight::changes::ChangeWhat;
-use flight::failsafe::StateCheck;
-use flight::faults::{Stamped, TopicFault};
+use flight::faults::Stamped;
+use flight::port::{Passed, StateGate};
 use flight::sim::PositionSide;
 use ipc::convert::{msg_to_state, sp_to_msg};
 use ipc::{Inbox, Received};
@@ -104,9 +104,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
     )?;
     let mut due = runtime::Due::every(sched.n_pos);
     // The same injector and check the in-process flight puts at this port.
-    let mut state_fault =
-        TopicFault::<vehicle::State>::new(&d.scenario.faults, Topic::State, sched.dt);
-    let mut state_check = StateCheck::default();
+    let mut state_gate = StateGate::state(&d.scenario.faults, Topic::State, sched.dt);
     let mut inject = ProcessFaults::new(d, Process::PositionControl, args.restarts);
     let mut pending: Vec<Pending> = Vec::with_capacity(MAX_PENDING);
     // The scripted changes were sent before the plant started: have them all before step 0,
@@ -141,22 +139,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
         match state_in.wait_next(STALL)? {
             Received::Message(m) => {
                 inject.at(m.seq);
-                let sample = state_fault
-                    .apply(Stamped {
-                        seq: m.seq,
-                        timestamp_ns: m.timestamp_ns,
-                        value: msg_to_state(&m),
-                    })
-                    .filter(
-                        |s| match state_check.check(s.seq, s.timestamp_ns, &s.value) {
-                            Ok(()) => true,
-                            Err(r) => {
-                                health.last_refusal =
-                                    put_text(&format!("state {}: {}", s.seq, r.reason()));
-                                false
-                            }
-                        },
-                    );
+                let passed = state_gate.pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(&m)));
+                if let Passed::Refused(s, r) = passed {
+                    health.last_refusal = put_text(&state_gate.describe(s.seq, r));
+                }
+                let sample = passed.taken();
                 // Every due step of a sample taken is answered: with a setpoint, or — its
                 // state refused — with none (`no_output`), so attitude control goes on.
                 let due_now = due.take(m.seq);
@@ -285,7 +272,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             }
             Received::Stop => break,
         }
-        health.rejected = state_in.rejected() + state_check.refused;
+        health.rejected = state_in.rejected() + state_gate.refused();
         health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
     }
