@@ -1,4 +1,4 @@
-//! Helpers shared by the peer tests.
+//! Helpers shared by the MAVLink peer tests (`mavlink_bridge`'s `px4_peer`, `px4_sim`'s `hil_peer`).
 
 use std::path::Path;
 use std::time::{Duration, Instant};

@@ -64,8 +64,9 @@ fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>>
         .context("no directory around quadstack")?;
     if !sim.exists() {
         bail!(
-            "{}: not found; build it with `cargo build --release -p mavlink_bridge`",
-            sim.display()
+            "{}: not found; build it with `cargo build --release -p {}`",
+            sim.display(),
+            shared_types::Process::Px4Sim.kind().package
         );
     }
     if !px4.is_file() {

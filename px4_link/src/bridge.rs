@@ -1,8 +1,9 @@
 //! The bridge's logic, without I/O: frames from PX4 in, the inner loop's rate setpoints in,
-//! time in; MAVLink messages and events out. The process ([`crate::node`]) moves the bytes and
-//! the shared-memory samples; everything that decides — who PX4 is, whether the link is up,
-//! which command is outstanding and what PX4 answered, when offboard may be asked for, when the
-//! flight starts and ends, how thrust is normalised — is here, and tested without sockets.
+//! time in; MAVLink messages and events out. The processes (`mavlink_bridge`, `px4_sim`) move
+//! the bytes and the shared-memory samples; everything that decides — who PX4 is, whether the
+//! link is up, which command is outstanding and what PX4 answered, when offboard may be asked
+//! for, when the flight starts and ends, how thrust is normalised — is here, and tested without
+//! sockets.
 //!
 //! The sequence (PX4's offboard rules, docs.px4.io "Offboard Mode"):
 //! 1. heartbeat at 1 Hz as an onboard controller, from the start;

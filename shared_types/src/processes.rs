@@ -352,7 +352,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         start_order: 4,
         plant_side: true,
     },
-    // The built-in plant as PX4's simulator (services/mavlink_bridge, `px4_sim`): PX4 (SITL
+    // The built-in plant as PX4's simulator (services/px4_sim): PX4 (SITL
     // or a board in HIL mode) connects to it on TCP 4560 and flies the plant with its own
     // estimator and controllers; no quadstack controller runs. It paces nothing of ours:
     // lockstep follows PX4's actuator messages.
@@ -360,7 +360,7 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
         process: Process::Px4Sim,
         name: "px4_sim",
         binary: "px4_sim",
-        package: "mavlink_bridge",
+        package: "px4_sim",
         short: "sim",
         inputs: &[],
         outputs: &[always(Topic::Monitor), always(Topic::LinkStatus)],

@@ -3,23 +3,9 @@
 //! and the estimator, quadstack's position law and inner loop compute body rates and thrust,
 //! PX4's rate loop executes them — the thesis's own arrangement.
 //!
-//! - [`frame`]: MAVLink 1/2 framing with every dropped frame counted, signing;
-//! - [`transport`]: UDP, TCP and serial links from connection strings;
-//! - [`bridge`]: the logic (PX4 found, streams requested, offboard then arming, link loss,
-//!   thrust normalisation, the flight's start and end), without I/O;
-//! - [`node`]: the process around it (iceoryx2 topics, the judge);
-//! - [`hil`] and [`sim`]: the other direction — the built-in plant as PX4's simulator
-//!   (`px4_sim`: TCP 4560, HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION out,
-//!   HIL_ACTUATOR_CONTROLS in, lockstep), PX4's own controllers judged on the thesis's plant.
+//! - [`node`]: the process (iceoryx2 topics, the judge) around `px4_link`'s framing, links and
+//!   offboard logic ([`px4_link::bridge`]).
 //!
-//! The `mavlink` crate (rust-mavlink 0.21, common dialect) gives the message types, their
-//! payloads, CRC_EXTRA, the checksum and signing.
+//! The other direction — the built-in plant as PX4's simulator — is the `px4_sim` process.
 
-pub mod bridge;
-pub mod frame;
-pub mod hil;
 pub mod node;
-pub mod sim;
-pub mod transport;
-
-pub use mavlink;

@@ -1,185 +1,45 @@
 //! The `mavlink_bridge` process: the plant side of a deployment that flies a real PX4. A
-//! receiving thread cuts the link's bytes into checked frames ([`crate::frame`]) and hands the
-//! decoded messages over a bounded channel (full: dropped and counted, never blocking the
+//! receiving thread ([`px4_link::receiver`]) cuts the link's bytes into checked frames and hands
+//! the decoded messages over a bounded channel (full: dropped and counted, never blocking the
 //! link); the loop waits on the inner loop's `rate_thrust_sp` (iceoryx2 event, so a setpoint
 //! leaves for PX4 as soon as it is published), takes the link's messages, and runs the
 //! [`Bridge`]: PX4's estimate out as `state` (while flying) and `monitor`, setpoints out as
 //! SET_ATTITUDE_TARGET, `link_status` at 10 Hz and on every change, `health` as every
 //! process. The judge of the in-process flight scores the flight from PX4's estimate.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, TrySendError};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Receiver;
+use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use flight::judge::{FlightOutcome, Judge, Percentiles, Segment};
+use flight::scenario::Scenario;
 use ipc::convert::state_to_msg;
-use ipc::Received;
+use ipc::{Bus, Inbox, Outbox, Received};
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, SigningConfig, SigningData};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, SigningData};
 use nalgebra::Vector3;
 use runtime::convert::segment_of;
-use runtime::deployment::Deployment;
+use runtime::deployment::{Deployment, Mavlink};
 use runtime::{Args, HealthReporter};
 use shared_types::{
     put_text, ChangeKind, ChangeResult, LinkStatus, Process, RateThrustSetpoint, ReferenceSegment,
     ThrustVectorSetpoint, Topic, VehicleCommand, VehicleCommandKind, VehicleState,
 };
+use vehicle::State;
 
-use crate::bridge::{Bridge, Event, Phase, Request};
-use crate::frame::{self, Counters, Parser};
-use crate::transport::{self, Got, Tx};
+use px4_link::bridge::{Bridge, Event, Phase, Request};
+use px4_link::frame;
+use px4_link::receiver::{link_status, signing, spawn_receiver, Doorbell, Incoming, Shared};
+use px4_link::transport::{self, Tx};
 
 /// The longest the loop sleeps (waiting for a setpoint or a frame) before it looks at the
 /// clock: the idle stream and the link timeout need no finer grain.
 const POLL: Duration = Duration::from_millis(2);
-/// Messages from the link waiting for the loop; beyond, dropped and counted.
-const CHANNEL: usize = 1024;
 /// After the flight: how long the bridge waits for PX4's answer to the end command.
 const END_GRACE: Duration = Duration::from_secs(3);
-
-pub(crate) struct Incoming {
-    pub at: Instant,
-    pub system_id: u8,
-    pub component_id: u8,
-    pub version: MavlinkVersion,
-    pub msg: MavMessage,
-}
-
-/// What the receiving thread counted, shared with the loop.
-#[derive(Default)]
-pub(crate) struct Shared {
-    pub counters: Mutex<Counters>,
-    pub undecodable: AtomicU64,
-    pub dropped: AtomicU64,
-}
-
-pub(crate) fn signing(d: &Deployment, outgoing: bool) -> Result<Option<SigningData>> {
-    let Some(m) = &d.mavlink else { return Ok(None) };
-    let Some(path) = &m.signing_key else {
-        return Ok(None);
-    };
-    let key = frame::read_key(path)?;
-    Ok(Some(SigningData::from_config(SigningConfig::new(
-        key,
-        m.signing_link_id,
-        outgoing,
-        false,
-    ))))
-}
-
-/// An eventfd the receiving thread signals after it handed messages over: the loop sleeps on it
-/// and on the setpoint topic's wake-up at once, so a frame is taken the moment it arrives.
-pub(crate) struct Doorbell(i32);
-
-impl Doorbell {
-    pub fn new() -> Result<Self> {
-        // SAFETY: eventfd has no memory arguments; the descriptor is owned here.
-        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
-        if fd < 0 {
-            anyhow::bail!("eventfd: {}", std::io::Error::last_os_error());
-        }
-        Ok(Self(fd))
-    }
-    fn ring(&self) {
-        let one: u64 = 1;
-        // SAFETY: writes 8 bytes from a live u64 to our own descriptor.
-        unsafe {
-            libc::write(self.0, (&one as *const u64).cast(), 8);
-        }
-    }
-    fn clear(&self) {
-        let mut v: u64 = 0;
-        // SAFETY: reads 8 bytes into a live u64 from our own non-blocking descriptor.
-        unsafe {
-            libc::read(self.0, (&mut v as *mut u64).cast(), 8);
-        }
-    }
-}
-
-impl Drop for Doorbell {
-    fn drop(&mut self) {
-        // SAFETY: closes our own descriptor once.
-        unsafe {
-            libc::close(self.0);
-        }
-    }
-}
-
-pub(crate) fn spawn_receiver(
-    mut rx: transport::Rx,
-    parser_signing: Option<SigningData>,
-    stop: Arc<AtomicBool>,
-    shared: Arc<Shared>,
-    bell: Arc<Doorbell>,
-) -> Result<(Receiver<Incoming>, std::thread::JoinHandle<()>)> {
-    let (tx, rxc) = sync_channel::<Incoming>(CHANNEL);
-    let h = std::thread::Builder::new()
-        .name("mavlink-rx".into())
-        .spawn(move || {
-            let mut parser = Parser::new(parser_signing);
-            let mut buf = vec![0u8; 64 * 1024];
-            while !stop.load(Ordering::Relaxed) {
-                let got = match rx.read(&mut buf) {
-                    Ok(g) => g,
-                    Err(e) => {
-                        tracing::warn!("link read: {e}");
-                        std::thread::sleep(Duration::from_millis(100));
-                        continue;
-                    }
-                };
-                let (n, from) = match got {
-                    Got::Stream(n) => (n, None),
-                    Got::Datagram(n, from) => (n, Some(from)),
-                    Got::Nothing => continue,
-                };
-                let at = Instant::now();
-                let mut handed = false;
-                let before = parser.counters.frames_ok;
-                // In pieces the parser's buffer holds (a stream read after a stall can be
-                // larger than it).
-                for piece in buf[..n].chunks(frame::PUSH_MAX) {
-                    parser.push(piece);
-                    while let Some(f) = parser.next_frame() {
-                        match f.decode() {
-                            Ok(msg) => {
-                                let item = Incoming {
-                                    at,
-                                    system_id: f.system_id,
-                                    component_id: f.component_id,
-                                    version: f.version,
-                                    msg,
-                                };
-                                match tx.try_send(item) {
-                                    Ok(()) => handed = true,
-                                    Err(TrySendError::Full(_)) => {
-                                        shared.dropped.fetch_add(1, Ordering::Relaxed);
-                                    }
-                                    Err(TrySendError::Disconnected(_)) => return,
-                                }
-                            }
-                            Err(_) => {
-                                shared.undecodable.fetch_add(1, Ordering::Relaxed);
-                            }
-                        }
-                    }
-                }
-                if handed {
-                    bell.ring();
-                }
-                if let Some(from) = from {
-                    parser.end_datagram();
-                    if parser.counters.frames_ok > before {
-                        rx.heard_from(from);
-                    }
-                }
-                *shared.counters.lock().unwrap_or_else(|e| e.into_inner()) = parser.counters;
-            }
-        })
-        .context("starting the receiving thread")?;
-    Ok((rxc, h))
-}
 
 /// Maps PX4's clock onto this one: offset = the smallest (receive time − PX4 time) over the
 /// last two windows of [`CLOCK_WINDOW`] — the transport's fastest delivery, so a late frame
@@ -213,154 +73,270 @@ impl ClockMap {
 }
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let cfg = d
-        .mavlink
-        .clone()
-        .context("the deployment has no [mavlink] section")?;
-    let sc = &d.scenario;
-    let tx_signing = signing(d, true)?;
-    let (rx, tx) = transport::open(&cfg.connection)?;
-    tracing::info!(
-        "link {:?}; this bridge is system {} component {}",
-        cfg.connection,
-        cfg.system_id,
-        cfg.component_id
-    );
-    let bus = runtime::bus(args, Process::MavlinkBridge)?;
-    let removed = bus.cleanup_dead_nodes();
-    if removed > 0 {
-        tracing::info!("removed the stale resources of {removed} dead node(s)");
-    }
-    // Inputs first (their producers started before this, the plant side, and wait for it),
-    // then the outputs and their consumers.
-    let mut rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
-    let mut sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
-    let mut ref_in = bus.inbox::<ReferenceSegment>(Topic::Reference)?.unordered();
-    // A ground station's commands (through the ground link, when the deployment runs it),
-    // answered on change_result once PX4 acknowledged them.
-    let mut command_in = if d.processes.contains(&Process::GroundLink) {
-        Some(
-            bus.inbox::<VehicleCommand>(Topic::VehicleCommand)?
-                .unordered(),
-        )
-    } else {
-        None
-    };
-    let mut ground = Ground {
-        out: bus.outbox::<ChangeResult>(Topic::ChangeResult)?,
-        asked: std::collections::VecDeque::new(),
-    };
-    let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
-    let mut monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
-    let mut link_out = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
-    runtime::await_consumers(d, &mut state_out)?;
-    let mut health = HealthReporter::new(
-        &bus,
-        Process::MavlinkBridge,
-        d.mode,
-        1e6 / cfg.estimate_hz * 2.0,
-    )?;
+    let mut node = Node::open(d, args)?;
+    let completed = node.fly()?;
+    node.finish(args, completed)
+}
 
-    let stop = Arc::new(AtomicBool::new(false));
-    let shared = Arc::new(Shared::default());
-    let bell = Arc::new(Doorbell::new()?);
-    let (incoming, rx_thread) = spawn_receiver(
-        rx,
-        signing(d, false)?,
-        stop.clone(),
-        shared.clone(),
-        bell.clone(),
-    )?;
+/// MAVLink frames to PX4: this bridge's system and component, a running sequence, signing.
+struct Sender {
+    tx: Arc<Tx>,
+    signing: Option<SigningData>,
+    system_id: u8,
+    component_id: u8,
+    raw: MAVLinkV2MessageRaw,
+    seq: u8,
+    errors: u64,
+}
 
-    let hover_n = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
-    let mut bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(sc.duration_s))
-        .with_inner_loop_hz(sc.rates.attitude_hz as f64);
-    if cfg.auto_offboard {
-        tracing::info!(
-            "offboard is asked for once the setpoint stream has run 1 s{}",
-            if cfg.auto_arm { ", then arming" } else { "" }
-        );
-    }
-    let t0 = Instant::now();
-    let dt_ns = 1_000_000_000 / sc.rates.plant_hz as u64;
-    let mut raw = MAVLinkV2MessageRaw::new();
-    let mut seq: u8 = 0;
-    let mut send_errors: u64 = 0;
-    let mut send = |m: &MavMessage, tx: &Tx| -> Result<bool> {
+impl Sender {
+    /// Sends `m`; whether it left. A link error (no route, a full buffer) loses this frame and
+    /// is counted; it never ends the process (the link-loss rule covers a link that stays
+    /// broken).
+    fn send(&mut self, m: &MavMessage) -> Result<bool> {
         let header = MavHeader {
-            system_id: cfg.system_id as u32,
-            component_id: cfg.component_id,
-            sequence: seq,
+            system_id: self.system_id as u32,
+            component_id: self.component_id,
+            sequence: self.seq,
         };
-        seq = seq.wrapping_add(1);
-        let bytes = frame::encode(&mut raw, header, m, tx_signing.as_ref());
-        // A link error (no route, a full buffer) loses this frame and is counted; it never
-        // ends the process (the link-loss rule covers a link that stays broken).
-        match tx.send(bytes) {
+        self.seq = self.seq.wrapping_add(1);
+        let bytes = frame::encode(&mut self.raw, header, m, self.signing.as_ref());
+        match self.tx.send(bytes) {
             Ok(sent) => Ok(sent),
             Err(e) => {
-                send_errors += 1;
-                if send_errors.is_power_of_two() {
-                    tracing::warn!("link send: {e} ({send_errors} so far)");
+                self.errors += 1;
+                if self.errors.is_power_of_two() {
+                    tracing::warn!("link send: {e} ({} so far)", self.errors);
                 }
                 Ok(false)
             }
         }
-    };
-    let mut events: Vec<Event> = Vec::with_capacity(64);
-    let mut clock = ClockMap::default();
-    let mut judge: Option<Judge> = None;
-    let mut flight = FlightMarks::default();
-    let mut last_k: Option<u64> = None;
-    let mut last_ts: u64 = 0;
-    let mut last_monitor: Option<Instant> = None;
-    let mut thrust = hover_n;
-    let mut omega_d = Vector3::zeros();
-    let mut last_status: Option<Instant> = None;
-    let mut status_seq = 0u64;
-    let mut last_shape = (false, Phase::WaitPx4, false);
-    // Latency: PX4's estimate received → the setpoint computed from it leaves the socket,
-    // and the bridge's own part (rate_thrust_sp received → sent) [µs].
-    let mut est_rx: Vec<(u64, Instant)> = vec![(u64::MAX, t0); 256];
-    let mut e2e: Vec<f64> = Vec::with_capacity(1 << 20);
-    let mut own: Vec<f64> = Vec::with_capacity(1 << 20);
-    let mut completed = true;
-    let mut stale: u64 = 0;
-    let mut judged_lost = false;
+    }
+}
 
-    loop {
-        if ipc::stop_requested() {
-            completed = false;
-            break;
+/// The process between its set-up and its end: the link, the topics, the bridge, the judge.
+struct Node<'d> {
+    cfg: Mavlink,
+    sc: &'d Scenario,
+    out: Sender,
+    rate_in: Inbox<RateThrustSetpoint>,
+    sp_in: Inbox<ThrustVectorSetpoint>,
+    ref_in: Inbox<ReferenceSegment>,
+    command_in: Option<Inbox<VehicleCommand>>,
+    ground: Ground,
+    state_out: Outbox<VehicleState>,
+    monitor_out: Outbox<VehicleState>,
+    link_out: Outbox<LinkStatus>,
+    health: HealthReporter,
+    stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
+    bell: Arc<Doorbell>,
+    incoming: Receiver<Incoming>,
+    rx_thread: Option<JoinHandle<()>>,
+    bridge: Bridge,
+    t0: Instant,
+    dt_ns: u64,
+    events: Vec<Event>,
+    clock: ClockMap,
+    judge: Option<Judge>,
+    flight: FlightMarks,
+    last_k: Option<u64>,
+    last_ts: u64,
+    last_monitor: Option<Instant>,
+    thrust: f64,
+    omega_d: Vector3<f64>,
+    last_status: Option<Instant>,
+    status_seq: u64,
+    last_shape: (bool, Phase, bool),
+    /// Latency: PX4's estimate received → the setpoint computed from it leaves the socket
+    /// (`e2e`), and the bridge's own part (rate_thrust_sp received → sent, `own`) [µs].
+    est_rx: Vec<(u64, Instant)>,
+    e2e: Vec<f64>,
+    own: Vec<f64>,
+    stale: u64,
+    judged_lost: bool,
+    /// Last: the ports above close before their node.
+    _bus: Bus,
+}
+
+impl<'d> Node<'d> {
+    /// The link opened, the topics opened (inputs first: their producers started before this,
+    /// the plant side, and wait for it; then the outputs and their consumers), the receiving
+    /// thread started, the bridge made.
+    fn open(d: &'d Deployment, args: &Args) -> Result<Self> {
+        let cfg = d
+            .mavlink
+            .clone()
+            .context("the deployment has no [mavlink] section")?;
+        let sc = &d.scenario;
+        let tx_signing = signing(d, true)?;
+        let (rx, tx) = transport::open(&cfg.connection)?;
+        tracing::info!(
+            "link {:?}; this bridge is system {} component {}",
+            cfg.connection,
+            cfg.system_id,
+            cfg.component_id
+        );
+        let bus = runtime::bus(args, Process::MavlinkBridge)?;
+        let removed = bus.cleanup_dead_nodes();
+        if removed > 0 {
+            tracing::info!("removed the stale resources of {removed} dead node(s)");
         }
-        // 1. A setpoint from the inner loop: straight to PX4.
-        let woken = rate_in.wait_next_or(POLL, bell.0)?;
-        bell.clear();
-        if let Received::Message(sp) = woken {
-            let got = Instant::now();
-            let now = got - t0;
-            if let Some(m) = bridge.on_setpoint(now, &sp, &mut events) {
-                if send(&m, &tx)? {
-                    let sent = Instant::now();
-                    if own.len() < own.capacity() {
-                        own.push((sent - got).as_secs_f64() * 1e6);
-                    }
-                    let (k, at) = est_rx[(sp.seq % 256) as usize];
-                    if k == sp.seq && e2e.len() < e2e.capacity() {
-                        e2e.push((sent - at).as_secs_f64() * 1e6);
-                    }
-                }
-                thrust = sp.thrust_n;
-                omega_d = Vector3::from(sp.rates_frd_rad_s);
-                if let Some(j) = judge.as_mut() {
-                    j.record_command(sp.seq, thrust, &omega_d);
+        let rate_in = bus.inbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
+        let sp_in = bus.inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+        let ref_in = bus.inbox::<ReferenceSegment>(Topic::Reference)?.unordered();
+        // A ground station's commands (through the ground link, when the deployment runs it),
+        // answered on change_result once PX4 acknowledged them.
+        let command_in = if d.processes.contains(&Process::GroundLink) {
+            Some(
+                bus.inbox::<VehicleCommand>(Topic::VehicleCommand)?
+                    .unordered(),
+            )
+        } else {
+            None
+        };
+        let ground = Ground {
+            out: bus.outbox::<ChangeResult>(Topic::ChangeResult)?,
+            asked: std::collections::VecDeque::new(),
+        };
+        let mut state_out = bus.outbox::<VehicleState>(Topic::State)?;
+        let monitor_out = bus.outbox::<VehicleState>(Topic::Monitor)?;
+        let link_out = bus.outbox::<LinkStatus>(Topic::LinkStatus)?;
+        runtime::await_consumers(d, &mut state_out)?;
+        let health = HealthReporter::new(
+            &bus,
+            Process::MavlinkBridge,
+            d.mode,
+            1e6 / cfg.estimate_hz * 2.0,
+        )?;
+
+        let stop = Arc::new(AtomicBool::new(false));
+        let shared = Arc::new(Shared::default());
+        let bell = Arc::new(Doorbell::new()?);
+        let (incoming, rx_thread) = spawn_receiver(
+            rx,
+            signing(d, false)?,
+            stop.clone(),
+            shared.clone(),
+            bell.clone(),
+        )?;
+
+        let hover_n = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
+        let bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(sc.duration_s))
+            .with_inner_loop_hz(sc.rates.attitude_hz as f64);
+        if cfg.auto_offboard {
+            tracing::info!(
+                "offboard is asked for once the setpoint stream has run 1 s{}",
+                if cfg.auto_arm { ", then arming" } else { "" }
+            );
+        }
+        let t0 = Instant::now();
+        Ok(Self {
+            out: Sender {
+                tx,
+                signing: tx_signing,
+                system_id: cfg.system_id,
+                component_id: cfg.component_id,
+                raw: MAVLinkV2MessageRaw::new(),
+                seq: 0,
+                errors: 0,
+            },
+            cfg,
+            sc,
+            rate_in,
+            sp_in,
+            ref_in,
+            command_in,
+            ground,
+            state_out,
+            monitor_out,
+            link_out,
+            health,
+            stop,
+            shared,
+            bell,
+            incoming,
+            rx_thread: Some(rx_thread),
+            bridge,
+            t0,
+            dt_ns: 1_000_000_000 / sc.rates.plant_hz as u64,
+            events: Vec::with_capacity(64),
+            clock: ClockMap::default(),
+            judge: None,
+            flight: FlightMarks::default(),
+            last_k: None,
+            last_ts: 0,
+            last_monitor: None,
+            thrust: hover_n,
+            omega_d: Vector3::zeros(),
+            last_status: None,
+            status_seq: 0,
+            last_shape: (false, Phase::WaitPx4, false),
+            est_rx: vec![(u64::MAX, t0); 256],
+            e2e: Vec::with_capacity(1 << 20),
+            own: Vec::with_capacity(1 << 20),
+            stale: 0,
+            judged_lost: false,
+            _bus: bus,
+        })
+    }
+
+    /// The loop, until the flight is over (true) or the process is told to stop (false).
+    fn fly(&mut self) -> Result<bool> {
+        loop {
+            if ipc::stop_requested() {
+                return Ok(false);
+            }
+            self.take_setpoint()?;
+            self.take_link()?;
+            self.take_commands()?;
+            let now = Instant::now();
+            self.tick(now)?;
+            self.report(now)?;
+            if let Some(e) = self.flight.ended_at {
+                if !self.bridge.busy() || now.saturating_duration_since(e) > END_GRACE {
+                    return Ok(true);
                 }
             }
         }
-        // 2. The link.
-        while let Ok(inc) = incoming.try_recv() {
-            let now = inc.at.saturating_duration_since(t0);
-            bridge.on_message(
+    }
+
+    /// 1. A setpoint from the inner loop (or a frame: the doorbell): straight to PX4.
+    fn take_setpoint(&mut self) -> Result<()> {
+        let woken = self.rate_in.wait_next_or(POLL, self.bell.fd())?;
+        self.bell.clear();
+        let Received::Message(sp) = woken else {
+            return Ok(());
+        };
+        let got = Instant::now();
+        let now = got - self.t0;
+        let Some(m) = self.bridge.on_setpoint(now, &sp, &mut self.events) else {
+            return Ok(());
+        };
+        if self.out.send(&m)? {
+            let sent = Instant::now();
+            if self.own.len() < self.own.capacity() {
+                self.own.push((sent - got).as_secs_f64() * 1e6);
+            }
+            let (k, at) = self.est_rx[(sp.seq % 256) as usize];
+            if k == sp.seq && self.e2e.len() < self.e2e.capacity() {
+                self.e2e.push((sent - at).as_secs_f64() * 1e6);
+            }
+        }
+        self.thrust = sp.thrust_n;
+        self.omega_d = Vector3::from(sp.rates_frd_rad_s);
+        if let Some(j) = self.judge.as_mut() {
+            j.record_command(sp.seq, self.thrust, &self.omega_d);
+        }
+        Ok(())
+    }
+
+    /// 2. The link's messages, through the bridge.
+    fn take_link(&mut self) -> Result<()> {
+        let mut events = std::mem::take(&mut self.events);
+        while let Ok(inc) = self.incoming.try_recv() {
+            let now = inc.at.saturating_duration_since(self.t0);
+            self.bridge.on_message(
                 now,
                 inc.system_id,
                 inc.component_id,
@@ -371,193 +347,284 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             for e in events.drain(..) {
                 match e {
                     Event::Estimate { state, px4_time_ns } => {
-                        let rx_ns = inc.at.saturating_duration_since(t0).as_nanos() as i128;
-                        let local = clock.local_ns(rx_ns, px4_time_ns, inc.at);
-                        // Older than the estimate timeout when it arrived (PX4's clock mapped
-                        // onto ours): not passed on.
-                        let now_ns = t0.elapsed().as_nanos() as i128;
-                        if (now_ns - local) as f64 * 1e-9 > cfg.estimate_timeout_s {
-                            stale += 1;
-                            continue;
-                        }
-                        if last_monitor.is_none_or(|t| {
-                            inc.at.saturating_duration_since(t) >= Duration::from_millis(20)
-                        }) {
-                            last_monitor = Some(inc.at);
-                            let ts = local.max(0) as u64;
-                            monitor_out.send(state_to_msg(&state, ts, ts / dt_ns))?;
-                        }
-                        let Some(ft0) = flight.t0 else { continue };
-                        if bridge.phase != Phase::Flying {
-                            continue;
-                        }
-                        let start_ns = ft0.saturating_duration_since(t0).as_nanos() as i128;
-                        let t_ns = (local - start_ns).max(0) as u64;
-                        let Some(k) = step_of(t_ns, dt_ns, last_k) else {
-                            continue; // two estimates in one step: the first one stands
-                        };
-                        let ts = t_ns.max(last_ts + 1);
-                        last_k = Some(k);
-                        last_ts = ts;
-                        est_rx[(k % 256) as usize] = (k, inc.at);
-                        state_out.send(state_to_msg(&state, ts, k))?;
-                        health.stats.tick_sample(ts);
-                        // The judge starts with the reference position_control starts with: the
-                        // trajectory flown to from where the vehicle is.
-                        let j = judge.get_or_insert_with(|| {
-                            let mut j = Judge::new(sc, None, state.p);
-                            j.set_reference(Segment::take_off(sc.trajectory, 0.0, &state.p));
-                            j
-                        });
-                        while let Some(r) = ref_in.try_next()? {
-                            if let Some(s) = segment_of(&r) {
-                                j.set_reference(s);
-                            }
-                        }
-                        if let Some(s) = sp_in.latest()? {
-                            j.set_mass_estimate(s.mass_estimate_kg);
-                        }
-                        if !judged_lost
-                            && !flight.handed_over
-                            && !j.step(k, &state.p, thrust, &omega_d)
-                        {
-                            judged_lost = true;
-                            tracing::warn!(
-                                "the judge scores the flight lost at t = {:.2} s (error beyond {} m or a crash); PX4 keeps flying",
-                                t_ns as f64 * 1e-9,
-                                flight::judge::DIVERGED_M
-                            );
-                        }
+                        self.on_estimate(&state, px4_time_ns, inc.at)?
                     }
-                    other => handle(other, &mut send, &tx, &mut health, &mut flight, &mut ground)?,
+                    other => self.handle(other)?,
                 }
             }
         }
-        // 3. A ground station's commands.
-        if let Some(inbox) = command_in.as_mut() {
-            while let Some(c) = inbox.try_next()? {
-                let request = VehicleCommandKind::from_index(c.command).map(Request::from);
-                let refusal = match (request, bridge.px4.is_some(), bridge.link_up) {
-                    (None, _, _) => Some(format!("unknown vehicle command {}", c.command)),
-                    (_, false, _) => Some("no PX4 heard yet".to_string()),
-                    (_, _, false) => Some("the link to PX4 is lost".to_string()),
-                    (Some(r), true, true) => {
-                        tracing::info!("a ground station asks for {r}");
-                        bridge.request(r);
-                        ground.asked.push_back((c.request_id, r));
-                        None
-                    }
-                };
-                if let Some(reason) = refusal {
-                    ground
-                        .out
-                        .send(vehicle_answer(c.request_id, false, &reason))?;
-                }
+        self.events = events;
+        Ok(())
+    }
+
+    /// PX4's estimate, received at `at`: out as `monitor` (50 Hz) and, while flying, as the
+    /// chain's `state` on the plant step of its time, judged.
+    fn on_estimate(&mut self, state: &State, px4_time_ns: u64, at: Instant) -> Result<()> {
+        let rx_ns = at.saturating_duration_since(self.t0).as_nanos() as i128;
+        let local = self.clock.local_ns(rx_ns, px4_time_ns, at);
+        // Older than the estimate timeout when it arrived (PX4's clock mapped onto ours): not
+        // passed on.
+        let now_ns = self.t0.elapsed().as_nanos() as i128;
+        if (now_ns - local) as f64 * 1e-9 > self.cfg.estimate_timeout_s {
+            self.stale += 1;
+            return Ok(());
+        }
+        if self
+            .last_monitor
+            .is_none_or(|t| at.saturating_duration_since(t) >= Duration::from_millis(20))
+        {
+            self.last_monitor = Some(at);
+            let ts = local.max(0) as u64;
+            self.monitor_out
+                .send(state_to_msg(state, ts, ts / self.dt_ns))?;
+        }
+        let Some(ft0) = self.flight.t0 else {
+            return Ok(());
+        };
+        if self.bridge.phase != Phase::Flying {
+            return Ok(());
+        }
+        let start_ns = ft0.saturating_duration_since(self.t0).as_nanos() as i128;
+        let t_ns = (local - start_ns).max(0) as u64;
+        let Some(k) = step_of(t_ns, self.dt_ns, self.last_k) else {
+            return Ok(()); // two estimates in one step: the first one stands
+        };
+        let ts = t_ns.max(self.last_ts + 1);
+        self.last_k = Some(k);
+        self.last_ts = ts;
+        self.est_rx[(k % 256) as usize] = (k, at);
+        self.state_out.send(state_to_msg(state, ts, k))?;
+        self.health.stats.tick_sample(ts);
+        // The judge starts with the reference position_control starts with: the trajectory
+        // flown to from where the vehicle is.
+        let sc = self.sc;
+        let j = self.judge.get_or_insert_with(|| {
+            let mut j = Judge::new(sc, None, state.p);
+            j.set_reference(Segment::take_off(sc.trajectory, 0.0, &state.p));
+            j
+        });
+        while let Some(r) = self.ref_in.try_next()? {
+            if let Some(s) = segment_of(&r) {
+                j.set_reference(s);
             }
         }
-        // 4. Time.
-        let now = Instant::now();
-        bridge.tick(now - t0, &mut events);
+        if let Some(s) = self.sp_in.latest()? {
+            j.set_mass_estimate(s.mass_estimate_kg);
+        }
+        if !self.judged_lost
+            && !self.flight.handed_over
+            && !j.step(k, &state.p, self.thrust, &self.omega_d)
+        {
+            self.judged_lost = true;
+            tracing::warn!(
+                "the judge scores the flight lost at t = {:.2} s (error beyond {} m or a crash); PX4 keeps flying",
+                t_ns as f64 * 1e-9,
+                flight::judge::DIVERGED_M
+            );
+        }
+        Ok(())
+    }
+
+    /// 3. A ground station's commands: asked of PX4, or refused at once.
+    fn take_commands(&mut self) -> Result<()> {
+        let Some(inbox) = self.command_in.as_mut() else {
+            return Ok(());
+        };
+        while let Some(c) = inbox.try_next()? {
+            let request = VehicleCommandKind::from_index(c.command).map(Request::from);
+            let refusal = match (request, self.bridge.px4.is_some(), self.bridge.link_up) {
+                (None, _, _) => Some(format!("unknown vehicle command {}", c.command)),
+                (_, false, _) => Some("no PX4 heard yet".to_string()),
+                (_, _, false) => Some("the link to PX4 is lost".to_string()),
+                (Some(r), true, true) => {
+                    tracing::info!("a ground station asks for {r}");
+                    self.bridge.request(r);
+                    self.ground.asked.push_back((c.request_id, r));
+                    None
+                }
+            };
+            if let Some(reason) = refusal {
+                self.ground
+                    .out
+                    .send(vehicle_answer(c.request_id, false, &reason))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// 4. Time: the bridge's timers (stream, link loss, commands outstanding).
+    fn tick(&mut self, now: Instant) -> Result<()> {
+        let mut events = std::mem::take(&mut self.events);
+        self.bridge.tick(now - self.t0, &mut events);
         for e in events.drain(..) {
-            handle(e, &mut send, &tx, &mut health, &mut flight, &mut ground)?;
+            self.handle(e)?;
         }
-        if flight.just_started {
+        self.events = events;
+        if self.flight.just_started {
             // What position_control published before the flight (its initial reference) is
             // not what it flies: it starts from where PX4 is, on the first state.
-            flight.just_started = false;
-            while ref_in.try_next()?.is_some() {}
+            self.flight.just_started = false;
+            while self.ref_in.try_next()?.is_some() {}
         }
-        // 5. Reports.
-        let counters = *shared.counters.lock().unwrap_or_else(|e| e.into_inner());
-        let shape = (
-            bridge.link_up,
-            bridge.phase,
-            bridge.estimate_stale(now - t0),
-        );
-        if shape != last_shape
-            || last_status
+        Ok(())
+    }
+
+    /// 5. Reports: `link_status` at 10 Hz and on every change, `health`.
+    fn report(&mut self, now: Instant) -> Result<()> {
+        let counters = *self
+            .shared
+            .counters
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let b = &self.bridge;
+        let shape = (b.link_up, b.phase, b.estimate_stale(now - self.t0));
+        if shape != self.last_shape
+            || self
+                .last_status
                 .is_none_or(|t| now.saturating_duration_since(t) >= Duration::from_millis(100))
         {
-            last_shape = shape;
-            last_status = Some(now);
-            status_seq += 1;
-            link_out.send(link_status(
-                &bridge,
+            self.last_shape = shape;
+            self.last_status = Some(now);
+            self.status_seq += 1;
+            self.link_out.send(link_status(
+                b,
                 &counters,
-                &shared,
-                now - t0,
-                status_seq,
+                &self.shared,
+                now - self.t0,
+                self.status_seq,
             ))?;
         }
-        health.rejected = counters.bad_crc
+        let h = &mut self.health;
+        h.rejected = counters.bad_crc
             + counters.unsigned
-            + bridge.counters.foreign
-            + bridge.counters.undecodable
-            + bridge.counters.setpoints_refused
-            + shared.undecodable.load(Ordering::Relaxed);
-        health.input_age_us[0] = bridge
-            .last_estimate
-            .map_or(0.0, |t| (now - t0).saturating_sub(t).as_secs_f64() * 1e6);
-        health.input_age_us[1] = rate_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
-        health.maybe_publish()?;
-        if let Some(e) = flight.ended_at {
-            if !bridge.busy() || now.saturating_duration_since(e) > END_GRACE {
-                break;
+            + b.counters.foreign
+            + b.counters.undecodable
+            + b.counters.setpoints_refused
+            + self.shared.undecodable.load(Ordering::Relaxed);
+        h.input_age_us[0] = b.last_estimate.map_or(0.0, |t| {
+            (now - self.t0).saturating_sub(t).as_secs_f64() * 1e6
+        });
+        h.input_age_us[1] = self.rate_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
+        h.maybe_publish()?;
+        Ok(())
+    }
+
+    /// One event of the bridge: sent, logged, marked, and PX4's answer (or the bridge's giving
+    /// up) to a ground station's command sent back to it on change_result — to the oldest
+    /// asked request of the same kind.
+    fn handle(&mut self, e: Event) -> Result<()> {
+        let answered = match &e {
+            Event::Accepted(r) => Some((*r, true, "")),
+            Event::Refused { request, reason } => Some((*request, false, reason.as_str())),
+            _ => None,
+        };
+        if let Some((r, ok, reason)) = answered {
+            let ground = &mut self.ground;
+            if let Some(i) = ground.asked.iter().position(|(_, q)| *q == r) {
+                if let Some((id, _)) = ground.asked.remove(i) {
+                    ground.out.send(vehicle_answer(id, ok, reason))?;
+                }
             }
         }
+        match e {
+            Event::Send(m) => {
+                self.out.send(&m)?;
+            }
+            Event::FlightStarted => {
+                // Flying again after a hand-over keeps the first flight's clock: the chain's
+                // steps run on.
+                self.flight.t0.get_or_insert_with(Instant::now);
+                self.flight.just_started = true;
+                tracing::info!(
+                    "armed and offboard: the flight starts; PX4's estimate is the state"
+                );
+            }
+            Event::HandedOver(why) => {
+                // The judge scores the law's flight only: what PX4 flies from here is not it.
+                self.flight.handed_over = true;
+                tracing::warn!("{why}");
+                self.health.last_refusal = put_text(&why);
+                self.health.publish()?;
+            }
+            Event::FlightEnded => {
+                self.flight.ended_at = Some(Instant::now());
+                tracing::info!("the flight is over");
+            }
+            Event::Info(s) => tracing::info!("{s}"),
+            Event::Warn(s) => tracing::warn!("{s}"),
+            Event::Accepted(r) => tracing::info!("PX4 accepted {r}"),
+            Event::Refused { reason, .. } => {
+                tracing::warn!("{reason}");
+                self.health.changes_refused += 1;
+                self.health.last_refusal = put_text(&reason);
+            }
+            Event::Estimate { .. } => {}
+        }
+        Ok(())
     }
-    stop.store(true, Ordering::Relaxed);
-    let _ = rx_thread.join();
-    health.publish_final()?;
-    let wall = t0.elapsed().as_secs_f64();
-    let flown = flight.t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
-    if stale > 0 {
-        tracing::warn!(
-            "{stale} estimates arrived older than {} s and were not passed on",
-            cfg.estimate_timeout_s
-        );
-    }
-    tracing::info!(
-        "{} setpoints sent, {} not due (the stream keeps to setpoint_hz), {} flown blind (never sent); hover thrust {:.3} ({}); frames: {:?}",
-        bridge.counters.setpoints_sent,
-        bridge.counters.setpoints_not_due,
-        bridge.counters.setpoints_blind,
-        bridge.hover,
-        if cfg.estimate_hover_thrust {
-            "estimated in flight"
-        } else {
-            "configured"
-        },
-        *shared.counters.lock().unwrap_or_else(|e| e.into_inner())
-    );
-    let e2e = Percentiles::of(&mut e2e);
-    if let Some(e2) = e2e {
+
+    /// The end: the receiving thread stopped, the last health, the figures logged, the
+    /// flight's outcome written (`--result`).
+    fn finish(mut self, args: &Args, completed: bool) -> Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.rx_thread.take() {
+            let _ = h.join();
+        }
+        self.health.publish_final()?;
+        let wall = self.t0.elapsed().as_secs_f64();
+        let flown = self.flight.t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        let cfg = &self.cfg;
+        if self.stale > 0 {
+            tracing::warn!(
+                "{} estimates arrived older than {} s and were not passed on",
+                self.stale,
+                cfg.estimate_timeout_s
+            );
+        }
+        let b = &self.bridge;
         tracing::info!(
-            "PX4 estimate in → SET_ATTITUDE_TARGET out: p50 {:.0} µs, p99 {:.0} µs; the bridge's own part (rate_thrust_sp → socket): {:?}",
-            e2.p50,
-            e2.p99,
-            Percentiles::of(&mut own).map(|p| (p.p50, p.p99))
-        );
-    }
-    if let (Some(path), Some(j)) = (&args.result, judge) {
-        let (result, _) = j.finish();
-        let outcome = FlightOutcome {
-            result,
-            completed: completed && flight.t0.is_some(),
-            wall_s: wall,
-            realtime_factor: if flown > 0.0 {
-                sc.duration_s.min(flown) / flown
+            "{} setpoints sent, {} not due (the stream keeps to setpoint_hz), {} flown blind (never sent); hover thrust {:.3} ({}); frames: {:?}",
+            b.counters.setpoints_sent,
+            b.counters.setpoints_not_due,
+            b.counters.setpoints_blind,
+            b.hover,
+            if cfg.estimate_hover_thrust {
+                "estimated in flight"
             } else {
-                0.0
+                "configured"
             },
-            end_to_end_us: e2e,
-            faults: None,
-        };
-        let bytes = shared_types::wire::encode(&outcome)?;
-        std::fs::write(path, bytes)
-            .with_context(|| format!("{}: cannot write the flight outcome", path.display()))?;
+            *self.shared.counters.lock().unwrap_or_else(|e| e.into_inner())
+        );
+        let e2e = Percentiles::of(&mut self.e2e);
+        if let Some(e2) = e2e {
+            tracing::info!(
+                "PX4 estimate in → SET_ATTITUDE_TARGET out: p50 {:.0} µs, p99 {:.0} µs; the bridge's own part (rate_thrust_sp → socket): {:?}",
+                e2.p50,
+                e2.p99,
+                Percentiles::of(&mut self.own).map(|p| (p.p50, p.p99))
+            );
+        }
+        let sc = self.sc;
+        if let (Some(path), Some(j)) = (&args.result, self.judge.take()) {
+            let (result, _) = j.finish();
+            let outcome = FlightOutcome {
+                result,
+                completed: completed && self.flight.t0.is_some(),
+                wall_s: wall,
+                realtime_factor: if flown > 0.0 {
+                    sc.duration_s.min(flown) / flown
+                } else {
+                    0.0
+                },
+                end_to_end_us: e2e,
+                faults: None,
+            };
+            let bytes = shared_types::wire::encode(&outcome)?;
+            std::fs::write(path, bytes)
+                .with_context(|| format!("{}: cannot write the flight outcome", path.display()))?;
+        }
+        Ok(())
     }
-    Ok(())
 }
 
 /// The plant step of an estimate at flight time `t_ns` (steps of `dt_ns`, one per estimate
@@ -592,64 +659,6 @@ struct Ground {
     asked: std::collections::VecDeque<(u64, Request)>,
 }
 
-/// One event of the bridge: sent, logged, marked, and PX4's answer (or the bridge's giving
-/// up) to a ground station's command sent back to it on change_result — to the oldest asked
-/// request of the same kind.
-fn handle(
-    e: Event,
-    send: &mut impl FnMut(&MavMessage, &Tx) -> Result<bool>,
-    tx: &Tx,
-    health: &mut HealthReporter,
-    flight: &mut FlightMarks,
-    ground: &mut Ground,
-) -> Result<()> {
-    let answered = match &e {
-        Event::Accepted(r) => Some((*r, true, "")),
-        Event::Refused { request, reason } => Some((*request, false, reason.as_str())),
-        _ => None,
-    };
-    if let Some((r, ok, reason)) = answered {
-        if let Some(i) = ground.asked.iter().position(|(_, q)| *q == r) {
-            if let Some((id, _)) = ground.asked.remove(i) {
-                ground.out.send(vehicle_answer(id, ok, reason))?;
-            }
-        }
-    }
-    match e {
-        Event::Send(m) => {
-            send(&m, tx)?;
-        }
-        Event::FlightStarted => {
-            // Flying again after a hand-over keeps the first flight's clock: the chain's
-            // steps run on.
-            flight.t0.get_or_insert_with(Instant::now);
-            flight.just_started = true;
-            tracing::info!("armed and offboard: the flight starts; PX4's estimate is the state");
-        }
-        Event::HandedOver(why) => {
-            // The judge scores the law's flight only: what PX4 flies from here is not it.
-            flight.handed_over = true;
-            tracing::warn!("{why}");
-            health.last_refusal = put_text(&why);
-            health.publish()?;
-        }
-        Event::FlightEnded => {
-            flight.ended_at = Some(Instant::now());
-            tracing::info!("the flight is over");
-        }
-        Event::Info(s) => tracing::info!("{s}"),
-        Event::Warn(s) => tracing::warn!("{s}"),
-        Event::Accepted(r) => tracing::info!("PX4 accepted {r}"),
-        Event::Refused { reason, .. } => {
-            tracing::warn!("{reason}");
-            health.changes_refused += 1;
-            health.last_refusal = put_text(&reason);
-        }
-        Event::Estimate { .. } => {}
-    }
-    Ok(())
-}
-
 /// The answer to a ground station's vehicle command.
 fn vehicle_answer(request_id: u64, accepted: bool, reason: &str) -> ChangeResult {
     ChangeResult {
@@ -658,47 +667,6 @@ fn vehicle_answer(request_id: u64, accepted: bool, reason: &str) -> ChangeResult
         accepted: accepted as u32,
         reason: put_text(reason),
         ..Default::default()
-    }
-}
-
-pub(crate) fn link_status(
-    b: &Bridge,
-    c: &Counters,
-    shared: &Shared,
-    now: Duration,
-    seq: u64,
-) -> LinkStatus {
-    let px4 = b.px4;
-    LinkStatus {
-        timestamp_ns: now.as_nanos() as u64,
-        seq,
-        px4_system_id: px4.map_or(0, |p| p.system_id as u32),
-        px4_component_id: px4.map_or(0, |p| p.component_id as u32),
-        link_up: b.link_up as u32,
-        armed: px4.is_some_and(|p| p.armed) as u32,
-        custom_mode: px4.map_or(0, |p| p.custom_mode),
-        phase: b.phase as u32,
-        mavlink_version: px4.map_or(0, |p| match p.version {
-            MavlinkVersion::V1 => 1,
-            MavlinkVersion::V2 => 2,
-        }),
-        _pad: 0,
-        estimate_age_s: b
-            .last_estimate
-            .map_or(-1.0, |t| now.saturating_sub(t).as_secs_f64()),
-        setpoints_sent: b.counters.setpoints_sent,
-        setpoint_rate_hz: b.setpoint_rate_hz,
-        hover_thrust: b.hover,
-        frames_ok: c.frames_ok,
-        frames_bad_crc: c.bad_crc,
-        frames_unknown_id: c.unknown_id,
-        frames_foreign: b.counters.foreign,
-        frames_unsigned: c.unsigned,
-        frames_undecodable: shared.undecodable.load(Ordering::Relaxed) + b.counters.undecodable,
-        bytes_skipped: c.bytes_skipped,
-        frames_dropped: shared.dropped.load(Ordering::Relaxed),
-        commands_refused: b.counters.commands_refused,
-        last_refusal: put_text(&b.last_refusal),
     }
 }
 

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+#[path = "../../peer_test.rs"]
 mod common;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -307,7 +308,7 @@ fn a_stand_in_px4_is_flown_offboard_over_udp_and_a_short_link_loss_pauses_the_st
     // late by a few ms on a loaded machine: 0.994 s seen once in a full-suite run).
     let stream_s = r["mode_requests"][0]["stream_s"].as_f64().unwrap();
     assert!(
-        stream_s > mavlink_bridge::bridge::STREAM_BEFORE_OFFBOARD_S - 0.05,
+        stream_s > px4_link::bridge::STREAM_BEFORE_OFFBOARD_S - 0.05,
         "offboard asked after {stream_s} s of stream"
     );
     assert_eq!(r["arm_requests"][0]["mode"], 6 << 16, "armed in offboard");

@@ -4,7 +4,7 @@
 //! flight's trajectory as position setpoints, and the same judge as every other plant side
 //! scores PX4's tracking — a `PX4` row beside the thesis's laws.
 //!
-//! One thread runs the loop; the offboard link's frames come from the MAVLink bridge's
+//! One thread runs the loop; the offboard link's frames come from px4_link's
 //! receiving thread. Lockstep (the deployment's `mode = "lockstep"`, as Gazebo's
 //! mavlink_interface): after PX4's first actuator message, the plant advances one sensor
 //! period (plant steps at the plant rate) per HIL_ACTUATOR_CONTROLS and PX4's clock follows
@@ -18,7 +18,7 @@
 
 use std::hash::{DefaultHasher, Hasher};
 use std::io::{self, Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -29,25 +29,25 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use flight::judge::{FlightOutcome, Judge, Percentiles, Segment};
 use flight::scenario::Scenario;
-use flight::sim::PlantSide;
-use hil_bridge::SensorModel;
-use ipc::convert::state_to_msg;
 use mavlink::dialects::common::{
     MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
-use nalgebra::{Vector3, Vector4};
-use runtime::hil::{Hil, Px4Launch};
+use nalgebra::Vector3;
+use runtime::hil::Px4Launch;
 use shared_types::{LinkStatus, Process, Topic, VehicleState};
 
-use crate::bridge::{Bridge, Event, Phase, Request, Stream};
-use crate::frame::{self, Counters, Parser};
-use crate::hil::{Actuators, Sensors, Truth};
-use crate::node::{link_status, spawn_receiver, Doorbell, Shared};
-use crate::transport;
+use crate::hil::Actuators;
+use px4_link::bridge::{Bridge, Event, Request, Stream};
+use px4_link::frame::{self, Parser};
+use px4_link::receiver::{spawn_receiver, Doorbell, Incoming, Shared};
+use px4_link::transport;
 
 /// The simulator's MAVLink ids on the HIL link (Gazebo's mavlink_interface uses system 1,
 /// component 51 for its own messages; PX4 does not check them).
+mod server;
+pub use server::simulate;
+
 const SIM_SYSTEM: u8 = 1;
 const SIM_COMPONENT: u8 = 51;
 /// The environment variable naming PX4 SITL's binary (also read by `compare --px4`).
@@ -307,7 +307,7 @@ impl Client {
 struct Offboard {
     bridge: Bridge,
     tx: Arc<transport::Tx>,
-    incoming: std::sync::mpsc::Receiver<crate::node::Incoming>,
+    incoming: std::sync::mpsc::Receiver<Incoming>,
     shared: Arc<Shared>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -404,6 +404,102 @@ struct Flight {
 const SETTLE_HOLD_S: f64 = 2.0;
 const CLIMB_MAX_S: f64 = 30.0;
 
+/// One event of the offboard bridge at `now` (plant step `k`, the plant's `truth`).
+fn on_offboard_event(
+    e: Event,
+    o: &mut Offboard,
+    flight: &mut Option<Flight>,
+    sc: &Scenario,
+    k: u64,
+    now: Duration,
+    truth: &vehicle::State,
+) {
+    match e {
+        Event::Send(m) => o.send(&m),
+        Event::Estimate { state, .. } => {
+            if flight.is_none() {
+                let d = truth.p - state.p;
+                o.offset = Some(match o.offset {
+                    Some(off) => off + (d - off) * 0.1,
+                    None => d,
+                });
+            }
+        }
+        Event::FlightStarted => {
+            tracing::info!(
+                "PX4 armed in offboard at t = {:.2} s: climbing to the trajectory's start (PX4's local origin at {:?} m NED of home)",
+                now.as_secs_f64(),
+                o.offset.map(|v| [v.x, v.y, v.z])
+            );
+            // PX4's attitude target for the effort and chattering figures.
+            o.bridge.request(Request::Interval {
+                id: 83,
+                hz: sc.rates.attitude_hz.min(250) as f64,
+            });
+            *flight = Some(Flight {
+                armed_at_s: now.as_secs_f64(),
+                settled_since: None,
+                judge: None,
+                segment: Segment::initial(sc),
+                k0: k,
+                ended_at_s: None,
+                lost: false,
+            });
+        }
+        Event::HandedOver(why) => tracing::warn!("{why}"),
+        Event::FlightEnded => {
+            // PX4 disarmed (the bridge's own duration is a backstop only).
+            if let Some(f) = flight.as_mut() {
+                if f.ended_at_s.is_none() {
+                    f.ended_at_s = Some(now.as_secs_f64());
+                    tracing::warn!(
+                        "PX4 ended the flight at t = {:.2} s before its {} s were judged",
+                        now.as_secs_f64(),
+                        sc.duration_s
+                    );
+                }
+            }
+        }
+        Event::Info(s) => tracing::info!("{s}"),
+        Event::Warn(s) => tracing::warn!("{s}"),
+        Event::Accepted(r) => tracing::info!("PX4 accepted {r}"),
+        Event::Refused { reason, .. } => tracing::warn!("{reason}"),
+    }
+}
+
+impl Flight {
+    /// To the trajectory's start, and settle there: the judged part starts (plant step `k`)
+    /// once settled, or after [`CLIMB_MAX_S`] from where the vehicle is.
+    fn start_when_settled(&mut self, sc: &Scenario, truth: &vehicle::State, t_now: f64, k: u64) {
+        let r0 = sc.trajectory.sample(0.0);
+        let band = flight::metrics::ST_BAND * sc.trajectory.characteristic_length_m();
+        let near = (truth.p - r0.p).norm() < band && truth.v.norm() < band;
+        self.settled_since = if near {
+            self.settled_since.or(Some(t_now))
+        } else {
+            None
+        };
+        let settled = self
+            .settled_since
+            .is_some_and(|t| t_now - t >= SETTLE_HOLD_S);
+        let late = t_now - self.armed_at_s > CLIMB_MAX_S;
+        if settled || late {
+            if late && !settled {
+                tracing::warn!(
+                    "PX4 did not settle within {band:.2} m of the trajectory's start in {CLIMB_MAX_S} s: judged from where it is"
+                );
+            }
+            tracing::info!(
+                "at the trajectory's start at t = {t_now:.2} s ({:.1} s after arming): the judged {} s begin",
+                t_now - self.armed_at_s,
+                sc.duration_s
+            );
+            self.judge = Some(Judge::new(sc, None, truth.p));
+            self.k0 = k;
+        }
+    }
+}
+
 fn heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: 0,
@@ -412,680 +508,6 @@ fn heartbeat() -> MavMessage {
         base_mode: MavModeFlag::empty(),
         system_status: MavState::MAV_STATE_ACTIVE,
         mavlink_version: 3,
-    })
-}
-
-/// Run the simulator for `sc` until its flight is over (or a signal, or, without an
-/// offboard link, `duration_s` of simulated time after PX4's first actuator message).
-pub fn simulate(
-    sc: &Scenario,
-    hil: &Hil,
-    lockstep: bool,
-    mut ports: Option<Ports>,
-    px4_workdir: Option<&Path>,
-) -> Result<SimOutcome> {
-    let listener = TcpListener::bind(hil.listen).with_context(|| {
-        format!(
-            "binding PX4's simulator port {} (another simulator running?)",
-            hil.listen
-        )
-    })?;
-    listener.set_nonblocking(true)?;
-    tracing::info!(
-        "PX4's simulator: listening on tcp {} ({}, HIL_SENSOR {} Hz, HIL_GPS {} Hz)",
-        listener.local_addr()?,
-        if lockstep { "lockstep" } else { "real time" },
-        hil.sensor_hz,
-        hil.gps_hz
-    );
-    let _px4 = match (&hil.px4, px4_workdir) {
-        (Some(l), Some(w)) => Some(Px4Process::start(l, w)?),
-        (Some(l), None) => Some(Px4Process::start(
-            l,
-            &std::env::temp_dir().join(format!("quadstack-px4-{}", std::process::id())),
-        )?),
-        _ => None,
-    };
-
-    let mut side = PlantSide::new(sc);
-    // On the ground below the trajectory's start, rotors still.
-    {
-        let p = side.plant_mut();
-        let mut s = *p.state();
-        s.p.z = 0.0;
-        s.rotor = Vector4::zeros();
-        p.set_state(s);
-    }
-    let omega_max = sc.vehicle.rotor_speed_max_rad_s;
-    let plant_hz = sc.rates.plant_hz;
-    let substeps = hil.sensor_substeps(plant_hz).max(1);
-    let dt_sensor = Duration::from_secs_f64(1.0 / hil.sensor_hz);
-    let gps_every = (hil.sensor_hz / hil.gps_hz).round().max(1.0) as u64;
-    let state_every = (hil.sensor_hz / hil.state_hz).round().max(1.0) as u64;
-    let hb_every = hil.sensor_hz.round().max(1.0) as u64;
-    let monitor_every = (plant_hz as f64 / 50.0).round().max(1.0) as u64;
-    let att_every = (plant_hz / sc.rates.attitude_hz).max(1) as u64;
-    let mut imu = SensorModel::new(sc.sensors);
-    let mut sensors = Sensors::new(hil, sc.sensors.seed);
-    // PX4's boot (the vehicle at rest, nothing stepping) has noise of its own.
-    let boot_seed = sc.sensors.seed ^ 0xb007;
-    let mut boot_imu = SensorModel::new(hil_bridge::SensorConfig {
-        seed: boot_seed,
-        ..sc.sensors
-    });
-    let mut boot_sensors = Sensors::new(hil, boot_seed);
-    let mut boot_us: u64 = 0;
-    let dt_sensor_us = (1e6 / hil.sensor_hz).round() as u64;
-    let hover_n = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
-    let mut offboard = match &hil.offboard {
-        // The bridge's own end is a backstop: the flight's end is the judged part's.
-        Some(cfg) => Some(Offboard::open(
-            cfg,
-            hover_n,
-            sc.duration_s + CLIMB_MAX_S + LANDING_S,
-        )?),
-        None => None,
-    };
-
-    let mut counters = SimCounters::default();
-    let mut last_refusal = String::new();
-    let mut drop_after: Option<String> = None;
-    let mut raw = MAVLinkV2MessageRaw::new();
-    let mut buf = vec![0u8; 64 * 1024];
-    let mut events: Vec<ClientEvent> = Vec::with_capacity(16);
-    // Lockstep: one sensor period per actuator message. Messages that came together (a client
-    // answering sensors queued while it booted) are flown one per step, never merged, so what
-    // is simulated does not depend on how the socket delivered them.
-    let mut queued: std::collections::VecDeque<Actuators> =
-        std::collections::VecDeque::with_capacity(16);
-    let mut client: Option<Client> = None;
-    let mut cmd: Option<Actuators> = None;
-    let mut k: u64 = 0; // plant steps so far
-    let mut n_sensor: u64 = 0;
-    let mut wall0 = Instant::now();
-    let mut next_due = Instant::now();
-    let mut waiting_since = Instant::now();
-    let mut flight: Option<Flight> = None;
-    let mut first_actuator_s: Option<f64> = None;
-    let mut stepped_wall = Duration::ZERO;
-    let mut jitter: Vec<f64> = Vec::with_capacity(1 << 16);
-    let mut periods: Vec<f64> = Vec::with_capacity(1 << 16);
-    let mut last_send: Option<Instant> = None;
-    let mut completed = false;
-    let t_dt = 1.0 / plant_hz as f64;
-    // What PX4 was sent once the plant steps (lockstep: a function of the scenario and PX4's
-    // answers alone), time stamps aside.
-    let mut digest = DefaultHasher::new();
-    let mut digested: u64 = 0;
-
-    'run: loop {
-        if ipc::stop_requested() {
-            tracing::info!("stopped by signal");
-            break;
-        }
-        let now_sim = k as f64 * t_dt;
-        // A PX4 to serve.
-        if client.is_none() {
-            match listener.accept() {
-                Ok((s, peer)) => {
-                    counters.connections += 1;
-                    tracing::info!("PX4 connected from {peer}");
-                    match Client::new(s, peer) {
-                        Ok(c) => {
-                            client = Some(c);
-                            next_due = Instant::now();
-                        }
-                        Err(e) => tracing::warn!("{peer}: {e}"),
-                    }
-                }
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-                    if waiting_since.elapsed().as_secs_f64() > hil.connect_timeout_s {
-                        anyhow::bail!(
-                            "no PX4 connected to tcp {} within {} s",
-                            hil.listen,
-                            hil.connect_timeout_s
-                        );
-                    }
-                    if lockstep || k == 0 {
-                        // Nothing to simulate for: time stands still until PX4 is there.
-                        let _ = ipc::poll_fds(&[listener.as_raw_fd()], Duration::from_millis(50));
-                        continue 'run;
-                    }
-                }
-                Err(e) => return Err(e).context("accepting PX4's connection"),
-            }
-        } else {
-            // One PX4 at a time: another is refused with a reason in the log.
-            match listener.accept() {
-                Ok((s, peer)) => {
-                    counters.second_clients_refused += 1;
-                    last_refusal = format!(
-                        "a second client from {peer} refused: PX4 from {} is being served",
-                        client.as_ref().map_or("?".into(), |c| c.peer.to_string())
-                    );
-                    tracing::warn!("{last_refusal}");
-                    let _ = s.shutdown(std::net::Shutdown::Both);
-                }
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-                Err(e) => tracing::warn!("accept: {e}"),
-            }
-        }
-
-        // The actuator command for this step: lockstep waits for it, real time takes what
-        // came by the step's deadline.
-        if let Some(c) = client.as_mut() {
-            events.clear();
-            if lockstep && c.stepping && !queued.is_empty() {
-                // This step's command came with an earlier one.
-            } else if lockstep && c.stepping {
-                let t0 = Instant::now();
-                loop {
-                    let left =
-                        Duration::from_secs_f64(hil.client_timeout_s).saturating_sub(t0.elapsed());
-                    if left.is_zero() {
-                        events.push(ClientEvent::Gone(format!(
-                            "no actuator message from {} for {} s",
-                            c.peer, hil.client_timeout_s
-                        )));
-                        break;
-                    }
-                    if ipc::stop_requested() {
-                        break 'run;
-                    }
-                    c.read(
-                        left.min(Duration::from_millis(100)),
-                        &mut buf,
-                        &mut counters,
-                        &mut last_refusal,
-                        &mut events,
-                    );
-                    if events.iter().any(|e| matches!(e, ClientEvent::Gone(_)))
-                        || events
-                            .iter()
-                            .any(|e| matches!(e, ClientEvent::Actuators(_)))
-                    {
-                        break;
-                    }
-                }
-            } else {
-                next_due += dt_sensor;
-                loop {
-                    let left = next_due.saturating_duration_since(Instant::now());
-                    c.read(
-                        left,
-                        &mut buf,
-                        &mut counters,
-                        &mut last_refusal,
-                        &mut events,
-                    );
-                    if left.is_zero() || events.iter().any(|e| matches!(e, ClientEvent::Gone(_))) {
-                        break;
-                    }
-                }
-                if !lockstep {
-                    let late = Instant::now().saturating_duration_since(next_due);
-                    jitter.push(late.as_secs_f64() * 1e6);
-                    if late > 10 * dt_sensor {
-                        // A pause (the machine, a debugger): the schedule restarts from now.
-                        next_due = Instant::now();
-                    }
-                }
-                // Silent since connecting: not PX4, or a PX4 that is stuck.
-                let silent = c
-                    .last_frame
-                    .unwrap_or(c.connected_at)
-                    .elapsed()
-                    .as_secs_f64();
-                if silent > hil.client_timeout_s {
-                    events.push(ClientEvent::Gone(format!(
-                        "{} sent nothing for {} s",
-                        c.peer, hil.client_timeout_s
-                    )));
-                }
-            }
-            let mut gone = None;
-            let mut fresh = false;
-            for e in events.drain(..) {
-                match e {
-                    ClientEvent::Actuators(a) => {
-                        if !c.stepping {
-                            c.stepping = true;
-                            if first_actuator_s.is_none() {
-                                first_actuator_s = Some(now_sim);
-                                wall0 = Instant::now();
-                            }
-                            tracing::info!(
-                                "first actuator message at t = {now_sim:.3} s{}",
-                                if lockstep {
-                                    ": lockstep from now on"
-                                } else {
-                                    ""
-                                }
-                            );
-                        }
-                        if lockstep {
-                            if queued.len() < queued.capacity() {
-                                queued.push_back(a);
-                            }
-                        } else {
-                            cmd = Some(a);
-                            fresh = true;
-                        }
-                    }
-                    ClientEvent::Gone(why) => gone = Some(why),
-                }
-            }
-            if lockstep {
-                if let Some(a) = queued.pop_front() {
-                    cmd = Some(a);
-                    fresh = true;
-                }
-            }
-            // Actuator messages that came before the peer hung up are flown first (in
-            // lockstep, whether the close is seen in the same read or the next must not
-            // change what is simulated); the drop follows the step.
-            if fresh && gone.is_some() {
-                drop_after = gone.take();
-            }
-            if let Some(why) = gone {
-                counters.clients_dropped += 1;
-                last_refusal = format!("PX4 link dropped at t = {now_sim:.2} s: {why}");
-                tracing::warn!(
-                    "PX4 link dropped at t = {now_sim:.2} s: {why}; the rotors stop, the next connection is served ({} frames, {} with a bad checksum, {} bytes skipped)",
-                    c.parser.counters.frames_ok,
-                    c.parser.counters.bad_crc,
-                    c.parser.counters.bytes_skipped
-                );
-                client = None;
-                last_send = None;
-                cmd = None;
-                queued.clear();
-                waiting_since = Instant::now();
-                continue 'run;
-            }
-        } else {
-            // Real time without a PX4: the plant goes on (rotors stopped) on the wall clock.
-            next_due += dt_sensor;
-            std::thread::sleep(next_due.saturating_duration_since(Instant::now()));
-        }
-
-        // One sensor period of plant steps with the command held — except while PX4 boots:
-        // until its first actuator message the vehicle rests on the ground with its rotors
-        // stopped, where nothing changes, so the plant (and its noise and gusts) stands still
-        // and only PX4's clock advances. What follows is then the same whenever PX4 got
-        // there.
-        let booting = first_actuator_s.is_none() && cmd.is_none() && side.plant().on_ground();
-        let rotor_cmd = cmd.map_or(Vector4::zeros(), |a| {
-            a.rotor_commands(hil.rotor_idle_rad_s, omega_max)
-        });
-        let step_t0 = Instant::now();
-        if booting {
-            boot_us += dt_sensor_us;
-        }
-        for _ in 0..if booting { 0 } else { substeps } {
-            let p = side.step_rotors(k, &rotor_cmd);
-            k += 1;
-            if let Some((f, judge)) = flight
-                .as_mut()
-                .filter(|f| f.ended_at_s.is_none())
-                .and_then(|f| f.judge.take().map(|j| (f, j)))
-            {
-                let mut judge = judge;
-                let kf = k - 1 - f.k0;
-                let (thrust, _) = side.plant().rotor_wrench();
-                let rates = offboard.as_ref().map_or(Vector3::zeros(), |o| o.rates_sp);
-                if kf.is_multiple_of(att_every) {
-                    judge.record_command(kf, thrust, &rates);
-                }
-                let alive = f.lost || judge.step(kf, &p, thrust, &rates);
-                f.judge = Some(judge);
-                if !alive {
-                    f.lost = true;
-                    tracing::warn!(
-                        "the judge scores the flight lost at t = {:.2} s (error beyond {} m or a crash)",
-                        kf as f64 * t_dt,
-                        flight::judge::DIVERGED_M
-                    );
-                }
-            }
-            if let Some(p) = ports.as_mut() {
-                if k.is_multiple_of(monitor_every) {
-                    let x = side.truth();
-                    let _ = p
-                        .monitor
-                        .send(state_to_msg(&x, (k as f64 * t_dt * 1e9) as u64, k));
-                }
-            }
-        }
-        counters.steps = k;
-        n_sensor += 1;
-        let t_us = boot_us + (k as f64 * t_dt * 1e6).round() as u64;
-        let now = Duration::from_micros(t_us);
-
-        // What PX4 senses at the new instant.
-        if let Some(c) = client.as_mut() {
-            let (imu, sensors) = if booting {
-                (&mut boot_imu, &mut boot_sensors)
-            } else {
-                (&mut imu, &mut sensors)
-            };
-            let s = imu.sample(k as f64 * t_dt, side.plant());
-            let plant = side.plant();
-            let st = plant.state();
-            let truth = Truth {
-                p: st.p,
-                v: st.v,
-                q: st.q,
-                w: st.w,
-                accel: s.accel,
-                gyro: s.gyro,
-                specific_force: plant.specific_force_body(),
-                airspeed: (st.v - side.wind()).norm(),
-            };
-            if lockstep && !booting {
-                let at = Instant::now();
-                if let Some(l) = last_send.replace(at) {
-                    periods.push((at - l).as_secs_f64() * 1e6);
-                }
-            }
-            let mut d = (!booting).then_some(&mut digest);
-            let mut r = c.send(&mut raw, &sensors.sensor(t_us, &truth), d.as_deref_mut());
-            counters.sensors_sent += 1;
-            if !booting {
-                digested += 1;
-            }
-            if r.is_ok() && n_sensor.is_multiple_of(gps_every) {
-                r = c.send(&mut raw, &sensors.gps(t_us, &truth), d.as_deref_mut());
-                counters.gps_sent += 1;
-            }
-            if r.is_ok() && n_sensor.is_multiple_of(state_every) {
-                r = c.send(&mut raw, &sensors.state(t_us, &truth), d);
-            }
-            if r.is_ok() && n_sensor.is_multiple_of(hb_every) {
-                r = c.send(&mut raw, &heartbeat(), None);
-            }
-            // A peer that hung up with actuator messages still queued: they are flown (and
-            // their sensors digested, the writes failing or not) before the drop.
-            let peer_gone = drop_after.is_some();
-            if peer_gone && !queued.is_empty() {
-                // Not yet: the queue drains first.
-            } else if let Some(why) = drop_after.take() {
-                counters.clients_dropped += 1;
-                last_refusal = format!("PX4 link dropped at t = {:.2} s: {why}", now.as_secs_f64());
-                tracing::warn!(
-                    "PX4 link dropped at t = {:.2} s: {why}; the rotors stop, the next connection is served",
-                    now.as_secs_f64()
-                );
-                client = None;
-                last_send = None;
-                cmd = None;
-                queued.clear();
-                waiting_since = Instant::now();
-            } else if let (Err(e), false) = (r, peer_gone) {
-                counters.clients_dropped += 1;
-                tracing::warn!(
-                    "PX4 link dropped at t = {:.2} s: sending: {e}",
-                    now.as_secs_f64()
-                );
-                client = None;
-                last_send = None;
-                cmd = None;
-                queued.clear();
-                waiting_since = Instant::now();
-            }
-        }
-        if first_actuator_s.is_some() {
-            stepped_wall += step_t0.elapsed();
-        }
-
-        // The offboard link, on simulated time (PX4's clock in lockstep).
-        if let Some(o) = offboard.as_mut() {
-            while let Ok(m) = o.incoming.try_recv() {
-                if let MavMessage::ATTITUDE_TARGET(a) = &m.msg {
-                    o.rates_sp = Vector3::new(
-                        a.body_roll_rate as f64,
-                        a.body_pitch_rate as f64,
-                        a.body_yaw_rate as f64,
-                    );
-                }
-                o.bridge.on_message(
-                    now,
-                    m.system_id,
-                    m.component_id,
-                    m.version,
-                    &m.msg,
-                    &mut o.events,
-                );
-            }
-            let truth = side.truth();
-            if o.bridge.phase != Phase::Flying && o.bridge.phase != Phase::Ended {
-                o.bridge.hold = truth.p - o.offset.unwrap_or(Vector3::zeros());
-                o.bridge.hold.z = o.bridge.hold.z.min(0.0);
-            }
-            o.bridge.tick(now, &mut o.events);
-            let mut events = std::mem::take(&mut o.events);
-            for e in events.drain(..) {
-                match e {
-                    Event::Send(m) => o.send(&m),
-                    Event::Estimate { state, .. } => {
-                        if flight.is_none() {
-                            let d = truth.p - state.p;
-                            o.offset = Some(match o.offset {
-                                Some(off) => off + (d - off) * 0.1,
-                                None => d,
-                            });
-                        }
-                    }
-                    Event::FlightStarted => {
-                        tracing::info!(
-                            "PX4 armed in offboard at t = {:.2} s: climbing to the trajectory's start (PX4's local origin at {:?} m NED of home)",
-                            now.as_secs_f64(),
-                            o.offset.map(|v| [v.x, v.y, v.z])
-                        );
-                        // PX4's attitude target for the effort and chattering figures.
-                        o.bridge.request(Request::Interval {
-                            id: 83,
-                            hz: sc.rates.attitude_hz.min(250) as f64,
-                        });
-                        flight = Some(Flight {
-                            armed_at_s: now.as_secs_f64(),
-                            settled_since: None,
-                            judge: None,
-                            segment: Segment::initial(sc),
-                            k0: k,
-                            ended_at_s: None,
-                            lost: false,
-                        });
-                    }
-                    Event::HandedOver(why) => tracing::warn!("{why}"),
-                    Event::FlightEnded => {
-                        // PX4 disarmed (the bridge's own duration is a backstop only).
-                        if let Some(f) = flight.as_mut() {
-                            if f.ended_at_s.is_none() {
-                                f.ended_at_s = Some(now.as_secs_f64());
-                                tracing::warn!(
-                                    "PX4 ended the flight at t = {:.2} s before its {} s were judged",
-                                    now.as_secs_f64(),
-                                    sc.duration_s
-                                );
-                            }
-                        }
-                    }
-                    Event::Info(s) => tracing::info!("{s}"),
-                    Event::Warn(s) => tracing::warn!("{s}"),
-                    Event::Accepted(r) => tracing::info!("PX4 accepted {r}"),
-                    Event::Refused { reason, .. } => tracing::warn!("{reason}"),
-                }
-            }
-            o.events = events;
-            if let Some(f) = flight.as_mut().filter(|f| f.ended_at_s.is_none()) {
-                let t_now = now.as_secs_f64();
-                if f.judge.is_none() {
-                    // To the trajectory's start, and settle there.
-                    let r0 = sc.trajectory.sample(0.0);
-                    let band = flight::metrics::ST_BAND * sc.trajectory.characteristic_length_m();
-                    let near = (truth.p - r0.p).norm() < band && truth.v.norm() < band;
-                    f.settled_since = if near {
-                        f.settled_since.or(Some(t_now))
-                    } else {
-                        None
-                    };
-                    let settled = f.settled_since.is_some_and(|t| t_now - t >= SETTLE_HOLD_S);
-                    let late = t_now - f.armed_at_s > CLIMB_MAX_S;
-                    if settled || late {
-                        if late && !settled {
-                            tracing::warn!(
-                                "PX4 did not settle within {band:.2} m of the trajectory's start in {CLIMB_MAX_S} s: judged from where it is"
-                            );
-                        }
-                        tracing::info!(
-                            "at the trajectory's start at t = {t_now:.2} s ({:.1} s after arming): the judged {} s begin",
-                            t_now - f.armed_at_s,
-                            sc.duration_s
-                        );
-                        f.judge = Some(Judge::new(sc, None, truth.p));
-                        f.k0 = k;
-                    }
-                }
-                let r = if f.judge.is_some() {
-                    let t = (k - f.k0) as f64 * t_dt;
-                    if t >= sc.duration_s {
-                        f.ended_at_s = Some(t_now);
-                        completed = !f.lost;
-                        o.bridge.request(Request::Land);
-                        tracing::info!(
-                            "the flight's {} s are over: PX4 is asked to land",
-                            sc.duration_s
-                        );
-                    }
-                    f.segment.sample(t)
-                } else {
-                    sc.trajectory.sample(0.0)
-                };
-                let off = o.offset.unwrap_or(Vector3::zeros());
-                let (v, a) = if f.judge.is_some() {
-                    (r.v, r.a)
-                } else {
-                    (Vector3::zeros(), Vector3::zeros())
-                };
-                if f.ended_at_s.is_none() {
-                    if let Some(m) = o.bridge.on_position(now, &(r.p - off), &v, &a) {
-                        o.send(&m);
-                    }
-                }
-            }
-            if let Some(p) = ports.as_mut() {
-                if o.last_status
-                    .is_none_or(|t| now.saturating_sub(t) >= Duration::from_millis(100))
-                {
-                    o.last_status = Some(now);
-                    o.status_seq += 1;
-                    let c: Counters = *o.shared.counters.lock().unwrap_or_else(|e| e.into_inner());
-                    let _ = p
-                        .link
-                        .send(link_status(&o.bridge, &c, &o.shared, now, o.status_seq));
-                }
-            }
-            // Landed and disarmed after the end, or PX4 never landing: the run is over.
-            if let Some(end) = flight.as_ref().and_then(|f| f.ended_at_s) {
-                let disarmed = o.bridge.px4.is_some_and(|p| !p.armed);
-                if disarmed || now.as_secs_f64() - end > LANDING_S {
-                    break 'run;
-                }
-            }
-            if o.bridge.phase == Phase::Ended && flight.is_none() {
-                break 'run;
-            }
-        } else if let Some(t1) = first_actuator_s {
-            if now.as_secs_f64() - t1 >= sc.duration_s {
-                completed = true;
-                break 'run;
-            }
-        }
-
-        if let Some(p) = ports.as_mut() {
-            p.health.rejected = counters.actuators_refused;
-            if !last_refusal.is_empty() {
-                p.health.last_refusal = shared_types::put_text(&last_refusal);
-                last_refusal.clear();
-            }
-            p.health.stats.tick();
-            p.health.maybe_publish()?;
-        }
-    }
-
-    if let Some(p) = ports.as_mut() {
-        let _ = p.health.publish_final();
-    }
-    let wall = wall0.elapsed().as_secs_f64();
-    let speed = if wall > 0.0 && first_actuator_s.is_some() {
-        (k as f64 * t_dt - first_actuator_s.unwrap_or(0.0)) / wall
-    } else {
-        0.0
-    };
-    tracing::info!(
-        "simulated {:.2} s ({} plant steps, {:.2}× real time since PX4's first actuator message; the plant's own share {:.1} µs per sensor period); HIL: {} connection(s), {} HIL_SENSOR, {} HIL_GPS, {} actuator messages flown, {} refused, {} second client(s) refused, {} dropped",
-        k as f64 * t_dt,
-        k,
-        speed,
-        if n_sensor > 0 { stepped_wall.as_secs_f64() * 1e6 / n_sensor as f64 } else { 0.0 },
-        counters.connections,
-        counters.sensors_sent,
-        counters.gps_sent,
-        counters.actuators_ok,
-        counters.actuators_refused,
-        counters.second_clients_refused,
-        counters.clients_dropped
-    );
-    tracing::info!(
-        "sensor stream digest {:016x} over {digested} HIL_SENSOR since the plant first stepped",
-        digest.finish()
-    );
-    let sensor_jitter_us = if lockstep {
-        None
-    } else {
-        Percentiles::of(&mut jitter)
-    };
-    if let Some(j) = &sensor_jitter_us {
-        tracing::info!(
-            "HIL_SENSOR lateness against its schedule: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
-            j.p50,
-            j.p99,
-            j.max
-        );
-    }
-    let outcome = flight.and_then(|f| f.judge.map(|j| (j, f.lost))).map(|(judge, lost)| {
-        let (result, _) = judge.finish();
-        let m = &result.metrics;
-        tracing::info!(
-            "PX4's flight, judged: MAE x/y/z {:.3}/{:.3}/{:.3} m, IAE {:.2}/{:.2}/{:.2} m s, max {:.3}/{:.3}/{:.3} m, rate-setpoint chatter {:.3} rad/s{}",
-            m.x.mae, m.y.mae, m.z.mae, m.x.iae, m.y.iae, m.z.iae, m.x.max, m.y.max, m.z.max,
-            result.effort.chatter_rad_s,
-            if lost { ", LOST" } else { "" }
-        );
-        FlightOutcome {
-            result,
-            completed: completed && !lost,
-            wall_s: wall,
-            realtime_factor: speed,
-            end_to_end_us: None,
-            faults: None,
-        }
-    });
-    let lockstep_period_us = Percentiles::of(&mut periods);
-    if let Some(p) = &lockstep_period_us {
-        tracing::info!(
-            "lockstep period (HIL_SENSOR to HIL_SENSOR, wall): p50 {:.0} µs, p99 {:.0} µs",
-            p.p50,
-            p.p99
-        );
-    }
-    Ok(SimOutcome {
-        outcome,
-        speed,
-        sensor_jitter_us,
-        lockstep_period_us,
-        counters,
     })
 }
 

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+#[path = "../../peer_test.rs"]
 mod common;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());

@@ -18,8 +18,8 @@ use clap::Parser;
 use ipc::Received;
 use mavlink::dialects::common::*;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MavlinkVersion};
-use mavlink_bridge::bridge::{Bridge, Phase};
-use mavlink_bridge::frame::{self, Parser as FrameParser};
+use px4_link::bridge::{Bridge, Phase};
+use px4_link::frame::{self, Parser as FrameParser};
 use runtime::deployment::{AtEnd, EstimateSource, Mavlink, MavlinkAddress};
 use shared_types::{RateThrustSetpoint, Topic};
 use vehicle::stats::Percentiles;
@@ -160,7 +160,7 @@ fn latency(n: usize, through_bridge: bool) -> Result<Vec<f64>> {
     let t0 = Instant::now();
     let sink = UdpSocket::bind("127.0.0.1:0")?;
     let addr = MavlinkAddress::UdpOut(sink.local_addr()?);
-    let (_rx, tx) = mavlink_bridge::transport::open(&addr)?;
+    let (_rx, tx) = px4_link::transport::open(&addr)?;
     let mut bridge = Bridge::new(cfg()?, 15.0, Duration::from_secs(3600));
     // PX4 heard, armed, offboard: flying, so setpoints go out.
     let mut ev = vec![];

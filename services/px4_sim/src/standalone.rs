@@ -1,0 +1,127 @@
+//! `px4_sim` on its own (no deployment, no iceoryx2):
+//!
+//!   px4_sim --scenario configs/scenarios/hover.toml [--listen 0.0.0.0:4560] [--realtime]
+//!           [--offboard udpin:0.0.0.0:14540] [--px4 PATH/px4] [--result FILE]
+//!   px4_sim --matrix hover:calm --vehicle configs/vehicles/iris.toml ...   (compare's cells)
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use flight::scenario::{Condition, Scenario};
+use runtime::deployment::{AtEnd, MavlinkAddress};
+use runtime::hil::{Hil, Px4Launch, PX4_HIL_AIRFRAME};
+
+/// The simulator on its own (no deployment, no iceoryx2).
+#[derive(Parser, Debug)]
+#[command(
+    name = "px4_sim",
+    about = "the built-in plant as PX4's simulator (TCP 4560)"
+)]
+struct Standalone {
+    /// A scenario file (vehicle, trajectory, wind, duration, sensors).
+    #[arg(long, conflicts_with = "matrix")]
+    scenario: Option<PathBuf>,
+    /// A cell of compare's matrix, TRAJECTORY:CONDITION (hover:calm, circular:wind, ...).
+    #[arg(long, requires = "vehicle")]
+    matrix: Option<String>,
+    /// The vehicle of a --matrix cell: iris, x500, thesis, or a vehicle TOML file.
+    #[arg(long)]
+    vehicle: Option<String>,
+    /// Where PX4 connects.
+    #[arg(long, default_value = "0.0.0.0:4560")]
+    listen: std::net::SocketAddr,
+    /// Step on the wall clock instead of in lockstep with PX4.
+    #[arg(long)]
+    realtime: bool,
+    /// PX4's offboard link, to fly the scenario's trajectory with position setpoints
+    /// (PX4 SITL: udpin:0.0.0.0:14540).
+    #[arg(long)]
+    offboard: Option<String>,
+    /// Start PX4 SITL from this binary (airframe --airframe).
+    #[arg(long)]
+    px4: Option<PathBuf>,
+    #[arg(long, default_value_t = PX4_HIL_AIRFRAME)]
+    airframe: u32,
+    /// PX4's working directory (fresh each run).
+    #[arg(long)]
+    px4_workdir: Option<PathBuf>,
+    /// HIL_SENSOR rate [Hz].
+    #[arg(long)]
+    sensor_hz: Option<f64>,
+    /// Give up when PX4 has not connected (or, after connecting, sends nothing) for this long [s].
+    #[arg(long)]
+    timeout_s: Option<f64>,
+    /// Write the flight outcome (compare's format) here.
+    #[arg(long)]
+    result: Option<PathBuf>,
+}
+
+/// The simulator on its own, from the command line's arguments (logging and signals set up).
+pub fn main() -> Result<()> {
+    runtime::init_logging("px4_sim");
+    ipc::install_signal_handlers()?;
+    fly(&Standalone::parse())
+}
+
+fn fly(a: &Standalone) -> Result<()> {
+    let sc = match (&a.scenario, &a.matrix) {
+        (Some(p), _) => Scenario::load(p)?,
+        (None, Some(m)) => {
+            let (traj, cond) = m
+                .split_once(':')
+                .with_context(|| format!("--matrix `{m}`: expected TRAJECTORY:CONDITION"))?;
+            let condition = match cond {
+                "calm" => Condition::Calm,
+                "wind" => Condition::Wind,
+                "mass-step" => Condition::MassStep,
+                other => anyhow::bail!(
+                    "--matrix `{m}`: unknown condition `{other}` (calm, wind, mass-step)"
+                ),
+            };
+            let name = a.vehicle.as_ref().context("--matrix needs --vehicle")?;
+            let v = flight::config::load_vehicle(name)?;
+            let gains = position_control::gains::GainSet::defaults();
+            Scenario::for_matrix(&v, &gains, position_control::LawKind::Pid, traj, condition)
+                .with_context(|| format!("--matrix `{m}`: unknown trajectory `{traj}`"))?
+        }
+        (None, None) => anyhow::bail!("give --scenario FILE or --matrix TRAJECTORY:CONDITION"),
+    };
+    let mut hil = Hil::new(&sc);
+    hil.listen = a.listen;
+    if let Some(hz) = a.sensor_hz {
+        let n = sc.rates.plant_hz as f64 / hz;
+        if !(hz.is_finite() && hz > 0.0 && (n - n.round()).abs() < 1e-9) {
+            anyhow::bail!(
+                "--sensor-hz {hz}: must divide the plant rate {} Hz",
+                sc.rates.plant_hz
+            );
+        }
+        hil.sensor_hz = hz;
+    }
+    if let Some(t) = a.timeout_s {
+        if !(t.is_finite() && t > 0.0) {
+            anyhow::bail!("--timeout-s {t}: must be a positive number of seconds");
+        }
+        hil.client_timeout_s = t;
+        hil.connect_timeout_s = t.max(hil.connect_timeout_s.min(t * 10.0));
+    }
+    if let Some(o) = &a.offboard {
+        let addr = MavlinkAddress::parse(o).map_err(|e| anyhow::anyhow!("--offboard: {e}"))?;
+        hil.offboard = Some(Hil::offboard_link(addr, 50.0, AtEnd::Land));
+    }
+    if let Some(p) = &a.px4 {
+        if !p.is_file() {
+            anyhow::bail!("--px4 {}: no such file", p.display());
+        }
+        hil.px4 = Some(Px4Launch {
+            binary: p.clone(),
+            airframe: a.airframe,
+        });
+    }
+    let out = crate::sim::simulate(&sc, &hil, !a.realtime, None, a.px4_workdir.as_deref())?;
+    if a.result.is_some() && out.outcome.is_none() {
+        anyhow::bail!("no flight was flown (PX4 never armed in offboard): no result to write");
+    }
+    crate::sim::write_result(a.result.as_deref(), out.outcome.as_ref())
+}
