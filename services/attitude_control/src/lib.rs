@@ -18,10 +18,10 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use flight::failsafe::{AttitudeFailsafe, Mode as Failsafe};
 use flight::faults::Stamped;
-use flight::port::{Gate, Passed, StateGate};
-use flight::sim::{initial_setpoint, AttitudeSide};
+use flight::port::{Gate, Ordered, Passed, StateGate};
+use flight::sim::{initial_setpoint, AttitudeSide, Schedule};
 use ipc::convert::{msg_to_sp, msg_to_state};
-use ipc::Received;
+use ipc::{Bus, Inbox, Outbox, Received};
 use runtime::deployment::{Deployment, Mode};
 use shared_types::{
     put_text, ActuatorCommand, Process, RateThrustSetpoint, ThrustVectorSetpoint, Topic,
@@ -30,6 +30,7 @@ use shared_types::{
 
 use runtime::inject::ProcessFaults;
 use runtime::{period_us, Args, HealthReporter, Waited, LOOK_AFTER, PATIENCE, STALL};
+use vehicle::ThrustVectorSp;
 
 /// The attitude loop's own clock: the steps at which it runs when no state comes.
 ///
@@ -143,109 +144,176 @@ impl OwnClock {
 }
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = runtime::bus(args, Process::AttitudeControl)?;
-    let mut rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
-    let mut act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
-    let mut sp_in = bus
-        .inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?
-        .with_spin(runtime::spin(d));
-    let mut state_in = bus
-        .inbox::<VehicleState>(Topic::State)?
-        .with_spin(runtime::spin(d))
-        .with_due_poll(runtime::due_poll(d));
-    let sc = &d.scenario;
-    let mut side = AttitudeSide::new(sc);
-    let sched = side.schedule;
-    let mut sp = initial_setpoint(sc);
-    let hover = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
-    let mut failsafe = AttitudeFailsafe::new(
-        sched.n_pos,
-        sched.n_att,
-        sched.dt,
-        hover,
-        sc.vehicle.max_thrust_n(),
-    )
-    .with_grace(runtime::grace_steps(d))
-    .with_limits(sc.limits);
-    // The same injectors and checks the in-process flight puts at these ports.
-    let mut state_gate = StateGate::state(&sc.faults, Topic::State, sched.dt);
-    let mut sp_gate = Gate::setpoint(&sc.faults, sched.dt);
-    let mut inject = ProcessFaults::new(d, Process::AttitudeControl, args.restarts);
-    let mut health = HealthReporter::new(
-        &bus,
-        Process::AttitudeControl,
-        d.mode,
-        2.0 * period_us(d, sched.n_att),
-    )?;
-    let mut due = runtime::Due::every(sched.n_att);
-    // Lockstep: wait for each position step's setpoint while position control answers; after
-    // it did not (gone, or stalled past PATIENCE) take what comes without waiting until it
-    // answers again.
-    let mut waiting = d.mode == Mode::Lockstep;
-    let mut chain = runtime::Chain::new(d, args, Process::AttitudeControl);
-    // The last good state (a refused one is not flown on).
-    let mut x = vehicle::State::at_rest(nalgebra::Vector3::from(sc.trajectory.sample(0.0).p));
-    let mut clock = OwnClock::new(d, sched.n_att, sched.dt_ns);
-    loop {
-        // The step to run: a state's, or one of the own clock's when no state came.
-        let (k, ts, on_clock) = match state_in.wait_next(clock.wait())? {
-            Received::Message(m) => {
-                inject.at(m.seq);
-                let got = state_gate.pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(&m)));
-                // A clock that ran past this state's step counts it at its own last step.
-                let at = m.seq.max(clock.last_k.unwrap_or(0));
-                match got {
-                    Passed::Taken(s) => {
-                        failsafe.good_state(at);
-                        x = s.value;
-                        if clock.clocked && chain.broken().is_none() {
-                            // Lockstep: a good state from a chain that is whole again
-                            // (every process live and running: not the late state of
-                            // one still stopped) — off the own clock at once. Left on
-                            // it, its steps, paced on the wall clock, run ahead of the
-                            // plant that now waits for them, and every state comes for
-                            // a step already run.
-                            clock.clocked = false;
-                            tracing::info!(
-                                    "state {}: the chain answers again; the attitude loop off its own clock",
-                                    s.seq
-                                );
-                        }
+    let mut att = AttitudeProcess::open(d, args)?;
+    while let Some((k, ts, on_clock)) = att.next_step()? {
+        if !att.take_setpoint(k, on_clock)? {
+            break;
+        }
+        att.fly(k, ts)?;
+    }
+    att.health.publish_final()?;
+    Ok(())
+}
+
+/// The attitude process between its set-up and its end: the topics, the inner loop, its
+/// failsafe and the gates at its two inputs, the own clock.
+struct AttitudeProcess<'d> {
+    d: &'d Deployment,
+    rate_out: Outbox<RateThrustSetpoint>,
+    act_out: Outbox<ActuatorCommand>,
+    sp_in: Inbox<ThrustVectorSetpoint>,
+    state_in: Inbox<VehicleState>,
+    side: AttitudeSide,
+    sched: Schedule,
+    sp: ThrustVectorSp,
+    failsafe: AttitudeFailsafe,
+    /// The same injectors and checks the in-process flight puts at these ports.
+    state_gate: StateGate,
+    sp_gate: Gate<ThrustVectorSp, Ordered<ThrustVectorSp>>,
+    inject: ProcessFaults,
+    health: HealthReporter,
+    due: runtime::Due,
+    /// Lockstep: wait for each position step's setpoint while position control answers;
+    /// after it did not (gone, or stalled past PATIENCE) take what comes without waiting
+    /// until it answers again.
+    waiting: bool,
+    chain: runtime::Chain,
+    /// The last good state (a refused one is not flown on).
+    x: vehicle::State,
+    clock: OwnClock,
+    /// Last: the ports above close before their node.
+    _bus: Bus,
+}
+
+impl<'d> AttitudeProcess<'d> {
+    fn open(d: &'d Deployment, args: &Args) -> Result<Self> {
+        let bus = runtime::bus(args, Process::AttitudeControl)?;
+        let rate_out = bus.outbox::<RateThrustSetpoint>(Topic::RateThrustSp)?;
+        let act_out = bus.outbox::<ActuatorCommand>(Topic::Actuator)?;
+        let sp_in = bus
+            .inbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?
+            .with_spin(runtime::spin(d));
+        let state_in = bus
+            .inbox::<VehicleState>(Topic::State)?
+            .with_spin(runtime::spin(d))
+            .with_due_poll(runtime::due_poll(d));
+        let sc = &d.scenario;
+        let side = AttitudeSide::new(sc);
+        let sched = side.schedule;
+        let hover = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
+        let failsafe = AttitudeFailsafe::new(
+            sched.n_pos,
+            sched.n_att,
+            sched.dt,
+            hover,
+            sc.vehicle.max_thrust_n(),
+        )
+        .with_grace(runtime::grace_steps(d))
+        .with_limits(sc.limits);
+        let health = HealthReporter::new(
+            &bus,
+            Process::AttitudeControl,
+            d.mode,
+            2.0 * period_us(d, sched.n_att),
+        )?;
+        Ok(Self {
+            d,
+            rate_out,
+            act_out,
+            sp_in,
+            state_in,
+            sp: initial_setpoint(sc),
+            failsafe,
+            state_gate: StateGate::state(&sc.faults, Topic::State, sched.dt),
+            sp_gate: Gate::setpoint(&sc.faults, sched.dt),
+            inject: ProcessFaults::new(d, Process::AttitudeControl, args.restarts),
+            health,
+            due: runtime::Due::every(sched.n_att),
+            waiting: d.mode == Mode::Lockstep,
+            chain: runtime::Chain::new(d, args, Process::AttitudeControl),
+            x: vehicle::State::at_rest(nalgebra::Vector3::from(sc.trajectory.sample(0.0).p)),
+            clock: OwnClock::new(d, sched.n_att, sched.dt_ns),
+            side,
+            sched,
+            _bus: bus,
+        })
+    }
+
+    /// The step to run (its step, time stamp, and whether on the own clock): a state's, or
+    /// one of the own clock's when no state came; None when the process is told to stop.
+    fn next_step(&mut self) -> Result<Option<(u64, u64, bool)>> {
+        loop {
+            let (k, ts, on_clock) = match self.state_in.wait_next(self.clock.wait())? {
+                Received::Message(m) => {
+                    self.inject.at(m.seq);
+                    self.on_state(&m);
+                    // Every due step of a sample taken is answered, on the last good state
+                    // (a step the clock already ran is not answered twice).
+                    if !self.due.take(m.seq) || self.clock.last_k.is_some_and(|l| m.seq <= l) {
+                        continue;
                     }
-                    Passed::Refused(s, r) => {
-                        health.last_refusal = put_text(&state_gate.describe(s.seq, r));
+                    self.health.stats.tick_sample(m.timestamp_ns);
+                    (m.seq, m.timestamp_ns, false)
+                }
+                Received::Timeout => match self.clock.due(&mut self.chain) {
+                    Some(k) => {
+                        self.health.stats.miss();
+                        (k, k * self.sched.dt_ns, true)
                     }
-                    Passed::Lost => {}
+                    None => {
+                        self.health.maybe_publish()?;
+                        continue;
+                    }
+                },
+                Received::Stop => return Ok(None),
+            };
+            self.clock.ran(k);
+            return Ok(Some((k, ts, on_clock)));
+        }
+    }
+
+    /// A state through its gate: the failsafe told, the own clock anchored.
+    fn on_state(&mut self, m: &VehicleState) {
+        let got = self
+            .state_gate
+            .pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(m)));
+        // A clock that ran past this state's step counts it at its own last step.
+        let at = m.seq.max(self.clock.last_k.unwrap_or(0));
+        match got {
+            Passed::Taken(s) => {
+                self.failsafe.good_state(at);
+                self.x = s.value;
+                if self.clock.clocked && self.chain.broken().is_none() {
+                    // Lockstep: a good state from a chain that is whole again (every process
+                    // live and running: not the late state of one still stopped) — off the
+                    // own clock at once. Left on it, its steps, paced on the wall clock, run
+                    // ahead of the plant that now waits for them, and every state comes for a
+                    // step already run.
+                    self.clock.clocked = false;
+                    tracing::info!(
+                        "state {}: the chain answers again; the attitude loop off its own clock",
+                        s.seq
+                    );
                 }
-                clock.state(m.seq);
-                // Every due step of a sample taken is answered, on the last good state (a
-                // step the clock already ran is not answered twice).
-                if !due.take(m.seq) || clock.last_k.is_some_and(|l| m.seq <= l) {
-                    continue;
-                }
-                health.stats.tick_sample(m.timestamp_ns);
-                (m.seq, m.timestamp_ns, false)
             }
-            Received::Timeout => match clock.due(&mut chain) {
-                Some(k) => {
-                    health.stats.miss();
-                    (k, k * sched.dt_ns, true)
-                }
-                None => {
-                    health.maybe_publish()?;
-                    continue;
-                }
-            },
-            Received::Stop => break,
-        };
-        clock.ran(k);
-        let position_step = sched.position_due(k);
-        let received = if waiting && position_step && !on_clock && !clock.clocked {
-            match wait_setpoint(&mut sp_in, &mut chain, k)? {
+            Passed::Refused(s, r) => {
+                self.health.last_refusal = put_text(&self.state_gate.describe(s.seq, r));
+            }
+            Passed::Lost => {}
+        }
+        self.clock.state(m.seq);
+    }
+
+    /// Step `k`'s setpoint: waited for in lockstep on a position step while position control
+    /// answers, else the newest; through its gate, the failsafe told. False on a stop.
+    fn take_setpoint(&mut self, k: u64, on_clock: bool) -> Result<bool> {
+        let position_step = self.sched.position_due(k);
+        let received = if self.waiting && position_step && !on_clock && !self.clock.clocked {
+            match wait_setpoint(&mut self.sp_in, &mut self.chain, k)? {
                 Waited::Got(m) => Some(m),
-                Waited::Stop => break,
+                Waited::Stop => return Ok(false),
                 Waited::GaveUp(why) => {
-                    waiting = false;
+                    self.waiting = false;
                     tracing::warn!(
                         "step {k}: no thrust_vector_sp ({why}); flying on without waiting"
                     );
@@ -253,42 +321,51 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 }
             }
         } else {
-            sp_in.latest()?
+            self.sp_in.latest()?
         };
         // Position control's lockstep "no setpoint" answer passes the faults, and is a bad
         // setpoint when it arrives; any other passes the gate, whose answer the failsafe is
         // told as in-process ([`AttitudeFailsafe::setpoint`]). One that did not come is the
         // failsafe's watch to judge.
-        if let Some(m) = received {
-            let s = Stamped::new(m.seq, m.timestamp_ns, msg_to_sp(&m));
-            if m.no_output == 1 {
-                if sp_gate.inject(s).is_some() {
-                    failsafe.bad_setpoint();
-                }
-            } else {
-                let passed = sp_gate.pass(s);
-                failsafe.setpoint(k, &passed);
-                match passed {
-                    Passed::Taken(s) => {
-                        sp = s.value;
-                        if !waiting && d.mode == Mode::Lockstep {
-                            waiting = true;
-                            tracing::info!(
-                                "step {k}: position control answers again (its step {})",
-                                s.seq
-                            );
-                        }
-                    }
-                    Passed::Refused(s, r) => {
-                        health.last_refusal = put_text(&sp_gate.describe(s.seq, r));
-                    }
-                    Passed::Lost => {}
+        let Some(m) = received else {
+            return Ok(true);
+        };
+        let s = Stamped::new(m.seq, m.timestamp_ns, msg_to_sp(&m));
+        if m.no_output == 1 {
+            if self.sp_gate.inject(s).is_some() {
+                self.failsafe.bad_setpoint();
+            }
+            return Ok(true);
+        }
+        let passed = self.sp_gate.pass(s);
+        self.failsafe.setpoint(k, &passed);
+        match passed {
+            Passed::Taken(s) => {
+                self.sp = s.value;
+                if !self.waiting && self.d.mode == Mode::Lockstep {
+                    self.waiting = true;
+                    tracing::info!(
+                        "step {k}: position control answers again (its step {})",
+                        s.seq
+                    );
                 }
             }
+            Passed::Refused(s, r) => {
+                self.health.last_refusal = put_text(&self.sp_gate.describe(s.seq, r));
+            }
+            Passed::Lost => {}
         }
+        Ok(true)
+    }
+
+    /// Step `k` flown: the failsafe decides the setpoint, the inner loop computes, the rate
+    /// setpoint and the actuator command go out.
+    fn fly(&mut self, k: u64, ts: u64) -> Result<()> {
+        let failsafe = &mut self.failsafe;
+        let health = &mut self.health;
         let before = failsafe.mode;
         let breached = failsafe.breach.is_some();
-        let used = failsafe.step(k, &x, &sp);
+        let used = failsafe.step(k, &self.x, &self.sp);
         if let (false, Some(b)) = (breached, failsafe.breach) {
             let why = b.describe(failsafe.limits());
             tracing::warn!("step {k}: {why}: landing");
@@ -314,11 +391,11 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                 );
             }
         }
-        let (out, cmd) = side.update(&x, &used);
+        let (out, cmd) = self.side.update(&self.x, &used);
         let cmd = failsafe.limit(cmd);
         // The rate setpoint is written first and woken last: the plant reads it after the
         // actuator command it waits on, so its wake-up stays off the critical path.
-        rate_out.post(RateThrustSetpoint {
+        self.rate_out.post(RateThrustSetpoint {
             timestamp_ns: ts,
             seq: k,
             rates_frd_rad_s: out.omega_d.into(),
@@ -332,7 +409,7 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
                     0
                 },
         })?;
-        act_out.send(ActuatorCommand {
+        self.act_out.send(ActuatorCommand {
             timestamp_ns: ts,
             seq: k,
             thrust_n: cmd.thrust,
@@ -340,15 +417,16 @@ pub fn run(d: &Deployment, args: &Args) -> Result<()> {
             failsafe: failsafe.mode as u32,
             no_output: 0,
         })?;
-        rate_out.wake()?;
-        health.rejected =
-            state_in.rejected() + sp_in.rejected() + state_gate.refused() + sp_gate.refused();
-        health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
-        health.input_age_us[1] = sp_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
+        self.rate_out.wake()?;
+        health.rejected = self.state_in.rejected()
+            + self.sp_in.rejected()
+            + self.state_gate.refused()
+            + self.sp_gate.refused();
+        health.input_age_us[0] = self.state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
+        health.input_age_us[1] = self.sp_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
         health.maybe_publish()?;
+        Ok(())
     }
-    health.publish_final()?;
-    Ok(())
 }
 
 /// Wait for the setpoint of step `k` (lockstep) while the chain is whole

@@ -11,7 +11,7 @@ use flight::faults::Stamped;
 use flight::port::{Passed, StateGate};
 use flight::sim::PositionSide;
 use ipc::convert::{msg_to_state, sp_to_msg};
-use ipc::{Inbox, Received};
+use ipc::{Bus, Inbox, Outbox, Received};
 use runtime::deployment::Deployment;
 use shared_types::{
     put_text, ChangeKind, ChangeResult, GainsRequest, LawRequest, Process, ReferenceSegment,
@@ -79,203 +79,260 @@ fn collect(
 }
 
 pub fn run(d: &Deployment, args: &Args) -> Result<()> {
-    let bus = runtime::bus(args, Process::PositionControl)?;
-    // Requests first: the supervisor sends a scenario's scripted changes once these exist.
-    let mut gains_in = bus.inbox::<GainsRequest>(Topic::Gains)?.unordered();
-    let mut law_in = bus.inbox::<LawRequest>(Topic::Law)?.unordered();
-    let mut traj_in = bus
-        .inbox::<TrajectoryRequest>(Topic::Trajectory)?
-        .unordered();
-    let mut sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
-    let mut ref_out = bus.outbox::<ReferenceSegment>(Topic::Reference)?;
-    let mut result_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
-    runtime::await_consumers(d, &mut sp_out)?;
-    runtime::await_consumers(d, &mut ref_out)?;
-    let mut state_in = bus
-        .inbox::<VehicleState>(Topic::State)?
-        .with_spin(runtime::spin(d));
-    let mut side = PositionSide::new(&d.scenario);
-    let sched = side.schedule;
-    let mut health = HealthReporter::new(
-        &bus,
-        Process::PositionControl,
-        d.mode,
-        2.0 * period_us(d, sched.n_pos),
-    )?;
-    let mut due = runtime::Due::every(sched.n_pos);
-    // The same injector and check the in-process flight puts at this port.
-    let mut state_gate = StateGate::state(&d.scenario.faults, Topic::State, sched.dt);
-    let mut inject = ProcessFaults::new(d, Process::PositionControl, args.restarts);
-    let mut pending: Vec<Pending> = Vec::with_capacity(MAX_PENDING);
-    // The scripted changes were sent before the plant started: have them all before step 0,
-    // so a lockstep flight applies each at its step (start-up only, bounded).
-    let scripted = d.scenario.changes.len();
-    let deadline = std::time::Instant::now() + STALL;
-    let seen = loop {
-        collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
-        if pending.len() >= scripted || std::time::Instant::now() >= deadline {
-            break pending.len();
-        }
-        std::thread::sleep(std::time::Duration::from_millis(1));
-    };
-    if seen < scripted {
-        // A first start without them would fly another flight than the scenario's. A restart
-        // (the topics' history gave back the last 16 per topic) flies on with what it has:
-        // a position loop with an older tuning beats none.
-        if args.restarts == 0 {
-            anyhow::bail!("only {seen} of the scenario's {scripted} scripted changes arrived");
-        }
-        tracing::warn!(
-            "restarted: {seen} of the scenario's {scripted} scripted changes given back; flying on"
-        );
-    } else if args.restarts > 0 && scripted > 0 {
-        tracing::info!("restarted: the scenario's {scripted} scripted changes given back");
-    }
-    ref_out.send(segment_msg(&side.segment(), 0, 0, 0))?;
-    // A real vehicle (PX4 through the MAVLink bridge) starts where it is: the trajectory is
-    // flown to from there.
-    let mut take_off = d.graph().plant_side() == Some(Process::MavlinkBridge);
+    let mut pos = PositionProcess::open(d, args)?;
     loop {
-        match state_in.wait_next(STALL)? {
-            Received::Message(m) => {
-                inject.at(m.seq);
-                let passed = state_gate.pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(&m)));
-                if let Passed::Refused(s, r) = passed {
-                    health.last_refusal = put_text(&state_gate.describe(s.seq, r));
-                }
-                let sample = passed.taken();
-                // Every due step of a sample taken is answered: with a setpoint, or — its
-                // state refused — with none (`no_output`), so attitude control goes on.
-                let due_now = due.take(m.seq);
-                if due_now && sample.is_none() {
-                    health.stats.tick_sample(m.timestamp_ns);
-                    let mut none = sp_to_msg(
-                        &vehicle::ThrustVectorSp::level(0.0),
-                        m.timestamp_ns,
-                        m.seq,
-                        law_index(side.controller().law().kind()),
-                        side.controller().law().terms().mass_estimate_kg,
-                    );
-                    none.no_output = 1;
-                    sp_out.send(none)?;
-                }
-                if let Some(s) = sample.filter(|_| due_now) {
-                    health.stats.tick_sample(m.timestamp_ns);
-                    let k = m.seq;
-                    let x = s.value;
-                    if take_off {
-                        take_off = false;
-                        let s = side.start_from(k, &x);
-                        let version = side.controller().version();
-                        ref_out.send(segment_msg(&s, k, m.timestamp_ns, version))?;
-                        tracing::info!(
-                            "step {k}: the trajectory is flown to from ({:.2}, {:.2}, {:.2}) m NED over {:.1} s",
-                            x.p.x,
-                            x.p.y,
-                            x.p.z,
-                            s.transfer_s
-                        );
-                    }
-                    collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
-                    // Apply what is due, in arrival order.
-                    let answered = health.changes_applied + health.changes_refused;
-                    let mut i = 0;
-                    while i < pending.len() {
-                        if pending[i].at_seq > k {
-                            i += 1;
-                            continue;
-                        }
-                        let p = pending.remove(i);
-                        // The deadline first: one that passed (position_control stopped or
-                        // busy meanwhile, a request replayed from history after a restart)
-                        // is answered `expired` and changes nothing.
-                        let now = shared_types::monotonic_ns();
-                        let outcome = if p.deadline_ns == shared_types::DEADLINE_MISSING {
-                            Err(Some(
-                                "deadline_ns: missing (a change request carries the time after which it is not applied)"
-                                    .to_string(),
-                            ))
-                        } else if p.deadline_ns != shared_types::DEADLINE_SCRIPTED
-                            && now > p.deadline_ns
-                        {
-                            Err(None)
-                        } else {
-                            match &p.what {
-                                Ok(w) => side.apply(k, &x, w).map_err(|e| Some(e.0)),
-                                Err(e) => Err(Some(e.clone())),
-                            }
-                        };
-                        let c = side.controller();
-                        match &outcome {
-                            Err(None) => {
-                                health.changes_refused += 1;
-                                health.last_refusal = put_text("a change expired before its step");
-                                tracing::warn!(
-                                    "step {k}: change {} expired {:.0} ms before it could be applied; not applied",
-                                    p.request_id,
-                                    now.saturating_sub(p.deadline_ns) as f64 * 1e-6
-                                );
-                            }
-                            Ok(a) => {
-                                health.changes_applied += 1;
-                                if let Some(s) = a.segment {
-                                    ref_out.send(segment_msg(&s, k, m.timestamp_ns, a.version))?;
-                                }
-                                tracing::info!(
-                                    "step {k}: applied change {} (version {})",
-                                    p.request_id,
-                                    a.version
-                                );
-                            }
-                            Err(Some(r)) => {
-                                health.changes_refused += 1;
-                                health.last_refusal = put_text(r);
-                                tracing::warn!("step {k}: refused change {}: {r}", p.request_id);
-                            }
-                        }
-                        let answering = Answering {
-                            what: p.kind,
-                            request_id: p.request_id,
-                            seq: k,
-                            timestamp_ns: m.timestamp_ns,
-                        };
-                        let answer = match &outcome {
-                            Ok(_) => Outcome::Applied,
-                            Err(Some(r)) => Outcome::Refused(r),
-                            Err(None) => Outcome::Expired,
-                        };
-                        result_out.send(result_msg(
-                            &answering,
-                            &answer,
-                            c,
-                            p.what.as_ref().ok(),
-                        ))?;
-                    }
-                    // A change is reported in health at once, not at the next 10 Hz report.
-                    if health.changes_applied + health.changes_refused != answered {
-                        health.publish()?;
-                    }
-                    let sp = side.update(k, &x);
-                    let law = side.controller().law();
-                    sp_out.send(sp_to_msg(
-                        &sp,
-                        m.timestamp_ns,
-                        k,
-                        law_index(law.kind()),
-                        law.terms().mass_estimate_kg,
-                    ))?;
-                }
-            }
+        match pos.state_in.wait_next(STALL)? {
+            Received::Message(m) => pos.on_state(&m)?,
             Received::Timeout => {
-                health.stats.miss();
+                pos.health.stats.miss();
                 tracing::debug!("no state within {STALL:?}");
             }
             Received::Stop => break,
         }
-        health.rejected = state_in.rejected() + state_gate.refused();
-        health.input_age_us[0] = state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
-        health.maybe_publish()?;
+        pos.health.rejected = pos.state_in.rejected() + pos.state_gate.refused();
+        pos.health.input_age_us[0] = pos.state_in.age().map_or(0.0, |a| a.as_secs_f64() * 1e6);
+        pos.health.maybe_publish()?;
     }
-    health.publish_final()?;
+    pos.health.publish_final()?;
     Ok(())
+}
+
+/// The position process between its set-up and its end: the topics, the law, the change
+/// requests waiting for their step, the gate at its state input.
+struct PositionProcess {
+    gains_in: Inbox<GainsRequest>,
+    law_in: Inbox<LawRequest>,
+    traj_in: Inbox<TrajectoryRequest>,
+    sp_out: Outbox<ThrustVectorSetpoint>,
+    ref_out: Outbox<ReferenceSegment>,
+    result_out: Outbox<ChangeResult>,
+    state_in: Inbox<VehicleState>,
+    side: PositionSide,
+    health: HealthReporter,
+    due: runtime::Due,
+    /// The same injector and check the in-process flight puts at this port.
+    state_gate: StateGate,
+    inject: ProcessFaults,
+    pending: Vec<Pending>,
+    /// A real vehicle (PX4 through the MAVLink bridge) starts where it is: the trajectory is
+    /// flown to from there.
+    take_off: bool,
+    /// Last: the ports above close before their node.
+    _bus: Bus,
+}
+
+impl PositionProcess {
+    fn open(d: &Deployment, args: &Args) -> Result<Self> {
+        let bus = runtime::bus(args, Process::PositionControl)?;
+        // Requests first: the supervisor sends a scenario's scripted changes once these exist.
+        let mut gains_in = bus.inbox::<GainsRequest>(Topic::Gains)?.unordered();
+        let mut law_in = bus.inbox::<LawRequest>(Topic::Law)?.unordered();
+        let mut traj_in = bus
+            .inbox::<TrajectoryRequest>(Topic::Trajectory)?
+            .unordered();
+        let mut sp_out = bus.outbox::<ThrustVectorSetpoint>(Topic::ThrustVectorSp)?;
+        let mut ref_out = bus.outbox::<ReferenceSegment>(Topic::Reference)?;
+        let result_out = bus.outbox::<ChangeResult>(Topic::ChangeResult)?;
+        runtime::await_consumers(d, &mut sp_out)?;
+        runtime::await_consumers(d, &mut ref_out)?;
+        let state_in = bus
+            .inbox::<VehicleState>(Topic::State)?
+            .with_spin(runtime::spin(d));
+        let side = PositionSide::new(&d.scenario);
+        let sched = side.schedule;
+        let health = HealthReporter::new(
+            &bus,
+            Process::PositionControl,
+            d.mode,
+            2.0 * period_us(d, sched.n_pos),
+        )?;
+        let mut pending: Vec<Pending> = Vec::with_capacity(MAX_PENDING);
+        // The scripted changes were sent before the plant started: have them all before step
+        // 0, so a lockstep flight applies each at its step (start-up only, bounded).
+        let scripted = d.scenario.changes.len();
+        let deadline = std::time::Instant::now() + STALL;
+        let seen = loop {
+            collect(&mut gains_in, &mut law_in, &mut traj_in, &mut pending)?;
+            if pending.len() >= scripted || std::time::Instant::now() >= deadline {
+                break pending.len();
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        };
+        if seen < scripted {
+            // A first start without them would fly another flight than the scenario's. A
+            // restart (the topics' history gave back the last 16 per topic) flies on with what
+            // it has: a position loop with an older tuning beats none.
+            if args.restarts == 0 {
+                anyhow::bail!("only {seen} of the scenario's {scripted} scripted changes arrived");
+            }
+            tracing::warn!(
+                "restarted: {seen} of the scenario's {scripted} scripted changes given back; flying on"
+            );
+        } else if args.restarts > 0 && scripted > 0 {
+            tracing::info!("restarted: the scenario's {scripted} scripted changes given back");
+        }
+        ref_out.send(segment_msg(&side.segment(), 0, 0, 0))?;
+        Ok(Self {
+            gains_in,
+            law_in,
+            traj_in,
+            sp_out,
+            ref_out,
+            result_out,
+            state_in,
+            health,
+            due: runtime::Due::every(sched.n_pos),
+            state_gate: StateGate::state(&d.scenario.faults, Topic::State, sched.dt),
+            inject: ProcessFaults::new(d, Process::PositionControl, args.restarts),
+            pending,
+            take_off: d.graph().plant_side() == Some(Process::MavlinkBridge),
+            side,
+            _bus: bus,
+        })
+    }
+
+    /// A state through the gate. Every due step of a sample taken is answered: with a
+    /// setpoint, or — its state refused — with none (`no_output`), so attitude control goes
+    /// on.
+    fn on_state(&mut self, m: &VehicleState) -> Result<()> {
+        self.inject.at(m.seq);
+        let passed = self
+            .state_gate
+            .pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(m)));
+        if let Passed::Refused(s, r) = passed {
+            self.health.last_refusal = put_text(&self.state_gate.describe(s.seq, r));
+        }
+        let sample = passed.taken();
+        let due_now = self.due.take(m.seq);
+        if due_now && sample.is_none() {
+            self.health.stats.tick_sample(m.timestamp_ns);
+            let law = self.side.controller().law();
+            let mut none = sp_to_msg(
+                &vehicle::ThrustVectorSp::level(0.0),
+                m.timestamp_ns,
+                m.seq,
+                law_index(law.kind()),
+                law.terms().mass_estimate_kg,
+            );
+            none.no_output = 1;
+            self.sp_out.send(none)?;
+        }
+        let Some(s) = sample.filter(|_| due_now) else {
+            return Ok(());
+        };
+        self.health.stats.tick_sample(m.timestamp_ns);
+        let k = m.seq;
+        let x = s.value;
+        if self.take_off {
+            self.take_off = false;
+            let s = self.side.start_from(k, &x);
+            let version = self.side.controller().version();
+            self.ref_out
+                .send(segment_msg(&s, k, m.timestamp_ns, version))?;
+            tracing::info!(
+                "step {k}: the trajectory is flown to from ({:.2}, {:.2}, {:.2}) m NED over {:.1} s",
+                x.p.x,
+                x.p.y,
+                x.p.z,
+                s.transfer_s
+            );
+        }
+        collect(
+            &mut self.gains_in,
+            &mut self.law_in,
+            &mut self.traj_in,
+            &mut self.pending,
+        )?;
+        let answered = self.health.changes_applied + self.health.changes_refused;
+        self.apply_due(k, &x, m.timestamp_ns)?;
+        // A change is reported in health at once, not at the next 10 Hz report.
+        if self.health.changes_applied + self.health.changes_refused != answered {
+            self.health.publish()?;
+        }
+        let sp = self.side.update(k, &x);
+        let law = self.side.controller().law();
+        self.sp_out.send(sp_to_msg(
+            &sp,
+            m.timestamp_ns,
+            k,
+            law_index(law.kind()),
+            law.terms().mass_estimate_kg,
+        ))?;
+        Ok(())
+    }
+
+    /// The requests due at step `k` applied (or refused, or expired), in arrival order, each
+    /// answered on `change_result`.
+    fn apply_due(&mut self, k: u64, x: &vehicle::State, timestamp_ns: u64) -> Result<()> {
+        let health = &mut self.health;
+        let side = &mut self.side;
+        let mut i = 0;
+        while i < self.pending.len() {
+            if self.pending[i].at_seq > k {
+                i += 1;
+                continue;
+            }
+            let p = self.pending.remove(i);
+            // The deadline first: one that passed (position_control stopped or busy meanwhile,
+            // a request replayed from history after a restart) is answered `expired` and
+            // changes nothing.
+            let now = shared_types::monotonic_ns();
+            let outcome = if p.deadline_ns == shared_types::DEADLINE_MISSING {
+                Err(Some(
+                    "deadline_ns: missing (a change request carries the time after which it is not applied)"
+                        .to_string(),
+                ))
+            } else if p.deadline_ns != shared_types::DEADLINE_SCRIPTED && now > p.deadline_ns {
+                Err(None)
+            } else {
+                match &p.what {
+                    Ok(w) => side.apply(k, x, w).map_err(|e| Some(e.0)),
+                    Err(e) => Err(Some(e.clone())),
+                }
+            };
+            let c = side.controller();
+            match &outcome {
+                Err(None) => {
+                    health.changes_refused += 1;
+                    health.last_refusal = put_text("a change expired before its step");
+                    tracing::warn!(
+                        "step {k}: change {} expired {:.0} ms before it could be applied; not applied",
+                        p.request_id,
+                        now.saturating_sub(p.deadline_ns) as f64 * 1e-6
+                    );
+                }
+                Ok(a) => {
+                    health.changes_applied += 1;
+                    if let Some(s) = a.segment {
+                        self.ref_out
+                            .send(segment_msg(&s, k, timestamp_ns, a.version))?;
+                    }
+                    tracing::info!(
+                        "step {k}: applied change {} (version {})",
+                        p.request_id,
+                        a.version
+                    );
+                }
+                Err(Some(r)) => {
+                    health.changes_refused += 1;
+                    health.last_refusal = put_text(r);
+                    tracing::warn!("step {k}: refused change {}: {r}", p.request_id);
+                }
+            }
+            let answering = Answering {
+                what: p.kind,
+                request_id: p.request_id,
+                seq: k,
+                timestamp_ns,
+            };
+            let answer = match &outcome {
+                Ok(_) => Outcome::Applied,
+                Err(Some(r)) => Outcome::Refused(r),
+                Err(None) => Outcome::Expired,
+            };
+            self.result_out
+                .send(result_msg(&answering, &answer, c, p.what.as_ref().ok()))?;
+        }
+        Ok(())
+    }
 }
