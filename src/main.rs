@@ -415,37 +415,7 @@ fn run() -> Result<()> {
             println!("wrote {}", f.display());
             Ok(())
         }
-        Command::PlantReplay(a) => {
-            if !(a.rate_hz.is_finite() && a.rate_hz >= 10.0 && a.rate_hz <= 100_000.0) {
-                bail!("--rate-hz: must be in [10, 100000], got {}", a.rate_hz);
-            }
-            if let Some(d) = a.duration {
-                if !(d.is_finite() && d > 0.0) {
-                    bail!("--duration: must be a positive number of seconds, got {d}");
-                }
-            }
-            let vehicle = quadstack::config::load_vehicle(&a.vehicle)?;
-            let rows = quadstack::replay::read_inputs(&a.inputs)?;
-            let f = std::fs::File::create(&a.out)
-                .with_context(|| format!("{}: cannot create", a.out.display()))?;
-            let mut w = std::io::BufWriter::new(f);
-            let n = quadstack::replay::replay(
-                &vehicle,
-                hil_bridge::PlantOptions {
-                    ideal_actuators: a.ideal_actuators,
-                    drag: !a.no_drag,
-                    // Replay starts at the origin, open-loop: free space, as documented.
-                    ground: false,
-                },
-                &rows,
-                a.rate_hz,
-                a.duration,
-                &mut w,
-            )
-            .with_context(|| format!("{}: write failed", a.out.display()))?;
-            eprintln!("wrote {n} rows to {}", a.out.display());
-            Ok(())
-        }
+        Command::PlantReplay(a) => plant_replay(a),
         Command::Up(a) => quadstack::up::up(&quadstack::up::UpOptions {
             deployment: a.deployment,
             duration: a.duration,
@@ -471,152 +441,11 @@ fn run() -> Result<()> {
         }
         Command::Load { what, mib } => load(&what, mib),
         Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
-        Command::Sweep(a) => {
-            use quadstack::sweep::{self, campaign::Campaign};
-            let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
-            if let Some(SweepSub::Merge {
-                campaign,
-                shards,
-                json,
-                out,
-            }) = a.merge
-            {
-                let c = Campaign::load(&campaign)?;
-                let parts = shards
-                    .iter()
-                    .map(|p| {
-                        let t = std::fs::read_to_string(p)
-                            .with_context(|| format!("{}: cannot read", p.display()))?;
-                        serde_json::from_str(&t)
-                            .with_context(|| format!("{}: not a shard file", p.display()))
-                    })
-                    .collect::<Result<Vec<_>>>()?;
-                let r = sweep::merge(&c, &parts, out.as_deref())?;
-                return sweep_outputs(&r, json.as_deref(), out.as_deref());
-            }
-            let Some(path) = &a.campaign else {
-                bail!("--campaign FILE is required");
-            };
-            let c = Campaign::load(path)?;
-            if let Some(sh) = &a.shard {
-                let shard = sweep::Shard::parse(sh)?;
-                let r = sweep::sweep_shard(&c, shard, progress)?;
-                let p = a
-                    .shard_out
-                    .as_ref()
-                    .context("--shard needs --shard-out FILE")?;
-                std::fs::write(p, serde_json::to_string(&r)?)
-                    .with_context(|| format!("{}: cannot write", p.display()))?;
-                eprintln!(
-                    "shard {}/{}: {} flights in {:.1} s; wrote {}",
-                    shard.index + 1,
-                    shard.count,
-                    r.flights,
-                    r.wall_s,
-                    p.display()
-                );
-                return Ok(());
-            }
-            let r = sweep::sweep(&c, a.out.as_deref(), progress)?;
-            sweep_outputs(&r, a.json.as_deref(), a.out.as_deref())
-        }
-        Command::Gains(GainsCommand::Check(a)) => {
-            let laws = match &a.law {
-                None => position_control::LawKind::ALL.to_vec(),
-                Some(l) => vec![law_arg(l)?],
-            };
-            let sc = match (&a.deployment, &a.vehicle) {
-                (Some(d), _) => runtime::deployment::Deployment::load(d)?.scenario,
-                (None, v) => quadstack::gains::scenario(
-                    v.as_deref().unwrap_or("iris"),
-                    position_control::LawKind::Pid,
-                    "trajectory = { kind = \"hover\" }\n",
-                )?,
-            };
-            let gains = match &a.file {
-                Some(f) => flight::config::load_gains_file(f)?,
-                None => position_control::gains::GainSet::defaults(),
-            };
-            let mut sc = sc;
-            if a.file.is_some() {
-                sc.law = gains.get(sc.law.kind());
-            }
-            let spec = flight::rules::MarginSpec {
-                gain: a.gain_margin,
-                phase_deg: a.phase_margin,
-                ..flight::rules::MARGINS
-            };
-            // Refuse a margin out of its range before anything is printed.
-            flight::rules::LoopModel::of(&sc)
-                .with_spec(spec)
-                .map_err(|e| anyhow::anyhow!("--{}: {}", e.field.replace('_', "-"), e.reason))?;
-            print!(
-                "{}",
-                quadstack::gains::check_table(&sc, &laws, &gains, spec)
-            );
-            Ok(())
-        }
-        Command::Gains(GainsCommand::Sweep(a)) => {
-            let vehicles: Vec<String> = a
-                .vehicles
-                .unwrap_or_else(|| vec!["iris".into(), "x500".into()]);
-            let v: Vec<&str> = vehicles.iter().map(String::as_str).collect();
-            let rows = quadstack::gains::sweep(&v)?;
-            print!("{}", quadstack::gains::sweep_table(&rows));
-            let (within, both) = quadstack::gains::agreement(&rows, 0.2);
-            println!(
-                "\nmodel within 20% of the flown limit: {within} of {both} rows with both; rule book at or below the flown limit: {} of {}",
-                rows.iter()
-                    .filter(|r| r.flown_limit.is_some() && r.rule_limit.is_some_and(|l| l <= r.flown_limit.unwrap_or(0.0)))
-                    .count(),
-                rows.iter().filter(|r| r.flown_limit.is_some()).count()
-            );
-            if let Some(p) = a.json {
-                std::fs::write(&p, serde_json::to_string_pretty(&rows)?)
-                    .with_context(|| format!("{}: cannot write", p.display()))?;
-            }
-            Ok(())
-        }
-        Command::Tune(a) => {
-            use quadstack::sweep::campaign::Campaign;
-            let law = law_arg(&a.law)?;
-            let c = Campaign::load(&a.campaign)?;
-            let r = quadstack::tune::tune(
-                &c,
-                &quadstack::tune::TuneOptions {
-                    law,
-                    train: a.train,
-                    validate: a.validate,
-                    iters: a.iters,
-                    effort_weight: a.effort_weight,
-                    chatter_weight: a.chatter_weight,
-                },
-                a.out.as_deref(),
-            )?;
-            print!("{}", quadstack::tune::render(&r));
-            if let Some(p) = &a.out {
-                println!("wrote {}", p.display());
-            }
-            if let Some(p) = &a.json {
-                std::fs::write(p, serde_json::to_string_pretty(&r)?)
-                    .with_context(|| format!("{}: cannot write", p.display()))?;
-            }
-            Ok(())
-        }
-        Command::Gcs { args } => {
-            let exe = std::env::current_exe()?
-                .parent()
-                .map(|d| d.join("gcs"))
-                .context("no directory of quadstack")?;
-            if !exe.exists() {
-                bail!(
-                    "{}: the ground station is not built; build it with `cargo build --release -p ground_link`",
-                    exe.display()
-                );
-            }
-            let status = std::process::Command::new(&exe).args(&args).status()?;
-            std::process::exit(status.code().unwrap_or(1));
-        }
+        Command::Sweep(a) => sweep_command(a),
+        Command::Gains(GainsCommand::Check(a)) => gains_check(a),
+        Command::Gains(GainsCommand::Sweep(a)) => gains_sweep(a),
+        Command::Tune(a) => tune_command(a),
+        Command::Gcs { args } => gcs(args),
         Command::Bench(b) => {
             // The peer is bench ipc's own child: its parent has warned.
             if !matches!(b.what, BenchWhat::IpcPeer(_)) {
@@ -625,6 +454,195 @@ fn run() -> Result<()> {
             bench(b.what)
         }
     }
+}
+
+/// `plant-replay`: the bare plant driven open-loop from a CSV of thrust and torques.
+fn plant_replay(a: ReplayArgs) -> Result<()> {
+    if !(a.rate_hz.is_finite() && a.rate_hz >= 10.0 && a.rate_hz <= 100_000.0) {
+        bail!("--rate-hz: must be in [10, 100000], got {}", a.rate_hz);
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration: must be a positive number of seconds, got {d}");
+        }
+    }
+    let vehicle = quadstack::config::load_vehicle(&a.vehicle)?;
+    let rows = quadstack::replay::read_inputs(&a.inputs)?;
+    let f = std::fs::File::create(&a.out)
+        .with_context(|| format!("{}: cannot create", a.out.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    let n = quadstack::replay::replay(
+        &vehicle,
+        hil_bridge::PlantOptions {
+            ideal_actuators: a.ideal_actuators,
+            drag: !a.no_drag,
+            // Replay starts at the origin, open-loop: free space, as documented.
+            ground: false,
+        },
+        &rows,
+        a.rate_hz,
+        a.duration,
+        &mut w,
+    )
+    .with_context(|| format!("{}: write failed", a.out.display()))?;
+    eprintln!("wrote {n} rows to {}", a.out.display());
+    Ok(())
+}
+
+/// `sweep`: a campaign (or one shard of it), or `sweep merge` of its shards.
+fn sweep_command(a: SweepArgs) -> Result<()> {
+    use quadstack::sweep::{self, campaign::Campaign};
+    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    if let Some(SweepSub::Merge {
+        campaign,
+        shards,
+        json,
+        out,
+    }) = a.merge
+    {
+        let c = Campaign::load(&campaign)?;
+        let parts = shards
+            .iter()
+            .map(|p| {
+                let t = std::fs::read_to_string(p)
+                    .with_context(|| format!("{}: cannot read", p.display()))?;
+                serde_json::from_str(&t)
+                    .with_context(|| format!("{}: not a shard file", p.display()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let r = sweep::merge(&c, &parts, out.as_deref())?;
+        return sweep_outputs(&r, json.as_deref(), out.as_deref());
+    }
+    let Some(path) = &a.campaign else {
+        bail!("--campaign FILE is required");
+    };
+    let c = Campaign::load(path)?;
+    if let Some(sh) = &a.shard {
+        let shard = sweep::Shard::parse(sh)?;
+        let r = sweep::sweep_shard(&c, shard, progress)?;
+        let p = a
+            .shard_out
+            .as_ref()
+            .context("--shard needs --shard-out FILE")?;
+        std::fs::write(p, serde_json::to_string(&r)?)
+            .with_context(|| format!("{}: cannot write", p.display()))?;
+        eprintln!(
+            "shard {}/{}: {} flights in {:.1} s; wrote {}",
+            shard.index + 1,
+            shard.count,
+            r.flights,
+            r.wall_s,
+            p.display()
+        );
+        return Ok(());
+    }
+    let r = sweep::sweep(&c, a.out.as_deref(), progress)?;
+    sweep_outputs(&r, a.json.as_deref(), a.out.as_deref())
+}
+
+/// `gains check`: each law's margins for a vehicle or a deployment (and a gains file).
+fn gains_check(a: GainsCheckArgs) -> Result<()> {
+    let laws = match &a.law {
+        None => position_control::LawKind::ALL.to_vec(),
+        Some(l) => vec![law_arg(l)?],
+    };
+    let sc = match (&a.deployment, &a.vehicle) {
+        (Some(d), _) => runtime::deployment::Deployment::load(d)?.scenario,
+        (None, v) => quadstack::gains::scenario(
+            v.as_deref().unwrap_or("iris"),
+            position_control::LawKind::Pid,
+            "trajectory = { kind = \"hover\" }\n",
+        )?,
+    };
+    let gains = match &a.file {
+        Some(f) => flight::config::load_gains_file(f)?,
+        None => position_control::gains::GainSet::defaults(),
+    };
+    let mut sc = sc;
+    if a.file.is_some() {
+        sc.law = gains.get(sc.law.kind());
+    }
+    let spec = flight::rules::MarginSpec {
+        gain: a.gain_margin,
+        phase_deg: a.phase_margin,
+        ..flight::rules::MARGINS
+    };
+    // Refuse a margin out of its range before anything is printed.
+    flight::rules::LoopModel::of(&sc)
+        .with_spec(spec)
+        .map_err(|e| anyhow::anyhow!("--{}: {}", e.field.replace('_', "-"), e.reason))?;
+    print!(
+        "{}",
+        quadstack::gains::check_table(&sc, &laws, &gains, spec)
+    );
+    Ok(())
+}
+
+/// `gains sweep`: the margin model against flights, per law and main gain.
+fn gains_sweep(a: GainsSweepArgs) -> Result<()> {
+    let vehicles: Vec<String> = a
+        .vehicles
+        .unwrap_or_else(|| vec!["iris".into(), "x500".into()]);
+    let v: Vec<&str> = vehicles.iter().map(String::as_str).collect();
+    let rows = quadstack::gains::sweep(&v)?;
+    print!("{}", quadstack::gains::sweep_table(&rows));
+    let (within, both) = quadstack::gains::agreement(&rows, 0.2);
+    println!(
+                "\nmodel within 20% of the flown limit: {within} of {both} rows with both; rule book at or below the flown limit: {} of {}",
+                rows.iter()
+                    .filter(|r| r.flown_limit.is_some() && r.rule_limit.is_some_and(|l| l <= r.flown_limit.unwrap_or(0.0)))
+                    .count(),
+                rows.iter().filter(|r| r.flown_limit.is_some()).count()
+            );
+    if let Some(p) = a.json {
+        std::fs::write(&p, serde_json::to_string_pretty(&rows)?)
+            .with_context(|| format!("{}: cannot write", p.display()))?;
+    }
+    Ok(())
+}
+
+/// `tune`: a law's gains optimised over a campaign's draws.
+fn tune_command(a: TuneArgs) -> Result<()> {
+    use quadstack::sweep::campaign::Campaign;
+    let law = law_arg(&a.law)?;
+    let c = Campaign::load(&a.campaign)?;
+    let r = quadstack::tune::tune(
+        &c,
+        &quadstack::tune::TuneOptions {
+            law,
+            train: a.train,
+            validate: a.validate,
+            iters: a.iters,
+            effort_weight: a.effort_weight,
+            chatter_weight: a.chatter_weight,
+        },
+        a.out.as_deref(),
+    )?;
+    print!("{}", quadstack::tune::render(&r));
+    if let Some(p) = &a.out {
+        println!("wrote {}", p.display());
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("{}: cannot write", p.display()))?;
+    }
+    Ok(())
+}
+
+/// `gcs`: the ground station (its own binary, so this one links no Zenoh).
+fn gcs(args: Vec<std::ffi::OsString>) -> Result<()> {
+    let exe = std::env::current_exe()?
+        .parent()
+        .map(|d| d.join("gcs"))
+        .context("no directory of quadstack")?;
+    if !exe.exists() {
+        bail!(
+                    "{}: the ground station is not built; build it with `cargo build --release -p ground_link`",
+                    exe.display()
+                );
+    }
+    let status = std::process::Command::new(&exe).args(&args).status()?;
+    std::process::exit(status.code().unwrap_or(1));
 }
 
 /// `.ci/run` compiles the workspace through clippy-driver (`CLIPPY_ARGS` set), which turns
