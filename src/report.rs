@@ -57,43 +57,82 @@ pub fn render_with(
         .cloned()
         .chain(others.iter().map(|(_, r)| r.clone()))
         .collect();
-    let runs = &runs[..];
-    let thesis = thesis_results();
+    let m = Matrix::of(&runs, law_runs, others);
     let mut s = String::new();
-    let conditions: Vec<&str> = ["calm", "wind"]
-        .into_iter()
-        .filter(|c| runs.iter().any(|r| r.condition == *c))
-        .collect();
-    let trajectories: Vec<String> = {
-        let mut v: Vec<String> = Vec::new();
+    error_tables(&m, &mut s);
+    settling_tables(&m, &mut s);
+    mass_step_table(law_runs, &mut s);
+    effort_table(&m, &mut s);
+    estimation_table(law_runs, &mut s);
+    findings_section(findings, &mut s);
+    s
+}
+
+/// What the tables are made of: the conditions and trajectories flown, the rows (the laws,
+/// then the other controllers by name, in the order given), the runs and the thesis's figures.
+struct Matrix<'a> {
+    law_runs: &'a [RunResult],
+    others: &'a [(String, RunResult)],
+    conditions: Vec<&'static str>,
+    trajectories: Vec<String>,
+    laws: Vec<Row<'a>>,
+    thesis: ThesisTable,
+}
+
+impl<'a> Matrix<'a> {
+    fn of(
+        runs: &[RunResult],
+        law_runs: &'a [RunResult],
+        others: &'a [(String, RunResult)],
+    ) -> Self {
+        let conditions: Vec<&str> = ["calm", "wind"]
+            .into_iter()
+            .filter(|c| runs.iter().any(|r| r.condition == *c))
+            .collect();
+        let mut trajectories: Vec<String> = Vec::new();
         for r in runs {
-            if r.condition != "mass-step" && !v.contains(&r.trajectory) {
-                v.push(r.trajectory.clone());
+            if r.condition != "mass-step" && !trajectories.contains(&r.trajectory) {
+                trajectories.push(r.trajectory.clone());
             }
         }
-        v
-    };
-    // The laws' rows, then the other controllers' (by name, in the order given).
-    let mut laws: Vec<Row> = LawKind::ALL
-        .into_iter()
-        .filter(|l| law_runs.iter().any(|r| r.law == *l))
-        .map(Row::Law)
-        .collect();
-    for (name, _) in others {
-        if !laws.contains(&Row::Other(name.as_str())) {
-            laws.push(Row::Other(name.as_str()));
+        let mut laws: Vec<Row> = LawKind::ALL
+            .into_iter()
+            .filter(|l| law_runs.iter().any(|r| r.law == *l))
+            .map(Row::Law)
+            .collect();
+        for (name, _) in others {
+            if !laws.contains(&Row::Other(name.as_str())) {
+                laws.push(Row::Other(name.as_str()));
+            }
+        }
+        Self {
+            law_runs,
+            others,
+            conditions,
+            trajectories,
+            laws,
+            thesis: thesis_results(),
         }
     }
-    let get = |l: Row, t: &str, c: &str| match l {
-        Row::Law(l) => law_runs
-            .iter()
-            .find(|r| r.law == l && r.trajectory == t && r.condition == c),
-        Row::Other(n) => others
-            .iter()
-            .find(|(o, r)| o == n && r.trajectory == t && r.condition == c)
-            .map(|(_, r)| r),
-    };
 
+    /// The run of row `l` on trajectory `t` in condition `c`.
+    fn get(&self, l: Row, t: &str, c: &str) -> Option<&'a RunResult> {
+        match l {
+            Row::Law(l) => self
+                .law_runs
+                .iter()
+                .find(|r| r.law == l && r.trajectory == t && r.condition == c),
+            Row::Other(n) => self
+                .others
+                .iter()
+                .find(|(o, r)| o == n && r.trajectory == t && r.condition == c)
+                .map(|(_, r)| r),
+        }
+    }
+}
+
+/// MAE and IAE per condition (the thesis's Tables II-V beside ours).
+fn error_tables(m: &Matrix, s: &mut String) {
     for (metric, unit, pick) in [
         (
             "MAE",
@@ -102,7 +141,7 @@ pub fn render_with(
         ),
         ("IAE", "m s", |m: &crate::metrics::AxisMetrics| m.iae),
     ] {
-        for c in &conditions {
+        for c in &m.conditions {
             let table = match (metric, *c) {
                 ("MAE", "calm") => "Table II",
                 ("IAE", "calm") => "Table III",
@@ -115,12 +154,12 @@ pub fn render_with(
                 "{:<19} {:<8} {:>8} {:>8} {:>8}  | {:>7} {:>7} {:>7}",
                 "trajectory", "law", "x", "y", "z", "x", "y", "z"
             );
-            for t in &trajectories {
-                for l in &laws {
-                    let Some(r) = get(*l, t, c) else { continue };
-                    let m = &r.metrics;
+            for t in &m.trajectories {
+                for l in &m.laws {
+                    let Some(r) = m.get(*l, t, c) else { continue };
+                    let r_m = &r.metrics;
                     let th = match l {
-                        Row::Law(_) => thesis.get(&(
+                        Row::Law(_) => m.thesis.get(&(
                             c.to_string(),
                             t.clone(),
                             l.name().to_string(),
@@ -137,9 +176,9 @@ pub fn render_with(
                         "{:<19} {:<8} {:>8.3} {:>8.3} {:>8.3}  | {}{}",
                         t,
                         l.name(),
-                        pick(&m.x),
-                        pick(&m.y),
-                        pick(&m.z),
+                        pick(&r_m.x),
+                        pick(&r_m.y),
+                        pick(&r_m.z),
                         ths,
                         flag
                     );
@@ -147,18 +186,21 @@ pub fn render_with(
             }
         }
     }
+}
 
-    for c in &conditions {
+/// Settling times per condition.
+fn settling_tables(m: &Matrix, s: &mut String) {
+    for c in &m.conditions {
         let _ = writeln!(s, "\nSettling time ST (5% band) [s], {c}: x / y / z (sum); thesis: PID sum 1 s hover, 8 s circular; PD, SM, BS altitude never");
         let _ = write!(s, "{:<8}", "law");
-        for t in &trajectories {
+        for t in &m.trajectories {
             let _ = write!(s, " {:>30}", t);
         }
         let _ = writeln!(s);
-        for l in &laws {
+        for l in &m.laws {
             let _ = write!(s, "{:<8}", l.name());
-            for t in &trajectories {
-                let cell = get(*l, t, c).map_or(String::new(), |r| {
+            for t in &m.trajectories {
+                let cell = m.get(*l, t, c).map_or(String::new(), |r| {
                     format!(
                         "{}/{}/{} ({})",
                         opt(r.metrics.x.st),
@@ -172,7 +214,10 @@ pub fn render_with(
             let _ = writeln!(s);
         }
     }
+}
 
+/// The mass step's recovery.
+fn mass_step_table(law_runs: &[RunResult], s: &mut String) {
     let steps: Vec<&RunResult> = law_runs.iter().filter(|r| r.mass_step.is_some()).collect();
     if !steps.is_empty() {
         let steps_desc: std::collections::BTreeSet<String> = steps
@@ -208,8 +253,11 @@ pub fn render_with(
             }
         }
     }
+}
 
-    if let Some(c) = conditions.first() {
+/// Control effort and chattering in the first condition.
+fn effort_table(m: &Matrix, s: &mut String) {
+    if let Some(c) = m.conditions.first() {
         let _ = writeln!(
             s,
             "\nControl effort and chattering, {c} (ω_d high-passed at 5 Hz, RMS after 5 s)"
@@ -219,9 +267,9 @@ pub fn render_with(
             "{:<19} {:<8} {:>10} {:>10} {:>10} {:>12} {:>10}",
             "trajectory", "law", "T min N", "T max N", "T mean N", "∫|ω_d| rad", "chatter"
         );
-        for t in &trajectories {
-            for l in &laws {
-                if let Some(r) = get(*l, t, c) {
+        for t in &m.trajectories {
+            for l in &m.laws {
+                if let Some(r) = m.get(*l, t, c) {
                     let e = &r.effort;
                     let _ = writeln!(
                         s,
@@ -238,7 +286,10 @@ pub fn render_with(
             }
         }
     }
+}
 
+/// The estimator's error against the truth.
+fn estimation_table(law_runs: &[RunResult], s: &mut String) {
     let est: Vec<&RunResult> = law_runs.iter().filter(|r| r.estimation.is_some()).collect();
     if !est.is_empty() {
         let _ = writeln!(
@@ -255,7 +306,10 @@ pub fn render_with(
             }
         }
     }
+}
 
+/// The thesis's findings, checked.
+fn findings_section(findings: &[Finding], s: &mut String) {
     if !findings.is_empty() {
         let _ = writeln!(s, "\nThe thesis's findings, checked on this matrix");
         for f in findings {
@@ -267,7 +321,6 @@ pub fn render_with(
             let _ = writeln!(s, "{}. [{verdict}] {}\n   {}", f.id, f.statement, f.detail);
         }
     }
-    s
 }
 
 /// A row of the tables: one of the laws, or another controller judged alike.
