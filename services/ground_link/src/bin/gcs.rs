@@ -599,77 +599,7 @@ fn run(cli: Cli) -> Result<()> {
             law,
             count,
             random_phase,
-        } => {
-            use rand::Rng;
-            let mut rng = rand::thread_rng();
-            let mut pause = || {
-                if random_phase {
-                    std::thread::sleep(std::time::Duration::from_secs_f64(
-                        rng.gen_range(0.0..0.010),
-                    ));
-                }
-            };
-            let now = query(&keys::gains(&law), None)?;
-            let name = if law == "SM" || law == "ISM" {
-                "mu"
-            } else {
-                "kp"
-            };
-            let base = now["gains"][name]
-                .as_f64()
-                .ok_or_else(|| anyhow!("{law} has no gain {name}"))?;
-            let (mut set_us, mut get_us) = (Vec::new(), Vec::new());
-            for i in 0..count {
-                let v = if i % 2 == 0 { base * 1.1 } else { base };
-                pause();
-                let t0 = std::time::Instant::now();
-                let r = query(&keys::gains_set(&law), Some(json!({ name: v })))?;
-                set_us.push(t0.elapsed().as_secs_f64() * 1e6);
-                if r["ok"] != Value::Bool(true) {
-                    bail!("refused during the bench: {r}");
-                }
-                let t0 = std::time::Instant::now();
-                query(&keys::gains(&law), None)?;
-                get_us.push(t0.elapsed().as_secs_f64() * 1e6);
-            }
-            // Refused by the margins (the ground link answers alone, with the margin and
-            // the nearest acceptable value): 30× the gain, then 31×.
-            let mut refused_us = Vec::new();
-            for i in 0..count {
-                let v = base * if i % 2 == 0 { 30.0 } else { 31.0 };
-                pause();
-                let t0 = std::time::Instant::now();
-                let r = query(&keys::gains_set(&law), Some(json!({ name: v })));
-                refused_us.push(t0.elapsed().as_secs_f64() * 1e6);
-                if r.as_ref().is_ok_and(|r| r["ok"] == Value::Bool(true)) {
-                    bail!("{name} = {v} was accepted during the bench");
-                }
-            }
-            let pct = |v: &mut Vec<f64>, q: f64| {
-                v.sort_by(f64::total_cmp);
-                v[((v.len() - 1) as f64 * q).round() as usize]
-            };
-            let (s50, s90, s99) = (
-                pct(&mut set_us, 0.5),
-                pct(&mut set_us, 0.9),
-                pct(&mut set_us, 0.99),
-            );
-            let (g50, g99) = (pct(&mut get_us, 0.5), pct(&mut get_us, 0.99));
-            let (r50, r99) = (pct(&mut refused_us, 0.5), pct(&mut refused_us, 0.99));
-            println!(
-                "{}",
-                json!({
-                    "count": count,
-                    "random_phase": random_phase,
-                    "gain_set_round_trip_us": {"p50": s50, "p90": s90, "p99": s99, "max": pct(&mut set_us, 1.0)},
-                    "gains_get_round_trip_us": {"p50": g50, "p99": g99},
-                    "refused_set_round_trip_us": {"p50": r50, "p99": r99},
-                    "ratio_set_over_get": {"p50": s50 / g50, "p99": s99 / g99},
-                    "ratio_refused_over_get": {"p50": r50 / g50, "p99": r99 / g99},
-                })
-            );
-            Ok(())
-        }
+        } => gains_bench(&query, &law, count, random_phase),
         What::Hold { px4: false } => print(query(keys::TRAJECTORY, Some(json!({"kind": "hold"})))?),
         What::Land { px4: false } => print(query(keys::TRAJECTORY, Some(json!({"kind": "land"})))?),
         What::Hold { px4: true } => print(query(keys::VEHICLE, Some(json!({"command": "hold"})))?),
@@ -678,4 +608,85 @@ fn run(cli: Cli) -> Result<()> {
         What::Disarm => print(query(keys::VEHICLE, Some(json!({"command": "disarm"})))?),
         What::Offboard => print(query(keys::VEHICLE, Some(json!({"command": "offboard"})))?),
     }
+}
+
+/// `gcs bench`: gain changes timed through the ground link — applied (the gain ±10%), read
+/// back, and refused by the margins (30× and 31×) — each `count` times, with a random pause
+/// of 0-10 ms before each when `random_phase` (so changes arrive at any phase of the position
+/// loop); median, p90, p99 and the ratios against a read, as JSON.
+fn gains_bench(
+    query: &impl Fn(&str, Option<Value>) -> Result<Value>,
+    law: &str,
+    count: usize,
+    random_phase: bool,
+) -> Result<()> {
+    use rand::Rng;
+    let mut rng = rand::thread_rng();
+    let mut pause = || {
+        if random_phase {
+            std::thread::sleep(std::time::Duration::from_secs_f64(
+                rng.gen_range(0.0..0.010),
+            ));
+        }
+    };
+    let now = query(&keys::gains(law), None)?;
+    let name = if law == "SM" || law == "ISM" {
+        "mu"
+    } else {
+        "kp"
+    };
+    let base = now["gains"][name]
+        .as_f64()
+        .ok_or_else(|| anyhow!("{law} has no gain {name}"))?;
+    let (mut set_us, mut get_us) = (Vec::new(), Vec::new());
+    for i in 0..count {
+        let v = if i % 2 == 0 { base * 1.1 } else { base };
+        pause();
+        let t0 = std::time::Instant::now();
+        let r = query(&keys::gains_set(law), Some(json!({ name: v })))?;
+        set_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        if r["ok"] != Value::Bool(true) {
+            bail!("refused during the bench: {r}");
+        }
+        let t0 = std::time::Instant::now();
+        query(&keys::gains(law), None)?;
+        get_us.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    // Refused by the margins (the ground link answers alone, with the margin and
+    // the nearest acceptable value): 30× the gain, then 31×.
+    let mut refused_us = Vec::new();
+    for i in 0..count {
+        let v = base * if i % 2 == 0 { 30.0 } else { 31.0 };
+        pause();
+        let t0 = std::time::Instant::now();
+        let r = query(&keys::gains_set(law), Some(json!({ name: v })));
+        refused_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        if r.as_ref().is_ok_and(|r| r["ok"] == Value::Bool(true)) {
+            bail!("{name} = {v} was accepted during the bench");
+        }
+    }
+    let pct = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    let (s50, s90, s99) = (
+        pct(&mut set_us, 0.5),
+        pct(&mut set_us, 0.9),
+        pct(&mut set_us, 0.99),
+    );
+    let (g50, g99) = (pct(&mut get_us, 0.5), pct(&mut get_us, 0.99));
+    let (r50, r99) = (pct(&mut refused_us, 0.5), pct(&mut refused_us, 0.99));
+    println!(
+        "{}",
+        json!({
+            "count": count,
+            "random_phase": random_phase,
+            "gain_set_round_trip_us": {"p50": s50, "p90": s90, "p99": s99, "max": pct(&mut set_us, 1.0)},
+            "gains_get_round_trip_us": {"p50": g50, "p99": g99},
+            "refused_set_round_trip_us": {"p50": r50, "p99": r99},
+            "ratio_set_over_get": {"p50": s50 / g50, "p99": s99 / g99},
+            "ratio_refused_over_get": {"p50": r50 / g50, "p99": r99 / g99},
+        })
+    );
+    Ok(())
 }
