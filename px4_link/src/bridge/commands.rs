@@ -180,6 +180,15 @@ impl Bridge {
             self.estimates_since = None;
             return;
         }
+        self.watch_chain(now, out);
+        self.idle_stream(now, &px4, out);
+        let streamed = self.tick_commands(now, out);
+        self.advance_phase(now, &px4, streamed, out);
+    }
+
+    /// Flying on the chain's rates: a silent chain, or PX4's estimate stopping, hands the
+    /// vehicle over.
+    fn watch_chain(&mut self, now: Duration, out: &mut Vec<Event>) {
         if self.phase == Phase::Flying && self.stream == Stream::Attitude {
             let silent = |t: Option<Duration>| {
                 t.is_none_or(|t| now.saturating_sub(t).as_secs_f64() > CHAIN_TIMEOUT_S)
@@ -204,6 +213,10 @@ impl Bridge {
                 );
             }
         }
+    }
+
+    /// The bridge's own stream while idle.
+    fn idle_stream(&mut self, now: Duration, px4: &Px4, out: &mut Vec<Event>) {
         // The bridge's own stream while not flying: zero rates, and zero thrust on the ground
         // — but the hover thrust once PX4 is armed: were offboard engaged in the air (from
         // position mode, say) before the chain's first setpoint, PX4 must not be told to cut
@@ -219,6 +232,11 @@ impl Bridge {
             self.count_sent(now);
             out.push(Event::Send(m));
         }
+    }
+
+    /// The commands: the outstanding one retried or given up on, expired ground requests
+    /// dropped, the next one sent. Whether the stream has run long enough for offboard.
+    fn tick_commands(&mut self, now: Duration, out: &mut Vec<Event>) -> bool {
         // Commands: one outstanding, retried, given up on.
         if let Some(f) = self.inflight.as_mut() {
             if now.saturating_sub(f.sent_at) >= COMMAND_TIMEOUT {
@@ -281,6 +299,12 @@ impl Bridge {
                 self.inflight = Some(f);
             }
         }
+        streamed
+    }
+
+    /// The phase: offboard and arming asked for (when automatic), the flight's start, its end
+    /// (PX4 disarmed, or the duration flown), the end of a handed-over flight.
+    fn advance_phase(&mut self, now: Duration, px4: &Px4, streamed: bool, out: &mut Vec<Event>) {
         let offboard = main_mode(px4.custom_mode) == PX4_MAIN_OFFBOARD;
         match self.phase {
             Phase::Idle => {

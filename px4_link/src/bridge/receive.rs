@@ -2,6 +2,7 @@
 //! its answers.
 
 use super::*;
+use mavlink::dialects::common::{ATTITUDE_QUATERNION_DATA, HEARTBEAT_DATA, ODOMETRY_DATA};
 
 impl Bridge {
     /// A frame from the link, decoded.
@@ -16,38 +17,7 @@ impl Bridge {
     ) {
         self.now = self.now.max(now);
         let Some(px4) = self.px4.as_mut() else {
-            if let MavMessage::HEARTBEAT(h) = msg {
-                let autopilot = h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
-                    && !matches!(
-                        h.mavtype,
-                        MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
-                    );
-                if autopilot && self.cfg.target_system.is_none_or(|t| t == system_id) {
-                    self.px4 = Some(Px4 {
-                        system_id,
-                        component_id,
-                        armed: h
-                            .base_mode
-                            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
-                        custom_mode: h.custom_mode,
-                        version,
-                        landed_state: None,
-                    });
-                    self.last_rx = Some(now);
-                    self.link_up = true;
-                    self.link_back_at = Some(now);
-                    self.phase = Phase::Idle;
-                    out.push(Event::Info(format!(
-                        "PX4 found: system {system_id} component {component_id} ({:?}, MAVLink {}), mode {}",
-                        h.autopilot,
-                        if version == MavlinkVersion::V1 { 1 } else { 2 },
-                        mode_name(h.custom_mode)
-                    )));
-                    self.request_streams();
-                    return;
-                }
-            }
-            self.counters.foreign += 1;
+            self.find_px4(now, system_id, component_id, version, msg, out);
             return;
         };
         if system_id != px4.system_id {
@@ -76,36 +46,7 @@ impl Bridge {
             self.request_streams();
         }
         match msg {
-            MavMessage::HEARTBEAT(h) => {
-                let Some(px4) = self.px4.as_mut() else { return };
-                let armed = h
-                    .base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                if armed != px4.armed {
-                    out.push(Event::Info(format!(
-                        "PX4 {}",
-                        if armed { "armed" } else { "disarmed" }
-                    )));
-                }
-                if h.custom_mode != px4.custom_mode {
-                    out.push(Event::Info(format!(
-                        "PX4 mode {} -> {}",
-                        mode_name(px4.custom_mode),
-                        mode_name(h.custom_mode)
-                    )));
-                }
-                px4.armed = armed;
-                let left = main_mode(px4.custom_mode) == PX4_MAIN_OFFBOARD
-                    && main_mode(h.custom_mode) != PX4_MAIN_OFFBOARD;
-                px4.custom_mode = h.custom_mode;
-                if left && armed && self.phase == Phase::Flying {
-                    let why = format!(
-                        "PX4 left offboard for {} (its failsafe, or the pilot's switch)",
-                        mode_name(h.custom_mode)
-                    );
-                    self.hand_over(&why, false, out);
-                }
-            }
+            MavMessage::HEARTBEAT(h) => self.on_heartbeat(h, out),
             MavMessage::EXTENDED_SYS_STATE(e) => {
                 if let Some(px4) = self.px4.as_mut() {
                     px4.landed_state = Some(e.landed_state);
@@ -137,19 +78,7 @@ impl Bridge {
                 }
             }
             MavMessage::ODOMETRY(o) if self.cfg.estimate == EstimateSource::Odometry => {
-                match odometry_state(o) {
-                    Ok(mut state) => {
-                        state.a = self.acceleration(now, &state.q);
-                        self.reanchor(now, o.reset_counter, &mut state, out);
-                        self.last_z = Some(state.p.z);
-                        self.estimate_came(now);
-                        out.push(Event::Estimate {
-                            state,
-                            px4_time_ns: o.time_usec.saturating_mul(1000),
-                        });
-                    }
-                    Err(e) => self.refuse_estimate(e, out),
-                }
+                self.on_odometry(now, o, out)
             }
             MavMessage::LOCAL_POSITION_NED(l)
                 if self.cfg.estimate == EstimateSource::LocalPosition =>
@@ -166,28 +95,7 @@ impl Bridge {
             MavMessage::ATTITUDE_QUATERNION(a)
                 if self.cfg.estimate == EstimateSource::LocalPosition =>
             {
-                match quaternion(&[a.q1, a.q2, a.q3, a.q4]) {
-                    Some(q) => {
-                        let w = Vector3::new(
-                            a.rollspeed as f64,
-                            a.pitchspeed as f64,
-                            a.yawspeed as f64,
-                        );
-                        if w.iter().all(|x| x.is_finite()) {
-                            self.att = Some((now, a.time_boot_ms as u64 * 1_000_000, q, w));
-                            self.combine(now, out);
-                        } else {
-                            self.refuse_estimate(
-                                "ATTITUDE_QUATERNION with non-finite rates".into(),
-                                out,
-                            );
-                        }
-                    }
-                    None => self.refuse_estimate(
-                        "ATTITUDE_QUATERNION that is not a unit quaternion".into(),
-                        out,
-                    ),
-                }
+                self.on_attitude(now, a, out)
             }
             MavMessage::HIGHRES_IMU(i) => {
                 let f = Vector3::new(i.xacc as f64, i.yacc as f64, i.zacc as f64);
@@ -197,6 +105,120 @@ impl Bridge {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// Before PX4 is found: a heartbeat from an autopilot (of the configured system, if one
+    /// is) is PX4; anything else is foreign.
+    fn find_px4(
+        &mut self,
+        now: Duration,
+        system_id: u8,
+        component_id: u8,
+        version: MavlinkVersion,
+        msg: &MavMessage,
+        out: &mut Vec<Event>,
+    ) {
+        if let MavMessage::HEARTBEAT(h) = msg {
+            let autopilot = h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+                && !matches!(
+                    h.mavtype,
+                    MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+                );
+            if autopilot && self.cfg.target_system.is_none_or(|t| t == system_id) {
+                self.px4 = Some(Px4 {
+                    system_id,
+                    component_id,
+                    armed: h
+                        .base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                    custom_mode: h.custom_mode,
+                    version,
+                    landed_state: None,
+                });
+                self.last_rx = Some(now);
+                self.link_up = true;
+                self.link_back_at = Some(now);
+                self.phase = Phase::Idle;
+                out.push(Event::Info(format!(
+                    "PX4 found: system {system_id} component {component_id} ({:?}, MAVLink {}), mode {}",
+                    h.autopilot,
+                    if version == MavlinkVersion::V1 { 1 } else { 2 },
+                    mode_name(h.custom_mode)
+                )));
+                self.request_streams();
+                return;
+            }
+        }
+        self.counters.foreign += 1;
+    }
+
+    /// PX4's heartbeat: arming and mode changes told; leaving offboard while flying hands the
+    /// vehicle over.
+    fn on_heartbeat(&mut self, h: &HEARTBEAT_DATA, out: &mut Vec<Event>) {
+        let Some(px4) = self.px4.as_mut() else { return };
+        let armed = h
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        if armed != px4.armed {
+            out.push(Event::Info(format!(
+                "PX4 {}",
+                if armed { "armed" } else { "disarmed" }
+            )));
+        }
+        if h.custom_mode != px4.custom_mode {
+            out.push(Event::Info(format!(
+                "PX4 mode {} -> {}",
+                mode_name(px4.custom_mode),
+                mode_name(h.custom_mode)
+            )));
+        }
+        px4.armed = armed;
+        let left = main_mode(px4.custom_mode) == PX4_MAIN_OFFBOARD
+            && main_mode(h.custom_mode) != PX4_MAIN_OFFBOARD;
+        px4.custom_mode = h.custom_mode;
+        if left && armed && self.phase == Phase::Flying {
+            let why = format!(
+                "PX4 left offboard for {} (its failsafe, or the pilot's switch)",
+                mode_name(h.custom_mode)
+            );
+            self.hand_over(&why, false, out);
+        }
+    }
+
+    /// PX4's estimate as ODOMETRY: a state, re-anchored over EKF resets.
+    fn on_odometry(&mut self, now: Duration, o: &ODOMETRY_DATA, out: &mut Vec<Event>) {
+        match odometry_state(o) {
+            Ok(mut state) => {
+                state.a = self.acceleration(now, &state.q);
+                self.reanchor(now, o.reset_counter, &mut state, out);
+                self.last_z = Some(state.p.z);
+                self.estimate_came(now);
+                out.push(Event::Estimate {
+                    state,
+                    px4_time_ns: o.time_usec.saturating_mul(1000),
+                });
+            }
+            Err(e) => self.refuse_estimate(e, out),
+        }
+    }
+
+    /// PX4's attitude (with LOCAL_POSITION_NED, the other half of the estimate).
+    fn on_attitude(&mut self, now: Duration, a: &ATTITUDE_QUATERNION_DATA, out: &mut Vec<Event>) {
+        match quaternion(&[a.q1, a.q2, a.q3, a.q4]) {
+            Some(q) => {
+                let w = Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64);
+                if w.iter().all(|x| x.is_finite()) {
+                    self.att = Some((now, a.time_boot_ms as u64 * 1_000_000, q, w));
+                    self.combine(now, out);
+                } else {
+                    self.refuse_estimate("ATTITUDE_QUATERNION with non-finite rates".into(), out);
+                }
+            }
+            None => self.refuse_estimate(
+                "ATTITUDE_QUATERNION that is not a unit quaternion".into(),
+                out,
+            ),
         }
     }
 }
