@@ -588,50 +588,7 @@ pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
     tracing::info!("recording every topic to {}", path.display());
     let (tx, rx) = std::sync::mpsc::sync_channel::<Sample>(QUEUE);
     let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
-    let failed_w = failed.clone();
-    let shown = path.display().to_string();
-    let writer = std::thread::Builder::new()
-        .name("recorder-writer".into())
-        .spawn(move || {
-            // Encoding yields to the reading thread (and to the control loops).
-            runtime::sched::background_thread(WRITER_NICE);
-            let mut rec = rec;
-            for s in rx {
-                write_sample(&mut rec, s);
-                if let (Some(e), Ok(mut f)) = (&rec.error, failed_w.lock()) {
-                    if f.is_none() {
-                        *f = Some(e.clone());
-                    }
-                }
-            }
-            match rec.finish() {
-                Ok(s) => {
-                    let missed: Vec<String> = s
-                        .missed
-                        .iter()
-                        .filter(|(_, n)| **n > 0)
-                        .map(|(k, n)| format!("{k} {n}"))
-                        .collect();
-                    tracing::info!(
-                        "wrote {} messages on {} channels to {shown}; samples missed: {}; dropped before the writer: {}",
-                        s.messages.values().sum::<u64>(),
-                        s.messages.len(),
-                        if missed.is_empty() {
-                            "none".to_string()
-                        } else {
-                            missed.join(", ")
-                        },
-                        s.dropped
-                    );
-                }
-                Err(e) => {
-                    tracing::error!("{shown}: the log is incomplete: {e}");
-                    if let Ok(mut f) = failed_w.lock() {
-                        f.get_or_insert(e);
-                    }
-                }
-            }
-        })?;
+    let writer = spawn_writer(rec, rx, failed.clone(), path.display().to_string())?;
     let mut chain = ChainReadings::new(d);
     let mut reference = Reading::<ReferenceSegment>::new(Topic::Reference, d);
     let mut results = Reading::<ChangeResult>::new(Topic::ChangeResult, d);
@@ -724,4 +681,56 @@ pub fn run(d: &Deployment, args: &runtime::Args) -> Result<()> {
     }
     health.publish_final()?;
     Ok(())
+}
+
+/// The writing thread: encodes and writes each sample, then finishes the file; the first
+/// error is kept in `failed` (the reading loop reports it in health).
+fn spawn_writer(
+    rec: FlightRecorder<std::io::BufWriter<std::fs::File>>,
+    rx: std::sync::mpsc::Receiver<Sample>,
+    failed_w: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    shown: String,
+) -> Result<std::thread::JoinHandle<()>> {
+    Ok(std::thread::Builder::new()
+        .name("recorder-writer".into())
+        .spawn(move || {
+            // Encoding yields to the reading thread (and to the control loops).
+            runtime::sched::background_thread(WRITER_NICE);
+            let mut rec = rec;
+            for s in rx {
+                write_sample(&mut rec, s);
+                if let (Some(e), Ok(mut f)) = (&rec.error, failed_w.lock()) {
+                    if f.is_none() {
+                        *f = Some(e.clone());
+                    }
+                }
+            }
+            match rec.finish() {
+                Ok(s) => {
+                    let missed: Vec<String> = s
+                        .missed
+                        .iter()
+                        .filter(|(_, n)| **n > 0)
+                        .map(|(k, n)| format!("{k} {n}"))
+                        .collect();
+                    tracing::info!(
+                        "wrote {} messages on {} channels to {shown}; samples missed: {}; dropped before the writer: {}",
+                        s.messages.values().sum::<u64>(),
+                        s.messages.len(),
+                        if missed.is_empty() {
+                            "none".to_string()
+                        } else {
+                            missed.join(", ")
+                        },
+                        s.dropped
+                    );
+                }
+                Err(e) => {
+                    tracing::error!("{shown}: the log is incomplete: {e}");
+                    if let Ok(mut f) = failed_w.lock() {
+                        f.get_or_insert(e);
+                    }
+                }
+            }
+        })?)
 }
