@@ -220,25 +220,7 @@ impl Hil {
         c.gps_hz = hz("gps_hz", h.gps_hz, c.gps_hz, c.sensor_hz)?;
         c.state_hz = hz("state_hz", h.state_hz, c.state_hz, c.sensor_hz)?;
         if let Some(home) = h.home {
-            if !(home.lat_deg.is_finite() && (-90.0..=90.0).contains(&home.lat_deg)) {
-                return Err(field(
-                    "hil.home.lat_deg",
-                    format!("must be in [-90, 90], got {}", home.lat_deg),
-                ));
-            }
-            if !(home.lon_deg.is_finite() && (-180.0..=180.0).contains(&home.lon_deg)) {
-                return Err(field(
-                    "hil.home.lon_deg",
-                    format!("must be in [-180, 180], got {}", home.lon_deg),
-                ));
-            }
-            if !(home.alt_m.is_finite() && (-500.0..=9000.0).contains(&home.alt_m)) {
-                return Err(field(
-                    "hil.home.alt_m",
-                    format!("must be in [-500, 9000] m, got {}", home.alt_m),
-                ));
-            }
-            c.home = home;
+            c.home = checked_home(home, field)?;
         }
         if let Some(m) = h.mag_field_gauss {
             let norm = m.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -311,34 +293,71 @@ impl Hil {
                 "setpoint_hz and at_end are the offboard link's: set `offboard` too".into(),
             ));
         }
-        if let Some(p) = &h.px4 {
-            let binary = config::relative_to(path, p);
-            if !binary.is_file() {
-                return Err(field(
-                    "hil.px4",
-                    format!(
-                        "{}: no such file (PX4-Autopilot/build/px4_sitl_default/bin/px4)",
-                        binary.display()
-                    ),
-                ));
-            }
-            let airframe = match h.px4_airframe {
-                None => PX4_HIL_AIRFRAME,
-                Some(a) if (1..=99_999).contains(&a) => a as u32,
-                Some(a) => {
-                    return Err(field(
-                        "hil.px4_airframe",
-                        format!("must be a PX4 airframe number in [1, 99999], got {a}"),
-                    ))
-                }
-            };
-            c.px4 = Some(Px4Launch { binary, airframe });
-        } else if h.px4_airframe.is_some() {
+        c.px4 = px4_launch(h, path, field)?;
+        Ok(c)
+    }
+}
+
+/// `[hil] home`: a place on the Earth.
+fn checked_home(
+    home: Home,
+    field: &dyn Fn(&str, String) -> ConfigError,
+) -> Result<Home, ConfigError> {
+    if !(home.lat_deg.is_finite() && (-90.0..=90.0).contains(&home.lat_deg)) {
+        return Err(field(
+            "hil.home.lat_deg",
+            format!("must be in [-90, 90], got {}", home.lat_deg),
+        ));
+    }
+    if !(home.lon_deg.is_finite() && (-180.0..=180.0).contains(&home.lon_deg)) {
+        return Err(field(
+            "hil.home.lon_deg",
+            format!("must be in [-180, 180], got {}", home.lon_deg),
+        ));
+    }
+    if !(home.alt_m.is_finite() && (-500.0..=9000.0).contains(&home.alt_m)) {
+        return Err(field(
+            "hil.home.alt_m",
+            format!("must be in [-500, 9000] m, got {}", home.alt_m),
+        ));
+    }
+    Ok(home)
+}
+
+/// `[hil] px4` and `px4_airframe`: PX4 SITL to start, with its airframe.
+fn px4_launch(
+    h: &HilFile,
+    path: &Path,
+    field: &dyn Fn(&str, String) -> ConfigError,
+) -> Result<Option<Px4Launch>, ConfigError> {
+    if let Some(p) = &h.px4 {
+        let binary = config::relative_to(path, p);
+        if !binary.is_file() {
             return Err(field(
-                "hil.px4_airframe",
-                "px4_airframe without `px4` (the binary to start)".into(),
+                "hil.px4",
+                format!(
+                    "{}: no such file (PX4-Autopilot/build/px4_sitl_default/bin/px4)",
+                    binary.display()
+                ),
             ));
         }
-        Ok(c)
+        let airframe = match h.px4_airframe {
+            None => PX4_HIL_AIRFRAME,
+            Some(a) if (1..=99_999).contains(&a) => a as u32,
+            Some(a) => {
+                return Err(field(
+                    "hil.px4_airframe",
+                    format!("must be a PX4 airframe number in [1, 99999], got {a}"),
+                ))
+            }
+        };
+        Ok(Some(Px4Launch { binary, airframe }))
+    } else if h.px4_airframe.is_some() {
+        Err(field(
+            "hil.px4_airframe",
+            "px4_airframe without `px4` (the binary to start)".into(),
+        ))
+    } else {
+        Ok(None)
     }
 }
