@@ -1259,3 +1259,55 @@ fn the_ground_link_is_killed_and_stopped_when_the_faults_say() {
     assert_eq!(v["completed"], true, "{stderr}");
     assert_eq!(v["health"]["ground_link"]["restarts"], 1, "{stderr}");
 }
+
+#[test]
+fn a_missing_process_binary_starts_nothing_and_leaves_nothing() {
+    // A bin dir with the chain's first three binaries only: attitude_control is missing.
+    let dep = deployment(
+        "missing-bin",
+        "lockstep",
+        "vehicle = \"iris\"\nlaw = \"PID\"\nduration_s = 2.0\ntrajectory = { kind = \"hover\" }",
+    );
+    let bins = tmp("missing-bin").join("bin");
+    std::fs::create_dir_all(&bins).unwrap();
+    let built = Path::new(env!("CARGO_BIN_EXE_quadstack"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    for b in ["hil_bridge", "estimator", "position_control"] {
+        let _ = std::fs::remove_file(bins.join(b));
+        std::os::unix::fs::symlink(built.join(b), bins.join(b)).unwrap();
+    }
+    let inst = instance("missing-bin");
+    let o = Command::new(env!("CARGO_BIN_EXE_quadstack"))
+        .arg("up")
+        .arg("--deployment")
+        .arg(&dep)
+        .arg("--instance")
+        .arg(&inst)
+        .arg("--bin-dir")
+        .arg(&bins)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success(),
+        "started without attitude_control: {err}"
+    );
+    assert!(
+        err.contains("attitude_control: process binary not found")
+            && err.contains("cargo build --release -p attitude_control_process"),
+        "the error names the binary and its package: {err}"
+    );
+    // Nothing was started (every binary is checked first) and nothing of the instance is
+    // left in /dev/shm or /tmp/iceoryx2.
+    assert!(
+        !err.contains("hil_bridge INFO") && !err.contains("estimator INFO"),
+        "a process was started: {err}"
+    );
+    assert_eq!(
+        ipc::Bus::leftovers(&inst),
+        Vec::<String>::new(),
+        "files of the instance left behind"
+    );
+}

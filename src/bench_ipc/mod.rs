@@ -106,40 +106,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
     // chain pinned to one CPU with real-time priorities (see `pinned_scheduling`).
     let (pinned, pinned_what) = pinned_scheduling()?;
     let schedulings = [("default", String::new()), ("pinned", pinned)];
-    let mut runs: BTreeMap<(&str, &str), Vec<Percentiles>> = Default::default();
-    let mut rt: Option<FlightFigures> = None;
-    for r in 0..a.stack_runs {
-        for (sname, sched) in &schedulings {
-            for t in &transports {
-                eprintln!(
-                    "end to end: real-time stack over {t}, {sname} scheduling, every loop at 1 kHz, {} s (run {} of {}) ...",
-                    a.stack_seconds,
-                    r + 1,
-                    a.stack_runs
-                );
-                let v = flight_scheduled(
-                    &format!("mode = \"realtime\"\ntransport = \"{t}\""),
-                    sched,
-                    &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
-                )?;
-                // A run whose chain answered only a few steps in time (it came up late, or
-                // a stall) measures nothing: reported, not counted in the median.
-                let steps = (a.stack_seconds * 1000.0) as u64;
-                match v.end_to_end_us {
-                    Some(e) if e.n * 10 >= steps => {
-                        runs.entry((sname, t)).or_default().push(e);
-                    }
-                    e => eprintln!(
-                        "  (not counted: {} end-to-end samples of {steps} steps)",
-                        e.map_or(0, |e| e.n)
-                    ),
-                }
-                if *t == "iceoryx2" && *sname == "default" {
-                    rt = Some(v);
-                }
-            }
-        }
-    }
+    let (runs, rt) = end_to_end_runs(a, &transports, &schedulings)?;
     eprintln!("lockstep over UDP and Zenoh: 10 s circular flights ...");
     let mut ls_factor = BTreeMap::new();
     for t in &transports[1..] {
@@ -167,25 +134,7 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
             udp: udp_ring,
             zenoh: zenoh_ring.flatten(),
         },
-        end_to_end: ["default", "pinned"]
-            .into_iter()
-            .map(|s| {
-                let by = transports
-                    .iter()
-                    .map(|t| {
-                        let rs = runs.get(&(s, *t)).cloned().unwrap_or_default();
-                        (
-                            t.to_string(),
-                            EndToEnd {
-                                median_us: median_of_runs(&rs),
-                                runs_us: rs,
-                            },
-                        )
-                    })
-                    .collect();
-                (s.to_string(), by)
-            })
-            .collect(),
+        end_to_end: end_to_end_table(&transports, &runs),
         scheduling: [
             (
                 "default".to_string(),
@@ -230,4 +179,78 @@ pub fn bench_ipc(a: &BenchIpcArgs) -> Result<()> {
         eprintln!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// The end-to-end runs by (scheduling, transport).
+type Runs = BTreeMap<(&'static str, &'static str), Vec<Percentiles>>;
+
+/// End to end through the real-time stack, every loop at 1 kHz, per scheduling and transport,
+/// interleaved `a.stack_runs` times (so a slow phase of the VM hits every transport alike);
+/// with the figures of the first iceoryx2 run on the default scheduling.
+fn end_to_end_runs(
+    a: &BenchIpcArgs,
+    transports: &[&'static str],
+    schedulings: &[(&'static str, String)],
+) -> Result<(Runs, Option<FlightFigures>)> {
+    let mut runs: Runs = Default::default();
+    let mut rt: Option<FlightFigures> = None;
+    for r in 0..a.stack_runs {
+        for (sname, sched) in schedulings {
+            for t in transports {
+                eprintln!(
+                    "end to end: real-time stack over {t}, {sname} scheduling, every loop at 1 kHz, {} s (run {} of {}) ...",
+                    a.stack_seconds,
+                    r + 1,
+                    a.stack_runs
+                );
+                let v = flight_scheduled(
+                    &format!("mode = \"realtime\"\ntransport = \"{t}\""),
+                    sched,
+                    &format!("law = \"PID\"\nduration_s = {:.1}\ntrajectory = {{ kind = \"hover\" }}\n[flight.rates]\nplant_hz = 1000\nattitude_hz = 1000\nposition_hz = 1000", a.stack_seconds),
+                )?;
+                // A run whose chain answered only a few steps in time (it came up late, or
+                // a stall) measures nothing: reported, not counted in the median.
+                let steps = (a.stack_seconds * 1000.0) as u64;
+                match v.end_to_end_us {
+                    Some(e) if e.n * 10 >= steps => {
+                        runs.entry((sname, t)).or_default().push(e);
+                    }
+                    e => eprintln!(
+                        "  (not counted: {} end-to-end samples of {steps} steps)",
+                        e.map_or(0, |e| e.n)
+                    ),
+                }
+                if *t == "iceoryx2" && *sname == "default" {
+                    rt = Some(v);
+                }
+            }
+        }
+    }
+    Ok((runs, rt))
+}
+
+/// The end-to-end figures per scheduling and transport: every run and their median.
+fn end_to_end_table(
+    transports: &[&'static str],
+    runs: &Runs,
+) -> BTreeMap<String, BTreeMap<String, EndToEnd>> {
+    ["default", "pinned"]
+        .into_iter()
+        .map(|s| {
+            let by = transports
+                .iter()
+                .map(|t| {
+                    let rs = runs.get(&(s, *t)).cloned().unwrap_or_default();
+                    (
+                        t.to_string(),
+                        EndToEnd {
+                            median_us: median_of_runs(&rs),
+                            runs_us: rs,
+                        },
+                    )
+                })
+                .collect();
+            (s.to_string(), by)
+        })
+        .collect()
 }

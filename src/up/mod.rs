@@ -164,15 +164,23 @@ pub(crate) struct Flew {
 /// Prepare, supervise to the end, clean up: the part of `up` that `chaos` runs per case.
 pub(crate) fn fly(opts: &UpOptions) -> Result<Flew> {
     let prepared = prepare::prepare(opts)?;
-    let ended = supervisor::supervise(opts, &prepared)?;
+    let ended = supervisor::supervise(opts, &prepared);
     // Every process is reaped and the supervisor's own node closed: what iceoryx2 leaves of
     // the instance (its node-id management segment, empty node directories) goes too, so
     // runs do not pile files up in /dev/shm (unless another node of the instance is live —
-    // a `status` attached — then the next start cleans up).
+    // a `status` attached — then the next start cleans up). Also when the flight could not
+    // start (a process binary missing): nothing of it is left behind.
     match ipc::Bus::purge(&prepared.instance) {
         Ok(n) => tracing::debug!("removed {n} iceoryx2 file(s) of `{}`", prepared.instance),
         Err(e) => tracing::debug!("{e}"),
     }
+    let ended = match ended {
+        Ok(e) => e,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&prepared.work);
+            return Err(e);
+        }
+    };
     let outcome: Option<FlightOutcome> = std::fs::read(&prepared.result_path)
         .ok()
         .map(|b| shared_types::wire::decode::<FlightOutcome>(&b))

@@ -92,19 +92,25 @@ impl<'a> Launcher<'a> {
         Ok(Self { p, zenoh_ports })
     }
 
-    fn spawn(&self, process: Process, restarts: u32) -> Result<Child> {
+    /// The binary that runs `process`, or an error naming it and the package that builds it.
+    fn exe(&self, process: Process) -> Result<std::path::PathBuf> {
         let kind = process.kind();
         let (exe, package) = match &self.zenoh_ports {
             Some(_) => (self.p.bin_dir.join("zenoh_node"), "zenoh_transport"),
             None => (self.p.bin_dir.join(kind.binary), kind.package),
         };
-        let build = format!("cargo build --release -p {package}");
         if !exe.exists() {
             bail!(
-                "{}: process binary not found; build it with `{build}`",
+                "{}: process binary not found; build it with `cargo build --release -p {package}`",
                 exe.display()
             );
         }
+        Ok(exe)
+    }
+
+    fn spawn(&self, process: Process, restarts: u32) -> Result<Child> {
+        let kind = process.kind();
+        let exe = self.exe(process)?;
         let mut cmd = Command::new(&exe);
         if let Some(ports) = &self.zenoh_ports {
             let (listen, earlier) = &ports[&process];
@@ -224,25 +230,14 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     let mut link: Option<LinkStatus> = None;
     let launcher = Launcher::new(p)?;
     let _awake = KeepAwake::start(&d.keep_awake)?;
-    let mut children = Children(Vec::new());
-    let mut scripted: Option<ScriptedChanges> = None;
+    let (mut children, mut scripted) = start_all(&launcher, &bus, p)?;
     let mut connect_failed = false;
-    for process in d.graph().start_order() {
-        children.0.push(Proc {
-            process,
-            child: Some(launcher.spawn(process, 0)?),
-            restarts: 0,
-        });
-        if process == Process::PositionControl {
-            scripted = send_scripted_changes(&bus, p)?;
-        }
-    }
     let started = Instant::now();
     let mut faults = FaultRunner::new(d);
     let mut health: BTreeMap<&'static str, Health> = BTreeMap::new();
     let tty = std::io::stderr().is_terminal() || opts.status_line;
     let mut last_status = Instant::now();
-    let mut note: Option<String> = None;
+    let note: Option<String>;
     let take = |h: Health, health: &mut BTreeMap<&'static str, Health>| {
         if let Some(p) = Process::from_index(h.process) {
             health.insert(p.name(), h);
@@ -295,34 +290,9 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
         }
         faults.serve(&children.0, x.as_ref());
         // Reap and restart.
-        for proc in children.0.iter_mut() {
-            let Some(status) = proc.child.as_mut().map(|c| c.try_wait()).transpose()? else {
-                continue;
-            };
-            let Some(status) = status else { continue };
-            proc.child = None;
-            let name = proc.process.name();
-            if proc.process.kind().plant_side {
-                if !status.success() {
-                    note = Some(format!("{name} exited ({status})"));
-                }
-                break 'run;
-            }
-            let restart = d.restart.policy == RestartPolicy::OnFailure
-                && !status.success()
-                && proc.restarts < d.restart.max_restarts;
-            if !restart {
-                note = Some(format!("{name} exited ({status}) and is not restarted"));
-                break 'run;
-            }
-            let cleaned = remove_dead_nodes_bounded(&p.instance, Duration::from_secs(2));
-            tracing::warn!(
-                "{name} exited ({status}); restarting it ({} of {}), removed {cleaned} dead node(s)",
-                proc.restarts + 1,
-                d.restart.max_restarts
-            );
-            proc.restarts += 1;
-            proc.child = Some(launcher.spawn(proc.process, proc.restarts)?);
+        if let Some(why) = reap_and_restart(&mut children, &launcher, p)? {
+            note = why;
+            break 'run;
         }
         // A failed hand-over (a subscriber's connection could not be made) is not worth the
         // flight: said once, tried again every tick.
@@ -368,6 +338,75 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
         outcome_note: note,
         link,
     })
+}
+
+/// Every process of the deployment started in its order (after checking that every binary
+/// is there: a missing one starts nothing), the scripted changes handed over once
+/// position_control is up.
+fn start_all(
+    launcher: &Launcher,
+    bus: &Bus,
+    p: &Prepared,
+) -> Result<(Children, Option<ScriptedChanges>)> {
+    let order = p.deployment.graph().start_order();
+    for process in &order {
+        launcher.exe(*process)?;
+    }
+    let mut children = Children(Vec::new());
+    let mut scripted = None;
+    for process in order {
+        children.0.push(Proc {
+            process,
+            child: Some(launcher.spawn(process, 0)?),
+            restarts: 0,
+        });
+        if process == Process::PositionControl {
+            scripted = send_scripted_changes(bus, p)?;
+        }
+    }
+    Ok((children, scripted))
+}
+
+/// The processes that exited: restarted by the deployment's policy; Some when the flight is
+/// over — the plant side ended it (with why, when it failed), or a process that is not
+/// restarted (why).
+fn reap_and_restart(
+    children: &mut Children,
+    launcher: &Launcher,
+    p: &Prepared,
+) -> Result<Option<Option<String>>> {
+    let d = &p.deployment;
+    for proc in children.0.iter_mut() {
+        let Some(status) = proc.child.as_mut().map(|c| c.try_wait()).transpose()? else {
+            continue;
+        };
+        let Some(status) = status else { continue };
+        proc.child = None;
+        let name = proc.process.name();
+        if proc.process.kind().plant_side {
+            if !status.success() {
+                return Ok(Some(Some(format!("{name} exited ({status})"))));
+            }
+            return Ok(Some(None));
+        }
+        let restart = d.restart.policy == RestartPolicy::OnFailure
+            && !status.success()
+            && proc.restarts < d.restart.max_restarts;
+        if !restart {
+            return Ok(Some(Some(format!(
+                "{name} exited ({status}) and is not restarted"
+            ))));
+        }
+        let cleaned = remove_dead_nodes_bounded(&p.instance, Duration::from_secs(2));
+        tracing::warn!(
+            "{name} exited ({status}); restarting it ({} of {}), removed {cleaned} dead node(s)",
+            proc.restarts + 1,
+            d.restart.max_restarts
+        );
+        proc.restarts += 1;
+        proc.child = Some(launcher.spawn(proc.process, proc.restarts)?);
+    }
+    Ok(None)
 }
 
 /// The live status line: flight time, position, error against the flight's initial
