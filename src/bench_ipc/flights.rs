@@ -28,8 +28,8 @@ pub fn pinned_scheduling() -> Result<(String, String)> {
         Process::Estimator => Some(20),
         Process::AttitudeControl => Some(30),
         Process::HilBridge => Some(40),
-        // Not on the control chain: the bench's stacks do not run it.
-        Process::GroundLink | Process::MavlinkBridge | Process::Px4Sim | Process::Recorder => None,
+        // Off the control chain: the bench's stacks do not run it.
+        _ => None,
     };
     for k in shared_types::PROCESS_TABLE {
         let Some(prio) = prio(k.process) else {
