@@ -38,6 +38,28 @@ impl FlightLoop {
     }
 }
 
+/// Why the margins of a gain set could not be had.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MarginError {
+    /// The law's linearisation about hover does not exist: it believes the rotors cannot hold
+    /// the vehicle.
+    #[error(
+        "cannot be linearised: the hover needs {needed:.1} m/s² of the {available:.1} m/s² the law believes the rotors make (T_max/m̂)"
+    )]
+    NotLinearisable { needed: f64, available: f64 },
+    /// A loop of the model could not be evaluated (its matrices).
+    #[error("cannot be evaluated: {0}")]
+    NotEvaluated(String),
+    #[error("no operating point")]
+    NoOperatingPoint,
+}
+
+impl From<crate::margins::NotEvaluated> for MarginError {
+    fn from(e: crate::margins::NotEvaluated) -> Self {
+        MarginError::NotEvaluated(e.0)
+    }
+}
+
 /// The margins every gain set must keep ([`LoopModel::meets_margins`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MarginSpec {
@@ -142,7 +164,7 @@ impl LoopModel {
     /// at its model mass and at the true one) the horizontal loop, the vertical loop and the
     /// horizontal loop while the thrust vector saturates. An operating point the law cannot
     /// hold (hover beyond the thrust it believes it has) is an error.
-    fn loops(&self, g: &LawGains) -> Result<Vec<[crate::margins::AxisLoop; 3]>, String> {
+    fn loops(&self, g: &LawGains) -> Result<Vec<[crate::margins::AxisLoop; 3]>, MarginError> {
         use crate::margins::{AxisLoop, AxisPlant, Inner};
         use position_control::linear::{Axis, Operating};
         let f = &self.flight;
@@ -165,11 +187,10 @@ impl LoopModel {
             let b = m_law / (f.thrust_ratio * f.mass_kg);
             let n_hat = vehicle::G / b;
             if n_hat >= self.n_max {
-                return Err(format!(
-                    "cannot be linearised: the hover needs {n_hat:.1} m/s² of the {:.1} m/s² \
-                     the law believes the rotors make (T_max/m̂)",
-                    self.n_max
-                ));
+                return Err(MarginError::NotLinearisable {
+                    needed: n_hat,
+                    available: self.n_max,
+                });
             }
             let op = Operating {
                 n_hat,
@@ -207,8 +228,8 @@ impl LoopModel {
 
     /// The margins of the law `g` flown in this loop ([`LoopMargins`]; for ABS the worse of
     /// its two operating points).
-    pub fn margins(&self, g: &LawGains) -> Result<LoopMargins, String> {
-        let e = |e: crate::margins::NotEvaluated| format!("cannot be evaluated: {}", e.0);
+    pub fn margins(&self, g: &LawGains) -> Result<LoopMargins, MarginError> {
+        let e = MarginError::from;
         let mut worst: Option<LoopMargins> = None;
         for [xy, z, sat] in self.loops(g)? {
             let this = LoopMargins {
@@ -221,14 +242,14 @@ impl LoopModel {
                 worst = Some(this);
             }
         }
-        worst.ok_or_else(|| "no operating point".into())
+        worst.ok_or(MarginError::NoOperatingPoint)
     }
 
     /// Whether the law `g` meets the stated margins ([`LoopModel::spec`]): both axes' linear loops
     /// stable with the gain and phase margin, and the horizontal loop stable while the
     /// thrust vector saturates. The cheap test ([`crate::margins::AxisLoop::meets`]).
-    pub fn meets_margins(&self, g: &LawGains) -> Result<bool, String> {
-        let e = |e: crate::margins::NotEvaluated| format!("cannot be evaluated: {}", e.0);
+    pub fn meets_margins(&self, g: &LawGains) -> Result<bool, MarginError> {
+        let e = MarginError::from;
         for [xy, z, sat] in self.loops(g)? {
             for l in [&xy, &z] {
                 if !l.meets(self.spec.gain, self.spec.phase_deg).map_err(e)? {
@@ -245,8 +266,8 @@ impl LoopModel {
     /// Why the law `g` falls short of the stated margins (`None`: it does not): the first
     /// test of [`LoopModel::meets_margins`] that fails, with the margin it found — only that
     /// one computed (a refusal stays cheap).
-    pub fn margin_shortfall(&self, g: &LawGains) -> Result<Option<String>, String> {
-        let e = |e: crate::margins::NotEvaluated| format!("cannot be evaluated: {}", e.0);
+    pub fn margin_shortfall(&self, g: &LawGains) -> Result<Option<String>, MarginError> {
+        let e = MarginError::from;
         let spec = self.spec;
         let pole = |p: nalgebra::Complex<f64>| format!("{:+.2}{:+.2}j s⁻¹", p.re, p.im);
         for [xy, z, sat] in self.loops(g)? {
@@ -347,7 +368,7 @@ impl LoopModel {
     }
 
     /// The refusal by the margins ([`LoopModel::spec`]): field `gains`, the loop and why.
-    fn margin_refusal(&self, g: &LawGains, why: String) -> FieldError {
+    fn margin_refusal(&self, g: &LawGains, why: impl std::fmt::Display) -> FieldError {
         FieldError::new(
             "gains",
             format!(

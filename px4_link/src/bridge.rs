@@ -51,7 +51,7 @@ pub use shared_types::px4::{
 mod commands;
 mod estimate;
 mod receive;
-pub use estimate::{odometry_state, quaternion};
+pub use estimate::{odometry_state, quaternion, EstimateRefused};
 /// The chain silent this long while flying (no `rate_thrust_sp`): a process of it is dead
 /// or stopped [s]. The attitude loop publishes at its own rate even without a state (its own
 /// clock, blind flight), so only a dead or stopped inner loop — or everything before it in

@@ -184,7 +184,7 @@ impl Hil {
     ) -> Result<Self, ConfigError> {
         let mut c = Self::new(scenario);
         if let Some(l) = &h.listen {
-            c.listen = match MavlinkAddress::parse(l).map_err(|e| field("hil.listen", e))? {
+            c.listen = match MavlinkAddress::parse(l).map_err(|e| field("hil.listen", e.to_string()))? {
                 MavlinkAddress::TcpIn(a) => a,
                 _ => {
                     return Err(field(
@@ -284,7 +284,7 @@ impl Hil {
             86_400.0,
         )?;
         if let Some(o) = &h.offboard {
-            let a = MavlinkAddress::parse(o).map_err(|e| field("hil.offboard", e))?;
+            let a = MavlinkAddress::parse(o).map_err(|e| field("hil.offboard", e.to_string()))?;
             let sp = range("setpoint_hz", h.setpoint_hz, 50.0, 10.0, c.sensor_hz)?;
             c.offboard = Some(Self::offboard_link(a, sp, h.at_end.unwrap_or_default()));
         } else if h.setpoint_hz.is_some() || h.at_end.is_some() {

@@ -64,20 +64,49 @@ pub enum MavlinkAddress {
     Serial { path: std::path::PathBuf, baud: u32 },
 }
 
+/// What is wrong with a MAVLink connection string (each message quotes it).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AddressError {
+    #[error("`{0}`: expected SCHEME:ADDRESS with SCHEME udpin, udpout, tcpin, tcpout or serial")]
+    NoScheme(String),
+    #[error("`{given}`: `{address}` is not HOST:PORT ({why})")]
+    NotHostPort {
+        given: String,
+        address: String,
+        why: String,
+    },
+    #[error("`{given}`: `{address}` resolves to no address")]
+    NoAddress { given: String, address: String },
+    #[error("`{0}`: expected serial:PATH:BAUD, e.g. serial:/dev/ttyACM0:921600")]
+    NotSerial(String),
+    #[error("`{given}`: baud rate `{baud}` is not a number")]
+    BaudNotANumber { given: String, baud: String },
+    #[error("`{0}`: expected serial:PATH:BAUD with a baud rate in [1200, 4000000]")]
+    BaudOutOfRange(String),
+    #[error("`{given}`: unknown scheme `{scheme}` (udpin, udpout, tcpin, tcpout, serial)")]
+    UnknownScheme { given: String, scheme: String },
+}
+
 impl MavlinkAddress {
     /// Parse a connection string; the error says what is wrong with it.
-    pub fn parse(s: &str) -> Result<Self, String> {
-        let (scheme, rest) = s.split_once(':').ok_or_else(|| {
-            format!(
-                "`{s}`: expected SCHEME:ADDRESS with SCHEME udpin, udpout, tcpin, tcpout or serial"
-            )
-        })?;
-        let sock = || -> Result<std::net::SocketAddr, String> {
+    pub fn parse(s: &str) -> Result<Self, AddressError> {
+        let given = || s.to_string();
+        let (scheme, rest) = s
+            .split_once(':')
+            .ok_or_else(|| AddressError::NoScheme(given()))?;
+        let sock = || -> Result<std::net::SocketAddr, AddressError> {
             use std::net::ToSocketAddrs;
             rest.to_socket_addrs()
-                .map_err(|e| format!("`{s}`: `{rest}` is not HOST:PORT ({e})"))?
+                .map_err(|e| AddressError::NotHostPort {
+                    given: given(),
+                    address: rest.to_string(),
+                    why: e.to_string(),
+                })?
                 .next()
-                .ok_or_else(|| format!("`{s}`: `{rest}` resolves to no address"))
+                .ok_or_else(|| AddressError::NoAddress {
+                    given: given(),
+                    address: rest.to_string(),
+                })
         };
         Ok(match scheme {
             "udpin" => Self::UdpIn(sock()?),
@@ -85,16 +114,15 @@ impl MavlinkAddress {
             "tcpin" => Self::TcpIn(sock()?),
             "tcpout" | "tcp" => Self::TcpOut(sock()?),
             "serial" => {
-                let (path, baud) = rest.rsplit_once(':').ok_or_else(|| {
-                    format!("`{s}`: expected serial:PATH:BAUD, e.g. serial:/dev/ttyACM0:921600")
+                let (path, baud) = rest
+                    .rsplit_once(':')
+                    .ok_or_else(|| AddressError::NotSerial(given()))?;
+                let baud: u32 = baud.parse().map_err(|_| AddressError::BaudNotANumber {
+                    given: given(),
+                    baud: baud.to_string(),
                 })?;
-                let baud: u32 = baud
-                    .parse()
-                    .map_err(|_| format!("`{s}`: baud rate `{baud}` is not a number"))?;
                 if !(1200..=4_000_000).contains(&baud) || path.is_empty() {
-                    return Err(format!(
-                        "`{s}`: expected serial:PATH:BAUD with a baud rate in [1200, 4000000]"
-                    ));
+                    return Err(AddressError::BaudOutOfRange(given()));
                 }
                 Self::Serial {
                     path: path.into(),
@@ -102,9 +130,10 @@ impl MavlinkAddress {
                 }
             }
             other => {
-                return Err(format!(
-                    "`{s}`: unknown scheme `{other}` (udpin, udpout, tcpin, tcpout, serial)"
-                ))
+                return Err(AddressError::UnknownScheme {
+                    given: given(),
+                    scheme: other.to_string(),
+                })
             }
         })
     }
@@ -209,8 +238,8 @@ pub(crate) fn mavlink_of(
     path: &Path,
     field: &dyn Fn(&str, String) -> ConfigError,
 ) -> Result<Mavlink, ConfigError> {
-    let connection =
-        MavlinkAddress::parse(&m.connection).map_err(|e| field("mavlink.connection", e))?;
+    let connection = MavlinkAddress::parse(&m.connection)
+        .map_err(|e| field("mavlink.connection", e.to_string()))?;
     let id = |f: &str, v: Option<i64>, default: u8, lo: i64| -> Result<u8, ConfigError> {
         match v {
             None => Ok(default),

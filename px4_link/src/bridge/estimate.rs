@@ -144,26 +144,34 @@ pub fn quaternion(q: &[f32; 4]) -> Option<UnitQuaternion<f64>> {
     (n.is_finite() && (0.9..=1.1).contains(&n)).then(|| UnitQuaternion::from_quaternion(q))
 }
 
+/// Why an ODOMETRY message is not taken as PX4's estimate.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum EstimateRefused {
+    #[error("ODOMETRY in frame {0:?} (LOCAL_NED expected)")]
+    Frame(MavFrame),
+    #[error("ODOMETRY with a quaternion that is not a unit one")]
+    NotUnitQuaternion,
+    #[error("ODOMETRY velocity in frame {0:?} (BODY_FRD or LOCAL_NED expected)")]
+    VelocityFrame(MavFrame),
+    #[error("ODOMETRY with non-finite fields")]
+    NotFinite,
+}
+
 /// ODOMETRY as a state in NED/FRD: pose in MAV_FRAME_LOCAL_NED (PX4's), velocity in the child
 /// frame (MAVLink: "in child_frame_id"): BODY_FRD is rotated to NED, LOCAL_NED taken as it is.
-pub fn odometry_state(o: &mavlink::dialects::common::ODOMETRY_DATA) -> Result<State, String> {
+pub fn odometry_state(
+    o: &mavlink::dialects::common::ODOMETRY_DATA,
+) -> Result<State, EstimateRefused> {
     if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
-        return Err(format!(
-            "ODOMETRY in frame {:?} (LOCAL_NED expected)",
-            o.frame_id
-        ));
+        return Err(EstimateRefused::Frame(o.frame_id));
     }
-    let q = quaternion(&o.q).ok_or("ODOMETRY with a quaternion that is not a unit one")?;
+    let q = quaternion(&o.q).ok_or(EstimateRefused::NotUnitQuaternion)?;
     let p = Vector3::new(o.x as f64, o.y as f64, o.z as f64);
     let vc = Vector3::new(o.vx as f64, o.vy as f64, o.vz as f64);
     let v = match o.child_frame_id {
         MavFrame::MAV_FRAME_BODY_FRD => q * vc,
         MavFrame::MAV_FRAME_LOCAL_NED => vc,
-        other => {
-            return Err(format!(
-                "ODOMETRY velocity in frame {other:?} (BODY_FRD or LOCAL_NED expected)"
-            ))
-        }
+        other => return Err(EstimateRefused::VelocityFrame(other)),
     };
     let w = Vector3::new(o.rollspeed as f64, o.pitchspeed as f64, o.yawspeed as f64);
     if !p
@@ -172,7 +180,7 @@ pub fn odometry_state(o: &mavlink::dialects::common::ODOMETRY_DATA) -> Result<St
         .chain(w.iter())
         .all(|x| x.is_finite())
     {
-        return Err("ODOMETRY with non-finite fields".into());
+        return Err(EstimateRefused::NotFinite);
     }
     Ok(State {
         p,

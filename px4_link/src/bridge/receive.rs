@@ -199,7 +199,7 @@ impl Bridge {
                     px4_time_ns: o.time_usec.saturating_mul(1000),
                 });
             }
-            Err(e) => self.refuse_estimate(e, out),
+            Err(e) => self.refuse_estimate(e.to_string(), out),
         }
     }
 

@@ -209,7 +209,7 @@ fn margins_json(rules: &flight::rules::LoopModel, g: &position_control::LawGains
                 "warning": near,
             })
         }
-        Err(e) => json!({"error": e}),
+        Err(e) => json!({"error": e.to_string()}),
     }
 }
 
