@@ -88,7 +88,7 @@ impl Campaign {
             let base = flight::config::read(dep).map_err(|e| field(which, e.to_string()))?;
             for (i, case) in c.cases.iter().enumerate() {
                 let text = with_case(&base, c.duration_s, case)
-                    .map_err(|e| field(&format!("cases[{i}]"), e))?;
+                    .map_err(|e| field(&format!("cases[{i}]"), e.to_string()))?;
                 if let Err(e) = Deployment::from_toml_str(&text, dep) {
                     return Err(match e {
                         ConfigError::Field {
@@ -108,8 +108,8 @@ impl Campaign {
 
 /// A deployment's text with its duration set and one fault added (as its only top-level
 /// `[[faults]]` entry besides its own, which come first).
-fn with_case(base: &str, duration_s: f64, case: &toml::Table) -> Result<String, String> {
-    let mut doc: toml::Table = toml::from_str(base).map_err(|e| e.to_string())?;
+fn with_case(base: &str, duration_s: f64, case: &toml::Table) -> anyhow::Result<String> {
+    let mut doc: toml::Table = toml::from_str(base)?;
     if let Some(toml::Value::Table(f)) = doc.get_mut("flight") {
         f.insert("duration_s".into(), toml::Value::Float(duration_s));
     }
@@ -120,7 +120,7 @@ fn with_case(base: &str, duration_s: f64, case: &toml::Table) -> Result<String, 
     // The case first, so its field path is faults[0].
     own.insert(0, toml::Value::Table(case.clone()));
     doc.insert("faults".into(), toml::Value::Array(own));
-    toml::to_string(&doc).map_err(|e| e.to_string())
+    Ok(toml::to_string(&doc)?)
 }
 
 /// One case's figures (the JSON has one object per case).

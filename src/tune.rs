@@ -129,19 +129,22 @@ impl Objective<'_> {
     }
 
     /// The gains at log-space point `x`, or why they are outside the constraints.
-    fn gains_at(&self, x: &[f64]) -> Result<LawGains, String> {
+    fn gains_at(&self, x: &[f64]) -> anyhow::Result<LawGains> {
         let shipped = self.shipped_values();
         let mut t = toml::Table::new();
         for ((name, xi), s) in self.names.iter().zip(x).zip(&shipped) {
             let v = xi.exp();
             if !v.is_finite() || v > s * SEARCH_RATIO || v < s / SEARCH_RATIO {
-                return Err(format!("{name} = {v} outside its search range"));
+                anyhow::bail!("{name} = {v} outside its search range");
             }
             t.insert((*name).to_string(), toml::Value::Float(v));
         }
-        let g = self.shipped.with_overrides(&t).map_err(|e| e.to_string())?;
+        let g = self
+            .shipped
+            .with_overrides(&t)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         stability(&g)?;
-        self.rules.check(&g).map_err(|e| e.to_string())?;
+        self.rules.check(&g).map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(g)
     }
 
@@ -211,15 +214,15 @@ impl Objective<'_> {
 }
 
 /// Closed-loop conditions beyond the gains' own validation.
-fn stability(g: &LawGains) -> Result<(), String> {
+fn stability(g: &LawGains) -> anyhow::Result<()> {
     if let LawGains::Ibs(g) = g {
         // Routh-Hurwitz for s³ + (k1+k2) s² + (k1 k2 + 1 + k_i) s + k2 k_i.
         let (a2, a1, a0) = (g.k1 + g.k2, g.k1 * g.k2 + 1.0 + g.ki, g.k2 * g.ki);
         if a2 * a1 <= a0 {
-            return Err(format!(
+            anyhow::bail!(
                 "IBS unstable: (k1+k2)(k1k2+1+ki) = {} ≤ k2 ki = {a0}",
                 a2 * a1
-            ));
+            );
         }
     }
     Ok(())
