@@ -46,11 +46,32 @@ pub struct Change {
 /// samples each, and every scripted change is sent before the plant starts.
 pub const MAX_CHANGES: usize = 64;
 
-fn law_named(field: &str, v: &toml::Value) -> Result<LawKind, FieldError> {
-    let s = v
-        .as_str()
-        .ok_or_else(|| FieldError::new(field, "must be a law name"))?;
+fn law_named(field: &str, s: &str) -> Result<LawKind, FieldError> {
     LawKind::parse(s).map_err(|e| FieldError::new(field, e.to_string()))
+}
+
+/// A `[[changes]]` entry as written: its time and exactly one of gains (with the law they are
+/// for, when not the active one), law, trajectory; any other field refused.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ChangeFile {
+    at_s: Option<f64>,
+    gains: Option<toml::Table>,
+    for_law: Option<String>,
+    law: Option<String>,
+    trajectory: Option<toml::Table>,
+}
+
+impl ChangeFile {
+    /// The entry typed; a wrong type or an unknown field named by its path.
+    fn of(t: &toml::Table) -> Result<Self, FieldError> {
+        serde_path_to_error::deserialize(toml::Value::Table(t.clone())).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.inner().to_string();
+            let reason = inner.lines().next().unwrap_or_default().to_string();
+            FieldError::new(if path == "." { String::new() } else { path }, reason)
+        })
+    }
 }
 
 /// Gains as floats (an integer in a file, `kp = 6`, is a float gain).
@@ -97,20 +118,10 @@ pub fn parse(
     let mut last_at = 0.0;
     for (i, t) in tables.iter().enumerate() {
         let within = |e: FieldError| e.within(&format!("changes[{i}]"));
-        for k in t.keys() {
-            if !["at_s", "gains", "for_law", "law", "trajectory"].contains(&k.as_str()) {
-                return Err(within(FieldError::new(
-                    k.clone(),
-                    "unknown field (expected at_s and one of gains, law, trajectory; for_law with gains)",
-                )));
-            }
-        }
-        let at_s = match t.get("at_s") {
-            Some(toml::Value::Float(x)) => *x,
-            Some(toml::Value::Integer(x)) => *x as f64,
-            Some(_) => return Err(within(FieldError::new("at_s", "must be a number"))),
-            None => return Err(within(FieldError::new("at_s", "missing"))),
-        };
+        let c = ChangeFile::of(t).map_err(within)?;
+        let at_s = c
+            .at_s
+            .ok_or_else(|| within(FieldError::new("at_s", "missing")))?;
         if !at_s.is_finite() || !(0.0..duration_s).contains(&at_s) {
             return Err(within(FieldError::new(
                 "at_s",
@@ -124,10 +135,15 @@ pub fn parse(
             )));
         }
         last_at = at_s;
-        let given: Vec<&str> = ["gains", "law", "trajectory"]
-            .into_iter()
-            .filter(|k| t.contains_key(*k))
-            .collect();
+        let given: Vec<&str> = [
+            ("gains", c.gains.is_some()),
+            ("law", c.law.is_some()),
+            ("trajectory", c.trajectory.is_some()),
+        ]
+        .into_iter()
+        .filter(|(_, set)| *set)
+        .map(|(k, _)| k)
+        .collect();
         if given.len() != 1 {
             return Err(within(FieldError::new(
                 "",
@@ -141,19 +157,16 @@ pub fn parse(
                 ),
             )));
         }
-        if t.contains_key("for_law") && given[0] != "gains" {
+        if c.for_law.is_some() && given[0] != "gains" {
             return Err(within(FieldError::new("for_law", "only goes with gains")));
         }
-        let what = match given[0] {
-            "gains" => {
-                let law = match t.get("for_law") {
+        let what = match (c.gains, c.law, c.trajectory) {
+            (Some(g), _, _) => {
+                let law = match &c.for_law {
                     Some(v) => law_named("for_law", v).map_err(within)?,
                     None => active,
                 };
-                let toml::Value::Table(g) = &t["gains"] else {
-                    return Err(within(FieldError::new("gains", "must be a table of gains")));
-                };
-                let values = floats(g).map_err(|e| within(e.within("gains")))?;
+                let values = floats(&g).map_err(|e| within(e.within("gains")))?;
                 let before = gains[idx(law)];
                 gains[idx(law)] = gains[idx(law)]
                     .with_overrides(&values)
@@ -163,22 +176,15 @@ pub fn parse(
                     .map_err(within)?;
                 ChangeWhat::Gains { law, values }
             }
-            "law" => {
-                active = law_named("law", &t["law"]).map_err(within)?;
+            (None, Some(l), _) => {
+                active = law_named("law", &l).map_err(within)?;
                 model.check(&gains[idx(active)]).map_err(within)?;
                 ChangeWhat::Law(active)
             }
-            _ => {
-                let toml::Value::Table(tr) = &t["trajectory"] else {
-                    return Err(within(FieldError::new(
-                        "trajectory",
-                        "must be a table with a kind",
-                    )));
-                };
-                ChangeWhat::Trajectory(
-                    TrajectoryChange::from_toml(tr).map_err(|e| within(e.within("trajectory")))?,
-                )
-            }
+            (None, None, Some(tr)) => ChangeWhat::Trajectory(
+                TrajectoryChange::from_toml(&tr).map_err(|e| within(e.within("trajectory")))?,
+            ),
+            (None, None, None) => unreachable!("exactly one was checked above"),
         };
         out.push(Change { at_s, what });
     }
