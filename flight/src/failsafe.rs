@@ -486,15 +486,6 @@ impl AttitudeFailsafe {
         c
     }
 
-    /// The setpoint input's answer at step `k` ([`crate::port::Gate`]): a taken setpoint
-    /// is good; one lost to a fault or refused breaks the run of good ones.
-    pub fn setpoint(&mut self, k: u64, passed: &crate::port::Passed<ThrustVectorSp>) {
-        match passed {
-            crate::port::Passed::Taken(s) => self.good_setpoint(k, &s.value),
-            _ => self.bad_setpoint(),
-        }
-    }
-
     /// A good state of step `k` arrived (after the checks).
     pub fn good_state(&mut self, k: u64) {
         self.state.good(k);

@@ -192,6 +192,19 @@ impl<T: Copy + Poison, C: Check<T>> Gate<T, C> {
     }
 }
 
+/// The failsafe is told what the gate answered (here, so that the failsafe needs nothing of
+/// the gate).
+impl crate::failsafe::AttitudeFailsafe {
+    /// The setpoint input's answer at step `k`: a taken setpoint is good; one lost to a fault
+    /// or refused breaks the run of good ones.
+    pub fn setpoint(&mut self, k: u64, passed: &Passed<ThrustVectorSp>) {
+        match passed {
+            Passed::Taken(s) => self.good_setpoint(k, &s.value),
+            _ => self.bad_setpoint(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
