@@ -62,18 +62,6 @@ struct ChangeFile {
     trajectory: Option<toml::Table>,
 }
 
-impl ChangeFile {
-    /// The entry typed; a wrong type or an unknown field named by its path.
-    fn of(t: &toml::Table) -> Result<Self, FieldError> {
-        serde_path_to_error::deserialize(toml::Value::Table(t.clone())).map_err(|e| {
-            let path = e.path().to_string();
-            let inner = e.inner().to_string();
-            let reason = inner.lines().next().unwrap_or_default().to_string();
-            FieldError::new(if path == "." { String::new() } else { path }, reason)
-        })
-    }
-}
-
 /// Gains as floats (an integer in a file, `kp = 6`, is a float gain).
 fn floats(t: &toml::Table) -> Result<toml::Table, FieldError> {
     let mut out = toml::Table::new();
@@ -118,7 +106,7 @@ pub fn parse(
     let mut last_at = 0.0;
     for (i, t) in tables.iter().enumerate() {
         let within = |e: FieldError| e.within(&format!("changes[{i}]"));
-        let c = ChangeFile::of(t).map_err(within)?;
+        let c: ChangeFile = crate::config::typed_entry(t).map_err(within)?;
         let at_s = c
             .at_s
             .ok_or_else(|| within(FieldError::new("at_s", "missing")))?;

@@ -73,6 +73,21 @@ pub fn parse<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Result<T
     })
 }
 
+/// One entry of a table array (`[[faults]]`, `[[changes]]`) as its typed struct; a wrong type
+/// or a field the struct does not take is named by its path within the entry (empty: the
+/// entry itself), with serde's reason.
+pub fn typed_entry<T: serde::de::DeserializeOwned>(
+    t: &toml::Table,
+) -> Result<T, vehicle::FieldError> {
+    serde_path_to_error::deserialize(toml::Value::Table(t.clone())).map_err(|e| {
+        let path = e.path().to_string();
+        // toml adds "in `field`" on a line of its own; the path says it.
+        let inner = e.inner().to_string();
+        let reason = inner.lines().next().unwrap_or_default().to_string();
+        vehicle::FieldError::new(if path == "." { String::new() } else { path }, reason)
+    })
+}
+
 /// Read a file, naming it on failure.
 pub fn read(path: &Path) -> Result<String, ConfigError> {
     std::fs::read_to_string(path).map_err(|error| ConfigError::Io {

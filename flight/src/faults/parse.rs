@@ -12,13 +12,13 @@ mod file {
 
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
-    pub struct Process {
+    pub struct Kill {
         pub at_s: Option<f64>,
         pub process: Option<String>,
     }
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
-    pub struct ProcessFor {
+    pub struct StopOrHang {
         pub at_s: Option<f64>,
         pub process: Option<String>,
         pub duration_s: Option<f64>,
@@ -108,22 +108,11 @@ impl Entry<'_> {
     fn err(&self, name: &str, reason: impl Into<String>) -> FieldError {
         FieldError::new(format!("{}.{name}", self.at), reason)
     }
-    /// The entry as its kind's struct (`kind` itself left out); a wrong type or a field the
-    /// kind does not take named by its path.
+    /// The entry as its kind's struct (`kind` itself left out), its errors named within it.
     fn typed<T: serde::de::DeserializeOwned>(&self) -> Result<T, FieldError> {
         let mut t = self.table.clone();
         t.remove("kind");
-        serde_path_to_error::deserialize(toml::Value::Table(t)).map_err(|e| {
-            let path = e.path().to_string();
-            // toml adds "in `field`" on a line of its own; the path says it.
-            let inner = e.inner().to_string();
-            let reason = inner.lines().next().unwrap_or_default().to_string();
-            if path == "." {
-                FieldError::new(self.at.clone(), reason)
-            } else {
-                self.err(&path, reason)
-            }
-        })
+        crate::config::typed_entry(&t).map_err(|e| e.within(&self.at))
     }
     fn req<T>(&self, name: &str, v: Option<T>) -> Result<T, FieldError> {
         v.ok_or_else(|| self.err(name, "missing"))
@@ -247,7 +236,7 @@ impl Entry<'_> {
         use file::*;
         let (at_s, kind) = match kind {
             "kill" => {
-                let f: Process = self.typed()?;
+                let f: Kill = self.typed()?;
                 let at_s = self.at_s(f.at_s)?;
                 (
                     at_s,
@@ -257,7 +246,7 @@ impl Entry<'_> {
                 )
             }
             "stop" | "hang" => {
-                let f: ProcessFor = self.typed()?;
+                let f: StopOrHang = self.typed()?;
                 let at_s = self.at_s(f.at_s)?;
                 let process = self.process(f.process)?;
                 if kind == "hang" && !SELF_INJECTING.contains(&process) {
