@@ -1262,22 +1262,30 @@ fn the_ground_link_is_killed_and_stopped_when_the_faults_say() {
 
 #[test]
 fn a_missing_process_binary_starts_nothing_and_leaves_nothing() {
-    // A bin dir with the chain's first three binaries only: attitude_control is missing.
+    // hil_bridge, the process started last, is missing; the others are stand-ins that leave a
+    // mark when they are started at all.
     let dep = deployment(
         "missing-bin",
         "lockstep",
         "vehicle = \"iris\"\nlaw = \"PID\"\nduration_s = 2.0\ntrajectory = { kind = \"hover\" }",
     );
-    let bins = tmp("missing-bin").join("bin");
+    let dir = tmp("missing-bin");
+    let bins = dir.join("bin");
+    let marks = dir.join("started");
+    let _ = std::fs::remove_dir_all(&marks);
     std::fs::create_dir_all(&bins).unwrap();
-    let built = Path::new(env!("CARGO_BIN_EXE_quadstack"))
-        .parent()
-        .unwrap()
-        .to_path_buf();
-    for b in ["hil_bridge", "estimator", "position_control"] {
-        let _ = std::fs::remove_file(bins.join(b));
-        std::os::unix::fs::symlink(built.join(b), bins.join(b)).unwrap();
+    std::fs::create_dir_all(&marks).unwrap();
+    for b in ["estimator", "position_control", "attitude_control"] {
+        let script = bins.join(b);
+        std::fs::write(
+            &script,
+            format!("#!/bin/sh\ntouch '{}'\n", marks.join(b).display()),
+        )
+        .unwrap();
+        std::fs::set_permissions(&script, std::os::unix::fs::PermissionsExt::from_mode(0o755))
+            .unwrap();
     }
+    let _ = std::fs::remove_file(bins.join("hil_bridge"));
     let inst = instance("missing-bin");
     let o = Command::new(env!("CARGO_BIN_EXE_quadstack"))
         .arg("up")
@@ -1290,21 +1298,20 @@ fn a_missing_process_binary_starts_nothing_and_leaves_nothing() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "started without hil_bridge: {err}");
     assert!(
-        !o.status.success(),
-        "started without attitude_control: {err}"
-    );
-    assert!(
-        err.contains("attitude_control: process binary not found")
-            && err.contains("cargo build --release -p attitude_control_process"),
+        err.contains("hil_bridge: process binary not found")
+            && err.contains("cargo build --release -p hil_bridge_process"),
         "the error names the binary and its package: {err}"
     );
     // Nothing was started (every binary is checked first) and nothing of the instance is
     // left in /dev/shm or /tmp/iceoryx2.
-    assert!(
-        !err.contains("hil_bridge INFO") && !err.contains("estimator INFO"),
-        "a process was started: {err}"
-    );
+    let started: Vec<_> = std::fs::read_dir(&marks)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert!(started.is_empty(), "started before the check: {started:?}");
     assert_eq!(
         ipc::Bus::leftovers(&inst),
         Vec::<String>::new(),
