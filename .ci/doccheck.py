@@ -10,7 +10,8 @@
 3. Generated pages are what the binaries say now: the command reference
    (docs/reference/cli.md, every `--help`) and the results (docs/research/results-generated.md,
    `quadstack compare`'s tables and findings, stamped with commit, date and machine; the stamp
-   is not compared). `.ci/doccheck.py --write-reference` writes both; a stale one fails,
+   is not compared), and the gain margins (docs/gains-generated.md, `quadstack gains check` and
+   `gains sweep`). `.ci/doccheck.py --write-reference` writes them; a stale one fails,
    naming its first stale line.
 Every failure names the file and line.
 Usage: .ci/doccheck.py [--write-reference] [BIN_DIR] (default target/release)
@@ -27,6 +28,7 @@ ARGS = [a for a in sys.argv[1:] if a != "--write-reference"]
 BIN = os.path.abspath(ARGS[0]) if ARGS else os.path.join(ROOT, "target", "release")
 REFERENCE = "docs/reference/cli.md"
 RESULTS = "docs/research/results-generated.md"
+MARGINS = "docs/gains-generated.md"
 STAMP = "<!-- stamp -->"
 
 
@@ -67,6 +69,32 @@ def results():
         "```text",
         "\n".join(body).rstrip(),
         "```\n",
+    ])
+
+
+def run(args, timeout=300):
+    r = subprocess.run([os.path.join(BIN, "quadstack")] + args, cwd=ROOT, capture_output=True,
+                       text=True, timeout=timeout)
+    if r.returncode != 0:
+        raise SystemExit(f"quadstack {' '.join(args)}: exit {r.returncode}: {r.stderr.strip()}")
+    return r.stdout.rstrip()
+
+
+def margins():
+    return "\n".join([
+        "# Gain margins, generated\n",
+        "The rule book's margins of the shipped gains and the sweep of the model against flight,",
+        "as the binaries print them now. Written by `python3 .ci/doccheck.py --write-reference`;",
+        "CI runs the commands again and fails when a figure here differs. What they mean:",
+        "[Gains you can fly](gains.md).\n",
+        stamp() + "\n",
+        "## `quadstack gains check` (Iris, x500)\n",
+        run(["gains", "check"]) + "\n",
+        run(["gains", "check", "--vehicle", "x500"]) + "\n",
+        "## `quadstack gains sweep` (Iris, x500)\n",
+        run(["gains", "sweep"]) + "\n",
+        "## `quadstack gains sweep --vehicles thesis`\n",
+        run(["gains", "sweep", "--vehicles", "thesis"]) + "\n",
     ])
 
 
@@ -124,7 +152,7 @@ def reference():
 
 
 def check_generated(errors):
-    for path_rel, make in ((REFERENCE, reference), (RESULTS, results)):
+    for path_rel, make in ((REFERENCE, reference), (RESULTS, results), (MARGINS, margins)):
         want = make()
         path = os.path.join(ROOT, path_rel)
         if WRITE:

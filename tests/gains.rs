@@ -83,3 +83,41 @@ fn gains_check_prints_every_law_and_refuses_a_margin_out_of_range() {
         assert!(o.stdout.is_empty(), "{args:?} printed a table");
     }
 }
+
+/// ABS's mass estimate drifts up while a horizontal error lasts (α̂̇ = −γ z2ᵀF, F's horizontal
+/// part m̂ (k1 + k2) z2 about hover), so a raised k1 is flown with the loop gain of the
+/// projection's upper bound: on the Iris hover started 0.2 m off, k1 5.2 flies a sustained
+/// oscillation that commands the rotors to zero thrust, and on the thesis vehicle k1 6 leaves
+/// the 1 m bound. The rule book refuses both, naming the bound; the shipped k1 is accepted.
+#[test]
+fn abs_is_checked_at_the_mass_its_adaptation_drifts_to() {
+    use flight::rules::LoopModel;
+    use position_control::LawKind;
+    let hover = quadstack::gains::trajectories()[0].1;
+    for (vehicle, k1) in [("iris", 5.2), ("thesis", 6.0)] {
+        let base = quadstack::gains::scenario(vehicle, LawKind::Abs, hover).unwrap();
+        let rules = LoopModel::of(&base);
+        assert!(
+            rules.check(&base.law).is_ok(),
+            "{vehicle}: shipped ABS refused"
+        );
+        let mut s = base.clone();
+        s.law = base.law.with_value("k1", k1).unwrap();
+        let (r, _) = flight::sim::run(&s, None);
+        let m = &r.metrics;
+        let worst = m.x.max.max(m.y.max).max(m.z.max);
+        assert!(
+            worst > 1.0 || (r.effort.chatter_rad_s > 1.0 && r.effort.thrust_min_n < 0.1),
+            "{vehicle} ABS k1 {k1} flew well: max error {worst:.2} m, chatter {:.2} rad/s, \
+             thrust from {:.2} N",
+            r.effort.chatter_rad_s,
+            r.effort.thrust_min_n
+        );
+        let refused = rules.check(&s.law).expect_err("ABS k1 accepted");
+        assert!(
+            refused.reason.contains("projection's bound"),
+            "{vehicle}: {}",
+            refused.reason
+        );
+    }
+}

@@ -165,8 +165,6 @@ impl LoopModel {
     /// horizontal loop while the thrust vector saturates. An operating point the law cannot
     /// hold (hover beyond the thrust it believes it has) is an error.
     fn loops(&self, g: &LawGains) -> Result<Vec<[crate::margins::AxisLoop; 3]>, MarginError> {
-        use crate::margins::{AxisLoop, AxisPlant, Inner};
-        use position_control::linear::{Axis, Operating};
         let f = &self.flight;
         let mut masses = vec![f.mass_estimate_kg];
         // ABS once adapted (the same point when the model is right).
@@ -174,6 +172,34 @@ impl LoopModel {
         if matches!(g, LawGains::Abs(_)) && adapted != f.mass_estimate_kg {
             masses.push(adapted);
         }
+        self.loops_at(g, &masses)
+    }
+
+    /// ABS's loops with its mass estimate at the projection's upper bound (`None` for
+    /// every other law). About hover α̂ = 1/m̂ adapts by −γ z2ᵀF, and F's horizontal part is
+    /// m̂ (k1 + k2) z2 there: while a horizontal error lasts α̂ only falls, whatever its sign,
+    /// so a transient drives the estimate up, and the loop gain with it (in flight, Iris
+    /// hover, k1 5.5: 1.65 kg to the clamp 4.95 kg in 1.6 s). Required stable, not the full
+    /// margins: the bound is itself the worst case the law allows.
+    fn drifted_loops(
+        &self,
+        g: &LawGains,
+    ) -> Result<Option<[crate::margins::AxisLoop; 3]>, MarginError> {
+        let LawGains::Abs(abs) = g else {
+            return Ok(None);
+        };
+        let m = self.flight.mass_estimate_kg * abs.mass_max_ratio;
+        Ok(self.loops_at(g, &[m])?.pop())
+    }
+
+    fn loops_at(
+        &self,
+        g: &LawGains,
+        masses: &[f64],
+    ) -> Result<Vec<[crate::margins::AxisLoop; 3]>, MarginError> {
+        use crate::margins::{AxisLoop, AxisPlant, Inner};
+        use position_control::linear::{Axis, Operating};
+        let f = &self.flight;
         let a = &self.attitude;
         let inner = Inner {
             k3: a.k3,
@@ -182,7 +208,7 @@ impl LoopModel {
             omega_d_dot_lp_hz: a.omega_d_dot_lp_hz,
         };
         let mut out = Vec::new();
-        for m_law in masses {
+        for &m_law in masses {
             // b: the thrust the law asks for over the thrust that holds the vehicle.
             let b = m_law / (f.thrust_ratio * f.mass_kg);
             let n_hat = vehicle::G / b;
@@ -227,7 +253,7 @@ impl LoopModel {
     }
 
     /// The margins of the law `g` flown in this loop ([`LoopMargins`]; for ABS the worse of
-    /// its two operating points).
+    /// its two operating points, or its drifted loop's when that one is unstable).
     pub fn margins(&self, g: &LawGains) -> Result<LoopMargins, MarginError> {
         let e = MarginError::from;
         let mut worst: Option<LoopMargins> = None;
@@ -240,6 +266,16 @@ impl LoopModel {
             let score = |m: &LoopMargins| m.xy.gain().min(m.z.gain());
             if worst.as_ref().is_none_or(|w| score(&this) < score(w)) {
                 worst = Some(this);
+            }
+        }
+        if let Some([xy, z, sat]) = self.drifted_loops(g)? {
+            let drifted = LoopMargins {
+                xy: xy.margins().map_err(e)?,
+                z: z.margins().map_err(e)?,
+                xy_saturated: sat.phase_only().map_err(e)?,
+            };
+            if !(drifted.xy.stable && drifted.z.stable && drifted.xy_saturated.stable) {
+                return Ok(drifted);
             }
         }
         worst.ok_or(MarginError::NoOperatingPoint)
@@ -258,6 +294,13 @@ impl LoopModel {
             }
             if !sat.meets(1.0, self.spec.saturated_phase_deg).map_err(e)? {
                 return Ok(false);
+            }
+        }
+        if let Some(loops) = self.drifted_loops(g)? {
+            for l in &loops {
+                if !l.stable().map_err(e)? {
+                    return Ok(false);
+                }
             }
         }
         Ok(true)
@@ -314,6 +357,21 @@ impl LoopModel {
                      (the law then leaves ṙ3d out; stated {}°)",
                     spec.saturated_phase_deg
                 )));
+            }
+        }
+        if let (Some(loops), LawGains::Abs(abs)) = (self.drifted_loops(g)?, g) {
+            for (axis, l) in [
+                ("x,y", &loops[0]),
+                ("z", &loops[1]),
+                ("x,y saturated", &loops[2]),
+            ] {
+                if !l.stable().map_err(e)? {
+                    return Ok(Some(format!(
+                        "is unstable on {axis} with its mass estimate at the projection's bound                          ({}× the initial; a horizontal error drives it there): pole {}",
+                        abs.mass_max_ratio,
+                        pole(l.pole().map_err(e)?)
+                    )));
+                }
             }
         }
         Ok(None)
