@@ -27,6 +27,10 @@ pub const STEP: f64 = 1.25;
 pub const STEPS: usize = 30;
 /// A flight leaves the bound when any axis's error exceeds this [m].
 pub const BOUND_M: f64 = 1.0;
+/// The grid on which every value the rule book accepts is flown: each 1.05× the last (the
+/// scan's ×1.25 steps over losses that come and go with the gain: STSM λ on the Iris hover
+/// is lost at 17.5-18.0 and flies at 19).
+pub const ACCEPTED_STEP: f64 = 1.05;
 
 /// The two trajectories of the sweep.
 pub fn trajectories() -> [(&'static str, &'static str); 2] {
@@ -61,7 +65,8 @@ pub struct SweepRow {
     pub vehicle: String,
     pub trajectory: String,
     pub shipped: f64,
-    /// The first value flown that was lost or left the bound (`None`: none within the sweep).
+    /// The first value flown that was lost or left the bound (`None`: none within the sweep):
+    /// the scan's, bisected to 1.5%, or the first accepted value lost when that comes first.
     pub flown_limit: Option<f64>,
     /// The first value the model finds unstable, linear or saturated (`None`: none).
     pub model_limit: Option<f64>,
@@ -69,6 +74,13 @@ pub struct SweepRow {
     pub linear_limit: Option<f64>,
     /// The first value the rule book refuses ([`flight::rules::LoopModel::check`]).
     pub rule_limit: Option<f64>,
+    /// How many values the rule book accepts were flown ([`ACCEPTED_STEP`] apart, from the
+    /// shipped one), and the first of them that was lost or left the bound (`None`: none).
+    pub accepted_flown: usize,
+    pub accepted_lost: Option<f64>,
+    /// The largest ω_d chatter among the accepted values' flights [rad/s]
+    /// ([`flight::metrics::Effort::chatter_rad_s`]).
+    pub accepted_chatter_rad_s: f64,
 }
 
 /// Whether the model says the loop is lost (either loop unstable).
@@ -123,6 +135,31 @@ pub fn sweep_one(vehicle: &str, law: LawKind, gain: &str, traj: (&str, &str)) ->
             .position(|v| model_lost(*v, linear_only))
             .map(|i| refine(&values, i, |v| model_lost(v, linear_only)))
     };
+    // Every value the rule book accepts, flown.
+    let mut accepted = Vec::new();
+    for i in 0.. {
+        let v = v0 * ACCEPTED_STEP.powi(i);
+        match with(v) {
+            Some(g) if rules.check(&g).is_ok() && i < 1000 => accepted.push(v),
+            _ => break,
+        }
+    }
+    let accepted_flights =
+        flight::batch::run_all(&accepted.iter().map(|v| flight_of(*v)).collect::<Vec<_>>());
+    let accepted_lost = accepted
+        .iter()
+        .zip(&accepted_flights)
+        .find(|(_, r)| lost(r))
+        .map(|(v, _)| *v);
+    let accepted_chatter_rad_s = accepted_flights
+        .iter()
+        .map(|r| r.effort.chatter_rad_s)
+        .fold(0.0, f64::max);
+    // A loss among the accepted values comes first (the scan stepped over it).
+    let flown_limit = match (flown_limit, accepted_lost) {
+        (Some(f), Some(a)) => Some(f.min(a)),
+        (f, a) => f.or(a),
+    };
     Ok(SweepRow {
         law,
         gain: gain.to_string(),
@@ -139,6 +176,9 @@ pub fn sweep_one(vehicle: &str, law: LawKind, gain: &str, traj: (&str, &str)) ->
                 .position(|v| refused(*v))
                 .map(|i| refine(&values, i, refused))
         },
+        accepted_flown: accepted.len(),
+        accepted_lost,
+        accepted_chatter_rad_s,
     })
 }
 
@@ -179,7 +219,7 @@ pub fn sweep(vehicles: &[&str]) -> Result<Vec<SweepRow>> {
 pub fn sweep_table(rows: &[SweepRow]) -> String {
     let f = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.3}"));
     let mut out = String::from(
-        "| law | gain | vehicle | trajectory | shipped | flown limit | model limit | model/flown | linear limit | refused from |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| law | gain | vehicle | trajectory | shipped | flown limit | model limit | model/flown | linear limit | refused from | accepted: flown, first lost | accepted: worst chatter [rad/s] |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let ratio = match (r.model_limit, r.flown_limit) {
@@ -187,7 +227,7 @@ pub fn sweep_table(rows: &[SweepRow]) -> String {
             _ => "-".into(),
         };
         out.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}, {} | {:.3} |\n",
             r.law.name(),
             r.gain,
             r.vehicle,
@@ -198,6 +238,9 @@ pub fn sweep_table(rows: &[SweepRow]) -> String {
             ratio,
             f(r.linear_limit),
             f(r.rule_limit),
+            r.accepted_flown,
+            f(r.accepted_lost),
+            r.accepted_chatter_rad_s,
         ));
     }
     out

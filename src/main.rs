@@ -595,13 +595,39 @@ fn gains_sweep(a: GainsSweepArgs) -> Result<()> {
     let rows = quadstack::gains::sweep(&v)?;
     print!("{}", quadstack::gains::sweep_table(&rows));
     let (within, both) = quadstack::gains::agreement(&rows, 0.2);
+    let flown_lost = rows.iter().filter(|r| r.flown_limit.is_some());
+    let refused_first = flown_lost
+        .clone()
+        .filter(|r| {
+            r.rule_limit
+                .is_some_and(|l| r.flown_limit.is_some_and(|f| l <= f))
+        })
+        .count();
+    let accepted: usize = rows.iter().map(|r| r.accepted_flown).sum();
+    let gaps: Vec<String> = rows
+        .iter()
+        .filter_map(|r| {
+            let v = r.accepted_lost?;
+            Some(format!(
+                "{} {} {v:.3} on {} ({})",
+                r.law.name(),
+                r.gain,
+                r.vehicle,
+                r.trajectory
+            ))
+        })
+        .collect();
     println!(
-                "\nmodel within 20% of the flown limit: {within} of {both} rows with both; rule book at or below the flown limit: {} of {}",
-                rows.iter()
-                    .filter(|r| r.flown_limit.is_some() && r.rule_limit.is_some_and(|l| l <= r.flown_limit.unwrap_or(0.0)))
-                    .count(),
-                rows.iter().filter(|r| r.flown_limit.is_some()).count()
-            );
+        "\nmodel within 20% of the flown limit: {within} of {both} rows with both; rule book at or \
+         below the flown limit: {refused_first} of {}\naccepted values flown: {accepted}, lost: {}{}",
+        flown_lost.count(),
+        gaps.len(),
+        if gaps.is_empty() {
+            String::new()
+        } else {
+            format!(" (first on each row: {})", gaps.join("; "))
+        }
+    );
     if let Some(p) = a.json {
         std::fs::write(&p, serde_json::to_string_pretty(&rows)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;
