@@ -1,7 +1,9 @@
-//! `quadstack chaos --campaign FILE [--json FILE] [--realtime]`: a matrix of faults flown
-//! against the process stack, one case per fault, each in its own instance (its own iceoryx2
-//! prefix), and a table of what each did: detection time, recovery time, largest position
-//! deviation, outcome, shared-memory files left behind.
+//! `quadstack chaos --campaign FILE [--json FILE] [--out DIR] [--realtime]`: a matrix of
+//! faults flown against the process stack, one case per fault, each in its own instance (its
+//! own iceoryx2 prefix), and a table of what each did: detection time, recovery time, largest
+//! position deviation, outcome, shared-memory files left behind. With `--out` each case is
+//! recorded (`DIR/cases/case-NN.mcap`) and the campaign becomes one HTML report
+//! (`DIR/report.html`, [`crate::report_chaos`]).
 //!
 //! ```toml
 //! deployment = "../deployments/sim-lockstep.toml"           # the stack every case flies
@@ -124,7 +126,7 @@ fn with_case(base: &str, duration_s: f64, case: &toml::Table) -> anyhow::Result<
 }
 
 /// One case's figures (the JSON has one object per case).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CaseResult {
     pub fault: String,
     pub process: Option<String>,
@@ -147,11 +149,21 @@ pub struct CaseResult {
     pub leftover_resources: usize,
     /// Why the case did not produce a flight outcome, if it did not.
     pub note: Option<String>,
+    /// How long the fault lasts [s] (0: a step that stays, or a kill).
+    pub fault_duration_s: f64,
+    /// The case's recorded flight, relative to the `--out` folder (`None` without `--out`).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub recording: Option<String>,
 }
+
+/// The cases' results in a `chaos --out` folder (the `--json` document).
+pub const CHAOS_JSON: &str = "chaos.json";
 
 pub struct ChaosOptions {
     pub campaign: PathBuf,
     pub json: Option<PathBuf>,
+    /// Record each case (`cases/case-NN.mcap`) and write `chaos.json` and `report.html` here.
+    pub out: Option<PathBuf>,
     pub realtime: bool,
     pub bin_dir: Option<PathBuf>,
 }
@@ -180,12 +192,17 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
         dep.display(),
         c.duration_s
     );
+    if let Some(out) = &opts.out {
+        std::fs::create_dir_all(out.join("cases"))
+            .with_context(|| format!("{}: cannot create", out.join("cases").display()))?;
+    }
     let mut results = Vec::with_capacity(c.cases.len());
     for (i, case) in c.cases.iter().enumerate() {
         let faults = flight::faults::parse(std::slice::from_ref(case), c.duration_s)
             .map_err(|e| anyhow::anyhow!("{}: cases[{i}]: {}", c.path.display(), e.reason))?;
         let f = faults[0];
         let instance = format!("chaos-{}-{i}", std::process::id());
+        let recording = opts.out.as_ref().map(|_| format!("cases/case-{i:02}.mcap"));
         let up = crate::up::UpOptions {
             deployment: dep.clone(),
             duration: Some(c.duration_s),
@@ -195,7 +212,11 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
             status_line: false,
             faults: vec![case.clone()],
             keep_awake: Vec::new(),
-            record: None,
+            record: opts
+                .out
+                .as_ref()
+                .zip(recording.as_ref())
+                .map(|(o, r)| o.join(r)),
         };
         let flew = crate::up::fly(&up);
         let leftover = ipc::Bus::leftovers(&instance).len();
@@ -214,6 +235,8 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
             restarts: 0,
             leftover_resources: leftover,
             note: None,
+            fault_duration_s: f.duration_s(),
+            recording,
         };
         match flew {
             Ok(flew) => {
@@ -250,6 +273,18 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
         std::fs::write(p, serde_json::to_string_pretty(&results)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;
         eprintln!("wrote {}", p.display());
+    }
+    if let Some(out) = &opts.out {
+        let json = out.join(CHAOS_JSON);
+        std::fs::write(&json, serde_json::to_string_pretty(&results)?)
+            .with_context(|| format!("{}: cannot write", json.display()))?;
+        let html = crate::report_chaos::report(out, out)?;
+        eprintln!(
+            "wrote {} case recordings, {} and {}",
+            results.iter().filter(|r| r.recording.is_some()).count(),
+            json.display(),
+            html.display()
+        );
     }
     Ok(results)
 }

@@ -24,6 +24,7 @@ pub mod plots;
 pub mod record;
 pub mod replay;
 pub mod report;
+pub mod report_chaos;
 pub mod report_html;
 pub mod sweep;
 pub mod tune;

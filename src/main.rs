@@ -112,6 +112,10 @@ struct ChaosArgs {
     /// Write one object per case as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Record every case and write the campaign's HTML report into this folder
+    /// (cases/case-NN.mcap, chaos.json, report.html).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Fly the campaign's realtime_deployment instead of its (lockstep) deployment.
     #[arg(long)]
     realtime: bool,
@@ -439,6 +443,7 @@ fn run() -> Result<()> {
             let r = quadstack::chaos::chaos(&quadstack::chaos::ChaosOptions {
                 campaign: a.campaign,
                 json: a.json,
+                out: a.out,
                 realtime: a.realtime,
                 bin_dir: a.bin_dir,
             })?;

@@ -11,6 +11,8 @@
 //!   again from the log (the estimate on `/state` against the reference on `/reference`,
 //!   effort and chattering from `/rate_thrust_sp`) and its figures.
 //!
+//! - a `chaos --out` folder: the chaos campaign's report ([`crate::report_chaos`]).
+//!
 //! Bad input is refused with the reason: a folder without `results.json`, JSON that is not a
 //! compare document, a truncated or foreign MCAP file.
 
@@ -47,6 +49,9 @@ struct Input {
 
 /// Write the report; returns the HTML file's path.
 pub fn report(input: &Path, out: &Path) -> Result<PathBuf> {
+    if input.is_dir() && crate::report_chaos::is_chaos_folder(input) {
+        return crate::report_chaos::report(input, out);
+    }
     let inp = load(input)?;
     std::fs::create_dir_all(out.join("figures"))
         .with_context(|| format!("{}: cannot create", out.display()))?;
@@ -62,7 +67,7 @@ fn load(input: &Path) -> Result<Input> {
         let json = input.join("results.json");
         if !json.is_file() {
             bail!(
-                "{}: a folder without results.json: not a `compare --out` folder",
+                "{}: a folder without results.json or chaos.json: neither a `compare --out` nor a `chaos --out` folder",
                 input.display()
             );
         }
@@ -191,26 +196,7 @@ fn load_mcap(path: &Path) -> Result<Input> {
         .with_context(|| format!("{}: the log's metadata", path.display()))?;
     let l = position_control::Trajectory::by_name(&get("trajectory"))
         .map_or(1.0, |t| t.characteristic_length_m());
-    // The reference segments, in order, from their messages.
-    let mut segments: Vec<(f64, Segment)> = Vec::new();
-    for (_, m) in f.messages("/reference") {
-        let msg: shared_types::ReferenceSegment = serde_json::from_value(with_padding(m))
-            .with_context(|| {
-                format!(
-                    "{}: a /reference message that is not a ReferenceSegment",
-                    path.display()
-                )
-            })?;
-        if let Some(s) = runtime::convert::segment_of(&msg) {
-            segments.push((msg.timestamp_ns as f64 * 1e-9, s));
-        }
-    }
-    if segments.is_empty() {
-        bail!(
-            "{}: no /reference message: the flight's reference is unknown",
-            path.display()
-        );
-    }
+    let segments = reference_segments(&f, path)?;
     let mut tracking = Tracking::new(l);
     let mut samples = Vec::new();
     let mut seg = 0;
@@ -316,6 +302,31 @@ fn load_mcap(path: &Path) -> Result<Input> {
         flight: Some(meta),
         notes,
     })
+}
+
+/// A recorded flight's reference segments, in order, with their start times [s]: refused when
+/// a `/reference` message is not one, or when there is none.
+pub(crate) fn reference_segments(f: &recorder::Flight, path: &Path) -> Result<Vec<(f64, Segment)>> {
+    let mut segments: Vec<(f64, Segment)> = Vec::new();
+    for (_, m) in f.messages("/reference") {
+        let msg: shared_types::ReferenceSegment = serde_json::from_value(with_padding(m))
+            .with_context(|| {
+                format!(
+                    "{}: a /reference message that is not a ReferenceSegment",
+                    path.display()
+                )
+            })?;
+        if let Some(s) = runtime::convert::segment_of(&msg) {
+            segments.push((msg.timestamp_ns as f64 * 1e-9, s));
+        }
+    }
+    if segments.is_empty() {
+        bail!(
+            "{}: no /reference message: the flight's reference is unknown",
+            path.display()
+        );
+    }
+    Ok(segments)
 }
 
 /// A channel's JSON back into the message: the padding fields the log leaves out, zeroed.
@@ -593,7 +604,19 @@ fn chattering(path: &Path, runs: &[Run]) -> Plot {
     Ok(())
 }
 
-fn esc(s: &str) -> String {
+/// The end of a report page: a script that counts the images decoded once the page has loaded
+/// (`data-images` on the body, for a headless check).
+pub(crate) const PAGE_END: &str = r#"<script>
+window.addEventListener('load', function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
+  document.body.setAttribute('data-images', ok + '/' + imgs.length);
+});
+</script>
+</body></html>
+"#;
+
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -665,17 +688,6 @@ td, th {{ border: 1px solid #ccc; padding: 4px 8px; text-align: left; vertical-a
             t = esc(&f.title)
         )?;
     }
-    // For a headless check: how many images decoded, once the page has loaded.
-    h.push_str(
-        r#"<script>
-window.addEventListener('load', function () {
-  var imgs = Array.prototype.slice.call(document.images);
-  var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
-  document.body.setAttribute('data-images', ok + '/' + imgs.length);
-});
-</script>
-</body></html>
-"#,
-    );
+    h.push_str(PAGE_END);
     Ok(h)
 }

@@ -177,6 +177,62 @@ fn a_recorded_flight_becomes_a_report() {
     open_in_chromium(&html, 4);
 }
 
+/// `chaos --out`: every case recorded and the campaign one report, each case's figure on the
+/// flight's time axis; `report` writes it again from the folder, and a case whose recording is
+/// gone is reported as such while the others still have their figure.
+#[test]
+fn a_chaos_campaign_becomes_a_report_with_each_case_on_the_time_axis() {
+    let d = tmp("chaos");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let campaign = d.join("c.toml");
+    std::fs::write(
+        &campaign,
+        format!(
+            "deployment = \"{}\"\nduration_s = 6.0\n\
+             [[cases]]\nkind = \"kill\"\nprocess = \"position_control\"\nat_s = 3.0\n\
+             [[cases]]\nkind = \"stop\"\nprocess = \"attitude_control\"\nat_s = 3.0\nduration_s = 0.3\n",
+            root.join("configs/chaos/stack-lockstep.toml").display()
+        ),
+    )
+    .unwrap();
+    let out = d.join("out");
+    run(bin()
+        .args(["chaos", "--campaign"])
+        .arg(&campaign)
+        .arg("--out")
+        .arg(&out));
+    let cases: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("chaos.json")).unwrap()).unwrap();
+    assert_eq!(cases.len(), 2);
+    for (i, c) in cases.iter().enumerate() {
+        let rec = format!("cases/case-{i:02}.mcap");
+        assert_eq!(c["recording"], rec.as_str(), "{c}");
+        assert!(out.join(&rec).is_file(), "{rec} missing");
+    }
+    assert_eq!(cases[1]["fault_duration_s"], 0.3);
+    let html = out.join("report.html");
+    let text = std::fs::read_to_string(&html).unwrap();
+    for want in [
+        "case 0: kill position_control",
+        "case 1: stop attitude_control 0.3 s",
+        "control back [s]",
+    ] {
+        assert!(text.contains(want), "{want} not in the report");
+    }
+    assert_eq!(text.matches("data:image/png;base64,").count(), 2);
+    open_in_chromium(&html, 2);
+    // Again from the folder, one recording gone.
+    std::fs::remove_file(out.join("cases/case-01.mcap")).unwrap();
+    let again = d.join("again");
+    run(bin().arg("report").arg(&out).arg("--out").arg(&again));
+    let text = std::fs::read_to_string(again.join("report.html")).unwrap();
+    assert_eq!(text.matches("data:image/png;base64,").count(), 1);
+    assert!(
+        text.contains("No figure:") && text.contains("case-01.mcap"),
+        "the missing recording is not reported"
+    );
+}
+
 #[test]
 fn bad_inputs_are_refused_with_the_reason_and_nothing_is_written() {
     let d = tmp("bad");
@@ -190,12 +246,16 @@ fn bad_inputs_are_refused_with_the_reason_and_nothing_is_written() {
     std::fs::write(&mcap, b"\x89MCAP0\r\n\x01\x02").unwrap();
     let folder = d.join("empty");
     std::fs::create_dir_all(&folder).unwrap();
+    let chaos = d.join("chaos");
+    std::fs::create_dir_all(&chaos).unwrap();
+    std::fs::write(chaos.join("chaos.json"), "{\"cases\": 1}").unwrap();
     for (input, why) in [
         (&text, "neither a compare JSON"),
         (&json, "no `runs`"),
         (&cut, "not JSON"),
         (&mcap, "truncated"),
         (&folder, "without results.json"),
+        (&chaos, "not a chaos result"),
         (&d.join("absent.json"), "cannot read"),
     ] {
         let out = d.join("out");
