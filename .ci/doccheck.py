@@ -11,7 +11,8 @@
    (docs/reference/cli.md, every `--help`) and the results (docs/research/results-generated.md,
    `quadstack compare`'s tables and findings, stamped with commit, date and machine; the stamp
    is not compared), and the gain margins (docs/gains-generated.md, `quadstack gains check` and
-   `gains sweep`). `.ci/doccheck.py --write-reference` writes them; a stale one fails,
+   `gains sweep`) and the configuration keys (docs/reference/config.md, `quadstack config
+   reference`). `.ci/doccheck.py --write-reference` writes them; a stale one fails,
    naming its first stale line.
 Every failure names the file and line.
 Usage: .ci/doccheck.py [--write-reference] [BIN_DIR] (default target/release)
@@ -29,6 +30,7 @@ BIN = os.path.abspath(ARGS[0]) if ARGS else os.path.join(ROOT, "target", "releas
 REFERENCE = "docs/reference/cli.md"
 RESULTS = "docs/research/results-generated.md"
 MARGINS = "docs/gains-generated.md"
+CONFIG = "docs/reference/config.md"
 STAMP = "<!-- stamp -->"
 
 
@@ -152,7 +154,9 @@ def reference():
 
 
 def check_generated(errors):
-    for path_rel, make in ((REFERENCE, reference), (RESULTS, results), (MARGINS, margins)):
+    config = lambda: run(["config", "reference"]) + "\n"
+    for path_rel, make in ((REFERENCE, reference), (RESULTS, results), (MARGINS, margins),
+                           (CONFIG, config)):
         want = make()
         path = os.path.join(ROOT, path_rel)
         if WRITE:
@@ -243,6 +247,11 @@ def commands(lines):
         text = re.sub(r"\[[^\]]*\]", "", text)         # a synopsis's optional parts
         text = re.sub(r"\$\{?[A-Za-z_][A-Za-z0-9_]*\}?", "1", text)
         argv = shlex.split(text)
+        # A redirection or a pipe ends the command (shlex keeps quoted ones as words).
+        for k, w in enumerate(argv):
+            if w in (">", ">>", "|", "2>", "&&", ";") or w.startswith(">"):
+                argv = argv[:k]
+                break
         if argv[:3] == ["cargo", "run", "--release"]:
             argv = ["quadstack"] + argv[4:]
         argv[0] = os.path.basename(argv[0])

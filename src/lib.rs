@@ -18,6 +18,7 @@ pub mod bench_loops;
 pub mod chaos;
 pub mod cli;
 pub mod compare;
+pub mod config_keys;
 pub mod findings;
 pub mod gains;
 pub mod plots;

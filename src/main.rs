@@ -43,6 +43,9 @@ enum Command {
     /// flight (`sweep`).
     #[command(subcommand)]
     Gains(GainsCommand),
+    /// The configuration files' keys: check a file, print the key reference or a JSON Schema.
+    #[command(subcommand)]
+    Config(ConfigCommand),
     /// The ground station over Zenoh: runs `gcs` of services/ground_link (built with
     /// `cargo build --release -p ground_link`), so this binary links no Zenoh.
     #[command(disable_help_flag = true)]
@@ -60,6 +63,21 @@ enum Command {
     /// keeps a CPU from idling (a deployment's `keep_awake`).
     #[command(hide = true)]
     Load { what: String, mib: Option<u64> },
+}
+
+#[derive(Subcommand)]
+enum ConfigCommand {
+    /// Load each file as the commands do (a scenario, a deployment, a sweep or a chaos
+    /// campaign, a vehicle) and say `ok` or what is wrong; exit non-zero if one is wrong.
+    Check {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Every key of the scenario and deployment files (type, default, the range the loader
+    /// accepts, description) as Markdown: docs/reference/config.md.
+    Reference,
+    /// The JSON Schema of a file kind (`scenario` or `deployment`), for an editor.
+    Schema { kind: String },
 }
 
 #[derive(Subcommand)]
@@ -457,6 +475,7 @@ fn run() -> Result<()> {
         Command::Sweep(a) => sweep_command(a),
         Command::Gains(GainsCommand::Check(a)) => gains_check(a),
         Command::Gains(GainsCommand::Sweep(a)) => gains_sweep(a),
+        Command::Config(c) => config_command(c),
         Command::Tune(a) => tune_command(a),
         Command::Gcs { args } => gcs(args),
         Command::Bench(b) => {
@@ -589,6 +608,40 @@ fn gains_check(a: GainsCheckArgs) -> Result<()> {
         quadstack::gains::check_table(&sc, &laws, &gains, spec)
     );
     Ok(())
+}
+
+/// `config check | reference | schema`.
+fn config_command(c: ConfigCommand) -> Result<()> {
+    match c {
+        ConfigCommand::Check { files } => {
+            let mut bad = 0;
+            for f in &files {
+                match quadstack::config_keys::check(f) {
+                    Ok(line) => println!("{line}"),
+                    Err(e) => {
+                        eprintln!("{e:#}");
+                        bad += 1;
+                    }
+                }
+            }
+            if bad > 0 {
+                anyhow::bail!("{bad} of {} files refused", files.len());
+            }
+            Ok(())
+        }
+        ConfigCommand::Reference => {
+            print!("{}", quadstack::config_keys::reference());
+            Ok(())
+        }
+        ConfigCommand::Schema { kind } => {
+            let k = quadstack::config_keys::Kind::parse(&kind).context("config schema")?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&quadstack::config_keys::schema(k))?
+            );
+            Ok(())
+        }
+    }
 }
 
 /// `gains sweep`: the margin model against flights, per law and main gain.

@@ -114,3 +114,68 @@ fn builtin_vehicles_match_the_reference_table() {
         assert_eq!(v.rotor_drag_coefficient, num(11));
     }
 }
+
+/// `quadstack config check` says `ok` of every shipped file (scenarios, deployments, sweep and
+/// chaos campaigns, vehicles) and refuses a bad one naming its field, the others still
+/// checked; `config schema` is a JSON Schema with the keys the reference lists; a kind it does
+/// not know is refused.
+#[test]
+fn config_check_takes_every_shipped_file_and_names_a_bad_field() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let q = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_quadstack"))
+            .arg("config")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let mut all: Vec<std::path::PathBuf> = Vec::new();
+    for d in [
+        "configs/scenarios",
+        "configs/deployments",
+        "configs/campaigns",
+        "configs/chaos",
+        "configs/vehicles",
+    ] {
+        all.extend(files(d));
+    }
+    let mut args: Vec<&std::ffi::OsStr> = vec!["check".as_ref()];
+    args.extend(all.iter().map(|p| p.as_os_str()));
+    let o = q(&args);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        out.lines().filter(|l| l.contains(": ok, a ")).count(),
+        all.len(),
+        "{out}"
+    );
+    let bad = std::env::temp_dir().join(format!("qs-config-bad-{}.toml", std::process::id()));
+    std::fs::write(
+        &bad,
+        "law = \"PID\"\ntrajectory = { kind = \"hover\" }\n[plant]\nmotor_lag_ratio = 99.0\n",
+    )
+    .unwrap();
+    let hover = root.join("configs/scenarios/hover.toml");
+    let o = q(&["check".as_ref(), bad.as_os_str(), hover.as_os_str()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains(&format!(
+            "{}: plant.motor_lag_ratio: must be in [0.2, 5]",
+            bad.display()
+        )),
+        "{err}"
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("hover.toml: ok"));
+    let o = q(&["schema".as_ref(), "scenario".as_ref()]);
+    let schema: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(schema["properties"]["law"].is_object(), "{schema}");
+    assert_eq!(schema["required"], serde_json::json!(["law", "trajectory"]));
+    let o = q(&["schema".as_ref(), "vehicle".as_ref()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("expected scenario or deployment"));
+}

@@ -60,37 +60,60 @@ use crate::schedule::Schedule;
 
 pub use crate::schedule::Rates;
 
-/// The scenario file as written.
-#[derive(Debug, Clone, Deserialize)]
+/// The scenario file's JSON Schema (its keys, types, defaults and descriptions), for
+/// `quadstack config` and editors.
+pub fn file_schema() -> serde_json::Value {
+    serde_json::to_value(schemars::schema_for!(ScenarioFile)).unwrap_or_default()
+}
+
+/// The scenario file as written: one flight of the in-process simulation (`quadstack sim`),
+/// or a deployment's `[flight]`.
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioFile {
+    /// The flight's name in reports (default: the file's stem).
     #[serde(default)]
     pub name: Option<String>,
+    /// A vehicle file of configs/vehicles by name (`iris`, `x500`, `thesis`, ...), or a path.
     #[serde(default = "default_vehicle")]
     pub vehicle: String,
+    /// The position law: PD, PID, BS, IBS, SM, ABS, ISM, STSM or CASCADE.
     pub law: String,
+    /// The reference the law flies: `kind` and its parameters.
     pub trajectory: Trajectory,
+    /// How long the flight lasts [s].
     #[serde(default = "default_duration")]
     pub duration_s: f64,
+    /// The controller's mass estimate over the true mass (the thesis's model error) [-].
     #[serde(default = "default_mass_ratio")]
     pub mass_estimate_ratio: f64,
+    /// The controller's thrust coefficient over the true one (a motor model error) [-].
     #[serde(default = "one")]
     pub thrust_coefficient_ratio: f64,
     /// A gains file (one table per law, e.g. what `quadstack tune` writes): its table for
     /// this law overrides configs/gains/position.toml; `[gains]` then overrides both.
     #[serde(default)]
     pub gains_file: Option<String>,
+    /// Gains of the flight's law by name (`kp = 6.0`), over the shipped ones
+    /// (configs/gains/position.toml lists each law's); checked against the closed-loop margins.
     #[serde(default)]
+    #[schemars(with = "std::collections::BTreeMap<String, f64>")]
     pub gains: toml::Table,
+    /// Inner-loop gains by name (`k3`, `k4`, `cross_term_weight`, `omega_d_dot_lp_hz`,
+    /// `yaw_p`), over configs/gains/attitude.toml.
     #[serde(default)]
+    #[schemars(with = "std::collections::BTreeMap<String, f64>")]
     pub attitude_gains: toml::Table,
+    /// Wind, a constant external force and a mass step.
     #[serde(default)]
     pub disturbances: Disturbances,
+    /// The plant's and the loops' rates.
     #[serde(default)]
     pub rates: Rates,
+    /// Which plant effects are modelled, and where the vehicle starts.
     #[serde(default)]
     pub plant: PlantConfig,
-    /// `truth` (default) or `complementary` (IMU + delayed pose fix).
+    /// `truth` (the plant's state) or `complementary` (IMU + delayed pose fix).
     #[serde(default)]
     pub estimator: EstimatorKind,
     /// The sensor model the `complementary` estimator reads.
@@ -99,31 +122,37 @@ pub struct ScenarioFile {
     /// The complementary filter's bandwidths.
     #[serde(default)]
     pub estimator_gains: ComplementaryGains,
-    /// What executes the attitude loop's command: `plant` (default: eq. 69's torque on the
-    /// built-in plant) or `px4` (PX4's rate controller; a deployment with the MAVLink bridge
-    /// sets it) — for the margins' model ([`crate::margins`]).
+    /// What executes the attitude loop's command, for the margins' model: `plant` (eq. 69's
+    /// torque on the built-in plant) or `px4` (PX4's rate controller; a deployment with the
+    /// MAVLink bridge sets it).
     #[serde(default)]
     pub rate_loop: RateLoop,
-    /// Changes in flight, in time order (see [`crate::changes`]).
+    /// Changes in flight, in time order: `at_s` and one of `gains = {...}`, `law = "SM"`,
+    /// `trajectory = {...}` (docs/research/simulate.md).
     #[serde(default)]
+    #[schemars(with = "Vec<std::collections::BTreeMap<String, serde_json::Value>>")]
     pub changes: Vec<toml::Table>,
-    /// Faults injected in flight (see [`crate::faults`]).
+    /// Faults injected in flight: `kind`, `at_s` and the kind's fields (docs/faults.md).
     #[serde(default)]
+    #[schemars(with = "Vec<std::collections::BTreeMap<String, serde_json::Value>>")]
     pub faults: Vec<toml::Table>,
-    /// The flight's tilt and geofence limits ([`crate::failsafe::Limits`]).
+    /// The flight's tilt and geofence limits: beyond them the failsafe lands.
     #[serde(default)]
     pub limits: LimitsFile,
 }
 
 /// `limits = { max_tilt_deg = 45.0, fence_radius_m = 10.0, fence_max_altitude_m = 5.0 }`:
 /// each optional; the fence is around the local frame's origin, its height above the ground.
-#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LimitsFile {
+    /// The thrust axis's largest tilt from the vertical [deg] (none: no limit).
     #[serde(default)]
     pub max_tilt_deg: Option<f64>,
+    /// Horizontal distance from the local origin (PX4's home) [m] (none: no fence).
     #[serde(default)]
     pub fence_radius_m: Option<f64>,
+    /// Height above the ground [m] (none: no ceiling).
     #[serde(default)]
     pub fence_max_altitude_m: Option<f64>,
 }
@@ -166,20 +195,22 @@ fn one() -> f64 {
 }
 
 /// External influences on the flight.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Disturbances {
+    /// A mean wind and Dryden turbulence.
     #[serde(default)]
     pub wind: WindConfig,
     /// Constant external force in NED [N] (part of h, eq. 10).
     #[serde(default)]
     pub force_ned_n: [f64; 3],
+    /// The true mass changes at a time (a payload picked up or dropped).
     #[serde(default)]
     pub mass_step: Option<MassStep>,
 }
 
 /// The true mass changes at a given time (a payload picked up or dropped).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MassStep {
     /// When [s].
@@ -189,11 +220,13 @@ pub struct MassStep {
 }
 
 /// Which plant effects are modelled.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantConfig {
+    /// Rotor drag (the thesis's model has it).
     #[serde(default = "yes")]
     pub drag: bool,
+    /// Rotors that make their command at once (no motor lag).
     #[serde(default)]
     pub ideal_actuators: bool,
     /// Where the vehicle starts, from the reference's first point, NED [m] (at rest, level).
@@ -233,7 +266,9 @@ impl Default for PlantConfig {
 }
 
 /// What executes the attitude loop's command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum RateLoop {
     /// The built-in plant: eq. (69)'s torque, through the motors' lag.

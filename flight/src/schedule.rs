@@ -5,13 +5,16 @@ use serde::{Deserialize, Serialize};
 use vehicle::FieldError;
 
 /// Loop rates. The plant rate must be a multiple of both loop rates.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Rates {
+    /// The plant's integration step rate, a multiple of both loops' [Hz].
     #[serde(default = "d_plant")]
     pub plant_hz: u32,
+    /// The attitude (inner) loop's rate [Hz].
     #[serde(default = "d_att")]
     pub attitude_hz: u32,
+    /// The position (outer) loop's rate [Hz].
     #[serde(default = "d_pos")]
     pub position_hz: u32,
 }

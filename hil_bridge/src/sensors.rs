@@ -15,7 +15,7 @@ use vehicle::{FieldError, Fix, SensorSample};
 use crate::Plant;
 
 /// Sensor noise, bias, rate and delay.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorConfig {
     /// Accelerometer white noise, per sample, each axis [m/s²].

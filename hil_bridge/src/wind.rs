@@ -163,7 +163,7 @@ impl SecondOrder {
 }
 
 /// Wind as configured in a scenario.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct WindConfig {
     /// Mean wind velocity in NED [m/s] (the direction the air moves towards).

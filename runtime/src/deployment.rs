@@ -49,7 +49,9 @@ use load::{
 };
 
 /// How the loops are paced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Mode {
     /// The plant advances only when the command for its step has arrived: deterministic, as
@@ -60,7 +62,9 @@ pub enum Mode {
 }
 
 /// What carries the samples between the processes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transport {
     /// iceoryx2 shared memory, woken by its event service.
@@ -90,17 +94,21 @@ impl Transport {
 }
 
 /// When the supervisor restarts a process.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum RestartPolicy {
     Never,
     OnFailure,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Restart {
+    /// `on-failure` (restart a process that dies) or `never` (stop the stack).
     pub policy: RestartPolicy,
+    /// Restarts per process before the stack is stopped.
     #[serde(default = "three")]
     pub max_restarts: u32,
 }
@@ -116,77 +124,129 @@ impl Default for Restart {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
+/// The deployment file's JSON Schema (its keys, types, defaults and descriptions; `[flight]`
+/// is a scenario), for `quadstack config` and editors.
+pub fn file_schema() -> serde_json::Value {
+    serde_json::to_value(schemars::schema_for!(DeploymentFile)).unwrap_or_default()
+}
+
+/// A deployment file as written: the processes `quadstack up` starts and the flight they fly.
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(rename = "Deployment")]
 struct DeploymentFile {
+    /// The deployment's name (default: the file's stem); also the ground link's vehicle id
+    /// unless `[ground_link] vehicle_id` says otherwise.
     #[serde(default)]
     name: Option<String>,
+    /// `lockstep` (the plant waits for each step's command: deterministic, as fast as the
+    /// machine allows) or `realtime` (the plant paces itself on the clock).
     mode: Mode,
+    /// The processes to start, by name (`hil_bridge`, `estimator`, `position_control`,
+    /// `attitude_control`, `ground_link`, `mavlink_bridge`, `px4_sim`, `recorder`); every topic
+    /// a process reads must have a producer among them.
     processes: Vec<String>,
+    /// When the supervisor restarts a process that dies.
     #[serde(default)]
     restart: Restart,
+    /// Lockstep: how long a consumer polls for its input before blocking on the event [µs].
     #[serde(default = "d_poll")]
     poll_us: u64,
+    /// What carries the samples between the processes: `iceoryx2` (shared memory), `udp` or
+    /// `zenoh` (both for comparison only).
     #[serde(default)]
     transport: Transport,
+    /// Real time, iceoryx2: a consumer of a periodic input blocks until `lead_us` before the
+    /// input is due, then polls for it until `window_us` after (off by default).
     #[serde(default)]
     due_poll: Option<DuePollFile>,
+    /// Per process (by name): CPU affinity and real-time priority; absent: the OS's default.
     #[serde(default)]
     scheduling: BTreeMap<String, SchedFile>,
+    /// Real time: CPUs kept from idling while the stack runs (a SCHED_IDLE spinner each and a
+    /// zero wake-up latency request, as cyclictest does).
     #[serde(default)]
     keep_awake: Vec<i64>,
+    /// The ground link's Zenoh endpoint, identity, rate, access control and geofence.
     #[serde(default)]
     ground_link: GroundLinkFile,
+    /// The MAVLink bridge's link to PX4, when the deployment runs `mavlink_bridge`.
     #[serde(default)]
     mavlink: Option<MavlinkFile>,
+    /// The plant as PX4's simulator, when the deployment runs `px4_sim`.
     #[serde(default)]
     hil: Option<crate::hil::HilFile>,
+    /// Where the `recorder` process writes the flight, when the deployment runs it.
     #[serde(default)]
     recorder: Option<RecorderFile>,
-    /// Faults injected in flight, besides the flight's own `[[flight.faults]]`.
+    /// Faults injected in flight, besides the flight's own `[[flight.faults]]`
+    /// (docs/faults.md).
     #[serde(default)]
+    #[schemars(with = "Vec<std::collections::BTreeMap<String, serde_json::Value>>")]
     faults: Vec<toml::Table>,
+    /// The flight, in the scenario file's format.
+    #[schemars(with = "flight::scenario::ScenarioFile")]
     flight: toml::Table,
 }
 
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct GroundLinkFile {
+    /// The Zenoh endpoint it listens on (default `tcp/127.0.0.1:7447`: loopback only;
+    /// `tcp/0.0.0.0:7447` for a laptop on the network, `tls/HOST:PORT` with the TLS files).
     #[serde(default)]
     listen: Option<String>,
+    /// Zenoh routers it connects to (a fleet: the ground stations reach every vehicle
+    /// through them).
     #[serde(default)]
     connect: Vec<String>,
+    /// The vehicle's id in the key space `quadstack/<vehicle_id>/...` (`gcs --vehicle ID`;
+    /// default: the deployment's name); letters, digits, `-` and `_`.
     #[serde(default)]
     vehicle_id: Option<String>,
+    /// `telemetry/state` and `telemetry/tracking` rate [Hz] (default 50).
     #[serde(default)]
     telemetry_hz: Option<f64>,
+    /// How telemetry is encoded: `wire` (the stack's codec) or `json`.
     #[serde(default)]
     encoding: Option<Encoding>,
+    /// Where and how fast a ground station may send the vehicle.
     #[serde(default)]
     geofence: Option<Geofence>,
+    /// A Zenoh configuration file (JSON5) the session starts from: the access control
+    /// (configs/zenoh/ground-link-acl.json5). Relative to the deployment file.
     #[serde(default)]
     zenoh_config: Option<String>,
+    /// The `user:password` dictionary clients must authenticate with (a secret: it must
+    /// exist when `up` starts, not when the file is checked).
     #[serde(default)]
     usrpwd_dictionary: Option<String>,
+    /// A `tls/...` listener's certificate chain (PEM).
     #[serde(default)]
     tls_certificate: Option<String>,
+    /// A `tls/...` listener's private key (PEM).
     #[serde(default)]
     tls_private_key: Option<String>,
 }
 
 /// Where and how fast a ground station may send the vehicle (`[ground_link] geofence`): a
 /// cylinder about the origin (home), and limits on the reference's speed and acceleration.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Geofence {
+    /// Horizontal distance from the origin (home) a setpoint or trajectory may reach [m].
     #[serde(default = "d_fence_radius")]
     pub radius_m: f64,
+    /// Lowest height above the ground it may ask for [m].
     #[serde(default = "d_fence_min")]
     pub min_altitude_m: f64,
+    /// Highest [m].
     #[serde(default = "d_fence_max")]
     pub max_altitude_m: f64,
+    /// Fastest reference speed [m/s].
     #[serde(default = "d_fence_speed")]
     pub max_speed_m_s: f64,
+    /// Largest reference acceleration [m/s²].
     #[serde(default = "d_fence_accel")]
     pub max_accel_m_s2: f64,
 }
@@ -218,7 +278,9 @@ impl Default for Geofence {
 }
 
 /// How ground_link encodes telemetry (the sample's Zenoh encoding says which).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Encoding {
     /// The stack's wire codec (shared_types::wire), `application/octet-stream`.
@@ -264,11 +326,14 @@ fn key_chunk_ok(s: &str) -> bool {
 
 /// `[scheduling]` entries as written (wide integers, so a bad value is refused by the range
 /// checks below, naming the field, rather than by the parser).
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct SchedFile {
+    /// CPU affinity: the process runs only on these CPUs (empty: wherever the OS likes).
     #[serde(default)]
     cpus: Vec<i64>,
+    /// SCHED_FIFO with this priority, 1-99 (none: time-sharing). Needs root, CAP_SYS_NICE or
+    /// an rtprio limit; real time only.
     #[serde(default)]
     fifo_priority: Option<i64>,
 }
@@ -287,9 +352,10 @@ pub struct Sched {
 /// The largest CPU index an affinity can name (glibc's CPU_SETSIZE).
 pub const MAX_CPU: usize = 1023;
 
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct RecorderFile {
+    /// The MCAP file, relative to the deployment file.
     path: String,
 }
 
@@ -300,10 +366,12 @@ pub struct Recorder {
     pub path: std::path::PathBuf,
 }
 
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct DuePollFile {
+    /// Block until this long before the input is due [µs].
     lead_us: u64,
+    /// Then poll until this long after [µs].
     window_us: u64,
 }
 fn d_poll() -> u64 {

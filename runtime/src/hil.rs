@@ -25,10 +25,12 @@ pub const PX4_HOME: Home = Home {
 pub const PX4_HOME_MAG_GAUSS: [f64; 3] = [0.215_23, 0.007_71, 0.427_41];
 
 /// The NED origin as a geodetic point.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Home {
+    /// Latitude [deg].
     pub lat_deg: f64,
+    /// Longitude [deg].
     pub lon_deg: f64,
     /// Altitude above mean sea level [m].
     pub alt_m: f64,
@@ -78,41 +80,65 @@ pub struct Hil {
     pub px4: Option<Px4Launch>,
 }
 
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
+/// `[hil]`: the plant as PX4's simulator (the `px4_sim` process).
 pub(crate) struct HilFile {
+    /// Where PX4 connects, `tcpin:HOST:PORT` (PX4 is the TCP client; default
+    /// `tcpin:0.0.0.0:4560`, PX4's simulator port).
     #[serde(default)]
     listen: Option<String>,
+    /// HIL_SENSOR rate [Hz]: one lockstep step each; divides the plant rate (default 250, Gazebo's, or the plant rate if lower).
     #[serde(default)]
     sensor_hz: Option<f64>,
+    /// HIL_GPS rate [Hz], at most `sensor_hz` (default 10).
     #[serde(default)]
     gps_hz: Option<f64>,
+    /// HIL_STATE_QUATERNION (ground truth) rate [Hz], at most `sensor_hz` (default 50).
     #[serde(default)]
     state_hz: Option<f64>,
+    /// The NED origin as a geodetic point (default: PX4 SITL's home).
     #[serde(default)]
     home: Option<Home>,
+    /// The geomagnetic field at home, NED [gauss], norm 0.1-1 (default: PX4 SITL home's).
     #[serde(default)]
     mag_field_gauss: Option<[f64; 3]>,
+    /// GPS position noise, each axis [m], 0-10 (default 0.02); velocity noise is a tenth of it per second.
     #[serde(default)]
     gps_noise_m: Option<f64>,
+    /// Barometer noise [m of pressure altitude], 0-10 (default 0.02).
     #[serde(default)]
     baro_noise_m: Option<f64>,
+    /// Magnetometer noise, each axis [gauss], 0-0.1 (default 0.001).
     #[serde(default)]
     mag_noise_gauss: Option<f64>,
+    /// Rotor speed of an armed motor at output 0 [rad/s], up to half the vehicle's Ω_max
+    /// (default 100, Gazebo's zero_position_armed).
     #[serde(default)]
     rotor_idle_rad_s: Option<f64>,
+    /// Lockstep: no actuator message for this long (wall clock) after one came and PX4 is dropped [s], 0.1-600 (default 10).
     #[serde(default)]
     client_timeout_s: Option<f64>,
+    /// How long to wait for PX4 to connect [s], 0.1-86400 (default 120).
     #[serde(default)]
     connect_timeout_s: Option<f64>,
+    /// An offboard link that flies the trajectory (position, velocity and acceleration
+    /// setpoints), as `[mavlink] connection`; none: PX4 flies whatever it is told and no judge
+    /// runs.
     #[serde(default)]
     offboard: Option<String>,
+    /// The offboard link's setpoint rate [Hz], 10 up to `sensor_hz` (default 50).
     #[serde(default)]
     setpoint_hz: Option<f64>,
+    /// What the offboard link asks PX4 at the end: `land` (default), `hold` or `nothing`.
     #[serde(default)]
     at_end: Option<AtEnd>,
+    /// PX4's `px4` binary to start (PX4-Autopilot/build/px4_sitl_default/bin/px4), relative to
+    /// the deployment file; none: start PX4 yourself.
     #[serde(default)]
     px4: Option<String>,
+    /// PX4_SYS_AUTOSTART for it: an airframe that waits for an external simulator (default
+    /// 10016, none_iris).
     #[serde(default)]
     px4_airframe: Option<i64>,
 }

@@ -8,42 +8,71 @@ use serde::Deserialize;
 use flight::config::{self, ConfigError};
 use flight::scenario::Scenario;
 
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct MavlinkFile {
+    /// How the bridge reaches PX4: `udpin:HOST:PORT` (listen; PX4 SITL sends to 14540),
+    /// `udpout:HOST:PORT`, `tcpin:HOST:PORT`, `tcpout:HOST:PORT` or
+    /// `serial:/dev/ttyACM0:921600` (8N1, no flow control).
     connection: String,
+    /// The bridge's own MAVLink system id, 1-255 (default 1).
     #[serde(default)]
     system_id: Option<i64>,
+    /// The bridge's component id, 1-255 (default 191, MAV_COMP_ID_ONBOARD_COMPUTER).
     #[serde(default)]
     component_id: Option<i64>,
+    /// PX4's system id, 1-255 (default: the first autopilot heard).
     #[serde(default)]
     target_system: Option<i64>,
+    /// SET_ATTITUDE_TARGET rate [Hz], 50 up to the attitude rate (default: the attitude rate).
     #[serde(default)]
     setpoint_hz: Option<f64>,
+    /// The rate asked of PX4's estimate [Hz], 10 up to the attitude rate (default: the attitude
+    /// rate).
     #[serde(default)]
     estimate_hz: Option<f64>,
+    /// Which of PX4's estimate messages the bridge asks for: `odometry` (default) or
+    /// `local-position` (LOCAL_POSITION_NED + ATTITUDE_QUATERNION).
     #[serde(default)]
     estimate: Option<EstimateSource>,
+    /// The normalised thrust that holds hover, PX4's MPC_THR_HOVER convention, 0.05-0.95
+    /// (default 0.5).
     #[serde(default)]
     hover_thrust: Option<f64>,
+    /// Estimate the hover thrust in flight from HIGHRES_IMU, starting from `hover_thrust`
+    /// (default false).
     #[serde(default)]
     estimate_hover_thrust: Option<bool>,
+    /// No frame from PX4 for this long and the link is lost [s], 0.05-0.5 (default 0.5).
     #[serde(default)]
     link_timeout_s: Option<f64>,
+    /// An estimate older than this is stale, not passed on [s], 0.01-1 (default 0.1).
     #[serde(default)]
     estimate_timeout_s: Option<f64>,
+    /// Ask PX4 for offboard once the setpoint stream has run 1 s (default false).
     #[serde(default)]
     offboard: Option<bool>,
+    /// Then arm (default false; refused on a serial link: a real flight controller is armed by
+    /// its pilot).
     #[serde(default)]
     arm: Option<bool>,
+    /// What PX4 is asked when the flight's duration is over: `land` (default), `hold` or
+    /// `nothing`.
     #[serde(default)]
     at_end: Option<AtEnd>,
+    /// What PX4 is handed when the chain cannot fly: `land` (default, AUTO.LAND), `loiter`
+    /// (AUTO.LOITER) or `stop-stream` (PX4's offboard-loss failsafe acts).
     #[serde(default)]
     on_failsafe: Option<OnFailsafe>,
+    /// A MAVLink 2 signing key file (32 bytes, raw or as 64 hex digits): sign every frame,
+    /// accept only frames signed with it. A secret: it must exist when `up` starts.
     #[serde(default)]
     signing_key: Option<String>,
+    /// The signing link id, 0-255 (default 0).
     #[serde(default)]
     signing_link_id: Option<i64>,
+    /// Give the laws the acceleration from HIGHRES_IMU instead of none (default false: on PX4
+    /// SIH it doubles the rate chatter, docs/px4-offboard.md).
     #[serde(default)]
     imu_acceleration: Option<bool>,
 }
@@ -140,7 +169,9 @@ impl MavlinkAddress {
 }
 
 /// Which of PX4's estimate messages the bridge asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum EstimateSource {
     /// ODOMETRY: position, velocity, attitude and rates in one message.
@@ -151,7 +182,9 @@ pub enum EstimateSource {
 }
 
 /// What the bridge asks PX4 to do when the flight's duration is over.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum AtEnd {
     /// MAV_CMD_NAV_LAND: PX4 lands where it is.
@@ -167,7 +200,9 @@ pub enum AtEnd {
 /// lost or stuck, a process of the chain dead, a latched limit breach, a motors-off while
 /// PX4 says it is airborne): the setpoint stream stops in every case, and PX4 is asked into
 /// a mode of its own, which flies on PX4's estimator and failsafes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum OnFailsafe {
     /// AUTO.LOITER: PX4 holds where it is, for the pilot or the operator to take over.

@@ -19,7 +19,9 @@ use serde::{Deserialize, Serialize};
 use vehicle::{SensorSample, State, G};
 
 /// Which estimator a flight uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum EstimatorKind {
     /// The plant's true state, unchanged.
@@ -42,7 +44,9 @@ impl Truth {
 }
 
 /// Bandwidths of the complementary filter (a scenario's `[estimator_gains]`).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 #[serde(deny_unknown_fields, default)]
 pub struct ComplementaryGains {
     /// Position observer pole ω (triple pole at −ω) [rad/s].

@@ -52,59 +52,82 @@ impl Reference {
 }
 
 /// A trajectory with its parameters, as written in a scenario (`kind = "circular"`, ...).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Trajectory {
+    /// Hover over the origin.
     Hover {
+        /// Height above the ground [m].
         #[serde(default = "d_alt")]
         altitude_m: f64,
     },
+    /// Climb at a constant rate from one height to another (the thesis's ascending).
     Ascending {
+        /// Height at the start [m].
         #[serde(default = "d_h0")]
         start_altitude_m: f64,
+        /// Climb rate [m/s].
         #[serde(default = "d_climb")]
         climb_rate_m_s: f64,
+        /// Height it climbs to [m].
         #[serde(default = "d_h1")]
         final_altitude_m: f64,
+        /// Time over which the climb starts and ends smoothly [s].
         #[serde(default = "d_blend")]
         blend_s: f64,
     },
+    /// A horizontal circle about the origin (the thesis's circular).
     Circular {
+        /// Circle radius [m].
         #[serde(default = "d_radius")]
         radius_m: f64,
+        /// Angular rate around the circle [rad/s].
         #[serde(default = "d_omega")]
         omega_rad_s: f64,
+        /// Height above the ground [m].
         #[serde(default = "d_alt")]
         altitude_m: f64,
     },
+    /// The circle while climbing (a helix).
     CircularAscending {
+        /// Circle radius [m].
         #[serde(default = "d_radius")]
         radius_m: f64,
+        /// Angular rate around the circle [rad/s].
         #[serde(default = "d_omega")]
         omega_rad_s: f64,
+        /// Height at the start [m].
         #[serde(default = "d_h0")]
         start_altitude_m: f64,
+        /// Climb rate [m/s].
         #[serde(default = "d_slow_climb")]
         climb_rate_m_s: f64,
     },
     /// Hover at a point.
     HoverAt {
+        /// North of the origin [m].
         #[serde(default)]
         north_m: f64,
+        /// East of the origin [m].
         #[serde(default)]
         east_m: f64,
+        /// Height above the ground [m].
         #[serde(default = "d_alt")]
         altitude_m: f64,
     },
     /// Descend straight down from a point at a bounded rate to the ground, then stay there
     /// (the position side stops the motors on touchdown).
     Land {
+        /// North of the origin [m].
         #[serde(default)]
         north_m: f64,
+        /// East of the origin [m].
         #[serde(default)]
         east_m: f64,
+        /// Height above the ground [m].
         #[serde(default = "d_alt")]
         altitude_m: f64,
+        /// Descent rate [m/s].
         #[serde(default = "d_land")]
         descent_rate_m_s: f64,
     },
