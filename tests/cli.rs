@@ -83,8 +83,8 @@ fn compare_subset_writes_the_documented_json_and_figures() {
     assert!(csv.lines().count() > 5000, "100 Hz for 60 s");
 }
 
-/// Every `configs/scenarios/*.toml` (the seven the README lists) flies through `sim --json`
-/// and writes one run.
+/// Every `configs/scenarios/*.toml` flies through `sim --json` and writes one run, and each is
+/// named in the book's table of shipped files (docs/getting-started.md).
 #[test]
 fn sim_runs_every_shipped_scenario_with_json() {
     let dir = root().join("configs/scenarios");
@@ -94,11 +94,15 @@ fn sim_runs_every_shipped_scenario_with_json() {
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
     scenarios.sort();
-    assert_eq!(
-        scenarios.len(),
-        7,
-        "the README's shipped scenarios, found {scenarios:?}"
-    );
+    assert!(scenarios.len() >= 7, "{scenarios:?}");
+    let book = std::fs::read_to_string(root().join("docs/getting-started.md")).unwrap();
+    for p in &scenarios {
+        let file = p.file_name().unwrap().to_string_lossy();
+        assert!(
+            book.contains(&*file),
+            "{file} is shipped but docs/getting-started.md does not name it"
+        );
+    }
     for path in &scenarios {
         let name = path.file_stem().unwrap().to_string_lossy();
         let d = tmpdir(&format!("sim-{name}"));
