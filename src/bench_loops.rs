@@ -6,6 +6,14 @@
 //! after the sample's release (`ipc::LoopStats::tick_sample`). Each flight is a `quadstack up`
 //! of the deployment for `--duration` seconds; the figures are each process's last health.
 //! The variants run interleaved (`--repeats`), so a phase of the machine touches them alike.
+//!
+//! The baseline, after each flight under the same load: cyclictest (Debian's `rt-tests`), the
+//! field's measure of what a host's timers allow, run as the plant runs — its period, its CPU
+//! affinity and SCHED_FIFO priority from the deployment's `[scheduling]`, the CPUs kept awake —
+//! for the same duration, counting the wake-ups late by more than one period (its histogram
+//! up to the period: the overflows). The plant, the one loop that sleeps on a timer, is then
+//! read as a ratio to it: a plant that misses no more than cyclictest is on time as far as
+//! the machine's timers let anything be.
 
 use std::path::PathBuf;
 
@@ -60,6 +68,124 @@ pub struct LoopRun {
     pub end_to_end_p50_us: Option<f64>,
     pub end_to_end_p99_us: Option<f64>,
     pub loops: Vec<LoopFigures>,
+    /// cyclictest under the same load, as the plant is scheduled (`None`: not installed).
+    pub baseline: Option<Baseline>,
+}
+
+/// cyclictest's wake-ups: how many, how many late by more than one period, the worst.
+#[derive(Debug, Clone, Serialize)]
+pub struct Baseline {
+    pub command: String,
+    pub cycles: u64,
+    pub late: u64,
+    pub late_percent: f64,
+    pub max_us: f64,
+}
+
+/// cyclictest as the deployment's plant runs (module docs), under `load`, for `duration` s;
+/// `Ok(None)` when cyclictest is not installed.
+fn baseline(
+    dep: &runtime::deployment::Deployment,
+    awake: &[usize],
+    hog: bool,
+    duration: f64,
+) -> Result<Option<Baseline>> {
+    use std::process::{Child, Command};
+    let period_us = (1e6 / dep.scenario.rates.plant_hz as f64).round() as u64;
+    let sched = dep
+        .scheduling
+        .get("hil_bridge")
+        .cloned()
+        .unwrap_or_default();
+    let json =
+        std::env::temp_dir().join(format!("quadstack-cyclictest-{}.json", std::process::id()));
+    let mut args: Vec<String> = vec![
+        "-m".into(),
+        "-q".into(),
+        format!("-i{period_us}"),
+        format!("-h{period_us}"),
+        format!("-D{}", duration.round().max(1.0) as u64),
+        format!("--json={}", json.display()),
+    ];
+    match sched.fifo_priority {
+        Some(p) => args.push(format!("-p{p}")),
+        None => args.extend(["--policy=other".to_string(), "-p0".to_string()]),
+    }
+    if !sched.cpus.is_empty() {
+        args.push(format!(
+            "-a{}",
+            sched
+                .cpus
+                .iter()
+                .map(|c| c.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        ));
+    }
+    let exe = std::env::current_exe()?;
+    let mut loads: Vec<Child> = Vec::new();
+    let mut spawn = |a: &[&str]| -> Result<()> {
+        loads.push(Command::new(&exe).args(a).spawn()?);
+        Ok(())
+    };
+    for c in awake {
+        spawn(&["load", "awake", &c.to_string()])?;
+    }
+    if hog {
+        for _ in 0..std::thread::available_parallelism().map_or(1, |n| n.get()) {
+            spawn(&["load", "cpu"])?;
+        }
+    }
+    let out = Command::new("cyclictest").args(&args).output();
+    for mut c in loads {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    let out = match out {
+        Ok(o) => o,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => bail!("cyclictest: {e}"),
+    };
+    if !out.status.success() {
+        bail!(
+            "cyclictest {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    let text = std::fs::read_to_string(&json)?;
+    let _ = std::fs::remove_file(&json);
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let t = v
+        .pointer("/thread/0")
+        .ok_or_else(|| anyhow::anyhow!("cyclictest --json: no thread 0 in {text:.200}"))?;
+    let cycles = t
+        .get("cycles")
+        .and_then(serde_json::Value::as_u64)
+        .unwrap_or(0);
+    let within: u64 = t
+        .get("histogram")
+        .and_then(serde_json::Value::as_object)
+        .map(|h| h.values().filter_map(serde_json::Value::as_u64).sum())
+        .unwrap_or(0);
+    let late = cycles.saturating_sub(within);
+    Ok(Some(Baseline {
+        command: format!(
+            "cyclictest {}",
+            args.iter()
+                .filter(|a| !a.starts_with("--json"))
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(" ")
+        ),
+        cycles,
+        late,
+        late_percent: 100.0 * late as f64 / cycles.max(1) as f64,
+        max_us: t
+            .get("max")
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(f64::NAN),
+    }))
 }
 
 const CHAIN: [&str; 5] = [
@@ -85,6 +211,7 @@ pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
     } else {
         a.deployment.clone()
     };
+    let mut loaded = std::collections::BTreeMap::new();
     for d in &deployments {
         let dep = runtime::deployment::Deployment::load(d)?;
         if dep.mode != runtime::deployment::Mode::Realtime {
@@ -93,6 +220,7 @@ pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
                 d.display()
             );
         }
+        loaded.insert(d.clone(), dep);
     }
     let mut variants: Vec<(PathBuf, Vec<usize>)> =
         deployments.iter().map(|d| (d.clone(), vec![])).collect();
@@ -150,6 +278,10 @@ pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
                     })
                     .collect();
                 let e2e = flew.outcome.as_ref().and_then(|o| o.end_to_end_us);
+                let base = match loaded.get(dep) {
+                    Some(d) => baseline(d, awake, load == "cpu hog", a.duration)?,
+                    None => None,
+                };
                 runs.push(LoopRun {
                     deployment: label,
                     keep_awake: awake.clone(),
@@ -160,6 +292,7 @@ pub fn bench_loops(a: &BenchLoopsArgs) -> Result<Vec<LoopRun>> {
                     end_to_end_p50_us: e2e.map(|p| p.p50),
                     end_to_end_p99_us: e2e.map(|p| p.p99),
                     loops,
+                    baseline: base,
                 });
             }
         }
@@ -200,6 +333,26 @@ fn print_table(runs: &[LoopRun]) {
                 r.load,
                 if r.completed { "" } else { " (not completed)" }
             );
+        }
+        match &r.baseline {
+            Some(b) => {
+                let plant = r.loops.iter().find(|l| l.process == "hil_bridge");
+                let ratio = plant.map_or(String::new(), |p| {
+                    if b.late > 0 {
+                        format!(", hil_bridge / cyclictest {:.2}", p.miss_percent / b.late_percent)
+                    } else {
+                        format!(", cyclictest none late (hil_bridge {:.3}%)", p.miss_percent)
+                    }
+                });
+                println!(
+                    "{:<44} {:<8} baseline: cyclictest as the plant (`{}`): {} of {} wake-ups late by more than a period ({:.3}%), max {:.0} µs{ratio}",
+                    r.deployment, r.load, b.command, b.late, b.cycles, b.late_percent, b.max_us
+                );
+            }
+            None => println!(
+                "{:<44} {:<8} baseline: cyclictest is not installed (Debian: apt install rt-tests): no baseline",
+                r.deployment, r.load
+            ),
         }
         if !r.completed {
             println!(
