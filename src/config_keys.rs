@@ -461,6 +461,75 @@ pub fn reference() -> String {
     s.push_str(&table(Kind::Scenario));
     s.push_str("\n## Deployment\n\n`[flight]` is a scenario (above).\n\n");
     s.push_str(&table(Kind::Deployment));
+    s.push_str(
+        "\n## Topics\n\nWhat the processes exchange on board, from the process table \
+         (`shared_types::processes`): a deployment starts only if every topic one of its \
+         processes needs has a producer among them. The supervisor also writes `gains`, \
+         `control_law` and `trajectory` (a scenario's scripted changes). The ground link's Zenoh keys \
+         (`quadstack/<vehicle_id>/telemetry/...`, `gains/...`, `law`, `trajectory`, PX4 commands) \
+         are on [the ground-station page](../ground-station.md); the recorder's channels \
+         (one per topic) on [the recorder page](../recorder.md).\n\n",
+    );
+    s.push_str(&topics());
+    s
+}
+
+/// The on-board topics from the process table (`shared_types::processes`): each topic's
+/// iceoryx2 service, how it travels, who writes and who reads it, and when.
+pub fn topics() -> String {
+    use shared_types::{Delivery, When, PROCESS_TABLE};
+    let mut topics: Vec<shared_types::Topic> = PROCESS_TABLE
+        .iter()
+        .flat_map(|k| k.inputs.iter().chain(k.outputs.iter()).map(|u| u.topic))
+        .collect();
+    topics.sort();
+    topics.dedup();
+    let when = |w: When| match w {
+        When::Always => "",
+        When::TruthEstimator => " (truth estimator)",
+        When::FusingEstimator => " (fusing estimator)",
+        When::IfProduced => " (if produced)",
+        When::Monitoring => " (monitor)",
+    };
+    let who = |t: shared_types::Topic, out: bool| -> String {
+        let v: Vec<String> = PROCESS_TABLE
+            .iter()
+            .flat_map(|k| {
+                let list = if out { k.outputs } else { k.inputs };
+                list.iter()
+                    .filter(move |u| u.topic == t)
+                    .map(move |u| format!("{}{}", k.name, when(u.when)))
+            })
+            .collect();
+        match (v.is_empty(), t, out) {
+            (true, shared_types::Topic::Health, true) => "every process".into(),
+            (true, ..) => "-".into(),
+            _ => v.join(", "),
+        }
+    };
+    let mut s = String::from(
+        "| topic | iceoryx2 service | delivery | written by | read by |\n|---|---|---|---|---|\n",
+    );
+    for t in topics {
+        let _ = writeln!(
+            s,
+            "| `{}` | `quadstack/<instance>/{}` | {} | {} | {} |",
+            t.name(),
+            t.name(),
+            match t.delivery() {
+                Delivery::Newest => {
+                    if t.is_chain() {
+                        "newest value (blackboard); UDP or Zenoh with `transport`"
+                    } else {
+                        "newest value (blackboard)"
+                    }
+                }
+                Delivery::Queued => "every sample (publish-subscribe)",
+            },
+            who(t, true),
+            who(t, false)
+        );
+    }
     s
 }
 
