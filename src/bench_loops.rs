@@ -82,6 +82,14 @@ pub struct Baseline {
     pub max_us: f64,
 }
 
+/// A file removed when dropped.
+struct TempFile(std::path::PathBuf);
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// cyclictest as the deployment's plant runs (module docs), under `load`, for `duration` s;
 /// `Ok(None)` when cyclictest is not installed.
 fn baseline(
@@ -122,25 +130,39 @@ fn baseline(
                 .join(",")
         ));
     }
+    /// The loads of the run, killed and reaped however the baseline ends.
+    struct Loads(Vec<Child>);
+    impl Drop for Loads {
+        fn drop(&mut self) {
+            for c in self.0.iter_mut() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
     let exe = std::env::current_exe()?;
-    let mut loads: Vec<Child> = Vec::new();
-    let mut spawn = |a: &[&str]| -> Result<()> {
-        loads.push(Command::new(&exe).args(a).spawn()?);
-        Ok(())
-    };
-    for c in awake {
-        spawn(&["load", "awake", &c.to_string()])?;
+    let mut loads = Loads(Vec::new());
+    // The CPUs the flight kept awake: the variant's and the deployment's own.
+    let mut cpus: Vec<usize> = awake.iter().chain(dep.keep_awake.iter()).copied().collect();
+    cpus.sort_unstable();
+    cpus.dedup();
+    for c in &cpus {
+        loads.0.push(
+            Command::new(&exe)
+                .args(["load", "awake", &c.to_string()])
+                .spawn()?,
+        );
     }
     if hog {
         for _ in 0..std::thread::available_parallelism().map_or(1, |n| n.get()) {
-            spawn(&["load", "cpu"])?;
+            loads
+                .0
+                .push(Command::new(&exe).args(["load", "cpu"]).spawn()?);
         }
     }
     let out = Command::new("cyclictest").args(&args).output();
-    for mut c in loads {
-        let _ = c.kill();
-        let _ = c.wait();
-    }
+    drop(loads);
+    let _cleanup = TempFile(json.clone());
     let out = match out {
         Ok(o) => o,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -154,7 +176,6 @@ fn baseline(
         );
     }
     let text = std::fs::read_to_string(&json)?;
-    let _ = std::fs::remove_file(&json);
     let v: serde_json::Value = serde_json::from_str(&text)?;
     let t = v
         .pointer("/thread/0")

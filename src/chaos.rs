@@ -281,7 +281,10 @@ pub fn chaos(opts: &ChaosOptions) -> Result<Vec<CaseResult>> {
         let html = crate::report_chaos::report(out, out)?;
         eprintln!(
             "wrote {} case recordings, {} and {}",
-            results.iter().filter(|r| r.recording.is_some()).count(),
+            results
+                .iter()
+                .filter(|r| r.recording.as_ref().is_some_and(|f| out.join(f).is_file()))
+                .count(),
             json.display(),
             html.display()
         );

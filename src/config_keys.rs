@@ -52,6 +52,8 @@ struct Row {
     default: String,
     doc: String,
     numeric: Option<Numeric>,
+    /// The table's other required numbers, filled in (with 1) when the key is probed.
+    siblings: Vec<(String, Numeric)>,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -231,6 +233,7 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
                 },
                 doc,
                 numeric: None,
+                siblings: Vec::new(),
             });
             for x in variants {
                 let kd = x
@@ -246,6 +249,7 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
                     default: "-".into(),
                     doc: d,
                     numeric: None,
+                    siblings: Vec::new(),
                 });
                 rows(root, x, &p, Some(kd), out);
             }
@@ -264,6 +268,7 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
                 default: "-".into(),
                 doc,
                 numeric: None,
+                siblings: Vec::new(),
             });
             let mut q = p.clone();
             q.push(format!("<{}>", name_hint(k)));
@@ -280,6 +285,7 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
                 default: "-".into(),
                 doc,
                 numeric: None,
+                siblings: Vec::new(),
             });
             rows(root, r, &p, kind, out);
             continue;
@@ -292,6 +298,14 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
                 .or_else(|| r.get("default"))
                 .map_or("-".to_string(), toml_of)
         };
+        let siblings = required
+            .iter()
+            .filter(|r| **r != k.as_str())
+            .filter_map(|r| {
+                let n = type_of(root, props.get(*r)?).1?;
+                matches!(n, Numeric::Float | Numeric::Integer).then(|| (r.to_string(), n))
+            })
+            .collect();
         out.push(Row {
             key: key(&p),
             path: p,
@@ -300,6 +314,7 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
             default,
             doc,
             numeric,
+            siblings,
         });
     }
 }
@@ -321,6 +336,13 @@ fn probe_text(kind: Kind, row: &Row, value: &str) -> Option<String> {
             };
             if i + 1 == path.len() {
                 t.insert(k.clone(), v.clone());
+                for (sib, n) in &row.siblings {
+                    let one = match n {
+                        Numeric::Integer => toml::Value::Integer(1),
+                        _ => toml::Value::Float(1.0),
+                    };
+                    t.entry(sib.clone()).or_insert(one);
+                }
             } else {
                 let e = t
                     .entry(k.clone())
@@ -354,14 +376,20 @@ fn probe_text(kind: Kind, row: &Row, value: &str) -> Option<String> {
 
 /// The loader's refusal of `text`, if it refuses a value (a file it cannot parse, a type
 /// mismatch or a missing sibling, is not an answer about the value: `Ok`).
-fn refusal(kind: Kind, text: &str) -> Option<String> {
+fn refusal(kind: Kind, text: &str, key: &str, table: &str) -> Option<String> {
     let path = Path::new("probe.toml");
     let r = match kind {
         Kind::Scenario => flight::scenario::Scenario::from_toml_str(text, path).map(|_| ()),
         Kind::Deployment => runtime::deployment::Deployment::from_toml_str(text, path).map(|_| ()),
     };
     match r {
-        Err(flight::config::ConfigError::Field { reason, .. }) => Some(reason),
+        // The probed key's own refusal (the field names it, as `plant.motor_lag_ratio` or
+        // `mavlink.link_timeout_s`), not another field's.
+        Err(flight::config::ConfigError::Field { field, reason, .. })
+            if field.rsplit('.').next() == Some(key) || (!table.is_empty() && field == table) =>
+        {
+            Some(reason)
+        }
         _ => None,
     }
 }
@@ -387,7 +415,9 @@ fn range_of(kind: Kind, row: &Row) -> String {
         let Some(text) = probe_text(kind, row, &v) else {
             return String::new();
         };
-        if let Some(why) = refusal(kind, &text) {
+        let key = row.path.last().map(String::as_str).unwrap_or("");
+        let table = row.path[..row.path.len().saturating_sub(1)].join(".");
+        if let Some(why) = refusal(kind, &text, key, &table) {
             // The refusal without the value it quotes.
             let why = why
                 .split(", got ")

@@ -677,7 +677,7 @@ fn gains_sweep(a: GainsSweepArgs) -> Result<()> {
         .collect();
     println!(
         "\nmodel within 20% of the flown limit: {within} of {both} rows with both; rule book at or \
-         below the flown limit: {refused_first} of {}\naccepted values flown: {accepted}, lost: {}{}",
+         below the flown limit: {refused_first} of {}\naccepted values flown: {accepted}; rows where one was lost: {}{}",
         flown_lost.count(),
         gaps.len(),
         if gaps.is_empty() {

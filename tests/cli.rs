@@ -97,9 +97,12 @@ fn sim_runs_every_shipped_scenario_with_json() {
     assert!(scenarios.len() >= 7, "{scenarios:?}");
     let book = std::fs::read_to_string(root().join("docs/getting-started.md")).unwrap();
     for p in &scenarios {
+        // Named as itself in the table: `NAME` or `configs/scenarios/NAME` (so that
+        // `circular-ascending.toml` does not stand for `ascending.toml`).
         let file = p.file_name().unwrap().to_string_lossy();
         assert!(
-            book.contains(&*file),
+            book.contains(&format!("`{file}`"))
+                || book.contains(&format!("`configs/scenarios/{file}`")),
             "{file} is shipped but docs/getting-started.md does not name it"
         );
     }

@@ -13,7 +13,7 @@ const KNOWN_GAPS: [(position_control::LawKind, &str, &str, &str); 1] =
     [(position_control::LawKind::Stsm, "lambda", "iris", "hover")];
 
 /// Every law's main gains raised in flight (Iris and x500, hover and circle) until the flight
-/// is lost or leaves 1 m, and every value the rule book accepts flown 5% apart: the rule book
+/// is lost or leaves 1 m, and every value the rule book accepts upward from the shipped one flown 5% apart: the rule book
 /// refuses every value at and beyond the first lost one and accepts no value the flight
 /// loses, but on the rows of [`KNOWN_GAPS`]; it accepts the shipped value; the model's own limit (the linear or the saturated loop
 /// unstable) is within 0.1-2× of the flown one on every row with both — the agreement the

@@ -367,7 +367,8 @@ impl LoopModel {
             ] {
                 if !l.stable().map_err(e)? {
                     return Ok(Some(format!(
-                        "is unstable on {axis} with its mass estimate at the projection's bound                          ({}× the initial; a horizontal error drives it there): pole {}",
+                        "is unstable on {axis} with its mass estimate at the projection's bound \
+                         ({}× the initial; a horizontal error drives it there): pole {}",
                         abs.mass_max_ratio,
                         pole(l.pole().map_err(e)?)
                     )));
