@@ -8,11 +8,19 @@ use quadstack::gains::{agreement, sweep};
 /// The rows where the rule book accepts a gain the flight loses (docs/gains.md says which and
 /// why): pure super-twisting's λ on the Iris hover, lost at 17.5-18.0 by a growing 2 Hz tilt
 /// oscillation of large angles (ω_d up to 20 rad/s) that the small-angle, per-axis model does
-/// not see, refused only from 19.9.
-const KNOWN_GAPS: [(position_control::LawKind, &str, &str, &str); 1] =
-    [(position_control::LawKind::Stsm, "lambda", "iris", "hover")];
+/// not see, refused only from 19.9; the same on the thesis vehicle (hover 17.8, circle 16.9).
+const KNOWN_GAPS: [(position_control::LawKind, &str, &str, &str); 3] = [
+    (position_control::LawKind::Stsm, "lambda", "iris", "hover"),
+    (position_control::LawKind::Stsm, "lambda", "thesis", "hover"),
+    (
+        position_control::LawKind::Stsm,
+        "lambda",
+        "thesis",
+        "circle",
+    ),
+];
 
-/// Every law's main gains raised in flight (Iris and x500, hover and circle) until the flight
+/// Every law's main gains raised in flight (Iris, x500 and the thesis vehicle, hover and circle) until the flight
 /// is lost or leaves 1 m, and every value the rule book accepts upward from the shipped one flown 5% apart: the rule book
 /// refuses every value at and beyond the first lost one and accepts no value the flight
 /// loses, but on the rows of [`KNOWN_GAPS`]; it accepts the shipped value; the model's own limit (the linear or the saturated loop
@@ -20,11 +28,11 @@ const KNOWN_GAPS: [(position_control::LawKind, &str, &str, &str); 1] =
 /// book's table reports row by row (within 20% on the rows it counts).
 #[test]
 fn the_margin_rule_refuses_every_gain_the_sweep_loses_and_accepts_the_shipped_ones() {
-    let rows = sweep(&["iris", "x500"]).unwrap();
+    let rows = sweep(&["iris", "x500", "thesis"]).unwrap();
     assert_eq!(
         rows.len(),
-        2 * 18 * 2,
-        "every law's two main gains, two trajectories"
+        3 * 18 * 2,
+        "every law's two main gains, two trajectories, three vehicles"
     );
     for r in &rows {
         let what = format!(
