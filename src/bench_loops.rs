@@ -98,7 +98,7 @@ fn baseline(
     hog: bool,
     duration: f64,
 ) -> Result<Option<Baseline>> {
-    use std::process::{Child, Command};
+    use std::process::Command;
     let period_us = (1e6 / dep.scenario.rates.plant_hz as f64).round() as u64;
     let sched = dep
         .scheduling
@@ -130,36 +130,19 @@ fn baseline(
                 .join(",")
         ));
     }
-    /// The loads of the run, killed and reaped however the baseline ends.
-    struct Loads(Vec<Child>);
-    impl Drop for Loads {
-        fn drop(&mut self) {
-            for c in self.0.iter_mut() {
-                let _ = c.kill();
-                let _ = c.wait();
-            }
-        }
-    }
-    let exe = std::env::current_exe()?;
-    let mut loads = Loads(Vec::new());
-    // The CPUs the flight kept awake: the variant's and the deployment's own.
+    // The loads of the flight: the CPUs it kept awake (the variant's and the deployment's
+    // own) and the hog; killed and reaped however the baseline ends.
     let mut cpus: Vec<usize> = awake.iter().chain(dep.keep_awake.iter()).copied().collect();
     cpus.sort_unstable();
     cpus.dedup();
-    for c in &cpus {
-        loads.0.push(
-            Command::new(&exe)
-                .args(["load", "awake", &c.to_string()])
-                .spawn()?,
-        );
-    }
-    if hog {
-        for _ in 0..std::thread::available_parallelism().map_or(1, |n| n.get()) {
-            loads
-                .0
-                .push(Command::new(&exe).args(["load", "cpu"]).spawn()?);
-        }
-    }
+    let loads = (
+        crate::up::Loads::keep_awake(&cpus)?,
+        if hog {
+            Some(crate::up::Loads::cpu_hog(duration)?)
+        } else {
+            None
+        },
+    );
     let out = Command::new("cyclictest").args(&args).output();
     drop(loads);
     let _cleanup = TempFile(json.clone());

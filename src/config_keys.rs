@@ -56,6 +56,29 @@ struct Row {
     siblings: Vec<(String, Numeric)>,
 }
 
+impl Row {
+    /// A row that names a table (or a trajectory kind), not a value: nothing to probe.
+    fn header(
+        key: String,
+        path: &[String],
+        kind: Option<&str>,
+        ty: String,
+        default: &str,
+        doc: String,
+    ) -> Self {
+        Row {
+            key,
+            path: path.to_vec(),
+            kind: kind.map(String::from),
+            ty,
+            default: default.into(),
+            doc,
+            numeric: None,
+            siblings: Vec::new(),
+        }
+    }
+}
+
 #[derive(Clone, Copy, PartialEq)]
 enum Numeric {
     Float,
@@ -221,36 +244,32 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
                 .iter()
                 .filter_map(|x| x.pointer("/properties/kind/const").map(toml_of))
                 .collect();
-            out.push(Row {
-                key: key(&p),
-                path: p.clone(),
-                kind: None,
-                ty: format!("table with `kind` = {}", kinds.join(", ")),
-                default: if required.contains(&k.as_str()) {
-                    "required".into()
+            out.push(Row::header(
+                key(&p),
+                &p,
+                None,
+                format!("table with `kind` = {}", kinds.join(", ")),
+                if required.contains(&k.as_str()) {
+                    "required"
                 } else {
-                    "-".into()
+                    "-"
                 },
                 doc,
-                numeric: None,
-                siblings: Vec::new(),
-            });
+            ));
             for x in variants {
                 let kd = x
                     .pointer("/properties/kind/const")
                     .and_then(Value::as_str)
                     .unwrap_or("?");
                 let d = one_line(x.get("description").and_then(Value::as_str).unwrap_or(""));
-                out.push(Row {
-                    key: format!("{} (kind = \"{kd}\")", p.join(".")),
-                    path: p.clone(),
-                    kind: Some(kd.into()),
-                    ty: "table".into(),
-                    default: "-".into(),
-                    doc: d,
-                    numeric: None,
-                    siblings: Vec::new(),
-                });
+                out.push(Row::header(
+                    format!("{} (kind = \"{kd}\")", p.join(".")),
+                    &p,
+                    Some(kd),
+                    "table".into(),
+                    "-",
+                    d,
+                ));
                 rows(root, x, &p, Some(kd), out);
             }
             continue;
@@ -260,16 +279,14 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
             .get("additionalProperties")
             .filter(|a| resolve(root, a).get("properties").is_some())
         {
-            out.push(Row {
-                key: format!("[{}.<{}>]", key(&p), name_hint(k)),
-                path: p.clone(),
-                kind: kind.map(String::from),
-                ty: "tables by name".into(),
-                default: "-".into(),
+            out.push(Row::header(
+                format!("[{}.<{}>]", key(&p), name_hint(k)),
+                &p,
+                kind,
+                "tables by name".into(),
+                "-",
                 doc,
-                numeric: None,
-                siblings: Vec::new(),
-            });
+            ));
             let mut q = p.clone();
             q.push(format!("<{}>", name_hint(k)));
             rows(root, inner, &q, kind, out);
@@ -277,16 +294,14 @@ fn rows(root: &Value, node: &Value, path: &[String], kind: Option<&str>, out: &m
         }
         if r.get("properties").is_some() {
             let (ty, _) = type_of(root, v);
-            out.push(Row {
-                key: format!("[{}]", key(&p)),
-                path: p.clone(),
-                kind: kind.map(String::from),
+            out.push(Row::header(
+                format!("[{}]", key(&p)),
+                &p,
+                kind,
                 ty,
-                default: "-".into(),
+                "-",
                 doc,
-                numeric: None,
-                siblings: Vec::new(),
-            });
+            ));
             rows(root, r, &p, kind, out);
             continue;
         }

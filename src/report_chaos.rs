@@ -30,7 +30,7 @@ use serde_json::Value;
 
 use crate::chaos::{CaseResult, CHAOS_JSON};
 use crate::plots::{ensure_font, PALETTE};
-use crate::report_html::esc;
+use crate::report_html::{esc, Plot};
 
 /// Whether `dir` is a `chaos --out` folder.
 pub fn is_chaos_folder(dir: &Path) -> bool {
@@ -87,21 +87,12 @@ struct Timeline {
     health: BTreeMap<String, Vec<(f64, u32)>>,
     /// Samples the recorder missed, per channel.
     missed: BTreeMap<String, u64>,
-    end_s: f64,
 }
 
 impl Timeline {
     fn load(path: &Path) -> Result<Self> {
         let f = recorder::read(path)?;
         let segments = crate::report_html::reference_segments(&f, path)?;
-        let arr3 = |v: &Value, k: &str| -> Option<[f64; 3]> {
-            let a = v.get(k)?.as_array()?;
-            Some([
-                a.first()?.as_f64()?,
-                a.get(1)?.as_f64()?,
-                a.get(2)?.as_f64()?,
-            ])
-        };
         let mut truth = Vec::new();
         let mut seg = 0;
         let mut next = 0.0;
@@ -115,10 +106,9 @@ impl Timeline {
             while seg + 1 < segments.len() && segments[seg + 1].0 <= t {
                 seg += 1;
             }
-            let Some(p) = arr3(m, "p_ned_m") else {
+            let Some(p) = crate::report_html::arr3(m, "p_ned_m") else {
                 continue;
             };
-            let p = nalgebra::Vector3::from(p);
             let d = (p - segments[seg].1.sample(t).p).norm();
             truth.push((t, d, -p.z));
         }
@@ -144,27 +134,18 @@ impl Timeline {
                     .push((*t as f64 * 1e-9, v));
             }
         }
-        let missed = f
-            .metadata
-            .get("recorder")
-            .map(|r| {
-                r.iter()
-                    .filter_map(|(k, v)| {
-                        let ch = k.strip_prefix("missed ")?;
-                        let n = v.parse::<u64>().ok().filter(|n| *n > 0)?;
-                        Some((ch.to_string(), n))
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
-        let end_s = truth.last().map_or(0.0, |x| x.0);
+        let missed = crate::report_html::missed_samples(&f);
         Ok(Self {
             truth,
             attitude,
             health,
             missed,
-            end_s,
         })
+    }
+
+    /// The last truth sample's time [s].
+    fn end_s(&self) -> f64 {
+        self.truth.last().map_or(0.0, |x| x.0)
     }
 
     fn notes(&self) -> Vec<String> {
@@ -183,8 +164,6 @@ impl Timeline {
     }
 }
 
-type Plot = std::result::Result<(), Box<dyn std::error::Error>>;
-
 /// The case's figure: deviation and height over the fault's window and the measured moments;
 /// below, the failsafe modes.
 fn plot(path: &Path, i: usize, c: &CaseResult, t: &Timeline) -> Plot {
@@ -200,7 +179,7 @@ fn plot(path: &Path, i: usize, c: &CaseResult, t: &Timeline) -> Plot {
         ("sans-serif", 20),
     )?;
     let (upper, lower) = body.split_vertically(360);
-    let t_max = t.end_s.max(c.at_s + c.fault_duration_s).max(1.0);
+    let t_max = t.end_s().max(c.at_s + c.fault_duration_s).max(1.0);
     let d_max = t
         .truth
         .iter()

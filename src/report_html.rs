@@ -178,7 +178,7 @@ fn read_csv(path: &Path) -> Result<Recording> {
     Ok(Recording { samples })
 }
 
-fn arr3(v: &Value, key: &str) -> Option<Vector3<f64>> {
+pub(crate) fn arr3(v: &Value, key: &str) -> Option<Vector3<f64>> {
     let a = v.get(key)?.as_array()?;
     Some(Vector3::new(
         a.first()?.as_f64()?,
@@ -257,16 +257,7 @@ fn load_mcap(path: &Path) -> Result<Input> {
         effort.push(w[1].0, w[1].0 - w[0].0, w[1].1, &w[1].2);
     }
     let metrics = tracking.finish();
-    let missed: u64 = f
-        .metadata
-        .get("recorder")
-        .map(|r| {
-            r.iter()
-                .filter(|(k, _)| k.starts_with("missed "))
-                .filter_map(|(_, v)| v.parse::<u64>().ok())
-                .sum()
-        })
-        .unwrap_or(0);
+    let missed: u64 = missed_samples(&f).values().sum();
     let result = RunResult {
         law,
         trajectory: get("trajectory"),
@@ -302,6 +293,23 @@ fn load_mcap(path: &Path) -> Result<Input> {
         flight: Some(meta),
         notes,
     })
+}
+
+/// The samples the recorder missed, per channel (its `recorder` metadata's `missed /topic`
+/// entries; the channels it missed none of left out).
+pub(crate) fn missed_samples(f: &recorder::Flight) -> BTreeMap<String, u64> {
+    f.metadata
+        .get("recorder")
+        .map(|r| {
+            r.iter()
+                .filter_map(|(k, v)| {
+                    let ch = k.strip_prefix("missed ")?;
+                    let n = v.parse::<u64>().ok().filter(|n| *n > 0)?;
+                    Some((ch.to_string(), n))
+                })
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// A recorded flight's reference segments, in order, with their start times [s]: refused when
@@ -414,7 +422,7 @@ fn caption(name: &str) -> String {
     )
 }
 
-type Plot = std::result::Result<(), Box<dyn std::error::Error>>;
+pub(crate) type Plot = std::result::Result<(), Box<dyn std::error::Error>>;
 
 fn bounds(
     runs: &[(&RunResult, &Recording)],

@@ -20,6 +20,7 @@ use serde::Serialize;
 use shared_types::Health;
 
 pub use status::status;
+pub(crate) use supervisor::Loads;
 
 /// Options of `quadstack up`.
 #[derive(Debug, Clone)]

@@ -229,7 +229,7 @@ pub(super) fn supervise(opts: &UpOptions, p: &Prepared) -> Result<Ended> {
     let mut link_in: Option<ipc::Inbox<LinkStatus>> = None;
     let mut link: Option<LinkStatus> = None;
     let launcher = Launcher::new(p)?;
-    let _awake = KeepAwake::start(&d.keep_awake)?;
+    let _awake = Loads::keep_awake(&d.keep_awake)?;
     let (mut children, mut scripted) = start_all(&launcher, &bus, p)?;
     let mut connect_failed = false;
     let started = Instant::now();
@@ -638,12 +638,14 @@ impl FaultRunner {
     }
 }
 
-/// The deployment's `keep_awake` spinners (this executable's hidden `load awake CPU`),
-/// killed and reaped when the supervisor ends (and dying with it if it is killed).
-struct KeepAwake(Vec<Child>);
+/// Load processes of this executable (its hidden `load` subcommand), killed and reaped when
+/// dropped (and dying with their parent if it is killed): the deployment's `keep_awake`
+/// spinners, or a CPU hog (`bench loops`' baseline runs beside the same loads as the flight).
+pub(crate) struct Loads(Vec<Child>);
 
-impl KeepAwake {
-    fn start(cpus: &[usize]) -> Result<Self> {
+impl Loads {
+    /// The `keep_awake` spinners, one per CPU (`load awake CPU`).
+    pub(crate) fn keep_awake(cpus: &[usize]) -> Result<Self> {
         let exe = std::env::current_exe()?;
         let mut out = Self(Vec::with_capacity(cpus.len()));
         for c in cpus {
@@ -659,9 +661,18 @@ impl KeepAwake {
         }
         Ok(out)
     }
+
+    /// A busy process at normal priority on every CPU (the `cpu_hog` fault's load).
+    pub(crate) fn cpu_hog(duration_s: f64) -> Result<Self> {
+        let (children, _) = start_load(FaultKind::CpuHog {
+            threads: 0,
+            duration_s,
+        })?;
+        Ok(Self(children))
+    }
 }
 
-impl Drop for KeepAwake {
+impl Drop for Loads {
     fn drop(&mut self) {
         for c in self.0.iter_mut() {
             let _ = c.kill();
