@@ -246,8 +246,20 @@ impl Judge {
     /// A judge of `scenario` starting at `p0` (NED). With `record_hz`, a time series is kept
     /// (its buffer reserved now, so judging never allocates).
     pub fn new(scenario: &Scenario, record_hz: Option<f64>, p0: Vector3<f64>) -> Self {
+        Self::from_segment(scenario, record_hz, p0, Segment::initial(scenario))
+    }
+
+    /// A judge whose first reference is `segment` (a real vehicle's take-off,
+    /// [`Segment::take_off`]): its first sample is `p0` against that segment's start, so the
+    /// distance from the ground to the trajectory's first point is flown, not counted as an
+    /// error.
+    pub fn from_segment(
+        scenario: &Scenario,
+        record_hz: Option<f64>,
+        p0: Vector3<f64>,
+        segment: Segment,
+    ) -> Self {
         let schedule = Schedule::new(&scenario.rates, scenario.duration_s);
-        let segment = Segment::initial(scenario);
         let l = scenario.trajectory.characteristic_length_m();
         let mut tracking = Tracking::new(l);
         tracking.push(0.0, &(p0 - segment.sample(0.0).p));
@@ -365,6 +377,12 @@ impl Judge {
         true
     }
 
+    /// The flight time judged so far: up to the last step judged (the flight's duration
+    /// once it ran to its end) [s].
+    pub fn judged_s(&self) -> f64 {
+        self.t_end
+    }
+
     /// The flight's result.
     pub fn finish(self) -> (RunResult, Option<Recording>) {
         let sc = &self.scenario;
@@ -425,8 +443,14 @@ pub use vehicle::stats::Percentiles;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FlightOutcome {
     pub result: RunResult,
-    /// The flight ran to its end (not stopped by a signal or a lost chain).
+    /// The flight ran to its end (not stopped by a signal or a lost chain, nor ended by PX4).
     pub completed: bool,
+    /// The flight time judged: the duration when it ran to its end, less when it ended early
+    /// (PX4 disarmed, a hand-over, a signal) [s].
+    pub flown_s: f64,
+    /// Why a flight ended before its duration, when something other than the stack ended it
+    /// (PX4 disarmed the vehicle, the vehicle was handed over to PX4).
+    pub ended_early: Option<String>,
     pub wall_s: f64,
     /// Flight time / wall time.
     pub realtime_factor: f64,
@@ -438,6 +462,6 @@ pub struct FlightOutcome {
 
 impl shared_types::wire::Wire for FlightOutcome {
     fn wire_name() -> &'static str {
-        "quadstack.FlightOutcome.v2"
+        "quadstack.FlightOutcome.v3"
     }
 }

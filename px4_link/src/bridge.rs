@@ -225,8 +225,11 @@ pub enum Event {
     },
     /// Armed and offboard: the flight starts now.
     FlightStarted,
-    /// The flight is over.
-    FlightEnded,
+    /// The flight is over: its duration flown (`early` `None`), or ended before by PX4 (a
+    /// disarm) or by a hand-over to PX4 (why, and when).
+    FlightEnded {
+        early: Option<String>,
+    },
     /// The chain could not fly PX4: the stream stopped and PX4 was handed the vehicle (why,
     /// and what PX4 was asked to do). The judged flight ends here.
     HandedOver(String),
@@ -283,6 +286,19 @@ const SP_EARLY: f64 = 0.3;
 /// as a burst as long as the backlog.
 const SP_BURST: f64 = 2.0;
 
+/// How long after PX4 accepted offboard or arming a heartbeat saying otherwise is taken as
+/// built before the change (PX4's commander changes its state within one of its cycles,
+/// milliseconds; its heartbeat comes once a second, so the next one is the truth).
+pub const ACK_GRACE: Duration = Duration::from_millis(500);
+
+/// PX4's accepted state, until a heartbeat agrees ([`ACK_GRACE`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Acked {
+    at: Duration,
+    armed: Option<bool>,
+    mode: Option<u32>,
+}
+
 /// Counters beyond the framing's.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BridgeCounters {
@@ -300,6 +316,8 @@ pub struct BridgeCounters {
     /// Rate setpoints from the chain not sent because it flew blind (no state).
     pub setpoints_blind: u64,
     pub commands_refused: u64,
+    /// Heartbeats not taken: built before a state PX4 had just accepted ([`ACK_GRACE`]).
+    pub stale_heartbeats: u64,
 }
 
 /// The bridge.
@@ -338,6 +356,9 @@ pub struct Bridge {
     imu: Option<(Duration, Vector3<f64>)>,
     pub flight_start: Option<Duration>,
     status_text: Option<(Duration, String)>,
+    /// What PX4 last accepted (offboard, arming) and when: heartbeats contradicting it within
+    /// [`ACK_GRACE`] were built before PX4's state changed ([`Bridge::on_message`]).
+    acked: Option<Acked>,
     pub counters: BridgeCounters,
     pub last_refusal: String,
     warned_frame: bool,
@@ -425,6 +446,7 @@ impl Bridge {
             imu: None,
             flight_start: None,
             status_text: None,
+            acked: None,
             counters: BridgeCounters::default(),
             last_refusal: String::new(),
             warned_frame: false,
@@ -1169,6 +1191,52 @@ mod tests {
         out.clear();
         b.tick(ms(1306), &mut out);
         assert!(out.contains(&Event::FlightStarted), "no heartbeat needed");
+        // PX4's heartbeat built before its mode changed (still POSCTL, 8 ms after the
+        // acknowledgement, as PX4 SITL sends it): not PX4 leaving offboard, no hand-over.
+        out.clear();
+        heard(&mut b, 1313, true, 3 << 16, &mut out);
+        b.tick(ms(1314), &mut out);
+        assert_eq!(b.phase, Phase::Flying, "{out:?}");
+        assert!(
+            !out.iter()
+                .any(|e| matches!(e, Event::HandedOver(_) | Event::Info(_))),
+            "{out:?}"
+        );
+        assert_eq!(b.counters.stale_heartbeats, 1);
+        // The next one agrees; one that contradicts after it is PX4's own (a pilot's switch).
+        heard(&mut b, 2300, true, 6 << 16, &mut out);
+        heard(&mut b, 2400, true, 3 << 16, &mut out);
+        assert_eq!(b.phase, Phase::HandedOver, "{out:?}");
+        assert!(out.contains(&Event::Info("PX4 mode OFFBOARD -> POSCTL".into())));
+        // Offboard again (`gcs offboard`), accepted, and PX4 never changed: its heartbeat
+        // beyond the grace is the truth, and the vehicle is handed over again.
+        b.request(Request::Offboard);
+        let mut t = 2410;
+        while b.phase != Phase::Flying && t < 4000 {
+            heard(&mut b, t, true, 3 << 16, &mut out);
+            b.tick(ms(t), &mut out);
+            if b.inflight.is_some() {
+                ack(
+                    &mut b,
+                    t + 1,
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    MavResult::MAV_RESULT_ACCEPTED,
+                    &mut out,
+                );
+                b.tick(ms(t + 2), &mut out);
+            }
+            t += 10;
+        }
+        assert_eq!(b.phase, Phase::Flying, "{out:?}");
+        heard(
+            &mut b,
+            t + ACK_GRACE.as_millis() as u64,
+            true,
+            3 << 16,
+            &mut out,
+        );
+        assert_eq!(b.phase, Phase::HandedOver, "{out:?}");
+        assert_eq!(b.counters.stale_heartbeats, 1);
     }
 
     #[test]

@@ -149,6 +149,10 @@ pub struct UpReport<'a> {
     pub mode: &'static str,
     pub realtime_factor: f64,
     pub completed: bool,
+    /// The flight time judged [s]: the duration, or less when the flight ended early.
+    pub flown_s: f64,
+    /// Why the flight ended before its duration (PX4 disarmed, a hand-over to PX4).
+    pub ended_early: Option<String>,
     pub end_to_end_us: Option<Percentiles>,
     /// The MAVLink bridge's link to PX4, when the deployment flies one.
     pub link: Option<LinkSummary>,
@@ -231,14 +235,20 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         mode,
         flown_by,
         result.trajectory,
-        result.duration_s,
+        outcome.flown_s,
         if outcome.completed {
-            ""
+            String::new()
         } else {
-            " (stopped early)"
+            format!(" of {:.1} (stopped early)", result.duration_s)
         },
         outcome.realtime_factor
     );
+    if let Some(why) = &outcome.ended_early {
+        println!(
+            "the flight ended early: {why}; the figures below are of the judged {:.1} s",
+            outcome.flown_s
+        );
+    }
     // PX4's own controllers flew (quadstack as PX4's simulator): its row, not a law's.
     let text = if d.processes.contains(&shared_types::Process::Px4Sim) {
         crate::report::render_with(&[], &[], &[("PX4".to_string(), result.clone())])
@@ -291,6 +301,8 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             mode,
             realtime_factor: outcome.realtime_factor,
             completed: outcome.completed,
+            flown_s: outcome.flown_s,
+            ended_early: outcome.ended_early.clone(),
             end_to_end_us: outcome.end_to_end_us,
             link: ended.link.as_ref().map(LinkSummary::of),
         };

@@ -26,11 +26,25 @@ impl Bridge {
                 // What PX4 accepted is its state from now on, not a heartbeat (≤ 1 s) later:
                 // an offboard accepted while PX4 flies must get the chain's setpoints at once.
                 if let Some(px4) = self.px4.as_mut() {
+                    let mut acked = self.acked.filter(|a| now.saturating_sub(a.at) <= ACK_GRACE);
+                    let a = acked.get_or_insert(Acked {
+                        at: now,
+                        armed: None,
+                        mode: None,
+                    });
+                    a.at = now;
                     match request {
-                        Request::Offboard => px4.custom_mode = (PX4_MAIN_OFFBOARD as u32) << 16,
-                        Request::Arm => px4.armed = true,
+                        Request::Offboard => {
+                            px4.custom_mode = (PX4_MAIN_OFFBOARD as u32) << 16;
+                            a.mode = Some(px4.custom_mode);
+                        }
+                        Request::Arm => {
+                            px4.armed = true;
+                            a.armed = Some(true);
+                        }
                         _ => {}
                     }
+                    self.acked = acked.filter(|a| a.armed.is_some() || a.mode.is_some());
                 }
                 if request == Request::Offboard && self.cfg.auto_arm && !self.arm_asked {
                     self.arm_asked = true;
@@ -337,10 +351,12 @@ impl Bridge {
                 let t = now.saturating_sub(self.flight_start.unwrap_or(now));
                 if !px4.armed {
                     self.phase = Phase::Ended;
-                    out.push(Event::Warn(
-                        "PX4 disarmed during the flight: the flight ends".into(),
-                    ));
-                    out.push(Event::FlightEnded);
+                    let why = format!(
+                        "PX4 disarmed the vehicle {:.1} s into the flight",
+                        t.as_secs_f64()
+                    );
+                    out.push(Event::Warn(format!("{why}: the flight ends")));
+                    out.push(Event::FlightEnded { early: Some(why) });
                 } else if t >= self.duration {
                     self.phase = Phase::Ended;
                     match self.cfg.at_end {
@@ -348,14 +364,20 @@ impl Bridge {
                         AtEnd::Hold => self.own(Request::Hold),
                         AtEnd::Nothing => {}
                     }
-                    out.push(Event::FlightEnded);
+                    out.push(Event::FlightEnded { early: None });
                 }
             }
             Phase::HandedOver => {
                 let t = now.saturating_sub(self.flight_start.unwrap_or(now));
                 if !px4.armed || t >= self.duration {
                     self.phase = Phase::Ended;
-                    out.push(Event::FlightEnded);
+                    out.push(Event::FlightEnded {
+                        early: Some(
+                            self.handed_over
+                                .clone()
+                                .unwrap_or_else(|| "handed over to PX4".to_string()),
+                        ),
+                    });
                 }
             }
             Phase::WaitPx4 | Phase::Ended => {}

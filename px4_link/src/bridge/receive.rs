@@ -46,7 +46,7 @@ impl Bridge {
             self.request_streams();
         }
         match msg {
-            MavMessage::HEARTBEAT(h) => self.on_heartbeat(h, out),
+            MavMessage::HEARTBEAT(h) => self.on_heartbeat(now, h, out),
             MavMessage::EXTENDED_SYS_STATE(e) => {
                 if let Some(px4) = self.px4.as_mut() {
                     px4.landed_state = Some(e.landed_state);
@@ -155,11 +155,28 @@ impl Bridge {
 
     /// PX4's heartbeat: arming and mode changes told; leaving offboard while flying hands the
     /// vehicle over.
-    fn on_heartbeat(&mut self, h: &HEARTBEAT_DATA, out: &mut Vec<Event>) {
+    ///
+    /// PX4 answers a mode or arming command before its state changes: a heartbeat built in
+    /// between (seen in SITL: OFFBOARD accepted, a heartbeat still in AUTO.LOITER 8 ms later,
+    /// then OFFBOARD) would read as PX4 leaving the state it just accepted. For
+    /// [`ACK_GRACE`] after an acceptance, a heartbeat that contradicts it is not taken (the
+    /// next one, a second later, is); one that agrees ends the grace.
+    fn on_heartbeat(&mut self, now: Duration, h: &HEARTBEAT_DATA, out: &mut Vec<Event>) {
         let Some(px4) = self.px4.as_mut() else { return };
         let armed = h
             .base_mode
             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        if let Some(a) = self.acked {
+            let agrees = a.armed.is_none_or(|x| x == armed)
+                && a.mode
+                    .is_none_or(|m| main_mode(m) == main_mode(h.custom_mode));
+            if agrees || now.saturating_sub(a.at) > ACK_GRACE {
+                self.acked = None;
+            } else {
+                self.counters.stale_heartbeats += 1;
+                return;
+            }
+        }
         if armed != px4.armed {
             out.push(Event::Info(format!(
                 "PX4 {}",

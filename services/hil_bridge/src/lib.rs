@@ -429,11 +429,14 @@ impl<'d> PlantProcess<'d> {
     fn finish(mut self, args: &Args, completed: bool) -> Result<()> {
         self.health.publish_final()?;
         let wall = self.t0.elapsed().as_secs_f64();
+        let flown_s = self.judge.judged_s();
         let (result, _) = self.judge.finish();
         if let Some(path) = &args.result {
             let outcome = FlightOutcome {
                 result,
                 completed,
+                flown_s,
+                ended_early: None,
                 wall_s: wall,
                 realtime_factor: self.d.scenario.duration_s / wall.max(1e-9),
                 end_to_end_us: Percentiles::of(&mut self.e2e),

@@ -413,9 +413,12 @@ impl<'d> Node<'d> {
         // flown to from where the vehicle is.
         let sc = self.sc;
         let j = self.judge.get_or_insert_with(|| {
-            let mut j = Judge::new(sc, None, state.p);
-            j.set_reference(Segment::take_off(sc.trajectory, 0.0, &state.p));
-            j
+            Judge::from_segment(
+                sc,
+                None,
+                state.p,
+                Segment::take_off(sc.trajectory, 0.0, &state.p),
+            )
         });
         while let Some(r) = self.ref_in.try_next()? {
             if let Some(s) = segment_of(&r) {
@@ -560,9 +563,13 @@ impl<'d> Node<'d> {
                 self.health.last_refusal = put_text(&why);
                 self.health.publish()?;
             }
-            Event::FlightEnded => {
+            Event::FlightEnded { early } => {
                 self.flight.ended_at = Some(Instant::now());
-                tracing::info!("the flight is over");
+                match &early {
+                    None => tracing::info!("the flight is over"),
+                    Some(why) => tracing::warn!("the flight ended before its duration: {why}"),
+                }
+                self.flight.early = early;
             }
             Event::Info(s) => tracing::info!("{s}"),
             Event::Warn(s) => tracing::warn!("{s}"),
@@ -597,10 +604,11 @@ impl<'d> Node<'d> {
         }
         let b = &self.bridge;
         tracing::info!(
-            "{} setpoints sent, {} not due (the stream keeps to setpoint_hz), {} flown blind (never sent); hover thrust {:.3} ({}); frames: {:?}",
+            "{} setpoints sent, {} not due (the stream keeps to setpoint_hz), {} flown blind (never sent); {} heartbeats built before a state PX4 had accepted not taken; hover thrust {:.3} ({}); frames: {:?}",
             b.counters.setpoints_sent,
             b.counters.setpoints_not_due,
             b.counters.setpoints_blind,
+            b.counters.stale_heartbeats,
             b.hover,
             if cfg.estimate_hover_thrust {
                 "estimated in flight"
@@ -620,10 +628,14 @@ impl<'d> Node<'d> {
         }
         let sc = self.sc;
         if let (Some(path), Some(j)) = (&args.result, self.judge.take()) {
+            let flown_s = j.judged_s();
             let (result, _) = j.finish();
+            let early = self.flight.early.take();
             let outcome = FlightOutcome {
                 result,
-                completed: completed && self.flight.t0.is_some(),
+                completed: completed && self.flight.t0.is_some() && early.is_none(),
+                flown_s,
+                ended_early: early,
                 wall_s: wall,
                 realtime_factor: if flown > 0.0 {
                     sc.duration_s.min(flown) / flown
@@ -665,6 +677,8 @@ struct FlightMarks {
     just_started: bool,
     /// The vehicle was handed to PX4: the judge stops there.
     handed_over: bool,
+    /// Why the flight ended before its duration (PX4 disarmed, a hand-over to PX4).
+    early: Option<String>,
 }
 
 /// Ground stations' commands waiting for PX4's answer, and where the answers go.

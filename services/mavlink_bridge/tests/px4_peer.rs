@@ -384,6 +384,16 @@ fn a_stand_in_px4_is_flown_offboard_over_udp_and_a_short_link_loss_pauses_the_st
     let mae_z = run["metrics"]["z"]["mae"].as_f64().unwrap();
     eprintln!("stand-in PX4 over UDP: altitude MAE {mae_z:.3} m");
     assert!(mae_z < 0.5, "altitude MAE {mae_z} m");
+    // The take-off from the ground is flown (a reference from where the vehicle stood), not
+    // counted as an error: the largest altitude error is not the 2 m from the ground to the
+    // hover point (it was, before the judge started from the take-off).
+    let max_z = run["metrics"]["z"]["max"].as_f64().unwrap();
+    assert!(max_z < 1.0, "altitude max error {max_z} m");
+    // Ran to its end: the whole 14 s judged.
+    assert_eq!(j["completed"], true);
+    assert!(j["ended_early"].is_null(), "{}", j["ended_early"]);
+    let flown = j["flown_s"].as_f64().unwrap();
+    assert!((flown - 14.0).abs() < 0.05, "flown {flown} s");
 }
 
 #[test]
@@ -691,8 +701,8 @@ fn a_flood_on_the_link_is_counted_and_the_flight_goes_on() {
 }
 
 /// A fault of the stand-in PX4's (`--fault`, 5 s after arming) in a 2 m PID hover: the run,
-/// the stand-in's report and up's log.
-fn fly_fault(test: &str, tag: &str, fault: &str) -> Option<(Value, String)> {
+/// the stand-in's report, up's log and up's `--json`.
+fn fly_fault(test: &str, tag: &str, fault: &str) -> Option<(Value, String, Value)> {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let py = python(test)?;
     let port = udp_port();
@@ -709,7 +719,7 @@ fn fly_fault(test: &str, tag: &str, fault: &str) -> Option<(Value, String)> {
         ),
     );
     f.wait_all(Duration::from_secs(60));
-    Some((f.report(), f.log()))
+    Some((f.report(), f.log(), f.json()))
 }
 
 /// Handed over: the stream stopped after the fault (the last setpoint within `deadline` s of
@@ -741,7 +751,7 @@ fn assert_handed_over(r: &Value, log: &str, why: &str, deadline: f64) {
 
 #[test]
 fn a_stuck_px4_estimate_is_handed_to_px4s_land_and_never_cut() {
-    let Some((r, log)) = fly_fault(
+    let Some((r, log, _)) = fly_fault(
         "a_stuck_px4_estimate_is_handed_to_px4s_land_and_never_cut",
         "mbs",
         "stuck",
@@ -753,7 +763,7 @@ fn a_stuck_px4_estimate_is_handed_to_px4s_land_and_never_cut() {
 
 #[test]
 fn a_stopped_px4_estimate_stream_is_handed_to_px4s_land() {
-    let Some((r, log)) = fly_fault(
+    let Some((r, log, _)) = fly_fault(
         "a_stopped_px4_estimate_stream_is_handed_to_px4s_land",
         "mbe",
         "stop-estimate",
@@ -765,7 +775,7 @@ fn a_stopped_px4_estimate_stream_is_handed_to_px4s_land() {
 
 #[test]
 fn an_ekf_reset_is_re_anchored_and_the_flight_runs_to_its_landing() {
-    let Some((r, log)) = fly_fault(
+    let Some((r, log, _)) = fly_fault(
         "an_ekf_reset_is_re_anchored_and_the_flight_runs_to_its_landing",
         "mbk",
         "ekf-reset",
@@ -872,6 +882,40 @@ fn px4_leaving_offboard_stops_the_stream_and_ends_the_judged_flight() {
     );
     assert_eq!(r["land_requests"], 0);
     assert_eq!(r["zero_thrust_airborne"], 0);
+    // Reported as PX4 ended it: not completed, the judged time up to the hand-over (the
+    // pilot's switch 5 s after arming), and why.
+    let j = f.json();
+    assert_eq!(j["completed"], false);
+    let early = j["ended_early"].as_str().unwrap_or_default();
+    assert!(
+        early.contains("handed over to PX4: PX4 left offboard for POSCTL"),
+        "{early}"
+    );
+    let flown = j["flown_s"].as_f64().unwrap();
+    assert!((3.5..7.0).contains(&flown), "flown {flown} s of 14");
+}
+
+#[test]
+fn px4_disarming_in_flight_is_reported_with_the_time_flown() {
+    // PX4's land detector, or its kill switch, disarms the vehicle 5 s after arming while it
+    // stays in offboard (the SITL flights of ISM: down, and disarmed by PX4 on the ground).
+    let Some((r, log, j)) = fly_fault(
+        "px4_disarming_in_flight_is_reported_with_the_time_flown",
+        "mbd",
+        "disarm",
+    ) else {
+        return;
+    };
+    assert!(r["fault_at"].as_f64().is_some());
+    assert!(
+        log.contains("the flight ended before its duration: PX4 disarmed the vehicle"),
+        "{log}"
+    );
+    assert_eq!(j["completed"], false);
+    let early = j["ended_early"].as_str().unwrap_or_default();
+    assert!(early.starts_with("PX4 disarmed the vehicle"), "{early}");
+    let flown = j["flown_s"].as_f64().unwrap();
+    assert!((3.5..7.0).contains(&flown), "flown {flown} s of 12");
 }
 
 /// Told to stop while flying — the supervisor ends the flight when a process of the chain

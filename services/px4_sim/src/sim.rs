@@ -394,6 +394,8 @@ struct Flight {
     /// The plant step the judged part started at.
     k0: u64,
     ended_at_s: Option<f64>,
+    /// PX4 ended the flight before its judged seconds were flown: how.
+    early: Option<String>,
     lost: bool,
 }
 
@@ -443,20 +445,23 @@ fn on_offboard_event(
                 segment: Segment::initial(sc),
                 k0: k,
                 ended_at_s: None,
+                early: None,
                 lost: false,
             });
         }
         Event::HandedOver(why) => tracing::warn!("{why}"),
-        Event::FlightEnded => {
+        Event::FlightEnded { early } => {
             // PX4 disarmed (the bridge's own duration is a backstop only).
             if let Some(f) = flight.as_mut() {
                 if f.ended_at_s.is_none() {
                     f.ended_at_s = Some(now.as_secs_f64());
-                    tracing::warn!(
+                    let why = format!(
                         "PX4 ended the flight at t = {:.2} s before its {} s were judged",
                         now.as_secs_f64(),
                         sc.duration_s
                     );
+                    tracing::warn!("{why}");
+                    f.early = Some(early.map_or(why.clone(), |e| format!("{why}: {e}")));
                 }
             }
         }

@@ -67,10 +67,11 @@ def main():
     ap.add_argument("--flood-for", type=float, default=2.0)
     ap.add_argument("--sign", default=None, help="MAVLink 2 signing key, 64 hex digits")
     ap.add_argument("--fault", default=None,
-                    choices=["stuck", "stop-estimate", "ekf-reset", "leave-offboard"],
+                    choices=["stuck", "stop-estimate", "ekf-reset", "leave-offboard", "disarm"],
                     help="at --fault-at s after arming: the estimate frozen bit for bit, the "
                          "estimate stream stopped (the rest goes on), the estimator's position "
-                         "reset by 3 m (reset_counter + 1), or the pilot's switch to POSCTL")
+                         "reset by 3 m (reset_counter + 1), the pilot's switch to POSCTL, or "
+                         "PX4 disarming in offboard (its land detector, its kill switch)")
     ap.add_argument("--fault-at", type=float, default=6.0)
     ap.add_argument("--pilot-arms", action="store_true",
                     help="the pilot arms from the RC once offboard is engaged (a serial link: "
@@ -247,6 +248,10 @@ def main():
             elif a.fault == "leave-offboard":
                 mode = (3 << 16)  # POSCTL: the pilot's switch; PX4 tells at once
                 rep["left_offboard_at"] = t
+                next_hb = t
+            elif a.fault == "disarm":
+                armed = False
+                rep["disarmed_at"] = t
                 next_hb = t
         # PX4's offboard-loss failsafe: no setpoint for 1 s in offboard → hold.
         if mode == OFFBOARD and armed and last_sp is not None and t - last_sp > 1.0:

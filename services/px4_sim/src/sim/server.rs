@@ -745,7 +745,8 @@ impl<'a> Server<'a> {
             );
         }
         let completed = self.completed;
-        let outcome = self.flight.take().and_then(|f| f.judge.map(|j| (j, f.lost))).map(|(judge, lost)| {
+        let outcome = self.flight.take().and_then(|f| f.judge.map(|j| (j, f.lost, f.early))).map(|(judge, lost, early)| {
+            let flown_s = judge.judged_s();
             let (result, _) = judge.finish();
             let m = &result.metrics;
             tracing::info!(
@@ -756,7 +757,9 @@ impl<'a> Server<'a> {
             );
             FlightOutcome {
                 result,
-                completed: completed && !lost,
+                completed: completed && !lost && early.is_none(),
+                flown_s,
+                ended_early: early,
                 wall_s: wall,
                 realtime_factor: speed,
                 end_to_end_us: None,
