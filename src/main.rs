@@ -43,6 +43,9 @@ enum Command {
     /// flight (`sweep`).
     #[command(subcommand)]
     Gains(GainsCommand),
+    /// PX4 tools: identify its rate loop from a recorded flight.
+    #[command(subcommand)]
+    Px4(Px4Command),
     /// The configuration files' keys: check a file, print the key reference or a JSON Schema.
     #[command(subcommand)]
     Config(ConfigCommand),
@@ -78,6 +81,25 @@ enum ConfigCommand {
     Reference,
     /// The JSON Schema of a file kind (`scenario` or `deployment`), for an editor.
     Schema { kind: String },
+}
+
+#[derive(Subcommand)]
+enum Px4Command {
+    /// Identify the rate loop that executes the inner loop's body rates (dead time and
+    /// first-order lag per axis) from a flight recorded through the MAVLink bridge
+    /// (`up --record FILE` on a PX4 deployment), and print the vehicle file's
+    /// `[px4_rate_loop]` section.
+    Identify {
+        /// The recording (MCAP).
+        recording: PathBuf,
+        /// A PX4 deployment: derive its inner loop's k3 and each law's gains for the
+        /// identified loop, checked by the rule book.
+        #[arg(long)]
+        deployment: Option<PathBuf>,
+        /// Write the derived gains as a gains file (needs --deployment).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand)]
@@ -473,6 +495,12 @@ fn run() -> Result<()> {
         Command::Load { what, mib } => load(&what, mib),
         Command::Status(a) => quadstack::up::status(a.instance.as_deref()),
         Command::Sweep(a) => sweep_command(a),
+        Command::Px4(Px4Command::Identify {
+            recording,
+            deployment,
+            out,
+        }) => quadstack::px4_identify::run(&recording, deployment.as_deref(), out.as_deref())
+            .map(|_| ()),
         Command::Gains(GainsCommand::Check(a)) => gains_check(a),
         Command::Gains(GainsCommand::Sweep(a)) => gains_sweep(a),
         Command::Config(c) => config_command(c),

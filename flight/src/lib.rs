@@ -21,6 +21,7 @@ pub mod config;
 pub mod failsafe;
 pub mod faults;
 pub mod fuzz;
+pub mod identify;
 pub mod judge;
 pub mod margins;
 pub mod metrics;

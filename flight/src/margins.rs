@@ -70,10 +70,23 @@ pub struct AxisPlant {
     /// What the commanded torque or thrust makes of itself: horizontal 1/k̂ (the believed
     /// thrust coefficient's error), vertical b = m̂/(k̂ m) (δ(T/m) per δ(T_d/m̂)).
     pub gain: f64,
-    /// Horizontal: the body rate follows ω_d at once (PX4's rate controller, modelled ideal
-    /// at the attitude rate): the plant is (z1, ż1, θ) with θ̇ = ω_d held, and eq. (69) is
-    /// not flown.
+    /// Horizontal: PX4's rate controller executes ω_d (eq. 69 is not flown). Without
+    /// `rate_loop` the body rate follows ω_d at once: the plant is (z1, ż1, θ) with θ̇ = ω_d
+    /// held.
     pub ideal_rates: bool,
+    /// With `ideal_rates`: PX4's rate loop as identified ([`vehicle::Px4RateLoop::tilt`]):
+    /// θ̇ = ω, ω̇ = (ω_d(t − d) − ω)/τ, the plant (z1, ż1, θ, ω) and the dead time as
+    /// round(d/dt) plant steps of the held command (a delay line of that many states).
+    pub rate_loop: Option<vehicle::RateAxis>,
+}
+
+impl AxisPlant {
+    /// The identified rate loop's dead time in plant steps, and its time constant.
+    fn rate_lag(&self, dt: f64) -> Option<(usize, f64)> {
+        self.rate_loop
+            .filter(|_| self.ideal_rates)
+            .map(|r| ((r.delay_s / dt).round() as usize, r.tau_s))
+    }
 }
 
 /// One axis's closed loop.
@@ -128,7 +141,10 @@ pub struct NotEvaluated(pub String);
 impl AxisLoop {
     fn plant_states(&self) -> usize {
         if self.axis == Axis::Horizontal && self.plant.ideal_rates {
-            return 3;
+            return match self.plant.rate_lag(self.dt) {
+                Some((n_d, _)) => 4 + n_d,
+                None => 3,
+            };
         }
         match (self.axis, self.plant.tau_s.is_some()) {
             (Axis::Horizontal, true) => 5,
@@ -149,7 +165,16 @@ impl AxisLoop {
             Axis::Horizontal if self.plant.ideal_rates => {
                 m[(1, 1)] = r(-self.plant.drag_per_s);
                 m[(1, 2)] = -k * r(vehicle::G);
-                m[(2, np)] = one;
+                match self.plant.rate_lag(self.dt) {
+                    // θ̇ = ω, ω̇ = (D_n − ω)/τ: the oldest of the delay line (held over the
+                    // step: its own row is zero here), or the command itself without one.
+                    Some((n_d, tau)) => {
+                        m[(2, 3)] = one;
+                        m[(3, 3)] = r(-1.0 / tau);
+                        m[(3, if n_d > 0 { 3 + n_d } else { np })] = r(1.0 / tau);
+                    }
+                    None => m[(2, np)] = one,
+                }
             }
             Axis::Horizontal => {
                 m[(1, 1)] = r(-self.plant.drag_per_s);
@@ -174,8 +199,23 @@ impl AxisLoop {
             },
         }
         let e = (m * r(self.dt)).exp();
-        let phi = e.view((0, 0), (np, np)).into_owned();
-        let gamma = e.view((0, np), (np, 1)).column(0).into_owned();
+        let mut phi = e.view((0, 0), (np, np)).into_owned();
+        let mut gamma = e.view((0, np), (np, 1)).column(0).into_owned();
+        if self.axis == Axis::Horizontal {
+            if let Some((n_d, _)) = self.plant.rate_lag(self.dt).filter(|(n, _)| *n > 0) {
+                // The delay line steps: D_1 ← the held command, D_j ← D_{j−1}.
+                for j in 0..n_d {
+                    let row = 4 + j;
+                    phi.row_mut(row).fill(T::zero());
+                    gamma[row] = T::zero();
+                    if j == 0 {
+                        gamma[row] = one;
+                    } else {
+                        phi[(row, row - 1)] = one;
+                    }
+                }
+            }
+        }
         (phi, gamma)
     }
 

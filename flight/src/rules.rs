@@ -27,10 +27,14 @@ impl FlightLoop {
         });
         format!(
             "{}{motors}, {}/{} Hz",
-            if self.px4_rates {
-                "PX4's rate loop (ideal), "
-            } else {
-                ""
+            match (self.px4_rates, self.rate_loop) {
+                (true, Some(r)) => format!(
+                    "PX4's rate loop ({:.0} ms dead time, {:.0} ms lag: identified), ",
+                    r.delay_s * 1e3,
+                    r.tau_s * 1e3
+                ),
+                (true, None) => "PX4's rate loop (ideal), ".to_string(),
+                _ => String::new(),
             },
             hz(self.n_pos),
             hz(self.n_att)
@@ -119,8 +123,11 @@ pub struct FlightLoop {
     pub tau_s: Option<f64>,
     /// Horizontal drag at hover, 4 Ω_h c_d/m [1/s] (0 without rotor drag).
     pub drag_per_s: f64,
-    /// PX4's rate controller executes the rates (modelled ideal at the attitude rate).
+    /// PX4's rate controller executes the rates (modelled ideal at the attitude rate unless
+    /// `rate_loop` says how it follows them).
     pub px4_rates: bool,
+    /// PX4's rate loop as identified, tilt axes ([`vehicle::Px4RateLoop::tilt`]).
+    pub rate_loop: Option<vehicle::RateAxis>,
 }
 
 /// Both axes' margins ([`crate::margins::AxisMargins`]), and the horizontal loop's while the
@@ -237,6 +244,7 @@ impl LoopModel {
                     tau_s: f.tau_s,
                     gain,
                     ideal_rates: f.px4_rates,
+                    rate_loop: f.rate_loop,
                 },
                 dt: f.dt,
                 n_pos: f.n_pos,
@@ -574,6 +582,28 @@ impl LoopModel {
                 near.join(", ")
             )
         })
+    }
+
+    /// The fastest time scale σ ∈ [1/20, 1] of `g` ([`LawGains::time_scaled`]) that this
+    /// loop's rule book accepts, and the gains at it: the law's own design slowed down until
+    /// it keeps the stated margins in a slower loop (PX4's identified rate loop). Bisection on
+    /// ln σ to 1%, the answer checked; `None` when not even σ = 1/20 is accepted.
+    pub fn time_scale_for(&self, g: &LawGains) -> Option<(f64, LawGains)> {
+        let at = |s: f64| g.time_scaled(s).ok().filter(|x| self.acceptable(x));
+        if let Some(x) = at(1.0) {
+            return Some((1.0, x));
+        }
+        let (mut lo, mut hi) = (0.05f64, 1.0f64);
+        at(lo)?;
+        while hi / lo > 1.01 {
+            let mid = (lo * hi).sqrt();
+            if at(mid).is_some() {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        at(lo).map(|x| (lo, x))
     }
 
     /// Whether [`LoopModel::check`] accepts `g`, without building its message.

@@ -159,3 +159,84 @@ fn gains_near_the_margins_are_accepted_with_a_warning() {
         assert_eq!(LoopModel::of(&s).near_margins(&s.law), None, "{law}");
     }
 }
+
+/// PX4's rate loop as identified (`quadstack px4 identify`) in the margins' model: a loop
+/// with no dead time and a vanishing lag is the ideal rate loop; the 97 ms SIH loop costs the
+/// shipped gains their margins (as flown through PX4 SITL: PID's x,y marginal, ISM lost), and
+/// each law's gains slowed by [`LoopModel::time_scale_for`] get them back — the σ found is
+/// accepted and a slightly faster one is not.
+#[test]
+fn an_identified_px4_rate_loop_enters_the_margins_and_slows_the_laws() {
+    // SIH's airframe without its identified loop (loading would check the shipped gains in
+    // it and refuse them); each case sets the loop it flies.
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/vehicles/px4-sih-quadx.toml"
+    ))
+    .unwrap();
+    let bare = shipped.split("[px4_rate_loop]").next().unwrap();
+    let dir = std::env::temp_dir().join(format!("quadstack-margins-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let vehicle_file = dir.join("px4-sih-quadx.toml");
+    std::fs::write(&vehicle_file, bare).unwrap();
+    let vehicle_path = vehicle_file.to_string_lossy().into_owned();
+    let with_loop = |law: &str, r: Option<vehicle::RateAxis>| {
+        let mut s = scenario(
+            &vehicle_path,
+            law,
+            "rate_loop = \"px4\"\n[rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n\
+             [attitude_gains]\nk3 = 4.0\n",
+        );
+        s.vehicle.px4_rate_loop = r.map(|a| vehicle::Px4RateLoop {
+            roll: a,
+            pitch: a,
+            yaw: None,
+        });
+        s
+    };
+    let vanishing = vehicle::RateAxis {
+        delay_s: 0.0,
+        tau_s: 1e-5,
+    };
+    let sih = vehicle::RateAxis {
+        delay_s: 0.035,
+        tau_s: 0.062,
+    };
+    for law in ["PID", "BS", "SM"] {
+        let ideal = with_loop(law, None);
+        let near = with_loop(law, Some(vanishing));
+        let (a, b) = (
+            LoopModel::of(&ideal).margins(&ideal.law).unwrap().xy,
+            LoopModel::of(&near).margins(&near.law).unwrap().xy,
+        );
+        assert!(
+            (a.gain() - b.gain()).abs() < 0.02 * a.gain() && (a.phase() - b.phase()).abs() < 1.5,
+            "{law}: ideal {a:?}, vanishing lag {b:?}"
+        );
+        let slow = with_loop(law, Some(sih));
+        let model = LoopModel::of(&slow);
+        let m = model.margins(&slow.law).unwrap().xy;
+        assert!(
+            m.gain() < a.gain() && m.phase() < a.phase(),
+            "{law}: {m:?} vs {a:?}"
+        );
+        assert!(
+            model.check(&slow.law).is_err(),
+            "{law}'s shipped gains through SIH"
+        );
+        let (sigma, g) = model.time_scale_for(&slow.law).expect("a slower design");
+        assert!(sigma < 1.0 && sigma > 0.05, "{law}: {sigma}");
+        assert!(model.check(&g).is_ok(), "{law}: {g:?}");
+        assert!(
+            model
+                .check(&slow.law.time_scaled(sigma * 1.03).unwrap())
+                .is_err(),
+            "{law}: σ {sigma} is not the fastest"
+        );
+    }
+    assert!(LoopModel::of(&with_loop("PID", Some(sih)))
+        .flight
+        .describe()
+        .contains("35 ms dead time, 62 ms lag: identified"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -23,7 +23,7 @@ pub mod stats;
 pub mod validate;
 
 pub use mixer::{Mixer, RotorThrusts};
-pub use params::Vehicle;
+pub use params::{Px4RateLoop, RateAxis, Vehicle};
 pub use sensors::{Fix, SensorSample};
 pub use setpoint::ThrustVectorSp;
 pub use state::State;

@@ -30,6 +30,60 @@ pub struct Vehicle {
     /// Gazebo's rotor drag: each rotor adds F = −|Ω_n| c v_air,⊥ (body x-y part of the
     /// air-relative velocity) [N/(m/s)/(rad/s)].
     pub rotor_drag_coefficient: f64,
+    /// PX4's rate loop on this airframe as identified from a flight (`quadstack px4
+    /// identify`): what the margins' model of a PX4 deployment flies. Absent: not identified.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub px4_rate_loop: Option<Px4RateLoop>,
+}
+
+/// PX4's rate loop per axis: ω follows ω_d after a dead time and a first-order lag.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Px4RateLoop {
+    pub roll: RateAxis,
+    pub pitch: RateAxis,
+    /// Not needed by the margins (the tilt loop); kept when the flight identified it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw: Option<RateAxis>,
+}
+
+/// One axis of [`Px4RateLoop`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RateAxis {
+    /// Dead time, setpoint sent to rate measured [s].
+    pub delay_s: f64,
+    /// First-order time constant [s].
+    pub tau_s: f64,
+}
+
+impl Px4RateLoop {
+    /// The tilt axes' loop for a model that flies x and y as one: the longer dead time and
+    /// the longer lag of roll and pitch (each the worse of the two).
+    pub fn tilt(&self) -> RateAxis {
+        RateAxis {
+            delay_s: self.roll.delay_s.max(self.pitch.delay_s),
+            tau_s: self.roll.tau_s.max(self.pitch.tau_s),
+        }
+    }
+
+    fn validate(&self) -> Result<(), FieldError> {
+        let axes = [
+            ("roll", Some(self.roll)),
+            ("pitch", Some(self.pitch)),
+            ("yaw", self.yaw),
+        ];
+        for (name, a) in axes.into_iter().filter_map(|(n, a)| a.map(|a| (n, a))) {
+            crate::validate::in_range(
+                &format!("px4_rate_loop.{name}.delay_s"),
+                a.delay_s,
+                0.0,
+                0.5,
+            )?;
+            positive_up_to(&format!("px4_rate_loop.{name}.tau_s"), a.tau_s, 2.0)?;
+        }
+        Ok(())
+    }
 }
 
 impl Vehicle {
@@ -66,6 +120,9 @@ impl Vehicle {
             0.0,
             1.0,
         )?;
+        if let Some(r) = &self.px4_rate_loop {
+            r.validate()?;
+        }
         if self.max_thrust_n() <= self.mass_kg * G {
             return Err(FieldError::new(
                 "rotor_speed_max_rad_s",
@@ -117,6 +174,28 @@ mod tests {
         let v = Vehicle::from_toml_str(IRIS).unwrap();
         assert_eq!(v.name, "iris");
         assert!(v.max_thrust_n() > 1.5 * v.hover_thrust_n());
+    }
+
+    #[test]
+    fn an_identified_rate_loop_loads_and_a_bad_one_is_refused_naming_it() {
+        let sih = Vehicle::from_toml_str(include_str!("../../configs/vehicles/px4-sih-quadx.toml"))
+            .unwrap();
+        let r = sih.px4_rate_loop.expect("SIH's identified loop");
+        assert_eq!(r.tilt().delay_s, 0.035);
+        assert_eq!(r.tilt().tau_s, 0.0623);
+        let with = |section: &str| Vehicle::from_toml_str(&format!("{IRIS}\n{section}\n"));
+        let ok = with("[px4_rate_loop]\nroll = { delay_s = 0.02, tau_s = 0.03 }\npitch = { delay_s = 0.02, tau_s = 0.03 }");
+        assert!(ok.unwrap().px4_rate_loop.unwrap().yaw.is_none());
+        for (section, field) in [
+            ("roll = { delay_s = -0.01, tau_s = 0.03 }\npitch = { delay_s = 0.02, tau_s = 0.03 }", "px4_rate_loop.roll.delay_s"),
+            ("roll = { delay_s = 0.01, tau_s = 0.03 }\npitch = { delay_s = 0.02, tau_s = nan }", "px4_rate_loop.pitch.tau_s"),
+            ("roll = { delay_s = 0.01, tau_s = 0.03 }\npitch = { delay_s = 0.02, tau_s = 0.03 }\nyaw = { delay_s = 0.9, tau_s = 0.3 }", "px4_rate_loop.yaw.delay_s"),
+        ] {
+            let e = with(&format!("[px4_rate_loop]\n{section}")).unwrap_err();
+            assert!(e.to_string().contains(field), "{e}");
+        }
+        let e = with("[px4_rate_loop]\nroll = { delay_s = 0.01, tau_s = 0.03 }").unwrap_err();
+        assert!(e.to_string().contains("pitch"), "{e}");
     }
 
     #[test]

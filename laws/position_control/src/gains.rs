@@ -347,6 +347,39 @@ impl LawGains {
         self.patched(&p)
     }
 
+    /// The time exponent n of the gain `name` of `kind`: slowing the closed loop down by σ
+    /// (t → t/σ: positions kept, velocities ×σ, accelerations ×σ², so u = p̈-like terms
+    /// ×σ²) scales the gain by σⁿ — kp 2, kd and λ 1, an integral gain 3 (PID, on ∫z1) or
+    /// 2 (IBS, ISM: it enters as z1's), STSM's k_α 3/2 and k_β 3, its boundary layer (a
+    /// speed) 1, a low-pass frequency 1. Limits, ratios and bounds of the vehicle (the
+    /// integral's clamp, the mass projection, speeds and tilt PX4 allows, ABS's γ whose
+    /// α̂̇ ∝ z2ᵀF already scales) are 0: they are the vehicle's, not the loop's time.
+    pub fn time_exponent(kind: LawKind, name: &str) -> f64 {
+        match (kind, name) {
+            (LawKind::Pd | LawKind::Pid, "kp") => 2.0,
+            (LawKind::Pid, "ki") => 3.0,
+            (LawKind::Ibs | LawKind::Ism, "ki") => 2.0,
+            (LawKind::Stsm, "k_alpha") => 1.5,
+            (LawKind::Stsm, "k_beta") => 3.0,
+            (LawKind::Cascade, "xy_vel_i" | "z_vel_i") => 2.0,
+            (LawKind::Cascade, "xy_vel_d" | "z_vel_d") => 0.0,
+            (_, "kd" | "k1" | "k2" | "lambda" | "mu" | "boundary_layer_m_s") => 1.0,
+            (_, "xy_p" | "z_p" | "xy_vel_p" | "z_vel_p" | "vel_deriv_lp_hz") => 1.0,
+            _ => 0.0,
+        }
+    }
+
+    /// These gains for a loop σ times as fast in time ([`LawGains::time_exponent`]): the
+    /// same design, its margins kept in a loop whose every lag is 1/σ as long. Validated.
+    pub fn time_scaled(&self, sigma: f64) -> Result<LawGains, FieldError> {
+        let kind = self.kind();
+        let mut p = GainPatch::new(kind);
+        for (name, v) in self.named() {
+            p.set(&name, v * sigma.powf(Self::time_exponent(kind, &name)))?;
+        }
+        self.patched(&p)
+    }
+
     /// A gain's value by its name in the gains file.
     pub fn value_of(&self, name: &str) -> Option<f64> {
         let i = self.kind().gain_names().iter().position(|n| *n == name)?;
@@ -778,6 +811,31 @@ mod tests {
         for (k, names) in keys {
             assert_eq!(names, k.gain_names(), "{k}");
         }
+    }
+
+    #[test]
+    fn time_scaling_slows_each_gain_by_its_dimension_and_keeps_the_vehicles_bounds() {
+        let set = GainSet::defaults();
+        let pid = set.get(LawKind::Pid).time_scaled(0.5).unwrap();
+        let d = set.get(LawKind::Pid);
+        let v = |g: &LawGains, n: &str| g.value_of(n).unwrap();
+        assert_eq!(v(&pid, "kp"), v(&d, "kp") * 0.25);
+        assert_eq!(v(&pid, "kd"), v(&d, "kd") * 0.5);
+        assert_eq!(v(&pid, "ki"), v(&d, "ki") * 0.125);
+        assert_eq!(v(&pid, "integral_limit_m_s2"), v(&d, "integral_limit_m_s2"));
+        let stsm = set.get(LawKind::Stsm).time_scaled(0.25).unwrap();
+        let d = set.get(LawKind::Stsm);
+        assert_eq!(v(&stsm, "k_alpha"), v(&d, "k_alpha") * 0.125);
+        assert_eq!(v(&stsm, "k_beta"), v(&d, "k_beta") / 64.0);
+        let c = set.get(LawKind::Cascade).time_scaled(0.5).unwrap();
+        let d = set.get(LawKind::Cascade);
+        assert_eq!(v(&c, "xy_vel_max"), v(&d, "xy_vel_max"));
+        assert_eq!(v(&c, "xy_vel_i"), v(&d, "xy_vel_i") * 0.25);
+        // σ = 1 is the design itself; a σ that makes a gain invalid is refused.
+        for (_, g) in super::tests_support::defaults() {
+            assert_eq!(g.time_scaled(1.0).unwrap(), g);
+        }
+        assert!(set.get(LawKind::Pd).time_scaled(f64::NAN).is_err());
     }
 
     #[test]

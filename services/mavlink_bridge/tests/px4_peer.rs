@@ -126,19 +126,38 @@ fn fly(
     ground_link: Option<u16>,
     mavlink: &str,
     flight: &str,
+    peer: (&Path, &str, &[&str]),
+) -> Flight {
+    let (gl_process, gl_section) = match ground_link {
+        Some(port) => (
+            ", \"ground_link\"".to_string(),
+            format!("[ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\n"),
+        ),
+        None => (String::new(), String::new()),
+    };
+    fly_with(
+        tag,
+        connection,
+        (&gl_process, &gl_section),
+        mavlink,
+        flight,
+        peer,
+    )
+}
+
+/// [`fly`] with more processes (`, "name"` each) and their sections.
+fn fly_with(
+    tag: &str,
+    connection: &str,
+    (gl_process, gl_section): (&str, &str),
+    mavlink: &str,
+    flight: &str,
     (python, peer, args): (&Path, &str, &[&str]),
 ) -> Flight {
     let instance = format!("{tag}{}", std::process::id());
     let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let dep = dir.join("d.toml");
-    let (gl_process, gl_section) = match ground_link {
-        Some(port) => (
-            ", \"ground_link\"",
-            format!("[ground_link]\nlisten = \"tcp/127.0.0.1:{port}\"\nvehicle_id = \"t1\"\n"),
-        ),
-        None => ("", String::new()),
-    };
     std::fs::write(
         &dep,
         format!(
@@ -964,4 +983,91 @@ fn a_stack_stopped_in_flight_hands_the_vehicle_to_px4s_land() {
         r["mode_requests"]
     );
     assert_eq!(r["zero_thrust_airborne"], 0, "thrust 0 to PX4 in the air");
+}
+
+/// A flight of the stand-in with `args` recorded through the bridge (`[recorder]`, as
+/// `up --record` adds it), then `quadstack px4 identify` on the file: (success, stdout,
+/// stderr, up's log).
+fn identify_recorded(
+    py: &Path,
+    tag: &str,
+    flight: &str,
+    args: &[&str],
+) -> (bool, String, String, String) {
+    let port = udp_port();
+    let rec = std::env::temp_dir().join(format!("quadstack-{tag}-{}.mcap", std::process::id()));
+    let mut f = fly_with(
+        tag,
+        &format!("udpin:127.0.0.1:{port}"),
+        (
+            ", \"recorder\"",
+            &format!("[recorder]\npath = \"{}\"\n", rec.display()),
+        ),
+        "offboard = true\narm = true\nhover_thrust = 0.5",
+        flight,
+        (py, &format!("udpout:127.0.0.1:{port}"), args),
+    );
+    f.wait_all(Duration::from_secs(60));
+    let out = Command::new(quadstack())
+        .args(["px4", "identify"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&rec);
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+        f.log(),
+    )
+}
+
+#[test]
+fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
+    // The stand-in's vehicle follows the rate setpoint with a 50 ms first-order lag: a calm
+    // 1 m circle at 1.5 rad/s recorded, then identified: that lag on roll and pitch.
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) = python("the_stand_ins_rate_loop_is_identified_from_a_recorded_flight") else {
+        return;
+    };
+    let (ok, text, err, log) = identify_recorded(
+        &py,
+        "mbi",
+        "law = \"PID\"\nduration_s = 16.0\n\
+         trajectory = { kind = \"circular\", radius_m = 1.0, omega_rad_s = 1.5, altitude_m = 2.0 }",
+        &["--duration", "26"],
+    );
+    assert!(ok, "{text}\n{err}\nup's log:\n{log}");
+    eprintln!("{text}");
+    for axis in ["roll", "pitch"] {
+        let row = text
+            .lines()
+            .find(|l| l.starts_with(&format!("| {axis} |")))
+            .unwrap_or_else(|| panic!("no {axis} row: {text}"));
+        let cells: Vec<f64> = row
+            .split('|')
+            .filter_map(|c| c.trim().parse().ok())
+            .collect();
+        let (dead_ms, tau_ms, r2) = (cells[0], cells[1], cells[4]);
+        assert!(
+            (40.0..60.0).contains(&tau_ms),
+            "{axis}: time constant {tau_ms} ms: {row}"
+        );
+        assert!(dead_ms < 40.0, "{axis}: dead time {dead_ms} ms: {row}");
+        assert!(r2 > 0.9, "{axis}: R² {r2}: {row}");
+    }
+    assert!(text.contains("[px4_rate_loop]"), "{text}");
+    // In turbulence the chain corrects, a hover's rates are moved by more than the setpoints:
+    // refused with the reason, not fitted with a dead time and a lag traded for each other.
+    let (ok, text, err, _) = identify_recorded(
+        &py,
+        "mbj",
+        "law = \"PID\"\nduration_s = 16.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
+        &["--duration", "26", "--rate-noise", "1.0"],
+    );
+    assert!(!ok, "{text}");
+    assert!(
+        err.contains("not identified") && err.contains("of the measured rate's variance"),
+        "{err}"
+    );
 }

@@ -18,6 +18,7 @@ Everything it saw goes to --report as JSON when it exits.
 import argparse
 import json
 import math
+import random
 import os
 import signal
 import struct
@@ -73,10 +74,14 @@ def main():
                          "reset by 3 m (reset_counter + 1), the pilot's switch to POSCTL, or "
                          "PX4 disarming in offboard (its land detector, its kill switch)")
     ap.add_argument("--fault-at", type=float, default=6.0)
+    ap.add_argument("--rate-noise", type=float, default=0.0,
+                    help="turbulence on the body rates, rad/s per sqrt(s) (a random walk the "
+                         "chain's rate setpoints must correct: what an identification fits)")
     ap.add_argument("--pilot-arms", action="store_true",
                     help="the pilot arms from the RC once offboard is engaged (a serial link: "
                          "the bridge never arms a real flight controller by itself)")
     a = ap.parse_args()
+    turbulence = random.Random(1)
 
     conn = mavutil.mavlink_connection(a.connect, baud=a.baud, source_system=1,
                                       source_component=1, dialect="common")
@@ -266,6 +271,8 @@ def main():
         if armed and mode == OFFBOARD:
             for i in range(3):
                 w[i] += (w_sp[i] - w[i]) * min(dt / 0.05, 1.0)
+                if a.rate_noise > 0.0:
+                    w[i] += a.rate_noise * turbulence.gauss(0.0, 1.0) * math.sqrt(dt)
             thrust = u
         elif armed and mode in (LOITER, LAND, 3 << 16):
             # PX4's own controllers: level, hold or descend.

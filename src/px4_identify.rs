@@ -1,0 +1,263 @@
+//! `quadstack px4 identify`: PX4's rate loop from a recorded flight (`up --record` on a
+//! deployment with the MAVLink bridge): the chain's rate setpoints against PX4's measured
+//! body rates, fitted per axis by [`flight::identify`], printed with the vehicle-file section
+//! that carries them.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use flight::identify::{identify, RateLoopFit, RateSample, AXES};
+
+use crate::report_html::arr3;
+
+/// The samples of a recording: each `/state` with the `/rate_thrust_sp` of the same step
+/// (the setpoint the chain sent in answer to it), flown ones only (a blind or failsafe
+/// setpoint is not the loop's input).
+pub fn samples(path: &Path) -> Result<Vec<RateSample>> {
+    let f = recorder::read(path)?;
+    let mut sp = std::collections::HashMap::new();
+    for (_, m) in f.messages("/rate_thrust_sp") {
+        let (Some(seq), Some(w)) = (
+            m.get("seq").and_then(|v| v.as_u64()),
+            arr3(m, "rates_frd_rad_s"),
+        ) else {
+            continue;
+        };
+        let flags = m.get("flags").and_then(|v| v.as_u64()).unwrap_or(0);
+        let failsafe = m.get("failsafe").and_then(|v| v.as_u64()).unwrap_or(0);
+        if flags & shared_types::CHAIN_BLIND as u64 == 0 && failsafe == 0 {
+            sp.insert(seq, [w.x, w.y, w.z]);
+        }
+    }
+    let mut out = Vec::new();
+    for (t_ns, m) in f.messages("/state") {
+        let (Some(seq), Some(w)) = (
+            m.get("seq").and_then(|v| v.as_u64()),
+            arr3(m, "w_frd_rad_s"),
+        ) else {
+            continue;
+        };
+        if let Some(omega_d) = sp.get(&seq) {
+            out.push(RateSample {
+                t: *t_ns as f64 * 1e-9,
+                omega_d: *omega_d,
+                omega: [w.x, w.y, w.z],
+            });
+        }
+    }
+    if out.is_empty() {
+        bail!(
+            "{}: no state with the rate setpoint that answered it (a recording of a flight through the MAVLink bridge, `up --record`, has both /state and /rate_thrust_sp)",
+            path.display()
+        );
+    }
+    out.sort_by(|a, b| a.t.total_cmp(&b.t));
+    Ok(out)
+}
+
+/// Identify, print the table and the vehicle-file section; with a deployment, the inner
+/// loop and each law's gains derived for the identified loop (and written to `out`).
+pub fn run(path: &Path, deployment: Option<&Path>, out: Option<&Path>) -> Result<RateLoopFit> {
+    let s = samples(path)?;
+    let fit = identify(&s).with_context(|| format!("{}: not identified", path.display()))?;
+    print!("{}", render(path, &fit));
+    let Some(d) = deployment else {
+        if out.is_some() {
+            bail!("--out needs --deployment: the gains are derived for a deployment's loop");
+        }
+        return Ok(fit);
+    };
+    let d = runtime::deployment::Deployment::load(d)?;
+    let derived = derive(&d.scenario, &fit)?;
+    print!("{}", derived.render());
+    if let Some(o) = out {
+        std::fs::write(o, derived.gains_file(path))
+            .with_context(|| format!("{}: cannot write", o.display()))?;
+        println!("\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2})", o.display(), o.display(), derived.k3);
+    }
+    Ok(fit)
+}
+
+/// What the identified loop gives a deployment: the inner loop's k3 and each law's gains
+/// slowed to keep the stated margins ([`flight::rules::LoopModel::time_scale_for`]).
+pub struct Derived {
+    pub k3: f64,
+    /// The attitude loop's phase margin on the built-in plant that k3 keeps [deg].
+    pub reference_pm_deg: f64,
+    pub loop_text: String,
+    /// Per law: its gains slowed, or `None` when not even σ = 1/20 keeps the margins.
+    pub laws: Vec<(position_control::LawKind, Option<Slowed>)>,
+}
+
+/// A law's derived gains: the time scale σ, the gains, the x,y gain and phase margins.
+pub struct Slowed {
+    pub sigma: f64,
+    pub gains: position_control::LawGains,
+    pub xy_gain: f64,
+    pub xy_phase_deg: f64,
+}
+
+/// The derivation for the deployment's scenario `sc` with the identified loop `fit`.
+pub fn derive(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Result<Derived> {
+    let mut sc = sc.clone();
+    let axis = |a: &flight::identify::AxisFit| vehicle::RateAxis {
+        delay_s: a.delay_s,
+        tau_s: a.tau_s,
+    };
+    let rl = vehicle::Px4RateLoop {
+        roll: axis(&fit.axes[0]),
+        pitch: axis(&fit.axes[1]),
+        yaw: fit.yaw.as_ref().ok().map(axis),
+    };
+    sc.vehicle.px4_rate_loop = Some(rl);
+    let (k3, reference_pm_deg) =
+        flight::identify::derived_k3(&attitude_control::AttitudeGains::defaults(), rl.tilt())
+            .context(
+                "no attitude gain keeps the reference's phase margin through this rate loop",
+            )?;
+    sc.attitude.k3 = k3;
+    let model = flight::rules::LoopModel::of(&sc);
+    let gains = position_control::gains::GainSet::defaults();
+    let laws = position_control::LawKind::ALL
+        .iter()
+        .map(|&kind| {
+            let found = model.time_scale_for(&gains.get(kind)).map(|(sigma, g)| {
+                let m = model.margins(&g).ok();
+                Slowed {
+                    sigma,
+                    gains: g,
+                    xy_gain: m.map_or(f64::NAN, |m| m.xy.gain()),
+                    xy_phase_deg: m.map_or(f64::NAN, |m| m.xy.phase()),
+                }
+            });
+            (kind, found)
+        })
+        .collect();
+    Ok(Derived {
+        k3,
+        reference_pm_deg,
+        loop_text: model.flight.describe(),
+        laws,
+    })
+}
+
+impl Derived {
+    pub fn render(&self) -> String {
+        let mut o = format!(
+            "\nThe inner loop for it: k3 = {:.2}, the attitude loop's phase margin the shipped k3, k4 keep on the built-in plant ({:.1}°).\n\
+             Each law's shipped gains slowed (time scale σ: σ² on kp, σ on kd, ...) until the rule book accepts them in {}:\n\n",
+            self.k3, self.reference_pm_deg, self.loop_text
+        );
+        o.push_str("| law | σ | x,y gain margin | x,y phase | gains |\n|---|---|---|---|---|\n");
+        for (kind, f) in &self.laws {
+            match f {
+                Some(d) => o.push_str(&format!(
+                    "| {kind} | {:.2} | {:.2} | {:.0}° | {} |\n",
+                    d.sigma,
+                    d.xy_gain,
+                    d.xy_phase_deg,
+                    main_gains(&d.gains)
+                )),
+                None => o.push_str(&format!(
+                    "| {kind} | - | - | - | not accepted even 20 times slower |\n"
+                )),
+            }
+        }
+        o
+    }
+
+    /// A gains file (one table per law) with the derived gains.
+    pub fn gains_file(&self, recording: &Path) -> String {
+        let mut root = toml::Table::new();
+        for (kind, f) in &self.laws {
+            if let Some(d) = f {
+                let t: toml::Table = d
+                    .gains
+                    .named()
+                    .into_iter()
+                    .map(|(n, v)| (n, toml::Value::Float((v * 1e4).round() / 1e4)))
+                    .collect();
+                root.insert(kind.name().to_string(), toml::Value::Table(t));
+            }
+        }
+        format!(
+            "# Gains derived by `quadstack px4 identify {} --deployment ... --out ...`: the shipped\n\
+             # gains of each law slowed (time scale σ) until the rule book accepts them in\n\
+             # {}, with k3 = {:.2}.\n{}",
+            recording
+                .file_name()
+                .map_or_else(|| recording.display().to_string(), |n| n.to_string_lossy().into_owned()),
+            self.loop_text,
+            self.k3,
+            toml::to_string(&root).unwrap_or_default()
+        )
+    }
+}
+
+fn main_gains(g: &position_control::LawGains) -> String {
+    g.named()
+        .into_iter()
+        .filter(|(n, _)| position_control::LawGains::time_exponent(g.kind(), n) > 0.0)
+        .map(|(n, v)| format!("{n} {v:.3}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The report: the figures per axis, then the section for the vehicle file.
+pub fn render(path: &Path, f: &RateLoopFit) -> String {
+    let mut o = format!(
+        "PX4's rate loop, identified from {} ({} states over {:.1} s, one every {:.1} ms (median)):\n\n",
+        path.display(),
+        f.samples,
+        f.duration_s,
+        f.interval_p50_s * 1e3
+    );
+    o.push_str("| axis | dead time ms | time constant ms | bandwidth Hz | gain | fit R² | setpoints' std rad/s |\n");
+    o.push_str("|---|---|---|---|---|---|---|\n");
+    for (name, a) in AXES.iter().zip(axes(f)) {
+        match a {
+            Ok(a) => o.push_str(&format!(
+                "| {name} | {:.0} | {:.1} | {:.2} | {:.2} | {:.2} | {:.3} |\n",
+                a.delay_s * 1e3,
+                a.tau_s * 1e3,
+                a.bandwidth_hz(),
+                a.gain,
+                a.r2,
+                a.excitation_rad_s
+            )),
+            Err(e) => o.push_str(&format!("| {name} | not identified: {e} | | | | | |\n")),
+        }
+    }
+    o.push_str("\nFor the vehicle file (the margins' model of a PX4 deployment flies it):\n\n");
+    o.push_str(&section(path, f));
+    o
+}
+
+/// The `[px4_rate_loop]` section of a vehicle file.
+pub fn section(path: &Path, f: &RateLoopFit) -> String {
+    let mut o = format!(
+        "[px4_rate_loop]   # quadstack px4 identify {} ({} states, {:.1} s)\n",
+        path.file_name().map_or_else(
+            || path.display().to_string(),
+            |n| n.to_string_lossy().into_owned()
+        ),
+        f.samples,
+        f.duration_s
+    );
+    for (name, a) in AXES.iter().zip(axes(f)) {
+        if let Ok(a) = a {
+            o.push_str(&format!(
+                "{name} = {{ delay_s = {:.3}, tau_s = {:.4} }}\n",
+                a.delay_s, a.tau_s
+            ));
+        }
+    }
+    o
+}
+
+/// Roll, pitch and yaw, yaw possibly not identified.
+fn axes(
+    f: &RateLoopFit,
+) -> [Result<flight::identify::AxisFit, &flight::identify::IdentifyError>; 3] {
+    [Ok(f.axes[0]), Ok(f.axes[1]), f.yaw.as_ref().copied()]
+}
