@@ -193,6 +193,10 @@ impl PositionProcess {
     /// on.
     fn on_state(&mut self, m: &VehicleState) -> Result<()> {
         self.inject.at(m.seq);
+        // A consumer of `reference` that joined after the segment went out (the recorder,
+        // started beside the chain and not waited for, on a loaded machine) gets it from the
+        // topic's history now, not at the next change of trajectory, which a hover never has.
+        self.ref_out.connect()?;
         let passed = self
             .state_gate
             .pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(m)));
