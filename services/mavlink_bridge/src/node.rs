@@ -403,7 +403,13 @@ impl<'d> Node<'d> {
         let Some(k) = step_of(t_ns, self.dt_ns, self.last_k) else {
             return Ok(()); // two estimates in one step: the first one stands
         };
-        let ts = t_ns.max(self.last_ts + 1);
+        // The chain runs on the estimate's arrival: the state is stamped with it (the flight's
+        // clock), so each process's lateness is its own — not PX4's sending jitter, which
+        // stamped with PX4's time of the estimate made nearly every step late (PX4 SITL: the
+        // estimate's age on arrival varies by 5-12 ms, 3,100-3,700 misses in 40 s). PX4's
+        // time still decides the step (above) and staleness (before).
+        let arrived_ns = (rx_ns - start_ns).max(0) as u64;
+        let ts = arrived_ns.max(self.last_ts + 1);
         self.last_k = Some(k);
         self.last_ts = ts;
         self.est_rx[(k % 256) as usize] = (k, at);
