@@ -15,12 +15,11 @@ use crate::report_html::arr3;
 /// setpoint is not the loop's input).
 pub fn samples(path: &Path) -> Result<Vec<RateSample>> {
     let f = recorder::read(path)?;
+    // A message's step and one of its vectors.
+    let seq_and = |m: &serde_json::Value, key: &str| Some((m.get("seq")?.as_u64()?, arr3(m, key)?));
     let mut sp = std::collections::HashMap::new();
     for (_, m) in f.messages("/rate_thrust_sp") {
-        let (Some(seq), Some(w)) = (
-            m.get("seq").and_then(|v| v.as_u64()),
-            arr3(m, "rates_frd_rad_s"),
-        ) else {
+        let Some((seq, w)) = seq_and(m, "rates_frd_rad_s") else {
             continue;
         };
         let flags = m.get("flags").and_then(|v| v.as_u64()).unwrap_or(0);
@@ -31,10 +30,7 @@ pub fn samples(path: &Path) -> Result<Vec<RateSample>> {
     }
     let mut out = Vec::new();
     for (t_ns, m) in f.messages("/state") {
-        let (Some(seq), Some(w)) = (
-            m.get("seq").and_then(|v| v.as_u64()),
-            arr3(m, "w_frd_rad_s"),
-        ) else {
+        let Some((seq, w)) = seq_and(m, "w_frd_rad_s") else {
             continue;
         };
         if let Some(omega_d) = sp.get(&seq) {
@@ -100,14 +96,10 @@ pub struct Slowed {
 /// The derivation for the deployment's scenario `sc` with the identified loop `fit`.
 pub fn derive(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Result<Derived> {
     let mut sc = sc.clone();
-    let axis = |a: &flight::identify::AxisFit| vehicle::RateAxis {
-        delay_s: a.delay_s,
-        tau_s: a.tau_s,
-    };
     let rl = vehicle::Px4RateLoop {
-        roll: axis(&fit.axes[0]),
-        pitch: axis(&fit.axes[1]),
-        yaw: fit.yaw.as_ref().ok().map(axis),
+        roll: fit.axes[0].rate_axis(),
+        pitch: fit.axes[1].rate_axis(),
+        yaw: fit.yaw.as_ref().ok().map(|a| a.rate_axis()),
     };
     sc.vehicle.px4_rate_loop = Some(rl);
     let (k3, reference_pm_deg) =
@@ -184,9 +176,7 @@ impl Derived {
             "# Gains derived by `quadstack px4 identify {} --deployment ... --out ...`: the shipped\n\
              # gains of each law slowed (time scale σ) until the rule book accepts them in\n\
              # {}, with k3 = {:.2}.\n{}",
-            recording
-                .file_name()
-                .map_or_else(|| recording.display().to_string(), |n| n.to_string_lossy().into_owned()),
+            file_name(recording),
             self.loop_text,
             self.k3,
             toml::to_string(&root).unwrap_or_default()
@@ -237,10 +227,7 @@ pub fn render(path: &Path, f: &RateLoopFit) -> String {
 pub fn section(path: &Path, f: &RateLoopFit) -> String {
     let mut o = format!(
         "[px4_rate_loop]   # quadstack px4 identify {} ({} states, {:.1} s)\n",
-        path.file_name().map_or_else(
-            || path.display().to_string(),
-            |n| n.to_string_lossy().into_owned()
-        ),
+        file_name(path),
         f.samples,
         f.duration_s
     );
@@ -260,4 +247,12 @@ fn axes(
     f: &RateLoopFit,
 ) -> [Result<flight::identify::AxisFit, &flight::identify::IdentifyError>; 3] {
     [Ok(f.axes[0]), Ok(f.axes[1]), f.yaw.as_ref().copied()]
+}
+
+/// A recording's file name, for the provenance comments.
+fn file_name(path: &Path) -> String {
+    path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }

@@ -7,7 +7,7 @@
 //! fitted by output error (the model driven by the setpoints alone, compared with the
 //! measured rates: noise on ω does not bias it, as it would a one-step-ahead regression).
 //! The setpoint of step k is held from the time of the state it answers (the chain computes
-//! it on that state's arrival), so d is the whole loop's dead time as the margins' model
+//! it on that state's arrival; the bridge stamps the state with that arrival), so d is the whole loop's dead time as the margins' model
 //! sees it: the estimate's transport to the companion computer, the chain, the link back
 //! and PX4's own rate loop and motors up to the rate PX4 measures. K (≈ 1: PX4's rate
 //! controller integrates) and an offset (gyro bias, trim) are fitted too and reported.
@@ -41,6 +41,14 @@ pub struct AxisFit {
 }
 
 impl AxisFit {
+    /// The fit as a vehicle file's axis of `[px4_rate_loop]`.
+    pub fn rate_axis(&self) -> vehicle::RateAxis {
+        vehicle::RateAxis {
+            delay_s: self.delay_s,
+            tau_s: self.tau_s,
+        }
+    }
+
     /// The −3 dB bandwidth, 1/(2π τ) [Hz] (the dead time leaves the magnitude alone).
     pub fn bandwidth_hz(&self) -> f64 {
         1.0 / (2.0 * std::f64::consts::PI * self.tau_s)
@@ -121,8 +129,7 @@ pub fn identify(samples: &[RateSample]) -> Result<RateLoopFit, IdentifyError> {
         });
     }
     let mut gaps: Vec<f64> = samples.windows(2).map(|w| w[1].t - w[0].t).collect();
-    gaps.sort_by(f64::total_cmp);
-    let interval_p50_s = gaps[gaps.len() / 2];
+    let interval_p50_s = vehicle::stats::Percentiles::of(&mut gaps).map_or(0.0, |p| p.p50);
     let roll = fit_axis(samples, 0, interval_p50_s)?;
     let pitch = fit_axis(samples, 1, interval_p50_s)?;
     Ok(RateLoopFit {
@@ -222,26 +229,23 @@ impl Grid {
     fn residual(&self, d: usize, tau: f64) -> (f64, f64, f64) {
         let a = (-H / tau).exp();
         let mut y = self.y0;
-        let mut sim = Vec::with_capacity(self.measured.len());
+        // The model's rate ŷ at each measured one, into the sums of ω ≈ K ŷ + c's least
+        // squares (closed form below).
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
         let mut next = 0;
         for k in 0..self.u.len() {
-            while next < self.measured.len() && self.measured[next].0 == k {
-                sim.push(y);
+            while let Some(&(_, yv)) = self.measured.get(next).filter(|(i, _)| *i == k) {
+                sx += y;
+                sy += yv;
+                sxx += y * y;
+                sxy += y * yv;
+                syy += yv * yv;
                 next += 1;
             }
             let input = if k >= d { self.u[k - d] } else { self.u[0] };
             y = a * y + (1.0 - a) * input;
         }
-        // ω ≈ K ŷ + c: least squares in closed form.
-        let m = sim.len() as f64;
-        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for (x, (_, yv)) in sim.iter().zip(&self.measured) {
-            sx += x;
-            sy += yv;
-            sxx += x * x;
-            sxy += x * yv;
-            syy += yv * yv;
-        }
+        let m = next as f64;
         let vx = sxx - sx * sx / m;
         let cxy = sxy - sx * sy / m;
         let sst = syy - sy * sy / m;

@@ -611,7 +611,10 @@ impl FlightLoop {
                 0.0
             },
             px4_rates: sc.rate_loop == RateLoop::Px4,
-            rate_loop: v.px4_rate_loop.map(|r| r.tilt()),
+            rate_loop: v
+                .px4_rate_loop
+                .filter(|_| sc.rate_loop == RateLoop::Px4)
+                .map(|r| r.tilt()),
         }
     }
 }

@@ -25,14 +25,16 @@ impl Bridge {
                 self.inflight = None;
                 // What PX4 accepted is its state from now on, not a heartbeat (≤ 1 s) later:
                 // an offboard accepted while PX4 flies must get the chain's setpoints at once.
+                // Both kept while the grace of the other runs (offboard, then arming 4 ms on).
                 if let Some(px4) = self.px4.as_mut() {
-                    let mut acked = self.acked.filter(|a| now.saturating_sub(a.at) <= ACK_GRACE);
-                    let a = acked.get_or_insert(Acked {
-                        at: now,
-                        armed: None,
-                        mode: None,
-                    });
-                    a.at = now;
+                    let mut a = self
+                        .acked
+                        .filter(|a| now.saturating_sub(a.at) <= ACK_GRACE)
+                        .unwrap_or(Acked {
+                            at: now,
+                            armed: None,
+                            mode: None,
+                        });
                     match request {
                         Request::Offboard => {
                             px4.custom_mode = (PX4_MAIN_OFFBOARD as u32) << 16;
@@ -44,7 +46,10 @@ impl Bridge {
                         }
                         _ => {}
                     }
-                    self.acked = acked.filter(|a| a.armed.is_some() || a.mode.is_some());
+                    if matches!(request, Request::Offboard | Request::Arm) {
+                        a.at = now;
+                        self.acked = Some(a);
+                    }
                 }
                 if request == Request::Offboard && self.cfg.auto_arm && !self.arm_asked {
                     self.arm_asked = true;

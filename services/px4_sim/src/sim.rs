@@ -461,7 +461,10 @@ fn on_offboard_event(
                         sc.duration_s
                     );
                     tracing::warn!("{why}");
-                    f.early = Some(early.map_or(why.clone(), |e| format!("{why}: {e}")));
+                    f.early = Some(match early {
+                        Some(e) => format!("{why}: {e}"),
+                        None => why,
+                    });
                 }
             }
         }
