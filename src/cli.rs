@@ -53,9 +53,13 @@ pub struct OtherRun {
 /// The environment variable that names PX4 SITL's binary for compare's `PX4` row.
 pub const PX4_ENV: &str = "QUADSTACK_PX4";
 
-/// The PX4 row: each calm and wind cell of the matrix flown by PX4 SITL on the plant
-/// (`px4_sim --matrix`, lockstep, PX4's position controller from offboard position setpoints
-/// of the same trajectory), one after the other (PX4 takes the simulator port).
+/// The PX4 rows: each calm and wind cell of the matrix flown by PX4 SITL on the plant
+/// (`px4_sim --matrix`, lockstep), one flight after the other (PX4 takes the simulator port):
+/// PX4's own position controller from offboard position setpoints of the same trajectory
+/// (`PX4`), then each law through PX4 (`LAW via PX4`: the law and inner loop from PX4's
+/// estimate, body rates and thrust to PX4's rate loop, with the k3 and gains derived for the
+/// rate loop the vehicle file identifies). A law PX4 could not be flown with (no gains keep
+/// the margins, no identified loop) is said and left out; a lost flight is a row like any.
 fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>> {
     let exe = std::env::current_exe()?;
     let sim = exe
@@ -78,63 +82,97 @@ fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>>
     let dir = std::env::temp_dir().join(format!("quadstack-compare-px4-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut out = Vec::new();
+    let mut not_flown: Vec<String> = Vec::new();
     for c in &matrix.conditions {
         if *c == Condition::MassStep {
-            eprintln!("PX4 row: the mass step is not flown (PX4's hover-thrust estimator is its own adaptive part; see docs/px4-hil.md)");
+            eprintln!("PX4 rows: the mass step is not flown (PX4's hover-thrust estimator is its own adaptive part; see docs/px4-hil.md)");
             continue;
         }
         for t in &matrix.trajectories {
             let cell = format!("{t}:{}", c.name());
-            let result = dir.join(format!("{t}-{}.bin", c.name()));
-            let log = dir.join(format!("{t}-{}.log", c.name()));
-            eprintln!(
-                "PX4 row: flying {cell} with PX4 SITL in lockstep (log {})",
-                log.display()
-            );
-            let t0 = Instant::now();
-            let status = std::process::Command::new(&sim)
-                .arg("--matrix")
-                .arg(&cell)
-                .arg("--vehicle")
-                .arg(vehicle)
-                .arg("--px4")
-                .arg(px4)
-                .arg("--offboard")
-                .arg("udpin:0.0.0.0:14540")
-                .arg("--px4-workdir")
-                .arg(dir.join(format!("px4-{t}-{}", c.name())))
-                .arg("--timeout-s")
-                .arg("60")
-                .arg("--result")
-                .arg(&result)
-                .stdout(std::process::Stdio::null())
-                .stderr(std::fs::File::create(&log)?)
-                .status()
-                .context("running px4_sim")?;
-            if !status.success() {
-                let text = std::fs::read_to_string(&log).unwrap_or_default();
-                let tail: Vec<&str> = text.lines().rev().take(8).collect();
-                bail!(
-                    "PX4 row, {cell}: px4_sim failed ({status}); the end of its log ({}):\n{}",
-                    log.display(),
-                    tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+            let flights = std::iter::once(None).chain(matrix.laws.iter().map(|l| Some(*l)));
+            for law in flights {
+                let controller = law.map_or("PX4".to_string(), |l| format!("{l} via PX4"));
+                let tag = format!(
+                    "{t}-{}-{}",
+                    c.name(),
+                    law.map_or("px4".to_string(), |l| l.name().to_lowercase())
                 );
+                let result = dir.join(format!("{tag}.bin"));
+                let log = dir.join(format!("{tag}.log"));
+                eprintln!(
+                    "PX4 rows: {controller}, {cell}, PX4 SITL in lockstep (log {})",
+                    log.display()
+                );
+                let t0 = Instant::now();
+                let mut cmd = std::process::Command::new(&sim);
+                cmd.arg("--matrix")
+                    .arg(&cell)
+                    .arg("--vehicle")
+                    .arg(vehicle)
+                    .arg("--px4")
+                    .arg(px4)
+                    .arg("--offboard")
+                    .arg("udpin:0.0.0.0:14540")
+                    .arg("--px4-workdir")
+                    .arg(dir.join(format!("px4-{tag}")))
+                    .arg("--timeout-s")
+                    .arg("60")
+                    .arg("--result")
+                    .arg(&result);
+                if let Some(l) = law {
+                    cmd.arg("--law").arg(l.name());
+                }
+                let status = cmd
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::fs::File::create(&log)?)
+                    .status()
+                    .context("running px4_sim")?;
+                let text = || std::fs::read_to_string(&log).unwrap_or_default();
+                if !status.success() {
+                    let text = text();
+                    let tail: Vec<&str> = text.lines().rev().take(8).collect();
+                    let last = text
+                        .lines()
+                        .rev()
+                        .find(|l| !l.trim().is_empty())
+                        .unwrap_or("");
+                    if law.is_some() {
+                        // One law that cannot fly PX4 does not stop the others.
+                        let why = format!("{controller}, {cell}: not flown: {}", last.trim());
+                        eprintln!("PX4 rows: {why}");
+                        not_flown.push(why);
+                        continue;
+                    }
+                    bail!(
+                        "PX4 row, {cell}: px4_sim failed ({status}); the end of its log ({}):\n{}",
+                        log.display(),
+                        tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                    );
+                }
+                let bytes = std::fs::read(&result)?;
+                let o: flight::judge::FlightOutcome = shared_types::wire::decode(&bytes)
+                    .with_context(|| format!("{}: not a flight outcome", result.display()))?;
+                eprintln!(
+                    "PX4 rows: {controller}, {cell} flown in {:.0} s wall ({:.2}× real time){}",
+                    t0.elapsed().as_secs_f64(),
+                    o.realtime_factor,
+                    if o.completed { "" } else { ", NOT completed" }
+                );
+                out.push(OtherRun {
+                    controller,
+                    run: o.result,
+                    speed: o.realtime_factor,
+                });
             }
-            let bytes = std::fs::read(&result)?;
-            let o: flight::judge::FlightOutcome = shared_types::wire::decode(&bytes)
-                .with_context(|| format!("{}: not a flight outcome", result.display()))?;
-            eprintln!(
-                "PX4 row: {cell} flown in {:.0} s wall ({:.2}× real time){}",
-                t0.elapsed().as_secs_f64(),
-                o.realtime_factor,
-                if o.completed { "" } else { ", NOT completed" }
-            );
-            out.push(OtherRun {
-                controller: "PX4".into(),
-                run: o.result,
-                speed: o.realtime_factor,
-            });
         }
+    }
+    if !not_flown.is_empty() {
+        eprintln!(
+            "PX4 rows: {} flight(s) not flown:\n  {}",
+            not_flown.len(),
+            not_flown.join("\n  ")
+        );
     }
     Ok(out)
 }

@@ -15,6 +15,24 @@ use crate::report_html::arr3;
 /// setpoint is not the loop's input).
 pub fn samples(path: &Path) -> Result<Vec<RateSample>> {
     let f = recorder::read(path)?;
+    samples_of(&f, path)
+}
+
+/// The metadata record a recording of PX4 SITL flying the built-in plant carries (`px4_sim
+/// --law --record`): its loop goes to the vehicle file's `[px4_sitl_rate_loop]`.
+pub const SITL_ON_PLANT: &str = "px4_sitl_on_plant";
+
+/// The vehicle file's section for the loop a recording identifies: PX4 SITL's on the built-in
+/// plant (the recording says so) or the vehicle's own.
+pub fn section_name(f: &recorder::Flight) -> &'static str {
+    if f.metadata.contains_key(SITL_ON_PLANT) {
+        "px4_sitl_rate_loop"
+    } else {
+        "px4_rate_loop"
+    }
+}
+
+fn samples_of(f: &recorder::Flight, path: &Path) -> Result<Vec<RateSample>> {
     // A message's step and one of its vectors.
     let seq_and = |m: &serde_json::Value, key: &str| Some((m.get("seq")?.as_u64()?, arr3(m, key)?));
     let mut sp = std::collections::HashMap::new();
@@ -54,9 +72,10 @@ pub fn samples(path: &Path) -> Result<Vec<RateSample>> {
 /// Identify, print the table and the vehicle-file section; with a deployment, the inner
 /// loop and each law's gains derived for the identified loop (and written to `out`).
 pub fn run(path: &Path, deployment: Option<&Path>, out: Option<&Path>) -> Result<RateLoopFit> {
-    let s = samples(path)?;
+    let f = recorder::read(path)?;
+    let s = samples_of(&f, path)?;
     let fit = identify(&s).with_context(|| format!("{}: not identified", path.display()))?;
-    print!("{}", render(path, &fit));
+    print!("{}", render(path, &fit, section_name(&f)));
     let Some(d) = deployment else {
         if out.is_some() {
             bail!("--out needs --deployment: the gains are derived for a deployment's loop");
@@ -74,67 +93,16 @@ pub fn run(path: &Path, deployment: Option<&Path>, out: Option<&Path>) -> Result
     Ok(fit)
 }
 
-/// What the identified loop gives a deployment: the inner loop's k3 and each law's gains
-/// slowed to keep the stated margins ([`flight::rules::LoopModel::time_scale_for`]).
-pub struct Derived {
-    pub k3: f64,
-    /// The attitude loop's phase margin on the built-in plant that k3 keeps [deg].
-    pub reference_pm_deg: f64,
-    pub loop_text: String,
-    /// Per law: its gains slowed, or `None` when not even σ = 1/20 keeps the margins.
-    pub laws: Vec<(position_control::LawKind, Option<Slowed>)>,
+pub use flight::identify::{derive, Derived, Slowed};
+
+/// The derivation's report and gains file.
+pub trait DerivedText {
+    fn render(&self) -> String;
+    fn gains_file(&self, recording: &Path) -> String;
 }
 
-/// A law's derived gains: the time scale σ, the gains, the x,y gain and phase margins.
-pub struct Slowed {
-    pub sigma: f64,
-    pub gains: position_control::LawGains,
-    pub xy_gain: f64,
-    pub xy_phase_deg: f64,
-}
-
-/// The derivation for the deployment's scenario `sc` with the identified loop `fit`.
-pub fn derive(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Result<Derived> {
-    let mut sc = sc.clone();
-    let rl = vehicle::Px4RateLoop {
-        roll: fit.axes[0].rate_axis(),
-        pitch: fit.axes[1].rate_axis(),
-        yaw: fit.yaw.as_ref().ok().map(|a| a.rate_axis()),
-    };
-    sc.vehicle.px4_rate_loop = Some(rl);
-    let (k3, reference_pm_deg) =
-        flight::identify::derived_k3(&attitude_control::AttitudeGains::defaults(), rl.tilt())
-            .context(
-                "no attitude gain keeps the reference's phase margin through this rate loop",
-            )?;
-    sc.attitude.k3 = k3;
-    let model = flight::rules::LoopModel::of(&sc);
-    let gains = position_control::gains::GainSet::defaults();
-    let laws = position_control::LawKind::ALL
-        .iter()
-        .map(|&kind| {
-            let found = model.time_scale_for(&gains.get(kind)).map(|(sigma, g)| {
-                let m = model.margins(&g).ok();
-                Slowed {
-                    sigma,
-                    gains: g,
-                    xy_gain: m.map_or(f64::NAN, |m| m.xy.gain()),
-                    xy_phase_deg: m.map_or(f64::NAN, |m| m.xy.phase()),
-                }
-            });
-            (kind, found)
-        })
-        .collect();
-    Ok(Derived {
-        k3,
-        reference_pm_deg,
-        loop_text: model.flight.describe(),
-        laws,
-    })
-}
-
-impl Derived {
-    pub fn render(&self) -> String {
+impl DerivedText for Derived {
+    fn render(&self) -> String {
         let mut o = format!(
             "\nThe inner loop for it: k3 = {:.2}, the attitude loop's phase margin the shipped k3, k4 keep on the built-in plant ({:.1}°).\n\
              Each law's shipped gains slowed (time scale σ: σ² on kp, σ on kd, ...) until the rule book accepts them in {}:\n\n",
@@ -159,7 +127,7 @@ impl Derived {
     }
 
     /// A gains file (one table per law) with the derived gains.
-    pub fn gains_file(&self, recording: &Path) -> String {
+    fn gains_file(&self, recording: &Path) -> String {
         let mut root = toml::Table::new();
         for (kind, f) in &self.laws {
             if let Some(d) = f {
@@ -194,7 +162,7 @@ fn main_gains(g: &position_control::LawGains) -> String {
 }
 
 /// The report: the figures per axis, then the section for the vehicle file.
-pub fn render(path: &Path, f: &RateLoopFit) -> String {
+pub fn render(path: &Path, f: &RateLoopFit, sec: &str) -> String {
     let mut o = format!(
         "PX4's rate loop, identified from {} ({} states over {:.1} s, one every {:.1} ms (median)):\n\n",
         path.display(),
@@ -219,14 +187,14 @@ pub fn render(path: &Path, f: &RateLoopFit) -> String {
         }
     }
     o.push_str("\nFor the vehicle file (the margins' model of a PX4 deployment flies it):\n\n");
-    o.push_str(&section(path, f));
+    o.push_str(&section(path, f, sec));
     o
 }
 
-/// The `[px4_rate_loop]` section of a vehicle file.
-pub fn section(path: &Path, f: &RateLoopFit) -> String {
+/// The `[px4_rate_loop]` (or `[px4_sitl_rate_loop]`) section of a vehicle file.
+pub fn section(path: &Path, f: &RateLoopFit, name: &str) -> String {
     let mut o = format!(
-        "[px4_rate_loop]   # quadstack px4 identify {} ({} states, {:.1} s)\n",
+        "[{name}]   # quadstack px4 identify {} ({} states, {:.1} s)\n",
         file_name(path),
         f.samples,
         f.duration_s

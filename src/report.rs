@@ -77,6 +77,8 @@ struct Matrix<'a> {
     trajectories: Vec<String>,
     laws: Vec<Row<'a>>,
     thesis: ThesisTable,
+    /// The law column's width (`ISM via PX4`).
+    w: usize,
 }
 
 impl<'a> Matrix<'a> {
@@ -110,6 +112,12 @@ impl<'a> Matrix<'a> {
             others,
             conditions,
             trajectories,
+            w: laws
+                .iter()
+                .map(|l| l.name().len())
+                .max()
+                .unwrap_or(0)
+                .max(8),
             laws,
             thesis: thesis_results(),
         }
@@ -133,6 +141,7 @@ impl<'a> Matrix<'a> {
 
 /// MAE and IAE per condition (the thesis's Tables II-V beside ours).
 fn error_tables(m: &Matrix, s: &mut String) {
+    let w = m.w;
     for (metric, unit, pick) in [
         (
             "MAE",
@@ -151,7 +160,7 @@ fn error_tables(m: &Matrix, s: &mut String) {
             let _ = writeln!(s, "\n{metric} [{unit}] of z1 = p − p_d, {c}   (ours | thesis {table}, PX4 SITL + Gazebo)");
             let _ = writeln!(
                 s,
-                "{:<19} {:<8} {:>8} {:>8} {:>8}  | {:>7} {:>7} {:>7}",
+                "{:<19} {:<w$} {:>8} {:>8} {:>8}  | {:>7} {:>7} {:>7}",
                 "trajectory", "law", "x", "y", "z", "x", "y", "z"
             );
             for t in &m.trajectories {
@@ -173,7 +182,7 @@ fn error_tables(m: &Matrix, s: &mut String) {
                     let flag = if r.diverged { "  DIVERGED" } else { "" };
                     let _ = writeln!(
                         s,
-                        "{:<19} {:<8} {:>8.3} {:>8.3} {:>8.3}  | {}{}",
+                        "{:<19} {:<w$} {:>8.3} {:>8.3} {:>8.3}  | {}{}",
                         t,
                         l.name(),
                         pick(&r_m.x),
@@ -190,15 +199,16 @@ fn error_tables(m: &Matrix, s: &mut String) {
 
 /// Settling times per condition.
 fn settling_tables(m: &Matrix, s: &mut String) {
+    let w = m.w;
     for c in &m.conditions {
         let _ = writeln!(s, "\nSettling time ST (5% band) [s], {c}: x / y / z (sum); thesis: PID sum 1 s hover, 8 s circular; PD, SM, BS altitude never");
-        let _ = write!(s, "{:<8}", "law");
+        let _ = write!(s, "{:<w$}", "law");
         for t in &m.trajectories {
             let _ = write!(s, " {:>30}", t);
         }
         let _ = writeln!(s);
         for l in &m.laws {
-            let _ = write!(s, "{:<8}", l.name());
+            let _ = write!(s, "{:<w$}", l.name());
             for t in &m.trajectories {
                 let cell = m.get(*l, t, c).map_or(String::new(), |r| {
                     format!(
@@ -257,6 +267,7 @@ fn mass_step_table(law_runs: &[RunResult], s: &mut String) {
 
 /// Control effort and chattering in the first condition.
 fn effort_table(m: &Matrix, s: &mut String) {
+    let w = m.w;
     if let Some(c) = m.conditions.first() {
         let _ = writeln!(
             s,
@@ -264,7 +275,7 @@ fn effort_table(m: &Matrix, s: &mut String) {
         );
         let _ = writeln!(
             s,
-            "{:<19} {:<8} {:>10} {:>10} {:>10} {:>12} {:>10}",
+            "{:<19} {:<w$} {:>10} {:>10} {:>10} {:>12} {:>10}",
             "trajectory", "law", "T min N", "T max N", "T mean N", "∫|ω_d| rad", "chatter"
         );
         for t in &m.trajectories {
@@ -273,7 +284,7 @@ fn effort_table(m: &Matrix, s: &mut String) {
                     let e = &r.effort;
                     let _ = writeln!(
                         s,
-                        "{:<19} {:<8} {:>10.2} {:>10.2} {:>10.2} {:>12.2} {:>10.4}",
+                        "{:<19} {:<w$} {:>10.2} {:>10.2} {:>10.2} {:>12.2} {:>10.4}",
                         t,
                         l.name(),
                         e.thrust_min_n,

@@ -382,6 +382,86 @@ pub fn derived_k3(
     k3_for_phase_margin(pm, &px4_response(r)).map(|k3| (k3, pm))
 }
 
+/// What the identified loop gives a deployment: the inner loop's k3 and each law's gains
+/// slowed to keep the stated margins ([`crate::rules::LoopModel::time_scale_for`]).
+pub struct Derived {
+    pub k3: f64,
+    /// The attitude loop's phase margin on the built-in plant that k3 keeps [deg].
+    pub reference_pm_deg: f64,
+    pub loop_text: String,
+    /// Per law: its gains slowed, or `None` when not even σ = 1/20 keeps the margins.
+    pub laws: Vec<(position_control::LawKind, Option<Slowed>)>,
+}
+
+/// A law's derived gains: the time scale σ, the gains, the x,y gain and phase margins.
+pub struct Slowed {
+    pub sigma: f64,
+    pub gains: position_control::LawGains,
+    pub xy_gain: f64,
+    pub xy_phase_deg: f64,
+}
+
+/// The derivation for the deployment's scenario `sc` with the identified loop `fit`.
+pub fn derive(sc: &crate::scenario::Scenario, fit: &RateLoopFit) -> Result<Derived, NoInnerLoop> {
+    derive_for(
+        sc,
+        vehicle::Px4RateLoop {
+            roll: fit.axes[0].rate_axis(),
+            pitch: fit.axes[1].rate_axis(),
+            yaw: fit.yaw.as_ref().ok().map(|a| a.rate_axis()),
+        },
+    )
+}
+
+/// The derivation for `sc` flown through PX4's rate loop `rl` (a vehicle file's
+/// `[px4_rate_loop]`): the scenario's rate loop is taken as PX4's.
+pub fn derive_for(
+    sc: &crate::scenario::Scenario,
+    rl: vehicle::Px4RateLoop,
+) -> Result<Derived, NoInnerLoop> {
+    let mut sc = sc.clone();
+    sc.rate_loop = crate::scenario::RateLoop::Px4;
+    sc.vehicle.px4_rate_loop = Some(rl);
+    let (k3, reference_pm_deg) =
+        derived_k3(&attitude_control::AttitudeGains::defaults(), rl.tilt()).ok_or(NoInnerLoop)?;
+    sc.attitude.k3 = k3;
+    let model = crate::rules::LoopModel::of(&sc);
+    let gains = position_control::gains::GainSet::defaults();
+    let laws = position_control::LawKind::ALL
+        .iter()
+        .map(|&kind| {
+            let found = model.time_scale_for(&gains.get(kind)).map(|(sigma, g)| {
+                let m = model.margins(&g).ok();
+                Slowed {
+                    sigma,
+                    gains: g,
+                    xy_gain: m.map_or(f64::NAN, |m| m.xy.gain()),
+                    xy_phase_deg: m.map_or(f64::NAN, |m| m.xy.phase()),
+                }
+            });
+            (kind, found)
+        })
+        .collect();
+    Ok(Derived {
+        k3,
+        reference_pm_deg,
+        loop_text: model.flight.describe(),
+        laws,
+    })
+}
+
+/// No attitude gain keeps the reference's phase margin through the rate loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NoInnerLoop;
+
+impl std::fmt::Display for NoInnerLoop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("no attitude gain keeps the reference's phase margin through this rate loop")
+    }
+}
+
+impl std::error::Error for NoInnerLoop {}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -251,6 +251,15 @@ impl PositionSide {
         self.segment
     }
 
+    /// Fly `segment` from now on, as it is (no transfer): a plant side that brought the vehicle
+    /// to rest at the trajectory's start before its judged part (PX4 through its offboard link)
+    /// starts the trajectory itself there, as the in-process flight does at t = 0.
+    pub fn fly(&mut self, segment: Segment) {
+        self.segment = segment;
+        self.landed = false;
+        self.controller.bump_version();
+    }
+
     /// Apply a change at the position step k (before its update), with the vehicle at `x`;
     /// refused as a whole, changing nothing, when it does not validate.
     pub fn apply(&mut self, k: u64, x: &State, what: &ChangeWhat) -> Result<Applied, Refused> {

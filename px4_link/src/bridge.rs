@@ -547,10 +547,25 @@ impl Bridge {
             .is_none_or(|t| now.saturating_sub(t).as_secs_f64() > self.cfg.estimate_timeout_s)
     }
 
-    /// The thrust normalisation (PX4's MPC_THR_HOVER convention): u = h · T / (m̂ g), so the
-    /// controller's hover thrust maps to the normalised thrust that holds hover; in [0, 1].
+    /// The thrust normalisation (PX4's MPC_THR_HOVER convention): the controller's hover thrust
+    /// m̂ g maps to the normalised thrust h that holds hover, and the rest along PX4's thrust
+    /// curve — linear, u = h · T / (m̂ g), or with the rotors' speed linear in the output
+    /// (`thrust_curve_idle_speed` s, r = s/(1 − s)): T/(m̂ g) = ((r + u)/(r + h))², so
+    /// u = (r + h) √(T/(m̂ g)) − r. A linear map on such rotors gives the law 2h/(r + h) times
+    /// its designed vertical gain at hover (1.73× on the Iris through PX4 SITL).
+    /// In [0, 1].
     pub fn normalise(&self, thrust_n: f64) -> f64 {
-        (self.hover * thrust_n / self.hover_thrust_n).clamp(0.0, 1.0)
+        let x = (thrust_n / self.hover_thrust_n).max(0.0);
+        let u = match self.idle_ratio() {
+            None => self.hover * x,
+            Some(r) => (r + self.hover) * x.sqrt() - r,
+        };
+        u.clamp(0.0, 1.0)
+    }
+
+    /// r = s/(1 − s) of the thrust curve, if it is not linear.
+    pub(crate) fn idle_ratio(&self) -> Option<f64> {
+        self.cfg.thrust_curve_idle_speed.map(|s| s / (1.0 - s))
     }
 
     fn header_ids(&self) -> (u8, u8) {
@@ -756,6 +771,21 @@ impl Bridge {
     }
 }
 
+/// The plant step of an estimate at flight time `t_ns` (steps of `dt_ns`, one per estimate
+/// at the estimate rate): the nearest step, or the step after the last one if that is at most
+/// ¾ of a step ahead of the estimate's time — so estimates arriving with jitter around a
+/// step's edge each get a step of their own and the step count keeps to the clock; `None`
+/// for a second estimate within one step.
+pub fn step_of(t_ns: u64, dt_ns: u64, last: Option<u64>) -> Option<u64> {
+    let nearest = (t_ns + dt_ns / 2) / dt_ns;
+    match last {
+        None => Some(nearest),
+        Some(l) if nearest > l => Some(nearest),
+        Some(l) if (l + 1) * dt_ns <= t_ns + 3 * dt_ns / 4 => Some(l + 1),
+        Some(_) => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -773,6 +803,7 @@ mod tests {
             estimate: EstimateSource::Odometry,
             hover_thrust: 0.4,
             estimate_hover_thrust: false,
+            thrust_curve_idle_speed: None,
             link_timeout_s: 0.5,
             estimate_timeout_s: 0.1,
             auto_offboard: true,

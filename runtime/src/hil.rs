@@ -185,6 +185,7 @@ impl Hil {
             estimate: EstimateSource::LocalPosition,
             hover_thrust: 0.5,
             estimate_hover_thrust: false,
+            thrust_curve_idle_speed: None,
             link_timeout_s: 0.5,
             estimate_timeout_s: 0.2,
             auto_offboard: true,

@@ -43,6 +43,13 @@ pub(crate) struct MavlinkFile {
     /// (default false).
     #[serde(default)]
     estimate_hover_thrust: Option<bool>,
+    /// PX4's thrust curve. Absent (default): PX4's normalised thrust is proportional to thrust
+    /// (PX4 linearises it with THR_MDL_FAC; SIH's is linear). A number s in [0, 0.9]: each
+    /// rotor's speed is linear in the output from s of its maximum at output 0 and thrust goes
+    /// as speed², so thrust ∝ (r + u)² with r = s/(1 − s) (THR_MDL_FAC = 0 on such rotors:
+    /// PX4 SITL on quadstack's plant, Gazebo's Iris).
+    #[serde(default)]
+    thrust_curve_idle_speed: Option<f64>,
     /// No frame from PX4 for this long and the link is lost [s], 0.05-0.5 (default 0.5).
     #[serde(default)]
     link_timeout_s: Option<f64>,
@@ -246,6 +253,9 @@ pub struct Mavlink {
     pub hover_thrust: f64,
     /// Estimate it in flight from HIGHRES_IMU, starting from `hover_thrust`.
     pub estimate_hover_thrust: bool,
+    /// PX4's thrust curve: `None` linear; `Some(s)`: the rotors' speed at output 0 as a share
+    /// of their maximum, thrust ∝ (r + u)², r = s/(1 − s).
+    pub thrust_curve_idle_speed: Option<f64>,
     /// No frame from PX4 for this long: the link is lost [s].
     pub link_timeout_s: f64,
     /// An estimate older than this is stale: not passed on [s].
@@ -312,6 +322,14 @@ pub(crate) fn mavlink_of(
             format!("must be in [0.05, 0.95] (PX4's MPC_THR_HOVER), got {hover_thrust}"),
         ));
     }
+    if let Some(s) = m.thrust_curve_idle_speed {
+        if !(s.is_finite() && (0.0..=0.9).contains(&s)) {
+            return Err(field(
+                "mavlink.thrust_curve_idle_speed",
+                format!("must be in [0, 0.9] (the rotors' speed at output 0 over their maximum), got {s}"),
+            ));
+        }
+    }
     let secs = |f: &str, v: Option<f64>, d: f64, lo: f64, hi: f64| -> Result<f64, ConfigError> {
         let v = v.unwrap_or(d);
         if v.is_finite() && v >= lo && v <= hi {
@@ -348,6 +366,7 @@ pub(crate) fn mavlink_of(
         estimate: m.estimate.unwrap_or_default(),
         hover_thrust,
         estimate_hover_thrust: m.estimate_hover_thrust.unwrap_or(false),
+        thrust_curve_idle_speed: m.thrust_curve_idle_speed,
         link_timeout_s,
         estimate_timeout_s,
         auto_offboard: m.offboard.unwrap_or(false),

@@ -34,6 +34,11 @@ pub struct Vehicle {
     /// identify`): what the margins' model of a PX4 deployment flies. Absent: not identified.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub px4_rate_loop: Option<Px4RateLoop>,
+    /// PX4 SITL's rate loop (airframe 10016, none_iris) flying this vehicle as the built-in
+    /// plant over HIL (`px4_sim --law`, `compare --px4`'s third row), identified the same way.
+    /// Not the real vehicle's: a deployment on a real link uses `px4_rate_loop` only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub px4_sitl_rate_loop: Option<Px4RateLoop>,
 }
 
 /// PX4's rate loop per axis: ω follows ω_d after a dead time and a first-order lag.
@@ -67,20 +72,15 @@ impl Px4RateLoop {
         }
     }
 
-    fn validate(&self) -> Result<(), FieldError> {
+    fn validate(&self, section: &str) -> Result<(), FieldError> {
         let axes = [
             ("roll", Some(self.roll)),
             ("pitch", Some(self.pitch)),
             ("yaw", self.yaw),
         ];
         for (name, a) in axes.into_iter().filter_map(|(n, a)| a.map(|a| (n, a))) {
-            crate::validate::in_range(
-                &format!("px4_rate_loop.{name}.delay_s"),
-                a.delay_s,
-                0.0,
-                0.5,
-            )?;
-            positive_up_to(&format!("px4_rate_loop.{name}.tau_s"), a.tau_s, 2.0)?;
+            crate::validate::in_range(&format!("{section}.{name}.delay_s"), a.delay_s, 0.0, 0.5)?;
+            positive_up_to(&format!("{section}.{name}.tau_s"), a.tau_s, 2.0)?;
         }
         Ok(())
     }
@@ -121,7 +121,10 @@ impl Vehicle {
             1.0,
         )?;
         if let Some(r) = &self.px4_rate_loop {
-            r.validate()?;
+            r.validate("px4_rate_loop")?;
+        }
+        if let Some(r) = &self.px4_sitl_rate_loop {
+            r.validate("px4_sitl_rate_loop")?;
         }
         if self.max_thrust_n() <= self.mass_kg * G {
             return Err(FieldError::new(

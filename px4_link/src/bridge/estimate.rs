@@ -111,7 +111,8 @@ impl Bridge {
     }
 
     /// HIGHRES_IMU's specific force along body z: f_z = −T/m, and with PX4's linear thrust model
-    /// T = (u/h) m g, the hover thrust h = u g / (−f_z); low-passed with τ = 2 s while flying
+    /// T = (u/h) m g, the hover thrust h = u g / (−f_z) (on the rotor-speed curve,
+    /// h = (r + u) √(g/(−f_z)) − r, [`Bridge::normalise`]); low-passed with τ = 2 s while flying
     /// with the thrust well inside (0, 1) and the vehicle carried by it (f_z < −0.3 g).
     pub(super) fn on_imu(&mut self, now: Duration, f_z: f64) {
         let last = self.last_imu.replace(now);
@@ -133,7 +134,14 @@ impl Bridge {
         let (mu, mf) = self.hover_means.get_or_insert((u, -f_z));
         *mu += a * (u - *mu);
         *mf += a * (-f_z - *mf);
-        self.hover = (*mu * vehicle::G / *mf).clamp(0.05, 0.95);
+        let (mu, mf) = (*mu, *mf);
+        // The thrust that u gives over the one that holds hover is −f_z/g: linear, u/h;
+        // on the rotor-speed curve ((r + u)/(r + h))² ([`Bridge::normalise`]).
+        self.hover = match self.idle_ratio() {
+            None => mu * vehicle::G / mf,
+            Some(r) => (r + mu) * (vehicle::G / mf).sqrt() - r,
+        }
+        .clamp(0.05, 0.95);
     }
 }
 

@@ -30,7 +30,7 @@ use shared_types::{
 };
 use vehicle::State;
 
-use px4_link::bridge::{Bridge, Event, Phase, Request};
+use px4_link::bridge::{step_of, Bridge, Event, Phase, Request};
 use px4_link::frame;
 use px4_link::receiver::{link_status, signing, spawn_receiver, Doorbell, Incoming, Shared};
 use px4_link::transport::{self, Tx};
@@ -659,21 +659,6 @@ impl<'d> Node<'d> {
     }
 }
 
-/// The plant step of an estimate at flight time `t_ns` (steps of `dt_ns`, one per estimate
-/// at the estimate rate): the nearest step, or the step after the last one if that is at most
-/// ¾ of a step ahead of the estimate's time — so estimates arriving with jitter around a
-/// step's edge each get a step of their own and the step count keeps to the clock; `None`
-/// for a second estimate within one step.
-pub fn step_of(t_ns: u64, dt_ns: u64, last: Option<u64>) -> Option<u64> {
-    let nearest = (t_ns + dt_ns / 2) / dt_ns;
-    match last {
-        None => Some(nearest),
-        Some(l) if nearest > l => Some(nearest),
-        Some(l) if (l + 1) * dt_ns <= t_ns + 3 * dt_ns / 4 => Some(l + 1),
-        Some(_) => None,
-    }
-}
-
 /// When the flight started and ended, and whether it has just started (the loop then drops
 /// the references position_control published before it).
 #[derive(Default)]
@@ -706,7 +691,8 @@ fn vehicle_answer(request_id: u64, accepted: bool, reason: &str) -> ChangeResult
 
 #[cfg(test)]
 mod tests {
-    use super::{step_of, ClockMap};
+    use super::ClockMap;
+    use px4_link::bridge::step_of;
     use std::time::{Duration, Instant};
 
     #[test]

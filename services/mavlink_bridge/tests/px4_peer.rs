@@ -21,18 +21,8 @@ fn quadstack() -> PathBuf {
     exe.parent().unwrap().parent().unwrap().join("quadstack")
 }
 
-/// The venv's interpreter; without it, `test` did not run: said on the process's stderr
-/// itself (libtest captures `eprintln!`, not a write to the handle), and `.ci/run` fails on it.
 fn python(test: &str) -> Option<PathBuf> {
-    let p = std::env::var_os("QUADSTACK_PYTHON").map(PathBuf::from);
-    if p.is_none() {
-        use std::io::Write;
-        let _ = writeln!(
-            std::io::stderr().lock(),
-            "NOT RUN: {test}: QUADSTACK_PYTHON is not set, the pymavlink stand-in did not run (.ci/run sets it)"
-        );
-    }
-    p
+    common::python(test, "the pymavlink stand-in")
 }
 
 fn standin() -> &'static str {
@@ -48,22 +38,7 @@ struct Guard {
 
 impl Drop for Guard {
     fn drop(&mut self) {
-        for c in self.children.iter_mut() {
-            unsafe {
-                libc::kill(c.id() as i32, libc::SIGTERM);
-            }
-        }
-        let deadline = Instant::now() + Duration::from_secs(5);
-        for c in self.children.iter_mut() {
-            while Instant::now() < deadline {
-                if let Ok(Some(_)) = c.try_wait() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
+        common::stop_and_reap(&mut self.children);
         let _ = ipc::Bus::kill_and_purge(&self.instance);
         let _ = std::fs::remove_dir_all(&self.dir);
     }

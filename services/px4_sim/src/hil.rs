@@ -250,6 +250,14 @@ impl Actuators {
     }
 }
 
+/// The motor output (PX4's normalised thrust, its mixer linear in it: THR_MDL_FAC 0) that
+/// holds `v` in hover on this plant: each rotor's hover speed sqrt(m g / (4 c_T)) on the
+/// output map [`Actuators::rotor_commands`] (ω = ω_idle + u (ω_max − ω_idle)). The Iris: 0.70.
+pub fn hover_output(v: &vehicle::Vehicle, omega_idle: f64) -> f64 {
+    let omega_hover = (v.mass_kg * vehicle::G / (4.0 * v.thrust_coefficient)).sqrt();
+    ((omega_hover - omega_idle) / (v.rotor_speed_max_rad_s - omega_idle)).clamp(0.0, 1.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

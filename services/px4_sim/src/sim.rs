@@ -45,8 +45,24 @@ use px4_link::transport;
 
 /// The simulator's MAVLink ids on the HIL link (Gazebo's mavlink_interface uses system 1,
 /// component 51 for its own messages; PX4 does not check them).
+mod chain;
 mod server;
+pub use chain::{chain_scenario, ChainGains, LawChain, CHAIN_ATTITUDE_HZ};
 pub use server::simulate;
+
+/// quadstack's laws fly PX4 over the offboard link (body rates and thrust from PX4's estimate,
+/// [`LawChain`]) instead of PX4's position controller flying position setpoints.
+#[derive(Debug, Clone)]
+pub struct OffboardLaws {
+    /// The chain's scenario: its law and gains, inner-loop gains and loop rates (the flight's
+    /// trajectory, duration and plant are the simulated scenario's).
+    pub chain: Box<Scenario>,
+    /// Record the chain's `/state` and `/rate_thrust_sp` here (MCAP; `quadstack px4 identify`).
+    pub record: Option<PathBuf>,
+    /// An identification manoeuvre on the roll and pitch rate setpoints of this amplitude
+    /// [rad/s] ([`LawChain`]).
+    pub excite_rad_s: Option<f64>,
+}
 
 const SIM_SYSTEM: u8 = 1;
 const SIM_COMPONENT: u8 = 51;
@@ -314,6 +330,13 @@ struct Offboard {
     raw: MAVLinkV2MessageRaw,
     /// Our system and component id on the link (the config's).
     ids: (u8, u8),
+    /// quadstack's laws flying PX4 (body rates and thrust); `None`: PX4's own position
+    /// controller flies position setpoints.
+    laws: Option<LawChain>,
+    /// Lockstep with the laws: steps the plant waited for PX4's due estimate, and waits given
+    /// up (server::PACE_WAIT).
+    pace_waits: u64,
+    pace_gave_up: u64,
     seq: u8,
     events: Vec<Event>,
     /// truth − PX4's local position, averaged on the ground before the flight (PX4's local
@@ -326,22 +349,47 @@ struct Offboard {
 }
 
 impl Offboard {
-    fn open(cfg: &runtime::deployment::Mavlink, hover_n: f64, duration_s: f64) -> Result<Self> {
+    fn open(
+        cfg: &runtime::deployment::Mavlink,
+        hover_n: f64,
+        duration_s: f64,
+        laws: Option<&OffboardLaws>,
+    ) -> Result<Self> {
         let (rx, tx) = transport::open(&cfg.connection)?;
         let stop = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Shared::default());
         let bell = Arc::new(Doorbell::new()?);
         let (incoming, thread) = spawn_receiver(rx, None, stop.clone(), shared.clone(), bell)?;
         let mut bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(duration_s));
-        bridge.stream = Stream::Position;
-        tracing::info!(
-            "offboard link {:?}: PX4's own controllers fly the trajectory from position setpoints at {} Hz",
-            cfg.connection,
-            cfg.setpoint_hz
-        );
+        let laws = match laws {
+            Some(l) => {
+                bridge = bridge.with_inner_loop_hz(l.chain.rates.attitude_hz as f64);
+                tracing::info!(
+                    "offboard link {:?}: quadstack's laws fly PX4 with body rates and thrust",
+                    cfg.connection
+                );
+                Some(LawChain::new(
+                    &l.chain,
+                    l.record.as_deref(),
+                    l.excite_rad_s,
+                )?)
+            }
+            None => {
+                bridge.stream = Stream::Position;
+                tracing::info!(
+                    "offboard link {:?}: PX4's own controllers fly the trajectory from position setpoints at {} Hz",
+                    cfg.connection,
+                    cfg.setpoint_hz
+                );
+                None
+            }
+        };
         Ok(Self {
             bridge,
             ids: (cfg.system_id, cfg.component_id),
+            laws,
+            pace_waits: 0,
+            pace_gave_up: 0,
             tx,
             incoming,
             shared,
@@ -425,6 +473,36 @@ fn on_offboard_event(
                     Some(off) => off + (d - off) * 0.1,
                     None => d,
                 });
+            } else {
+                // The laws fly PX4's estimate in the plant's frame (home), where the
+                // reference is: PX4's local position plus its origin's offset. They fly on
+                // after the judged part until PX4 takes over for the landing (a silent chain
+                // before that is a hand-over).
+                let mut x = state;
+                x.p += o.offset.unwrap_or(Vector3::zeros());
+                if let Some(sp) = o.laws.as_mut().and_then(|c| c.on_estimate(now, &x)) {
+                    o.rates_sp = Vector3::from(sp.rates_frd_rad_s);
+                    let mut ev = Vec::new();
+                    if let Some(m) = o.bridge.on_setpoint(now, &sp, &mut ev) {
+                        o.send(&m);
+                    }
+                    for e in ev {
+                        match e {
+                            // The chain could not fly PX4 (the bridge's rules): the judged
+                            // flight ends here, as on the MAVLink bridge.
+                            Event::HandedOver(why) => {
+                                tracing::warn!("{why}");
+                                if let Some(f) = flight.as_mut().filter(|f| f.ended_at_s.is_none())
+                                {
+                                    f.ended_at_s = Some(now.as_secs_f64());
+                                    f.early = Some(why);
+                                }
+                            }
+                            Event::Send(m) => o.send(&m),
+                            other => tracing::debug!("{other:?}"),
+                        }
+                    }
+                }
             }
         }
         Event::FlightStarted => {
@@ -433,11 +511,15 @@ fn on_offboard_event(
                 now.as_secs_f64(),
                 o.offset.map(|v| [v.x, v.y, v.z])
             );
-            // PX4's attitude target for the effort and chattering figures.
-            o.bridge.request(Request::Interval {
-                id: 83,
-                hz: sc.rates.attitude_hz.min(250) as f64,
-            });
+            if let Some(c) = o.laws.as_mut() {
+                c.start(now);
+            } else {
+                // PX4's attitude target for the effort and chattering figures.
+                o.bridge.request(Request::Interval {
+                    id: 83,
+                    hz: sc.rates.attitude_hz.min(250) as f64,
+                });
+            }
             *flight = Some(Flight {
                 armed_at_s: now.as_secs_f64(),
                 settled_since: None,
@@ -573,6 +655,7 @@ pub fn run(d: &runtime::deployment::Deployment, args: &runtime::Args) -> Result<
             health,
         }),
         Some(&workdir),
+        None,
     )?;
     write_result(args.result.as_deref(), out.outcome.as_ref())
 }

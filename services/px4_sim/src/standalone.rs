@@ -55,6 +55,24 @@ struct Standalone {
     /// Write the flight outcome (compare's format) here.
     #[arg(long)]
     result: Option<PathBuf>,
+    /// quadstack's law flies PX4 over the offboard link (body rates and thrust from PX4's
+    /// estimate) instead of PX4's position controller: PD, PID, BS, ... (needs --offboard).
+    #[arg(long, requires = "offboard")]
+    law: Option<String>,
+    /// The law's gains from this gains file (a table per law) instead of those derived for
+    /// the vehicle's identified rate loop.
+    #[arg(long, requires = "law")]
+    gains: Option<PathBuf>,
+    /// The inner loop's k3 instead of the one derived for the vehicle's identified rate loop.
+    #[arg(long, requires = "law")]
+    k3: Option<f64>,
+    /// Record the chain's /state and /rate_thrust_sp (MCAP) for `quadstack px4 identify`.
+    #[arg(long, requires = "law")]
+    record: Option<PathBuf>,
+    /// An identification manoeuvre: a random binary sequence of this amplitude on the roll
+    /// and pitch rate setpoints, each value held 10-80 ms [rad/s] (with --record).
+    #[arg(long, requires = "record")]
+    excite: Option<f64>,
 }
 
 /// The simulator on its own, from the command line's arguments (logging and signals set up).
@@ -110,6 +128,45 @@ fn fly(a: &Standalone) -> Result<()> {
         let addr = MavlinkAddress::parse(o).map_err(|e| anyhow::anyhow!("--offboard: {e}"))?;
         hil.offboard = Some(Hil::offboard_link(addr, 50.0, AtEnd::Land));
     }
+    let laws = match &a.law {
+        Some(name) => {
+            let law = position_control::LawKind::parse(name).context("--law")?;
+            let gains = match &a.gains {
+                Some(p) => Some(flight::config::load_gains_file(p)?.get(law)),
+                None => None,
+            };
+            if let Some(k3) = a.k3 {
+                if !(k3.is_finite() && k3 > 0.0) {
+                    anyhow::bail!("--k3 {k3}: must be a positive number");
+                }
+            }
+            let chain =
+                crate::sim::chain_scenario(&sc, law, &crate::sim::ChainGains { gains, k3: a.k3 })?;
+            if let Some(cfg) = hil.offboard.as_mut() {
+                // PX4's estimate at the chain's rate (ODOMETRY: pose, velocity and rates in
+                // one message), the setpoints at it, thrust normalised through the hover
+                // thrust estimated in flight (the mavlink bridge's deployments).
+                cfg.estimate = runtime::deployment::EstimateSource::Odometry;
+                cfg.estimate_hz = crate::sim::CHAIN_ATTITUDE_HZ as f64;
+                cfg.setpoint_hz = crate::sim::CHAIN_ATTITUDE_HZ as f64;
+                cfg.estimate_hover_thrust = true;
+                // The thrust that holds hover on this plant through PX4's mixer, from the
+                // vehicle and the motor map (PX4's MPC_THR_HOVER for it), refined in flight.
+                cfg.hover_thrust = crate::hil::hover_output(&sc.vehicle, hil.rotor_idle_rad_s);
+            }
+            if let Some(e) = a.excite {
+                if !(e.is_finite() && e > 0.0 && e <= 2.0) {
+                    anyhow::bail!("--excite {e}: must be in (0, 2] rad/s");
+                }
+            }
+            Some(crate::sim::OffboardLaws {
+                chain: Box::new(chain),
+                record: a.record.clone(),
+                excite_rad_s: a.excite,
+            })
+        }
+        None => None,
+    };
     if let Some(p) = &a.px4 {
         if !p.is_file() {
             anyhow::bail!("--px4 {}: no such file", p.display());
@@ -119,7 +176,14 @@ fn fly(a: &Standalone) -> Result<()> {
             airframe: a.airframe,
         });
     }
-    let out = crate::sim::simulate(&sc, &hil, !a.realtime, None, a.px4_workdir.as_deref())?;
+    let out = crate::sim::simulate(
+        &sc,
+        &hil,
+        !a.realtime,
+        None,
+        a.px4_workdir.as_deref(),
+        laws.as_ref(),
+    )?;
     if a.result.is_some() && out.outcome.is_none() {
         anyhow::bail!("no flight was flown (PX4 never armed in offboard): no result to write");
     }

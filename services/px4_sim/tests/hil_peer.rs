@@ -17,31 +17,12 @@ mod common;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// The venv's interpreter; without it, `test` did not run: said on the process's stderr
-/// itself (libtest captures `eprintln!`, not a write to the handle), so it shows in every run.
 fn python(test: &str) -> Option<PathBuf> {
-    let p = std::env::var_os("QUADSTACK_PYTHON").map(PathBuf::from);
-    if p.is_none() {
-        use std::io::Write;
-        let _ = writeln!(
-            std::io::stderr().lock(),
-            "NOT RUN: {test}: QUADSTACK_PYTHON is not set, the pymavlink HIL client did not run (.ci/run sets it)"
-        );
-    }
-    p
+    common::python(test, "the pymavlink HIL client")
 }
 
 fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
-}
-
-/// A free TCP port on the loopback (bound and released; the server binds it next).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// The simulator, killed and reaped on drop.
@@ -53,7 +34,7 @@ struct Server {
 
 impl Server {
     fn start(name: &str, extra: &[&str]) -> Self {
-        let port = free_port();
+        let port = common::free_tcp_port();
         let dir = std::env::temp_dir().join(format!("qs-hil-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let log = dir.join("px4_sim.log");
@@ -124,18 +105,7 @@ impl Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        unsafe {
-            libc::kill(self.child.id() as i32, libc::SIGTERM);
-        }
-        let end = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < end {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        common::stop_and_reap(std::slice::from_mut(&mut self.child));
     }
 }
 

@@ -115,6 +115,7 @@ fn cfg() -> Result<Mavlink> {
         estimate: EstimateSource::Odometry,
         hover_thrust: 0.5,
         estimate_hover_thrust: false,
+        thrust_curve_idle_speed: None,
         link_timeout_s: 0.5,
         estimate_timeout_s: 0.1,
         auto_offboard: false,

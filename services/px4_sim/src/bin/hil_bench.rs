@@ -91,7 +91,7 @@ fn run(sc: &Scenario, hil: &Hil, lockstep: bool, ideal: bool) -> Result<SimOutco
         std::thread::spawn(move || ideal_client(addr))
     });
     let workdir = std::env::temp_dir().join(format!("quadstack-hil-bench-{}", std::process::id()));
-    let out = simulate(sc, hil, lockstep, None, Some(&workdir))?;
+    let out = simulate(sc, hil, lockstep, None, Some(&workdir), None)?;
     if let Some(c) = client {
         let _ = c.join();
     }

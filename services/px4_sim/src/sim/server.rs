@@ -24,11 +24,17 @@ use px4_link::receiver::link_status;
 use runtime::hil::Hil;
 
 use super::{
-    heartbeat, on_offboard_event, Client, ClientEvent, Flight, Offboard, Ports, Px4Process,
-    SimCounters, SimOutcome, CLIMB_MAX_S, LANDING_S,
+    heartbeat, on_offboard_event, Client, ClientEvent, Flight, Offboard, OffboardLaws, Ports,
+    Px4Process, SimCounters, SimOutcome, CLIMB_MAX_S, LANDING_S,
 };
 use crate::hil::{Actuators, Sensors, Truth};
 use flight::judge::FlightOutcome;
+
+/// Lockstep with quadstack's laws flying PX4: how long (wall clock) the plant waits for PX4's
+/// estimate that is due before it steps on without it. PX4 SITL's threads need the CPU
+/// for it; 0.2 s is far beyond their scheduling on a loaded 2-core machine (the lockstep
+/// period's p99 is 0.6 ms there), short enough that a PX4 that stopped streaming is found.
+const PACE_WAIT: Duration = Duration::from_millis(200);
 
 /// Run the simulator for `sc` until its flight is over (or a signal, or, without an
 /// offboard link, `duration_s` of simulated time after PX4's first actuator message).
@@ -38,8 +44,9 @@ pub fn simulate(
     lockstep: bool,
     ports: Option<Ports>,
     px4_workdir: Option<&Path>,
+    laws: Option<&OffboardLaws>,
 ) -> Result<SimOutcome> {
-    let mut server = Server::open(sc, hil, lockstep, ports, px4_workdir)?;
+    let mut server = Server::open(sc, hil, lockstep, ports, px4_workdir, laws)?;
     server.serve()?;
     Ok(server.finish())
 }
@@ -123,6 +130,7 @@ impl<'a> Server<'a> {
         lockstep: bool,
         ports: Option<Ports>,
         px4_workdir: Option<&Path>,
+        laws: Option<&OffboardLaws>,
     ) -> Result<Self> {
         let listener = TcpListener::bind(hil.listen).with_context(|| {
             format!(
@@ -165,6 +173,7 @@ impl<'a> Server<'a> {
                 cfg,
                 hover_n,
                 sc.duration_s + CLIMB_MAX_S + LANDING_S,
+                laws,
             )?),
             None => None,
         };
@@ -614,38 +623,71 @@ impl<'a> Server<'a> {
             }
             return Flow::Go;
         };
-        while let Ok(m) = o.incoming.try_recv() {
-            if let MavMessage::ATTITUDE_TARGET(a) = &m.msg {
-                o.rates_sp = Vector3::new(
-                    a.body_roll_rate as f64,
-                    a.body_pitch_rate as f64,
-                    a.body_yaw_rate as f64,
+        let truth = self.side.truth();
+        // In lockstep PX4's clock follows the plant, and PX4's estimate stream comes from a
+        // thread of its own: on a loaded machine the plant could run ahead of it, and the
+        // laws, answering each estimate, would fall silent in simulated time. So while they
+        // fly, the plant waits (wall clock, up to PACE_WAIT) for the estimate that is due.
+        let pace_from = Instant::now();
+        let mut waited = false;
+        let mut pending = None;
+        loop {
+            while let Some(m) = pending.take().or_else(|| o.incoming.try_recv().ok()) {
+                if let MavMessage::ATTITUDE_TARGET(a) = &m.msg {
+                    o.rates_sp = Vector3::new(
+                        a.body_roll_rate as f64,
+                        a.body_pitch_rate as f64,
+                        a.body_yaw_rate as f64,
+                    );
+                }
+                o.bridge.on_message(
+                    now,
+                    m.system_id,
+                    m.component_id,
+                    m.version,
+                    &m.msg,
+                    &mut o.events,
                 );
             }
-            o.bridge.on_message(
-                now,
-                m.system_id,
-                m.component_id,
-                m.version,
-                &m.msg,
-                &mut o.events,
-            );
+            if o.bridge.phase != Phase::Flying && o.bridge.phase != Phase::Ended {
+                o.bridge.hold = truth.p - o.offset.unwrap_or(Vector3::zeros());
+                o.bridge.hold.z = o.bridge.hold.z.min(0.0);
+            }
+            o.bridge.tick(now, &mut o.events);
+            let mut events = std::mem::take(&mut o.events);
+            for e in events.drain(..) {
+                on_offboard_event(e, o, &mut self.flight, sc, self.k, now, &truth);
+            }
+            o.events = events;
+            let behind = self.lockstep
+                && o.bridge.phase == Phase::Flying
+                && o.laws.as_ref().is_some_and(|c| c.estimate_overdue(now));
+            if !behind {
+                break;
+            }
+            if pace_from.elapsed() >= PACE_WAIT {
+                o.pace_gave_up += 1;
+                break;
+            }
+            if !waited {
+                waited = true;
+                o.pace_waits += 1;
+            }
+            match o.incoming.recv_timeout(Duration::from_millis(2)) {
+                Ok(m) => pending = Some(m),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+            }
         }
-        let truth = self.side.truth();
-        if o.bridge.phase != Phase::Flying && o.bridge.phase != Phase::Ended {
-            o.bridge.hold = truth.p - o.offset.unwrap_or(Vector3::zeros());
-            o.bridge.hold.z = o.bridge.hold.z.min(0.0);
-        }
-        o.bridge.tick(now, &mut o.events);
-        let mut events = std::mem::take(&mut o.events);
-        for e in events.drain(..) {
-            on_offboard_event(e, o, &mut self.flight, sc, self.k, now, &truth);
-        }
-        o.events = events;
         if let Some(f) = self.flight.as_mut().filter(|f| f.ended_at_s.is_none()) {
             let t_now = now.as_secs_f64();
             if f.judge.is_none() {
                 f.start_when_settled(sc, &truth, t_now, self.k);
+                if f.judge.is_some() {
+                    if let Some(c) = o.laws.as_mut() {
+                        c.judged_from(now);
+                    }
+                }
             }
             let r = if f.judge.is_some() {
                 let t = (self.k - f.k0) as f64 * self.t_dt;
@@ -668,7 +710,7 @@ impl<'a> Server<'a> {
             } else {
                 (Vector3::zeros(), Vector3::zeros())
             };
-            if f.ended_at_s.is_none() {
+            if f.ended_at_s.is_none() && o.laws.is_none() {
                 if let Some(m) = o.bridge.on_position(now, &(r.p - off), &v, &a) {
                     o.send(&m);
                 }
@@ -701,6 +743,18 @@ impl<'a> Server<'a> {
 
     /// The end: the last health, the run's figures logged, PX4's flight judged.
     fn finish(mut self) -> SimOutcome {
+        if let Some(o) = self.offboard.as_mut() {
+            if let Some(c) = o.laws.as_mut() {
+                c.finish();
+                tracing::info!(
+                    "the laws answered {} of PX4's estimates; the plant waited for a due estimate {} times, {} of them given up after {} ms",
+                    c.steps,
+                    o.pace_waits,
+                    o.pace_gave_up,
+                    PACE_WAIT.as_millis()
+                );
+            }
+        }
         if let Some(p) = self.ports.as_mut() {
             let _ = p.health.publish_final();
         }

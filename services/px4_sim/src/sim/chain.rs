@@ -1,0 +1,328 @@
+//! quadstack's laws through PX4 on the built-in plant: the chain's position law and inner
+//! loop ([`flight::sim::PositionSide`], [`flight::sim::AttitudeSide`]: the code the
+//! `position_control` and `attitude_control` processes run) fly PX4's estimate from its
+//! offboard link, and their body-rate and thrust setpoints go back over it, as from a
+//! companion computer — PX4's rate loop and mixer fly the plant. In lockstep the plant waits
+//! for PX4 and PX4 for the plant; the chain answers each estimate as it arrives, as the
+//! MAVLink bridge does.
+//!
+//! One estimate is one step of the chain's clock at its attitude rate, by PX4's time of it
+//! ([`px4_link::bridge::step_of`], the bridge's rule), so the laws integrate over the periods
+//! their gains were derived for.
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use flight::judge::Segment;
+use flight::scenario::Scenario;
+use flight::schedule::Due;
+use flight::sim::{initial_setpoint, AttitudeSide, PositionSide, Schedule};
+use ipc::convert::state_to_msg;
+use px4_link::bridge::step_of;
+use shared_types::{RateThrustSetpoint, Topic};
+
+/// The metadata record naming a recording of PX4 SITL flying the built-in plant (the same name
+/// `quadstack px4 identify` looks for).
+pub const SITL_ON_PLANT: &str = "px4_sitl_on_plant";
+use vehicle::{State, ThrustVectorSp};
+
+/// The laws' side of the offboard link.
+pub struct LawChain {
+    position: PositionSide,
+    attitude: AttitudeSide,
+    sp: ThrustVectorSp,
+    pos_due: Due,
+    /// The chain's step [ns] (its attitude period).
+    dt_ns: u64,
+    last_k: Option<u64>,
+    /// PX4's time when the flight started (armed in offboard).
+    t0: Option<Duration>,
+    /// The take-off is set on the first estimate of the flight (where the vehicle is), whose
+    /// height is kept: airborne is [`px4_link::bridge::AIRBORNE_M`] above it.
+    took_off: Option<f64>,
+    trajectory: position_control::Trajectory,
+    /// The flight as the chain saw it (`/state`, `/rate_thrust_sp`, their step as `seq`):
+    /// what `quadstack px4 identify` fits PX4's rate loop on.
+    record: Option<recorder::Log<std::io::BufWriter<std::fs::File>>>,
+    excite: Option<Excitation>,
+    pub steps: u64,
+}
+
+/// An identification manoeuvre: a random binary sequence added to the roll and pitch rate
+/// setpoints, each held 1-8 chain steps (10-80 ms at 100 Hz), so the loop is excited over
+/// 1-50 Hz. A law's own flight rings at one frequency, where a dead time and a lag cannot be
+/// told apart (only their phase there is seen): fitted on it, the split wandered between
+/// flights (29 + 67 ms, then 72 + 17 ms for the same loop) while the sum stayed.
+struct Excitation {
+    amplitude: f64,
+    state: u64,
+    held: [f64; 2],
+    left: u32,
+}
+
+impl Excitation {
+    fn new(amplitude: f64) -> Self {
+        Self {
+            amplitude,
+            state: 0x9e37_79b9_7f4a_7c15,
+            held: [0.0; 2],
+            left: 0,
+        }
+    }
+
+    fn next_u64(&mut self) -> u64 {
+        // xorshift64*: deterministic, the same manoeuvre every flight.
+        self.state ^= self.state >> 12;
+        self.state ^= self.state << 25;
+        self.state ^= self.state >> 27;
+        self.state.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    fn step(&mut self) -> [f64; 2] {
+        if self.left == 0 {
+            let r = self.next_u64();
+            let sign = |bit: u64| if r >> bit & 1 == 1 { 1.0 } else { -1.0 };
+            self.held = [self.amplitude * sign(40), self.amplitude * sign(41)];
+            self.left = 1 + (r % 8) as u32;
+        }
+        self.left -= 1;
+        self.held
+    }
+}
+
+impl LawChain {
+    /// The chain of `sc` (its law and gains, inner-loop gains, loop rates: the plant rate of
+    /// `sc.rates` is ignored, one chain step is one attitude period), recording to `record`.
+    pub fn new(sc: &Scenario, record: Option<&Path>, excite_rad_s: Option<f64>) -> Result<Self> {
+        let mut sc = sc.clone();
+        sc.rates.plant_hz = sc.rates.attitude_hz;
+        sc.rates
+            .validate()
+            .context("the laws' loop rates through PX4")?;
+        let schedule = Schedule::new(&sc.rates, sc.duration_s);
+        let record = match record {
+            Some(p) => {
+                let mut log = recorder::Log::create(p)
+                    .with_context(|| format!("{}: cannot record the flight", p.display()))?;
+                // What `quadstack px4 identify` reads to name the section: PX4 SITL's loop on
+                // this plant, not the vehicle's own.
+                log.metadata(
+                    SITL_ON_PLANT,
+                    [
+                        ("vehicle".to_string(), sc.vehicle.name.clone()),
+                        ("law".to_string(), sc.law.kind().name().to_string()),
+                        ("k3".to_string(), format!("{}", sc.attitude.k3)),
+                        (
+                            "excitation_rad_s".to_string(),
+                            format!("{}", excite_rad_s.unwrap_or(0.0)),
+                        ),
+                    ]
+                    .into(),
+                )?;
+                Some(log)
+            }
+            None => None,
+        };
+        tracing::info!(
+            "quadstack's {} flies PX4 through its offboard link: body rates and thrust at {} Hz from PX4's estimate, the position law at {} Hz",
+            sc.law.kind().name(),
+            sc.rates.attitude_hz,
+            sc.rates.position_hz
+        );
+        Ok(Self {
+            position: PositionSide::new(&sc),
+            attitude: AttitudeSide::new(&sc),
+            sp: initial_setpoint(&sc),
+            pos_due: Due::every(schedule.n_pos),
+            dt_ns: schedule.dt_ns,
+            last_k: None,
+            t0: None,
+            took_off: None,
+            trajectory: sc.trajectory,
+            record,
+            excite: excite_rad_s.map(Excitation::new),
+            steps: 0,
+        })
+    }
+
+    /// PX4 armed in offboard at `now` (its clock): the chain's clock starts.
+    pub fn start(&mut self, now: Duration) {
+        self.t0 = Some(now);
+    }
+
+    fn t(&self, now: Duration) -> Option<f64> {
+        Some(now.checked_sub(self.t0?)?.as_secs_f64())
+    }
+
+    /// The judged part starts at `now`: the trajectory from its own t = 0, from here (the
+    /// vehicle at rest at its first point), as the judge's reference.
+    pub fn judged_from(&mut self, now: Duration) {
+        if let Some(t) = self.t(now) {
+            self.position.fly(Segment {
+                trajectory: self.trajectory,
+                start_s: t,
+                from: None,
+                transfer_s: 0.0,
+            });
+        }
+    }
+
+    /// PX4's estimate at `now` (PX4's time of it), in the plant's frame: the setpoint that
+    /// answers it, or `None` before the flight or for a second estimate within one step.
+    pub fn on_estimate(&mut self, now: Duration, x: &State) -> Option<RateThrustSetpoint> {
+        let t = self.t(now)?;
+        let k = step_of((t * 1e9) as u64, self.dt_ns, self.last_k)?;
+        self.last_k = Some(k);
+        let start_z = *self.took_off.get_or_insert_with(|| {
+            // From where the vehicle is (on the ground) to a hold at the trajectory's start,
+            // at the transfer's bounded speed and acceleration.
+            let r0 = self.trajectory.sample(0.0).p;
+            let hold = position_control::TrajectoryChange::Hold.resolve(&r0);
+            self.position.fly(Segment::take_off(hold, t, &x.p));
+            x.p.z
+        });
+        // In the air: on the ground the rates do not follow their setpoints (the ground holds
+        // the vehicle), so the manoeuvre and the recording an identification reads wait.
+        let airborne = start_z - x.p.z > px4_link::bridge::AIRBORNE_M;
+        if self.pos_due.take(k) {
+            self.sp = self.position.update(k, x);
+        }
+        let (out, _) = self.attitude.update(x, &self.sp);
+        let ts = (t * 1e9) as u64;
+        let mut rates: [f64; 3] = out.omega_d.into();
+        if let Some(e) = self.excite.as_mut().filter(|_| airborne) {
+            let [r, p] = e.step();
+            rates[0] += r;
+            rates[1] += p;
+        }
+        let sp = RateThrustSetpoint {
+            timestamp_ns: ts,
+            seq: k,
+            rates_frd_rad_s: rates,
+            thrust_n: out.thrust_n,
+            thrust_normalised: out.thrust_normalised,
+            failsafe: 0,
+            flags: 0,
+        };
+        self.steps += 1;
+        if let Some(log) = self.record.as_mut().filter(|_| airborne) {
+            let state = state_to_msg(x, ts, k);
+            if let Err(e) = log
+                .message(Topic::State, &state)
+                .and_then(|_| log.message(Topic::RateThrustSp, &sp))
+            {
+                tracing::warn!("recording stopped: {e}");
+                self.record = None;
+            }
+        }
+        Some(sp)
+    }
+
+    /// Whether PX4's next estimate is overdue at `now` (PX4's clock): more than two chain steps
+    /// since the last one answered (or since the flight started).
+    pub fn estimate_overdue(&self, now: Duration) -> bool {
+        let Some(t0) = self.t0 else {
+            return false;
+        };
+        let last = t0 + Duration::from_nanos(self.last_k.map_or(0, |k| k * self.dt_ns));
+        now.saturating_sub(last) > Duration::from_nanos(2 * self.dt_ns)
+    }
+
+    /// The recording closed (its index written).
+    pub fn finish(&mut self) {
+        if let Some(log) = self.record.take() {
+            match log.finish() {
+                Ok(s) => tracing::info!(
+                    "the chain's flight recorded ({} messages)",
+                    s.messages.values().sum::<u64>()
+                ),
+                Err(e) => tracing::warn!("the recording could not be finished: {e}"),
+            }
+        }
+    }
+}
+
+/// The chain's rates through PX4: one inner-loop step per estimate of PX4's offboard stream
+/// (100 Hz, as the SIH deployment flies), the position law every other one.
+pub const CHAIN_ATTITUDE_HZ: u32 = 100;
+pub const CHAIN_POSITION_HZ: u32 = 50;
+
+/// What the laws fly through PX4 with.
+#[derive(Debug, Clone, Default)]
+pub struct ChainGains {
+    /// The law's gains as given (an identification flight, an experiment); `None`: derived
+    /// for the vehicle's identified rate loop.
+    pub gains: Option<position_control::LawGains>,
+    /// The inner loop's k3 as given; `None`: derived with the gains.
+    pub k3: Option<f64>,
+}
+
+/// The chain's scenario for `law` flying `sc` through PX4 on the plant: the chain's rates,
+/// PX4's rate loop, and the inner loop's k3 and the law's gains derived for the rate loop the
+/// vehicle file identifies (`[px4_rate_loop]`, [`flight::identify::derive_for`]: what
+/// `quadstack px4 identify --deployment` writes) unless given. Refused with the reason when
+/// the vehicle has no identified loop and nothing is given, or when no gains of the law keep
+/// the rule book's margins in it.
+pub fn chain_scenario(
+    sc: &Scenario,
+    law: position_control::LawKind,
+    given: &ChainGains,
+) -> Result<Scenario> {
+    let mut c = sc.clone();
+    c.rates.attitude_hz = CHAIN_ATTITUDE_HZ;
+    c.rates.position_hz = CHAIN_POSITION_HZ;
+    c.rates.plant_hz = CHAIN_ATTITUDE_HZ;
+    c.rate_loop = flight::scenario::RateLoop::Px4;
+    c.law = position_control::gains::GainSet::defaults().get(law);
+    if let Some(g) = &given.gains {
+        c.law = *g;
+    }
+    let Some(rl) = c.vehicle.px4_sitl_rate_loop else {
+        let Some(k3) = given.k3 else {
+            anyhow::bail!(
+                "{}: no [px4_sitl_rate_loop] in the vehicle file, so no inner loop or gains can be derived for PX4 SITL's rate loop on this plant; identify it first (px4_sim --law PID --k3 4 --record REC.mcap, then `quadstack px4 identify REC.mcap`; docs/px4-hil.md)",
+                c.vehicle.name
+            );
+        };
+        // An identification flight: the loop is not known yet, so nothing can be derived.
+        c.attitude.k3 = k3;
+        tracing::warn!(
+            "{} through PX4 with k3 = {k3} and the {} gains: the vehicle file identifies no rate loop (an identification flight)",
+            law.name(),
+            if given.gains.is_some() { "given" } else { "shipped" }
+        );
+        return Ok(c);
+    };
+    let d = flight::identify::derive_for(&c, rl).map_err(|e| anyhow::anyhow!("{e}"))?;
+    c.attitude.k3 = given.k3.unwrap_or(d.k3);
+    let slowed = d
+        .laws
+        .iter()
+        .find(|(k, _)| *k == law)
+        .and_then(|(_, s)| s.as_ref());
+    c.law = match (&given.gains, slowed) {
+        (Some(g), _) => *g,
+        (None, Some(s)) => s.gains,
+        (None, None) => anyhow::bail!(
+            "{}: no gains of {} keep the rule book's margins through PX4's rate loop ({}), not even 20 times slower than the shipped ones",
+            c.vehicle.name,
+            law.name(),
+            d.loop_text
+        ),
+    };
+    tracing::info!(
+        "{} through PX4's rate loop ({}): k3 = {:.2} and the gains derived for it{}",
+        law.name(),
+        d.loop_text,
+        c.attitude.k3,
+        match (&given.gains, slowed) {
+            (None, Some(s)) => format!(
+                " (the shipped ones slowed by sigma = {:.2}: x,y gain margin {:.2}, phase margin {:.0} deg)",
+                s.sigma, s.xy_gain, s.xy_phase_deg
+            ),
+            _ => " (the law's gains as given)".to_string(),
+        }
+    );
+    Ok(c)
+}
