@@ -87,8 +87,8 @@ enum ConfigCommand {
 enum Px4Command {
     /// Identify the rate loop that executes the inner loop's body rates (dead time and
     /// first-order lag per axis) from a flight recorded through the MAVLink bridge
-    /// (`up --record FILE` on a PX4 deployment), and print the vehicle file's
-    /// `[px4_rate_loop]` section.
+    /// (`up --record FILE` on a PX4 deployment, or `px4_sim --law L --record FILE`), and print
+    /// the vehicle file's `[px4_rate_loop]` section (`[px4_sitl_rate_loop]` for px4_sim's).
     Identify {
         /// The recording (MCAP).
         recording: PathBuf,
@@ -319,7 +319,9 @@ struct CompareArgs {
     record: Option<PathBuf>,
     /// PX4 SITL's binary (PX4-Autopilot/build/px4_sitl_default/bin/px4; or QUADSTACK_PX4):
     /// adds a `PX4` row — PX4's own controllers flying the same plant, trajectories and wind
-    /// (quadstack as PX4's simulator, lockstep).
+    /// (quadstack as PX4's simulator, lockstep) — and a `LAW via PX4` row per law: the law
+    /// flying PX4's rate loop with body rates and thrust, its gains derived for the vehicle
+    /// file's `[px4_sitl_rate_loop]`.
     #[arg(long)]
     px4: Option<PathBuf>,
 }
