@@ -25,8 +25,36 @@ pub struct CompareOptions {
     pub out: Option<PathBuf>,
     /// Record every run as MCAP into this directory.
     pub record: Option<PathBuf>,
-    /// PX4 SITL's `px4` binary: adds the `PX4` row (PX4's own controllers on our plant).
+    /// PX4 SITL's `px4` binary: adds the `PX4` row (PX4's own controllers on our plant) and
+    /// the `LAW via PX4` rows.
     pub px4: Option<PathBuf>,
+    /// The `LAW via PX4` rows' interface.
+    pub px4_interface: Px4Interface,
+}
+
+/// What the laws send PX4 in `compare --px4`'s `LAW via PX4` rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Px4Interface {
+    /// Body rates and thrust (quadstack's inner loop on PX4's rate loop): `LAW via PX4`.
+    #[default]
+    Rates,
+    /// The attitude and thrust (PX4's attitude loop): `LAW via PX4 att`.
+    Attitude,
+    Both,
+    /// PX4's own row only.
+    None,
+}
+
+impl Px4Interface {
+    /// px4_sim's `--interface` values and the rows' suffix.
+    fn flown(self) -> &'static [(&'static str, &'static str)] {
+        match self {
+            Px4Interface::Rates => &[("rates", "")],
+            Px4Interface::Attitude => &[("attitude", " att")],
+            Px4Interface::Both => &[("rates", ""), ("attitude", " att")],
+            Px4Interface::None => &[],
+        }
+    }
 }
 
 /// The JSON document of compare and sim.
@@ -60,7 +88,12 @@ pub const PX4_ENV: &str = "QUADSTACK_PX4";
 /// estimate, body rates and thrust to PX4's rate loop, with the k3 and gains derived for the
 /// rate loop the vehicle file identifies). A law PX4 could not be flown with (no gains keep
 /// the margins, no identified loop) is said and left out; a lost flight is a row like any.
-fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>> {
+fn px4_rows(
+    px4: &Path,
+    matrix: &Matrix,
+    vehicle: &str,
+    interface: Px4Interface,
+) -> Result<Vec<OtherRun>> {
     let exe = std::env::current_exe()?;
     let sim = exe
         .parent()
@@ -90,13 +123,23 @@ fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>>
         }
         for t in &matrix.trajectories {
             let cell = format!("{t}:{}", c.name());
-            let flights = std::iter::once(None).chain(matrix.laws.iter().map(|l| Some(*l)));
+            let flights = std::iter::once(None).chain(
+                interface
+                    .flown()
+                    .iter()
+                    .flat_map(|i| matrix.laws.iter().map(move |l| Some((*l, *i)))),
+            );
             for law in flights {
-                let controller = law.map_or("PX4".to_string(), |l| format!("{l} via PX4"));
+                let controller = law.map_or("PX4".to_string(), |(l, (_, suffix))| {
+                    format!("{l} via PX4{suffix}")
+                });
                 let tag = format!(
                     "{t}-{}-{}",
                     c.name(),
-                    law.map_or("px4".to_string(), |l| l.name().to_lowercase())
+                    law.map_or("px4".to_string(), |(l, (i, _))| format!(
+                        "{}-{i}",
+                        l.name().to_lowercase()
+                    ))
                 );
                 let result = dir.join(format!("{tag}.bin"));
                 let log = dir.join(format!("{tag}.log"));
@@ -120,8 +163,8 @@ fn px4_rows(px4: &Path, matrix: &Matrix, vehicle: &str) -> Result<Vec<OtherRun>>
                     .arg("60")
                     .arg("--result")
                     .arg(&result);
-                if let Some(l) = law {
-                    cmd.arg("--law").arg(l.name());
+                if let Some((l, (i, _))) = law {
+                    cmd.arg("--law").arg(l.name()).arg("--interface").arg(i);
                 }
                 let status = cmd
                     .stdout(std::process::Stdio::null())
@@ -239,7 +282,7 @@ pub fn compare(opts: CompareOptions) -> Result<()> {
         .clone()
         .or_else(|| std::env::var_os(PX4_ENV).map(PathBuf::from));
     let others = match &px4 {
-        Some(p) => px4_rows(p, &matrix, &opts.vehicle)?,
+        Some(p) => px4_rows(p, &matrix, &opts.vehicle, opts.px4_interface)?,
         None => Vec::new(),
     };
     let rows: Vec<(String, RunResult)> = others

@@ -324,6 +324,11 @@ struct CompareArgs {
     /// file's `[px4_sitl_rate_loop]`.
     #[arg(long)]
     px4: Option<PathBuf>,
+    /// What the laws send PX4 in the `LAW via PX4` rows: `rates` (body rates from quadstack's
+    /// inner loop), `attitude` (the attitude: PX4's attitude loop closes the inner loop; rows
+    /// `LAW via PX4 att`), `both`, or `none` (PX4's own row only).
+    #[arg(long, value_enum, default_value_t = cli::Px4Interface::Rates, requires = "px4")]
+    px4_interface: cli::Px4Interface,
 }
 
 #[derive(Args)]
@@ -452,6 +457,7 @@ fn run() -> Result<()> {
             out: a.out,
             record: a.record,
             px4: a.px4,
+            px4_interface: a.px4_interface,
         }),
         Command::Sim(a) => cli::sim(
             &a.scenario,

@@ -592,6 +592,24 @@ impl Bridge {
         })
     }
 
+    /// The attitude interface: PX4's attitude loop flies `q` (FRD body to NED) with the
+    /// normalised thrust; the body rates are ignored.
+    fn attitude_target_q(&self, now: Duration, q: &UnitQuaternion<f64>, thrust: f32) -> MavMessage {
+        let (ts, tc) = self.header_ids();
+        let q = q.quaternion();
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            time_boot_ms: Self::time_boot_ms(now),
+            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+            thrust,
+            target_system: ts,
+            target_component: tc,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+            ..SET_ATTITUDE_TARGET_DATA::DEFAULT
+        })
+    }
+
     fn position_target(
         &self,
         now: Duration,
@@ -704,12 +722,28 @@ impl Bridge {
         sp: &RateThrustSetpoint,
         out: &mut Vec<Event>,
     ) -> Option<MavMessage> {
+        self.on_setpoint_as(now, sp, None, out)
+    }
+
+    /// [`Bridge::on_setpoint`] on the rate interface (`attitude` `None`: PX4's rate loop flies
+    /// the body rates) or the attitude interface (`Some(q)`: PX4's attitude loop flies the
+    /// attitude `q`, the inner loop's rates unused), with every rule of the rate interface.
+    pub fn on_setpoint_as(
+        &mut self,
+        now: Duration,
+        sp: &RateThrustSetpoint,
+        attitude: Option<&UnitQuaternion<f64>>,
+        out: &mut Vec<Event>,
+    ) -> Option<MavMessage> {
         self.now = self.now.max(now);
         self.last_chain_sp = Some(now);
         if self.phase != Phase::Flying || !self.link_up {
             return None;
         }
-        if !(sp.rates_frd_rad_s.iter().all(|r| r.is_finite()) && sp.thrust_n.is_finite()) {
+        if !(sp.rates_frd_rad_s.iter().all(|r| r.is_finite())
+            && sp.thrust_n.is_finite()
+            && attitude.is_none_or(|q| q.coords.iter().all(|c| c.is_finite())))
+        {
             self.counters.setpoints_refused += 1;
             return None;
         }
@@ -765,7 +799,10 @@ impl Bridge {
         let u = self.normalise(sp.thrust_n);
         self.last_thrust_norm = u;
         let r = sp.rates_frd_rad_s;
-        let m = self.attitude_target(now, [r[0] as f32, r[1] as f32, r[2] as f32], u as f32);
+        let m = match attitude {
+            None => self.attitude_target(now, [r[0] as f32, r[1] as f32, r[2] as f32], u as f32),
+            Some(q) => self.attitude_target_q(now, q, u as f32),
+        };
         self.count_sent(now);
         Some(m)
     }

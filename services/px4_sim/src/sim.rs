@@ -47,7 +47,7 @@ use px4_link::transport;
 /// component 51 for its own messages; PX4 does not check them).
 mod chain;
 mod server;
-pub use chain::{chain_scenario, ChainGains, LawChain, CHAIN_ATTITUDE_HZ};
+pub use chain::{chain_scenario, ChainGains, Interface, LawChain, CHAIN_ATTITUDE_HZ};
 pub use server::simulate;
 
 /// quadstack's laws fly PX4 over the offboard link (body rates and thrust from PX4's estimate,
@@ -62,6 +62,7 @@ pub struct OffboardLaws {
     /// An identification manoeuvre on the roll and pitch rate setpoints of this amplitude
     /// [rad/s] ([`LawChain`]).
     pub excite_rad_s: Option<f64>,
+    pub interface: Interface,
 }
 
 const SIM_SYSTEM: u8 = 1;
@@ -372,6 +373,7 @@ impl Offboard {
                     &l.chain,
                     l.record.as_deref(),
                     l.excite_rad_s,
+                    l.interface,
                 )?)
             }
             None => {
@@ -480,10 +482,14 @@ fn on_offboard_event(
                 // before that is a hand-over).
                 let mut x = state;
                 x.p += o.offset.unwrap_or(Vector3::zeros());
-                if let Some(sp) = o.laws.as_mut().and_then(|c| c.on_estimate(now, &x)) {
-                    o.rates_sp = Vector3::from(sp.rates_frd_rad_s);
+                if let Some((sp, q)) = o.laws.as_mut().and_then(|c| c.on_estimate(now, &x)) {
+                    if q.is_none() {
+                        // PX4 flies these rates (on the attitude interface its own attitude
+                        // loop's come back in ATTITUDE_TARGET, as for its own controllers).
+                        o.rates_sp = Vector3::from(sp.rates_frd_rad_s);
+                    }
                     let mut ev = Vec::new();
-                    if let Some(m) = o.bridge.on_setpoint(now, &sp, &mut ev) {
+                    if let Some(m) = o.bridge.on_setpoint_as(now, &sp, q.as_ref(), &mut ev) {
                         o.send(&m);
                     }
                     for e in ev {
@@ -513,8 +519,13 @@ fn on_offboard_event(
             );
             if let Some(c) = o.laws.as_mut() {
                 c.start(now);
-            } else {
-                // PX4's attitude target for the effort and chattering figures.
+            }
+            if o.laws
+                .as_ref()
+                .is_none_or(|c| c.interface == Interface::Attitude)
+            {
+                // PX4's attitude target for the effort and chattering figures: the rates
+                // PX4's own attitude loop sets.
                 o.bridge.request(Request::Interval {
                     id: 83,
                     hz: sc.rates.attitude_hz.min(250) as f64,

@@ -73,6 +73,17 @@ struct Standalone {
     /// and pitch rate setpoints, each value held 10-80 ms [rad/s] (with --record).
     #[arg(long, requires = "record")]
     excite: Option<f64>,
+    /// What the law sends PX4: `rates` (body rates and thrust from quadstack's inner loop,
+    /// PX4's rate loop flies them) or `attitude` (the attitude and thrust, PX4's attitude
+    /// loop closes the inner loop).
+    #[arg(long, requires = "law", value_enum, default_value_t = Iface::Rates)]
+    interface: Iface,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Iface {
+    Rates,
+    Attitude,
 }
 
 /// The simulator on its own, from the command line's arguments (logging and signals set up).
@@ -158,11 +169,25 @@ fn fly(a: &Standalone) -> Result<()> {
                 if !(e.is_finite() && e > 0.0 && e <= 2.0) {
                     anyhow::bail!("--excite {e}: must be in (0, 2] rad/s");
                 }
+                if a.interface == Iface::Attitude {
+                    anyhow::bail!("--excite: the manoeuvre is on the rate setpoints, which the attitude interface does not send (fly it with --interface rates)");
+                }
             }
+            let interface = match a.interface {
+                Iface::Rates => crate::sim::Interface::Rates,
+                Iface::Attitude => {
+                    tracing::warn!(
+                        "the attitude interface: PX4's attitude loop closes the inner loop; the rule book's margins were computed for the rate interface (k3 = {:.2} on the identified rate loop) and do not cover PX4's attitude gains",
+                        chain.attitude.k3
+                    );
+                    crate::sim::Interface::Attitude
+                }
+            };
             Some(crate::sim::OffboardLaws {
                 chain: Box::new(chain),
                 record: a.record.clone(),
                 excite_rad_s: a.excite,
+                interface,
             })
         }
         None => None,

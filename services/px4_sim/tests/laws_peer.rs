@@ -217,6 +217,45 @@ fn a_law_flies_the_plant_through_a_stand_in_px4s_rate_loop_with_body_rates_and_t
     assert!(!o.result.diverged);
 }
 
+#[test]
+fn on_the_attitude_interface_px4s_attitude_loop_flies_the_laws_thrust_axis() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) =
+        python("on_the_attitude_interface_px4s_attitude_loop_flies_the_laws_thrust_axis")
+    else {
+        return;
+    };
+    let run = Run::fly(
+        &py,
+        "att",
+        "STSM",
+        15.0,
+        (0.03, 0.04),
+        &["--interface", "attitude"],
+    );
+    let log = run.log();
+    let o = run.outcome();
+    let r = run.report();
+    let brief = brief(&r);
+    // Said: the rule book's margins are the rate interface's.
+    assert!(
+        log.contains("the attitude interface: PX4's attitude loop closes the inner loop"),
+        "{log}"
+    );
+    assert!(o.completed, "{:?}\n{log}", o.ended_early);
+    // Every setpoint of the flight an attitude (body rates ignored: mask 7), none a rate one
+    // (the idle stream before offboard is the bridge's own, mask 128).
+    let flying = f(&r, "setpoints_flying");
+    assert!(flying > 1000.0, "{brief}");
+    assert_eq!(f(&r, "attitude_setpoints_flying"), flying, "{brief}");
+    assert_eq!(r["type_masks"], serde_json::json!([128, 7]), "{brief}");
+    // The stand-in's attitude loop tracks the law's thrust axis: within centimetres.
+    let m = &o.result.metrics;
+    for (axis, a) in [("x", &m.x), ("y", &m.y), ("z", &m.z)] {
+        assert!(a.mae < 0.05 && a.max < 0.2, "{axis}: {a:?}\n{log}");
+    }
+}
+
 /// The stand-in's report without its per-sample series.
 fn brief(r: &Value) -> String {
     let mut r = r.clone();

@@ -25,6 +25,7 @@ use shared_types::{RateThrustSetpoint, Topic};
 /// The metadata record naming a recording of PX4 SITL flying the built-in plant (the same name
 /// `quadstack px4 identify` looks for).
 pub const SITL_ON_PLANT: &str = "px4_sitl_on_plant";
+use nalgebra::UnitQuaternion;
 use vehicle::{State, ThrustVectorSp};
 
 /// The laws' side of the offboard link.
@@ -46,7 +47,24 @@ pub struct LawChain {
     /// what `quadstack px4 identify` fits PX4's rate loop on.
     record: Option<recorder::Log<std::io::BufWriter<std::fs::File>>>,
     excite: Option<Excitation>,
+    /// What PX4 is sent: body rates (its rate loop flies them) or the attitude (its attitude
+    /// loop closes the inner loop, the inner loop's rates unused).
+    pub interface: Interface,
     pub steps: u64,
+}
+
+/// The offboard interface the laws fly PX4 through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Interface {
+    /// SET_ATTITUDE_TARGET's body rates and thrust: quadstack's inner loop (eq. 62) on PX4's
+    /// rate loop (the thesis's arrangement).
+    #[default]
+    Rates,
+    /// SET_ATTITUDE_TARGET's attitude and thrust: the attitude with body z along the law's
+    /// thrust axis and its heading ([`vehicle::ThrustVectorSp::attitude`]), PX4's attitude
+    /// loop (MC_ROLL_P, MC_PITCH_P, MC_YAW_P) and rate loop closing the inner loop. The
+    /// laws' cross terms and ṙ3d feed-forward (eq. 62) are not flown.
+    Attitude,
 }
 
 /// An identification manoeuvre: a random binary sequence added to the roll and pitch rate
@@ -94,7 +112,12 @@ impl Excitation {
 impl LawChain {
     /// The chain of `sc` (its law and gains, inner-loop gains, loop rates: the plant rate of
     /// `sc.rates` is ignored, one chain step is one attitude period), recording to `record`.
-    pub fn new(sc: &Scenario, record: Option<&Path>, excite_rad_s: Option<f64>) -> Result<Self> {
+    pub fn new(
+        sc: &Scenario,
+        record: Option<&Path>,
+        excite_rad_s: Option<f64>,
+        interface: Interface,
+    ) -> Result<Self> {
         let mut sc = sc.clone();
         sc.rates.plant_hz = sc.rates.attitude_hz;
         sc.rates
@@ -142,6 +165,7 @@ impl LawChain {
             trajectory: sc.trajectory,
             record,
             excite: excite_rad_s.map(Excitation::new),
+            interface,
             steps: 0,
         })
     }
@@ -169,8 +193,13 @@ impl LawChain {
     }
 
     /// PX4's estimate at `now` (PX4's time of it), in the plant's frame: the setpoint that
-    /// answers it, or `None` before the flight or for a second estimate within one step.
-    pub fn on_estimate(&mut self, now: Duration, x: &State) -> Option<RateThrustSetpoint> {
+    /// answers it (with the attitude on the attitude interface), or `None` before the flight or
+    /// for a second estimate within one step.
+    pub fn on_estimate(
+        &mut self,
+        now: Duration,
+        x: &State,
+    ) -> Option<(RateThrustSetpoint, Option<UnitQuaternion<f64>>)> {
         let t = self.t(now)?;
         let k = step_of((t * 1e9) as u64, self.dt_ns, self.last_k)?;
         self.last_k = Some(k);
@@ -216,7 +245,8 @@ impl LawChain {
                 self.record = None;
             }
         }
-        Some(sp)
+        let attitude = (self.interface == Interface::Attitude).then(|| self.sp.attitude());
+        Some((sp, attitude))
     }
 
     /// Whether PX4's next estimate is overdue at `now` (PX4's clock): more than two chain steps

@@ -10,6 +10,10 @@ It is both of PX4's links at once:
   EXTENDED_SYS_STATE, HIGHRES_IMU) on its clock, offboard only on a running setpoint stream,
   arming, AUTO.LAND on MAV_CMD_NAV_LAND (a vertical-speed hold, disarmed on the ground).
 
+On the attitude interface (SET_ATTITUDE_TARGET with the body rates ignored) its attitude loop
+is PX4's: the rate setpoint 2 K sign(w) (x, y, z) of the error quaternion q^-1 q_sp, K = 6.5
+(MC_ROLL_P's default), into the same rate loop.
+
 Its rate loop is a known one: the body-rate setpoint of SET_ATTITUDE_TARGET held --delay s,
 then followed with a first-order time constant --tau s (the wanted angular acceleration
 (w_sp - w)/tau, times the inertia, is the torque); thrust through PX4's linear map (each
@@ -74,8 +78,9 @@ def main():
     mode = LOITER
     stream_since = None
     last_sp = None
-    sp_queue = collections.deque()  # (t, (wx, wy, wz), u)
+    sp_queue = collections.deque()  # (t, (wx, wy, wz) or None, u, q_sp or None)
     w_sp = (0.0, 0.0, 0.0)
+    q_sp = None
     u_sp = 0.0
     intervals = {}
     next_send = {}
@@ -133,7 +138,12 @@ def main():
                     th = float(m.thrust)
                     rep["thrust_min"] = th if rep["thrust_min"] is None else min(rep["thrust_min"], th)
                     rep["thrust_max"] = th if rep["thrust_max"] is None else max(rep["thrust_max"], th)
-                    sp_queue.append((t_now, (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), th))
+                    if m.type_mask & 7 == 7:
+                        rep["attitude_setpoints_flying"] = rep.get("attitude_setpoints_flying", 0) + 1
+                        sp_queue.append((t_now, None, th, tuple(m.q)))
+                    else:
+                        sp_queue.append((t_now, (m.body_roll_rate, m.body_pitch_rate,
+                                                 m.body_yaw_rate), th, None))
             elif typ == "COMMAND_LONG":
                 c = m.command
                 if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -203,13 +213,25 @@ def main():
 
         # Control.
         while sp_queue and sp_queue[0][0] <= t - a.delay:
-            _, w_sp, u_sp = sp_queue.popleft()
+            _, w_new, u_sp, q_sp = sp_queue.popleft()
+            if w_new is not None:
+                w_sp = w_new
         if armed and mode == OFFBOARD and last_sp is not None and t - last_sp > 1.0:
             mode = LOITER  # PX4's offboard-loss failsafe
             rep["modes"].append("failsafe loiter")
         controls = [0.0, 0.0, 0.0, 0.0]
         if armed and state is not None:
-            if mode == OFFBOARD:
+            if mode == OFFBOARD and q_sp is not None:
+                # PX4's attitude loop: the error quaternion q^-1 q_sp, rates 2 K sign(w) v.
+                w0, x0, y0, z0 = state[3]
+                w1, x1, y1, z1 = q_sp
+                ew = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+                ev = (w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1,
+                      w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1,
+                      w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1)
+                sgn = 1.0 if ew >= 0 else -1.0
+                wd, u = tuple(2.0 * 6.5 * sgn * c for c in ev), u_sp
+            elif mode == OFFBOARD:
                 wd, u = w_sp, u_sp
             else:
                 # LOITER / LAND: level, and a vertical speed (0 or 0.7 m/s down).
