@@ -327,7 +327,7 @@ struct CompareArgs {
     /// What the laws send PX4 in the `LAW via PX4` rows: `rates` (body rates from quadstack's
     /// inner loop), `attitude` (the attitude: PX4's attitude loop closes the inner loop; rows
     /// `LAW via PX4 att`), `both`, or `none` (PX4's own row only).
-    #[arg(long, value_enum, default_value_t = cli::Px4Interface::Rates, requires = "px4")]
+    #[arg(long, value_enum, default_value_t = cli::Px4Interface::Rates)]
     px4_interface: cli::Px4Interface,
 }
 

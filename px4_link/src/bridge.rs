@@ -784,7 +784,9 @@ impl Bridge {
             self.hand_over("a limit breach is latched", true, out);
             return None;
         }
-        if airborne && (motors_off || self.normalise(sp.thrust_n) <= 0.0) {
+        // The law's thrust, not the output: on a rotor-speed curve output 0 is the rotors'
+        // idle speed, which a law asking for little thrust may well get.
+        if airborne && (motors_off || sp.thrust_n <= 0.0) {
             self.hand_over(
                 "the chain commands the motors off (zero thrust) while PX4 says it is airborne",
                 true,
@@ -957,6 +959,63 @@ mod tests {
         assert!((b.normalise(7.5) - 0.2).abs() < 1e-12);
         assert_eq!(b.normalise(100.0), 1.0);
         assert_eq!(b.normalise(-3.0), 0.0);
+    }
+
+    #[test]
+    fn on_a_rotor_speed_curve_thrust_goes_as_the_square_of_idle_plus_output() {
+        // The Iris through PX4 SITL: idle 100 of 1100 rad/s (r = 0.1), hover at 0.70.
+        let mut c = cfg();
+        c.hover_thrust = 0.70;
+        c.thrust_curve_idle_speed = Some(100.0 / 1100.0);
+        let b = Bridge::new(c, 15.0, Duration::from_secs(10));
+        let r = 0.1;
+        let thrust = |u: f64| ((r + u) / (r + 0.70)).powi(2) * 15.0;
+        assert!((b.normalise(15.0) - 0.70).abs() < 1e-12);
+        for t in [2.0, 7.5, 20.0, 25.0] {
+            let u = b.normalise(t);
+            assert!(
+                (thrust(u) - t).abs() < 1e-9,
+                "{t} N → u {u} → {} N",
+                thrust(u)
+            );
+        }
+        // Below the idle rotors' thrust: output 0 (idle), not motors off; none asked: 0.
+        assert_eq!(b.normalise(0.1), 0.0);
+        assert_eq!(b.normalise(-1.0), 0.0);
+        assert_eq!(b.normalise(1e3), 1.0);
+        // Linear, the same law's 25 N would be asked as 1.17 (clamped), 7.5 N as 0.35 where the
+        // curve gives the rotors 0.47.
+        assert!((b.normalise(7.5) - ((0.5f64).sqrt() * 0.8 - 0.1)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_hover_estimate_inverts_the_same_curve() {
+        // PX4 holds the vehicle with output 0.66 where the bridge believed 0.70: the specific
+        // force of that output on the curve gives the hover output back.
+        let r = 0.1;
+        for curve in [None, Some(100.0 / 1100.0)] {
+            let mut c = cfg();
+            c.hover_thrust = 0.70;
+            c.estimate_hover_thrust = true;
+            c.thrust_curve_idle_speed = curve;
+            let (mut b, t) = flying(c);
+            b.last_z = Some(-2.0);
+            b.start_z = Some(0.0);
+            b.last_thrust_norm = 0.66;
+            let true_hover = 0.62;
+            let f_z = match curve {
+                None => -vehicle::G * 0.66 / true_hover,
+                Some(_) => -vehicle::G * ((r + 0.66) / (r + true_hover)).powi(2),
+            };
+            for i in 0..2_000 {
+                b.on_imu(ms(t + 10 * i), f_z);
+            }
+            assert!(
+                (b.hover - true_hover).abs() < 1e-6,
+                "{curve:?}: estimated {} for {true_hover}",
+                b.hover
+            );
+        }
     }
 
     #[test]

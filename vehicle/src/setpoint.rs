@@ -47,12 +47,13 @@ impl ThrustVectorSp {
     /// The attitude whose body z axis is r3d, heading ψ_d: what an autopilot's attitude loop
     /// flies for this thrust vector (PX4's `ControlMath::bodyzToAttitude`): x_b = y_c × r3d
     /// with y_c = (−sin ψ_d, cos ψ_d, 0), normalised (so x_b's horizontal part points along
-    /// ψ_d), then y_b = r3d × x_b. A thrust axis along y_c (a vehicle on its side) takes
-    /// x_b = e_x.
+    /// ψ_d), then y_b = r3d × x_b. A horizontal thrust axis along y_c (a vehicle on its side)
+    /// takes x_b = e_z, as PX4 does; PX4's flip of x_b for an inverted vehicle is left out
+    /// (the laws' tilt limit keeps r3d below the horizon).
     pub fn attitude(&self) -> UnitQuaternion<f64> {
         let z = self.r3d.try_normalize(1e-9).unwrap_or_else(Vector3::z);
         let yc = Vector3::new(-self.yaw.sin(), self.yaw.cos(), 0.0);
-        let x = yc.cross(&z).try_normalize(1e-6).unwrap_or_else(Vector3::x);
+        let x = yc.cross(&z).try_normalize(1e-6).unwrap_or_else(Vector3::z);
         let y = z.cross(&x);
         let r = Matrix3::from_columns(&[x, y, z]);
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))

@@ -334,6 +334,8 @@ struct Offboard {
     /// quadstack's laws flying PX4 (body rates and thrust); `None`: PX4's own position
     /// controller flies position setpoints.
     laws: Option<LawChain>,
+    /// PX4's newest estimate (the plant's frame) not yet answered by the laws.
+    latest: Option<vehicle::State>,
     /// Lockstep with the laws: steps the plant waited for PX4's due estimate, and waits given
     /// up (server::PACE_WAIT).
     pace_waits: u64,
@@ -366,8 +368,9 @@ impl Offboard {
             Some(l) => {
                 bridge = bridge.with_inner_loop_hz(l.chain.rates.attitude_hz as f64);
                 tracing::info!(
-                    "offboard link {:?}: quadstack's laws fly PX4 with body rates and thrust",
-                    cfg.connection
+                    "offboard link {:?}: quadstack's laws fly PX4 ({:?} interface)",
+                    cfg.connection,
+                    l.interface
                 );
                 Some(LawChain::new(
                     &l.chain,
@@ -390,6 +393,7 @@ impl Offboard {
             bridge,
             ids: (cfg.system_id, cfg.component_id),
             laws,
+            latest: None,
             pace_waits: 0,
             pace_gave_up: 0,
             tx,
@@ -475,40 +479,13 @@ fn on_offboard_event(
                     Some(off) => off + (d - off) * 0.1,
                     None => d,
                 });
-            } else {
+            } else if o.laws.is_some() {
                 // The laws fly PX4's estimate in the plant's frame (home), where the
-                // reference is: PX4's local position plus its origin's offset. They fly on
-                // after the judged part until PX4 takes over for the landing (a silent chain
-                // before that is a hand-over).
+                // reference is: PX4's local position plus its origin's offset; the newest of
+                // those that came together is answered ([`fly_laws`]).
                 let mut x = state;
                 x.p += o.offset.unwrap_or(Vector3::zeros());
-                if let Some((sp, q)) = o.laws.as_mut().and_then(|c| c.on_estimate(now, &x)) {
-                    if q.is_none() {
-                        // PX4 flies these rates (on the attitude interface its own attitude
-                        // loop's come back in ATTITUDE_TARGET, as for its own controllers).
-                        o.rates_sp = Vector3::from(sp.rates_frd_rad_s);
-                    }
-                    let mut ev = Vec::new();
-                    if let Some(m) = o.bridge.on_setpoint_as(now, &sp, q.as_ref(), &mut ev) {
-                        o.send(&m);
-                    }
-                    for e in ev {
-                        match e {
-                            // The chain could not fly PX4 (the bridge's rules): the judged
-                            // flight ends here, as on the MAVLink bridge.
-                            Event::HandedOver(why) => {
-                                tracing::warn!("{why}");
-                                if let Some(f) = flight.as_mut().filter(|f| f.ended_at_s.is_none())
-                                {
-                                    f.ended_at_s = Some(now.as_secs_f64());
-                                    f.early = Some(why);
-                                }
-                            }
-                            Event::Send(m) => o.send(&m),
-                            other => tracing::debug!("{other:?}"),
-                        }
-                    }
-                }
+                o.latest = Some(x);
             }
         }
         Event::FlightStarted => {
@@ -565,6 +542,45 @@ fn on_offboard_event(
         Event::Warn(s) => tracing::warn!("{s}"),
         Event::Accepted(r) => tracing::info!("PX4 accepted {r}"),
         Event::Refused { reason, .. } => tracing::warn!("{reason}"),
+    }
+}
+
+/// The laws' answer to PX4's newest estimate at `now` (plant steps of PX4's lockstep clock):
+/// the chain's setpoint through the bridge's rules to PX4, recorded when it went. They fly on
+/// after the judged part until PX4 takes over for the landing (a silent chain before that is a
+/// hand-over, as on the MAVLink bridge).
+fn fly_laws(o: &mut Offboard, flight: &mut Option<Flight>, now: Duration) {
+    let Some(x) = o.latest.take() else {
+        return;
+    };
+    let Some((sp, q)) = o.laws.as_mut().and_then(|c| c.on_estimate(now, &x)) else {
+        return;
+    };
+    if q.is_none() {
+        // PX4 flies these rates (on the attitude interface its own attitude loop's come back
+        // in ATTITUDE_TARGET, as for its own controllers).
+        o.rates_sp = Vector3::from(sp.rates_frd_rad_s);
+    }
+    let mut ev = Vec::new();
+    if let Some(m) = o.bridge.on_setpoint_as(now, &sp, q.as_ref(), &mut ev) {
+        o.send(&m);
+        if let Some(c) = o.laws.as_mut() {
+            c.record(&x, &sp);
+        }
+    }
+    for e in ev {
+        match e {
+            // The chain could not fly PX4 (the bridge's rules): the judged flight ends here.
+            Event::HandedOver(why) => {
+                tracing::warn!("{why}");
+                if let Some(f) = flight.as_mut().filter(|f| f.ended_at_s.is_none()) {
+                    f.ended_at_s = Some(now.as_secs_f64());
+                    f.early = Some(why);
+                }
+            }
+            Event::Send(m) => o.send(&m),
+            other => tracing::debug!("{other:?}"),
+        }
     }
 }
 

@@ -164,6 +164,10 @@ fn fly(a: &Standalone) -> Result<()> {
                 // The thrust that holds hover on this plant through PX4's mixer, from the
                 // vehicle and the motor map (PX4's MPC_THR_HOVER for it), refined in flight.
                 cfg.hover_thrust = crate::hil::hover_output(&sc.vehicle, hil.rotor_idle_rad_s);
+                // PX4 SITL's airframe leaves THR_MDL_FAC at 0 and the plant's rotors turn at
+                // a speed linear in the output: thrust goes as (r + u)².
+                cfg.thrust_curve_idle_speed =
+                    Some(hil.rotor_idle_rad_s / sc.vehicle.rotor_speed_max_rad_s);
             }
             if let Some(e) = a.excite {
                 if !(e.is_finite() && e > 0.0 && e <= 2.0) {
@@ -172,6 +176,9 @@ fn fly(a: &Standalone) -> Result<()> {
                 if a.interface == Iface::Attitude {
                     anyhow::bail!("--excite: the manoeuvre is on the rate setpoints, which the attitude interface does not send (fly it with --interface rates)");
                 }
+            }
+            if a.record.is_some() && a.interface == Iface::Attitude {
+                anyhow::bail!("--record: the recording is of the rate setpoints PX4's rate loop flew, and the attitude interface sends none (an identification is flown with --interface rates)");
             }
             let interface = match a.interface {
                 Iface::Rates => crate::sim::Interface::Rates,

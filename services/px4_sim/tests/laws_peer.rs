@@ -198,8 +198,9 @@ fn a_law_flies_the_plant_through_a_stand_in_px4s_rate_loop_with_body_rates_and_t
         flying >= 0.9 * 100.0 * flying_s && flying <= 1.05 * 100.0 * flying_s,
         "{flying} setpoints in {flying_s} s of offboard flight: {brief}"
     );
-    // The thrust PX4 is sent holds hover: the plant's own hover output (0.70 for the Iris
-    // through the motor map), whatever the law's mass error (0.9).
+    // The thrust PX4 is sent in a steady hover: the plant's own hover output through the
+    // motor map (0.70 for the Iris), whatever the law's mass error (0.9) — any flight that
+    // hovers must send it; what maps the law's Newtons there is unit-tested in px4_link.
     let hover: Vec<f64> = r["hover_u"]
         .as_array()
         .unwrap()
@@ -244,10 +245,12 @@ fn on_the_attitude_interface_px4s_attitude_loop_flies_the_laws_thrust_axis() {
     );
     assert!(o.completed, "{:?}\n{log}", o.ended_early);
     // Every setpoint of the flight an attitude (body rates ignored: mask 7), none a rate one
-    // (the idle stream before offboard is the bridge's own, mask 128).
+    // once they flow (the bridge's own idle stream, mask 128, runs until it hears the flight
+    // start: it may overlap PX4's arming by a setpoint or two).
     let flying = f(&r, "setpoints_flying");
-    assert!(flying > 1000.0, "{brief}");
-    assert_eq!(f(&r, "attitude_setpoints_flying"), flying, "{brief}");
+    let attitude = f(&r, "attitude_setpoints_flying");
+    assert!(attitude > 1000.0 && attitude >= flying - 5.0, "{brief}");
+    assert!(r.get("rates_after_attitude").is_none(), "{brief}");
     assert_eq!(r["type_masks"], serde_json::json!([128, 7]), "{brief}");
     // The stand-in's attitude loop tracks the law's thrust axis: within centimetres.
     let m = &o.result.metrics;

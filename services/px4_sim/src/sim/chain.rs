@@ -6,9 +6,10 @@
 //! for PX4 and PX4 for the plant; the chain answers each estimate as it arrives, as the
 //! MAVLink bridge does.
 //!
-//! One estimate is one step of the chain's clock at its attitude rate, by PX4's time of it
-//! ([`px4_link::bridge::step_of`], the bridge's rule), so the laws integrate over the periods
-//! their gains were derived for.
+//! One estimate is one step of the chain's clock at its attitude rate, by when it is answered
+//! on PX4's lockstep clock (the plant's; [`px4_link::bridge::step_of`], the bridge's rule), so
+//! the laws integrate over the periods their gains were derived for; of estimates that came
+//! together the newest is answered.
 
 use std::path::Path;
 use std::time::Duration;
@@ -47,6 +48,9 @@ pub struct LawChain {
     /// what `quadstack px4 identify` fits PX4's rate loop on.
     record: Option<recorder::Log<std::io::BufWriter<std::fs::File>>>,
     excite: Option<Excitation>,
+    /// The last estimate answered was in the air ([`px4_link::bridge::AIRBORNE_M`] above the
+    /// start).
+    airborne: bool,
     /// What PX4 is sent: body rates (its rate loop flies them) or the attitude (its attitude
     /// loop closes the inner loop, the inner loop's rates unused).
     pub interface: Interface,
@@ -148,8 +152,12 @@ impl LawChain {
             None => None,
         };
         tracing::info!(
-            "quadstack's {} flies PX4 through its offboard link: body rates and thrust at {} Hz from PX4's estimate, the position law at {} Hz",
+            "quadstack's {} flies PX4 through its offboard link: {} at {} Hz from PX4's estimate, the position law at {} Hz",
             sc.law.kind().name(),
+            match interface {
+                Interface::Rates => "body rates and thrust",
+                Interface::Attitude => "the attitude and thrust",
+            },
             sc.rates.attitude_hz,
             sc.rates.position_hz
         );
@@ -165,6 +173,7 @@ impl LawChain {
             trajectory: sc.trajectory,
             record,
             excite: excite_rad_s.map(Excitation::new),
+            airborne: false,
             interface,
             steps: 0,
         })
@@ -192,9 +201,9 @@ impl LawChain {
         }
     }
 
-    /// PX4's estimate at `now` (PX4's time of it), in the plant's frame: the setpoint that
-    /// answers it (with the attitude on the attitude interface), or `None` before the flight or
-    /// for a second estimate within one step.
+    /// PX4's estimate, answered at `now` (PX4's lockstep clock: the plant's), in the plant's
+    /// frame: the setpoint that answers it (with the attitude on the attitude interface), or
+    /// `None` before the flight or for a second estimate within one step.
     pub fn on_estimate(
         &mut self,
         now: Duration,
@@ -235,18 +244,28 @@ impl LawChain {
             flags: 0,
         };
         self.steps += 1;
-        if let Some(log) = self.record.as_mut().filter(|_| airborne) {
-            let state = state_to_msg(x, ts, k);
+        self.airborne = airborne;
+        let attitude = (self.interface == Interface::Attitude).then(|| self.sp.attitude());
+        Some((sp, attitude))
+    }
+
+    /// The state and the setpoint that answered it, recorded once PX4 was sent it (a
+    /// setpoint the bridge held back, or sent after PX4 took over, is not the loop's input),
+    /// in the air only.
+    pub fn record(&mut self, x: &State, sp: &RateThrustSetpoint) {
+        if !self.airborne {
+            return;
+        }
+        if let Some(log) = self.record.as_mut() {
+            let state = state_to_msg(x, sp.timestamp_ns, sp.seq);
             if let Err(e) = log
                 .message(Topic::State, &state)
-                .and_then(|_| log.message(Topic::RateThrustSp, &sp))
+                .and_then(|_| log.message(Topic::RateThrustSp, sp))
             {
                 tracing::warn!("recording stopped: {e}");
                 self.record = None;
             }
         }
-        let attitude = (self.interface == Interface::Attitude).then(|| self.sp.attitude());
-        Some((sp, attitude))
     }
 
     /// Whether PX4's next estimate is overdue at `now` (PX4's clock): more than two chain steps
@@ -290,7 +309,7 @@ pub struct ChainGains {
 
 /// The chain's scenario for `law` flying `sc` through PX4 on the plant: the chain's rates,
 /// PX4's rate loop, and the inner loop's k3 and the law's gains derived for the rate loop the
-/// vehicle file identifies (`[px4_rate_loop]`, [`flight::identify::derive_for`]: what
+/// vehicle file identifies (`[px4_sitl_rate_loop]`, [`flight::identify::derive_for`]: what
 /// `quadstack px4 identify --deployment` writes) unless given. Refused with the reason when
 /// the vehicle has no identified loop and nothing is given, or when no gains of the law keep
 /// the rule book's margins in it.
@@ -325,7 +344,18 @@ pub fn chain_scenario(
         return Ok(c);
     };
     let d = flight::identify::derive_for(&c, rl).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The rule book the chain checks changes by models the loop it flies.
+    c.vehicle.px4_rate_loop = Some(rl);
     c.attitude.k3 = given.k3.unwrap_or(d.k3);
+    if let Some(k3) = given.k3 {
+        if (k3 - d.k3).abs() > 1e-9 {
+            tracing::warn!(
+                "k3 = {k3} as given, not the {:.2} derived for the identified loop: the law's margins were derived for {:.2} and do not hold for it",
+                d.k3,
+                d.k3
+            );
+        }
+    }
     let slowed = d
         .laws
         .iter()
@@ -342,16 +372,16 @@ pub fn chain_scenario(
         ),
     };
     tracing::info!(
-        "{} through PX4's rate loop ({}): k3 = {:.2} and the gains derived for it{}",
+        "{} through PX4's rate loop ({}): k3 = {:.2}, {}",
         law.name(),
         d.loop_text,
         c.attitude.k3,
         match (&given.gains, slowed) {
             (None, Some(s)) => format!(
-                " (the shipped ones slowed by sigma = {:.2}: x,y gain margin {:.2}, phase margin {:.0} deg)",
+                "the gains derived for it (the shipped ones slowed by sigma = {:.2}: x,y gain margin {:.2}, phase margin {:.0} deg)",
                 s.sigma, s.xy_gain, s.xy_phase_deg
             ),
-            _ => " (the law's gains as given)".to_string(),
+            _ => "the law's gains as given".to_string(),
         }
     );
     Ok(c)

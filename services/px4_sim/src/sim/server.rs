@@ -24,8 +24,8 @@ use px4_link::receiver::link_status;
 use runtime::hil::Hil;
 
 use super::{
-    heartbeat, on_offboard_event, Client, ClientEvent, Flight, Offboard, OffboardLaws, Ports,
-    Px4Process, SimCounters, SimOutcome, CLIMB_MAX_S, LANDING_S,
+    fly_laws, heartbeat, on_offboard_event, Client, ClientEvent, Flight, Offboard, OffboardLaws,
+    Ports, Px4Process, SimCounters, SimOutcome, CLIMB_MAX_S, LANDING_S,
 };
 use crate::hil::{Actuators, Sensors, Truth};
 use flight::judge::FlightOutcome;
@@ -659,6 +659,7 @@ impl<'a> Server<'a> {
                 on_offboard_event(e, o, &mut self.flight, sc, self.k, now, &truth);
             }
             o.events = events;
+            fly_laws(o, &mut self.flight, now);
             let behind = self.lockstep
                 && o.bridge.phase == Phase::Flying
                 && o.laws.as_ref().is_some_and(|c| c.estimate_overdue(now));

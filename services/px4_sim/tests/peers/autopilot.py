@@ -142,6 +142,10 @@ def main():
                         rep["attitude_setpoints_flying"] = rep.get("attitude_setpoints_flying", 0) + 1
                         sp_queue.append((t_now, None, th, tuple(m.q)))
                     else:
+                        if rep.get("attitude_setpoints_flying"):
+                            # A rate setpoint once the attitude ones flow (the bridge's own
+                            # idle stream comes before, until it sees the flight start).
+                            rep["rates_after_attitude"] = rep.get("rates_after_attitude", 0) + 1
                         sp_queue.append((t_now, (m.body_roll_rate, m.body_pitch_rate,
                                                  m.body_yaw_rate), th, None))
             elif typ == "COMMAND_LONG":
