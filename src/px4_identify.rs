@@ -18,9 +18,7 @@ pub fn samples(path: &Path) -> Result<Vec<RateSample>> {
     samples_of(&f, path)
 }
 
-/// The metadata record a recording of PX4 SITL flying the built-in plant carries (`px4_sim
-/// --law --record`): its loop goes to the vehicle file's `[px4_sitl_rate_loop]`.
-pub const SITL_ON_PLANT: &str = "px4_sitl_on_plant";
+use recorder::SITL_ON_PLANT;
 
 /// The vehicle file's section for the loop a recording identifies: PX4 SITL's on the built-in
 /// plant (the recording says so) or the vehicle's own.

@@ -38,6 +38,9 @@ pub const PROFILE: &str = "quadstack";
 /// Target uncompressed chunk size [bytes]: a chunk is compressed and written when it is this
 /// large, so the recorder holds at most about this much in memory.
 pub const CHUNK_BYTES: u64 = 1 << 20;
+/// The metadata record naming a recording of PX4 SITL flying the built-in plant (`px4_sim
+/// --law --record`): `quadstack px4 identify` writes its loop to `[px4_sitl_rate_loop]`.
+pub const SITL_ON_PLANT: &str = "px4_sitl_on_plant";
 /// Every how many nanoseconds of log time the static `world → ned` transform is repeated,
 /// so a viewer that seeks into the file finds it within a second.
 const STATIC_TF_EVERY_NS: u64 = 1_000_000_000;

@@ -20,13 +20,10 @@ use flight::scenario::Scenario;
 use flight::schedule::Due;
 use flight::sim::{initial_setpoint, AttitudeSide, PositionSide, Schedule};
 use ipc::convert::state_to_msg;
-use px4_link::bridge::step_of;
-use shared_types::{RateThrustSetpoint, Topic};
-
-/// The metadata record naming a recording of PX4 SITL flying the built-in plant (the same name
-/// `quadstack px4 identify` looks for).
-pub const SITL_ON_PLANT: &str = "px4_sitl_on_plant";
 use nalgebra::UnitQuaternion;
+use px4_link::bridge::step_of;
+use recorder::SITL_ON_PLANT;
+use shared_types::{RateThrustSetpoint, Topic};
 use vehicle::{State, ThrustVectorSp};
 
 /// The laws' side of the offboard link.
