@@ -81,6 +81,33 @@ pub struct OtherRun {
 /// The environment variable that names PX4 SITL's binary for compare's `PX4` row.
 pub const PX4_ENV: &str = "QUADSTACK_PX4";
 
+/// The `px4_sim` binary beside this one.
+pub fn px4_sim_beside() -> Result<std::path::PathBuf> {
+    let sim = std::env::current_exe()?
+        .parent()
+        .map(|d| d.join("px4_sim"))
+        .context("no directory around quadstack")?;
+    if !sim.exists() {
+        bail!(
+            "{}: not found; build it with `cargo build --release -p {}`",
+            sim.display(),
+            shared_types::Process::Px4Sim.kind().package
+        );
+    }
+    Ok(sim)
+}
+
+/// `--px4 PATH` names a file (PX4 SITL's binary).
+pub fn check_px4_binary(px4: &Path) -> Result<()> {
+    if !px4.is_file() {
+        bail!(
+            "--px4 {}: no such file (PX4-Autopilot/build/px4_sitl_default/bin/px4)",
+            px4.display()
+        );
+    }
+    Ok(())
+}
+
 /// The PX4 rows: each calm and wind cell of the matrix flown by PX4 SITL on the plant
 /// (`px4_sim --matrix`, lockstep), one flight after the other (PX4 takes the simulator port):
 /// PX4's own position controller from offboard position setpoints of the same trajectory
@@ -94,24 +121,8 @@ fn px4_rows(
     vehicle: &str,
     interface: Px4Interface,
 ) -> Result<Vec<OtherRun>> {
-    let exe = std::env::current_exe()?;
-    let sim = exe
-        .parent()
-        .map(|d| d.join("px4_sim"))
-        .context("no directory around quadstack")?;
-    if !sim.exists() {
-        bail!(
-            "{}: not found; build it with `cargo build --release -p {}`",
-            sim.display(),
-            shared_types::Process::Px4Sim.kind().package
-        );
-    }
-    if !px4.is_file() {
-        bail!(
-            "--px4 {}: no such file (PX4-Autopilot/build/px4_sitl_default/bin/px4)",
-            px4.display()
-        );
-    }
+    let sim = px4_sim_beside()?;
+    check_px4_binary(px4)?;
     let dir = std::env::temp_dir().join(format!("quadstack-compare-px4-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut out = Vec::new();
@@ -196,6 +207,12 @@ fn px4_rows(
                 let bytes = std::fs::read(&result)?;
                 let o: flight::judge::FlightOutcome = shared_types::wire::decode(&bytes)
                     .with_context(|| format!("{}: not a flight outcome", result.display()))?;
+                // PX4's working directory (its ULog, parameters, dataman: ~35 MB a flight,
+                // 3.5 GB for the full matrix on both interfaces) is kept only for a flight
+                // that failed, where it is what one reads; the flight's own log stays.
+                if o.completed {
+                    let _ = std::fs::remove_dir_all(dir.join(format!("px4-{tag}")));
+                }
                 eprintln!(
                     "PX4 rows: {controller}, {cell} flown in {:.0} s wall ({:.2}× real time){}",
                     t0.elapsed().as_secs_f64(),

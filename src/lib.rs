@@ -22,6 +22,7 @@ pub mod config_keys;
 pub mod findings;
 pub mod gains;
 pub mod plots;
+pub mod px4_campaign;
 pub mod px4_identify;
 pub mod record;
 pub mod replay;

@@ -100,6 +100,46 @@ enum Px4Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Fly each law and PX4's own position controller on PX4 SITL's own simulator (SIH,
+    /// airframe 10040) in real time, several runs per cell, each scored on PX4's estimate and
+    /// on SIH's ground truth; print the cells' mean and spread and the targets against PX4's
+    /// own row. One PX4 per flight; nothing else should run on the machine meanwhile.
+    Campaign(Px4CampaignArgs),
+}
+
+#[derive(Args)]
+struct Px4CampaignArgs {
+    /// PX4 SITL's binary (default: $QUADSTACK_PX4).
+    #[arg(long)]
+    px4: Option<PathBuf>,
+    /// The laws (comma-separated; default every law). Laws whose gains cannot keep the
+    /// margins in SIH's rate loop are said and left out.
+    #[arg(long, value_delimiter = ',')]
+    laws: Option<Vec<String>>,
+    /// The trajectories (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "hover,circular")]
+    trajectories: Vec<String>,
+    /// Runs per cell.
+    #[arg(long, default_value_t = 5)]
+    runs: u32,
+    /// The judged part of each flight [s] (25 s: two laps of the circle).
+    #[arg(long, default_value_t = 25.0)]
+    duration_s: f64,
+    /// SIH's quad (its [px4_rate_loop] is SIH's, the laws' gains are derived for it).
+    #[arg(long, default_value = "configs/vehicles/px4-sih-quadx.toml")]
+    vehicle: PathBuf,
+    /// What the laws send PX4: rates (body rates and thrust) or attitude.
+    #[arg(long, default_value = "rates")]
+    interface: String,
+    /// Keep every flight's log, outcome and PX4 working directory (with its ULog) here.
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// Write every flight's outcomes as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Fly nothing: print the table and targets of a campaign's JSON (`--json`) again.
+    #[arg(long, conflicts_with_all = ["px4", "laws", "json", "dir"])]
+    from: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -509,6 +549,7 @@ fn run() -> Result<()> {
             out,
         }) => quadstack::px4_identify::run(&recording, deployment.as_deref(), out.as_deref())
             .map(|_| ()),
+        Command::Px4(Px4Command::Campaign(a)) => px4_campaign(a),
         Command::Gains(GainsCommand::Check(a)) => gains_check(a),
         Command::Gains(GainsCommand::Sweep(a)) => gains_sweep(a),
         Command::Config(c) => config_command(c),
@@ -522,6 +563,54 @@ fn run() -> Result<()> {
             bench(b.what)
         }
     }
+}
+
+/// `px4 campaign`: the laws and PX4's own controller on PX4 SIH in real time.
+fn px4_campaign(a: Px4CampaignArgs) -> Result<()> {
+    if let Some(p) = &a.from {
+        let text = std::fs::read_to_string(p).with_context(|| format!("--from {}", p.display()))?;
+        let c: quadstack::px4_campaign::Campaign = serde_json::from_str(&text)
+            .with_context(|| format!("--from {}: not a campaign's JSON", p.display()))?;
+        print!("{}", quadstack::px4_campaign::report(&c));
+        return Ok(());
+    }
+    let px4 = match a
+        .px4
+        .or_else(|| std::env::var_os(quadstack::cli::PX4_ENV).map(PathBuf::from))
+    {
+        Some(p) => p,
+        None => bail!(
+            "give --px4 PATH (PX4-Autopilot/build/px4_sitl_default/bin/px4) or set {}",
+            quadstack::cli::PX4_ENV
+        ),
+    };
+    let laws = match a.laws {
+        Some(l) => l
+            .iter()
+            .map(|s| position_control::LawKind::parse(s.trim()).context("--laws"))
+            .collect::<Result<Vec<_>>>()?,
+        None => position_control::LawKind::ALL.to_vec(),
+    };
+    let c = quadstack::px4_campaign::run(&quadstack::px4_campaign::CampaignOptions {
+        px4,
+        laws,
+        trajectories: a
+            .trajectories
+            .iter()
+            .map(|t| t.trim().to_string())
+            .collect(),
+        runs: a.runs,
+        duration_s: a.duration_s,
+        vehicle: a.vehicle,
+        interface: a.interface,
+        dir: a.dir,
+    })?;
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&c)?)
+            .with_context(|| format!("{}: cannot write the campaign", p.display()))?;
+    }
+    print!("{}", quadstack::px4_campaign::report(&c));
+    Ok(())
 }
 
 /// `plant-replay`: the bare plant driven open-loop from a CSV of thrust and torques.

@@ -312,3 +312,62 @@ fn plant_replay_refuses_bad_rows_and_replays_good_ones() {
         last[11]
     );
 }
+
+#[test]
+fn px4_campaign_refuses_bad_input_naming_it_before_any_px4_is_started() {
+    let stand_in = root().join("Cargo.toml"); // any file: only checked to exist before PX4 runs
+    let vehicle = root().join("configs/vehicles/px4-sih-quadx.toml");
+    let cases: [(Vec<String>, &str); 7] = [
+        (
+            vec!["--px4".into(), "/no/such/px4".into()],
+            "--px4 /no/such/px4: no such file",
+        ),
+        (
+            vec!["--runs".into(), "0".into()],
+            "--runs 0: must be in [1, 100]",
+        ),
+        (
+            vec!["--duration-s".into(), "NaN".into()],
+            "--duration-s NaN: must be in [5, 600] s",
+        ),
+        (
+            vec!["--interface".into(), "thrust".into()],
+            "--interface thrust: expected rates or attitude",
+        ),
+        (
+            vec!["--trajectories".into(), "hover,loop".into()],
+            "unknown trajectory `loop`",
+        ),
+        (vec!["--laws".into(), "PID,XYZ".into()], "--laws"),
+        (
+            vec!["--vehicle".into(), "/no/such/vehicle.toml".into()],
+            "--vehicle /no/such/vehicle.toml: no such file",
+        ),
+    ];
+    for (args, want) in cases {
+        let mut c = bin();
+        c.args(["px4", "campaign"]);
+        if !args.contains(&"--px4".to_string()) {
+            c.arg("--px4").arg(&stand_in);
+        }
+        if !args.contains(&"--vehicle".to_string()) {
+            c.arg("--vehicle").arg(&vehicle);
+        }
+        let o = c.args(&args).env_remove("QUADSTACK_PX4").output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} accepted");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(
+            !err.contains("campaign 1/"),
+            "{args:?}: a flight was started: {err}"
+        );
+    }
+    // No PX4 given and none in the environment.
+    let o = bin()
+        .args(["px4", "campaign"])
+        .env_remove("QUADSTACK_PX4")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("give --px4 PATH"));
+}

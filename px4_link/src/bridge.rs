@@ -407,6 +407,14 @@ pub enum Stream {
 }
 
 impl Bridge {
+    /// Whether the bridge asks for offboard and arming by itself (the configuration's
+    /// `auto_offboard` and `auto_arm`), from now on: a simulator that arms only once PX4's
+    /// estimator has converged turns it on then.
+    pub fn set_auto_engage(&mut self, on: bool) {
+        self.cfg.auto_offboard = on;
+        self.cfg.auto_arm = on;
+    }
+
     /// The inner loop's rate (the deployment's attitude rate): a stream at that rate is not
     /// thinned ([`Bridge::setpoint_due`]).
     pub fn with_inner_loop_hz(mut self, hz: f64) -> Self {

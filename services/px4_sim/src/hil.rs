@@ -49,6 +49,20 @@ pub fn reproject(home: &Home, north_m: f64, east_m: f64) -> (f64, f64) {
     (lat.to_degrees(), lon.to_degrees())
 }
 
+/// Latitude, longitude [deg] to NED about `home` [m] — PX4's `MapProjection::project`, the
+/// inverse of [`reproject`].
+pub fn project(home: &Home, lat_deg: f64, lon_deg: f64) -> (f64, f64) {
+    let (lat0, lon0) = (home.lat_deg.to_radians(), home.lon_deg.to_radians());
+    let (lat, lon) = (lat_deg.to_radians(), lon_deg.to_radians());
+    let cos_d = lat0.sin() * lat.sin() + lat0.cos() * lat.cos() * (lon - lon0).cos();
+    let c = cos_d.clamp(-1.0, 1.0).acos();
+    let k = if c > 0.0 { c / c.sin() } else { 1.0 };
+    let x =
+        k * (lat0.cos() * lat.sin() - lat0.sin() * lat.cos() * (lon - lon0).cos()) * EARTH_RADIUS_M;
+    let y = k * lat.cos() * (lon - lon0).sin() * EARTH_RADIUS_M;
+    (x, y)
+}
+
 /// What the simulator senses of the plant at one instant (true values; noise is added here).
 #[derive(Debug, Clone, Copy)]
 pub struct Truth {
@@ -282,15 +296,7 @@ mod tests {
         let h = home();
         for (n, e) in [(0.0, 0.0), (10.0, -3.0), (-250.0, 400.0), (1e4, 2e3)] {
             let (lat, lon) = reproject(&h, n, e);
-            let (lat0, lon0) = (h.lat_deg.to_radians(), h.lon_deg.to_radians());
-            let (lat, lon) = (lat.to_radians(), lon.to_radians());
-            let cos_d = lat0.sin() * lat.sin() + lat0.cos() * lat.cos() * (lon - lon0).cos();
-            let c = cos_d.clamp(-1.0, 1.0).acos();
-            let k = if c > 0.0 { c / c.sin() } else { 1.0 };
-            let x = k
-                * (lat0.cos() * lat.sin() - lat0.sin() * lat.cos() * (lon - lon0).cos())
-                * EARTH_RADIUS_M;
-            let y = k * lat.cos() * (lon - lon0).sin() * EARTH_RADIUS_M;
+            let (x, y) = project(&h, lat, lon);
             assert!(
                 (x - n).abs() < 1e-4 && (y - e).abs() < 1e-4,
                 "{n} {e}: {x} {y}"

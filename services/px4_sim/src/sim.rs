@@ -47,7 +47,8 @@ use px4_link::transport;
 /// component 51 for its own messages; PX4 does not check them).
 mod chain;
 mod server;
-pub use chain::{chain_scenario, ChainGains, Interface, LawChain, CHAIN_ATTITUDE_HZ};
+pub mod sih;
+pub use chain::{chain_scenario, ChainGains, Interface, LawChain, LoopSource, CHAIN_ATTITUDE_HZ};
 pub use server::simulate;
 
 /// quadstack's laws fly PX4 over the offboard link (body rates and thrust from PX4's estimate,
@@ -116,6 +117,19 @@ pub struct Px4Process {
 impl Px4Process {
     /// Start `px4 -d -w WORKDIR ETC` with the airframe, its output in WORKDIR/px4.log.
     pub fn start(l: &Px4Launch, workdir: &Path) -> Result<Self> {
+        Self::spawn(l, workdir, false)
+    }
+
+    /// PX4 on its own simulator, SIH (airframe [`sih::SIH_AIRFRAME`]).
+    pub fn start_sih(binary: &Path, workdir: &Path) -> Result<Self> {
+        let l = Px4Launch {
+            binary: binary.to_path_buf(),
+            airframe: sih::SIH_AIRFRAME,
+        };
+        Self::spawn(&l, workdir, true)
+    }
+
+    fn spawn(l: &Px4Launch, workdir: &Path, sih: bool) -> Result<Self> {
         let etc = l
             .binary
             .parent()
@@ -144,8 +158,12 @@ impl Px4Process {
             .arg(&etc)
             .env("PX4_SYS_AUTOSTART", l.airframe.to_string())
             .env_remove("PX4_SIMULATOR")
-            .env_remove("PX4_SIM_MODEL")
-            .stdin(Stdio::null())
+            .env_remove("PX4_SIM_MODEL");
+        if sih {
+            cmd.env("PX4_SIMULATOR", "sihsim")
+                .env("PX4_SIM_MODEL", "sihsim_quadx");
+        }
+        cmd.stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log);
         use std::os::unix::process::CommandExt;
@@ -411,6 +429,26 @@ impl Offboard {
         })
     }
 
+    /// One of PX4's messages at `now`: PX4's attitude target kept (for effort and chattering),
+    /// the message through the bridge.
+    fn take(&mut self, now: Duration, m: &Incoming) {
+        if let MavMessage::ATTITUDE_TARGET(a) = &m.msg {
+            self.rates_sp = Vector3::new(
+                a.body_roll_rate as f64,
+                a.body_pitch_rate as f64,
+                a.body_yaw_rate as f64,
+            );
+        }
+        self.bridge.on_message(
+            now,
+            m.system_id,
+            m.component_id,
+            m.version,
+            &m.msg,
+            &mut self.events,
+        );
+    }
+
     fn send(&mut self, m: &MavMessage) {
         let header = MavHeader {
             system_id: self.ids.0 as u32,
@@ -451,6 +489,8 @@ struct Flight {
     /// PX4 ended the flight before its judged seconds were flown: how.
     early: Option<String>,
     lost: bool,
+    /// The judged part starts anyway this long after arming [s] ([`CLIMB_MAX_S`]).
+    climb_max_s: f64,
 }
 
 /// Settled at the trajectory's start: within the judge's own settling band (5% of the
@@ -517,6 +557,7 @@ fn on_offboard_event(
                 ended_at_s: None,
                 early: None,
                 lost: false,
+                climb_max_s: CLIMB_MAX_S,
             });
         }
         Event::HandedOver(why) => tracing::warn!("{why}"),
@@ -599,11 +640,12 @@ impl Flight {
         let settled = self
             .settled_since
             .is_some_and(|t| t_now - t >= SETTLE_HOLD_S);
-        let late = t_now - self.armed_at_s > CLIMB_MAX_S;
+        let late = t_now - self.armed_at_s > self.climb_max_s;
         if settled || late {
             if late && !settled {
                 tracing::warn!(
-                    "PX4 did not settle within {band:.2} m of the trajectory's start in {CLIMB_MAX_S} s: judged from where it is"
+                    "PX4 did not settle within {band:.2} m of the trajectory's start in {} s: judged from where it is",
+                    self.climb_max_s
                 );
             }
             tracing::info!(

@@ -78,6 +78,17 @@ struct Standalone {
     /// loop closes the inner loop).
     #[arg(long, requires = "law", value_enum, default_value_t = Iface::Rates)]
     interface: Iface,
+    /// No plant of ours: PX4 SITL flies its own simulator, SIH (airframe 10040), in real
+    /// time; the flight is scored on PX4's estimate (--result) and on SIH's ground truth
+    /// (--truth-result). Needs --px4 and --offboard.
+    #[arg(long, requires_all = ["px4", "offboard"], conflicts_with_all = ["realtime", "sensor_hz", "record"])]
+    sih: bool,
+    /// With --sih: the flight outcome scored on SIH's ground truth.
+    #[arg(long, requires = "sih")]
+    truth_result: Option<PathBuf>,
+    /// The judged part's duration instead of the scenario's [s].
+    #[arg(long)]
+    duration_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -116,6 +127,19 @@ fn fly(a: &Standalone) -> Result<()> {
         }
         (None, None) => anyhow::bail!("give --scenario FILE or --matrix TRAJECTORY:CONDITION"),
     };
+    let mut sc = sc;
+    if let Some(d) = a.duration_s {
+        if !(d.is_finite() && (1.0..=600.0).contains(&d)) {
+            anyhow::bail!("--duration-s {d}: must be in [1, 600] s");
+        }
+        sc.duration_s = d;
+    }
+    if a.sih {
+        // The judge's clock: PX4's estimate arrives at 100 Hz.
+        sc.rates.plant_hz = crate::sim::CHAIN_ATTITUDE_HZ;
+        sc.rates.attitude_hz = crate::sim::CHAIN_ATTITUDE_HZ;
+        sc.rates.position_hz = crate::sim::CHAIN_ATTITUDE_HZ / 2;
+    }
     let mut hil = Hil::new(&sc);
     hil.listen = a.listen;
     if let Some(hz) = a.sensor_hz {
@@ -151,9 +175,30 @@ fn fly(a: &Standalone) -> Result<()> {
                     anyhow::bail!("--k3 {k3}: must be a positive number");
                 }
             }
-            let chain =
-                crate::sim::chain_scenario(&sc, law, &crate::sim::ChainGains { gains, k3: a.k3 })?;
-            if let Some(cfg) = hil.offboard.as_mut() {
+            let source = if a.sih {
+                crate::sim::LoopSource::Vehicle
+            } else {
+                crate::sim::LoopSource::SitlOnPlant
+            };
+            let chain = crate::sim::chain_scenario(
+                &sc,
+                law,
+                &crate::sim::ChainGains { gains, k3: a.k3 },
+                source,
+            )?;
+            if let (Some(cfg), true) = (hil.offboard.as_mut(), a.sih) {
+                // SIH: thrust linear in the output (SIH_T_MAX u per rotor), so the output
+                // that holds hover is m g / (4 c_T ω_max²) of the vehicle file.
+                cfg.estimate = runtime::deployment::EstimateSource::Odometry;
+                cfg.estimate_hz = crate::sim::CHAIN_ATTITUDE_HZ as f64;
+                cfg.setpoint_hz = crate::sim::CHAIN_ATTITUDE_HZ as f64;
+                cfg.estimate_hover_thrust = true;
+                let v = &sc.vehicle;
+                cfg.hover_thrust = (v.mass_kg * vehicle::G
+                    / (4.0 * v.thrust_coefficient * v.rotor_speed_max_rad_s.powi(2)))
+                .clamp(0.05, 0.95);
+                cfg.thrust_curve_idle_speed = None;
+            } else if let Some(cfg) = hil.offboard.as_mut() {
                 // PX4's estimate at the chain's rate (ODOMETRY: pose, velocity and rates in
                 // one message), the setpoints at it, thrust normalised through the hover
                 // thrust estimated in flight (the mavlink bridge's deployments).
@@ -207,6 +252,25 @@ fn fly(a: &Standalone) -> Result<()> {
             binary: p.clone(),
             airframe: a.airframe,
         });
+    }
+    if a.sih {
+        let (Some(binary), Some(cfg)) = (&a.px4, &hil.offboard) else {
+            anyhow::bail!("--sih needs --px4 and --offboard");
+        };
+        let workdir = a.px4_workdir.clone().unwrap_or_else(|| {
+            std::env::temp_dir().join(format!("quadstack-px4-sih-{}", std::process::id()))
+        });
+        let out = crate::sim::sih::fly_sih(&sc, binary, cfg, laws.as_ref(), &workdir)?;
+        if a.result.is_some() && out.on_estimate.is_none() {
+            anyhow::bail!("no flight was flown (PX4 never armed in offboard): no result to write");
+        }
+        if a.truth_result.is_some() && out.on_truth.is_none() {
+            anyhow::bail!(
+                "PX4 sent no ground truth (HIL_STATE_QUATERNION): no --truth-result to write"
+            );
+        }
+        crate::sim::write_result(a.result.as_deref(), out.on_estimate.as_ref())?;
+        return crate::sim::write_result(a.truth_result.as_deref(), out.on_truth.as_ref());
     }
     let out = crate::sim::simulate(
         &sc,

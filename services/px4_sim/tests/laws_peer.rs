@@ -4,7 +4,7 @@
 //! lag. `.ci/run` makes the venv and sets QUADSTACK_PYTHON; without it these tests do nothing
 //! and say so on the process's stderr (`NOT RUN: <test>: ...`, which `.ci/run` fails on).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -389,4 +389,79 @@ fn a_law_without_an_identified_loop_or_margins_is_refused_before_flying() {
         "5",
     ]);
     assert!(e.contains("--excite 5"), "{e}");
+}
+
+#[test]
+fn a_sih_flight_refuses_bad_input_before_starting_px4() {
+    let sih =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/vehicles/px4-sih-quadx.toml");
+    let px4 = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml"); // never started
+    let refused = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_px4_sim"))
+            .args(["--sih", "--matrix", "hover:calm", "--vehicle"])
+            .arg(&sih)
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} accepted");
+        let e = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(
+            !e.contains("PX4 SITL started"),
+            "{args:?}: PX4 was started: {e}"
+        );
+        e
+    };
+    // SIH needs PX4's binary and the offboard link; it has no HIL port or clock of ours.
+    let e = refused(&["--offboard", "udpin:127.0.0.1:0"]);
+    assert!(e.contains("--px4"), "{e}");
+    let px4 = px4.to_str().unwrap();
+    let e = refused(&[
+        "--px4",
+        px4,
+        "--offboard",
+        "udpin:127.0.0.1:0",
+        "--realtime",
+    ]);
+    assert!(e.contains("--realtime"), "{e}");
+    let e = refused(&[
+        "--px4",
+        px4,
+        "--offboard",
+        "udpin:127.0.0.1:0",
+        "--duration-s",
+        "0",
+    ]);
+    assert!(e.contains("--duration-s 0"), "{e}");
+    // The SIH quad's loop is its [px4_rate_loop]: IBS keeps no margins in it.
+    let e = refused(&[
+        "--px4",
+        px4,
+        "--offboard",
+        "udpin:127.0.0.1:0",
+        "--law",
+        "IBS",
+    ]);
+    assert!(
+        e.contains("no gains of IBS keep the rule book's margins"),
+        "{e}"
+    );
+    // A vehicle file without the PX4's loop: nothing derived, nothing guessed.
+    let e = Command::new(env!("CARGO_BIN_EXE_px4_sim"))
+        .args([
+            "--sih",
+            "--matrix",
+            "hover:calm",
+            "--vehicle",
+            "thesis",
+            "--px4",
+            px4,
+        ])
+        .args(["--offboard", "udpin:127.0.0.1:0", "--law", "PID"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(
+        !e.status.success() && err.contains("no [px4_rate_loop]"),
+        "{err}"
+    );
 }

@@ -294,6 +294,17 @@ impl LawChain {
 pub const CHAIN_ATTITUDE_HZ: u32 = 100;
 pub const CHAIN_POSITION_HZ: u32 = 50;
 
+/// Which identified rate loop of the vehicle file the chain's inner loop and gains are
+/// derived for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopSource {
+    /// `[px4_sitl_rate_loop]`: PX4 SITL's loop on quadstack's plant (over HIL).
+    SitlOnPlant,
+    /// `[px4_rate_loop]`: the loop of the PX4 that flies the vehicle itself (its hardware, or
+    /// SIH for PX4's SIH quad).
+    Vehicle,
+}
+
 /// What the laws fly through PX4 with.
 #[derive(Debug, Clone, Default)]
 pub struct ChainGains {
@@ -314,6 +325,7 @@ pub fn chain_scenario(
     sc: &Scenario,
     law: position_control::LawKind,
     given: &ChainGains,
+    source: LoopSource,
 ) -> Result<Scenario> {
     let mut c = sc.clone();
     c.rates.attitude_hz = CHAIN_ATTITUDE_HZ;
@@ -324,11 +336,18 @@ pub fn chain_scenario(
     if let Some(g) = &given.gains {
         c.law = *g;
     }
-    let Some(rl) = c.vehicle.px4_sitl_rate_loop else {
+    let identified = match source {
+        LoopSource::SitlOnPlant => c.vehicle.px4_sitl_rate_loop,
+        LoopSource::Vehicle => c.vehicle.px4_rate_loop,
+    };
+    let Some(rl) = identified else {
         let Some(k3) = given.k3 else {
             anyhow::bail!(
-                "{}: no [px4_sitl_rate_loop] in the vehicle file, so no inner loop or gains can be derived for PX4 SITL's rate loop on this plant; identify it first (px4_sim --law PID --k3 4 --record REC.mcap, then `quadstack px4 identify REC.mcap`; docs/px4-hil.md)",
-                c.vehicle.name
+                "{}",
+                match source {
+                    LoopSource::SitlOnPlant => format!("{}: no [px4_sitl_rate_loop] in the vehicle file, so no inner loop or gains can be derived for PX4 SITL's rate loop on this plant; identify it first (px4_sim --law PID --k3 4 --record REC.mcap, then `quadstack px4 identify REC.mcap`; docs/px4-hil.md)", c.vehicle.name),
+                    LoopSource::Vehicle => format!("{}: no [px4_rate_loop] in the vehicle file, so no inner loop or gains can be derived for the PX4 that flies it; identify it first (docs/px4-rate-loop.md)", c.vehicle.name),
+                }
             );
         };
         // An identification flight: the loop is not known yet, so nothing can be derived.

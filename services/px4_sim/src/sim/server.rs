@@ -15,7 +15,6 @@ use flight::scenario::Scenario;
 use flight::sim::PlantSide;
 use hil_bridge::SensorModel;
 use ipc::convert::state_to_msg;
-use mavlink::dialects::common::MavMessage;
 use mavlink::MAVLinkV2MessageRaw;
 use nalgebra::{Vector3, Vector4};
 use px4_link::bridge::{Phase, Request};
@@ -633,21 +632,7 @@ impl<'a> Server<'a> {
         let mut pending = None;
         loop {
             while let Some(m) = pending.take().or_else(|| o.incoming.try_recv().ok()) {
-                if let MavMessage::ATTITUDE_TARGET(a) = &m.msg {
-                    o.rates_sp = Vector3::new(
-                        a.body_roll_rate as f64,
-                        a.body_pitch_rate as f64,
-                        a.body_yaw_rate as f64,
-                    );
-                }
-                o.bridge.on_message(
-                    now,
-                    m.system_id,
-                    m.component_id,
-                    m.version,
-                    &m.msg,
-                    &mut o.events,
-                );
+                o.take(now, &m);
             }
             if o.bridge.phase != Phase::Flying && o.bridge.phase != Phase::Ended {
                 o.bridge.hold = truth.p - o.offset.unwrap_or(Vector3::zeros());
