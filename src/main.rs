@@ -138,7 +138,7 @@ struct Px4CampaignArgs {
     #[arg(long)]
     json: Option<PathBuf>,
     /// Fly nothing: print the table and targets of a campaign's JSON (`--json`) again.
-    #[arg(long, conflicts_with_all = ["px4", "laws", "json", "dir"])]
+    #[arg(long, conflicts_with_all = ["px4", "laws", "json", "dir", "trajectories", "runs", "duration_s", "vehicle", "interface"])]
     from: Option<PathBuf>,
 }
 
@@ -591,6 +591,10 @@ fn px4_campaign(a: Px4CampaignArgs) -> Result<()> {
             .collect::<Result<Vec<_>>>()?,
         None => position_control::LawKind::ALL.to_vec(),
     };
+    if let Some(p) = &a.json {
+        // Found unwritable now, not after the campaign's hour.
+        std::fs::write(p, "").with_context(|| format!("--json {}: cannot write", p.display()))?;
+    }
     let c = quadstack::px4_campaign::run(&quadstack::px4_campaign::CampaignOptions {
         px4,
         laws,
@@ -605,11 +609,11 @@ fn px4_campaign(a: Px4CampaignArgs) -> Result<()> {
         interface: a.interface,
         dir: a.dir,
     })?;
+    print!("{}", quadstack::px4_campaign::report(&c));
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&c)?)
             .with_context(|| format!("{}: cannot write the campaign", p.display()))?;
     }
-    print!("{}", quadstack::px4_campaign::report(&c));
     Ok(())
 }
 

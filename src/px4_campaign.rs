@@ -93,7 +93,7 @@ pub fn run(o: &CampaignOptions) -> Result<Campaign> {
     let mut flights = Vec::new();
     let mut not_flown: Vec<String> = Vec::new();
     let mut refused: Vec<LawKind> = Vec::new();
-    let total = o.trajectories.len() * (1 + o.laws.len()) * o.runs as usize;
+    let mut total = o.trajectories.len() * (1 + o.laws.len()) * o.runs as usize;
     let mut n = 0;
     for t in &o.trajectories {
         for run in 1..=o.runs {
@@ -170,6 +170,7 @@ pub fn run(o: &CampaignOptions) -> Result<Campaign> {
                     not_flown.push(why);
                     if let Some(l) = law {
                         refused.push(*l);
+                        total -= o.trajectories.len() * o.runs as usize - 1;
                     } else {
                         bail!("PX4's own flight could not be started: {last}");
                     }
@@ -362,10 +363,11 @@ pub fn report(c: &Campaign) -> String {
     let mut targets = Vec::new();
     for t in &trajectories {
         s += &format!(
-            "\n{t}\n{:<16} {:>5} {:>5}  {:<64} {:<64} {}\n",
+            "\n{t}\n{:<16} {:>5} {:>5} {:>6}  {:<64} {:<64} {}\n",
             "controller",
             "flown",
             "lost",
+            "failed",
             "on PX4's estimate",
             "on SIH's ground truth",
             "estimate off truth (RMS m)"
@@ -381,7 +383,9 @@ pub fn report(c: &Campaign) -> String {
                 continue;
             }
             // Completed on both scorings: a flight the truth's judge lost (the vehicle gone
-            // while PX4's estimate stayed near the reference) is lost.
+            // while PX4's estimate stayed near the reference) is lost. A flight with no
+            // outcome (PX4 did not boot, the port was taken) failed: not the law's.
+            let failed = fl.iter().filter(|f| f.on_estimate.is_none()).count();
             let done: Vec<&CampaignFlight> = fl
                 .iter()
                 .copied()
@@ -390,7 +394,7 @@ pub fn report(c: &Campaign) -> String {
                         && f.on_truth.as_ref().is_none_or(|g| g.completed)
                 })
                 .collect();
-            let lost = fl.len() - done.len();
+            let lost = fl.len() - done.len() - failed;
             let est = Spread::of(
                 &done
                     .iter()
@@ -422,10 +426,11 @@ pub fn report(c: &Campaign) -> String {
                 format!("{lo:.3}-{hi:.3}")
             };
             s += &format!(
-                "{:<16} {:>5} {:>5}  {:<64} {:<64} {}\n",
+                "{:<16} {:>5} {:>5} {:>6}  {:<64} {:<64} {}\n",
                 ctl,
-                fl.len(),
+                fl.len() - failed,
                 lost,
+                failed,
                 est.text(),
                 truth.text(),
                 rms_text

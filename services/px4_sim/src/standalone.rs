@@ -81,7 +81,7 @@ struct Standalone {
     /// No plant of ours: PX4 SITL flies its own simulator, SIH (airframe 10040), in real
     /// time; the flight is scored on PX4's estimate (--result) and on SIH's ground truth
     /// (--truth-result). Needs --px4 and --offboard.
-    #[arg(long, requires_all = ["px4", "offboard"], conflicts_with_all = ["realtime", "sensor_hz", "record"])]
+    #[arg(long, requires_all = ["px4", "offboard"], conflicts_with_all = ["realtime", "sensor_hz", "record", "airframe", "listen"])]
     sih: bool,
     /// With --sih: the flight outcome scored on SIH's ground truth.
     #[arg(long, requires = "sih")]
@@ -262,14 +262,14 @@ fn fly(a: &Standalone) -> Result<()> {
         });
         let out = crate::sim::sih::fly_sih(&sc, binary, cfg, laws.as_ref(), &workdir)?;
         if a.result.is_some() && out.on_estimate.is_none() {
-            anyhow::bail!("no flight was flown (PX4 never armed in offboard): no result to write");
-        }
-        if a.truth_result.is_some() && out.on_truth.is_none() {
-            anyhow::bail!(
-                "PX4 sent no ground truth (HIL_STATE_QUATERNION): no --truth-result to write"
-            );
+            anyhow::bail!("no judged flight (PX4 never armed in offboard, or the flight ended before its judged part; see above): no result to write");
         }
         crate::sim::write_result(a.result.as_deref(), out.on_estimate.as_ref())?;
+        if a.truth_result.is_some() && out.on_truth.is_none() {
+            anyhow::bail!(
+                "PX4 sent no ground truth (HIL_STATE_QUATERNION): no --truth-result to write (the flight scored on PX4's estimate is written)"
+            );
+        }
         return crate::sim::write_result(a.truth_result.as_deref(), out.on_truth.as_ref());
     }
     let out = crate::sim::simulate(

@@ -58,25 +58,36 @@ pub struct SihOutcome {
     pub on_truth: Option<FlightOutcome>,
 }
 
-/// One of the two scorings: a judge stepped on the judge's clock (the scenario's plant rate)
-/// with the newest sample held until the next.
+/// One of the two scorings: a judge stepped on the judge's clock (the scenario's plant rate),
+/// each sample held from its arrival until the next.
 struct Scored {
     judge: Judge,
     next_k: u64,
     lost: bool,
+    held: Vector3<f64>,
 }
 
 impl Scored {
-    fn new(sc: &Scenario, p0: Vector3<f64>) -> Self {
+    fn new(judge: Judge, p0: Vector3<f64>) -> Self {
         Self {
-            judge: Judge::new(sc, None, p0),
+            judge,
             next_k: 0,
             lost: false,
+            held: p0,
         }
     }
 
-    /// The steps up to `t` [s into the judged part] judged at `p`, with PX4's rate setpoint.
-    fn feed(&mut self, t: f64, sc: &Scenario, p: &Vector3<f64>, rates: &Vector3<f64>) {
+    /// A sample `p` (if any) arrived at `t` [s into the judged part]: the steps up to `t`
+    /// judged at the sample held until now, then `p` held; PX4's rate setpoint for effort.
+    fn feed(&mut self, t: f64, sc: &Scenario, p: Option<&Vector3<f64>>, rates: &Vector3<f64>) {
+        let held = self.held;
+        self.step_to(t, sc, &held, rates);
+        if let Some(p) = p {
+            self.held = *p;
+        }
+    }
+
+    fn step_to(&mut self, t: f64, sc: &Scenario, p: &Vector3<f64>, rates: &Vector3<f64>) {
         let hz = sc.rates.plant_hz as f64;
         let steps = (sc.duration_s * hz).round() as u64;
         let att_every = (sc.rates.plant_hz / sc.rates.attitude_hz).max(1) as u64;
@@ -196,8 +207,8 @@ pub fn fly_sih(
     // estimate − truth, averaged on the ground before arming: the truth in PX4's frame.
     let mut align: Option<Vector3<f64>> = None;
     let mut judged_at: Option<Duration> = None;
+    let mut on_est: Option<Scored> = None;
     let mut on_truth: Option<Scored> = None;
-    let mut est_k = 0u64;
     let mut completed = false;
     let mut engaged = !auto_engage;
     let mut agrees_since: Option<Duration> = None;
@@ -221,6 +232,13 @@ pub fn fly_sih(
                 o.bridge.hold = x.p;
                 o.bridge.hold.z = o.bridge.hold.z.min(0.0);
             }
+        }
+        if !engaged && est.is_some() && gt.last.is_none() && now.as_secs_f64() > CONVERGE_MAX_S {
+            engaged = true;
+            o.bridge.set_auto_engage(true);
+            tracing::warn!(
+                "no ground truth from PX4 (HIL_STATE_QUATERNION) {CONVERGE_MAX_S} s after the link's start: armed without the heading check, scored on PX4's estimate only"
+            );
         }
         if !engaged {
             if let (Some(x), Some(g)) = (est, gt.last) {
@@ -282,15 +300,18 @@ pub fn fly_sih(
         fly_laws(&mut o, &mut flight, now);
         if let (Some(f), Some(x)) = (flight.as_mut().filter(|f| f.ended_at_s.is_none()), est) {
             let t_now = now.as_secs_f64();
-            if f.judge.is_none() {
+            if judged_at.is_none() {
                 f.start_when_settled(sc, &x, t_now, 0);
-                if f.judge.is_some() {
+                if let Some(judge) = f.judge.take() {
                     judged_at = Some(now);
+                    on_est = Some(Scored::new(judge, x.p));
                     if let Some(c) = o.laws.as_mut() {
                         c.judged_from(now);
                     }
                     match (gt.last, align) {
-                        (Some(g), Some(a)) => on_truth = Some(Scored::new(sc, g.p + a)),
+                        (Some(g), Some(a)) => {
+                            on_truth = Some(Scored::new(Judge::new(sc, None, g.p + a), g.p + a))
+                        }
                         _ => tracing::warn!(
                             "no ground truth from PX4 (HIL_STATE_QUATERNION) before the judged part: scored on PX4's estimate only"
                         ),
@@ -298,26 +319,25 @@ pub fn fly_sih(
                 }
             }
             let t = judged_at.map(|t0| now.saturating_sub(t0).as_secs_f64());
-            if let (Some(t), Some(judge)) = (t, f.judge.take()) {
-                let mut s = Scored {
-                    judge,
-                    next_k: est_k,
-                    lost: f.lost,
-                };
-                if new_est {
-                    s.feed(t, sc, &x.p, &o.rates_sp);
+            if let (Some(t), Some(s)) = (t, on_est.as_mut()) {
+                // Each scoring steps when its sample arrives; at the end both are judged to
+                // the duration's last step with what they hold.
+                let end = t >= sc.duration_s;
+                if new_est || end {
+                    s.feed(t, sc, new_est.then_some(&x.p), &o.rates_sp);
                 }
-                (est_k, f.lost) = (s.next_k, s.lost);
-                f.judge = Some(s.judge);
-                if let (Some(s), Some(g), Some(a), true) =
-                    (on_truth.as_mut(), gt.last, align, new_truth)
-                {
-                    let mut g = g;
-                    g.p += a;
-                    s.feed(t, sc, &g.p, &o.rates_sp);
-                    s.judge.record_estimate(&x, &g);
+                f.lost = s.lost;
+                if let (Some(s), Some(g), Some(a)) = (on_truth.as_mut(), gt.last, align) {
+                    if new_truth || end {
+                        let mut g = g;
+                        g.p += a;
+                        s.feed(t, sc, new_truth.then_some(&g.p), &o.rates_sp);
+                        if new_truth && !s.lost {
+                            s.judge.record_estimate(&x, &g);
+                        }
+                    }
                 }
-                if t >= sc.duration_s {
+                if end {
                     f.ended_at_s = Some(t_now);
                     completed = !f.lost;
                     o.bridge.request(Request::Land);
@@ -400,9 +420,13 @@ pub fn fly_sih(
         }
     };
     let lost = f.lost;
-    let on_estimate = f
-        .judge
-        .map(|j| outcome(j, lost, "PX4's estimate (what the controller flew on)"));
+    let on_estimate = on_est.map(|s| {
+        outcome(
+            s.judge,
+            lost,
+            "PX4's estimate (what the controller flew on)",
+        )
+    });
     let on_truth = on_truth
         .filter(|_| on_estimate.is_some())
         .map(|s| outcome(s.judge, s.lost || lost, "SIH's ground truth"));
