@@ -367,6 +367,8 @@ struct Offboard {
     rates_sp: Vector3<f64>,
     status_seq: u64,
     last_status: Option<Duration>,
+    /// A flight's judged part starts at the latest this long after arming [s].
+    climb_max_s: f64,
 }
 
 impl Offboard {
@@ -426,6 +428,7 @@ impl Offboard {
             rates_sp: Vector3::zeros(),
             status_seq: 0,
             last_status: None,
+            climb_max_s: CLIMB_MAX_S,
         })
     }
 
@@ -557,7 +560,7 @@ fn on_offboard_event(
                 ended_at_s: None,
                 early: None,
                 lost: false,
-                climb_max_s: CLIMB_MAX_S,
+                climb_max_s: o.climb_max_s,
             });
         }
         Event::HandedOver(why) => tracing::warn!("{why}"),

@@ -193,6 +193,7 @@ pub fn fly_sih(
     cfg.auto_offboard = false;
     cfg.auto_arm = false;
     let mut o = Offboard::open(&cfg, hover_n, sc.duration_s + CLIMB_MAX_S + LANDING_S, laws)?;
+    o.climb_max_s = SIH_CLIMB_MAX_S;
     o.bridge.request(Request::Interval {
         id: GROUND_TRUTH_MSG,
         hz: GROUND_TRUTH_HZ,
@@ -294,9 +295,6 @@ pub fn fly_sih(
             }
         }
         o.events = events;
-        if let Some(f) = flight.as_mut() {
-            f.climb_max_s = SIH_CLIMB_MAX_S;
-        }
         fly_laws(&mut o, &mut flight, now);
         if let (Some(f), Some(x)) = (flight.as_mut().filter(|f| f.ended_at_s.is_none()), est) {
             let t_now = now.as_secs_f64();
