@@ -103,21 +103,27 @@ impl DerivedText for Derived {
     fn render(&self) -> String {
         let mut o = format!(
             "\nThe inner loop for it: k3 = {:.2}, the attitude loop's phase margin the shipped k3, k4 keep on the built-in plant ({:.1}°).\n\
-             Each law's shipped gains slowed (time scale σ: σ² on kp, σ on kd, ...) until the rule book accepts them in {}:\n\n",
+             Each law's shipped gains slowed (time scale σ: σ² on kp, σ on kd, ...) until the rule book accepts them in {}, z (σ_z) apart from x and y (σ):\n\n",
             self.k3, self.reference_pm_deg, self.loop_text
         );
-        o.push_str("| law | σ | x,y gain margin | x,y phase | gains |\n|---|---|---|---|---|\n");
+        o.push_str(
+            "| law | σ | σ_z | x,y gain margin | x,y phase | z gain margin | z phase | gains (x,y) |\n\
+             |---|---|---|---|---|---|---|---|\n",
+        );
         for (kind, f) in &self.laws {
             match f {
                 Some(d) => o.push_str(&format!(
-                    "| {kind} | {:.2} | {:.2} | {:.0}° | {} |\n",
+                    "| {kind} | {:.2} | {:.2} | {:.2} | {:.0}° | {:.2} | {:.0}° | {} |\n",
                     d.sigma,
+                    d.sigma_z,
                     d.xy_gain,
                     d.xy_phase_deg,
+                    d.z_gain,
+                    d.z_phase_deg,
                     main_gains(&d.gains)
                 )),
                 None => o.push_str(&format!(
-                    "| {kind} | - | - | - | not accepted even 20 times slower |\n"
+                    "| {kind} | - | - | - | - | - | - | not accepted even 20 times slower |\n"
                 )),
             }
         }
@@ -140,7 +146,7 @@ impl DerivedText for Derived {
         }
         format!(
             "# Gains derived by `quadstack px4 identify {} --deployment ... --out ...`: the shipped\n\
-             # gains of each law slowed (time scale σ) until the rule book accepts them in\n\
+             # gains of each law slowed (time scale σ; z by z_time_scale apart) until the rule book accepts them in\n\
              # {}, with k3 = {:.2}.\n{}",
             file_name(recording),
             self.loop_text,

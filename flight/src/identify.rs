@@ -383,7 +383,7 @@ pub fn derived_k3(
 }
 
 /// What the identified loop gives a deployment: the inner loop's k3 and each law's gains
-/// slowed to keep the stated margins ([`crate::rules::LoopModel::time_scale_for`]).
+/// slowed, per axis, to keep the stated margins ([`crate::rules::LoopModel::time_scale_for`]).
 pub struct Derived {
     pub k3: f64,
     /// The attitude loop's phase margin on the built-in plant that k3 keeps [deg].
@@ -393,12 +393,15 @@ pub struct Derived {
     pub laws: Vec<(position_control::LawKind, Option<Slowed>)>,
 }
 
-/// A law's derived gains: the time scale σ, the gains, the x,y gain and phase margins.
+/// A law's derived gains: the time scales σ (x, y) and σ_z, the gains, the margins.
 pub struct Slowed {
     pub sigma: f64,
+    pub sigma_z: f64,
     pub gains: position_control::LawGains,
     pub xy_gain: f64,
     pub xy_phase_deg: f64,
+    pub z_gain: f64,
+    pub z_phase_deg: f64,
 }
 
 /// The derivation for the deployment's scenario `sc` with the identified loop `fit`.
@@ -430,13 +433,16 @@ pub fn derive_for(
     let laws = position_control::LawKind::ALL
         .iter()
         .map(|&kind| {
-            let found = model.time_scale_for(&gains.get(kind)).map(|(sigma, g)| {
-                let m = model.margins(&g).ok();
+            let found = model.time_scale_for(&gains.get(kind)).map(|t| {
+                let m = model.margins(&t.gains).ok();
                 Slowed {
-                    sigma,
-                    gains: g,
+                    sigma: t.sigma,
+                    sigma_z: t.sigma_z,
+                    gains: t.gains,
                     xy_gain: m.map_or(f64::NAN, |m| m.xy.gain()),
                     xy_phase_deg: m.map_or(f64::NAN, |m| m.xy.phase()),
+                    z_gain: m.map_or(f64::NAN, |m| m.z.gain()),
+                    z_phase_deg: m.map_or(f64::NAN, |m| m.z.phase()),
                 }
             });
             (kind, found)

@@ -149,8 +149,20 @@ impl AxisLoop {
         match (self.axis, self.plant.tau_s.is_some()) {
             (Axis::Horizontal, true) => 5,
             (Axis::Horizontal, false) => 4,
-            (Axis::Vertical, true) => 3,
-            (Axis::Vertical, false) => 2,
+            (Axis::Vertical, true) => 3 + self.thrust_delay(),
+            (Axis::Vertical, false) => 2 + self.thrust_delay(),
+        }
+    }
+
+    /// Vertical, through PX4: the identified dead time in plant steps. The thrust travels in
+    /// the message that carries the rates, so the link's and PX4's dead time delays it too;
+    /// the rate loop's lag τ does not (PX4's rate controller is not in the thrust's path: the
+    /// vehicle's motor lag is), so only d is kept — d includes the motors' own delay as the
+    /// rates saw it, so the thrust's loop is modelled a little slower than it is.
+    fn thrust_delay(&self) -> usize {
+        match self.axis {
+            Axis::Vertical => self.plant.rate_lag(self.dt).map_or(0, |(n_d, _)| n_d),
+            Axis::Horizontal => 0,
         }
     }
 
@@ -189,30 +201,37 @@ impl AxisLoop {
                     None => m[(3, np)] = r(self.plant.gain),
                 }
             }
-            Axis::Vertical => match self.plant.tau_s {
-                Some(tau) => {
-                    m[(1, 2)] = -k;
-                    m[(2, 2)] = r(-1.0 / tau);
-                    m[(2, np)] = r(self.plant.gain / tau);
+            Axis::Vertical => {
+                // The command, or the oldest of the delay line behind the plant's states.
+                let n_d = self.thrust_delay();
+                let src = |base: usize| if n_d > 0 { base + n_d - 1 } else { np };
+                match self.plant.tau_s {
+                    Some(tau) => {
+                        m[(1, 2)] = -k;
+                        m[(2, 2)] = r(-1.0 / tau);
+                        m[(2, src(3))] = r(self.plant.gain / tau);
+                    }
+                    None => m[(1, src(2))] = -k * r(self.plant.gain),
                 }
-                None => m[(1, np)] = -k * r(self.plant.gain),
-            },
+            }
         }
         let e = (m * r(self.dt)).exp();
         let mut phi = e.view((0, 0), (np, np)).into_owned();
         let mut gamma = e.view((0, np), (np, 1)).column(0).into_owned();
-        if self.axis == Axis::Horizontal {
-            if let Some((n_d, _)) = self.plant.rate_lag(self.dt).filter(|(n, _)| *n > 0) {
-                // The delay line steps: D_1 ← the held command, D_j ← D_{j−1}.
-                for j in 0..n_d {
-                    let row = 4 + j;
-                    phi.row_mut(row).fill(T::zero());
-                    gamma[row] = T::zero();
-                    if j == 0 {
-                        gamma[row] = one;
-                    } else {
-                        phi[(row, row - 1)] = one;
-                    }
+        let line = match self.axis {
+            Axis::Horizontal => self.plant.rate_lag(self.dt).map(|(n_d, _)| (4, n_d)),
+            Axis::Vertical => Some((np - self.thrust_delay(), self.thrust_delay())),
+        };
+        if let Some((first, n_d)) = line.filter(|(_, n)| *n > 0) {
+            // The delay line steps: D_1 ← the held command, D_j ← D_{j−1}.
+            for j in 0..n_d {
+                let row = first + j;
+                phi.row_mut(row).fill(T::zero());
+                gamma[row] = T::zero();
+                if j == 0 {
+                    gamma[row] = one;
+                } else {
+                    phi[(row, row - 1)] = one;
                 }
             }
         }
@@ -247,9 +266,10 @@ impl AxisLoop {
                 y[(2, 2)] = -k * r(vehicle::G);
                 y[(2, 1)] = r(-self.plant.drag_per_s);
             }
-            Axis::Vertical => match self.plant.tau_s {
-                Some(_) => y[(2, 2)] = -k,
-                None => y[(2, held)] = -k * r(self.plant.gain),
+            Axis::Vertical => match (self.plant.tau_s, self.thrust_delay()) {
+                (Some(_), _) => y[(2, 2)] = -k,
+                (None, 0) => y[(2, held)] = -k * r(self.plant.gain),
+                (None, n_d) => y[(2, 1 + n_d)] = -k * r(self.plant.gain),
             },
         }
         let cast = |m: &DMatrix<f64>| m.map(r);

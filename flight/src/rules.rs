@@ -130,6 +130,38 @@ pub struct FlightLoop {
     pub rate_loop: Option<vehicle::RateAxis>,
 }
 
+/// A law's design slowed per axis ([`LoopModel::time_scale_for`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeScales {
+    /// x and y: the gains' time scale against the shipped design [-].
+    pub sigma: f64,
+    /// z's [-].
+    pub sigma_z: f64,
+    /// The gains: the design at σ, `z_time_scale` σ_z/σ.
+    pub gains: LawGains,
+}
+
+/// The fastest s ∈ [1/20, 1] for which `ok` holds, by bisection on ln s to 1%, assuming `ok`
+/// holds below a limit and not above it; `None` when it holds not even at 1/20.
+fn fastest(ok: impl Fn(f64) -> bool) -> Option<f64> {
+    if ok(1.0) {
+        return Some(1.0);
+    }
+    let (mut lo, mut hi) = (0.05f64, 1.0f64);
+    if !ok(lo) {
+        return None;
+    }
+    while hi / lo > 1.01 {
+        let mid = (lo * hi).sqrt();
+        if ok(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(lo)
+}
+
 /// Both axes' margins ([`crate::margins::AxisMargins`]), and the horizontal loop's while the
 /// thrust vector saturates (the law then leaves ṙ3d out: the inner loop tracks the tilt
 /// without its rate — the loop a large error or a gust flies).
@@ -584,26 +616,52 @@ impl LoopModel {
         })
     }
 
-    /// The fastest time scale σ ∈ [1/20, 1] of `g` ([`LawGains::time_scaled`]) that this
-    /// loop's rule book accepts, and the gains at it: the law's own design slowed down until
-    /// it keeps the stated margins in a slower loop (PX4's identified rate loop). Bisection on
-    /// ln σ to 1%, the answer checked; `None` when not even σ = 1/20 is accepted.
-    pub fn time_scale_for(&self, g: &LawGains) -> Option<(f64, LawGains)> {
-        let at = |s: f64| g.time_scaled(s).ok().filter(|x| self.acceptable(x));
-        if let Some(x) = at(1.0) {
-            return Some((1.0, x));
-        }
-        let (mut lo, mut hi) = (0.05f64, 1.0f64);
-        at(lo)?;
-        while hi / lo > 1.01 {
-            let mid = (lo * hi).sqrt();
-            if at(mid).is_some() {
-                lo = mid;
+    /// The fastest time scales of `g` ([`LawGains::time_scaled`]) that this loop's rule book
+    /// accepts, per axis, and the gains at them: the law's own design slowed down until it
+    /// keeps the stated margins in a slower loop (PX4's identified rate loop). First σ_z ∈
+    /// [1/20, 1], the fastest whose vertical loop keeps the margins (through PX4 the thrust
+    /// passes the dead time, not the rate loop's lag: [`crate::margins`]); then σ, the fastest
+    /// the whole rule book accepts with z held at σ_z (`z_time_scale` = σ_z/σ). CASCADE, whose
+    /// z gains are its own, gets one σ (σ_z = σ). Bisection on ln σ to 1%, the answer
+    /// checked; `None` when not even σ = 1/20 is accepted.
+    pub fn time_scale_for(&self, g: &LawGains) -> Option<TimeScales> {
+        let r = g.z_time_scale();
+        let with_z = |x: LawGains, s: f64, sz: f64| {
+            if g.kind() == position_control::LawKind::Cascade {
+                Some(x)
             } else {
-                hi = mid;
+                x.with_value("z_time_scale", r * sz / s).ok()
             }
-        }
-        at(lo).map(|x| (lo, x))
+        };
+        let sigma_z = if g.kind() == position_control::LawKind::Cascade {
+            None
+        } else {
+            Some(fastest(|s| {
+                g.time_scaled(s).is_ok_and(|x| self.vertical_acceptable(&x))
+            })?)
+        };
+        let at = |s: f64| {
+            g.time_scaled(s)
+                .ok()
+                .and_then(|x| with_z(x, s, sigma_z.unwrap_or(s)))
+                .filter(|x| self.acceptable(x))
+        };
+        let sigma = fastest(|s| at(s).is_some())?;
+        at(sigma).map(|gains| TimeScales {
+            sigma,
+            sigma_z: sigma_z.unwrap_or(sigma),
+            gains,
+        })
+    }
+
+    /// Whether the vertical loop of `g` keeps the stated margins at every operating point.
+    fn vertical_acceptable(&self, g: &LawGains) -> bool {
+        let e = |l: &crate::margins::AxisLoop| {
+            l.meets(self.spec.gain, self.spec.phase_deg)
+                .unwrap_or(false)
+        };
+        self.loops(g)
+            .is_ok_and(|ls| ls.iter().all(|[_, z, _]| e(z)))
     }
 
     /// Whether [`LoopModel::check`] accepts `g`, without building its message.

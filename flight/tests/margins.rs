@@ -224,15 +224,34 @@ fn an_identified_px4_rate_loop_enters_the_margins_and_slows_the_laws() {
             model.check(&slow.law).is_err(),
             "{law}'s shipped gains through SIH"
         );
-        let (sigma, g) = model.time_scale_for(&slow.law).expect("a slower design");
+        let t = model.time_scale_for(&slow.law).expect("a slower design");
+        let (sigma, sigma_z, g) = (t.sigma, t.sigma_z, t.gains);
         assert!(sigma < 1.0 && sigma > 0.05, "{law}: {sigma}");
         assert!(model.check(&g).is_ok(), "{law}: {g:?}");
+        // z apart: the thrust does not pass the rate loop's lag, so z keeps a faster design.
+        assert!(sigma_z > sigma, "{law}: σ_z {sigma_z} against σ {sigma}");
+        assert_eq!(g.z_time_scale(), sigma_z / sigma, "{law}");
+        // Neither is faster than it must be: x,y 3% faster with z held, and z 3% faster,
+        // are refused.
+        let faster_xy = slow
+            .law
+            .time_scaled(sigma * 1.03)
+            .unwrap()
+            .with_value("z_time_scale", sigma_z / (sigma * 1.03))
+            .unwrap();
         assert!(
-            model
-                .check(&slow.law.time_scaled(sigma * 1.03).unwrap())
-                .is_err(),
+            model.check(&faster_xy).is_err(),
             "{law}: σ {sigma} is not the fastest"
         );
+        if sigma_z < 1.0 {
+            let faster_z = g
+                .with_value("z_time_scale", 1.03 * sigma_z / sigma)
+                .unwrap();
+            assert!(
+                model.check(&faster_z).is_err(),
+                "{law}: σ_z {sigma_z} is not the fastest"
+            );
+        }
     }
     assert!(LoopModel::of(&with_loop("PID", Some(sih)))
         .flight

@@ -35,6 +35,18 @@ macro_rules! law_gains {
             fn values(&self) -> impl Iterator<Item = f64> {
                 [$(self.$f),+].into_iter()
             }
+
+            /// Every gain scaled by `s` to the power of its time dimension
+            /// ([`LawGains::time_exponent`] of `kind`), unvalidated.
+            pub fn scaled_in_time(&self, kind: LawKind, s: f64) -> Self {
+                let mut g = *self;
+                for (i, name) in Self::NAMES.iter().enumerate() {
+                    if let Some(x) = g.slot(i) {
+                        *x *= s.powf(LawGains::time_exponent(kind, name));
+                    }
+                }
+                g
+            }
         }
     };
 }
@@ -46,6 +58,12 @@ law_gains! {
         kp,
         /// k_D (k2 of Table I) [1/s].
         kd,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -58,6 +76,12 @@ law_gains! {
         ki,
         /// Anti-windup: |k_I ∫z1| per axis is held below this [m/s²].
         integral_limit_m_s2,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -68,6 +92,12 @@ law_gains! {
         k1,
         /// k2 [1/s].
         k2,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -79,6 +109,12 @@ law_gains! {
         /// k_i [1/s²].
         ki,
         integral_limit_m_s2,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -89,6 +125,12 @@ law_gains! {
         lambda,
         /// μ of the reaching law ṡ = −μ tanh(s) [m/s²].
         mu,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -100,6 +142,12 @@ law_gains! {
         /// k_i [1/s²].
         ki,
         integral_limit_m_s2,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -115,6 +163,12 @@ law_gains! {
         integral_limit_m_s2,
         /// Boundary layer φ on s: sgn(s) → s/φ inside |s| < φ; 0 = pure super-twisting [m/s].
         boundary_layer_m_s,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -128,6 +182,12 @@ law_gains! {
         /// The estimate of m is kept within [min, max] × the initial estimate.
         mass_min_ratio,
         mass_max_ratio,
+        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
+        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
+        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
+        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        #[serde(default = "one")]
+        z_time_scale,
     }
 }
 
@@ -181,6 +241,14 @@ pub enum LawGains {
 
 const K_MAX: f64 = 1000.0;
 const LIM_MAX: f64 = 100.0;
+
+/// serde's default of [`PdGains::z_time_scale`] and its kin.
+fn one() -> f64 {
+    1.0
+}
+
+/// The range of `z_time_scale`: the time scales `px4 identify` searches, 1/20 to 1, either way.
+const Z_TIME_SCALE: (f64, f64) = (0.05, 20.0);
 
 fn lim(v: f64) -> Result<f64, FieldError> {
     positive_up_to("integral_limit_m_s2", v, LIM_MAX)
@@ -386,8 +454,64 @@ impl LawGains {
         self.values().get(i).copied()
     }
 
-    /// Range checks; the error names the field.
+    /// The vertical loop's time scale against the horizontal ([`PdGains::z_time_scale`]);
+    /// 1 for CASCADE, whose z gains are its own.
+    pub fn z_time_scale(&self) -> f64 {
+        match self {
+            LawGains::Pd(g) => g.z_time_scale,
+            LawGains::Pid(g) => g.z_time_scale,
+            LawGains::Bs(g) => g.z_time_scale,
+            LawGains::Ibs(g) => g.z_time_scale,
+            LawGains::Sm(g) => g.z_time_scale,
+            LawGains::Abs(g) => g.z_time_scale,
+            LawGains::Ism(g) => g.z_time_scale,
+            LawGains::Stsm(g) => g.z_time_scale,
+            LawGains::Cascade(_) => 1.0,
+        }
+    }
+
+    /// The gains the vertical axis flies: these, time-scaled by `z_time_scale`
+    /// ([`LawGains::time_exponent`]) — the same design on z, faster or slower than on x and
+    /// y. Themselves when it is 1 (every shipped set) and for CASCADE.
+    pub fn vertical(&self) -> LawGains {
+        let s = self.z_time_scale();
+        if s == 1.0 {
+            return *self;
+        }
+        match self {
+            LawGains::Pd(g) => LawGains::Pd(g.vertical()),
+            LawGains::Pid(g) => LawGains::Pid(g.vertical()),
+            LawGains::Bs(g) => LawGains::Bs(g.vertical()),
+            LawGains::Ibs(g) => LawGains::Ibs(g.vertical()),
+            LawGains::Sm(g) => LawGains::Sm(g.vertical()),
+            LawGains::Abs(g) => LawGains::Abs(g.vertical()),
+            LawGains::Ism(g) => LawGains::Ism(g.vertical()),
+            LawGains::Stsm(g) => LawGains::Stsm(g.vertical()),
+            LawGains::Cascade(_) => *self,
+        }
+    }
+
+    /// Range checks, of these gains and of the vertical ones `z_time_scale` makes of them;
+    /// the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
+        self.validate_ranges()?;
+        let s = self.z_time_scale();
+        in_range("z_time_scale", s, Z_TIME_SCALE.0, Z_TIME_SCALE.1)?;
+        if s != 1.0 {
+            self.vertical().validate_ranges().map_err(|e| {
+                FieldError::new(
+                    "z_time_scale",
+                    format!(
+                        "{s} makes a vertical {} out of range: {}",
+                        e.field, e.reason
+                    ),
+                )
+            })?;
+        }
+        Ok(())
+    }
+
+    fn validate_ranges(&self) -> Result<(), FieldError> {
         match *self {
             LawGains::Pd(g) => {
                 positive_up_to("kp", g.kp, K_MAX)?;
@@ -464,6 +588,29 @@ impl LawGains {
         Ok(())
     }
 }
+
+/// The vertical gains of the laws that share one design across the axes.
+macro_rules! vertical_gains {
+    ($($name:ident: $kind:ident),+) => {$(
+        impl $name {
+            /// The gains z flies: these time-scaled by `z_time_scale` ([`LawGains::vertical`]).
+            pub fn vertical(&self) -> Self {
+                self.scaled_in_time(LawKind::$kind, self.z_time_scale)
+            }
+        }
+    )+};
+}
+
+vertical_gains!(
+    PdGains: Pd,
+    PidGains: Pid,
+    BsGains: Bs,
+    IbsGains: Ibs,
+    SmGains: Sm,
+    AbsGains: Abs,
+    IsmGains: Ism,
+    StsmGains: Stsm
+);
 
 /// Most gains a law has (CASCADE's 14); a [`GainPatch`] holds a slot for each.
 pub const MAX_LAW_GAINS: usize = 16;
@@ -760,10 +907,10 @@ mod tests {
         assert_eq!(e.field, "kq");
         assert_eq!(
             e.reason,
-            "unknown gain for PID (known: integral_limit_m_s2, kd, ki, kp)"
+            "unknown gain for PID (known: integral_limit_m_s2, kd, ki, kp, z_time_scale)"
         );
-        let e = p.set_index(4, 1.0).unwrap_err();
-        assert_eq!(e.field, "gains[4]");
+        let e = p.set_index(5, 1.0).unwrap_err();
+        assert_eq!(e.field, "gains[5]");
         assert!(p.is_empty(), "a refused gain is not set");
         p.set("ki", 2.0).unwrap();
         p.set_index(0, 6.0).unwrap();
@@ -836,6 +983,45 @@ mod tests {
             assert_eq!(g.time_scaled(1.0).unwrap(), g);
         }
         assert!(set.get(LawKind::Pd).time_scaled(f64::NAN).is_err());
+    }
+
+    /// z flies the design time-scaled by `z_time_scale`; a file without the key flies the
+    /// same gains on every axis; a scale out of its range, or one that takes a vertical gain
+    /// out of its range, is refused naming `z_time_scale`.
+    #[test]
+    fn z_flies_the_design_time_scaled_and_a_bad_scale_is_refused() {
+        let set = GainSet::defaults();
+        let pid = set.get(LawKind::Pid);
+        assert_eq!(pid.z_time_scale(), 1.0);
+        assert_eq!(pid.vertical(), pid);
+        let fast_z = pid.with_value("z_time_scale", 2.0).unwrap();
+        let v = fast_z.vertical();
+        let x = |g: &LawGains, n: &str| g.value_of(n).unwrap();
+        assert_eq!(x(&v, "kp"), 4.0 * x(&pid, "kp"));
+        assert_eq!(x(&v, "kd"), 2.0 * x(&pid, "kd"));
+        assert_eq!(x(&v, "ki"), 8.0 * x(&pid, "ki"));
+        assert_eq!(x(&v, "integral_limit_m_s2"), x(&pid, "integral_limit_m_s2"));
+        // The horizontal gains are the file's.
+        assert_eq!(x(&fast_z, "kp"), x(&pid, "kp"));
+        // Missing from a file: 1.
+        let mut t = toml::Table::new();
+        t.insert("kp".into(), toml::Value::Float(5.0));
+        t.insert("kd".into(), toml::Value::Float(10.0));
+        let pd = LawGains::from_toml(LawKind::Pd, t).unwrap();
+        assert_eq!(pd.z_time_scale(), 1.0);
+        for bad in [0.0, -1.0, 25.0, f64::NAN] {
+            let e = pid.with_value("z_time_scale", bad).unwrap_err();
+            assert_eq!(e.field, "z_time_scale", "{bad}");
+        }
+        // kp 5 × 15² = 1125 is above kp's 1000.
+        let e = pid.with_value("z_time_scale", 15.0).unwrap_err();
+        assert_eq!(e.field, "z_time_scale");
+        assert!(e.reason.contains("vertical kp"), "{e}");
+        // CASCADE has its own z gains and no scale.
+        assert!(set
+            .get(LawKind::Cascade)
+            .with_value("z_time_scale", 2.0)
+            .is_err());
     }
 
     #[test]

@@ -129,6 +129,12 @@ fn clamp_vec(v: Vector3<f64>, lim: f64) -> Vector3<f64> {
     v.map(|x| x.clamp(-lim, lim))
 }
 
+/// A gain per axis: `h` on x and y, `z` on z (the law's [`LawGains::vertical`] gain).
+#[inline]
+fn ax(h: f64, z: f64) -> Vector3<f64> {
+    Vector3::new(h, h, z)
+}
+
 /// Errors common to all laws: z1, ż1, z̈1.
 #[inline]
 fn errors(x: &State, r: &Reference) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
@@ -140,16 +146,19 @@ fn errors(x: &State, r: &Reference) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>
 #[derive(Debug, Clone)]
 pub struct Pd {
     pub gains: PdGains,
+    /// The gains z flies ([`PdGains::vertical`]).
+    gz: PdGains,
     model: Model,
     terms: LawTerms,
 }
 
 impl Pd {
     pub fn update(&mut self, x: &State, r: &Reference, _dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (kp, kd) = (ax(g.kp, v.kp), ax(g.kd, v.kd));
         let (z1, z1d, z1dd) = errors(x, r);
-        let u = z1 * g.kp + z1d * g.kd + e3() * G - r.a;
-        let u_dot = z1d * g.kp + z1dd * g.kd - r.j;
+        let u = z1.component_mul(&kp) + z1d.component_mul(&kd) + e3() * G - r.a;
+        let u_dot = z1d.component_mul(&kp) + z1dd.component_mul(&kd) - r.j;
         self.terms = LawTerms {
             z1,
             z2: z1d,
@@ -172,6 +181,8 @@ impl Pd {
 #[derive(Debug, Clone)]
 pub struct Pid {
     pub gains: PidGains,
+    /// The gains z flies ([`PidGains::vertical`]).
+    gz: PidGains,
     model: Model,
     zi: Vector3<f64>,
     terms: LawTerms,
@@ -179,17 +190,20 @@ pub struct Pid {
 
 impl Pid {
     pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (kp, kd, ki) = (ax(g.kp, v.kp), ax(g.kd, v.kd), ax(g.ki, v.ki));
         let (z1, z1d, z1dd) = errors(x, r);
         self.zi += z1 * dt;
         // Anti-windup: hold |k_I z_i| within the limit.
-        self.zi = clamp_vec(self.zi * g.ki, g.integral_limit_m_s2) / g.ki;
-        let u = z1 * g.kp + z1d * g.kd + self.zi * g.ki + e3() * G - r.a;
-        let u_dot = z1d * g.kp + z1dd * g.kd + z1 * g.ki - r.j;
+        self.zi = clamp_vec(self.zi.component_mul(&ki), g.integral_limit_m_s2).component_div(&ki);
+        let u =
+            z1.component_mul(&kp) + z1d.component_mul(&kd) + self.zi.component_mul(&ki) + e3() * G
+                - r.a;
+        let u_dot = z1d.component_mul(&kp) + z1dd.component_mul(&kd) + z1.component_mul(&ki) - r.j;
         self.terms = LawTerms {
             z1,
             z2: z1d,
-            integral: self.zi * g.ki,
+            integral: self.zi.component_mul(&ki),
             mass_estimate_kg: self.model.mass_kg,
         };
         thrust_vector(
@@ -209,18 +223,21 @@ impl Pid {
 #[derive(Debug, Clone)]
 pub struct Bs {
     pub gains: BsGains,
+    /// The gains z flies ([`BsGains::vertical`]).
+    gz: BsGains,
     model: Model,
     terms: LawTerms,
 }
 
 impl Bs {
     pub fn update(&mut self, x: &State, r: &Reference, _dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (k1, k12) = (ax(g.k1, v.k1), ax(g.k1 + g.k2, v.k1 + v.k2));
         let (z1, z1d, z1dd) = errors(x, r);
-        let z2 = z1 * g.k1 + z1d;
-        let z2d = z1d * g.k1 + z1dd;
-        let u = z2 * (g.k1 + g.k2) + e3() * G - r.a;
-        let u_dot = z2d * (g.k1 + g.k2) - r.j;
+        let z2 = z1.component_mul(&k1) + z1d;
+        let z2d = z1d.component_mul(&k1) + z1dd;
+        let u = z2.component_mul(&k12) + e3() * G - r.a;
+        let u_dot = z2d.component_mul(&k12) - r.j;
         self.terms = LawTerms {
             z1,
             z2,
@@ -237,6 +254,8 @@ impl Bs {
 #[derive(Debug, Clone)]
 pub struct Ibs {
     pub gains: IbsGains,
+    /// The gains z flies ([`IbsGains::vertical`]).
+    gz: IbsGains,
     model: Model,
     xi: Vector3<f64>,
     terms: LawTerms,
@@ -244,19 +263,24 @@ pub struct Ibs {
 
 impl Ibs {
     pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (k1, ki) = (ax(g.k1, v.k1), ax(g.ki, v.ki));
+        let k12 = ax(g.k1 + g.k2, v.k1 + v.k2);
         let (z1, z1d, z1dd) = errors(x, r);
         self.xi += z1 * dt;
-        self.xi = clamp_vec(self.xi * g.ki, g.integral_limit_m_s2) / g.ki;
-        let z2 = z1d + z1 * g.k1 + self.xi * g.ki;
-        let z2d = z1dd + z1d * g.k1 + z1 * g.ki;
-        let c = 1.0 - g.k1 * g.k1 + g.ki;
-        let u = z2 * (g.k1 + g.k2) + z1 * c - self.xi * (g.k1 * g.ki) + e3() * G - r.a;
-        let u_dot = z2d * (g.k1 + g.k2) + z1d * c - z1 * (g.k1 * g.ki) - r.j;
+        self.xi = clamp_vec(self.xi.component_mul(&ki), g.integral_limit_m_s2).component_div(&ki);
+        let z2 = z1d + z1.component_mul(&k1) + self.xi.component_mul(&ki);
+        let z2d = z1dd + z1d.component_mul(&k1) + z1.component_mul(&ki);
+        let c = Vector3::repeat(1.0) - k1.component_mul(&k1) + ki;
+        let k1ki = k1.component_mul(&ki);
+        let u = z2.component_mul(&k12) + z1.component_mul(&c) - self.xi.component_mul(&k1ki)
+            + e3() * G
+            - r.a;
+        let u_dot = z2d.component_mul(&k12) + z1d.component_mul(&c) - z1.component_mul(&k1ki) - r.j;
         self.terms = LawTerms {
             z1,
             z2,
-            integral: self.xi * g.ki,
+            integral: self.xi.component_mul(&ki),
             mass_estimate_kg: self.model.mass_kg,
         };
         thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, z2, r)
@@ -268,20 +292,23 @@ impl Ibs {
 #[derive(Debug, Clone)]
 pub struct Sm {
     pub gains: SmGains,
+    /// The gains z flies ([`SmGains::vertical`]).
+    gz: SmGains,
     model: Model,
     terms: LawTerms,
 }
 
 impl Sm {
     pub fn update(&mut self, x: &State, r: &Reference, _dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (lambda, mu) = (ax(g.lambda, v.lambda), ax(g.mu, v.mu));
         let (z1, z1d, z1dd) = errors(x, r);
-        let s = z1 * g.lambda + z1d;
-        let sd = z1d * g.lambda + z1dd;
+        let s = z1.component_mul(&lambda) + z1d;
+        let sd = z1d.component_mul(&lambda) + z1dd;
         let th = s.map(f64::tanh);
-        let u = z1d * g.lambda + e3() * G - r.a + th * g.mu;
+        let u = z1d.component_mul(&lambda) + e3() * G - r.a + th.component_mul(&mu);
         let sech2 = th.map(|t| 1.0 - t * t);
-        let u_dot = z1dd * g.lambda - r.j + sech2.component_mul(&sd) * g.mu;
+        let u_dot = z1dd.component_mul(&lambda) - r.j + sech2.component_mul(&sd).component_mul(&mu);
         self.terms = LawTerms {
             z1,
             z2: s,
@@ -298,6 +325,8 @@ impl Sm {
 #[derive(Debug, Clone)]
 pub struct Ism {
     pub gains: IsmGains,
+    /// The gains z flies ([`IsmGains::vertical`]).
+    gz: IsmGains,
     model: Model,
     xi: Vector3<f64>,
     terms: LawTerms,
@@ -305,20 +334,23 @@ pub struct Ism {
 
 impl Ism {
     pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (lambda, mu, ki) = (ax(g.lambda, v.lambda), ax(g.mu, v.mu), ax(g.ki, v.ki));
         let (z1, z1d, z1dd) = errors(x, r);
         self.xi += z1 * dt;
-        self.xi = clamp_vec(self.xi * g.ki, g.integral_limit_m_s2) / g.ki;
-        let s = z1d + z1 * g.lambda + self.xi * g.ki;
-        let sd = z1dd + z1d * g.lambda + z1 * g.ki;
+        self.xi = clamp_vec(self.xi.component_mul(&ki), g.integral_limit_m_s2).component_div(&ki);
+        let s = z1d + z1.component_mul(&lambda) + self.xi.component_mul(&ki);
+        let sd = z1dd + z1d.component_mul(&lambda) + z1.component_mul(&ki);
         let th = s.map(f64::tanh);
-        let u = z1d * g.lambda + z1 * g.ki + e3() * G - r.a + th * g.mu;
+        let u = z1d.component_mul(&lambda) + z1.component_mul(&ki) + e3() * G - r.a
+            + th.component_mul(&mu);
         let sech2 = th.map(|t| 1.0 - t * t);
-        let u_dot = z1dd * g.lambda + z1d * g.ki - r.j + sech2.component_mul(&sd) * g.mu;
+        let u_dot = z1dd.component_mul(&lambda) + z1d.component_mul(&ki) - r.j
+            + sech2.component_mul(&sd).component_mul(&mu);
         self.terms = LawTerms {
             z1,
             z2: s,
-            integral: self.xi * g.ki,
+            integral: self.xi.component_mul(&ki),
             mass_estimate_kg: self.model.mass_kg,
         };
         thrust_vector(u, u_dot, self.model.mass_kg, self.model.max_thrust_n, s, r)
@@ -334,6 +366,8 @@ impl Ism {
 #[derive(Debug, Clone)]
 pub struct Stsm {
     pub gains: StsmGains,
+    /// The gains z flies ([`StsmGains::vertical`]).
+    gz: StsmGains,
     model: Model,
     nu: Vector3<f64>,
     terms: LawTerms,
@@ -341,12 +375,14 @@ pub struct Stsm {
 
 impl Stsm {
     pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, w) = (self.gains, self.gz);
+        let lambda = ax(g.lambda, w.lambda);
+        let (k_alpha, k_beta) = (ax(g.k_alpha, w.k_alpha), ax(g.k_beta, w.k_beta));
         let (z1, z1d, z1dd) = errors(x, r);
-        let s = z1d + z1 * g.lambda;
+        let s = z1d + z1.component_mul(&lambda);
         // sgn(s), or s/φ inside an optional boundary layer |s| < φ.
-        let phi = g.boundary_layer_m_s;
-        let sgn = s.map(|v| {
+        let phi = ax(g.boundary_layer_m_s, w.boundary_layer_m_s);
+        let sgn = s.zip_map(&phi, |v, phi| {
             if phi > 0.0 && v.abs() < phi {
                 v / phi
             } else if v > 0.0 {
@@ -357,18 +393,20 @@ impl Stsm {
                 0.0
             }
         });
-        self.nu += sgn * (g.k_beta * dt);
+        self.nu += sgn.component_mul(&(k_beta * dt));
         self.nu = clamp_vec(self.nu, g.integral_limit_m_s2);
         // k_α √|s| sgn(s); inside the boundary layer k_α √φ · s/φ (continuous at |s| = φ).
-        let twist = s.map(|v| {
-            if phi > 0.0 && v.abs() < phi {
-                v / phi.sqrt()
-            } else {
-                v.abs().sqrt() * v.signum()
-            }
-        }) * g.k_alpha;
-        let u = z1d * g.lambda + e3() * G - r.a + twist + self.nu;
-        let u_dot = z1dd * g.lambda - r.j;
+        let twist = s
+            .zip_map(&phi, |v, phi| {
+                if phi > 0.0 && v.abs() < phi {
+                    v / phi.sqrt()
+                } else {
+                    v.abs().sqrt() * v.signum()
+                }
+            })
+            .component_mul(&k_alpha);
+        let u = z1d.component_mul(&lambda) + e3() * G - r.a + twist + self.nu;
+        let u_dot = z1dd.component_mul(&lambda) - r.j;
         self.terms = LawTerms {
             z1,
             z2: s,
@@ -388,6 +426,8 @@ impl Stsm {
 #[derive(Debug, Clone)]
 pub struct Abs {
     pub gains: AbsGains,
+    /// The gains z flies ([`AbsGains::vertical`]).
+    gz: AbsGains,
     model: Model,
     alpha_hat: f64,
     terms: LawTerms,
@@ -395,12 +435,13 @@ pub struct Abs {
 
 impl Abs {
     pub fn update(&mut self, x: &State, r: &Reference, dt: f64) -> ThrustVectorSp {
-        let g = self.gains;
+        let (g, v) = (self.gains, self.gz);
+        let (k1, k12) = (ax(g.k1, v.k1), ax(g.k1 + g.k2, v.k1 + v.k2));
         let (z1, z1d, z1dd) = errors(x, r);
-        let z2 = z1 * g.k1 + z1d;
-        let z2d = z1d * g.k1 + z1dd;
-        let u = z2 * (g.k1 + g.k2) + e3() * G - r.a;
-        let u_dot = z2d * (g.k1 + g.k2) - r.j;
+        let z2 = z1.component_mul(&k1) + z1d;
+        let z2d = z1d.component_mul(&k1) + z1dd;
+        let u = z2.component_mul(&k12) + e3() * G - r.a;
+        let u_dot = z2d.component_mul(&k12) - r.j;
         let mass = 1.0 / self.alpha_hat;
         let sp = thrust_vector(u, u_dot, mass, self.model.max_thrust_n, z2, r);
         // Adapt with the thrust vector actually requested.
@@ -566,45 +607,53 @@ impl Law {
         match gains {
             LawGains::Pd(gains) => Law::Pd(Pd {
                 gains,
+                gz: gains.vertical(),
                 model,
                 terms,
             }),
             LawGains::Pid(gains) => Law::Pid(Pid {
                 gains,
+                gz: gains.vertical(),
                 model,
                 zi: z,
                 terms,
             }),
             LawGains::Bs(gains) => Law::Bs(Bs {
                 gains,
+                gz: gains.vertical(),
                 model,
                 terms,
             }),
             LawGains::Ibs(gains) => Law::Ibs(Ibs {
                 gains,
+                gz: gains.vertical(),
                 model,
                 xi: z,
                 terms,
             }),
             LawGains::Sm(gains) => Law::Sm(Sm {
                 gains,
+                gz: gains.vertical(),
                 model,
                 terms,
             }),
             LawGains::Abs(gains) => Law::Abs(Abs {
                 gains,
+                gz: gains.vertical(),
                 model,
                 alpha_hat: 1.0 / model.mass_kg,
                 terms,
             }),
             LawGains::Ism(gains) => Law::Ism(Ism {
                 gains,
+                gz: gains.vertical(),
                 model,
                 xi: z,
                 terms,
             }),
             LawGains::Stsm(gains) => Law::Stsm(Stsm {
                 gains,
+                gz: gains.vertical(),
                 model,
                 nu: z,
                 terms,
@@ -686,30 +735,39 @@ impl Law {
     /// Returns false (and changes nothing) for another law's gains.
     pub fn set_gains(&mut self, gains: LawGains) -> bool {
         match (self, gains) {
-            (Law::Pd(l), LawGains::Pd(g)) => l.gains = g,
+            (Law::Pd(l), LawGains::Pd(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Pid(l), LawGains::Pid(g)) => {
-                l.zi = clamp_vec(l.zi * l.gains.ki, g.integral_limit_m_s2) / g.ki;
-                l.gains = g;
+                let (before, gz) = (ax(l.gains.ki, l.gz.ki), g.vertical());
+                let after = ax(g.ki, gz.ki);
+                l.zi = clamp_vec(l.zi.component_mul(&before), g.integral_limit_m_s2)
+                    .component_div(&after);
+                (l.gains, l.gz) = (g, gz);
             }
-            (Law::Bs(l), LawGains::Bs(g)) => l.gains = g,
+            (Law::Bs(l), LawGains::Bs(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Ibs(l), LawGains::Ibs(g)) => {
-                l.xi = clamp_vec(l.xi * l.gains.ki, g.integral_limit_m_s2) / g.ki;
-                l.gains = g;
+                let (before, gz) = (ax(l.gains.ki, l.gz.ki), g.vertical());
+                let after = ax(g.ki, gz.ki);
+                l.xi = clamp_vec(l.xi.component_mul(&before), g.integral_limit_m_s2)
+                    .component_div(&after);
+                (l.gains, l.gz) = (g, gz);
             }
-            (Law::Sm(l), LawGains::Sm(g)) => l.gains = g,
+            (Law::Sm(l), LawGains::Sm(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Abs(l), LawGains::Abs(g)) => {
                 let a_min = 1.0 / (l.model.mass_kg * g.mass_max_ratio);
                 let a_max = 1.0 / (l.model.mass_kg * g.mass_min_ratio);
                 l.alpha_hat = l.alpha_hat.clamp(a_min, a_max);
-                l.gains = g;
+                (l.gains, l.gz) = (g, g.vertical());
             }
             (Law::Ism(l), LawGains::Ism(g)) => {
-                l.xi = clamp_vec(l.xi * l.gains.ki, g.integral_limit_m_s2) / g.ki;
-                l.gains = g;
+                let (before, gz) = (ax(l.gains.ki, l.gz.ki), g.vertical());
+                let after = ax(g.ki, gz.ki);
+                l.xi = clamp_vec(l.xi.component_mul(&before), g.integral_limit_m_s2)
+                    .component_div(&after);
+                (l.gains, l.gz) = (g, gz);
             }
             (Law::Stsm(l), LawGains::Stsm(g)) => {
                 l.nu = clamp_vec(l.nu, g.integral_limit_m_s2);
-                l.gains = g;
+                (l.gains, l.gz) = (g, g.vertical());
             }
             (Law::Cascade(l), LawGains::Cascade(g)) => l.gains = g,
             _ => return false,
@@ -723,18 +781,20 @@ impl Law {
     pub fn absorb(&mut self, du: Vector3<f64>) -> Vector3<f64> {
         match self {
             Law::Pid(l) => {
-                let before = l.zi * l.gains.ki;
+                let ki = ax(l.gains.ki, l.gz.ki);
+                let before = l.zi.component_mul(&ki);
                 let after = clamp_vec(before + du, l.gains.integral_limit_m_s2);
-                l.zi = after / l.gains.ki;
+                l.zi = after.component_div(&ki);
                 after - before
             }
             // u contains (k1 + k2) k_i ξ − k1 k_i ξ = k2 k_i ξ.
             Law::Ibs(l) => {
-                let g = l.gains;
-                let before = l.xi * g.ki;
-                let after = clamp_vec(before + du / g.k2, g.integral_limit_m_s2);
-                l.xi = after / g.ki;
-                (after - before) * g.k2
+                let (g, v) = (l.gains, l.gz);
+                let (ki, k2) = (ax(g.ki, v.ki), ax(g.k2, v.k2));
+                let before = l.xi.component_mul(&ki);
+                let after = clamp_vec(before + du.component_div(&k2), g.integral_limit_m_s2);
+                l.xi = after.component_div(&ki);
+                (after - before).component_mul(&k2)
             }
             Law::Stsm(l) => {
                 let before = l.nu;
@@ -788,6 +848,39 @@ mod tests {
             a: Vector3::zeros(),
             q: UnitQuaternion::identity(),
             w: Vector3::zeros(),
+        }
+    }
+
+    /// With `z_time_scale` the vertical axis flies the design time-scaled, the horizontal
+    /// ones the file's gains: the z command of a law with scale s on an error e equals the
+    /// same law's, with its vertical gains on every axis, on that error.
+    #[test]
+    fn z_flies_its_own_time_scale_and_x_y_the_files_gains() {
+        for (kind, g) in crate::gains::tests_support::defaults() {
+            if kind == LawKind::Cascade {
+                continue;
+            }
+            let scaled = g.with_value("z_time_scale", 2.5).unwrap();
+            let r = Reference::hold(Vector3::new(0.0, 0.0, -2.0));
+            // Small errors: every law inside its thrust limits.
+            let mut x = state(Vector3::new(0.03, -0.02, -1.99));
+            x.v = Vector3::new(0.01, 0.005, -0.02);
+            let (mut a, mut b, mut c) = (
+                Law::new(scaled, model()),
+                Law::new(g.time_scaled(2.5).unwrap(), model()),
+                Law::new(g, model()),
+            );
+            for _ in 0..3 {
+                let (sa, sb, sc) = (
+                    a.update(&x, &r, 0.004),
+                    b.update(&x, &r, 0.004),
+                    c.update(&x, &r, 0.004),
+                );
+                assert!((sa.u.z - sb.u.z).abs() < 1e-12, "{kind}: z {sa:?} {sb:?}");
+                assert!((sa.u.x - sc.u.x).abs() < 1e-12, "{kind}: x {sa:?} {sc:?}");
+                assert!((sa.u.y - sc.u.y).abs() < 1e-12, "{kind}: y");
+                assert!((sa.u.z - sc.u.z).abs() > 1e-6, "{kind}: z unchanged");
+            }
         }
     }
 

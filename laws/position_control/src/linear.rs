@@ -28,7 +28,7 @@ pub const STSM_AMPLITUDE_M_S: f64 = 1.0;
 /// Which axis.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Axis {
-    /// x or y (the laws share their gains across them).
+    /// x or y (the laws share their gains across them; z's may be time-scaled).
     Horizontal,
     /// z (NED, down).
     Vertical,
@@ -175,8 +175,17 @@ fn assemble<const Q: usize>(
 }
 
 impl LawGains {
-    /// This law's linear map on `axis` at `op` (module docs).
+    /// This law's linear map on `axis` at `op` (module docs), with the gains the axis flies
+    /// ([`LawGains::vertical`] on z).
     pub fn linearise(&self, axis: Axis, op: &Operating) -> LinearLaw {
+        let g = match axis {
+            Axis::Horizontal => *self,
+            Axis::Vertical => self.vertical(),
+        };
+        g.linearise_as_given(axis, op)
+    }
+
+    fn linearise_as_given(&self, axis: Axis, op: &Operating) -> LinearLaw {
         let h = op.h;
         let n = op.n_hat;
         let z1 = Form::<1>::y(1.0, 0.0, 0.0);

@@ -394,8 +394,8 @@ pub fn chain_scenario(
         c.attitude.k3,
         match (&given.gains, slowed) {
             (None, Some(s)) => format!(
-                "the gains derived for it (the shipped ones slowed by sigma = {:.2}: x,y gain margin {:.2}, phase margin {:.0} deg)",
-                s.sigma, s.xy_gain, s.xy_phase_deg
+                "the gains derived for it (the shipped ones slowed by sigma = {:.2}, z by {:.2}: x,y gain margin {:.2}, phase margin {:.0} deg; z {:.2}, {:.0} deg)",
+                s.sigma, s.sigma_z, s.xy_gain, s.xy_phase_deg, s.z_gain, s.z_phase_deg
             ),
             _ => "the law's gains as given".to_string(),
         }
