@@ -47,7 +47,8 @@ impl Flown {
     /// reaching term balancing d; `None` if μ ≤ |d|: no sliding).
     pub fn steady_error_m(&self, law: LawKind) -> Option<f64> {
         let d = self.d();
-        match self.gains.get(law) {
+        // The altitude loop's gains (`z_time_scale`).
+        match self.gains.get(law).vertical() {
             LawGains::Pd(g) => Some(d / g.kp),
             LawGains::Bs(g) => Some(d / (g.k1 * (g.k1 + g.k2))),
             LawGains::Sm(g) => (d.abs() < g.mu).then(|| (d / g.mu).atanh() / g.lambda),

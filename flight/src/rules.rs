@@ -141,16 +141,26 @@ pub struct TimeScales {
     pub gains: LawGains,
 }
 
-/// The fastest s ∈ [1/20, 1] for which `ok` holds, by bisection on ln s to 1%, assuming `ok`
-/// holds below a limit and not above it; `None` when it holds not even at 1/20.
+/// The fastest s ∈ [1/20, 1] for which `ok` holds: stepping down from 1 by 10% to the first
+/// s that holds, then bisection on ln s to 1% between it and the step above; `None` when
+/// none down to 1/20 does. Acceptance need not grow as s falls all the way (IBS's and ABS's
+/// vertical loops fail again near 1/20: [`LoopModel::time_scale_for`]), so the search comes
+/// from above and finds the fastest acceptable s, not any edge.
 fn fastest(ok: impl Fn(f64) -> bool) -> Option<f64> {
     if ok(1.0) {
         return Some(1.0);
     }
-    let (mut lo, mut hi) = (0.05f64, 1.0f64);
-    if !ok(lo) {
-        return None;
-    }
+    let mut hi = 1.0f64;
+    let mut lo = loop {
+        let s = (hi * 0.9).max(0.05);
+        if ok(s) {
+            break s;
+        }
+        if s <= 0.05 {
+            return None;
+        }
+        hi = s;
+    };
     while hi / lo > 1.01 {
         let mid = (lo * hi).sqrt();
         if ok(mid) {
@@ -654,14 +664,22 @@ impl LoopModel {
         })
     }
 
-    /// Whether the vertical loop of `g` keeps the stated margins at every operating point.
+    /// Whether the vertical loop of `g` keeps the stated margins at every operating point, and
+    /// ABS's drifted vertical loop stable ([`LoopModel::meets_margins`]).
     fn vertical_acceptable(&self, g: &LawGains) -> bool {
         let e = |l: &crate::margins::AxisLoop| {
             l.meets(self.spec.gain, self.spec.phase_deg)
                 .unwrap_or(false)
         };
-        self.loops(g)
-            .is_ok_and(|ls| ls.iter().all(|[_, z, _]| e(z)))
+        let drifted_stable = match self.drifted_loops(g) {
+            Ok(Some([_, z, _])) => z.stable().unwrap_or(false),
+            Ok(None) => true,
+            Err(_) => false,
+        };
+        drifted_stable
+            && self
+                .loops(g)
+                .is_ok_and(|ls| ls.iter().all(|[_, z, _]| e(z)))
     }
 
     /// Whether [`LoopModel::check`] accepts `g`, without building its message.

@@ -86,6 +86,11 @@ pub const AUTO_RETRY: Duration = Duration::from_secs(2);
 /// A ground station's command not sent to PX4 by then is dropped (the ground link gives up
 /// after 5 s; a late arming is worse than none).
 pub const REQUEST_EXPIRY: Duration = Duration::from_secs(4);
+
+/// PX4 leaving offboard for the mode of a land or hold asked for at most this long before
+/// is that request's doing: sent within [`REQUEST_EXPIRY`], acknowledged and in PX4's next
+/// heartbeats within a second. A failsafe into the same mode later is reported as one.
+pub const ASKED_WITHIN: Duration = Duration::from_secs(6);
 /// Height above the flight's start from which the vehicle counts as airborne (the hover
 /// thrust is estimated only then: on the ground the specific force is −g whatever the
 /// thrust) [m].
@@ -376,6 +381,10 @@ pub struct Bridge {
     pub hold: Vector3<f64>,
     /// Why the vehicle was last handed to PX4 ([`Phase::HandedOver`]).
     pub handed_over: Option<String>,
+    /// The last request that takes PX4 out of offboard (land, hold) and when, so that PX4
+    /// leaving offboard for it within [`ASKED_WITHIN`] is reported as asked, not as its
+    /// failsafe or the pilot's switch. Forgotten when a flight starts.
+    asked_out: Option<(Request, Duration)>,
     /// The chain's last rate setpoint [since start].
     last_chain_sp: Option<Duration>,
     /// Since when the estimates flow without a gap longer than the estimate timeout.
@@ -466,6 +475,7 @@ impl Bridge {
             stream: Stream::Attitude,
             hold: Vector3::zeros(),
             handed_over: None,
+            asked_out: None,
             last_chain_sp: None,
             estimates_since: None,
             offboard_refusals: 0,
@@ -523,6 +533,13 @@ impl Bridge {
     /// expects): disarm goes to the front; one not sent within [`REQUEST_EXPIRY`] is dropped
     /// and reported.
     pub fn request(&mut self, r: Request) {
+        match r {
+            Request::Land | Request::AutoLand | Request::Hold => {
+                self.asked_out = Some((r, self.now))
+            }
+            Request::Offboard => self.asked_out = None,
+            _ => {}
+        }
         if r == Request::Offboard && self.phase == Phase::HandedOver {
             // Flying again: the idle stream first (PX4 takes offboard only on a running
             // stream), then offboard as asked.
@@ -1632,6 +1649,45 @@ mod tests {
         );
         assert!((b.p_offset.z + 3.0).abs() < 0.01, "{}", b.p_offset);
         assert_eq!(seen.thrusts.len(), 499, "every setpoint went");
+    }
+
+    /// A land the ground station (or px4_sim at the flight's end) asked for: PX4's AUTO.LAND
+    /// is a hand-over as asked, not "its failsafe, or the pilot's switch"; a mode other than
+    /// the one asked for still is.
+    #[test]
+    fn px4_leaving_offboard_for_the_land_it_was_asked_for_is_reported_as_asked() {
+        let est = |t: u64| Some(odometry(-2.0 - t as f32 * 1e-5, 0.0, 0));
+        let chain = |_| Some(chain_sp(15.0, 0, 0));
+        let auto = |sub: u8| (PX4_MAIN_AUTO as u32) << 16 | (sub as u32) << 24;
+        let failsafe = "(its failsafe, or the pilot's switch)";
+        for (mode, after_ms, says) in [
+            (
+                auto(PX4_SUB_AUTO_LAND),
+                100,
+                "left offboard for AUTO.LAND, as asked (land)",
+            ),
+            (
+                3 << 16,
+                100,
+                "left offboard for POSCTL (its failsafe, or the pilot's switch)",
+            ),
+            // Long after the land asked for (PX4 ignored it): PX4's own failsafe.
+            (auto(PX4_SUB_AUTO_LAND), 7000, failsafe),
+        ] {
+            let (mut b, _) = flying(cfg());
+            let mut seen = Seen::default();
+            fly_steps(&mut b, (10, 3000), &est, &chain, &mut seen);
+            b.request(Request::Land);
+            let t = 3000 + after_ms;
+            fly_steps(&mut b, (3000, t), &est, &chain, &mut seen);
+            let mut out = vec![];
+            heard(&mut b, t, true, mode, &mut out);
+            seen.take(t, None, &mut out);
+            fly_steps(&mut b, (t + 10, t + 400), &est, &chain, &mut seen);
+            let (_, why) = seen.handed.clone().expect("handed over");
+            assert!(why.contains(says), "{why}");
+            assert_eq!(b.phase, Phase::HandedOver);
+        }
     }
 
     #[test]

@@ -76,10 +76,7 @@ law_gains! {
         ki,
         /// Anti-windup: |k_I ∫z1| per axis is held below this [m/s²].
         integral_limit_m_s2,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -92,10 +89,7 @@ law_gains! {
         k1,
         /// k2 [1/s].
         k2,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -109,10 +103,7 @@ law_gains! {
         /// k_i [1/s²].
         ki,
         integral_limit_m_s2,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -125,10 +116,7 @@ law_gains! {
         lambda,
         /// μ of the reaching law ṡ = −μ tanh(s) [m/s²].
         mu,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -142,10 +130,7 @@ law_gains! {
         /// k_i [1/s²].
         ki,
         integral_limit_m_s2,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -163,10 +148,7 @@ law_gains! {
         integral_limit_m_s2,
         /// Boundary layer φ on s: sgn(s) → s/φ inside |s| < φ; 0 = pure super-twisting [m/s].
         boundary_layer_m_s,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -182,10 +164,7 @@ law_gains! {
         /// The estimate of m is kept within [min, max] × the initial estimate.
         mass_min_ratio,
         mass_max_ratio,
-        /// The vertical loop's time scale against the horizontal one [-]: z flies these gains
-        /// time-scaled by it ([`LawGains::vertical`]); 1 (the default) flies the same gains
-        /// on every axis. What `px4 identify` derives where the tilt loop must be slower
-        /// than the thrust's (PX4's rate loop executes the tilt, not the thrust).
+        /// z's time scale against x and y's ([`PdGains::z_time_scale`]) [-].
         #[serde(default = "one")]
         z_time_scale,
     }
@@ -472,7 +451,7 @@ impl LawGains {
 
     /// The gains the vertical axis flies: these, time-scaled by `z_time_scale`
     /// ([`LawGains::time_exponent`]) — the same design on z, faster or slower than on x and
-    /// y. Themselves when it is 1 (every shipped set) and for CASCADE.
+    /// y. Themselves when it is 1 (the shipped defaults) and for CASCADE.
     pub fn vertical(&self) -> LawGains {
         let s = self.z_time_scale();
         if s == 1.0 {

@@ -5,6 +5,12 @@
 //!
 //! The acceleration p̈ in ż2, u̇ and ṙ3d comes from the state (`State::a`, the IMU's or the
 //! plant's), never from a numerical derivative.
+//!
+//! Each law is written per axis with diagonal gains: x and y fly its gains, z its vertical
+//! ones ([`LawGains::vertical`]: the same design time-scaled by `z_time_scale`; 1, the same
+//! gains, in the shipped defaults, where the laws are the thesis's as printed; PX4
+//! deployments' derived files set it: `px4 identify`). The
+//! derivations hold axis by axis, and ABS's α̂̇ = −γ z2ᵀF with z2 per axis.
 
 use nalgebra::Vector3;
 use vehicle::{math::e3, State, G};

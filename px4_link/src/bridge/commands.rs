@@ -349,6 +349,7 @@ impl Bridge {
                     if self.start_z.is_none() {
                         self.start_z = self.last_z;
                     }
+                    self.asked_out = None;
                     out.push(Event::FlightStarted);
                 }
             }

@@ -195,10 +195,29 @@ impl Bridge {
             && main_mode(h.custom_mode) != PX4_MAIN_OFFBOARD;
         px4.custom_mode = h.custom_mode;
         if left && armed && self.phase == Phase::Flying {
-            let why = format!(
-                "PX4 left offboard for {} (its failsafe, or the pilot's switch)",
-                mode_name(h.custom_mode)
-            );
+            let sub = ((h.custom_mode >> 24) & 0xff) as u8;
+            let asked = self
+                .asked_out
+                .take()
+                .and_then(|(r, at)| (now.saturating_sub(at) <= ASKED_WITHIN).then_some(r));
+            let asked = asked.filter(|r| {
+                main_mode(h.custom_mode) == PX4_MAIN_AUTO
+                    && match r {
+                        Request::Land | Request::AutoLand => sub == PX4_SUB_AUTO_LAND,
+                        Request::Hold => sub == PX4_SUB_AUTO_LOITER,
+                        _ => false,
+                    }
+            });
+            let why = match asked {
+                Some(r) => format!(
+                    "PX4 left offboard for {}, as asked ({r})",
+                    mode_name(h.custom_mode)
+                ),
+                None => format!(
+                    "PX4 left offboard for {} (its failsafe, or the pilot's switch)",
+                    mode_name(h.custom_mode)
+                ),
+            };
             self.hand_over(&why, false, out);
         }
     }

@@ -533,9 +533,15 @@ fn on_offboard_event(
         }
         Event::FlightStarted => {
             tracing::info!(
-                "PX4 armed in offboard at t = {:.2} s: climbing to the trajectory's start (PX4's local origin at {:?} m NED of home)",
+                "PX4 armed in offboard at t = {:.2} s: climbing to the trajectory's start ({})",
                 now.as_secs_f64(),
-                o.offset.map(|v| [v.x, v.y, v.z])
+                match o.offset {
+                    Some(v) => format!(
+                        "PX4's local origin at [{:.3}, {:.3}, {:.3}] m NED of home",
+                        v.x, v.y, v.z
+                    ),
+                    None => "in PX4's local frame".to_string(),
+                }
             );
             if let Some(c) = o.laws.as_mut() {
                 c.start(now);
@@ -562,6 +568,10 @@ fn on_offboard_event(
                 lost: false,
                 climb_max_s: o.climb_max_s,
             });
+        }
+        // After the judged part PX4 leaving offboard is the landing asked for.
+        Event::HandedOver(why) if flight.as_ref().is_some_and(|f| f.ended_at_s.is_some()) => {
+            tracing::info!("{why}")
         }
         Event::HandedOver(why) => tracing::warn!("{why}"),
         Event::FlightEnded { early } => {
@@ -615,13 +625,15 @@ fn fly_laws(o: &mut Offboard, flight: &mut Option<Flight>, now: Duration) {
     for e in ev {
         match e {
             // The chain could not fly PX4 (the bridge's rules): the judged flight ends here.
-            Event::HandedOver(why) => {
-                tracing::warn!("{why}");
-                if let Some(f) = flight.as_mut().filter(|f| f.ended_at_s.is_none()) {
+            Event::HandedOver(why) => match flight.as_mut().filter(|f| f.ended_at_s.is_none()) {
+                Some(f) => {
+                    tracing::warn!("{why}");
                     f.ended_at_s = Some(now.as_secs_f64());
                     f.early = Some(why);
                 }
-            }
+                // After the judged part: the landing asked for.
+                None => tracing::info!("{why}"),
+            },
             Event::Send(m) => o.send(&m),
             other => tracing::debug!("{other:?}"),
         }

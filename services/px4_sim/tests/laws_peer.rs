@@ -352,6 +352,31 @@ fn the_identification_manoeuvre_tells_a_dead_time_from_a_lag() {
     }
 }
 
+/// `vehicle` (a file of configs/vehicles) with its identified rate loop's roll and pitch made
+/// 120 ms dead time and 250 ms lag: a loop in which no slower design of IBS keeps the margins.
+fn slow_loop_vehicle(vehicle: &str) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs/vehicles")
+        .join(format!("{vehicle}.toml"));
+    let text: String = std::fs::read_to_string(src)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            if l.starts_with("roll =") || l.starts_with("pitch =") {
+                let axis = l.split(' ').next().unwrap();
+                format!("{axis} = {{ delay_s = 0.12, tau_s = 0.25 }}\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    let dir = std::env::temp_dir().join(format!("quadstack-slow-loop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("{vehicle}-slow.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 #[test]
 fn a_law_without_an_identified_loop_or_margins_is_refused_before_flying() {
     // No stand-in needed: refused while setting up, naming what is missing.
@@ -368,8 +393,9 @@ fn a_law_without_an_identified_loop_or_margins_is_refused_before_flying() {
     // The thesis's vehicle file identifies no PX4 SITL loop: no gains derived, none guessed.
     let e = refused(&["--vehicle", "thesis", "--law", "PID"]);
     assert!(e.contains("no [px4_sitl_rate_loop]"), "{e}");
-    // IBS keeps no margins through the Iris's identified loop at any slower time scale.
-    let e = refused(&["--vehicle", "iris", "--law", "IBS"]);
+    // IBS keeps no margins at any slower time scale through a loop of 120 + 250 ms.
+    let slow = slow_loop_vehicle("iris");
+    let e = refused(&["--vehicle", slow.to_str().unwrap(), "--law", "IBS"]);
     assert!(
         e.contains("no gains of IBS keep the rule book's margins"),
         "{e}"
@@ -432,15 +458,24 @@ fn a_sih_flight_refuses_bad_input_before_starting_px4() {
         "0",
     ]);
     assert!(e.contains("--duration-s 0"), "{e}");
-    // The SIH quad's loop is its [px4_rate_loop]: IBS keeps no margins in it.
-    let e = refused(&[
-        "--px4",
-        px4,
-        "--offboard",
-        "udpin:127.0.0.1:0",
-        "--law",
-        "IBS",
-    ]);
+    // The SIH quad's loop is its [px4_rate_loop]: IBS keeps no margins in one of 120 + 250 ms.
+    let slow = slow_loop_vehicle("px4-sih-quadx");
+    let e = Command::new(env!("CARGO_BIN_EXE_px4_sim"))
+        .args(["--sih", "--matrix", "hover:calm", "--vehicle"])
+        .arg(&slow)
+        .args([
+            "--px4",
+            px4,
+            "--offboard",
+            "udpin:127.0.0.1:0",
+            "--law",
+            "IBS",
+        ])
+        .output()
+        .unwrap();
+    assert!(!e.status.success(), "IBS in a slow loop accepted");
+    let e = String::from_utf8_lossy(&e.stderr).into_owned();
+    assert!(!e.contains("PX4 SITL started"), "PX4 was started: {e}");
     assert!(
         e.contains("no gains of IBS keep the rule book's margins"),
         "{e}"

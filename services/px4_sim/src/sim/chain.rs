@@ -381,7 +381,7 @@ pub fn chain_scenario(
         (Some(g), _) => *g,
         (None, Some(s)) => s.gains,
         (None, None) => anyhow::bail!(
-            "{}: no gains of {} keep the rule book's margins through PX4's rate loop ({}), not even 20 times slower than the shipped ones",
+            "{}: no gains of {} keep the rule book's margins in {}, not even 20 times slower than the shipped ones",
             c.vehicle.name,
             law.name(),
             d.loop_text
