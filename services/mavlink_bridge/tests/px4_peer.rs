@@ -1033,7 +1033,9 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
     }
     assert!(text.contains("[px4_rate_loop]"), "{text}");
     // In turbulence the chain corrects, a hover's rates are moved by more than the setpoints:
-    // refused with the reason, not fitted with a dead time and a lag traded for each other.
+    // refused with the reason, not fitted with a dead time and a lag traded for each other —
+    // the fit explaining too little of the rate's variance, or (the turbulence is random) its
+    // lag driven to the search's 2 ms limit, as in CI on 2026-12-25; either is the refusal.
     let (ok, text, err, _) = identify_recorded(
         &py,
         "mbj",
@@ -1042,7 +1044,9 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
     );
     assert!(!ok, "{text}");
     assert!(
-        err.contains("not identified") && err.contains("of the measured rate's variance"),
+        err.contains("not identified")
+            && (err.contains("of the measured rate's variance")
+                || err.contains("came out at the search's limit")),
         "{err}"
     );
 }
