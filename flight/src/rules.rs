@@ -151,7 +151,7 @@ fn fastest(ok: impl Fn(f64) -> bool) -> Option<f64> {
         return Some(1.0);
     }
     let mut hi = 1.0f64;
-    let mut lo = loop {
+    let lo = loop {
         let s = (hi * 0.9).max(0.05);
         if ok(s) {
             break s;
@@ -161,15 +161,21 @@ fn fastest(ok: impl Fn(f64) -> bool) -> Option<f64> {
         }
         hi = s;
     };
+    Some(geometric_edge(lo, hi, &ok))
+}
+
+/// Between `lo` (where `holds`) and `hi` (where it does not), the last value that holds, by
+/// bisection on a geometric scale to 1%.
+fn geometric_edge(mut lo: f64, mut hi: f64, holds: &impl Fn(f64) -> bool) -> f64 {
     while hi / lo > 1.01 {
         let mid = (lo * hi).sqrt();
-        if ok(mid) {
+        if holds(mid) {
             lo = mid;
         } else {
             hi = mid;
         }
     }
-    Some(lo)
+    lo
 }
 
 /// Both axes' margins ([`crate::margins::AxisMargins`]), and the horizontal loop's while the
@@ -570,16 +576,7 @@ impl LoopModel {
         if !ok(v0) || ok(v0 * factor) {
             return None;
         }
-        let (mut lo, mut hi) = (v0, v0 * factor);
-        while hi / lo > 1.01 {
-            let mid = (lo * hi).sqrt();
-            if ok(mid) {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        Some(lo)
+        Some(geometric_edge(v0, v0 * factor, &ok))
     }
 
     /// The warning for accepted gains near the stated margins (within 25% of the gain margin,
@@ -632,29 +629,23 @@ impl LoopModel {
     /// [1/20, 1], the fastest whose vertical loop keeps the margins (through PX4 the thrust
     /// passes the dead time, not the rate loop's lag: [`crate::margins`]); then σ, the fastest
     /// the whole rule book accepts with z held at σ_z (`z_time_scale` = σ_z/σ). CASCADE, whose
-    /// z gains are its own, gets one σ (σ_z = σ). Bisection on ln σ to 1%, the answer
-    /// checked; `None` when not even σ = 1/20 is accepted.
+    /// z gains are its own, gets one σ (σ_z = σ). Each σ by [`fastest`], the answer checked;
+    /// `None` when not even σ = 1/20 is accepted.
     pub fn time_scale_for(&self, g: &LawGains) -> Option<TimeScales> {
         let r = g.z_time_scale();
-        let with_z = |x: LawGains, s: f64, sz: f64| {
-            if g.kind() == position_control::LawKind::Cascade {
-                Some(x)
-            } else {
-                x.with_value("z_time_scale", r * sz / s).ok()
-            }
-        };
-        let sigma_z = if g.kind() == position_control::LawKind::Cascade {
-            None
-        } else {
-            Some(fastest(|s| {
+        let sigma_z = match g.kind() {
+            position_control::LawKind::Cascade => None,
+            _ => Some(fastest(|s| {
                 g.time_scaled(s).is_ok_and(|x| self.vertical_acceptable(&x))
-            })?)
+            })?),
         };
         let at = |s: f64| {
-            g.time_scaled(s)
-                .ok()
-                .and_then(|x| with_z(x, s, sigma_z.unwrap_or(s)))
-                .filter(|x| self.acceptable(x))
+            let x = g.time_scaled(s).ok()?;
+            let x = match sigma_z {
+                Some(sz) => x.with_value("z_time_scale", r * sz / s).ok()?,
+                None => x,
+            };
+            self.acceptable(&x).then_some(x)
         };
         let sigma = fastest(|s| at(s).is_some())?;
         at(sigma).map(|gains| TimeScales {

@@ -135,6 +135,12 @@ fn clamp_vec(v: Vector3<f64>, lim: f64) -> Vector3<f64> {
     v.map(|x| x.clamp(-lim, lim))
 }
 
+/// The integral state ξ that keeps the term k_i ξ (held within `lim`) when k_i goes from
+/// `before` to `after`, per axis.
+fn rescaled(xi: Vector3<f64>, before: Vector3<f64>, after: Vector3<f64>, lim: f64) -> Vector3<f64> {
+    clamp_vec(xi.component_mul(&before), lim).component_div(&after)
+}
+
 /// A gain per axis: `h` on x and y, `z` on z (the law's [`LawGains::vertical`] gain).
 #[inline]
 fn ax(h: f64, z: f64) -> Vector3<f64> {
@@ -743,18 +749,24 @@ impl Law {
         match (self, gains) {
             (Law::Pd(l), LawGains::Pd(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Pid(l), LawGains::Pid(g)) => {
-                let (before, gz) = (ax(l.gains.ki, l.gz.ki), g.vertical());
-                let after = ax(g.ki, gz.ki);
-                l.zi = clamp_vec(l.zi.component_mul(&before), g.integral_limit_m_s2)
-                    .component_div(&after);
+                let gz = g.vertical();
+                l.zi = rescaled(
+                    l.zi,
+                    ax(l.gains.ki, l.gz.ki),
+                    ax(g.ki, gz.ki),
+                    g.integral_limit_m_s2,
+                );
                 (l.gains, l.gz) = (g, gz);
             }
             (Law::Bs(l), LawGains::Bs(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Ibs(l), LawGains::Ibs(g)) => {
-                let (before, gz) = (ax(l.gains.ki, l.gz.ki), g.vertical());
-                let after = ax(g.ki, gz.ki);
-                l.xi = clamp_vec(l.xi.component_mul(&before), g.integral_limit_m_s2)
-                    .component_div(&after);
+                let gz = g.vertical();
+                l.xi = rescaled(
+                    l.xi,
+                    ax(l.gains.ki, l.gz.ki),
+                    ax(g.ki, gz.ki),
+                    g.integral_limit_m_s2,
+                );
                 (l.gains, l.gz) = (g, gz);
             }
             (Law::Sm(l), LawGains::Sm(g)) => (l.gains, l.gz) = (g, g.vertical()),
@@ -765,10 +777,13 @@ impl Law {
                 (l.gains, l.gz) = (g, g.vertical());
             }
             (Law::Ism(l), LawGains::Ism(g)) => {
-                let (before, gz) = (ax(l.gains.ki, l.gz.ki), g.vertical());
-                let after = ax(g.ki, gz.ki);
-                l.xi = clamp_vec(l.xi.component_mul(&before), g.integral_limit_m_s2)
-                    .component_div(&after);
+                let gz = g.vertical();
+                l.xi = rescaled(
+                    l.xi,
+                    ax(l.gains.ki, l.gz.ki),
+                    ax(g.ki, gz.ki),
+                    g.integral_limit_m_s2,
+                );
                 (l.gains, l.gz) = (g, gz);
             }
             (Law::Stsm(l), LawGains::Stsm(g)) => {
