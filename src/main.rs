@@ -43,7 +43,8 @@ enum Command {
     /// flight (`sweep`).
     #[command(subcommand)]
     Gains(GainsCommand),
-    /// PX4 tools: identify its rate loop from a recorded flight.
+    /// PX4 tools: identify its rate loop from a recorded flight, derive the gains for it, fly
+    /// the laws beside PX4's own on SIH.
     #[command(subcommand)]
     Px4(Px4Command),
     /// The configuration files' keys: check a file, print the key reference or a JSON Schema.
@@ -97,6 +98,18 @@ enum Px4Command {
         #[arg(long)]
         deployment: Option<PathBuf>,
         /// Write the derived gains as a gains file (needs --deployment).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Derive the inner loop's k3 and each law's gains for a PX4 deployment's rate loop
+    /// without a recording: the vehicle file's identified `[px4_rate_loop]`, or the
+    /// deployment's `px4_rate_loop_bound` (the flight that identifies a vehicle not
+    /// identified yet). Starts from the shipped gains; the deployment's own are not read.
+    Derive {
+        /// The PX4 deployment.
+        #[arg(long)]
+        deployment: PathBuf,
+        /// Write the derived gains as a gains file.
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -549,6 +562,9 @@ fn run() -> Result<()> {
             out,
         }) => quadstack::px4_identify::run(&recording, deployment.as_deref(), out.as_deref())
             .map(|_| ()),
+        Command::Px4(Px4Command::Derive { deployment, out }) => {
+            quadstack::px4_identify::derive_command(&deployment, out.as_deref()).map(|_| ())
+        }
         Command::Px4(Px4Command::Campaign(a)) => px4_campaign(a),
         Command::Gains(GainsCommand::Check(a)) => gains_check(a),
         Command::Gains(GainsCommand::Sweep(a)) => gains_sweep(a),
@@ -715,7 +731,12 @@ fn gains_check(a: GainsCheckArgs) -> Result<()> {
             "trajectory = { kind = \"hover\" }\n",
         )?,
     };
-    let gains = match &a.file {
+    // A deployment's own gains file unless FILE is given (the flown law keeps its [gains]).
+    let deployment_file = match (&a.file, &a.deployment) {
+        (None, Some(d)) => deployment_gains_file(d)?,
+        _ => None,
+    };
+    let gains = match a.file.as_ref().or(deployment_file.as_ref()) {
         Some(f) => flight::config::load_gains_file(f)?,
         None => position_control::gains::GainSet::defaults(),
     };
@@ -737,6 +758,19 @@ fn gains_check(a: GainsCheckArgs) -> Result<()> {
         quadstack::gains::check_table(&sc, &laws, &gains, spec)
     );
     Ok(())
+}
+
+/// A deployment's `[flight] gains_file`, resolved against the deployment's folder.
+fn deployment_gains_file(d: &std::path::Path) -> Result<Option<PathBuf>> {
+    let text =
+        std::fs::read_to_string(d).with_context(|| format!("{}: cannot read", d.display()))?;
+    let root: toml::Table =
+        toml::from_str(&text).with_context(|| format!("{}: not TOML", d.display()))?;
+    Ok(root
+        .get("flight")
+        .and_then(|f| f.get("gains_file"))
+        .and_then(|g| g.as_str())
+        .map(|g| flight::config::relative_to(d, g)))
 }
 
 /// `config check | reference | schema`.

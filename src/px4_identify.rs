@@ -81,14 +81,109 @@ pub fn run(path: &Path, deployment: Option<&Path>, out: Option<&Path>) -> Result
         return Ok(fit);
     };
     let d = runtime::deployment::Deployment::load(d)?;
+    if d.scenario.px4_rate_loop_bound.is_some() {
+        print!("{}", bound_verdict(&d.scenario, &fit));
+    }
     let derived = derive(&d.scenario, &fit)?;
     print!("{}", derived.render());
     if let Some(o) = out {
-        std::fs::write(o, derived.gains_file(path))
+        let command = format!(
+            "quadstack px4 identify {} --deployment ... --out ...",
+            file_name(path)
+        );
+        std::fs::write(o, derived.gains_file(&command))
             .with_context(|| format!("{}: cannot write", o.display()))?;
         println!("\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2})", o.display(), o.display(), derived.k3);
     }
     Ok(fit)
+}
+
+/// For a flight flown on a stated bound: whether its gains keep the rule book's margins in
+/// the loop the flight identified (the bound held), or not (the loop is slower than the bound).
+pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> String {
+    let mut identified = sc.clone();
+    identified.px4_rate_loop_bound = None;
+    identified.vehicle.px4_rate_loop = Some(fit.rate_loop());
+    let model = flight::rules::LoopModel::of(&identified);
+    match model.check(&identified.law) {
+        Ok(()) => format!(
+            "\nThe flight was flown on a stated bound ({}): its gains ({}, k3 {:.2}) keep the rule book's margins in the identified loop too — the bound held.\n",
+            flight::rules::LoopModel::of(sc).flight.describe(),
+            sc.law.kind().name(),
+            sc.attitude.k3
+        ),
+        Err(e) => format!(
+            "\nWARNING: the flight was flown on a stated bound ({}), and its gains ({}, k3 {:.2}) do not keep the rule book's margins in the identified loop: {e}. \
+             The loop is slower than the bound: fly nothing more on these gains; put the section below in the vehicle file and fly the gains derived for it.\n",
+            flight::rules::LoopModel::of(sc).flight.describe(),
+            sc.law.kind().name(),
+            sc.attitude.k3
+        ),
+    }
+}
+
+/// `quadstack px4 derive`: the inner loop and each law's gains for a deployment's PX4 rate
+/// loop without a recording — the vehicle file's identified `[px4_rate_loop]`, or the
+/// deployment's `px4_rate_loop_bound` for a vehicle not identified yet. The deployment's own
+/// gains (`gains_file`, `[gains]`, `[flight.attitude_gains]`) are not read: the derivation
+/// starts from the shipped ones, and its gains file may not exist yet.
+pub fn derive_command(deployment: &Path, out: Option<&Path>) -> Result<Derived> {
+    let text = std::fs::read_to_string(deployment)
+        .with_context(|| format!("{}: cannot read", deployment.display()))?;
+    let root: toml::Table =
+        toml::from_str(&text).with_context(|| format!("{}: not TOML", deployment.display()))?;
+    let Some(toml::Value::Table(mut flight)) = root.get("flight").cloned() else {
+        bail!("{}: no [flight] table", deployment.display());
+    };
+    let bound = match flight.remove("px4_rate_loop_bound") {
+        Some(v) => Some(v.try_into::<vehicle::RateAxis>().map_err(|e| {
+            anyhow::anyhow!("{}: flight.px4_rate_loop_bound: {e}", deployment.display())
+        })?),
+        None => None,
+    };
+    for key in [
+        "gains_file",
+        "gains",
+        "attitude_gains",
+        "changes",
+        "faults",
+        "rate_loop",
+    ] {
+        flight.remove(key);
+    }
+    let flight_text = toml::to_string(&flight)?;
+    let sc = flight::scenario::Scenario::from_toml_str(&flight_text, deployment)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let derived = match (sc.vehicle.px4_rate_loop, bound) {
+        (Some(_), Some(_)) => bail!(
+            "{}: flight.px4_rate_loop_bound: {}'s rate loop is identified (its [px4_rate_loop]): a bound is for a vehicle not identified yet; remove it",
+            deployment.display(),
+            sc.vehicle.name
+        ),
+        (Some(rl), None) => flight::identify::derive_for(&sc, rl)?,
+        (None, Some(b)) => {
+            b.validate("flight.px4_rate_loop_bound")
+                .map_err(|e| anyhow::anyhow!("{}: {e}", deployment.display()))?;
+            flight::identify::derive_for_bound(&sc, b)?
+        }
+        (None, None) => bail!(
+            "{}: {} has no [px4_rate_loop] and the deployment states no px4_rate_loop_bound: nothing to derive for (docs/px4-rate-loop.md)",
+            deployment.display(),
+            sc.vehicle.name
+        ),
+    };
+    print!("{}", derived.render());
+    if let Some(o) = out {
+        let command = format!(
+            "quadstack px4 derive --deployment {} --out {}",
+            file_name(deployment),
+            file_name(o)
+        );
+        std::fs::write(o, derived.gains_file(&command))
+            .with_context(|| format!("{}: cannot write", o.display()))?;
+        println!("\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2})", o.display(), o.display(), derived.k3);
+    }
+    Ok(derived)
 }
 
 pub use flight::identify::{derive, Derived, Slowed};
@@ -96,7 +191,8 @@ pub use flight::identify::{derive, Derived, Slowed};
 /// The derivation's report and gains file.
 pub trait DerivedText {
     fn render(&self) -> String;
-    fn gains_file(&self, recording: &Path) -> String;
+    /// The gains file, its header naming the `command` that wrote it.
+    fn gains_file(&self, command: &str) -> String;
 }
 
 impl DerivedText for Derived {
@@ -131,7 +227,7 @@ impl DerivedText for Derived {
     }
 
     /// A gains file (one table per law) with the derived gains.
-    fn gains_file(&self, recording: &Path) -> String {
+    fn gains_file(&self, command: &str) -> String {
         let mut root = toml::Table::new();
         for (kind, f) in &self.laws {
             if let Some(d) = f {
@@ -139,21 +235,29 @@ impl DerivedText for Derived {
                     .gains
                     .named()
                     .into_iter()
-                    .map(|(n, v)| (n, toml::Value::Float((v * 1e4).round() / 1e4)))
+                    .map(|(n, v)| (n, toml::Value::Float(significant(v, 6))))
                     .collect();
                 root.insert(kind.name().to_string(), toml::Value::Table(t));
             }
         }
         format!(
-            "# Gains derived by `quadstack px4 identify {} --deployment ... --out ...`: the shipped\n\
+            "# Gains derived by `{}`: the shipped\n\
              # gains of each law slowed (time scale σ; z by z_time_scale apart) until the rule book accepts them in\n\
              # {}, with k3 = {:.2}.\n{}",
-            file_name(recording),
+            command,
             self.loop_text,
             self.k3,
             toml::to_string(&root).unwrap_or_default()
         )
     }
+}
+
+/// `v` to `digits` significant digits (a gain at the search's edge stays on its side: an
+/// absolute rounding moved a small STSM k_β by 0.4% and out of the margins).
+fn significant(v: f64, digits: usize) -> f64 {
+    format!("{v:.*e}", digits.saturating_sub(1))
+        .parse()
+        .unwrap_or(v)
 }
 
 fn main_gains(g: &position_control::LawGains) -> String {
@@ -227,4 +331,53 @@ fn file_name(path: &Path) -> String {
         || path.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flight::identify::{AxisFit, IdentifyError};
+
+    fn fit(delay_s: f64, tau_s: f64) -> RateLoopFit {
+        let a = AxisFit {
+            delay_s,
+            tau_s,
+            gain: 1.0,
+            r2: 0.99,
+            excitation_rad_s: 1.0,
+        };
+        RateLoopFit {
+            axes: [a, a],
+            yaw: Err(IdentifyError::NoExcitation {
+                std: 0.0,
+                axis: "yaw",
+            }),
+            samples: 1000,
+            duration_s: 20.0,
+            interval_p50_s: 0.01,
+        }
+    }
+
+    #[test]
+    fn a_bound_flight_is_told_whether_the_loop_it_identified_kept_its_margins() {
+        let root = concat!(env!("CARGO_MANIFEST_DIR"));
+        let text = format!(
+            "vehicle = \"iris\"\nlaw = \"PID\"\ntrajectory = {{ kind = \"hover\" }}\nrate_loop = \"px4\"\n\
+             px4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}\n\
+             gains_file = \"{root}/configs/gains/px4-first-flight.toml\"\n\
+             [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.69\n"
+        );
+        let sc = flight::scenario::Scenario::from_toml_str(&text, Path::new("b.toml")).unwrap();
+        let held = bound_verdict(&sc, &fit(0.03, 0.05));
+        assert!(
+            held.contains("the bound held") && !held.contains("WARNING"),
+            "{held}"
+        );
+        // A loop far slower than the bound: the flight's gains lose their margins in it.
+        let slower = bound_verdict(&sc, &fit(0.08, 0.15));
+        assert!(
+            slower.contains("WARNING") && slower.contains("slower than the bound"),
+            "{slower}"
+        );
+    }
 }

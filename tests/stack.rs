@@ -782,7 +782,13 @@ fn a_missing_secret_is_not_needed_to_load_but_up_starts_nothing_without_it() {
 #[test]
 fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
     let _serial = serial();
-    let good = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
+    // A flight that loads on a link to PX4: SIH's vehicle file (its rate loop identified),
+    // the gains and k3 derived for it.
+    let root = root().display().to_string();
+    let sih = format!(
+        "vehicle = \"{root}/configs/vehicles/px4-sih-quadx.toml\"\ngains_file = \"{root}/configs/gains/px4-sih.toml\"\nattitude_gains = {{ k3 = 3.04 }}"
+    );
+    let good = &format!("{sih}\nlaw = \"PID\"\ntrajectory = {{ kind = \"hover\" }}");
     let px4 = "processes = [\"mavlink_bridge\", \"position_control\", \"attitude_control\"]";
     let link = "[mavlink]\nconnection = \"udpin:0.0.0.0:14540\"";
     // (the deployment's head, what the error names)
@@ -852,6 +858,54 @@ fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
         &format!("mode = \"realtime\"\n{px4}\n{link}"),
     );
     assert!(e.contains("flight.estimator"), "{e}");
+    // The laws never fly PX4's rate loop on a guess: a vehicle whose loop is not identified
+    // is refused, unless the flight (the one that identifies it) states a bound and its gains
+    // keep the margins there; a bound beside an identified loop, or the built-in plant's
+    // rate loop on a link to PX4, is refused too.
+    let head = format!("mode = \"realtime\"\n{px4}\n{link}");
+    let iris = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
+    let bound = "px4_rate_loop_bound = { delay_s = 0.04, tau_s = 0.07 }";
+    for (flight, names) in [
+        (
+            iris.to_string(),
+            vec![
+                "flight.vehicle",
+                "iris has no [px4_rate_loop]",
+                "px4 derive",
+            ],
+        ),
+        // The shipped gains and k3 do not keep the margins in the bound's loop.
+        (
+            format!("{iris}\n{bound}"),
+            vec![
+                "flight.gains",
+                "40 ms dead time, 70 ms lag: a stated bound, not identified",
+            ],
+        ),
+        (
+            format!("{good}\n{bound}"),
+            vec![
+                "flight.px4_rate_loop_bound",
+                "px4-sih-quadx's rate loop is identified",
+            ],
+        ),
+        (
+            format!("{iris}\npx4_rate_loop_bound = {{ delay_s = nan, tau_s = 0.07 }}"),
+            vec!["flight.px4_rate_loop_bound.delay_s"],
+        ),
+        (
+            format!("{good}\nrate_loop = \"plant\""),
+            vec![
+                "flight.rate_loop",
+                "PX4's rate controller executes the rates",
+            ],
+        ),
+    ] {
+        let e = refused(&flight, &head);
+        for n in names {
+            assert!(e.contains(n), "{flight}\n=> {e}");
+        }
+    }
 }
 
 #[test]

@@ -68,6 +68,17 @@ pub struct RateLoopFit {
     pub interval_p50_s: f64,
 }
 
+impl RateLoopFit {
+    /// The vehicle file's `[px4_rate_loop]` of this fit (yaw when identified).
+    pub fn rate_loop(&self) -> vehicle::Px4RateLoop {
+        vehicle::Px4RateLoop {
+            roll: self.axes[0].rate_axis(),
+            pitch: self.axes[1].rate_axis(),
+            yaw: self.yaw.as_ref().ok().map(|a| a.rate_axis()),
+        }
+    }
+}
+
 /// The axes' names, in order.
 pub const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
 
@@ -406,14 +417,7 @@ pub struct Slowed {
 
 /// The derivation for the deployment's scenario `sc` with the identified loop `fit`.
 pub fn derive(sc: &crate::scenario::Scenario, fit: &RateLoopFit) -> Result<Derived, NoInnerLoop> {
-    derive_for(
-        sc,
-        vehicle::Px4RateLoop {
-            roll: fit.axes[0].rate_axis(),
-            pitch: fit.axes[1].rate_axis(),
-            yaw: fit.yaw.as_ref().ok().map(|a| a.rate_axis()),
-        },
-    )
+    derive_for(sc, fit.rate_loop())
 }
 
 /// The derivation for `sc` flown through PX4's rate loop `rl` (a vehicle file's
@@ -425,8 +429,35 @@ pub fn derive_for(
     let mut sc = sc.clone();
     sc.rate_loop = crate::scenario::RateLoop::Px4;
     sc.vehicle.px4_rate_loop = Some(rl);
+    sc.px4_rate_loop_bound = None;
+    derive_in(sc, rl.tilt())
+}
+
+/// The derivation for `sc` flown through a PX4 rate loop stated as a bound `b` (the tilt
+/// axes' dead time and lag at most these): the flight that identifies a vehicle not
+/// identified yet (a deployment's `px4_rate_loop_bound`).
+pub fn derive_for_bound(
+    sc: &crate::scenario::Scenario,
+    b: vehicle::RateAxis,
+) -> Result<Derived, NoInnerLoop> {
+    let mut sc = sc.clone();
+    sc.rate_loop = crate::scenario::RateLoop::Px4;
+    sc.vehicle.px4_rate_loop = None;
+    sc.px4_rate_loop_bound = Some(b);
+    derive_in(sc, b)
+}
+
+/// [`derive_for`]'s work on a scenario whose rate loop is set; `tilt` its tilt axes.
+fn derive_in(
+    mut sc: crate::scenario::Scenario,
+    tilt: vehicle::RateAxis,
+) -> Result<Derived, NoInnerLoop> {
     let (k3, reference_pm_deg) =
-        derived_k3(&attitude_control::AttitudeGains::defaults(), rl.tilt()).ok_or(NoInnerLoop)?;
+        derived_k3(&attitude_control::AttitudeGains::defaults(), tilt).ok_or(NoInnerLoop)?;
+    // The k3 a deployment is given (two decimals, down: less attitude gain, more phase), so
+    // the laws' gains are derived for the loop that flies them — at the search's edge, 0.2%
+    // more k3 turned STSM's 30.0° of phase into a refusal.
+    let k3 = (k3 * 100.0).floor() / 100.0;
     sc.attitude.k3 = k3;
     let model = crate::rules::LoopModel::of(&sc);
     let gains = position_control::gains::GainSet::defaults();

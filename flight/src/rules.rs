@@ -29,9 +29,14 @@ impl FlightLoop {
             "{}{motors}, {}/{} Hz",
             match (self.px4_rates, self.rate_loop) {
                 (true, Some(r)) => format!(
-                    "PX4's rate loop ({:.0} ms dead time, {:.0} ms lag: identified), ",
+                    "PX4's rate loop ({:.0} ms dead time, {:.0} ms lag: {}), ",
                     r.delay_s * 1e3,
-                    r.tau_s * 1e3
+                    r.tau_s * 1e3,
+                    if self.rate_loop_bound {
+                        "a stated bound, not identified"
+                    } else {
+                        "identified"
+                    }
                 ),
                 (true, None) => "PX4's rate loop (ideal), ".to_string(),
                 _ => String::new(),
@@ -126,8 +131,11 @@ pub struct FlightLoop {
     /// PX4's rate controller executes the rates (modelled ideal at the attitude rate unless
     /// `rate_loop` says how it follows them).
     pub px4_rates: bool,
-    /// PX4's rate loop as identified, tilt axes ([`vehicle::Px4RateLoop::tilt`]).
+    /// PX4's rate loop as identified, tilt axes ([`vehicle::Px4RateLoop::tilt`]), or the
+    /// scenario's stated bound for a vehicle not identified yet.
     pub rate_loop: Option<vehicle::RateAxis>,
+    /// `rate_loop` is the stated bound, not an identified loop.
+    pub rate_loop_bound: bool,
 }
 
 /// A law's design slowed per axis ([`LoopModel::time_scale_for`]).

@@ -127,6 +127,14 @@ pub struct ScenarioFile {
     /// MAVLink bridge sets it).
     #[serde(default)]
     pub rate_loop: RateLoop,
+    /// PX4's rate loop stated as a bound (`{ delay_s, tau_s }`, the tilt axes: dead time and
+    /// first-order lag no longer than these), for the flight that identifies a vehicle whose
+    /// file has no `[px4_rate_loop]` yet: the margins' model flies the bound, and
+    /// `quadstack px4 identify --deployment` then says whether the identified loop kept the
+    /// flight's margins (docs/px4-rate-loop.md).
+    #[serde(default)]
+    #[schemars(with = "Option<std::collections::BTreeMap<String, f64>>")]
+    pub px4_rate_loop_bound: Option<vehicle::RateAxis>,
     /// Changes in flight, in time order: `at_s` and one of `gains = {...}`, `law = "SM"`,
     /// `trajectory = {...}` (docs/research/simulate.md).
     #[serde(default)]
@@ -297,6 +305,9 @@ pub struct Scenario {
     pub sensors: SensorConfig,
     pub estimator_gains: ComplementaryGains,
     pub rate_loop: RateLoop,
+    /// PX4's rate loop as a stated bound, for a vehicle not identified yet
+    /// ([`ScenarioFile::px4_rate_loop_bound`]).
+    pub px4_rate_loop_bound: Option<vehicle::RateAxis>,
     /// Scripted changes, validated against the flight.
     pub changes: Vec<Change>,
     /// Faults injected in flight, validated against the flight ([`crate::faults`]).
@@ -378,6 +389,7 @@ impl Scenario {
             sensors: f.sensors,
             estimator_gains: f.estimator_gains,
             rate_loop: f.rate_loop,
+            px4_rate_loop_bound: f.px4_rate_loop_bound,
             changes: Vec::new(),
             faults: Vec::new(),
             limits: f.limits.limits().map_err(fe)?,
@@ -420,6 +432,34 @@ impl Scenario {
         }
     }
 
+    /// A rate-loop bound: in range, for PX4 only, and only while the vehicle's loop is not
+    /// identified (an identified loop is what the margins fly then).
+    fn validate_rate_loop_bound(&self) -> Result<(), FieldError> {
+        let Some(b) = self.px4_rate_loop_bound else {
+            return Ok(());
+        };
+        b.validate("px4_rate_loop_bound")?;
+        if self.rate_loop != RateLoop::Px4 {
+            return Err(FieldError::new(
+                "px4_rate_loop_bound",
+                "is PX4's rate loop's, and the built-in plant executes the rates here (rate_loop = \"plant\"; a deployment with the MAVLink bridge sets \"px4\")",
+            ));
+        }
+        if let Some(r) = self.vehicle.px4_rate_loop {
+            let t = r.tilt();
+            return Err(FieldError::new(
+                "px4_rate_loop_bound",
+                format!(
+                    "{}'s rate loop is identified ({:.0} ms dead time, {:.0} ms lag, its [px4_rate_loop]) and the margins fly it: a bound is for a vehicle not identified yet; remove it",
+                    self.vehicle.name,
+                    1e3 * t.delay_s,
+                    1e3 * t.tau_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Check every field that the types alone do not.
     pub fn validate(&self) -> Result<(), FieldError> {
         positive_up_to("duration_s", self.duration_s, 86_400.0)?;
@@ -458,6 +498,7 @@ impl Scenario {
         self.estimator_gains
             .validate()
             .map_err(|e| e.within("estimator_gains"))?;
+        self.validate_rate_loop_bound()?;
         // The rule book every change is checked by too (crate::rules), on a loop whose every
         // part has been checked above.
         LoopModel::of(self).check(&self.law)?;
@@ -521,6 +562,7 @@ impl Scenario {
             sensors: SensorConfig::default(),
             estimator_gains: ComplementaryGains::default(),
             rate_loop: RateLoop::Plant,
+            px4_rate_loop_bound: None,
             changes: Vec::new(),
             faults: Vec::new(),
             limits: Default::default(),
@@ -613,8 +655,12 @@ impl FlightLoop {
             px4_rates: sc.rate_loop == RateLoop::Px4,
             rate_loop: v
                 .px4_rate_loop
-                .filter(|_| sc.rate_loop == RateLoop::Px4)
-                .map(|r| r.tilt()),
+                .map(|r| r.tilt())
+                .or(sc.px4_rate_loop_bound)
+                .filter(|_| sc.rate_loop == RateLoop::Px4),
+            rate_loop_bound: v.px4_rate_loop.is_none()
+                && sc.px4_rate_loop_bound.is_some()
+                && sc.rate_loop == RateLoop::Px4,
         }
     }
 }

@@ -259,3 +259,84 @@ fn an_identified_px4_rate_loop_enters_the_margins_and_slows_the_laws() {
         .contains("35 ms dead time, 62 ms lag: identified"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
+    // The shipped first-flight gains (configs/gains/px4-first-flight.toml, `px4 derive` for
+    // the real-vehicle deployments' bound: 40 ms dead time, 70 ms lag, k3 2.69) on the Iris:
+    // accepted at the bound, and in every loop with less dead time and less lag — the bound
+    // is what the identification flight is checked against, so a faster loop must not
+    // refuse what the bound accepts.
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let at = |law: &str, b: vehicle::RateAxis| {
+        let mut s = scenario(
+            "iris",
+            law,
+            &format!(
+                "gains_file = \"{root}/configs/gains/px4-first-flight.toml\"\n\
+                 rate_loop = \"px4\"\npx4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}\n\
+                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.69\n"
+            ),
+        );
+        s.px4_rate_loop_bound = Some(b);
+        s
+    };
+    for law in [
+        "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
+    ] {
+        for delay_s in [0.0, 0.01, 0.02, 0.03, 0.04] {
+            for tau_s in [0.005, 0.02, 0.035, 0.05, 0.07] {
+                let s = at(law, vehicle::RateAxis { delay_s, tau_s });
+                let m = LoopModel::of(&s);
+                assert!(
+                    m.check(&s.law).is_ok(),
+                    "{law} at {delay_s} s + {tau_s} s: {:?}",
+                    m.check(&s.law)
+                );
+            }
+        }
+    }
+    let s = at(
+        "PID",
+        vehicle::RateAxis {
+            delay_s: 0.04,
+            tau_s: 0.07,
+        },
+    );
+    assert!(LoopModel::of(&s)
+        .flight
+        .describe()
+        .contains("40 ms dead time, 70 ms lag: a stated bound, not identified"));
+    // Beyond the bound the same gains are not all accepted: the bound is what they hold to.
+    let beyond = (["PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM"].iter()).any(|law| {
+        let s = at(
+            law,
+            vehicle::RateAxis {
+                delay_s: 0.06,
+                tau_s: 0.1,
+            },
+        );
+        LoopModel::of(&s).check(&s.law).is_err()
+    });
+    assert!(beyond, "a slower loop than the bound refuses some law");
+}
+
+#[test]
+fn a_rate_loop_bound_is_refused_where_px4_does_not_execute_the_rates() {
+    let text = "vehicle = \"iris\"\nlaw = \"PID\"\ntrajectory = { kind = \"hover\" }\n\
+                px4_rate_loop_bound = { delay_s = 0.04, tau_s = 0.07 }\n";
+    let e = Scenario::from_toml_str(text, Path::new("b.toml")).unwrap_err();
+    assert!(
+        e.to_string().contains("px4_rate_loop_bound")
+            && e.to_string().contains("rate_loop = \"plant\""),
+        "{e}"
+    );
+    let e = Scenario::from_toml_str(
+        &text
+            .replace("0.07", "-1.0")
+            .replace("hover\" }\n", "hover\" }\nrate_loop = \"px4\"\n"),
+        Path::new("b.toml"),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("px4_rate_loop_bound.tau_s"), "{e}");
+}

@@ -79,10 +79,18 @@ impl Px4RateLoop {
             ("yaw", self.yaw),
         ];
         for (name, a) in axes.into_iter().filter_map(|(n, a)| a.map(|a| (n, a))) {
-            crate::validate::in_range(&format!("{section}.{name}.delay_s"), a.delay_s, 0.0, 0.5)?;
-            positive_up_to(&format!("{section}.{name}.tau_s"), a.tau_s, 2.0)?;
+            a.validate(&format!("{section}.{name}"))?;
         }
         Ok(())
+    }
+}
+
+impl RateAxis {
+    /// Dead time in [0, 0.5] s, time constant in (0, 2] s; errors name `field.delay_s` or
+    /// `field.tau_s`.
+    pub fn validate(&self, field: &str) -> Result<(), FieldError> {
+        crate::validate::in_range(&format!("{field}.delay_s"), self.delay_s, 0.0, 0.5)?;
+        positive_up_to(&format!("{field}.tau_s"), self.tau_s, 2.0).map(|_| ())
     }
 }
 

@@ -186,7 +186,7 @@ pub(super) fn scenario_of(
         flight.insert("rate_loop".into(), toml::Value::String("px4".into()));
     }
     let flight_text = toml::to_string(&flight).map_err(|e| field("flight", e.to_string()))?;
-    Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
+    let sc = Scenario::from_toml_str(&flight_text, path).map_err(|e| match e {
         ConfigError::Field {
             file,
             field,
@@ -201,7 +201,35 @@ pub(super) fn scenario_of(
             message: format!("flight: {message}"),
         },
         other => other,
-    })
+    })?;
+    if processes.contains(&Process::MavlinkBridge) {
+        px4_rate_loop_known(&sc, field)?;
+    }
+    Ok(sc)
+}
+
+/// On a link to PX4 the laws never fly on a guessed inner loop: PX4's rate controller
+/// executes the rates, and the rule book checks the gains against its loop — identified (the
+/// vehicle file's `[px4_rate_loop]`) or, for the flight that identifies it, a stated bound.
+fn px4_rate_loop_known(sc: &Scenario, field: Field) -> Result<(), ConfigError> {
+    if sc.rate_loop != flight::scenario::RateLoop::Px4 {
+        return Err(field(
+            "flight.rate_loop",
+            "is \"plant\", but with mavlink_bridge PX4's rate controller executes the rates: leave it out (\"px4\")".to_string(),
+        ));
+    }
+    if sc.vehicle.px4_rate_loop.is_none() && sc.px4_rate_loop_bound.is_none() {
+        return Err(field(
+            "flight.vehicle",
+            format!(
+                "{} has no [px4_rate_loop]: PX4's rate loop on this airframe is not identified, and the inner loop and the gains would be checked against a loop nobody measured. \
+                 Identify it first (docs/px4-rate-loop.md): fly once with a stated bound in [flight] (px4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}) and the gains derived for it \
+                 (`quadstack px4 derive --deployment THIS --out GAINS.toml`), then `quadstack px4 identify FLIGHT.mcap` prints the vehicle file's section",
+                sc.vehicle.name
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The process graph: one producer per topic, every needed topic produced.

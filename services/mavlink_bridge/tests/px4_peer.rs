@@ -93,6 +93,27 @@ impl Flight {
     }
 }
 
+/// The controller's model of the stand-in's vehicle, in `dir`: the Iris with the stand-in's
+/// rate loop as `[px4_rate_loop]` — a 50 ms first-order lag and no dead time, as built and as
+/// identified (`the_stand_ins_rate_loop_is_identified_from_a_recorded_flight`: 0 ms, 48.9 ms) — so a link to
+/// it loads (a vehicle whose loop is not identified is refused on a link to PX4).
+fn stand_in_vehicle(dir: &Path) -> PathBuf {
+    let iris = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/vehicles/iris.toml"),
+    )
+    .unwrap();
+    let p = dir.join("stand-in.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "{}\n[px4_rate_loop]\nroll = {{ delay_s = 0.0, tau_s = 0.05 }}\npitch = {{ delay_s = 0.0, tau_s = 0.05 }}\n",
+            iris.replace("name = \"iris\"", "name = \"stand-in\"")
+        ),
+    )
+    .unwrap();
+    p
+}
+
 /// Start `quadstack up` on a px4-offboard deployment with `mavlink` lines (besides the
 /// connection) and a `flight` table, and the stand-in with `args` on `peer`.
 fn fly(
@@ -133,13 +154,19 @@ fn fly_with(
     let dir = std::env::temp_dir().join(format!("quadstack-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let dep = dir.join("d.toml");
+    // The stand-in's identified model unless the flight names a vehicle.
+    let vehicle = if flight.contains("vehicle =") {
+        String::new()
+    } else {
+        format!("vehicle = \"{}\"\n", stand_in_vehicle(&dir).display())
+    };
     std::fs::write(
         &dep,
         format!(
             "mode = \"realtime\"\nprocesses = [\"mavlink_bridge\", \"position_control\", \"attitude_control\"{gl_process}]\n\
              restart = {{ policy = \"never\" }}\n{gl_section}\
              [mavlink]\nconnection = \"{connection}\"\n{mavlink}\n\
-             [flight]\n{flight}\n\
+             [flight]\n{vehicle}{flight}\n\
              [flight.rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n"
         ),
     )
@@ -493,7 +520,7 @@ fn over_a_serial_pty_with_signing_and_the_local_position_estimate() {
             "offboard = true\nestimate = \"local-position\"\nsigning_key = \"{}\"",
             key_file.display()
         ),
-        "law = \"SM\"\nduration_s = 8.0\ntrajectory = { kind = \"hover\", altitude_m = 1.5 }",
+        "law = \"PID\"\nduration_s = 8.0\ntrajectory = { kind = \"hover\", altitude_m = 1.5 }",
         (
             &py,
             &b.display().to_string(),
@@ -961,13 +988,14 @@ fn a_stack_stopped_in_flight_hands_the_vehicle_to_px4s_land() {
 }
 
 /// A flight of the stand-in with `args` recorded through the bridge (`[recorder]`, as
-/// `up --record` adds it), then `quadstack px4 identify` on the file: (success, stdout,
-/// stderr, up's log).
+/// `up --record` adds it), then `quadstack px4 identify` on the file (`--deployment` the
+/// flight's own with `derive`): (success, stdout, stderr, up's log).
 fn identify_recorded(
     py: &Path,
     tag: &str,
     flight: &str,
     args: &[&str],
+    derive: bool,
 ) -> (bool, String, String, String) {
     let port = udp_port();
     let rec = std::env::temp_dir().join(format!("quadstack-{tag}-{}.mcap", std::process::id()));
@@ -983,11 +1011,14 @@ fn identify_recorded(
         (py, &format!("udpout:127.0.0.1:{port}"), args),
     );
     f.wait_all(Duration::from_secs(60));
-    let out = Command::new(quadstack())
-        .args(["px4", "identify"])
-        .arg(&rec)
-        .output()
-        .unwrap();
+    let mut identify = Command::new(quadstack());
+    identify.args(["px4", "identify"]).arg(&rec);
+    if derive {
+        identify
+            .arg("--deployment")
+            .arg(f.log.with_file_name("d.toml"));
+    }
+    let out = identify.output().unwrap();
     let _ = std::fs::remove_file(&rec);
     (
         out.status.success(),
@@ -1011,6 +1042,7 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
         "law = \"PID\"\nduration_s = 16.0\n\
          trajectory = { kind = \"circular\", radius_m = 1.0, omega_rad_s = 1.5, altitude_m = 2.0 }",
         &["--duration", "26"],
+        false,
     );
     assert!(ok, "{text}\n{err}\nup's log:\n{log}");
     eprintln!("{text}");
@@ -1041,6 +1073,7 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
         "mbj",
         "law = \"PID\"\nduration_s = 16.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
         &["--duration", "26", "--rate-noise", "1.0"],
+        false,
     );
     assert!(!ok, "{text}");
     assert!(
@@ -1048,5 +1081,44 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
             && (err.contains("of the measured rate's variance")
                 || err.contains("came out at the search's limit")),
         "{err}"
+    );
+}
+
+#[test]
+fn a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound() {
+    // The Iris as a real vehicle's first flight: no [px4_rate_loop], so the deployment states
+    // a bound and flies the gains derived for it (the real-vehicle deployments' own: 40 ms +
+    // 70 ms, configs/gains/px4-first-flight.toml, k3 2.69). Recorded and identified with that
+    // deployment: the stand-in's loop (50 ms lag) lies within the bound, so the flight's gains
+    // keep the margins in the loop identified, and the gains for it are derived.
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) =
+        python("a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound")
+    else {
+        return;
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let (ok, text, err, log) = identify_recorded(
+        &py,
+        "mbk",
+        &format!(
+            "vehicle = \"iris\"\nlaw = \"PID\"\nduration_s = 16.0\n\
+             px4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}\n\
+             gains_file = \"{}\"\nattitude_gains = {{ k3 = 2.69 }}\n\
+             trajectory = {{ kind = \"circular\", radius_m = 1.0, omega_rad_s = 1.5, altitude_m = 2.0 }}",
+            root.join("configs/gains/px4-first-flight.toml").display()
+        ),
+        &["--duration", "26"],
+        true,
+    );
+    assert!(ok, "{text}\n{err}\nup's log:\n{log}");
+    assert!(
+        text.contains("flown on a stated bound (PX4's rate loop (40 ms dead time, 70 ms lag: a stated bound, not identified)")
+            && text.contains("the bound held"),
+        "{text}"
+    );
+    assert!(
+        text.contains("[px4_rate_loop]") && text.contains("| PID |"),
+        "{text}"
     );
 }
