@@ -382,7 +382,7 @@ fn probe_text(kind: Kind, row: &Row, value: &str) -> Option<String> {
                 "flight" => return None,
                 // A link to PX4 loads with its rate loop stated (CASCADE's gains keep the
                 // margins in the shipped bound's loop).
-                "mavlink" => "mode = \"realtime\"\nprocesses = [\"position_control\", \"attitude_control\", \"mavlink_bridge\"]\n[mavlink]\nconnection = \"udpin:0.0.0.0:14540\"\n[flight]\nlaw = \"CASCADE\"\ntrajectory = { kind = \"hover\" }\npx4_rate_loop_bound = { delay_s = 0.04, tau_s = 0.07 }\n".to_string(),
+                "mavlink" => "mode = \"realtime\"\nprocesses = [\"position_control\", \"attitude_control\", \"mavlink_bridge\"]\n[mavlink]\nconnection = \"udpin:0.0.0.0:14540\"\n[flight]\nlaw = \"CASCADE\"\ntrajectory = { kind = \"hover\" }\npx4_rate_loop_bound = { delay_s = 0.05, tau_s = 0.07 }\n".to_string(),
                 "hil" => "mode = \"lockstep\"\nprocesses = [\"px4_sim\"]\n[hil]\noffboard = \"udpin:0.0.0.0:14540\"\n[flight]\nlaw = \"PID\"\ntrajectory = { kind = \"hover\" }\n".to_string(),
                 _ => "mode = \"realtime\"\nprocesses = [\"hil_bridge\", \"estimator\", \"position_control\", \"attitude_control\", \"ground_link\"]\n[flight]\nlaw = \"PID\"\ntrajectory = { kind = \"hover\" }\n".to_string(),
             };

@@ -112,13 +112,31 @@ pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Stri
             sc.law.kind().name(),
             sc.attitude.k3
         ),
-        Err(e) => format!(
-            "\nWARNING: the flight was flown on a stated bound ({}), and its gains ({}, k3 {:.2}) do not keep the rule book's margins in the identified loop: {e}. \
-             The loop is slower than the bound: fly nothing more on these gains; put the section below in the vehicle file and fly the gains derived for it.\n",
-            flight::rules::LoopModel::of(sc).flight.describe(),
-            sc.law.kind().name(),
-            sc.attitude.k3
-        ),
+        Err(e) => {
+            // Which of the identified loop's figures (its tilt axes') the bound did not cover.
+            let (found, b) = (fit.rate_loop().tilt(), sc.px4_rate_loop_bound);
+            let mut beyond = Vec::new();
+            if let Some(b) = b {
+                if found.delay_s > b.delay_s {
+                    beyond.push(format!("dead time {:.0} ms > the bound's {:.0} ms", 1e3 * found.delay_s, 1e3 * b.delay_s));
+                }
+                if found.tau_s > b.tau_s {
+                    beyond.push(format!("lag {:.0} ms > the bound's {:.0} ms", 1e3 * found.tau_s, 1e3 * b.tau_s));
+                }
+            }
+            let outside = if beyond.is_empty() {
+                "the loop found lies within the bound, yet the gains do not keep the margins in it".to_string()
+            } else {
+                format!("the loop found lies outside the bound ({})", beyond.join(", "))
+            };
+            format!(
+                "\nWARNING: the flight was flown on a stated bound ({}), and its gains ({}, k3 {:.2}) do not keep the rule book's margins in the identified loop: {e}. \
+                 {outside}: fly nothing more on these gains; put the section below in the vehicle file and fly the gains derived for it.\n",
+                flight::rules::LoopModel::of(sc).flight.describe(),
+                sc.law.kind().name(),
+                sc.attitude.k3
+            )
+        }
     }
 }
 
@@ -152,7 +170,7 @@ pub fn derive_command(deployment: &Path, out: Option<&Path>) -> Result<Derived> 
         flight.remove(key);
     }
     let flight_text = toml::to_string(&flight)?;
-    let sc = flight::scenario::Scenario::from_toml_str(&flight_text, deployment)
+    let sc = flight::scenario::Scenario::for_derivation(&flight_text, deployment)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let derived = match (sc.vehicle.px4_rate_loop, bound) {
         (Some(_), Some(_)) => bail!(
@@ -363,9 +381,9 @@ mod tests {
         let root = concat!(env!("CARGO_MANIFEST_DIR"));
         let text = format!(
             "vehicle = \"iris\"\nlaw = \"PID\"\ntrajectory = {{ kind = \"hover\" }}\nrate_loop = \"px4\"\n\
-             px4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}\n\
+             px4_rate_loop_bound = {{ delay_s = 0.05, tau_s = 0.07 }}\n\
              gains_file = \"{root}/configs/gains/px4-first-flight.toml\"\n\
-             [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.69\n"
+             [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.45\n"
         );
         let sc = flight::scenario::Scenario::from_toml_str(&text, Path::new("b.toml")).unwrap();
         let held = bound_verdict(&sc, &fit(0.03, 0.05));
@@ -376,7 +394,8 @@ mod tests {
         // A loop far slower than the bound: the flight's gains lose their margins in it.
         let slower = bound_verdict(&sc, &fit(0.08, 0.15));
         assert!(
-            slower.contains("WARNING") && slower.contains("slower than the bound"),
+            slower.contains("WARNING")
+                && slower.contains("outside the bound (dead time 80 ms > the bound's 50 ms, lag 150 ms > the bound's 70 ms)"),
             "{slower}"
         );
     }

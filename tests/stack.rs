@@ -864,7 +864,7 @@ fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
     // rate loop on a link to PX4, is refused too.
     let head = format!("mode = \"realtime\"\n{px4}\n{link}");
     let iris = "law = \"PID\"\ntrajectory = { kind = \"hover\" }";
-    let bound = "px4_rate_loop_bound = { delay_s = 0.04, tau_s = 0.07 }";
+    let bound = "px4_rate_loop_bound = { delay_s = 0.05, tau_s = 0.07 }";
     for (flight, names) in [
         (
             iris.to_string(),
@@ -879,7 +879,7 @@ fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
             format!("{iris}\n{bound}"),
             vec![
                 "flight.gains",
-                "40 ms dead time, 70 ms lag: a stated bound, not identified",
+                "50 ms dead time, 70 ms lag: a stated bound, not identified",
             ],
         ),
         (

@@ -327,6 +327,17 @@ impl Scenario {
 
     /// Parse a scenario; `path` names it in errors and anchors a relative vehicle path.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        Self::parse(text, path, true)
+    }
+
+    /// [`Scenario::from_toml_str`] with every field checked but the flight's gains against
+    /// the margins: for a derivation that replaces them (`quadstack px4 derive`: the shipped
+    /// gains need not keep the margins in the loop they are derived for). Never flown.
+    pub fn for_derivation(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        Self::parse(text, path, false)
+    }
+
+    fn parse(text: &str, path: &Path, gains_checked: bool) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
         let f: ScenarioFile = config::parse(text, &file)?;
         let fe = |e: FieldError| ConfigError::field(&file, e);
@@ -397,7 +408,12 @@ impl Scenario {
         };
         let mut s = s;
         s.condition = s.derived_condition().into();
-        s.validate()
+        let checked = if gains_checked {
+            s.validate()
+        } else {
+            s.validate_except_gains()
+        };
+        checked
             .map_err(|e| {
                 // Refused by the margins: name the gain [gains] changed and its nearest
                 // acceptable value from the law's defaults (or the gains file's).
@@ -460,8 +476,9 @@ impl Scenario {
         Ok(())
     }
 
-    /// Check every field that the types alone do not.
-    pub fn validate(&self) -> Result<(), FieldError> {
+    /// Every field that the types alone do not check, but the law's gains against the
+    /// margins ([`Scenario::validate`] adds them).
+    pub fn validate_except_gains(&self) -> Result<(), FieldError> {
         positive_up_to("duration_s", self.duration_s, 86_400.0)?;
         in_range("mass_estimate_ratio", self.mass_estimate_ratio, 0.2, 5.0)?;
         in_range(
@@ -499,9 +516,6 @@ impl Scenario {
             .validate()
             .map_err(|e| e.within("estimator_gains"))?;
         self.validate_rate_loop_bound()?;
-        // The rule book every change is checked by too (crate::rules), on a loop whose every
-        // part has been checked above.
-        LoopModel::of(self).check(&self.law)?;
         for (i, c) in self.changes.iter().enumerate() {
             if c.at_s >= self.duration_s {
                 return Err(FieldError::new(
@@ -514,6 +528,14 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// Every field that the types alone do not check, and the law's gains by the rule book
+    /// every change is checked by too (crate::rules), on a loop whose every part has been
+    /// checked first.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        self.validate_except_gains()?;
+        LoopModel::of(self).check(&self.law)
     }
 
     /// The largest cross-term weight this flight's law, vehicle and model allow, with

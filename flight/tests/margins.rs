@@ -263,30 +263,40 @@ fn an_identified_px4_rate_loop_enters_the_margins_and_slows_the_laws() {
 #[test]
 fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
     // The shipped first-flight gains (configs/gains/px4-first-flight.toml, `px4 derive` for
-    // the real-vehicle deployments' bound: 40 ms dead time, 70 ms lag, k3 2.69) on the Iris:
+    // the real-vehicle deployments' bound: 50 ms dead time, 70 ms lag, k3 2.45) on the Iris:
     // accepted at the bound, and in every loop with less dead time and less lag — the bound
     // is what the identification flight is checked against, so a faster loop must not
     // refuse what the bound accepts.
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    let at = |law: &str, b: vehicle::RateAxis| {
+    let at = |law: &str, delay_s: f64, tau_s: f64| {
         let mut s = scenario(
             "iris",
             law,
             &format!(
                 "gains_file = \"{root}/configs/gains/px4-first-flight.toml\"\n\
-                 rate_loop = \"px4\"\npx4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}\n\
-                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.69\n"
+                 rate_loop = \"px4\"\npx4_rate_loop_bound = {{ delay_s = 0.05, tau_s = 0.07 }}\n\
+                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.45\n"
             ),
         );
-        s.px4_rate_loop_bound = Some(b);
+        s.px4_rate_loop_bound = Some(vehicle::RateAxis { delay_s, tau_s });
         s
     };
-    for law in [
+    // The laws the derivation found gains for (the identification flight flies PID); the
+    // others keep no margin at this bound at any time scale (their cross term, weighted 0.1,
+    // does not slow with them), and loading refuses them.
+    let file =
+        std::fs::read_to_string(format!("{root}/configs/gains/px4-first-flight.toml")).unwrap();
+    let derived: Vec<&str> = [
         "PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM", "CASCADE",
-    ] {
-        for delay_s in [0.0, 0.01, 0.02, 0.03, 0.04] {
+    ]
+    .into_iter()
+    .filter(|l| file.contains(&format!("[{l}]")))
+    .collect();
+    assert!(derived.contains(&"PID"), "{derived:?}");
+    for &law in &derived {
+        for delay_s in [0.0, 0.01, 0.02, 0.03, 0.04, 0.05] {
             for tau_s in [0.005, 0.02, 0.035, 0.05, 0.07] {
-                let s = at(law, vehicle::RateAxis { delay_s, tau_s });
+                let s = at(law, delay_s, tau_s);
                 let m = LoopModel::of(&s);
                 assert!(
                     m.check(&s.law).is_ok(),
@@ -296,26 +306,14 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
             }
         }
     }
-    let s = at(
-        "PID",
-        vehicle::RateAxis {
-            delay_s: 0.04,
-            tau_s: 0.07,
-        },
-    );
+    let s = at("PID", 0.05, 0.07);
     assert!(LoopModel::of(&s)
         .flight
         .describe()
-        .contains("40 ms dead time, 70 ms lag: a stated bound, not identified"));
+        .contains("50 ms dead time, 70 ms lag: a stated bound, not identified"));
     // Beyond the bound the same gains are not all accepted: the bound is what they hold to.
-    let beyond = (["PD", "PID", "BS", "IBS", "SM", "ABS", "ISM", "STSM"].iter()).any(|law| {
-        let s = at(
-            law,
-            vehicle::RateAxis {
-                delay_s: 0.06,
-                tau_s: 0.1,
-            },
-        );
+    let beyond = derived.iter().any(|law| {
+        let s = at(law, 0.07, 0.1);
         LoopModel::of(&s).check(&s.law).is_err()
     });
     assert!(beyond, "a slower loop than the bound refuses some law");
@@ -324,7 +322,7 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
 #[test]
 fn a_rate_loop_bound_is_refused_where_px4_does_not_execute_the_rates() {
     let text = "vehicle = \"iris\"\nlaw = \"PID\"\ntrajectory = { kind = \"hover\" }\n\
-                px4_rate_loop_bound = { delay_s = 0.04, tau_s = 0.07 }\n";
+                px4_rate_loop_bound = { delay_s = 0.05, tau_s = 0.07 }\n";
     let e = Scenario::from_toml_str(text, Path::new("b.toml")).unwrap_err();
     assert!(
         e.to_string().contains("px4_rate_loop_bound")

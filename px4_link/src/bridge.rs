@@ -877,6 +877,7 @@ mod tests {
             signing_key: None,
             signing_link_id: 0,
             imu_acceleration: false,
+            interface: Default::default(),
         }
     }
 

@@ -195,6 +195,7 @@ impl Hil {
             signing_key: None,
             signing_link_id: 0,
             imu_acceleration: false,
+            interface: Default::default(),
         }
     }
 

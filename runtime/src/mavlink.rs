@@ -82,6 +82,25 @@ pub(crate) struct MavlinkFile {
     /// SIH it doubles the rate chatter, docs/px4-offboard.md).
     #[serde(default)]
     imu_acceleration: Option<bool>,
+    /// What the laws send PX4: `rates` (default: body rates and thrust, quadstack's inner loop
+    /// closes the attitude, PX4's rate loop executes it) or `attitude` (the law's thrust axis
+    /// and heading as an attitude with the thrust: PX4's attitude loop closes the inner loop).
+    #[serde(default)]
+    interface: Option<Px4Interface>,
+}
+
+/// What the laws send PX4 in SET_ATTITUDE_TARGET (`[mavlink] interface`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Px4Interface {
+    /// Body rates FRD and the normalised thrust (type_mask ATTITUDE_IGNORE).
+    #[default]
+    Rates,
+    /// The attitude whose body z is the law's thrust axis and whose heading is its yaw, and
+    /// the thrust (the body rates ignored): PX4's attitude and rate loops close the inner loop.
+    Attitude,
 }
 
 /// Where the MAVLink bridge reaches PX4 (`[mavlink] connection`), in the connection-string
@@ -275,6 +294,8 @@ pub struct Mavlink {
     /// ṙ3d feed-forward → rates through PX4's rate loop (~90 ms lag there) and doubles the
     /// rate chatter (docs/px4-offboard.md).
     pub imu_acceleration: bool,
+    /// What the laws send PX4 ([`Px4Interface`]).
+    pub interface: Px4Interface,
 }
 
 pub(crate) fn mavlink_of(
@@ -376,5 +397,6 @@ pub(crate) fn mavlink_of(
         signing_key,
         signing_link_id,
         imu_acceleration: m.imu_acceleration.unwrap_or(false),
+        interface: m.interface.unwrap_or_default(),
     })
 }

@@ -223,7 +223,7 @@ fn px4_rate_loop_known(sc: &Scenario, field: Field) -> Result<(), ConfigError> {
             "flight.vehicle",
             format!(
                 "{} has no [px4_rate_loop]: PX4's rate loop on this airframe is not identified, and the inner loop and the gains would be checked against a loop nobody measured. \
-                 Identify it first (docs/px4-rate-loop.md): fly once with a stated bound in [flight] (px4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}) and the gains derived for it \
+                 Identify it first (docs/px4-rate-loop.md): fly once with a stated bound in [flight] (px4_rate_loop_bound = {{ delay_s = 0.05, tau_s = 0.07 }}) and the gains derived for it \
                  (`quadstack px4 derive --deployment THIS --out GAINS.toml`), then `quadstack px4 identify FLIGHT.mcap` prints the vehicle file's section",
                 sc.vehicle.name
             ),

@@ -124,6 +124,9 @@ struct Node<'d> {
     out: Sender,
     rate_in: Inbox<RateThrustSetpoint>,
     sp_in: Inbox<ThrustVectorSetpoint>,
+    /// position_control's newest setpoint (the attitude interface flies its thrust axis; the
+    /// judge reads its mass estimate).
+    tv: Option<ThrustVectorSetpoint>,
     ref_in: Inbox<ReferenceSegment>,
     command_in: Option<Inbox<VehicleCommand>>,
     ground: Ground,
@@ -227,6 +230,12 @@ impl<'d> Node<'d> {
         let hover_n = sc.vehicle.mass_kg * sc.mass_estimate_ratio * vehicle::G;
         let bridge = Bridge::new(cfg.clone(), hover_n, Duration::from_secs_f64(sc.duration_s))
             .with_inner_loop_hz(sc.rates.attitude_hz as f64);
+        if cfg.interface == runtime::mavlink::Px4Interface::Attitude {
+            tracing::info!(
+                "the attitude interface: PX4's attitude loop closes the inner loop on the law's thrust axis and heading (the inner loop's failsafes send their rates); the rule book's margins were computed for the rate interface (k3 = {:.2}) and do not cover PX4's attitude gains",
+                sc.attitude.k3
+            );
+        }
         if cfg.auto_offboard {
             tracing::info!(
                 "offboard is asked for once the setpoint stream has run 1 s{}",
@@ -248,6 +257,7 @@ impl<'d> Node<'d> {
             sc,
             rate_in,
             sp_in,
+            tv: None,
             ref_in,
             command_in,
             ground,
@@ -324,7 +334,12 @@ impl<'d> Node<'d> {
         };
         let got = Instant::now();
         let now = got - self.t0;
-        let Some(m) = self.bridge.on_setpoint(now, &sp, &mut self.events) else {
+        self.refresh_tv()?;
+        let attitude = self.attitude_for(&sp);
+        let Some(m) = self
+            .bridge
+            .on_setpoint_as(now, &sp, attitude.as_ref(), &mut self.events)
+        else {
             return Ok(());
         };
         if self.out.send(&m)? {
@@ -343,6 +358,36 @@ impl<'d> Node<'d> {
             j.record_command(sp.seq, self.thrust, &self.omega_d);
         }
         Ok(())
+    }
+
+    /// position_control's newest setpoint, kept.
+    fn refresh_tv(&mut self) -> Result<()> {
+        if let Some(t) = self.sp_in.latest()? {
+            self.tv = Some(t);
+        }
+        Ok(())
+    }
+
+    /// On the attitude interface, the attitude PX4's attitude loop is to fly for the inner
+    /// loop's setpoint `sp`: the thrust axis and heading of position_control's setpoint of the
+    /// same or the last position period. `None` (the rates go): the rate interface, a failsafe
+    /// of the inner loop (its own rates and thrust: a level attitude, a descent, motors off —
+    /// never the law's attitude the failsafe overrides), or no fresh position setpoint.
+    fn attitude_for(&self, sp: &RateThrustSetpoint) -> Option<nalgebra::UnitQuaternion<f64>> {
+        if self.cfg.interface != runtime::mavlink::Px4Interface::Attitude || sp.failsafe != 0 {
+            return None;
+        }
+        let tv = self.tv.filter(|t| t.no_output == 0)?;
+        let period = (self.sc.rates.plant_hz / self.sc.rates.position_hz.max(1)) as u64;
+        if sp.seq.saturating_sub(tv.seq) > 2 * period.max(1) {
+            return None;
+        }
+        let v = vehicle::ThrustVectorSp {
+            r3d: nalgebra::Vector3::from(tv.r3d_ned),
+            yaw: tv.yaw_rad,
+            ..vehicle::ThrustVectorSp::level(tv.td_n)
+        };
+        Some(v.attitude())
     }
 
     /// 2. The link's messages, through the bridge.
@@ -431,7 +476,7 @@ impl<'d> Node<'d> {
                 j.set_reference(s);
             }
         }
-        if let Some(s) = self.sp_in.latest()? {
+        if let Some(s) = self.tv {
             j.set_mass_estimate(s.mass_estimate_kg);
         }
         if !self.judged_lost

@@ -1087,8 +1087,8 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
 #[test]
 fn a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound() {
     // The Iris as a real vehicle's first flight: no [px4_rate_loop], so the deployment states
-    // a bound and flies the gains derived for it (the real-vehicle deployments' own: 40 ms +
-    // 70 ms, configs/gains/px4-first-flight.toml, k3 2.69). Recorded and identified with that
+    // a bound and flies the gains derived for it (the real-vehicle deployments' own: 50 ms +
+    // 70 ms, configs/gains/px4-first-flight.toml, k3 2.45). Recorded and identified with that
     // deployment: the stand-in's loop (50 ms lag) lies within the bound, so the flight's gains
     // keep the margins in the loop identified, and the gains for it are derived.
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -1103,8 +1103,8 @@ fn a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound() 
         "mbk",
         &format!(
             "vehicle = \"iris\"\nlaw = \"PID\"\nduration_s = 16.0\n\
-             px4_rate_loop_bound = {{ delay_s = 0.04, tau_s = 0.07 }}\n\
-             gains_file = \"{}\"\nattitude_gains = {{ k3 = 2.69 }}\n\
+             px4_rate_loop_bound = {{ delay_s = 0.05, tau_s = 0.07 }}\n\
+             gains_file = \"{}\"\nattitude_gains = {{ k3 = 2.45 }}\n\
              trajectory = {{ kind = \"circular\", radius_m = 1.0, omega_rad_s = 1.5, altitude_m = 2.0 }}",
             root.join("configs/gains/px4-first-flight.toml").display()
         ),
@@ -1113,7 +1113,7 @@ fn a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound() 
     );
     assert!(ok, "{text}\n{err}\nup's log:\n{log}");
     assert!(
-        text.contains("flown on a stated bound (PX4's rate loop (40 ms dead time, 70 ms lag: a stated bound, not identified)")
+        text.contains("flown on a stated bound (PX4's rate loop (50 ms dead time, 70 ms lag: a stated bound, not identified)")
             && text.contains("the bound held"),
         "{text}"
     );
@@ -1121,4 +1121,60 @@ fn a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound() 
         text.contains("[px4_rate_loop]") && text.contains("| PID |"),
         "{text}"
     );
+}
+
+#[test]
+fn on_the_attitude_interface_the_stand_ins_attitude_loop_flies_the_laws_thrust_axis() {
+    // `[mavlink] interface = "attitude"`: SET_ATTITUDE_TARGET carries the law's thrust axis
+    // and heading as an attitude (body rates ignored, type_mask 7) and its thrust; the
+    // stand-in closes PX4's attitude loop (2 K sign(w) v, K 6.5) into its rate loop.
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(py) =
+        python("on_the_attitude_interface_the_stand_ins_attitude_loop_flies_the_laws_thrust_axis")
+    else {
+        return;
+    };
+    let port = udp_port();
+    let mut f = fly(
+        "mba",
+        &format!("udpin:127.0.0.1:{port}"),
+        None,
+        "offboard = true\narm = true\nhover_thrust = 0.5\ninterface = \"attitude\"",
+        "law = \"PID\"\nduration_s = 12.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
+        (
+            &py,
+            &format!("udpout:127.0.0.1:{port}"),
+            &["--duration", "24"],
+        ),
+    );
+    f.wait_all(Duration::from_secs(60));
+    let (r, log, j) = (f.report(), f.log(), f.json());
+    assert!(
+        log.contains("the attitude interface: PX4's attitude loop closes the inner loop"),
+        "{log}"
+    );
+    // Every setpoint of the flight an attitude, none a rate one once they flow (the bridge's
+    // own idle stream, mask 128, runs until the flight starts).
+    let flying = r["setpoints_while_flying"].as_f64().unwrap_or(0.0);
+    let attitude = r["attitude_setpoints_flying"].as_f64().unwrap_or(0.0);
+    assert!(
+        attitude > 500.0 && attitude >= flying - 5.0,
+        "{attitude} of {flying}\n{log}"
+    );
+    assert!(r.get("rates_after_attitude").is_none(), "{r}");
+    assert_eq!(
+        r["type_masks"],
+        serde_json::json!([128, 7]),
+        "{}",
+        r["type_masks"]
+    );
+    // Flown to its end, held within centimetres of the reference (judged on PX4's estimate).
+    let run = &j["runs"][0];
+    assert_eq!(run["diverged"], false, "{run}");
+    for axis in ["x", "y", "z"] {
+        let mae = run["metrics"][axis]["mae"].as_f64().unwrap();
+        assert!(mae < 0.1, "{axis}: MAE {mae} m\n{log}");
+    }
+    assert_eq!(r["land_requests"], 1, "the flight ran to its end");
+    assert_eq!(r["zero_thrust_airborne"], 0, "thrust 0 to PX4 in the air");
 }

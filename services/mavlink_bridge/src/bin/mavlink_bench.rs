@@ -125,6 +125,7 @@ fn cfg() -> Result<Mavlink> {
         signing_key: None,
         signing_link_id: 0,
         imu_acceleration: false,
+        interface: Default::default(),
     })
 }
 

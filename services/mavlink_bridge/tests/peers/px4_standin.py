@@ -3,7 +3,8 @@
 the Rust code: it speaks like PX4 on its offboard link and checks what the bridge sends.
 
 It is an autopilot (system 1, component 1) with a simple vehicle: PX4's rate loop as a first-order
-lag (tau 50 ms) on the commanded body rates, thrust along -z body with PX4's linear thrust
+lag (tau 50 ms) on the commanded body rates (on the attitude interface, body rates ignored, PX4's
+attitude loop before it: 2 K sign(w) v of the error quaternion, K = 6.5), thrust along -z body with PX4's linear thrust
 model (normalised thrust u holds hover at --hover-thrust), linear drag, a ground at z = 0.
 It follows PX4's offboard rules: heartbeats (MAVLink 1 until it hears MAVLink 2, as PX4 on a
 serial link), streams only what SET_MESSAGE_INTERVAL asked for, offboard accepted only with a
@@ -119,6 +120,7 @@ def main():
     w = [0.0, 0.0, 0.0]
     u = 0.0
     w_sp = [0.0, 0.0, 0.0]
+    q_sp = None
     armed = False
     mode = (3 << 16)  # POSCTL
     last_sp = None
@@ -180,7 +182,15 @@ def main():
                     rep["zero_thrust_airborne"] += 1
                 if mode == OFFBOARD and armed:
                     rep["setpoints_while_flying"] += 1
-                    w_sp = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
+                    if m.type_mask & 7 == 7:
+                        # The attitude interface (body rates ignored): PX4's attitude loop.
+                        rep["attitude_setpoints_flying"] = rep.get("attitude_setpoints_flying", 0) + 1
+                        q_sp = tuple(m.q)
+                    else:
+                        if rep.get("attitude_setpoints_flying"):
+                            rep["rates_after_attitude"] = rep.get("rates_after_attitude", 0) + 1
+                        q_sp = None
+                        w_sp = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
                     u = m.thrust
             elif typ == "COMMAND_LONG" and a.no_ack:
                 rep.setdefault("unanswered", []).append(m.command)
@@ -269,6 +279,17 @@ def main():
         dt = min(time.monotonic() - last, 0.02)
         last = time.monotonic()
         if armed and mode == OFFBOARD:
+            if q_sp is not None:
+                # PX4's attitude loop: the error quaternion q^-1 q_sp, rates 2 K sign(w) v,
+                # K = 6.5 (MC_ROLL_P's default), into the same rate loop.
+                w0, x0, y0, z0 = q
+                w1, x1, y1, z1 = q_sp
+                ew = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+                ev = (w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1,
+                      w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1,
+                      w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1)
+                sgn = 1.0 if ew >= 0 else -1.0
+                w_sp = [2.0 * 6.5 * sgn * c for c in ev]
             for i in range(3):
                 w[i] += (w_sp[i] - w[i]) * min(dt / 0.05, 1.0)
                 if a.rate_noise > 0.0:
