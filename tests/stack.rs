@@ -848,6 +848,14 @@ fn px4_deployments_with_a_wrong_shape_or_link_are_refused() {
             format!("mode = \"realtime\"\n{px4}\n[mavlink]\nconnection = \"serial:/dev/ttyACM0:921600\"\narm = true"),
             "mavlink.arm: true is refused on a serial link",
         ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nexcite_rad_s = 2.0"),
+            "mavlink.excite_rad_s: must be in (0, 1] rad/s",
+        ),
+        (
+            format!("mode = \"realtime\"\n{px4}\n{link}\nexcite_rad_s = 0.5\ninterface = \"attitude\""),
+            "mavlink.excite_rad_s: excites the rate setpoints, and the attitude interface sends none",
+        ),
     ];
     for (head, names) in cases {
         let e = refused(good, &head);

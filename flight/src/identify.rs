@@ -499,6 +499,54 @@ impl std::fmt::Display for NoInnerLoop {
 
 impl std::error::Error for NoInnerLoop {}
 
+/// How far above the flight's first state the vehicle must be before the identification
+/// manoeuvre starts [m] (on the ground the rates do not follow their setpoints; PX4's bridge
+/// calls a vehicle that far up airborne).
+pub const EXCITE_ABOVE_M: f64 = 0.3;
+
+/// An identification manoeuvre: a random binary sequence added to the roll and pitch rate
+/// setpoints, each held 1-8 chain steps (10-80 ms at 100 Hz), so the loop is excited over
+/// 1-50 Hz. A law's own flight rings at one frequency, where a dead time and a lag cannot be
+/// told apart (only their phase there is seen): fitted on it, the split wandered between
+/// flights (29 + 67 ms, then 72 + 17 ms for the same loop) while the sum stayed.
+pub struct Excitation {
+    amplitude: f64,
+    state: u64,
+    held: [f64; 2],
+    left: u32,
+}
+
+impl Excitation {
+    pub fn new(amplitude: f64) -> Self {
+        Self {
+            amplitude,
+            state: 0x9e37_79b9_7f4a_7c15,
+            held: [0.0; 2],
+            left: 0,
+        }
+    }
+
+    fn next_u64(&mut self) -> u64 {
+        // xorshift64*: deterministic, the same manoeuvre every flight.
+        self.state ^= self.state >> 12;
+        self.state ^= self.state << 25;
+        self.state ^= self.state >> 27;
+        self.state.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    /// The roll and pitch rates [rad/s] to add this step.
+    pub fn step(&mut self) -> [f64; 2] {
+        if self.left == 0 {
+            let r = self.next_u64();
+            let sign = |bit: u64| if r >> bit & 1 == 1 { 1.0 } else { -1.0 };
+            self.held = [self.amplitude * sign(40), self.amplitude * sign(41)];
+            self.left = 1 + (r % 8) as u32;
+        }
+        self.left -= 1;
+        self.held
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -878,6 +878,7 @@ mod tests {
             signing_link_id: 0,
             imu_acceleration: false,
             interface: Default::default(),
+            excite_rad_s: None,
         }
     }
 

@@ -196,6 +196,7 @@ impl Hil {
             signing_link_id: 0,
             imu_acceleration: false,
             interface: Default::default(),
+            excite_rad_s: None,
         }
     }
 

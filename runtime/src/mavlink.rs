@@ -87,6 +87,12 @@ pub(crate) struct MavlinkFile {
     /// and heading as an attitude with the thrust: PX4's attitude loop closes the inner loop).
     #[serde(default)]
     interface: Option<Px4Interface>,
+    /// An identification manoeuvre [rad/s]: a random binary sequence of this amplitude added
+    /// to the roll and pitch rate setpoints in the air (each held 10-80 ms), for a recording
+    /// `quadstack px4 identify` reads; (0, 1], rates interface only, never in a failsafe
+    /// (default none).
+    #[serde(default)]
+    excite_rad_s: Option<f64>,
 }
 
 /// What the laws send PX4 in SET_ATTITUDE_TARGET (`[mavlink] interface`).
@@ -296,6 +302,9 @@ pub struct Mavlink {
     pub imu_acceleration: bool,
     /// What the laws send PX4 ([`Px4Interface`]).
     pub interface: Px4Interface,
+    /// The identification manoeuvre's amplitude on roll and pitch rates [rad/s]
+    /// ([`flight::identify::Excitation`], added by attitude_control in the air).
+    pub excite_rad_s: Option<f64>,
 }
 
 pub(crate) fn mavlink_of(
@@ -377,6 +386,21 @@ pub(crate) fn mavlink_of(
                 .into(),
         ));
     }
+    let excite_rad_s = m.excite_rad_s;
+    if let Some(a) = excite_rad_s {
+        if !(a.is_finite() && a > 0.0 && a <= 1.0) {
+            return Err(field(
+                "mavlink.excite_rad_s",
+                format!("must be in (0, 1] rad/s, got {a}"),
+            ));
+        }
+        if m.interface == Some(Px4Interface::Attitude) {
+            return Err(field(
+                "mavlink.excite_rad_s",
+                "excites the rate setpoints, and the attitude interface sends none: identify on the rates interface".to_string(),
+            ));
+        }
+    }
     Ok(Mavlink {
         connection,
         system_id,
@@ -398,5 +422,6 @@ pub(crate) fn mavlink_of(
         signing_link_id,
         imu_acceleration: m.imu_acceleration.unwrap_or(false),
         interface: m.interface.unwrap_or_default(),
+        excite_rad_s,
     })
 }

@@ -167,6 +167,10 @@ struct AttitudeProcess<'d> {
     sched: Schedule,
     sp: ThrustVectorSp,
     failsafe: AttitudeFailsafe,
+    /// The identification manoeuvre (`[mavlink] excite_rad_s`), and the first state's altitude
+    /// (the flight's start on the ground: the manoeuvre waits for the air).
+    excite: Option<flight::identify::Excitation>,
+    start_z: Option<f64>,
     /// The same injectors and checks the in-process flight puts at these ports.
     state_gate: StateGate,
     sp_gate: Gate<ThrustVectorSp, Ordered<ThrustVectorSp>>,
@@ -224,6 +228,12 @@ impl<'d> AttitudeProcess<'d> {
             state_in,
             sp: initial_setpoint(sc),
             failsafe,
+            excite: d
+                .mavlink
+                .as_ref()
+                .and_then(|m| m.excite_rad_s)
+                .map(flight::identify::Excitation::new),
+            start_z: None,
             state_gate: StateGate::state(&sc.faults, Topic::State, sched.dt),
             sp_gate: Gate::setpoint(&sc.faults, sched.dt),
             inject: ProcessFaults::new(d, Process::AttitudeControl, args.restarts),
@@ -283,6 +293,7 @@ impl<'d> AttitudeProcess<'d> {
             Passed::Taken(s) => {
                 self.failsafe.good_state(at);
                 self.x = s.value;
+                self.start_z.get_or_insert(s.value.p.z);
                 if self.clock.clocked && self.chain.broken().is_none() {
                     // Lockstep: a good state from a chain that is whole again (every process
                     // live and running: not the late state of one still stopped) — off the
@@ -393,12 +404,26 @@ impl<'d> AttitudeProcess<'d> {
         }
         let (out, cmd) = self.side.update(&self.x, &used);
         let cmd = failsafe.limit(cmd);
+        let mut rates: [f64; 3] = out.omega_d.into();
+        // The identification manoeuvre: in the air, and never in a failsafe.
+        let airborne = self
+            .start_z
+            .is_some_and(|z0| z0 - self.x.p.z > flight::identify::EXCITE_ABOVE_M);
+        if let Some(e) = self
+            .excite
+            .as_mut()
+            .filter(|_| airborne && failsafe.mode == Failsafe::Nominal)
+        {
+            let [r, p] = e.step();
+            rates[0] += r;
+            rates[1] += p;
+        }
         // The rate setpoint is written first and woken last: the plant reads it after the
         // actuator command it waits on, so its wake-up stays off the critical path.
         self.rate_out.post(RateThrustSetpoint {
             timestamp_ns: ts,
             seq: k,
-            rates_frd_rad_s: out.omega_d.into(),
+            rates_frd_rad_s: rates,
             thrust_n: out.thrust_n,
             thrust_normalised: out.thrust_normalised,
             failsafe: failsafe.mode as u32,

@@ -126,6 +126,7 @@ fn cfg() -> Result<Mavlink> {
         signing_link_id: 0,
         imu_acceleration: false,
         interface: Default::default(),
+        excite_rad_s: None,
     })
 }
 

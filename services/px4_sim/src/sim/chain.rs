@@ -44,7 +44,7 @@ pub struct LawChain {
     /// The flight as the chain saw it (`/state`, `/rate_thrust_sp`, their step as `seq`):
     /// what `quadstack px4 identify` fits PX4's rate loop on.
     record: Option<recorder::Log<std::io::BufWriter<std::fs::File>>>,
-    excite: Option<Excitation>,
+    excite: Option<flight::identify::Excitation>,
     /// The last estimate answered was in the air ([`px4_link::bridge::AIRBORNE_M`] above the
     /// start).
     airborne: bool,
@@ -66,48 +66,6 @@ pub enum Interface {
     /// loop (MC_ROLL_P, MC_PITCH_P, MC_YAW_P) and rate loop closing the inner loop. The
     /// laws' cross terms and ṙ3d feed-forward (eq. 62) are not flown.
     Attitude,
-}
-
-/// An identification manoeuvre: a random binary sequence added to the roll and pitch rate
-/// setpoints, each held 1-8 chain steps (10-80 ms at 100 Hz), so the loop is excited over
-/// 1-50 Hz. A law's own flight rings at one frequency, where a dead time and a lag cannot be
-/// told apart (only their phase there is seen): fitted on it, the split wandered between
-/// flights (29 + 67 ms, then 72 + 17 ms for the same loop) while the sum stayed.
-struct Excitation {
-    amplitude: f64,
-    state: u64,
-    held: [f64; 2],
-    left: u32,
-}
-
-impl Excitation {
-    fn new(amplitude: f64) -> Self {
-        Self {
-            amplitude,
-            state: 0x9e37_79b9_7f4a_7c15,
-            held: [0.0; 2],
-            left: 0,
-        }
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        // xorshift64*: deterministic, the same manoeuvre every flight.
-        self.state ^= self.state >> 12;
-        self.state ^= self.state << 25;
-        self.state ^= self.state >> 27;
-        self.state.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-
-    fn step(&mut self) -> [f64; 2] {
-        if self.left == 0 {
-            let r = self.next_u64();
-            let sign = |bit: u64| if r >> bit & 1 == 1 { 1.0 } else { -1.0 };
-            self.held = [self.amplitude * sign(40), self.amplitude * sign(41)];
-            self.left = 1 + (r % 8) as u32;
-        }
-        self.left -= 1;
-        self.held
-    }
 }
 
 impl LawChain {
@@ -169,7 +127,7 @@ impl LawChain {
             took_off: None,
             trajectory: sc.trajectory,
             record,
-            excite: excite_rad_s.map(Excitation::new),
+            excite: excite_rad_s.map(flight::identify::Excitation::new),
             airborne: false,
             interface,
             steps: 0,
