@@ -371,10 +371,13 @@ impl<'d> Node<'d> {
     /// On the attitude interface, the attitude PX4's attitude loop is to fly for the inner
     /// loop's setpoint `sp`: the thrust axis and heading of position_control's setpoint of the
     /// same or the last position period. `None` (the rates go): the rate interface, a failsafe
-    /// of the inner loop (its own rates and thrust: a level attitude, a descent, motors off —
-    /// never the law's attitude the failsafe overrides), or no fresh position setpoint.
+    /// of the inner loop that overrides the law (hold, land, motors off: its own rates and
+    /// thrust — never the law's attitude the failsafe overrides; a missed sample, degraded,
+    /// still flies the law's setpoint), or no fresh position setpoint.
     fn attitude_for(&self, sp: &RateThrustSetpoint) -> Option<nalgebra::UnitQuaternion<f64>> {
-        if self.cfg.interface != runtime::mavlink::Px4Interface::Attitude || sp.failsafe != 0 {
+        if self.cfg.interface != runtime::mavlink::Px4Interface::Attitude
+            || sp.failsafe >= flight::failsafe::Mode::Hold as u32
+        {
             return None;
         }
         let tv = self.tv.filter(|t| t.no_output == 0)?;
