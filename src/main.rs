@@ -762,13 +762,8 @@ fn gains_check(a: GainsCheckArgs) -> Result<()> {
 
 /// A deployment's `[flight] gains_file`, resolved against the deployment's folder.
 fn deployment_gains_file(d: &std::path::Path) -> Result<Option<PathBuf>> {
-    let text =
-        std::fs::read_to_string(d).with_context(|| format!("{}: cannot read", d.display()))?;
-    let root: toml::Table =
-        toml::from_str(&text).with_context(|| format!("{}: not TOML", d.display()))?;
-    Ok(root
-        .get("flight")
-        .and_then(|f| f.get("gains_file"))
+    Ok(quadstack::px4_identify::flight_table(d)?
+        .get("gains_file")
         .and_then(|g| g.as_str())
         .map(|g| flight::config::relative_to(d, g)))
 }

@@ -99,8 +99,9 @@ pub fn run(path: &Path, deployment: Option<&Path>, out: Option<&Path>) -> Result
 }
 
 /// For a flight flown on a stated bound: whether its gains keep the rule book's margins in
-/// the loop the flight identified (the bound held), or not (the loop is slower than the bound).
+/// the loop the flight identified (the bound held), or not (naming what lies outside it).
 pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> String {
+    let flown = flight::rules::LoopModel::of(sc).flight.describe();
     let mut identified = sc.clone();
     identified.px4_rate_loop_bound = None;
     identified.vehicle.px4_rate_loop = Some(fit.rate_loop());
@@ -108,7 +109,7 @@ pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Stri
     match model.check(&identified.law) {
         Ok(()) => format!(
             "\nThe flight was flown on a stated bound ({}): its gains ({}, k3 {:.2}) keep the rule book's margins in the identified loop too — the bound held.\n",
-            flight::rules::LoopModel::of(sc).flight.describe(),
+            flown,
             sc.law.kind().name(),
             sc.attitude.k3
         ),
@@ -132,7 +133,7 @@ pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Stri
             format!(
                 "\nWARNING: the flight was flown on a stated bound ({}), and its gains ({}, k3 {:.2}) do not keep the rule book's margins in the identified loop: {e}. \
                  {outside}: fly nothing more on these gains; put the section below in the vehicle file and fly the gains derived for it.\n",
-                flight::rules::LoopModel::of(sc).flight.describe(),
+                flown,
                 sc.law.kind().name(),
                 sc.attitude.k3
             )
@@ -146,44 +147,18 @@ pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Stri
 /// gains (`gains_file`, `[gains]`, `[flight.attitude_gains]`) are not read: the derivation
 /// starts from the shipped ones, and its gains file may not exist yet.
 pub fn derive_command(deployment: &Path, out: Option<&Path>) -> Result<Derived> {
-    let text = std::fs::read_to_string(deployment)
-        .with_context(|| format!("{}: cannot read", deployment.display()))?;
-    let root: toml::Table =
-        toml::from_str(&text).with_context(|| format!("{}: not TOML", deployment.display()))?;
-    let Some(toml::Value::Table(mut flight)) = root.get("flight").cloned() else {
-        bail!("{}: no [flight] table", deployment.display());
-    };
-    let bound = match flight.remove("px4_rate_loop_bound") {
-        Some(v) => Some(v.try_into::<vehicle::RateAxis>().map_err(|e| {
-            anyhow::anyhow!("{}: flight.px4_rate_loop_bound: {e}", deployment.display())
-        })?),
-        None => None,
-    };
-    for key in [
-        "gains_file",
-        "gains",
-        "attitude_gains",
-        "changes",
-        "faults",
-        "rate_loop",
-    ] {
+    let mut flight = flight_table(deployment)?;
+    for key in ["gains_file", "gains", "attitude_gains", "changes", "faults"] {
         flight.remove(key);
     }
-    let flight_text = toml::to_string(&flight)?;
-    let sc = flight::scenario::Scenario::for_derivation(&flight_text, deployment)
+    // PX4 executes the rates, as the deployment's loader says of a link to PX4; the bound,
+    // if any, is checked with the scenario (its range, and never beside an identified loop).
+    flight.insert("rate_loop".into(), toml::Value::String("px4".into()));
+    let sc = flight::scenario::Scenario::for_derivation(&toml::to_string(&flight)?, deployment)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let derived = match (sc.vehicle.px4_rate_loop, bound) {
-        (Some(_), Some(_)) => bail!(
-            "{}: flight.px4_rate_loop_bound: {}'s rate loop is identified (its [px4_rate_loop]): a bound is for a vehicle not identified yet; remove it",
-            deployment.display(),
-            sc.vehicle.name
-        ),
-        (Some(rl), None) => flight::identify::derive_for(&sc, rl)?,
-        (None, Some(b)) => {
-            b.validate("flight.px4_rate_loop_bound")
-                .map_err(|e| anyhow::anyhow!("{}: {e}", deployment.display()))?;
-            flight::identify::derive_for_bound(&sc, b)?
-        }
+    let derived = match (sc.vehicle.px4_rate_loop, sc.px4_rate_loop_bound) {
+        (Some(rl), _) => flight::identify::derive_for(&sc, rl)?,
+        (None, Some(b)) => flight::identify::derive_for_bound(&sc, b)?,
         (None, None) => bail!(
             "{}: {} has no [px4_rate_loop] and the deployment states no px4_rate_loop_bound: nothing to derive for (docs/px4-rate-loop.md)",
             deployment.display(),
@@ -202,6 +177,18 @@ pub fn derive_command(deployment: &Path, out: Option<&Path>) -> Result<Derived> 
         println!("\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2})", o.display(), o.display(), derived.k3);
     }
     Ok(derived)
+}
+
+/// A deployment file's `[flight]` table as written (its gains file need not exist yet).
+pub fn flight_table(deployment: &Path) -> Result<toml::Table> {
+    let text = std::fs::read_to_string(deployment)
+        .with_context(|| format!("{}: cannot read", deployment.display()))?;
+    let root: toml::Table =
+        toml::from_str(&text).with_context(|| format!("{}: not TOML", deployment.display()))?;
+    match root.get("flight") {
+        Some(toml::Value::Table(t)) => Ok(t.clone()),
+        _ => bail!("{}: no [flight] table", deployment.display()),
+    }
 }
 
 pub use flight::identify::{derive, Derived, Slowed};

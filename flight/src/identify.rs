@@ -499,10 +499,11 @@ impl std::fmt::Display for NoInnerLoop {
 
 impl std::error::Error for NoInnerLoop {}
 
-/// How far above the flight's first state the vehicle must be before the identification
-/// manoeuvre starts [m] (on the ground the rates do not follow their setpoints; PX4's bridge
-/// calls a vehicle that far up airborne).
-pub const EXCITE_ABOVE_M: f64 = 0.3;
+/// Height above the flight's start from which the vehicle counts as airborne [m]: the
+/// identification manoeuvre and its recording start there (on the ground the rates do not
+/// follow their setpoints), and the MAVLink bridge's hover-thrust estimate (on the ground the
+/// specific force is −g whatever the thrust).
+pub const AIRBORNE_M: f64 = 0.3;
 
 /// An identification manoeuvre: a random binary sequence added to the roll and pitch rate
 /// setpoints, each held 1-8 chain steps (10-80 ms at 100 Hz), so the loop is excited over
@@ -534,8 +535,14 @@ impl Excitation {
         self.state.wrapping_mul(0x2545_f491_4f6c_dd1d)
     }
 
-    /// The roll and pitch rates [rad/s] to add this step.
-    pub fn step(&mut self) -> [f64; 2] {
+    /// This step's manoeuvre added to the roll and pitch rates of `rates` (FRD) [rad/s].
+    pub fn add_to(&mut self, rates: &mut [f64; 3]) {
+        let [r, p] = self.step();
+        rates[0] += r;
+        rates[1] += p;
+    }
+
+    fn step(&mut self) -> [f64; 2] {
         if self.left == 0 {
             let r = self.next_u64();
             let sign = |bit: u64| if r >> bit & 1 == 1 { 1.0 } else { -1.0 };

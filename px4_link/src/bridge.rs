@@ -92,9 +92,8 @@ pub const REQUEST_EXPIRY: Duration = Duration::from_secs(4);
 /// heartbeats within a second. A failsafe into the same mode later is reported as one.
 pub const ASKED_WITHIN: Duration = Duration::from_secs(6);
 /// Height above the flight's start from which the vehicle counts as airborne (the hover
-/// thrust is estimated only then: on the ground the specific force is −g whatever the
-/// thrust) [m].
-pub const AIRBORNE_M: f64 = 0.3;
+/// thrust is estimated only then) [m]: the identification manoeuvre's too.
+pub use flight::identify::AIRBORNE_M;
 
 /// What the bridge is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

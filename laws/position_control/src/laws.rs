@@ -135,10 +135,11 @@ fn clamp_vec(v: Vector3<f64>, lim: f64) -> Vector3<f64> {
     v.map(|x| x.clamp(-lim, lim))
 }
 
-/// The integral state ξ that keeps the term k_i ξ (held within `lim`) when k_i goes from
-/// `before` to `after`, per axis.
-fn rescaled(xi: Vector3<f64>, before: Vector3<f64>, after: Vector3<f64>, lim: f64) -> Vector3<f64> {
-    clamp_vec(xi.component_mul(&before), lim).component_div(&after)
+/// The integral state ξ rescaled so the term k_i ξ (held within `lim`) is kept when the
+/// gains (x,y and z's k_i) go from `before` to `after`.
+fn rescale(xi: &mut Vector3<f64>, before: (f64, f64), after: (f64, f64), lim: f64) {
+    *xi = clamp_vec(xi.component_mul(&ax(before.0, before.1)), lim)
+        .component_div(&ax(after.0, after.1));
 }
 
 /// A gain per axis: `h` on x and y, `z` on z (the law's [`LawGains::vertical`] gain).
@@ -750,10 +751,10 @@ impl Law {
             (Law::Pd(l), LawGains::Pd(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Pid(l), LawGains::Pid(g)) => {
                 let gz = g.vertical();
-                l.zi = rescaled(
-                    l.zi,
-                    ax(l.gains.ki, l.gz.ki),
-                    ax(g.ki, gz.ki),
+                rescale(
+                    &mut l.zi,
+                    (l.gains.ki, l.gz.ki),
+                    (g.ki, gz.ki),
                     g.integral_limit_m_s2,
                 );
                 (l.gains, l.gz) = (g, gz);
@@ -761,10 +762,10 @@ impl Law {
             (Law::Bs(l), LawGains::Bs(g)) => (l.gains, l.gz) = (g, g.vertical()),
             (Law::Ibs(l), LawGains::Ibs(g)) => {
                 let gz = g.vertical();
-                l.xi = rescaled(
-                    l.xi,
-                    ax(l.gains.ki, l.gz.ki),
-                    ax(g.ki, gz.ki),
+                rescale(
+                    &mut l.xi,
+                    (l.gains.ki, l.gz.ki),
+                    (g.ki, gz.ki),
                     g.integral_limit_m_s2,
                 );
                 (l.gains, l.gz) = (g, gz);
@@ -778,10 +779,10 @@ impl Law {
             }
             (Law::Ism(l), LawGains::Ism(g)) => {
                 let gz = g.vertical();
-                l.xi = rescaled(
-                    l.xi,
-                    ax(l.gains.ki, l.gz.ki),
-                    ax(g.ki, gz.ki),
+                rescale(
+                    &mut l.xi,
+                    (l.gains.ki, l.gz.ki),
+                    (g.ki, gz.ki),
                     g.integral_limit_m_s2,
                 );
                 (l.gains, l.gz) = (g, gz);

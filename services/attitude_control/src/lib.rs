@@ -408,15 +408,13 @@ impl<'d> AttitudeProcess<'d> {
         // The identification manoeuvre: in the air, and never in a failsafe.
         let airborne = self
             .start_z
-            .is_some_and(|z0| z0 - self.x.p.z > flight::identify::EXCITE_ABOVE_M);
+            .is_some_and(|z0| z0 - self.x.p.z > flight::identify::AIRBORNE_M);
         if let Some(e) = self
             .excite
             .as_mut()
             .filter(|_| airborne && failsafe.mode == Failsafe::Nominal)
         {
-            let [r, p] = e.step();
-            rates[0] += r;
-            rates[1] += p;
+            e.add_to(&mut rates);
         }
         // The rate setpoint is written first and woken last: the plant reads it after the
         // actuator command it waits on, so its wake-up stays off the critical path.

@@ -385,12 +385,7 @@ impl<'d> Node<'d> {
         if sp.seq.saturating_sub(tv.seq) > 2 * period.max(1) {
             return None;
         }
-        let v = vehicle::ThrustVectorSp {
-            r3d: nalgebra::Vector3::from(tv.r3d_ned),
-            yaw: tv.yaw_rad,
-            ..vehicle::ThrustVectorSp::level(tv.td_n)
-        };
-        Some(v.attitude())
+        Some(ipc::convert::msg_to_sp(&tv).attitude())
     }
 
     /// 2. The link's messages, through the bridge.

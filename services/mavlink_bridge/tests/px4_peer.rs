@@ -724,6 +724,16 @@ fn a_flood_on_the_link_is_counted_and_the_flight_goes_on() {
 /// A fault of the stand-in PX4's (`--fault`, 5 s after arming) in a 2 m PID hover: the run,
 /// the stand-in's report, up's log and up's `--json`.
 fn fly_fault(test: &str, tag: &str, fault: &str) -> Option<(Value, String, Value)> {
+    fly_fault_on(test, tag, fault, "")
+}
+
+/// [`fly_fault`] with more `[mavlink]` lines (the attitude interface).
+fn fly_fault_on(
+    test: &str,
+    tag: &str,
+    fault: &str,
+    mavlink: &str,
+) -> Option<(Value, String, Value)> {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let py = python(test)?;
     let port = udp_port();
@@ -731,7 +741,7 @@ fn fly_fault(test: &str, tag: &str, fault: &str) -> Option<(Value, String, Value
         tag,
         &format!("udpin:127.0.0.1:{port}"),
         None,
-        "offboard = true\narm = true\nhover_thrust = 0.5",
+        &format!("offboard = true\narm = true\nhover_thrust = 0.5\n{mavlink}"),
         "law = \"PID\"\nduration_s = 12.0\ntrajectory = { kind = \"hover\", altitude_m = 2.0 }",
         (
             &py,
@@ -779,6 +789,26 @@ fn a_stuck_px4_estimate_is_handed_to_px4s_land_and_never_cut() {
     ) else {
         return;
     };
+    assert_handed_over(&r, &log, "the chain flies blind", 2.0);
+}
+
+#[test]
+fn on_the_attitude_interface_a_stuck_px4_estimate_is_handed_to_px4s_land_and_never_cut() {
+    // The same hand-over when PX4's attitude loop flies the law's thrust axis: the inner
+    // loop's failsafe sends its own rates, the bridge stops the stream and asks for AUTO.LAND.
+    let Some((r, log, _)) = fly_fault_on(
+        "on_the_attitude_interface_a_stuck_px4_estimate_is_handed_to_px4s_land_and_never_cut",
+        "mbt",
+        "stuck",
+        "interface = \"attitude\"",
+    ) else {
+        return;
+    };
+    assert!(
+        r["attitude_setpoints_flying"].as_f64().unwrap_or(0.0) > 100.0,
+        "flown on the attitude interface before the fault: {}",
+        r["type_masks"]
+    );
     assert_handed_over(&r, &log, "the chain flies blind", 2.0);
 }
 

@@ -185,9 +185,7 @@ impl LawChain {
         let ts = (t * 1e9) as u64;
         let mut rates: [f64; 3] = out.omega_d.into();
         if let Some(e) = self.excite.as_mut().filter(|_| airborne) {
-            let [r, p] = e.step();
-            rates[0] += r;
-            rates[1] += p;
+            e.add_to(&mut rates);
         }
         let sp = RateThrustSetpoint {
             timestamp_ns: ts,
