@@ -93,7 +93,7 @@ pub fn run(path: &Path, deployment: Option<&Path>, out: Option<&Path>) -> Result
         );
         std::fs::write(o, derived.gains_file(&command))
             .with_context(|| format!("{}: cannot write", o.display()))?;
-        println!("\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2})", o.display(), o.display(), derived.k3);
+        println!("{}", written(o, &derived));
     }
     Ok(fit)
 }
@@ -174,7 +174,7 @@ pub fn derive_command(deployment: &Path, out: Option<&Path>) -> Result<Derived> 
         );
         std::fs::write(o, derived.gains_file(&command))
             .with_context(|| format!("{}: cannot write", o.display()))?;
-        println!("\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2})", o.display(), o.display(), derived.k3);
+        println!("{}", written(o, &derived));
     }
     Ok(derived)
 }
@@ -193,6 +193,17 @@ pub fn flight_table(deployment: &Path) -> Result<toml::Table> {
 
 pub use flight::identify::{derive, Derived, Slowed};
 
+/// What a user does with a written gains file: the deployment's lines that fly it.
+fn written(o: &Path, d: &Derived) -> String {
+    format!(
+        "\nwritten: {} (a deployment's [flight]: gains_file = \"{}\", and its [flight.attitude_gains] k3 = {:.2}, cross_term_weight = {})",
+        o.display(),
+        o.display(),
+        d.k3,
+        d.cross_term_weight
+    )
+}
+
 /// The derivation's report and gains file.
 pub trait DerivedText {
     fn render(&self) -> String;
@@ -202,10 +213,26 @@ pub trait DerivedText {
 
 impl DerivedText for Derived {
     fn render(&self) -> String {
+        let trials = self
+            .cross_term_trials
+            .iter()
+            .map(|t| {
+                if t.accepted > 0 {
+                    format!(
+                        "c {}: {} of {}, slowest σ {:.2}",
+                        t.weight, t.accepted, t.of, t.slowest_sigma
+                    )
+                } else {
+                    format!("c {}: none of {}", t.weight, t.of)
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("; ");
         let mut o = format!(
             "\nThe inner loop for it: k3 = {:.2}, the attitude loop's phase margin the shipped k3, k4 keep on the built-in plant ({:.1}°).\n\
+             The cross-term weight for it: cross_term_weight = {}, of the shipped weight's fractions the one at which the rule book accepts the most laws with a cross term and the slowest of them is fastest (the largest such, to 1%): {trials}.\n\
              Each law's shipped gains slowed (time scale σ: σ² on kp, σ on kd, ...) until the rule book accepts them in {}, z (σ_z) apart from x and y (σ):\n\n",
-            self.k3, self.reference_pm_deg, self.loop_text
+            self.k3, self.reference_pm_deg, self.cross_term_weight, self.loop_text
         );
         o.push_str(
             "| law | σ | σ_z | x,y gain margin | x,y phase | z gain margin | z phase | gains (x,y) |\n\
@@ -248,10 +275,11 @@ impl DerivedText for Derived {
         format!(
             "# Gains derived by `{}`: the shipped\n\
              # gains of each law slowed (time scale σ; z by z_time_scale apart) until the rule book accepts them in\n\
-             # {}, with k3 = {:.2}.\n{}",
+             # {}, with k3 = {:.2} and cross_term_weight = {}.\n{}",
             command,
             self.loop_text,
             self.k3,
+            self.cross_term_weight,
             toml::to_string(&root).unwrap_or_default()
         )
     }

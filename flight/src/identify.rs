@@ -393,18 +393,27 @@ pub fn derived_k3(
     k3_for_phase_margin(pm, &px4_response(r)).map(|k3| (k3, pm))
 }
 
-/// What the identified loop gives a deployment: the inner loop's k3 and each law's gains
-/// slowed, per axis, to keep the stated margins ([`crate::rules::LoopModel::time_scale_for`]).
+/// What the identified loop gives a deployment: the inner loop's k3 and cross-term weight, and
+/// each law's gains slowed, per axis, to keep the stated margins
+/// ([`crate::rules::LoopModel::time_scale_for`]).
 pub struct Derived {
     pub k3: f64,
     /// The attitude loop's phase margin on the built-in plant that k3 keeps [deg].
     pub reference_pm_deg: f64,
+    /// The cross-term weight c of eq. (62) for the loop ([`cross_term_for`]), and every
+    /// weight tried.
+    pub cross_term_weight: f64,
+    pub cross_term_trials: Vec<CrossTrial>,
     pub loop_text: String,
     /// Per law: its gains slowed, or `None` when not even σ = 1/20 keeps the margins.
-    pub laws: Vec<(position_control::LawKind, Option<Slowed>)>,
+    pub laws: LawsSlowed,
 }
 
+/// Each law and its gains slowed (`None`: not accepted even 20 times slower).
+pub type LawsSlowed = Vec<(position_control::LawKind, Option<Slowed>)>;
+
 /// A law's derived gains: the time scales σ (x, y) and σ_z, the gains, the margins.
+#[derive(Debug, Clone)]
 pub struct Slowed {
     pub sigma: f64,
     pub sigma_z: f64,
@@ -459,32 +468,120 @@ fn derive_in(
     // more k3 turned STSM's 30.0° of phase into a refusal.
     let k3 = (k3 * 100.0).floor() / 100.0;
     sc.attitude.k3 = k3;
+    let (cross_term_weight, cross_term_trials, laws) = cross_term_for(&sc);
+    sc.attitude.cross_term_weight = cross_term_weight;
     let model = crate::rules::LoopModel::of(&sc);
-    let gains = position_control::gains::GainSet::defaults();
-    let laws = position_control::LawKind::ALL
-        .iter()
-        .map(|&kind| {
-            let found = model.time_scale_for(&gains.get(kind)).map(|t| {
-                let m = model.margins(&t.gains).ok();
-                Slowed {
-                    sigma: t.sigma,
-                    sigma_z: t.sigma_z,
-                    gains: t.gains,
-                    xy_gain: m.map_or(f64::NAN, |m| m.xy.gain()),
-                    xy_phase_deg: m.map_or(f64::NAN, |m| m.xy.phase()),
-                    z_gain: m.map_or(f64::NAN, |m| m.z.gain()),
-                    z_phase_deg: m.map_or(f64::NAN, |m| m.z.phase()),
-                }
-            });
-            (kind, found)
-        })
-        .collect();
     Ok(Derived {
         k3,
         reference_pm_deg,
+        cross_term_weight,
+        cross_term_trials,
         loop_text: model.flight.describe(),
         laws,
     })
+}
+
+/// One cross-term weight tried by [`cross_term_for`]: how many of the laws with a cross
+/// term the rule book accepts at some time scale, and the slowest of their σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CrossTrial {
+    pub weight: f64,
+    pub accepted: usize,
+    pub of: usize,
+    pub slowest_sigma: f64,
+}
+
+/// The fractions of the shipped cross-term weight [`cross_term_for`] tries (0: eq. 81's
+/// inner loop, no cross term; 1: the shipped design).
+pub const CROSS_TERM_FRACTIONS: [f64; 6] = [0.0, 0.0625, 0.125, 0.25, 0.5, 1.0];
+
+/// The cross-term weight c of eq. (62) for the rate loop of `sc` (k3 set), and each law's
+/// gains slowed for it. The shipped c (0.1) was bounded for the built-in plant's ideal rates
+/// and motor lag ([`attitude_control::stability`]); through PX4's rate loop the term closes a
+/// loop through its dead time and lag as well, and each law's design must then slow further
+/// to keep the margins — through SIH's identified loop STSM's σ is 0.66 with c = 0.00625 and
+/// 0.41 with 0.1, and at the real vehicles' bound SM, IBS, ISM and STSM keep no margin at any
+/// σ with 0.1. So c is derived like σ: of the shipped weight's fractions
+/// ([`CROSS_TERM_FRACTIONS`]), the one at which the rule book accepts the most laws with a
+/// cross term and the slowest of them is fastest; among weights within the σ search's
+/// resolution (1%) of that, the largest (the most of the thesis's Lyapunov design,
+/// c = 1/ρ in V3, that costs no speed). Returns c, every weight's trial, and every law's
+/// gains at c (`None`: not accepted even 20 times slower).
+pub fn cross_term_for(sc: &crate::scenario::Scenario) -> (f64, Vec<CrossTrial>, LawsSlowed) {
+    let gains = position_control::gains::GainSet::defaults();
+    let shipped = attitude_control::AttitudeGains::defaults().cross_term_weight;
+    let slowed_at = |c: f64, kind: position_control::LawKind| -> Option<Slowed> {
+        let mut s = sc.clone();
+        s.attitude.cross_term_weight = c;
+        let model = crate::rules::LoopModel::of(&s);
+        model.time_scale_for(&gains.get(kind)).map(|t| {
+            let m = model.margins(&t.gains).ok();
+            Slowed {
+                sigma: t.sigma,
+                sigma_z: t.sigma_z,
+                gains: t.gains,
+                xy_gain: m.map_or(f64::NAN, |m| m.xy.gain()),
+                xy_phase_deg: m.map_or(f64::NAN, |m| m.xy.phase()),
+                z_gain: m.map_or(f64::NAN, |m| m.z.gain()),
+                z_phase_deg: m.map_or(f64::NAN, |m| m.z.phase()),
+            }
+        })
+    };
+    let crossed: Vec<_> = position_control::LawKind::ALL
+        .iter()
+        .copied()
+        .filter(|&k| gains.get(k).linear_outer().is_some())
+        .collect();
+    let mut tried = Vec::new();
+    for f in CROSS_TERM_FRACTIONS {
+        let c = f * shipped;
+        let found: Vec<_> = crossed.iter().map(|&k| (k, slowed_at(c, k))).collect();
+        let sigmas: Vec<f64> = found
+            .iter()
+            .filter_map(|(_, s)| s.as_ref().map(|s| s.sigma))
+            .collect();
+        let trial = CrossTrial {
+            weight: c,
+            accepted: sigmas.len(),
+            of: crossed.len(),
+            slowest_sigma: sigmas.iter().copied().fold(f64::INFINITY, f64::min),
+        };
+        tried.push((trial, found));
+    }
+    let score = |t: &CrossTrial| {
+        (
+            t.accepted,
+            if t.accepted > 0 { t.slowest_sigma } else { 0.0 },
+        )
+    };
+    let best = tried.iter().map(|(t, _)| score(t)).fold((0, 0.0), |a, b| {
+        if b.0 > a.0 || (b.0 == a.0 && b.1 > a.1) {
+            b
+        } else {
+            a
+        }
+    });
+    // The largest weight as good as the best (σ to the search's 1%).
+    let (chosen, found) = tried
+        .iter()
+        .rev()
+        .find(|(t, _)| {
+            let s = score(t);
+            s.0 == best.0 && s.1 >= best.1 / 1.01
+        })
+        .map(|(t, f)| (t.weight, f.clone()))
+        .unwrap_or((0.0, Vec::new()));
+    let laws = position_control::LawKind::ALL
+        .iter()
+        .map(|&kind| {
+            let s = match found.iter().find(|(k, _)| *k == kind) {
+                Some((_, s)) => s.clone(),
+                None => slowed_at(chosen, kind),
+            };
+            (kind, s)
+        })
+        .collect();
+    (chosen, tried.into_iter().map(|(t, _)| t).collect(), laws)
 }
 
 /// No attitude gain keeps the reference's phase margin through the rate loop.

@@ -275,15 +275,14 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
             &format!(
                 "gains_file = \"{root}/configs/gains/px4-first-flight.toml\"\n\
                  rate_loop = \"px4\"\npx4_rate_loop_bound = {{ delay_s = 0.05, tau_s = 0.07 }}\n\
-                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.45\n"
+                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.45\ncross_term_weight = 0.0\n"
             ),
         );
         s.px4_rate_loop_bound = Some(vehicle::RateAxis { delay_s, tau_s });
         s
     };
-    // The laws the derivation found gains for (the identification flight flies PID); the
-    // others keep no margin at this bound at any time scale (their cross term, weighted 0.1,
-    // does not slow with them), and loading refuses them.
+    // The laws the derivation found gains for (the identification flight flies PID; with
+    // the cross-term weight derived for the bound, 0, every law has them).
     let file =
         std::fs::read_to_string(format!("{root}/configs/gains/px4-first-flight.toml")).unwrap();
     let derived: Vec<&str> = [
@@ -292,7 +291,7 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
     .into_iter()
     .filter(|l| file.contains(&format!("[{l}]")))
     .collect();
-    assert!(derived.contains(&"PID"), "{derived:?}");
+    assert_eq!(derived.len(), 9, "{derived:?}");
     for &law in &derived {
         for delay_s in [0.0, 0.01, 0.02, 0.03, 0.04, 0.05] {
             for tau_s in [0.005, 0.02, 0.035, 0.05, 0.07] {
@@ -317,6 +316,74 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
         LoopModel::of(&s).check(&s.law).is_err()
     });
     assert!(beyond, "a slower loop than the bound refuses some law");
+}
+
+#[test]
+fn the_cross_term_weight_is_derived_for_the_rate_loop_that_executes_it() {
+    // Through PX4's rate loop (SIH's identified 35 + 62 ms, and the real vehicles' bound
+    // 50 + 70 ms) the cross term of eq. (62) closes a loop through its dead time and lag: each
+    // law with one must slow further the more of it it flies. The derivation tries fractions
+    // of the shipped weight and takes the one at which most of those laws are accepted and the
+    // slowest is fastest (the largest such, to 1%).
+    for (delay_s, tau_s) in [(0.035, 0.062), (0.05, 0.07)] {
+        // The shipped gains do not keep the margins here: loaded as `px4 derive` loads.
+        let s = Scenario::for_derivation(
+            &format!(
+                "vehicle = \"iris\"\nlaw = \"PID\"\ntrajectory = {{ kind = \"hover\" }}\n\
+                 rate_loop = \"px4\"\npx4_rate_loop_bound = {{ delay_s = {delay_s}, tau_s = {tau_s} }}\n\
+                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n"
+            ),
+            Path::new("derive-test.toml"),
+        )
+        .unwrap();
+        let d =
+            flight::identify::derive_for_bound(&s, vehicle::RateAxis { delay_s, tau_s }).unwrap();
+        let at = |t: &flight::identify::CrossTrial| (t.accepted, t.slowest_sigma);
+        let chosen = d
+            .cross_term_trials
+            .iter()
+            .find(|t| t.weight == d.cross_term_weight)
+            .expect("the chosen weight is one tried");
+        for t in &d.cross_term_trials {
+            let (n, sigma) = at(t);
+            assert!(
+                n < chosen.accepted
+                    || (n == chosen.accepted && sigma <= 1.01 * chosen.slowest_sigma),
+                "{delay_s} + {tau_s}: c {} ({n} laws, σ {sigma}) beats the chosen {:?}",
+                t.weight,
+                chosen
+            );
+        }
+        // The shipped weight is not the one: it slows the laws (or loses them) in this loop.
+        let shipped = d.cross_term_trials.last().unwrap();
+        assert_eq!(shipped.weight, 0.1);
+        assert!(
+            shipped.accepted < chosen.accepted
+                || shipped.slowest_sigma < 0.9 * chosen.slowest_sigma,
+            "{delay_s} + {tau_s}: {shipped:?} against {chosen:?}"
+        );
+        // Every law has gains for it, and they keep the margins with the weight derived and
+        // only with it: flown with the shipped weight, the laws with a cross term are refused.
+        let mut flown = s.clone();
+        flown.rate_loop = flight::scenario::RateLoop::Px4;
+        flown.attitude.k3 = d.k3;
+        for (kind, slowed) in &d.laws {
+            let g = slowed
+                .as_ref()
+                .unwrap_or_else(|| panic!("{kind:?}: no gains"))
+                .gains;
+            flown.attitude.cross_term_weight = d.cross_term_weight;
+            let m = LoopModel::of(&flown);
+            assert!(m.check(&g).is_ok(), "{kind:?}: {:?}", m.check(&g));
+            if g.linear_outer().is_some() {
+                flown.attitude.cross_term_weight = 0.1;
+                assert!(
+                    LoopModel::of(&flown).check(&g).is_err(),
+                    "{kind:?} at {delay_s} + {tau_s}: accepted with the shipped weight too"
+                );
+            }
+        }
+    }
 }
 
 #[test]

@@ -353,7 +353,9 @@ fn the_identification_manoeuvre_tells_a_dead_time_from_a_lag() {
 }
 
 /// `vehicle` (a file of configs/vehicles) with its identified rate loop's roll and pitch made
-/// 120 ms dead time and 250 ms lag: a loop in which no slower design of IBS keeps the margins.
+/// 300 ms dead time and 600 ms lag: a loop in which no slower design of IBS keeps the margins
+/// (in one of 120 + 250 ms it did with the cross term of eq. 62 at 0.1, and does not since the
+/// weight is derived for the loop: flight::identify::cross_term_for).
 fn slow_loop_vehicle(vehicle: &str) -> PathBuf {
     let src = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../configs/vehicles")
@@ -364,7 +366,7 @@ fn slow_loop_vehicle(vehicle: &str) -> PathBuf {
         .map(|l| {
             if l.starts_with("roll =") || l.starts_with("pitch =") {
                 let axis = l.split(' ').next().unwrap();
-                format!("{axis} = {{ delay_s = 0.12, tau_s = 0.25 }}\n")
+                format!("{axis} = {{ delay_s = 0.3, tau_s = 0.6 }}\n")
             } else {
                 format!("{l}\n")
             }
@@ -393,7 +395,7 @@ fn a_law_without_an_identified_loop_or_margins_is_refused_before_flying() {
     // The thesis's vehicle file identifies no PX4 SITL loop: no gains derived, none guessed.
     let e = refused(&["--vehicle", "thesis", "--law", "PID"]);
     assert!(e.contains("no [px4_sitl_rate_loop]"), "{e}");
-    // IBS keeps no margins at any slower time scale through a loop of 120 + 250 ms.
+    // IBS keeps no margins at any slower time scale through a loop of 300 + 600 ms.
     let slow = slow_loop_vehicle("iris");
     let e = refused(&["--vehicle", slow.to_str().unwrap(), "--law", "IBS"]);
     assert!(
@@ -458,7 +460,7 @@ fn a_sih_flight_refuses_bad_input_before_starting_px4() {
         "0",
     ]);
     assert!(e.contains("--duration-s 0"), "{e}");
-    // The SIH quad's loop is its [px4_rate_loop]: IBS keeps no margins in one of 120 + 250 ms.
+    // The SIH quad's loop is its [px4_rate_loop]: IBS keeps no margins in one of 300 + 600 ms.
     let slow = slow_loop_vehicle("px4-sih-quadx");
     let e = Command::new(env!("CARGO_BIN_EXE_px4_sim"))
         .args(["--sih", "--matrix", "hover:calm", "--vehicle"])

@@ -319,6 +319,8 @@ pub fn chain_scenario(
     // The rule book the chain checks changes by models the loop it flies.
     c.vehicle.px4_rate_loop = Some(rl);
     c.attitude.k3 = given.k3.unwrap_or(d.k3);
+    // The cross-term weight the gains were derived with (flight::identify::cross_term_for).
+    c.attitude.cross_term_weight = d.cross_term_weight;
     if let Some(k3) = given.k3 {
         if (k3 - d.k3).abs() > 1e-9 {
             tracing::warn!(
