@@ -230,7 +230,7 @@ impl DerivedText for Derived {
             .join("; ");
         let mut o = format!(
             "\nThe inner loop for it: k3 = {:.2}, the attitude loop's phase margin the shipped k3, k4 keep on the built-in plant ({:.1}°).\n\
-             The cross-term weight for it: cross_term_weight = {}, of the shipped weight's fractions the one at which the rule book accepts the most laws with a cross term and the slowest of them is fastest (the largest such, to 1%): {trials}.\n\
+             The cross-term weight for it: cross_term_weight = {}, the largest of the shipped weight's fractions at which the rule book accepts the most laws with a cross term: {trials}.\n\
              Each law's shipped gains slowed (time scale σ: σ² on kp, σ on kd, ...) until the rule book accepts them in {}, z (σ_z) apart from x and y (σ):\n\n",
             self.k3, self.reference_pm_deg, self.cross_term_weight, self.loop_text
         );

@@ -496,17 +496,21 @@ pub struct CrossTrial {
 pub const CROSS_TERM_FRACTIONS: [f64; 6] = [0.0, 0.0625, 0.125, 0.25, 0.5, 1.0];
 
 /// The cross-term weight c of eq. (62) for the rate loop of `sc` (k3 set), and each law's
-/// gains slowed for it. The shipped c (0.1) was bounded for the built-in plant's ideal rates
-/// and motor lag ([`attitude_control::stability`]); through PX4's rate loop the term closes a
-/// loop through its dead time and lag as well, and each law's design must then slow further
-/// to keep the margins — through SIH's identified loop STSM's σ is 0.66 with c = 0.00625 and
-/// 0.41 with 0.1, and at the real vehicles' bound SM, IBS, ISM and STSM keep no margin at any
-/// σ with 0.1. So c is derived like σ: of the shipped weight's fractions
-/// ([`CROSS_TERM_FRACTIONS`]), the one at which the rule book accepts the most laws with a
-/// cross term and the slowest of them is fastest; among weights within the σ search's
-/// resolution (1%) of that, the largest (the most of the thesis's Lyapunov design,
-/// c = 1/ρ in V3, that costs no speed). Returns c, every weight's trial, and every law's
-/// gains at c (`None`: not accepted even 20 times slower).
+/// gains slowed for it: a bound, as the shipped c (0.1) is one for the built-in plant's rates
+/// and motor lag ([`attitude_control::stability`]). Through PX4's rate loop the term also
+/// passes the loop's dead time and lag, and the laws that have one must slow further to keep
+/// the margins: at the real vehicles' bound (50 + 70 ms) SM, IBS, ISM and STSM keep no margin
+/// at any σ with 0.1. So of the shipped weight's fractions ([`CROSS_TERM_FRACTIONS`]), c is
+/// the largest at which the rule book accepts the most laws with a cross term — the thesis's
+/// design kept as far as the loop lets every law fly it. Not the weight that makes the laws
+/// fastest: the linear model about hover says any weight slows them (σ 0.66 against 0.41 for
+/// STSM through SIH's loop at 0.00625 and 0.1), but flown in lockstep through PX4 SITL (Iris,
+/// 2026-12-25) the faster designs without it tracked worse — STSM limit-cycled in hover (0.055
+/// against 0.013 m; its k_α √|s| has no slope at s = 0, which the model's chord does not
+/// see), SM, ISM, STSM and ABS followed the circle worse (z2, on which the term acts, stays
+/// non-zero on a turning reference: a hover's linear model does not see it), only BS and IBS
+/// better. Returns c, every weight's trial, and every law's gains at c (`None`: not accepted
+/// even 20 times slower).
 pub fn cross_term_for(sc: &crate::scenario::Scenario) -> (f64, Vec<CrossTrial>, LawsSlowed) {
     let gains = position_control::gains::GainSet::defaults();
     let shipped = attitude_control::AttitudeGains::defaults().cross_term_weight;
@@ -548,27 +552,12 @@ pub fn cross_term_for(sc: &crate::scenario::Scenario) -> (f64, Vec<CrossTrial>, 
         };
         tried.push((trial, found));
     }
-    let score = |t: &CrossTrial| {
-        (
-            t.accepted,
-            if t.accepted > 0 { t.slowest_sigma } else { 0.0 },
-        )
-    };
-    let best = tried.iter().map(|(t, _)| score(t)).fold((0, 0.0), |a, b| {
-        if b.0 > a.0 || (b.0 == a.0 && b.1 > a.1) {
-            b
-        } else {
-            a
-        }
-    });
-    // The largest weight as good as the best (σ to the search's 1%).
+    // The most laws accepted, then the largest weight that accepts them.
+    let most = tried.iter().map(|(t, _)| t.accepted).max().unwrap_or(0);
     let (chosen, found) = tried
         .iter()
         .rev()
-        .find(|(t, _)| {
-            let s = score(t);
-            s.0 == best.0 && s.1 >= best.1 / 1.01
-        })
+        .find(|(t, _)| t.accepted == most)
         .map(|(t, f)| (t.weight, f.clone()))
         .unwrap_or((0.0, Vec::new()));
     let laws = position_control::LawKind::ALL

@@ -263,7 +263,7 @@ fn an_identified_px4_rate_loop_enters_the_margins_and_slows_the_laws() {
 #[test]
 fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
     // The shipped first-flight gains (configs/gains/px4-first-flight.toml, `px4 derive` for
-    // the real-vehicle deployments' bound: 50 ms dead time, 70 ms lag, k3 2.45) on the Iris:
+    // the real-vehicle deployments' bound: 50 ms dead time, 70 ms lag, k3 2.45, cross-term weight 0.05) on the Iris:
     // accepted at the bound, and in every loop with less dead time and less lag — the bound
     // is what the identification flight is checked against, so a faster loop must not
     // refuse what the bound accepts.
@@ -275,14 +275,14 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
             &format!(
                 "gains_file = \"{root}/configs/gains/px4-first-flight.toml\"\n\
                  rate_loop = \"px4\"\npx4_rate_loop_bound = {{ delay_s = 0.05, tau_s = 0.07 }}\n\
-                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.45\ncross_term_weight = 0.0\n"
+                 [rates]\nplant_hz = 100\nattitude_hz = 100\nposition_hz = 50\n[attitude_gains]\nk3 = 2.45\ncross_term_weight = 0.05\n"
             ),
         );
         s.px4_rate_loop_bound = Some(vehicle::RateAxis { delay_s, tau_s });
         s
     };
     // The laws the derivation found gains for (the identification flight flies PID; with
-    // the cross-term weight derived for the bound, 0, every law has them).
+    // the cross-term weight derived for the bound, 0.05, every law has them).
     let file =
         std::fs::read_to_string(format!("{root}/configs/gains/px4-first-flight.toml")).unwrap();
     let derived: Vec<&str> = [
@@ -320,12 +320,11 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
 
 #[test]
 fn the_cross_term_weight_is_derived_for_the_rate_loop_that_executes_it() {
-    // Through PX4's rate loop (SIH's identified 35 + 62 ms, and the real vehicles' bound
-    // 50 + 70 ms) the cross term of eq. (62) closes a loop through its dead time and lag: each
-    // law with one must slow further the more of it it flies. The derivation tries fractions
-    // of the shipped weight and takes the one at which most of those laws are accepted and the
-    // slowest is fastest (the largest such, to 1%).
-    for (delay_s, tau_s) in [(0.035, 0.062), (0.05, 0.07)] {
+    // Through PX4's rate loop the cross term of eq. (62) closes a loop through its dead time
+    // and lag: the derivation keeps the largest fraction of the shipped weight at which the
+    // most laws with a cross term keep the margins. SIH's identified loop (35 + 62 ms) keeps
+    // the shipped 0.1 for every law; the real vehicles' bound (50 + 70 ms) does not.
+    for (delay_s, tau_s, keeps_shipped) in [(0.035, 0.062, true), (0.05, 0.07, false)] {
         // The shipped gains do not keep the margins here: loaded as `px4 derive` loads.
         let s = Scenario::for_derivation(
             &format!(
@@ -338,35 +337,23 @@ fn the_cross_term_weight_is_derived_for_the_rate_loop_that_executes_it() {
         .unwrap();
         let d =
             flight::identify::derive_for_bound(&s, vehicle::RateAxis { delay_s, tau_s }).unwrap();
-        let at = |t: &flight::identify::CrossTrial| (t.accepted, t.slowest_sigma);
-        let chosen = d
-            .cross_term_trials
-            .iter()
-            .find(|t| t.weight == d.cross_term_weight)
-            .expect("the chosen weight is one tried");
-        for t in &d.cross_term_trials {
-            let (n, sigma) = at(t);
-            assert!(
-                n < chosen.accepted
-                    || (n == chosen.accepted && sigma <= 1.01 * chosen.slowest_sigma),
-                "{delay_s} + {tau_s}: c {} ({n} laws, σ {sigma}) beats the chosen {:?}",
-                t.weight,
-                chosen
-            );
-        }
-        // The shipped weight is not the one: it slows the laws (or loses them) in this loop.
-        let shipped = d.cross_term_trials.last().unwrap();
-        assert_eq!(shipped.weight, 0.1);
+        let t = &d.cross_term_trials;
+        let most = t.iter().map(|t| t.accepted).max().unwrap();
+        let chosen = t.iter().find(|t| t.weight == d.cross_term_weight).unwrap();
+        // The most laws, and no larger weight accepts as many.
+        assert_eq!(chosen.accepted, most, "{t:?}");
         assert!(
-            shipped.accepted < chosen.accepted
-                || shipped.slowest_sigma < 0.9 * chosen.slowest_sigma,
-            "{delay_s} + {tau_s}: {shipped:?} against {chosen:?}"
+            t.iter()
+                .all(|x| x.weight <= chosen.weight || x.accepted < most),
+            "{t:?}"
         );
-        // Every law has gains for it, and they keep the margins with the weight derived and
-        // only with it: flown with the shipped weight, the laws with a cross term are refused.
+        assert_eq!(t.last().unwrap().weight, 0.1);
+        assert_eq!(d.cross_term_weight == 0.1, keeps_shipped, "{t:?}");
+        // Every law has gains for it, and they keep the margins with the weight derived; at
+        // the bound, the shipped weight refuses some of them.
         let mut flown = s.clone();
-        flown.rate_loop = flight::scenario::RateLoop::Px4;
         flown.attitude.k3 = d.k3;
+        let mut refused_with_shipped = 0;
         for (kind, slowed) in &d.laws {
             let g = slowed
                 .as_ref()
@@ -375,14 +362,16 @@ fn the_cross_term_weight_is_derived_for_the_rate_loop_that_executes_it() {
             flown.attitude.cross_term_weight = d.cross_term_weight;
             let m = LoopModel::of(&flown);
             assert!(m.check(&g).is_ok(), "{kind:?}: {:?}", m.check(&g));
-            if g.linear_outer().is_some() {
-                flown.attitude.cross_term_weight = 0.1;
-                assert!(
-                    LoopModel::of(&flown).check(&g).is_err(),
-                    "{kind:?} at {delay_s} + {tau_s}: accepted with the shipped weight too"
-                );
+            flown.attitude.cross_term_weight = 0.1;
+            if LoopModel::of(&flown).check(&g).is_err() {
+                refused_with_shipped += 1;
             }
         }
+        assert_eq!(
+            refused_with_shipped > 0,
+            !keeps_shipped,
+            "{delay_s} + {tau_s}"
+        );
     }
 }
 
