@@ -192,7 +192,7 @@ def main():
         except OSError:
             break
         if msg is None:
-            if getattr(hil, "port", None) is None:
+            if hil.closed or getattr(hil, "port", None) is None:
                 break
             continue
         typ = msg.get_type()

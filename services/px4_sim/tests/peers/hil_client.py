@@ -32,16 +32,28 @@ ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def connect(port, timeout=20.0):
+    """The HIL link to the simulator. `m.closed` turns true when the simulator closes it:
+    pymavlink (2.4) without autoreconnect neither raises nor drops the socket on an orderly
+    close (EOF), only on a reset, so a client that waited for one of those ran on until its
+    own timeout whenever the simulator's last close was an orderly one."""
     end = time.time() + timeout
     while True:
         try:
-            return mavutil.mavlink_connection(
+            m = mavutil.mavlink_connection(
                 "tcp:127.0.0.1:%d" % port, source_system=1, source_component=1, dialect="common"
             )
         except (ConnectionRefusedError, OSError):
             if time.time() > end:
                 raise
             time.sleep(0.05)
+            continue
+        m.closed = False
+
+        def eof():
+            m.closed = True
+
+        m.handle_eof = eof
+        return m
 
 
 def recv(m, types, timeout=5.0):
