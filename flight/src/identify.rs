@@ -505,11 +505,10 @@ pub const CROSS_TERM_FRACTIONS: [f64; 6] = [0.0, 0.0625, 0.125, 0.25, 0.5, 1.0];
 /// design kept as far as the loop lets every law fly it. Not the weight that makes the laws
 /// fastest: the linear model about hover says any weight slows them (σ 0.66 against 0.41 for
 /// STSM through SIH's loop at 0.00625 and 0.1), but flown in lockstep through PX4 SITL (Iris,
-/// 2026-12-25) the faster designs without it tracked worse — STSM limit-cycled in hover (0.055
-/// against 0.013 m; its k_α √|s| has no slope at s = 0, which the model's chord does not
-/// see), SM, ISM, STSM and ABS followed the circle worse (z2, on which the term acts, stays
-/// non-zero on a turning reference: a hover's linear model does not see it), only BS and IBS
-/// better. Returns c, every weight's trial, and every law's gains at c (`None`: not accepted
+/// 2026-12-25) the faster designs without it tracked worse — STSM rang in hover (0.055
+/// against 0.013 m, rate chatter 0.12 rad/s), SM, ISM, STSM and ABS followed the circle worse
+/// (z2, on which the term acts, stays non-zero on a turning reference, which a hover's linear
+/// model does not see), only BS and IBS better. Returns c, every weight's trial, and every law's gains at c (`None`: not accepted
 /// even 20 times slower).
 pub fn cross_term_for(sc: &crate::scenario::Scenario) -> (f64, Vec<CrossTrial>, LawsSlowed) {
     let gains = position_control::gains::GainSet::defaults();
