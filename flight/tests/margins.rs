@@ -322,8 +322,9 @@ fn gains_derived_for_a_stated_bound_keep_the_margins_in_every_loop_within_it() {
 fn the_cross_term_weight_is_derived_for_the_rate_loop_that_executes_it() {
     // Through PX4's rate loop the cross term of eq. (62) closes a loop through its dead time
     // and lag: the derivation keeps the largest fraction of the shipped weight at which the
-    // most laws with a cross term keep the margins. SIH's identified loop (35 + 62 ms) keeps
-    // the shipped 0.1 for every law; the real vehicles' bound (50 + 70 ms) does not.
+    // most laws with a cross term keep the margins. The Iris through SIH's identified loop
+    // (35 + 62 ms, as a bound) keeps the shipped 0.1 for every law; through the real
+    // vehicles' bound (50 + 70 ms) it does not.
     for (delay_s, tau_s, keeps_shipped) in [(0.035, 0.062, true), (0.05, 0.07, false)] {
         // The shipped gains do not keep the margins here: loaded as `px4 derive` loads.
         let s = Scenario::for_derivation(

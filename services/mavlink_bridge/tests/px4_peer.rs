@@ -1118,7 +1118,8 @@ fn the_stand_ins_rate_loop_is_identified_from_a_recorded_flight() {
 fn a_vehicle_not_identified_flies_its_identification_flight_on_a_stated_bound() {
     // The Iris as a real vehicle's first flight: no [px4_rate_loop], so the deployment states
     // a bound and flies the gains derived for it (the real-vehicle deployments' own: 50 ms +
-    // 70 ms, configs/gains/px4-first-flight.toml, k3 2.45). Recorded and identified with that
+    // 70 ms, configs/gains/px4-first-flight.toml, k3 2.45; PID, whose loop the cross-term
+    // weight does not enter, so the shipped one stands). Recorded and identified with that
     // deployment: the stand-in's loop (50 ms lag) lies within the bound, so the flight's gains
     // keep the margins in the loop identified, and the gains for it are derived.
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());

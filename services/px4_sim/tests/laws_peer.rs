@@ -354,8 +354,8 @@ fn the_identification_manoeuvre_tells_a_dead_time_from_a_lag() {
 
 /// `vehicle` (a file of configs/vehicles) with its identified rate loop's roll and pitch made
 /// 300 ms dead time and 600 ms lag: a loop in which no slower design of IBS keeps the margins
-/// (in one of 120 + 250 ms it did with the cross term of eq. 62 at 0.1, and does not since the
-/// weight is derived for the loop: flight::identify::cross_term_for).
+/// (at 120 + 250 ms IBS was refused only for the cross term of eq. 62 at 0.1; with the weight
+/// derived for the loop, flight::identify::cross_term_for, it has gains there).
 fn slow_loop_vehicle(vehicle: &str) -> PathBuf {
     let src = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../configs/vehicles")
