@@ -93,15 +93,16 @@ enum Px4Command {
     Identify {
         /// The recording (MCAP).
         recording: PathBuf,
-        /// A PX4 deployment: derive its inner loop's k3 and each law's gains for the
-        /// identified loop, checked by the rule book.
+        /// A PX4 deployment: derive its inner loop's k3 and cross-term weight and each law's
+        /// gains for the identified loop, checked by the rule book.
         #[arg(long)]
         deployment: Option<PathBuf>,
         /// Write the derived gains as a gains file (needs --deployment).
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Derive the inner loop's k3 and each law's gains for a PX4 deployment's rate loop
+    /// Derive the inner loop's k3 and cross-term weight and each law's gains for a PX4
+    /// deployment's rate loop
     /// without a recording: the vehicle file's identified `[px4_rate_loop]`, or the
     /// deployment's `px4_rate_loop_bound` (the flight that identifies a vehicle not
     /// identified yet). Starts from the shipped gains; the deployment's own are not read.

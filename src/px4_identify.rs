@@ -108,10 +108,11 @@ pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Stri
     let model = flight::rules::LoopModel::of(&identified);
     match model.check(&identified.law) {
         Ok(()) => format!(
-            "\nThe flight was flown on a stated bound ({}): its gains ({}, k3 {:.2}) keep the rule book's margins in the identified loop too — the bound held.\n",
+            "\nThe flight was flown on a stated bound ({}): its gains ({}, k3 {:.2}, cross-term weight {}) keep the rule book's margins in the identified loop too — the bound held.\n",
             flown,
             sc.law.kind().name(),
-            sc.attitude.k3
+            sc.attitude.k3,
+            sc.attitude.cross_term_weight
         ),
         Err(e) => {
             // Which of the identified loop's figures (its tilt axes') the bound did not cover.
@@ -131,11 +132,12 @@ pub fn bound_verdict(sc: &flight::scenario::Scenario, fit: &RateLoopFit) -> Stri
                 format!("the loop found lies outside the bound ({})", beyond.join(", "))
             };
             format!(
-                "\nWARNING: the flight was flown on a stated bound ({}), and its gains ({}, k3 {:.2}) do not keep the rule book's margins in the identified loop: {e}. \
+                "\nWARNING: the flight was flown on a stated bound ({}), and its gains ({}, k3 {:.2}, cross-term weight {}) do not keep the rule book's margins in the identified loop: {e}. \
                  {outside}: fly nothing more on these gains; put the section below in the vehicle file and fly the gains derived for it.\n",
                 flown,
                 sc.law.kind().name(),
-                sc.attitude.k3
+                sc.attitude.k3,
+                sc.attitude.cross_term_weight
             )
         }
     }
@@ -388,6 +390,43 @@ mod tests {
             samples: 1000,
             duration_s: 20.0,
             interval_p50_s: 0.01,
+        }
+    }
+
+    #[test]
+    fn the_shipped_px4_deployments_fly_the_k3_and_cross_term_weight_derived_for_their_loop() {
+        // What `px4 derive` prints for each is what its [flight.attitude_gains] carries, and
+        // its gains file's header names the same (the gains were derived with them).
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for name in [
+            "px4-offboard",
+            "px4-offboard-pinned",
+            "px4-companion",
+            "px4-sitl-sih",
+        ] {
+            let dep = root.join(format!("configs/deployments/{name}.toml"));
+            let d = derive_command(&dep, None).unwrap();
+            let flight = flight_table(&dep).unwrap();
+            let att = flight["attitude_gains"].as_table().unwrap();
+            assert_eq!(att["k3"].as_float(), Some(d.k3), "{name}");
+            assert_eq!(
+                att["cross_term_weight"].as_float(),
+                Some(d.cross_term_weight),
+                "{name}"
+            );
+            let gains = dep
+                .parent()
+                .unwrap()
+                .join(flight["gains_file"].as_str().unwrap());
+            let header = std::fs::read_to_string(&gains).unwrap();
+            assert!(
+                header.contains(&format!(
+                    "with k3 = {:.2} and cross_term_weight = {}.",
+                    d.k3, d.cross_term_weight
+                )),
+                "{name}: {}",
+                gains.display()
+            );
         }
     }
 

@@ -508,8 +508,9 @@ pub const CROSS_TERM_FRACTIONS: [f64; 6] = [0.0, 0.0625, 0.125, 0.25, 0.5, 1.0];
 /// 2026-12-25) the faster designs without it tracked worse — STSM rang in hover (0.055
 /// against 0.013 m, rate chatter 0.12 rad/s), SM, ISM, STSM and ABS followed the circle worse
 /// (z2, on which the term acts, stays non-zero on a turning reference, which a hover's linear
-/// model does not see), only BS and IBS better. Returns c, every weight's trial, and every law's gains at c (`None`: not accepted
-/// even 20 times slower).
+/// model does not see), only BS and IBS better. When no weight lets any of them fly, c is the
+/// shipped weight (it enters none of the laws then accepted). Returns c, every weight's trial,
+/// and every law's gains at c (`None`: not accepted even 20 times slower).
 pub fn cross_term_for(sc: &crate::scenario::Scenario) -> (f64, Vec<CrossTrial>, LawsSlowed) {
     let gains = position_control::gains::GainSet::defaults();
     let shipped = attitude_control::AttitudeGains::defaults().cross_term_weight;
@@ -551,14 +552,15 @@ pub fn cross_term_for(sc: &crate::scenario::Scenario) -> (f64, Vec<CrossTrial>, 
         };
         tried.push((trial, found));
     }
-    // The most laws accepted, then the largest weight that accepts them.
+    // The most laws accepted, then the largest weight that accepts them (the shipped one,
+    // the last tried, when none accepts any).
     let most = tried.iter().map(|(t, _)| t.accepted).max().unwrap_or(0);
     let (chosen, found) = tried
         .iter()
         .rev()
         .find(|(t, _)| t.accepted == most)
         .map(|(t, f)| (t.weight, f.clone()))
-        .unwrap_or((0.0, Vec::new()));
+        .unwrap_or((shipped, Vec::new()));
     let laws = position_control::LawKind::ALL
         .iter()
         .map(|&kind| {

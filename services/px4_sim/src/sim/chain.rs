@@ -272,7 +272,8 @@ pub struct ChainGains {
 }
 
 /// The chain's scenario for `law` flying `sc` through PX4 on the plant: the chain's rates,
-/// PX4's rate loop, and the inner loop's k3 and the law's gains derived for the rate loop the
+/// PX4's rate loop, and the inner loop's k3 and cross-term weight and the law's gains derived
+/// for the rate loop the
 /// vehicle file identifies (`[px4_sitl_rate_loop]`, [`flight::identify::derive_for`]: what
 /// `quadstack px4 identify --deployment` writes) unless given. Refused with the reason when
 /// the vehicle has no identified loop and nothing is given, or when no gains of the law keep
@@ -319,8 +320,11 @@ pub fn chain_scenario(
     // The rule book the chain checks changes by models the loop it flies.
     c.vehicle.px4_rate_loop = Some(rl);
     c.attitude.k3 = given.k3.unwrap_or(d.k3);
-    // The cross-term weight the gains were derived with (flight::identify::cross_term_for).
-    c.attitude.cross_term_weight = d.cross_term_weight;
+    // The cross-term weight the gains were derived with (flight::identify::cross_term_for);
+    // gains given as they are fly the scenario's own.
+    if given.gains.is_none() {
+        c.attitude.cross_term_weight = d.cross_term_weight;
+    }
     if let Some(k3) = given.k3 {
         if (k3 - d.k3).abs() > 1e-9 {
             tracing::warn!(
@@ -346,10 +350,11 @@ pub fn chain_scenario(
         ),
     };
     tracing::info!(
-        "{} through PX4's rate loop ({}): k3 = {:.2}, {}",
+        "{} through PX4's rate loop ({}): k3 = {:.2}, cross-term weight {}, {}",
         law.name(),
         d.loop_text,
         c.attitude.k3,
+        c.attitude.cross_term_weight,
         match (&given.gains, slowed) {
             (None, Some(s)) => format!(
                 "the gains derived for it (the shipped ones slowed by sigma = {:.2}, z by {:.2}: x,y gain margin {:.2}, phase margin {:.0} deg; z {:.2}, {:.0} deg)",
