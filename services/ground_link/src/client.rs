@@ -8,7 +8,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
-use serde_json::json;
+use serde_json::{json, Value};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::qos::{CongestionControl, Priority};
@@ -30,6 +30,28 @@ pub fn client_config(
     user: Option<&str>,
     ca: Option<&Path>,
 ) -> Result<zenoh::Config> {
+    let credentials = match user {
+        Some(u) => {
+            let pw = std::env::var("QUADSTACK_GCS_PASSWORD")
+                .map_err(|_| anyhow!("--user {u}: set the password in QUADSTACK_GCS_PASSWORD"))?;
+            Some((u.to_string(), pw))
+        }
+        None => None,
+    };
+    client_config_as(
+        endpoint,
+        credentials.as_ref().map(|(u, p)| (u.as_str(), p.as_str())),
+        ca,
+    )
+}
+
+/// [`client_config`] with the credentials (user, password) given: `gcs web` opens one
+/// session per page with the credentials the page's operator typed.
+pub fn client_config_as(
+    endpoint: &str,
+    credentials: Option<(&str, &str)>,
+    ca: Option<&Path>,
+) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     if let Some(ca) = ca {
         configure(
@@ -37,9 +59,7 @@ pub fn client_config(
             &[("transport/link/tls/root_ca_certificate", json!(ca))],
         )?;
     }
-    if let Some(u) = user {
-        let pw = std::env::var("QUADSTACK_GCS_PASSWORD")
-            .map_err(|_| anyhow!("--user {u}: set the password in QUADSTACK_GCS_PASSWORD"))?;
+    if let Some((u, pw)) = credentials {
         configure(
             &mut c,
             &[
@@ -93,4 +113,55 @@ pub fn subscribe(session: &Session, key: &str) -> Result<Subscription> {
         .declare_subscriber(key)
         .wait()
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))
+}
+
+/// A telemetry sample as JSON, whichever encoding it came in: JSON as is, the wire codec
+/// decoded by its key (`state` VehicleState, `tracking` Tracking, `control` ControlSummary,
+/// `health` one process's Health, returned as a one-element array like the JSON form).
+pub fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
+    let bytes = s.payload().to_bytes();
+    if s.encoding().to_string().starts_with("application/json") {
+        return serde_json::from_slice(&bytes).ok();
+    }
+    use shared_types::wire::decode;
+    let key = s.key_expr().as_str();
+    let what = key.rsplit('/').next()?;
+    Some(match what {
+        "state" => {
+            let m: shared_types::VehicleState = decode(&bytes).ok()?;
+            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "seq": m.seq, "position_ned_m": m.p_ned_m,
+                   "velocity_ned_m_s": m.v_ned_m_s, "attitude_wxyz": m.q_wxyz,
+                   "rates_frd_rad_s": m.w_frd_rad_s})
+        }
+        "tracking" => {
+            let m: shared_types::Tracking = decode(&bytes).ok()?;
+            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "reference_ned_m": m.reference_ned_m,
+                   "reference_velocity_ned_m_s": m.reference_velocity_ned_m_s,
+                   "error_ned_m": m.error_ned_m})
+        }
+        "control" => {
+            let m: shared_types::ControlSummary = decode(&bytes).ok()?;
+            let gains: serde_json::Map<String, Value> = m.gains
+                [..(m.count as usize).min(m.gains.len())]
+                .iter()
+                .map(|g| (shared_types::text(&g.name), json!(g.value)))
+                .collect();
+            json!({"law": runtime::convert::law_of(m.law).map(|l| l.name()), "gains": gains,
+                   "version": m.version})
+        }
+        "health" => {
+            let h: shared_types::Health = decode(&bytes).ok()?;
+            json!([{
+                "process": shared_types::Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
+                "iterations": h.iterations, "period_p99_us": h.period_p99_us,
+                "deadline_misses": h.deadline_misses, "rejected_inputs": h.rejected_inputs,
+                "rss_kib": h.rss_kib, "changes_applied": h.changes_applied,
+                "changes_refused": h.changes_refused,
+                "failsafe": flight::failsafe::Mode::name_of(h.failsafe),
+                // The last refusal, or the MAVLink bridge's hand-over to PX4 and why.
+                "last_refusal": shared_types::text(&h.last_refusal),
+            }])
+        }
+        _ => return None,
+    })
 }

@@ -30,6 +30,7 @@
 pub mod client;
 pub mod keys;
 pub mod requests;
+pub mod web;
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};

@@ -22,20 +22,10 @@ fn gcs_as(port: u16, user: Option<(&str, &str)>, args: &[&str]) -> Output {
 #[test]
 fn only_the_authenticated_ground_station_changes_gains() {
     let dir = std::env::temp_dir().join(format!("quadstack-acl-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dict = dir.join("users.txt");
-    std::fs::write(&dict, "viewer:view-only\ngcs:s3cret-ground\n").unwrap();
-    let acl = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../configs/zenoh/ground-link-acl.json5"
-    );
     let (_stack, port) = common::start_gl(
         "acl",
         "realtime",
-        &format!(
-            "vehicle_id = \"t1\"\nencoding = \"json\"\nzenoh_config = \"{acl}\"\nusrpwd_dictionary = \"{}\"",
-            dict.display()
-        ),
+        &format!("encoding = \"json\"\n{}", common::acl_lines(&dir)),
         "law = \"PID\"\nduration_s = 120.0\ntrajectory = { kind = \"hover\" }",
         None,
     );

@@ -75,6 +75,13 @@ enum What {
         #[arg(long, default_value = "tcp/127.0.0.1:7446")]
         listen: String,
     },
+    /// The browser ground station: serve the page on LISTEN (http://LISTEN/) and bridge it to
+    /// the ground link at --connect (`--ca` for TLS). Each page logs in with the ground link's
+    /// credentials and gets a Zenoh session of its own with them (docs/ground-station.md).
+    Web {
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: std::net::SocketAddr,
+    },
     /// Gains of a law.
     Gains {
         #[command(subcommand)]
@@ -219,7 +226,7 @@ fn fleet(
                 continue;
             }
             let e = table.entry(parts[1].to_string()).or_default();
-            let v = sample_json(&s);
+            let v = client::sample_json(&s);
             match (parts[3], v) {
                 ("state", Some(v)) => e.position = v.get("position_ned_m").cloned(),
                 ("state", None) => {}
@@ -299,7 +306,7 @@ fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value>
     let mut p99_max: std::collections::BTreeMap<String, f64> = Default::default();
     while start.elapsed().as_secs_f64() < seconds {
         if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(200)) {
-            let Some(Value::Array(hs)) = sample_json(&s) else {
+            let Some(Value::Array(hs)) = client::sample_json(&s) else {
                 continue;
             };
             let t = start.elapsed().as_secs_f64();
@@ -330,57 +337,6 @@ fn phase(session: &zenoh::Session, vehicle: &str, seconds: f64) -> Result<Value>
         out.insert(n.to_string(), e);
     }
     Ok(Value::Object(out))
-}
-
-/// A telemetry sample as JSON, whichever encoding it came in: JSON as is, the wire codec
-/// decoded by its key (`state` VehicleState, `tracking` Tracking, `control` ControlSummary,
-/// `health` one process's Health, returned as a one-element array like the JSON form).
-fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
-    let bytes = s.payload().to_bytes();
-    if s.encoding().to_string().starts_with("application/json") {
-        return serde_json::from_slice(&bytes).ok();
-    }
-    use shared_types::wire::decode;
-    let key = s.key_expr().as_str();
-    let what = key.rsplit('/').next()?;
-    Some(match what {
-        "state" => {
-            let m: shared_types::VehicleState = decode(&bytes).ok()?;
-            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "seq": m.seq, "position_ned_m": m.p_ned_m,
-                   "velocity_ned_m_s": m.v_ned_m_s, "attitude_wxyz": m.q_wxyz,
-                   "rates_frd_rad_s": m.w_frd_rad_s})
-        }
-        "tracking" => {
-            let m: shared_types::Tracking = decode(&bytes).ok()?;
-            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "reference_ned_m": m.reference_ned_m,
-                   "reference_velocity_ned_m_s": m.reference_velocity_ned_m_s,
-                   "error_ned_m": m.error_ned_m})
-        }
-        "control" => {
-            let m: shared_types::ControlSummary = decode(&bytes).ok()?;
-            let gains: serde_json::Map<String, Value> = m.gains
-                [..(m.count as usize).min(m.gains.len())]
-                .iter()
-                .map(|g| (shared_types::text(&g.name), json!(g.value)))
-                .collect();
-            json!({"law": runtime::convert::law_of(m.law).map(|l| l.name()), "gains": gains,
-                   "version": m.version})
-        }
-        "health" => {
-            let h: shared_types::Health = decode(&bytes).ok()?;
-            json!([{
-                "process": shared_types::Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
-                "iterations": h.iterations, "period_p99_us": h.period_p99_us,
-                "deadline_misses": h.deadline_misses, "rejected_inputs": h.rejected_inputs,
-                "rss_kib": h.rss_kib, "changes_applied": h.changes_applied,
-                "changes_refused": h.changes_refused,
-                "failsafe": flight::failsafe::Mode::name_of(h.failsafe),
-                // The last refusal, or the MAVLink bridge's hand-over to PX4 and why.
-                "last_refusal": shared_types::text(&h.last_refusal),
-            }])
-        }
-        _ => return None,
-    })
 }
 
 fn load(
@@ -476,6 +432,13 @@ fn run(cli: Cli) -> Result<()> {
     if let What::Router { listen } = &cli.what {
         return router(listen);
     }
+    if let What::Web { listen } = &cli.what {
+        return ground_link::web::serve(ground_link::web::WebOptions {
+            listen: *listen,
+            connect: cli.connect.clone(),
+            ca: cli.ca.clone(),
+        });
+    }
     let session = client::open(client_config(
         &cli.connect,
         cli.user.as_deref(),
@@ -484,7 +447,7 @@ fn run(cli: Cli) -> Result<()> {
     .map_err(|e| anyhow!("connecting to {}: {e}", cli.connect))?;
     let needs_vehicle = !matches!(
         cli.what,
-        What::Watch { raw: false, .. } | What::Router { .. }
+        What::Watch { raw: false, .. } | What::Router { .. } | What::Web { .. }
     );
     if needs_vehicle && cli.vehicle.is_none() {
         bail!("--vehicle ID is required for this command");
@@ -561,13 +524,13 @@ fn run(cli: Cli) -> Result<()> {
             raw: false,
             ..
         } => fleet(&session, cli.vehicle.as_deref(), seconds, json),
-        What::Router { .. } => Ok(()),
+        What::Router { .. } | What::Web { .. } => Ok(()),
         What::Watch { count, .. } => {
             let sub = client::subscribe(&session, &key(keys::TELEMETRY))?;
             let mut n = 0;
             while count.is_none_or(|c| n < c) {
                 let s = sub.recv().map_err(|e| anyhow!("telemetry: {e}"))?;
-                let shown = sample_json(&s)
+                let shown = client::sample_json(&s)
                     .map(|v| v.to_string())
                     .unwrap_or_else(|| format!("\"<{} bytes>\"", s.payload().len()));
                 println!("{{\"key\": \"{}\", \"value\": {shown}}}", s.key_expr());

@@ -137,6 +137,23 @@ pub fn start_listen(
     }
 }
 
+/// The `[ground_link]` lines (vehicle `t1`) that turn the shipped access control on
+/// (`configs/zenoh/ground-link-acl.json5`) with a dictionary written to `dir`: users `viewer`
+/// (password `view-only`) and `gcs` (`s3cret-ground`).
+pub fn acl_lines(dir: &std::path::Path) -> String {
+    std::fs::create_dir_all(dir).unwrap();
+    let dict = dir.join("users.txt");
+    std::fs::write(&dict, "viewer:view-only\ngcs:s3cret-ground\n").unwrap();
+    let acl = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/zenoh/ground-link-acl.json5"
+    );
+    format!(
+        "vehicle_id = \"t1\"\nzenoh_config = \"{acl}\"\nusrpwd_dictionary = \"{}\"",
+        dict.display()
+    )
+}
+
 /// Wait (with a deadline) until `ready` holds.
 pub fn wait_until(what: &str, deadline: Duration, mut ready: impl FnMut() -> bool) {
     let end = Instant::now() + deadline;

@@ -1,0 +1,562 @@
+//! `gcs web`: the browser ground station. One small HTTP server on the ground side (never on
+//! the vehicle) serves the page built from `web/` (its files embedded in the binary) and bridges
+//! it to the ground link over Zenoh.
+//!
+//! Why a bridge of our own (axum on tokio) and not Zenoh's remote-API plugin with its TypeScript
+//! client: the plugin runs inside `zenohd`, which this project does not build (docs: the fleet's
+//! router is a session in router mode), and would put every page straight on the Zenoh network
+//! with its own credentials handling. Here each page logs in with the ground link's own
+//! credentials and gets a Zenoh client session of its own, opened with them exactly as `gcs`
+//! opens one: the vehicle's access control judges the page's requests as it judges `gcs`'s, so
+//! nothing of the page can reach a vehicle that `gcs` with the same credentials could not. The
+//! requests are the ground link's queries (`keys`), forwarded as they are; the vehicle's answer
+//! (or its refusal, with the rule book's reason) is returned as it is.
+//!
+//! HTTP API (JSON; the session is an HttpOnly, SameSite=Strict cookie set by the login):
+//! - `POST /api/login {"user", "password"}` (or `{}` for a link without access control) → opens
+//!   the page's Zenoh session; a session the link refuses is a 401 with Zenoh's reason.
+//! - `POST /api/logout`.
+//! - `GET /api/events`: Server-Sent Events, one `sample` event per telemetry sample of every
+//!   vehicle seen (`{"vehicle", "what", "value"}`, the value decoded as `gcs watch --raw`
+//!   prints it), and `applied` events for each applied gain change.
+//! - `POST /api/vehicle/<id>/<request>`: the query `quadstack/<id>/<request>` with the body
+//!   as its payload (empty: none) — `gains/<LAW>`, `gains/<LAW>/set`, `gains/<LAW>/check`,
+//!   `control/law`, `control/vehicle`, `setpoint/trajectory`; anything else refused here.
+//! - `GET /api/stats`: pages, requests forwarded, refusals by reason, telemetry dropped.
+//!
+//! Per page at most [`REQUESTS_PER_S`] requests a second (a burst of [`REQUEST_BURST`]); more
+//! are refused with 429, counted, and not sent: one page's flood never reaches the vehicle
+//! and the server goes on serving the others.
+
+use std::collections::HashMap;
+use std::convert::Infallible;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Result};
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Path, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use futures_util::stream::Stream;
+use serde_json::{json, Value};
+use zenoh::qos::{CongestionControl, Priority};
+
+use crate::client::{client_config_as, sample_json};
+use crate::{keys, requests};
+
+/// Requests a page may send per second, on average.
+pub const REQUESTS_PER_S: f64 = 10.0;
+/// Requests a page may send at once.
+pub const REQUEST_BURST: f64 = 20.0;
+/// How long a forwarded request waits for the vehicle's answer: the ground link's own answer
+/// deadline and its grace, plus the network.
+pub const ANSWER_WAIT: Duration = Duration::from_millis(4000);
+/// Telemetry samples queued per page before the newest are dropped (a page that falls behind
+/// never slows the server or another page: Zenoh's congestion control Drop, one step on).
+pub const PAGE_QUEUE: usize = 1024;
+/// The largest request body the server reads [bytes]: twice the ground link's limit, so the
+/// vehicle's own refusal ("exceeds 65536") is what a page sees up to it.
+pub const MAX_BODY: usize = 2 * requests::MAX_PAYLOAD;
+
+const COOKIE: &str = "quadstack_session";
+
+/// The files of the page, built from `web/` by `npm run build` (CI rebuilds them and fails when
+/// they differ from these).
+const INDEX_HTML: &str = include_str!("../web/dist/index.html");
+const APP_JS: &str = include_str!("../web/dist/app.js");
+const APP_CSS: &str = include_str!("../web/dist/app.css");
+
+/// What `gcs web` is started with.
+#[derive(Debug, Clone)]
+pub struct WebOptions {
+    /// The HTTP address to serve on.
+    pub listen: SocketAddr,
+    /// The ground link (or router) every page's session connects to.
+    pub connect: String,
+    /// The CA for a `tls/` ground link.
+    pub ca: Option<PathBuf>,
+}
+
+/// Counters, as `GET /api/stats` returns them.
+#[derive(Default)]
+struct Stats {
+    logins: AtomicU64,
+    logins_refused: AtomicU64,
+    requests_forwarded: AtomicU64,
+    answers: AtomicU64,
+    no_answer: AtomicU64,
+    refused_rate: AtomicU64,
+    refused_request: AtomicU64,
+    refused_unauthenticated: AtomicU64,
+    refused_too_large: AtomicU64,
+    telemetry_sent: AtomicU64,
+    telemetry_dropped: AtomicU64,
+}
+
+/// One logged-in page: its own Zenoh session (with its operator's credentials) and its
+/// request budget.
+struct Page {
+    session: zenoh::Session,
+    user: Option<String>,
+    bucket: Mutex<Bucket>,
+}
+
+/// A token bucket: [`REQUEST_BURST`] tokens, refilled at [`REQUESTS_PER_S`].
+struct Bucket {
+    tokens: f64,
+    at: Instant,
+}
+
+impl Bucket {
+    fn new() -> Self {
+        Bucket {
+            tokens: REQUEST_BURST,
+            at: Instant::now(),
+        }
+    }
+    fn take(&mut self, now: Instant) -> bool {
+        let dt = now.saturating_duration_since(self.at).as_secs_f64();
+        self.at = now;
+        self.tokens = (self.tokens + dt * REQUESTS_PER_S).min(REQUEST_BURST);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+struct Shared {
+    options: WebOptions,
+    pages: Mutex<HashMap<String, Arc<Page>>>,
+    stats: Stats,
+}
+
+type App = Arc<Shared>;
+
+/// Serve the page until the process is stopped.
+pub fn serve(options: WebOptions) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(options.listen)
+            .await
+            .map_err(|e| anyhow!("listening on {}: {e}", options.listen))?;
+        let addr = listener.local_addr()?;
+        eprintln!(
+            "gcs web: serving http://{addr}/ (the ground link: {})",
+            options.connect
+        );
+        let app = router(Arc::new(Shared {
+            options,
+            pages: Mutex::new(HashMap::new()),
+            stats: Stats::default(),
+        }));
+        axum::serve(listener, app)
+            .await
+            .map_err(|e| anyhow!("serving: {e}"))
+    })
+}
+
+fn router(app: App) -> Router {
+    Router::new()
+        .route(
+            "/",
+            get(|| async { file("text/html; charset=utf-8", INDEX_HTML) }),
+        )
+        .route(
+            "/app.js",
+            get(|| async { file("text/javascript; charset=utf-8", APP_JS) }),
+        )
+        .route(
+            "/app.css",
+            get(|| async { file("text/css; charset=utf-8", APP_CSS) }),
+        )
+        .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
+        .route("/api/events", get(events))
+        .route("/api/stats", get(stats))
+        .route("/api/vehicle/{id}/{*request}", post(request))
+        .layer(DefaultBodyLimit::max(MAX_BODY))
+        .with_state(app)
+}
+
+fn file(kind: &'static str, body: &'static str) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, kind),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+/// A refusal: `{"ok": false, "error": ...}` with its status.
+fn refuse(status: StatusCode, error: impl std::fmt::Display) -> Response {
+    (
+        status,
+        Json(json!({"ok": false, "error": error.to_string()})),
+    )
+        .into_response()
+}
+
+fn token() -> String {
+    use rand::RngCore;
+    let mut b = [0u8; 16];
+    rand::thread_rng().fill_bytes(&mut b);
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// The page of a request's cookie, if it is logged in.
+fn page_of(app: &Shared, headers: &HeaderMap) -> Option<Arc<Page>> {
+    let cookies = headers.get(header::COOKIE)?.to_str().ok()?;
+    let t = cookies
+        .split(';')
+        .filter_map(|c| c.trim().split_once('='))
+        .find(|(k, _)| *k == COOKIE)?
+        .1;
+    app.pages.lock().ok()?.get(t).cloned()
+}
+
+async fn login(State(app): State<App>, body: Bytes) -> Response {
+    let creds: Value = match serde_json::from_slice(&body) {
+        Ok(v @ Value::Object(_)) => v,
+        Ok(_) => return refuse(StatusCode::BAD_REQUEST, "login: expected a JSON object"),
+        Err(e) => return refuse(StatusCode::BAD_REQUEST, format!("login: not JSON: {e}")),
+    };
+    for k in creds.as_object().into_iter().flat_map(|m| m.keys()) {
+        if k != "user" && k != "password" {
+            return refuse(
+                StatusCode::BAD_REQUEST,
+                format!("login: unknown key `{k}` (expected user, password)"),
+            );
+        }
+    }
+    let text = |k: &str| -> Result<Option<String>, Response> {
+        match creds.get(k) {
+            None | Some(Value::Null) => Ok(None),
+            Some(Value::String(s)) if s.is_empty() => Ok(None),
+            Some(Value::String(s)) => Ok(Some(s.clone())),
+            Some(_) => Err(refuse(
+                StatusCode::BAD_REQUEST,
+                format!("login: {k}: expected a string"),
+            )),
+        }
+    };
+    let (user, password) = match (text("user"), text("password")) {
+        (Ok(u), Ok(p)) => (u, p),
+        (Err(r), _) | (_, Err(r)) => return r,
+    };
+    let credentials = match (&user, &password) {
+        (Some(u), Some(p)) => Some((u.as_str(), p.as_str())),
+        (None, None) => None,
+        (Some(_), None) => return refuse(StatusCode::BAD_REQUEST, "login: password missing"),
+        (None, Some(_)) => return refuse(StatusCode::BAD_REQUEST, "login: user missing"),
+    };
+    let config =
+        match client_config_as(&app.options.connect, credentials, app.options.ca.as_deref()) {
+            Ok(c) => c,
+            Err(e) => return refuse(StatusCode::BAD_REQUEST, format!("login: {e}")),
+        };
+    let session = match zenoh::open(config).await {
+        Ok(s) => s,
+        Err(e) => {
+            app.stats.logins_refused.fetch_add(1, Ordering::Relaxed);
+            return refuse(
+                StatusCode::UNAUTHORIZED,
+                format!(
+                    "the ground link at {} gave no session (a wrong user or password, or not reachable): {e}",
+                    app.options.connect
+                ),
+            );
+        }
+    };
+    app.stats.logins.fetch_add(1, Ordering::Relaxed);
+    let t = token();
+    let page = Arc::new(Page {
+        session,
+        user: user.clone(),
+        bucket: Mutex::new(Bucket::new()),
+    });
+    if let Ok(mut pages) = app.pages.lock() {
+        pages.insert(t.clone(), page);
+    }
+    let cookie = format!("{COOKIE}={t}; HttpOnly; SameSite=Strict; Path=/");
+    let mut r =
+        Json(json!({"ok": true, "user": user, "connect": app.options.connect})).into_response();
+    if let Ok(v) = HeaderValue::from_str(&cookie) {
+        r.headers_mut().insert(header::SET_COOKIE, v);
+    }
+    r
+}
+
+async fn logout(State(app): State<App>, headers: HeaderMap) -> Response {
+    let Some(page) = page_of(&app, &headers) else {
+        return refuse(StatusCode::UNAUTHORIZED, "not logged in");
+    };
+    if let Ok(mut pages) = app.pages.lock() {
+        pages.retain(|_, p| !Arc::ptr_eq(p, &page));
+    }
+    let _ = page.session.close().await;
+    Json(json!({"ok": true})).into_response()
+}
+
+async fn stats(State(app): State<App>) -> Response {
+    let s = &app.stats;
+    let n = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    let pages = app.pages.lock().map(|p| p.len()).unwrap_or(0);
+    Json(json!({
+        "pages": pages,
+        "logins": n(&s.logins),
+        "logins_refused": n(&s.logins_refused),
+        "requests_forwarded": n(&s.requests_forwarded),
+        "answers": n(&s.answers),
+        "no_answer": n(&s.no_answer),
+        "refused": {
+            "rate": n(&s.refused_rate),
+            "request": n(&s.refused_request),
+            "unauthenticated": n(&s.refused_unauthenticated),
+            "too_large": n(&s.refused_too_large),
+        },
+        "telemetry_sent": n(&s.telemetry_sent),
+        "telemetry_dropped": n(&s.telemetry_dropped),
+    }))
+    .into_response()
+}
+
+/// A request path the ground link serves, or why not: `gains/<LAW>[/set|/check]`,
+/// `control/law`, `control/vehicle`, `setpoint/trajectory`.
+pub fn check_request(request: &str) -> Result<(), String> {
+    let law_ok =
+        |l: &str| !l.is_empty() && l.len() <= 16 && l.bytes().all(|b| b.is_ascii_alphanumeric());
+    let ok = match request.split('/').collect::<Vec<_>>().as_slice() {
+        ["gains", law] => law_ok(law),
+        ["gains", law, "set" | "check"] => law_ok(law),
+        ["control", "law" | "vehicle"] | ["setpoint", "trajectory"] => true,
+        _ => false,
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "unknown request `{request}` (expected gains/<LAW>, gains/<LAW>/set, gains/<LAW>/check, control/law, control/vehicle or setpoint/trajectory)"
+        ))
+    }
+}
+
+/// A vehicle id as a key chunk: 1-64 of letters, digits, `-`, `_`, `.`.
+pub fn check_vehicle(id: &str) -> Result<(), String> {
+    if !id.is_empty()
+        && id.len() <= 64
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+    {
+        Ok(())
+    } else {
+        Err(format!(
+            "vehicle `{id}`: expected 1-64 letters, digits, '-', '_' or '.'"
+        ))
+    }
+}
+
+async fn request(
+    State(app): State<App>,
+    headers: HeaderMap,
+    Path((id, req)): Path<(String, String)>,
+    body: Bytes,
+) -> Response {
+    let s = &app.stats;
+    let Some(page) = page_of(&app, &headers) else {
+        s.refused_unauthenticated.fetch_add(1, Ordering::Relaxed);
+        return refuse(StatusCode::UNAUTHORIZED, "not logged in");
+    };
+    let allowed = page
+        .bucket
+        .lock()
+        .map(|mut b| b.take(Instant::now()))
+        .unwrap_or(false);
+    if !allowed {
+        let n = s.refused_rate.fetch_add(1, Ordering::Relaxed) + 1;
+        return refuse(
+            StatusCode::TOO_MANY_REQUESTS,
+            format!(
+                "too many requests from this page: at most {REQUESTS_PER_S} a second (a burst of {REQUEST_BURST}); not sent ({n} refused so far)"
+            ),
+        );
+    }
+    if let Err(e) = check_vehicle(&id).and_then(|_| check_request(&req)) {
+        s.refused_request.fetch_add(1, Ordering::Relaxed);
+        return refuse(StatusCode::BAD_REQUEST, e);
+    }
+    let key = keys::key(&id, &req);
+    // A command's QoS, as `gcs` sends it: reliable, express, above telemetry.
+    let mut get = page
+        .session
+        .get(&key)
+        .timeout(ANSWER_WAIT)
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::InteractiveHigh)
+        .express(true);
+    if !body.is_empty() {
+        get = get.payload(body.to_vec());
+    }
+    s.requests_forwarded.fetch_add(1, Ordering::Relaxed);
+    let replies = match get.await {
+        Ok(r) => r,
+        Err(e) => return refuse(StatusCode::BAD_GATEWAY, format!("query {key}: {e}")),
+    };
+    let Ok(reply) = replies.recv_async().await else {
+        s.no_answer.fetch_add(1, Ordering::Relaxed);
+        return refuse(
+            StatusCode::GATEWAY_TIMEOUT,
+            format!(
+                "no answer from vehicle `{id}` on {req} within {ANSWER_WAIT:?}: the vehicle's access control denies {} this request, or the vehicle is not reachable",
+                page.user.as_deref().map(|u| format!("user `{u}`")).unwrap_or_else(|| "a session without credentials".into())
+            ),
+        );
+    };
+    let bytes = match reply.result() {
+        Ok(s) => s.payload().to_bytes().to_vec(),
+        Err(e) => e.payload().to_bytes().to_vec(),
+    };
+    s.answers.fetch_add(1, Ordering::Relaxed);
+    match serde_json::from_slice::<Value>(&bytes) {
+        Ok(v) => Json(v).into_response(),
+        Err(e) => refuse(
+            StatusCode::BAD_GATEWAY,
+            format!("vehicle `{id}`: the answer is not JSON: {e}"),
+        ),
+    }
+}
+
+async fn events(
+    State(app): State<App>,
+    headers: HeaderMap,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, Response> {
+    let Some(page) = page_of(&app, &headers) else {
+        app.stats
+            .refused_unauthenticated
+            .fetch_add(1, Ordering::Relaxed);
+        return Err(refuse(StatusCode::UNAUTHORIZED, "not logged in"));
+    };
+    let (tx, rx) = tokio::sync::mpsc::channel::<Event>(PAGE_QUEUE);
+    let mut subs = Vec::new();
+    for key in [
+        keys::key("*", keys::TELEMETRY),
+        keys::key("*", &keys::gains_applied("*")),
+    ] {
+        match page.session.declare_subscriber(&key).await {
+            Ok(s) => subs.push(s),
+            Err(e) => {
+                return Err(refuse(
+                    StatusCode::BAD_GATEWAY,
+                    format!("subscribing to {key}: {e}"),
+                ))
+            }
+        }
+    }
+    for sub in subs {
+        let (tx, app) = (tx.clone(), app.clone());
+        tokio::spawn(async move {
+            while let Ok(sample) = sub.recv_async().await {
+                let k = sample.key_expr().as_str().to_string();
+                let parts: Vec<&str> = k.split('/').collect();
+                let (Some(vehicle), Some(what)) = (parts.get(1), parts.get(3)) else {
+                    continue;
+                };
+                let event = if parts.get(2) == Some(&"gains") {
+                    let v = serde_json::from_slice::<Value>(&sample.payload().to_bytes())
+                        .unwrap_or(Value::Null);
+                    Event::default()
+                        .event("applied")
+                        .data(json!({"vehicle": vehicle, "value": v}).to_string())
+                } else {
+                    let Some(v) = sample_json(&sample) else {
+                        continue;
+                    };
+                    Event::default()
+                        .event("sample")
+                        .data(json!({"vehicle": vehicle, "what": what, "value": v}).to_string())
+                };
+                match tx.try_send(event) {
+                    Ok(()) => {
+                        app.stats.telemetry_sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => {
+                        app.stats.telemetry_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    // The page went away: the subscriber is undeclared on drop.
+                    Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => break,
+                }
+            }
+        });
+    }
+    let stream =
+        futures_util::stream::unfold(
+            rx,
+            |mut rx| async move { rx.recv().await.map(|e| (Ok(e), rx)) },
+        );
+    Ok(Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(5))))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_ground_links_requests_are_forwarded() {
+        for ok in [
+            "gains/PID",
+            "gains/PID/set",
+            "gains/STSM/check",
+            "control/law",
+            "control/vehicle",
+            "setpoint/trajectory",
+        ] {
+            assert_eq!(check_request(ok), Ok(()), "{ok}");
+        }
+        for bad in [
+            "",
+            "gains",
+            "gains/*/set",
+            "gains/PID/applied",
+            "gains/P I D/set",
+            "telemetry/state",
+            "control/**",
+            "setpoint/trajectory/x",
+            "../gains/PID",
+        ] {
+            let e = check_request(bad).unwrap_err();
+            assert!(e.contains(&format!("`{bad}`")), "{e}");
+        }
+        assert!(check_vehicle("t1").is_ok());
+        assert!(check_vehicle("drone-2.a_b").is_ok());
+        for bad in ["", "*", "a/b", "**", "$x", &"v".repeat(65)] {
+            assert!(check_vehicle(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_page_gets_a_burst_then_its_rate() {
+        let mut b = Bucket::new();
+        let t0 = b.at;
+        let burst = (0..100).filter(|_| b.take(t0)).count();
+        assert_eq!(burst, REQUEST_BURST as usize);
+        // One second later: REQUESTS_PER_S more, not a new burst.
+        let t1 = t0 + Duration::from_secs(1);
+        let more = (0..100).filter(|_| b.take(t1)).count();
+        assert_eq!(more, REQUESTS_PER_S as usize);
+    }
+}
