@@ -268,6 +268,8 @@ pub const PROCESS_TABLE: [ProcessKind; 8] = [
             uses(Topic::Reference, When::Monitoring),
             uses(Topic::ChangeResult, When::Monitoring),
             uses(Topic::Health, When::Monitoring),
+            uses(Topic::ThrustVectorSp, When::Monitoring),
+            uses(Topic::RateThrustSp, When::Monitoring),
         ],
         outputs: &[
             uses(Topic::Gains, When::IfProduced),

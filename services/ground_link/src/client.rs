@@ -117,6 +117,7 @@ pub fn subscribe(session: &Session, key: &str) -> Result<Subscription> {
 
 /// A telemetry sample as JSON, whichever encoding it came in: JSON as is, the wire codec
 /// decoded by its key (`state` VehicleState, `tracking` Tracking, `control` ControlSummary,
+/// `thrust_setpoint` ThrustVectorSetpoint, `rate_setpoint` RateThrustSetpoint,
 /// `health` one process's Health, returned as a one-element array like the JSON form).
 pub fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
     let bytes = s.payload().to_bytes();
@@ -149,6 +150,8 @@ pub fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
             json!({"law": runtime::convert::law_of(m.law).map(|l| l.name()), "gains": gains,
                    "version": m.version})
         }
+        "thrust_setpoint" => crate::thrust_json(&decode(&bytes).ok()?),
+        "rate_setpoint" => crate::rates_json(&decode(&bytes).ok()?),
         "health" => {
             let h: shared_types::Health = decode(&bytes).ok()?;
             json!([{

@@ -15,6 +15,10 @@ pub const TRACKING: &str = "telemetry/tracking";
 pub const HEALTH: &str = "telemetry/health";
 /// Telemetry, on change and at 1 Hz: the active law, its gains, the version.
 pub const CONTROL: &str = "telemetry/control";
+/// Telemetry, at `telemetry_hz`: position_control's setpoint — thrust [N], its axis, yaw.
+pub const THRUST_SETPOINT: &str = "telemetry/thrust_setpoint";
+/// Telemetry, at `telemetry_hz`: attitude_control's setpoint — body rates, thrust.
+pub const RATE_SETPOINT: &str = "telemetry/rate_setpoint";
 /// Every telemetry key.
 pub const TELEMETRY: &str = "telemetry/**";
 /// The queryables: a law's gains (and their set, check), the law, the vehicle's commands,

@@ -8,6 +8,8 @@
 //! | `telemetry/tracking` | published at `telemetry_hz` | the reference at the state's time and the error |
 //! | `telemetry/health` | published at 1 Hz | each process's health |
 //! | `telemetry/control` | published on change and at 1 Hz | active law, its gains, version |
+//! | `telemetry/thrust_setpoint` | published at `telemetry_hz` | position_control's thrust and its axis, yaw |
+//! | `telemetry/rate_setpoint` | published at `telemetry_hz` | attitude_control's body rates and thrust |
 //! | `gains/<LAW>` | queryable | that law's gains and the version |
 //! | `gains/<LAW>/set` | queryable | `{"kp": 6.0, ...}` → `{"ok": true, "applied": {...}, "version": N, "margins": {...}}` |
 //! | `gains/<LAW>/check` | queryable | the same body, nothing applied → `{"ok": true, "would_apply": {...}, "margins": {...}}` or the refusal |
@@ -224,6 +226,30 @@ fn gains_json(g: &GainSet, law: LawKind) -> Value {
             .map(|(k, v)| (k, json!(v)))
             .collect(),
     )
+}
+
+/// position_control's setpoint (`telemetry/thrust_setpoint`): the thrust T_d [N] along the
+/// axis r3d (NED, unit; eqs. 44, 53, 54, 59), the yaw reference and the mass estimate.
+pub fn thrust_json(t: &shared_types::ThrustVectorSetpoint) -> Value {
+    json!({
+        "t_s": t.timestamp_ns as f64 * 1e-9,
+        "thrust_n": t.td_n,
+        "thrust_axis_ned": t.r3d_ned,
+        "yaw_rad": t.yaw_rad,
+        "mass_estimate_kg": t.mass_estimate_kg,
+    })
+}
+
+/// attitude_control's setpoint (`telemetry/rate_setpoint`): the body rates ω_d [rad/s] and
+/// the thrust, in N and normalised.
+pub fn rates_json(r: &shared_types::RateThrustSetpoint) -> Value {
+    json!({
+        "t_s": r.timestamp_ns as f64 * 1e-9,
+        "rates_frd_rad_s": r.rates_frd_rad_s,
+        "thrust_n": r.thrust_n,
+        "thrust_normalised": r.thrust_normalised,
+        "failsafe": flight::failsafe::Mode::name_of(r.failsafe),
+    })
 }
 
 fn state_json(s: &VehicleState) -> Value {

@@ -249,8 +249,16 @@ pub(super) struct Telemetry {
     pub_tracking: zenoh::pubsub::Publisher<'static>,
     pub_health: zenoh::pubsub::Publisher<'static>,
     pub(super) pub_control: zenoh::pubsub::Publisher<'static>,
+    pub_thrust: zenoh::pubsub::Publisher<'static>,
+    pub_rates: zenoh::pubsub::Publisher<'static>,
     /// The plant's monitor topic, once the plant has created it.
     monitor: Option<Inbox<VehicleState>>,
+    /// The chain's setpoints, once their producers have created the topics: position_control's
+    /// thrust vector (T_d, r3d, yaw) and attitude_control's body rates and thrust.
+    thrust_in: Option<Inbox<shared_types::ThrustVectorSetpoint>>,
+    rates_in: Option<Inbox<shared_types::RateThrustSetpoint>>,
+    last_thrust: Option<shared_types::ThrustVectorSetpoint>,
+    last_rates: Option<shared_types::RateThrustSetpoint>,
     segment: flight::judge::Segment,
     healths: BTreeMap<u32, Health>,
     period: Duration,
@@ -275,7 +283,13 @@ impl Telemetry {
             pub_tracking: telemetry(keys::TRACKING)?,
             pub_health: telemetry(keys::HEALTH)?,
             pub_control: telemetry(keys::CONTROL)?,
+            pub_thrust: telemetry(keys::THRUST_SETPOINT)?,
+            pub_rates: telemetry(keys::RATE_SETPOINT)?,
             monitor: None,
+            thrust_in: None,
+            rates_in: None,
+            last_thrust: None,
+            last_rates: None,
             segment: flight::judge::Segment::initial(&d.scenario),
             healths: BTreeMap::new(),
             period: Duration::from_secs_f64(1.0 / d.ground_link.telemetry_hz),
@@ -299,6 +313,25 @@ impl Telemetry {
         if let Some(m) = self.monitor.as_mut() {
             if let Some(s) = m.latest()? {
                 self.last_state = Some(s);
+            }
+        }
+        if self.thrust_in.is_none() {
+            self.thrust_in = bus.try_inbox(Topic::ThrustVectorSp)?;
+        }
+        if let Some(m) = self.thrust_in.as_mut() {
+            if let Some(s) = m.latest()? {
+                // position_control's "no setpoint on this step" answer carries none.
+                if s.no_output == 0 {
+                    self.last_thrust = Some(s);
+                }
+            }
+        }
+        if self.rates_in.is_none() {
+            self.rates_in = bus.try_inbox(Topic::RateThrustSp)?;
+        }
+        if let Some(m) = self.rates_in.as_mut() {
+            if let Some(s) = m.latest()? {
+                self.last_rates = Some(s);
             }
         }
         while let Some(h) = health_in.try_next()? {
@@ -332,6 +365,12 @@ impl Telemetry {
                 };
                 put(&self.pub_tracking, encoding, &tracking, json_tracking);
                 put(&self.pub_state, encoding, s, || state_json(s));
+            }
+            if let Some(t) = &self.last_thrust {
+                put(&self.pub_thrust, encoding, t, || thrust_json(t));
+            }
+            if let Some(r) = &self.last_rates {
+                put(&self.pub_rates, encoding, r, || rates_json(r));
             }
         }
         if now >= self.next_slow {

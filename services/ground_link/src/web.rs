@@ -17,8 +17,8 @@
 //!   the page's Zenoh session; a session the link refuses is a 401 with Zenoh's reason.
 //! - `POST /api/logout`.
 //! - `GET /api/events`: Server-Sent Events, one `sample` event per telemetry sample of every
-//!   vehicle seen (`{"vehicle", "what", "value"}`, the value decoded as `gcs watch --raw`
-//!   prints it), and `applied` events for each applied gain change.
+//!   vehicle seen (`{"vehicle", "what", "value", "forwarded_unix_ms"}`, the value decoded as
+//!   `gcs watch --raw` prints it), and `applied` events for each applied gain change.
 //! - `POST /api/vehicle/<id>/<request>`: the query `quadstack/<id>/<request>` with the body
 //!   as its payload (empty: none) — `gains/<LAW>`, `gains/<LAW>/set`, `gains/<LAW>/check`,
 //!   `control/law`, `control/vehicle`, `setpoint/trajectory`; anything else refused here.
@@ -43,6 +43,7 @@ use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use axum::serve::ListenerExt;
 use axum::{Json, Router};
 use futures_util::stream::Stream;
 use serde_json::{json, Value};
@@ -82,6 +83,8 @@ pub struct WebOptions {
     pub connect: String,
     /// The CA for a `tls/` ground link.
     pub ca: Option<PathBuf>,
+    /// HTTPS for the page: the certificate chain and its private key (PEM).
+    pub tls: Option<(PathBuf, PathBuf)>,
 }
 
 /// Counters, as `GET /api/stats` returns them.
@@ -136,6 +139,8 @@ impl Bucket {
 
 struct Shared {
     options: WebOptions,
+    /// Served over HTTPS: the session cookie is `Secure`.
+    https: bool,
     pages: Mutex<HashMap<String, Arc<Page>>>,
     stats: Stats,
 }
@@ -144,6 +149,11 @@ type App = Arc<Shared>;
 
 /// Serve the page until the process is stopped.
 pub fn serve(options: WebOptions) -> Result<()> {
+    // Read before anything listens: a missing or bad file is refused naming it.
+    let tls = match &options.tls {
+        Some((cert, key)) => Some(tls_acceptor(cert, key)?),
+        None => None,
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -154,18 +164,132 @@ pub fn serve(options: WebOptions) -> Result<()> {
             .map_err(|e| anyhow!("listening on {}: {e}", options.listen))?;
         let addr = listener.local_addr()?;
         eprintln!(
-            "gcs web: serving http://{addr}/ (the ground link: {})",
+            "gcs web: serving {}://{addr}/ (the ground link: {})",
+            if tls.is_some() { "https" } else { "http" },
             options.connect
         );
         let app = router(Arc::new(Shared {
+            https: tls.is_some(),
             options,
             pages: Mutex::new(HashMap::new()),
             stats: Stats::default(),
         }));
-        axum::serve(listener, app)
+        match tls {
+            Some(acceptor) => axum::serve(TlsListener::new(listener, acceptor), app)
+                .await
+                .map_err(|e| anyhow!("serving: {e}")),
+            // Each telemetry event is a small write: without TCP_NODELAY, Nagle's algorithm
+            // holds it back for the peer's delayed ACK (tens of ms).
+            None => axum::serve(
+                listener.tap_io(|tcp| {
+                    if let Err(e) = tcp.set_nodelay(true) {
+                        eprintln!("gcs web: TCP_NODELAY not set on a connection: {e}");
+                    }
+                }),
+                app,
+            )
             .await
-            .map_err(|e| anyhow!("serving: {e}"))
+            .map_err(|e| anyhow!("serving: {e}")),
+        }
     })
+}
+
+/// The page's TLS: the certificate chain and the key from PEM files, rustls with ring.
+fn tls_acceptor(
+    cert: &std::path::Path,
+    key: &std::path::Path,
+) -> Result<tokio_rustls::TlsAcceptor> {
+    use tokio_rustls::rustls;
+    use tokio_rustls::rustls::pki_types::pem::PemObject;
+    use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
+    let certs = CertificateDer::pem_file_iter(cert)
+        .and_then(|i| i.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| anyhow!("--tls-certificate {}: {e}", cert.display()))?;
+    if certs.is_empty() {
+        return Err(anyhow!(
+            "--tls-certificate {}: no certificate in it",
+            cert.display()
+        ));
+    }
+    let key = PrivateKeyDer::from_pem_file(key)
+        .map_err(|e| anyhow!("--tls-private-key {}: {e}", key.display()))?;
+    // ring, as zenoh's TLS link uses it (rustls marks its provider deprecated for lacking
+    // post-quantum key exchange; the other provider, aws-lc-rs, is a C and CMake build).
+    #[allow(deprecated)]
+    let provider = rustls::crypto::ring::default_provider();
+    let config = rustls::ServerConfig::builder_with_provider(Arc::new(provider))
+        .with_safe_default_protocol_versions()?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)
+        .map_err(|e| anyhow!("--tls-certificate and --tls-private-key: {e}"))?;
+    Ok(tokio_rustls::TlsAcceptor::from(Arc::new(config)))
+}
+
+/// HTTPS connections, each handshake in a task of its own (at most [`HANDSHAKE_TIMEOUT`]), so
+/// a client that connects and stalls keeps no one else waiting.
+struct TlsListener {
+    ready: tokio::sync::mpsc::Receiver<(
+        tokio_rustls::server::TlsStream<tokio::net::TcpStream>,
+        SocketAddr,
+    )>,
+    addr: SocketAddr,
+}
+
+/// How long a TLS handshake may take.
+const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(5);
+
+impl TlsListener {
+    fn new(tcp: tokio::net::TcpListener, acceptor: tokio_rustls::TlsAcceptor) -> Self {
+        let addr = tcp
+            .local_addr()
+            .unwrap_or_else(|_| SocketAddr::from(([0, 0, 0, 0], 0)));
+        let (tx, ready) = tokio::sync::mpsc::channel(64);
+        tokio::spawn(async move {
+            loop {
+                let (stream, peer) = match tcp.accept().await {
+                    Ok(c) => c,
+                    Err(e) => {
+                        eprintln!("gcs web: accept: {e}");
+                        tokio::time::sleep(Duration::from_millis(100)).await;
+                        continue;
+                    }
+                };
+                let _ = stream.set_nodelay(true);
+                let (acceptor, tx) = (acceptor.clone(), tx.clone());
+                tokio::spawn(async move {
+                    match tokio::time::timeout(HANDSHAKE_TIMEOUT, acceptor.accept(stream)).await {
+                        Ok(Ok(tls)) => {
+                            let _ = tx.send((tls, peer)).await;
+                        }
+                        Ok(Err(e)) => eprintln!("gcs web: TLS handshake with {peer}: {e}"),
+                        Err(_) => eprintln!(
+                            "gcs web: TLS handshake with {peer}: none within {HANDSHAKE_TIMEOUT:?}"
+                        ),
+                    }
+                });
+            }
+        });
+        TlsListener { ready, addr }
+    }
+}
+
+impl axum::serve::Listener for TlsListener {
+    type Io = tokio_rustls::server::TlsStream<tokio::net::TcpStream>;
+    type Addr = SocketAddr;
+
+    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
+        loop {
+            if let Some(c) = self.ready.recv().await {
+                return c;
+            }
+            // The accepting task ended (it never does): nothing more will come.
+            std::future::pending::<()>().await;
+        }
+    }
+
+    fn local_addr(&self) -> std::io::Result<Self::Addr> {
+        Ok(self.addr)
+    }
 }
 
 fn router(app: App) -> Router {
@@ -292,7 +416,8 @@ async fn login(State(app): State<App>, body: Bytes) -> Response {
     if let Ok(mut pages) = app.pages.lock() {
         pages.insert(t.clone(), page);
     }
-    let cookie = format!("{COOKIE}={t}; HttpOnly; SameSite=Strict; Path=/");
+    let secure = if app.https { "; Secure" } else { "" };
+    let cookie = format!("{COOKIE}={t}; HttpOnly; SameSite=Strict; Path=/{secure}");
     let mut r =
         Json(json!({"ok": true, "user": user, "connect": app.options.connect})).into_response();
     if let Ok(v) = HeaderValue::from_str(&cookie) {
@@ -476,19 +601,27 @@ async fn events(
                 let (Some(vehicle), Some(what)) = (parts.get(1), parts.get(3)) else {
                     continue;
                 };
+                // When gcs web passed the sample on (Unix ms): `bench/web_ground_station.py`
+                // takes forwarded → drawn from it.
+                let forwarded = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64() * 1e3);
                 let event = if parts.get(2) == Some(&"gains") {
                     let v = serde_json::from_slice::<Value>(&sample.payload().to_bytes())
                         .unwrap_or(Value::Null);
-                    Event::default()
-                        .event("applied")
-                        .data(json!({"vehicle": vehicle, "value": v}).to_string())
+                    Event::default().event("applied").data(
+                        json!({"vehicle": vehicle, "value": v, "forwarded_unix_ms": forwarded})
+                            .to_string(),
+                    )
                 } else {
                     let Some(v) = sample_json(&sample) else {
                         continue;
                     };
-                    Event::default()
-                        .event("sample")
-                        .data(json!({"vehicle": vehicle, "what": what, "value": v}).to_string())
+                    Event::default().event("sample").data(
+                        json!({"vehicle": vehicle, "what": what, "value": v,
+                                   "forwarded_unix_ms": forwarded})
+                        .to_string(),
+                    )
                 };
                 match tx.try_send(event) {
                     Ok(()) => {

@@ -23,40 +23,16 @@ fn gcs_tls(port: u16, ca: Option<&std::path::Path>, args: &[&str]) -> Output {
 #[test]
 fn the_ground_station_changes_a_gain_over_tls() {
     let dir = std::env::temp_dir().join(format!("quadstack-tls-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
     // A CA and a certificate for localhost, signed by it.
-    let ca_key = rcgen::KeyPair::generate().unwrap();
-    let mut ca_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
-    ca_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
-    let ca = ca_params.self_signed(&ca_key).unwrap();
-    let key = rcgen::KeyPair::generate().unwrap();
-    let cert = rcgen::CertificateParams::new(vec!["localhost".to_string()])
-        .unwrap()
-        .signed_by(&key, &ca, &ca_key)
-        .unwrap();
-    let (ca_pem, cert_pem, key_pem) = (
-        dir.join("ca.pem"),
-        dir.join("cert.pem"),
-        dir.join("key.pem"),
-    );
-    std::fs::write(&ca_pem, ca.pem()).unwrap();
-    std::fs::write(&cert_pem, cert.pem()).unwrap();
-    std::fs::write(&key_pem, key.serialize_pem()).unwrap();
-    let dict = dir.join("users.txt");
-    std::fs::write(&dict, "viewer:view-only\ngcs:s3cret-ground\n").unwrap();
-    let acl = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../configs/zenoh/ground-link-acl.json5"
-    );
+    let (ca_pem, cert_pem, key_pem) = common::localhost_pki(&dir);
     let port = ipc::free_loopback_ports(1).unwrap()[0];
     let _stack = common::start_listen(
         "tls",
         "realtime",
         &format!("tls/localhost:{port}"),
         &format!(
-            "vehicle_id = \"t1\"\nencoding = \"json\"\nzenoh_config = \"{acl}\"\nusrpwd_dictionary = \"{}\"\n\
-             tls_certificate = \"{}\"\ntls_private_key = \"{}\"",
-            dict.display(),
+            "encoding = \"json\"\n{}\ntls_certificate = \"{}\"\ntls_private_key = \"{}\"",
+            common::acl_lines(&dir),
             cert_pem.display(),
             key_pem.display()
         ),

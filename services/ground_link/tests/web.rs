@@ -21,6 +21,25 @@ impl Drop for Web {
     }
 }
 
+/// `gcs GLOBAL... web --listen 127.0.0.1:<free port> WEB...`, once it listens; its port.
+fn start_web(global: &[&str], web: &[&str]) -> (Web, u16) {
+    let port = ipc::free_loopback_ports(1).unwrap()[0];
+    let w = Web(Command::new(env!("CARGO_BIN_EXE_gcs"))
+        .args(global)
+        .args(["web", "--listen", &format!("127.0.0.1:{port}")])
+        .args(web)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap());
+    let end = Instant::now() + Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < end, "gcs web did not listen within 30 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    (w, port)
+}
+
 fn not_run(why: &str) {
     use std::io::Write;
     let _ = writeln!(
@@ -58,22 +77,7 @@ fn the_browser_ground_station_flies_a_vehicle_in_chromium() {
         "law = \"PID\"\nduration_s = 86400.0\ntrajectory = { kind = \"circular\" }",
         None,
     );
-    let http = ipc::free_loopback_ports(1).unwrap()[0];
-    let _web = Web(Command::new(env!("CARGO_BIN_EXE_gcs"))
-        .arg("--connect")
-        .arg(format!("tcp/127.0.0.1:{port}"))
-        .arg("web")
-        .arg("--listen")
-        .arg(format!("127.0.0.1:{http}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap());
-    let end = Instant::now() + Duration::from_secs(30);
-    while std::net::TcpStream::connect(("127.0.0.1", http)).is_err() {
-        assert!(Instant::now() < end, "gcs web did not listen within 30 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let (_web, http) = start_web(&["--connect", &format!("tcp/127.0.0.1:{port}")], &[]);
     let shots = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target/web-screenshots");
     let o = Command::new(&python)
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/web/tests/browser.py"))
@@ -91,5 +95,86 @@ fn the_browser_ground_station_flies_a_vehicle_in_chromium() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(out.contains("all checks passed"), "{out}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `gcs web --tls-certificate --tls-private-key` serves HTTPS, and reaches a ground link on
+/// TLS with `--ca`: checked by `web/tests/https.py` with Python's own TLS client. And a
+/// certificate file that is missing is refused naming it, before anything listens.
+#[test]
+fn the_page_is_served_over_https_to_a_ground_link_on_tls() {
+    let Some(python) = std::env::var_os("QUADSTACK_PYTHON") else {
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "NOT RUN: the_page_is_served_over_https_to_a_ground_link_on_tls: QUADSTACK_PYTHON is not set (.ci/run sets it)"
+        );
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("quadstack-webtls-{}", std::process::id()));
+    let (ca, cert, key) = common::localhost_pki(&dir);
+
+    let missing = dir.join("no-such-cert.pem");
+    let o = Command::new(env!("CARGO_BIN_EXE_gcs"))
+        .args(["web", "--listen", "127.0.0.1:0", "--tls-certificate"])
+        .arg(&missing)
+        .arg("--tls-private-key")
+        .arg(&key)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success(),
+        "gcs web served with a missing certificate"
+    );
+    assert!(
+        err.contains("--tls-certificate") && err.contains("no-such-cert.pem"),
+        "{err}"
+    );
+    assert!(!err.contains("serving"), "{err}");
+
+    let port = ipc::free_loopback_ports(1).unwrap()[0];
+    let _stack = common::start_listen(
+        "webtls",
+        "realtime",
+        &format!("tls/localhost:{port}"),
+        &format!(
+            "{}\ntls_certificate = \"{}\"\ntls_private_key = \"{}\"",
+            common::acl_lines(&dir),
+            cert.display(),
+            key.display()
+        ),
+        "law = \"PID\"\nduration_s = 600.0\ntrajectory = { kind = \"hover\" }",
+        None,
+    );
+    let (ca_s, cert_s, key_s) = (
+        ca.display().to_string(),
+        cert.display().to_string(),
+        key.display().to_string(),
+    );
+    let (_web, https) = start_web(
+        &["--connect", &format!("tls/localhost:{port}"), "--ca", &ca_s],
+        &["--tls-certificate", &cert_s, "--tls-private-key", &key_s],
+    );
+    // The stack may still be starting: https.py retries its login for up to 60 s.
+    let o = Command::new(&python)
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/web/tests/https.py"))
+        .args([
+            "--port",
+            &https.to_string(),
+            "--gcs",
+            "gcs:s3cret-ground",
+            "--ca",
+        ])
+        .arg(&ca)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    eprintln!("{out}");
+    assert!(
+        o.status.success() && out.contains("all checks passed"),
+        "https.py failed:\n{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

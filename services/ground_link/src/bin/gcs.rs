@@ -81,6 +81,12 @@ enum What {
     Web {
         #[arg(long, default_value = "127.0.0.1:8080")]
         listen: std::net::SocketAddr,
+        /// Serve HTTPS with this certificate chain (PEM); with --tls-private-key.
+        #[arg(long, requires = "tls_private_key")]
+        tls_certificate: Option<std::path::PathBuf>,
+        /// The certificate's private key (PEM).
+        #[arg(long, requires = "tls_certificate")]
+        tls_private_key: Option<std::path::PathBuf>,
     },
     /// Gains of a law.
     Gains {
@@ -432,11 +438,17 @@ fn run(cli: Cli) -> Result<()> {
     if let What::Router { listen } = &cli.what {
         return router(listen);
     }
-    if let What::Web { listen } = &cli.what {
+    if let What::Web {
+        listen,
+        tls_certificate,
+        tls_private_key,
+    } = &cli.what
+    {
         return ground_link::web::serve(ground_link::web::WebOptions {
             listen: *listen,
             connect: cli.connect.clone(),
             ca: cli.ca.clone(),
+            tls: tls_certificate.clone().zip(tls_private_key.clone()),
         });
     }
     let session = client::open(client_config(

@@ -13,6 +13,16 @@ const WINDOW_S = 30;
 /** A vehicle is "live" while its last sample is younger than this [s]. */
 const LIVE_S = 1.5;
 
+/**
+ * `?bench` in the address: the page times itself for `bench/web_ground_station.py` — each
+ * sample of the selected vehicle from gcs web's forwarding to the animation frame that draws
+ * it, and each gain change from the button press to the frame that draws the vehicle's answer.
+ */
+const BENCH = new URLSearchParams(location.search).has("bench");
+const bench = { latency_ms: [], gain_ms: [], pending: [] };
+if (BENCH) window.quadstackBench = bench;
+const unixMs = () => performance.timeOrigin + performance.now();
+
 /** Every vehicle seen: id -> its state as the telemetry gave it. */
 const fleet = new Map();
 let selected = null;
@@ -105,6 +115,7 @@ function listen() {
   source.addEventListener("sample", (ev) => {
     const s = JSON.parse(ev.data);
     take(vehicle(s.vehicle), s.what, s.value);
+    if (BENCH && s.vehicle === selected) bench.pending.push(s.forwarded_unix_ms);
   });
   source.addEventListener("applied", (ev) => {
     const s = JSON.parse(ev.data);
@@ -127,8 +138,12 @@ function push(v, t, row) {
   }
 }
 
+/** Something new for the selected vehicle since the view was last drawn. */
+let fresh = false;
+
 function take(v, what, value) {
   v.lastSeen = performance.now() / 1000;
+  if (v.id === selected) fresh = true;
   if (what === "state") {
     v.state = value;
   } else if (what === "tracking") {
@@ -141,6 +156,10 @@ function take(v, what, value) {
         n: p[0], e: p[1], alt: -p[2], rn: r[0], re: r[1], ralt: -r[2], ex: e[0], ey: e[1], ez: e[2],
       });
     }
+  } else if (what === "thrust_setpoint") {
+    v.thrustSp = value;
+  } else if (what === "rate_setpoint") {
+    v.rateSp = value;
   } else if (what === "control") {
     const lawChanged = v.law !== value.law;
     v.law = value.law;
@@ -175,34 +194,40 @@ async function probe(v) {
 
 // ---- the fleet ----------------------------------------------------------------------------
 
+/** The fleet list's rows, one per vehicle, kept (and their cells rewritten) so that a click
+ * never lands on a row being replaced. */
+const rowsOf = new Map();
+
 function fleetRows() {
   const tb = $("fleet").querySelector("tbody");
   const now = performance.now() / 1000;
-  const rows = [...fleet.values()].sort((a, b) => a.id.localeCompare(b.id));
-  tb.replaceChildren(
-    ...rows.map((v) => {
-      const tr = document.createElement("tr");
-      tr.dataset.vehicle = v.id;
-      if (v.id === selected) tr.className = "selected";
-      const procs = Object.values(v.health);
-      const misses = procs.reduce((s, h) => s + (h.deadline_misses || 0), 0);
-      const age = now - v.lastSeen;
-      const cells = [
-        v.id,
-        v.law || "-",
-        v.failsafe || "-",
-        `${procs.length} procs, ${misses} misses`,
-        age < LIVE_S ? "live" : `${age.toFixed(0)} s ago`,
-      ];
-      for (const c of cells) {
-        const td = document.createElement("td");
-        td.textContent = c;
-        tr.append(td);
-      }
-      tr.onclick = () => select(v.id);
-      return tr;
-    }),
-  );
+  const ids = [...fleet.keys()].sort((a, b) => a.localeCompare(b));
+  ids.forEach((id, k) => {
+    const v = fleet.get(id);
+    let tr = rowsOf.get(id);
+    if (!tr) {
+      tr = document.createElement("tr");
+      tr.dataset.vehicle = id;
+      for (let i = 0; i < 5; i++) tr.append(document.createElement("td"));
+      tr.onclick = () => select(id);
+      rowsOf.set(id, tr);
+    }
+    if (tb.children[k] !== tr) tb.insertBefore(tr, tb.children[k] || null);
+    tr.className = id === selected ? "selected" : "";
+    const procs = Object.values(v.health);
+    const misses = procs.reduce((s, h) => s + (h.deadline_misses || 0), 0);
+    const age = now - v.lastSeen;
+    const cells = [
+      id,
+      v.law || "-",
+      v.failsafe || "-",
+      `${procs.length} procs, ${misses} misses`,
+      age < LIVE_S ? "live" : `${age.toFixed(0)} s ago`,
+    ];
+    cells.forEach((c, i) => {
+      if (tr.children[i].textContent !== c) tr.children[i].textContent = c;
+    });
+  });
 }
 
 // ---- one vehicle ---------------------------------------------------------------------------
@@ -236,6 +261,7 @@ function plots() {
 
 function select(id) {
   selected = id;
+  fresh = true;
   const v = vehicle(id);
   $("vehicle").hidden = false;
   $("vid").textContent = id;
@@ -305,6 +331,7 @@ function marginsText(m) {
 }
 
 async function gainsRequest(check) {
+  const pressed = performance.now();
   const v = vehicle(selected);
   const body = changedGains();
   for (const n of $("gains").querySelectorAll(".note")) n.textContent = "";
@@ -315,6 +342,8 @@ async function gainsRequest(check) {
     out.textContent = check
       ? `would fly: ${marginsText(answer.margins)}`
       : `applied, version ${answer.version}: ${marginsText(answer.margins)}`;
+    out.dataset.answers = String(Number(out.dataset.answers || 0) + 1);
+    if (BENCH) requestAnimationFrame(() => bench.gain_ms.push(performance.now() - pressed));
     if (!check) {
       for (const i of $("gains").querySelectorAll("input")) delete i.dataset.dirty;
       v.gains = answer.applied || v.gains;
@@ -324,6 +353,7 @@ async function gainsRequest(check) {
   } else {
     out.className = "error";
     out.textContent = `refused: ${answer.error}`;
+    out.dataset.answers = String(Number(out.dataset.answers || 0) + 1);
     // Beside the field the refusal names, when it names one.
     for (const k of Object.keys(body)) {
       if (String(answer.error).includes(k)) $(`note-${k}`).textContent = answer.error;
@@ -419,16 +449,53 @@ function nowText(v) {
     `roll ${r.toFixed(1)}°, pitch ${p.toFixed(1)}°, yaw ${y.toFixed(1)}°`,
     `body rates [${f(s.rates_frd_rad_s, 3)}] rad/s`,
     e ? `error [${f(e, 3)}] m` : "",
+    setpointText(v),
   ].join("\n");
 }
 
+/** The chain's setpoints: position_control's thrust along its axis (the attitude it asks
+ * for: the axis's tilt from vertical, and the yaw), attitude_control's body rates. */
+function setpointText(v) {
+  const out = [];
+  const t = v.thrustSp;
+  if (t) {
+    const a = t.thrust_axis_ned;
+    const tilt = (Math.acos(Math.min(1, Math.abs(a[2]))) * 180) / Math.PI;
+    out.push(
+      `thrust setpoint ${t.thrust_n.toFixed(2)} N, axis [${a.map((x) => x.toFixed(3)).join(", ")}]` +
+        ` (tilt ${tilt.toFixed(1)}°), yaw ${((t.yaw_rad * 180) / Math.PI).toFixed(1)}°`,
+    );
+  }
+  const r = v.rateSp;
+  if (r) {
+    out.push(
+      `rate setpoint [${r.rates_frd_rad_s.map((x) => x.toFixed(3)).join(", ")}] rad/s,` +
+        ` thrust ${r.thrust_n.toFixed(2)} N (${(100 * r.thrust_normalised).toFixed(0)}%)`,
+    );
+  }
+  return out.join("\n");
+}
+
 let lastFleet = 0;
+/** The vehicle view is redrawn at most this often [Hz], and only when something new
+ * arrived: Chromium draws the plots in software on a machine without a GPU, and every frame
+ * (60 Hz) took more than a core (bench/web_ground_station.py). */
+const DRAW_HZ = 30;
+let drawnAt = -Infinity;
+
 function frame(now) {
   if (now - lastFleet > 500) {
     lastFleet = now;
     fleetRows();
   }
-  if (selected && altPlot) {
+  if (selected && altPlot && fresh && now - drawnAt >= 1000 / DRAW_HZ - 2) {
+    drawnAt = now;
+    fresh = false;
+    if (BENCH && bench.pending.length) {
+      const t = unixMs();
+      for (const f of bench.pending) bench.latency_ms.push(t - f);
+      bench.pending.length = 0;
+    }
     const v = vehicle(selected);
     const h = v.hist;
     altPlot.setData([h.t, h.alt, h.ralt]);

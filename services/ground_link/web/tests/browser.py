@@ -4,7 +4,8 @@ what the vehicle answers. Run by services/ground_link/tests/web.rs; exits non-ze
 first check that failed. Screenshots of each state go to --shots.
 
 Checks, in order:
-  1. the `gcs` user's page: the vehicle appears in the fleet, its position updates;
+  1. the `gcs` user's page: the vehicle appears in the fleet, its position updates, the
+     thrust and rate setpoints are shown;
   2. kp changed on the page is applied: the answer's version is one more, the page's gains
      (from telemetry) show the new kp;
   3. an unstable gain (PID ki above kp*kd) shows the vehicle's refusal and changes nothing;
@@ -130,6 +131,15 @@ def fetch(d, path, body):
     )
 
 
+def fetch_get(d, path):
+    """A GET from the page's own JavaScript: the body."""
+    return d.execute_async_script(
+        """const [path, done] = arguments;
+        fetch(path, {credentials: 'same-origin'}).then(r => r.text()).then(done);""",
+        path,
+    )
+
+
 def gains(d):
     st, a = fetch(d, f"/api/vehicle/{ARGS.vehicle}/gains/PID", "")
     if st != 200:
@@ -167,6 +177,8 @@ def main():
         open_vehicle(d)
         p0 = wait("a position shown", lambda: position(d))
         wait("the position updating", lambda: position(d) not in (None, p0))
+        wait("the thrust and rate setpoints shown",
+             lambda: "thrust setpoint" in text(d, "now") and "rate setpoint" in text(d, "now"))
         wait("the commands enabled for the gcs user",
              lambda: "commands enabled" in text(d, "role"))
         time.sleep(1.0)  # a second of trail in the picture (not a wait on a condition)
@@ -236,20 +248,38 @@ def main():
             fail(f"the viewer's forged command changed the vehicle: {g}")
         print(f"5. viewer's forged kp = 7: HTTP {st}: {json.loads(a)['error']}")
 
-        # 6. a flood from the viewer's page: refused past its budget; the gcs page still served
-        codes = v.execute_async_script(
-            """const done = arguments[0];
+        # 6. a flood from the viewer's page: past its budget (a burst of 20, then 10 a second)
+        #    refused with 429 and counted; the gcs page still served. How many pass depends on
+        #    how long the flood took, so the bound is computed from the time it took.
+        n = 200
+        before_stats = json.loads(fetch_get(v, "/api/stats"))
+        flood = v.execute_async_script(
+            """const [n, path, done] = arguments;
+            const t0 = performance.now();
             const all = [];
-            for (let i = 0; i < 60; i++)
-              all.push(fetch('/api/vehicle/""" + ARGS.vehicle + """/nope', {method: 'POST', body: '{}'}).then(r => r.status));
-            Promise.all(all).then(done);"""
+            for (let i = 0; i < n; i++)
+              all.push(fetch(path, {method: 'POST', body: '{}'}).then(r => r.status));
+            Promise.all(all).then(codes => done([codes, performance.now() - t0]));""",
+            n, f"/api/vehicle/{ARGS.vehicle}/nope",
         )
+        codes, took_s = flood[0], flood[1] / 1000.0
         limited = sum(1 for c in codes if c == 429)
-        if limited < 30:
-            fail(f"a flood of 60 requests: only {limited} refused by the page's budget ({codes})")
+        passed = n - limited
+        bound = 20 + 10 * took_s + 1
+        if passed > bound:
+            fail(f"a flood of {n} in {took_s:.2f} s: {passed} passed the budget (at most {bound:.0f})")
+        if limited == 0:
+            fail(f"a flood of {n} in {took_s:.2f} s: none refused")
+        if any(c not in (400, 429) for c in codes):
+            fail(f"a flood of unknown requests answered otherwise than 400 or 429: {sorted(set(codes))}")
+        after_stats = json.loads(fetch_get(v, "/api/stats"))
+        counted = after_stats["refused"]["rate"] - before_stats["refused"]["rate"]
+        if counted != limited:
+            fail(f"{limited} refused by the budget, {counted} counted")
         if gains(d)["version"] != after["version"]:
             fail("the flood changed the vehicle")
-        print(f"6. flood: {limited} of 60 refused (429), the gcs page still answered")
+        print(f"6. flood: {limited} of {n} refused (429, counted) in {took_s:.2f} s, {passed} passed"
+              f" (at most {bound:.0f}); the gcs page still answered")
 
         # 7. law switch and land, from the page
         Select(d.find_element(By.ID, "law")).select_by_value("SM")
