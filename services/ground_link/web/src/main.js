@@ -240,10 +240,24 @@ const line = (label, stroke, dash) => ({ label, stroke, dash, points: { show: fa
 
 function plots() {
   const w = Math.min(600, Math.max(300, window.innerWidth - 860));
-  const axes = [{ label: "t [s]" }, {}];
+  // Millimetres matter here: y ticks with three decimals, room for them.
+  const axes = [{ label: "t [s]" }, {
+      size: 64,
+      space: 20,
+      incrs: [0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50],
+      values: (u, ticks) => ticks.map((v) => v.toFixed(3)),
+    }];
+  // At least 0.1 m of y range: a hover's millimetres otherwise leave one tick on the axis.
+  const y = {
+    range: (u, min, max) => {
+      const mid = (min + max) / 2;
+      const half = Math.max(max - min, 0.1) * 0.6;
+      return [mid - half, mid + half];
+    },
+  };
   altPlot = new uPlot(
     {
-      width: w, height: 160, axes, scales: { x: { time: false } },
+      width: w, height: 160, axes, scales: { x: { time: false }, y },
       series: [{}, line("altitude", "#1565c0"), line("reference", "#888", [4, 4])],
     },
     [[], [], []],
@@ -251,7 +265,7 @@ function plots() {
   );
   errPlot = new uPlot(
     {
-      width: w + 360, height: 180, axes, scales: { x: { time: false } },
+      width: w + 360, height: 180, axes, scales: { x: { time: false }, y },
       series: [{}, line("x", "#c62828"), line("y", "#2e7d32"), line("z", "#1565c0")],
     },
     [[], [], [], []],

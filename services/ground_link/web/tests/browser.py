@@ -14,7 +14,8 @@ Checks, in order:
   5. the `viewer` user's page: every command disabled, and a command forged from it (a fetch
      the page's own buttons would not send) gets no answer from the vehicle: nothing applied;
   6. a flood from one page: refused past its budget (429, counted), the other page still served;
-  7. a law switch and a land from the page: the fleet shows the new law, the vehicle comes down.
+  7. a law switch and a land from the page: the fleet shows the new law, the vehicle comes down;
+     PX4's arm is sent only on its confirmation click (and refused by a stack without PX4).
 """
 
 import argparse
@@ -288,6 +289,17 @@ def main():
         row = f"#fleet tr[data-vehicle='{ARGS.vehicle}'] td:nth-child(2)"
         wait("the fleet showing SM", lambda: d.find_element(By.CSS_SELECTOR, row).text == "SM")
         shot(d, "7-law-SM")
+        # PX4's arm takes a confirmation click; this stack flies no PX4, so the vehicle refuses
+        arm = d.find_element(By.ID, "arm")
+        arm.click()
+        wait("the arm button asking for confirmation", lambda: arm.text == "confirm arm?")
+        if "arm" in text(d, "cans"):
+            fail(f"arm was sent before its confirmation: {text(d, 'cans')}")
+        arm.click()
+        wait("arm answered", lambda: "arm: refused" in text(d, "cans"))
+        if "no MAVLink bridge" not in text(d, "cans"):
+            fail(f"arm on a stack without PX4: {text(d, 'cans')}")
+        print(f"7. arm, confirmed: {text(d, 'cans')}")
         alt0 = -position(d)[2]
         d.find_element(By.ID, "land").click()
         wait("the land answered", lambda: "land: done" in text(d, "cans"))
