@@ -84,9 +84,27 @@ pub fn open(config: zenoh::Config) -> Result<Session> {
     zenoh::open(config).wait().map_err(|e| anyhow!("{e}"))
 }
 
-/// Query `key` with `payload`, replies accepted for `timeout`. `command`: with a command's
-/// QoS — reliable (congestion control Block), express, at priority InteractiveHigh, above
-/// telemetry (the ground link's reply carries the query's QoS).
+/// A query of `key`, replies accepted for `timeout`, with a command's QoS when `command`:
+/// reliable (congestion control Block), express, at priority InteractiveHigh, above telemetry
+/// (the ground link's reply carries the query's QoS). `gcs` waits on it, `gcs web` awaits it.
+pub fn get<'a>(
+    session: &'a Session,
+    key: &'a str,
+    timeout: Duration,
+    command: bool,
+) -> zenoh::session::SessionGetBuilder<'a, 'a, zenoh::handlers::DefaultHandler> {
+    let g = session.get(key).timeout(timeout);
+    if command {
+        g.congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+    } else {
+        g
+    }
+}
+
+/// Query `key` with `payload`, replies accepted for `timeout`, with a command's QoS when
+/// `command` ([`get`]).
 pub fn query(
     session: &Session,
     key: &str,
@@ -94,13 +112,7 @@ pub fn query(
     timeout: Duration,
     command: bool,
 ) -> Result<Replies> {
-    let mut g = session.get(key).timeout(timeout);
-    if command {
-        g = g
-            .congestion_control(CongestionControl::Block)
-            .priority(Priority::InteractiveHigh)
-            .express(true);
-    }
+    let mut g = get(session, key, timeout, command);
     if let Some(p) = payload {
         g = g.payload(p);
     }
@@ -128,18 +140,8 @@ pub fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
     let key = s.key_expr().as_str();
     let what = key.rsplit('/').next()?;
     Some(match what {
-        "state" => {
-            let m: shared_types::VehicleState = decode(&bytes).ok()?;
-            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "seq": m.seq, "position_ned_m": m.p_ned_m,
-                   "velocity_ned_m_s": m.v_ned_m_s, "attitude_wxyz": m.q_wxyz,
-                   "rates_frd_rad_s": m.w_frd_rad_s})
-        }
-        "tracking" => {
-            let m: shared_types::Tracking = decode(&bytes).ok()?;
-            json!({"t_s": m.timestamp_ns as f64 * 1e-9, "reference_ned_m": m.reference_ned_m,
-                   "reference_velocity_ned_m_s": m.reference_velocity_ned_m_s,
-                   "error_ned_m": m.error_ned_m})
-        }
+        "state" => crate::state_json(&decode(&bytes).ok()?),
+        "tracking" => crate::tracking_json(&decode(&bytes).ok()?),
         "control" => {
             let m: shared_types::ControlSummary = decode(&bytes).ok()?;
             let gains: serde_json::Map<String, Value> = m.gains
@@ -152,19 +154,7 @@ pub fn sample_json(s: &zenoh::sample::Sample) -> Option<Value> {
         }
         "thrust_setpoint" => crate::thrust_json(&decode(&bytes).ok()?),
         "rate_setpoint" => crate::rates_json(&decode(&bytes).ok()?),
-        "health" => {
-            let h: shared_types::Health = decode(&bytes).ok()?;
-            json!([{
-                "process": shared_types::Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
-                "iterations": h.iterations, "period_p99_us": h.period_p99_us,
-                "deadline_misses": h.deadline_misses, "rejected_inputs": h.rejected_inputs,
-                "rss_kib": h.rss_kib, "changes_applied": h.changes_applied,
-                "changes_refused": h.changes_refused,
-                "failsafe": flight::failsafe::Mode::name_of(h.failsafe),
-                // The last refusal, or the MAVLink bridge's hand-over to PX4 and why.
-                "last_refusal": shared_types::text(&h.last_refusal),
-            }])
-        }
+        "health" => json!([crate::health_fields(&decode(&bytes).ok()?)]),
         _ => return None,
     })
 }

@@ -63,6 +63,19 @@ pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
 /// the deadline before it applies a change, so an answer still on its way when the deadline
 /// passes says what happened; past this grace, nothing was applied (it never will be).
 pub const ANSWER_GRACE: Duration = Duration::from_millis(500);
+/// How long a PX4 command (through the MAVLink bridge) waits for its answer: PX4 may take
+/// three tries of 0.5 s to acknowledge one.
+pub const VEHICLE_ANSWER_TIMEOUT: Duration = ANSWER_TIMEOUT.saturating_add(Duration::from_secs(2));
+/// The longest a ground station waits for any answer of the ground link: past it, the
+/// ground link has answered or given up (a change past its deadline is never applied).
+pub const LONGEST_ANSWER: Duration = {
+    let change = ANSWER_TIMEOUT.saturating_add(ANSWER_GRACE);
+    if change.as_nanos() > VEHICLE_ANSWER_TIMEOUT.as_nanos() {
+        change
+    } else {
+        VEHICLE_ANSWER_TIMEOUT
+    }
+};
 /// Request ids of the ground link start here (the supervisor's scripted changes count from 1).
 pub const REQUEST_ID_BASE: u64 = 1 << 40;
 
@@ -252,7 +265,18 @@ pub fn rates_json(r: &shared_types::RateThrustSetpoint) -> Value {
     })
 }
 
-fn state_json(s: &VehicleState) -> Value {
+/// `telemetry/tracking`'s JSON form.
+pub fn tracking_json(t: &shared_types::Tracking) -> Value {
+    json!({
+        "t_s": t.timestamp_ns as f64 * 1e-9,
+        "reference_ned_m": t.reference_ned_m,
+        "reference_velocity_ned_m_s": t.reference_velocity_ned_m_s,
+        "error_ned_m": t.error_ned_m,
+    })
+}
+
+/// `telemetry/state`'s JSON form.
+pub fn state_json(s: &VehicleState) -> Value {
     json!({
         "t_s": s.timestamp_ns as f64 * 1e-9,
         "seq": s.seq,
@@ -283,7 +307,9 @@ fn health_json(h: &Health) -> Value {
     v
 }
 
-fn health_fields(h: &Health) -> Value {
+/// One process's health as `telemetry/health` carries it in JSON (without the ground link's
+/// own CPU time, which only the ground link knows).
+pub fn health_fields(h: &Health) -> Value {
     json!({
         "process": Process::from_index(h.process).map(|p| p.name()).unwrap_or("?"),
         "iterations": h.iterations,

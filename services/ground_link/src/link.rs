@@ -221,8 +221,7 @@ impl Requests {
                     Pending {
                         query,
                         what: Kind::Vehicle(c),
-                        // PX4 may take three tries of 0.5 s to answer.
-                        deadline: now + ANSWER_TIMEOUT + Duration::from_secs(2),
+                        deadline: now + VEHICLE_ANSWER_TIMEOUT,
                         margins: None,
                     },
                 );
@@ -354,16 +353,9 @@ impl Telemetry {
             }
             if let Some(s) = &self.last_state {
                 let tracking = runtime::convert::tracking(&self.segment, s);
-                let e = tracking.error_ned_m;
-                let json_tracking = || {
-                    json!({
-                        "t_s": s.timestamp_ns as f64 * 1e-9,
-                        "reference_ned_m": tracking.reference_ned_m,
-                        "reference_velocity_ned_m_s": tracking.reference_velocity_ned_m_s,
-                        "error_ned_m": e,
-                    })
-                };
-                put(&self.pub_tracking, encoding, &tracking, json_tracking);
+                put(&self.pub_tracking, encoding, &tracking, || {
+                    tracking_json(&tracking)
+                });
                 put(&self.pub_state, encoding, s, || state_json(s));
             }
             if let Some(t) = &self.last_thrust {

@@ -47,7 +47,6 @@ use axum::serve::ListenerExt;
 use axum::{Json, Router};
 use futures_util::stream::Stream;
 use serde_json::{json, Value};
-use zenoh::qos::{CongestionControl, Priority};
 
 use crate::client::{client_config_as, sample_json};
 use crate::{keys, requests};
@@ -56,9 +55,9 @@ use crate::{keys, requests};
 pub const REQUESTS_PER_S: f64 = 10.0;
 /// Requests a page may send at once.
 pub const REQUEST_BURST: f64 = 20.0;
-/// How long a forwarded request waits for the vehicle's answer: the ground link's own answer
-/// deadline and its grace, plus the network.
-pub const ANSWER_WAIT: Duration = Duration::from_millis(4000);
+/// How long a forwarded request waits for the vehicle's answer: the longest the ground link
+/// takes to answer or give up (a PX4 command's 5 s), plus the network.
+pub const ANSWER_WAIT: Duration = crate::LONGEST_ANSWER.saturating_add(Duration::from_millis(500));
 /// Telemetry samples queued per page before the newest are dropped (a page that falls behind
 /// never slows the server or another page: Zenoh's congestion control Drop, one step on).
 pub const PAGE_QUEUE: usize = 1024;
@@ -353,7 +352,7 @@ fn page_of(app: &Shared, headers: &HeaderMap) -> Option<Arc<Page>> {
     app.pages.lock().ok()?.get(t).cloned()
 }
 
-async fn login(State(app): State<App>, body: Bytes) -> Response {
+async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Response {
     let creds: Value = match serde_json::from_slice(&body) {
         Ok(v @ Value::Object(_)) => v,
         Ok(_) => return refuse(StatusCode::BAD_REQUEST, "login: expected a JSON object"),
@@ -407,6 +406,13 @@ async fn login(State(app): State<App>, body: Bytes) -> Response {
         }
     };
     app.stats.logins.fetch_add(1, Ordering::Relaxed);
+    // A page that logs in again (a reload) gives up its old session: closed, not left open.
+    if let Some(old) = page_of(&app, &headers) {
+        if let Ok(mut pages) = app.pages.lock() {
+            pages.retain(|_, p| !Arc::ptr_eq(p, &old));
+        }
+        let _ = old.session.close().await;
+    }
     let t = token();
     let page = Arc::new(Page {
         session,
@@ -526,14 +532,8 @@ async fn request(
         return refuse(StatusCode::BAD_REQUEST, e);
     }
     let key = keys::key(&id, &req);
-    // A command's QoS, as `gcs` sends it: reliable, express, above telemetry.
-    let mut get = page
-        .session
-        .get(&key)
-        .timeout(ANSWER_WAIT)
-        .congestion_control(CongestionControl::Block)
-        .priority(Priority::InteractiveHigh)
-        .express(true);
+    // A command's QoS, as `gcs` sends it.
+    let mut get = crate::client::get(&page.session, &key, ANSWER_WAIT, true);
     if !body.is_empty() {
         get = get.payload(body.to_vec());
     }
