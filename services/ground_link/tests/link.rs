@@ -179,6 +179,8 @@ fn pid_of(instance: &str, process: &str) -> i32 {
 fn a_request_whose_deadline_passed_is_never_applied() {
     let (stack, port) = common::start("gldl");
     common::ready(port);
+    // Stopped in its loop, not in its start-up (which would time out and restart it).
+    common::stepping(port, "position_control");
     let pid = pid_of(stack.instance(), "position_control");
     unsafe {
         libc::kill(pid, libc::SIGSTOP);

@@ -27,6 +27,15 @@ impl Stack {
 
 impl Drop for Stack {
     fn drop(&mut self) {
+        // A failing test shows what the stack said (its log is removed with the directory).
+        if std::thread::panicking() {
+            let log = std::fs::read_to_string(self.dir.join("up.log")).unwrap_or_default();
+            let tail: Vec<&str> = log.lines().rev().take(60).collect();
+            eprintln!("--- the stack's last {} log lines ---", tail.len());
+            for l in tail.into_iter().rev() {
+                eprintln!("{l}");
+            }
+        }
         if let Some(mut c) = self.child.take() {
             // SIGTERM first: the supervisor stops its processes; then make sure.
             unsafe {
@@ -125,9 +134,10 @@ pub fn start_listen(
     if let Some(j) = json {
         cmd.arg("--json").arg(j);
     }
+    let log = std::fs::File::create(dir.join("up.log")).unwrap();
     let child = cmd
         .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
+        .stderr(log)
         .spawn()
         .unwrap();
     Stack {
@@ -222,4 +232,58 @@ pub fn ready(port: u16) -> serde_json::Value {
         o.status.success()
     });
     first
+}
+
+/// Wait (deadline 60 s) until `process` reports health from its loop in the vehicle's
+/// telemetry (`iterations` > 0): past its start-up. [`ready`] says only that the ground link
+/// answers; a process signalled before its loop runs (still waiting for its peers) would time
+/// out of its start-up and be restarted, which is not what a test of its loop means to test.
+pub fn stepping(port: u16, process: &str) {
+    fn steps(v: &serde_json::Value, process: &str) -> bool {
+        match v {
+            serde_json::Value::Array(a) => a.iter().any(|x| steps(x, process)),
+            serde_json::Value::Object(o) => {
+                (o.get("process").and_then(|p| p.as_str()) == Some(process)
+                    && o.get("iterations").and_then(|i| i.as_u64()).unwrap_or(0) > 0)
+                    || o.values().any(|x| steps(x, process))
+            }
+            _ => false,
+        }
+    }
+    let mut watch = Command::new(env!("CARGO_BIN_EXE_gcs"))
+        .arg("--connect")
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .args(["--vehicle", "t1", "watch", "--raw"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = watch.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut seen = false;
+    while !seen {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(line) => {
+                seen = serde_json::from_str::<serde_json::Value>(&line)
+                    .is_ok_and(|v| steps(&v["value"], process));
+            }
+            Err(_) => break,
+        }
+    }
+    let _ = watch.kill();
+    let _ = watch.wait();
+    assert!(
+        seen,
+        "{process} reported no health from its loop within 60 s"
+    );
 }
