@@ -8,11 +8,11 @@ its ground link; more: every ground link connects to a `gcs router`, and `gcs we
 router, as a fleet is flown), `gcs web`, and Chromium (selenium, chromedriver) on the page with
 `?bench`, where the page times itself. Prints one JSON object:
 
-- telemetry: each sample of the selected vehicle (state and tracking, 50 Hz each) from gcs
-  web's forwarding (its wall clock, in the event) to the animation frame that draws it, p50 /
-  p99 [ms], while the page receives every vehicle's telemetry. The hop before it — the ground
-  link's publication to gcs web over loopback Zenoh — is not in it (no wall-clock stamp is
-  published: the vehicle's processes are not changed for a benchmark).
+- telemetry: each sample of the selected vehicle (state and tracking, 50 Hz each) from the
+  ground link's publication (the sample's Zenoh timestamp, the ground link's clock) to the
+  animation frame that draws it, p50 / p99 [ms], while the page receives every vehicle's
+  telemetry; and the part of it from gcs web's forwarding (its wall clock, in the event). One
+  machine, one clock: on two machines the first figure includes their clocks' offset.
 - gain change: COUNT changes of PID's kp (alternating two values) from the button press to the
   frame that draws the vehicle's answer, p50 / p99 [ms], against `gcs bench`'s round trip
   (query → applied in position_control → reply) in the same run: the baseline.
@@ -147,11 +147,13 @@ def main():
             d.find_element(By.CSS_SELECTOR, "#fleet tr[data-vehicle='1']").click()
             wait("the commands enabled", lambda: "commands enabled" in d.find_element(By.ID, "role").text, 30)
             time.sleep(3.0)  # warm-up, then the measured window
-            d.execute_script("window.quadstackBench.latency_ms.length = 0")
+            d.execute_script("window.quadstackBench.latency_ms.length = 0;"
+                             "window.quadstackBench.published_ms.length = 0")
             c0, t0 = cpu_ticks(marker), time.monotonic()
             time.sleep(a.seconds)
             c1, t1 = cpu_ticks(marker), time.monotonic()
             lat = d.execute_script("return window.quadstackBench.latency_ms.slice()")
+            pub = d.execute_script("return window.quadstackBench.published_ms.slice()")
             cpu = (c1 - c0) / TICK / (t1 - t0)
 
             kp = d.find_element(By.ID, "gain-kp")
@@ -179,6 +181,10 @@ def main():
         out = {
             "vehicles": a.vehicles,
             "seconds": a.seconds,
+            "telemetry_published_to_drawn_ms": {
+                "samples": len(pub), "per_s": len(pub) / a.seconds,
+                "p50": pct(pub, 0.5), "p99": pct(pub, 0.99), "max": max(pub) if pub else None,
+            },
             "telemetry_forwarded_to_drawn_ms": {
                 "samples": len(lat), "per_s": len(lat) / a.seconds,
                 "p50": pct(lat, 0.5), "p99": pct(lat, 0.99), "max": max(lat) if lat else None,

@@ -39,6 +39,10 @@ enum Command {
     Sweep(SweepArgs),
     /// Optimise a law's gains over a campaign's draws (Nelder-Mead), validated on held-out draws.
     Tune(TuneArgs),
+    /// One shard of a `tune --shards` evaluation (what its runner starts): fly the request's
+    /// draws of this shard with its gains, write their figures.
+    #[command(hide = true)]
+    TuneEval(TuneEvalArgs),
     /// Every law's closed-loop stability margins (`check`), and the model checked against
     /// flight (`sweep`).
     #[command(subcommand)]
@@ -265,9 +269,15 @@ struct SweepArgs {
     /// with --shard-out, for `quadstack sweep merge`.
     #[arg(long, requires = "shard_out")]
     shard: Option<String>,
-    /// Where a shard's mergeable state goes (JSON).
+    /// Where a shard's mergeable state goes (JSON), written whole or not at all (a temporary
+    /// file renamed into place: a half-written shard never carries the name).
     #[arg(long)]
     shard_out: Option<PathBuf>,
+    /// Load the campaign and print what it would fly (draws per law, flights, the digest its
+    /// shards record); fly nothing. A campaign that does not load is refused naming the file
+    /// and the field, as a flight would be.
+    #[arg(long, conflicts_with_all = ["shard", "json", "out"])]
+    check: bool,
 }
 
 #[derive(Args)]
@@ -299,6 +309,41 @@ struct TuneArgs {
     /// Write the report as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Fly each gain set's draws as N shards (draw i on shard i mod N), summed in draw order:
+    /// the same result as without, on more cores.
+    #[arg(long)]
+    shards: Option<u64>,
+    /// Who runs the shards: `local` (N processes here) or `slurm` (one `sbatch --wait` array
+    /// per evaluation, of --slurm-script).
+    #[arg(long, default_value = "local", requires = "shards")]
+    runner: String,
+    /// Where each evaluation's request and answers go (a folder every node sees, for Slurm);
+    /// default: a new folder under the system's temporary directory.
+    #[arg(long, requires = "shards")]
+    workdir: Option<PathBuf>,
+    /// The job script of the `slurm` runner.
+    #[arg(
+        long,
+        default_value = "deploy/slurm/tune-eval.sbatch",
+        requires = "shards"
+    )]
+    slurm_script: PathBuf,
+    /// An option for each `sbatch` (repeat: --sbatch-option=--partition=short).
+    #[arg(long, requires = "shards")]
+    sbatch_option: Vec<String>,
+}
+
+#[derive(Args)]
+struct TuneEvalArgs {
+    /// The evaluation's request (JSON, written by `tune --shards`).
+    #[arg(long)]
+    request: PathBuf,
+    /// This shard, I/N (1-based).
+    #[arg(long)]
+    shard: String,
+    /// Where the answer goes (written whole or not at all).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Subcommand)]
@@ -571,6 +616,7 @@ fn run() -> Result<()> {
         Command::Gains(GainsCommand::Sweep(a)) => gains_sweep(a),
         Command::Config(c) => config_command(c),
         Command::Tune(a) => tune_command(a),
+        Command::TuneEval(a) => tune_eval(a),
         Command::Gcs { args } => gcs(args),
         Command::Bench(b) => {
             // The peer is bench ipc's own child: its parent has warned.
@@ -667,6 +713,31 @@ fn plant_replay(a: ReplayArgs) -> Result<()> {
     Ok(())
 }
 
+/// Write `bytes` to `path` whole or not at all: a temporary file beside it, flushed, then
+/// renamed over it (a rename within one directory is atomic), so a reader — `sweep merge`, a
+/// re-submitted array skipping finished shards — never sees half a file under its name.
+fn write_whole(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let name = path
+        .file_name()
+        .with_context(|| format!("{}: not a file name", path.display()))?;
+    let tmp = path.with_file_name(format!(
+        ".{}.partial-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        anyhow::anyhow!("{}: cannot write: {e}", path.display())
+    })
+}
+
 /// `sweep`: a campaign (or one shard of it), or `sweep merge` of its shards.
 fn sweep_command(a: SweepArgs) -> Result<()> {
     use quadstack::sweep::{self, campaign::Campaign};
@@ -684,8 +755,13 @@ fn sweep_command(a: SweepArgs) -> Result<()> {
             .map(|p| {
                 let t = std::fs::read_to_string(p)
                     .with_context(|| format!("{}: cannot read", p.display()))?;
-                serde_json::from_str(&t)
-                    .with_context(|| format!("{}: not a shard file", p.display()))
+                let r = serde_json::from_str(&t).with_context(|| {
+                    format!(
+                        "{}: not a whole shard file of this binary's format",
+                        p.display()
+                    )
+                })?;
+                Ok((p.display().to_string(), r))
             })
             .collect::<Result<Vec<_>>>()?;
         let r = sweep::merge(&c, &parts, out.as_deref())?;
@@ -695,6 +771,21 @@ fn sweep_command(a: SweepArgs) -> Result<()> {
         bail!("--campaign FILE is required");
     };
     let c = Campaign::load(path)?;
+    if a.check {
+        println!(
+            "{}: campaign `{}`, seed {}, {} draws per law x {} laws = {} flights of {} s; digest {}; {}",
+            path.display(),
+            c.name,
+            c.seed,
+            c.draws_per_law,
+            c.laws.len(),
+            c.draws_per_law * c.laws.len() as u64,
+            c.duration_s,
+            c.digest(),
+            sweep::binary_version()
+        );
+        return Ok(());
+    }
     if let Some(sh) = &a.shard {
         let shard = sweep::Shard::parse(sh)?;
         let r = sweep::sweep_shard(&c, shard, progress)?;
@@ -702,8 +793,7 @@ fn sweep_command(a: SweepArgs) -> Result<()> {
             .shard_out
             .as_ref()
             .context("--shard needs --shard-out FILE")?;
-        std::fs::write(p, serde_json::to_string(&r)?)
-            .with_context(|| format!("{}: cannot write", p.display()))?;
+        write_whole(p, serde_json::to_string(&r)?.as_bytes())?;
         eprintln!(
             "shard {}/{}: {} flights in {:.1} s; wrote {}",
             shard.index + 1,
@@ -855,8 +945,44 @@ fn gains_sweep(a: GainsSweepArgs) -> Result<()> {
 /// `tune`: a law's gains optimised over a campaign's draws.
 fn tune_command(a: TuneArgs) -> Result<()> {
     use quadstack::sweep::campaign::Campaign;
+    use quadstack::tune::{Runner, Shards};
     let law = law_arg(&a.law)?;
     let c = Campaign::load(&a.campaign)?;
+    let shards = match a.shards {
+        None => None,
+        Some(0) => bail!("--shards: must be at least 1, got 0"),
+        Some(n) => {
+            let runner = match a.runner.as_str() {
+                "local" => Runner::Local,
+                "slurm" => {
+                    if !a.slurm_script.is_file() {
+                        bail!(
+                            "--slurm-script {}: no such job script",
+                            a.slurm_script.display()
+                        );
+                    }
+                    Runner::Slurm {
+                        script: std::fs::canonicalize(&a.slurm_script)?,
+                        options: a.sbatch_option.clone(),
+                    }
+                }
+                other => bail!("--runner: `local` or `slurm`, got `{other}`"),
+            };
+            let workdir = match &a.workdir {
+                Some(d) => d.clone(),
+                None => std::env::temp_dir().join(format!("quadstack-tune-{}", std::process::id())),
+            };
+            std::fs::create_dir_all(&workdir)
+                .with_context(|| format!("--workdir {}: cannot create", workdir.display()))?;
+            Some(Shards {
+                count: n,
+                runner,
+                campaign: std::fs::canonicalize(&a.campaign)?,
+                workdir: std::fs::canonicalize(&workdir)?,
+                quadstack: std::env::current_exe()?,
+            })
+        }
+    };
     let r = quadstack::tune::tune(
         &c,
         &quadstack::tune::TuneOptions {
@@ -866,6 +992,7 @@ fn tune_command(a: TuneArgs) -> Result<()> {
             iters: a.iters,
             effort_weight: a.effort_weight,
             chatter_weight: a.chatter_weight,
+            shards,
         },
         a.out.as_deref(),
     )?;
@@ -878,6 +1005,17 @@ fn tune_command(a: TuneArgs) -> Result<()> {
             .with_context(|| format!("{}: cannot write", p.display()))?;
     }
     Ok(())
+}
+
+/// `tune-eval`: one shard of a sharded tuning evaluation.
+fn tune_eval(a: TuneEvalArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.request)
+        .with_context(|| format!("--request {}: cannot read", a.request.display()))?;
+    let req: quadstack::tune::EvalRequest = serde_json::from_str(&text)
+        .with_context(|| format!("--request {}: not a tune-eval request", a.request.display()))?;
+    let shard = quadstack::sweep::Shard::parse(&a.shard)?;
+    let answer = quadstack::tune::eval_shard(&req, shard)?;
+    write_whole(&a.out, serde_json::to_string(&answer)?.as_bytes())
 }
 
 /// `gcs`: the ground station (its own binary, so this one links no Zenoh).

@@ -58,6 +58,249 @@ pub struct TuneOptions {
     pub iters: u64,
     pub effort_weight: f64,
     pub chatter_weight: f64,
+    /// Where each gain set's flights are flown: here (None) or as a sharded evaluation.
+    pub shards: Option<Shards>,
+}
+
+/// A tuning run's evaluations flown as shards: each gain set's draws split over `count`
+/// shards (draw i to shard i mod count), each shard a `quadstack tune-eval` process, run
+/// by `runner`; the per-draw figures come back and are summed in draw order, so the result
+/// is the local run's to the last bit.
+#[derive(Debug, Clone)]
+pub struct Shards {
+    pub count: u64,
+    pub runner: Runner,
+    /// The campaign file the shards load (the one `tune` was given).
+    pub campaign: std::path::PathBuf,
+    /// Where the requests and the shards' answers go (each evaluation a folder of its own).
+    pub workdir: std::path::PathBuf,
+    /// The binary the shards run (this one).
+    pub quadstack: std::path::PathBuf,
+}
+
+#[derive(Debug, Clone)]
+pub enum Runner {
+    /// `count` child processes here, the cores shared between them.
+    Local,
+    /// One Slurm array per evaluation (`sbatch --wait --array=1-N SCRIPT`), with these
+    /// options; SCRIPT is `deploy/slurm/tune-eval.sbatch` or the user's.
+    Slurm {
+        script: std::path::PathBuf,
+        options: Vec<String>,
+    },
+}
+
+/// One flight's figures, as a shard returns them (`tune-eval`): enough for [`Score`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, Serialize)]
+pub struct DrawScore {
+    pub index: u64,
+    pub lost: bool,
+    /// ΣIAE/T [m].
+    pub iae: f64,
+    /// ∫‖ω_d‖dt/T [rad/s].
+    pub effort: f64,
+    pub chatter: f64,
+}
+
+/// What a `tune-eval` shard is asked: the campaign, the law's full gains (every one, so the
+/// shard flies exactly these values) and the draws.
+#[derive(Debug, Clone, serde::Deserialize, Serialize)]
+pub struct EvalRequest {
+    pub campaign: std::path::PathBuf,
+    pub law: String,
+    pub gains: Vec<(String, f64)>,
+    pub draws: std::ops::Range<u64>,
+}
+
+/// A shard's answer: its draws' figures, in draw order.
+#[derive(Debug, Clone, serde::Deserialize, Serialize)]
+pub struct EvalAnswer {
+    pub shard: crate::sweep::Shard,
+    pub binary: String,
+    pub host: String,
+    pub draws: Vec<DrawScore>,
+}
+
+/// One flight's figures.
+fn draw_score(index: u64, r: &flight::judge::RunResult) -> DrawScore {
+    let t = r.duration_s;
+    DrawScore {
+        index,
+        lost: r.diverged,
+        iae: (r.metrics.x.iae + r.metrics.y.iae + r.metrics.z.iae) / t,
+        effort: r.effort.omega_d_integral_rad / t,
+        chatter: r.effort.chatter_rad_s,
+    }
+}
+
+/// The law's gains in `req` applied to the campaign's: the very values the tuning run chose.
+fn request_gains(c: &Campaign, req: &EvalRequest) -> Result<(LawKind, LawGains)> {
+    let law = LawKind::parse(&req.law).context("tune-eval")?;
+    let mut p = position_control::gains::GainPatch::new(law);
+    for (k, v) in &req.gains {
+        p.set(k, *v)
+            .map_err(|e| anyhow::anyhow!("tune-eval: {e}"))?;
+    }
+    let g = c
+        .gains
+        .get(law)
+        .patched(&p)
+        .map_err(|e| anyhow::anyhow!("tune-eval: {e}"))?;
+    Ok((law, g))
+}
+
+/// `quadstack tune-eval`: fly shard `shard` of the request's draws (draw i when
+/// i mod N = I−1) with its gains; the figures in draw order.
+pub fn eval_shard(req: &EvalRequest, shard: crate::sweep::Shard) -> Result<EvalAnswer> {
+    let c = Campaign::load(&req.campaign)?;
+    let (law, g) = request_gains(&c, req)?;
+    let draws: Vec<u64> = req
+        .draws
+        .clone()
+        .filter(|i| i % shard.count == shard.index)
+        .collect();
+    let scenarios = draws
+        .iter()
+        .map(|i| {
+            let mut s = c.draw(law, *i).scenario(&c, &c.gains)?;
+            s.law = g;
+            Ok(s)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let results: Vec<_> = scenarios
+        .par_iter()
+        .map(|s| flight::sim::run(s, None).0)
+        .collect();
+    Ok(EvalAnswer {
+        shard,
+        binary: crate::sweep::binary_version(),
+        host: crate::sweep::host_name(),
+        draws: draws
+            .iter()
+            .zip(&results)
+            .map(|(i, r)| draw_score(*i, r))
+            .collect(),
+    })
+}
+
+/// Fly `draws` with `g` as `shards` says; the figures in draw order.
+fn eval_sharded(
+    sh: &Shards,
+    law: LawKind,
+    g: &LawGains,
+    draws: std::ops::Range<u64>,
+    evaluation: u64,
+) -> Result<Vec<DrawScore>> {
+    let dir = sh.workdir.join(format!("eval-{evaluation:05}"));
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let req = EvalRequest {
+        campaign: sh.campaign.clone(),
+        law: law.name().to_string(),
+        gains: g.named(),
+        draws: draws.clone(),
+    };
+    let request = dir.join("request.json");
+    std::fs::write(&request, serde_json::to_string(&req)?)
+        .with_context(|| format!("{}: cannot write", request.display()))?;
+    let answer = |i: u64| dir.join(format!("answer-{i}-of-{}.json", sh.count));
+    match &sh.runner {
+        Runner::Local => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
+            let threads = (cores / sh.count).max(1);
+            let mut children = Vec::new();
+            for i in 1..=sh.count {
+                let child = std::process::Command::new(&sh.quadstack)
+                    .arg("tune-eval")
+                    .arg("--request")
+                    .arg(&request)
+                    .arg("--shard")
+                    .arg(format!("{i}/{}", sh.count))
+                    .arg("--out")
+                    .arg(answer(i))
+                    .env("RAYON_NUM_THREADS", threads.to_string())
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
+                    .with_context(|| format!("starting {}", sh.quadstack.display()))?;
+                children.push(ChildGuard(Some(child)));
+            }
+            for (i, c) in children.iter_mut().enumerate() {
+                let Some(child) = c.0.take() else { continue };
+                let o = child.wait_with_output().context("tune-eval shard")?;
+                if !o.status.success() {
+                    bail!(
+                        "tune-eval shard {}/{}: {}",
+                        i + 1,
+                        sh.count,
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    );
+                }
+            }
+        }
+        Runner::Slurm { script, options } => {
+            let o = std::process::Command::new("sbatch")
+                .arg("--wait")
+                .arg(format!("--array=1-{}", sh.count))
+                .arg(format!("--output={}/slurm-%A_%a.out", dir.display()))
+                .args(options)
+                .arg(script)
+                .arg(&request)
+                .arg(sh.count.to_string())
+                .arg(&dir)
+                .arg(&sh.quadstack)
+                .output()
+                .context("sbatch (is Slurm's client installed and SLURM_CONF set?)")?;
+            if !o.status.success() {
+                bail!(
+                    "the Slurm array of evaluation {evaluation} failed: {} (logs in {})",
+                    String::from_utf8_lossy(&o.stderr).trim(),
+                    dir.display()
+                );
+            }
+        }
+    }
+    let mut all = Vec::new();
+    for i in 1..=sh.count {
+        let p = answer(i);
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))?;
+        let a: EvalAnswer = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a whole tune-eval answer", p.display()))?;
+        if a.binary != crate::sweep::binary_version() {
+            bail!("{}: flown by {}, not by this binary", p.display(), a.binary);
+        }
+        if a.shard.index + 1 != i || a.shard.count != sh.count {
+            bail!(
+                "{}: the answer of shard {}/{}",
+                p.display(),
+                a.shard.index + 1,
+                a.shard.count
+            );
+        }
+        all.extend(a.draws);
+    }
+    all.sort_by_key(|d| d.index);
+    let want: Vec<u64> = draws.collect();
+    if all.iter().map(|d| d.index).ne(want.iter().copied()) {
+        bail!(
+            "evaluation {evaluation}: the shards answered {} draws, not the {} asked",
+            all.len(),
+            want.len()
+        );
+    }
+    Ok(all)
+}
+
+/// A child killed and reaped if dropped before it was waited for (a failed sibling).
+struct ChildGuard(Option<std::process::Child>);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
 
 /// A gain set's figures over a set of draws.
@@ -109,6 +352,7 @@ struct Objective<'a> {
     effort_weight: f64,
     chatter_weight: f64,
     evaluations: std::sync::atomic::AtomicU64,
+    shards: Option<Shards>,
     /// The rule book's loop (`flight::rules`): a point outside its margins is infeasible.
     rules: flight::rules::LoopModel,
 }
@@ -163,9 +407,10 @@ impl Objective<'_> {
     }
 
     fn score(&self, g: LawGains, draws: std::ops::Range<u64>) -> Result<Score> {
-        self.evaluations
+        let evaluation = self
+            .evaluations
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let scenarios = self.scenarios(g, draws)?;
+        let scenarios = self.scenarios(g, draws.clone())?;
         for s in &scenarios {
             if let Some((bound, _)) = s.cross_term_bound() {
                 if s.attitude.cross_term_weight > bound {
@@ -180,22 +425,24 @@ impl Objective<'_> {
                 }
             }
         }
-        let results: Vec<_> = scenarios
-            .par_iter()
-            .map(|s| flight::sim::run(s, None).0)
-            .collect();
+        let results: Vec<DrawScore> = match &self.shards {
+            None => scenarios
+                .par_iter()
+                .zip(draws.clone().collect::<Vec<_>>())
+                .map(|(s, i)| draw_score(i, &flight::sim::run(s, None).0))
+                .collect(),
+            Some(sh) => eval_sharded(sh, self.law, &g, draws, evaluation)?,
+        };
+        // Summed in draw order, however they were flown.
         let n = results.len() as f64;
         let (mut cost, mut iae, mut effort, mut chatter, mut lost) = (0.0, 0.0, 0.0, 0.0, 0);
         for r in &results {
-            if r.diverged {
+            if r.lost {
                 lost += 1;
                 cost += LOST_COST;
                 continue;
             }
-            let t = r.duration_s;
-            let i = (r.metrics.x.iae + r.metrics.y.iae + r.metrics.z.iae) / t;
-            let e = r.effort.omega_d_integral_rad / t;
-            let c = r.effort.chatter_rad_s;
+            let (i, e, c) = (r.iae, r.effort, r.chatter);
             cost += i + self.effort_weight * e + self.chatter_weight * c;
             iae += i;
             effort += e;
@@ -265,6 +512,7 @@ pub fn tune(c: &Campaign, o: &TuneOptions, out: Option<&Path>) -> Result<TuneRep
         effort_weight: o.effort_weight,
         chatter_weight: o.chatter_weight,
         evaluations: 0.into(),
+        shards: o.shards.clone(),
         rules: flight::rules::LoopModel::of(&c.draw(o.law, 0).scenario(c, &c.gains)?),
     };
     let validation = o.train..o.train + o.validate;

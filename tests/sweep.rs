@@ -167,8 +167,10 @@ fn a_crash_into_the_ground_is_a_lost_vehicle_and_a_touchdown_is_not() {
     assert!(!j.finish().0.diverged);
 }
 
-/// A campaign run as shards (an array job) and merged gives the table one run gives; a
-/// shard outside 1..N, a missing or repeated shard, or a shard of another campaign is refused.
+/// A campaign run as shards (an array job) and merged gives the table one run gives, and the
+/// merged report records each shard (its file, host, wall time); a shard outside 1..N, a
+/// missing or repeated shard, a shard of another campaign (seed, contents), another binary or
+/// another shard count is refused naming the file.
 #[test]
 fn two_shards_merged_equal_one_run_and_bad_shards_are_refused() {
     use quadstack::sweep::{merge, sweep, sweep_shard, Shard, ShardResult};
@@ -181,29 +183,61 @@ fn two_shards_merged_equal_one_run_and_bad_shards_are_refused() {
     };
     let (a, b) = (shard("1/2"), shard("2/2"));
     assert_eq!(a.flights + b.flights, 12);
-    let merged = merge(&c, &[b.clone(), a.clone()], None).unwrap();
+    let f = |name: &str, s: &ShardResult| (name.to_string(), s.clone());
+    let merged = merge(&c, &[f("b.json", &b), f("a.json", &a)], None).unwrap();
     let strip = |r: &quadstack::sweep::SweepReport| {
         let mut v = serde_json::to_value(r).unwrap();
         v["wall_s"] = 0.into();
         v["vehicle_s_per_s"] = 0.into();
+        if let Some(o) = v.as_object_mut() {
+            o.remove("shards");
+        }
         v
     };
     assert_eq!(strip(&merged), strip(&one));
+    let info = &merged.shards;
+    assert_eq!(info.len(), 2);
+    assert_eq!(
+        (info[0].shard.as_str(), info[0].file.as_str()),
+        ("2/2", "b.json")
+    );
+    assert_eq!(info[0].host, quadstack::sweep::host_name());
+    assert_eq!(info[0].flights + info[1].flights, 12);
+    assert!(info
+        .iter()
+        .all(|i| i.wall_s > 0.0 && i.started_unix_s > 1.7e9));
     for bad in ["0/2", "3/2", "1/0", "x", "1-2"] {
         assert!(Shard::parse(bad).is_err(), "{bad}");
     }
-    let e = merge(&c, std::slice::from_ref(&a), None)
-        .unwrap_err()
-        .to_string();
+    let refusal =
+        |shards: &[(String, ShardResult)]| merge(&c, shards, None).unwrap_err().to_string();
+    let e = refusal(&[f("a.json", &a)]);
     assert!(e.contains("shard 2/2 is missing"), "{e}");
-    let e = merge(&c, &[a.clone(), a.clone()], None)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("repeated"), "{e}");
+    let e = refusal(&[f("a.json", &a), f("a2.json", &a)]);
+    assert!(e.contains("a.json and a2.json are both shard 1/2"), "{e}");
     let mut other = b.clone();
     other.seed += 1;
-    let e = merge(&c, &[a, other], None).unwrap_err().to_string();
-    assert!(e.contains("seed"), "{e}");
+    let e = refusal(&[f("a.json", &a), f("other.json", &other)]);
+    assert!(e.contains("other.json") && e.contains("seed"), "{e}");
+    let mut other = b.clone();
+    other.campaign_digest = "0".repeat(64);
+    let e = refusal(&[f("a.json", &a), f("other.json", &other)]);
+    assert!(e.contains("other.json: flown from other contents"), "{e}");
+    let mut other = b.clone();
+    other.binary = "quadstack 0.0.1 (0123456789ab)".into();
+    let e = refusal(&[f("a.json", &a), f("other.json", &other)]);
+    assert!(e.contains("other.json: flown by quadstack 0.0.1"), "{e}");
+    let mut other = b.clone();
+    other.shard = Shard { index: 1, count: 3 };
+    let e = refusal(&[f("a.json", &a), f("other.json", &other)]);
+    assert!(
+        e.contains("other.json: shard 2/3, but a.json is of 2 shards"),
+        "{e}"
+    );
+    // Another campaign's contents under the same name: another digest.
+    let mut changed = c.clone();
+    changed.duration_s += 1.0;
+    assert_ne!(changed.digest(), c.digest());
 }
 
 /// Issue 9's envelope, at a reduced N: no law is lost anywhere in it. And its hardest corner

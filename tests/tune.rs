@@ -20,6 +20,7 @@ fn opts(law: LawKind) -> TuneOptions {
         iters: 6,
         effort_weight: 0.05,
         chatter_weight: 0.1,
+        shards: None,
     }
 }
 
@@ -120,4 +121,57 @@ fn bad_tuning_requests_are_refused() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("--effort-weight"), "{e}");
+}
+
+/// `tune --shards 2` (the local runner: each evaluation's draws flown by two `tune-eval`
+/// processes, summed in draw order) gives the local run's report to the last bit: the same
+/// tuned gains, costs and evaluations. `--shards 0` and an unknown runner are refused.
+#[test]
+fn a_sharded_tuning_run_equals_the_local_one() {
+    let dir = std::env::temp_dir().join(format!("quadstack-tune-shards-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let campaign = dir.join("t.toml");
+    std::fs::write(&campaign, CAMPAIGN).unwrap();
+    let run = |extra: &[&str], json: &str| -> serde_json::Value {
+        let out = dir.join(json);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_quadstack"))
+            .args(["tune", "--law", "SM", "--campaign"])
+            .arg(&campaign)
+            .args(["--train", "4", "--validate", "4", "--iters", "4", "--json"])
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap()
+    };
+    let local = run(&[], "local.json");
+    let work = dir.join("work");
+    let sharded = run(
+        &["--shards", "2", "--workdir", work.to_str().unwrap()],
+        "sharded.json",
+    );
+    assert_eq!(sharded, local);
+    // Every evaluation flown went through the shards: one folder each, two answers in it (an
+    // infeasible point is counted and costed without flying; the four final scores fly).
+    let evals = std::fs::read_dir(&work).unwrap().count() as u64;
+    assert!(
+        evals >= 4 && evals <= local["cost_evaluations"].as_u64().unwrap(),
+        "{evals}"
+    );
+    assert!(work.join("eval-00000/answer-2-of-2.json").exists());
+    for (args, says) in [
+        (&["--shards", "0"][..], "--shards"),
+        (&["--shards", "2", "--runner", "ssh"][..], "--runner"),
+    ] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_quadstack"))
+            .args(["tune", "--law", "SM", "--campaign"])
+            .arg(&campaign)
+            .args(args)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains(says), "{args:?}: {e}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -225,6 +225,20 @@ pub const START_CLEARANCE_M: f64 = 0.5;
 pub const MAX_DRAWS: u64 = 10_000_000;
 
 impl Campaign {
+    /// A digest (SHA-256, hex) of everything the draws fly — the distributions, laws,
+    /// trajectories, vehicle, gains (a gains file's contents, not its path), duration, bound,
+    /// estimator, seed — so that shards flown from different contents under one name are not
+    /// merged. Stable for one binary (the shards' binary is checked as well).
+    pub fn digest(&self) -> String {
+        use sha2::Digest;
+        let mut c = self.clone();
+        c.gains_file = None;
+        sha2::Sha256::digest(format!("{c:?}").as_bytes())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = config::read(path)?;
         Self::from_toml_str(&text, path)

@@ -271,6 +271,38 @@ pub struct SweepReport {
     /// Vehicle-seconds flown per wall second.
     pub vehicle_s_per_s: f64,
     pub laws: Vec<LawSummary>,
+    /// A merged run's shards: where and how long each flew (empty for a single run).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub shards: Vec<ShardInfo>,
+}
+
+/// One shard of a merged run, as its file records it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ShardInfo {
+    /// `I/N`, 1-based.
+    pub shard: String,
+    pub file: String,
+    pub host: String,
+    pub started_unix_s: f64,
+    pub wall_s: f64,
+    pub flights: u64,
+}
+
+/// This binary, as a shard records it: the version and the commit it was built from
+/// (`unknown` outside a git checkout; uncommitted changes are not seen).
+pub fn binary_version() -> String {
+    format!(
+        "quadstack {} ({})",
+        env!("CARGO_PKG_VERSION"),
+        env!("QUADSTACK_COMMIT")
+    )
+}
+
+/// This machine's host name (a shard records where it flew).
+pub fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "unknown".to_string())
 }
 
 /// Fly a group of draws together ([`flight::batch`]: the plants in lanes, each result the
@@ -417,9 +449,15 @@ pub fn sweep(c: &Campaign, out: Option<&Path>, progress: bool) -> Result<SweepRe
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ShardResult {
     pub campaign: String,
+    /// [`Campaign::digest`]: what the draws fly, not only the campaign's name.
+    pub campaign_digest: String,
     pub seed: u64,
     pub draws_per_law: u64,
     pub shard: Shard,
+    /// [`binary_version`] of the binary that flew it.
+    pub binary: String,
+    pub host: String,
+    pub started_unix_s: f64,
     pub flights: u64,
     pub wall_s: f64,
     pub laws: BTreeMap<String, ShardLaw>,
@@ -461,12 +499,19 @@ fn refill(b: &[(u64, u64)]) -> Result<Histogram<u64>> {
 
 /// Fly one shard and return its mergeable state.
 pub fn sweep_shard(c: &Campaign, shard: Shard, progress: bool) -> Result<ShardResult> {
+    let started = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
     let (aggs, flights, wall) = fly_all(c, shard, progress)?;
     Ok(ShardResult {
         campaign: c.name.clone(),
+        campaign_digest: c.digest(),
         seed: c.seed,
         draws_per_law: c.draws_per_law,
         shard,
+        binary: binary_version(),
+        host: host_name(),
+        started_unix_s: started,
         flights,
         wall_s: wall,
         laws: aggs
@@ -503,33 +548,78 @@ pub fn sweep_shard(c: &Campaign, shard: Shard, progress: bool) -> Result<ShardRe
     })
 }
 
-/// Merge shard results of one campaign into the table a single run gives. Refuses shards of
-/// another campaign or seed, and a set that is not every shard exactly once.
-pub fn merge(c: &Campaign, shards: &[ShardResult], out: Option<&Path>) -> Result<SweepReport> {
-    let Some(first) = shards.first() else {
+/// Merge shard results of one campaign into the table a single run gives. Each shard comes
+/// with the file it was read from, which a refusal names: a shard of another campaign (its
+/// name, seed, draws or contents), flown by another binary, of another shard count, repeated,
+/// or a set with a shard missing.
+pub fn merge(
+    c: &Campaign,
+    shards: &[(String, ShardResult)],
+    out: Option<&Path>,
+) -> Result<SweepReport> {
+    let Some((first_file, first)) = shards.first() else {
         anyhow::bail!("sweep merge: no shard files given");
     };
     let n = first.shard.count;
-    let mut seen = vec![false; n as usize];
-    for s in shards {
+    let digest = c.digest();
+    let binary = binary_version();
+    let mut seen: Vec<Option<&str>> = vec![None; n as usize];
+    for (file, s) in shards {
         if s.campaign != c.name || s.seed != c.seed || s.draws_per_law != c.draws_per_law {
             anyhow::bail!(
-                "sweep merge: a shard of campaign `{}` seed {} ({} draws per law), not of `{}` seed {} ({})",
+                "sweep merge: {file}: a shard of campaign `{}` seed {} ({} draws per law), not of `{}` seed {} ({})",
                 s.campaign, s.seed, s.draws_per_law, c.name, c.seed, c.draws_per_law
             );
         }
-        if s.shard.count != n || s.shard.index >= n || seen[s.shard.index as usize] {
+        if s.campaign_digest != digest {
             anyhow::bail!(
-                "sweep merge: shard {}/{} is repeated or not of {n}",
+                "sweep merge: {file}: flown from other contents of campaign `{}` (digest {} against this file's {}): the campaign, its gains file or its vehicle changed since",
+                c.name,
+                short(&s.campaign_digest),
+                short(&digest)
+            );
+        }
+        if s.binary != binary {
+            anyhow::bail!(
+                "sweep merge: {file}: flown by {}, not by this binary, {binary}",
+                s.binary
+            );
+        }
+        if s.shard.count != n {
+            anyhow::bail!(
+                "sweep merge: {file}: shard {}/{}, but {first_file} is of {n} shards",
                 s.shard.index + 1,
                 s.shard.count
             );
         }
-        seen[s.shard.index as usize] = true;
+        let slot = &mut seen[s.shard.index as usize];
+        if let Some(other) = slot {
+            anyhow::bail!(
+                "sweep merge: {other} and {file} are both shard {}/{n}",
+                s.shard.index + 1
+            );
+        }
+        *slot = Some(file);
     }
-    if let Some(missing) = seen.iter().position(|x| !x) {
-        anyhow::bail!("sweep merge: shard {}/{n} is missing", missing + 1);
+    if let Some(missing) = seen.iter().position(|x| x.is_none()) {
+        anyhow::bail!(
+            "sweep merge: shard {}/{n} is missing ({} of {n} given)",
+            missing + 1,
+            shards.len()
+        );
     }
+    let shards_info = shards
+        .iter()
+        .map(|(file, s)| ShardInfo {
+            shard: format!("{}/{}", s.shard.index + 1, s.shard.count),
+            file: file.clone(),
+            host: s.host.clone(),
+            started_unix_s: s.started_unix_s,
+            wall_s: s.wall_s,
+            flights: s.flights,
+        })
+        .collect();
+    let shards: Vec<&ShardResult> = shards.iter().map(|(_, s)| s).collect();
     let mut aggs: BTreeMap<LawKind, LawAgg> = BTreeMap::new();
     let (mut flights, mut wall) = (0, 0.0f64);
     for s in shards {
@@ -568,7 +658,14 @@ pub fn merge(c: &Campaign, shards: &[ShardResult], out: Option<&Path>) -> Result
             aggs = merge_maps(aggs, [(law, a)].into_iter().collect());
         }
     }
-    summarise(c, &aggs, flights, wall, out)
+    let mut r = summarise(c, &aggs, flights, wall, out)?;
+    r.shards = shards_info;
+    Ok(r)
+}
+
+/// A digest's first 12 characters, for a message.
+fn short(d: &str) -> &str {
+    d.get(..12).unwrap_or(d)
 }
 
 fn summarise(
@@ -641,6 +738,7 @@ fn summarise(
         wall_s: wall,
         vehicle_s_per_s: flights as f64 * c.duration_s / wall.max(1e-9),
         laws,
+        shards: Vec::new(),
     })
 }
 

@@ -229,10 +229,6 @@ fn one() -> f64 {
 /// The range of `z_time_scale`: the time scales `px4 identify` searches, 1/20 to 1, either way.
 const Z_TIME_SCALE: (f64, f64) = (0.05, 20.0);
 
-fn lim(v: f64) -> Result<f64, FieldError> {
-    positive_up_to("integral_limit_m_s2", v, LIM_MAX)
-}
-
 /// A law with a cross term, linearised about its reference (one axis, integrals and
 /// estimates left out): u = kz z1 + kv ż1, and the error it hands the inner loop's cross term,
 /// z2 = sz z1 + ż1. What `attitude_control::stability` needs to bound the cross-term weight.
@@ -475,7 +471,7 @@ impl LawGains {
     pub fn validate(&self) -> Result<(), FieldError> {
         self.validate_ranges()?;
         let s = self.z_time_scale();
-        in_range("z_time_scale", s, Z_TIME_SCALE.0, Z_TIME_SCALE.1)?;
+        GainRange::closed(Z_TIME_SCALE.0, Z_TIME_SCALE.1).check("z_time_scale", s)?;
         if s != 1.0 {
             self.vertical().validate_ranges().map_err(|e| {
                 FieldError::new(
@@ -491,81 +487,94 @@ impl LawGains {
     }
 
     fn validate_ranges(&self) -> Result<(), FieldError> {
-        match *self {
-            LawGains::Pd(g) => {
-                positive_up_to("kp", g.kp, K_MAX)?;
-                positive_up_to("kd", g.kd, K_MAX)?;
+        let kind = self.kind();
+        for (name, value) in kind.gain_names().iter().zip(self.values()) {
+            // z's time scale is checked once, on the gains as given ([`LawGains::validate`]).
+            if *name == "z_time_scale" {
+                continue;
             }
-            LawGains::Pid(g) => {
-                positive_up_to("kp", g.kp, K_MAX)?;
-                positive_up_to("kd", g.kd, K_MAX)?;
-                positive_up_to("ki", g.ki, K_MAX)?;
-                lim(g.integral_limit_m_s2)?;
-                // Routh-Hurwitz for s³ + kd s² + kp s + ki.
-                if g.kd * g.kp <= g.ki {
-                    return Err(FieldError::new(
-                        "ki",
-                        format!(
-                            "the loop is unstable: ki ({}) must be below kp·kd ({})",
-                            g.ki,
-                            g.kp * g.kd
-                        ),
-                    ));
-                }
-            }
-            LawGains::Bs(g) => {
-                positive_up_to("k1", g.k1, K_MAX)?;
-                positive_up_to("k2", g.k2, K_MAX)?;
-            }
-            LawGains::Ibs(g) => {
-                positive_up_to("k1", g.k1, K_MAX)?;
-                positive_up_to("k2", g.k2, K_MAX)?;
-                positive_up_to("ki", g.ki, K_MAX)?;
-                lim(g.integral_limit_m_s2)?;
-            }
-            LawGains::Sm(g) => {
-                positive_up_to("lambda", g.lambda, K_MAX)?;
-                positive_up_to("mu", g.mu, K_MAX)?;
-            }
-            LawGains::Ism(g) => {
-                positive_up_to("lambda", g.lambda, K_MAX)?;
-                positive_up_to("mu", g.mu, K_MAX)?;
-                positive_up_to("ki", g.ki, K_MAX)?;
-                lim(g.integral_limit_m_s2)?;
-            }
-            LawGains::Stsm(g) => {
-                positive_up_to("lambda", g.lambda, K_MAX)?;
-                positive_up_to("k_alpha", g.k_alpha, K_MAX)?;
-                positive_up_to("k_beta", g.k_beta, K_MAX)?;
-                lim(g.integral_limit_m_s2)?;
-                in_range("boundary_layer_m_s", g.boundary_layer_m_s, 0.0, 10.0)?;
-            }
-            LawGains::Abs(g) => {
-                positive_up_to("k1", g.k1, K_MAX)?;
-                positive_up_to("k2", g.k2, K_MAX)?;
-                in_range("gamma", g.gamma, 0.0, 10.0)?;
-                in_range("mass_min_ratio", g.mass_min_ratio, 0.05, 1.0)?;
-                in_range("mass_max_ratio", g.mass_max_ratio, 1.0, 20.0)?;
-            }
-            LawGains::Cascade(g) => {
-                positive_up_to("xy_p", g.xy_p, K_MAX)?;
-                positive_up_to("z_p", g.z_p, K_MAX)?;
-                positive_up_to("xy_vel_p", g.xy_vel_p, K_MAX)?;
-                in_range("xy_vel_i", g.xy_vel_i, 0.0, K_MAX)?;
-                in_range("xy_vel_d", g.xy_vel_d, 0.0, K_MAX)?;
-                positive_up_to("z_vel_p", g.z_vel_p, K_MAX)?;
-                in_range("z_vel_i", g.z_vel_i, 0.0, K_MAX)?;
-                in_range("z_vel_d", g.z_vel_d, 0.0, K_MAX)?;
-                positive_up_to("xy_vel_max", g.xy_vel_max, 100.0)?;
-                positive_up_to("z_vel_max_up", g.z_vel_max_up, 100.0)?;
-                positive_up_to("z_vel_max_dn", g.z_vel_max_dn, 100.0)?;
-                in_range("tilt_max_deg", g.tilt_max_deg, 1.0, 89.0)?;
-                in_range("thrust_min_ratio", g.thrust_min_ratio, 0.0, 0.5)?;
-                positive_up_to("vel_deriv_lp_hz", g.vel_deriv_lp_hz, 1000.0)?;
+            gain_range(name)
+                .ok_or_else(|| FieldError::new(*name, "has no stated range".to_string()))?
+                .check(name, value)?;
+        }
+        if let LawGains::Pid(g) = *self {
+            // Routh-Hurwitz for s³ + kd s² + kp s + ki.
+            if g.kd * g.kp <= g.ki {
+                return Err(FieldError::new(
+                    "ki",
+                    format!(
+                        "the loop is unstable: ki ({}) must be below kp·kd ({})",
+                        g.ki,
+                        g.kp * g.kd
+                    ),
+                ));
             }
         }
         Ok(())
     }
+}
+
+/// The range a gain must lie in: `(0, hi]` for a gain that must be strictly positive,
+/// `[lo, hi]` otherwise. What load, `[[changes]]` and the ground link refuse outside of, and
+/// what a ground station shows beside the gain's field; the stability margins
+/// (`flight::rules`) are checked on top of it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GainRange {
+    pub lo: f64,
+    pub hi: f64,
+    /// The lower bound itself is refused (`(0, hi]`).
+    pub lo_open: bool,
+}
+
+impl GainRange {
+    const fn positive(hi: f64) -> Self {
+        Self {
+            lo: 0.0,
+            hi,
+            lo_open: true,
+        }
+    }
+
+    const fn closed(lo: f64, hi: f64) -> Self {
+        Self {
+            lo,
+            hi,
+            lo_open: false,
+        }
+    }
+
+    /// `value`, or the refusal naming `field` (outside the range, or NaN).
+    pub fn check(&self, field: &str, value: f64) -> Result<f64, FieldError> {
+        if self.lo_open {
+            positive_up_to(field, value, self.hi)
+        } else {
+            in_range(field, value, self.lo, self.hi)
+        }
+    }
+}
+
+/// A gain's range by its name: one table for every law (a name means the same quantity in
+/// each law that has it). `None` for a name no law has.
+pub fn gain_range(name: &str) -> Option<GainRange> {
+    Some(match name {
+        "kp" | "kd" | "ki" | "k1" | "k2" | "lambda" | "mu" | "k_alpha" | "k_beta" => {
+            GainRange::positive(K_MAX)
+        }
+        "integral_limit_m_s2" => GainRange::positive(LIM_MAX),
+        "z_time_scale" => GainRange::closed(Z_TIME_SCALE.0, Z_TIME_SCALE.1),
+        "boundary_layer_m_s" => GainRange::closed(0.0, 10.0),
+        "gamma" => GainRange::closed(0.0, 10.0),
+        "mass_min_ratio" => GainRange::closed(0.05, 1.0),
+        "mass_max_ratio" => GainRange::closed(1.0, 20.0),
+        // CASCADE (PX4's parameters).
+        "xy_p" | "z_p" | "xy_vel_p" | "z_vel_p" => GainRange::positive(K_MAX),
+        "xy_vel_i" | "xy_vel_d" | "z_vel_i" | "z_vel_d" => GainRange::closed(0.0, K_MAX),
+        "xy_vel_max" | "z_vel_max_up" | "z_vel_max_dn" => GainRange::positive(100.0),
+        "tilt_max_deg" => GainRange::closed(1.0, 89.0),
+        "thrust_min_ratio" => GainRange::closed(0.0, 0.5),
+        "vel_deriv_lp_hz" => GainRange::positive(1000.0),
+        _ => return None,
+    })
 }
 
 /// The vertical gains of the laws that share one design across the axes.
@@ -851,6 +860,30 @@ mod tests {
             panic!()
         };
         assert_eq!((sm.lambda, sm.mu), (5.0, 5.0));
+    }
+
+    /// The range table is what validation refuses by: for every law's every gain, a value
+    /// just above its range, and its lower bound (open) or just below it (closed), is refused
+    /// naming that gain.
+    #[test]
+    fn every_gain_has_a_range_and_is_refused_outside_it() {
+        for (kind, g) in tests_support::defaults() {
+            for name in kind.gain_names() {
+                let r = gain_range(name).unwrap_or_else(|| panic!("{kind:?} {name}: no range"));
+                assert!(r.lo < r.hi, "{name}: {r:?}");
+                let below = if r.lo_open {
+                    r.lo
+                } else {
+                    r.lo - (r.lo.abs() * 0.01 + 1e-6)
+                };
+                for v in [r.hi * 1.01 + 1e-9, below] {
+                    let mut p = GainPatch::new(kind);
+                    p.set(name, v).unwrap();
+                    let e = g.patched(&p).expect_err(&format!("{kind:?} {name} = {v}"));
+                    assert_eq!(e.field, *name, "{kind:?} {name} = {v}: {}", e.reason);
+                }
+            }
+        }
     }
 
     #[test]

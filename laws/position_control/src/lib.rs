@@ -19,7 +19,7 @@ pub mod trajectory;
 use serde::{Deserialize, Serialize};
 
 pub use controller::{PositionController, Refused};
-pub use gains::LawGains;
+pub use gains::{gain_range, GainRange, LawGains};
 pub use laws::{Law, LawTerms};
 pub use trajectory::{Reference, Trajectory, TrajectoryChange};
 pub use vehicle::ThrustVectorSp;

@@ -241,6 +241,17 @@ fn gains_json(g: &GainSet, law: LawKind) -> Value {
     )
 }
 
+/// Each gain's range (`position_control::gain_range`): `{"lo", "hi", "lo_open"}`, the
+/// bounds outside which a change is refused before the margins are checked.
+fn ranges_json(law: LawKind) -> Value {
+    Value::Object(
+        law.gain_names()
+            .iter()
+            .filter_map(|n| Some((n.to_string(), json!(position_control::gain_range(n)?))))
+            .collect(),
+    )
+}
+
 /// position_control's setpoint (`telemetry/thrust_setpoint`): the thrust T_d [N] along the
 /// axis r3d (NED, unit; eqs. 44, 53, 54, 59), the yaw reference and the mass estimate.
 pub fn thrust_json(t: &shared_types::ThrustVectorSetpoint) -> Value {
@@ -428,6 +439,7 @@ fn handle(suffix: &str, body: &[u8], c: &Control, fence: &Geofence) -> Result<Ha
                 "ok": true,
                 "law": l.name(),
                 "gains": gains_json(&c.gains, l),
+                "ranges": ranges_json(l),
                 "version": c.version,
                 "active": l == c.active,
             })))
@@ -511,7 +523,12 @@ fn reply_to(q: &Query, body: Vec<u8>) {
     }
 }
 
-fn publish_control(p: &zenoh::pubsub::Publisher<'_>, c: &Control, enc: Encoding) {
+fn publish_control(
+    p: &zenoh::pubsub::Publisher<'_>,
+    c: &Control,
+    enc: Encoding,
+    ts: zenoh::time::Timestamp,
+) {
     let named = c.gains.get(c.active).named();
     let (gains, count) = runtime::convert::named(&named);
     let m = shared_types::ControlSummary {
@@ -521,26 +538,31 @@ fn publish_control(p: &zenoh::pubsub::Publisher<'_>, c: &Control, enc: Encoding)
         count,
         gains,
     };
-    put(p, enc, &m, || c.json());
+    put(p, enc, &m, || c.json(), ts);
 }
 
 /// Publish `msg` in the deployment's encoding: the wire codec (`application/octet-stream`)
-/// or JSON (`application/json`, from `json`). Best-effort: a failure is the next sample's.
+/// or JSON (`application/json`, from `json`), stamped with the time the ground link published
+/// it (`ts`, the session's clock: a ground station takes the sample's age from it).
+/// Best-effort: a failure is the next sample's.
 fn put<T: shared_types::wire::Wire>(
     p: &zenoh::pubsub::Publisher<'_>,
     enc: Encoding,
     msg: &T,
     json: impl FnOnce() -> Value,
+    ts: zenoh::time::Timestamp,
 ) {
     let _ = match enc {
         Encoding::Json => p
             .put(json().to_string())
             .encoding(ZEncoding::APPLICATION_JSON)
+            .timestamp(ts)
             .wait(),
         Encoding::Wire => match shared_types::wire::encode(msg) {
             Ok(b) => p
                 .put(b)
                 .encoding(ZEncoding::APPLICATION_OCTET_STREAM)
+                .timestamp(ts)
                 .wait(),
             Err(_) => Ok(()),
         },

@@ -66,6 +66,7 @@ impl Requests {
                     let _ = session
                         .put(key(id, &keys::gains_applied(l.name())), reply.clone())
                         .encoding(ZEncoding::APPLICATION_JSON)
+                        .timestamp(session.new_timestamp())
                         .congestion_control(CongestionControl::Block)
                         .priority(Priority::InteractiveHigh)
                         .express(true)
@@ -79,7 +80,12 @@ impl Requests {
                 self.counts.last_refusal = text(&r.reason);
             }
             reply_to(&p.query, reply);
-            publish_control(pub_control, &self.control, encoding);
+            publish_control(
+                pub_control,
+                &self.control,
+                encoding,
+                session.new_timestamp(),
+            );
         }
         Ok(())
     }
@@ -264,6 +270,8 @@ pub(super) struct Telemetry {
     next_state: Instant,
     next_slow: Instant,
     last_state: Option<VehicleState>,
+    /// The session: its clock stamps each sample with the time it was published.
+    session: zenoh::Session,
 }
 
 impl Telemetry {
@@ -295,6 +303,7 @@ impl Telemetry {
             next_state: now,
             next_slow: now,
             last_state: None,
+            session: session.clone(),
         })
     }
 
@@ -346,6 +355,10 @@ impl Telemetry {
 
     /// What is due: the state and tracking, and each second health and the configuration.
     pub(super) fn publish(&mut self, now: Instant, control: &Control, encoding: Encoding) {
+        if now < self.next_state && now < self.next_slow {
+            return;
+        }
+        let ts = self.session.new_timestamp();
         if now >= self.next_state {
             self.next_state += self.period;
             if self.next_state < now {
@@ -353,16 +366,20 @@ impl Telemetry {
             }
             if let Some(s) = &self.last_state {
                 let tracking = runtime::convert::tracking(&self.segment, s);
-                put(&self.pub_tracking, encoding, &tracking, || {
-                    tracking_json(&tracking)
-                });
-                put(&self.pub_state, encoding, s, || state_json(s));
+                put(
+                    &self.pub_tracking,
+                    encoding,
+                    &tracking,
+                    || tracking_json(&tracking),
+                    ts,
+                );
+                put(&self.pub_state, encoding, s, || state_json(s), ts);
             }
             if let Some(t) = &self.last_thrust {
-                put(&self.pub_thrust, encoding, t, || thrust_json(t));
+                put(&self.pub_thrust, encoding, t, || thrust_json(t), ts);
             }
             if let Some(r) = &self.last_rates {
-                put(&self.pub_rates, encoding, r, || rates_json(r));
+                put(&self.pub_rates, encoding, r, || rates_json(r), ts);
             }
         }
         if now >= self.next_slow {
@@ -374,16 +391,17 @@ impl Telemetry {
                         .pub_health
                         .put(Value::Array(hs).to_string())
                         .encoding(ZEncoding::APPLICATION_JSON)
+                        .timestamp(ts)
                         .wait();
                 }
                 // One wire-codec `Health` sample per process.
                 Encoding::Wire => {
                     for h in self.healths.values() {
-                        put(&self.pub_health, Encoding::Wire, h, || Value::Null);
+                        put(&self.pub_health, Encoding::Wire, h, || Value::Null, ts);
                     }
                 }
             }
-            publish_control(&self.pub_control, control, encoding);
+            publish_control(&self.pub_control, control, encoding, ts);
         }
     }
 }

@@ -17,7 +17,8 @@
 //!   the page's Zenoh session; a session the link refuses is a 401 with Zenoh's reason.
 //! - `POST /api/logout`.
 //! - `GET /api/events`: Server-Sent Events, one `sample` event per telemetry sample of every
-//!   vehicle seen (`{"vehicle", "what", "value", "forwarded_unix_ms"}`, the value decoded as
+//!   vehicle seen (`{"vehicle", "what", "value", "published_unix_ms", "forwarded_unix_ms"}`:
+//!   when the ground link published it and when this bridge passed it on; the value decoded as
 //!   `gcs watch --raw` prints it), and `applied` events for each applied gain change.
 //! - `POST /api/vehicle/<id>/<request>`: the query `quadstack/<id>/<request>` with the body
 //!   as its payload (empty: none) — `gains/<LAW>`, `gains/<LAW>/set`, `gains/<LAW>/check`,
@@ -601,17 +602,24 @@ async fn events(
                 let (Some(vehicle), Some(what)) = (parts.get(1), parts.get(3)) else {
                     continue;
                 };
-                // When gcs web passed the sample on (Unix ms): `bench/web_ground_station.py`
-                // takes forwarded → drawn from it.
-                let forwarded = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0.0, |d| d.as_secs_f64() * 1e3);
+                // When the ground link published the sample (its Zenoh timestamp) and when gcs
+                // web passed it on (Unix ms): `bench/web_ground_station.py` takes published →
+                // drawn and forwarded → drawn from them.
+                let unix_ms = |t: std::time::SystemTime| {
+                    t.duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+                };
+                let forwarded = unix_ms(std::time::SystemTime::now());
+                let published = sample
+                    .timestamp()
+                    .map(|t| unix_ms(t.get_time().to_system_time()));
                 let event = if parts.get(2) == Some(&"gains") {
                     let v = serde_json::from_slice::<Value>(&sample.payload().to_bytes())
                         .unwrap_or(Value::Null);
                     Event::default().event("applied").data(
-                        json!({"vehicle": vehicle, "value": v, "forwarded_unix_ms": forwarded})
-                            .to_string(),
+                        json!({"vehicle": vehicle, "value": v, "forwarded_unix_ms": forwarded,
+                               "published_unix_ms": published})
+                        .to_string(),
                     )
                 } else {
                     let Some(v) = sample_json(&sample) else {
@@ -619,6 +627,7 @@ async fn events(
                     };
                     Event::default().event("sample").data(
                         json!({"vehicle": vehicle, "what": what, "value": v,
+                                   "published_unix_ms": published,
                                    "forwarded_unix_ms": forwarded})
                         .to_string(),
                     )

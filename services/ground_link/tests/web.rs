@@ -70,7 +70,7 @@ fn the_browser_ground_station_flies_a_vehicle_in_chromium() {
 
     let dir = std::env::temp_dir().join(format!("quadstack-web-{}", std::process::id()));
     // Lockstep, long enough for every check (the land ends it).
-    let (_stack, port) = common::start_gl(
+    let (stack, port) = common::start_gl(
         "web",
         "lockstep",
         &common::acl_lines(&dir),
@@ -85,6 +85,7 @@ fn the_browser_ground_station_flies_a_vehicle_in_chromium() {
         .arg(format!("http://127.0.0.1:{http}/"))
         .args(["--vehicle", "t1", "--gcs", "gcs:s3cret-ground"])
         .args(["--viewer", "viewer:view-only", "--shots", shots])
+        .args(["--instance", stack.instance()])
         .output()
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);

@@ -197,6 +197,10 @@ impl PositionProcess {
         // started beside the chain and not waited for, on a loaded machine) gets it from the
         // topic's history now, not at the next change of trajectory, which a hover never has.
         self.ref_out.connect()?;
+        // A ground link restarted mid-flight learns the configuration flown (the version, the
+        // gains changed) from the last answers in `change_result`'s history, now, not at the
+        // next change: else it would answer gains reads with the deployment's defaults.
+        self.result_out.connect()?;
         let passed = self
             .state_gate
             .pass(Stamped::new(m.seq, m.timestamp_ns, msg_to_state(m)));

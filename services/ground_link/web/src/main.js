@@ -15,11 +15,12 @@ const LIVE_S = 1.5;
 
 /**
  * `?bench` in the address: the page times itself for `bench/web_ground_station.py` — each
- * sample of the selected vehicle from gcs web's forwarding to the animation frame that draws
- * it, and each gain change from the button press to the frame that draws the vehicle's answer.
+ * sample of the selected vehicle from the ground link's publication (its Zenoh timestamp) and
+ * from gcs web's forwarding to the animation frame that draws it, and each gain change from
+ * the button press to the frame that draws the vehicle's answer.
  */
 const BENCH = new URLSearchParams(location.search).has("bench");
-const bench = { latency_ms: [], gain_ms: [], pending: [] };
+const bench = { published_ms: [], latency_ms: [], gain_ms: [], pending: [] };
 if (BENCH) window.quadstackBench = bench;
 const unixMs = () => performance.timeOrigin + performance.now();
 
@@ -46,6 +47,8 @@ function vehicle(id) {
       hist: { t: [], n: [], e: [], alt: [], rn: [], re: [], ralt: [], ex: [], ey: [], ez: [] },
       canCommand: null,
       probing: false,
+      // each law's gain ranges, from its gains read: {law: {gain: {lo, hi, lo_open}}}
+      ranges: {},
     };
     fleet.set(id, v);
   }
@@ -107,17 +110,40 @@ function setLink(ok, text) {
   l.className = ok ? "link on" : "link off";
 }
 
-/** Telemetry: EventSource reconnects by itself; the header says when the link is lost. */
+/**
+ * Telemetry: EventSource reconnects by itself while the server cannot be reached; the header
+ * says when the link is lost. An answer other than the stream (the session is gone: logged out
+ * in another tab, or gcs web restarted) ends its retries: then the page asks for a login again
+ * (401), or tries again itself (anything else).
+ */
 function listen() {
-  source = new EventSource("/api/events");
-  source.onopen = () => setLink(true, "live");
-  source.onerror = () => setLink(false, "link lost: reconnecting");
-  source.addEventListener("sample", (ev) => {
+  const s = new EventSource("/api/events");
+  source = s;
+  s.onopen = () => setLink(true, "live");
+  s.onerror = async () => {
+    if (s.readyState !== EventSource.CLOSED) {
+      setLink(false, "link lost: reconnecting");
+      return;
+    }
+    const r = await fetch("/api/events").catch(() => null);
+    if (r) r.body?.cancel();
+    if (source !== s) return;
+    if (r && r.status === 401) {
+      setLink(false, "logged out");
+      $("login").hidden = false;
+      $("login-error").textContent =
+        "the session ended (logged out in another tab, or gcs web restarted): log in again";
+    } else {
+      setLink(false, `link lost (${r ? `HTTP ${r.status}` : "no answer"}): reconnecting`);
+      setTimeout(() => source === s && listen(), 2000);
+    }
+  };
+  s.addEventListener("sample", (ev) => {
     const s = JSON.parse(ev.data);
     take(vehicle(s.vehicle), s.what, s.value);
-    if (BENCH && s.vehicle === selected) bench.pending.push(s.forwarded_unix_ms);
+    if (BENCH && s.vehicle === selected) bench.pending.push([s.published_unix_ms, s.forwarded_unix_ms]);
   });
-  source.addEventListener("applied", (ev) => {
+  s.addEventListener("applied", (ev) => {
     const s = JSON.parse(ev.data);
     const v = vehicle(s.vehicle);
     if (s.value && s.value.applied) {
@@ -165,6 +191,7 @@ function take(v, what, value) {
     v.law = value.law;
     v.gains = value.gains || {};
     v.version = value.version;
+    if (lawChanged && v.canCommand && !v.ranges[v.law]) readRanges(v, v.law);
     if (lawChanged && v.id === selected) gainInputs(v);
   } else if (what === "health") {
     for (const h of value) {
@@ -189,7 +216,28 @@ async function probe(v) {
   v.probing = false;
   v.canCommand = answer.ok === true;
   v.probeAnswer = answer.ok ? "" : answer.error || `HTTP ${status}`;
-  if (v.id === selected) showRole(v);
+  if (answer.ok && answer.ranges) v.ranges[answer.law] = answer.ranges;
+  if (v.id === selected) redrawInputs(v);
+}
+
+/** The gain inputs drawn again (with ranges now known), unless the operator is typing. */
+function redrawInputs(v) {
+  const typing = [...$("gains").querySelectorAll("input")].some((i) => i.dataset.dirty === "1");
+  if (typing) showRole(v);
+  else gainInputs(v);
+}
+
+/** Law `law`'s gain ranges (a gains read), shown beside the inputs once they arrive. */
+async function readRanges(v, law) {
+  const { answer } = await ask(v.id, `gains/${law}`);
+  if (!answer.ok || !answer.ranges) return;
+  v.ranges[law] = answer.ranges;
+  if (v.id === selected && v.law === law) redrawInputs(v);
+}
+
+/** A range as the vehicle states it: "(0, 1000]" (the bound refused) or "[0.05, 20]". */
+function rangeText(r) {
+  return `${r.lo_open ? "(" : "["}${r.lo}, ${r.hi}]`;
 }
 
 // ---- the fleet ----------------------------------------------------------------------------
@@ -311,10 +359,18 @@ function gainInputs(v) {
       // Once the operator touches a field, telemetry no longer writes it (until applied).
       i.oninput = () => (i.dataset.dirty = "1");
       i.onfocus = () => (i.dataset.dirty = "1");
+      const range = document.createElement("span");
+      range.className = "range";
+      range.id = `range-${k}`;
+      const r = (v.ranges[v.law] || {})[k];
+      if (r) {
+        range.textContent = rangeText(r);
+        i.title = `${k} in ${rangeText(r)}; the vehicle checks the loop's margins on top`;
+      }
       const note = document.createElement("span");
       note.className = "note";
       note.id = `note-${k}`;
-      l.append(k, " ", i, " ", note);
+      l.append(k, " ", i, " ", range, " ", note);
       return l;
     }),
   );
@@ -507,7 +563,10 @@ function frame(now) {
     fresh = false;
     if (BENCH && bench.pending.length) {
       const t = unixMs();
-      for (const f of bench.pending) bench.latency_ms.push(t - f);
+      for (const [p, f] of bench.pending) {
+        if (p) bench.published_ms.push(t - p);
+        bench.latency_ms.push(t - f);
+      }
       bench.pending.length = 0;
     }
     const v = vehicle(selected);

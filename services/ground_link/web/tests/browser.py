@@ -5,7 +5,8 @@ first check that failed. Screenshots of each state go to --shots.
 
 Checks, in order:
   1. the `gcs` user's page: the vehicle appears in the fleet, its position updates, the
-     thrust and rate setpoints are shown;
+     thrust and rate setpoints are shown, each gain's range is shown beside its field as the
+     vehicle states it (kp: (0, 1000]);
   2. kp changed on the page is applied: the answer's version is one more, the page's gains
      (from telemetry) show the new kp;
   3. an unstable gain (PID ki above kp*kd) shows the vehicle's refusal and changes nothing;
@@ -14,14 +15,21 @@ Checks, in order:
   5. the `viewer` user's page: every command disabled, and a command forged from it (a fetch
      the page's own buttons would not send) gets no answer from the vehicle: nothing applied;
   6. a flood from one page: refused past its budget (429, counted), the other page still served;
-  7. a law switch and a land from the page: the fleet shows the new law, the vehicle comes down;
-     PX4's arm is sent only on its confirmation click (and refused by a stack without PX4).
+  7. the vehicle's link lost and back: its ground link stopped (SIGSTOP: the link silent), the
+     fleet shows the vehicle's last sample ageing; then killed (SIGKILL) and restarted by the
+     stack's supervisor, the page's Zenoh session reconnects by itself: the row live again,
+     the position moving, a gains read answered with the gains flown (kp = 6, same version);
+  8. a law switch and a land from the page: the fleet shows the new law, the vehicle comes down;
+     PX4's arm is sent only on its confirmation click (and refused by a stack without PX4);
+  9. the page's session ended elsewhere (a logout from another tab): the page says so and asks
+     for a login again instead of retrying for ever.
 """
 
 import argparse
 import json
 import os
 import re
+import signal
 import sys
 import time
 
@@ -141,6 +149,28 @@ def fetch_get(d, path):
     )
 
 
+def range_text(r):
+    """A range as the page writes it (JavaScript's number formatting of these values)."""
+    num = lambda x: f"{x:g}"
+    return f"{'(' if r['lo_open'] else '['}{num(r['lo'])}, {num(r['hi'])}]"
+
+
+def pid_of(cmd_part, instance):
+    """The pid of the process whose command line holds `cmd_part` and `--instance INSTANCE`."""
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except OSError:
+            continue
+        if (any(a.endswith(cmd_part.encode()) for a in argv[:1])
+                and instance.encode() in argv):
+            return int(pid)
+    return None
+
+
 def gains(d):
     st, a = fetch(d, f"/api/vehicle/{ARGS.vehicle}/gains/PID", "")
     if st != 200:
@@ -156,6 +186,7 @@ def main():
     p.add_argument("--gcs", required=True, help="user:password of the commanding user")
     p.add_argument("--viewer", required=True, help="user:password of the viewer")
     p.add_argument("--shots", required=True)
+    p.add_argument("--instance", required=True, help="the stack's iceoryx2 instance")
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.add_argument("--chromedriver", default="/usr/bin/chromedriver")
     ARGS = p.parse_args()
@@ -182,9 +213,16 @@ def main():
              lambda: "thrust setpoint" in text(d, "now") and "rate setpoint" in text(d, "now"))
         wait("the commands enabled for the gcs user",
              lambda: "commands enabled" in text(d, "role"))
+        g0 = gains(d)
+        for k, r in g0["ranges"].items():
+            wait(f"{k}'s range beside its field",
+                 lambda: text(d, f"range-{k}") == range_text(r))
+        if text(d, "range-kp") != "(0, 1000]":
+            fail(f"kp's range: {text(d, 'range-kp')!r}")
         time.sleep(1.0)  # a second of trail in the picture (not a wait on a condition)
         shot(d, "1-live")
-        print(f"1. live: position {p0} -> {position(d)}")
+        print(f"1. live: position {p0} -> {position(d)}; ranges shown for "
+              f"{', '.join(f'{k} {range_text(r)}' for k, r in g0['ranges'].items())}")
 
         # 2. kp from the page
         before = gains(d)
@@ -282,13 +320,44 @@ def main():
         print(f"6. flood: {limited} of {n} refused (429, counted) in {took_s:.2f} s, {passed} passed"
               f" (at most {bound:.0f}); the gcs page still answered")
 
-        # 7. law switch and land, from the page
+        # 7. the vehicle's link lost and back
+        row_link = f"#fleet tr[data-vehicle='{ARGS.vehicle}'] td:nth-child(5)"
+        link_cell = lambda: d.find_element(By.CSS_SELECTOR, row_link).text
+        gl = pid_of("/ground_link", ARGS.instance)
+        if gl is None:
+            fail(f"no ground_link process of instance {ARGS.instance}")
+        wait("the row live", lambda: link_cell() == "live")
+        g_before = gains(d)
+        # Stopped first (a link that goes silent, as a radio does), then killed: the page must
+        # say so while nothing arrives, and reconnect once a ground link listens again.
+        os.kill(gl, signal.SIGSTOP)
+        wait("the row showing the link lost", lambda: link_cell().endswith("s ago"), timeout=20)
+        shot(d, "7-link-lost")
+        lost = link_cell()
+        os.kill(gl, signal.SIGKILL)
+        wait("the ground link restarted", lambda: pid_of("/ground_link", ARGS.instance) not in (None, gl),
+             timeout=30)
+        wait("the row live again", lambda: link_cell() == "live", timeout=60)
+        p1 = wait("a position", lambda: position(d))
+        wait("the position updating again", lambda: position(d) not in (None, p1))
+        g = gains(d)
+        if not g.get("ok"):
+            fail(f"a gains read after the reconnect: {g}")
+        # The restarted ground link learns the gains flown from position_control's answers
+        # (the topic's history), not from the deployment's defaults.
+        if g["version"] != g_before["version"] or g["gains"] != g_before["gains"]:
+            fail(f"the restarted ground link's gains {g} are not the flown {g_before}")
+        shot(d, "7-link-back")
+        print(f"7. ground link killed: the row showed {lost!r}; restarted, live again "
+              f"(gains read answered, version {g['version']})")
+
+        # 8. law switch and land, from the page
         Select(d.find_element(By.ID, "law")).select_by_value("SM")
         d.find_element(By.ID, "lawset").click()
         wait("the switch answered", lambda: "law SM: done" in text(d, "cans"))
         row = f"#fleet tr[data-vehicle='{ARGS.vehicle}'] td:nth-child(2)"
         wait("the fleet showing SM", lambda: d.find_element(By.CSS_SELECTOR, row).text == "SM")
-        shot(d, "7-law-SM")
+        shot(d, "8-law-SM")
         # PX4's arm takes a confirmation click; this stack flies no PX4, so the vehicle refuses
         arm = d.find_element(By.ID, "arm")
         arm.click()
@@ -299,13 +368,25 @@ def main():
         wait("arm answered", lambda: "arm: refused" in text(d, "cans"))
         if "no MAVLink bridge" not in text(d, "cans"):
             fail(f"arm on a stack without PX4: {text(d, 'cans')}")
-        print(f"7. arm, confirmed: {text(d, 'cans')}")
+        print(f"8. arm, confirmed: {text(d, 'cans')}")
         alt0 = -position(d)[2]
         d.find_element(By.ID, "land").click()
         wait("the land answered", lambda: "land: done" in text(d, "cans"))
         wait("the vehicle coming down", lambda: -position(d)[2] < min(0.5, alt0 - 0.5), timeout=60)
-        shot(d, "8-landing")
-        print(f"7. SM, then land: altitude {alt0:.2f} -> {-position(d)[2]:.2f} m")
+        shot(d, "9-landing")
+        print(f"8. SM, then land: altitude {alt0:.2f} -> {-position(d)[2]:.2f} m")
+
+        # 9. the session ended elsewhere (a logout from another tab of the same browser): the
+        #    page says so and asks for a login, instead of retrying for ever
+        st, a = fetch(d, "/api/logout", "")
+        if st != 200:
+            fail(f"logout: HTTP {st} {a}")
+        wait("the page asking for a login again",
+             lambda: text(d, "link") == "logged out"
+             and d.find_element(By.ID, "login").is_displayed()
+             and "session ended" in text(d, "login-error"), timeout=30)
+        shot(d, "10-logged-out")
+        print(f"9. logged out in another tab: the page says {text(d, 'login-error')!r}")
     finally:
         d.quit()
         if v is not None:

@@ -116,6 +116,7 @@ def main():
             out.append(max(0.0, min(1.0, (wi - a.omega_idle) / (a.omega_max - a.omega_idle))))
         return out
 
+    last_flying_sp = None
     while time.time() < wall_end:
         # The offboard link: everything pending.
         while True:
@@ -135,6 +136,12 @@ def main():
                     stream_since = t_now
                 if mode == OFFBOARD and armed:
                     rep["setpoints_flying"] += 1
+                    # The longest the stream went without a setpoint while PX4 flew it (PX4
+                    # leaves offboard after COM_OF_LOSS_T, 1 s by default).
+                    if last_flying_sp is not None:
+                        rep["setpoint_max_gap_s"] = max(rep.get("setpoint_max_gap_s", 0.0),
+                                                        t_now - last_flying_sp)
+                    last_flying_sp = t_now
                     th = float(m.thrust)
                     rep["thrust_min"] = th if rep["thrust_min"] is None else min(rep["thrust_min"], th)
                     rep["thrust_max"] = th if rep["thrust_max"] is None else max(rep["thrust_max"], th)
