@@ -59,6 +59,14 @@ pub const REQUEST_BURST: f64 = 20.0;
 /// How long a forwarded request waits for the vehicle's answer: the longest the ground link
 /// takes to answer or give up (a PX4 command's 5 s), plus the network.
 pub const ANSWER_WAIT: Duration = crate::LONGEST_ANSWER.saturating_add(Duration::from_millis(500));
+/// Pages logged in at once at most, by default (`--max-pages`).
+pub const MAX_PAGES: usize = 64;
+/// How long a page with no telemetry stream open (its tab closed) stays logged in.
+pub const PAGE_IDLE: Duration = Duration::from_secs(600);
+/// Logins this server accepts per second, in bursts of [`LOGIN_BURST`] (a password guessed
+/// by a script is slowed as much as the ground link's own users would not notice).
+pub const LOGINS_PER_S: f64 = 2.0;
+pub const LOGIN_BURST: f64 = 10.0;
 /// Telemetry samples queued per page before the newest are dropped (a page that falls behind
 /// never slows the server or another page: Zenoh's congestion control Drop, one step on).
 pub const PAGE_QUEUE: usize = 1024;
@@ -85,6 +93,8 @@ pub struct WebOptions {
     pub ca: Option<PathBuf>,
     /// HTTPS for the page: the certificate chain and its private key (PEM).
     pub tls: Option<(PathBuf, PathBuf)>,
+    /// Pages logged in at once at most.
+    pub max_pages: usize,
 }
 
 /// Counters, as `GET /api/stats` returns them.
@@ -92,6 +102,11 @@ pub struct WebOptions {
 struct Stats {
     logins: AtomicU64,
     logins_refused: AtomicU64,
+    /// Refused before asking the ground link: past the login budget or the page cap.
+    logins_throttled: AtomicU64,
+    logins_over_cap: AtomicU64,
+    /// Pages logged out by [`PAGE_IDLE`].
+    pages_expired: AtomicU64,
     requests_forwarded: AtomicU64,
     answers: AtomicU64,
     no_answer: AtomicU64,
@@ -109,25 +124,75 @@ struct Page {
     session: zenoh::Session,
     user: Option<String>,
     bucket: Mutex<Bucket>,
+    /// Its telemetry streams open now (a page open in a browser has one).
+    streams: AtomicU64,
+    /// Its last request, or when its last stream closed.
+    seen: Mutex<Instant>,
 }
 
-/// A token bucket: [`REQUEST_BURST`] tokens, refilled at [`REQUESTS_PER_S`].
+impl Page {
+    fn touch(&self) {
+        if let Ok(mut t) = self.seen.lock() {
+            *t = Instant::now();
+        }
+    }
+
+    /// Logged out by [`PAGE_IDLE`] ([`idle_expired`]).
+    fn expired(&self, now: Instant) -> bool {
+        self.seen
+            .lock()
+            .is_ok_and(|t| idle_expired(self.streams.load(Ordering::Relaxed), *t, now))
+    }
+}
+
+/// A page expires with no telemetry stream open and nothing heard for [`PAGE_IDLE`]: a page
+/// open in a browser keeps its stream, however long the operator only watches.
+fn idle_expired(streams: u64, seen: Instant, now: Instant) -> bool {
+    streams == 0 && now.saturating_duration_since(seen) >= PAGE_IDLE
+}
+
+/// An open telemetry stream of a page: counted while it lives (dropped when the browser
+/// closes the connection).
+struct StreamOpen(Arc<Page>);
+
+impl StreamOpen {
+    fn new(page: Arc<Page>) -> Self {
+        page.streams.fetch_add(1, Ordering::Relaxed);
+        StreamOpen(page)
+    }
+}
+
+impl Drop for StreamOpen {
+    fn drop(&mut self) {
+        self.0.streams.fetch_sub(1, Ordering::Relaxed);
+        self.0.touch();
+    }
+}
+
+/// A token bucket: `burst` tokens, refilled at `per_s`.
 struct Bucket {
     tokens: f64,
     at: Instant,
+    per_s: f64,
+    burst: f64,
 }
 
 impl Bucket {
     fn new() -> Self {
+        Self::with(REQUESTS_PER_S, REQUEST_BURST)
+    }
+    fn with(per_s: f64, burst: f64) -> Self {
         Bucket {
-            tokens: REQUEST_BURST,
+            tokens: burst,
             at: Instant::now(),
+            per_s,
+            burst,
         }
     }
     fn take(&mut self, now: Instant) -> bool {
         let dt = now.saturating_duration_since(self.at).as_secs_f64();
         self.at = now;
-        self.tokens = (self.tokens + dt * REQUESTS_PER_S).min(REQUEST_BURST);
+        self.tokens = (self.tokens + dt * self.per_s).min(self.burst);
         if self.tokens >= 1.0 {
             self.tokens -= 1.0;
             true
@@ -142,7 +207,33 @@ struct Shared {
     /// Served over HTTPS: the session cookie is `Secure`.
     https: bool,
     pages: Mutex<HashMap<String, Arc<Page>>>,
+    /// Every login's budget ([`LOGINS_PER_S`]).
+    logins: Mutex<Bucket>,
     stats: Stats,
+}
+
+/// Every [`PAGE_IDLE`] / 10: close the pages that expired (their sessions too).
+async fn reap(app: App) {
+    let mut tick = tokio::time::interval(PAGE_IDLE / 10);
+    loop {
+        tick.tick().await;
+        let now = Instant::now();
+        let gone: Vec<Arc<Page>> = match app.pages.lock() {
+            Ok(mut pages) => {
+                let expired: Vec<String> = pages
+                    .iter()
+                    .filter(|(_, p)| p.expired(now))
+                    .map(|(t, _)| t.clone())
+                    .collect();
+                expired.iter().filter_map(|t| pages.remove(t)).collect()
+            }
+            Err(_) => Vec::new(),
+        };
+        for p in gone {
+            app.stats.pages_expired.fetch_add(1, Ordering::Relaxed);
+            let _ = p.session.close().await;
+        }
+    }
 }
 
 type App = Arc<Shared>;
@@ -168,12 +259,15 @@ pub fn serve(options: WebOptions) -> Result<()> {
             if tls.is_some() { "https" } else { "http" },
             options.connect
         );
-        let app = router(Arc::new(Shared {
+        let shared = Arc::new(Shared {
             https: tls.is_some(),
             options,
             pages: Mutex::new(HashMap::new()),
+            logins: Mutex::new(Bucket::with(LOGINS_PER_S, LOGIN_BURST)),
             stats: Stats::default(),
-        }));
+        });
+        tokio::spawn(reap(shared.clone()));
+        let app = router(shared);
         match tls {
             Some(acceptor) => axum::serve(TlsListener::new(listener, acceptor), app)
                 .await
@@ -350,7 +444,9 @@ fn page_of(app: &Shared, headers: &HeaderMap) -> Option<Arc<Page>> {
         .filter_map(|c| c.trim().split_once('='))
         .find(|(k, _)| *k == COOKIE)?
         .1;
-    app.pages.lock().ok()?.get(t).cloned()
+    let page = app.pages.lock().ok()?.get(t).cloned()?;
+    page.touch();
+    Some(page)
 }
 
 async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Response {
@@ -388,6 +484,28 @@ async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Respo
         (Some(_), None) => return refuse(StatusCode::BAD_REQUEST, "login: password missing"),
         (None, Some(_)) => return refuse(StatusCode::BAD_REQUEST, "login: user missing"),
     };
+    if !app.logins.lock().is_ok_and(|mut b| b.take(Instant::now())) {
+        app.stats.logins_throttled.fetch_add(1, Ordering::Relaxed);
+        return refuse(
+            StatusCode::TOO_MANY_REQUESTS,
+            format!("login: more than {LOGINS_PER_S} logins a second (bursts of {LOGIN_BURST}): try again in a moment"),
+        );
+    }
+    // The page logging in again (a reload) does not count against the cap: its old session
+    // is closed below.
+    let again = page_of(&app, &headers).is_some();
+    let open = app.pages.lock().map(|p| p.len()).unwrap_or(0);
+    if !again && open >= app.options.max_pages {
+        app.stats.logins_over_cap.fetch_add(1, Ordering::Relaxed);
+        return refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "login: {open} pages are logged in, the most this gcs web serves (--max-pages {}): log one out, or close it and wait {} min",
+                app.options.max_pages,
+                PAGE_IDLE.as_secs() / 60
+            ),
+        );
+    }
     let config =
         match client_config_as(&app.options.connect, credentials, app.options.ca.as_deref()) {
             Ok(c) => c,
@@ -419,6 +537,8 @@ async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Respo
         session,
         user: user.clone(),
         bucket: Mutex::new(Bucket::new()),
+        streams: AtomicU64::new(0),
+        seen: Mutex::new(Instant::now()),
     });
     if let Ok(mut pages) = app.pages.lock() {
         pages.insert(t.clone(), page);
@@ -452,6 +572,9 @@ async fn stats(State(app): State<App>) -> Response {
         "pages": pages,
         "logins": n(&s.logins),
         "logins_refused": n(&s.logins_refused),
+        "logins_throttled": n(&s.logins_throttled),
+        "logins_over_cap": n(&s.logins_over_cap),
+        "pages_expired": n(&s.pages_expired),
         "requests_forwarded": n(&s.requests_forwarded),
         "answers": n(&s.answers),
         "no_answer": n(&s.no_answer),
@@ -645,17 +768,35 @@ async fn events(
             }
         });
     }
-    let stream =
-        futures_util::stream::unfold(
-            rx,
-            |mut rx| async move { rx.recv().await.map(|e| (Ok(e), rx)) },
-        );
+    // The stream counts as the page's open while it lives (a page open never expires).
+    let open = StreamOpen::new(page.clone());
+    let stream = futures_util::stream::unfold((rx, open), |(mut rx, open)| async move {
+        rx.recv().await.map(|e| (Ok(e), (rx, open)))
+    });
     Ok(Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(5))))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_page_expires_only_closed_and_idle_and_logins_have_a_budget() {
+        let t0 = Instant::now();
+        assert!(!idle_expired(0, t0, t0 + PAGE_IDLE / 2));
+        assert!(idle_expired(0, t0, t0 + PAGE_IDLE));
+        // A page open (its stream) never expires, however long it only watches.
+        assert!(!idle_expired(1, t0, t0 + PAGE_IDLE * 100));
+        let mut b = Bucket::with(LOGINS_PER_S, LOGIN_BURST);
+        let now = b.at;
+        let burst = (0..100).take_while(|_| b.take(now)).count();
+        assert_eq!(burst as f64, LOGIN_BURST);
+        assert!(!b.take(now));
+        // Refilled at LOGINS_PER_S: one more after 1/LOGINS_PER_S.
+        let later = now + Duration::from_secs_f64(1.0 / LOGINS_PER_S);
+        assert!(b.take(later));
+        assert!(!b.take(later));
+    }
 
     #[test]
     fn only_the_ground_links_requests_are_forwarded() {

@@ -155,7 +155,14 @@ fn the_page_is_served_over_https_to_a_ground_link_on_tls() {
     );
     let (_web, https) = start_web(
         &["--connect", &format!("tls/localhost:{port}"), "--ca", &ca_s],
-        &["--tls-certificate", &cert_s, "--tls-private-key", &key_s],
+        &[
+            "--tls-certificate",
+            &cert_s,
+            "--tls-private-key",
+            &key_s,
+            "--max-pages",
+            "2",
+        ],
     );
     // The stack may still be starting: https.py retries its login for up to 60 s.
     let o = Command::new(&python)

@@ -87,6 +87,10 @@ enum What {
         /// The certificate's private key (PEM).
         #[arg(long, requires = "tls_certificate")]
         tls_private_key: Option<std::path::PathBuf>,
+        /// Pages logged in at once at most (each holds a Zenoh session): a login beyond is
+        /// refused until one logs out or expires (10 min without its page open).
+        #[arg(long, default_value_t = ground_link::web::MAX_PAGES)]
+        max_pages: usize,
     },
     /// Gains of a law.
     Gains {
@@ -442,13 +446,18 @@ fn run(cli: Cli) -> Result<()> {
         listen,
         tls_certificate,
         tls_private_key,
+        max_pages,
     } = &cli.what
     {
+        if *max_pages == 0 {
+            bail!("--max-pages: at least 1, got 0");
+        }
         return ground_link::web::serve(ground_link::web::WebOptions {
             listen: *listen,
             connect: cli.connect.clone(),
             ca: cli.ca.clone(),
             tls: tls_certificate.clone().zip(tls_private_key.clone()),
+            max_pages: *max_pages,
         });
     }
     let session = client::open(client_config(

@@ -1,7 +1,9 @@
 """`gcs web` over HTTPS, checked with Python's own TLS client (the standard library's ssl,
 verifying the certificate against the CA given): the page and a login as the `gcs` user work
 over HTTPS with the CA; the session cookie is Secure and HttpOnly; the vehicle answers a gains
-read through it (gcs web's own link to the vehicle is TLS too); without the CA the certificate
+read through it (gcs web's own link to the vehicle is TLS too); past `--max-pages 2` a third
+page's login is refused naming the cap (counted) and succeeds once a page logged out; without
+the CA the certificate
 is not trusted; plain HTTP to the port gets no page. Run by services/ground_link/tests/web.rs;
 exits non-zero naming the first check that failed."""
 
@@ -57,6 +59,37 @@ def main():
     if not g.get("ok") or "kp" not in g.get("gains", {}):
         fail(f"a gains read through HTTPS and the TLS ground link: {g}")
     print(f"login and a gains read over HTTPS: kp = {g['gains']['kp']}, cookie flags Secure HttpOnly")
+
+    # The page cap (this gcs web: --max-pages 2): a second page logs in, a third is refused
+    # naming the cap, and logs in once a page logged out.
+    def login(conn):
+        conn.request("POST", "/api/login", json.dumps({"user": user, "password": password}))
+        r = conn.getresponse()
+        return r.status, json.loads(r.read()), (r.getheader("Set-Cookie") or "").split(";", 1)[0]
+    second = http.client.HTTPSConnection("localhost", a.port, context=ctx, timeout=10)
+    st, body, cookie2 = login(second)
+    if st != 200 or not body.get("ok"):
+        fail(f"a second page's login: {st} {body}")
+    third = http.client.HTTPSConnection("localhost", a.port, context=ctx, timeout=10)
+    st, body, _ = login(third)
+    if st != 503 or "--max-pages 2" not in body.get("error", ""):
+        fail(f"a third page past --max-pages 2: {st} {body}")
+    print(f"a third page past the cap: {st}: {body['error']}")
+    second.request("POST", "/api/logout", "", {"Cookie": cookie2})
+    r = second.getresponse()
+    r.read()
+    if r.status != 200:
+        fail(f"logout: {r.status}")
+    st, body, _ = login(third)
+    if st != 200 or not body.get("ok"):
+        fail(f"the third page once one logged out: {st} {body}")
+    c.request("GET", "/api/stats", headers={"Cookie": session})
+    r = c.getresponse()
+    stats = json.loads(r.read())
+    if stats["logins_over_cap"] != 1 or stats["pages"] != 2:
+        fail(f"the cap's refusal counted: {stats}")
+    print(f"logged out one: the third page logged in; stats: {stats['pages']} pages, "
+          f"{stats['logins_over_cap']} login over the cap")
 
     try:
         u = http.client.HTTPSConnection("localhost", a.port, context=ssl.create_default_context(), timeout=10)
