@@ -970,6 +970,9 @@ fn tune_command(a: TuneArgs) -> Result<()> {
             };
             let workdir = match &a.workdir {
                 Some(d) => d.clone(),
+                None if matches!(runner, Runner::Slurm { .. }) => bail!(
+                    "--runner slurm needs --workdir DIR, a folder every node sees (the shards read their request and write their answers there)"
+                ),
                 None => std::env::temp_dir().join(format!("quadstack-tune-{}", std::process::id())),
             };
             std::fs::create_dir_all(&workdir)

@@ -107,6 +107,9 @@ pub struct DrawScore {
 #[derive(Debug, Clone, serde::Deserialize, Serialize)]
 pub struct EvalRequest {
     pub campaign: std::path::PathBuf,
+    /// [`Campaign::digest`] of the campaign the tuning run loaded: a file changed since is
+    /// refused by the shard, not flown.
+    pub campaign_digest: String,
     pub law: String,
     pub gains: Vec<(String, f64)>,
     pub draws: std::ops::Range<u64>,
@@ -121,12 +124,22 @@ pub struct EvalAnswer {
     pub draws: Vec<DrawScore>,
 }
 
-/// One flight's figures.
+/// One flight's figures; a lost flight's are 0 (only its loss is costed, and its figures
+/// may not be finite, which JSON cannot carry to a sharded run).
 fn draw_score(index: u64, r: &flight::judge::RunResult) -> DrawScore {
+    if r.diverged {
+        return DrawScore {
+            index,
+            lost: true,
+            iae: 0.0,
+            effort: 0.0,
+            chatter: 0.0,
+        };
+    }
     let t = r.duration_s;
     DrawScore {
         index,
-        lost: r.diverged,
+        lost: false,
         iae: (r.metrics.x.iae + r.metrics.y.iae + r.metrics.z.iae) / t,
         effort: r.effort.omega_d_integral_rad / t,
         chatter: r.effort.chatter_rad_s,
@@ -153,6 +166,12 @@ fn request_gains(c: &Campaign, req: &EvalRequest) -> Result<(LawKind, LawGains)>
 /// i mod N = I−1) with its gains; the figures in draw order.
 pub fn eval_shard(req: &EvalRequest, shard: crate::sweep::Shard) -> Result<EvalAnswer> {
     let c = Campaign::load(&req.campaign)?;
+    if c.digest() != req.campaign_digest {
+        bail!(
+            "tune-eval: {} changed since the tuning run loaded it (its digest differs)",
+            req.campaign.display()
+        );
+    }
     let (law, g) = request_gains(&c, req)?;
     let draws: Vec<u64> = req
         .draws
@@ -186,6 +205,7 @@ pub fn eval_shard(req: &EvalRequest, shard: crate::sweep::Shard) -> Result<EvalA
 /// Fly `draws` with `g` as `shards` says; the figures in draw order.
 fn eval_sharded(
     sh: &Shards,
+    campaign_digest: &str,
     law: LawKind,
     g: &LawGains,
     draws: std::ops::Range<u64>,
@@ -195,6 +215,7 @@ fn eval_sharded(
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let req = EvalRequest {
         campaign: sh.campaign.clone(),
+        campaign_digest: campaign_digest.to_string(),
         law: law.name().to_string(),
         gains: g.named(),
         draws: draws.clone(),
@@ -203,6 +224,10 @@ fn eval_sharded(
     std::fs::write(&request, serde_json::to_string(&req)?)
         .with_context(|| format!("{}: cannot write", request.display()))?;
     let answer = |i: u64| dir.join(format!("answer-{i}-of-{}.json", sh.count));
+    // A reused --workdir: an answer left there is not this evaluation's.
+    for i in 1..=sh.count {
+        let _ = std::fs::remove_file(answer(i));
+    }
     match &sh.runner {
         Runner::Local => {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
@@ -431,7 +456,7 @@ impl Objective<'_> {
                 .zip(draws.clone().collect::<Vec<_>>())
                 .map(|(s, i)| draw_score(i, &flight::sim::run(s, None).0))
                 .collect(),
-            Some(sh) => eval_sharded(sh, self.law, &g, draws, evaluation)?,
+            Some(sh) => eval_sharded(sh, &self.campaign.digest(), self.law, &g, draws, evaluation)?,
         };
         // Summed in draw order, however they were flown.
         let n = results.len() as f64;

@@ -234,6 +234,16 @@ fn two_shards_merged_equal_one_run_and_bad_shards_are_refused() {
         e.contains("other.json: shard 2/3, but a.json is of 2 shards"),
         "{e}"
     );
+    // A file claiming an index past its count (edited by hand, corrupt): refused, not a panic.
+    for bad in [Shard { index: 5, count: 2 }, Shard { index: 0, count: 0 }] {
+        let mut other = b.clone();
+        other.shard = bad;
+        let e = refusal(&[f("a.json", &a), f("other.json", &other)]);
+        assert!(
+            e.contains("other.json: shard index") && e.contains("is not a shard"),
+            "{e}"
+        );
+    }
     // Another campaign's contents under the same name: another digest.
     let mut changed = c.clone();
     changed.duration_s += 1.0;

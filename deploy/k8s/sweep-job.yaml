@@ -7,8 +7,10 @@
 #   kubectl apply -f deploy/k8s/sweep-job.yaml
 #   kubectl wait --for=condition=complete --timeout=24h job/quadstack-sweep-merge
 #
-# The image: any with the quadstack binary at /usr/local/bin/quadstack (built from this
-# repository with `cargo build --release`). SHARDS must equal the Job's completions (16
+# Kubernetes 1.33 or later (backoffLimitPerIndex and maxFailedIndexes are stable there; on
+# 1.29-1.32 they are beta, on by default). The image: one with a POSIX sh and sleep (not a
+# distroless or scratch image) and the quadstack binary at /usr/local/bin/quadstack, built
+# from this repository with `cargo build --release`; pin its tag. SHARDS must equal the Job's completions (16
 # here): change both together. The volume must be writable from every node that runs a pod
 # (ReadWriteMany: NFS, CephFS, a cloud file store).
 #
@@ -95,7 +97,8 @@ metadata:
     app.kubernetes.io/name: quadstack-sweep-merge
 spec:
   backoffLimit: 2
-  # The shards' wall time at most, then the merge gives up (a shard that never came).
+  # From `kubectl apply`, the shards' wall time at most, then the merge gives up (a shard
+  # that never came, an index that failed for good): raise it for a longer campaign.
   activeDeadlineSeconds: 86400
   template:
     spec:
@@ -128,9 +131,10 @@ spec:
                 i=$((i + 1))
               done
               exec "$QUADSTACK" sweep merge --campaign "$CAMPAIGN" --json "$OUT/sweep.json" --out "$OUT/results" $files
+          # It sleeps until the shards are there: a sliver of a core until then.
           resources:
             requests:
-              cpu: "1"
+              cpu: 10m
               memory: 64Mi
             limits:
               cpu: "1"

@@ -9,7 +9,7 @@
 # --cpus-per-task=C for the shards). Prints the two job ids; re-run it after a failure and
 # only the missing shards fly (the others are skipped).
 set -euo pipefail
-here=$(cd "$(dirname "$0")" && pwd)
+here=$(cd "$(dirname "$0")" >/dev/null && pwd)
 usage="usage: submit.sh CAMPAIGN N OUTDIR [QUADSTACK] [-- SBATCH_OPTIONS...]"
 args=()
 while [ $# -gt 0 ] && [ "$1" != "--" ]; do args+=("$1"); shift; done
@@ -40,6 +40,7 @@ out=$(realpath "$out")
 array=$(sbatch --parsable --array="1-$n" --output="$out/slurm-%A_%a.out" "$@" \
     "$here/sweep.sbatch" "$campaign" "$n" "$out" "$bin")
 array=${array%%;*}
+echo "array $array submitted ($n shards)"
 merge=$(sbatch --parsable --dependency="afterok:$array" --output="$out/slurm-merge-%j.out" "$@" \
     "$here/merge.sbatch" "$campaign" "$n" "$out" "$bin")
 merge=${merge%%;*}

@@ -337,6 +337,9 @@ fn outcome(drawn: Drawn, r: &flight::judge::RunResult) -> Outcome {
     }
 }
 
+/// The most shards a campaign may be split into (a merge refuses a file claiming more).
+pub const MAX_SHARDS: u64 = 1_000_000;
+
 /// One shard of a campaign: the draws whose global index i satisfies i mod count = index.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Shard {
@@ -361,8 +364,8 @@ impl Shard {
                 .parse()
                 .with_context(|| format!("--shard: `{n}` is not a number"))?,
         );
-        if n == 0 || i == 0 || i > n {
-            anyhow::bail!("--shard: I must be in 1..=N and N ≥ 1, got {i}/{n}");
+        if n == 0 || i == 0 || i > n || n > MAX_SHARDS {
+            anyhow::bail!("--shard: I must be in 1..=N and N in 1..={MAX_SHARDS}, got {i}/{n}");
         }
         Ok(Self {
             index: i - 1,
@@ -561,6 +564,15 @@ pub fn merge(
         anyhow::bail!("sweep merge: no shard files given");
     };
     let n = first.shard.count;
+    for (file, s) in shards {
+        if s.shard.count == 0 || s.shard.index >= s.shard.count || s.shard.count > MAX_SHARDS {
+            anyhow::bail!(
+                "sweep merge: {file}: shard index {} of {} is not a shard (0-based index below a count of 1..={MAX_SHARDS})",
+                s.shard.index,
+                s.shard.count
+            );
+        }
+    }
     let digest = c.digest();
     let binary = binary_version();
     let mut seen: Vec<Option<&str>> = vec![None; n as usize];
@@ -573,7 +585,7 @@ pub fn merge(
         }
         if s.campaign_digest != digest {
             anyhow::bail!(
-                "sweep merge: {file}: flown from other contents of campaign `{}` (digest {} against this file's {}): the campaign, its gains file or its vehicle changed since",
+                "sweep merge: {file}: flown from other contents of campaign `{}` (digest {} against this file's {}): the campaign, its gains file or its vehicle changed since; delete the file to fly that shard again",
                 c.name,
                 short(&s.campaign_digest),
                 short(&digest)
@@ -581,7 +593,7 @@ pub fn merge(
         }
         if s.binary != binary {
             anyhow::bail!(
-                "sweep merge: {file}: flown by {}, not by this binary, {binary}",
+                "sweep merge: {file}: flown by {}, not by this binary, {binary}; delete the file to fly that shard again",
                 s.binary
             );
         }

@@ -7,7 +7,7 @@ import subprocess
 
 def single_run(quadstack, campaign, json_path):
     subprocess.run([quadstack, "sweep", "--campaign", campaign, "--json", json_path],
-                   check=True, capture_output=True, text=True)
+                   check=True, capture_output=True, text=True, timeout=900)
     with open(json_path) as f:
         return json.load(f)
 

@@ -167,6 +167,17 @@ PartitionName=test Nodes=ALL Default=YES MaxTime=INFINITE State=UP
                         self.job_state(job)), timeout, every=0.2)
 
     def stop(self):
+        # Jobs first (slurmd leaves a running job's tasks behind when it stops): cancelled,
+        # and waited for until the queue is empty (bounded).
+        if any(n == "slurmctld" and c.poll() is None for n, c in self.children):
+            subprocess.run(["scancel", "--user", "root"], env=self.env, capture_output=True,
+                           timeout=30)
+            try:
+                wait("the queue to empty", lambda: subprocess.run(
+                    ["squeue", "-h"], env=self.env, capture_output=True, text=True,
+                    timeout=10).stdout.strip() == "", 30, every=0.2)
+            except (TimeoutError, subprocess.TimeoutExpired):
+                pass
         for name, c in reversed(self.children):
             if c.poll() is None:
                 try:

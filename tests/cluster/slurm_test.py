@@ -104,7 +104,7 @@ def main():
             shards = merged.get("shards", [])
             if sorted(s["shard"] for s in shards) != sorted(f"{i}/{n}" for i in range(1, n + 1)):
                 fail(f"the merged report's shards: {shards}")
-            if any(s["host"] != cluster.host or s["wall_s"] <= 0 for s in shards):
+            if any(s["host"].split(".")[0] != cluster.host or s["wall_s"] <= 0 for s in shards):
                 fail(f"the shards' hosts and wall times: {shards}")
             flights = sum(s["flights"] for s in shards)
             print(f"1. array {array} of {n} shards and merge {merge}: {flights} flights on "
@@ -189,13 +189,13 @@ def main():
             tune = [quadstack, "tune", "--law", "PID", "--campaign", campaign, "--train", "4",
                     "--validate", "4", "--iters", "3"]
             local = os.path.join(tmp, "tune-local.json")
-            subprocess.run(tune + ["--json", local], check=True, capture_output=True)
+            subprocess.run(tune + ["--json", local], check=True, capture_output=True, timeout=900)
             work = os.path.join(tmp, "tune-work")
             sl = os.path.join(tmp, "tune-slurm.json")
             o = subprocess.run(tune + ["--json", sl, "--shards", "2", "--runner", "slurm",
                                        "--workdir", work, "--slurm-script",
                                        os.path.join(ROOT, "deploy", "slurm", "tune-eval.sbatch")],
-                               capture_output=True, text=True, env=cluster.env)
+                               capture_output=True, text=True, env=cluster.env, timeout=900)
             if o.returncode != 0:
                 fail(f"tune on Slurm: {o.stderr}", cluster)
             with open(local) as f:

@@ -164,8 +164,9 @@ impl StreamOpen {
 
 impl Drop for StreamOpen {
     fn drop(&mut self) {
-        self.0.streams.fetch_sub(1, Ordering::Relaxed);
+        // Seen first: the reaper never finds the page without a stream and seen long ago.
         self.0.touch();
+        self.0.streams.fetch_sub(1, Ordering::Relaxed);
     }
 }
 
@@ -540,8 +541,25 @@ async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Respo
         streams: AtomicU64::new(0),
         seen: Mutex::new(Instant::now()),
     });
-    if let Ok(mut pages) = app.pages.lock() {
-        pages.insert(t.clone(), page);
+    // The cap again, under the lock: logins that passed it together while their sessions
+    // opened do not take it past.
+    let admitted = match app.pages.lock() {
+        Ok(mut pages) if again || pages.len() < app.options.max_pages => {
+            pages.insert(t.clone(), page.clone());
+            true
+        }
+        _ => false,
+    };
+    if !admitted {
+        app.stats.logins_over_cap.fetch_add(1, Ordering::Relaxed);
+        let _ = page.session.close().await;
+        return refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "login: the most pages this gcs web serves are logged in (--max-pages {})",
+                app.options.max_pages
+            ),
+        );
     }
     let secure = if app.https { "; Secure" } else { "" };
     let cookie = format!("{COOKIE}={t}; HttpOnly; SameSite=Strict; Path=/{secure}");
