@@ -378,6 +378,8 @@ struct Objective<'a> {
     chatter_weight: f64,
     evaluations: std::sync::atomic::AtomicU64,
     shards: Option<Shards>,
+    /// [`Campaign::digest`], once, for a sharded run's requests.
+    campaign_digest: String,
     /// The rule book's loop (`flight::rules`): a point outside its margins is infeasible.
     rules: flight::rules::LoopModel,
 }
@@ -456,7 +458,7 @@ impl Objective<'_> {
                 .zip(draws.clone().collect::<Vec<_>>())
                 .map(|(s, i)| draw_score(i, &flight::sim::run(s, None).0))
                 .collect(),
-            Some(sh) => eval_sharded(sh, &self.campaign.digest(), self.law, &g, draws, evaluation)?,
+            Some(sh) => eval_sharded(sh, &self.campaign_digest, self.law, &g, draws, evaluation)?,
         };
         // Summed in draw order, however they were flown.
         let n = results.len() as f64;
@@ -538,6 +540,11 @@ pub fn tune(c: &Campaign, o: &TuneOptions, out: Option<&Path>) -> Result<TuneRep
         chatter_weight: o.chatter_weight,
         evaluations: 0.into(),
         shards: o.shards.clone(),
+        campaign_digest: if o.shards.is_some() {
+            c.digest()
+        } else {
+            String::new()
+        },
         rules: flight::rules::LoopModel::of(&c.draw(o.law, 0).scenario(c, &c.gains)?),
     };
     let validation = o.train..o.train + o.validate;

@@ -9,7 +9,6 @@ slurm-client and munge.
 """
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
